@@ -1,0 +1,21 @@
+"""Errors users see. Each names the file, the key and what was expected."""
+from __future__ import annotations
+
+
+class PlvoError(Exception):
+    """Base class: the CLI prints these as one clear line instead of a traceback."""
+
+
+class ScenarioError(PlvoError):
+    def __init__(self, file: str, key: str, expected: str, got: object = None):
+        self.file, self.key, self.expected, self.got = str(file), key, expected, got
+        msg = f"{self.file}: key '{key}': expected {expected}"
+        if got is not None:
+            msg += f", got {got!r}"
+        super().__init__(msg)
+
+
+class DatasetError(PlvoError):
+    def __init__(self, path: str, what: str):
+        self.path, self.what = str(path), what
+        super().__init__(f"{self.path}: {what}")

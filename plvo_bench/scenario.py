@@ -1,0 +1,293 @@
+"""Scenario files (TOML): what to build, how to drive, how to render, under which conditions.
+
+A scenario is plain data. Each section maps onto one dataclass below; unknown keys,
+wrong types and out-of-range values raise :class:`ScenarioError` naming the file, the
+key and what was expected. Defaults live in the dataclasses, so a scenario file only
+states what differs.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .conventions import Intrinsics, StereoRig
+from .errors import ScenarioError
+
+CONDITION_KINDS = ("clear", "fog", "night", "glare")
+
+
+@dataclass
+class ScenarioMeta:
+    name: str = "unnamed"
+    seed: int = 0
+    description: str = ""
+
+
+@dataclass
+class WorldSpec:
+    """Parameters of the procedural town (see plvo_bench.world.town)."""
+
+    layout: str = "grid"  # grid | corridor
+    blocks_x: int = 2
+    blocks_y: int = 2
+    block_size_m: float = 50.0
+    road_width_m: float = 10.0
+    sidewalk_width_m: float = 3.0
+    floors_min: int = 2
+    floors_max: int = 8
+    floor_height_m: float = 3.2
+    window_facade_ratio: float = 0.7  # share of buildings with window grids
+    plain_wall_ratio: float = 0.2  # share of texture-poor walls
+    bridge: bool = False
+    parked_cars: int = 6
+    moving_cars: int = 2
+    pedestrians: int = 3
+    lamp_spacing_m: float = 20.0
+    signs: int = 4
+    crosswalks: bool = True
+
+
+@dataclass
+class DriveSpec:
+    frames: int = 60
+    fps: float = 10.0
+    speed_mps: float = 8.0
+    turns: int = 1
+    stops: int = 1
+    stop_duration_s: float = 1.5
+    start_frame: int = 0
+
+
+@dataclass
+class CameraSpec:
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 90.0
+    baseline_m: float = 0.5
+    mount_height_m: float = 1.6
+    pitch_deg: float = 0.0
+
+    def rig(self) -> StereoRig:
+        return StereoRig(Intrinsics.from_fov(self.width, self.height, self.hfov_deg), self.baseline_m)
+
+
+@dataclass
+class RenderSpec:
+    variant: str = "auto"  # auto | cuda_ad_rgb | llvm_ad_rgb | scalar_rgb
+    spp: int = 16
+    preview_spp: int = 4
+    max_depth: int = 6
+    write_rgb: bool = False
+    write_hdr: bool = False
+
+
+@dataclass
+class ConditionSpec:
+    """Lighting, medium and camera-model parameters of one condition.
+
+    ``kind`` picks the lighting set-up; the other fields are shared knobs whose
+    defaults are adjusted per kind in :func:`condition_defaults`.
+    """
+
+    kind: str = "clear"
+    # sun and sky
+    sun_elevation_deg: float = 45.0
+    sun_azimuth_deg: float = 135.0
+    sun_irradiance: float = 3.0
+    sky_radiance: float = 0.6
+    sun_disk_visible: bool = False
+    # fog (participating medium)
+    visibility_m: float = 80.0  # meteorological visibility: sigma_t = 3.912 / V
+    fog_albedo: float = 0.9
+    # artificial lights
+    lamps_on: bool = False
+    lamp_intensity: float = 300.0
+    headlights_on: bool = False
+    headlight_intensity: float = 400.0
+    # camera model
+    exposure: str = "auto"  # "auto" or a fixed multiplier as a string number, e.g. "2.5"
+    auto_exposure_key: float = 0.18
+    gamma: float = 2.2
+    full_well_e: float = 4000.0
+    read_noise_e: float = 2.0
+    bloom_strength: float = 0.0
+    bloom_radius_px: float = 12.0
+    bloom_threshold: float = 1.0
+
+
+def condition_defaults(kind: str) -> dict[str, Any]:
+    """Per-kind defaults layered under the scenario's own values."""
+    if kind == "clear":
+        return {}
+    if kind == "fog":
+        return {"visibility_m": 80.0, "sun_irradiance": 1.5, "sky_radiance": 0.9}
+    if kind == "night":
+        return {"sun_irradiance": 0.0, "sky_radiance": 0.003, "lamps_on": True,
+                "headlights_on": True, "full_well_e": 800.0, "read_noise_e": 6.0,
+                "auto_exposure_key": 0.12, "bloom_strength": 0.04}
+    if kind == "glare":
+        return {"sun_elevation_deg": 6.0, "sun_azimuth_deg": 0.0, "sun_irradiance": 4.0,
+                "sun_disk_visible": True, "headlights_on": True, "bloom_strength": 0.12,
+                "bloom_radius_px": 18.0}
+    raise KeyError(kind)
+
+
+@dataclass
+class Scenario:
+    path: Path
+    meta: ScenarioMeta
+    world: WorldSpec
+    drive: DriveSpec
+    camera: CameraSpec
+    render: RenderSpec
+    conditions: dict[str, ConditionSpec] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.meta.name
+
+    def to_dict(self) -> dict:
+        return {
+            "path": str(self.path),
+            "scenario": dataclasses.asdict(self.meta),
+            "world": dataclasses.asdict(self.world),
+            "drive": dataclasses.asdict(self.drive),
+            "camera": dataclasses.asdict(self.camera),
+            "render": dataclasses.asdict(self.render),
+            "conditions": {k: dataclasses.asdict(v) for k, v in self.conditions.items()},
+        }
+
+
+# ----------------------------------------------------------------------------- validation
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, file: str, key: str) -> Any:
+    """Check a TOML value against a dataclass field type (int -> float is allowed)."""
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(file, key, "a number", value)
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(file, key, "an integer", value)
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(file, key, "true or false", value)
+        return value
+    if tp is str:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return str(value)
+        if not isinstance(value, str):
+            raise ScenarioError(file, key, "a string", value)
+        return value
+    origin = typing.get_origin(tp)
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise ScenarioError(file, key, f"a list ({_type_name(tp)})", value)
+        (item_tp, *_) = typing.get_args(tp) or (Any,)
+        return [_coerce(v, item_tp, file, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin in (typing.Union, types.UnionType):
+        for sub in typing.get_args(tp):
+            try:
+                return _coerce(value, sub, file, key)
+            except ScenarioError:
+                continue
+        raise ScenarioError(file, key, _type_name(tp), value)
+    return value
+
+
+def from_table(cls: type, table: Any, file: str, section: str, base: dict | None = None):
+    """Build dataclass ``cls`` from a TOML table; errors name file and dotted key."""
+    if not isinstance(table, dict):
+        raise ScenarioError(file, section, "a table", table)
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    values = dict(base or {})
+    for key, value in table.items():
+        if key not in names:
+            raise ScenarioError(file, f"{section}.{key}",
+                                f"one of the known keys ({', '.join(sorted(names))})", key)
+        values[key] = _coerce(value, hints[key], file, f"{section}.{key}")
+    return cls(**values)
+
+
+def _check_ranges(s: Scenario, file: str) -> None:
+    def need(cond: bool, key: str, expected: str, got: Any) -> None:
+        if not cond:
+            raise ScenarioError(file, key, expected, got)
+
+    c, d, r, w = s.camera, s.drive, s.render, s.world
+    need(16 <= c.width <= 8192, "camera.width", "an integer in [16, 8192]", c.width)
+    need(16 <= c.height <= 8192, "camera.height", "an integer in [16, 8192]", c.height)
+    need(10.0 <= c.hfov_deg <= 150.0, "camera.hfov_deg", "a field of view in [10, 150] degrees", c.hfov_deg)
+    need(0.0 < c.baseline_m <= 5.0, "camera.baseline_m", "a baseline in (0, 5] metres", c.baseline_m)
+    need(d.frames >= 2, "drive.frames", "at least 2 frames", d.frames)
+    need(d.fps > 0, "drive.fps", "a positive frame rate", d.fps)
+    need(0.0 < d.speed_mps <= 40.0, "drive.speed_mps", "a speed in (0, 40] m/s", d.speed_mps)
+    need(d.stops >= 0, "drive.stops", "a non-negative number of stops", d.stops)
+    need(r.spp >= 1 and r.preview_spp >= 1, "render.spp", "at least 1 sample per pixel", r.spp)
+    need(r.variant in ("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"), "render.variant",
+         "auto, cuda_ad_rgb, llvm_ad_rgb or scalar_rgb", r.variant)
+    need(w.layout in ("grid", "corridor"), "world.layout", "grid or corridor", w.layout)
+    need(w.blocks_x >= 1 and w.blocks_y >= 1, "world.blocks_x", "at least one block each way", (w.blocks_x, w.blocks_y))
+    need(1 <= w.floors_min <= w.floors_max, "world.floors_min", "1 <= floors_min <= floors_max",
+         (w.floors_min, w.floors_max))
+    for name, cond in s.conditions.items():
+        need(cond.kind in CONDITION_KINDS, f"conditions.{name}.kind", " | ".join(CONDITION_KINDS), cond.kind)
+        need(cond.visibility_m > 0, f"conditions.{name}.visibility_m", "a positive visibility in metres",
+             cond.visibility_m)
+        if cond.exposure != "auto":
+            try:
+                ok = float(cond.exposure) > 0
+            except ValueError:
+                ok = False
+            need(ok, f"conditions.{name}.exposure", '"auto" or a positive number', cond.exposure)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    path = Path(path)
+    file = str(path)
+    if not path.is_file():
+        raise ScenarioError(file, "<file>", "an existing scenario .toml file", "missing")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
+    known = {"scenario", "world", "drive", "camera", "render", "conditions"}
+    for key in data:
+        if key not in known:
+            raise ScenarioError(file, key, f"one of the sections {sorted(known)}", key)
+    meta = from_table(ScenarioMeta, data.get("scenario", {}), file, "scenario")
+    conditions: dict[str, ConditionSpec] = {}
+    cond_tables = data.get("conditions", {n: {} for n in CONDITION_KINDS})
+    if not isinstance(cond_tables, dict) or not cond_tables:
+        raise ScenarioError(file, "conditions", "a table of named conditions, e.g. [conditions.fog]", cond_tables)
+    for name, table in cond_tables.items():
+        if not isinstance(table, dict):
+            raise ScenarioError(file, f"conditions.{name}", "a table", table)
+        kind = table.get("kind", name)
+        if kind not in CONDITION_KINDS:
+            raise ScenarioError(file, f"conditions.{name}.kind", " | ".join(CONDITION_KINDS), kind)
+        base = {"kind": kind, **condition_defaults(kind)}
+        conditions[name] = from_table(ConditionSpec, table, file, f"conditions.{name}", base)
+    s = Scenario(
+        path=path,
+        meta=meta,
+        world=from_table(WorldSpec, data.get("world", {}), file, "world"),
+        drive=from_table(DriveSpec, data.get("drive", {}), file, "drive"),
+        camera=from_table(CameraSpec, data.get("camera", {}), file, "camera"),
+        render=from_table(RenderSpec, data.get("render", {}), file, "render"),
+        conditions=conditions,
+    )
+    _check_ranges(s, file)
+    return s

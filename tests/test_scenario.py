@@ -1,0 +1,61 @@
+"""Scenario files: every shipped one validates; malformed ones give errors naming file and key."""
+from pathlib import Path
+
+import pytest
+
+from plvo_bench.errors import ScenarioError
+from plvo_bench.scenario import CONDITION_KINDS, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_scenarios_validate(path):
+    s = load_scenario(path)
+    assert s.conditions, "every scenario renders at least one condition"
+    assert all(c.kind in CONDITION_KINDS for c in s.conditions.values())
+
+
+def test_required_scenarios_are_shipped():
+    names = {p.stem for p in SHIPPED}
+    assert {"tiny", "default", "canyon", "bridge"} <= names
+    for name in ("tiny", "default", "canyon", "bridge"):
+        kinds = {c.kind for c in load_scenario(ROOT / "scenarios" / f"{name}.toml").conditions.values()}
+        assert kinds == set(CONDITION_KINDS), name
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, key, expected", [
+    ("[camera]\nwidth = 'wide'\n", "camera.width", "an integer"),
+    ("[camera]\nwidht = 640\n", "camera.widht", "one of the known keys"),
+    ("[drive]\nframes = 1\n", "drive.frames", "at least 2"),
+    ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | glare"),
+    ("[conditions.fog]\nvisibility_m = -3\n", "conditions.fog.visibility_m", "positive"),
+    ("[conditions.night]\nexposure = 'bright'\n", "conditions.night.exposure", '"auto" or a positive number'),
+    ("[render]\nvariant = 'vulkan'\n", "render.variant", "llvm_ad_rgb"),
+    ("[weather]\nrain = 1\n", "weather", "one of the sections"),
+    ("[camera\nwidth = 3\n", "<syntax>", "valid TOML"),
+])
+def test_malformed_scenarios_name_file_and_key(tmp_path, text, key, expected):
+    p = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as ei:
+        load_scenario(p)
+    msg = str(ei.value)
+    assert str(p) in msg and f"'{key}'" in msg and expected in msg
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ScenarioError, match="existing scenario"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_condition_kind_defaults_layer_under_file_values(tmp_path):
+    p = _write(tmp_path, "[conditions.dusk]\nkind = 'night'\nlamp_intensity = 10.0\n")
+    c = load_scenario(p).conditions["dusk"]
+    assert c.kind == "night" and c.lamps_on and c.lamp_intensity == 10.0 and c.sun_irradiance == 0.0
