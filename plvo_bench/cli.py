@@ -15,7 +15,9 @@ from .errors import PlvoError
 
 # Order is the order shown by --help.
 COMMAND_MODULES = (
-    "plvo_bench.harness.render_job",  # render, preview, all
+    "plvo_bench.harness.render_job",  # render
+    "plvo_bench.harness.preview",  # preview
+    "plvo_bench.harness.main_job",  # all
     "plvo_bench.harness.bench",  # bench render|vo|matcher
     "plvo_bench.harness.run",  # run, eval, methods
     "plvo_bench.harness.report",  # report

@@ -50,6 +50,8 @@ class WorldSpec:
     lamp_spacing_m: float = 20.0
     signs: int = 4
     crosswalks: bool = True
+    # Scene recipe (materials, asset sizes): an absolute .toml path or a name under scenes/.
+    recipe: str = "urban"
 
 
 @dataclass

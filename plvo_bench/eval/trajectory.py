@@ -97,7 +97,10 @@ def align_est(gt: PoseTrajectory3D, est: PoseTrajectory3D, align: str) -> PoseTr
         raise EvalError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
     est = copy.deepcopy(est)
     if align != "none":
-        est.align(gt, correct_scale=(align == "sim3"))
+        try:
+            est.align(gt, correct_scale=(align == "sim3"))
+        except Exception as e:  # evo GeometryException: e.g. a straight (collinear) path
+            raise EvalError(f"align={align!r}: Umeyama alignment failed ({e})") from e
     return est
 
 

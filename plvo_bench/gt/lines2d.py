@@ -60,6 +60,10 @@ class Lines2D:
     t_range: np.ndarray  # (S, 2) float64 parameter range on the 3D line (0 = P0, 1 = P1)
 
     FIELDS = ("segments", "line_id", "instance_id", "endpoints3d", "t_range")
+    # Canonical dtype and per-row shape of each field (what the dataset stores).
+    SCHEMA = {"segments": (np.float32, (4,)), "line_id": (np.int64, ()),
+              "instance_id": (np.int64, ()), "endpoints3d": (np.float64, (2, 3)),
+              "t_range": (np.float64, (2,))}
 
     def __len__(self) -> int:
         return int(self.segments.shape[0])
@@ -78,7 +82,8 @@ class Lines2D:
         return np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])
 
     def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
-        return {prefix + f: getattr(self, f) for f in self.FIELDS}
+        return {prefix + f: np.asarray(getattr(self, f), dtype=self.SCHEMA[f][0])
+                for f in self.FIELDS}
 
     @staticmethod
     def from_arrays(arrays, prefix: str = "") -> "Lines2D":

@@ -31,6 +31,7 @@ class FrameRecord:
     n_stereo_points: int = 0  # current-frame points with a valid 3D position
     n_stereo_lines: int = 0  # current-frame lines with a valid 3D line
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
+    ref_index: int | None = None  # frame the *_prev arrays belong to (previous frame or keyframe)
 
     @property
     def tracked(self) -> bool:

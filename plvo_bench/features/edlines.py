@@ -1,0 +1,30 @@
+"""EDLines (cv2.ximgproc.EdgeDrawing: edge drawing + line fitting, Akinlar & Topal)."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .lsd import _keep_longest
+from .types import Lines, filter_segments
+
+
+class EDLines:
+    default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
+                    "line_fit_error": 1.0, "max_lines": 300}
+
+    def __init__(self, **conf):
+        self.conf = {**self.default_conf, **conf}
+        c = self.conf
+        self._cv = cv2.ximgproc.createEdgeDrawing()
+        p = cv2.ximgproc.EdgeDrawing.Params()
+        p.GradientThresholdValue = int(c["gradient_threshold"])
+        p.AnchorThresholdValue = int(c["anchor_threshold"])
+        p.Sigma = float(c["sigma"])
+        p.LineFitErrorThreshold = float(c["line_fit_error"])
+        p.MinLineLength = int(max(5, c["min_length"] // 2))
+        self._cv.setParams(p)
+
+    def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Lines:
+        self._cv.detectEdges(image)
+        segs = self._cv.detectLines()
+        return Lines(_keep_longest(filter_segments(segs, self.conf["min_length"], mask), self.conf["max_lines"]))

@@ -1,0 +1,140 @@
+"""CLI + method glue for the ORB-SLAM3 peer: ``plvo-bench orb-vocab`` and the ``orbslam3`` method.
+
+ORB-SLAM3 comes from the optional GPL-3.0 extra ``pyorbslam3``; nothing here imports it
+(the run happens in a child process, see :mod:`plvo_bench.vo.orbslam3`).
+
+Vocabulary choice for the method (first that applies), recorded in the result's config:
+``vocab_path`` argument / config key, the ``PLVO_ORB_VOCAB`` environment variable, else a
+vocabulary trained (and cached by content hash) from the sequence's own left frames.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from ..errors import PlvoError
+from ..vo.orb_vocab import parse_vocabulary, train_vocabulary, vocab_info
+from ..vo.orbslam3 import OrbSlamConfig, require_pyorbslam3, run_orbslam3
+from ..vo.types import VOResult
+
+VOCAB_DEFAULTS = {"k": 10, "levels": 2, "seed": 0, "stride": 5, "max_images": 100,
+                  "max_features_per_image": 1000, "cache_dir": None}
+
+
+def _open(sequence):
+    if isinstance(sequence, (str, os.PathLike)):
+        from .run import open_sequence
+
+        return open_sequence(sequence)
+    return sequence
+
+
+def training_images(sequences: Iterable, stride: int = 5, max_images: int = 100) -> Iterator:
+    """Left frames 0, stride, 2*stride, ... of each sequence, at most ``max_images`` per sequence."""
+    if stride < 1 or max_images < 1:
+        raise PlvoError(f"orb-vocab: expected stride >= 1 and max_images >= 1, got {stride}, {max_images}")
+    for s in sequences:
+        seq = _open(s)
+        for i in list(range(0, len(seq.timestamps), stride))[:max_images]:
+            yield seq.frame(i).left
+
+
+def train_from_sequences(sequences: list, *, out: str | Path | None = None, k: int = 10,
+                         levels: int = 2, seed: int = 0, stride: int = 5, max_images: int = 100,
+                         max_features_per_image: int = 1000, cache_dir=None,
+                         progress: bool = True) -> Path:
+    """Train (or fetch from the cache) a vocabulary from rendered frames of ``sequences``."""
+    sequences = [_open(s) for s in sequences]
+    total = sum(min(len(range(0, len(s.timestamps), stride)), max_images) for s in sequences)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc="orb-vocab", unit="img")
+    try:
+        return train_vocabulary(training_images(sequences, stride, max_images), k=k, levels=levels,
+                                seed=seed, max_features_per_image=max_features_per_image,
+                                out_path=out, cache_dir=cache_dir,
+                                progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = "points",
+                        mask: str = "none", config: dict | None = None, progress: bool = True,
+                        timeout_s: float | None = None, **kw) -> VOResult:
+    """The ``orbslam3`` method: find/train the vocabulary, run ORB-SLAM3 stereo on ``sequence``.
+
+    ``sequence``: a sequence directory or an open sequence. ``out``: folder for ORB-SLAM3's
+    settings, log and raw output (default: a fresh temporary folder). ``config``/``kw`` keys:
+    ``vocab_path``, ``vocab`` (dict of :data:`VOCAB_DEFAULTS` overrides) and any
+    :class:`~plvo_bench.vo.orbslam3.OrbSlamConfig` field.
+    """
+    require_pyorbslam3()
+    if mode != "points" or mask != "none":
+        raise PlvoError(f"orbslam3: only mode 'points' and mask 'none' exist (ORB-SLAM3 is a "
+                        f"point-feature system with its own front end), got mode {mode!r}, mask {mask!r}")
+    cfg = {**(config or {}), **kw}
+    vocab_path = cfg.pop("vocab_path", None) or os.environ.get("PLVO_ORB_VOCAB")
+    vocab_cfg = {**VOCAB_DEFAULTS, **cfg.pop("vocab", {})}
+    unknown = set(vocab_cfg) - set(VOCAB_DEFAULTS)
+    if unknown:
+        raise PlvoError(f"orbslam3 config 'vocab': unknown keys {sorted(unknown)}; "
+                        f"expected {sorted(VOCAB_DEFAULTS)}")
+    fields = set(OrbSlamConfig.__dataclass_fields__)
+    if set(cfg) - fields:
+        raise PlvoError(f"orbslam3 config: unknown keys {sorted(set(cfg) - fields)}; expected "
+                        f"vocab_path, vocab or one of {sorted(fields)}")
+    seq = _open(sequence)
+    source = "given"
+    if vocab_path is None:
+        vocab_path = train_from_sequences([seq], progress=progress, **vocab_cfg)
+        source = "trained from this sequence's left frames"
+    vocab_path = Path(vocab_path)
+    if not vocab_path.is_file():
+        raise PlvoError(f"{vocab_path}: vocabulary file not found")
+    out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="plvo_orbslam3_"))
+    # hand the child the directory when we have one, so it reads frames itself
+    target = sequence if isinstance(sequence, (str, os.PathLike)) else seq
+    result = run_orbslam3(target, vocab_path=vocab_path, out_dir=out_dir, timeout_s=timeout_s,
+                          config=OrbSlamConfig(**cfg))
+    result.config["vocab"]["source"] = source
+    result.config["raw_dir"] = str(out_dir)
+    return result
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def _cmd_orb_vocab(a: argparse.Namespace) -> int:
+    path = train_from_sequences(a.sequences, out=a.out, k=a.k, levels=a.levels, seed=a.seed,
+                                stride=a.stride, max_images=a.max_images,
+                                max_features_per_image=a.max_features, cache_dir=a.cache_dir)
+    v, info = parse_vocabulary(path), vocab_info(path)
+    print(f"{path}: {v.n_words} words, {len(v.parents)} nodes, k={v.k} L={v.levels}, "
+          f"{info.get('n_images', '?')} images, {info.get('n_descriptors', '?')} descriptors, "
+          f"trained in {info.get('train_s', '?')} s (not the stock ORBvoc.txt)")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "orb-vocab", help="train an ORBvoc.txt-format vocabulary for ORB-SLAM3 from rendered frames",
+        description="Train a DBoW2/ORB-SLAM text vocabulary (hierarchical k-majority tree over ORB "
+                    "descriptors, idf weights) from the left frames of SEQUENCE dirs. Cached by "
+                    "content hash; the result is NOT the stock ORBvoc.txt.")
+    p.add_argument("sequences", nargs="+", type=Path, metavar="SEQUENCE")
+    p.add_argument("--out", type=Path, default=None, help="also write the vocabulary here")
+    p.add_argument("--k", type=int, default=VOCAB_DEFAULTS["k"], help="branching factor (2..20)")
+    p.add_argument("--levels", type=int, default=VOCAB_DEFAULTS["levels"], help="tree depth L")
+    p.add_argument("--seed", type=int, default=VOCAB_DEFAULTS["seed"])
+    p.add_argument("--stride", type=int, default=VOCAB_DEFAULTS["stride"], help="use every N-th frame")
+    p.add_argument("--max-images", type=int, default=VOCAB_DEFAULTS["max_images"],
+                   help="at most this many frames per sequence")
+    p.add_argument("--max-features", type=int, default=VOCAB_DEFAULTS["max_features_per_image"])
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="default $PLVO_BENCH_CACHE/orbvocab or ~/.cache/plvo-bench/orbvocab")
+    p.set_defaults(func=_cmd_orb_vocab)

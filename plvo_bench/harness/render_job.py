@@ -1,0 +1,237 @@
+"""Render a scenario into dataset sequences: world -> drive -> renderer -> writer.
+
+Resumable by construction: every file is written atomically and a frame counts as done
+when all its files exist, so a killed job loses nothing finished and a rerun skips it.
+The condition-independent ground truth (depth, instances, 2D lines) of a frame is
+rendered once per drive and hard-linked into the other conditions' folders.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..dataset.layout import GT_KINDS, SequenceLayout
+from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
+from ..errors import ScenarioError
+from ..gt.lines2d import project_lines
+from ..scenario import Scenario, load_scenario
+from ..seeding import derive_seed
+from ..world import build_world, plan_drive
+from ..world.types import Drive, World
+
+log = logging.getLogger(__name__)
+
+DEFAULT_OUT = Path("out")
+
+
+@dataclass
+class RenderStats:
+    """Timing of one condition's render, for the overhead benchmark."""
+
+    condition: str
+    frames_rendered: int = 0
+    frames_skipped: int = 0
+    wall_seconds: float = 0.0  # the whole per-frame pipeline (render + GT + camera model + writes)
+    render_seconds: float = 0.0  # raw mi.render time of the colour frames
+    gt_render_seconds: float = 0.0  # raw mi.render time of the AOV (ground-truth) frames
+    load_seconds: float = 0.0  # scene load (once per drive and condition)
+    frame_seconds: list[float] = field(default_factory=list)
+
+    @property
+    def overhead_ratio(self) -> float | None:
+        raw = self.render_seconds + self.gt_render_seconds
+        return self.wall_seconds / raw if raw > 0 else None
+
+
+@dataclass
+class PreparedDrive:
+    scenario: Scenario
+    world: World
+    drive: Drive
+    seeds: dict[str, int]
+
+
+def prepare(scenario: Scenario, frames: int | None = None) -> PreparedDrive:
+    """Build the world and the ego drive of a scenario (deterministic in its seed)."""
+    seeds = {"scenario": scenario.meta.seed,
+             "world": derive_seed(scenario.meta.seed, "world"),
+             "drive": derive_seed(scenario.meta.seed, "drive"),
+             "render": derive_seed(scenario.meta.seed, "render"),
+             "sensor_noise": derive_seed(scenario.meta.seed, "sensor_noise")}
+    world = build_world(scenario.world, seeds["world"])
+    drive = plan_drive(world, scenario.drive, scenario.camera, seeds["drive"])
+    if frames is not None:
+        if frames < 2:
+            raise ScenarioError(scenario.path, "--frames", "at least 2 frames", frames)
+        n = min(frames, len(drive))
+        drive = Drive(drive.timestamps[:n], drive.T_world_left[:n], drive.speed_mps[:n])
+    return PreparedDrive(scenario, world, drive, seeds)
+
+
+def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
+    if not names:
+        return list(scenario.conditions)
+    unknown = [n for n in names if n not in scenario.conditions]
+    if unknown:
+        raise ScenarioError(scenario.path, f"conditions.{unknown[0]}",
+                            f"a condition defined in the scenario ({', '.join(scenario.conditions)})",
+                            unknown[0])
+    return names
+
+
+def _gt_source(root: Path, sequence: str, conditions: list[str], i: int) -> SequenceLayout | None:
+    """A condition folder that already holds frame i's ground truth, if any."""
+    for c in conditions:
+        lay = SequenceLayout.of(root, sequence, c)
+        if all(p.is_file() for p in lay.frame_files(i, GT_KINDS)):
+            return lay
+    return None
+
+
+class _GroundTruth:
+    """Lazily loaded geometry renderer + 2D line projection for one drive."""
+
+    def __init__(self, prep: PreparedDrive, cache_dir: Path):
+        self.prep, self.cache_dir = prep, cache_dir
+        self._renderer = None
+
+    @property
+    def render_seconds(self) -> float:
+        return self._renderer.render_seconds if self._renderer else 0.0
+
+    def frame(self, i: int) -> dict:
+        from ..render.renderer import GeometryRenderer
+
+        sc, drive = self.prep.scenario, self.prep.drive
+        rig = sc.camera.rig()
+        if self._renderer is None:
+            self._renderer = GeometryRenderer(self.prep.world, rig, cache_dir=self.cache_dir,
+                                              with_position=False, variant=sc.render.variant)
+        t, T_left = float(drive.timestamps[i]), drive.T_world_left[i]
+        gt = self._renderer.render(t, T_left)
+        lines = self.prep.world.lines_at(t)
+        T_right = rig.right_pose(T_left)
+        return {"depth_left": gt.left.depth, "depth_right": gt.right.depth,
+                "instance_left": gt.left.instance, "instance_right": gt.right.instance,
+                "lines_left": project_lines(lines, rig.intrinsics, T_left, gt.left.depth),
+                "lines_right": project_lines(lines, rig.intrinsics, T_right, gt.right.depth)}
+
+
+def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
+                    conditions: list[str] | None = None, frames: int | None = None,
+                    quality: str = "full", progress: bool = True,
+                    cache_dir: str | Path | None = None) -> dict[str, RenderStats]:
+    """Render every selected condition of a scenario; returns per-condition timing."""
+    from ..render.camera_model import ExposureState, apply_camera_model
+    from ..render.renderer import ConditionRenderer
+    from ..render.variant import select_variant
+
+    if quality not in ("preview", "full"):
+        raise ScenarioError(scenario_path, "--quality", "preview or full", quality)
+    sc = load_scenario(scenario_path)
+    names = select_conditions(sc, conditions)
+    variant = select_variant(sc.render.variant)
+    out = Path(out)
+    cache = Path(cache_dir) if cache_dir else out / ".cache"
+    t_prep = time.perf_counter()
+    prep = prepare(sc, frames)
+    log.info("world: %d objects, %d 3D lines; drive: %d frames (%.1fs to build)", len(prep.world.objects),
+             len(prep.world.lines), len(prep.drive), time.perf_counter() - t_prep)
+    rig = sc.camera.rig()
+    drive = prep.drive
+    gt = _GroundTruth(prep, cache)
+    actor_poses = {name: np.stack([a.pose_at(float(t)) for t in drive.timestamps])
+                   for name, a in prep.world.actors.items()}
+    stats: dict[str, RenderStats] = {}
+    for cname in names:
+        cond = sc.conditions[cname]
+        writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr)
+        writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
+                            instances=instances_from_objects(prep.world.objects), actor_poses=actor_poses)
+        todo = [i for i in range(len(drive)) if not writer.frame_done(i)]
+        st = RenderStats(cname, frames_skipped=len(drive) - len(todo))
+        stats[cname] = st
+        if todo:
+            renderer = ConditionRenderer(prep.world, rig, cond, sc.render, preview=(quality == "preview"),
+                                         cache_dir=cache, seed=prep.seeds["render"])
+            st.load_seconds = renderer.load_seconds
+            exposure = ExposureState()
+            gt_before = gt.render_seconds
+            bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
+            for i in bar:
+                t0 = time.perf_counter()
+                _render_one(i, sc, prep, cond, renderer, writer, gt, exposure, apply_camera_model, out, names)
+                st.frame_seconds.append(time.perf_counter() - t0)
+                st.frames_rendered += 1
+            st.wall_seconds = float(sum(st.frame_seconds))
+            st.render_seconds = renderer.render_seconds
+            st.gt_render_seconds = gt.render_seconds - gt_before
+        writer.finalize(_manifest_extra(sc, cname, prep, variant, quality))
+    return stats
+
+
+def _render_one(i, sc, prep, cond, renderer, writer, gt, exposure, camera_model, out, names) -> None:
+    drive = prep.drive
+    t = float(drive.timestamps[i])
+    hdr = renderer.render(t, drive.T_world_left[i], frame_index=i)
+    imgs = {}
+    for cam_idx, (cam, radiance) in enumerate((("left", hdr.left), ("right", hdr.right))):
+        # Noise stream per (condition, frame, camera): reproducible and independent of resume order.
+        noise = np.random.default_rng(derive_seed(prep.seeds["sensor_noise"], writer.condition, i, cam_idx))
+        imgs[cam] = camera_model(radiance, cond, noise, exposure, rgb=sc.render.write_rgb)
+    frame = FrameData(left=imgs["left"].gray_u8, right=imgs["right"].gray_u8)
+    if sc.render.write_rgb:
+        frame.rgb_left, frame.rgb_right = imgs["left"].rgb_u8, imgs["right"].rgb_u8
+    if sc.render.write_hdr:
+        frame.hdr_left, frame.hdr_right = hdr.left, hdr.right
+    # GT already on disk (another condition, or this one before an interruption): link it.
+    src = _gt_source(out, sc.name, names, i)
+    if src is None:
+        for k, v in gt.frame(i).items():
+            setattr(frame, k, v)
+        writer.write_frame(i, frame)
+    else:
+        writer.write_frame(i, frame, gt_from=src)
+
+
+def _manifest_extra(sc: Scenario, cname: str, prep: PreparedDrive, variant, quality: str) -> dict:
+    return {
+        "scenario": sc.to_dict(),
+        "seeds": prep.seeds,
+        "renderer": {"variant": variant.to_dict(), "quality": quality,
+                     "spp": sc.render.preview_spp if quality == "preview" else sc.render.spp},
+        "condition_params": dataclasses.asdict(sc.conditions[cname]),
+        "world": {"objects": len(prep.world.objects), "lines3d": len(prep.world.lines),
+                  "triangles": int(sum(len(o.faces) for o in prep.world.objects))},
+    }
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    stats = render_scenario(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
+                            quality=args.quality)
+    for name, st in stats.items():
+        ratio = f"{st.overhead_ratio:.2f}" if st.overhead_ratio else "-"
+        print(f"{name}: rendered {st.frames_rendered}, skipped {st.frames_skipped} (already done), "
+              f"overhead ratio {ratio}")
+    sc = load_scenario(args.scenario)
+    print(f"sequences in {Path(args.out) / sc.name}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("render", help="render a scenario's stereo drive under its conditions (resumable)")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/default.toml")
+    p.add_argument("--out", default=str(DEFAULT_OUT), help="dataset root (default: out)")
+    p.add_argument("--conditions", nargs="+", metavar="NAME", help="subset of the scenario's conditions")
+    p.add_argument("--frames", type=int, help="render only the first N frames")
+    p.add_argument("--quality", choices=("preview", "full"), default="full")
+    p.set_defaults(func=_cmd_render)

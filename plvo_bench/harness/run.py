@@ -1,0 +1,476 @@
+"""Run one VO method on one sequence and write a self-contained RUN_DIR; re-evaluate it.
+
+RUN_DIR layout (every file written atomically: ``.name.tmp`` then ``os.replace``)::
+
+    run.json          what was run: method, mode, mask, sequence path/name, condition, config
+    trajectory.tum    estimated T_world_left, TUM 't x y z qx qy qz qw'
+    trajectory.kitti  the same poses, KITTI 3x4 rows
+    gt.tum            GT T_world_left at the same timestamps
+    metrics.json      ATE/RPE, matching totals, tracking, timings, FPS, versions (+ run.json)
+    frames.csv        one row per frame: D/M, precision/recall, inliers, timings, status, APE
+    ape.csv           APE time series (t, error_m)
+    matches/NNNNNN.npz  the FrameRecord of frame NNNNNN (keypoints, segments, matches, ...)
+
+``eval_run`` recomputes metrics.json / frames.csv / ape.csv from the saved files and the
+sequence (for the GT depth, poses and 2D lines), so metrics can change without rerunning VO.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import PlvoError
+from ..eval import matching as mt
+from ..eval import trajectory as tr
+from ..scenario import CONDITION_KINDS
+from ..vo.types import FrameRecord, VOResult
+
+MODES = ("points", "lines", "both")
+MASKS = ("none", "gt")
+SCHEMA = 1
+DEFAULT_OUT = Path("out") / "runs"
+
+
+class RunError(PlvoError):
+    pass
+
+
+# ----------------------------------------------------------------------------- atomic io
+
+def _atomic(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb" if binary else "w", newline=None if binary else "") as fh:
+        write(fh)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, obj: dict) -> None:
+    _atomic(path, lambda fh: json.dump(_jsonable(obj), fh, indent=2, sort_keys=False))
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+def read_json(path: Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise RunError(f"{p}: missing (expected a JSON file written by 'plvo-bench run')")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"{p}: not valid JSON ({e})") from e
+
+
+def _write_trajectory(path: Path, kind: str, ts: np.ndarray, poses: np.ndarray) -> None:
+    """TUM / KITTI through the dataset layer's (atomic, round-trip exact) writers."""
+    from ..dataset import formats
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    if kind == "tum":
+        formats.write_tum(path, ts, poses)
+    else:
+        formats.write_kitti(path, poses)
+
+
+# ----------------------------------------------------------------------------- sequence
+
+def open_sequence(path: str | Path):
+    """The dataset reader's ``Sequence.open`` with errors that name the path."""
+    p = Path(path)
+    if not p.exists():
+        raise RunError(f"{p}: sequence directory not found")
+    if not p.is_dir():
+        raise RunError(f"{p}: not a directory (expected a sequence written by 'plvo-bench render')")
+    from ..dataset.reader import Sequence
+
+    try:
+        return Sequence.open(p)
+    except PlvoError:
+        raise
+    except Exception as e:  # reader bugs or foreign dirs: still one clear line
+        raise RunError(f"{p}: not a readable sequence ({type(e).__name__}: {e})") from e
+
+
+def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
+    """Condition name: the sequence manifest's ``condition`` if any, else a known condition
+    kind found in the directory name (``..._fog``), else the directory name itself."""
+    p = Path(sequence_dir)
+    cands: list[Any] = [getattr(seq, "condition", None)]
+    man = getattr(seq, "manifest", None)
+    if isinstance(man, dict):
+        cands.append(man.get("condition"))
+    for name in ("manifest.json", "sequence.json"):
+        f = p / name
+        if f.is_file():
+            try:
+                cands.append(json.loads(f.read_text()).get("condition"))
+            except (json.JSONDecodeError, AttributeError):
+                pass
+    for c in cands:
+        if isinstance(c, dict):
+            c = c.get("name") or c.get("kind")
+        if isinstance(c, str) and c:
+            return c
+    tokens = re.split(r"[^a-z0-9]+", p.name.lower())
+    for kind in CONDITION_KINDS:
+        if kind in tokens:
+            return kind
+    return p.name
+
+
+# ----------------------------------------------------------------------------- records io
+
+_ARRAYS = ("kpts_prev", "kpts_cur", "point_matches", "lines_prev", "lines_cur", "line_matches")
+_INTS = ("index", "n_point_inliers", "n_line_inliers", "n_stereo_points", "n_stereo_lines")
+
+
+def save_record(path: Path, rec: FrameRecord) -> None:
+    data = {k: np.asarray(getattr(rec, k)) for k in _ARRAYS}
+    for k in ("point_scores", "line_scores"):
+        if getattr(rec, k) is not None:
+            data[k] = np.asarray(getattr(rec, k))
+    for k in _INTS:
+        data[k] = np.int64(getattr(rec, k))
+    data["timestamp"] = np.float64(rec.timestamp)
+    data["status"] = np.str_(rec.status)
+    data["timings"] = np.str_(json.dumps(rec.timings))
+    data["ref_index"] = np.int64(-1 if rec.ref_index is None else rec.ref_index)
+    _atomic(path, lambda fh: np.savez_compressed(fh, **data), binary=True)
+
+
+def load_record(path: Path) -> FrameRecord:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kw = {k: z[k] for k in _ARRAYS}
+            for k in ("point_scores", "line_scores"):
+                kw[k] = z[k] if k in z.files else None
+            for k in _INTS:
+                kw[k] = int(z[k])
+            ref = int(z["ref_index"]) if "ref_index" in z.files else -1
+            return FrameRecord(timestamp=float(z["timestamp"]), status=str(z["status"]),
+                               timings=json.loads(str(z["timings"])),
+                               ref_index=None if ref < 0 else ref, **kw)
+    except (OSError, KeyError, ValueError) as e:
+        raise RunError(f"{path}: not a frame record ({e})") from e
+
+
+def load_records(run_dir: Path) -> list[FrameRecord]:
+    d = Path(run_dir) / "matches"
+    files = sorted(d.glob("*.npz")) if d.is_dir() else []
+    if not files:
+        raise RunError(f"{d}: no per-frame match files (matches/NNNNNN.npz)")
+    return [load_record(f) for f in files]
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+def ref_index(rec: FrameRecord) -> int:
+    """Frame the record's *_prev arrays belong to: the VO's reference (previous frame or
+    keyframe), index - 1 when the record does not say."""
+    return rec.index - 1 if rec.ref_index is None else int(rec.ref_index)
+
+
+def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
+    """GT of one record: (proj, valid) of prev keypoints in cur, GT line ids of prev / cur
+    segments; all None when a frame is missing (no GT for this pair)."""
+    if prev_frame is None or cur_frame is None or rec.index == 0:
+        return None, None, None, None
+    if len(rec.kpts_prev):
+        proj, valid = mt.reproject_points(
+            rec.kpts_prev, prev_frame.depth_left, prev_frame.T_world_left, intr,
+            cur_frame.depth_left, cur_frame.T_world_left,
+            ignore_mask_prev=getattr(prev_frame, "dynamic_mask_left", None))
+    else:
+        proj, valid = np.zeros((0, 2)), np.zeros(0, bool)
+    lp, lc = getattr(prev_frame, "lines_left", None), getattr(cur_frame, "lines_left", None)
+    if lp is None or lc is None:  # a source without 2D line GT: line counts only
+        return proj, valid, None, None
+    ids_p = mt.assign_line_ids(rec.lines_prev, lp.segments, lp.line_id)
+    ids_c = mt.assign_line_ids(rec.lines_cur, lc.segments, lc.line_id)
+    return proj, valid, ids_p, ids_c
+
+
+def frame_match_stats(rec: FrameRecord, prev_frame: Any = None, cur_frame: Any = None,
+                      intr: Any = None) -> tuple[mt.MatchStats, mt.MatchStats]:
+    """Point and line stats of one record; GT parts need both frames (else counts only)."""
+    proj, valid, ids_p, ids_c = frame_gt(rec, prev_frame, cur_frame, intr)
+    ps = mt.point_match_stats(rec.kpts_prev, rec.kpts_cur, rec.point_matches, proj, valid)
+    ls = mt.line_match_stats(len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, ids_p, ids_c)
+    return ps, ls
+
+
+def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any,
+                       intr: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Per-match GT labels (1 correct, 0 wrong, -1 ignored) of points and lines."""
+    proj, valid, ids_p, ids_c = frame_gt(rec, prev_frame, cur_frame, intr)
+    pl = (np.full(len(rec.point_matches), -1, np.int8) if proj is None
+          else mt.point_match_labels(rec.kpts_cur, rec.point_matches, proj, valid))
+    ll = (np.full(len(rec.line_matches), -1, np.int8) if ids_p is None
+          else mt.line_match_labels(rec.line_matches, ids_p, ids_c))
+    return pl, ll
+
+
+def _frame_total_s(rec: FrameRecord) -> float | None:
+    if not rec.timings:
+        return None
+    return float(rec.timings.get("total", sum(rec.timings.values())))
+
+
+def _versions() -> dict:
+    from importlib import metadata
+
+    out = {}
+    for name in ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo",
+                 "torch", "mitsuba", "matplotlib"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: Any = None,
+                     align: str = "none", progress: bool = False) -> tuple[dict, list[dict], dict]:
+    """(metrics, frame rows, APE series) from records + trajectories (+ sequence for GT)."""
+    traj = tr.evaluate_trajectory(gt_traj, est_traj, align=align)
+    series = traj.pop("ape_series")
+    ape_at = dict(zip(np.round(series["timestamps"], 9).tolist(), series["errors"].tolist()))
+    intr = getattr(sequence, "intrinsics", None) or getattr(getattr(sequence, "rig", None), "intrinsics", None)
+    it = records
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(records, desc="eval", unit="frame")
+    rows, pts, lns = [], [], []
+    cache: dict[int, Any] = {}  # frames are read in order; the reference is recent
+
+    def frame(i: int):
+        if i not in cache:
+            cache[i] = sequence.frame(i)
+            for k in sorted(cache)[:-4]:
+                del cache[k]
+        return cache[i]
+
+    for rec in it:
+        cur_frame = prev_frame = None
+        if sequence is not None:
+            prev_frame = frame(ref_index(rec)) if rec.index > 0 else None
+            cur_frame = frame(rec.index)
+        ps, ls = frame_match_stats(rec, prev_frame, cur_frame, intr)
+        if rec.index > 0:  # frame 0 has nothing to match against (Table II counts pairs)
+            pts.append(ps)
+            lns.append(ls)
+        row = {"index": rec.index, "ref_index": ref_index(rec) if rec.index > 0 else "",
+               "timestamp": rec.timestamp, "status": rec.status, "tracked": int(rec.tracked)}
+        for pre, s in (("pt", ps), ("ln", ls)):
+            d = s.to_dict()
+            row.update({f"{pre}_D": d["detections"], f"{pre}_M": d["matches"],
+                        f"{pre}_evaluable": d["evaluable"], f"{pre}_correct": d["correct"],
+                        f"{pre}_gt_pairs": d["gt_pairs"], f"{pre}_recalled": d["recalled"],
+                        f"{pre}_precision": d["precision"], f"{pre}_recall": d["recall"]})
+        row.update(n_point_inliers=rec.n_point_inliers, n_line_inliers=rec.n_line_inliers,
+                   n_stereo_points=rec.n_stereo_points, n_stereo_lines=rec.n_stereo_lines,
+                   ape_m=ape_at.get(round(rec.timestamp, 9)))
+        row.update({f"t_{k}": v for k, v in sorted(rec.timings.items())})
+        rows.append(row)
+    stages = sorted({k for r in records for k in r.timings})
+    mean_t = {k: float(np.mean([r.timings[k] for r in records if k in r.timings])) for k in stages}
+    totals = [t for t in (_frame_total_s(r) for r in records[1:]) if t is not None]
+    metrics = {
+        "trajectory": traj,
+        "matching": {"points": mt.total(pts).to_dict(), "lines": mt.total(lns).to_dict(),
+                     "gt_evaluated": sequence is not None, "n_pairs": len(pts),
+                     "thresholds": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX,
+                                    "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP}},
+        "tracking": {"n_frames": len(records),
+                     "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
+                     "n_fallback": int(sum(r.status == "fallback" for r in records))},
+        "timing": {"mean_stage_s": mean_t,
+                   "mean_frame_s": float(np.mean(totals)) if totals else None,
+                   "fps": float(1.0 / np.mean(totals)) if totals and np.mean(totals) > 0 else None},
+    }
+    return metrics, rows, series
+
+
+def _write_frames_csv(path: Path, rows: list[dict]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+
+    def w(fh):
+        wr = csv.DictWriter(fh, fieldnames=keys)
+        wr.writeheader()
+        for r in rows:
+            wr.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+
+    _atomic(path, w)
+
+
+def _write_ape_csv(path: Path, series: dict) -> None:
+    def w(fh):
+        fh.write("timestamp,ape_m\n")
+        for t, e in zip(series["timestamps"], series["errors"]):
+            fh.write(f"{t:.9f},{e:.9f}\n")
+
+    _atomic(path, w)
+
+
+def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: bool) -> dict:
+    gt = tr.read_tum(run_dir / "gt.tum")
+    est = tr.read_tum(run_dir / "trajectory.tum")
+    metrics, rows, series = evaluate_records(records, gt, est, sequence, align, progress)
+    full = {"schema": SCHEMA, **meta, **metrics, "versions": _versions()}
+    _write_frames_csv(run_dir / "frames.csv", rows)
+    _write_ape_csv(run_dir / "ape.csv", series)
+    write_json(run_dir / "metrics.json", full)
+    return _jsonable(full)
+
+
+def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: str | Path,
+              wall_s: float | None = None, align: str = "none", progress: bool = True) -> Path:
+    """Write RUN_DIR for a finished VO run and evaluate it."""
+    run_dir = Path(out)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    seq_dir = Path(sequence_dir).resolve()
+    ts = np.asarray(result.timestamps, np.float64)
+    est = np.asarray(result.T_world_left, np.float64)
+    gt_ts = np.asarray(sequence.timestamps, np.float64)
+    gt_poses = np.asarray(sequence.poses_left, np.float64)
+    if len(est) != len(ts):
+        raise RunError(f"VO result has {len(est)} poses but {len(ts)} timestamps")
+    meta = {"method": result.method, "mode": result.mode, "mask": result.mask,
+            "sequence": str(seq_dir), "sequence_name": seq_dir.name,
+            "condition": condition_of(seq_dir, sequence), "align": align,
+            "n_frames": int(len(ts)), "vo_wall_s": wall_s, "config": result.config}
+    write_json(run_dir / "run.json", meta)
+    _write_trajectory(run_dir / "trajectory.tum", "tum", ts, est)
+    _write_trajectory(run_dir / "trajectory.kitti", "kitti", ts, est)
+    _write_trajectory(run_dir / "gt.tum", "tum", gt_ts, gt_poses)
+    mdir = run_dir / "matches"
+    for old in mdir.glob("*.npz") if mdir.is_dir() else []:
+        old.unlink()  # a rerun into the same dir must not keep frames of the old run
+    for rec in result.records:
+        save_record(mdir / f"{rec.index:06d}.npz", rec)
+    _finish(run_dir, meta, result.records, sequence, align, progress)
+    return run_dir
+
+
+def _check_run_args(method: str, mode: str, mask: str, registry: bool = True) -> None:
+    if mode not in MODES:
+        raise RunError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mask not in MASKS:
+        raise RunError(f"mask: expected one of {', '.join(MASKS)}, got {mask!r}")
+    if not isinstance(method, str) or not method:
+        raise RunError(f"method: expected a method name, got {method!r}")
+    if not registry:  # a caller-supplied runner knows its own methods
+        return
+    try:
+        from ..vo.methods import list_methods
+    except ImportError:  # VO layer not installed: run_vo reports unknown methods itself
+        return
+    names = list_methods()
+    if method not in names:
+        raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(sorted(names))}")
+
+
+def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str) -> Path:
+    return DEFAULT_OUT / f"{Path(sequence_dir).resolve().name}__{method}__{mode}__mask-{mask}"
+
+
+def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",
+               out: str | Path | None = None, config: dict | None = None, *,
+               runner: Callable[..., VOResult] | None = None, align: str = "none",
+               progress: bool = True) -> Path:
+    """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
+
+    ``runner`` defaults to ``plvo_bench.vo.run_vo`` (same signature)."""
+    _check_run_args(method, mode, mask, registry=runner is None)
+    seq = open_sequence(sequence_dir)
+    if runner is None:
+        from ..vo import run_vo as runner  # type: ignore[attr-defined,no-redef]
+    t0 = time.perf_counter()
+    try:
+        result = runner(seq, method, mode, mask, config=config, progress=progress)
+    except KeyError as e:  # registries that raise KeyError still give one clear line
+        raise RunError(f"method {method!r}: {e}") from e
+    wall = time.perf_counter() - t0
+    run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, method, mode, mask)
+    return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress)
+
+
+def eval_run(run_dir: str | Path, sequence: Any = None, align: str | None = None,
+             progress: bool = True) -> dict:
+    """Recompute metrics from RUN_DIR's files (+ the sequence named in run.json) and
+    rewrite metrics.json, frames.csv and ape.csv. Returns the metrics dict."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise RunError(f"{d}: run directory not found")
+    meta = read_json(d / "run.json")
+    for key in ("method", "mode", "mask", "sequence"):
+        if key not in meta:
+            raise RunError(f"{d / 'run.json'}: key '{key}' missing")
+    records = load_records(d)
+    if sequence is None:
+        sequence = open_sequence(meta["sequence"])
+    if align is not None:
+        meta["align"] = align
+    return _finish(d, meta, records, sequence, meta.get("align", "none"), progress)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("run", help="run a VO method on a sequence, write a run dir")
+    p.add_argument("method")
+    p.add_argument("sequence", type=Path)
+    p.add_argument("--mode", choices=MODES, default="both")
+    p.add_argument("--mask", choices=MASKS, default="none")
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--align", choices=tr.ALIGNMENTS, default="none")
+    p.set_defaults(func=lambda a: print(run_method(a.method, a.sequence, a.mode, a.mask, a.out,
+                                                   align=a.align)))
+    e = subparsers.add_parser("eval", help="recompute the metrics of a run dir")
+    e.add_argument("run_dir", type=Path)
+    e.add_argument("--align", choices=tr.ALIGNMENTS, default=None)
+    e.set_defaults(func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align))))
+    m = subparsers.add_parser("methods", help="list the VO methods 'run' accepts")
+    m.set_defaults(func=lambda a: print(_methods_text()))
+
+
+def _methods_text() -> str:
+    from ..vo.methods import list_methods
+
+    return "\n".join(f"{n:24s} {d}" for n, d in list_methods().items())
+
+
+def _summary(m: dict) -> str:
+    ate = m["trajectory"]["ate"]
+    p, l = m["matching"]["points"], m["matching"]["lines"]
+    return (f"{m['method']} {m['mode']} {m['condition']}: ATE rmse {ate['rmse']:.4f} m "
+            f"(align {m['trajectory']['align']}), points D {p['detections']} M {p['matches']}, "
+            f"lines D {l['detections']} M {l['matches']}, tracked "
+            f"{m['tracking']['frames_tracked_pct']:.1f} %")

@@ -1,0 +1,63 @@
+"""L-point network (paper's line matcher, Method 2): L-points sampled along lines are
+matched by their own attentional GNN + optimal matching layer (separate weights and
+loss from the P-point network), then lines are matched by L-point votes (constraint 3).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import line_vote, lpoints
+from .dense import DenseFeatures
+from .glue_matcher import BASE_CONFIG, GlueMatcher, merge_config
+from .lpoints import LPoints, sample_lpoints
+from .point_gnn import load_weights, read_checkpoint
+
+
+@dataclass
+class LineMatchResult:
+    matches: np.ndarray  # (K, 2) int64 line indices
+    votes: np.ndarray  # (K,) L-point matches supporting each line match
+    ratio: np.ndarray  # (K,) share of l_a's matched L-points that land on l_b
+    lpoints0: LPoints
+    lpoints1: LPoints
+    lpoint_matches: np.ndarray  # (P, 2) indices into lpoints0 / lpoints1
+    lpoint_scores: np.ndarray
+
+
+class LineGNN(GlueMatcher):
+    default_config: dict[str, Any] = {**BASE_CONFIG}
+
+    def __init__(self, config: dict[str, Any] | None = None, lpoint_config: dict[str, Any] | None = None,
+                 vote_config: dict[str, Any] | None = None):
+        super().__init__(config)
+        self.lpoint_conf = merge_config(lpoints.DEFAULT_CONFIG, lpoint_config, "LineGNN lpoints")
+        self.vote_conf = merge_config(line_vote.DEFAULT_CONFIG, vote_config, "LineGNN vote")
+
+    def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
+        return sample_lpoints(lines, feats, **self.lpoint_conf)
+
+    def match_lines(self, lines0: np.ndarray, f0: DenseFeatures, lines1: np.ndarray,
+                    f1: DenseFeatures) -> LineMatchResult:
+        lines0 = np.asarray(lines0, dtype=np.float64).reshape(-1, 4)
+        lines1 = np.asarray(lines1, dtype=np.float64).reshape(-1, 4)
+        q0, q1 = self.lpoints(lines0, f0), self.lpoints(lines1, f1)
+        if len(q0) == 0 or len(q1) == 0:
+            pm, ps = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+        else:
+            pm, ps = self.match_arrays(q0.keypoints, q0.scores, q0.descriptors, f0.image_size,
+                                       q1.keypoints, q1.scores, q1.descriptors, f1.image_size)
+        m, v, r = line_vote.vote_line_matches(q0.line_index, q1.line_index, pm, len(lines0), len(lines1),
+                                              **self.vote_conf)
+        return LineMatchResult(m, v, r, q0, q1, pm, ps)
+
+
+def line_gnn(weights: str | None = None, lpoint_config: dict[str, Any] | None = None,
+             vote_config: dict[str, Any] | None = None, **config: Any) -> LineGNN:
+    """Paper's L-point line matcher (GNN over L-points + voting); untrained unless ``weights``."""
+    st = read_checkpoint(weights)
+    return load_weights(LineGNN({**st.get("model_config", {}), **config},
+                                {**st.get("lpoints", {}), **(lpoint_config or {})},
+                                {**st.get("vote", {}), **(vote_config or {})}), st)

@@ -1,0 +1,60 @@
+"""Line matches from L-point matches (paper constraint 3): l_a matches l_b when most of
+l_a's matched L-points are matched to L-points on l_b; resolved one-to-one.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "min_support": 2,  # at least this many L-point matches between the two lines
+    "majority": 0.5,  # votes(l_a, l_b) / matched L-points of l_a must exceed this
+    "symmetric": False,  # also require the majority of l_b's matched L-points
+    "assignment": "greedy",  # "greedy" (by votes, then ratio) or "hungarian" (max total votes)
+}
+
+
+def vote_matrix(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray,
+                n_lines0: int, n_lines1: int) -> np.ndarray:
+    """(L0, L1) counts of L-point matches between each pair of lines."""
+    votes = np.zeros((n_lines0, n_lines1), np.int64)
+    m = np.asarray(lpoint_matches, dtype=np.int64).reshape(-1, 2)
+    if len(m):
+        np.add.at(votes, (np.asarray(line_index0)[m[:, 0]], np.asarray(line_index1)[m[:, 1]]), 1)
+    return votes
+
+
+def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray,
+                      n_lines0: int, n_lines1: int, **config: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-> (matches (K, 2) int64, votes (K,), ratio (K,)) sorted by line index in image 0."""
+    unknown = set(config) - set(DEFAULT_CONFIG)
+    if unknown:
+        raise ValueError(f"line_vote config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
+    c = {**DEFAULT_CONFIG, **config}
+    votes = vote_matrix(line_index0, line_index1, lpoint_matches, n_lines0, n_lines1)
+    ratio0 = votes / np.maximum(votes.sum(1, keepdims=True), 1)
+    ratio1 = votes / np.maximum(votes.sum(0, keepdims=True), 1)
+    ok = (votes >= c["min_support"]) & (ratio0 > c["majority"])
+    if c["symmetric"]:
+        ok &= ratio1 > c["majority"]
+    ii, jj = np.nonzero(ok)
+    if c["assignment"] == "greedy":
+        order = np.lexsort((-ratio0[ii, jj], -votes[ii, jj]))  # votes first, ratio breaks ties
+        used0, used1, keep = set(), set(), []
+        for k in order:
+            if ii[k] not in used0 and jj[k] not in used1:
+                used0.add(ii[k]); used1.add(jj[k]); keep.append(k)
+        ii, jj = ii[keep], jj[keep]
+    elif c["assignment"] == "hungarian":
+        if len(ii):
+            w = np.where(ok, votes + ratio0, 0.0)  # ratio (< 1) only breaks ties in votes
+            r, col = linear_sum_assignment(-w)
+            sel = ok[r, col]
+            ii, jj = r[sel], col[sel]
+    else:
+        raise ValueError(f"line_vote config: key 'assignment': expected 'greedy' or 'hungarian', got {c['assignment']!r}")
+    o = np.argsort(ii, kind="stable")
+    ii, jj = ii[o], jj[o]
+    return np.stack([ii, jj], 1).astype(np.int64).reshape(-1, 2), votes[ii, jj], ratio0[ii, jj]

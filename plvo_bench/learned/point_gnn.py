@@ -1,0 +1,42 @@
+"""P-point network: the attentional GNN + optimal matching layer over detected keypoints
+(the paper's SuperGlue stage; own weights and loss)."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from .dense import DenseFeatures
+from .glue_matcher import BASE_CONFIG, GlueMatcher
+
+
+class PointGNN(GlueMatcher):
+    default_config: dict[str, Any] = {**BASE_CONFIG}
+
+    def match_features(self, f0: DenseFeatures, f1: DenseFeatures) -> tuple[np.ndarray, np.ndarray]:
+        """-> (matches (K, 2) int64 indices into f0/f1 keypoints, scores (K,))."""
+        if len(f0.keypoints) == 0 or len(f1.keypoints) == 0:
+            return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+        return self.match_arrays(f0.keypoints, f0.scores, f0.descriptors, f0.image_size,
+                                 f1.keypoints, f1.scores, f1.descriptors, f1.image_size)
+
+
+def read_checkpoint(path: str | None) -> dict[str, Any]:
+    """``model.pt`` / ``last.pt`` of :func:`plvo_bench.learned.train.train_matcher` ({} if no path)."""
+    return torch.load(path, map_location="cpu", weights_only=False) if path else {}
+
+
+def load_weights(model: GlueMatcher, state: dict[str, Any]) -> GlueMatcher:
+    if state:
+        model.load_state_dict(state["model"])
+    return model.eval()
+
+
+def point_gnn(weights: str | None = None, **config: Any) -> PointGNN:
+    """Paper's P-point matcher (attention GNN + Sinkhorn); untrained unless ``weights``.
+
+    The network config stored in the checkpoint is used; ``config`` may override only
+    inference keys such as ``match_threshold`` or ``sinkhorn_iters``."""
+    st = read_checkpoint(weights)
+    return load_weights(PointGNN({**st.get("model_config", {}), **config}), st)

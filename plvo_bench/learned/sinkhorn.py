@@ -1,0 +1,82 @@
+"""Optimal matching layer (paper Eq. 3-5): bilinear affinity, dustbin, log-space Sinkhorn.
+
+Affinity S_ij = h_i^A^T E h_j^B / delta with E learnable (initialised to the identity)
+and delta a temperature (initialised to sqrt(d), optionally learnable). The score matrix
+is augmented with one learnable dustbin row/column and normalised by Sinkhorn in log
+space with SuperGlue's marginals: each of the M rows carries 1/(M+N) and the dustbin row
+N/(M+N) (columns likewise), and the result is shifted by log(M+N) so that real rows and
+columns of exp(log P) sum to 1.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def log_sinkhorn(Z: torch.Tensor, log_mu: torch.Tensor, log_nu: torch.Tensor, iters: int) -> torch.Tensor:
+    """Z (B, M+1, N+1) log-potentials -> Z + u + v with row/col log-marginals mu, nu."""
+    u, v = torch.zeros_like(log_mu), torch.zeros_like(log_nu)
+    for _ in range(iters):
+        u = log_mu - torch.logsumexp(Z + v.unsqueeze(1), dim=2)
+        v = log_nu - torch.logsumexp(Z + u.unsqueeze(2), dim=1)
+    return Z + u.unsqueeze(2) + v.unsqueeze(1)
+
+
+def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int) -> torch.Tensor:
+    """scores (B, M, N) -> log assignment (B, M+1, N+1) (last row/column = dustbin)."""
+    B, M, N = scores.shape
+    one = scores.new_tensor(1.0)
+    ms, ns = M * one, N * one
+    Z = torch.cat([torch.cat([scores, dustbin.expand(B, M, 1)], -1),
+                   torch.cat([dustbin.expand(B, 1, N), dustbin.expand(B, 1, 1)], -1)], 1)
+    norm = -(ms + ns).log()
+    log_mu = torch.cat([norm.expand(M), ns.log()[None] + norm]).expand(B, -1)
+    log_nu = torch.cat([norm.expand(N), ms.log()[None] + norm]).expand(B, -1)
+    return log_sinkhorn(Z, log_mu, log_nu, iters) - norm
+
+
+class OptimalMatching(nn.Module):
+    def __init__(self, dim: int, iters: int, dustbin_init: float = 1.0, learn_temperature: bool = True):
+        super().__init__()
+        self.iters = iters
+        self.E = nn.Parameter(torch.eye(dim))
+        log_delta = torch.tensor(0.5 * math.log(dim))
+        if learn_temperature:
+            self.log_delta = nn.Parameter(log_delta)
+        else:
+            self.register_buffer("log_delta", log_delta)
+        self.dustbin = nn.Parameter(torch.tensor(float(dustbin_init)))
+
+    def affinity(self, h0: torch.Tensor, h1: torch.Tensor) -> torch.Tensor:
+        return torch.einsum("bmd,de,bne->bmn", h0, self.E, h1) / self.log_delta.exp()
+
+    def forward(self, h0: torch.Tensor, h1: torch.Tensor) -> torch.Tensor:
+        return log_optimal_transport(self.affinity(h0, h1), self.dustbin, self.iters)
+
+
+def mutual_matches(log_assignment: torch.Tensor, threshold: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mutual argmax on the inner block, kept when exp(score) > threshold.
+
+    Returns matches0 (B, M), matches1 (B, N) (index or -1) and their scores.
+    """
+    inner = log_assignment[:, :-1, :-1]
+    B, M, N = inner.shape
+    if M == 0 or N == 0:
+        e0 = inner.new_full((B, M), -1, dtype=torch.long)
+        e1 = inner.new_full((B, N), -1, dtype=torch.long)
+        return e0, e1, inner.new_zeros((B, M)), inner.new_zeros((B, N))
+    max0, idx0 = inner.max(2)
+    max1, idx1 = inner.max(1)
+    ar0 = torch.arange(M, device=inner.device)[None]
+    ar1 = torch.arange(N, device=inner.device)[None]
+    mutual0 = ar0 == idx1.gather(1, idx0)
+    mutual1 = ar1 == idx0.gather(1, idx1)
+    s0 = torch.where(mutual0, max0.exp(), torch.zeros_like(max0))
+    valid0 = mutual0 & (s0 > threshold)
+    valid1 = mutual1 & valid0.gather(1, idx1)
+    s1 = torch.where(valid1, s0.gather(1, idx1), torch.zeros_like(max1))
+    m0 = torch.where(valid0, idx0, torch.full_like(idx0, -1))
+    m1 = torch.where(valid1, idx1, torch.full_like(idx1, -1))
+    return m0, m1, torch.where(valid0, s0, torch.zeros_like(s0)), s1

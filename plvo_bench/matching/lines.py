@@ -1,0 +1,41 @@
+"""Line matcher on LBD (or any) descriptors: mutual NN + ratio + angle/length consistency.
+
+Between consecutive frames of a driving camera a line keeps roughly its image direction
+and length, so pairs whose direction differs by more than ``max_angle_deg`` or whose
+length ratio is below ``min_length_ratio`` are gated out before the nearest-neighbour
+search (they cannot win the ratio test either).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..features.types import Lines
+from .nn import nn_match
+from .types import Matches
+
+
+class LineNN:
+    default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0,
+                    "min_length_ratio": 0.4}
+
+    def __init__(self, **conf):
+        self.conf = {**self.default_conf, **conf}
+
+    def gate(self, l0: Lines, l1: Lines) -> np.ndarray:
+        c = self.conf
+        da = np.abs(l0.angles[:, None] - l1.angles[None, :])
+        da = np.minimum(da, np.pi - da)
+        ln0, ln1 = l0.lengths[:, None], l1.lengths[None, :]
+        lr = np.minimum(ln0, ln1) / np.maximum(np.maximum(ln0, ln1), 1e-9)
+        return (da <= np.radians(c["max_angle_deg"])) & (lr >= c["min_length_ratio"])
+
+    def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
+        if l0.desc is None or l1.desc is None:
+            raise ValueError("line matcher needs described lines (run a line descriptor first)")
+        if len(l0) == 0 or len(l1) == 0:
+            return Matches.empty()
+        g = self.gate(l0, l1)
+        if allowed is not None:
+            g &= allowed
+        c = self.conf
+        return nn_match(l0.desc, l1.desc, l0.desc_kind or "binary", c["ratio"], c["mutual"], c["max_distance"], g)

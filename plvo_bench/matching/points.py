@@ -1,0 +1,22 @@
+"""Point matcher: mutual nearest neighbour + ratio test (Hamming for binary, L2 for float)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..features.types import Keypoints
+from .nn import nn_match
+from .types import Matches
+
+
+class MutualNN:
+    default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
+
+    def __init__(self, **conf):
+        self.conf = {**self.default_conf, **conf}
+
+    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None,
+                 **context) -> Matches:
+        if kp0.desc_kind != kp1.desc_kind:
+            raise ValueError(f"cannot match {kp0.desc_kind} against {kp1.desc_kind} descriptors")
+        c = self.conf
+        return nn_match(kp0.desc, kp1.desc, kp0.desc_kind, c["ratio"], c["mutual"], c["max_distance"], allowed)

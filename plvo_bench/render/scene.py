@@ -1,0 +1,380 @@
+"""World + condition + rig -> ONE Mitsuba scene, loaded once per drive.
+
+Meshes are built in memory (``mi.Mesh`` + ``mi.traverse`` buffers): measured 0.33 s for
+1000 meshes, no files to write or re-read. Per-frame motion never rebuilds the scene:
+:mod:`plvo_bench.render.renderer` updates the ``to_world`` / ``vertex_positions``
+parameters recorded here in :class:`BuiltScene`.
+
+Sun direction convention (used by the drive planner for glare too): the sun sits at
+elevation ``sun_elevation_deg`` above the horizon and azimuth ``sun_azimuth_deg``
+measured counter-clockwise from world +x (east) towards +y (north).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..conventions import StereoRig, mitsuba_to_world
+from ..scenario import ConditionSpec, RenderSpec
+from ..world.types import Light, Material, World, WorldObject
+from .variant import RenderError
+
+TextureProvider = Callable[[str, Path], Path]
+
+SENSOR_IDS = ("cam_left", "cam_right")
+SUN_DISK_ANGULAR_RADIUS_DEG = 0.8  # larger than the real 0.27 deg so it covers pixels
+SUN_DISK_IRRADIANCE_SHARE = 0.1  # share of the sun's irradiance carried by the visible disk
+FOG_MARGIN_M = 60.0  # fog box reaches this far beyond the world bounds (x, y)
+FOG_TOP_MARGIN_M = 3.0  # and this far above the tallest object
+
+
+@dataclass
+class DynamicMesh:
+    key: str  # traverse key of the vertex buffer
+    vertices_obj: np.ndarray  # (V, 3) float64, object frame
+    actor: str
+
+
+@dataclass
+class ActorLight:
+    key: str  # traverse key of the emitter's to_world
+    actor: str
+    T_actor_light: np.ndarray  # (4, 4)
+
+
+@dataclass
+class BuiltScene:
+    scene_dict: dict
+    dynamic: list[DynamicMesh] = field(default_factory=list)
+    actor_lights: list[ActorLight] = field(default_factory=list)
+    fog_box: np.ndarray | None = None  # (2, 3) min/max corner when a medium is present
+    spp: int = 1
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def sun_direction(cond: ConditionSpec) -> np.ndarray:
+    """Unit vector from the scene towards the sun (see module docstring)."""
+    el, az = np.radians(cond.sun_elevation_deg), np.radians(cond.sun_azimuth_deg)
+    return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+
+def frame_with_z(direction: np.ndarray) -> np.ndarray:
+    """A rotation whose +z column is ``direction`` (spot lights shine along local +z)."""
+    z = np.asarray(direction, float) / np.linalg.norm(direction)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def light_local_transform(light: Light) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = frame_with_z(light.direction) if light.kind == "spot" else np.eye(3)
+    T[:3, 3] = light.position
+    return T
+
+
+def check_rig(rig: StereoRig) -> None:
+    K = rig.intrinsics
+    if abs(K.fx - K.fy) > 1e-6 * K.fx or abs(K.cx - (K.width / 2 - 0.5)) > 1e-6 \
+            or abs(K.cy - (K.height / 2 - 0.5)) > 1e-6:
+        raise RenderError(f"camera intrinsics {K}: the renderer needs square pixels and a centred "
+                          "principal point (Intrinsics.from_fov)")
+
+
+def _default_texture_provider() -> TextureProvider:
+    try:
+        from ..world.textures import texture_file
+    except ImportError as e:
+        raise RenderError(f"materials use textures but plvo_bench.world.textures is unavailable ({e}); "
+                          "pass texture_provider=...") from None
+    return texture_file
+
+
+def _load_texture(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RenderError(f"{path}: texture file could not be read as an image")
+    img = img.astype(np.float32) / (65535.0 if img.dtype == np.uint16 else 255.0)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    img = img[..., :3][..., ::-1]  # BGR(A) -> RGB
+    # PNG textures are sRGB-encoded; the renderer works in linear radiance.
+    return np.where(img <= 0.04045, img / 12.92, ((img + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+class MaterialFactory:
+    """One Mitsuba BSDF per world material, shared by all meshes using it."""
+
+    def __init__(self, materials: dict[str, Material], cache_dir: Path,
+                 texture_provider: TextureProvider | None):
+        self.materials, self.cache_dir = materials, Path(cache_dir)
+        self.texture_provider = texture_provider
+        self._bsdfs: dict[str, object] = {}
+
+    def reflectance(self, m: Material) -> dict:
+        import mitsuba as mi
+
+        color = np.clip(np.asarray(m.color, np.float32), 0.0, 1.0)
+        if m.texture is None:
+            return {"type": "rgb", "value": color.tolist()}
+        try:
+            tex = self._texture(m, color)
+        except (KeyError, ValueError, OSError) as e:
+            raise RenderError(f"material {m.name!r}: texture {m.texture!r} failed: {e}") from None
+        tex = np.clip(tex, 0.0, 0.95).astype(np.float32)  # albedo 1 would never absorb
+        return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(tex)),
+                "filter_type": "bilinear", "wrap_mode": "repeat", "raw": True}
+
+    def _texture(self, m: Material, color: np.ndarray) -> np.ndarray:
+        if self.texture_provider is None:
+            # world.textures tints its own pattern (mean-1 modulation x colour): use as is
+            path = _default_texture_provider()(m.texture, self.cache_dir, tint=tuple(map(float, color)))
+            tex = _load_texture(Path(path))
+        else:
+            # a plain (kind, cache_dir) provider: its luminance modulates the colour
+            tex = _load_texture(Path(self.texture_provider(m.texture, self.cache_dir)))
+            lum = tex @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+            tex = lum[..., None] / max(float(lum.mean()), 1e-6) * color
+        return tex
+
+    def bsdf(self, name: str):
+        import mitsuba as mi
+
+        if name not in self._bsdfs:
+            if name not in self.materials:
+                raise RenderError(f"object material {name!r} is not in world.materials")
+            m = self.materials[name]
+            refl = self.reflectance(m)
+            if m.roughness is None:
+                d = {"type": "diffuse", "reflectance": refl}
+            else:
+                d = {"type": "roughplastic", "diffuse_reflectance": refl,
+                     "alpha": float(np.clip(m.roughness, 0.01, 1.0))}
+            self._bsdfs[name] = mi.load_dict(d)
+        return self._bsdfs[name]
+
+
+def make_mesh(obj: WorldObject, vertices: np.ndarray, *, bsdf=None, emitter=None,
+              with_uv: bool = True):
+    """An in-memory ``mi.Mesh`` named after the object (its shape id)."""
+    import mitsuba as mi
+
+    props = mi.Properties()
+    if bsdf is not None:
+        props["bsdf"] = bsdf
+    if emitter is not None:
+        props["emitter"] = emitter
+    uv = obj.uv if with_uv else None
+    if len(obj.faces) == 0 or len(vertices) == 0:
+        raise RenderError(f"world object {obj.name!r} has no faces or vertices")
+    mesh = mi.Mesh(obj.name, len(vertices), len(obj.faces), props=props,
+                   has_vertex_normals=False, has_vertex_texcoords=uv is not None)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = type(p["vertex_positions"])(np.asarray(vertices, np.float32).ravel())
+    p["faces"] = type(p["faces"])(np.asarray(obj.faces, np.uint32).ravel())
+    if uv is not None:
+        p["vertex_texcoords"] = type(p["vertex_texcoords"])(np.asarray(uv, np.float32).ravel())
+    p.update()
+    return mesh
+
+
+def object_vertices_at(world: World, obj: WorldObject, t: float) -> np.ndarray:
+    if obj.actor is None:
+        return obj.vertices
+    T = world.actors[obj.actor].pose_at(t)
+    return obj.vertices @ T[:3, :3].T + T[:3, 3]
+
+
+def _sensor(name: str, rig: StereoRig, *, spp: int, gt: bool, medium: bool) -> dict:
+    import mitsuba as mi
+
+    K = rig.intrinsics
+    d = {
+        "type": "perspective", "id": name, "fov_axis": "x", "fov": K.hfov_deg,
+        "near_clip": 0.01, "far_clip": 1.0e5,
+        # Distinct initial poses matter: Mitsuba merges plugins with identical
+        # properties, so two identical sensor dicts would become ONE sensor.
+        "to_world": mi.ScalarTransform4f(mitsuba_to_world(
+            np.eye(4) if name == SENSOR_IDS[0] else rig.T_left_right).tolist()),
+        # Box filter for colour too: a real pixel integrates light over its own area
+        # (box), keeps edges/lines as sharp as the sensor would see them, and keeps
+        # colour pixels aligned with the pixel-centre GT; a gaussian would blur
+        # across neighbours.
+        "film": {"type": "hdrfilm", "width": K.width, "height": K.height,
+                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+        "sampler": ({"type": "stratified", "sample_count": 1, "jitter": False} if gt
+                    else {"type": "independent", "sample_count": int(spp)}),
+    }
+    if medium:
+        d["medium"] = {"type": "ref", "id": "fog"}
+    return d
+
+
+def _fog_box(world: World) -> np.ndarray:
+    """Fog slab: wide in x/y, but its top just above the tallest object.
+
+    Why not a huge cube: sun and sky light would then cross ~100 m of fog before
+    reaching the street (transmittance ~1e-3 at V = 80 m) and, with a bounded path
+    depth, the scene goes black. A slab just covering the geometry keeps the scene
+    lit by attenuated sun/sky while view rays still see Koschmieder-like airlight.
+    """
+    b = np.asarray(world.bounds, float)
+    zs = np.concatenate([o.vertices[:, 2] for o in world.objects]) if world.objects else b[:, 2]
+    lo = np.array([b[0, 0] - FOG_MARGIN_M, b[0, 1] - FOG_MARGIN_M, min(b[0, 2], zs.min()) - 1.0])
+    hi = np.array([b[1, 0] + FOG_MARGIN_M, b[1, 1] + FOG_MARGIN_M, zs.max() + FOG_TOP_MARGIN_M])
+    return np.stack([lo, hi])
+
+
+# ----------------------------------------------------------------------------- scenes
+
+def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, render: RenderSpec, *,
+                          spp: int, cache_dir: Path,
+                          texture_provider: TextureProvider | None = None) -> BuiltScene:
+    """The scene dict for the colour pass of one condition (not yet loaded)."""
+    import mitsuba as mi
+
+    check_rig(rig)
+    fog = cond.kind == "fog"
+    out = BuiltScene(scene_dict={}, spp=int(spp))
+    d: dict = {"type": "scene",
+               "integrator": {"type": "volpath" if fog else "path", "max_depth": int(render.max_depth)}}
+    for name in SENSOR_IDS:
+        d[name] = _sensor(name, rig, spp=spp, gt=False, medium=fog)
+    mats = MaterialFactory(world.materials, cache_dir, texture_provider)
+    for obj in world.objects:
+        m = world.materials.get(obj.material)
+        emitter = None
+        if m is not None and m.emission is not None and cond.kind in m.emissive_in \
+                and _switched_on(obj, cond):
+            emitter = mi.load_dict({"type": "area",
+                                    "radiance": {"type": "rgb", "value": list(map(float, m.emission))}})
+        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0),
+                                bsdf=mats.bsdf(obj.material), emitter=emitter)
+        if obj.actor is not None:
+            out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
+    _add_sky_and_sun(d, world, cond)
+    _add_lights(d, out, world, cond)
+    if fog:
+        box = _fog_box(world)
+        c, h = box.mean(axis=0), (box[1] - box[0]) / 2
+        d["fog"] = {"type": "homogeneous", "id": "fog", "sigma_t": 3.912 / cond.visibility_m,
+                    "albedo": float(cond.fog_albedo)}
+        d["fog_box"] = {"type": "cube", "bsdf": {"type": "null"},
+                        "interior": {"type": "ref", "id": "fog"},
+                        "to_world": mi.ScalarTransform4f().translate(c.tolist()).scale(h.tolist())}
+        out.fog_box = box
+    out.scene_dict = d
+    return out
+
+
+def _switched_on(obj: WorldObject, cond: ConditionSpec) -> bool:
+    """Emissive lamp heads follow ``lamps_on``, emissive parts of actors ``headlights_on``."""
+    if obj.semantic == "lamp":
+        return cond.lamps_on
+    if obj.actor is not None:
+        return cond.headlights_on
+    return True
+
+
+def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec) -> None:
+    import mitsuba as mi
+
+    if cond.sky_radiance > 0:
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.sky_radiance] * 3}}
+    if cond.sun_irradiance <= 0:
+        return
+    s = sun_direction(cond)
+    share = SUN_DISK_IRRADIANCE_SHARE if cond.sun_disk_visible else 0.0
+    d["sun"] = {"type": "directional", "direction": (-s).tolist(),
+                "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - share)] * 3}}
+    if cond.sun_disk_visible:
+        # Delta lights are invisible to the camera: a far emissive disk is the visible
+        # sun. Its radiance carries `share` of the irradiance so the total stays right.
+        b = np.asarray(world.bounds, float)
+        centre = b.mean(axis=0)
+        dist = 20.0 * float(np.linalg.norm(b[1] - b[0])) + 1000.0
+        theta = np.radians(SUN_DISK_ANGULAR_RADIUS_DEG)
+        radius = dist * np.tan(theta)
+        solid_angle = np.pi * theta ** 2
+        radiance = cond.sun_irradiance * share / solid_angle
+        pos = centre + dist * s
+        up = [0.0, 0.0, 1.0] if abs(s[2]) < 0.99 else [1.0, 0.0, 0.0]
+        d["sun_disk"] = {"type": "disk",
+                         "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(),
+                                                                     target=centre.tolist(), up=up)
+                         .scale([radius, radius, 1.0]),
+                         "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [radiance] * 3}}}
+
+
+def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec) -> None:
+    import mitsuba as mi
+
+    for i, light in enumerate(world.lights):
+        if light.group == "headlight":
+            if not cond.headlights_on:
+                continue
+            scale = cond.headlight_intensity
+        else:
+            if not cond.lamps_on:
+                continue
+            scale = cond.lamp_intensity
+        T_local = light_local_transform(light)
+        T = T_local if light.actor is None else world.actors[light.actor].pose_at(0.0) @ T_local
+        key = f"light_{i}"
+        rgb = (np.asarray(light.color, float) * light.intensity * scale).tolist()
+        e = {"type": light.kind, "id": key, "to_world": mi.ScalarTransform4f(T.tolist()),
+             "intensity": {"type": "rgb", "value": rgb}}
+        if light.kind == "spot":
+            e["cutoff_angle"] = float(light.cutoff_deg)
+            e["beam_width"] = float(0.75 * light.cutoff_deg)
+        elif light.kind != "point":
+            raise RenderError(f"light {i}: kind must be 'spot' or 'point', got {light.kind!r}")
+        d[key] = e
+        if light.actor is not None:
+            out.actor_lights.append(ActorLight(f"{key}.to_world", light.actor, T_local))
+
+
+def build_geometry_scene(world: World, rig: StereoRig) -> BuiltScene:
+    """Geometry-only scene for the GT pass: position + shape-index AOVs at pixel centres."""
+    check_rig(rig)
+    out = BuiltScene(scene_dict={}, spp=1)
+    d: dict = {"type": "scene", "integrator": {"type": "aov", "aovs": "p:position,si:shape_index"}}
+    for name in SENSOR_IDS:
+        d[name] = _sensor(name, rig, spp=1, gt=True, medium=False)
+    for obj in world.objects:
+        if obj.instance_id < 1 or obj.instance_id > 65535:
+            raise RenderError(f"world object {obj.name!r}: instance_id must be in [1, 65535], "
+                              f"got {obj.instance_id}")
+        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), with_uv=False)
+        if obj.actor is not None:
+            out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
+    out.scene_dict = d
+    return out
+
+
+def shape_index_table(scene, instance_of: dict[str, int]) -> np.ndarray:
+    """LUT: value of the ``shape_index`` AOV -> our instance id (0 = sky / unknown).
+
+    Measured: JIT variants write the shape's registry id (global to the process, so it
+    differs between scenes), scalar variants write position in ``scene.shapes()`` + 1.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    shapes = list(scene.shapes())
+    if mi.variant().startswith("scalar"):
+        values = np.arange(1, len(shapes) + 1)
+    else:
+        values = np.asarray(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shapes)), np.int64)
+    lut = np.zeros(int(values.max(initial=0)) + 1, np.uint16)
+    for v, sh in zip(values, shapes):
+        lut[v] = instance_of.get(sh.id(), 0)
+    return lut
+

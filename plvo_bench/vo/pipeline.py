@@ -1,0 +1,265 @@
+"""Stereo point+line VO: ``run_vo(source, method, mode, mask) -> VOResult``.
+
+Per frame: detect + describe once (left and right image), stereo -> 3D points/lines in
+the left camera frame, temporal matching against the reference frame (the last tracked
+frame; the last strong keyframe too when that tracking is weak), pose from 2D-3D
+correspondences (see :mod:`.pose`), constant-velocity fallback when tracking fails.
+
+Stage timings stored per frame (seconds): ``detect`` (point + line detection, both
+images), ``describe`` (point + line descriptors, both images), ``stereo`` (left-right
+matching, sub-pixel refinement, 3D line fitting), ``match`` (temporal matching),
+``pose`` (PnP + robust refinement); ``total`` is their sum plus bookkeeping.
+
+Dynamic objects: ``mask='gt'`` drops features on the frame's ``dynamic_mask_left``
+(dilated by a few pixels). SegFormer weights are not available offline, so the GT mask
+stands in as the upper bound a semantic segmenter could reach.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from ..conventions import invert, rotation_angle_deg
+from ..errors import PlvoError
+from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
+from ..features.types import Keypoints, Lines
+from ..matching import LINE_MATCHERS, POINT_MATCHERS
+from .geometry import segment_lines
+from .methods import MODES, MethodSpec, get_method
+from .pose import DEFAULT_POSE, estimate_pose
+from .stereo import DEFAULT_STEREO, StereoLines, StereoPoints, make_stereo
+from .types import FrameRecord, VOResult
+
+DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
+                    "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
+                    "mask_dilate_px": 5}
+MASKS = ("none", "gt")
+
+
+class VOConfigError(PlvoError):
+    pass
+
+
+@dataclass
+class _Frame:
+    index: int
+    kp: Keypoints | None
+    P: StereoPoints | None
+    lines: Lines | None
+    L: StereoLines | None
+    T_world: np.ndarray
+
+    @property
+    def n_3d(self) -> int:
+        return int((self.P.valid.sum() if self.P is not None else 0) + (self.L.valid.sum() if self.L is not None else 0))
+
+
+class StereoVO:
+    """Stateful VO over frames; :func:`run_vo` drives it over a whole source."""
+
+    def __init__(self, rig, method: str | MethodSpec, mode: str | None = None, mask: str = "none",
+                 config: dict | None = None):
+        self.spec = get_method(method)
+        self.mode = mode or self.spec.mode
+        if self.mode not in MODES:
+            raise VOConfigError(f"run_vo: key 'mode': expected one of {MODES}, got {self.mode!r}")
+        if mask not in MASKS:
+            raise VOConfigError(f"run_vo: key 'mask': expected one of {MASKS}, got {mask!r}")
+        self.spec.check_mode(self.mode)
+        self.mask_kind = mask
+        self.rig, self.K = rig, rig.intrinsics
+        cfg = copy.deepcopy(config or {})
+        known = {"stereo", "pose", "tracking", "point_feature", "point_matcher", "line_detector",
+                 "line_descriptor", "line_matcher"}
+        if set(cfg) - known:
+            raise VOConfigError(f"run_vo config: unknown key(s) {sorted(set(cfg) - known)}; expected {sorted(known)}")
+        comp = lambda k: {**self.spec.conf.get(k, {}), **cfg.get(k, {})}  # noqa: E731
+        self.use_points = self.mode in ("points", "both")
+        self.use_lines = self.mode in ("lines", "both")
+        self.pf = POINT_FEATURES.create(self.spec.point_feature, **comp("point_feature")) if self.use_points else None
+        self.pm = POINT_MATCHERS.create(self.spec.point_matcher, **comp("point_matcher")) if self.use_points else None
+        self.ld = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
+        self.lde = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
+        self.lm = LINE_MATCHERS.create(self.spec.line_matcher, **comp("line_matcher")) if self.use_lines else None
+        self.stereo_conf = {**DEFAULT_STEREO, **cfg.get("stereo", {})}
+        self.pose_conf = {**DEFAULT_POSE, **cfg.get("pose", {})}
+        self.track_conf = {**DEFAULT_TRACKING, **cfg.get("tracking", {})}
+        self.stereo = make_stereo(rig, self.stereo_conf)
+        self.config = {"method": self.spec.to_dict(), "mode": self.mode, "mask": mask,
+                       "stereo": self.stereo_conf, "pose": self.pose_conf, "tracking": self.track_conf,
+                       "components": {k: getattr(c, "conf", {}) for k, c in
+                                      [("point_feature", self.pf), ("point_matcher", self.pm),
+                                       ("line_detector", self.ld), ("line_descriptor", self.lde),
+                                       ("line_matcher", self.lm)] if c is not None}}
+        self.prev: _Frame | None = None  # last tracked frame (reference)
+        self.key: _Frame | None = None  # last strongly tracked frame
+        self.poses: list[np.ndarray] = []
+        self.n_lost = 0
+        self._ref_images: dict[int, np.ndarray] = {}  # left images of prev/key (for learned matchers)
+
+    # ------------------------------------------------------------------ features
+    def _static_mask(self, frame) -> np.ndarray | None:
+        if self.mask_kind == "none":
+            return None
+        dyn = getattr(frame, "dynamic_mask_left", None)
+        if dyn is None:
+            raise VOConfigError("mask='gt' needs frames with 'dynamic_mask_left' (this source has none)")
+        dyn = np.asarray(dyn, bool)
+        r = int(self.track_conf["mask_dilate_px"])
+        if r > 0 and dyn.any():
+            dyn = cv2.dilate(dyn.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        return ~dyn
+
+    def _features(self, index, left, right, mask, tm) -> _Frame:
+        t = time.perf_counter
+        kp = P = lines = L = None
+        t0 = t()
+        if self.use_points:
+            kl, kr = self.pf.detect(left, mask), self.pf.detect(right)
+        if self.use_lines:
+            sl, sr = self.ld(left, mask), self.ld(right)
+        t1 = t()
+        if self.use_points:
+            kl, kr = self.pf.describe(left, kl), self.pf.describe(right, kr)
+        if self.use_lines:
+            sl, sr = self.lde(left, sl), self.lde(right, sr)
+        t2 = t()
+        if self.use_points:
+            kp, P = kl, self.stereo.points(left, right, kl, kr, self.pm)
+        if self.use_lines:
+            lines, L = sl, self.stereo.lines(left, right, sl, sr, self.lm)
+        t3 = t()
+        tm.update(detect=t1 - t0, describe=t2 - t1, stereo=t3 - t2)
+        return _Frame(index, kp, P, lines, L, np.eye(4))
+
+    # ------------------------------------------------------------------ tracking
+    def _track(self, ref: _Frame, cur: _Frame, T_pred_cur_ref: np.ndarray, left, ref_img, rec: FrameRecord, tm):
+        t0 = time.perf_counter()
+        P, uv = np.zeros((0, 3)), np.zeros((0, 2))
+        L3, l2 = np.zeros((0, 2, 3)), np.zeros((0, 3))
+        pm = lm = np.zeros((0, 2), np.int64)
+        ps = ls = None
+        if self.use_points and len(ref.kp) and len(cur.kp):
+            vi = np.where(ref.P.valid)[0]
+            m = self.pm(ref.kp.subset(vi), cur.kp, image0=ref_img, image1=left)
+            pm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else pm
+            ps = m.scores
+            P, uv = ref.P.P[pm[:, 0]], cur.kp.xy[pm[:, 1]].astype(np.float64)
+        if self.use_lines and len(ref.lines) and len(cur.lines):
+            vi = np.where(ref.L.valid)[0]
+            m = self.lm(ref.lines.subset(vi), cur.lines, image0=ref_img, image1=left)
+            lm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else lm
+            ls = m.scores
+            L3, l2 = ref.L.P[lm[:, 0]], segment_lines(cur.lines.segments[lm[:, 1]].astype(np.float64))
+        t1 = time.perf_counter()
+        res = estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
+        t2 = time.perf_counter()
+        tm["match"] = tm.get("match", 0.0) + t1 - t0
+        tm["pose"] = tm.get("pose", 0.0) + t2 - t1
+        rec.kpts_prev = ref.kp.xy if ref.kp is not None else rec.kpts_prev
+        rec.lines_prev = ref.lines.segments if ref.lines is not None else rec.lines_prev
+        rec.point_matches, rec.line_matches, rec.point_scores, rec.line_scores = pm, lm, ps, ls
+        rec.n_point_inliers, rec.n_line_inliers = int(res.point_inliers.sum()), int(res.line_inliers.sum())
+        rec.ref_index = ref.index
+        return res
+
+    def _accept(self, res, rec: FrameRecord) -> bool:
+        c = self.track_conf
+        npi, nli = rec.n_point_inliers, rec.n_line_inliers
+        enough = {"points": npi >= c["min_point_inliers"], "lines": nli >= c["min_line_inliers"],
+                  "both": npi >= c["min_point_inliers"] or nli >= c["min_line_inliers"]
+                  or npi + nli >= c["min_total_inliers"]}[self.mode]
+        T = res.T_cur_ref
+        sane = np.linalg.norm(T[:3, 3]) <= c["max_step_m"] and rotation_angle_deg(T[:3, :3]) <= c["max_step_deg"]
+        return bool(enough and sane)
+
+    # ------------------------------------------------------------------ step
+    def step(self, index: int, timestamp: float, frame) -> FrameRecord:
+        t_start = time.perf_counter()
+        tm: dict[str, float] = {}
+        left, right = np.asarray(frame.left), np.asarray(frame.right)
+        if left.ndim != 2 or left.dtype != np.uint8 or right.shape != left.shape:
+            raise VOConfigError(f"frame {index}: expected left/right uint8 (H, W) gray images of one size, "
+                                f"got {left.dtype}{left.shape} / {right.dtype}{right.shape}")
+        cur = self._features(index, left, right, self._static_mask(frame), tm)
+        rec = FrameRecord(index=index, timestamp=float(timestamp), status="init")
+        rec.kpts_cur = cur.kp.xy if cur.kp is not None else rec.kpts_cur
+        rec.lines_cur = cur.lines.segments if cur.lines is not None else rec.lines_cur
+        rec.n_stereo_points = int(cur.P.valid.sum()) if cur.P is not None else 0
+        rec.n_stereo_lines = int(cur.L.valid.sum()) if cur.L is not None else 0
+        if not self.poses:
+            cur.T_world = np.asarray(frame.T_world_left, dtype=np.float64)
+            self.prev = self.key = cur
+            self._finish(rec, cur, left, tm, t_start)
+            return rec
+        T_last = self.poses[-1]
+        V = invert(self.poses[-2]) @ T_last if len(self.poses) >= 2 else np.eye(4)
+        T_world_pred = T_last @ V
+        best = None
+        for ref in self._refs():
+            r = FrameRecord(index=index, timestamp=float(timestamp), status="ok")
+            res = self._track(ref, cur, invert(T_world_pred) @ ref.T_world, left, self._ref_img(ref), r, tm)
+            ok = self._accept(res, r)
+            score = (ok, r.n_point_inliers + r.n_line_inliers)
+            if best is None or score > best[0]:
+                best = (score, r, res, ref)
+            if ok and score[1] >= self.track_conf["weak_inliers"]:
+                break
+        (ok, n_inl), r, res, ref = best
+        for k in ("kpts_prev", "point_matches", "lines_prev", "line_matches", "point_scores", "line_scores",
+                  "n_point_inliers", "n_line_inliers", "ref_index"):
+            setattr(rec, k, getattr(r, k))
+        if ok:
+            rec.status = "ok"
+            cur.T_world = ref.T_world @ invert(res.T_cur_ref)
+            self.n_lost = 0
+            self.prev = cur
+            if n_inl >= self.track_conf["weak_inliers"]:
+                self.key = cur
+        else:
+            rec.status = "fallback"
+            cur.T_world = T_world_pred
+            self.n_lost += 1
+            # a long loss: start over from this frame's features at the predicted pose
+            if self.n_lost >= self.track_conf["reanchor_after"] and cur.n_3d > 0:
+                self.prev = self.key = cur
+                self.n_lost = 0
+        self._finish(rec, cur, left, tm, t_start)
+        return rec
+
+    def _refs(self):
+        refs = [self.prev]
+        if self.key is not None and self.key is not self.prev:
+            refs.append(self.key)
+        return refs
+
+    def _ref_img(self, ref):
+        return self._ref_images.get(ref.index)
+
+    def _finish(self, rec, cur, left, tm, t_start):
+        self._ref_images[cur.index] = left
+        keep = {f.index for f in (self.prev, self.key) if f is not None}
+        self._ref_images = {k: v for k, v in self._ref_images.items() if k in keep}
+        self.poses.append(np.asarray(cur.T_world, dtype=np.float64))
+        tm["total"] = time.perf_counter() - t_start
+        rec.timings = tm
+
+
+def run_vo(source, method: str | MethodSpec, mode: str | None = None, mask: str = "none",
+           config: dict | None = None, progress: bool = True) -> VOResult:
+    """Run stereo VO over every frame of ``source`` (see :mod:`.source`). ``mode`` defaults
+    to the method's own; ``config`` overrides sections ``stereo``, ``pose``, ``tracking`` and
+    component configs (``point_feature``, ``line_detector``, ...)."""
+    vo = StereoVO(source.rig, method, mode, mask, config)
+    ts = np.asarray(source.timestamps, dtype=np.float64)
+    records = []
+    for i in tqdm(range(len(source)), desc=f"vo {vo.spec.name}/{vo.mode}", disable=not progress, leave=False):
+        frame = source.frame(i)
+        records.append(vo.step(i, ts[i], frame))
+    return VOResult(method=vo.spec.name, mode=vo.mode, mask=mask, timestamps=ts,
+                    T_world_left=np.stack(vo.poses), records=records, config=vo.config)

@@ -1,0 +1,132 @@
+"""Report: paper-shaped tables hold the right numbers in the right cells; plots are written."""
+from __future__ import annotations
+
+import json
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from plvo_bench.errors import PlvoError
+from plvo_bench.harness import report as rp
+from plvo_bench.harness import run as hr
+from test_eval import FakeSequence, make_run
+
+K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o, 2o, 3o)
+
+
+@pytest.fixture
+def runs(tmp_path, monkeypatch):
+    monkeypatch.setattr(hr, "open_sequence", lambda p: FakeSequence())
+    spec = [("street_fog", "m2", "both", 0.1), ("street_fog", "m2", "points", 0.2),
+            ("street_fog", "m1", "both", 0.3), ("street_clear", "m2", "both", 0.05),
+            ("street_clear", "m2", "lines", 0.4)]
+    return [make_run(tmp_path, name, method, mode, off) for name, method, mode, off in spec]
+
+
+def _table(md: str, heading: str) -> list[list[str]]:
+    part = md.split(heading, 1)[1].split("\n## ", 1)[0]
+    rows = [ln for ln in part.splitlines() if ln.startswith("|")]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in rows[2:]]  # drop header + rule
+
+
+def test_tables_have_the_right_numbers(runs, tmp_path):
+    md_path = rp.make_report(runs, tmp_path / "rep", with_plots=False)
+    md = md_path.read_text()
+    t1 = {(r[0], r[1]): r[2:] for r in _table(md, "## Table I")}
+    assert t1[("fog", "m2")] == [f"{0.2 * K:.4f}", "-", f"{0.1 * K:.4f}"]
+    assert t1[("fog", "m1")] == ["-", "-", f"{0.3 * K:.4f}"]
+    assert t1[("clear", "m2")] == ["-", f"{0.4 * K:.4f}", f"{0.05 * K:.4f}"]
+    assert ("clear", "m1") not in t1  # no run at all: no row
+    # condition order follows the scenario kinds: clear before fog
+    assert [k[0] for k in t1] == ["clear", "fog", "fog"]
+
+    t2 = _table(md, "## Table II")
+    header = md.split("## Table II", 1)[1].split("\n## ", 1)[0]
+    assert "| Method | Features |  | clear | fog |" in header
+    cells = {(r[0], r[1], r[2]): r[3:] for r in t2}
+    # m2 has 'both' runs in clear and fog: 3 pairs x 5 points (3 right), x 3 lines (2 matched, 1 right)
+    assert cells[("m2", "points", "D")] == ["15", "15"]
+    assert cells[("m2", "points", "M")] == ["15", "15"]
+    assert cells[("m2", "points", "%")] == ["100.0", "100.0"]
+    assert cells[("m2", "points", "precision %")] == ["60.0", "60.0"]
+    assert cells[("m2", "points", "recall %")] == ["60.0", "60.0"]
+    assert cells[("m2", "lines", "D")] == ["9", "9"]
+    assert cells[("m2", "lines", "M")] == ["6", "6"]
+    assert cells[("m2", "lines", "%")] == ["66.7", "66.7"]
+    assert cells[("m2", "lines", "precision %")] == ["50.0", "50.0"]
+    assert cells[("m1", "points", "D")] == ["-", "15"]  # m1 has no clear run
+
+    t3 = _table(md, "## Table III")
+    row = next(r for r in t3 if r[:3] == ["m2", "points", "fog"])
+    assert row[3] == "none" and row[4] == f"{0.2 * K:.4f}" and row[6] == f"{0.6:.4f}"
+    assert row[-2] == "75.0" and row[-1] == "20.0"  # tracked %, FPS
+    assert len(t3) == len(runs)
+
+    rj = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert rj["table_rmse"]["fog"]["m2"]["points"] == pytest.approx(0.2 * K)
+    assert rj["table_rmse"]["fog"]["m2"]["lines"] is None
+    assert rj["table_matches"]["m2"]["lines"]["fog"]["recall"] == pytest.approx(0.5)
+    assert len(rj["runs"]) == len(runs)
+
+
+def test_plots_are_written(runs, tmp_path):
+    out = tmp_path / "rep"
+    rp.make_report(runs, out)
+    rj = json.loads((out / "report.json").read_text())
+    assert rj["notes"] == []
+    names = set(rj["figures"])
+    for f in ("trajectory_fog.png", "trajectory_clear.png", "ape_time_fog.png", "ape_box.png",
+              "counts_m2_both.png", "counts_m1_both.png"):
+        assert f in names, f
+    assert {n for n in names if n.startswith("matches_")} == {
+        "matches_clear_m2_000002.png", "matches_fog_m1_000002.png", "matches_fog_m2_000002.png"}
+    for n in names:
+        img = mpimg.imread(out / n)
+        assert img.shape[0] > 50 and img.shape[1] > 50 and img[..., :3].std() > 0.01, n
+        assert f"]({n})" in (out / "report.md").read_text()
+    # the match image shows correct (green) and wrong (red) point matches
+    img = mpimg.imread(out / "matches_fog_m2_000002.png")[..., :3]
+    green = (img[..., 1] > 0.8) & (img[..., 0] < 0.3) & (img[..., 2] < 0.3)
+    red = (img[..., 0] > 0.8) & (img[..., 1] < 0.2) & (img[..., 2] < 0.2)
+    assert green.sum() > 10 and red.sum() > 10
+
+
+def test_missing_sequence_is_a_note_not_a_crash(runs, tmp_path, monkeypatch):
+    def gone(p):
+        raise hr.RunError(f"{p}: sequence directory not found")
+    monkeypatch.setattr(hr, "open_sequence", gone)
+    rp.make_report(runs[:1], tmp_path / "rep2")
+    rj = json.loads((tmp_path / "rep2" / "report.json").read_text())
+    assert len(rj["notes"]) == 1 and "not found" in rj["notes"][0]
+    assert "## Notes" in (tmp_path / "rep2" / "report.md").read_text()
+
+
+def test_report_errors(runs, tmp_path):
+    with pytest.raises(PlvoError, match="run directory not found"):
+        rp.make_report([tmp_path / "nope"], tmp_path / "r")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(PlvoError, match="metrics.json"):
+        rp.make_report([tmp_path / "empty"], tmp_path / "r")
+    with pytest.raises(PlvoError, match="two runs"):
+        rp.make_report([runs[0], runs[0]], tmp_path / "r", with_plots=False)
+    with pytest.raises(PlvoError, match="no run directories"):
+        rp.make_report([], tmp_path / "r")
+
+
+def test_cli_registration(runs, tmp_path):
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd")
+    hr.register(sub)
+    rp.register(sub)
+    a = ap.parse_args(["run", "m2", "seq", "--mode", "lines", "--mask", "gt", "--out", "x"])
+    assert (a.method, a.mode, a.mask, str(a.out)) == ("m2", "lines", "gt", "x")
+    with pytest.raises(SystemExit):
+        ap.parse_args(["run", "m2", "seq", "--mode", "edges"])
+    a = ap.parse_args(["report", str(runs[0]), str(runs[1]), "--out", str(tmp_path / "cli")])
+    a.func(a)
+    assert (tmp_path / "cli" / "report.md").is_file()
+    a = ap.parse_args(["eval", str(runs[0])])
+    assert a.run_dir == runs[0]

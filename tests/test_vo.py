@@ -1,0 +1,186 @@
+"""Stereo point+line VO on a tiny exact synthetic world (plvo_bench.vo.synthetic).
+
+Accuracy bound: ATE RMSE < 2 % of the path length for points and points+lines. The images
+are exact ray casts with known poses, so the remaining error is feature localisation
+(integer ORB positions at pyramid levels, sub-pixel disparity from a parabola fit) over 7
+frame-to-frame steps; measured 0.7-1.2 %, so 2 % leaves margin yet fails on any
+convention or scale error (a 1 % depth-scale bias alone costs ~1 %, a wrong sign tens of %).
+"""
+import numpy as np
+import pytest
+
+from plvo_bench.conventions import invert
+from plvo_bench.vo import MethodError, VOConfigError, get_method, list_methods, run_vo
+from plvo_bench.vo.geometry import fit_line_3d, line_residuals, segment_lines
+from plvo_bench.vo.stereo import refine_disparity
+from plvo_bench.vo.synthetic import make_sequence
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def textured():
+    seq = make_sequence(N, seed=0)
+    for i in range(N):
+        seq.frame(i)
+    return seq
+
+
+@pytest.fixture(scope="module")
+def stripes():
+    return make_sequence(N, scene="stripes")
+
+
+def ate(res, seq):
+    e = np.linalg.norm(res.T_world_left[:, :3, 3] - seq.poses_left[:, :3, 3], axis=1)
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
+def test_methods_are_listed_and_checked():
+    ms = list_methods()
+    assert {"orb", "sift", "orb+lsd-lbd", "sift+lsd-lbd", "lsd-lbd-only", "orb+edlines-lbd"} <= set(ms)
+    assert all(ms.values())
+    assert get_method("orb+lsd-lbd").mode == "both"
+    with pytest.raises(MethodError, match="unknown VO method 'nope'.*orb"):
+        get_method("nope")
+
+
+def test_bad_arguments_give_clear_errors(textured):
+    with pytest.raises(MethodError, match="no line detector"):
+        run_vo(textured, "orb", mode="lines", progress=False)
+    with pytest.raises(VOConfigError, match="'mode'"):
+        run_vo(textured, "orb", mode="all", progress=False)
+    with pytest.raises(VOConfigError, match="'mask'"):
+        run_vo(textured, "orb", mask="segformer", progress=False)
+    with pytest.raises(VOConfigError, match="unknown key"):
+        run_vo(textured, "orb", config={"stero": {}}, progress=False)
+
+
+@pytest.mark.parametrize("mode,bound", [("points", 0.02), ("lines", 0.02), ("both", 0.02)])
+def test_vo_recovers_the_trajectory(textured, mode, bound):
+    res = run_vo(textured, "orb+lsd-lbd", mode=mode, progress=False)
+    assert res.T_world_left.shape == (N, 4, 4) and res.mode == mode
+    np.testing.assert_allclose(res.T_world_left[0], textured.poses_left[0])
+    assert [r.status for r in res.records] == ["init"] + ["ok"] * (N - 1)
+    assert ate(res, textured) < bound * textured.path_length
+    # relative rotation is recovered too (< 0.5 deg per step)
+    for i in range(1, N):
+        dT = invert(res.T_world_left[i - 1]) @ res.T_world_left[i]
+        dG = invert(textured.poses_left[i - 1]) @ textured.poses_left[i]
+        E = invert(dG) @ dT
+        assert np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < 0.5
+
+
+def test_frame_records_are_filled(textured):
+    res = run_vo(textured, "orb+lsd-lbd", progress=False)
+    for r in res.records[1:]:
+        assert r.ref_index == r.index - 1
+        assert len(r.kpts_prev) and len(r.kpts_cur) and len(r.lines_prev) and len(r.lines_cur)
+        assert r.point_matches[:, 0].max() < len(r.kpts_prev) and r.point_matches[:, 1].max() < len(r.kpts_cur)
+        assert r.line_matches[:, 0].max() < len(r.lines_prev) and r.line_matches[:, 1].max() < len(r.lines_cur)
+        assert 0 < r.n_point_inliers <= len(r.point_matches) and 0 < r.n_line_inliers <= len(r.line_matches)
+        assert r.n_stereo_points > 0 and r.n_stereo_lines > 0
+        assert {"detect", "describe", "stereo", "match", "pose", "total"} <= set(r.timings)
+        assert r.timings["total"] >= r.timings["detect"] + r.timings["pose"]
+    assert res.config["method"]["point_feature"] == "orb"
+
+
+def test_lines_only_tracks_texture_poor_scene_where_points_fail(stripes):
+    pts = run_vo(stripes, "orb+lsd-lbd", mode="points", progress=False)
+    lin = run_vo(stripes, "orb+lsd-lbd", mode="lines", progress=False)
+    assert sum(r.status == "fallback" for r in pts.records) >= N // 2
+    assert [r.status for r in lin.records[1:]] == ["ok"] * (N - 1)
+    # the lines-only bound is looser: two families of parallel lines constrain the pose less
+    assert ate(lin, stripes) < 0.05 * stripes.path_length < ate(pts, stripes)
+
+
+class _Blackout:
+    """Wraps a source and blacks out some frames (a sensor dropout)."""
+
+    def __init__(self, seq, black):
+        self.seq, self.black = seq, set(black)
+        self.rig, self.timestamps = seq.rig, seq.timestamps
+
+    def __len__(self):
+        return len(self.seq)
+
+    def frame(self, i):
+        f = self.seq.frame(i)
+        if i not in self.black:
+            return f
+        from dataclasses import replace
+        return replace(f, left=np.zeros_like(f.left), right=np.zeros_like(f.right))
+
+
+def test_black_frame_is_survived_and_flagged(textured):
+    res = run_vo(_Blackout(textured, [4]), "orb+lsd-lbd", progress=False)
+    st = [r.status for r in res.records]
+    assert st[4] == "fallback" and st.count("fallback") == 1
+    assert res.records[5].ref_index == 3  # tracked against the last good frame
+    assert ate(res, textured) < 0.03 * textured.path_length
+
+
+def test_gt_mask_discards_dynamic_features():
+    seq = make_sequence(5, dynamic_box=True)
+    res = run_vo(seq, "orb+lsd-lbd", mask="gt", progress=False)
+    for r in res.records:
+        dyn = seq.frame(r.index).dynamic_mask_left
+        uv = np.rint(r.kpts_cur).astype(int)
+        assert dyn.any() and not dyn[uv[:, 1], uv[:, 0]].any()
+    raw = run_vo(seq, "orb", progress=False)
+    hits = [seq.frame(r.index).dynamic_mask_left[tuple(np.rint(r.kpts_cur[:, ::-1]).astype(int).T)].sum()
+            for r in raw.records]
+    assert min(hits) > 5  # the box does carry features without the mask
+
+    class NoMask:
+        rig, timestamps = seq.rig, seq.timestamps
+        __len__ = lambda self: 2  # noqa: E731
+
+        def frame(self, i):
+            f = seq.frame(i)
+            return type("F", (), {"left": f.left, "right": f.right, "T_world_left": f.T_world_left})()
+    with pytest.raises(VOConfigError, match="dynamic_mask_left"):
+        run_vo(NoMask(), "orb", mask="gt", progress=False)
+
+
+def test_line_residual_zero_for_exact_and_grows_with_perturbation(textured):
+    K = textured.rig.intrinsics
+    rng = np.random.default_rng(3)
+    # 3D lines in the reference camera frame, observed in the current camera
+    L_ref = np.stack([rng.uniform([-3, -2, 5], [3, 2, 15], (20, 3)), rng.uniform([-3, -2, 5], [3, 2, 15], (20, 3))], 1)
+    T = invert(textured.poses_left[1]) @ textured.poses_left[0]  # T_cur_ref
+    Pc = L_ref.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+    uv, _ = K.project(Pc)
+    seg = uv.reshape(20, 4)
+    # observe a *different part* of each line: the residual is an infinite-line distance
+    seg2 = np.concatenate([seg[:, :2] + 0.3 * (seg[:, 2:] - seg[:, :2]), seg[:, 2:]], 1)
+    r0 = line_residuals(T, K, L_ref, segment_lines(seg2))
+    assert np.abs(r0).max() < 1e-6
+    prev = 0.0
+    for eps in (1e-3, 1e-2, 5e-2):
+        Tp = T.copy()
+        Tp[:3, 3] += eps * np.array([1.0, 0.5, -0.2])
+        r = np.sqrt(np.mean(line_residuals(Tp, K, L_ref, segment_lines(seg2)) ** 2))
+        assert r > prev
+        prev = r
+    assert prev > 1.0
+
+
+def test_fit_line_3d_rejects_outliers():
+    rng = np.random.default_rng(0)
+    d = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
+    P = np.array([0.0, 0, 10]) + np.linspace(-2, 2, 12)[:, None] * d
+    P[3] += [0.5, -0.4, 0.8]  # a bad disparity
+    c, dirn, keep = fit_line_3d(P, 0.05, 5)
+    assert not keep[3] and keep.sum() == 11 and abs(abs(dirn @ d) - 1) < 1e-9
+
+
+def test_subpixel_disparity_refinement():
+    import cv2
+    rng = np.random.default_rng(0)
+    left = cv2.GaussianBlur((rng.random((60, 120)) * 255).astype(np.float32), (0, 0), 1.5)
+    true_d = 7.3
+    right = cv2.warpAffine(left, np.float32([[1, 0, -true_d], [0, 1, 0]]), (120, 60), flags=cv2.INTER_CUBIC)
+    xy = np.array([[50.0, 30], [70, 20], [90, 40]])
+    d = refine_disparity(left.astype(np.uint8), np.clip(right, 0, 255).astype(np.uint8), xy, np.full(3, 7.0), 5)
+    assert np.all(np.abs(d - true_d) < 0.15)
