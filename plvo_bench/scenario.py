@@ -103,17 +103,23 @@ class ConditionSpec:
     sun_irradiance: float = 3.0
     sky_radiance: float = 0.6
     sun_disk_visible: bool = False
+    # true: sun_azimuth_deg is measured from the ego's heading at the first frame
+    # (0 = dead ahead, positive = to the left), so glare stays in view on any drive.
+    sun_azimuth_relative: bool = False
     # fog (participating medium)
     visibility_m: float = 80.0  # meteorological visibility: sigma_t = 3.912 / V
     fog_albedo: float = 0.9
     # artificial lights
     lamps_on: bool = False
-    lamp_intensity: float = 300.0
+    lamp_intensity: float = 30.0
     headlights_on: bool = False
-    headlight_intensity: float = 400.0
+    headlight_intensity: float = 40.0
     # camera model
     exposure: str = "auto"  # "auto" or a fixed multiplier as a string number, e.g. "2.5"
     auto_exposure_key: float = 0.18
+    # Longest exposure x highest gain the camera has: at night auto-exposure hits this
+    # limit, so the image stays dark away from lamps, as a real camera's does.
+    max_exposure: float = 8.0
     gamma: float = 2.2
     full_well_e: float = 4000.0
     read_noise_e: float = 2.0
@@ -133,7 +139,8 @@ def condition_defaults(kind: str) -> dict[str, Any]:
                 "headlights_on": True, "full_well_e": 800.0, "read_noise_e": 6.0,
                 "auto_exposure_key": 0.12, "bloom_strength": 0.04}
     if kind == "glare":
-        return {"sun_elevation_deg": 6.0, "sun_azimuth_deg": 0.0, "sun_irradiance": 4.0,
+        return {"sun_elevation_deg": 6.0, "sun_azimuth_deg": 10.0, "sun_azimuth_relative": True,
+                "sun_irradiance": 4.0,
                 "sun_disk_visible": True, "headlights_on": True, "bloom_strength": 0.12,
                 "bloom_radius_px": 18.0}
     raise KeyError(kind)

@@ -336,6 +336,9 @@ def test_bad_inputs_raise_clear_errors(tmp_path):
         hr.run_method("m2", tmp_path, mask="semantic", runner=fake_runner())
     with pytest.raises(PlvoError, match="unknown method"):
         hr.run_method("no-such-method", tmp_path)
+    (tmp_path / "not_a_sequence").mkdir()
+    with pytest.raises(PlvoError, match="not_a_sequence"):  # the real reader names the file
+        hr.run_method("m2", tmp_path / "not_a_sequence", runner=fake_runner())
     rd = make_run(tmp_path)
     for f in (rd / "matches").glob("*.npz"):
         f.unlink()

@@ -216,8 +216,9 @@ def _toy_pairs(n, seed, D=16, M=40):
 def test_tiny_training_lowers_loss_and_resumes_exactly(tmp_path):
     pairs = _toy_pairs(6, seed=1)
     assert all(p.n_positive > 20 for p in pairs)
-    cfg = {"steps": 16, "lr": 5e-3, "batch_pairs": 2, "checkpoint_every": 8, "seed": 5,
+    cfg = {"steps": 16, "lr": 5e-3, "batch_pairs": 2, "checkpoint_every": 8, "seed": 5, "num_threads": 1,
            "model": {**TINY, "sinkhorn_iters": 10}}
+    torch.manual_seed(5)
     before = evaluate(GlueMatcher({**TINY, "sinkhorn_iters": 10}), pairs)["loss"]  # untrained, same init seed irrelevant
     rec = train_matcher("points", cfg, pairs, tmp_path / "a", progress=False, data_seeds={"toy": 1})
     curve = np.array(rec["curve"])[:, 1]
@@ -320,3 +321,31 @@ def test_line_and_sold2_matchers_run_on_xfeat(xfeat_det):
     res = line_gnn(descriptor_dim=64, layers=["self", "cross"]).match_lines(l0, f0, l1, f1)
     assert len(res.lpoints0) > 0 and res.lpoints0.line_index.max() < len(l0)
     assert len(np.unique(res.matches[:, 0])) == len(res.matches) == len(np.unique(res.matches[:, 1]))
+
+
+def test_registered_components(xfeat_det):
+    import plvo_bench.learned.register  # noqa: F401
+    from plvo_bench.features import POINT_FEATURES
+    from plvo_bench.features.types import Lines
+    from plvo_bench.learned.pairs import lsd_lines
+    from plvo_bench.learned.synthetic import homography_pair, warp_points
+    from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS
+    img0, img1, H = homography_pair(np.random.default_rng(2), 320, 240, strength=0.08)
+    det = POINT_FEATURES.create("xfeat", top_k=300)
+    k0, k1 = det(img0), det(img1)
+    mask = np.ones(img0.shape, bool); mask[:, :160] = False
+    assert (det(img0, mask).xy[:, 0] >= 159.5).all()
+    assert np.allclose(det.describe_at(img0, k0.xy), k0.desc, atol=1e-5)
+    m = POINT_MATCHERS.create("lighterglue")(k0, k1, image0=img0, image1=img1)
+    err = np.linalg.norm(warp_points(k0.xy[m.idx[:, 0]], H) - k1.xy[m.idx[:, 1]], axis=1)
+    assert len(m) > 30 and (err < 3).mean() > 0.7
+    with pytest.raises(Exception, match="image0"):
+        POINT_MATCHERS.create("lighterglue")(k0, k1)
+    l0, l1 = Lines(lsd_lines(img0, 15)), Lines(lsd_lines(img1, 15))
+    lm = LINE_MATCHERS.create("sold2-nw")(l0, l1, image0=img0, image1=img1)
+    assert len(lm) > 5 and (lm.scores <= 1).all()
+    allowed = np.zeros((len(l0), len(l1)), bool)
+    assert len(LINE_MATCHERS.create("sold2-nw")(l0, l1, allowed, image0=img0, image1=img1)) == 0
+    lg = LINE_MATCHERS.create("lpoint-gnn", descriptor_dim=64, layers=["self", "cross"])
+    out = lg(l0, l1, image0=img0, image1=img1)
+    assert out.idx.shape[1] == 2

@@ -5,7 +5,6 @@ ray-cast synthetic stereo corridor with known poses (textured ground and walls).
 """
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 
 import cv2
@@ -56,9 +55,13 @@ def _render(K: Intrinsics, T_wc: np.ndarray, texs, half_width=4.0, wall_h=8.0, f
         sel = np.flatnonzero((which == j) & np.isfinite(t))
         p = o + t[sel, None] * d[sel]
         s = tex.shape[0]
-        mx = np.mod(p[:, a] / texel, s).astype(np.float32)[None]
-        my = np.mod(p[:, b] / texel, s).astype(np.float32)[None]
-        img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)[0] * shade
+        m = len(sel)
+        rows = -(-m // 4096) if m else 0  # cv2.remap maps must stay below 32767 columns
+        mx, my = (np.resize(np.mod(p[:, c] / texel, s).astype(np.float32), rows * 4096).reshape(rows, 4096)
+                  for c in (a, b))
+        if m:
+            img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_WRAP).reshape(-1)[:m] * shade
     return np.clip(img, 0, 255).astype(np.uint8).reshape(H, W)
 
 
@@ -222,6 +225,10 @@ def test_method_trains_vocab_and_tracks(drive, tmp_path):
         run_orbslam3_method(_short(drive, 3), mode="both")
     with pytest.raises(PlvoError, match="unknown keys"):
         run_orbslam3_method(_short(drive, 3), config={"n_feature": 500})
+    from plvo_bench.harness.orbslam import orbslam3_runner
+
+    with pytest.raises(PlvoError, match="mode 'lines' does not exist"):
+        orbslam3_runner(_short(drive, 3), "orbslam3", "lines")
 
 
 def test_missing_extra_names_install(monkeypatch, drive):
@@ -246,3 +253,63 @@ def test_orb_vocab_cli_registers(tmp_path):
     a = ap.parse_args(["orb-vocab", "seqA", "seqB", "--k", "8", "--levels", "3", "--seed", "7",
                        "--out", str(tmp_path / "v.txt")])
     assert (a.k, a.levels, a.seed, len(a.sequences)) == (8, 3, 7, 2) and callable(a.func)
+
+
+def test_assemble_fallback_and_new_map_reanchor():
+    from plvo_bench.conventions import invert, make_pose
+    from plvo_bench.vo.orbslam3 import assemble_result
+
+    n = 16  # constant-velocity GT (0.5 m/frame along x, slow yaw): prediction is exact
+    gt = np.stack([make_pose(cv2.Rodrigues(np.array([0.0, 0.02 * i, 0.0]))[0], [0.5 * i, 0, 0])
+                   @ make_pose(np.eye(3), [1.0, 2.0, 3.0]) for i in range(n)])
+    gt = np.stack([gt[0] @ np.linalg.matrix_power(invert(gt[0]) @ gt[1], i) for i in range(n)])
+    rel = np.stack([invert(gt[0]) @ g for g in gt])  # ORB-SLAM3 world = first camera
+    valid = np.ones(n, bool)
+    valid[[6, 7]] = False  # lost for two frames ...
+    rel[8:] = np.stack([invert(gt[8]) @ g for g in gt[8:]])  # ... then a new map at frame 8
+    track = {"pose_valid": valid, "pose_wc": rel,
+             "state": np.array(["LOST" if not v else "OK" for v in valid]),
+             "num_tracked_points": np.full(n, 200), "t_track": np.full(n, 0.01),
+             "kpts": np.zeros((0, 2), np.float32), "kpt_offsets": np.zeros(n + 1, np.int64)}
+    res = assemble_result(track, np.arange(n) * 0.1, gt[0])
+    status = [r.status for r in res.records]
+    assert status[0] == "init" and status[6:9] == ["fallback"] * 3 and set(status[9:]) == {"ok"}
+    assert res.config["n_reinit"] == 1
+    np.testing.assert_allclose(res.T_world_left, gt, atol=1e-9)  # no jump back to the start
+
+
+def test_method_on_a_written_sequence_dir(drive, vocab, tmp_path):
+    """The real path: the child process re-opens the sequence directory with the reader."""
+    pytest.importorskip("pyorbslam3")
+    from plvo_bench.dataset.writer import FrameData, SequenceWriter
+    from plvo_bench.gt.lines2d import Lines2D
+    from plvo_bench.harness.orbslam import run_orbslam3_method
+
+    n = 10
+    w = SequenceWriter(tmp_path / "data", "corridor", "clear")
+    w.write_static(drive.rig, drive.timestamps[:n], drive.poses_left[:n])
+    K = drive.rig.intrinsics
+    for i in range(n):
+        f = drive.frame(i)
+        zero_d, zero_i = np.zeros((K.height, K.width), np.float32), np.zeros((K.height, K.width), np.uint16)
+        w.write_frame(i, FrameData(f.left, f.right, zero_d, zero_d, zero_i, zero_i,
+                                   Lines2D.empty(), Lines2D.empty()))
+    w.finalize()
+    seq_dir = tmp_path / "data" / "corridor" / "clear"
+    res = run_orbslam3_method(seq_dir, tmp_path / "raw", vocab_path=vocab, progress=False)
+    assert "orbslam3_left.npy" not in {p.name for p in (tmp_path / "raw").iterdir()}  # no spill
+    assert sum(r.tracked for r in res.records) == n and res.config["vocab"]["source"] == "given"
+    err = np.linalg.norm(res.T_world_left[:, :3, 3] - drive.poses_left[:n, :3, 3], axis=1)
+    assert err.max() < 0.1
+
+
+def test_too_many_pyramid_levels_for_tiny_images(drive, vocab, tmp_path):
+    pytest.importorskip("pyorbslam3")
+    from plvo_bench.vo.orbslam3 import max_pyramid_levels, run_orbslam3
+
+    assert max_pyramid_levels(96, 72, 1.2) == 5  # measured: nLevels 6 aborts ORB-SLAM3 at 96x72
+    tiny = SimpleNamespace(rig=StereoRig(Intrinsics.from_fov(96, 72, 70.0), 0.3),
+                           timestamps=drive.timestamps[:3], poses_left=drive.poses_left[:3],
+                           frame=drive.frame)
+    with pytest.raises(PlvoError, match=r"nLevels: expected <= 5 for 96x72"):
+        run_orbslam3(tiny, vocab_path=vocab, out_dir=tmp_path, timeout_s=30)

@@ -212,12 +212,11 @@ def test_same_seed_same_image_and_traverse_update(world, tmp_path):
     assert not np.array_equal(a.left, a.right)
     # same renderer, later time: the car's pixels change (vertex buffers were updated)
     moved = r1.render(1.0, T0, frame_index=0)
-    gt0, gt1 = GeometryRenderer(world, RIG).render(0.0, T0).left, None
+    gt0 = GeometryRenderer(world, RIG).render(0.0, T0).left
     car0 = gt0.instance == inst(world, "car0_body")
     diff = np.abs(luminance(moved.left) - luminance(a.left))
     assert diff[car0].mean() > 5 * np.median(diff[~car0]) + 1e-3
     assert len(r1.frame_seconds) == 2 and r1.render_seconds > 0
-    del gt1
 
 
 # ----------------------------------------------------------------------------- camera model

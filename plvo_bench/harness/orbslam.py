@@ -39,7 +39,8 @@ def training_images(sequences: Iterable, stride: int = 5, max_images: int = 100)
     for s in sequences:
         seq = _open(s)
         for i in list(range(0, len(seq.timestamps), stride))[:max_images]:
-            yield seq.frame(i).left
+            # the reader's image() skips loading the GT files that frame() also reads
+            yield seq.image("left", i) if hasattr(seq, "image") else seq.frame(i).left
 
 
 def train_from_sequences(sequences: list, *, out: str | Path | None = None, k: int = 10,
@@ -105,6 +106,23 @@ def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = 
     result.config["vocab"]["source"] = source
     result.config["raw_dir"] = str(out_dir)
     return result
+
+
+def orbslam3_runner(seq, method: str = "orbslam3", mode: str | None = None, mask: str = "none",
+                    config: dict | None = None, progress: bool = True) -> VOResult:
+    """Adapter with ``plvo_bench.harness.run.run_method``'s runner signature.
+
+    ORB-SLAM3 has a single (points) mode: ``None``, ``"points"`` and the CLI default
+    ``"both"`` all run it; ``"lines"`` and mask ``"gt"`` are errors. ``config`` may carry
+    ``out`` (raw output folder) besides the keys of :func:`run_orbslam3_method`.
+    """
+    if method != "orbslam3":
+        raise PlvoError(f"orbslam3 runner: expected method 'orbslam3', got {method!r}")
+    if mode == "lines":
+        raise PlvoError("orbslam3: mode 'lines' does not exist (ORB-SLAM3 tracks points only)")
+    cfg = dict(config or {})
+    out = cfg.pop("out", None)
+    return run_orbslam3_method(seq, out, mode="points", mask=mask, config=cfg, progress=progress)
 
 
 # ----------------------------------------------------------------------------- CLI

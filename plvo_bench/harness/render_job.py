@@ -21,7 +21,7 @@ from ..dataset.layout import GT_KINDS, SequenceLayout
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
 from ..gt.lines2d import project_lines
-from ..scenario import Scenario, load_scenario
+from ..scenario import ConditionSpec, Scenario, load_scenario
 from ..seeding import derive_seed
 from ..world import build_world, plan_drive
 from ..world.types import Drive, World
@@ -65,14 +65,29 @@ def prepare(scenario: Scenario, frames: int | None = None) -> PreparedDrive:
              "drive": derive_seed(scenario.meta.seed, "drive"),
              "render": derive_seed(scenario.meta.seed, "render"),
              "sensor_noise": derive_seed(scenario.meta.seed, "sensor_noise")}
-    world = build_world(scenario.world, seeds["world"])
-    drive = plan_drive(world, scenario.drive, scenario.camera, seeds["drive"])
+    try:
+        world = build_world(scenario.world, seeds["world"])
+        drive = plan_drive(world, scenario.drive, scenario.camera, seeds["drive"])
+    except ScenarioError as e:
+        if e.file.startswith("<"):  # the world layer does not know which file it came from
+            raise ScenarioError(scenario.path, e.key, e.expected, e.got) from None
+        raise
     if frames is not None:
         if frames < 2:
             raise ScenarioError(scenario.path, "--frames", "at least 2 frames", frames)
         n = min(frames, len(drive))
         drive = Drive(drive.timestamps[:n], drive.T_world_left[:n], drive.speed_mps[:n])
     return PreparedDrive(scenario, world, drive, seeds)
+
+
+def resolve_condition(cond: ConditionSpec, drive: Drive) -> ConditionSpec:
+    """Turn a drive-relative sun azimuth into the absolute one the renderer uses."""
+    if not cond.sun_azimuth_relative:
+        return cond
+    fwd = drive.T_world_left[0][:3, 2]  # optical axis in the world (z up)
+    heading = float(np.degrees(np.arctan2(fwd[1], fwd[0])))  # ccw from +x, like the renderer
+    return dataclasses.replace(cond, sun_azimuth_deg=(heading + cond.sun_azimuth_deg) % 360.0,
+                               sun_azimuth_relative=False)
 
 
 def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
@@ -151,7 +166,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
                    for name, a in prep.world.actors.items()}
     stats: dict[str, RenderStats] = {}
     for cname in names:
-        cond = sc.conditions[cname]
+        cond = resolve_condition(sc.conditions[cname], drive)
         writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr)
         writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
                             instances=instances_from_objects(prep.world.objects), actor_poses=actor_poses)
@@ -162,30 +177,34 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
             renderer = ConditionRenderer(prep.world, rig, cond, sc.render, preview=(quality == "preview"),
                                          cache_dir=cache, seed=prep.seeds["render"])
             st.load_seconds = renderer.load_seconds
-            exposure = ExposureState()
             gt_before = gt.render_seconds
             bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
             for i in bar:
                 t0 = time.perf_counter()
-                _render_one(i, sc, prep, cond, renderer, writer, gt, exposure, apply_camera_model, out, names)
+                _render_one(i, sc, prep, cond, renderer, writer, gt, ExposureState, apply_camera_model, out, names)
                 st.frame_seconds.append(time.perf_counter() - t0)
                 st.frames_rendered += 1
             st.wall_seconds = float(sum(st.frame_seconds))
             st.render_seconds = renderer.render_seconds
             st.gt_render_seconds = gt.render_seconds - gt_before
-        writer.finalize(_manifest_extra(sc, cname, prep, variant, quality))
+        writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
     return stats
 
 
-def _render_one(i, sc, prep, cond, renderer, writer, gt, exposure, camera_model, out, names) -> None:
+def _render_one(i, sc, prep, cond, renderer, writer, gt, exposure_cls, camera_model, out, names) -> None:
     drive = prep.drive
     t = float(drive.timestamps[i])
     hdr = renderer.render(t, drive.T_world_left[i], frame_index=i)
     imgs = {}
+    # Auto-exposure is metered per frame on the left image and shared with the right one
+    # (a stereo rig syncs exposure). No state crosses frames, so a frame re-rendered after
+    # an interruption is bit-identical to the original.
+    shared = None
     for cam_idx, (cam, radiance) in enumerate((("left", hdr.left), ("right", hdr.right))):
         # Noise stream per (condition, frame, camera): reproducible and independent of resume order.
         noise = np.random.default_rng(derive_seed(prep.seeds["sensor_noise"], writer.condition, i, cam_idx))
-        imgs[cam] = camera_model(radiance, cond, noise, exposure, rgb=sc.render.write_rgb)
+        imgs[cam] = camera_model(radiance, cond, noise, shared, rgb=sc.render.write_rgb)
+        shared = exposure_cls(exposure=imgs[cam].exposure, adapt=0.0)
     frame = FrameData(left=imgs["left"].gray_u8, right=imgs["right"].gray_u8)
     if sc.render.write_rgb:
         frame.rgb_left, frame.rgb_right = imgs["left"].rgb_u8, imgs["right"].rgb_u8
@@ -201,13 +220,14 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, exposure, camera_model,
         writer.write_frame(i, frame, gt_from=src)
 
 
-def _manifest_extra(sc: Scenario, cname: str, prep: PreparedDrive, variant, quality: str) -> dict:
+def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, variant,
+                    quality: str) -> dict:
     return {
         "scenario": sc.to_dict(),
         "seeds": prep.seeds,
         "renderer": {"variant": variant.to_dict(), "quality": quality,
                      "spp": sc.render.preview_spp if quality == "preview" else sc.render.spp},
-        "condition_params": dataclasses.asdict(sc.conditions[cname]),
+        "condition_params": dataclasses.asdict(cond),  # as rendered (sun azimuth resolved)
         "world": {"objects": len(prep.world.objects), "lines3d": len(prep.world.lines),
                   "triangles": int(sum(len(o.faces) for o in prep.world.objects))},
     }

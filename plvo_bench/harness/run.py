@@ -115,13 +115,21 @@ def open_sequence(path: str | Path):
         raise RunError(f"{p}: not a readable sequence ({type(e).__name__}: {e})") from e
 
 
+def _manifest(seq: Any) -> dict | None:
+    try:
+        man = getattr(seq, "manifest", None)
+    except (PlvoError, OSError):  # a sequence without a readable manifest: use the dir name
+        return None
+    return man if isinstance(man, dict) else None
+
+
 def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
     """Condition name: the sequence manifest's ``condition`` if any, else a known condition
     kind found in the directory name (``..._fog``), else the directory name itself."""
     p = Path(sequence_dir)
     cands: list[Any] = [getattr(seq, "condition", None)]
-    man = getattr(seq, "manifest", None)
-    if isinstance(man, dict):
+    man = _manifest(seq)
+    if man is not None:
         cands.append(man.get("condition"))
     for name in ("manifest.json", "sequence.json"):
         f = p / name
@@ -363,7 +371,7 @@ def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: st
     if len(est) != len(ts):
         raise RunError(f"VO result has {len(est)} poses but {len(ts)} timestamps")
     meta = {"method": result.method, "mode": result.mode, "mask": result.mask,
-            "sequence": str(seq_dir), "sequence_name": seq_dir.name,
+            "sequence": str(seq_dir), "sequence_name": sequence_name(seq_dir, sequence),
             "condition": condition_of(seq_dir, sequence), "align": align,
             "n_frames": int(len(ts)), "vo_wall_s": wall_s, "config": result.config}
     write_json(run_dir / "run.json", meta)
@@ -397,8 +405,17 @@ def _check_run_args(method: str, mode: str, mask: str, registry: bool = True) ->
         raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(sorted(names))}")
 
 
+def sequence_name(sequence_dir: str | Path, seq: Any = None) -> str:
+    """'<sequence>/<condition>' for the dataset layout <root>/<sequence>/<condition>/."""
+    p = Path(sequence_dir).resolve()
+    man = _manifest(seq)
+    name = man.get("sequence") if man is not None else None
+    return f"{name or p.parent.name}/{p.name}"
+
+
 def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str) -> Path:
-    return DEFAULT_OUT / f"{Path(sequence_dir).resolve().name}__{method}__{mode}__mask-{mask}"
+    slug = sequence_name(sequence_dir).replace("/", "__").replace("+", "-")
+    return DEFAULT_OUT / f"{slug}__{method.replace('+', '-')}__{mode}__mask-{mask}"
 
 
 def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",

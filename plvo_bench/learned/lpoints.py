@@ -13,8 +13,10 @@ from .dense import DenseFeatures, FeatureError
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "spacing_px": 4.0,  # distance between consecutive samples along a line
-    "conf_threshold": 0.01,  # detector confidence (XFeat score map) to keep a sample
-    "min_per_line": 3,  # keep the most confident samples when fewer pass the threshold
+    # XFeat score map: keypoints score ~0.06-0.17, the 90th percentile of all pixels is
+    # ~0.004 (synthetic 640x480); edges score lower than corners, hence a low default.
+    "conf_threshold": 0.004,
+    "min_per_line": 4,  # keep the most confident samples when fewer pass the threshold
     "max_per_line": 32,  # most confident first
     "border_px": 2.0,  # samples closer than this to the image border are dropped
 }

@@ -32,6 +32,9 @@ DEFAULT_TRAIN_CONFIG: dict[str, Any] = {
     "loss_balance": None,  # None = paper's plain NLL mean; 0.5 = glue-factory balance
     "grad_clip": 1.0,
     "checkpoint_every": 100,
+    # torch intra-op threads during training (None = leave as is). Small graphs run
+    # faster on one thread, and much faster when other processes share the cores.
+    "num_threads": None,
     "model": {},  # overrides of the network's default config
     "lpoints": {},  # L-point sampling config saved with the lines network
     "vote": {},  # voting config saved with the lines network
@@ -105,9 +108,18 @@ def train_matcher(net: str, config: dict[str, Any] | None, data_pairs: Sequence[
     """Train the 'points' or 'lines' network; returns the record also written to
     ``out_dir/record.json`` (final weights: ``out_dir/model.pt``)."""
     cfg = merge_config(DEFAULT_TRAIN_CONFIG, config, "train_matcher")
+    threads = torch.get_num_threads()
+    if cfg["num_threads"]:
+        torch.set_num_threads(int(cfg["num_threads"]))
+    try:
+        return _train(net, cfg, data_pairs, Path(out_dir), resume, progress, data_seeds, val_pairs)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -> dict[str, Any]:
     if not data_pairs:
         raise ConfigError("train_matcher: data_pairs is empty")
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg["seed"])
     rng = np.random.default_rng(cfg["seed"])

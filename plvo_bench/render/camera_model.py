@@ -56,7 +56,7 @@ def auto_exposure(lum: np.ndarray, key: float) -> float:
 def choose_exposure(lum: np.ndarray, cond: ConditionSpec, state: ExposureState | None) -> float:
     if cond.exposure != "auto":
         return float(cond.exposure)
-    target = auto_exposure(lum, cond.auto_exposure_key)
+    target = min(auto_exposure(lum, cond.auto_exposure_key), cond.max_exposure)
     if state is None:
         return target
     if state.exposure is not None:

@@ -46,10 +46,21 @@ class ActorLight:
 
 
 @dataclass
+class SampledLight:
+    """A delta light whose emitter-sampling weight is re-set per frame (see renderer)."""
+
+    key: str  # traverse key prefix of the emitter
+    power: float  # intensity scale (max of the RGB intensity)
+    position: np.ndarray  # (3,) world position (static) or actor-frame position
+    actor: str | None
+
+
+@dataclass
 class BuiltScene:
     scene_dict: dict
     dynamic: list[DynamicMesh] = field(default_factory=list)
     actor_lights: list[ActorLight] = field(default_factory=list)
+    sampled_lights: list[SampledLight] = field(default_factory=list)
     fog_box: np.ndarray | None = None  # (2, 3) min/max corner when a medium is present
     spp: int = 1
 
@@ -253,7 +264,7 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
         emitter = None
         if m is not None and m.emission is not None and cond.kind in m.emissive_in \
                 and _switched_on(obj, cond):
-            emitter = mi.load_dict({"type": "area",
+            emitter = mi.load_dict({"type": "area", "sampling_weight": AREA_SAMPLING_WEIGHT,
                                     "radiance": {"type": "rgb", "value": list(map(float, m.emission))}})
         d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0),
                                 bsdf=mats.bsdf(obj.material), emitter=emitter)
@@ -274,6 +285,11 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
     return out
 
 
+# Emissive lamp heads/headlights are there to be *seen*; their spot lights do the lighting,
+# so they get a small share of the emitter samples.
+AREA_SAMPLING_WEIGHT = 0.2
+
+
 def _switched_on(obj: WorldObject, cond: ConditionSpec) -> bool:
     """Emissive lamp heads follow ``lamps_on``, emissive parts of actors ``headlights_on``."""
     if obj.semantic == "lamp":
@@ -288,6 +304,9 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec) -> None:
 
     if cond.sky_radiance > 0:
         d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.sky_radiance] * 3}}
+        if cond.lamps_on or cond.headlights_on:
+            # At night the dim sky is a poor use of light samples: the lamps light the view.
+            d["sky"]["sampling_weight"] = AREA_SAMPLING_WEIGHT
     if cond.sun_irradiance <= 0:
         return
     s = sun_direction(cond)
@@ -337,6 +356,7 @@ def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec) -> 
         elif light.kind != "point":
             raise RenderError(f"light {i}: kind must be 'spot' or 'point', got {light.kind!r}")
         d[key] = e
+        out.sampled_lights.append(SampledLight(key, float(max(rgb)), T_local[:3, 3].copy(), light.actor))
         if light.actor is not None:
             out.actor_lights.append(ActorLight(f"{key}.to_world", light.actor, T_local))
 

@@ -57,26 +57,41 @@ def line_residuals(T_cur_ref: np.ndarray, K: Intrinsics, L_ref: np.ndarray, line
     return r.reshape(n, s)
 
 
-def fit_line_3d(P: np.ndarray, inlier_tol: float, min_inliers: int, iters: int = 2):
-    """Robust 3D line through points P (S, 3): SVD fit, drop points farther than
-    ``inlier_tol`` (per point, (S,) or scalar), refit. Returns (centroid, direction, inlier mask)
-    or None when fewer than ``min_inliers`` points agree."""
-    keep = np.ones(len(P), bool)
-    for _ in range(iters + 1):
-        if keep.sum() < min_inliers:
-            return None
+def fit_line_3d(P: np.ndarray, inlier_tol, min_inliers: int):
+    """Robust 3D line through points P (S, 3): exhaustive two-point hypotheses (S is small,
+    ~10 samples per segment, so this is deterministic RANSAC), the one with the most
+    points within ``inlier_tol`` (scalar or per point (S,)) wins, then an SVD refit on its
+    inliers. Returns (centroid, unit direction, inlier mask) or None when fewer than
+    ``min_inliers`` points agree."""
+    S = len(P)
+    if S < max(2, min_inliers):
+        return None
+    tol = np.broadcast_to(np.asarray(inlier_tol, dtype=np.float64), (S,))
+    i, j = np.triu_indices(S, 1)
+    d = P[j] - P[i]
+    nd = np.linalg.norm(d, axis=1)
+    good = nd > 1e-9
+    i, d = i[good], d[good] / nd[good, None]
+    diff = P[None, :, :] - P[i][:, None, :]  # (H, S, 3)
+    along = np.einsum("hsk,hk->hs", diff, d)
+    dist = np.linalg.norm(diff - along[..., None] * d[:, None, :], axis=2)
+    count = (dist <= tol[None]).sum(1)
+    if len(count) == 0 or count.max() < min_inliers:
+        return None
+    keep = dist[int(np.argmax(count))] <= tol
+    for _ in range(2):  # refit on the inliers, re-select once more
         c = P[keep].mean(0)
         _, _, vt = np.linalg.svd(P[keep] - c, full_matrices=False)
-        d = vt[0]
-        diff = P - c
-        dist = np.linalg.norm(diff - np.outer(diff @ d, d), axis=1)
-        new_keep = dist <= inlier_tol
-        if np.array_equal(new_keep, keep):
+        dirn = vt[0]
+        diff1 = P - c
+        res = np.linalg.norm(diff1 - np.outer(diff1 @ dirn, dirn), axis=1)
+        new_keep = res <= tol
+        if new_keep.sum() < min_inliers or np.array_equal(new_keep, keep):
             break
         keep = new_keep
     if keep.sum() < min_inliers:
         return None
-    return c, d, keep
+    return c, dirn, keep
 
 
 def closest_on_line_to_ray(c: np.ndarray, d: np.ndarray, ray: np.ndarray) -> np.ndarray:

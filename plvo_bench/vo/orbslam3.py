@@ -107,8 +107,26 @@ def settings_yaml(settings: dict) -> str:
     return "%YAML:1.0\n" + "".join(f"{k}: {_yaml_value(v)}\n" for k, v in settings.items())
 
 
-def _check_inputs(rig: StereoRig, timestamps: np.ndarray, poses: np.ndarray, where: str) -> None:
+# ORB-SLAM3's extractor keeps a 16 px border on each side of every pyramid level; a level
+# smaller than that aborts the process (std::length_error; measured at 96x72: nLevels 5 ok, 6 aborts).
+MIN_LEVEL_SIDE_PX = 32
+
+
+def max_pyramid_levels(width: int, height: int, scale_factor: float) -> int:
+    n = 1
+    while min(width, height) / scale_factor ** n > MIN_LEVEL_SIDE_PX:
+        n += 1
+    return n
+
+
+def _check_inputs(rig: StereoRig, timestamps: np.ndarray, poses: np.ndarray, where: str,
+                  cfg: OrbSlamConfig) -> None:
     K = rig.intrinsics
+    n_max = max_pyramid_levels(K.width, K.height, cfg.scale_factor)
+    if cfg.n_levels > n_max:
+        raise OrbSlamError(f"{where}: ORB-SLAM3 setting ORBextractor.nLevels: expected <= {n_max} for "
+                           f"{K.width}x{K.height} images at scale {cfg.scale_factor} (the coarsest level "
+                           f"must exceed {MIN_LEVEL_SIDE_PX} px or ORB-SLAM3 aborts), got {cfg.n_levels}")
     if not (K.fx > 0 and K.fy > 0 and rig.baseline > 0):
         raise OrbSlamError(f"{where}: rig: expected fx, fy, baseline > 0, got fx={K.fx}, fy={K.fy}, "
                            f"baseline={rig.baseline}")
@@ -203,7 +221,7 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
     seq, where = _open_sequence(sequence_dir)
     ts = np.asarray(seq.timestamps, dtype=np.float64)
     poses = np.asarray(seq.poses_left, dtype=np.float64)
-    _check_inputs(seq.rig, ts, poses, where)
+    _check_inputs(seq.rig, ts, poses, where, cfg)
     n = len(ts)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -231,9 +249,12 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
         try:
             proc = subprocess.run([sys.executable, "-m", "plvo_bench.vo.orbslam3", str(out / JOB)],
                                   stdout=log, stderr=subprocess.STDOUT, env=env, timeout=timeout)
-        except subprocess.TimeoutExpired:
+        except subprocess.TimeoutExpired:  # subprocess.run has killed the child
             raise OrbSlamError(f"{where}: ORB-SLAM3 timed out after {timeout:.0f} s "
                                f"(log: {out / LOG}):\n{_tail(out / LOG)}") from None
+        finally:
+            for name in ("orbslam3_left.npy", "orbslam3_right.npy"):  # spilled frames are scratch
+                (out / name).unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0 or not (out / DONE).exists():
         reason = _reasons(out / LOG)
@@ -241,8 +262,6 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
             f"{where}: ORB-SLAM3 child process failed with exit code {proc.returncode}"
             f"{': ' + reason if reason else ''} (settings {out / 'orbslam3_settings.yaml'}, "
             f"vocabulary {vocab_path}; full log {out / LOG}). Last output:\n{_tail(out / LOG, 1500)}")
-    for name in ("orbslam3_left.npy", "orbslam3_right.npy"):  # spilled frames are scratch
-        (out / name).unlink(missing_ok=True)
     done = json.loads((out / DONE).read_text())
     with np.load(out / TRACK) as z:
         track = {k: z[k] for k in z.files}
@@ -320,6 +339,8 @@ def _frame_source(job: dict):
     seq = Sequence.open(job["sequence_dir"])
 
     def get(i):
+        if hasattr(seq, "image"):  # images only: skips loading depth/instance/line GT
+            return _gray(seq.image("left", i)), _gray(seq.image("right", i))
         fr = seq.frame(i)
         return _gray(fr.left), _gray(fr.right)
     return get

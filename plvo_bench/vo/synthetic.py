@@ -118,33 +118,60 @@ def render(rects: list[Rect], K: Intrinsics, T_world_cam: np.ndarray, offsets: d
     best_t = np.full(uu.shape, np.inf)
     img = np.full(uu.shape, SKY, np.float32)
     dyn = np.zeros(uu.shape, bool)
+    Rcw, ccw = R.T, -R.T @ c  # world -> camera, for culling by the projected corners
     for k, r in enumerate(rects):
         org = r.origin + (offsets.get(k, 0.0) if offsets else 0.0)
+        win = _window(org, r, Rcw, ccw, K, ss, uu.shape)
+        if win is None:
+            continue
+        dd, bt = d[win], best_t[win]
         n = np.cross(r.u, r.v)
-        den = d @ n
+        den = dd @ n
         with np.errstate(divide="ignore", invalid="ignore"):
             t = ((org - c) @ n) / den
-        hit_ok = np.isfinite(t) & (t > 1e-3) & (t < best_t)
+        hit_ok = np.isfinite(t) & (t > 1e-3) & (t < bt)
         if not hit_ok.any():
             continue
-        p = c + t[..., None] * d - org
+        p = c + t[..., None] * dd - org
         a, b = p @ r.u, p @ r.v
         hit_ok &= (a >= 0) & (a <= r.size[0]) & (b >= 0) & (b <= r.size[1])
         if not hit_ok.any():
             continue
-        best_t[hit_ok] = t[hit_ok]
-        dyn[hit_ok] = r.dynamic
+        bt[hit_ok] = t[hit_ok]
+        best_t[win] = bt
+        dyn[win] = np.where(hit_ok, r.dynamic, dyn[win])
+        im = img[win]
         if callable(r.texture):
-            img[hit_ok] = r.texture(a[hit_ok], b[hit_ok])
+            im[hit_ok] = r.texture(a[hit_ok], b[hit_ok])
         elif np.isscalar(r.texture) or np.ndim(r.texture) == 0:
-            img[hit_ok] = float(r.texture)
+            im[hit_ok] = float(r.texture)
         else:
-            img[hit_ok] = _sample(r.texture, a[hit_ok] / r.texel, b[hit_ok] / r.texel)
+            im[hit_ok] = _sample(r.texture, a[hit_ok] / r.texel, b[hit_ok] / r.texel)
+        img[win] = im
     shp = (H, ss, W, ss)
     image = img.reshape(shp).mean(axis=(1, 3))
     depth = np.where(np.isfinite(best_t), best_t, 0.0).reshape(shp)[:, ss // 2, :, ss // 2]
     dmask = dyn.reshape(shp).any(axis=(1, 3))
     return np.clip(np.rint(image), 0, 255).astype(np.uint8), depth, dmask
+
+
+def _window(org, r: Rect, Rcw, ccw, K: Intrinsics, ss: int, shape):
+    """Slice of the (supersampled) ray grid that can hit rectangle ``r``; None if it cannot."""
+    corners = org + np.array([[0, 0], [1, 0], [0, 1], [1, 1]]) @ np.stack([r.size[0] * r.u, r.size[1] * r.v])
+    pc = corners @ Rcw.T + ccw
+    if np.all(pc[:, 2] <= 1e-3):
+        return None
+    if np.any(pc[:, 2] <= 1e-3):  # straddles the camera plane: no cheap bound
+        return (slice(None), slice(None))
+    uv = K.project(pc)[0]
+    hs, ws = shape
+    x0 = int(np.floor((uv[:, 0].min() + 0.5) * ss)) - 1
+    x1 = int(np.ceil((uv[:, 0].max() + 0.5) * ss)) + 1
+    y0 = int(np.floor((uv[:, 1].min() + 0.5) * ss)) - 1
+    y1 = int(np.ceil((uv[:, 1].max() + 0.5) * ss)) + 1
+    if x1 <= 0 or y1 <= 0 or x0 >= ws or y0 >= hs:
+        return None
+    return (slice(max(0, y0), min(hs, y1)), slice(max(0, x0), min(ws, x1)))
 
 
 def _sample(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -391,13 +391,17 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
             fcs += [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1)], [vid(i, j), vid(i + 1, j + 1), vid(i, j + 1)]]
         walls.add(P.reshape(-1, 3), fcs)
         # Recesses: four reveal faces (into the wall) and a glass pane at the back.
+        # Holes may span several grid columns (shop and upper windows use different
+        # spacings): reveals and panes are split at the same columns to stay conforming.
         for xa, xb, za, zb in holes:
             p = lambda x, z, depth=0.0: fa.origin + x * fa.u + (z - fa.origin[2]) * Z - depth * n_out  # noqa: E731
-            walls.quad(p(xa, za), p(xb, za), p(xb, za, d), p(xa, za, d), normal=Z)
-            walls.quad(p(xa, zb), p(xb, zb), p(xb, zb, d), p(xa, zb, d), normal=-Z)
+            cuts = [x for x in xs if xa <= x <= xb]
+            for ca, cb in zip(cuts[:-1], cuts[1:]):
+                walls.quad(p(ca, za), p(cb, za), p(cb, za, d), p(ca, za, d), normal=Z)
+                walls.quad(p(ca, zb), p(cb, zb), p(cb, zb, d), p(ca, zb, d), normal=-Z)
+                glass.quad(p(ca, za, d), p(cb, za, d), p(cb, zb, d), p(ca, zb, d), normal=n_out)
             walls.quad(p(xa, za), p(xa, zb), p(xa, zb, d), p(xa, za, d), normal=fa.u)
             walls.quad(p(xb, za), p(xb, zb), p(xb, zb, d), p(xb, za, d), normal=-fa.u)
-            glass.quad(p(xa, za, d), p(xb, za, d), p(xb, zb, d), p(xa, zb, d), normal=n_out)
         roof_ring += [P[-1, i] for i in range(nx - 1)]
     ring = np.array(roof_ring)
     centre = ring.mean(axis=0)

@@ -76,8 +76,11 @@ def _brick(size: int, rng: np.random.Generator) -> np.ndarray:
 def _concrete(size: int, rng: np.random.Generator) -> np.ndarray:
     m = 1.0 + 0.12 * periodic_noise(size, rng, 2.5, 1.0, size / 8) \
         + 0.08 * periodic_noise(size, rng, 0.5, size / 8)
-    y, x = np.mgrid[0:size, 0:size] / size
-    joint = (np.abs(x - 0.5) < 0.004) | (np.abs(y - 0.5) < 0.004) | (x < 0.004) | (y < 0.004)
+    # Panel joints at 0 and 1/2 of the tile, symmetric about the wrap so the tile is seamless.
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size
+    fx, fy = (2 * x) % 1.0, (2 * y) % 1.0
+    w = 1.0 / size
+    joint = (np.minimum(fx, 1 - fx) < w) | (np.minimum(fy, 1 - fy) < w)
     return np.where(joint, 0.6, m)
 
 

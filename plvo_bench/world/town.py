@@ -506,7 +506,8 @@ def plot_world_topview(world: World, drive=None, path: str | Path = "topview.png
                 T = poses[o.actor]
                 v = v @ T[:3, :3].T + T[:3, 3]
             tri = v[o.faces][:, :, :2]
-            up = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) > 1e-9
+            e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+            up = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] > 1e-9
             if not up.any():
                 continue
             from matplotlib.collections import PolyCollection

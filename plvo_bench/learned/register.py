@@ -1,0 +1,180 @@
+"""Adapters registering the learned components into the project registries.
+
+``import plvo_bench.learned.register`` adds:
+
+- ``POINT_FEATURES``: ``xfeat`` (Keypoints, float 64-d; also ``describe_at`` for any pixel)
+- ``POINT_MATCHERS``: ``lighterglue`` (pretrained), ``point-gnn`` (ours, needs ``weights``
+  for meaningful output)
+- ``LINE_MATCHERS``: ``sold2-nw`` (paper's Method 1), ``lpoint-gnn`` (paper's Method 2)
+
+The matchers need the images' dense XFeat maps: pass ``image0=`` / ``image1=`` in the
+matcher call's context. Dense maps are cached by image content, so the point detector,
+the point matcher and the line matcher of one frame run XFeat once.
+"""
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from ..errors import PlvoError
+from ..features import POINT_FEATURES
+from ..features.types import Keypoints, Lines
+from ..matching import LINE_MATCHERS, POINT_MATCHERS
+from ..matching.types import Matches
+from .dense import DenseFeatures
+from .line_gnn import line_gnn
+from .point_gnn import point_gnn
+from .sold2_matcher import sold2_matcher
+from .xfeat_features import DEFAULT_CONFIG as XFEAT_DEFAULTS
+from .xfeat_features import XFeatDense
+
+_CACHE: "OrderedDict[tuple, DenseFeatures]" = OrderedDict()
+_DETECTORS: dict[tuple, XFeatDense] = {}
+_CACHE_SIZE = 8  # frames: current + previous, left + right, with margin
+
+
+def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
+    """XFeat dense features of ``image``, computed once per image content and config."""
+    conf = {**XFEAT_DEFAULTS, **xfeat_config}
+    ck = tuple(sorted(conf.items()))
+    img = np.ascontiguousarray(image)
+    key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    if ck not in _DETECTORS:
+        _DETECTORS[ck] = XFeatDense(**conf)
+    f = _DETECTORS[ck].detect(img)
+    _CACHE[key] = f
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return f
+
+
+def _context_image(context: dict, k: int, who: str) -> np.ndarray:
+    img = context.get(f"image{k}")
+    if img is None:
+        raise PlvoError(f"{who}: needs the images in the matcher context (image0=..., image1=...)")
+    return img
+
+
+def _subset_features(f: DenseFeatures, kp: Keypoints) -> DenseFeatures:
+    """Features restricted to the given keypoints (e.g. after masking), maps shared."""
+    return DenseFeatures(kp.xy.astype(np.float32), kp.scores.astype(np.float32), kp.desc.astype(np.float32),
+                         f.desc_map, f.score_map, f.image_size, f.grid_size, f.scale, f.sample_mode)
+
+
+def _gate(m: np.ndarray, s: np.ndarray, allowed: np.ndarray | None) -> Matches:
+    if allowed is not None and len(m):
+        keep = allowed[m[:, 0], m[:, 1]]
+        m, s = m[keep], s[keep]
+    return Matches(np.asarray(m, np.int64).reshape(-1, 2), np.asarray(s, np.float32))
+
+
+class XFeatPoints:
+    """XFeat keypoints with 64-d float descriptors (shipped weights, CPU)."""
+
+    default_conf = dict(XFEAT_DEFAULTS)
+    desc_kind = "float"
+    desc_dim = 64
+
+    def __init__(self, **conf: Any):
+        self.conf = {**self.default_conf, **conf}  # detector built lazily, shared with the matchers
+
+    def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
+        f = dense_features(image, **self.conf)
+        xy, sc, d = f.keypoints, f.scores, f.descriptors
+        if mask is not None and len(xy):
+            h, w = mask.shape
+            u = np.clip(np.rint(xy[:, 0]).astype(int), 0, w - 1)
+            v = np.clip(np.rint(xy[:, 1]).astype(int), 0, h - 1)
+            keep = mask[v, u]
+            xy, sc, d = xy[keep], sc[keep], d[keep]
+        return Keypoints(xy, sc, d, self.desc_kind)
+
+    def describe_at(self, image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        return dense_features(image, **self.conf).sample_descriptors(xy).numpy()
+
+
+class _PointMatcher:
+    def __init__(self, build, **conf: Any):
+        self.xfeat_conf = conf.pop("xfeat", {})
+        self.conf = conf
+        self.model = build(**conf)
+
+    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None, **context) -> Matches:
+        if len(kp0) == 0 or len(kp1) == 0:
+            return Matches.empty()
+        who = type(self).__name__
+        f0 = _subset_features(dense_features(_context_image(context, 0, who), **self.xfeat_conf), kp0)
+        f1 = _subset_features(dense_features(_context_image(context, 1, who), **self.xfeat_conf), kp1)
+        m, s = self.model.match_features(f0, f1)
+        return _gate(m, s, allowed)
+
+
+class LighterGlueAdapter(_PointMatcher):
+    def __init__(self, **conf: Any):
+        from .lighterglue import lighterglue
+        super().__init__(lighterglue, **conf)
+
+
+class PointGNNAdapter(_PointMatcher):
+    def __init__(self, **conf: Any):
+        super().__init__(point_gnn, **conf)
+
+
+class _LineMatcher:
+    def __init__(self, **conf: Any):
+        self.xfeat_conf = conf.pop("xfeat", {})
+        self.conf = conf
+
+    def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:
+        who = type(self).__name__
+        return (dense_features(_context_image(context, 0, who), **self.xfeat_conf),
+                dense_features(_context_image(context, 1, who), **self.xfeat_conf))
+
+
+class Sold2Adapter(_LineMatcher):
+    def __init__(self, **conf: Any):
+        super().__init__(**conf)
+        self.model = sold2_matcher(**self.conf)
+
+    def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
+        if len(l0) == 0 or len(l1) == 0:
+            return Matches.empty()
+        f0, f1 = self._features(context)
+        m, s = self.model.match(l0.segments, f0, l1.segments, f1)
+        # NW scores are at most num_samples * (1 - offset): map to [0, 1].
+        top = self.model.conf["num_samples"] * (1.0 - self.model.conf["score_offset"])
+        return _gate(m, np.clip(s / top, 0.0, 1.0), allowed)
+
+
+class LPointGNNAdapter(_LineMatcher):
+    def __init__(self, **conf: Any):
+        super().__init__(**conf)
+        self.model = line_gnn(**self.conf)
+
+    def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
+        if len(l0) == 0 or len(l1) == 0:
+            return Matches.empty()
+        f0, f1 = self._features(context)
+        r = self.model.match_lines(l0.segments, f0, l1.segments, f1)
+        return _gate(r.matches, r.ratio, allowed)
+
+
+def _register() -> None:
+    for reg, name, factory, doc in [
+        (POINT_FEATURES, "xfeat", XFeatPoints, "XFeat (shipped weights): keypoints + dense 64-d descriptors"),
+        (POINT_MATCHERS, "lighterglue", LighterGlueAdapter, "LighterGlue for XFeat (pretrained baseline)"),
+        (POINT_MATCHERS, "point-gnn", PointGNNAdapter, "paper's P-point attention GNN + Sinkhorn (weights=...)"),
+        (LINE_MATCHERS, "sold2-nw", Sold2Adapter, "SOLD2-style NW line matcher on XFeat samples (Method 1)"),
+        (LINE_MATCHERS, "lpoint-gnn", LPointGNNAdapter, "paper's L-point GNN + line voting (Method 2, weights=...)"),
+    ]:
+        if name not in reg:  # importing twice (e.g. reload) must not raise
+            reg.register(name, doc)(factory)
+
+
+_register()

@@ -1,0 +1,151 @@
+"""End-to-end render pipeline on the tiny scenario: exact GT, resume, determinism, CLI errors."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from plvo_bench.cli import main as cli_main
+from plvo_bench.conventions import invert, project_world, transform
+from plvo_bench.dataset.reader import Sequence
+from plvo_bench.harness.render_job import render_scenario
+
+from pathlib import Path
+
+TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
+
+CONDITIONS = ("clear", "fog", "night", "glare")
+
+
+def test_every_condition_renders_and_reads_back(tiny_root):
+    for c in CONDITIONS:
+        seq = Sequence.open(tiny_root / "tiny" / c)
+        assert len(seq) == 3
+        assert seq.verify_checksums() > 0
+        f = seq.frame(1)
+        assert f.left.shape == (72, 96) and f.left.dtype == np.uint8
+        assert (f.depth_left > 0).mean() > 0.3, "most of the view hits geometry"
+        man = json.loads((tiny_root / "tiny" / c / "manifest.json").read_text())
+        assert man["condition_params"]["kind"] == c
+        assert man["renderer"]["variant"]["name"] in ("llvm_ad_rgb", "scalar_rgb", "cuda_ad_rgb")
+        assert set(man["seeds"]) >= {"scenario", "world", "drive", "render", "sensor_noise"}
+
+
+def test_gt_is_shared_across_conditions_by_hard_links(tiny_root):
+    a = tiny_root / "tiny" / "clear" / "depth" / "left" / "000001.npz"
+    b = tiny_root / "tiny" / "night" / "depth" / "left" / "000001.npz"
+    assert os.path.samefile(a, b)
+
+
+def test_conditions_differ_as_expected(tiny_root):
+    import cv2
+
+    imgs = {c: Sequence.open(tiny_root / "tiny" / c).frame(1).left.astype(np.float32) for c in CONDITIONS}
+    assert imgs["night"].mean() < 0.7 * imgs["clear"].mean()
+    # Structure contrast, not per-pixel noise: std of the blurred image.
+    contrast = {c: cv2.GaussianBlur(im, (0, 0), 2.0).std() for c, im in imgs.items()}
+    assert contrast["fog"] < contrast["clear"], "fog lowers contrast"
+    assert (imgs["glare"] >= 250).mean() > (imgs["clear"] >= 250).mean(), "glare saturates"
+
+
+def test_gt_lines_are_projections_of_the_3d_lines(tiny_clear):
+    seq = Sequence.open(tiny_clear)
+    f = seq.frame(2)
+    lines3d = seq.lines3d_at(2)
+    ep = {int(i): e for i, e in zip(lines3d.line_id, lines3d.endpoints)}
+    checked = 0
+    for seg, lid, e3, tr in zip(f.lines_left.segments, f.lines_left.line_id, f.lines_left.endpoints3d,
+                                f.lines_left.t_range):
+        # 3D endpoints of the piece lie on the GT 3D line at the recorded parameters...
+        a, b = ep[int(lid)]
+        np.testing.assert_allclose(e3, [a + tr[0] * (b - a), a + tr[1] * (b - a)], atol=1e-6)
+        # ...and project exactly onto the 2D segment endpoints.
+        uv, z = project_world(seq.intrinsics, f.T_world_left, e3)
+        np.testing.assert_allclose(uv.ravel(), seg, atol=1e-3)
+        checked += 1
+    assert checked > 10
+
+
+def test_left_depth_reprojects_into_right_with_disparity(tiny_clear):
+    seq = Sequence.open(tiny_clear)
+    f = seq.frame(1)
+    K, rig = seq.intrinsics, seq.rig
+    v, u = np.nonzero(f.depth_left > 0)
+    z = f.depth_left[v, u].astype(np.float64)
+    p_world = transform(f.T_world_left, K.unproject(np.stack([u, v], -1).astype(float), z))
+    uv_r, z_r = project_world(K, f.T_world_right, p_world)
+    np.testing.assert_allclose(u - uv_r[:, 0], rig.disparity_from_depth(z), atol=1e-6)
+    np.testing.assert_allclose(uv_r[:, 1], v, atol=1e-6)
+    # The right camera's own depth agrees where the point is visible there (same surface).
+    ur, vr = np.rint(uv_r[:, 0]).astype(int), np.rint(uv_r[:, 1]).astype(int)
+    ok = (ur >= 0) & (ur < K.width)
+    zr = f.depth_right[vr[ok], ur[ok]]
+    agree = np.abs(zr - z_r[ok]) < 0.02 * z_r[ok] + 0.05
+    assert agree.mean() > 0.85
+
+
+def test_gt_lines_lie_on_image_edges_in_clear(tmp_path):
+    """Gradient magnitude along GT lines is far above that along random segments."""
+    import cv2
+
+    render_scenario(TINY, tmp_path, conditions=["clear"], frames=2, progress=False)
+    f = Sequence.open(tmp_path / "tiny" / "clear").frame(1)
+    img = cv2.GaussianBlur(f.left.astype(np.float32), (3, 3), 0)
+    g = np.hypot(cv2.Sobel(img, cv2.CV_32F, 1, 0), cv2.Sobel(img, cv2.CV_32F, 0, 1))
+
+    def mean_grad(segs):
+        vals = []
+        for x1, y1, x2, y2 in segs:
+            t = np.linspace(0.1, 0.9, 20)
+            xs, ys = x1 + t * (x2 - x1), y1 + t * (y2 - y1)
+            # max over a 3x3 window: a GT edge sits between two pixel rows
+            xi = np.clip(np.rint(xs).astype(int), 1, g.shape[1] - 2)
+            yi = np.clip(np.rint(ys).astype(int), 1, g.shape[0] - 2)
+            win = np.max([g[yi + dy, xi + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
+            vals.append(win.mean())
+        return float(np.mean(vals))
+
+    segs = f.lines_left.segments
+    rng = np.random.default_rng(0)
+    rand = np.column_stack([rng.uniform(0, 95, len(segs)), rng.uniform(0, 71, len(segs)),
+                            rng.uniform(0, 95, len(segs)), rng.uniform(0, 71, len(segs))])
+    assert mean_grad(segs) > 2.0 * mean_grad(rand)
+
+
+def test_resume_skips_finished_frames_and_is_deterministic(tmp_path, tiny_root):
+    out = tmp_path / "r"
+    shutil.copytree(tiny_root / "tiny" / "clear", out / "tiny" / "clear")
+    d = out / "tiny" / "clear"
+    before = json.loads((d / "manifest.json").read_text())["files"]
+    # Simulate a kill in the middle of frame 2: its image is gone, a temp file is left over.
+    (d / "left" / "000002.png").unlink()
+    (d / "left" / ".000002.png.abc.tmp.png").write_bytes(b"half")
+    stats = render_scenario(TINY, out, conditions=["clear"], frames=3, progress=False,
+                            cache_dir=tiny_root / ".cache")
+    assert stats["clear"].frames_rendered == 1 and stats["clear"].frames_skipped == 2
+    assert not list(d.rglob("*.tmp*")), "stale temporary files are cleaned"
+    after = json.loads((d / "manifest.json").read_text())["files"]
+    assert after == before, "re-rendering a frame reproduces it bit for bit"
+
+
+def test_cli_reports_bad_scenario_clearly(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[camera]\nwidth = 'x'\n")
+    assert cli_main(["render", str(bad), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "camera.width" in err and "Traceback" not in err
+    assert cli_main(["render", str(TINY), "--conditions", "rain", "--out", str(tmp_path)]) == 2
+    assert "conditions.rain" in capsys.readouterr().err
+
+
+def test_preview_png(tiny_root, tmp_path):
+    import cv2
+
+    from plvo_bench.harness.preview import make_preview
+
+    p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
+    img = cv2.imread(str(p))
+    assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
