@@ -149,3 +149,22 @@ def test_preview_png(tiny_root, tmp_path):
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
     assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
+
+
+def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
+    """README's main command on the tiny scenario: render (resumed), preview, runs, report."""
+    from plvo_bench.harness.main_job import main_job
+
+    shutil.copytree(tiny_root / "tiny", tmp_path / "tiny")
+    report = main_job(TINY, tmp_path, frames=3, methods=["orb+lsd-lbd"], results=tmp_path / "res")
+    text = report.read_text()
+    for c in CONDITIONS:
+        assert c in text
+    assert "Table I" in text and "Table II" in text
+    assert (tmp_path / "tiny" / "preview.png").is_file()
+    assert (tmp_path / "res" / "report.md").is_file()
+    runs = sorted((tmp_path / "tiny" / "runs" / "clear").iterdir())
+    assert [r.name for r in runs] == ["orb-lsd-lbd__both__mask-gt", "orb-lsd-lbd__lines__mask-gt",
+                                      "orb-lsd-lbd__points__mask-gt"]
+    m = json.loads((runs[0] / "metrics.json").read_text())
+    assert m["method"] == "orb+lsd-lbd" and m["condition"] == "clear"

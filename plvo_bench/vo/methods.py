@@ -134,13 +134,37 @@ def load_methods_toml(text: str, source: str = "<toml>") -> list[MethodSpec]:
     return [register_method(method_from_table(n, t, source)) for n, t in tomllib.loads(text).items()]
 
 
+# Modules that register more methods when first asked for the list (torch-based learned
+# matchers are imported only then, so classical runs never pay for importing torch).
+PLUGIN_MODULES = ("plvo_bench.learned.methods",)
+_plugins_loaded = False
+
+
+def _load_plugins() -> None:
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    import importlib
+
+    for name in PLUGIN_MODULES:
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name != name:  # a missing dependency inside the plugin is a real error
+                raise
+
+
 def list_methods() -> dict[str, str]:
+    _load_plugins()
     return {n: _METHODS[n].description for n in sorted(_METHODS)}
 
 
 def get_method(name: str | MethodSpec) -> MethodSpec:
     if isinstance(name, MethodSpec):
         return name
+    if name not in _METHODS:
+        _load_plugins()
     if name not in _METHODS:
         raise MethodError(f"unknown VO method '{name}': expected one of {', '.join(sorted(_METHODS))}")
     return _METHODS[name]

@@ -1,0 +1,129 @@
+"""The main job: render a scenario, preview it, run the method suite on every condition,
+write the report (paper's Table I / Table II analogues plus plots).
+
+``plvo-bench all scenarios/default.toml`` is README's first command. Every stage is
+resumable: finished frames and finished runs (a run dir with metrics.json) are skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+from pathlib import Path
+
+from ..atomic import write_json
+from ..errors import PlvoError
+from ..scenario import load_scenario
+from .render_job import DEFAULT_OUT, render_scenario, select_conditions
+
+log = logging.getLogger(__name__)
+
+# (method, modes, mask). Table I needs points / lines / both of the same method; the
+# paper masks dynamic objects (SegFormer); we use the GT mask, the upper bound of that.
+DEFAULT_SUITE: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("orb+lsd-lbd", ("points", "lines", "both"), "gt"),
+    ("sift+lsd-lbd", ("both",), "gt"),
+    ("lsd-lbd-only", ("lines",), "gt"),
+    ("method2", ("points", "lines", "both"), "gt"),
+    ("method1", ("both",), "gt"),
+    ("xfeat+lighterglue", ("points",), "gt"),
+    ("orbslam3", ("points",), "none"),
+)
+
+
+def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
+    """The suite restricted to methods this install can run (ORB-SLAM3 is an optional extra)."""
+    from ..vo.methods import list_methods
+
+    names = set(list_methods())
+    try:
+        import importlib.util
+
+        if importlib.util.find_spec("pyorbslam3") is not None:
+            names.add("orbslam3")
+    except (ImportError, ValueError):
+        pass
+    if only:
+        unknown = [m for m in only if m not in names]
+        if unknown:
+            raise PlvoError(f"--methods: unknown or unavailable method {unknown[0]!r}; "
+                            f"expected some of {', '.join(sorted(names))}")
+        chosen = [s for s in suite if s[0] in only]
+        chosen += [(m, ("both",), "gt") for m in only if m not in {s[0] for s in suite}]
+        return chosen
+    skipped = [s[0] for s in suite if s[0] not in names]
+    if skipped:
+        log.warning("skipping methods not available in this install: %s", ", ".join(skipped))
+    return [s for s in suite if s[0] in names]
+
+
+def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
+    return root / "runs" / cond / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+
+
+def run_suite(sequence_root: Path, conditions: list[str], suite, *, force: bool = False) -> list[Path]:
+    from .run import run_method
+
+    runs = []
+    for cond in conditions:
+        seq_dir = sequence_root / cond
+        for method, modes, mask in suite:
+            for mode in modes:
+                rd = _run_dir(sequence_root, cond, method, mode, mask)
+                if (rd / "metrics.json").is_file() and not force:
+                    log.info("run %s exists, skipped (use --force to redo)", rd)
+                else:
+                    log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
+                    run_method(method, seq_dir, mode=mode, mask=mask, out=rd)
+                runs.append(rd)
+    return runs
+
+
+def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
+             frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
+             results: str | Path | None = None, force: bool = False) -> Path:
+    """Render -> preview -> run the suite -> report. Returns the report path."""
+    from .preview import make_preview
+    from .report import make_report
+
+    sc = load_scenario(scenario)
+    names = select_conditions(sc, conditions)
+    suite = available_suite(only=methods)
+    out = Path(out)
+    render_scenario(scenario, out, conditions=names, frames=frames, quality=quality)
+    root = out / sc.name
+    preview = make_preview(root, root / "preview.png")
+    runs = run_suite(root, names, suite, force=force)
+    report = make_report(runs, root / "report")
+    write_json(root / "report" / "job.json", {
+        "scenario": str(scenario), "conditions": names, "frames": frames, "quality": quality,
+        "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
+        "runs": [str(r) for r in runs], "preview": str(preview)})
+    if results:
+        dest = Path(results)
+        if dest.exists():
+            shutil.rmtree(dest)
+        shutil.copytree(root / "report", dest)
+        shutil.copy2(preview, dest / "preview.png")
+        log.info("report copied to %s", dest)
+    print(f"preview: {preview}\nreport:  {report}")
+    return Path(report)
+
+
+def _cmd_all(args: argparse.Namespace) -> int:
+    main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames, quality=args.quality,
+             methods=args.methods, results=args.results, force=args.force)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("all", help="render + preview + run the method suite on every condition + report")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/default.toml")
+    p.add_argument("--out", default=str(DEFAULT_OUT), help="dataset/run root (default: out)")
+    p.add_argument("--conditions", nargs="+", metavar="NAME")
+    p.add_argument("--frames", type=int, help="only the first N frames")
+    p.add_argument("--quality", choices=("preview", "full"), default="full")
+    p.add_argument("--methods", nargs="+", metavar="METHOD", help="subset of the suite (default: all available)")
+    p.add_argument("--results", help="also copy the report folder here (e.g. results/default)")
+    p.add_argument("--force", action="store_true", help="redo runs that already have metrics.json")
+    p.set_defaults(func=_cmd_all)
