@@ -318,7 +318,7 @@ def test_line_and_sold2_matchers_run_on_xfeat(xfeat_det):
     d = np.minimum(np.linalg.norm(w - b, axis=1), np.linalg.norm(w - b[:, [2, 3, 0, 1]], axis=1))
     mid = np.linalg.norm((w[:, :2] + w[:, 2:]) / 2 - (b[:, :2] + b[:, 2:]) / 2, axis=1)
     assert (np.minimum(d, mid) < 10).mean() > 0.6
-    res = line_gnn(descriptor_dim=64, layers=["self", "cross"]).match_lines(l0, f0, l1, f1)
+    res = line_gnn(None, descriptor_dim=64, layers=["self", "cross"]).match_lines(l0, f0, l1, f1)
     assert len(res.lpoints0) > 0 and res.lpoints0.line_index.max() < len(l0)
     assert len(np.unique(res.matches[:, 0])) == len(res.matches) == len(np.unique(res.matches[:, 1]))
 
@@ -346,6 +346,6 @@ def test_registered_components(xfeat_det):
     assert len(lm) > 5 and (lm.scores <= 1).all()
     allowed = np.zeros((len(l0), len(l1)), bool)
     assert len(LINE_MATCHERS.create("sold2-nw")(l0, l1, allowed, image0=img0, image1=img1)) == 0
-    lg = LINE_MATCHERS.create("lpoint-gnn", descriptor_dim=64, layers=["self", "cross"])
+    lg = LINE_MATCHERS.create("lpoint-gnn", weights=None, descriptor_dim=64, layers=["self", "cross"])
     out = lg(l0, l1, image0=img0, image1=img1)
     assert out.idx.shape[1] == 2

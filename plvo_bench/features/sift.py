@@ -39,4 +39,15 @@ class SIFT:
         return _from_cv(list(kps), desc, self.desc_kind)
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
-        return self.describe(image, self.detect(image, mask))
+        return self.detect_and_describe(image, mask)
+
+    def detect_and_describe(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
+        # one call shares the scale space (detect + compute builds it twice)
+        m = None if mask is None else mask.astype(np.uint8) * 255
+        kps, desc = self._cv.detectAndCompute(image, m)
+        if desc is None or len(kps) == 0:
+            return Keypoints.empty(self.desc_dim, self.desc_kind)
+        desc = desc.astype(np.float32)
+        if self.conf["root_sift"]:
+            desc = np.sqrt(desc / np.maximum(desc.sum(axis=1, keepdims=True), 1e-9))
+        return _from_cv(list(kps), desc, self.desc_kind)

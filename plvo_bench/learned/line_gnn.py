@@ -13,7 +13,7 @@ from . import line_vote, lpoints
 from .dense import DenseFeatures
 from .glue_matcher import BASE_CONFIG, GlueMatcher, merge_config
 from .lpoints import LPoints, sample_lpoints
-from .point_gnn import load_weights, read_checkpoint
+from .point_gnn import SHIPPED, load_weights, read_checkpoint
 
 
 @dataclass
@@ -54,10 +54,13 @@ class LineGNN(GlueMatcher):
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 
 
-def line_gnn(weights: str | None = None, lpoint_config: dict[str, Any] | None = None,
+def line_gnn(weights: str | None = SHIPPED, lpoint_config: dict[str, Any] | None = None,
              vote_config: dict[str, Any] | None = None, **config: Any) -> LineGNN:
-    """Paper's L-point line matcher (GNN over L-points + voting); untrained unless ``weights``."""
-    st = read_checkpoint(weights)
+    """Paper's L-point line matcher (GNN over L-points + voting) with the shipped weights by
+    default (``weights=PATH``: a training run's ``model.pt``; ``None``: untrained). The
+    L-point sampling config saved with the weights is used, so inference samples L-points
+    the way the training data did."""
+    st = read_checkpoint(weights, "line_gnn")
     return load_weights(LineGNN({**st.get("model_config", {}), **config},
                                 {**st.get("lpoints", {}), **(lpoint_config or {})},
                                 {**st.get("vote", {}), **(vote_config or {})}), st)

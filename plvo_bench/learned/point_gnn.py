@@ -2,12 +2,13 @@
 (the paper's SuperGlue stage; own weights and loss)."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .dense import DenseFeatures
+from .dense import DenseFeatures, FeatureError
 from .glue_matcher import BASE_CONFIG, GlueMatcher
 
 
@@ -22,9 +23,29 @@ class PointGNN(GlueMatcher):
                                  f1.keypoints, f1.scores, f1.descriptors, f1.image_size)
 
 
-def read_checkpoint(path: str | None) -> dict[str, Any]:
-    """``model.pt`` / ``last.pt`` of :func:`plvo_bench.learned.train.train_matcher` ({} if no path)."""
-    return torch.load(path, map_location="cpu", weights_only=False) if path else {}
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+SHIPPED = "shipped"  # weights= value meaning the package's own trained weights
+
+
+def shipped_weights(name: str) -> Path:
+    """Path of the weights shipped in the package (``point_gnn`` | ``line_gnn``)."""
+    p = WEIGHTS_DIR / f"{name}.pt"
+    if not p.is_file():
+        raise FeatureError(f"{p}: shipped weights missing; train them with 'plvo-bench train-matcher "
+                           f"--net {'points' if name == 'point_gnn' else 'lines'} --install' or pass weights=PATH")
+    return p
+
+
+def read_checkpoint(path: str | Path | None, name: str = "point_gnn") -> dict[str, Any]:
+    """``model.pt`` / ``last.pt`` of :func:`plvo_bench.learned.train.train_matcher` ({} if no
+    path; ``SHIPPED`` = the package's weights for ``name``)."""
+    if path is None:
+        return {}
+    if path == SHIPPED:
+        path = shipped_weights(name)
+    if not Path(path).is_file():
+        raise FeatureError(f"{path}: weights file not found")
+    return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def load_weights(model: GlueMatcher, state: dict[str, Any]) -> GlueMatcher:
@@ -33,10 +54,12 @@ def load_weights(model: GlueMatcher, state: dict[str, Any]) -> GlueMatcher:
     return model.eval()
 
 
-def point_gnn(weights: str | None = None, **config: Any) -> PointGNN:
-    """Paper's P-point matcher (attention GNN + Sinkhorn); untrained unless ``weights``.
+def point_gnn(weights: str | Path | None = SHIPPED, **config: Any) -> PointGNN:
+    """Paper's P-point matcher (attention GNN + Sinkhorn) with the shipped weights by
+    default; ``weights=PATH`` loads a training run's ``model.pt``, ``weights=None`` gives
+    an untrained network.
 
     The network config stored in the checkpoint is used; ``config`` may override only
     inference keys such as ``match_threshold`` or ``sinkhorn_iters``."""
-    st = read_checkpoint(weights)
+    st = read_checkpoint(weights, "point_gnn")
     return load_weights(PointGNN({**st.get("model_config", {}), **config}), st)

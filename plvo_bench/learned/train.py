@@ -32,9 +32,14 @@ DEFAULT_TRAIN_CONFIG: dict[str, Any] = {
     "loss_balance": None,  # None = paper's plain NLL mean; 0.5 = glue-factory balance
     "grad_clip": 1.0,
     "checkpoint_every": 100,
+    # Validation during training (0 = only at the end): precision/recall on at most
+    # val_max_pairs of the validation pairs every val_every steps, kept in the record.
+    "val_every": 0,
+    "val_max_pairs": 48,
     # torch intra-op threads during training (None = leave as is). Small graphs run
     # faster on one thread, and much faster when other processes share the cores.
     "num_threads": None,
+    "device": "cpu",  # cpu | cuda | auto (cuda when available)
     "model": {},  # overrides of the network's default config
     "lpoints": {},  # L-point sampling config saved with the lines network
     "vote": {},  # voting config saved with the lines network
@@ -77,6 +82,22 @@ def pair_tensors(p: MatchPair, max_points: int, rng: np.random.Generator) -> dic
             "gt_matches0": t(m0, torch.long), "gt_matches1": t(m1, torch.long)}
 
 
+def _resumable(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The config keys a resumed run must share with its checkpoint: the schedule length
+    and thread count may change (resume to train longer), nothing else."""
+    return {k: v for k, v in cfg.items() if k not in ("steps", "num_threads", "device")}
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise ConfigError(f"train_matcher: key 'device': expected 'cpu', 'cuda' or 'auto', got {name!r}")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"train_matcher: key 'device' is {name!r} but torch sees no CUDA device")
+    return torch.device(name)
+
+
 def _save(path: Path, obj: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
@@ -86,14 +107,15 @@ def _save(path: Path, obj: dict) -> None:
 def evaluate(model: torch.nn.Module, pairs: Sequence[MatchPair], max_points: int = 100000) -> dict[str, float]:
     """Mean loss, match precision and recall against the labels (ignored points excluded)."""
     model.eval()
+    dev = next(model.parameters()).device
     rng = np.random.default_rng(0)
     losses, tp, n_pred, n_gt = [], 0, 0, 0
     with torch.no_grad():
         for p in pairs:
-            d = pair_tensors(p, max_points, rng)
+            d = {n: v.to(dev) for n, v in pair_tensors(p, max_points, rng).items()}
             out = model(d)
             losses.append(float(nll_loss(out["log_assignment"], d["gt_matches0"], d["gt_matches1"])["total"]))
-            pred, gt = out["matches0"][0].numpy(), d["gt_matches0"][0].numpy()
+            pred, gt = out["matches0"][0].cpu().numpy(), d["gt_matches0"][0].cpu().numpy()
             known = gt != -2
             tp += int(((pred == gt) & (pred >= 0) & known).sum())
             n_pred += int(((pred >= 0) & known).sum())
@@ -123,24 +145,31 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg["seed"])
     rng = np.random.default_rng(cfg["seed"])
-    model = build_net(net, cfg)
+    dev = _device(cfg["device"])
+    model = build_net(net, cfg).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=cfg["lr"])
-    step, curve, elapsed = 0, [], 0.0
+    step, curve, elapsed, val_curve = 0, [], 0.0, []
     ckpt = out / "last.pt"
     if resume and ckpt.exists():
         st = torch.load(ckpt, map_location="cpu", weights_only=False)
-        if st["net"] != net or st["config"] != cfg:
+        if st["net"] != net or _resumable(st["config"]) != _resumable(cfg):
             raise ConfigError(f"{ckpt}: checkpoint was written for net={st['net']!r} with another config; "
                               "use a new out_dir or resume=False")
         model.load_state_dict(st["model"]); opt.load_state_dict(st["optim"])
         step, curve, elapsed = st["step"], st["curve"], st["elapsed_s"]
+        val_curve = st.get("val_curve", [])
         rng.bit_generator.state = st["np_rng"]; torch.set_rng_state(st["torch_rng"])
 
     def record() -> dict[str, Any]:
         return {"net": net, "config": cfg, "model_config": model.conf,
                 "data": {"n_pairs": len(data_pairs), "seeds": data_seeds,
                          "n_positive": int(sum(p.n_positive for p in data_pairs))},
-                "step": step, "curve": curve, "elapsed_s": elapsed, "torch": torch.__version__}
+                "step": step, "curve": curve, "val_curve": val_curve, "elapsed_s": elapsed,
+                "torch": torch.__version__, "threads": torch.get_num_threads()}
+
+    val_sub = list(val_pairs or [])
+    if len(val_sub) > cfg["val_max_pairs"]:  # a fixed, evenly spread subset: comparable points on the curve
+        val_sub = [val_sub[int(i)] for i in np.linspace(0, len(val_sub) - 1, cfg["val_max_pairs"])]
 
     bar = None
     if progress:
@@ -152,7 +181,7 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
         opt.zero_grad()
         total = 0.0
         for k in rng.integers(0, len(data_pairs), cfg["batch_pairs"]):
-            d = pair_tensors(data_pairs[int(k)], cfg["max_points"], rng)
+            d = {n: v.to(dev) for n, v in pair_tensors(data_pairs[int(k)], cfg["max_points"], rng).items()}
             res = model(d)
             loss = nll_loss(res["log_assignment"], d["gt_matches0"], d["gt_matches1"], cfg["loss_balance"])["total"]
             (loss / cfg["batch_pairs"]).backward()
@@ -165,16 +194,20 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
         curve.append([step, total])
         if bar is not None:
             bar.update(1); bar.set_postfix(loss=f"{total:.3f}")
+        if val_sub and cfg["val_every"] and step % cfg["val_every"] == 0:
+            v = evaluate(model, val_sub)
+            val_curve.append([step, v["loss"], v["precision"], v["recall"]])
+            model.train()
         if step % cfg["checkpoint_every"] == 0 or step == cfg["steps"]:
             _save(ckpt, {"net": net, "config": cfg, "model": model.state_dict(), "optim": opt.state_dict(),
-                         "step": step, "curve": curve, "elapsed_s": elapsed,
+                         "step": step, "curve": curve, "elapsed_s": elapsed, "val_curve": val_curve,
                          "np_rng": copy.deepcopy(rng.bit_generator.state), "torch_rng": torch.get_rng_state()})
     if bar is not None:
         bar.close()
     rec = record()
     if val_pairs:
         rec["val"] = evaluate(model, val_pairs)
-    _save(out / "model.pt", {"net": net, "model": model.state_dict(), "model_config": model.conf,
+    _save(out / "model.pt", {"net": net, "model": {k: v.cpu() for k, v in model.state_dict().items()}, "model_config": model.conf,
                              "lpoints": cfg["lpoints"], "vote": cfg["vote"]})
     (out / "record.json").write_text(json.dumps(rec, indent=1))
     return rec

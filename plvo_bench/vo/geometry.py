@@ -62,36 +62,76 @@ def fit_line_3d(P: np.ndarray, inlier_tol, min_inliers: int):
     ~10 samples per segment, so this is deterministic RANSAC), the one with the most
     points within ``inlier_tol`` (scalar or per point (S,)) wins, then an SVD refit on its
     inliers. Returns (centroid, unit direction, inlier mask) or None when fewer than
-    ``min_inliers`` points agree."""
+    ``min_inliers`` points agree. One line of :func:`fit_lines_3d`."""
     S = len(P)
     if S < max(2, min_inliers):
         return None
     tol = np.broadcast_to(np.asarray(inlier_tol, dtype=np.float64), (S,))
+    c, d, keep, ok = fit_lines_3d(np.asarray(P, np.float64)[None], tol[None], np.ones((1, S), bool), min_inliers)
+    return (c[0], d[0], keep[0]) if ok[0] else None
+
+
+def _masked_fit(P: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid (N, 3) and principal direction (N, 3) of the kept points of each line."""
+    w = keep[..., None].astype(np.float64)
+    c = (P * w).sum(1) / np.maximum(w.sum(1), 1.0)
+    X = (P - c[:, None]) * w  # dropped points contribute nothing to the scatter
+    _, _, vt = np.linalg.svd(X, full_matrices=False)
+    return c, vt[:, 0]
+
+
+def _residuals(P, c, d):
+    diff = P - c[:, None]
+    return np.linalg.norm(diff - np.einsum("nsk,nk->ns", diff, d)[..., None] * d[:, None], axis=2)
+
+
+def fit_lines_3d(P: np.ndarray, tol: np.ndarray, valid: np.ndarray, min_inliers: int):
+    """Batched :func:`fit_line_3d` (one vectorised pass instead of a Python loop per line).
+
+    ``P`` (N, S, 3) sample points per line, ``tol`` (N, S) inlier tolerances, ``valid``
+    (N, S) which samples exist. Returns centroids (N, 3), unit directions (N, 3), inlier
+    masks (N, S) and ``ok`` (N,) (lines where at least ``min_inliers`` points agree).
+    """
+    N, S, _ = P.shape
+    P = np.where(valid[..., None], P, 0.0)
+    tol = np.where(valid, tol, -1.0)  # a missing sample is never an inlier
     i, j = np.triu_indices(S, 1)
-    d = P[j] - P[i]
-    nd = np.linalg.norm(d, axis=1)
-    good = nd > 1e-9
-    i, d = i[good], d[good] / nd[good, None]
-    diff = P[None, :, :] - P[i][:, None, :]  # (H, S, 3)
-    along = np.einsum("hsk,hk->hs", diff, d)
-    dist = np.linalg.norm(diff - along[..., None] * d[:, None, :], axis=2)
-    count = (dist <= tol[None]).sum(1)
-    if len(count) == 0 or count.max() < min_inliers:
-        return None
-    keep = dist[int(np.argmax(count))] <= tol
-    for _ in range(2):  # refit on the inliers, re-select once more
-        c = P[keep].mean(0)
-        _, _, vt = np.linalg.svd(P[keep] - c, full_matrices=False)
-        dirn = vt[0]
-        diff1 = P - c
-        res = np.linalg.norm(diff1 - np.outer(diff1 @ dirn, dirn), axis=1)
-        new_keep = res <= tol
-        if new_keep.sum() < min_inliers or np.array_equal(new_keep, keep):
-            break
-        keep = new_keep
-    if keep.sum() < min_inliers:
-        return None
-    return c, dirn, keep
+    d = P[:, j] - P[:, i]  # (N, H, 3) hypotheses through every pair of samples
+    nd = np.linalg.norm(d, axis=2)
+    good = (nd > 1e-9) & valid[:, i] & valid[:, j]
+    d = d / np.maximum(nd, 1e-12)[..., None]
+    diff = P[:, None, :, :] - P[:, i][:, :, None, :]  # (N, H, S, 3)
+    along = np.einsum("nhsk,nhk->nhs", diff, d)
+    dist = np.linalg.norm(diff - along[..., None] * d[:, :, None, :], axis=3)
+    inl = dist <= tol[:, None, :]
+    count = np.where(good, inl.sum(2), -1)
+    if count.shape[1] == 0:
+        z = np.zeros((N, 3))
+        return z, z, np.zeros((N, S), bool), np.zeros(N, bool)
+    best = count.argmax(1)
+    ok = count[np.arange(N), best] >= min_inliers
+    keep = inl[np.arange(N), best] & ok[:, None]
+    # refit on the inliers, re-select once more (same rule as the one-line version)
+    c, dirn = _masked_fit(P, keep)
+    go = ok.copy()
+    for it in range(2):
+        new = (_residuals(P, c, dirn) <= tol) & valid
+        go &= (new.sum(1) >= min_inliers) & np.any(new != keep, axis=1)
+        keep = np.where(go[:, None], new, keep)
+        if it == 0 and go.any():
+            c2, d2 = _masked_fit(P, keep)
+            c, dirn = np.where(go[:, None], c2, c), np.where(go[:, None], d2, dirn)
+    ok &= keep.sum(1) >= min_inliers
+    return c, dirn, keep, ok
+
+
+def closest_on_lines_to_rays(c: np.ndarray, d: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """Batched :func:`closest_on_line_to_ray`: lines (N, 3) + (N, 3), rays (N, 3) -> (N, 3)."""
+    r = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    a, b, e = (d * d).sum(-1), (d * r).sum(-1), (r * r).sum(-1)
+    den = a * e - b * b
+    s = (b * (r * c).sum(-1) - e * (d * c).sum(-1)) / np.where(np.abs(den) < 1e-12, 1.0, den)
+    return np.where((np.abs(den) < 1e-12)[..., None], c, c + s[..., None] * d)
 
 
 def closest_on_line_to_ray(c: np.ndarray, d: np.ndarray, ray: np.ndarray) -> np.ndarray:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Iterable
 
 import numpy as np
 
+from ..atomic import write_text
 from ..errors import PlvoError
 
 FORMAT_VERSION = 2  # bump when the training algorithm changes: it is part of the cache key
@@ -276,19 +276,6 @@ def default_cache_dir() -> Path:
     return Path(root) / "orbvocab"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def vocab_info(path: str | os.PathLike) -> dict:
     """The sidecar JSON written next to a trained vocabulary (params, hash, timings)."""
     side = Path(path).with_suffix(".json")
@@ -342,11 +329,11 @@ def train_vocabulary(images: Iterable[np.ndarray], *, k: int = 10, levels: int =
                 "sha256": hashlib.sha256(text.encode()).hexdigest(),
                 "extract_s": round(t_extract, 3), "train_s": round(time.perf_counter() - t1, 3),
                 "note": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)"}
-        _atomic_write(cached.with_suffix(".json"), json.dumps(info, indent=1))
-        _atomic_write(cached, text)  # last: its existence marks a complete cache entry
+        write_text(cached.with_suffix(".json"), json.dumps(info, indent=1))
+        write_text(cached, text)  # last: its existence marks a complete cache entry
     if out_path is None:
         return cached
     out = Path(out_path)
-    _atomic_write(out, cached.read_text())
-    _atomic_write(out.with_suffix(".json"), cached.with_suffix(".json").read_text())
+    write_text(out, cached.read_text())
+    write_text(out.with_suffix(".json"), cached.with_suffix(".json").read_text())
     return out

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -37,8 +38,11 @@ from .types import FrameRecord, VOResult
 
 DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
                     "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
-                    "mask_dilate_px": 5}
+                    "mask_dilate_px": 5, "threads": 2}
 MASKS = ("none", "gt")
+# components known to run safely in a second thread (OpenCV, GIL released, own instances);
+# others (e.g. torch models a plugin registers) run serially
+_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd"}
 
 
 class VOConfigError(PlvoError):
@@ -86,6 +90,9 @@ class StereoVO:
         self.ld = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
         self.lde = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
         self.lm = LINE_MATCHERS.create(self.spec.line_matcher, **comp("line_matcher")) if self.use_lines else None
+        # OpenCV detector objects are not thread-safe: the right image gets its own pair
+        self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
+        self.lde_r = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
         self.stereo_conf = {**DEFAULT_STEREO, **cfg.get("stereo", {})}
         self.pose_conf = {**DEFAULT_POSE, **cfg.get("pose", {})}
         self.track_conf = {**DEFAULT_TRACKING, **cfg.get("tracking", {})}
@@ -101,6 +108,10 @@ class StereoVO:
         self.poses: list[np.ndarray] = []
         self.n_lost = 0
         self._ref_images: dict[int, np.ndarray] = {}  # left images of prev/key (for learned matchers)
+        # one worker for the left image's lines (see _features); "threads": 1 runs serially
+        threaded = self.use_lines and self.track_conf["threads"] > 1 and \
+            {self.spec.line_detector, self.spec.line_descriptor} <= _THREAD_SAFE
+        self._pool = ThreadPoolExecutor(1) if threaded else None
 
     # ------------------------------------------------------------------ features
     def _static_mask(self, frame) -> np.ndarray | None:
@@ -115,26 +126,52 @@ class StereoVO:
             dyn = cv2.dilate(dyn.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
         return ~dyn
 
+    def _left_lines(self, left, mask) -> tuple[Lines, float, float]:
+        t0 = time.perf_counter()
+        sl = self.ld(left, mask)
+        t1 = time.perf_counter()
+        sl = self.lde(left, sl)
+        return sl, t1 - t0, time.perf_counter() - t1
+
+    def _points(self, image, mask=None) -> tuple[Keypoints, float, float]:
+        t0 = time.perf_counter()
+        fused = getattr(self.pf, "detect_and_describe", None)
+        if fused is not None:  # one pass shares the pyramid; counted as detection time
+            return fused(image, mask), time.perf_counter() - t0, 0.0
+        k = self.pf.detect(image, mask)
+        t1 = time.perf_counter()
+        return self.pf.describe(image, k), t1 - t0, time.perf_counter() - t1
+
     def _features(self, index, left, right, mask, tm) -> _Frame:
+        """Detect + describe both images, stereo -> 3D. The left image's line detection runs
+        in a worker thread beside the point features and the right image's lines (OpenCV
+        releases the GIL), so two cores work at once; stage times are per-thread work
+        summed over both threads, ``total`` stays wall-clock."""
         t = time.perf_counter
         kp = P = lines = L = None
-        t0 = t()
+        det = desc = 0.0
+        fut = self._pool.submit(self._left_lines, left, mask) if self.use_lines and self._pool else None
         if self.use_points:
-            kl, kr = self.pf.detect(left, mask), self.pf.detect(right)
+            kl, a, b = self._points(left, mask)
+            kr, a2, b2 = self._points(right)
+            det, desc = det + a + a2, desc + b + b2
         if self.use_lines:
-            sl, sr = self.ld(left, mask), self.ld(right)
-        t1 = t()
-        if self.use_points:
-            kl, kr = self.pf.describe(left, kl), self.pf.describe(right, kr)
-        if self.use_lines:
-            sl, sr = self.lde(left, sl), self.lde(right, sr)
+            t0 = t()
+            sr = self.ld_r(right)
+            t1 = t()
+            sr = self.lde_r(right, sr)
+            det, desc = det + t1 - t0, desc + t() - t1
         t2 = t()
         if self.use_points:
             kp, P = kl, self.stereo.points(left, right, kl, kr, self.pm)
+        st = t() - t2
         if self.use_lines:
+            sl, a, b = fut.result() if fut is not None else self._left_lines(left, mask)
+            det, desc = det + a, desc + b
+            t3 = t()
             lines, L = sl, self.stereo.lines(left, right, sl, sr, self.lm)
-        t3 = t()
-        tm.update(detect=t1 - t0, describe=t2 - t1, stereo=t3 - t2)
+            st += t() - t3
+        tm.update(detect=det, describe=desc, stereo=st)
         return _Frame(index, kp, P, lines, L, np.eye(4))
 
     # ------------------------------------------------------------------ tracking

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..conventions import StereoRig
 from ..features.types import Keypoints, Lines, sample_segments
-from .geometry import closest_on_line_to_ray, fit_line_3d, segment_lines
+from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
 DEFAULT_STEREO = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
                   "patch": 5, "line_samples": 10, "line_min_angle_deg": 12.0, "line_max_depth": 40.0,
@@ -94,21 +94,22 @@ class SparseStereo:
         allowed = (ov >= c["line_row_overlap"]) & (dmid >= c["d_min"]) & (dmid <= c["d_max"])
         allowed &= _not_horizontal(ll, c["line_min_angle_deg"])[:, None]
         m = matcher(ll, lr, allowed=allowed, image0=left, image1=right)
-        for i, j in m.idx:
-            P = self._line_from_samples(sl[i], hr[j], (lo_r[j], hi_r[j]))
-            if P is not None:
-                out.P[i], out.valid[i] = P, True
+        if len(m) == 0:
+            return out
+        i, j = m.idx[:, 0], m.idx[:, 1]
+        # every matched left line at once: sample it, read each sample's disparity off the
+        # right *infinite* line at the sample's row (within the right segment's rows)
+        pts = sample_segments(sl[i], c["line_samples"])  # (K, S, 2)
+        h = hr[j]
+        okh = np.abs(h[:, 0]) >= 1e-6
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ur = -(h[:, None, 1] * pts[..., 1] + h[:, None, 2]) / np.where(okh, h[:, 0], 1.0)[:, None]
+        d = pts[..., 0] - ur
+        ok = (d >= c["d_min"]) & (d <= c["d_max"]) & okh[:, None]
+        ok &= (pts[..., 1] >= lo_r[j, None] - 2) & (pts[..., 1] <= hi_r[j, None] + 2)
+        P, valid = lift_lines(self.rig, sl[i], pts, np.where(ok, d, 1.0), ok, c)
+        out.P[i[valid]], out.valid[i[valid]] = P[valid], True
         return out
-
-    def _line_from_samples(self, seg: np.ndarray, hr: np.ndarray, rows: tuple[float, float]):
-        c = self.c
-        pts = sample_segments(seg[None], c["line_samples"])[0]
-        if abs(hr[0]) < 1e-6:
-            return None
-        ur = -(hr[1] * pts[:, 1] + hr[2]) / hr[0]
-        d = pts[:, 0] - ur
-        ok = (d >= c["d_min"]) & (d <= c["d_max"]) & (pts[:, 1] >= rows[0] - 2) & (pts[:, 1] <= rows[1] + 2)
-        return lift_line(self.rig, seg, pts[ok], d[ok], c)
 
 
 class SGBMStereo(SparseStereo):
@@ -148,15 +149,15 @@ class SGBMStereo(SparseStereo):
         n = len(ll)
         out = StereoLines(np.full((n, 2, 3), np.nan), np.zeros(n, bool))
         disp = self.disparity(left, right)
-        good = _not_horizontal(ll, self.c["line_min_angle_deg"]) if n else np.zeros(0, bool)
-        for i in np.where(good)[0]:
-            seg = ll.segments[i].astype(np.float64)
-            pts = sample_segments(seg[None], self.c["line_samples"])[0]
-            d = self._sample(disp, pts)
-            ok = d >= self.c["d_min"]
-            P = lift_line(self.rig, seg, pts[ok], d[ok], self.c)
-            if P is not None:
-                out.P[i], out.valid[i] = P, True
+        good = np.where(_not_horizontal(ll, self.c["line_min_angle_deg"]))[0] if n else np.zeros(0, np.int64)
+        if len(good) == 0:
+            return out
+        segs = ll.segments[good].astype(np.float64)
+        pts = sample_segments(segs, self.c["line_samples"])
+        d = self._sample(disp, pts.reshape(-1, 2)).reshape(pts.shape[:2])
+        ok = d >= self.c["d_min"]
+        P, valid = lift_lines(self.rig, segs, pts, np.where(ok, d, 1.0), ok, self.c)
+        out.P[good[valid]], out.valid[good[valid]] = P[valid], True
         return out
 
 
@@ -166,26 +167,40 @@ def _not_horizontal(lines: Lines, min_angle_deg: float) -> np.ndarray:
     return np.minimum(a, np.pi - a) >= np.radians(min_angle_deg)
 
 
-def lift_line(rig: StereoRig, seg: np.ndarray, pts: np.ndarray, d: np.ndarray, c: dict):
-    """Sampled pixels + disparities -> robust 3D line -> 3D endpoints (2, 3) or None."""
-    if len(pts) < c["line_min_inliers"]:
-        return None
+def lift_lines(rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray, ok: np.ndarray,
+               c: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Sampled pixels + disparities -> robust 3D lines -> 3D endpoints, all lines at once.
+
+    ``segs`` (K, 4) left segments, ``pts`` (K, S, 2) their samples, ``d`` (K, S)
+    disparities, ``ok`` (K, S) usable samples. Returns endpoints (K, 2, 3) (rays through
+    the segment's endpoints meet the fitted line) and ``valid`` (K,)."""
+    K_, S = ok.shape
+    if K_ == 0:
+        return np.zeros((0, 2, 3)), np.zeros(0, bool)
     K = rig.intrinsics
-    z = rig.depth_from_disparity(d)
-    P = K.unproject(pts, z)
+    z = rig.depth_from_disparity(np.where(ok, d, 1.0).reshape(-1)).reshape(K_, S)
+    P = K.unproject(pts.reshape(-1, 2), z.reshape(-1)).reshape(K_, S, 3)
     # tolerance: 3 sigma of the depth error for a 0.5 px disparity error, at least 2 cm
     tol = np.maximum(0.02, 3.0 * z ** 2 / (K.fx * rig.baseline) * 0.5)
-    fit = fit_line_3d(P, tol, c["line_min_inliers"])
-    if fit is None:
+    cen, dirn, keep, valid = fit_lines_3d(P, tol, ok, c["line_min_inliers"])
+    valid &= ok.sum(1) >= c["line_min_inliers"]
+    zk = np.where(keep, z, np.nan)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(valid[:, None], zk, 1.0), axis=1)
+    valid &= med <= c["line_max_depth"]
+    rays = K.unproject(segs.reshape(-1, 2), np.ones(2 * K_)).reshape(K_, 2, 3)
+    ends = closest_on_lines_to_rays(np.repeat(cen[:, None], 2, 1), np.repeat(dirn[:, None], 2, 1), rays)
+    valid &= np.all(ends[..., 2] > 0.1, axis=1)
+    return ends, valid
+
+
+def lift_line(rig: StereoRig, seg: np.ndarray, pts: np.ndarray, d: np.ndarray, c: dict):
+    """One line of :func:`lift_lines`: endpoints (2, 3) or None."""
+    if len(pts) < c["line_min_inliers"]:
         return None
-    cen, dirn, keep = fit
-    if np.median(z[keep]) > c["line_max_depth"]:
-        return None
-    rays = K.unproject(seg.reshape(2, 2), np.ones(2))
-    ends = np.stack([closest_on_line_to_ray(cen, dirn, r) for r in rays])
-    if np.any(ends[:, 2] <= 0.1):
-        return None
-    return ends
+    P, valid = lift_lines(rig, np.asarray(seg, np.float64)[None], np.asarray(pts, np.float64)[None],
+                          np.asarray(d, np.float64)[None], np.ones((1, len(pts)), bool), c)
+    return P[0] if valid[0] else None
 
 
 def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.ndarray, patch: int,
