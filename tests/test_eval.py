@@ -389,3 +389,94 @@ def test_real_vo_on_synthetic_source_end_to_end(tmp_path, monkeypatch):
     assert m["matching"]["lines"]["matches"] > 0 and m["matching"]["lines"]["precision"] is None
     assert m["trajectory"]["ate"]["rmse"] < 0.2
     assert m["condition"] == "clear" and m["timing"]["fps"] > 0
+
+
+# ----------------------------------------------------------------------------- stereo lines
+
+class FakeSequenceL3D(FakeSequence):
+    """FakeSequence with the world-frame GT 3D lines of LINES3D."""
+
+    def lines3d_at(self, i):
+        from plvo_bench.world.types import LineSet
+
+        ids = np.array(sorted(LINES3D), np.int64)
+        ep = np.array([LINES3D[k] for k in ids], np.float64)
+        return LineSet(ids, ep, np.zeros_like(ep), np.zeros(len(ids), np.int64))
+
+
+def _stereo_record(seq, i: int, depth_err: float = 0.2) -> FrameRecord:
+    """Frame i's two GT segments + one spurious, all 'triangulated': line 7 exact, line 9
+    pushed ``depth_err`` m along the optical axis (perpendicular to it: it runs along world y)."""
+    f = seq.frame(i)
+    T_cam_world = np.linalg.inv(f.T_world_left)
+    cam = [np.array(LINES3D[k]) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3] for k in (7, 9)]
+    cam[1] = cam[1] + [0.0, 0.0, depth_err]
+    segs = np.vstack([f.lines_left.segments, [[2, 40, 12, 46]]]).astype(np.float32)
+    return FrameRecord(i, float(seq.timestamps[i]), "ok", lines_cur=segs,
+                       lines3d_idx=np.array([0, 1, 2]),
+                       lines3d_cur=np.stack([cam[0], cam[1], cam[1] + 5.0]), n_stereo_lines=3)
+
+
+def test_stereo_line_metrics_per_frame_against_gt_lines():
+    seq = FakeSequenceL3D(3)
+    rec = _stereo_record(seq, 1)
+    fs = hr.frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
+    assert fs["n_left"] == 3 and fs["n_stereo"] == 3 and fs["stereo_ratio"] == 1.0
+    assert fs["n_eval"] == 2  # the spurious segment has no GT id: not evaluated
+    assert np.allclose(np.sort(fs["errors"]), [0, 0, 0.2, 0.2], atol=1e-6)
+    # without GT lines: the ratio only
+    no = hr.frame_stereo_lines(rec, seq.frame(1), None)
+    assert no["stereo_ratio"] == 1.0 and no["errors"] is None
+    # a record with fewer triangulated lines
+    rec.lines3d_idx, rec.lines3d_cur = rec.lines3d_idx[:1], rec.lines3d_cur[:1]
+    fs1 = hr.frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
+    assert fs1["stereo_ratio"] == pytest.approx(1 / 3) and np.allclose(fs1["errors"], 0, atol=1e-6)
+
+
+def test_stereo_lines_in_metrics_frames_csv_and_records(tmp_path, monkeypatch):
+    seq = FakeSequenceL3D(3)
+    monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
+
+    def runner(s, method, mode, mask, config=None, progress=True):
+        recs = [_stereo_record(s, i, depth_err=0.1 * (i + 1)) for i in range(len(s))]
+        recs[0].status = "init"
+        return VOResult(method, mode, mask, s.timestamps.copy(), s.poses_left.copy(), recs)
+
+    (tmp_path / "seq_clear").mkdir()
+    rd = hr.run_method("m", tmp_path / "seq_clear", out=tmp_path / "run", runner=runner, progress=False)
+    st = json.loads((rd / "metrics.json").read_text())["stereo_lines"]
+    assert st["n_left"] == 9 and st["n_stereo"] == 9 and st["stereo_ratio"] == 1.0 and st["gt_evaluated"]
+    assert st["n_eval_lines"] == 6
+    # endpoint errors: 0 (x6 line 7, both ends) and 0.1, 0.2, 0.3 (line 9, both ends)
+    assert st["err_mean_m"] == pytest.approx((0.1 + 0.2 + 0.3) * 2 / 12)
+    assert st["err_median_m"] == pytest.approx(0.05)
+    assert st["err_below_10cm_pct"] == pytest.approx(100 * 8 / 12)
+    rows = list(csv.DictReader(open(rd / "frames.csv")))
+    assert [float(r["ln_stereo_ratio"]) for r in rows] == [1.0] * 3
+    assert [float(r["ln3d_err_median_m"]) for r in rows] == pytest.approx([0.05, 0.1, 0.15])
+    back = hr.load_record(rd / "matches" / "000002.npz")
+    assert np.array_equal(back.lines3d_idx, [0, 1, 2]) and back.lines3d_cur.shape == (3, 2, 3)
+    assert hr.eval_run(rd, progress=False)["stereo_lines"] == st
+
+
+def test_external_peer_dispatch(tmp_path, monkeypatch):
+    from plvo_bench.harness import orbslam
+
+    seq = FakeSequence(3)
+    monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
+    calls = []
+
+    def fake(s, method, mode, mask, config=None, progress=True):
+        calls.append((method, mode, mask))
+        return fake_runner(0.0)(s, method, "points", mask, config, progress)
+
+    monkeypatch.setattr(orbslam, "orbslam3_runner", fake)
+    assert hr.external_runner("orb+lsd-lbd") is None
+    (tmp_path / "seq_clear").mkdir()
+    rd = hr.run_method("orbslam3", tmp_path / "seq_clear", out=tmp_path / "run", progress=False)
+    assert calls == [("orbslam3", "both", "none")]
+    assert json.loads((rd / "metrics.json").read_text())["method"] == "orbslam3"
+    text = hr._methods_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("orbslam3 "))
+    assert "GPL-3.0" in line and "subprocess" in line and "orb-vocab" in line and "NOT the stock" in line
+    assert "orb+lsd-lbd" in text

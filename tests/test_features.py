@@ -125,6 +125,50 @@ def test_nn_match_mutual_and_ratio():
     assert len(mb) == 30 and np.all(mb.idx[:, 0] == mb.idx[:, 1]) and np.allclose(mb.scores, 1.0)
 
 
+@pytest.mark.parametrize("kind", ["binary", "float"])
+def test_sparse_match_equals_masked_brute_force(kind):
+    """The stereo point matcher compares only epipolar candidates; it must give exactly the
+    matches of the brute-force matcher under the same gate."""
+    from plvo_bench.matching.nn import sparse_nn_match
+    from plvo_bench.vo.stereo import epipolar_pairs
+
+    rng = np.random.default_rng(3)
+    n0, n1 = 300, 280
+    xy0 = rng.uniform(0, [320, 60], (n0, 2)).astype(np.float32)
+    xy1 = rng.uniform(0, [320, 60], (n1, 2)).astype(np.float32)
+    xy1[:200] = xy0[:200] - [8.0, 0.0] + rng.normal(0, 0.3, (200, 2)).astype(np.float32)
+    if kind == "binary":
+        d0 = rng.integers(0, 256, (n0, 32), dtype=np.uint8)
+        d1 = rng.integers(0, 256, (n1, 32), dtype=np.uint8)
+        flip = rng.integers(0, 256, (200, 32), dtype=np.uint8) & rng.integers(0, 256, (200, 32), dtype=np.uint8) \
+            & rng.integers(0, 256, (200, 32), dtype=np.uint8)
+        d1[:200] = d0[:200] ^ flip
+    else:
+        d0 = rng.standard_normal((n0, 16)).astype(np.float32)
+        d1 = rng.standard_normal((n1, 16)).astype(np.float32)
+        d1[:200] = d0[:200] + 0.3 * rng.standard_normal((200, 16)).astype(np.float32)
+    i, j = epipolar_pairs(xy0, xy1, 1.0, 1.0, 64.0)
+    dv = np.abs(xy0[:, None, 1] - xy1[None, :, 1])
+    du = xy0[:, None, 0] - xy1[None, :, 0]
+    allowed = (dv <= 1.0) & (du >= 1.0) & (du <= 64.0)
+    assert set(zip(i.tolist(), j.tolist())) == set(zip(*np.nonzero(allowed)))
+    dense = nn_match(d0, d1, kind, 0.85, True, None, allowed)
+    sparse = sparse_nn_match(d0, d1, i, j, kind, 0.85, True)
+    assert len(dense) > 100
+    assert set(map(tuple, dense.idx.tolist())) == set(map(tuple, sparse.idx.tolist()))
+
+
+def test_orb_fused_detect_describe_equals_detect_then_describe():
+    img = _texture()
+    orb = POINT_FEATURES.create("orb", max_keypoints=300)
+    a = orb.detect_and_describe(img)
+    b = orb.describe(img, orb.detect(img))
+    assert len(a) > 100 and abs(len(a) - len(b)) <= 0.05 * len(b)
+    ka = {tuple(np.round(p, 2)) for p in a.xy.tolist()}
+    kb = {tuple(np.round(p, 2)) for p in b.xy.tolist()}
+    assert len(ka & kb) >= 0.9 * len(kb)
+
+
 def test_sample_descriptor_map_is_bilinear_in_pixel_centres():
     stride = 8
     hd, wd = 6, 9

@@ -168,3 +168,54 @@ def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
                                       "orb-lsd-lbd__points__mask-gt"]
     m = json.loads((runs[0] / "metrics.json").read_text())
     assert m["method"] == "orb+lsd-lbd" and m["condition"] == "clear"
+
+
+def test_gt_correspondences_are_photometrically_consistent(tiny_clear):
+    """Exact GT correspondences between consecutive clear frames link pixels of the same
+    texture: their intensities correlate far better than shuffled correspondences."""
+    import cv2
+
+    from plvo_bench.gt.correspondences import gt_point_matches
+
+    seq = Sequence.open(tiny_clear)
+    a, b = seq.frame(1), seq.frame(2)
+    grid = seq.intrinsics.pixel_grid().reshape(-1, 2)
+    uv_b, valid = gt_point_matches(grid, a.depth_left, a.T_world_left, seq.intrinsics, b.depth_left,
+                                   b.T_world_left, ignore_mask_a=a.dynamic_mask_left)
+    assert valid.mean() > 0.3
+    ia = cv2.GaussianBlur(a.left.astype(np.float32), (0, 0), 0.7)
+    ib = cv2.GaussianBlur(b.left.astype(np.float32), (0, 0), 0.7)
+    src = grid[valid]
+    va = ia[src[:, 1].astype(int), src[:, 0].astype(int)]
+
+    def corr(shift):
+        dst = (uv_b[valid] + shift).astype(np.float32)
+        vb = cv2.remap(ib, dst[:, 0].reshape(-1, 1), dst[:, 1].reshape(-1, 1), cv2.INTER_LINEAR).ravel()
+        return np.corrcoef(va, vb)[0, 1]
+
+    good = corr((0.0, 0.0))
+    assert good > 0.9
+    # Sub-pixel exactness: the GT beats the same correspondences moved by one pixel.
+    for shift in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
+        assert good > corr(shift) + 0.03, shift
+
+
+def test_mitsuba_camera_matches_our_conventions():
+    """The world position Mitsuba hits at each pixel projects back onto that pixel's centre
+    under conventions.Intrinsics/T_world_cam: one conversion, checked end to end."""
+    from plvo_bench.harness.render_job import prepare
+    from plvo_bench.render.renderer import GeometryRenderer
+    from plvo_bench.scenario import load_scenario
+
+    sc = load_scenario(TINY)
+    prep = prepare(sc, frames=2)
+    rig = sc.camera.rig()
+    geo = GeometryRenderer(prep.world, rig, with_position=True)
+    T = prep.drive.T_world_left[1]
+    gt = geo.render(float(prep.drive.timestamps[1]), T)
+    for cam, pose in ((gt.left, T), (gt.right, rig.right_pose(T))):
+        hit = cam.depth > 0
+        uv, z = project_world(rig.intrinsics, pose, cam.position[hit].astype(np.float64))
+        grid = rig.intrinsics.pixel_grid()[hit]
+        assert np.abs(uv - grid).max() < 2e-3  # float32 positions at tens of metres
+        np.testing.assert_allclose(z, cam.depth[hit], rtol=1e-5, atol=1e-4)

@@ -130,3 +130,39 @@ def test_cli_registration(runs, tmp_path):
     assert (tmp_path / "cli" / "report.md").is_file()
     a = ap.parse_args(["eval", str(runs[0])])
     assert a.run_dir == runs[0]
+
+
+def test_stereo_line_table_and_orbslam3_vocabulary_note(tmp_path, monkeypatch):
+    from plvo_bench.vo.types import VOResult
+    from test_eval import FakeSequenceL3D, _stereo_record, fake_runner
+
+    seq = FakeSequenceL3D(3)
+    monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
+
+    def lines_runner(s, method, mode, mask, config=None, progress=True):
+        recs = [_stereo_record(s, i, depth_err=0.2) for i in range(len(s))]
+        return VOResult(method, mode, mask, s.timestamps.copy(), s.poses_left.copy(), recs)
+
+    def slam_runner(s, method, mode, mask, config=None, progress=True):
+        r = fake_runner(0.0)(s, method, "points", mask)
+        r.config = {"vocab": {"vocabulary": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)",
+                              "params": {"n_words": 100, "k": 10, "levels": 2, "n_images": 2},
+                              "source": "trained from this sequence's left frames"}}
+        return r
+
+    (tmp_path / "s_clear").mkdir()
+    a = hr.run_method("m2", tmp_path / "s_clear", out=tmp_path / "a", runner=lines_runner, progress=False)
+    b = hr.run_method("orbslam3", tmp_path / "s_clear", out=tmp_path / "b", runner=slam_runner, progress=False)
+    md = rp.make_report([a, b], tmp_path / "rep", with_plots=False).read_text()
+    t4 = _table(md, "## Table IV")
+    assert len(t4) == 1  # the ORB-SLAM3 run has no lines
+    assert t4[0][:3] == ["m2", "both", "clear"] and t4[0][3:7] == ["9", "9", "100.0", "6"]
+    # per frame endpoint errors 0, 0, .2, .2: median and mean 0.1, half within 10 cm
+    assert t4[0][7:] == ["0.100", "0.100", "50.0"]
+    notes = md.split("## Notes", 1)[1]
+    assert "ORB-SLAM3" in notes and "NOT the stock ORBvoc.txt" in notes and "100 words" in notes
+    rj = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert rj["table_stereo_lines"][0]["n_eval_lines"] == 6
+    # a report without ORB-SLAM3 runs carries no such note
+    md2 = rp.make_report([a], tmp_path / "rep2", with_plots=False).read_text()
+    assert "ORBvoc" not in md2

@@ -81,8 +81,104 @@ def test_frame_records_are_filled(textured):
         assert 0 < r.n_point_inliers <= len(r.point_matches) and 0 < r.n_line_inliers <= len(r.line_matches)
         assert r.n_stereo_points > 0 and r.n_stereo_lines > 0
         assert {"detect", "describe", "stereo", "match", "pose", "total"} <= set(r.timings)
-        assert r.timings["total"] >= r.timings["detect"] + r.timings["pose"]
+        # detect/describe/stereo are summed over the two threads; match and pose are serial
+        assert r.timings["total"] >= r.timings["match"] + r.timings["pose"]
+        # the stereo lines of the current frame, indexed into its segments
+        assert len(r.lines3d_idx) == r.n_stereo_lines == len(r.lines3d_cur)
+        assert r.lines3d_idx.max() < len(r.lines_cur) and np.all(np.isfinite(r.lines3d_cur))
+        assert np.all(r.lines3d_cur[..., 2] > 0)
     assert res.config["method"]["point_feature"] == "orb"
+
+
+def test_threads_change_nothing_but_speed(textured):
+    """The left image's lines run in a worker thread; results must equal the serial run,
+    and a serial run's stage times add up to no more than its wall time."""
+    a = run_vo(textured, "orb+lsd-lbd", progress=False)
+    b = run_vo(textured, "orb+lsd-lbd", progress=False, config={"tracking": {"threads": 1}})
+    assert np.array_equal(a.T_world_left, b.T_world_left)
+    for ra, rb in zip(a.records, b.records):
+        assert np.array_equal(ra.line_matches, rb.line_matches) and np.array_equal(ra.lines3d_cur, rb.lines3d_cur)
+        st = sum(v for k, v in rb.timings.items() if k != "total")
+        assert st <= rb.timings["total"] + 1e-9
+
+
+@pytest.mark.parametrize("line_stereo", ["search", "match"])
+def test_stereo_lines_are_accurate(textured, line_stereo):
+    """Triangulated line endpoints against the exact synthetic depth: an endpoint lies on
+    its segment's ray, so its z must equal the GT z-depth there (up to the pixel the depth
+    is read at). A disparity bias of 1 px would show as ~10 % here."""
+    from plvo_bench.features import LINE_DESCRIPTORS, LINE_DETECTORS
+    from plvo_bench.matching import LINE_MATCHERS
+    from plvo_bench.vo.stereo import DEFAULT_STEREO, make_stereo
+
+    conf = {**DEFAULT_STEREO, "line_stereo": line_stereo}
+    st = make_stereo(textured.rig, conf)
+    ld, lde, lm = LINE_DETECTORS.create("lsd"), LINE_DESCRIPTORS.create("lbd"), LINE_MATCHERS.create("lbd-nn")
+    f = textured.frame(2)
+    ll = lde(f.left, ld(f.left))
+    lr = lde(f.right, ld(f.right)) if st.needs_right_lines else None
+    assert st.needs_right_lines == (line_stereo == "match")
+    out = st.lines(f.left, f.right, ll, lr, lm)
+    assert out.valid.sum() >= 15
+    seg = ll.segments[out.valid]
+    h, w = f.depth_left.shape
+    rel = []
+    for k, (u, v) in enumerate([(0, 1), (2, 3)]):
+        x = np.clip(np.rint(seg[:, u]).astype(int), 0, w - 1)
+        y = np.clip(np.rint(seg[:, v]).astype(int), 0, h - 1)
+        z = f.depth_left[y, x]
+        rel.append(np.abs(out.P[out.valid][:, k, 2] - z) / np.maximum(z, 1e-6))
+    rel = np.concatenate(rel)
+    # edges sit on depth discontinuities: a share of endpoints reads the other side's depth
+    assert np.median(rel) < 0.03 and np.mean(rel < 0.1) > 0.7
+
+
+def test_batched_line_fit_equals_one_line_fits():
+    from plvo_bench.vo.geometry import fit_lines_3d
+
+    rng = np.random.default_rng(5)
+    P = np.zeros((30, 10, 3))
+    tol = np.full((30, 10), 0.05)
+    valid = rng.random((30, 10)) > 0.15
+    true_d = rng.standard_normal((30, 3))
+    true_d /= np.linalg.norm(true_d, axis=1, keepdims=True)
+    for n in range(30):
+        d = true_d[n]
+        P[n] = rng.uniform(-2, 2, 3) + [0, 0, 10] + np.linspace(-2, 2, 10)[:, None] * d
+        P[n] += rng.normal(0, 0.01, (10, 3))
+        bad = rng.random(10) < 0.3
+        P[n, bad] += rng.normal(0, 0.5, (bad.sum(), 3))
+    c, dirn, keep, ok = fit_lines_3d(P, tol, valid, 5)
+    assert ok.sum() >= 20 and np.all(np.abs((dirn * true_d).sum(1))[ok] > 0.995)
+    for n in range(30):
+        one = fit_line_3d(P[n][valid[n]], 0.05, 5)
+        assert ok[n] == (one is not None)
+        if one is not None:
+            assert np.allclose(c[n], one[0]) and abs(abs(dirn[n] @ one[1]) - 1) < 1e-9
+            assert np.array_equal(keep[n][valid[n]], one[2]) and not keep[n][~valid[n]].any()
+
+
+def test_pose_jacobians_match_finite_differences(textured):
+    from plvo_bench.vo.geometry import apply_increment, line_jacobian, point_jacobian, point_residuals
+
+    K = textured.rig.intrinsics
+    rng = np.random.default_rng(2)
+    P = rng.uniform([-3, -2, 4], [3, 2, 12], (6, 3))
+    uv = rng.uniform(0, 100, (6, 2))
+    L = rng.uniform([-3, -2, 4], [3, 2, 12], (5, 2, 3))
+    l2 = segment_lines(rng.uniform(0, 100, (5, 4)))
+    T = apply_increment(np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.3]), np.eye(4))
+
+    def num(f):
+        cols = []
+        for k in range(6):
+            e = np.zeros(6)
+            e[k] = 1e-6
+            cols.append((f(apply_increment(e, T)) - f(apply_increment(-e, T))) / 2e-6)
+        return np.stack(cols, 1)
+
+    assert np.allclose(num(lambda X: point_residuals(X, K, P, uv).ravel()), point_jacobian(T, K, P), atol=1e-5)
+    assert np.allclose(num(lambda X: line_residuals(X, K, L, l2).ravel()), line_jacobian(T, K, L, l2), atol=1e-5)
 
 
 def test_lines_only_tracks_texture_poor_scene_where_points_fail(stripes):

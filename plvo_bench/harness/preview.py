@@ -40,10 +40,10 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return out
 
 
-def _id_colour(ids: np.ndarray) -> np.ndarray:
+def _id_colour(ids: np.ndarray, saturation: int = 200) -> np.ndarray:
     """Stable pseudo-random colour per id (golden-ratio hue walk)."""
     h = (ids.astype(np.float64) * 0.618034) % 1.0
-    hsv = np.stack([h * 179, np.full_like(h, 200), np.full_like(h, 255)], -1).astype(np.uint8)
+    hsv = np.stack([h * 179, np.full_like(h, saturation), np.full_like(h, 255)], -1).astype(np.uint8)
     return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2BGR)[0]
 
 
@@ -71,9 +71,10 @@ def depth_view(depth: np.ndarray) -> np.ndarray:
 
 
 def instance_view(inst: np.ndarray, dynamic: np.ndarray) -> np.ndarray:
-    img = _id_colour(inst.ravel()).reshape(*inst.shape, 3)
+    # Static instances in pale colours so the dynamic ones (saturated magenta) stand out.
+    img = _id_colour(inst.ravel(), saturation=90).reshape(*inst.shape, 3)
     img[inst == 0] = 0
-    img[dynamic] = (img[dynamic] * 0.3 + np.array([0, 0, 255]) * 0.7).astype(np.uint8)  # dynamic in red
+    img[dynamic] = (255, 0, 255)
     return img
 
 
@@ -92,7 +93,7 @@ def make_preview(sequence_root: str | Path, out: str | Path | None = None, frame
                             f"{d.name}: {len(f.lines_left)} GT lines"))
     f0 = seqs[0].frame(i)
     extra = [_label(depth_view(f0.depth_left), "z-depth (left)"),
-             _label(instance_view(f0.instance_left, f0.dynamic_mask_left), "instances (dynamic red)")]
+             _label(instance_view(f0.instance_left, f0.dynamic_mask_left), "instances (dynamic magenta)")]
     rows = [np.hstack(tiles[k:k + 2]) for k in range(0, len(tiles), 2)] + [np.hstack(extra)]
     sheet = np.vstack(rows)
     out = Path(out) if out else dirs[0].parent / "preview.png"

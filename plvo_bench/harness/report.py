@@ -6,7 +6,11 @@ Tables
     * Table II (paper Table II): D / M / M/D % per method and condition, for points and lines,
       plus GT precision and recall (``plvo_bench.eval.matching``). Counts come from the
       method's ``both`` run of that condition, else from its ``points`` (``lines``) run;
-    * Table III: ATE and RPE per method, mode and condition, with % frames tracked and FPS.
+    * Table III: ATE and RPE per method, mode and condition, with % frames tracked and FPS;
+    * Table IV: stereo lines per run with lines: stereo line-match ratio (triangulated /
+      detected left lines) and 3D triangulation error against the GT 3D lines.
+
+Runs of external peers carry notes (e.g. ORB-SLAM3's vocabulary is not the stock ORBvoc.txt).
 
 Missing cells are '-'. Runs are grouped by the condition recorded in their run.json.
 """
@@ -152,6 +156,45 @@ def table_trajectory(runs: list[dict]) -> tuple[str, dict]:
     return _md(header, rows), data
 
 
+def table_stereo_lines(runs: list[dict]) -> tuple[str, list[dict]]:
+    rows, data = [], []
+    order = {m: i for i, m in enumerate(MODES)}
+    conds = _conditions(runs)
+    for r in sorted(runs, key=lambda r: (r["label"], order.get(r["mode"], 9), conds.index(r["condition"]))):
+        st = r["metrics"].get("stereo_lines")
+        # points-only runs (and runs evaluated before this table existed) have no stereo lines
+        if r["mode"] == "points" or not st or not st.get("n_left"):
+            continue
+        row = {"method": r["label"], "mode": r["mode"], "condition": r["condition"], **st}
+        data.append(row)
+        ratio = st.get("stereo_ratio")
+        rows.append([row["method"], row["mode"], row["condition"], _f(st["n_left"], "d"), _f(st["n_stereo"], "d"),
+                     DASH if ratio is None else f"{100.0 * ratio:.1f}", _f(st.get("n_eval_lines"), "d"),
+                     _f(st.get("err_median_m"), ".3f"), _f(st.get("err_mean_m"), ".3f"),
+                     _f(st.get("err_below_10cm_pct"), ".1f")])
+    header = ["Method", "Mode", "Condition", "left lines", "stereo lines", "stereo ratio (%)",
+              "GT-evaluated", "3D err median (m)", "3D err mean (m)", "err <= 10 cm (%)"]
+    return _md(header, rows), data
+
+
+def peer_notes(runs: list[dict]) -> list[str]:
+    """Notes a report must carry for external peers (one per distinct fact)."""
+    notes = []
+    for r in runs:
+        if r["method"] != "orbslam3":
+            continue
+        voc = (r["metrics"].get("config") or {}).get("vocab") or {}
+        params = voc.get("params") or {}
+        what = voc.get("vocabulary") or "vocabulary of unknown origin"
+        n = (f"ORB-SLAM3 ({r['condition']}): its bag-of-words vocabulary is NOT the stock ORBvoc.txt "
+             f"({what}; {params.get('n_words', '?')} words, k={params.get('k', '?')}, "
+             f"L={params.get('levels', '?')}, {params.get('n_images', '?')} training images; "
+             f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess.")
+        if n not in notes:
+            notes.append(n)
+    return notes
+
+
 # ----------------------------------------------------------------------------- plots
 
 def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
@@ -217,8 +260,10 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
     t1, d1 = table_rmse(runs)
     t2, d2 = table_matches(runs)
     t3, d3 = table_trajectory(runs)
+    t4, d4 = table_stereo_lines(runs)
     aligns = sorted({str(r["metrics"]["trajectory"].get("align")) for r in runs})
     files, notes = make_plots(runs, out, match_frame) if with_plots else ([], [])
+    notes = peer_notes(runs) + notes
     thr = runs[0]["metrics"]["matching"].get("thresholds", {})
     lines = [
         "# plvo-bench report", "",
@@ -232,12 +277,17 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
         f"overlap >= {thr.get('line_overlap', '-')}).", "", t2, "",
         "## Table III: ATE / RPE per method, mode and condition", "", t3, "",
     ]
+    if d4:
+        lines += ["## Table IV: stereo lines (left-right match ratio, 3D error vs GT 3D lines)", "",
+                  "Stereo ratio = left lines with a triangulated 3D line / detected left lines, summed "
+                  "over frames. 3D error: distance of each triangulated endpoint to the GT 3D line of "
+                  "the segment's GT id (left camera frame), over lines with a GT id.", "", t4, ""]
     if files:
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files] + [""]
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     report = {"runs": [{"dir": str(r["dir"]), **hr._jsonable(r["metrics"])} for r in runs],
-              "table_rmse": d1, "table_matches": d2, "table_trajectory": d3,
+              "table_rmse": d1, "table_matches": d2, "table_trajectory": d3, "table_stereo_lines": d4,
               "figures": [p.name for p in files], "notes": notes}
     hr.write_json(out / "report.json", report)
     md = out / "report.md"

@@ -154,10 +154,12 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
 
 _ARRAYS = ("kpts_prev", "kpts_cur", "point_matches", "lines_prev", "lines_cur", "line_matches")
 _INTS = ("index", "n_point_inliers", "n_line_inliers", "n_stereo_points", "n_stereo_lines")
+# arrays added later: records written before them load with the dataclass default
+_OPTIONAL_ARRAYS = ("lines3d_idx", "lines3d_cur")
 
 
 def save_record(path: Path, rec: FrameRecord) -> None:
-    data = {k: np.asarray(getattr(rec, k)) for k in _ARRAYS}
+    data = {k: np.asarray(getattr(rec, k)) for k in _ARRAYS + _OPTIONAL_ARRAYS}
     for k in ("point_scores", "line_scores"):
         if getattr(rec, k) is not None:
             data[k] = np.asarray(getattr(rec, k))
@@ -174,6 +176,7 @@ def load_record(path: Path) -> FrameRecord:
     try:
         with np.load(path, allow_pickle=False) as z:
             kw = {k: z[k] for k in _ARRAYS}
+            kw.update({k: z[k] for k in _OPTIONAL_ARRAYS if k in z.files})
             for k in ("point_scores", "line_scores"):
                 kw[k] = z[k] if k in z.files else None
             for k in _INTS:
@@ -242,6 +245,52 @@ def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any,
     return pl, ll
 
 
+def frame_stereo_lines(rec: FrameRecord, cur_frame: Any, lines3d: Any) -> dict:
+    """Stereo line metrics of one frame: stereo ratio (triangulated / detected left lines)
+    and, for triangulated lines whose segment carries a GT line id, the distances (m) of
+    their 3D endpoints to the GT 3D line (both in the left camera frame).
+    ``lines3d``: the sequence's world-frame ``LineSet`` at this frame, or None (no GT)."""
+    n, k = len(rec.lines_cur), len(rec.lines3d_idx)
+    out = {"n_left": n, "n_stereo": k, "stereo_ratio": k / n if n else None, "n_eval": 0, "errors": None}
+    lc = getattr(cur_frame, "lines_left", None)
+    if lines3d is None or lc is None or k == 0:
+        return out
+    ids = mt.assign_line_ids(rec.lines_cur[rec.lines3d_idx], lc.segments, lc.line_id)
+    pos = {int(g): i for i, g in enumerate(np.asarray(lines3d.line_id).tolist())}
+    sel = np.array([i for i, g in enumerate(ids.tolist()) if g in pos], np.int64)
+    if len(sel) == 0:
+        return {**out, "errors": np.zeros(0)}
+    from ..conventions import invert
+
+    T = invert(np.asarray(cur_frame.T_world_left, np.float64))
+    gw = np.asarray(lines3d.endpoints, np.float64)[[pos[int(g)] for g in ids[sel]]]  # (E, 2, 3) world
+    gc = gw @ T[:3, :3].T + T[:3, 3]
+    tri = np.asarray(rec.lines3d_cur, np.float64)[sel]
+    e = mt.point_line_distance(tri, gc[:, None, 0, :], gc[:, None, 1, :]).reshape(-1)
+    return {**out, "n_eval": int(len(sel)), "errors": e}
+
+
+def _lines3d_at(sequence: Any, i: int):
+    try:
+        return sequence.lines3d_at(i)
+    except (PlvoError, OSError):  # a sequence without 3D line GT: ratios only
+        return None
+
+
+def _stereo_summary(per_frame: list[dict], gt: bool) -> dict:
+    n = sum(f["n_left"] for f in per_frame)
+    k = sum(f["n_stereo"] for f in per_frame)
+    errs = [f["errors"] for f in per_frame if f["errors"] is not None and len(f["errors"])]
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    stat = (lambda f: float(f(e)) if len(e) else None)  # noqa: E731
+    return {"n_left": int(n), "n_stereo": int(k), "stereo_ratio": k / n if n else None,
+            "gt_evaluated": gt, "n_eval_lines": int(sum(f["n_eval"] for f in per_frame)),
+            "err_mean_m": stat(np.mean), "err_median_m": stat(np.median),
+            "err_rmse_m": float(np.sqrt(np.mean(e ** 2))) if len(e) else None,
+            "err_below_10cm_pct": float(100.0 * np.mean(e <= 0.1)) if len(e) else None,
+            "error": "distance of triangulated 3D endpoints to the GT 3D line, left camera frame"}
+
+
 def _frame_total_s(rec: FrameRecord) -> float | None:
     if not rec.timings:
         return None
@@ -273,7 +322,8 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
         from tqdm import tqdm
 
         it = tqdm(records, desc="eval", unit="frame")
-    rows, pts, lns = [], [], []
+    rows, pts, lns, stereo = [], [], [], []
+    has_l3d = sequence is not None and hasattr(sequence, "lines3d_at")
     cache: dict[int, Any] = {}  # frames are read in order; the reference is recent
 
     def frame(i: int):
@@ -289,6 +339,8 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
             prev_frame = frame(ref_index(rec)) if rec.index > 0 else None
             cur_frame = frame(rec.index)
         ps, ls = frame_match_stats(rec, prev_frame, cur_frame, intr)
+        sl = frame_stereo_lines(rec, cur_frame, _lines3d_at(sequence, rec.index) if has_l3d else None)
+        stereo.append(sl)
         if rec.index > 0:  # frame 0 has nothing to match against (Table II counts pairs)
             pts.append(ps)
             lns.append(ls)
@@ -302,7 +354,10 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
                         f"{pre}_precision": d["precision"], f"{pre}_recall": d["recall"]})
         row.update(n_point_inliers=rec.n_point_inliers, n_line_inliers=rec.n_line_inliers,
                    n_stereo_points=rec.n_stereo_points, n_stereo_lines=rec.n_stereo_lines,
-                   ape_m=ape_at.get(round(rec.timestamp, 9)))
+                   ape_m=ape_at.get(round(rec.timestamp, 9)),
+                   ln_stereo_ratio=sl["stereo_ratio"], ln3d_n_eval=sl["n_eval"],
+                   ln3d_err_median_m=(float(np.median(sl["errors"])) if sl["errors"] is not None
+                                      and len(sl["errors"]) else None))
         row.update({f"t_{k}": v for k, v in sorted(rec.timings.items())})
         rows.append(row)
     stages = sorted({k for r in records for k in r.timings})
@@ -314,6 +369,7 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
                      "gt_evaluated": sequence is not None, "n_pairs": len(pts),
                      "thresholds": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX,
                                     "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP}},
+        "stereo_lines": _stereo_summary(stereo, has_l3d),
         "tracking": {"n_frames": len(records),
                      "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
                      "n_fallback": int(sum(r.status == "fallback" for r in records))},
@@ -418,13 +474,36 @@ def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str)
     return DEFAULT_OUT / f"{slug}__{method.replace('+', '-')}__{mode}__mask-{mask}"
 
 
+# External peers: method name -> ("module:function" with run_method's runner signature,
+# note for 'plvo-bench methods'). Imported lazily: a peer's optional dependency is needed
+# only when that peer runs.
+EXTERNAL_METHODS: dict[str, tuple[str, str]] = {
+    "orbslam3": ("plvo_bench.harness.orbslam:orbslam3_runner",
+                 "ORB-SLAM3 stereo (external peer; GPL-3.0 optional extra 'pyorbslam3', run in a "
+                 "subprocess; vocabulary trained by 'plvo-bench orb-vocab', NOT the stock ORBvoc.txt)"),
+}
+
+
+def external_runner(method: str) -> Callable[..., VOResult] | None:
+    """The runner of an external peer method, None for plvo-bench's own VO methods."""
+    if method not in EXTERNAL_METHODS:
+        return None
+    import importlib
+
+    mod, fn = EXTERNAL_METHODS[method][0].split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
 def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",
                out: str | Path | None = None, config: dict | None = None, *,
                runner: Callable[..., VOResult] | None = None, align: str = "none",
                progress: bool = True) -> Path:
     """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
 
-    ``runner`` defaults to ``plvo_bench.vo.run_vo`` (same signature)."""
+    ``runner`` defaults to the peer's runner for an external method
+    (:data:`EXTERNAL_METHODS`), else ``plvo_bench.vo.run_vo`` (same signature)."""
+    if runner is None:
+        runner = external_runner(method)
     _check_run_args(method, mode, mask, registry=runner is None)
     seq = open_sequence(sequence_dir)
     if runner is None:
@@ -481,7 +560,8 @@ def register(subparsers) -> None:
 def _methods_text() -> str:
     from ..vo.methods import list_methods
 
-    return "\n".join(f"{n:24s} {d}" for n, d in list_methods().items())
+    rows = {**list_methods(), **{n: note for n, (_, note) in EXTERNAL_METHODS.items()}}
+    return "\n".join(f"{n:24s} {d}" for n, d in sorted(rows.items()))
 
 
 def _summary(m: dict) -> str:

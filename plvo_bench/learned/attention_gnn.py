@@ -34,11 +34,13 @@ class MultiHeadAttention(nn.Module):
 
 
 class PropagationLayer(nn.Module):
-    def __init__(self, dim: int, heads: int):
+    def __init__(self, dim: int, heads: int, identity_init: bool = False):
         super().__init__()
         self.attn = MultiHeadAttention(dim, heads)
         self.mlp = mlp([2 * dim, 2 * dim, dim])
         nn.init.constant_(self.mlp[-1].bias, 0.0)
+        if identity_init:  # the residual update starts at zero: the layer starts as identity
+            nn.init.zeros_(self.mlp[-1].weight)
 
     def forward(self, x: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
         message = self.attn(x, source)
@@ -46,16 +48,21 @@ class PropagationLayer(nn.Module):
 
 
 class AttentionalGNN(nn.Module):
-    """``layer_types`` e.g. ['self', 'cross', 'self', 'cross']."""
+    """``layer_types`` e.g. ['self', 'cross', 'self', 'cross']. ``identity_init``: every
+    residual update starts at zero and the final projection at the identity, so the
+    untrained network passes the input descriptors through unchanged."""
 
-    def __init__(self, dim: int, heads: int, layer_types: list[str]):
+    def __init__(self, dim: int, heads: int, layer_types: list[str], identity_init: bool = False):
         super().__init__()
         bad = [t for t in layer_types if t not in ("self", "cross")]
         if bad:
             raise ValueError(f"gnn: layer types must be 'self' or 'cross', got {bad}")
         self.layer_types = list(layer_types)
-        self.layers = nn.ModuleList(PropagationLayer(dim, heads) for _ in layer_types)
+        self.layers = nn.ModuleList(PropagationLayer(dim, heads, identity_init) for _ in layer_types)
         self.final_proj = nn.Linear(dim, dim)
+        if identity_init:
+            nn.init.eye_(self.final_proj.weight)
+            nn.init.zeros_(self.final_proj.bias)
 
     def forward(self, x0: torch.Tensor, x1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         for kind, layer in zip(self.layer_types, self.layers):

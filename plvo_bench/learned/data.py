@@ -45,6 +45,8 @@ DEFAULT_DATA_CONFIG: dict[str, Any] = {
     "lsd": {},  # LINE_DETECTORS 'lsd' config (the VO methods' line detector)
     # L-point sampling (saved with the lines network, so inference samples the same way).
     "lpoints": {"max_per_line": 16},
+    # Pairs with fewer positives (a wall filling the view, a dark night frame) teach nothing.
+    "min_positive": 8,
 }
 
 
@@ -94,7 +96,9 @@ def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:
     ident = man.read_bytes() if man.is_file() else str(seq_path.resolve()).encode()
     h = hashlib.blake2b(digest_size=8)
     h.update(ident)
-    h.update(json.dumps({"v": CACHE_VERSION, **cfg}, sort_keys=True).encode())
+    # min_positive only filters pairs after loading: it does not change the cached content.
+    h.update(json.dumps({"v": CACHE_VERSION, **{k: v for k, v in cfg.items() if k != "min_positive"}},
+                        sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -203,15 +207,15 @@ class SequencePairs:
 
 
 def load_pairs(roots: Seq[str | Path], kind: str, config: dict[str, Any] | None = None,
-               cache_dir: str | Path | None = None, min_positive: int = 8) -> tuple[list[MatchPair], list[str]]:
-    """All labelled pairs under ``roots`` (dataset roots or sequence folders) and the
-    ``scenario/condition`` names they came from. Pairs with fewer than ``min_positive``
-    positives (e.g. a wall filling the view) teach nothing and are dropped."""
+               cache_dir: str | Path | None = None) -> tuple[list[MatchPair], list[str]]:
+    """All labelled pairs under ``roots`` (dataset roots or sequence folders) with at least
+    ``min_positive`` positives, and the ``scenario/condition`` names they came from."""
+    cfg = data_config(config)
     out, names = [], []
     for p in find_sequences(roots):
-        sp = SequencePairs(p, config, cache_dir)
+        sp = SequencePairs(p, cfg, cache_dir)
         names.append(f"{sp.scenario}/{sp.condition}")
-        out.extend(q for q in sp.pairs(kind) if q.n_positive >= min_positive)
+        out.extend(q for q in sp.pairs(kind) if q.n_positive >= cfg["min_positive"])
     return out, names
 
 

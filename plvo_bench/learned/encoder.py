@@ -34,10 +34,12 @@ def normalize_keypoints(kpts: torch.Tensor, image_size: torch.Tensor) -> torch.T
 
 
 class KeypointEncoder(nn.Module):
-    def __init__(self, dim: int, hidden: list[int]):
+    def __init__(self, dim: int, hidden: list[int], zero_init: bool = False):
         super().__init__()
         self.mlp = mlp([3, *hidden, dim])
         nn.init.constant_(self.mlp[-1].bias, 0.0)  # start as y = d + (linear in p)
+        if zero_init:  # start as y = d: the position term grows only as far as it helps
+            nn.init.zeros_(self.mlp[-1].weight)
 
     def forward(self, kpts_norm: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
         """kpts_norm (B, N, 2), scores (B, N) -> (B, N, dim) position embedding."""

@@ -23,6 +23,16 @@ BASE_CONFIG: dict[str, Any] = {
     "match_threshold": 0.2,
     "dustbin_init": 1.0,
     "learn_temperature": True,
+    # SuperGlue's sqrt(d) suits large unnormalised descriptors; XFeat's are L2-normalised
+    # (|h| ~ 1), for which sqrt(d) = 8 squeezes every affinity into [-0.13, 0.13] and the
+    # first hundreds of steps only learn the scale. 0.05 starts at affinities of +-20.
+    # None = sqrt(d).
+    "temperature_init": 0.05,
+    # Zero-initialised residual branches (encoder output, GNN updates) and an identity
+    # final projection: the untrained network equals Sinkhorn on the raw descriptors and
+    # training refines it, instead of first having to undo random updates that swamp the
+    # unit-norm descriptors (with random init, 150 CPU steps left precision at 0).
+    "identity_init": True,
 }
 
 
@@ -47,10 +57,10 @@ class GlueMatcher(nn.Module):
         super().__init__()
         self.conf = merge_config(self.default_config, config, type(self).__name__)
         c = self.conf
-        self.encoder = KeypointEncoder(c["descriptor_dim"], list(c["encoder_hidden"]))
-        self.gnn = AttentionalGNN(c["descriptor_dim"], c["heads"], list(c["layers"]))
+        self.encoder = KeypointEncoder(c["descriptor_dim"], list(c["encoder_hidden"]), c["identity_init"])
+        self.gnn = AttentionalGNN(c["descriptor_dim"], c["heads"], list(c["layers"]), c["identity_init"])
         self.matching = OptimalMatching(c["descriptor_dim"], c["sinkhorn_iters"], c["dustbin_init"],
-                                        c["learn_temperature"])
+                                        c["learn_temperature"], c["temperature_init"])
 
     def forward(self, data: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """data: keypoints{0,1} (B, N, 2) px, scores{0,1} (B, N), descriptors{0,1} (B, N, D),

@@ -5,6 +5,8 @@
 - ``POINT_FEATURES``: ``xfeat`` (Keypoints, float 64-d; also ``describe_at`` for any pixel)
 - ``POINT_MATCHERS``: ``lighterglue`` (pretrained), ``point-gnn`` (ours, needs ``weights``
   for meaningful output)
+- ``LINE_DESCRIPTORS``: ``xfeat-line`` (mean XFeat descriptor along the segment; it also
+  computes the frame's dense maps that the learned line matchers read)
 - ``LINE_MATCHERS``: ``sold2-nw`` (paper's Method 1), ``lpoint-gnn`` (paper's Method 2)
 
 The matchers need the images' dense XFeat maps: pass ``image0=`` / ``image1=`` in the
@@ -20,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import PlvoError
-from ..features import POINT_FEATURES
-from ..features.types import Keypoints, Lines
+from ..features import LINE_DESCRIPTORS, POINT_FEATURES
+from ..features.types import Keypoints, Lines, sample_segments
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..matching.types import Matches
 from .dense import DenseFeatures
@@ -99,6 +101,28 @@ class XFeatPoints:
         return dense_features(image, **self.conf).sample_descriptors(xy).numpy()
 
 
+class XFeatLineDescriptor:
+    """Lines described by the mean of XFeat descriptors at evenly spaced samples (float,
+    L2-normalised). The learned line matchers read the dense maps themselves; this
+    descriptor gives them a frame's maps from the same cache."""
+
+    default_conf = {"num_samples": 8, "xfeat": {}}
+    desc_kind = "float"
+
+    def __init__(self, **conf: Any):
+        self.conf = {**self.default_conf, **conf}
+
+    def __call__(self, image: np.ndarray, lines: Lines) -> Lines:
+        f = dense_features(image, **self.conf["xfeat"])
+        if len(lines) == 0:
+            return Lines(lines.segments, np.zeros((0, f.dim), np.float32), self.desc_kind)
+        n = int(self.conf["num_samples"])
+        pts = sample_segments(np.asarray(lines.segments, np.float64), n).reshape(-1, 2)
+        d = f.sample_descriptors(pts).numpy().reshape(len(lines), n, -1).mean(1)
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        return Lines(lines.segments, d.astype(np.float32), self.desc_kind)
+
+
 class _PointMatcher:
     def __init__(self, build, **conf: Any):
         self.xfeat_conf = conf.pop("xfeat", {})
@@ -169,9 +193,10 @@ def _register() -> None:
     for reg, name, factory, doc in [
         (POINT_FEATURES, "xfeat", XFeatPoints, "XFeat (shipped weights): keypoints + dense 64-d descriptors"),
         (POINT_MATCHERS, "lighterglue", LighterGlueAdapter, "LighterGlue for XFeat (pretrained baseline)"),
-        (POINT_MATCHERS, "point-gnn", PointGNNAdapter, "paper's P-point attention GNN + Sinkhorn (weights=...)"),
+        (POINT_MATCHERS, "point-gnn", PointGNNAdapter, "paper's P-point attention GNN + Sinkhorn (shipped weights)"),
+        (LINE_DESCRIPTORS, "xfeat-line", XFeatLineDescriptor, "mean XFeat descriptor along each segment (float)"),
         (LINE_MATCHERS, "sold2-nw", Sold2Adapter, "SOLD2-style NW line matcher on XFeat samples (Method 1)"),
-        (LINE_MATCHERS, "lpoint-gnn", LPointGNNAdapter, "paper's L-point GNN + line voting (Method 2, weights=...)"),
+        (LINE_MATCHERS, "lpoint-gnn", LPointGNNAdapter, "paper's L-point GNN + line voting (Method 2, shipped weights)"),
     ]:
         if name not in reg:  # importing twice (e.g. reload) must not raise
             reg.register(name, doc)(factory)

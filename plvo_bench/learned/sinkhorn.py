@@ -1,7 +1,8 @@
 """Optimal matching layer (paper Eq. 3-5): bilinear affinity, dustbin, log-space Sinkhorn.
 
 Affinity S_ij = h_i^A^T E h_j^B / delta with E learnable (initialised to the identity)
-and delta a temperature (initialised to sqrt(d), optionally learnable). The score matrix
+and delta a temperature (initialised to sqrt(d) or to ``temperature_init``, optionally
+learnable). The score matrix
 is augmented with one learnable dustbin row/column and normalised by Sinkhorn in log
 space with SuperGlue's marginals: each of the M rows carries 1/(M+N) and the dustbin row
 N/(M+N) (columns likewise), and the result is shifted by log(M+N) so that real rows and
@@ -38,11 +39,12 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
 
 
 class OptimalMatching(nn.Module):
-    def __init__(self, dim: int, iters: int, dustbin_init: float = 1.0, learn_temperature: bool = True):
+    def __init__(self, dim: int, iters: int, dustbin_init: float = 1.0, learn_temperature: bool = True,
+                 temperature_init: float | None = None):
         super().__init__()
         self.iters = iters
         self.E = nn.Parameter(torch.eye(dim))
-        log_delta = torch.tensor(0.5 * math.log(dim))
+        log_delta = torch.tensor(0.5 * math.log(dim) if temperature_init is None else math.log(temperature_init))
         if learn_temperature:
             self.log_delta = nn.Parameter(log_delta)
         else:

@@ -59,9 +59,18 @@ def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def pair_tensors(p: MatchPair, max_points: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-    """Random subset of both images' points; a positive whose partner was dropped has no
-    partner left among the inputs, so it becomes a dustbin label."""
-    i0, i1 = _subsample(len(p.keypoints0), max_points, rng), _subsample(len(p.keypoints1), max_points, rng)
+    """A random subset of at most ``max_points`` points per image. Image 1 keeps the
+    partners of image 0's sampled positives first (independent subsets would drop most
+    partners and turn their positives into dustbins), then random others; a positive
+    whose partner is still dropped becomes a dustbin label."""
+    i0 = _subsample(len(p.keypoints0), max_points, rng)
+    if len(p.keypoints1) > max_points:
+        partners = p.matches0[i0][p.matches0[i0] >= 0][:max_points]
+        rest = np.setdiff1d(np.arange(len(p.keypoints1)), partners)
+        extra = rng.choice(rest, min(max_points - len(partners), len(rest)), replace=False)
+        i1 = np.sort(np.concatenate([partners, extra]).astype(np.int64))
+    else:
+        i1 = np.arange(len(p.keypoints1))
     new1 = np.full(len(p.keypoints1), -1, np.int64); new1[i1] = np.arange(len(i1))
     new0 = np.full(len(p.keypoints0), -1, np.int64); new0[i0] = np.arange(len(i0))
 

@@ -22,10 +22,9 @@ def nn_match(d0: np.ndarray, d1: np.ndarray, kind: str, ratio: float = 0.8, mutu
     if kind != "binary":
         d0, d1 = np.ascontiguousarray(d0, np.float32), np.ascontiguousarray(d1, np.float32)
     bf = cv2.BFMatcher(norm)
-    m01 = _best(bf, d0, d1, None if allowed is None else allowed.astype(np.uint8))
-    j, dist, ok = m01
-    if ratio < 1.0:
-        ok &= _ratio_ok(bf, d0, d1, allowed, ratio)
+    mask = None if allowed is None else allowed.astype(np.uint8)
+    # one k=2 search gives the forward best match and the ratio test (was two searches)
+    j, dist, ok = _best2(bf, d0, d1, mask, ratio) if ratio < 1.0 else _best(bf, d0, d1, mask)
     if mutual:
         jb, _, okb = _best(bf, d1, d0, None if allowed is None else allowed.T.astype(np.uint8).copy())
         back = np.full(len(d0), -1)
@@ -51,13 +50,70 @@ def _best(bf, q, t, mask):
     return j, dist, j >= 0
 
 
-def _ratio_ok(bf, q, t, allowed, ratio):
-    mask = None if allowed is None else allowed.astype(np.uint8)
+def _best2(bf, q, t, mask, ratio):
+    """Best match per query and whether it passes the ratio test against the second best."""
     res = bf.knnMatch(q, t, k=2, mask=mask) if mask is not None else bf.knnMatch(q, t, k=2)
+    j = np.full(len(q), -1, np.int64)
+    dist = np.full(len(q), np.inf)
     ok = np.zeros(len(q), bool)
     for r in res:
-        if len(r) == 1:
-            ok[r[0].queryIdx] = True  # a single admissible candidate is unambiguous
-        elif len(r) >= 2:
-            ok[r[0].queryIdx] = r[0].distance < ratio * r[1].distance
-    return ok
+        if r:
+            i = r[0].queryIdx
+            j[i], dist[i] = r[0].trainIdx, r[0].distance
+            # a single admissible candidate is unambiguous
+            ok[i] = len(r) == 1 or r[0].distance < ratio * r[1].distance
+    return j, dist, ok
+
+
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+
+def pair_distances(d0: np.ndarray, d1: np.ndarray, i: np.ndarray, j: np.ndarray, kind: str) -> np.ndarray:
+    """Descriptor distances of the listed pairs only (Hamming for binary, L2 for float)."""
+    if kind == "binary":
+        return _POPCOUNT[np.bitwise_xor(d0[i], d1[j])].sum(axis=1, dtype=np.int64).astype(np.float64)
+    diff = np.asarray(d0, np.float32)[i] - np.asarray(d1, np.float32)[j]
+    return np.sqrt((diff * diff).sum(axis=1)).astype(np.float64)
+
+
+def sparse_nn_match(d0: np.ndarray, d1: np.ndarray, i: np.ndarray, j: np.ndarray, kind: str,
+                    ratio: float = 0.8, mutual: bool = True, max_distance: float | None = None) -> Matches:
+    """:func:`nn_match` restricted to candidate pairs (i[k], j[k]): same rules (ratio test
+    among a query's candidates, a lone candidate is unambiguous, mutual check), but only the
+    listed distances are computed. For sparse gates (stereo rows) this is far cheaper than
+    a masked brute-force search over all pairs."""
+    n0, n1 = len(d0), len(d1)
+    if len(i) == 0 or n0 == 0 or n1 == 0:
+        return Matches.empty()
+    dist = pair_distances(d0, d1, i, j, kind)
+    best0, second0, arg0 = _group_best(i, dist, j, n0)
+    ok = np.isfinite(best0)
+    if ratio < 1.0:
+        ok &= ~np.isfinite(second0) | (best0 < ratio * second0)
+    if mutual:
+        best1, _, arg1 = _group_best(j, dist, i, n1)
+        jj = np.clip(arg0, 0, n1 - 1)
+        ok &= (arg0 >= 0) & (arg1[jj] == np.arange(n0))
+    if max_distance is not None:
+        ok &= best0 <= max_distance
+    q = np.where(ok)[0]
+    idx = np.stack([q, arg0[q]], axis=1).astype(np.int64)
+    scores = np.clip(1.0 - best0[q] / _MAX_DIST[kind], 0, 1)
+    return Matches(idx, scores.astype(np.float32))
+
+
+def _group_best(g: np.ndarray, dist: np.ndarray, other: np.ndarray, n: int):
+    """Per group id in [0, n): best distance, second-best distance, partner of the best
+    (ties: lowest partner index, as the brute-force matcher's first hit)."""
+    order = np.lexsort((other, dist, g))
+    gs, ds, os_ = g[order], dist[order], other[order]
+    first = np.ones(len(gs), bool)
+    first[1:] = gs[1:] != gs[:-1]
+    best = np.full(n, np.inf)
+    arg = np.full(n, -1, np.int64)
+    best[gs[first]], arg[gs[first]] = ds[first], os_[first]
+    second = np.full(n, np.inf)
+    sec = np.zeros(len(gs), bool)
+    sec[1:] = (~first[1:]) & first[:-1]
+    second[gs[sec]] = ds[sec]
+    return best, second, arg

@@ -126,7 +126,8 @@ def fit_lines_3d(P: np.ndarray, tol: np.ndarray, valid: np.ndarray, min_inliers:
 
 
 def closest_on_lines_to_rays(c: np.ndarray, d: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """Batched :func:`closest_on_line_to_ray`: lines (N, 3) + (N, 3), rays (N, 3) -> (N, 3)."""
+    """Points of the 3D lines (c, d) (N, 3) closest to the camera rays through the origin
+    with directions ``rays`` (N, 3): the 2x2 normal equations of min |c + s d - t r|."""
     r = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
     a, b, e = (d * d).sum(-1), (d * r).sum(-1), (r * r).sum(-1)
     den = a * e - b * b
@@ -134,14 +135,38 @@ def closest_on_lines_to_rays(c: np.ndarray, d: np.ndarray, rays: np.ndarray) -> 
     return np.where((np.abs(den) < 1e-12)[..., None], c, c + s[..., None] * d)
 
 
-def closest_on_line_to_ray(c: np.ndarray, d: np.ndarray, ray: np.ndarray) -> np.ndarray:
-    """Point of the 3D line (c, d) closest to the camera ray through the origin with direction ``ray``."""
-    r = ray / np.linalg.norm(ray)
-    # minimise |c + s d - t r|: 2x2 normal equations
-    a, b, e = d @ d, d @ r, r @ r
-    w = c
-    den = a * e - b * b
-    if abs(den) < 1e-12:
-        return c
-    s = (b * (r @ w) - e * (d @ w)) / den
-    return c + s * d
+def _proj_jac(K: Intrinsics, pc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projection (u, v) of camera points pc (N, 3) and d(u, v)/d(left se(3) increment) (N, 2, 6)."""
+    x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
+    zs = np.where(z > 1e-6, z, 1e-6)
+    u, v = K.fx * x / zs + K.cx, K.fy * y / zs + K.cy
+    dproj = np.zeros((len(pc), 2, 3))
+    dproj[:, 0, 0], dproj[:, 0, 2] = K.fx / zs, -K.fx * x / zs ** 2
+    dproj[:, 1, 1], dproj[:, 1, 2] = K.fy / zs, -K.fy * y / zs ** 2
+    # p' = R(w) p + v at w = v = 0: dp'/dw = -[p]_x, dp'/dv = I
+    dp = np.zeros((len(pc), 3, 6))
+    dp[:, 0, 1], dp[:, 0, 2] = z, -y
+    dp[:, 1, 0], dp[:, 1, 2] = -z, x
+    dp[:, 2, 0], dp[:, 2, 1] = y, -x
+    dp[:, :, 3:] = np.eye(3)
+    return u, v, np.einsum("nij,njk->nik", dproj, dp)
+
+
+def point_jacobian(T_cur_ref: np.ndarray, K: Intrinsics, P_ref: np.ndarray) -> np.ndarray:
+    """(2N, 6) Jacobian of ``point_residuals(...).ravel()`` w.r.t. a left increment at T_cur_ref
+    (exact at increment 0; the solver's small increments make it a good approximation)."""
+    pc = transform_points(T_cur_ref, P_ref)
+    _, _, J = _proj_jac(K, pc)
+    J[pc[:, 2] <= 1e-6] = 0.0  # constant penalty behind the camera
+    return J.reshape(-1, 6)
+
+
+def line_jacobian(T_cur_ref: np.ndarray, K: Intrinsics, L_ref: np.ndarray, lines_cur: np.ndarray) -> np.ndarray:
+    """(N*S, 6) Jacobian of ``line_residuals(...).ravel()`` (see :func:`point_jacobian`)."""
+    n, s, _ = L_ref.shape
+    pc = transform_points(T_cur_ref, L_ref.reshape(-1, 3))
+    _, _, J = _proj_jac(K, pc)
+    l = np.repeat(lines_cur, s, axis=0)
+    Jl = l[:, 0, None] * J[:, 0] + l[:, 1, None] * J[:, 1]
+    Jl[pc[:, 2] <= 1e-6] = 0.0
+    return Jl

@@ -1,14 +1,25 @@
 """Stereo point+line VO: ``run_vo(source, method, mode, mask) -> VOResult``.
 
-Per frame: detect + describe once (left and right image), stereo -> 3D points/lines in
-the left camera frame, temporal matching against the reference frame (the last tracked
-frame; the last strong keyframe too when that tracking is weak), pose from 2D-3D
-correspondences (see :mod:`.pose`), constant-velocity fallback when tracking fails.
+Per frame: detect + describe once (left image; right image for points, and for lines only
+when ``stereo.line_stereo = "match"``), stereo -> 3D points/lines in the left camera frame,
+temporal matching against the reference frame (the last tracked frame; the last strong
+keyframe too when that tracking is weak), pose from 2D-3D correspondences (see
+:mod:`.pose`), constant-velocity fallback when tracking fails. Each frame's detections and
+3D structure are reused as the next frame's reference (nothing is detected twice).
 
-Stage timings stored per frame (seconds): ``detect`` (point + line detection, both
-images), ``describe`` (point + line descriptors, both images), ``stereo`` (left-right
-matching, sub-pixel refinement, 3D line fitting), ``match`` (temporal matching),
-``pose`` (PnP + robust refinement); ``total`` is their sum plus bookkeeping.
+Two cores: with OpenCV line components the left image's lines and both images' point
+features run in one worker thread (OpenCV releases the GIL) while the main thread detects
+the right image's lines; :func:`run_vo` queues the *next* frame's worker job too, so it
+runs while the current frame is matched and its pose solved. Results are identical to a
+serial run (``tracking.threads = 1``); the point feature must then be thread-safe beside
+the line components (OpenCV ones are: each object is used by one thread only).
+
+Stage timings stored per frame (seconds): ``detect`` (point + line detection; fused ORB /
+SIFT detect+describe counts here), ``describe`` (line descriptors, point descriptors when
+not fused), ``stereo`` (left-right matching, sub-pixel refinement, 3D line fitting),
+``match`` (temporal matching), ``pose`` (PnP + robust refinement). detect / describe are
+work summed over both threads (a prefetched frame's line work counts for that frame);
+``total`` is the step's wall-clock time.
 
 Dynamic objects: ``mask='gt'`` drops features on the frame's ``dynamic_mask_left``
 (dilated by a few pixels). SegFormer weights are not available offline, so the GT mask
@@ -42,7 +53,7 @@ DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_i
 MASKS = ("none", "gt")
 # components known to run safely in a second thread (OpenCV, GIL released, own instances);
 # others (e.g. torch models a plugin registers) run serially
-_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd"}
+_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift"}
 
 
 class VOConfigError(PlvoError):
@@ -79,7 +90,7 @@ class StereoVO:
         self.rig, self.K = rig, rig.intrinsics
         cfg = copy.deepcopy(config or {})
         known = {"stereo", "pose", "tracking", "point_feature", "point_matcher", "line_detector",
-                 "line_descriptor", "line_matcher"}
+                 "line_descriptor", "line_matcher", "right_line_detector"}
         if set(cfg) - known:
             raise VOConfigError(f"run_vo config: unknown key(s) {sorted(set(cfg) - known)}; expected {sorted(known)}")
         comp = lambda k: {**self.spec.conf.get(k, {}), **cfg.get(k, {})}  # noqa: E731
@@ -91,7 +102,10 @@ class StereoVO:
         self.lde = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
         self.lm = LINE_MATCHERS.create(self.spec.line_matcher, **comp("line_matcher")) if self.use_lines else None
         # OpenCV detector objects are not thread-safe: the right image gets its own pair
-        self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
+        # the right image's lines only give disparities: "right_line_detector" may override
+        # the detector's config for them (e.g. a coarser LSD scale)
+        self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **{**comp("line_detector"),
+                                          **cfg.get("right_line_detector", {})}) if self.use_lines else None
         self.lde_r = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
         self.stereo_conf = {**DEFAULT_STEREO, **cfg.get("stereo", {})}
         self.pose_conf = {**DEFAULT_POSE, **cfg.get("pose", {})}
@@ -108,10 +122,12 @@ class StereoVO:
         self.poses: list[np.ndarray] = []
         self.n_lost = 0
         self._ref_images: dict[int, np.ndarray] = {}  # left images of prev/key (for learned matchers)
-        # one worker for the left image's lines (see _features); "threads": 1 runs serially
+        # one worker thread (see _worker_job / prefetch); "threads": 1 runs serially
         threaded = self.use_lines and self.track_conf["threads"] > 1 and \
-            {self.spec.line_detector, self.spec.line_descriptor} <= _THREAD_SAFE
+            {self.spec.line_detector, self.spec.line_descriptor,
+             self.spec.point_feature if self.use_points else "lsd"} <= _THREAD_SAFE
         self._pool = ThreadPoolExecutor(1) if threaded else None
+        self._pending: dict = {}  # frame index -> future of its worker job (see prefetch)
 
     # ------------------------------------------------------------------ features
     def _static_mask(self, frame) -> np.ndarray | None:
@@ -142,37 +158,65 @@ class StereoVO:
         t1 = time.perf_counter()
         return self.pf.describe(image, k), t1 - t0, time.perf_counter() - t1
 
+    def _worker_job(self, left, right, mask) -> dict:
+        """The worker thread's share of a frame: the left image's lines and, when the
+        method has points, both images' point features (~57 ms vs ~70 ms left to the
+        main thread for ORB + LSD/LBD at 640x480, a near-even split of two cores)."""
+        out = {"lines": self._left_lines(left, mask)}
+        if self.use_points:
+            out["points"] = (self._points(left, mask), self._points(right))
+        return out
+
     def _features(self, index, left, right, mask, tm) -> _Frame:
-        """Detect + describe both images, stereo -> 3D. The left image's line detection runs
-        in a worker thread beside the point features and the right image's lines (OpenCV
-        releases the GIL), so two cores work at once; stage times are per-thread work
-        summed over both threads, ``total`` stays wall-clock."""
+        """Detect + describe both images, stereo -> 3D. With the worker thread, the left
+        lines and the point features run there (see :meth:`_worker_job`, usually queued a
+        frame ahead by :meth:`prefetch`) while this thread does the right image's lines;
+        stage times are per-thread work summed over both threads, ``total`` is wall-clock."""
         t = time.perf_counter
         kp = P = lines = L = None
         det = desc = 0.0
-        fut = self._pool.submit(self._left_lines, left, mask) if self.use_lines and self._pool else None
-        if self.use_points:
-            kl, a, b = self._points(left, mask)
-            kr, a2, b2 = self._points(right)
-            det, desc = det + a + a2, desc + b + b2
-        if self.use_lines:
+        fut = self._pending.pop(index, None)
+        if fut is None and self._pool:
+            fut = self._pool.submit(self._worker_job, left, right, mask)
+        sr = None
+        if self.use_lines and getattr(self.stereo, "needs_right_lines", True):
             t0 = t()
             sr = self.ld_r(right)
             t1 = t()
             sr = self.lde_r(right, sr)
             det, desc = det + t1 - t0, desc + t() - t1
+        job = fut.result() if fut is not None else None
+        if self.use_points:
+            (kl, a, b), (kr, a2, b2) = job["points"] if job else (self._points(left, mask), self._points(right))
+            det, desc = det + a + a2, desc + b + b2
         t2 = t()
         if self.use_points:
             kp, P = kl, self.stereo.points(left, right, kl, kr, self.pm)
         st = t() - t2
         if self.use_lines:
-            sl, a, b = fut.result() if fut is not None else self._left_lines(left, mask)
+            sl, a, b = job["lines"] if job else self._left_lines(left, mask)
             det, desc = det + a, desc + b
             t3 = t()
             lines, L = sl, self.stereo.lines(left, right, sl, sr, self.lm)
             st += t() - t3
         tm.update(detect=det, describe=desc, stereo=st)
         return _Frame(index, kp, P, lines, L, np.eye(4))
+
+    def close(self) -> None:
+        """Stop the worker thread (a later :meth:`step` runs serially)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._pending.clear()
+
+    def prefetch(self, index: int, frame) -> None:
+        """Start the worker's share (:meth:`_worker_job`) of a *later* frame, so
+        it runs while this frame is still being tracked (stereo, matching, pose); the
+        frame's own :meth:`step` then picks the result up. A no-op without the worker."""
+        if self._pool is None or index in self._pending:
+            return
+        left, right = np.asarray(frame.left), np.asarray(frame.right)
+        self._pending[index] = self._pool.submit(self._worker_job, left, right, self._static_mask(frame))
 
     # ------------------------------------------------------------------ tracking
     def _track(self, ref: _Frame, cur: _Frame, T_pred_cur_ref: np.ndarray, left, ref_img, rec: FrameRecord, tm):
@@ -229,6 +273,9 @@ class StereoVO:
         rec.lines_cur = cur.lines.segments if cur.lines is not None else rec.lines_cur
         rec.n_stereo_points = int(cur.P.valid.sum()) if cur.P is not None else 0
         rec.n_stereo_lines = int(cur.L.valid.sum()) if cur.L is not None else 0
+        if cur.L is not None:
+            rec.lines3d_idx = np.where(cur.L.valid)[0].astype(np.int64)
+            rec.lines3d_cur = cur.L.P[rec.lines3d_idx].astype(np.float64)
         if not self.poses:
             cur.T_world = np.asarray(frame.T_world_left, dtype=np.float64)
             self.prev = self.key = cur
@@ -291,12 +338,23 @@ def run_vo(source, method: str | MethodSpec, mode: str | None = None, mask: str 
            config: dict | None = None, progress: bool = True) -> VOResult:
     """Run stereo VO over every frame of ``source`` (see :mod:`.source`). ``mode`` defaults
     to the method's own; ``config`` overrides sections ``stereo``, ``pose``, ``tracking`` and
-    component configs (``point_feature``, ``line_detector``, ...)."""
+    component configs (``point_feature``, ``line_detector``, ...; ``right_line_detector``
+    overrides the line detector's config for the right image only)."""
     vo = StereoVO(source.rig, method, mode, mask, config)
     ts = np.asarray(source.timestamps, dtype=np.float64)
     records = []
-    for i in tqdm(range(len(source)), desc=f"vo {vo.spec.name}/{vo.mode}", disable=not progress, leave=False):
-        frame = source.frame(i)
-        records.append(vo.step(i, ts[i], frame))
+    try:
+        frame = source.frame(0) if len(source) else None
+        for i in tqdm(range(len(source)), desc=f"vo {vo.spec.name}/{vo.mode}", disable=not progress, leave=False):
+            nxt = source.frame(i + 1) if i + 1 < len(source) else None
+            # the worker thread queues this frame's job, then the next frame's: that one
+            # runs while this frame is tracked (one frame of look-ahead, same results)
+            vo.prefetch(i, frame)
+            if nxt is not None:
+                vo.prefetch(i + 1, nxt)
+            records.append(vo.step(i, ts[i], frame))
+            frame = nxt
+    finally:
+        vo.close()
     return VOResult(method=vo.spec.name, mode=vo.mode, mask=mask, timestamps=ts,
                     T_world_left=np.stack(vo.poses), records=records, config=vo.config)

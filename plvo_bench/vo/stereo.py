@@ -3,17 +3,29 @@
 Two back ends, chosen by ``stereo.method``:
 
 ``sparse`` (default)
-    Detect the same features in the right image and match them under the rectified
-    epipolar gate (same row +- ``row_tol`` px, disparity in [d_min, d_max]); point
-    disparities are refined to sub-pixel by a 1-D SAD search + parabola fit. Lines are
-    matched left-right with the method's line matcher under a row-overlap/disparity gate;
-    each left sample point gets its disparity from the right *infinite* line at its row.
+    Points: detect the same features in the right image and match them under the
+    rectified epipolar gate (same row +- ``row_tol`` px, disparity in [d_min, d_max]; only
+    candidate pairs on the same rows are compared, :func:`epipolar_pairs`); disparities are
+    refined to sub-pixel by a 1-D SAD search + parabola fit.
+    Lines (``line_stereo``):
+
+    * ``match`` (default): detect + describe right lines, match them left-right with the
+      method's line matcher under a row-overlap/disparity gate; each left sample point gets
+      its disparity from the right *infinite* line at its row; one batched robust 3D fit.
+    * ``search``: no line detection in the right image. Each left line is sampled at
+      integer rows, each sample's disparity found by a coarse-to-fine SAD row search with a
+      uniqueness test, and a robust 3D line fitted to the samples. Measured on the default
+      scenario (640x480, clear, 2 cores, 30 frames): it saves the right image's LSD + LBD
+      (~40 ms CPU per frame) and triangulates ~48 % of the left lines instead of ~34 %, but
+      the extra lines are poor (median endpoint error 0.96 m vs 0.29 m on the lines both
+      triangulate, where the two agree) and VO ATE gets worse (both 0.17 m vs 0.094 m,
+      lines-only 0.58 m vs 0.24 m). On 10 frames and on the synthetic tests it was better;
+      kept as an option until a filter for its bad lines (silhouette edges?) is found.
 ``sgbm``
     OpenCV StereoSGBM disparity map, sampled at keypoints and line samples.
 
-Why sparse by default (measured, 640x480, 2 cores; see the report in tests/bench): SGBM costs
-several times the whole sparse stereo stage and is least reliable exactly at the
-depth edges where lines sit.
+Why sparse by default: SGBM costs several times the whole sparse stereo stage and is
+least reliable exactly at the depth edges where lines sit.
 """
 from __future__ import annotations
 
@@ -24,12 +36,22 @@ import numpy as np
 
 from ..conventions import StereoRig
 from ..features.types import Keypoints, Lines, sample_segments
+from ..matching.nn import sparse_nn_match
+from ..matching.points import MutualNN
 from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
 DEFAULT_STEREO = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
                   "patch": 5, "line_samples": 10, "line_min_angle_deg": 12.0, "line_max_depth": 40.0,
                   "max_depth": 60.0, "line_min_inliers": 5, "line_row_overlap": 0.5,
-                  "sgbm_num_disparities": 128, "sgbm_block": 5}
+                  "sgbm_num_disparities": 128, "sgbm_block": 5,
+                  # lines: "match" = detect + describe right lines and match them (default:
+                  # most accurate), "search" = row search in the right image, no right-image
+                  # line detection (faster, less accurate: see the module doc)
+                  "line_stereo": "match", "search_patch": 2,
+                  "search_uniqueness": 0.15, "search_refine_patch": 3}
+
+
+LINE_STEREO = ("match", "search")
 
 
 @dataclass
@@ -44,9 +66,32 @@ class StereoLines:
     valid: np.ndarray  # (L,) bool
 
 
+def epipolar_pairs(xy0: np.ndarray, xy1: np.ndarray, row_tol: float, d_min: float, d_max: float):
+    """Index pairs (i, j) with |y0 - y1| <= row_tol and d_min <= x0 - x1 <= d_max (rectified
+    stereo gate), found through rows sorted by y instead of an (N0, N1) table."""
+    o = np.argsort(xy1[:, 1], kind="stable")
+    y1 = xy1[o, 1]
+    lo = np.searchsorted(y1, xy0[:, 1] - row_tol, "left")
+    hi = np.searchsorted(y1, xy0[:, 1] + row_tol, "right")
+    cnt = hi - lo
+    i = np.repeat(np.arange(len(xy0)), cnt)
+    start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+    j = o[start + np.arange(cnt.sum())]
+    du = xy0[i, 0] - xy1[j, 0]
+    keep = (du >= d_min) & (du <= d_max)
+    return i[keep], j[keep]
+
+
 class SparseStereo:
     def __init__(self, rig: StereoRig, conf: dict):
         self.rig, self.c = rig, conf
+        if conf["line_stereo"] not in LINE_STEREO:
+            raise ValueError(f"stereo.line_stereo: expected one of {LINE_STEREO}, got {conf['line_stereo']!r}")
+
+    @property
+    def needs_right_lines(self) -> bool:
+        """Whether :meth:`lines` uses line segments detected in the right image."""
+        return self.c["line_stereo"] == "match"
 
     # ------------------------------------------------------------------ points
     def points(self, left: np.ndarray, right: np.ndarray, kl: Keypoints, kr: Keypoints, matcher) -> StereoPoints:
@@ -56,10 +101,16 @@ class SparseStereo:
         if n == 0 or len(kr) == 0:
             return StereoPoints(P, valid)
         c = self.c
-        dv = np.abs(kl.xy[:, None, 1] - kr.xy[None, :, 1])
-        du = kl.xy[:, None, 0] - kr.xy[None, :, 0]
-        allowed = (dv <= c["row_tol"]) & (du >= c["d_min"]) & (du <= c["d_max"])
-        m = matcher(kl, kr, allowed=allowed, image0=left, image1=right)
+        if isinstance(matcher, MutualNN):
+            # sparse epipolar gate: only pairs on the same rows are ever compared
+            ii, jj = epipolar_pairs(kl.xy, kr.xy, c["row_tol"], c["d_min"], c["d_max"])
+            mc = matcher.conf
+            m = sparse_nn_match(kl.desc, kr.desc, ii, jj, kl.desc_kind, mc["ratio"], mc["mutual"], mc["max_distance"])
+        else:  # other matchers get the dense gate
+            dv = np.abs(kl.xy[:, None, 1] - kr.xy[None, :, 1])
+            du = kl.xy[:, None, 0] - kr.xy[None, :, 0]
+            allowed = (dv <= c["row_tol"]) & (du >= c["d_min"]) & (du <= c["d_max"])
+            m = matcher(kl, kr, allowed=allowed, image0=left, image1=right)
         if len(m) == 0:
             return StereoPoints(P, valid)
         i, j = m.idx[:, 0], m.idx[:, 1]
@@ -74,10 +125,12 @@ class SparseStereo:
         return StereoPoints(P, valid)
 
     # ------------------------------------------------------------------ lines
-    def lines(self, left: np.ndarray, right: np.ndarray, ll: Lines, lr: Lines, matcher) -> StereoLines:
+    def lines(self, left: np.ndarray, right: np.ndarray, ll: Lines, lr: Lines | None, matcher) -> StereoLines:
         n = len(ll)
         out = StereoLines(np.full((n, 2, 3), np.nan), np.zeros(n, bool))
-        if n == 0 or len(lr) == 0:
+        if self.c["line_stereo"] == "search":
+            return self._lines_search(left, right, ll, out)
+        if n == 0 or lr is None or len(lr) == 0:
             return out
         c = self.c
         sl, sr = ll.segments.astype(np.float64), lr.segments.astype(np.float64)
@@ -110,6 +163,92 @@ class SparseStereo:
         P, valid = lift_lines(self.rig, sl[i], pts, np.where(ok, d, 1.0), ok, c)
         out.P[i[valid]], out.valid[i[valid]] = P[valid], True
         return out
+
+    def _lines_search(self, left, right, ll: Lines, out: StereoLines) -> StereoLines:
+        """Stereo lines without detecting lines in the right image.
+
+        Each left line is sampled at integer rows; per sample a coarse SAD row search at
+        half resolution (:func:`search_disparities`) finds the right-image edge, then the
+        disparity is refined to sub-pixel at full resolution (:func:`refine_disparity`,
+        7x7 SAD + parabola). Measured on a rendered 640x480 frame against the GT 3D lines:
+        per-sample median |error| 0.18 px (a gradient-peak refinement tried instead gave
+        0.36 px and 3.5x the 3D error, so it was dropped). A 3D line projects to a line
+        in both images and its disparity is affine along the segment, so wrong samples
+        (repetitive texture) fall out of the robust 3D fit as outliers."""
+        c = self.c
+        good = np.where(_not_horizontal(ll, c["line_min_angle_deg"]))[0] if len(ll) else np.zeros(0, np.int64)
+        if len(good) == 0:
+            return out
+        segs = ll.segments[good].astype(np.float64)
+        pts = row_samples(segs, c["line_samples"])  # (K, S, 2), integer rows
+        xy = pts.reshape(-1, 2)
+        d0 = search_disparities(left, right, xy, c)
+        d = refine_disparity(left, right, xy, d0, int(c["search_refine_patch"]), radius=2)
+        d = d.reshape(pts.shape[:2])
+        ok = np.isfinite(d) & (d >= c["d_min"]) & (d <= c["d_max"])
+        P, valid = lift_lines(self.rig, segs, pts, np.where(ok, d, 1.0), ok, c)
+        out.P[good[valid]], out.valid[good[valid]] = P[valid], True
+        return out
+
+
+def row_samples(segs: np.ndarray, n: int) -> np.ndarray:
+    """(K, 4) non-horizontal segments -> (K, n, 2) points on them at integer rows, evenly
+    spread between the end rows (x from the segment's line equation)."""
+    y0, y1 = segs[:, 1], segs[:, 3]
+    t = np.linspace(0.0, 1.0, n)[None]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    rows = np.rint(np.ceil(lo)[:, None] + t * (np.floor(hi) - np.ceil(lo))[:, None])
+    dy = np.where(np.abs(y1 - y0) < 1e-9, 1e-9, y1 - y0)
+    x = segs[:, None, 0] + (rows - y0[:, None]) / dy[:, None] * (segs[:, None, 2] - segs[:, None, 0])
+    return np.stack([x, rows], axis=2)
+
+
+def search_disparities(left: np.ndarray, right: np.ndarray, xy: np.ndarray, c: dict) -> np.ndarray:
+    """Coarse disparity (N,) of left pixels ``xy`` (N, 2) by SAD row search in the rectified
+    right image, good to +-1 px (refine it: :func:`refine_disparity`); NaN where the search
+    fails (border, not unique). Runs at half resolution: 3 x (2 ``search_patch`` + 1) SAD
+    patches over [d_min, d_max] / 2."""
+    n = len(xy)
+    out = np.full(n, np.nan)
+    if n == 0:
+        return out
+    l1, r1 = cv2.pyrDown(left), cv2.pyrDown(right)
+    h1, w1 = l1.shape
+    p = int(c["search_patch"])
+    # pixel-centre convention: full-res x -> half-res (x + 0.5) / 2 - 0.5
+    u = np.rint((xy[:, 0] + 0.5) / 2 - 0.5).astype(np.int64)
+    v = np.rint((xy[:, 1] + 0.5) / 2 - 0.5).astype(np.int64)
+    dlo, dhi = int(np.floor(c["d_min"] / 2)), int(np.ceil(c["d_max"] / 2))
+    inside = (u - p >= 0) & (u + p < w1) & (v - 1 >= 0) & (v + 1 < h1) & (u - dlo - p >= 0)
+    idx = np.where(inside)[0]
+    if len(idx) == 0:
+        return out
+    u, v = u[idx], v[idx]
+    pad = dhi + p
+    r1p = cv2.copyMakeBorder(r1, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+    rows = v[:, None, None] + np.arange(-1, 2)[None, :, None]
+    Lp = l1[rows, u[:, None, None] + np.arange(-p, p + 1)[None, None, :]].astype(np.int16)  # (M, 3, 2p+1)
+    cols = (u - dhi - p + pad)[:, None] + np.arange(dhi - dlo + 2 * p + 1)[None]
+    strip = r1p[rows, cols[:, None, :]].astype(np.int16)  # (M, 3, D + 2p); window j <-> d = dhi - j
+    nd = dhi - dlo + 1
+    # one (M, D) vector op per patch pixel: ~10x faster than reducing an (M, 3, D, 2p+1) block
+    cost = np.zeros((len(idx), nd), np.int32)
+    for r in range(3):
+        for k in range(2 * p + 1):
+            cost += np.abs(strip[:, r, k:k + nd] - Lp[:, r, k:k + 1])
+    cost = cost.astype(np.float64)
+    dk = dhi - np.arange(nd)
+    cost[(u[:, None] - dk[None] - p) < 0] = np.inf  # right patch left of the image
+    best = np.argmin(cost, axis=1)
+    cb = cost[np.arange(len(idx)), best]
+    # uniqueness (StereoBM-style): the best cost beats every candidate outside +-2 of it
+    # by ``search_uniqueness``; periodic texture (stripes, window rows) fails this
+    near = np.abs(np.arange(nd)[None] - best[:, None]) <= 2
+    second = np.where(near, np.inf, cost).min(axis=1)
+    unique = np.isfinite(cb) & (cb * (1.0 + c["search_uniqueness"]) < second)
+    # half-res winner -> full-res disparity (+-1 px; callers refine)
+    out[idx] = np.where(unique, 2.0 * dk[best], np.nan)
+    return out
 
 
 class SGBMStereo(SparseStereo):
@@ -194,15 +333,6 @@ def lift_lines(rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray,
     return ends, valid
 
 
-def lift_line(rig: StereoRig, seg: np.ndarray, pts: np.ndarray, d: np.ndarray, c: dict):
-    """One line of :func:`lift_lines`: endpoints (2, 3) or None."""
-    if len(pts) < c["line_min_inliers"]:
-        return None
-    P, valid = lift_lines(rig, np.asarray(seg, np.float64)[None], np.asarray(pts, np.float64)[None],
-                          np.asarray(d, np.float64)[None], np.ones((1, len(pts)), bool), c)
-    return P[0] if valid[0] else None
-
-
 def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.ndarray, patch: int,
                      radius: int = 2) -> np.ndarray:
     """Sub-pixel disparity: SAD of a (2p+1)^2 patch over integer shifts +-radius around the
@@ -212,9 +342,10 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.
     p = patch
     u = np.rint(xy[:, 0]).astype(int)
     v = np.rint(xy[:, 1]).astype(int)
-    d0 = np.rint(d).astype(int)
+    fin = np.isfinite(d)
+    d0 = np.rint(np.where(fin, d, 0.0)).astype(int)
     shifts = np.arange(-radius, radius + 1)
-    ok = (u - p >= 0) & (u + p < w) & (v - p >= 0) & (v + p < h)
+    ok = fin & (u - p >= 0) & (u + p < w) & (v - p >= 0) & (v + p < h)
     ok &= (u - d0 - radius - p >= 0) & (u - d0 + radius + p < w)
     out = np.full(len(d), np.nan)
     if not ok.any():

@@ -32,6 +32,10 @@ class FrameRecord:
     n_stereo_lines: int = 0  # current-frame lines with a valid 3D line
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
     ref_index: int | None = None  # frame the *_prev arrays belong to (previous frame or keyframe)
+    # current frame's triangulated stereo lines: 3D endpoints (K, 2, 3) in the left camera
+    # frame (metres) of the segments lines_cur[lines3d_idx]
+    lines3d_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    lines3d_cur: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3), np.float64))
 
     @property
     def tracked(self) -> bool:

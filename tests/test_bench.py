@@ -1,0 +1,66 @@
+"""VO benchmark: JSON structure and sanity of the numbers (no timing thresholds here)."""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+
+import pytest
+
+from plvo_bench.errors import PlvoError
+from plvo_bench.harness import bench_vo
+from plvo_bench.vo.synthetic import make_sequence
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench_vo.json"
+    seq = make_sequence(4, width=160, height=120, seed=0)
+    r = bench_vo.bench_vo(seq, ["orb", "orb+lsd-lbd"], frames=4, out_json=out, warmup=2)
+    return r, json.loads(out.read_text())
+
+
+def test_vo_bench_json_structure(result):
+    r, js = result
+    assert js["benchmark"] == "vo" and js["resolution"] == [160, 120] and js["frames"] == 4
+    assert set(js["methods"]) == {"orb", "orb+lsd-lbd"}
+    for name, m in js["methods"].items():
+        assert m["frames"] == 4 and m["fps"] > 0 and m["fps_median_frame"] > 0
+        st = m["median_stage_ms"]
+        assert set(st) == set(bench_vo.STAGES)
+        assert st["total"] > 0 and st["detect"] > 0 and st["pose"] > 0 and st["stereo"] > 0
+        assert m["tracked_pct"] == 100.0 and m["ate_rmse_m"] < 0.2
+    lines = js["methods"]["orb+lsd-lbd"]
+    assert lines["median_stage_ms"]["describe"] > 0 and lines["n_lines_median"] > 0
+    assert js["methods"]["orb"]["n_lines_median"] == 0
+    # the 15 FPS target is defined at 640x480: a 160x120 run must not claim it
+    assert js["target"]["method"] == "orb+lsd-lbd" and js["target"]["ok"] is None
+    assert "640x480" in js["target"]["note"] and js["target"]["measured_fps"] == lines["fps"]
+    assert js["machine"]["cpu_count"] >= 1 and js["date"]
+    assert js["target_serial"]["fps"] > 0 and js["target_serial"]["median_stage_ms"]["total"] > 0
+    est = js["target_idle_2core_estimate"]
+    assert est["worker_ms"] > 0 and est["frame_ms"] == pytest.approx(max(est["main_ms"], est["worker_ms"]))
+    assert "ESTIMATE" in est["note"]
+
+
+def test_vo_bench_errors(tmp_path):
+    with pytest.raises(PlvoError, match="unknown VO method"):
+        bench_vo.bench_vo(make_sequence(2, width=96, height=72), ["nope"], out_json=tmp_path / "x.json")
+    with pytest.raises(PlvoError, match="at least 2 frames"):
+        bench_vo.bench_vo(make_sequence(2, width=96, height=72), ["orb"], frames=1, out_json=tmp_path / "x.json")
+    with pytest.raises(PlvoError, match="--sequence is required"):
+        bench_vo.run_cli(argparse.Namespace(what="vo", sequence=None, methods=None, frames=None, json=None))
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch):
+    args = argparse.Namespace(what="matcher", sequence=None, methods=None, frames=None, json=None)
+    if importlib.util.find_spec("plvo_bench.learned.bench") is None:
+        with pytest.raises(PlvoError, match="plvo_bench.learned.bench"):
+            bench_vo.run_cli(args)
+    else:
+        from plvo_bench.learned import bench as lb
+
+        seen = []
+        monkeypatch.setattr(lb, "run_cli", lambda a: seen.append(a) or 0)
+        assert bench_vo.run_cli(args) == 0 and seen == [args]
