@@ -480,3 +480,32 @@ def test_external_peer_dispatch(tmp_path, monkeypatch):
     line = next(ln for ln in text.splitlines() if ln.startswith("orbslam3 "))
     assert "GPL-3.0" in line and "subprocess" in line and "orb-vocab" in line and "NOT the stock" in line
     assert "orb+lsd-lbd" in text
+
+
+def test_evaluate_records_with_an_old_keyframe_reference():
+    """A record whose reference frame is older than the frame cache keeps working."""
+    import numpy as np
+
+    from plvo_bench.eval.trajectory import to_evo
+    from plvo_bench.harness.run import evaluate_records
+    from plvo_bench.vo.types import FrameRecord
+
+    class Seq:
+        intrinsics = None
+
+        def __init__(self):
+            self.reads = []
+
+        def frame(self, i):
+            self.reads.append(i)
+            return None  # no GT: match statistics are then counted without precision/recall
+
+    recs = [FrameRecord(index=i, timestamp=float(i), status="ok", ref_index=i - 1 if i else None)
+            for i in range(8)]
+    recs[7].ref_index = 0  # re-localised against the first keyframe
+    poses = np.repeat(np.eye(4)[None], 8, axis=0)
+    poses[:, 0, 3] = np.arange(8)
+    seq = Seq()
+    traj = to_evo(np.arange(8.0), poses)
+    metrics, rows, _ = evaluate_records(recs, traj, to_evo(np.arange(8.0), poses), seq, "none", False)
+    assert len(rows) == 8 and seq.reads.count(0) >= 1

@@ -330,7 +330,8 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
         if i not in cache:
             cache[i] = sequence.frame(i)
             for k in sorted(cache)[:-4]:
-                del cache[k]
+                if k != i:  # a keyframe reference can be older than the newest four
+                    del cache[k]
         return cache[i]
 
     for rec in it:
