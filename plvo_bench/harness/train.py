@@ -206,7 +206,7 @@ def plot_curve(record: dict[str, Any], path: str | Path) -> Path:
     return Path(path)
 
 
-def _scenario_seeds(seq_names: list[str], roots: list[str]) -> dict[str, int]:
+def _scenario_seeds(roots: list[str]) -> dict[str, int]:
     from ..learned.data import find_sequences
 
     seeds = {}
@@ -238,8 +238,8 @@ def run_training(net: str, config: dict[str, Any], out_dir: str | Path, resume: 
     t0 = time.perf_counter()
     train_pairs, train_seqs = load_pairs(config["data_dirs"], net, config["data"], cache_dir)
     val_pairs, val_seqs = load_pairs(config["val_dirs"], net, config["data"], cache_dir)
-    train_seeds = _scenario_seeds(train_seqs, config["data_dirs"])
-    val_seeds = _scenario_seeds(val_seqs, config["val_dirs"])
+    train_seeds = _scenario_seeds(config["data_dirs"])
+    val_seeds = _scenario_seeds(config["val_dirs"])
     shared = {k for k in train_seeds if k in val_seeds} | (set(train_seeds.values()) & set(val_seeds.values()))
     if shared:
         raise TrainConfigError(f"validation worlds share scenario names/seeds with training: {sorted(map(str, shared))}")

@@ -16,6 +16,7 @@ the point matcher and the line matcher of one frame run XFeat once.
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections import OrderedDict
 from typing import Any
 
@@ -36,10 +37,16 @@ from .xfeat_features import XFeatDense
 _CACHE: "OrderedDict[tuple, DenseFeatures]" = OrderedDict()
 _DETECTORS: dict[tuple, XFeatDense] = {}
 _CACHE_SIZE = 8  # frames: current + previous, left + right, with margin
+_LOCK = threading.Lock()  # the VO pipeline may detect points in a worker thread
 
 
 def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     """XFeat dense features of ``image``, computed once per image content and config."""
+    with _LOCK:
+        return _dense_features(image, xfeat_config)
+
+
+def _dense_features(image: np.ndarray, xfeat_config: dict[str, Any]) -> DenseFeatures:
     conf = {**XFEAT_DEFAULTS, **xfeat_config}
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
@@ -96,6 +103,15 @@ class XFeatPoints:
             keep = mask[v, u]
             xy, sc, d = xy[keep], sc[keep], d[keep]
         return Keypoints(xy, sc, d, self.desc_kind)
+
+    # XFeat detects and describes in one network pass: the VO pipeline calls the fused form.
+    detect_and_describe = __call__
+
+    def detect(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
+        return self(image, mask)
+
+    def describe(self, image: np.ndarray, kp: Keypoints) -> Keypoints:
+        return Keypoints(kp.xy, kp.scores, self.describe_at(image, kp.xy).astype(np.float32), self.desc_kind)
 
     def describe_at(self, image: np.ndarray, xy: np.ndarray) -> np.ndarray:
         return dense_features(image, **self.conf).sample_descriptors(xy).numpy()
