@@ -262,20 +262,27 @@ def _check_ranges(s: Scenario, file: str) -> None:
             need(ok, f"conditions.{name}.exposure", '"auto" or a positive number', cond.exposure)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file."""
+def read_toml(path: str | Path, what: str, sections: set[str]) -> dict:
+    """Parse a TOML file whose top level may only hold ``sections``; clear errors otherwise."""
     path = Path(path)
     file = str(path)
     if not path.is_file():
-        raise ScenarioError(file, "<file>", "an existing scenario .toml file", "missing")
+        raise ScenarioError(file, "<file>", f"an existing {what} .toml file", "missing")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
-    known = {"scenario", "world", "drive", "camera", "render", "conditions"}
     for key in data:
-        if key not in known:
-            raise ScenarioError(file, key, f"one of the sections {sorted(known)}", key)
+        if key not in sections:
+            raise ScenarioError(file, key, f"one of the sections {sorted(sections)}", key)
+    return data
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    path = Path(path)
+    file = str(path)
+    data = read_toml(path, "scenario", {"scenario", "world", "drive", "camera", "render", "conditions"})
     meta = from_table(ScenarioMeta, data.get("scenario", {}), file, "scenario")
     conditions: dict[str, ConditionSpec] = {}
     cond_tables = data.get("conditions", {n: {} for n in CONDITION_KINDS})

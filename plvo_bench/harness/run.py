@@ -1,6 +1,6 @@
 """Run one VO method on one sequence and write a self-contained RUN_DIR; re-evaluate it.
 
-RUN_DIR layout (every file written atomically: ``.name.tmp`` then ``os.replace``)::
+RUN_DIR layout (every file written atomically: a hidden temporary name, then ``os.replace``)::
 
     run.json          what was run: method, mode, mask, sequence path/name, condition, config
     trajectory.tum    estimated T_world_left, TUM 't x y z qx qy qz qw'
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import time
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import PlvoError
 from ..eval import matching as mt
 from ..eval import trajectory as tr
@@ -45,12 +45,8 @@ class RunError(PlvoError):
 # ----------------------------------------------------------------------------- atomic io
 
 def _atomic(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb" if binary else "w", newline=None if binary else "") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w", newline=None if binary else "") as fh:
         write(fh)
-    os.replace(tmp, path)
 
 
 def write_json(path: Path, obj: dict) -> None:

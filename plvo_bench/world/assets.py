@@ -10,7 +10,6 @@ pedestrians in their own frame (+x forward, +z up, origin on the ground), matchi
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 import trimesh
 
 from ..errors import ScenarioError
-from ..scenario import from_table
+from ..scenario import from_table, read_toml
 from .textures import KINDS
 from .types import Material
 
@@ -174,16 +173,7 @@ def load_recipe(path: str | Path) -> Recipe:
     """Read and validate a scene recipe; errors name the file, the key and what was expected."""
     path = Path(path)
     file = str(path)
-    if not path.is_file():
-        raise ScenarioError(file, "<file>", "an existing scene recipe .toml file", "missing")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
-    known = {"materials", *_STYLE_SECTIONS}
-    for key in data:
-        if key not in known:
-            raise ScenarioError(file, key, f"one of the sections {sorted(known)}", key)
+    data = read_toml(path, "scene recipe", {"materials", *_STYLE_SECTIONS})
     mats_t = data.get("materials")
     if not isinstance(mats_t, dict) or not mats_t:
         raise ScenarioError(file, "materials", "a non-empty table of [materials.<name>] tables", mats_t)
