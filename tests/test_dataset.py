@@ -275,3 +275,15 @@ def test_layout_paths():
     assert L.depth("right", 12) == Path("/r/town/fog/depth/right/000012.npz")
     assert L.lines(3) == Path("/r/town/fog/lines/000003.npz")
     assert len(L.frame_files(0)) == 7
+
+
+def test_atomic_writes_give_normal_file_permissions(tmp_path):
+    import os
+    import stat
+
+    from plvo_bench.atomic import write_text
+
+    write_text(tmp_path / "a.txt", "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~mask
