@@ -449,13 +449,12 @@ def _check_run_args(method: str, mode: str, mask: str, registry: bool = True) ->
         raise RunError(f"method: expected a method name, got {method!r}")
     if not registry:  # a caller-supplied runner knows its own methods
         return
-    try:
-        from ..vo.methods import list_methods
-    except ImportError:  # VO layer not installed: run_vo reports unknown methods itself
-        return
+    from ..vo.methods import list_methods
+
     names = list_methods()
     if method not in names:
-        raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(sorted(names))}")
+        known = sorted([*names, *EXTERNAL_METHODS])  # EXTERNAL_METHODS is defined below
+        raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(known)}")
 
 
 def sequence_name(sequence_dir: str | Path, seq: Any = None) -> str:
