@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..conventions import Intrinsics
+from ..conventions import Intrinsics, transform
 
 
 def apply_increment(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
@@ -15,13 +15,9 @@ def apply_increment(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return T @ T0
 
 
-def transform_points(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ T[:3, :3].T + T[:3, 3]
-
-
 def point_residuals(T_cur_ref: np.ndarray, K: Intrinsics, P_ref: np.ndarray, uv_cur: np.ndarray) -> np.ndarray:
     """(N, 2) reprojection residuals in pixels; points behind the camera get a large value."""
-    pc = transform_points(T_cur_ref, P_ref)
+    pc = transform(T_cur_ref, P_ref)
     z = pc[:, 2]
     zs = np.where(z > 1e-6, z, 1e-6)
     r = np.stack([K.fx * pc[:, 0] / zs + K.cx - uv_cur[:, 0], K.fy * pc[:, 1] / zs + K.cy - uv_cur[:, 1]], 1)
@@ -46,7 +42,7 @@ def line_residuals(T_cur_ref: np.ndarray, K: Intrinsics, L_ref: np.ndarray, line
     line the current segment covers (it is an infinite-line distance).
     """
     n, s, _ = L_ref.shape
-    pc = transform_points(T_cur_ref, L_ref.reshape(-1, 3))
+    pc = transform(T_cur_ref, L_ref.reshape(-1, 3))
     z = pc[:, 2]
     zs = np.where(z > 1e-6, z, 1e-6)
     u = K.fx * pc[:, 0] / zs + K.cx
@@ -155,7 +151,7 @@ def _proj_jac(K: Intrinsics, pc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 def point_jacobian(T_cur_ref: np.ndarray, K: Intrinsics, P_ref: np.ndarray) -> np.ndarray:
     """(2N, 6) Jacobian of ``point_residuals(...).ravel()`` w.r.t. a left increment at T_cur_ref
     (exact at increment 0; the solver's small increments make it a good approximation)."""
-    pc = transform_points(T_cur_ref, P_ref)
+    pc = transform(T_cur_ref, P_ref)
     _, _, J = _proj_jac(K, pc)
     J[pc[:, 2] <= 1e-6] = 0.0  # constant penalty behind the camera
     return J.reshape(-1, 6)
@@ -164,7 +160,7 @@ def point_jacobian(T_cur_ref: np.ndarray, K: Intrinsics, P_ref: np.ndarray) -> n
 def line_jacobian(T_cur_ref: np.ndarray, K: Intrinsics, L_ref: np.ndarray, lines_cur: np.ndarray) -> np.ndarray:
     """(N*S, 6) Jacobian of ``line_residuals(...).ravel()`` (see :func:`point_jacobian`)."""
     n, s, _ = L_ref.shape
-    pc = transform_points(T_cur_ref, L_ref.reshape(-1, 3))
+    pc = transform(T_cur_ref, L_ref.reshape(-1, 3))
     _, _, J = _proj_jac(K, pc)
     l = np.repeat(lines_cur, s, axis=0)
     Jl = l[:, 0, None] * J[:, 0] + l[:, 1, None] * J[:, 1]
