@@ -305,11 +305,14 @@ def test_method_on_a_written_sequence_dir(drive, vocab, tmp_path):
 
 def test_too_many_pyramid_levels_for_tiny_images(drive, vocab, tmp_path):
     pytest.importorskip("pyorbslam3")
-    from plvo_bench.vo.orbslam3 import max_pyramid_levels, run_orbslam3
+    from plvo_bench.vo.orbslam3 import OrbSlamConfig, max_pyramid_levels, pyramid_levels, run_orbslam3
 
     assert max_pyramid_levels(96, 72, 1.2) == 5  # measured: nLevels 6 aborts ORB-SLAM3 at 96x72
+    # by default the level count is capped to what the image allows, 8 for normal sizes
+    assert pyramid_levels(96, 72, OrbSlamConfig()) == 5
+    assert pyramid_levels(640, 480, OrbSlamConfig()) == 8
     tiny = SimpleNamespace(rig=StereoRig(Intrinsics.from_fov(96, 72, 70.0), 0.3),
                            timestamps=drive.timestamps[:3], poses_left=drive.poses_left[:3],
                            frame=drive.frame)
     with pytest.raises(PlvoError, match=r"nLevels: expected <= 5 for 96x72"):
-        run_orbslam3(tiny, vocab_path=vocab, out_dir=tmp_path, timeout_s=30)
+        run_orbslam3(tiny, vocab_path=vocab, out_dir=tmp_path, timeout_s=30, config={"n_levels": 8})

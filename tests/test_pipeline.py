@@ -156,7 +156,8 @@ def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
     from plvo_bench.harness.main_job import main_job
 
     shutil.copytree(tiny_root / "tiny", tmp_path / "tiny")
-    report = main_job(TINY, tmp_path, frames=3, methods=["orb+lsd-lbd"], results=tmp_path / "res")
+    report, failed = main_job(TINY, tmp_path, frames=3, methods=["orb+lsd-lbd"], results=tmp_path / "res")
+    assert failed == []
     text = report.read_text()
     for c in CONDITIONS:
         assert c in text
@@ -219,3 +220,23 @@ def test_mitsuba_camera_matches_our_conventions():
         grid = rig.intrinsics.pixel_grid()[hit]
         assert np.abs(uv - grid).max() < 2e-3  # float32 positions at tens of metres
         np.testing.assert_allclose(z, cam.depth[hit], rtol=1e-5, atol=1e-4)
+
+
+def test_main_job_records_a_failing_run_and_goes_on(tmp_path, tiny_root, monkeypatch):
+    from plvo_bench.errors import PlvoError
+    from plvo_bench.harness import main_job as mj
+    from plvo_bench.harness import run as run_mod
+
+    shutil.copytree(tiny_root / "tiny", tmp_path / "tiny")
+    real = run_mod.run_method
+
+    def flaky(method, seq_dir, **kw):
+        if Path(seq_dir).name == "fog":
+            raise PlvoError("simulated failure")
+        return real(method, seq_dir, **kw)
+
+    monkeypatch.setattr(run_mod, "run_method", flaky)
+    report, failed = mj.main_job(TINY, tmp_path, frames=3, conditions=["clear", "fog"], methods=["orb"])
+    assert [(f["condition"], f["method"]) for f in failed] == [("fog", "orb")]
+    job = json.loads((report.parent / "job.json").read_text())
+    assert job["failed_runs"][0]["error"] == "simulated failure" and len(job["runs"]) == 1

@@ -31,6 +31,15 @@ DEFAULT_SUITE: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
+def _default_entry(method: str) -> tuple[str, tuple[str, ...], str]:
+    """A method outside the suite runs in its own default mode (with the GT mask)."""
+    from ..vo.methods import get_method
+
+    if method == "orbslam3":
+        return method, ("points",), "none"
+    return method, (get_method(method).mode,), "gt"
+
+
 def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
     """The suite restricted to methods this install can run (ORB-SLAM3 is an optional extra)."""
     from ..vo.methods import list_methods
@@ -49,7 +58,7 @@ def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
             raise PlvoError(f"--methods: unknown or unavailable method {unknown[0]!r}; "
                             f"expected some of {', '.join(sorted(names))}")
         chosen = [s for s in suite if s[0] in only]
-        chosen += [(m, ("both",), "gt") for m in only if m not in {s[0] for s in suite}]
+        chosen += [_default_entry(m) for m in only if m not in {s[0] for s in suite}]
         return chosen
     skipped = [s[0] for s in suite if s[0] not in names]
     if skipped:
@@ -61,10 +70,13 @@ def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
     return root / "runs" / cond / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
 
 
-def run_suite(sequence_root: Path, conditions: list[str], suite, *, force: bool = False) -> list[Path]:
+def run_suite(sequence_root: Path, conditions: list[str], suite, *,
+              force: bool = False) -> tuple[list[Path], list[dict]]:
+    """Run every (condition, method, mode); a run that fails with a PlvoError is recorded
+    and skipped so one broken method does not cost the rest of a nightly job."""
     from .run import run_method
 
-    runs = []
+    runs, failed = [], []
     for cond in conditions:
         seq_dir = sequence_root / cond
         for method, modes, mask in suite:
@@ -72,17 +84,25 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *, force: bool 
                 rd = _run_dir(sequence_root, cond, method, mode, mask)
                 if (rd / "metrics.json").is_file() and not force:
                     log.info("run %s exists, skipped (use --force to redo)", rd)
-                else:
-                    log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
+                    runs.append(rd)
+                    continue
+                log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
+                try:
                     run_method(method, seq_dir, mode=mode, mask=mask, out=rd)
+                except PlvoError as e:
+                    log.error("run failed: %s (%s) on %s: %s", method, mode, cond, e)
+                    failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask,
+                                   "error": str(e)})
+                    continue
                 runs.append(rd)
-    return runs
+    return runs, failed
 
 
 def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
              frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
-             results: str | Path | None = None, force: bool = False) -> Path:
-    """Render -> preview -> run the suite -> report. Returns the report path."""
+             results: str | Path | None = None, force: bool = False) -> tuple[Path, list[dict]]:
+    """Render -> preview -> run the suite -> report. Returns the report path and the
+    failed runs (each: condition, method, mode, mask, error)."""
     from .preview import make_preview
     from .report import make_report
 
@@ -93,12 +113,14 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
     render_scenario(scenario, out, conditions=names, frames=frames, quality=quality)
     root = out / sc.name
     preview = make_preview(root, root / "preview.png")
-    runs = run_suite(root, names, suite, force=force)
+    runs, failed = run_suite(root, names, suite, force=force)
+    if not runs:
+        raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
     write_json(root / "report" / "job.json", {
         "scenario": str(scenario), "conditions": names, "frames": frames, "quality": quality,
         "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
-        "runs": [str(r) for r in runs], "preview": str(preview)})
+        "runs": [str(r) for r in runs], "failed_runs": failed, "preview": str(preview)})
     if results:
         dest = Path(results)
         if dest.exists():
@@ -107,13 +129,15 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
         shutil.copy2(preview, dest / "preview.png")
         log.info("report copied to %s", dest)
     print(f"preview: {preview}\nreport:  {report}")
-    return Path(report)
+    for f in failed:
+        print(f"FAILED run {f['method']} ({f['mode']}) on {f['condition']}: {f['error']}")
+    return Path(report), failed
 
 
 def _cmd_all(args: argparse.Namespace) -> int:
-    main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames, quality=args.quality,
-             methods=args.methods, results=args.results, force=args.force)
-    return 0
+    _, failed = main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
+                         quality=args.quality, methods=args.methods, results=args.results, force=args.force)
+    return 3 if failed else 0  # the report is written either way; CI sees the failure
 
 
 def register(sub: argparse._SubParsersAction) -> None:

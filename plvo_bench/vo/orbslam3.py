@@ -50,7 +50,8 @@ class OrbSlamConfig:
 
     n_features: int = 1000  # ORBextractor.nFeatures
     scale_factor: float = 1.2  # ORBextractor.scaleFactor
-    n_levels: int = 8  # ORBextractor.nLevels
+    # ORBextractor.nLevels; None = ORB-SLAM3's usual 8, or as many as small images allow
+    n_levels: int | None = None
     ini_th_fast: int = 20  # ORBextractor.iniThFAST
     min_th_fast: int = 7  # ORBextractor.minThFAST
     th_depth: float = 40.0  # ThDepth: close/far point threshold in baselines
@@ -90,7 +91,7 @@ def settings_dict(rig: StereoRig, fps: float, cfg: OrbSlamConfig) -> dict:
         "ThDepth": float(cfg.th_depth),
         "ORBextractor.nFeatures": int(cfg.n_features),
         "ORBextractor.scaleFactor": float(cfg.scale_factor),
-        "ORBextractor.nLevels": int(cfg.n_levels),
+        "ORBextractor.nLevels": pyramid_levels(K.width, K.height, cfg),
         "ORBextractor.iniThFAST": int(cfg.ini_th_fast),
         "ORBextractor.minThFAST": int(cfg.min_th_fast),
         # read by ORB-SLAM's map drawer even without a viewer
@@ -119,11 +120,21 @@ def max_pyramid_levels(width: int, height: int, scale_factor: float) -> int:
     return n
 
 
+DEFAULT_LEVELS = 8
+
+
+def pyramid_levels(width: int, height: int, cfg: OrbSlamConfig) -> int:
+    """The nLevels used: the configured value, else 8 capped to what the image size allows."""
+    if cfg.n_levels is not None:
+        return int(cfg.n_levels)
+    return min(DEFAULT_LEVELS, max_pyramid_levels(width, height, cfg.scale_factor))
+
+
 def _check_inputs(rig: StereoRig, timestamps: np.ndarray, poses: np.ndarray, where: str,
                   cfg: OrbSlamConfig) -> None:
     K = rig.intrinsics
     n_max = max_pyramid_levels(K.width, K.height, cfg.scale_factor)
-    if cfg.n_levels > n_max:
+    if cfg.n_levels is not None and cfg.n_levels > n_max:
         raise OrbSlamError(f"{where}: ORB-SLAM3 setting ORBextractor.nLevels: expected <= {n_max} for "
                            f"{K.width}x{K.height} images at scale {cfg.scale_factor} (the coarsest level "
                            f"must exceed {MIN_LEVEL_SIDE_PX} px or ORB-SLAM3 aborts), got {cfg.n_levels}")
