@@ -84,8 +84,9 @@ class _TraverseScene:
 
         self._set_pose(SENSOR_IDS[0], T_world_left)
         self._set_pose(SENSOR_IDS[1], rig.right_pose(T_world_left))
+        needs_poses = self._last_t is None or t != self._last_t or self.built.sampled_lights
+        poses = self.world.actor_poses(t) if needs_poses else {}  # once per update
         if self._last_t is None or t != self._last_t:
-            poses = self.world.actor_poses(t)
             for dm in self.built.dynamic:
                 T = poses[dm.actor]
                 v = dm.vertices_obj @ T[:3, :3].T + T[:3, 3]
@@ -93,7 +94,7 @@ class _TraverseScene:
             for al in self.built.actor_lights:
                 self.params[al.key] = mi.ScalarTransform4f((poses[al.actor] @ al.T_actor_light).tolist())
             self._last_t = t
-        self._set_light_weights(T_world_left, self.world.actor_poses(t) if self.built.sampled_lights else {})
+        self._set_light_weights(T_world_left, poses)
         self.params.update()
 
     def _set_light_weights(self, T_world_left: np.ndarray, poses: dict) -> None:
