@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.bench",  # bench render|vo|matcher
     "plvo_bench.harness.run",  # run, eval, methods
     "plvo_bench.harness.report",  # report
+    "plvo_bench.harness.leaderboard",  # leaderboard (matcher-only precision / recall)
     "plvo_bench.harness.orbslam",  # orb-vocab
     "plvo_bench.harness.train",  # train-matcher
     "plvo_bench.harness.export",  # export-sold2

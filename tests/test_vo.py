@@ -280,3 +280,32 @@ def test_subpixel_disparity_refinement():
     xy = np.array([[50.0, 30], [70, 20], [90, 40]])
     d = refine_disparity(left.astype(np.uint8), np.clip(right, 0, 255).astype(np.uint8), xy, np.full(3, 7.0), 5)
     assert np.all(np.abs(d - true_d) < 0.15)
+
+
+def test_stereo_point_matcher_option(textured):
+    """stereo.point_matcher = "mnn" swaps the left-right matcher only: for ORB (whose own
+    matcher is mutual NN) the result is identical; an unknown value is refused by name."""
+    a = run_vo(textured, "orb", progress=False)
+    b = run_vo(textured, "orb", progress=False, config={"stereo": {"point_matcher": "mnn"}})
+    assert np.array_equal(a.T_world_left, b.T_world_left)
+    with pytest.raises(ValueError, match="stereo.point_matcher"):
+        run_vo(textured, "orb", progress=False, config={"stereo": {"point_matcher": "gnn"}})
+
+
+def test_method_stereo_config_and_torch_threads_are_applied_and_restored(textured):
+    """A method's own conf["stereo"] reaches the stereo stage (run config overrides it), and
+    the VO's torch thread setting is undone when the run ends."""
+    import dataclasses
+
+    torch = pytest.importorskip("torch")
+    spec = dataclasses.replace(get_method("orb"), name="orb-test-stereo", conf={"stereo": {"patch": 7}})
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        r = run_vo(textured, spec, progress=False, config={"tracking": {"torch_threads": 1}})
+        assert r.config["stereo"]["patch"] == 7
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    r = run_vo(textured, spec, progress=False, config={"stereo": {"patch": 3}})
+    assert r.config["stereo"]["patch"] == 3

@@ -5,16 +5,19 @@ import cv2
 import numpy as np
 
 from .lsd import _keep_longest
+from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
 
 class EDLines:
     default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
-                    "line_fit_error": 1.0, "max_lines": 300}
+                    "line_fit_error": 1.0, "max_lines": 300,
+                    "denoise": {}}
 
     def __init__(self, **conf):
         self.conf = {**self.default_conf, **conf}
         c = self.conf
+        self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         self._cv = cv2.ximgproc.createEdgeDrawing()
         p = cv2.ximgproc.EdgeDrawing.Params()
         p.GradientThresholdValue = int(c["gradient_threshold"])
@@ -25,6 +28,7 @@ class EDLines:
         self._cv.setParams(p)
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Lines:
+        image = adaptive_smooth(image, self._denoise)
         self._cv.detectEdges(image)
         segs = self._cv.detectLines()
         return Lines(_keep_longest(filter_segments(segs, self.conf["min_length"], mask), self.conf["max_lines"]))

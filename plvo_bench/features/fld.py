@@ -5,21 +5,25 @@ import cv2
 import numpy as np
 
 from .lsd import _keep_longest
+from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
 
 class FLD:
     default_conf = {"min_length": 20.0, "distance_threshold": 1.414, "canny_th1": 50.0, "canny_th2": 50.0,
-                    "canny_aperture": 3, "do_merge": False, "max_lines": 300}
+                    "canny_aperture": 3, "do_merge": False, "max_lines": 300,
+                    "denoise": {}}
 
     def __init__(self, **conf):
         self.conf = {**self.default_conf, **conf}
         c = self.conf
+        self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         # length_threshold is applied by us (same rule for every detector).
         self._cv = cv2.ximgproc.createFastLineDetector(10, float(c["distance_threshold"]), float(c["canny_th1"]),
                                                        float(c["canny_th2"]), int(c["canny_aperture"]),
                                                        bool(c["do_merge"]))
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Lines:
+        image = adaptive_smooth(image, self._denoise)
         segs = self._cv.detect(image)
         return Lines(_keep_longest(filter_segments(segs, self.conf["min_length"], mask), self.conf["max_lines"]))

@@ -4,21 +4,25 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
 
 class LSD:
     default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
-                    "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300}
+                    "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
+                    "denoise": {}}
 
     def __init__(self, **conf):
         self.conf = {**self.default_conf, **conf}
         c = self.conf
+        self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         refine = {"none": cv2.LSD_REFINE_NONE, "standard": cv2.LSD_REFINE_STD, "advanced": cv2.LSD_REFINE_ADV}
         self._cv = cv2.createLineSegmentDetector(refine[c["refine"]], c["scale"], c["sigma_scale"], c["quant"],
                                                  c["ang_th"], c["log_eps"], c["density_th"])
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Lines:
+        image = adaptive_smooth(image, self._denoise)
         segs = self._cv.detect(image)[0]
         return Lines(_keep_longest(filter_segments(segs, self.conf["min_length"], mask), self.conf["max_lines"]))
 

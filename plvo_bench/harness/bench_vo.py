@@ -109,14 +109,17 @@ def idle_estimate(src, method: str, serial: dict) -> dict | None:
     from ..vo.pipeline import StereoVO
 
     vo = StereoVO(src.rig, method, config={"tracking": {"threads": 1}})
-    if not vo.use_lines or serial is None or not serial["median_stage_ms"]["total"]:
-        return None
-    work = []
-    for i in range(len(src)):
-        t0 = time.perf_counter()
-        f = src.frame(i)
-        vo._worker_job(np.asarray(f.left), np.asarray(f.right), None)
-        work.append(time.perf_counter() - t0)
+    try:
+        if not vo.use_lines or serial is None or not serial["median_stage_ms"]["total"]:
+            return None
+        work = []
+        for i in range(len(src)):
+            t0 = time.perf_counter()
+            f = src.frame(i)
+            vo._worker_job(np.asarray(f.left), np.asarray(f.right), None)
+            work.append(time.perf_counter() - t0)
+    finally:
+        vo.close()  # restores torch's thread setting
     worker = 1000.0 * float(np.median(work[1:]))
     main = serial["median_stage_ms"]["total"] - worker
     wall = max(main, worker)

@@ -98,6 +98,25 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
     return runs, failed
 
 
+def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | None) -> list[dict]:
+    """Matcher-only leaderboard into the report folder (the default matchers, or those of
+    ``--methods``); a failure is recorded (as a failed run, so the job exits 3) instead of
+    costing the finished report."""
+    from .leaderboard import entries_for_methods, leaderboard
+
+    try:
+        pts, lns = entries_for_methods(methods)
+        if not pts and not lns:
+            log.info("leaderboard skipped: no registered matcher among methods %s", methods)
+            return []
+        leaderboard([root / c for c in conditions], root / "report", point_entries=pts, line_entries=lns)
+    except Exception as e:  # noqa: BLE001  (any bug here must not lose the suite's report)
+        log.exception("leaderboard failed")
+        return [{"condition": ",".join(conditions), "method": "leaderboard", "mode": "matchers", "mask": "gt",
+                 "error": f"{type(e).__name__}: {e}"}]
+    return []
+
+
 def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
              frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
              results: str | Path | None = None, force: bool = False) -> tuple[Path, list[dict]]:
@@ -117,6 +136,7 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
     if not runs:
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
+    failed += _leaderboard_stage(root, names, methods)
     write_json(root / "report" / "job.json", {
         "scenario": str(scenario), "conditions": names, "frames": frames, "quality": quality,
         "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],

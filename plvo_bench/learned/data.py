@@ -33,7 +33,7 @@ from .pairs import MatchPair
 log = logging.getLogger(__name__)
 
 KINDS = ("points", "lines")
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: LSD denoises noisy images (features/denoise.py)
 
 DEFAULT_DATA_CONFIG: dict[str, Any] = {
     "gaps": [1, 2, 3, 4],  # temporal pair gaps in frames (left camera)

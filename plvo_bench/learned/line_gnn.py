@@ -13,7 +13,7 @@ from . import line_vote, lpoints
 from .dense import DenseFeatures
 from .glue_matcher import BASE_CONFIG, GlueMatcher, merge_config
 from .lpoints import LPoints, sample_lpoints
-from .point_gnn import SHIPPED, load_weights, read_checkpoint
+from .point_gnn import SHIPPED, inference_config, load_weights, read_checkpoint
 
 
 @dataclass
@@ -61,6 +61,6 @@ def line_gnn(weights: str | None = SHIPPED, lpoint_config: dict[str, Any] | None
     L-point sampling config saved with the weights is used, so inference samples L-points
     the way the training data did."""
     st = read_checkpoint(weights, "line_gnn")
-    return load_weights(LineGNN({**st.get("model_config", {}), **config},
+    return load_weights(LineGNN(inference_config(st.get("model_config", {}), config),
                                 {**st.get("lpoints", {}), **(lpoint_config or {})},
                                 {**st.get("vote", {}), **(vote_config or {})}), st)

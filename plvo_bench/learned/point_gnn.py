@@ -25,6 +25,16 @@ class PointGNN(GlueMatcher):
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = "shipped"  # weights= value meaning the package's own trained weights
+# Sinkhorn iterations when matching (training keeps its own, 20). Measured on the held-out
+# val pairs with the shipped weights: 10 iterations give the same precision / recall as 20
+# and 50 (points 0.495 / 0.397, L-points 0.384 / 0.400, all within 0.001) at 70 % of the
+# time of 20 on points; 5 lose 0.005 point recall.
+INFERENCE_SINKHORN_ITERS = 10
+
+
+def inference_config(stored: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Network config for matching: the checkpoint's, inference iterations, then overrides."""
+    return {**stored, "sinkhorn_iters": INFERENCE_SINKHORN_ITERS, **overrides}
 
 
 def shipped_weights(name: str) -> Path:
@@ -62,4 +72,4 @@ def point_gnn(weights: str | Path | None = SHIPPED, **config: Any) -> PointGNN:
     The network config stored in the checkpoint is used; ``config`` may override only
     inference keys such as ``match_threshold`` or ``sinkhorn_iters``."""
     st = read_checkpoint(weights, "point_gnn")
-    return load_weights(PointGNN({**st.get("model_config", {}), **config}), st)
+    return load_weights(PointGNN(inference_config(st.get("model_config", {}), config)), st)

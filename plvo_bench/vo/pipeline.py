@@ -49,7 +49,12 @@ from .types import FrameRecord, VOResult
 
 DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
                     "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
-                    "mask_dilate_px": 5, "threads": 2}
+                    "mask_dilate_px": 5, "threads": 2,
+                    # torch intra-op threads while a learned method runs (restored on close).
+                    # Measured with method2 on the default clear drive, 2 cores with one
+                    # busy with another job: 0.42 s/frame with 1 thread vs 2.4-4.2 s with 2
+                    # (torch's worker threads wait on the busy core). 0 = leave torch's setting.
+                    "torch_threads": 1}
 MASKS = ("none", "gt")
 # components known to run safely in a second thread (OpenCV, GIL released, own instances);
 # others (e.g. torch models a plugin registers) run serially
@@ -58,6 +63,19 @@ _THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift"}
 
 class VOConfigError(PlvoError):
     pass
+
+
+def _set_torch_threads(n: int) -> int:
+    """Set torch's intra-op threads if torch is in use (a learned component imported it);
+    returns the previous setting to restore, 0 when nothing was changed."""
+    import sys
+
+    torch = sys.modules.get("torch")
+    if not n or torch is None:
+        return 0
+    old = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    return old
 
 
 @dataclass
@@ -107,7 +125,8 @@ class StereoVO:
         self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **{**comp("line_detector"),
                                           **cfg.get("right_line_detector", {})}) if self.use_lines else None
         self.lde_r = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
-        self.stereo_conf = {**DEFAULT_STEREO, **cfg.get("stereo", {})}
+        # a method may carry its own stereo settings (conf["stereo"]); the run config wins
+        self.stereo_conf = {**DEFAULT_STEREO, **self.spec.conf.get("stereo", {}), **cfg.get("stereo", {})}
         self.pose_conf = {**DEFAULT_POSE, **cfg.get("pose", {})}
         self.track_conf = {**DEFAULT_TRACKING, **cfg.get("tracking", {})}
         self.stereo = make_stereo(rig, self.stereo_conf)
@@ -127,6 +146,7 @@ class StereoVO:
             {self.spec.line_detector, self.spec.line_descriptor,
              self.spec.point_feature if self.use_points else "lsd"} <= _THREAD_SAFE
         self._pool = ThreadPoolExecutor(1) if threaded else None
+        self._torch_threads = _set_torch_threads(self.track_conf["torch_threads"])
         self._pending: dict = {}  # frame index -> future of its worker job (see prefetch)
 
     # ------------------------------------------------------------------ features
@@ -208,6 +228,9 @@ class StereoVO:
             self._pool.shutdown(wait=True)
             self._pool = None
         self._pending.clear()
+        if self._torch_threads:
+            _set_torch_threads(self._torch_threads)
+            self._torch_threads = 0
 
     def prefetch(self, index: int, frame) -> None:
         """Start the worker's share (:meth:`_worker_job`) of a *later* frame, so

@@ -48,10 +48,15 @@ DEFAULT_STEREO = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128
                   # most accurate), "search" = row search in the right image, no right-image
                   # line detection (faster, less accurate: see the module doc)
                   "line_stereo": "match", "search_patch": 2,
-                  "search_uniqueness": 0.15, "search_refine_patch": 3}
+                  "search_uniqueness": 0.15, "search_refine_patch": 3,
+                  # left-right point matching: "method" = the method's own point matcher under
+                  # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
+                  # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
+                  "point_matcher": "method"}
 
 
 LINE_STEREO = ("match", "search")
+STEREO_POINT_MATCHERS = ("method", "mnn")
 
 
 @dataclass
@@ -87,6 +92,10 @@ class SparseStereo:
         self.rig, self.c = rig, conf
         if conf["line_stereo"] not in LINE_STEREO:
             raise ValueError(f"stereo.line_stereo: expected one of {LINE_STEREO}, got {conf['line_stereo']!r}")
+        if conf["point_matcher"] not in STEREO_POINT_MATCHERS:
+            raise ValueError(f"stereo.point_matcher: expected one of {STEREO_POINT_MATCHERS}, "
+                             f"got {conf['point_matcher']!r}")
+        self._mnn = MutualNN()
 
     @property
     def needs_right_lines(self) -> bool:
@@ -101,6 +110,8 @@ class SparseStereo:
         if n == 0 or len(kr) == 0:
             return StereoPoints(P, valid)
         c = self.c
+        if c["point_matcher"] == "mnn":
+            matcher = self._mnn
         if isinstance(matcher, MutualNN):
             # sparse epipolar gate: only pairs on the same rows are ever compared
             ii, jj = epipolar_pairs(kl.xy, kr.xy, c["row_tol"], c["d_min"], c["d_max"])
