@@ -36,31 +36,46 @@ from .xfeat_features import XFeatDense
 
 _CACHE: "OrderedDict[tuple, DenseFeatures]" = OrderedDict()
 _DETECTORS: dict[tuple, XFeatDense] = {}
-_CACHE_SIZE = 8  # frames: current + previous, left + right, with margin
-_LOCK = threading.Lock()  # the VO pipeline may detect points in a worker thread
+# frames: current + previous + keyframe, left + right, and the next frame the VO's worker
+# thread prefetches
+_CACHE_SIZE = 10
+_LOCK = threading.Lock()  # guards the dicts only; networks run outside it
+_IN_FLIGHT: dict[tuple, threading.Event] = {}
 
 
 def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
-    """XFeat dense features of ``image``, computed once per image content and config."""
-    with _LOCK:
-        return _dense_features(image, xfeat_config)
+    """XFeat dense features of ``image``, computed once per image content and config.
 
-
-def _dense_features(image: np.ndarray, xfeat_config: dict[str, Any]) -> DenseFeatures:
+    Thread-safe: the VO's worker thread runs XFeat on one image while the main thread runs
+    it on another (torch releases the GIL, so two images cost about one on two cores); a
+    thread asking for an image that another thread is computing waits for that result."""
     conf = {**XFEAT_DEFAULTS, **xfeat_config}
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
     key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    if ck not in _DETECTORS:
-        _DETECTORS[ck] = XFeatDense(**conf)
-    f = _DETECTORS[ck].detect(img)
-    _CACHE[key] = f
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return f
+    while True:
+        with _LOCK:
+            if key in _CACHE:
+                _CACHE.move_to_end(key)
+                return _CACHE[key]
+            busy = _IN_FLIGHT.get(key)
+            if busy is None:
+                _IN_FLIGHT[key] = threading.Event()
+                if ck not in _DETECTORS:
+                    _DETECTORS[ck] = XFeatDense(**conf)
+                det = _DETECTORS[ck]
+                break
+        busy.wait()  # computed by another thread; loop to read it (or redo it if it failed)
+    try:
+        f = det.detect(img)
+        with _LOCK:
+            _CACHE[key] = f
+            while len(_CACHE) > _CACHE_SIZE:
+                _CACHE.popitem(last=False)
+        return f
+    finally:
+        with _LOCK:
+            _IN_FLIGHT.pop(key).set()
 
 
 def _context_image(context: dict, k: int, who: str) -> np.ndarray:

@@ -56,9 +56,10 @@ DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_i
                     # (torch's worker threads wait on the busy core). 0 = leave torch's setting.
                     "torch_threads": 1}
 MASKS = ("none", "gt")
-# components known to run safely in a second thread (OpenCV, GIL released, own instances);
-# others (e.g. torch models a plugin registers) run serially
-_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift"}
+# components known to run safely in a second thread (OpenCV, GIL released, own instances;
+# XFeat: torch releases the GIL and its dense cache is thread-safe, so the worker's XFeat
+# on one image overlaps the main thread's on the other); others run serially
+_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift", "xfeat", "xfeat-line"}
 
 
 class VOConfigError(PlvoError):
