@@ -131,6 +131,19 @@ def test_vote_without_competition_and_symmetric():
     assert len(mt) == 0
 
 
+def test_vote_gate_drops_inadmissible_votes_before_the_majority():
+    # line 0: 3 votes for line 1, 2 for line 2. Ungated: line 1 wins (3 of 5). With the
+    # pair (0, 1) ruled out, line 2 holds all admissible votes (2 of 2) and wins; with the
+    # gate applied only after voting (the old way) line 0 would end up unmatched.
+    li0, li1, m = _lpoint_matches([(0, 1, 3), (0, 2, 2)])
+    assert vote_line_matches(li0, li1, m, 1, 3)[0].tolist() == [[0, 1]]
+    allowed = np.array([[True, False, True]])
+    mt, votes, ratio = vote_line_matches(li0, li1, m, 1, 3, allowed)
+    assert mt.tolist() == [[0, 2]] and votes.tolist() == [2] and ratio[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="allowed has shape"):
+        vote_line_matches(li0, li1, m, 1, 3, np.ones((2, 3), bool))
+
+
 # ----------------------------------------------------------------------------- SOLD2 / NW
 
 def test_needleman_wunsch_known_scores():

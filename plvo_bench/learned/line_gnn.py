@@ -40,7 +40,9 @@ class LineGNN(GlueMatcher):
         return sample_lpoints(lines, feats, **self.lpoint_conf)
 
     def match_lines(self, lines0: np.ndarray, f0: DenseFeatures, lines1: np.ndarray,
-                    f1: DenseFeatures) -> LineMatchResult:
+                    f1: DenseFeatures, allowed: np.ndarray | None = None) -> LineMatchResult:
+        """``allowed`` (L0, L1): admissible line pairs, applied to the votes (see
+        :func:`line_vote.vote_line_matches`)."""
         lines0 = np.asarray(lines0, dtype=np.float64).reshape(-1, 4)
         lines1 = np.asarray(lines1, dtype=np.float64).reshape(-1, 4)
         q0, q1 = self.lpoints(lines0, f0), self.lpoints(lines1, f1)
@@ -50,7 +52,7 @@ class LineGNN(GlueMatcher):
             pm, ps = self.match_arrays(q0.keypoints, q0.scores, q0.descriptors, f0.image_size,
                                        q1.keypoints, q1.scores, q1.descriptors, f1.image_size)
         m, v, r = line_vote.vote_line_matches(q0.line_index, q1.line_index, pm, len(lines0), len(lines1),
-                                              **self.vote_conf)
+                                              allowed, **self.vote_conf)
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 
 

@@ -27,13 +27,23 @@ def vote_matrix(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches
 
 
 def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray,
-                      n_lines0: int, n_lines1: int, **config: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """-> (matches (K, 2) int64, votes (K,), ratio (K,)) sorted by line index in image 0."""
+                      n_lines0: int, n_lines1: int, allowed: np.ndarray | None = None,
+                      **config: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-> (matches (K, 2) int64, votes (K,), ratio (K,)) sorted by line index in image 0.
+
+    ``allowed`` (L0, L1) bool, optional: line pairs the geometry permits (e.g. the stereo
+    epipolar gate). L-point matches between other pairs are dropped *before* voting, so
+    they neither win nor dilute the majority of a line's admissible votes."""
     unknown = set(config) - set(DEFAULT_CONFIG)
     if unknown:
         raise ValueError(f"line_vote config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
     c = {**DEFAULT_CONFIG, **config}
     votes = vote_matrix(line_index0, line_index1, lpoint_matches, n_lines0, n_lines1)
+    if allowed is not None:
+        allowed = np.asarray(allowed, bool)
+        if allowed.shape != votes.shape:
+            raise ValueError(f"line_vote: allowed has shape {allowed.shape}, expected {votes.shape}")
+        votes = np.where(allowed, votes, 0)
     ratio0 = votes / np.maximum(votes.sum(1, keepdims=True), 1)
     ratio1 = votes / np.maximum(votes.sum(0, keepdims=True), 1)
     ok = (votes >= c["min_support"]) & (ratio0 > c["majority"])

@@ -216,7 +216,7 @@ class LPointGNNAdapter(_LineMatcher):
         if len(l0) == 0 or len(l1) == 0:
             return Matches.empty()
         f0, f1 = self._features(context)
-        r = self.model.match_lines(l0.segments, f0, l1.segments, f1)
+        r = self.model.match_lines(l0.segments, f0, l1.segments, f1, allowed)  # gate inside the vote
         return _gate(r.matches, r.ratio, allowed)
 
 
