@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -232,3 +233,22 @@ class Sequence:
                 if rel not in listed:
                     raise DatasetError(p, "file not listed in manifest.json")
         return len(listed)
+
+
+def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
+    """Sequence folders (those holding ``calib.json``): a root that is one is taken as it
+    is, any other root expands to the sequences below it (sorted; hidden folders such as
+    caches are skipped), e.g. ``out/default`` -> its condition folders. Roots keep their
+    order; duplicates are dropped."""
+    out: list[Path] = []
+    for r in map(Path, roots):
+        if not r.is_dir():
+            raise DatasetError(r, "folder not found (expected a rendered sequence or a dataset root)")
+        found = [r] if (r / "calib.json").is_file() else sorted(
+            c.parent for c in r.rglob("calib.json")
+            if not any(part.startswith(".") for part in c.relative_to(r).parts))
+        if not found:
+            raise DatasetError(r, "no rendered sequence below it (no calib.json); "
+                                  "render one with 'plvo-bench render SCENARIO --out DIR'")
+        out.extend(found)
+    return list(dict.fromkeys(out))

@@ -27,14 +27,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -43,6 +41,7 @@ from ..errors import PlvoError
 from ..eval import matching as mt
 from ..features.types import Keypoints, Lines
 from ..scenario import CONDITION_KINDS
+from ..vo.pipeline import DEFAULT_TRACKING, set_torch_threads, static_mask
 
 log = logging.getLogger(__name__)
 
@@ -73,22 +72,12 @@ class LeaderboardError(PlvoError):
 def expand_sequences(paths: Iterable[str | Path]) -> list[Path]:
     """Sequence folders: a path holding ``calib.json`` is one; any other folder expands to
     the sequence folders below it (e.g. ``out/default`` -> its condition folders)."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if not p.exists():
-            raise LeaderboardError(f"{p}: sequence or dataset folder not found")
-        if not p.is_dir():
-            raise LeaderboardError(f"{p}: not a folder (expected a rendered sequence or a dataset root)")
-        found = [p] if (p / "calib.json").is_file() else sorted(
-            c.parent for c in p.rglob("calib.json")
-            if not any(part.startswith(".") for part in c.relative_to(p).parts))
-        if not found:
-            raise LeaderboardError(f"{p}: no rendered sequence below it (no calib.json); "
-                                   "render one with 'plvo-bench render SCENARIO --out DIR'")
-        out.extend(found)
+    from ..dataset.reader import find_sequences
+
+    out = find_sequences(paths)
     if not out:
         raise LeaderboardError("leaderboard: no sequences given")
-    return list(dict.fromkeys(out))
+    return out
 
 
 def _key(name: str, conf: dict) -> tuple[str, str]:
@@ -206,15 +195,6 @@ def entries_for_methods(methods: Iterable[str] | None) -> tuple[list, list]:
 
 
 # ----------------------------------------------------------------------------- per image
-
-def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:
-    """True = usable pixel: the VO's ``--mask gt`` (GT dynamic mask, dilated)."""
-    dyn = np.asarray(dynamic, bool)
-    if dilate_px > 0 and dyn.any():
-        k = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
-        dyn = cv2.dilate(dyn.astype(np.uint8), k) > 0
-    return ~dyn
-
 
 def _detect_points(pf, image: np.ndarray, mask: np.ndarray) -> Keypoints:
     fused = getattr(pf, "detect_and_describe", None)  # the call StereoVO._points makes
@@ -346,21 +326,16 @@ def _torch_threads(n: int | None):
     process holds a core: measured 2.9-4.5 s instead of 0.1-0.18 s per LighterGlue / GNN call
     (load ~5). One thread keeps the learned matchers' timings stable and comparable.
     Torch is only touched when already imported (by the learned entries)."""
-    torch = sys.modules.get("torch") if n is not None else None
-    if torch is None:
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(int(n))
+    old = set_torch_threads(n)
     try:
         yield
     finally:
-        torch.set_num_threads(old)
+        if old:
+            set_torch_threads(old)
 
 
 def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_entries,
                  torch_threads, progress) -> dict:
-    from ..vo.pipeline import DEFAULT_TRACKING
     from .run import open_sequence
 
     t_start = time.perf_counter()

@@ -26,7 +26,6 @@ from typing import Any, Iterable, Sequence as Seq
 import numpy as np
 
 from ..atomic import atomic_path
-from ..errors import PlvoError
 from .glue_matcher import ConfigError, merge_config
 from .pairs import MatchPair
 
@@ -48,10 +47,6 @@ DEFAULT_DATA_CONFIG: dict[str, Any] = {
     # Pairs with fewer positives (a wall filling the view, a dark night frame) teach nothing.
     "min_positive": 8,
 }
-
-
-class DataError(PlvoError):
-    pass
 
 
 def data_config(config: dict[str, Any] | None) -> dict[str, Any]:
@@ -76,19 +71,11 @@ def pair_index(n_frames: int, gaps: Iterable[int], stereo: bool) -> list[tuple[i
 
 
 def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
-    """Sequence folders (those holding ``calib.json``) under each root, sorted; a root may
-    itself be a sequence."""
-    out: list[Path] = []
-    for r in roots:
-        r = Path(r)
-        if not r.exists():
-            raise DataError(f"{r}: training data folder does not exist")
-        found = [r] if (r / "calib.json").is_file() else sorted(p.parent for p in r.rglob("calib.json"))
-        if not found:
-            raise DataError(f"{r}: no rendered sequence found (no calib.json below it); "
-                            "render one with 'plvo-bench render SCENARIO --out DIR'")
-        out.extend(found)
-    return sorted(dict.fromkeys(out))
+    """Training/validation sequences under ``roots``, sorted (see
+    :func:`plvo_bench.dataset.reader.find_sequences`)."""
+    from ..dataset.reader import find_sequences as _find
+
+    return sorted(_find(roots))
 
 
 def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:

@@ -28,6 +28,7 @@ stands in as the upper bound a semantic segmenter could reach.
 from __future__ import annotations
 
 import copy
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -66,11 +67,19 @@ class VOConfigError(PlvoError):
     pass
 
 
-def _set_torch_threads(n: int) -> int:
+def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:
+    """True = usable pixel for ``mask='gt'``: the GT dynamic-object mask, dilated by
+    ``dilate_px`` (features on an object's silhouette edge move with it), inverted."""
+    dyn = np.asarray(dynamic, bool)
+    if dilate_px > 0 and dyn.any():
+        k = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
+        dyn = cv2.dilate(dyn.astype(np.uint8), k) > 0
+    return ~dyn
+
+
+def set_torch_threads(n: int | None) -> int:
     """Set torch's intra-op threads if torch is in use (a learned component imported it);
     returns the previous setting to restore, 0 when nothing was changed."""
-    import sys
-
     torch = sys.modules.get("torch")
     if not n or torch is None:
         return 0
@@ -147,7 +156,7 @@ class StereoVO:
             {self.spec.line_detector, self.spec.line_descriptor,
              self.spec.point_feature if self.use_points else "lsd"} <= _THREAD_SAFE
         self._pool = ThreadPoolExecutor(1) if threaded else None
-        self._torch_threads = _set_torch_threads(self.track_conf["torch_threads"])
+        self._torch_threads = set_torch_threads(self.track_conf["torch_threads"])
         self._pending: dict = {}  # frame index -> future of its worker job (see prefetch)
 
     # ------------------------------------------------------------------ features
@@ -157,11 +166,7 @@ class StereoVO:
         dyn = getattr(frame, "dynamic_mask_left", None)
         if dyn is None:
             raise VOConfigError("mask='gt' needs frames with 'dynamic_mask_left' (this source has none)")
-        dyn = np.asarray(dyn, bool)
-        r = int(self.track_conf["mask_dilate_px"])
-        if r > 0 and dyn.any():
-            dyn = cv2.dilate(dyn.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
-        return ~dyn
+        return static_mask(dyn, int(self.track_conf["mask_dilate_px"]))
 
     def _left_lines(self, left, mask) -> tuple[Lines, float, float]:
         t0 = time.perf_counter()
@@ -230,7 +235,7 @@ class StereoVO:
             self._pool = None
         self._pending.clear()
         if self._torch_threads:
-            _set_torch_threads(self._torch_threads)
+            set_torch_threads(self._torch_threads)
             self._torch_threads = 0
 
     def prefetch(self, index: int, frame) -> None:
