@@ -287,3 +287,48 @@ def test_atomic_writes_give_normal_file_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~mask
+
+
+def test_line_contrast_round_trip_per_condition(tmp_path):
+    """Contrast is written per condition next to linked GT, read back aligned, checksummed."""
+    clear = SequenceWriter(tmp_path, "seq", "clear", with_line_contrast=True)
+    fog = SequenceWriter(tmp_path, "seq", "fog", with_line_contrast=True)
+    for w in (clear, fog):
+        w.write_static(RIG, np.arange(N) * 0.1, _poses(), instances=INSTANCES, actor_poses=_actor_poses())
+    for i in range(N):
+        f = _frame(i)
+        f.contrast_left = np.linspace(0, 0.9, 7, dtype=np.float32)
+        f.contrast_left[3] = np.nan  # not measurable
+        f.contrast_right = np.zeros(0, np.float32)
+        clear.write_frame(i, f)
+        fog.write_frame(i, FrameData(left=f.left, right=f.right, contrast_left=f.contrast_left * 0.5,
+                                     contrast_right=f.contrast_right), gt_from=clear.layout)
+    assert not fog.frame_done(N)
+    m = fog.finalize()
+    assert "line_contrast/000001.npz" in m["files"] and "line_contrast" in m["optional_outputs"]
+    assert not os.path.samefile(clear.layout.line_contrast(1), fog.layout.line_contrast(1))
+    seq = Sequence.open(fog.layout.dir)
+    cl, cr = seq.line_contrast(1)
+    assert cl.dtype == np.float32 and cl.shape == (7,) and cr.shape == (0,)
+    expect = np.linspace(0, 0.9, 7, dtype=np.float32) * 0.5
+    expect[3] = np.nan  # NaN kept where it was
+    np.testing.assert_array_equal(cl, expect)
+    np.testing.assert_array_equal(seq.frame(2).contrast_left, cl)
+    assert seq.verify_checksums() == len(m["files"])
+
+
+def test_line_contrast_absent_or_misaligned(tmp_path):
+    w = _write(tmp_path)
+    seq = Sequence.open(w.layout.dir)
+    assert seq.line_contrast(0) is None and seq.frame(0).contrast_left is None
+    formats.write_npz(w.layout.line_contrast(0), left=np.zeros(6, np.float32), right=np.zeros(0, np.float32))
+    with pytest.raises(DatasetError, match=r"line_contrast/000000.npz.*'left'.*\(7,\)"):
+        seq.line_contrast(0)
+    f = _frame(0)
+    f.contrast_left, f.contrast_right = np.zeros(7, np.float32), np.zeros(1, np.float32)
+    with pytest.raises(ValueError, match="contrast_right"):
+        w.write_frame(0, f)
+    bad = SequenceWriter(tmp_path, "seq", "night", with_line_contrast=True)
+    bad.write_static(RIG, np.arange(N) * 0.1, _poses())
+    with pytest.raises(ValueError, match="expects contrast_left"):
+        bad.write_frame(0, _frame(0))

@@ -15,6 +15,10 @@ One directory per sequence and condition::
                                           left_endpoints3d (S, 2, 3) float64 world frame,
                                           left_t_range (S, 2) float64; the same for right_*
                                           (see plvo_bench.gt.lines2d for the visibility rule)
+      line_contrast/000000.npz            optional, per condition: keys left (S_left,) and
+                                          right (S_right,) float32 Michelson contrast across
+                                          each GT segment of lines/000000.npz, index for index,
+                                          NaN = not measurable (plvo_bench.gt.visibility)
       poses_left.tum, poses_right.tum     TUM: "t tx ty tz qx qy qz qw" of T_world_cam per
                                           frame (evo_ape reads them as they are)
       poses_left.kitti, poses_right.kitti KITTI: 12 numbers per frame, row-major 3x4 T_world_cam
@@ -42,6 +46,7 @@ Every file is written atomically (temporary hidden name in the same directory, t
 ``os.replace``, see :mod:`plvo_bench.atomic`), so a visible file is always complete;
 temporary names start with "." and contain ".tmp". The depth, instance and line GT of one drive are identical across
 conditions; they may be hard links to one copy (see :func:`plvo_bench.dataset.writer.link_or_copy`).
+The line contrast is measured in each condition's own radiance, so it is never linked.
 """
 from __future__ import annotations
 
@@ -55,7 +60,9 @@ TMP_MARK = ".tmp"
 # Per-frame file kinds; the GT kinds are the condition-independent ones.
 FRAME_KINDS = ("image", "depth", "instance", "lines")
 GT_KINDS = ("depth", "instance", "lines")
-OPTIONAL_KINDS = ("rgb", "hdr")
+OPTIONAL_KINDS = ("rgb", "hdr", "line_contrast")
+# Kinds stored as one file for both cameras.
+PAIR_KINDS = ("lines", "line_contrast")
 
 STATIC_FILES = ("poses_left.tum", "poses_right.tum", "poses_left.kitti", "poses_right.kitti",
                 "times.txt", "calib.txt", "calib.json", "instances.json", "lines3d.npz")
@@ -96,12 +103,15 @@ class SequenceLayout:
     def lines(self, i: int) -> Path:
         return self.dir / "lines" / f"{frame_name(i)}.npz"
 
+    def line_contrast(self, i: int) -> Path:
+        return self.dir / "line_contrast" / f"{frame_name(i)}.npz"
+
     def frame_files(self, i: int, kinds=FRAME_KINDS) -> list[Path]:
-        """All files of frame i for the given kinds ("lines" is one file for both cameras)."""
+        """All files of frame i for the given kinds (PAIR_KINDS: one file for both cameras)."""
         out = []
         for kind in kinds:
-            if kind == "lines":
-                out.append(self.lines(i))
+            if kind in PAIR_KINDS:
+                out.append(getattr(self, kind)(i))
             else:
                 out.extend(getattr(self, kind)(cam, i) for cam in CAMERAS)
         return out

@@ -38,6 +38,9 @@ class Frame:
     T_world_right: np.ndarray
     dynamic_mask_left: np.ndarray  # (H, W) bool, pixels of moving objects
     dynamic_mask_right: np.ndarray
+    # (S,) float32 contrast of each GT segment in this condition; None without the file
+    contrast_left: np.ndarray | None = None
+    contrast_right: np.ndarray | None = None
 
 
 def _validate_lines(path: Path, arrays: dict, prefix: str) -> Lines2D:
@@ -190,6 +193,25 @@ class Sequence:
         a = formats.read_npz(p, keys)
         return _validate_lines(p, a, "left_"), _validate_lines(p, a, "right_")
 
+    def line_contrast(self, i: int, lines: tuple[Lines2D, Lines2D] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(left, right) contrast per GT segment of frame i (plvo_bench.gt.visibility), or
+        None when the sequence has no line_contrast file (rendered before it existed).
+        ``lines``: frame i's GT lines when already read (their counts are checked)."""
+        p = self.layout.line_contrast(self._index(i))
+        if not p.is_file():
+            return None
+        a = formats.read_npz(p, list(CAMERAS))
+        counts = [len(x) for x in (lines or self.lines(i))]
+        for cam, n in zip(CAMERAS, counts):
+            c = a[cam]
+            if c.dtype != np.float32 or c.shape != (n,):
+                raise DatasetError(p, f"array '{cam}': {c.dtype} {c.shape}, expected float32 "
+                                      f"({n},), one value per {cam} segment of lines/{p.name}")
+            if np.any(np.isinf(c)) or np.any(c < 0):
+                raise DatasetError(p, f"array '{cam}': infinite or negative contrast (NaN marks unmeasured)")
+        return a["left"], a["right"]
+
     def dynamic_mask(self, instance: np.ndarray) -> np.ndarray:
         return np.isin(instance, self.dynamic_ids)
 
@@ -197,6 +219,7 @@ class Sequence:
         i = self._index(i)
         inst_l, inst_r = self.instance("left", i), self.instance("right", i)
         lines_l, lines_r = self.lines(i)
+        contrast = self.line_contrast(i, (lines_l, lines_r)) or (None, None)
         return Frame(index=i, timestamp=float(self.timestamps[i]),
                      left=self.image("left", i), right=self.image("right", i),
                      depth_left=self.depth("left", i), depth_right=self.depth("right", i),
@@ -204,7 +227,8 @@ class Sequence:
                      lines_left=lines_l, lines_right=lines_r,
                      T_world_left=self.poses_left[i], T_world_right=self.poses_right[i],
                      dynamic_mask_left=self.dynamic_mask(inst_l),
-                     dynamic_mask_right=self.dynamic_mask(inst_r))
+                     dynamic_mask_right=self.dynamic_mask(inst_r),
+                     contrast_left=contrast[0], contrast_right=contrast[1])
 
     def __getitem__(self, i: int) -> Frame:
         return self.frame(i)

@@ -50,6 +50,10 @@ class FrameData:
     rgb_right: np.ndarray | None = None
     hdr_left: np.ndarray | None = None  # (H, W, 3) float32 linear
     hdr_right: np.ndarray | None = None
+    # (S,) float32 contrast of each GT segment of lines_* in THIS condition's radiance
+    # (plvo_bench.gt.visibility.frame_contrast); given even when the GT is linked.
+    contrast_left: np.ndarray | None = None
+    contrast_right: np.ndarray | None = None
 
 
 def link_or_copy(src, dst) -> None:
@@ -105,11 +109,12 @@ class SequenceWriter:
     """Atomic, resumable writer of ``<root>/<sequence>/<condition>/``."""
 
     def __init__(self, root, sequence: str, condition: str, *, with_rgb: bool = False,
-                 with_hdr: bool = False, clean_tmp: bool = True):
+                 with_hdr: bool = False, with_line_contrast: bool = False, clean_tmp: bool = True):
         self.sequence, self.condition = sequence, condition
         self.layout = SequenceLayout.of(root, sequence, condition)
         self.layout.dir.mkdir(parents=True, exist_ok=True)
-        self.kinds = FRAME_KINDS + (("rgb",) if with_rgb else ()) + (("hdr",) if with_hdr else ())
+        self.kinds = FRAME_KINDS + tuple(k for k, on in (("rgb", with_rgb), ("hdr", with_hdr),
+                                                          ("line_contrast", with_line_contrast)) if on)
         self._rig: StereoRig | None = None
         if clean_tmp:
             self.remove_stale_tmp()
@@ -208,9 +213,29 @@ class SequenceWriter:
                     raise ValueError(f"frame {i}: writer expects hdr_{cam}")
                 self._check(f"hdr_{cam}", hdr, np.float32, (*hw, 3))
                 formats.write_exr(L.hdr(cam, i), hdr)
+        self._write_contrast(i, frame, gt_from)
         # Images last: a frame whose images exist has its GT too.
         for cam in CAMERAS:
             formats.write_png(L.image(cam, i), getattr(frame, cam))
+
+    def _write_contrast(self, i: int, frame: FrameData, gt_from: SequenceLayout | None) -> None:
+        """line_contrast/NNNNNN.npz, checked against the segment count of the frame's GT."""
+        cl, cr = frame.contrast_left, frame.contrast_right
+        if cl is None and cr is None and "line_contrast" not in self.kinds:
+            return
+        if cl is None or cr is None:
+            raise ValueError(f"frame {i}: writer expects contrast_left and contrast_right")
+        if gt_from is None:
+            counts = (len(frame.lines_left), len(frame.lines_right))
+        else:  # GT linked from another condition (already done): count what is stored
+            a = formats.read_npz(self.layout.lines(i), ["left_line_id", "right_line_id"])
+            counts = (len(a["left_line_id"]), len(a["right_line_id"]))
+        for cam, c, n in (("left", cl, counts[0]), ("right", cr, counts[1])):
+            self._check(f"contrast_{cam}", np.asarray(c), np.float32, (n,))
+            if np.any(np.isinf(c)) or np.any(c < 0):
+                raise ValueError(f"frame {i}: contrast_{cam} has infinite or negative values "
+                                 "(NaN marks a segment that could not be measured)")
+        formats.write_npz(self.layout.line_contrast(i), left=cl, right=cr)
 
     def link_gt(self, i: int, src: SequenceLayout) -> None:
         """Hard-link (or copy) the condition-independent GT files of frame i from ``src``."""
