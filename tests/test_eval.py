@@ -17,6 +17,7 @@ from plvo_bench.errors import PlvoError
 from plvo_bench.eval import matching as mt
 from plvo_bench.eval import trajectory as tr
 from plvo_bench.gt.lines2d import Lines2D
+from plvo_bench.gt.visibility import VISIBLE_CONTRAST
 from plvo_bench.harness import run as hr
 from plvo_bench.vo.types import FrameRecord, VOResult
 
@@ -244,6 +245,41 @@ def test_line_precision_recall_constructed():
     assert s.recall == pytest.approx(0.5)
     with pytest.raises(ValueError, match="outside"):
         mt.line_match_stats(2, 2, np.array([[0, 5]]))
+
+
+def test_line_recall_over_visible_lines_constructed():
+    ids_prev = np.array([10, 20, 30, 40, -1])
+    ids_cur = np.array([20, 10, 30, 40, 40])
+    matches = np.array([[0, 1], [1, 0], [2, 2], [3, 4]])
+    # GT segment under each detection (-1: none) and which GT segments are visible
+    vis_prev = mt.detection_visibility(np.array([0, 1, 2, 3, -1]), np.array([1, 1, 0, 1], bool))
+    vis_cur = mt.detection_visibility(np.array([0, 1, 2, 3, 4]), np.array([0, 1, 1, 1, 0], bool))
+    assert vis_prev.tolist() == [True, True, False, True, False]
+    assert vis_cur.tolist() == [False, True, True, True, False]
+    s = mt.line_match_stats(5, 5, matches, ids_prev, ids_cur, vis_prev, vis_cur)
+    assert (s.gt_pairs, s.recalled) == (4, 4)  # all lines over all GT
+    # visible pairs: 10 (prev vis, cur det 1 vis) and 40 (prev vis, cur det 3 vis);
+    # 20 is hidden in cur, 30 in prev. 40 was matched to the invisible cur piece 4: same id,
+    # so recalled like the all-lines recall counts it.
+    assert (s.gt_pairs_visible, s.recalled_visible) == (2, 2)
+    assert s.recall_visible == pytest.approx(1.0)
+    s2 = mt.line_match_stats(5, 5, matches[:1], ids_prev, ids_cur, vis_prev, vis_cur)
+    assert s2.recall_visible == pytest.approx(0.5) and s2.recall == pytest.approx(0.25)
+    # without visibility: None, and sums keep the known part only
+    s3 = mt.line_match_stats(5, 5, matches, ids_prev, ids_cur)
+    assert s3.recall_visible is None and s3.to_dict()["gt_pairs_visible"] is None
+    t = mt.total([s2, s3])
+    assert (t.gt_pairs_visible, t.recalled_visible) == (2, 1) and t.recall == pytest.approx(5 / 8)
+    with pytest.raises(ValueError, match="visibility"):
+        mt.line_match_stats(5, 5, matches, ids_prev, ids_cur, vis_prev[:3], vis_cur)
+
+
+def test_assign_line_segments_returns_the_gt_index():
+    gt = np.array([[0, 0, 40, 0], [0, 10, 40, 10]], float)
+    det = np.array([[5, 10.5, 30, 10.2], [2, 0.3, 20, -0.2], [0, 50, 40, 50]], float)
+    assert mt.assign_line_segments(det, gt).tolist() == [1, 0, -1]
+    assert mt.assign_line_ids(det, gt, np.array([7, 9])).tolist() == [9, 7, -1]
+    assert mt.assign_line_ids(det, np.zeros((0, 4)), np.zeros(0)).tolist() == [-1, -1, -1]
 
 
 def test_stats_add_up():
@@ -509,3 +545,29 @@ def test_evaluate_records_with_an_old_keyframe_reference():
     traj = to_evo(np.arange(8.0), poses)
     metrics, rows, _ = evaluate_records(recs, traj, to_evo(np.arange(8.0), poses), seq, "none", False)
     assert len(rows) == 8 and seq.reads.count(0) >= 1
+
+
+class FakeSequenceContrast(FakeSequence):
+    """FakeSequence whose frames carry a line contrast per GT segment (lines 7 and 9)."""
+
+    def __init__(self, contrast, n: int = 4):
+        super().__init__(n)
+        for f in self.frames:
+            f.contrast_left = np.asarray(contrast, np.float32)
+
+
+@pytest.mark.parametrize("contrast,expect", [((0.5, 0.0), 1.0), ((0.0, 0.5), 0.0), ((0.5, np.nan), 1.0)])
+def test_run_reports_recall_over_visible_lines(tmp_path, contrast, expect):
+    """Per pair line 7 is matched right, line 9 to a spurious segment (recall 1/2 over all):
+    over visible lines it is 1 when only 7 is visible, 0 when only 9 is."""
+    rd = make_run(tmp_path)
+    m0 = json.loads((rd / "metrics.json").read_text())["matching"]["lines"]
+    assert m0["recall_visible"] is None and m0["gt_pairs_visible"] is None
+    m = hr.eval_run(rd, sequence=FakeSequenceContrast(contrast), progress=False)
+    lines = m["matching"]["lines"]
+    assert lines["recall"] == pytest.approx(0.5) and lines["gt_pairs"] == m0["gt_pairs"]
+    assert lines["gt_pairs_visible"] == 3 and lines["recall_visible"] == pytest.approx(expect)
+    assert m["matching"]["thresholds"]["line_visible_contrast"] == VISIBLE_CONTRAST
+    with open(rd / "frames.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows[0]["ln_recall_visible"] == "" and float(rows[1]["ln_recall_visible"]) == expect

@@ -10,7 +10,7 @@ import pytest
 from plvo_bench.errors import PlvoError
 from plvo_bench.harness import report as rp
 from plvo_bench.harness import run as hr
-from test_eval import FakeSequence, make_run
+from test_eval import FakeSequence, FakeSequenceContrast, make_run
 
 K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o, 2o, 3o)
 
@@ -56,6 +56,9 @@ def test_tables_have_the_right_numbers(runs, tmp_path):
     assert cells[("m2", "lines", "%")] == ["66.7", "66.7"]
     assert cells[("m2", "lines", "precision %")] == ["50.0", "50.0"]
     assert cells[("m1", "points", "D")] == ["-", "15"]  # m1 has no clear run
+    # the fake sequences store no line contrast: no recall over visible lines
+    assert cells[("m2", "lines", "recall visible %")] == ["-", "-"]
+    assert ("m2", "points", "recall visible %") not in cells
 
     t3 = _table(md, "## Table III")
     row = next(r for r in t3 if r[:3] == ["m2", "points", "fog"])
@@ -68,6 +71,15 @@ def test_tables_have_the_right_numbers(runs, tmp_path):
     assert rj["table_rmse"]["fog"]["m2"]["lines"] is None
     assert rj["table_matches"]["m2"]["lines"]["fog"]["recall"] == pytest.approx(0.5)
     assert len(rj["runs"]) == len(runs)
+
+
+def test_table_ii_shows_recall_over_visible_lines(runs, tmp_path):
+    hr.eval_run(runs[0], sequence=FakeSequenceContrast((0.5, 0.0)), progress=False)  # m2 both fog
+    md = rp.make_report(runs, tmp_path / "rep", with_plots=False).read_text()
+    cells = {(r[0], r[1], r[2]): r[3:] for r in _table(md, "## Table II")}
+    assert cells[("m2", "lines", "recall %")] == ["50.0", "50.0"]
+    assert cells[("m2", "lines", "recall visible %")] == ["-", "100.0"]
+    assert "Recall visible" in md and f"line >= {rp.hr.VISIBLE_CONTRAST}" in md
 
 
 def test_plots_are_written(runs, tmp_path):

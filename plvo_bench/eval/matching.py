@@ -25,6 +25,12 @@ Lines
     * correct: both ids equal and >= 0;
     * recall denominator: prev segments with an id that also appears among the current
       segments; numerator: those whose predicted match carries the same id.
+    * recall over visible lines (``recall_visible``, when the sequence stores per-condition
+      line contrast, see :mod:`plvo_bench.gt.visibility`): the same, restricted to GT
+      pairs seen in both images: a prev segment counts when the GT segment it lies on
+      (:func:`assign_line_segments`) is visible in the prev image and its id appears
+      among current segments whose GT segment is visible in the current image. None
+      without contrast data.
 """
 from __future__ import annotations
 
@@ -53,6 +59,9 @@ class MatchStats:
     correct: int = 0
     gt_pairs: int = 0  # recall denominator
     recalled: int = 0  # recall numerator
+    # recall over GT lines visible in both images; None where visibility is unknown
+    gt_pairs_visible: int | None = None
+    recalled_visible: int | None = None
 
     @property
     def match_ratio_pct(self) -> float | None:
@@ -67,16 +76,30 @@ class MatchStats:
     def recall(self) -> float | None:
         return _ratio(self.recalled, self.gt_pairs)
 
+    @property
+    def recall_visible(self) -> float | None:
+        if self.gt_pairs_visible is None:
+            return None
+        return _ratio(self.recalled_visible or 0, self.gt_pairs_visible)
+
     def __add__(self, o: "MatchStats") -> "MatchStats":
-        return MatchStats(*(getattr(self, k) + getattr(o, k) for k in _COUNT_KEYS))
+        counts = (getattr(self, k) + getattr(o, k) for k in _COUNT_KEYS)
+        return MatchStats(*counts, *(_add_known(getattr(self, k), getattr(o, k)) for k in _VISIBLE_KEYS))
 
     def to_dict(self) -> dict:
         d = {k: int(getattr(self, k)) for k in _COUNT_KEYS}
         d.update(match_ratio_pct=self.match_ratio_pct, precision=self.precision, recall=self.recall)
+        d.update({k: getattr(self, k) for k in _VISIBLE_KEYS}, recall_visible=self.recall_visible)
         return d
 
 
 _COUNT_KEYS = ("detections", "matches", "evaluable", "correct", "gt_pairs", "recalled")
+_VISIBLE_KEYS = ("gt_pairs_visible", "recalled_visible")
+
+
+def _add_known(a: int | None, b: int | None) -> int | None:
+    """Sum of counts where known: a frame pair without visibility data adds nothing."""
+    return None if a is None and b is None else int(a or 0) + int(b or 0)
 
 
 def total(stats: list[MatchStats]) -> MatchStats:
@@ -173,10 +196,26 @@ def assign_line_ids(det: np.ndarray, gt_segments: np.ndarray, gt_ids: np.ndarray
 
     Among the GT segments that pass, the one with the largest overlap wins (ties: smaller
     mean endpoint distance)."""
+    return segment_line_ids(assign_line_segments(det, gt_segments, px, max_deg, min_overlap), gt_ids)
+
+
+def segment_line_ids(seg_idx: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
+    """Line id of the GT segment ``seg_idx`` (from :func:`assign_line_segments`), ``NO_ID``
+    for -1."""
+    idx = np.asarray(seg_idx, np.int64).reshape(-1)
+    gid = np.asarray(gt_ids, dtype=np.int64).reshape(-1)
+    out = np.full(len(idx), NO_ID, np.int64)
+    out[idx >= 0] = gid[idx[idx >= 0]]
+    return out
+
+
+def assign_line_segments(det: np.ndarray, gt_segments: np.ndarray, px: float = LINE_PX,
+                         max_deg: float = LINE_DEG, min_overlap: float = LINE_OVERLAP) -> np.ndarray:
+    """Index of the GT segment each detected segment lies on (S,), -1 where none fits
+    (the rule of :func:`assign_line_ids`, which returns that segment's line id)."""
     det = np.asarray(det, dtype=np.float64).reshape(-1, 4)
     gts = np.asarray(gt_segments, dtype=np.float64).reshape(-1, 4)
-    gid = np.asarray(gt_ids, dtype=np.int64).reshape(-1)
-    out = np.full(len(det), NO_ID, np.int64)
+    out = np.full(len(det), -1, np.int64)
     if len(det) == 0 or len(gts) == 0:
         return out
     a, b = gts[:, :2], gts[:, 2:]
@@ -205,7 +244,7 @@ def assign_line_ids(det: np.ndarray, gt_segments: np.ndarray, gt_ids: np.ndarray
     score = np.where(ok, overlap - 1e-3 * (dp + dq) / 2.0, -np.inf)
     best = score.argmax(1)
     has = np.isfinite(score[np.arange(len(det)), best])
-    out[has] = gid[best[has]]
+    out[has] = best[has]
     return out
 
 
@@ -220,10 +259,25 @@ def line_match_labels(matches: np.ndarray, ids_prev: np.ndarray, ids_cur: np.nda
     return lab
 
 
+def detection_visibility(seg_idx: np.ndarray, gt_visible: np.ndarray) -> np.ndarray:
+    """Per detected segment: True when the GT segment it lies on (``seg_idx`` from
+    :func:`assign_line_segments`, -1 = none) is visible (``gt_visible`` per GT segment)."""
+    idx = np.asarray(seg_idx, np.int64).reshape(-1)
+    vis = np.asarray(gt_visible, bool).reshape(-1)
+    out = np.zeros(len(idx), bool)
+    out[idx >= 0] = vis[idx[idx >= 0]]
+    return out
+
+
 def line_match_stats(n_prev: int, n_cur: int, matches: np.ndarray,
                      ids_prev: np.ndarray | None = None,
-                     ids_cur: np.ndarray | None = None) -> MatchStats:
-    """Stats of one frame pair of line matches; without ids only D and M are filled."""
+                     ids_cur: np.ndarray | None = None,
+                     visible_prev: np.ndarray | None = None,
+                     visible_cur: np.ndarray | None = None) -> MatchStats:
+    """Stats of one frame pair of line matches; without ids only D and M are filled.
+
+    ``visible_prev`` / ``visible_cur`` (per detected segment, see
+    :func:`detection_visibility`) add the recall over visible GT lines."""
     m = _check_matches(matches, n_prev, n_cur, "line")
     s = MatchStats(detections=int(n_cur), matches=len(m))
     if ids_prev is None or ids_cur is None:
@@ -241,7 +295,25 @@ def line_match_stats(n_prev: int, n_cur: int, matches: np.ndarray,
     if len(m):
         hit = recallable[m[:, 0]] & (ip[m[:, 0]] == ic[m[:, 1]])
         s.recalled = int(len(np.unique(m[hit, 0])))
+    if visible_prev is not None and visible_cur is not None:
+        _visible_recall(s, m, ip, ic, visible_prev, visible_cur)
     return s
+
+
+def _visible_recall(s: MatchStats, m: np.ndarray, ip: np.ndarray, ic: np.ndarray,
+                    visible_prev: np.ndarray, visible_cur: np.ndarray) -> None:
+    """Fill the visible-line recall counts of ``s`` (rule in the module docstring)."""
+    vp = np.asarray(visible_prev, bool).reshape(-1)
+    vc = np.asarray(visible_cur, bool).reshape(-1)
+    if len(vp) != len(ip) or len(vc) != len(ic):
+        raise ValueError(f"line visibility: got {len(vp)}/{len(vc)}, expected {len(ip)}/{len(ic)}")
+    seen_cur = np.unique(ic[(ic != NO_ID) & vc])
+    recallable = vp & (ip != NO_ID) & np.isin(ip, seen_cur)
+    s.gt_pairs_visible = int(recallable.sum())
+    s.recalled_visible = 0
+    if len(m):
+        hit = recallable[m[:, 0]] & (ip[m[:, 0]] == ic[m[:, 1]])
+        s.recalled_visible = int(len(np.unique(m[hit, 0])))
 
 
 # ----------------------------------------------------------------------------- stereo lines

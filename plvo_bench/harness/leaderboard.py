@@ -40,6 +40,7 @@ from ..atomic import atomic_path, write_json, write_text
 from ..errors import PlvoError
 from ..eval import matching as mt
 from ..features.types import Keypoints, Lines
+from ..gt.visibility import VISIBLE_CONTRAST, is_visible
 from ..scenario import CONDITION_KINDS
 from ..vo.pipeline import DEFAULT_TRACKING, set_torch_threads, static_mask
 
@@ -213,6 +214,7 @@ class _Image:
     points: dict  # point feature key -> Keypoints
     lines: dict  # (detector key, descriptor key) -> described Lines
     line_ids: dict  # detector key -> GT line id per segment
+    line_visible: dict  # detector key -> its GT segment visible in this condition (or None)
 
 
 def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_Entry],
@@ -221,8 +223,10 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
     img = seq.image("left", i)
     dyn = seq.dynamic_mask(seq.instance("left", i))
     mask = static_mask(dyn, dilate_px)
-    gt_lines = seq.lines(i)[0]
-    out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {})
+    gt_lines, gt_right = seq.lines(i)
+    contrast = seq.line_contrast(i, (gt_lines, gt_right))  # None for sequences without it
+    gt_visible = None if contrast is None else is_visible(contrast[0])
+    out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {})
     for e in pts:
         if e.feature_key not in out.points:
             out.points[e.feature_key] = _detect_points(comps.objs[("pf", e.feature_key)], img, mask)
@@ -231,7 +235,9 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
         dk, ek = e.feature_key
         if dk not in raw:
             raw[dk] = comps.objs[("ld", dk)](img, mask)
-            out.line_ids[dk] = mt.assign_line_ids(raw[dk].segments, gt_lines.segments, gt_lines.line_id)
+            idx = mt.assign_line_segments(raw[dk].segments, gt_lines.segments)
+            out.line_ids[dk] = mt.segment_line_ids(idx, gt_lines.line_id)
+            out.line_visible[dk] = None if gt_visible is None else mt.detection_visibility(idx, gt_visible)
         if e.feature_key not in out.lines:
             out.lines[e.feature_key] = comps.objs[("lde", ek)](img, raw[dk])
     return out
@@ -261,6 +267,7 @@ class _Acc:
         n = len(self.stats)
         return {"pairs": n, "D": s.detections / n if n else None, "M": s.matches,
                 "precision": s.precision, "recall": s.recall, "match_ratio_pct": s.match_ratio_pct,
+                "recall_visible": s.recall_visible,
                 "time_ms_median": float(np.median(self.times)) * 1e3 if self.times else None,
                 "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)}}
 
@@ -287,7 +294,8 @@ def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry]
         m = e.matcher(l0, l1, image0=a.image, image1=b.image)
         dt = time.perf_counter() - t0
         acc[e.label].times.append(dt)
-        acc[e.label].stats.append(mt.line_match_stats(len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk]))
+        acc[e.label].stats.append(mt.line_match_stats(len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk],
+                                                       a.line_visible[dk], b.line_visible[dk]))
 
 
 def _sequence_names(seqs: list[Path]) -> list[str]:
@@ -373,7 +381,7 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
         "torch_threads": torch_threads,
         "pairs": sum(map(len, plans)), "conditions": cols, "sequences": [seq_info[i] for i in order],
         "protocol": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX, "line_deg": mt.LINE_DEG,
-                     "line_overlap": mt.LINE_OVERLAP,
+                     "line_overlap": mt.LINE_OVERLAP, "line_visible_contrast": VISIBLE_CONTRAST,
                      "note": "all detections of consecutive left frames, no stereo gating; "
                              "precision / recall from summed counts (plvo_bench.eval.matching)"},
         "points": {"entries": [{"label": e.label, "method": e.method, **e.components} for e in pts],
@@ -428,6 +436,20 @@ def _table(data: dict, kind: str) -> list[str]:
     return out
 
 
+def _visible_table(data: dict) -> list[str]:
+    """Line recall over all GT lines next to the recall over the lines visible in the condition."""
+    cols, res = data["conditions"], data["lines"]["results"]
+    thr = data["protocol"].get("line_visible_contrast", VISIBLE_CONTRAST)
+    out = ["Line recall over all GT lines / over GT lines visible in both images of the pair "
+           f"(Michelson contrast >= {thr:g} in that condition, plvo_bench.gt.visibility; "
+           "'-' where the sequence stores no line contrast):", "",
+           "| matcher | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for label, per in res.items():
+        cells = [f"R {_pct(per[c]['recall'])} / R vis {_pct(per[c].get('recall_visible'))}" for c in cols]
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
 def to_markdown(data: dict) -> str:
     lines = ["# Matcher leaderboard", "",
              f"Pairs of left frames (i, i+{data['gap']}), {data['pairs']} pairs in all; every matcher of a "
@@ -439,6 +461,8 @@ def to_markdown(data: dict) -> str:
         lines += [f"## {title}", ""]
         lines += _table(data, kind) if data[kind]["results"] else ["(no entry available)"]
         lines.append("")
+    if data["lines"]["results"]:
+        lines += _visible_table(data)
     if data["skipped"]:
         lines += ["Skipped (not available in this install): " +
                   ", ".join(f"{s['method']} ({s['kind']})" for s in data["skipped"]), ""]

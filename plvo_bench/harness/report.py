@@ -111,6 +111,8 @@ def table_matches(runs: list[dict]) -> tuple[str, dict]:
     stats = (("D", "detections", lambda v: _f(v, "d")), ("M", "matches", lambda v: _f(v, "d")),
              ("%", "match_ratio_pct", lambda v: _f(v, ".1f")),
              ("precision %", "precision", _pct), ("recall %", "recall", _pct))
+    # Lines also over the GT lines visible in the condition (runs without contrast: '-').
+    line_stats = stats + (("recall visible %", "recall_visible", _pct),)
     for lab in _labels(runs):
         for feature in ("points", "lines"):
             per_cond = {}
@@ -120,8 +122,8 @@ def table_matches(runs: list[dict]) -> tuple[str, dict]:
             if all(v is None for v in per_cond.values()):
                 continue
             data.setdefault(lab, {})[feature] = per_cond
-            for name, key, fmt in stats:
-                rows.append([lab, feature, name] + [DASH if per_cond[c] is None else fmt(per_cond[c][key])
+            for name, key, fmt in (line_stats if feature == "lines" else stats):
+                rows.append([lab, feature, name] + [DASH if per_cond[c] is None else fmt(per_cond[c].get(key))
                                                     for c in conds])
     return _md(["Method", "Features", "", *conds], rows), data
 
@@ -274,7 +276,10 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
         "Summed over all frame pairs. Points: correct when the GT reprojection lands within "
         f"{thr.get('point_px', '-')} px; lines: correct when both segments carry the same GT line id "
         f"(endpoints within {thr.get('line_px', '-')} px, angle within {thr.get('line_deg', '-')} deg, "
-        f"overlap >= {thr.get('line_overlap', '-')}).", "", t2, "",
+        f"overlap >= {thr.get('line_overlap', '-')}). Recall visible: line recall over the GT lines "
+        "visible in both images of the pair in that condition (Michelson contrast across the "
+        f"line >= {thr.get('line_visible_contrast', '-')}, plvo_bench.gt.visibility); '-' where the "
+        "sequence stores no line contrast.", "", t2, "",
         "## Table III: ATE / RPE per method, mode and condition", "", t3, "",
     ]
     if d4:

@@ -29,6 +29,7 @@ from ..atomic import atomic_path
 from ..errors import PlvoError
 from ..eval import matching as mt
 from ..eval import trajectory as tr
+from ..gt.visibility import VISIBLE_CONTRAST, is_visible
 from ..scenario import CONDITION_KINDS
 from ..vo.types import FrameRecord, VOResult
 
@@ -204,8 +205,25 @@ def ref_index(rec: FrameRecord) -> int:
 def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
     """GT of one record: (proj, valid) of prev keypoints in cur, GT line ids of prev / cur
     segments; all None when a frame is missing (no GT for this pair)."""
+    return _frame_gt(rec, prev_frame, cur_frame, intr)[:4]
+
+
+def _line_gt(segments: np.ndarray, frame: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """GT line id per detected segment of a frame's left image, and whether the GT segment
+    it lies on is visible in this condition (None: the sequence stores no line contrast)."""
+    gt = frame.lines_left
+    idx = mt.assign_line_segments(segments, gt.segments)
+    ids = mt.segment_line_ids(idx, gt.line_id)
+    contrast = getattr(frame, "contrast_left", None)
+    if contrast is None:
+        return ids, None
+    return ids, mt.detection_visibility(idx, is_visible(contrast))
+
+
+def _frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
+    """frame_gt plus the visibility of the prev / cur segments' GT lines (or None)."""
     if prev_frame is None or cur_frame is None or rec.index == 0:
-        return None, None, None, None
+        return None, None, None, None, None, None
     if len(rec.kpts_prev):
         proj, valid = mt.reproject_points(
             rec.kpts_prev, prev_frame.depth_left, prev_frame.T_world_left, intr,
@@ -215,18 +233,20 @@ def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
         proj, valid = np.zeros((0, 2)), np.zeros(0, bool)
     lp, lc = getattr(prev_frame, "lines_left", None), getattr(cur_frame, "lines_left", None)
     if lp is None or lc is None:  # a source without 2D line GT: line counts only
-        return proj, valid, None, None
-    ids_p = mt.assign_line_ids(rec.lines_prev, lp.segments, lp.line_id)
-    ids_c = mt.assign_line_ids(rec.lines_cur, lc.segments, lc.line_id)
-    return proj, valid, ids_p, ids_c
+        return proj, valid, None, None, None, None
+    ids_p, vis_p = _line_gt(rec.lines_prev, prev_frame)
+    ids_c, vis_c = _line_gt(rec.lines_cur, cur_frame)
+    return proj, valid, ids_p, ids_c, vis_p, vis_c
 
 
 def frame_match_stats(rec: FrameRecord, prev_frame: Any = None, cur_frame: Any = None,
                       intr: Any = None) -> tuple[mt.MatchStats, mt.MatchStats]:
-    """Point and line stats of one record; GT parts need both frames (else counts only)."""
-    proj, valid, ids_p, ids_c = frame_gt(rec, prev_frame, cur_frame, intr)
+    """Point and line stats of one record; GT parts need both frames (else counts only).
+    Line stats include the recall over visible lines when both frames carry contrast."""
+    proj, valid, ids_p, ids_c, vis_p, vis_c = _frame_gt(rec, prev_frame, cur_frame, intr)
     ps = mt.point_match_stats(rec.kpts_prev, rec.kpts_cur, rec.point_matches, proj, valid)
-    ls = mt.line_match_stats(len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, ids_p, ids_c)
+    ls = mt.line_match_stats(len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, ids_p, ids_c,
+                             vis_p, vis_c)
     return ps, ls
 
 
@@ -349,6 +369,9 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
                         f"{pre}_evaluable": d["evaluable"], f"{pre}_correct": d["correct"],
                         f"{pre}_gt_pairs": d["gt_pairs"], f"{pre}_recalled": d["recalled"],
                         f"{pre}_precision": d["precision"], f"{pre}_recall": d["recall"]})
+        lv = ls.to_dict()
+        row.update(ln_gt_pairs_visible=lv["gt_pairs_visible"], ln_recalled_visible=lv["recalled_visible"],
+                   ln_recall_visible=lv["recall_visible"])
         row.update(n_point_inliers=rec.n_point_inliers, n_line_inliers=rec.n_line_inliers,
                    n_stereo_points=rec.n_stereo_points, n_stereo_lines=rec.n_stereo_lines,
                    ape_m=ape_at.get(round(rec.timestamp, 9)),
@@ -365,7 +388,8 @@ def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: An
         "matching": {"points": mt.total(pts).to_dict(), "lines": mt.total(lns).to_dict(),
                      "gt_evaluated": sequence is not None, "n_pairs": len(pts),
                      "thresholds": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX,
-                                    "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP}},
+                                    "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP,
+                                    "line_visible_contrast": VISIBLE_CONTRAST}},
         "stereo_lines": _stereo_summary(stereo, has_l3d),
         "tracking": {"n_frames": len(records),
                      "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
