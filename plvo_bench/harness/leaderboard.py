@@ -16,7 +16,9 @@ left frames ``(i, i + gap)``:
 
 Per (condition, matcher): D (mean detections per image), M (matches summed over pairs),
 precision and recall (from the summed counts) and the median matcher time per pair (the
-matcher call only; detection / description are shared and not counted).
+matcher call only; detection / description are shared and not counted). Line matchers also
+get the recall over GT lines visible in the condition (``recall_visible``, from the
+sequence's ``line_contrast`` files; None without them, see :mod:`plvo_bench.gt.visibility`).
 
 Components are built from registered VO methods (:func:`plvo_bench.vo.methods.get_method`)
 exactly as :class:`plvo_bench.vo.pipeline.StereoVO` builds them, so configs match the VO.
