@@ -262,16 +262,142 @@ def _check_ranges(s: Scenario, file: str) -> None:
             need(ok, f"conditions.{name}.exposure", '"auto" or a positive number', cond.exposure)
 
 
+# ----------------------------------------------------------------------------- ranges of
+# [scenario], [world], [drive], [camera] (both ends). Upper ends keep a world build and a
+# drive plan to seconds and bounded memory; lower ends are where the geometry degenerates.
+# `lo <= x <= hi` is False for NaN, so NaN and +-inf are rejected by the same test.
+
+_META_RANGES: dict[str, tuple[float, float, str]] = {
+    "seed": (0, 2 ** 63 - 1, "an integer seed in [0, 2^63 - 1]"),
+}
+_WORLD_RANGES: dict[str, tuple[float, float, str]] = {
+    "blocks_x": (1, 16, "an integer in [1, 16] blocks"),
+    "blocks_y": (1, 16, "an integer in [1, 16] blocks"),
+    "block_size_m": (10.0, 300.0, "a block size in [10, 300] metres"),
+    "road_width_m": (4.0, 40.0, "a road width in [4, 40] metres"),
+    "sidewalk_width_m": (0.0, 10.0, "a sidewalk width in [0, 10] metres"),
+    "floors_min": (1, 60, "an integer in [1, 60] floors"),
+    "floors_max": (1, 60, "an integer in [1, 60] floors"),
+    "floor_height_m": (2.0, 6.0, "a floor height in [2, 6] metres"),
+    "window_facade_ratio": (0.0, 1.0, "a share in [0, 1]"),
+    "plain_wall_ratio": (0.0, 1.0, "a share in [0, 1]"),
+    "parked_cars": (0, 200, "an integer in [0, 200]"),
+    "moving_cars": (0, 50, "an integer in [0, 50]"),
+    "pedestrians": (0, 200, "an integer in [0, 200]"),
+    "lamp_spacing_m": (5.0, 500.0, "a lamp spacing in [5, 500] metres"),
+    "signs": (0, 200, "an integer in [0, 200]"),
+}
+_DRIVE_RANGES: dict[str, tuple[float, float, str]] = {
+    "frames": (2, 36000, "an integer in [2, 36000] frames"),
+    "fps": (0.5, 120.0, "a frame rate in [0.5, 120] fps"),
+    "speed_mps": (0.1, 40.0, "a speed in [0.1, 40] m/s"),
+    "turns": (0, 20, "an integer in [0, 20] turns"),
+    "stops": (0, 20, "an integer in [0, 20] stops"),
+    "stop_duration_s": (0.0, 120.0, "a stop duration in [0, 120] seconds"),
+    "start_frame": (0, 36000, "an integer in [0, 36000] frames"),
+}
+_CAMERA_RANGES: dict[str, tuple[float, float, str]] = {
+    "mount_height_m": (0.2, 10.0, "a mount height in [0.2, 10] metres"),
+    "pitch_deg": (-60.0, 60.0, "a pitch in [-60, 60] degrees"),
+}
+MAX_DRIVE_S = 1800.0  # the drive planner's path grows with duration x speed
+# World build time and memory grow with the facade area (windows, lots) and the lamp count:
+# 400k m2 (20x the default town) builds in about 20 s on 2 busy cores.
+MAX_FACADE_M2 = 400_000.0
+MAX_LAMPS = 1000
+MAX_DESCRIPTION_CHARS = 4096
+
+
+def _check_table_ranges(obj: Any, section: str, ranges: dict[str, tuple[float, float, str]],
+                        file: str) -> None:
+    for key, (lo, hi, expected) in ranges.items():
+        value = getattr(obj, key)
+        if not lo <= value <= hi:
+            raise ScenarioError(file, f"{section}.{key}", expected, value)
+
+
+def _check_names(s: Scenario, file: str) -> None:
+    """Scenario and condition names become folder names under --out: one safe component."""
+    from .paths import NAME_RULE, is_safe_name
+
+    if not is_safe_name(s.meta.name):
+        raise ScenarioError(file, "scenario.name", NAME_RULE, s.meta.name)
+    for name in s.conditions:
+        if not is_safe_name(name):
+            raise ScenarioError(file, f"conditions.{name}", f"a condition {NAME_RULE}", name)
+
+
+def world_budget(w: WorldSpec) -> tuple[float, int]:
+    """Upper estimates of (facade area in m2, street lamps) of the town build_world makes."""
+    storey = w.floors_max * w.floor_height_m
+    pitch = w.block_size_m + w.road_width_m
+    if w.layout == "corridor":
+        length = max(1, w.blocks_x) * pitch * 2  # as plvo_bench.world.town._corridor
+        return 2 * length * storey, int(2 * (length / w.lamp_spacing_m + 1))
+    blocks = w.blocks_x * w.blocks_y
+    return blocks * 4 * w.block_size_m * storey, int(blocks * 4 * (w.block_size_m / w.lamp_spacing_m + 1))
+
+
+def _check_world_budget(w: WorldSpec, file: str) -> None:
+    facade, lamps = world_budget(w)
+    if facade > MAX_FACADE_M2:
+        raise ScenarioError(file, "world.blocks_x", f"a town with at most {MAX_FACADE_M2:.0f} m2 of facade "
+                            "(blocks_x x blocks_y x 4 x block_size_m x floors_max x floor_height_m)",
+                            f"{facade:.0f} m2")
+    if lamps > MAX_LAMPS:
+        raise ScenarioError(file, "world.lamp_spacing_m", f"at most {MAX_LAMPS} street lamps in the town",
+                            f"about {lamps} lamps")
+
+
+def _check_spec_ranges(s: Scenario, file: str) -> None:
+    """Both ends of every [scenario], [world], [drive] and [camera] number."""
+    _check_table_ranges(s.meta, "scenario", _META_RANGES, file)
+    if len(s.meta.description) > MAX_DESCRIPTION_CHARS:
+        raise ScenarioError(file, "scenario.description", f"at most {MAX_DESCRIPTION_CHARS} characters",
+                            f"{len(s.meta.description)} characters")
+    _check_table_ranges(s.world, "world", _WORLD_RANGES, file)
+    _check_world_budget(s.world, file)
+    _check_table_ranges(s.drive, "drive", _DRIVE_RANGES, file)
+    _check_table_ranges(s.camera, "camera", _CAMERA_RANGES, file)
+    d = s.drive
+    duration = (d.start_frame + d.frames - 1) / d.fps
+    if duration > MAX_DRIVE_S:
+        raise ScenarioError(file, "drive.frames", f"(start_frame + frames - 1) / fps of at most "
+                                                  f"{MAX_DRIVE_S:.0f} seconds", f"{duration:.1f} s")
+
+
+MAX_TOML_BYTES = 1 << 20  # scenario/recipe files are a few kB; a bigger one is not a config
+
+
+def _parse_toml(path: Path, file: str) -> dict:
+    """tomllib.loads with every way hostile bytes can fail turned into a ScenarioError."""
+    try:
+        if path.stat().st_size > MAX_TOML_BYTES:
+            raise ScenarioError(file, "<file>", f"a TOML file of at most {MAX_TOML_BYTES} bytes",
+                                path.stat().st_size)
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(file, "<encoding>", f"UTF-8 text (byte {e.start}: {e.reason})") from None
+    except OSError as e:
+        raise ScenarioError(file, "<file>", f"a readable file ({e.strerror or e})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
+    except RecursionError:  # arrays / inline tables nested hundreds deep
+        raise ScenarioError(file, "<syntax>", "TOML nested less deeply (arrays or inline tables "
+                                              "nested hundreds of levels deep)") from None
+    except ValueError as e:  # e.g. an integer literal beyond Python's 4300-digit conversion limit
+        raise ScenarioError(file, "<syntax>", f"valid TOML values ({e})") from None
+
+
 def read_toml(path: str | Path, what: str, sections: set[str]) -> dict:
     """Parse a TOML file whose top level may only hold ``sections``; clear errors otherwise."""
     path = Path(path)
     file = str(path)
     if not path.is_file():
         raise ScenarioError(file, "<file>", f"an existing {what} .toml file", "missing")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
+    data = _parse_toml(path, file)
     for key in data:
         if key not in sections:
             raise ScenarioError(file, key, f"one of the sections {sorted(sections)}", key)
@@ -305,5 +431,7 @@ def load_scenario(path: str | Path) -> Scenario:
         render=from_table(RenderSpec, data.get("render", {}), file, "render"),
         conditions=conditions,
     )
+    _check_names(s, file)
     _check_ranges(s, file)
+    _check_spec_ranges(s, file)
     return s

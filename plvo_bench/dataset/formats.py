@@ -150,12 +150,19 @@ def write_tum(path, timestamps: np.ndarray, poses: np.ndarray) -> None:
     atomic_write_text(path, tum_text(timestamps, poses))
 
 
+def _read_utf8(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetError(path, f"not UTF-8 text (byte {e.start}: {e.reason})") from None
+
+
 def _load_table(path, ncols: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "missing file")
     rows = []
-    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for k, line in enumerate(_read_utf8(path).splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -234,7 +241,7 @@ def read_calib_txt(path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise DatasetError(path, "missing file")
     out = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
+    for line in _read_utf8(path).splitlines():
         if ":" not in line:
             continue
         key, vals = line.split(":", 1)
@@ -253,6 +260,23 @@ def read_calib_json(path) -> StereoRig:
     except (KeyError, TypeError, ValueError) as e:
         raise DatasetError(path, f"expected 'intrinsics' {{width, height, fx, fy, cx, cy}} and "
                                  f"'baseline' ({e!r})") from None
-    if intr.width <= 0 or intr.height <= 0 or intr.fx <= 0 or intr.fy <= 0 or baseline <= 0:
-        raise DatasetError(path, "intrinsics and baseline must be positive")
+    _check_calib(path, d["intrinsics"], intr, baseline)
     return StereoRig(intr, baseline)
+
+
+def _check_calib(path, raw: dict, intr: Intrinsics, baseline: float) -> None:
+    """Sizes are whole pixels, focal lengths and baseline finite and positive, the principal
+    point inside the image: anything else is a corrupt file, not a camera."""
+    for k in ("width", "height"):
+        v = raw[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or not 1 <= v <= 65536:
+            raise DatasetError(path, f"intrinsics.{k}: expected a whole number of pixels in [1, 65536], got {v!r}")
+    vals = {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy, "baseline": baseline}
+    bad = [k for k, v in vals.items() if not np.isfinite(v)]
+    if bad:
+        raise DatasetError(path, f"{', '.join(bad)}: NaN or infinite")
+    if intr.fx <= 0 or intr.fy <= 0 or baseline <= 0:
+        raise DatasetError(path, "intrinsics and baseline must be positive")
+    if not (-0.5 <= intr.cx <= intr.width - 0.5 and -0.5 <= intr.cy <= intr.height - 0.5):
+        raise DatasetError(path, f"principal point ({intr.cx}, {intr.cy}) outside the "
+                                 f"{intr.width}x{intr.height} image")

@@ -84,6 +84,9 @@ class Sequence:
         if not np.allclose(self.poses_right, expect_right, atol=1e-6):
             raise DatasetError(L.poses_tum("right"), "right poses are not left poses @ T_left_right")
         raw = formats.read_json(L.instances)
+        if not isinstance(raw, dict):
+            raise DatasetError(L.instances, f"expected a JSON object {{\"<int id>\": {{...}}}}, "
+                                            f"got {type(raw).__name__}")
         try:
             self.instances = {int(k): dict(v) for k, v in raw.items()}
         except (ValueError, TypeError):
@@ -105,7 +108,10 @@ class Sequence:
 
     @cached_property
     def manifest(self) -> dict:
-        return formats.read_json(self.layout.manifest)
+        man = formats.read_json(self.layout.manifest)
+        if not isinstance(man, dict):
+            raise DatasetError(self.layout.manifest, f"expected a JSON object, got {type(man).__name__}")
+        return man
 
     @cached_property
     def lines3d(self) -> LineSet:
@@ -246,6 +252,8 @@ class Sequence:
         if not isinstance(listed, dict):
             raise DatasetError(self.layout.manifest, "key 'files': expected {path: sha256}")
         for rel, digest in sorted(listed.items()):
+            if not _inside(rel):  # a hostile manifest must not make us read files elsewhere
+                raise DatasetError(self.layout.manifest, f"key 'files': {rel!r} is not a path inside the sequence")
             p = self.path / rel
             if not p.is_file():
                 raise DatasetError(p, "missing file (listed in manifest.json)")
@@ -257,6 +265,71 @@ class Sequence:
                 if rel not in listed:
                     raise DatasetError(p, "file not listed in manifest.json")
         return len(listed)
+
+
+def _inside(rel: str) -> bool:
+    parts = Path(rel).parts
+    return bool(parts) and not Path(rel).is_absolute() and ".." not in parts
+
+
+# Result of verify_sequence, beside manifest.json. Named like an atomic-write temporary
+# (hidden, ".tmp"): the writer never lists it in a manifest and deletes it when the
+# sequence is rendered again, which is right, since that invalidates it anyway.
+VERIFY_CACHE = ".verified.tmp.json"
+VERIFY_SCHEMA = 1
+
+
+def _stat_key(seq: Sequence) -> str:
+    """Fingerprint of (size, mtime, inode) of every file: any edit, swap or addition changes it."""
+    from ..fingerprint import fingerprint
+
+    stats = {}
+    for p in sorted(seq.path.rglob("*")):
+        if p.is_file() and not is_tmp(p):
+            st = p.stat()
+            stats[p.relative_to(seq.path).as_posix()] = [st.st_size, st.st_mtime_ns, st.st_ino]
+    return fingerprint({"schema": VERIFY_SCHEMA, "files": stats})
+
+
+def _check_manifest_matches(seq: Sequence) -> None:
+    man, m = seq.manifest, seq.layout.manifest
+    if len(seq) == 0:
+        raise DatasetError(seq.layout.times, "the sequence has 0 frames")
+    if man.get("frame_count", len(seq)) != len(seq):
+        raise DatasetError(m, f"key 'frame_count' is {man.get('frame_count')!r} but times.txt has {len(seq)} frames")
+    size = man.get("image_size")
+    intr = seq.intrinsics
+    if size is not None and list(size) != [intr.width, intr.height]:
+        raise DatasetError(m, f"key 'image_size' is {size!r} but calib.json says {intr.width}x{intr.height}")
+
+
+def verify_sequence(seq: Sequence, use_cache: bool = True) -> int:
+    """Full integrity check of an opened sequence before work is spent on it: calibration
+    (checked by ``Sequence.open``), frame count, manifest consistency and every checksum.
+
+    The sha256 pass runs once: its success is cached in :data:`VERIFY_CACHE`, keyed by
+    size, mtime and inode of every file, so a later call costs only a stat per file.
+    Returns the number of files checked (from the cache when it applies)."""
+    import json
+
+    from ..atomic import write_json
+
+    _check_manifest_matches(seq)
+    cache = seq.path / VERIFY_CACHE
+    key = _stat_key(seq)
+    if use_cache and cache.is_file():
+        try:
+            hit = json.loads(cache.read_text(encoding="utf-8"))
+            if isinstance(hit, dict) and hit.get("key") == key:
+                return int(hit.get("files", 0))
+        except (ValueError, OSError):
+            pass  # an unreadable cache is just a miss
+    n = seq.verify_checksums()
+    try:
+        write_json(cache, {"schema": VERIFY_SCHEMA, "key": key, "files": n})
+    except OSError:
+        pass  # a read-only dataset is verified every time
+    return n
 
 
 def find_sequences(roots: Iterable[str | Path]) -> list[Path]:

@@ -1,0 +1,83 @@
+"""Output paths from untrusted names: validation, containment under ``--out``, writability.
+
+Scenario and condition names become folder names (``<out>/<scenario>/<condition>``). A
+scenario file may come from someone else (a leaderboard submission, a shared suite), so a
+name must be one plain path component and every derived path must resolve to a place
+under the output root: a name like ``../x`` or a symlink inside ``--out`` must never make
+a job write elsewhere.
+"""
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+from .errors import PlvoError
+
+NAME_RE = re.compile(r"[A-Za-z0-9._-]+")
+NAME_RULE = "a name of letters, digits, '.', '_' or '-' (not '.' or '..')"
+MAX_NAME_LEN = 128  # well below every file system's 255-byte component limit
+
+
+class OutputError(PlvoError):
+    """An output path that cannot or must not be written."""
+
+
+def is_safe_name(name: object) -> bool:
+    """One plain path component: ``[A-Za-z0-9._-]+``, not ``.``/``..``, at most 128 chars."""
+    return (isinstance(name, str) and 0 < len(name) <= MAX_NAME_LEN
+            and NAME_RE.fullmatch(name) is not None and name not in (".", ".."))
+
+
+def ensure_under(root: str | Path, path: str | Path, what: str = "output path") -> Path:
+    """``path`` resolved (symlinks followed); raises unless it lies under ``root`` resolved."""
+    base = Path(root).resolve()
+    target = Path(path).resolve()
+    if target != base and base not in target.parents:
+        raise OutputError(f"{path}: {what} resolves to {target}, outside the output folder {base}; "
+                          "refusing to write there")
+    return target
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_writable_dir(path: str | Path, what: str = "--out") -> None:
+    """Raise :class:`OutputError` unless the folder ``path`` exists writable or can be made.
+
+    Probes by creating (and removing) a temporary file in the folder, or in its nearest
+    existing ancestor when the folder does not exist yet, without creating the folder
+    itself: a job that fails validation afterwards leaves nothing behind."""
+    p = Path(path)
+    base = _nearest_existing(p)
+    if not base.is_dir():
+        kind = "a file" if base.is_file() else "not a folder"
+        raise OutputError(f"{p}: {what} cannot be a folder: {base} is {kind}")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".plvo-write-probe.", suffix=".tmp", dir=base)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise OutputError(f"{p}: {what} is not writable: cannot create a file in {base} ({e.strerror or e})") from None
+
+
+def check_writable_file(path: str | Path, what: str = "--out") -> None:
+    """The file ``path`` can be written: not a folder, and its folder is writable."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{p}: {what} is a folder, expected a file path")
+    if p.exists() and not p.is_file():
+        raise OutputError(f"{p}: {what} is not a regular file")
+    check_writable_dir(p.parent, what)
+
+
+def check_sequence_dirs(out: str | Path, scenario: str, conditions: list[str]) -> None:
+    """Every ``<out>/<scenario>/<condition>`` folder a render writes resolves under ``out``
+    (names are validated by the scenario loader; this also catches symlinks)."""
+    for cond in conditions:
+        ensure_under(out, Path(out) / scenario / cond, f"folder of scenario '{scenario}' condition '{cond}'")
