@@ -1,8 +1,9 @@
 """Thin command-line layer: every command is a library function under plvo_bench.harness.
 
 Each harness module exposes ``register(subparsers)``; this file only collects them and
-turns :class:`PlvoError` into one clear line on stderr (exit code 2) instead of a
-traceback.
+turns :class:`PlvoError` and OSError (output paths: full disk, read-only, not a folder)
+into one clear line on stderr (exit code 2) instead of a traceback. Long jobs first check
+that their output folder is writable and that no scenario-derived folder escapes --out.
 """
 from __future__ import annotations
 
@@ -45,6 +46,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _preflight(args: argparse.Namespace) -> None:
+    """Long jobs: a bad output path fails now, in one line, not after minutes of work."""
+    from pathlib import Path
+
+    from .paths import check_writable_dir, check_writable_file
+
+    cmd = args.command
+    if cmd in ("render", "all"):
+        check_writable_dir(args.out)
+        _check_scenario_outputs(args)
+    elif cmd in ("report", "leaderboard", "export-sold2") or (cmd == "train-matcher" and args.out):
+        check_writable_dir(args.out)
+    elif cmd == "run":
+        from .harness.run import DEFAULT_OUT
+
+        check_writable_dir(args.out if args.out is not None else DEFAULT_OUT)
+    elif cmd == "preview":
+        from .harness.preview import check_image_path, default_out
+
+        out = Path(args.out) if args.out else default_out(args.sequence)
+        check_image_path(out)
+        check_writable_file(out)
+
+
+def _check_scenario_outputs(args: argparse.Namespace) -> None:
+    """The sequence folders a render writes stay under --out (symlinks included)."""
+    from .paths import check_sequence_dirs
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    names = [n for n in (args.conditions or sc.conditions) if n in sc.conditions]  # unknown: the job says so
+    check_sequence_dirs(args.out, sc.name, names)
+
+
+def _os_error_line(e: OSError) -> str:
+    """'PATH: reason' for an OSError, whichever of its fields are set."""
+    where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+    reason = e.strerror or str(e) or type(e).__name__
+    return f"{where}: {reason}" if where else reason
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -54,9 +96,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 1
     try:
+        _preflight(args)
         result = args.func(args)
     except PlvoError as e:
         print(f"plvo-bench {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a full disk, a read-only or vanished output folder, /proc, /dev/null, ...
+        print(f"plvo-bench {args.command}: error: {_os_error_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"plvo-bench {args.command}: interrupted; finished work is kept, rerun to resume",

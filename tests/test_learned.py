@@ -245,7 +245,7 @@ def test_tiny_training_lowers_loss_and_resumes_exactly(tmp_path):
     # interrupted at step 8, resumed to 16: the same curve as the straight run
     train_matcher("points", {**cfg, "steps": 8}, pairs, tmp_path / "b", progress=False)
     import torch as _t
-    st = _t.load(tmp_path / "b" / "last.pt", weights_only=False)
+    st = _t.load(tmp_path / "b" / "last.pt", weights_only=True)  # what resume itself uses
     st["config"]["steps"] = 16  # same run, longer schedule
     _t.save(st, tmp_path / "b" / "last.pt")
     rec2 = train_matcher("points", cfg, pairs, tmp_path / "b", progress=False)

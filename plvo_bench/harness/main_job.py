@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ..atomic import write_json
 from ..errors import PlvoError
+from ..paths import check_sequence_dirs, ensure_under
 from ..scenario import load_scenario
 from .render_job import DEFAULT_OUT, render_scenario, select_conditions
 
@@ -67,11 +68,24 @@ def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
 
 
 def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
-    return root / "runs" / cond / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+    rd = root / "runs" / cond / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+    ensure_under(root, rd, "run folder")  # condition names come from a scenario file
+    return rd
+
+
+def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str) -> bool:
+    """A finished run of this very configuration; one of another configuration is refused
+    (its numbers would be reported as this one's)."""
+    from .run import check_resume, open_sequence, run_fingerprint
+
+    if not (rd / "metrics.json").is_file():
+        return False
+    check_resume(rd, run_fingerprint(open_sequence(seq_dir), method, mode, mask))
+    return True
 
 
 def run_suite(sequence_root: Path, conditions: list[str], suite, *,
-              force: bool = False) -> tuple[list[Path], list[dict]]:
+              force: bool = False, verify: bool = True) -> tuple[list[Path], list[dict]]:
     """Run every (condition, method, mode); a run that fails with a PlvoError is recorded
     and skipped so one broken method does not cost the rest of a nightly job."""
     from .run import run_method
@@ -82,13 +96,13 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
         for method, modes, mask in suite:
             for mode in modes:
                 rd = _run_dir(sequence_root, cond, method, mode, mask)
-                if (rd / "metrics.json").is_file() and not force:
+                if not force and _finished(rd, seq_dir, method, mode, mask):
                     log.info("run %s exists, skipped (use --force to redo)", rd)
                     runs.append(rd)
                     continue
                 log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
                 try:
-                    run_method(method, seq_dir, mode=mode, mask=mask, out=rd)
+                    run_method(method, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
                 except PlvoError as e:
                     log.error("run failed: %s (%s) on %s: %s", method, mode, cond, e)
                     failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask,
@@ -119,7 +133,8 @@ def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | N
 
 def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
              frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
-             results: str | Path | None = None, force: bool = False) -> tuple[Path, list[dict]]:
+             results: str | Path | None = None, force: bool = False,
+             verify: bool = True) -> tuple[Path, list[dict]]:
     """Render -> preview -> run the suite -> report. Returns the report path and the
     failed runs (each: condition, method, mode, mask, error)."""
     from .preview import make_preview
@@ -129,10 +144,11 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
     names = select_conditions(sc, conditions)
     suite = available_suite(only=methods)
     out = Path(out)
+    check_sequence_dirs(out, sc.name, names)
     render_scenario(scenario, out, conditions=names, frames=frames, quality=quality)
     root = out / sc.name
     preview = make_preview(root, root / "preview.png")
-    runs, failed = run_suite(root, names, suite, force=force)
+    runs, failed = run_suite(root, names, suite, force=force, verify=verify)
     if not runs:
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
@@ -156,7 +172,8 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
 
 def _cmd_all(args: argparse.Namespace) -> int:
     _, failed = main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
-                         quality=args.quality, methods=args.methods, results=args.results, force=args.force)
+                         quality=args.quality, methods=args.methods, results=args.results, force=args.force,
+                         verify=not args.no_verify)
     return 3 if failed else 0  # the report is written either way; CI sees the failure
 
 
@@ -169,5 +186,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quality", choices=("preview", "full"), default="full")
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="subset of the suite (default: all available)")
     p.add_argument("--results", help="also copy the report folder here (e.g. results/default)")
-    p.add_argument("--force", action="store_true", help="redo runs that already have metrics.json")
+    p.add_argument("--force", action="store_true",
+                   help="redo runs that already have metrics.json (also those of another configuration)")
+    p.add_argument("--no-verify", action="store_true", help="skip the checksum check of each sequence before its runs")
     p.set_defaults(func=_cmd_all)

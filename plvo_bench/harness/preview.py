@@ -78,7 +78,19 @@ def instance_view(inst: np.ndarray, dynamic: np.ndarray) -> np.ndarray:
     return img
 
 
+def default_out(sequence_root: str | Path) -> Path:
+    return condition_dirs(Path(sequence_root))[0].parent / "preview.png"
+
+
+def check_image_path(out: str | Path) -> None:
+    """OpenCV picks the encoder by suffix; an unknown one fails only after all the work."""
+    if not cv2.haveImageWriter(str(out)):
+        raise DatasetError(out, "--out: unknown image type; expected a .png, .jpg, .bmp, .tif or .webp path")
+
+
 def make_preview(sequence_root: str | Path, out: str | Path | None = None, frame: int | None = None) -> Path:
+    if out is not None:
+        check_image_path(out)
     dirs = condition_dirs(Path(sequence_root))
     seqs = [Sequence.open(d) for d in dirs]
     n = min(len(s) for s in seqs)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import re
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import PlvoError
+from ..fingerprint import fingerprint, package_version
 from ..eval import matching as mt
 from ..eval import trajectory as tr
 from ..gt.visibility import VISIBLE_CONTRAST, is_visible
@@ -37,6 +39,7 @@ MODES = ("points", "lines", "both")
 MASKS = ("none", "gt")
 SCHEMA = 1
 DEFAULT_OUT = Path("out") / "runs"
+log = logging.getLogger(__name__)
 
 
 class RunError(PlvoError):
@@ -132,8 +135,8 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
         f = p / name
         if f.is_file():
             try:
-                cands.append(json.loads(f.read_text()).get("condition"))
-            except (json.JSONDecodeError, AttributeError):
+                cands.append(json.loads(f.read_text(encoding="utf-8")).get("condition"))
+            except (ValueError, AttributeError, OSError):  # garbage: fall back to the dir name
                 pass
     for c in cands:
         if isinstance(c, dict):
@@ -145,6 +148,90 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
         if kind in tokens:
             return kind
     return p.name
+
+
+# ----------------------------------------------------------------------------- checks before work
+
+def check_sequence(seq: Any, path: str | Path, verify: bool = True) -> None:
+    """A VO run needs at least 2 frames; ``verify`` also checks every checksum and the
+    manifest of an on-disk sequence (cached, see ``dataset.reader.verify_sequence``).
+    In-memory sources (synthetic drives, test fakes) have nothing to verify."""
+    from ..dataset.reader import Sequence, verify_sequence
+
+    n = len(seq)
+    if n < 2:
+        raise RunError(f"{path}: the sequence has {n} frame(s); a VO run needs at least 2")
+    if verify and isinstance(seq, Sequence):
+        t0 = time.perf_counter()
+        k = verify_sequence(seq)
+        log.debug("%s: %d files verified in %.2f s", path, k, time.perf_counter() - t0)
+
+
+def _check_records_fit(run_dir: Path, records: list[FrameRecord], sequence: Any) -> None:
+    if sequence is None:
+        return
+    top = max(max(r.index, ref_index(r)) for r in records)
+    if top >= len(sequence):
+        raise RunError(f"{run_dir}: the run has frames up to {top} but its sequence has only "
+                       f"{len(sequence)} frames (re-rendered shorter?); rerun the method on it")
+
+
+def _sequence_fingerprint(seq: Any) -> str:
+    """What the sequence is: its manifest's scenario, condition and file checksums, or,
+    for a source without a manifest, its timestamps and GT poses."""
+    man = _manifest(seq)
+    if man is not None:
+        return fingerprint({k: man.get(k) for k in ("scenario", "condition", "condition_params", "files")})
+    return fingerprint({"timestamps": np.asarray(seq.timestamps, np.float64),
+                        "poses_left": np.asarray(seq.poses_left, np.float64)})
+
+
+def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) -> str:
+    from ..vo.methods import MethodError, get_method
+
+    try:
+        spec: dict = get_method(method).to_dict()
+    except MethodError:  # external peers and caller-supplied runners: the name is all we know
+        spec = {"name": method}
+    # config may hold arbitrary objects: hash their JSON form, repr for the rest
+    plain = json.loads(json.dumps(_jsonable(config or {}), default=repr))
+    return fingerprint({"spec": spec, "mode": mode, "mask": mask, "config": plain})
+
+
+def run_fingerprint(seq: Any, method: str, mode: str, mask: str, config: dict | None = None) -> dict:
+    """{"value": hash of the parts, "parts": {sequence, method, version}} of one run."""
+    parts = {"sequence": _sequence_fingerprint(seq), "method": _method_fingerprint(method, mode, mask, config),
+             "version": package_version()}
+    return {"value": fingerprint(parts), "parts": parts}
+
+
+def _stored_fingerprint(run_json: Path) -> dict:
+    fp = read_json(run_json).get("fingerprint")
+    return fp if isinstance(fp, dict) else {}
+
+
+def check_resume(run_dir: str | Path, fp: dict, force: bool = False) -> None:
+    """Refuse to reuse RUN_DIR when it holds a run of another configuration."""
+    f = Path(run_dir) / "run.json"
+    if force or not f.is_file():
+        return
+    old = _stored_fingerprint(f)
+    if old.get("value") == fp["value"]:
+        return
+    before = old.get("parts") if isinstance(old.get("parts"), dict) else {}
+    changed = [k for k in fp["parts"] if before.get(k) != fp["parts"][k]] if before else []
+    why = (f"its {', '.join(changed)} changed" if changed
+           else "it has no config fingerprint (written by an older plvo-bench)")
+    raise RunError(f"{run_dir}: holds a run of another configuration ({why}); "
+                   "use --force to overwrite it, or another --out")
+
+
+def _check_same_sequence(run_dir: Path, meta: dict, sequence: Any) -> None:
+    old = (meta.get("fingerprint") or {}).get("parts", {}) if isinstance(meta.get("fingerprint"), dict) else {}
+    if "sequence" in old and old["sequence"] != _sequence_fingerprint(sequence):
+        raise RunError(f"{run_dir}: the sequence {meta.get('sequence')} changed since this run was made "
+                       "(another scenario, condition or files); rerun the method, or use --force to "
+                       "evaluate the old run against it anyway")
 
 
 # ----------------------------------------------------------------------------- records io
@@ -436,7 +523,8 @@ def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: 
 
 
 def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: str | Path,
-              wall_s: float | None = None, align: str = "none", progress: bool = True) -> Path:
+              wall_s: float | None = None, align: str = "none", progress: bool = True,
+              fingerprint: dict | None = None) -> Path:
     """Write RUN_DIR for a finished VO run and evaluate it."""
     run_dir = Path(out)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -451,6 +539,8 @@ def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: st
             "sequence": str(seq_dir), "sequence_name": sequence_name(seq_dir, sequence),
             "condition": condition_of(seq_dir, sequence), "align": align,
             "n_frames": int(len(ts)), "vo_wall_s": wall_s, "config": result.config}
+    if fingerprint is not None:
+        meta["fingerprint"] = fingerprint
     write_json(run_dir / "run.json", meta)
     _write_trajectory(run_dir / "trajectory.tum", "tum", ts, est)
     _write_trajectory(run_dir / "trajectory.kitti", "kitti", ts, est)
@@ -517,15 +607,21 @@ def external_runner(method: str) -> Callable[..., VOResult] | None:
 def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",
                out: str | Path | None = None, config: dict | None = None, *,
                runner: Callable[..., VOResult] | None = None, align: str = "none",
-               progress: bool = True) -> Path:
+               progress: bool = True, verify: bool = True, force: bool = False) -> Path:
     """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
 
     ``runner`` defaults to the peer's runner for an external method
-    (:data:`EXTERNAL_METHODS`), else ``plvo_bench.vo.run_vo`` (same signature)."""
+    (:data:`EXTERNAL_METHODS`), else ``plvo_bench.vo.run_vo`` (same signature). Before the
+    VO starts the sequence is checked (``verify``: checksums too, see :func:`check_sequence`)
+    and an existing RUN_DIR of another configuration is refused unless ``force``."""
     if runner is None:
         runner = external_runner(method)
     _check_run_args(method, mode, mask, registry=runner is None)
     seq = open_sequence(sequence_dir)
+    check_sequence(seq, sequence_dir, verify)
+    run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, method, mode, mask)
+    fp = run_fingerprint(seq, method, mode, mask, config)
+    check_resume(run_dir, fp, force)
     if runner is None:
         from ..vo import run_vo as runner  # type: ignore[attr-defined,no-redef]
     t0 = time.perf_counter()
@@ -534,14 +630,17 @@ def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: 
     except KeyError as e:  # registries that raise KeyError still give one clear line
         raise RunError(f"method {method!r}: {e}") from e
     wall = time.perf_counter() - t0
-    run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, method, mode, mask)
-    return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress)
+    return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress,
+                     fingerprint=fp)
 
 
 def eval_run(run_dir: str | Path, sequence: Any = None, align: str | None = None,
-             progress: bool = True) -> dict:
+             progress: bool = True, verify: bool = True, force: bool = False) -> dict:
     """Recompute metrics from RUN_DIR's files (+ the sequence named in run.json) and
-    rewrite metrics.json, frames.csv and ape.csv. Returns the metrics dict."""
+    rewrite metrics.json, frames.csv and ape.csv. Returns the metrics dict.
+
+    The sequence is checked first (``verify``: checksums too); one that no longer is the
+    sequence the run was made on (another fingerprint) is refused unless ``force``."""
     d = Path(run_dir)
     if not d.is_dir():
         raise RunError(f"{d}: run directory not found")
@@ -552,6 +651,10 @@ def eval_run(run_dir: str | Path, sequence: Any = None, align: str | None = None
     records = load_records(d)
     if sequence is None:
         sequence = open_sequence(meta["sequence"])
+        check_sequence(sequence, meta["sequence"], verify)
+    _check_records_fit(d, records, sequence)
+    if not force:
+        _check_same_sequence(d, meta, sequence)
     if align is not None:
         meta["align"] = align
     return _finish(d, meta, records, sequence, meta.get("align", "none"), progress)
@@ -567,14 +670,23 @@ def register(subparsers) -> None:
     p.add_argument("--mask", choices=MASKS, default="none")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--align", choices=tr.ALIGNMENTS, default="none")
+    _add_check_flags(p, "overwrite a run dir that holds a run of another configuration")
     p.set_defaults(func=lambda a: print(run_method(a.method, a.sequence, a.mode, a.mask, a.out,
-                                                   align=a.align)))
+                                                   align=a.align, verify=not a.no_verify, force=a.force)))
     e = subparsers.add_parser("eval", help="recompute the metrics of a run dir")
     e.add_argument("run_dir", type=Path)
     e.add_argument("--align", choices=tr.ALIGNMENTS, default=None)
-    e.set_defaults(func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align))))
+    _add_check_flags(e, "evaluate even if the sequence changed since the run")
+    e.set_defaults(func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align, verify=not a.no_verify,
+                                                          force=a.force))))
     m = subparsers.add_parser("methods", help="list the VO methods 'run' accepts")
     m.set_defaults(func=lambda a: print(_methods_text()))
+
+
+def _add_check_flags(p, force_help: str) -> None:
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the sequence checksum check (it is cached, so only the first run pays)")
+    p.add_argument("--force", action="store_true", help=force_help)
 
 
 def _methods_text() -> str:

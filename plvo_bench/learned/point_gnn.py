@@ -55,7 +55,24 @@ def read_checkpoint(path: str | Path | None, name: str = "point_gnn") -> dict[st
         path = shipped_weights(name)
     if not Path(path).is_file():
         raise FeatureError(f"{path}: weights file not found")
-    return torch.load(path, map_location="cpu", weights_only=False)
+    return load_torch_file(path)
+
+
+def load_torch_file(path: str | Path) -> dict[str, Any]:
+    """``torch.load`` restricted to tensors and plain data (``weights_only=True``): loading
+    a weights file made by someone else must not run their code. Our checkpoints hold only
+    state dicts, configs, curves and RNG states, which that allows."""
+    import pickle
+
+    try:
+        st = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise FeatureError(f"{path}: not a weights file loadable without running code "
+                           f"(torch.load weights_only=True: {first})") from None
+    if not isinstance(st, dict):
+        raise FeatureError(f"{path}: expected a checkpoint dict, got {type(st).__name__}")
+    return st
 
 
 def load_weights(model: GlueMatcher, state: dict[str, Any]) -> GlueMatcher:

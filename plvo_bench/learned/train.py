@@ -21,7 +21,7 @@ from .glue_matcher import ConfigError, merge_config
 from .line_gnn import LineGNN
 from .loss import UNMATCHED, nll_loss
 from .pairs import MatchPair
-from .point_gnn import PointGNN
+from .point_gnn import PointGNN, load_torch_file
 
 DEFAULT_TRAIN_CONFIG: dict[str, Any] = {
     "seed": 0,
@@ -160,7 +160,7 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
     step, curve, elapsed, val_curve = 0, [], 0.0, []
     ckpt = out / "last.pt"
     if resume and ckpt.exists():
-        st = torch.load(ckpt, map_location="cpu", weights_only=False)
+        st = load_torch_file(ckpt)  # weights_only: a checkpoint cannot run code
         if st["net"] != net or _resumable(st["config"]) != _resumable(cfg):
             raise ConfigError(f"{ckpt}: checkpoint was written for net={st['net']!r} with another config; "
                               "use a new out_dir or resume=False")
