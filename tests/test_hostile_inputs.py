@@ -360,3 +360,32 @@ def test_fingerprint_is_stable_across_processes():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONHASHSEED": "123"}).stdout.strip()
     assert out == fingerprint({"a": "x", "b": [1, 2]})
+
+
+@pytest.mark.parametrize("body, key", [
+    ("[building]\nlot_width_min_m = 0.0\n", "building.lot_width_min_m"),  # looped forever
+    ("[road]\ndash_m = nan\n", "road.dash_m"),
+    ("[road]\ncurb_width_m = -0.2\n", "road.curb_width_m"),
+    ("[car]\nspeed_mps_min = 20.0\nspeed_mps_max = 5.0\n", "car.speed_mps_min"),
+    ("[lamp]\nhead_size_m = [0.6, inf, 0.1]\n", "lamp.head_size_m"),
+    ("[bridge]\nbay_m = 1e9\n", "bridge.bay_m"),
+])
+def test_recipe_style_numbers_have_ranges(tmp_path, body, key):
+    from plvo_bench.world.assets import load_recipe
+
+    p = _scenario(tmp_path, _with_overrides((ROOT / "scenes" / "urban.toml").read_text(), body), "r.toml")
+    with pytest.raises(ScenarioError) as ei:
+        load_recipe(p)
+    assert ei.value.key == key and str(p) in str(ei.value)
+
+
+def _with_overrides(recipe: str, body: str) -> str:
+    """The shipped recipe with the keys of ``body`` replaced in their section."""
+    import tomllib
+
+    data, extra = tomllib.loads(recipe), tomllib.loads(body)
+    for s, t in extra.items():
+        data.setdefault(s, {}).update(t)
+    from fuzz_cli import to_toml
+
+    return to_toml(data)

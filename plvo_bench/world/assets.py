@@ -192,9 +192,40 @@ def load_recipe(path: str | Path) -> Recipe:
                 if n not in materials:
                     raise ScenarioError(file, f"{s}.{f.name}", f"a material defined under [materials] "
                                         f"({', '.join(sorted(materials))})", n)
-    if len(styles["lamp"].head_size_m) != 3:
-        raise ScenarioError(file, "lamp.head_size_m", "three sizes in metres", styles["lamp"].head_size_m)
+    if len(styles["lamp"].head_size_m) != 3 or not all(0 < v <= MAX_SIZE_M for v in styles["lamp"].head_size_m):
+        raise ScenarioError(file, "lamp.head_size_m", f"three sizes in (0, {MAX_SIZE_M:g}] metres",
+                            styles["lamp"].head_size_m)
+    _check_style_ranges(styles, file)
     return Recipe(path=path, materials=materials, **styles)
+
+
+MAX_SIZE_M = 100.0  # no asset part is bigger; lengths also drive loops (dashes, lots, bays)
+# (section.key, low, high, inclusive low): ranges other than the generic (0, MAX_SIZE_M]
+_STYLE_RANGES = {"building.lot_width_min_m": (2.0, MAX_SIZE_M), "road.lane_offset_frac": (0.0, 0.5),
+                 "lamp.light_cutoff_deg": (1.0, 89.0), "bridge.bay_m": (0.1, MAX_SIZE_M),
+                 "road.dash_m": (0.1, MAX_SIZE_M), "road.gap_m": (0.1, MAX_SIZE_M)}
+
+
+def _check_style_ranges(styles: dict, file: str) -> None:
+    """Both ends of every style number (NaN fails ``lo <= x <= hi``): a zero lot width or
+    dash length would loop forever, a negative size builds inside-out meshes."""
+    for s, obj in styles.items():
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue
+            key = f"{s}.{f.name}"
+            lo, hi = _STYLE_RANGES.get(key, (0.0, 40.0 if "mps" in f.name else MAX_SIZE_M))
+            strict = key not in _STYLE_RANGES  # generic sizes and speeds must be > 0
+            if not (lo < v <= hi if strict else lo <= v <= hi):
+                raise ScenarioError(file, key, f"a value in {'(' if strict else '['}{lo:g}, {hi:g}]", v)
+    for s, lo_key, hi_key in (("building", "lot_width_min_m", "lot_width_max_m"),
+                              ("car", "speed_mps_min", "speed_mps_max"),
+                              ("pedestrian", "speed_mps_min", "speed_mps_max")):
+        obj = styles[s]
+        if getattr(obj, lo_key) > getattr(obj, hi_key):
+            raise ScenarioError(file, f"{s}.{lo_key}", f"at most {s}.{hi_key} ({getattr(obj, hi_key)})",
+                                getattr(obj, lo_key))
 
 
 # ----------------------------------------------------------------------------- mesh building
