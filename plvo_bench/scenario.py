@@ -84,6 +84,9 @@ class RenderSpec:
     spp: int = 16
     preview_spp: int = 4
     max_depth: int = 6
+    # plvo (our integrator: exact delta lights, closed-form fog) | mitsuba (path/volpath) |
+    # auto (plvo on JIT variants; mitsuba on scalar_rgb, where a Python integrator is slow)
+    integrator: str = "auto"
     write_rgb: bool = False
     write_hdr: bool = False
 
@@ -108,21 +111,35 @@ class ConditionSpec:
     sun_azimuth_relative: bool = False
     # fog (participating medium)
     visibility_m: float = 80.0  # meteorological visibility: sigma_t = 3.912 / V
-    fog_albedo: float = 0.9
+    fog_albedo: float = 0.9  # only for render.integrator = "mitsuba" (volpath slab)
+    # Radiance of the fog's own glow (the diffused daylight inside a deep fog bank): the
+    # airlight Koschmieder's law tends to and, with plvo_path, the only light in fog.
+    fog_radiance: float = 0.8
     # artificial lights
     lamps_on: bool = False
     lamp_intensity: float = 30.0
     headlights_on: bool = False
     headlight_intensity: float = 40.0
-    # camera model
-    exposure: str = "auto"  # "auto" or a fixed multiplier as a string number, e.g. "2.5"
-    auto_exposure_key: float = 0.18
-    # Longest exposure x highest gain the camera has: at night auto-exposure hits this
-    # limit, so the image stays dark away from lamps, as a real camera's does.
-    max_exposure: float = 8.0
-    gamma: float = 2.2
+    # rendering of this condition: samples per pixel (0 = render.spp; each kind has its own
+    # default in condition_defaults) and the denoiser
+    # applied to the HDR radiance before the camera model (off | color | aux, see
+    # plvo_bench.render.denoise); per-kind values chosen by `plvo-bench bench noise`
+    spp: int = 0
+    denoiser: str = "aux"
+    # camera model in physical units (plvo_bench.render.camera_model)
+    # Absolute light level: every emitter's radiance times this. Light transport is linear,
+    # so the camera model applies it to the rendered radiance. Night streets are ~100-1000x
+    # darker than day; the scene's own units put night only ~15x below clear.
+    light_level: float = 1.0
+    exposure: str = "auto"  # "auto" or a fixed exposure time in seconds (gain 1), e.g. "0.004"
+    auto_exposure_key: float = 0.18  # log-average luminance -> this fraction of full scale
+    max_exposure_s: float = 0.03  # longest exposure auto-exposure may use (motion blur cap)
+    max_gain: float = 16.0  # highest analogue gain (24 dB), used after the longest exposure
+    sensitivity_e: float = 3.75e6  # photo-electrons per second at radiance 1 (optics x QE)
     full_well_e: float = 4000.0
-    read_noise_e: float = 2.0
+    read_noise_e: float = 2.5
+    dark_current_e_s: float = 30.0
+    gamma: float = 2.2
     bloom_strength: float = 0.0
     bloom_radius_px: float = 12.0
     bloom_threshold: float = 1.0
@@ -130,18 +147,20 @@ class ConditionSpec:
 
 def condition_defaults(kind: str) -> dict[str, Any]:
     """Per-kind defaults layered under the scenario's own values."""
+    # spp / denoiser per kind: the cheapest setting whose render noise stays below the
+    # sensor noise in `plvo-bench bench noise` (README, results/bench_noise.json)
     if kind == "clear":
-        return {}
+        return {"spp": 16}
     if kind == "fog":
-        return {"visibility_m": 80.0, "sun_irradiance": 1.5, "sky_radiance": 0.9}
+        return {"visibility_m": 80.0, "sun_irradiance": 0.0, "sky_radiance": 0.0, "spp": 4, "denoiser": "color"}
     if kind == "night":
         return {"sun_irradiance": 0.0, "sky_radiance": 0.003, "lamps_on": True,
-                "headlights_on": True, "full_well_e": 800.0, "read_noise_e": 6.0,
-                "auto_exposure_key": 0.12, "bloom_strength": 0.04}
+                "headlights_on": True, "bloom_strength": 0.04,
+                "light_level": 0.04, "auto_exposure_key": 0.06, "spp": 8}
     if kind == "glare":
         return {"sun_elevation_deg": 6.0, "sun_azimuth_deg": 10.0, "sun_azimuth_relative": True,
                 "sun_irradiance": 4.0,
-                "sun_disk_visible": True, "headlights_on": True, "bloom_strength": 0.12,
+                "sun_disk_visible": True, "headlights_on": True, "bloom_strength": 0.12, "spp": 16,
                 "bloom_radius_px": 18.0}
     raise KeyError(kind)
 
@@ -243,23 +262,86 @@ def _check_ranges(s: Scenario, file: str) -> None:
     need(d.fps > 0, "drive.fps", "a positive frame rate", d.fps)
     need(0.0 < d.speed_mps <= 40.0, "drive.speed_mps", "a speed in (0, 40] m/s", d.speed_mps)
     need(d.stops >= 0, "drive.stops", "a non-negative number of stops", d.stops)
-    need(r.spp >= 1 and r.preview_spp >= 1, "render.spp", "at least 1 sample per pixel", r.spp)
     need(r.variant in ("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"), "render.variant",
          "auto, cuda_ad_rgb, llvm_ad_rgb or scalar_rgb", r.variant)
+    _check_render_ranges(s, file)
     need(w.layout in ("grid", "corridor"), "world.layout", "grid or corridor", w.layout)
     need(w.blocks_x >= 1 and w.blocks_y >= 1, "world.blocks_x", "at least one block each way", (w.blocks_x, w.blocks_y))
     need(1 <= w.floors_min <= w.floors_max, "world.floors_min", "1 <= floors_min <= floors_max",
          (w.floors_min, w.floors_max))
     for name, cond in s.conditions.items():
-        need(cond.kind in CONDITION_KINDS, f"conditions.{name}.kind", " | ".join(CONDITION_KINDS), cond.kind)
-        need(cond.visibility_m > 0, f"conditions.{name}.visibility_m", "a positive visibility in metres",
-             cond.visibility_m)
-        if cond.exposure != "auto":
-            try:
-                ok = float(cond.exposure) > 0
-            except ValueError:
-                ok = False
-            need(ok, f"conditions.{name}.exposure", '"auto" or a positive number', cond.exposure)
+        _check_condition_ranges(name, cond, file)
+
+
+# ----------------------------------------------------------------------------- ranges of
+# [render] and [conditions.*] (both ends; NaN fails `lo <= x <= hi` too)
+
+MAX_SPP = 4096
+MAX_SAMPLES_PER_IMAGE = 2 ** 31  # Mitsuba's wavefront holds at most 2^32 samples; keep margin
+_RENDER_RANGES: dict[str, tuple[float, float, str]] = {
+    "spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
+    "preview_spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
+    "max_depth": (1, 64, "an integer path depth in [1, 64]"),
+}
+_CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
+    "sun_elevation_deg": (-90.0, 90.0, "an elevation in [-90, 90] degrees"),
+    "sun_azimuth_deg": (-360.0, 360.0, "an azimuth in [-360, 360] degrees"),
+    "sun_irradiance": (0.0, 1e3, "an irradiance in [0, 1000]"),
+    "sky_radiance": (0.0, 1e3, "a radiance in [0, 1000]"),
+    "visibility_m": (1.0, 1e5, "a visibility in [1, 100000] metres"),
+    "fog_albedo": (0.0, 1.0, "an albedo in [0, 1]"),
+    "fog_radiance": (0.0, 1e3, "a radiance in [0, 1000]"),
+    "lamp_intensity": (0.0, 1e5, "an intensity in [0, 100000]"),
+    "headlight_intensity": (0.0, 1e5, "an intensity in [0, 100000]"),
+    "spp": (0, MAX_SPP, f"an integer in [0, {MAX_SPP}] samples per pixel (0: render.spp)"),
+    "light_level": (1e-6, 1e6, "a light level in [1e-6, 1e6]"),
+    "auto_exposure_key": (0.01, 0.9, "a key in [0.01, 0.9] of full scale"),
+    "max_exposure_s": (1e-5, 1.0, "an exposure time in [1e-5, 1] seconds"),
+    "max_gain": (1.0, 1024.0, "an analogue gain in [1, 1024]"),
+    "sensitivity_e": (1.0, 1e12, "a sensitivity in [1, 1e12] electrons per second"),
+    "full_well_e": (100.0, 1e7, "a full-well capacity in [100, 1e7] electrons"),
+    "read_noise_e": (0.0, 1e3, "a read noise in [0, 1000] electrons"),
+    "dark_current_e_s": (0.0, 1e6, "a dark current in [0, 1e6] electrons per second"),
+    "gamma": (0.2, 5.0, "a gamma in [0.2, 5]"),
+    "bloom_strength": (0.0, 10.0, "a bloom strength in [0, 10]"),
+    "bloom_radius_px": (0.0, 500.0, "a bloom radius in [0, 500] pixels"),
+    "bloom_threshold": (0.01, 100.0, "a bloom threshold in [0.01, 100] of full scale"),
+}
+DENOISERS = ("off", "color", "aux")  # plvo_bench.render.denoise.MODES
+INTEGRATORS = ("auto", "plvo", "mitsuba")
+
+
+def _check_render_ranges(s: Scenario, file: str) -> None:
+    r = s.render
+    _check_table_ranges(r, "render", _RENDER_RANGES, file)
+    if r.integrator not in INTEGRATORS:
+        raise ScenarioError(file, "render.integrator", " | ".join(INTEGRATORS), r.integrator)
+    pixels = s.camera.width * s.camera.height
+    spps = [("render.spp", r.spp)] + [(f"conditions.{n}.spp", c.spp) for n, c in s.conditions.items()]
+    for key, spp in spps:
+        if pixels * spp > MAX_SAMPLES_PER_IMAGE:
+            raise ScenarioError(file, key, f"at most 2^31 samples per image (width x height x spp; "
+                                f"{s.camera.width}x{s.camera.height} allows {MAX_SAMPLES_PER_IMAGE // pixels})", spp)
+
+
+def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
+    section = f"conditions.{name}"
+    if cond.kind not in CONDITION_KINDS:
+        raise ScenarioError(file, f"{section}.kind", " | ".join(CONDITION_KINDS), cond.kind)
+    _check_table_ranges(cond, section, _CONDITION_RANGES, file)
+    if cond.denoiser not in DENOISERS:
+        raise ScenarioError(file, f"{section}.denoiser", " | ".join(DENOISERS), cond.denoiser)
+    if cond.exposure != "auto":
+        try:
+            seconds = float(cond.exposure)
+        except ValueError:
+            seconds = float("nan")
+        if not 1e-6 <= seconds <= 1.0:
+            raise ScenarioError(file, f"{section}.exposure", '"auto" or an exposure time in [1e-6, 1] seconds',
+                                cond.exposure)
+    if cond.kind == "fog" and cond.fog_radiance <= 0:
+        raise ScenarioError(file, f"{section}.fog_radiance", "a positive radiance: the fog glow is the only "
+                            "light in fog", cond.fog_radiance)
 
 
 # ----------------------------------------------------------------------------- ranges of

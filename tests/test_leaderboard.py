@@ -228,31 +228,22 @@ def test_detections_are_masked_like_the_vo(board, tiny_root):
 
 
 def test_recall_over_visible_lines_without_and_with_contrast(board, tiny_clear, tmp_path):
+    # the render job stores a contrast per GT segment: recall over visible lines is reported
     data, out = board
-    md = (out / "leaderboard.md").read_text()
     c = data["lines"]["results"]["LBD8"]["clear"]
-    assert c["recall_visible"] is None  # the tiny render stores no line contrast
-    assert f"R {100 * c['recall']:.1f} / R vis - |" in md
-    # the same condition with a line contrast per GT segment (from the 8-bit image, linearised)
+    n = c["counts"]
+    assert 0 < n["gt_pairs_visible"] <= n["gt_pairs"] and n["recalled_visible"] <= n["recalled"]
+    assert c["recall_visible"] == pytest.approx(n["recalled_visible"] / n["gt_pairs_visible"])
+    assert f"R vis {100 * c['recall_visible']:.1f} |" in (out / "leaderboard.md").read_text()
+    # a sequence rendered before line contrast existed: '-' and None, the rest unchanged
     import shutil
-
-    from plvo_bench.dataset import Sequence
-    from plvo_bench.dataset import formats
-    from plvo_bench.gt.visibility import frame_contrast
 
     seq_dir = tmp_path / "tiny" / "clear"
     shutil.copytree(tiny_clear, seq_dir)
-    seq = Sequence.open(seq_dir)
-    for i in range(len(seq)):
-        lin = [(seq.image(cam, i) / 255.0) ** 2.2 for cam in ("left", "right")]
-        cl, cr = frame_contrast(*seq.lines(i), *lin)
-        formats.write_npz(seq.layout.line_contrast(i), left=cl, right=cr)
+    shutil.rmtree(seq_dir / "line_contrast")
     d2 = lb.leaderboard([seq_dir], tmp_path / "lb", point_entries=[], line_entries=[(LBD8, "LBD8")],
                         max_pairs=2, progress=False)
     c2 = d2["lines"]["results"]["LBD8"]["clear"]
-    n = c2["counts"]
-    assert 0 < n["gt_pairs_visible"] <= n["gt_pairs"] and n["recalled_visible"] <= n["recalled"]
-    assert c2["recall_visible"] == pytest.approx(n["recalled_visible"] / n["gt_pairs_visible"])
+    assert c2["recall_visible"] is None
     assert c2["recall"] == pytest.approx(c["recall"])  # the all-lines numbers do not move
-    md2 = (tmp_path / "lb" / "leaderboard.md").read_text()
-    assert f"R vis {100 * c2['recall_visible']:.1f} |" in md2
+    assert f"R {100 * c2['recall']:.1f} / R vis - |" in (tmp_path / "lb" / "leaderboard.md").read_text()

@@ -11,7 +11,7 @@ import pytest
 from plvo_bench.conventions import Intrinsics, StereoRig, invert, project_world, transform
 from plvo_bench.render import (ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model,
                                select_variant, sun_direction)
-from plvo_bench.render.camera_model import ExposureState, luminance
+from plvo_bench.render.camera_model import Exposure, luminance
 from plvo_bench.render.testing import make_test_world, view_pose, texture_provider
 from plvo_bench.render.variant import ENV_VAR, VARIANT_ORDER, resolve_request
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
@@ -222,31 +222,42 @@ def test_same_seed_same_image_and_traverse_update(world, tmp_path):
 # ----------------------------------------------------------------------------- camera model
 
 def test_camera_model_exposure_noise_and_determinism():
-    c = cond("clear", exposure="2.0", gamma=1.0, full_well_e=4000.0, read_noise_e=0.0)
-    hdr = np.full((64, 64, 3), 0.125, np.float32)  # exposed 0.25 -> 1000 electrons
+    # fixed exposure 1 ms, gain 1: radiance 0.5 -> 0.5 * 4e6 * 1e-3 = 2000 electrons of 8000
+    c = cond("clear", exposure="0.001", gamma=1.0, sensitivity_e=4.0e6, full_well_e=8000.0,
+             read_noise_e=0.0, dark_current_e_s=0.0)
+    hdr = np.full((64, 64, 3), 0.5, np.float32)
     img = apply_camera_model(hdr, c, np.random.default_rng(1))
-    assert img.exposure == 2.0
+    assert img.exposure == Exposure(0.001, 1.0)
     assert abs(img.gray_u8.mean() - 0.25 * 255) < 1.0
-    assert abs(img.gray_u8.astype(float).std() - 255 * np.sqrt(1000) / 4000) < 0.4  # shot noise
+    assert abs(img.gray_u8.astype(float).std() - 255 * np.sqrt(2000) / 8000) < 0.4  # shot noise
     again = apply_camera_model(hdr, c, np.random.default_rng(1))
     np.testing.assert_array_equal(img.gray_u8, again.gray_u8)
     assert not np.array_equal(img.gray_u8, apply_camera_model(hdr, c, np.random.default_rng(2)).gray_u8)
     assert apply_camera_model(hdr * 100, c, np.random.default_rng(1)).gray_u8.min() == 255  # clip
+    clean = apply_camera_model(hdr, c, None).gray_u8  # rng=None: the noise-free image
+    assert clean.std() == 0 and abs(int(clean[0, 0]) - 64) <= 1
 
 
-def test_auto_exposure_maps_log_average_to_key():
+def test_auto_exposure_prefers_time_then_gain_and_night_is_noisier():
     rng = np.random.default_rng(0)
-    hdr = np.exp(rng.normal(0.0, 1.0, (32, 32, 1))).repeat(3, axis=2).astype(np.float32) * 7.0
+    hdr = np.exp(rng.normal(0.0, 1.0, (64, 64, 1))).repeat(3, axis=2).astype(np.float32)
     c = cond("clear")
-    img = apply_camera_model(hdr, c, rng, rgb=True)
-    log_avg = np.exp(np.mean(np.log(1e-4 + luminance(hdr))))
-    assert abs(img.exposure * log_avg - c.auto_exposure_key) < 1e-3
-    assert img.rgb_u8 is not None and img.rgb_u8.shape == (32, 32, 3)
-    # a smoothed auto-exposure moves only part of the way towards a new target
-    st = ExposureState()
-    e1 = apply_camera_model(hdr, c, rng, st).exposure
-    e2 = apply_camera_model(hdr * 4, c, rng, st).exposure
-    assert e1 / 4 < e2 < e1
+    day = apply_camera_model(hdr * 0.3, c, rng, rgb=True)
+    log_avg = np.exp(np.mean(np.log(1e-4 + luminance(hdr * 0.3))))
+    assert day.exposure.gain == 1.0 and day.exposure.time_s < c.max_exposure_s
+    assert abs(day.exposure.scale(c) * log_avg - c.auto_exposure_key) < 1e-3
+    assert day.rgb_u8 is not None and day.rgb_u8.shape == (64, 64, 3)
+    # a 300x darker scene: the exposure time saturates first, then the gain rises
+    dark = apply_camera_model(hdr * 1e-3, c, rng)
+    assert dark.exposure.time_s == c.max_exposure_s and 1.0 < dark.exposure.gain <= c.max_gain
+    # same brightness after metering, but far fewer photons: more noise in 8-bit levels
+    def noise(scale):
+        a = apply_camera_model(hdr * scale, c, np.random.default_rng(3)).gray_u8.astype(float)
+        return float(np.std(a - apply_camera_model(hdr * scale, c, None).gray_u8))
+    assert noise(1e-3) > 2.0 * noise(0.3)  # ~sqrt(gain 6.4) more shot noise, plus read noise
+    # beyond both limits the image stays dark instead of amplifying forever
+    darker = apply_camera_model(hdr * 1e-6, c, None)
+    assert darker.exposure.gain == c.max_gain and darker.gray_u8.mean() < 0.3 * day.gray_u8.mean()
 
 
 def test_world_textures_by_default_and_bad_kind(tmp_path):

@@ -194,10 +194,7 @@ class Sequence:
                                 shape=self._hw())
 
     def lines(self, i: int) -> tuple[Lines2D, Lines2D]:
-        p = self.layout.lines(self._index(i))
-        keys = [f"{cam}_{f}" for cam in CAMERAS for f in Lines2D.FIELDS]
-        a = formats.read_npz(p, keys)
-        return _validate_lines(p, a, "left_"), _validate_lines(p, a, "right_")
+        return read_lines_file(self.layout.lines(self._index(i)))
 
     def line_contrast(self, i: int, lines: tuple[Lines2D, Lines2D] | None = None
                       ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -349,3 +346,10 @@ def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
                                   "render one with 'plvo-bench render SCENARIO --out DIR'")
         out.extend(found)
     return list(dict.fromkeys(out))
+
+
+def read_lines_file(p: Path) -> tuple[Lines2D, Lines2D]:
+    """The (left, right) 2D GT lines of one ``lines/NNNNNN.npz`` file, validated."""
+    keys = [f"{cam}_{f}" for cam in CAMERAS for f in Lines2D.FIELDS]
+    a = formats.read_npz(p, keys)
+    return _validate_lines(p, a, "left_"), _validate_lines(p, a, "right_")

@@ -92,18 +92,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                   f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)")
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
+    if args.what == "noise":
+        from . import bench_noise  # imports bench (machine_info, RESULTS): loaded on demand
+
+        r = bench_noise.bench_noise(args.scenario or "scenarios/default.toml", frame=args.frames or 16,
+                                    ref_spp=args.ref_spp, conditions=args.conditions,
+                                    sweep=None if args.no_sweep else args.sweep, out_json=args.json)
+        bench_noise.print_summary(r)
+        print(f"written {args.json or RESULTS / 'bench_noise.json'} and its .png")
+        return 0
     from . import bench_vo
 
     return bench_vo.run_cli(args)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | vo | matcher")
-    p.add_argument("what", choices=("render", "vo", "matcher"))
+    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | vo | matcher")
+    p.add_argument("what", choices=("render", "noise", "vo", "matcher"))
     p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")
     p.add_argument("--sequence", help="rendered sequence folder (vo bench)")
     p.add_argument("--methods", nargs="+", help="methods to time (vo bench)")
-    p.add_argument("--frames", type=int, help="frames per condition / sequence")
+    p.add_argument("--frames", type=int, help="frames per condition / sequence (noise bench: the frame index)")
+    p.add_argument("--ref-spp", type=int, default=256, help="noise bench: spp of each of the two references")
+    p.add_argument("--sweep", default="scenarios/fog_sweep.toml", help="noise bench: fog sweep scenario")
+    p.add_argument("--no-sweep", action="store_true", help="noise bench: skip the fog sweep")
     p.add_argument("--conditions", nargs="+", metavar="NAME")
     p.add_argument("--quality", choices=("preview", "full"), default="full")
     p.add_argument("--json", help="output JSON path (default results/bench_<what>.json)")

@@ -18,9 +18,15 @@ import numpy as np
 from tqdm import tqdm
 
 from ..dataset.layout import GT_KINDS, SequenceLayout
+from ..dataset.reader import read_lines_file
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
 from ..gt.lines2d import project_lines
+from ..gt.visibility import frame_contrast
+from ..render.camera_model import apply_camera_model
+from ..render.denoise import denoise
+from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
+from ..render.variant import select_variant
 from ..scenario import ConditionSpec, Scenario, load_scenario
 from ..seeding import derive_seed
 from ..world import build_world, plan_drive
@@ -122,8 +128,6 @@ class _GroundTruth:
         return self._renderer.render_seconds if self._renderer else 0.0
 
     def frame(self, i: int) -> dict:
-        from ..render.renderer import GeometryRenderer
-
         sc, drive = self.prep.scenario, self.prep.drive
         rig = sc.camera.rig()
         if self._renderer is None:
@@ -144,10 +148,6 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
                     quality: str = "full", progress: bool = True,
                     cache_dir: str | Path | None = None) -> dict[str, RenderStats]:
     """Render every selected condition of a scenario; returns per-condition timing."""
-    from ..render.camera_model import ExposureState, apply_camera_model
-    from ..render.renderer import ConditionRenderer
-    from ..render.variant import select_variant
-
     if quality not in ("preview", "full"):
         raise ScenarioError(scenario_path, "--quality", "preview or full", quality)
     sc = load_scenario(scenario_path)
@@ -167,7 +167,8 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     stats: dict[str, RenderStats] = {}
     for cname in names:
         cond = resolve_condition(sc.conditions[cname], drive)
-        writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr)
+        writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr,
+                                with_line_contrast=True)
         writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
                             instances=instances_from_objects(prep.world.objects), actor_poses=actor_poses)
         todo = [i for i in range(len(drive)) if not writer.frame_done(i)]
@@ -181,7 +182,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
             bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
             for i in bar:
                 t0 = time.perf_counter()
-                _render_one(i, sc, prep, cond, renderer, writer, gt, ExposureState, apply_camera_model, out, names)
+                _render_one(i, sc, prep, cond, renderer, writer, gt, out, names)
                 st.frame_seconds.append(time.perf_counter() - t0)
                 st.frames_rendered += 1
             st.wall_seconds = float(sum(st.frame_seconds))
@@ -191,33 +192,62 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     return stats
 
 
-def _render_one(i, sc, prep, cond, renderer, writer, gt, exposure_cls, camera_model, out, names) -> None:
+def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> None:
     drive = prep.drive
     t = float(drive.timestamps[i])
     hdr = renderer.render(t, drive.T_world_left[i], frame_index=i)
-    imgs = {}
+    imgs, radiance = {}, {}
     # Auto-exposure is metered per frame on the left image and shared with the right one
     # (a stereo rig syncs exposure). No state crosses frames, so a frame re-rendered after
     # an interruption is bit-identical to the original.
     shared = None
-    for cam_idx, (cam, radiance) in enumerate((("left", hdr.left), ("right", hdr.right))):
+    for cam_idx, (cam, raw, aux) in enumerate((("left", hdr.left, hdr.aux_left),
+                                               ("right", hdr.right, hdr.aux_right))):
+        # the renderer's residual is removed from the radiance, never from the GT
+        radiance[cam] = denoise(raw, cond.denoiser, aux.albedo if aux else None, aux.normal if aux else None)
         # Noise stream per (condition, frame, camera): reproducible and independent of resume order.
         noise = np.random.default_rng(derive_seed(prep.seeds["sensor_noise"], writer.condition, i, cam_idx))
-        imgs[cam] = camera_model(radiance, cond, noise, shared, rgb=sc.render.write_rgb)
-        shared = exposure_cls(exposure=imgs[cam].exposure, adapt=0.0)
+        imgs[cam] = apply_camera_model(radiance[cam], cond, noise, shared, rgb=sc.render.write_rgb)
+        shared = imgs[cam].exposure
+        # the noise-free image must carry signal: sensor noise alone would hide a black frame
+        _check_frame(sc, writer.condition, cond, i, cam, raw,
+                     apply_camera_model(radiance[cam], cond, None, imgs[cam].exposure).gray_u8)
     frame = FrameData(left=imgs["left"].gray_u8, right=imgs["right"].gray_u8)
     if sc.render.write_rgb:
         frame.rgb_left, frame.rgb_right = imgs["left"].rgb_u8, imgs["right"].rgb_u8
     if sc.render.write_hdr:
-        frame.hdr_left, frame.hdr_right = hdr.left, hdr.right
+        frame.hdr_left, frame.hdr_right = radiance["left"], radiance["right"]  # as the camera saw it
     # GT already on disk (another condition, or this one before an interruption): link it.
     src = _gt_source(out, sc.name, names, i)
     if src is None:
         for k, v in gt.frame(i).items():
             setattr(frame, k, v)
-        writer.write_frame(i, frame)
+        lines = (frame.lines_left, frame.lines_right)
     else:
-        writer.write_frame(i, frame, gt_from=src)
+        lines = read_lines_file(src.lines(i))
+    # Visibility of every GT segment in *this* condition, measured on the denoised radiance
+    # (the raw estimate's noise would inflate the contrast of flat areas).
+    frame.contrast_left, frame.contrast_right = frame_contrast(*lines, radiance["left"], radiance["right"])
+    writer.write_frame(i, frame, gt_from=src)
+
+
+# Keys most likely behind a frame with no information, per kind (checked in this order).
+_SUSPECT_KEYS = {"clear": ("sun_irradiance", "sky_radiance"), "glare": ("sun_irradiance", "sky_radiance"),
+                 "fog": ("visibility_m", "fog_radiance"), "night": ("light_level", "lamp_intensity")}
+
+
+def _check_frame(sc: Scenario, cname: str, cond: ConditionSpec, i: int, cam: str, raw: np.ndarray,
+                 img: np.ndarray) -> None:
+    """A frame that carries nothing (NaN radiance, a constant noise-free image) is an error."""
+    where = f"{sc.path}: condition '{cname}', frame {i}, {cam} camera"
+    if not np.isfinite(raw).all():
+        raise ScenarioError(sc.path, f"conditions.{cname}", "settings that render finite radiance "
+                            f"({where} has NaN/inf radiance)")
+    if img.min() == img.max():
+        keys = ", ".join(f"conditions.{cname}.{k}" for k in _SUSPECT_KEYS[cond.kind])
+        raise ScenarioError(sc.path, f"conditions.{cname}", f"an image with some contrast: {where} is "
+                            f"constant at {int(img.min())}; check {keys} and the camera keys (exposure, "
+                            "full_well_e, read_noise_e, bloom_*)")
 
 
 def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, variant,
@@ -226,7 +256,9 @@ def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: Prepare
         "scenario": sc.to_dict(),
         "seeds": prep.seeds,
         "renderer": {"variant": variant.to_dict(), "quality": quality,
-                     "spp": sc.render.preview_spp if quality == "preview" else sc.render.spp},
+                     "integrator": resolve_integrator(sc.render.integrator, variant),
+                     "spp": condition_spp(cond, sc.render, preview=quality == "preview"),
+                     "denoiser": cond.denoiser},
         "condition_params": dataclasses.asdict(cond),  # as rendered (sun azimuth resolved)
         "world": {"objects": len(prep.world.objects), "lines3d": len(prep.world.lines),
                   "triangles": int(sum(len(o.faces) for o in prep.world.objects))},

@@ -1,20 +1,33 @@
-"""Linear HDR radiance -> 8-bit camera image: exposure, veiling glare, noise, clip, tone.
+"""Linear HDR radiance -> 8-bit camera image, with a sensor model in physical units.
 
-Pipeline (all in "exposed" units where 1.0 is the full-well / saturation level):
+The renderer hands (nearly) converged radiance ``L`` (scene units) to this model; the
+difficulty of a dark or hazy scene comes from here, as it does in a real camera.
 
-1. exposure: ``auto`` maps the log-average luminance to ``auto_exposure_key``
-   (Reinhard's key; robust to a tiny, very bright sun disk), optionally smoothed over
-   frames through :class:`ExposureState` like a real auto-exposure loop; otherwise the
-   fixed multiplier ``cond.exposure``;
-2. veiling glare / bloom: energy above ``bloom_threshold`` is spread with a wide
-   Gaussian (``bloom_radius_px``) and added with weight ``bloom_strength``. Blurred on a
-   downsampled image because the kernel is wide (cost independent of the radius);
-3. sensor noise in electrons: Poisson shot noise on ``x * full_well_e`` plus Gaussian
-   read noise ``read_noise_e``; then the saturation clip at the full well;
-4. tone curve ``v ** (1 / gamma)`` and 8-bit quantisation.
+0. **Light level.** ``light_level`` scales the rendered radiance to the condition's
+   absolute brightness (exact: light transport is linear in the emitters).
+1. **Auto-exposure.** The metered quantity is the log-average luminance ``L_avg``
+   (Reinhard's key, robust to a tiny very bright sun disk). The camera needs an
+   exposure-gain product ``H = t * g`` such that ``L_avg`` lands at ``auto_exposure_key``
+   of full scale. Like a real auto-exposure loop it lengthens the exposure time ``t`` up
+   to ``max_exposure_s`` first (longer is free of noise) and only then raises the
+   analogue gain ``g`` up to ``max_gain``; past both limits the image stays dark (night
+   away from the lamps). A fixed ``exposure`` (seconds, gain 1) is also possible.
+2. **Veiling glare** (optical, before the sensor): energy above ``bloom_threshold`` of
+   full scale is spread with a wide Gaussian (``bloom_radius_px``) and added with weight
+   ``bloom_strength``.
+3. **Sensor**, in electrons: a pixel collects ``sensitivity_e * L * t`` photo-electrons
+   (``sensitivity_e``: electrons per second at radiance 1, i.e. optics x pixel area x
+   quantum efficiency) plus ``dark_current_e_s * t`` thermal electrons; the count is
+   Poisson (shot noise), clipped at the full well ``full_well_e``; the read-out adds
+   Gaussian read noise ``read_noise_e``; the dark level is subtracted (black-level
+   calibration). The ADC maps ``full_well_e / g`` electrons to full scale, so at high gain
+   fewer electrons fill the range and the relative shot and read noise grow — the night
+   camera is noisy because it has few photons, not because the renderer is.
+4. **Tone curve** ``v ** (1 / gamma)`` and 8-bit quantisation.
 
 The primary output is a mono sensor (Rec. 709 luminance, noise drawn on it); RGB is
-optional and draws its own per-channel noise.
+optional and draws its own per-channel noise. The same HDR, condition, exposure and rng
+state give the same bytes.
 """
 from __future__ import annotations
 
@@ -27,47 +40,50 @@ from ..scenario import ConditionSpec
 
 REC709 = np.array([0.2126, 0.7152, 0.0722], np.float32)
 LOG_EPS = 1e-4  # keeps black pixels (and sky at night) out of the log-average
+MIN_EXPOSURE_S = 1e-6  # the shortest exposure an electronic shutter gives
 
 
-@dataclass
-class ExposureState:
-    """Carries the exposure between frames; ``adapt`` = 1 means no smoothing."""
+@dataclass(frozen=True)
+class Exposure:
+    """Exposure time and analogue gain of one frame (shared by a synced stereo pair)."""
 
-    exposure: float | None = None
-    adapt: float = 0.5
+    time_s: float
+    gain: float
+
+    def scale(self, cond: ConditionSpec) -> float:
+        """Rendered radiance -> fraction of full scale (before noise)."""
+        return cond.light_level * cond.sensitivity_e * self.time_s * self.gain / cond.full_well_e
 
 
 @dataclass
 class CameraImage:
     gray_u8: np.ndarray  # (H, W) uint8
     rgb_u8: np.ndarray | None  # (H, W, 3) uint8 or None
-    exposure: float  # multiplier applied to radiance (1.0 exposed = saturation)
+    exposure: Exposure
 
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
     return np.asarray(rgb, np.float32)[..., :3] @ REC709
 
 
-def auto_exposure(lum: np.ndarray, key: float) -> float:
-    log_avg = float(np.exp(np.mean(np.log(LOG_EPS + np.maximum(lum, 0.0)))))
-    return key / max(log_avg, 1e-12)
+def log_average(lum: np.ndarray) -> float:
+    return float(np.exp(np.mean(np.log(LOG_EPS + np.maximum(lum, 0.0)))))
 
 
-def choose_exposure(lum: np.ndarray, cond: ConditionSpec, state: ExposureState | None) -> float:
+def meter(lum: np.ndarray, cond: ConditionSpec) -> Exposure:
+    """Auto-exposure: exposure time first, then gain (see module docstring)."""
     if cond.exposure != "auto":
-        return float(cond.exposure)
-    target = min(auto_exposure(lum, cond.auto_exposure_key), cond.max_exposure)
-    if state is None:
-        return target
-    if state.exposure is not None:
-        # geometric smoothing: exposure steps are multiplicative
-        target = float(np.exp((1 - state.adapt) * np.log(state.exposure) + state.adapt * np.log(target)))
-    state.exposure = target
-    return target
+        return Exposure(float(cond.exposure), 1.0)
+    # fraction of full scale per unit radiance and unit H = t * g
+    per_h = cond.light_level * cond.sensitivity_e / cond.full_well_e
+    h = cond.auto_exposure_key / (per_h * max(log_average(lum), 1e-12))
+    t = float(np.clip(h, MIN_EXPOSURE_S, cond.max_exposure_s))
+    g = float(np.clip(h / t, 1.0, cond.max_gain))
+    return Exposure(t, g)
 
 
 def bloom(x: np.ndarray, strength: float, radius_px: float, threshold: float) -> np.ndarray:
-    """Add veiling glare: blurred energy above ``threshold`` (x in exposed units)."""
+    """Add veiling glare: blurred energy above ``threshold`` (x in fractions of full scale)."""
     if strength <= 0 or radius_px <= 0:
         return x
     bright = np.maximum(x - threshold, 0.0).astype(np.float32)
@@ -81,29 +97,43 @@ def bloom(x: np.ndarray, strength: float, radius_px: float, threshold: float) ->
     return x + strength * glow.reshape(x.shape)
 
 
-def sensor(x: np.ndarray, cond: ConditionSpec, rng: np.random.Generator) -> np.ndarray:
-    """Exposed signal -> noisy, clipped signal in [0, 1]."""
-    fw = float(cond.full_well_e)
-    electrons = rng.poisson(np.clip(x, 0.0, 4.0) * fw).astype(np.float32)  # > 4x full well clips anyway
-    if cond.read_noise_e > 0:
-        electrons += rng.normal(0.0, cond.read_noise_e, size=x.shape).astype(np.float32)
-    return np.clip(electrons / fw, 0.0, 1.0)
+def sensor(x: np.ndarray, cond: ConditionSpec, exp: Exposure, rng: np.random.Generator | None) -> np.ndarray:
+    """Fraction of full scale (noise-free) -> read-out in [0, 1]; ``rng=None``: no noise."""
+    fw, g = float(cond.full_well_e), exp.gain
+    signal_e = np.clip(x, 0.0, 4.0 * g) * (fw / g)  # > 4x full scale clips anyway
+    dark_e = cond.dark_current_e_s * exp.time_s
+    if rng is None:
+        electrons = np.minimum(signal_e, fw)
+    else:
+        electrons = np.minimum(rng.poisson(signal_e + dark_e).astype(np.float32), fw) - dark_e
+        if cond.read_noise_e > 0:
+            electrons += rng.normal(0.0, cond.read_noise_e, size=x.shape).astype(np.float32)
+    return np.clip(electrons * (g / fw), 0.0, 1.0).astype(np.float32)
 
 
 def tone(v: np.ndarray, gamma: float) -> np.ndarray:
     return np.clip(np.rint(255.0 * np.power(v, 1.0 / gamma)), 0, 255).astype(np.uint8)
 
 
-def apply_camera_model(hdr_rgb: np.ndarray, cond: ConditionSpec, rng: np.random.Generator,
-                       exposure_state: ExposureState | None = None, *, rgb: bool = False) -> CameraImage:
-    """Deterministic given ``rng``: the same HDR, condition and rng state give the same image."""
+def tone_float(v: np.ndarray, gamma: float) -> np.ndarray:
+    """The tone curve without quantisation (8-bit levels as floats), for noise metrics."""
+    return 255.0 * np.power(np.clip(v, 0.0, 1.0), 1.0 / gamma)
+
+
+def exposed(hdr_rgb: np.ndarray, cond: ConditionSpec, exp: Exposure) -> np.ndarray:
+    """Radiance -> fraction of full scale with veiling glare, before the sensor."""
+    return bloom(hdr_rgb * exp.scale(cond), cond.bloom_strength, cond.bloom_radius_px, cond.bloom_threshold)
+
+
+def apply_camera_model(hdr_rgb: np.ndarray, cond: ConditionSpec, rng: np.random.Generator | None,
+                       exposure: Exposure | None = None, *, rgb: bool = False) -> CameraImage:
+    """Radiance -> camera image; ``exposure=None`` meters it; ``rng=None`` switches noise off."""
     hdr = np.asarray(hdr_rgb, np.float32)
     if hdr.ndim != 3 or hdr.shape[2] < 3:
         raise ValueError(f"apply_camera_model: expected an (H, W, 3) radiance image, got {hdr.shape}")
     hdr = np.nan_to_num(hdr[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
     lum = luminance(hdr)
-    e = choose_exposure(lum, cond, exposure_state)
-    args = (cond.bloom_strength, cond.bloom_radius_px, cond.bloom_threshold)
-    gray = tone(sensor(bloom(lum * e, *args), cond, rng), cond.gamma)
-    colour = tone(sensor(bloom(hdr * e, *args), cond, rng), cond.gamma) if rgb else None
-    return CameraImage(gray, colour, float(e))
+    exp = meter(lum, cond) if exposure is None else exposure
+    gray = tone(sensor(exposed(lum, cond, exp), cond, exp, rng), cond.gamma)
+    colour = tone(sensor(exposed(hdr, cond, exp), cond, exp, rng), cond.gamma) if rgb else None
+    return CameraImage(gray, colour, exp)

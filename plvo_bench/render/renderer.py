@@ -27,9 +27,36 @@ LIGHT_WEIGHT_FLOOR = 1e-3  # relative weight floor: keeps every light sampled (u
 
 
 @dataclass
+class AuxBuffers:
+    """First-hit albedo and normal of one camera (denoiser auxiliaries), (H, W, 3) each."""
+
+    albedo: np.ndarray
+    normal: np.ndarray
+
+
+@dataclass
 class StereoHDR:
     left: np.ndarray  # (H, W, 3) float32 linear radiance
     right: np.ndarray
+    aux_left: AuxBuffers | None = None  # written by plvo_path only
+    aux_right: AuxBuffers | None = None
+
+
+def condition_spp(cond: ConditionSpec, render: RenderSpec, *, preview: bool = False) -> int:
+    """Samples per pixel of a condition: its own ``spp`` or the scenario's ``render.spp``."""
+    if preview:
+        return int(render.preview_spp)
+    return int(cond.spp or render.spp)
+
+
+def resolve_integrator(requested: str, variant: VariantChoice) -> str:
+    """``auto`` -> ``plvo`` on JIT variants, ``mitsuba`` on scalar ones (see integrator.py)."""
+    if requested == "auto":
+        return "mitsuba" if variant.name.startswith("scalar") else "plvo"
+    if requested == "plvo" and variant.name.startswith("scalar"):
+        raise RenderError("render.integrator = 'plvo' needs a JIT variant (llvm_ad_rgb or cuda_ad_rgb); "
+                          f"{variant.name} is active: use 'mitsuba' or install libLLVM >= 16")
+    return requested
 
 
 @dataclass
@@ -105,8 +132,8 @@ class _TraverseScene:
         view and night frames stay noisy at any affordable spp. Re-weighting per frame is
         unbiased (every weight stays > 0) and cut the error ~10x in a measured test.
         """
-        if not self.built.sampled_lights:
-            return
+        if not self.built.sampled_lights or self.built.integrator == "plvo":
+            return  # plvo_path evaluates every delta light itself, weights unused
         c = np.asarray(T_world_left)[:3, 3]
         w = []
         for sl in self.built.sampled_lights:
@@ -142,12 +169,14 @@ class ConditionRenderer:
 
     def __init__(self, world: World, rig: StereoRig, condition: ConditionSpec, render_spec: RenderSpec,
                  *, preview: bool = False, cache_dir: str | Path, seed: int = 0,
-                 texture_provider: TextureProvider | None = None):
+                 texture_provider: TextureProvider | None = None, fog_camera_rays: bool = True):
         self.variant = select_variant(render_spec.variant)
         self.rig, self.condition, self.seed = rig, condition, int(seed)
-        self.spp = int(render_spec.preview_spp if preview else render_spec.spp)
+        self.spp = condition_spp(condition, render_spec, preview=preview)
+        self.integrator = resolve_integrator(render_spec.integrator, self.variant)
         built = build_condition_scene(world, rig, condition, render_spec, spp=self.spp,
-                                      cache_dir=Path(cache_dir), texture_provider=texture_provider)
+                                      cache_dir=Path(cache_dir), integrator=self.integrator,
+                                      texture_provider=texture_provider, fog_camera_rays=fog_camera_rays)
         self._scene = _TraverseScene(world, built, self.variant)
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)
@@ -159,14 +188,17 @@ class ConditionRenderer:
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
         self._scene.check_inside_fog(T_world_left, self.rig)
         self._scene.update(t, T_world_left, self.rig)
-        out, total = [], 0.0
+        out, aux, total = [], [], 0.0
         for cam, sensor in enumerate(SENSOR_IDS):
             arr, dt = self._scene.render(sensor, render_seed(self.seed, fi, cam), self.spp)
-            out.append(arr[..., :3])
+            out.append(np.ascontiguousarray(arr[..., :3]))
+            # plvo_path appends its AOVs (integrator.AOV_NAMES) after the colour channels
+            aux.append(AuxBuffers(np.ascontiguousarray(arr[..., 3:6]), np.ascontiguousarray(arr[..., 6:9]))
+                       if arr.shape[-1] >= 9 else None)
             total += dt
         self.render_seconds += total
         self.frame_seconds.append(total)
-        return StereoHDR(out[0], out[1])
+        return StereoHDR(out[0], out[1], aux[0], aux[1])
 
 
 class GeometryRenderer:

@@ -29,6 +29,9 @@ SUN_DISK_ANGULAR_RADIUS_DEG = 0.8  # larger than the real 0.27 deg so it covers 
 SUN_DISK_IRRADIANCE_SHARE = 0.1  # share of the sun's irradiance carried by the visible disk
 FOG_MARGIN_M = 60.0  # fog box reaches this far beyond the world bounds (x, y)
 FOG_TOP_MARGIN_M = 3.0  # and this far above the tallest object
+# Multi-jittered (stratified in every dimension): at 16 spp + OIDN it cut the clear
+# render noise from 2.36 to 1.48 levels against the independent sampler (bench noise).
+COLOUR_SAMPLER = "multijitter"
 
 
 @dataclass
@@ -63,6 +66,7 @@ class BuiltScene:
     sampled_lights: list[SampledLight] = field(default_factory=list)
     fog_box: np.ndarray | None = None  # (2, 3) min/max corner when a medium is present
     spp: int = 1
+    integrator: str = "mitsuba"  # "plvo" | "mitsuba" (see build_condition_scene)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -221,7 +225,7 @@ def _sensor(name: str, rig: StereoRig, *, spp: int, gt: bool, medium: bool) -> d
         "film": {"type": "hdrfilm", "width": K.width, "height": K.height,
                  "rfilter": {"type": "box"}, "pixel_format": "rgb"},
         "sampler": ({"type": "stratified", "sample_count": 1, "jitter": False} if gt
-                    else {"type": "independent", "sample_count": int(spp)}),
+                    else {"type": COLOUR_SAMPLER, "sample_count": int(spp)}),
     }
     if medium:
         d["medium"] = {"type": "ref", "id": "fog"}
@@ -246,18 +250,32 @@ def _fog_box(world: World) -> np.ndarray:
 # ----------------------------------------------------------------------------- scenes
 
 def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, render: RenderSpec, *,
-                          spp: int, cache_dir: Path,
-                          texture_provider: TextureProvider | None = None) -> BuiltScene:
-    """The scene dict for the colour pass of one condition (not yet loaded)."""
+                          spp: int, cache_dir: Path, integrator: str = "plvo",
+                          texture_provider: TextureProvider | None = None,
+                          fog_camera_rays: bool = True) -> BuiltScene:
+    """The scene dict for the colour pass of one condition (not yet loaded).
+
+    ``integrator``: ``"plvo"`` (our ``plvo_path``: exact direct light from delta lights,
+    fog in closed form, see :mod:`plvo_bench.render.integrator`) or ``"mitsuba"``
+    (Mitsuba's ``path`` / ``volpath`` with a fog slab: the fallback for scalar variants).
+    ``fog_camera_rays=False`` (plvo only, a diagnostic for the Koschmieder check) keeps the
+    fog off the camera rays while it still lights the scene.
+    """
     import mitsuba as mi
 
     check_rig(rig)
+    if integrator not in ("plvo", "mitsuba"):
+        raise RenderError(f"integrator must be 'plvo' or 'mitsuba', got {integrator!r}")
     fog = cond.kind == "fog"
-    out = BuiltScene(scene_dict={}, spp=int(spp))
-    d: dict = {"type": "scene",
-               "integrator": {"type": "volpath" if fog else "path", "max_depth": int(render.max_depth)}}
+    ours = integrator == "plvo"
+    out = BuiltScene(scene_dict={}, spp=int(spp), integrator=integrator)
+    d: dict = {"type": "scene", "integrator": _integrator_dict(integrator, cond, render)}
+    if not fog_camera_rays:
+        if not ours:
+            raise RenderError("fog_camera_rays=False needs the plvo integrator")
+        d["integrator"]["fog_camera"] = False
     for name in SENSOR_IDS:
-        d[name] = _sensor(name, rig, spp=spp, gt=False, medium=fog)
+        d[name] = _sensor(name, rig, spp=spp, gt=False, medium=fog and not ours)
     mats = MaterialFactory(world.materials, cache_dir, texture_provider)
     for obj in world.objects:
         m = world.materials.get(obj.material)
@@ -270,9 +288,13 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
                                 bsdf=mats.bsdf(obj.material), emitter=emitter)
         if obj.actor is not None:
             out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
-    _add_sky_and_sun(d, world, cond)
+    if not fog:
+        _add_sky_and_sun(d, world, cond, visual_disk=ours)
+    elif not ours:  # volpath fallback: the fog glow enters as a constant sky over the slab
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.fog_radiance] * 3}}
+    # (with plvo_path the fog glow is the only light in fog: integrator docstring)
     _add_lights(d, out, world, cond)
-    if fog:
+    if fog and not ours:
         box = _fog_box(world)
         c, h = box.mean(axis=0), (box[1] - box[0]) / 2
         d["fog"] = {"type": "homogeneous", "id": "fog", "sigma_t": 3.912 / cond.visibility_m,
@@ -283,6 +305,18 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
         out.fog_box = box
     out.scene_dict = d
     return out
+
+
+def _integrator_dict(integrator: str, cond: ConditionSpec, render: RenderSpec) -> dict:
+    fog = cond.kind == "fog"
+    if integrator == "mitsuba":
+        return {"type": "volpath" if fog else "path", "max_depth": int(render.max_depth)}
+    from .integrator import NAME, register
+
+    register()
+    return {"type": NAME, "max_depth": int(render.max_depth), "aux": True,
+            "fog_sigma_t": 3.912 / cond.visibility_m if fog else 0.0,
+            "fog_radiance": float(cond.fog_radiance) if fog else 0.0}
 
 
 # Emissive lamp heads/headlights are there to be *seen*; their spot lights do the lighting,
@@ -299,7 +333,13 @@ def _switched_on(obj: WorldObject, cond: ConditionSpec) -> bool:
     return True
 
 
-def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec) -> None:
+def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk: bool = False) -> None:
+    """Constant sky and directional sun; in glare a visible sun disk.
+
+    ``visual_disk``: the disk is only seen, never lights the scene (``plvo_path`` counts
+    area emission on camera rays only), so the directional sun keeps all the irradiance.
+    Otherwise the disk carries ``SUN_DISK_IRRADIANCE_SHARE`` of it.
+    """
     import mitsuba as mi
 
     if cond.sky_radiance > 0:
@@ -311,8 +351,9 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec) -> None:
         return
     s = sun_direction(cond)
     share = SUN_DISK_IRRADIANCE_SHARE if cond.sun_disk_visible else 0.0
+    lit_share = 0.0 if visual_disk else share
     d["sun"] = {"type": "directional", "direction": (-s).tolist(),
-                "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - share)] * 3}}
+                "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - lit_share)] * 3}}
     if cond.sun_disk_visible:
         # Delta lights are invisible to the camera: a far emissive disk is the visible
         # sun. Its radiance carries `share` of the irradiance so the total stays right.
