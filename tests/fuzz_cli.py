@@ -228,6 +228,7 @@ def random_scenario(rng: random.Random, tiny: bool = False) -> bytes:
 class Tally:
     def __init__(self) -> None:
         self.counts: dict[str, int] = {}
+        self.by: dict[str, int] = {}  # a breakdown of the same cases (e.g. by command), not outcomes
         self.examples: dict[str, list] = {}
 
     def add(self, outcome: str, example: Any = None) -> None:
@@ -239,7 +240,7 @@ class Tally:
 
     def to_dict(self) -> dict:
         return {"counts": dict(sorted(self.counts.items())), "n": sum(self.counts.values()),
-                "failing_examples": self.examples}
+                "breakdown": dict(sorted(self.by.items())), "failing_examples": self.examples}
 
 
 def _classify_exception(e: BaseException) -> str:
@@ -466,8 +467,8 @@ def dataset_phase(m: int, rng: random.Random, work: Path, timeout_s: float) -> T
         if outcome == "ok":
             outcome = "silent_success"  # every corruption above changes checked content
         tally.add(outcome, {"case": what, "command": cmd[0], "detail": msg})
-        tally.counts.setdefault(f"by_command:{cmd[0]}", 0)
-        tally.counts[f"by_command:{cmd[0]}"] += 1
+        for key in (f"command:{cmd[0]}", f"corruption:{what.split(':')[0]}"):
+            tally.by[key] = tally.by.get(key, 0) + 1
         shutil.rmtree(case, ignore_errors=True)
     return tally
 

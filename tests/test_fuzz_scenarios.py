@@ -3,6 +3,8 @@ one builds its world and drive or raises a PlvoError, in bounded time. The gener
 the one tests/fuzz_cli.py uses at scale (see results/fuzz.json)."""
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -20,6 +22,7 @@ from plvo_bench.scenario import load_scenario  # noqa: E402
 FUZZ = settings(deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 WORK = Path(tempfile.mkdtemp(prefix="plvo_fuzz_test_"))
+atexit.register(shutil.rmtree, WORK, True)  # hypothesis bodies cannot take pytest's tmp_path
 
 
 def _load(body: bytes):

@@ -580,8 +580,12 @@ def sequence_name(sequence_dir: str | Path, seq: Any = None) -> str:
 
 
 def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str) -> Path:
+    from ..paths import ensure_under
+
     slug = sequence_name(sequence_dir).replace("/", "__").replace("+", "-")
-    return DEFAULT_OUT / f"{slug}__{method.replace('+', '-')}__{mode}__mask-{mask}"
+    rd = DEFAULT_OUT / f"{slug}__{method.replace('+', '-')}__{mode}__mask-{mask}"
+    ensure_under(DEFAULT_OUT, rd, "default run folder")  # the slug comes from a manifest
+    return rd
 
 
 # External peers: method name -> ("module:function" with run_method's runner signature,
