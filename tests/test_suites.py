@@ -1,0 +1,175 @@
+"""Suites: strict loader, held-out check, cache keys, stale folders, bootstrap statistics."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plvo_bench.cli import main as cli_main
+from plvo_bench.dataset.cache import CacheError, check_entry, entry_for, sequence_key
+from plvo_bench.errors import ScenarioError
+from plvo_bench.eval.stats import bootstrap_ci, paired_bootstrap
+from plvo_bench.scenario import load_scenario
+from plvo_bench.suites import check_suites_disjoint, load_suite
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_SCENARIO = ROOT / "scenarios" / "tiny.toml"
+
+
+def _suite(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(f'[suite]\nname = "t"\n\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\n{body}')
+    return p
+
+
+# ----------------------------------------------------------------------------- loader
+
+def test_tiny_suite_expands_to_concrete_scenarios():
+    s = load_suite(ROOT / "suites" / "tiny.toml")
+    assert [q.name for q in s.sequences] == ["tiny_s11", "tiny_s12"]
+    assert [q.scenario.meta.seed for q in s.sequences] == [11, 12]
+    assert all(q.scenario.drive.frames == 3 and q.conditions == ["clear", "fog"] for q in s.sequences)
+    assert s.sequences[0].scenario.world.blocks_x == 1  # the scenario's own values stay
+
+
+def test_shipped_suites_are_sized_as_documented():
+    nightly = load_suite(ROOT / "suites" / "nightly.toml")
+    layouts = {q.scenario.world.layout for q in nightly.sequences}
+    assert layouts == {"grid", "corridor"} and any(q.scenario.world.bridge for q in nightly.sequences)
+    assert any(sum(nightly_c.startswith("fog") for nightly_c in q.conditions) == 3 for q in nightly.sequences)
+    assert all(len(q.conditions) == 4 and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
+               for q in nightly.sequences)
+    assert nightly.meta.min_drive_m >= 100
+    full = load_suite(ROOT / "suites" / "full.toml")
+    assert len(full.sequences) >= 20 and full.meta.min_drive_m >= 500
+    assert len({q.scenario.meta.seed for q in full.sequences}) == len(full.sequences)
+
+
+@pytest.mark.parametrize("body, key", [
+    ("colour = 1\n", "sequences[0].colour"),
+    ("[sequences.drive]\nframez = 3\n", "sequences[0].drive.framez"),
+    ("[sequences.drive]\nframes = 'many'\n", "sequences[0].drive.frames"),
+    ("[sequences.drive]\nframes = 1\n", "sequences[0].drive.frames"),
+    ("[sequences.camera]\nwidth = 99999\n", "sequences[0].camera.width"),
+    ("conditions = ['rain']\n", "sequences[0].conditions"),
+    ("seed = 1\nseeds = [2, 3]\n", "sequences[0].seeds"),
+    ("split = 'test'\n", "sequences[0].split"),
+])
+def test_loader_errors_name_file_and_key(tmp_path, body, key):
+    p = _suite(tmp_path, body)
+    with pytest.raises(ScenarioError) as e:
+        load_suite(p)
+    assert e.value.file == str(p) and e.value.key == key
+
+
+def test_unknown_suite_and_top_level_keys(tmp_path):
+    p = tmp_path / "a.toml"
+    p.write_text('[suite]\nnme = "x"\n[[sequences]]\nscenario = "x.toml"\n')
+    with pytest.raises(ScenarioError, match="suite.nme"):
+        load_suite(p)
+    p.write_text('[suites]\nname = "x"\n')
+    with pytest.raises(ScenarioError, match="one of the sections"):
+        load_suite(p)
+    p.write_text('[suite]\nname = "x"\n[defaults.lights]\na = 1\n[[sequences]]\nscenario = "x.toml"\n')
+    with pytest.raises(ScenarioError, match="defaults.lights"):
+        load_suite(p)
+
+
+def test_cli_prints_one_line(tmp_path, capsys):
+    p = _suite(tmp_path, "[sequences.drive]\nframez = 3\n")
+    assert cli_main(["suite", "list", str(p), "--cache", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(p) in err and "sequences[0].drive.framez" in err
+
+
+# ----------------------------------------------------------------------------- held-out worlds
+
+def test_eval_world_may_not_reuse_a_training_seed(tmp_path):
+    train = ROOT / "scenarios" / "train_a.toml"  # seed 1101
+    p = tmp_path / "s.toml"
+    p.write_text(f'[suite]\nname = "t"\ntraining = ["{train}"]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\n'
+                 "seeds = [5, 1101]\n")
+    with pytest.raises(ScenarioError, match="seed 1101 is also train_a"):
+        load_suite(p)
+    # train and eval splits inside one suite
+    p.write_text(f'[suite]\nname = "t"\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "a"\nsplit = "train"\n'
+                 f'seeds = [7, 8]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "b"\nseed = 8\n')
+    with pytest.raises(ScenarioError, match="seed 8 is also a_s8"):
+        load_suite(p)
+
+
+def test_suites_disjoint(tmp_path):
+    a = load_suite(_suite(tmp_path, "seeds = [21, 22]\nsplit = 'train'\n", "a.toml"))
+    ok = load_suite(_suite(tmp_path, "seeds = [31, 32]\n", "b.toml"))
+    bad = load_suite(_suite(tmp_path, "seeds = [22, 33]\n", "c.toml"))
+    check_suites_disjoint(a, ok)
+    with pytest.raises(ScenarioError, match="seed 22"):
+        check_suites_disjoint(a, bad)
+
+
+# ----------------------------------------------------------------------------- cache keys
+
+def _variant(tmp_path: Path, text: str):
+    p = tmp_path / "v.toml"
+    p.write_text(text)
+    return load_scenario(p)
+
+
+def test_key_follows_pixels_not_names_or_comments(tmp_path):
+    text = TINY_SCENARIO.read_text()
+    base = sequence_key(load_scenario(TINY_SCENARIO), "fog", "llvm_ad_rgb")
+    cosmetic = _variant(tmp_path, "# another comment\n" + text.replace('name = "tiny"', 'name = "renamed"')
+                        .replace("One block, low buildings", "Another description"))
+    assert sequence_key(cosmetic, "fog", "llvm_ad_rgb") == base
+    for old, new in (("blocks_x = 1", "blocks_x = 2"), ("visibility_m = 40.0", "visibility_m = 41.0"),
+                     ("seed = 11", "seed = 12"), ("spp = 4", "spp = 5"), ("width = 96", "width = 98")):
+        assert old in text
+        assert sequence_key(_variant(tmp_path, text.replace(old, new)), "fog", "llvm_ad_rgb") != base, new
+    assert sequence_key(load_scenario(TINY_SCENARIO), "fog", "scalar_rgb") != base
+    assert sequence_key(load_scenario(TINY_SCENARIO), "clear", "llvm_ad_rgb") != base
+
+
+def test_stale_folder_is_refused(tmp_path):
+    key = sequence_key(load_scenario(TINY_SCENARIO), "clear", "llvm_ad_rgb")
+    entry = entry_for(tmp_path, key, "clear")
+    check_entry(entry)  # absent: fine, it will be rendered
+    entry.dir.mkdir()
+    with pytest.raises(CacheError, match="stale cache folder"):
+        check_entry(entry)  # a folder without key.json is nobody's render
+    (entry.dir / "key.json").write_text(json.dumps({"key": "0" * 64}))
+    with pytest.raises(CacheError, match="never reused"):
+        check_entry(entry)
+    (entry.dir / "key.json").write_text(json.dumps({"key": key}))
+    check_entry(entry)
+
+
+# ----------------------------------------------------------------------------- statistics
+
+def test_bootstrap_ci_covers_the_true_mean():
+    rng = np.random.default_rng(1)
+    hits = sum(bool((ci := bootstrap_ci(rng.normal(2.0, 1.0, 20), n_boot=2000, seed=i)).lo <= 2.0 <= ci.hi)
+               for i in range(300))
+    assert 0.88 <= hits / 300 <= 0.99  # nominal 0.95; the percentile bootstrap runs slightly narrow
+
+
+def test_bootstrap_is_seeded_and_skips_failed_drives():
+    x = [0.3, 0.5, np.nan, 0.4, 0.9]
+    a, b = bootstrap_ci(x, seed=3), bootstrap_ci(x, seed=3)
+    assert a == b and a.n == 4 and a.mean == pytest.approx(0.525)
+    y = np.random.default_rng(0).normal(0.0, 1.0, 15)  # continuous values: other resamples, other ends
+    assert bootstrap_ci(y, seed=4, n_boot=500) != bootstrap_ci(y, seed=3, n_boot=500)
+    one = bootstrap_ci([0.2])
+    assert one.n == 1 and np.isnan(one.lo)
+
+
+def test_paired_bootstrap_sees_a_shift_hidden_by_drive_spread():
+    rng = np.random.default_rng(0)
+    drives = rng.uniform(0.1, 5.0, 12)  # very different drives
+    a, b = drives * 1.2, drives  # method a is 20 % worse on every drive
+    assert bootstrap_ci(a).lo < bootstrap_ci(b).hi  # unpaired CIs overlap
+    d = paired_bootstrap(a, b)
+    assert d.lo > 0 and d.mean == pytest.approx(float(np.mean(a - b)))
+    with pytest.raises(ValueError):
+        paired_bootstrap([1, 2], [1])
