@@ -146,8 +146,13 @@ class _GroundTruth:
 def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
                     conditions: list[str] | None = None, frames: int | None = None,
                     quality: str = "full", progress: bool = True,
-                    cache_dir: str | Path | None = None) -> dict[str, RenderStats]:
-    """Render every selected condition of a scenario; returns per-condition timing."""
+                    cache_dir: str | Path | None = None,
+                    frame_range: tuple[int, int] | None = None) -> dict[str, RenderStats]:
+    """Render every selected condition of a scenario; returns per-condition timing.
+
+    ``frame_range`` (start, stop) renders only those frames (a suite work unit; several
+    units may share a folder, so stale temporaries are left to the caller) and writes the
+    manifest only once every frame of the drive is done."""
     if quality not in ("preview", "full"):
         raise ScenarioError(scenario_path, "--quality", "preview or full", quality)
     sc = load_scenario(scenario_path)
@@ -168,11 +173,12 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     for cname in names:
         cond = resolve_condition(sc.conditions[cname], drive)
         writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr,
-                                with_line_contrast=True)
+                                with_line_contrast=True, clean_tmp=frame_range is None)
         writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
                             instances=instances_from_objects(prep.world.objects), actor_poses=actor_poses)
-        todo = [i for i in range(len(drive)) if not writer.frame_done(i)]
-        st = RenderStats(cname, frames_skipped=len(drive) - len(todo))
+        lo, hi = _frame_range(sc, frame_range, len(drive))
+        todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
+        st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
         stats[cname] = st
         if todo:
             renderer = ConditionRenderer(prep.world, rig, cond, sc.render, preview=(quality == "preview"),
@@ -188,8 +194,18 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
             st.wall_seconds = float(sum(st.frame_seconds))
             st.render_seconds = renderer.render_seconds
             st.gt_render_seconds = gt.render_seconds - gt_before
-        writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
+        if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
+            writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
     return stats
+
+
+def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> tuple[int, int]:
+    if frame_range is None:
+        return 0, n
+    lo, hi = frame_range
+    if not 0 <= lo < hi <= n:
+        raise ScenarioError(sc.path, "frame_range", f"0 <= start < stop <= {n} frames", frame_range)
+    return lo, hi
 
 
 def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> None:
