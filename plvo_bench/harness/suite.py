@@ -1,0 +1,400 @@
+"""`plvo-bench suite render | run | list | bench-engine`: benchmark suites over the dataset cache.
+
+``suite render`` renders every (drive, condition) of a suite that the content-addressed
+cache (:mod:`plvo_bench.dataset.cache`) lacks, as (sequence, condition, frame range) work
+units on an engine (:mod:`plvo_bench.harness.engines`). ``suite run`` runs the suite's
+methods as (method, sequence) units on the cached sequences and writes a report with the
+mean and 95 % bootstrap CI over drives per condition and method. ``suite list`` shows what
+the cache holds.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..dataset.cache import SEQUENCE_DIR, CacheError, Entry, check_entry, entry_for, prepare_entry, sequence_key
+from ..errors import PlvoError
+from ..suites import Suite, SuiteSequence, load_suite
+from .engines import ENGINES, EngineConfig, run_units, unit_failure
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CACHE = Path("cache")
+DEFAULT_OUT = Path("out") / "suites"
+
+
+# ----------------------------------------------------------------------------- variant
+
+def resolve_variant(requested: str = "auto") -> str:
+    """The Mitsuba variant this machine renders ``requested`` with, found by the renderer's
+    own probes (in child processes: the driver never imports Mitsuba)."""
+    from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request
+
+    value, source = resolve_request(requested)
+    if value != "auto":
+        return value
+    for name in VARIANT_ORDER[:-1]:
+        if probe_variant(name)[0]:
+            return name
+    return "scalar_rgb"
+
+
+def _worker_setup(variant: str, threads: int) -> None:
+    """On the worker's main thread: Mitsuba imported, the key's variant set, drjit threads."""
+    from ..render.variant import select_variant
+
+    choice = select_variant(variant)
+    if choice.name != variant:
+        raise PlvoError(f"worker {socket.gethostname()}: renders with {choice.name!r}, but the cache key "
+                        f"was made for {variant!r} (unset PLVO_MITSUBA_VARIANT or pass --variant)")
+    if threads > 0 and choice.name != "scalar_rgb":
+        import drjit as dr
+
+        dr.set_thread_count(threads)
+
+
+# ----------------------------------------------------------------------------- planning
+
+@dataclass
+class Planned:
+    """One (drive, condition) of a suite and its cache entry."""
+
+    seq: SuiteSequence
+    condition: str
+    entry: Entry
+    variant: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.seq.name}/{self.condition}"
+
+    @property
+    def frames(self) -> int:
+        return self.seq.scenario.drive.frames
+
+
+def plan(suite: Suite, cache: str | Path, variant: str | None = None, *, create: bool = False) -> list[Planned]:
+    """Every sequence's entry; ``create`` writes key.json + scenario.toml for missing ones.
+    A stale folder (another key under the same name) raises :class:`CacheError`."""
+    out, variants = [], {}
+    for s in suite.sequences:
+        req = variant or s.scenario.render.variant
+        v = variants.setdefault(req, resolve_variant(req))
+        for c in s.conditions:
+            label = f"suite {suite.name}: {s.name}/{c}"
+            if create:
+                entry = prepare_entry(cache, s.scenario, c, v, label)
+            else:
+                entry = entry_for(cache, sequence_key(s.scenario, c, v), c)
+                check_entry(entry)
+            out.append(Planned(s, c, entry, v))
+    return out
+
+
+def drive_length_m(seq: SuiteSequence) -> float:
+    """Planned ego path length (builds the world and the drive; no rendering)."""
+    from .render_job import prepare
+
+    p = prepare(seq.scenario).drive.T_world_left[:, :3, 3]
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def check_drive_lengths(suite: Suite) -> dict[str, float]:
+    lengths = {}
+    if suite.meta.min_drive_m <= 0:
+        return lengths
+    for s in suite.sequences:
+        lengths[s.name] = length = drive_length_m(s)
+        if length < suite.meta.min_drive_m:
+            raise PlvoError(f"{suite.path}: sequence {s.name}: planned drive is {length:.1f} m, expected at "
+                            f"least suite.min_drive_m = {suite.meta.min_drive_m:g} m (more frames or speed)")
+    return lengths
+
+
+# ----------------------------------------------------------------------------- render units
+
+@dataclass(frozen=True)
+class RenderUnit:
+    scenario_file: str
+    entry_dir: str
+    condition: str
+    start: int
+    stop: int
+    variant: str
+    threads: int
+    label: str
+
+
+def render_unit(u: RenderUnit) -> dict:
+    """Worker: render frames [start, stop) of one cached sequence (skips finished frames)."""
+    try:
+        _worker_setup(u.variant, u.threads)
+        from .render_job import render_scenario
+
+        t0 = time.perf_counter()
+        st = render_scenario(u.scenario_file, u.entry_dir, conditions=[u.condition], progress=False,
+                             cache_dir=Path(u.entry_dir) / ".textures", frame_range=(u.start, u.stop))[u.condition]
+        return {"unit": u.label, "ok": True, "rendered": st.frames_rendered, "skipped": st.frames_skipped,
+                "wall_s": time.perf_counter() - t0, "pid": os.getpid(), "host": socket.gethostname()}
+    except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
+        return unit_failure(u.label, e)
+
+
+def _units(planned: list[Planned], chunk: int, threads: int, full: bool = False) -> list[RenderUnit]:
+    """Frame-range units of the unfinished entries (``full``: one whole-drive unit each,
+    which only finalizes when every frame is already there)."""
+    from ..dataset.writer import SequenceWriter
+
+    units = []
+    for p in planned:
+        if p.entry.complete:
+            continue
+        # Stale temporaries of a killed worker go now, while no unit writes into the folder.
+        w = SequenceWriter(p.entry.dir, SEQUENCE_DIR, p.condition, with_line_contrast=True)
+        ranges = [(0, p.frames)] if full else [(a, min(a + chunk, p.frames)) for a in range(0, p.frames, chunk)]
+        for a, b in ranges:
+            if full or not all(w.frame_done(i) for i in range(a, b)):
+                units.append(RenderUnit(str(p.entry.scenario_file), str(p.entry.dir), p.condition, a, b,
+                                        p.variant, threads, f"{p.label}[{a}:{b}]"))
+    return units
+
+
+def _threads(cfg: EngineConfig) -> int:
+    if cfg.engine == "ray":
+        return cfg.cpus_per_unit
+    return max(1, (os.cpu_count() or 1) // cfg.worker_count())
+
+
+def _raise_failures(records: list[dict], what: str) -> None:
+    bad = [r for r in records if not r.get("ok")]
+    for r in bad:
+        log.error("%s unit %s failed:\n%s", what, r["unit"], r.get("traceback", r["error"]))
+    if bad:
+        raise PlvoError(f"{len(bad)} {what} units failed; first: {bad[0]['unit']}: {bad[0]['error']}")
+
+
+def render_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, cfg: EngineConfig | None = None, *,
+                 chunk: int | None = None, variant: str | None = None, progress: bool = True) -> dict:
+    """Render what the cache lacks; returns a summary (entries, units, frames, seconds)."""
+    cfg = cfg or EngineConfig()
+    suite = load_suite(suite_path)
+    planned = plan(suite, cache, variant, create=True)
+    lengths = check_drive_lengths(suite)
+    chunk = chunk or suite.meta.chunk_frames
+    t0 = time.perf_counter()
+    threads = _threads(cfg)
+    units = _units(planned, chunk, threads)
+    total = sum(p.frames for p in planned)
+    before = sum(p.entry.frames_done() for p in planned)
+    bar = tqdm(total=total, initial=before, desc=f"suite {suite.name}", unit="frame", disable=not progress)
+
+    def tick() -> None:
+        bar.n = sum(p.entry.frames_done() for p in planned)
+        bar.refresh()
+
+    records = run_units(render_unit, units, cfg, tick)
+    _raise_failures(records, "render")
+    # The manifest is written by the unit that finished a drive's last frame; a drive whose
+    # manifest is missing (its finisher was killed after the frames) is finalized here.
+    finals = run_units(render_unit, _units(planned, chunk, threads, full=True), cfg, tick)
+    _raise_failures(finals, "finalize")
+    tick()
+    bar.close()
+    missing = [p.label for p in planned if not p.entry.complete]
+    if missing:
+        raise PlvoError(f"suite {suite.name}: sequences still incomplete after rendering: {', '.join(missing)}")
+    return {"suite": suite.name, "cache": str(cache), "engine": cfg.engine, "entries": len(planned),
+            "units": len(units), "frames_rendered": sum(r.get("rendered", 0) for r in records + finals),
+            "frames_total": total, "wall_s": time.perf_counter() - t0, "drive_lengths_m": lengths,
+            "records": records + finals}
+
+
+# ----------------------------------------------------------------------------- list
+
+def list_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, variant: str | None = None) -> list[dict]:
+    suite = load_suite(suite_path)
+    rows = []
+    for s in suite.sequences:
+        v = resolve_variant(variant or s.scenario.render.variant)
+        for c in s.conditions:
+            entry = entry_for(cache, sequence_key(s.scenario, c, v), c)
+            try:
+                check_entry(entry)
+                state = "complete" if entry.complete else (
+                    f"partial {entry.frames_done()}/{s.scenario.drive.frames}" if entry.dir.exists() else "missing")
+            except CacheError:
+                state = "STALE (refused)"
+            rows.append({"sequence": s.name, "condition": c, "split": s.split, "key": entry.key,
+                         "state": state, "dir": str(entry.dir)})
+    return rows
+
+
+# ----------------------------------------------------------------------------- run units
+
+@dataclass(frozen=True)
+class RunUnit:
+    method: str
+    mode: str
+    mask: str
+    sequence_dir: str
+    run_dir: str
+    label: str
+
+
+def run_unit(u: RunUnit) -> dict:
+    """Worker: one VO run on one cached sequence; returns its headline numbers."""
+    from .run import read_json, run_method
+
+    try:
+        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, progress=False)
+        return {"unit": u.label, "ok": True, **_headline(read_json(Path(u.run_dir) / "metrics.json"))}
+    except Exception as e:  # noqa: BLE001
+        return unit_failure(u.label, e)
+
+
+def _headline(m: dict) -> dict:
+    t = m["trajectory"]
+    rpe = (t.get("rpe_distance") or {})
+    longest = [v for v in rpe.values() if v]
+    return {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"],
+            "path_length_m": t.get("path_length_m"),
+            "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
+            "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None}
+
+
+def _run_units(planned: list[Planned], suite_entries, out: Path,
+               force: bool) -> tuple[list[RunUnit], list[dict], list[dict]]:
+    """(units to run, their ids, records of finished runs)."""
+    from ..paths import ensure_under
+    from .main_job import _finished
+    from .run import read_json
+
+    units, ids, done = [], [], []
+    for p in planned:
+        for method, modes, mask in suite_entries:
+            for mode in modes:
+                rd = out / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+                ensure_under(out, rd, "run folder")
+                label = f"{method}/{mode} on {p.label}"
+                if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask):
+                    done.append({"unit": label, "ok": True, **_headline(read_json(rd / "metrics.json")),
+                                 **_ids(p, method, mode)})
+                    continue
+                units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label))
+                ids.append(_ids(p, method, mode))
+    return units, ids, done
+
+
+def _ids(p: Planned, method: str, mode: str) -> dict:
+    return {"sequence": p.seq.name, "condition": p.condition, "method": f"{method}/{mode}"}
+
+
+def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: str | Path | None = None,
+              cfg: EngineConfig | None = None, *, methods: list[str] | None = None,
+              compare: tuple[str, str] | None = None, variant: str | None = None, force: bool = False,
+              progress: bool = True) -> dict:
+    """Run the suite's methods on its cached sequences, write report.json / report.md."""
+    from .main_job import available_suite
+
+    cfg = cfg or EngineConfig()
+    suite = load_suite(suite_path)
+    out = Path(out) if out else DEFAULT_OUT / suite.name
+    planned = plan(suite, cache, variant)
+    missing = [p.label for p in planned if not p.entry.complete]
+    if missing:
+        raise PlvoError(f"suite {suite.name}: {len(missing)} sequences are not in the cache {cache} (first: "
+                        f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first")
+    entries = available_suite(only=methods or suite.meta.methods)
+    units, ids, done = _run_units(planned, entries, out, force)
+    bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
+    records = run_units(run_unit, units, cfg, lambda: bar.refresh())
+    bar.update(len(units))
+    bar.close()
+    rows = done + [{**r, **i} for r, i in zip(records, ids)]
+    from .suite_report import write_report
+
+    return write_report(suite, rows, out / "report", compare=compare)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def _engine_config(args: argparse.Namespace) -> EngineConfig:
+    return EngineConfig(engine=args.engine, workers=args.workers, address=args.address, retries=args.retries,
+                        gpus_per_unit=getattr(args, "gpus", 0.0))
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    s = render_suite(args.suite, args.cache, _engine_config(args), chunk=args.chunk, variant=args.variant)
+    print(f"suite {s['suite']}: {s['entries']} sequences in {s['cache']}, rendered {s['frames_rendered']} of "
+          f"{s['frames_total']} frames in {s['units']} units ({s['engine']} engine, {s['wall_s']:.1f} s)")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    rep = run_suite(args.suite, args.cache, args.out, _engine_config(args), methods=args.methods,
+                    compare=tuple(args.compare) if args.compare else None, variant=args.variant, force=args.force)
+    print(rep["markdown_path"])
+    return 3 if rep["failed"] else 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    for r in list_suite(args.suite, args.cache, args.variant):
+        print(f"{r['sequence']:>20}/{r['condition']:<10} {r['split']:<5} {r['key'][:12]} {r['state']:<16} {r['dir']}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench_engine import bench_engine
+
+    r = bench_engine(args.suite, out_json=args.json)
+    for name, e in r["engines"].items():
+        print(f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
+              f"overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial")
+    print(f"identical bytes across engines: {r['identical_bytes']}; written {r['json']}")
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, engine: bool = True) -> None:
+    p.add_argument("suite", help="suite TOML file, e.g. suites/tiny.toml")
+    p.add_argument("--cache", default=str(DEFAULT_CACHE), help="dataset cache root (default: ./cache)")
+    p.add_argument("--variant", help="Mitsuba variant of the cached renders (default: what this machine uses)")
+    if engine:
+        p.add_argument("--engine", choices=ENGINES, default="local",
+                       help="local: spawned worker processes (default); ray: Ray tasks")
+        p.add_argument("--workers", type=int, help="local workers / local Ray CPUs (default: one per core)")
+        p.add_argument("--address", help="ray: address of an existing cluster (default: start a local instance)")
+        p.add_argument("--retries", type=int, default=2, help="runs of a unit again after its worker died")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("suite", help="benchmark suites: render into the dataset cache, run, list")
+    ss = p.add_subparsers(dest="suite_command", metavar="SUITE_COMMAND", required=True)
+    r = ss.add_parser("render", help="render what the cache lacks (resumable)")
+    _common(r)
+    r.add_argument("--chunk", type=int, help="frames per work unit (default: the suite's chunk_frames)")
+    r.add_argument("--gpus", type=float, default=0.0, help="ray: GPUs per task (1: one render per GPU)")
+    r.set_defaults(func=_cmd_render)
+    u = ss.add_parser("run", help="run the suite's methods on the cached sequences, write the CI report")
+    _common(u)
+    u.add_argument("--out", help="runs and report folder (default: out/suites/<suite name>)")
+    u.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
+    u.add_argument("--compare", nargs=2, metavar=("A", "B"),
+                   help="paired comparison of two 'method/mode' labels, e.g. orb+lsd-lbd/both method2/both")
+    u.add_argument("--force", action="store_true", help="redo finished runs")
+    u.set_defaults(func=_cmd_run)
+    ls = ss.add_parser("list", help="what the cache holds for a suite")
+    _common(ls, engine=False)
+    ls.set_defaults(func=_cmd_list)
+    b = ss.add_parser("bench-engine", help="serial vs local-1 / local-2 / ray-2 render timing -> JSON")
+    b.add_argument("suite", nargs="?", default="suites/tiny.toml")
+    b.add_argument("--json", help="output (default results/bench_engine.json)")
+    b.set_defaults(func=_cmd_bench)

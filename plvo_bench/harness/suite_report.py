@@ -1,0 +1,89 @@
+"""Suite report: per condition x method the mean and 95 % bootstrap CI over drives, the
+per-drive rows, and an optional paired comparison of two methods on the same drives."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from ..atomic import write_json, write_text
+from ..eval.stats import bootstrap_ci, paired_bootstrap
+from ..suites import Suite
+
+METRICS = ("ate_rmse_m", "tracked_pct", "rpe_trans_pct", "rpe_rot_deg_per_100m")
+SEED = 0  # one bootstrap stream for the whole report: rerunning it gives the same CIs
+
+
+def _value(row: dict, metric: str) -> float:
+    v = row.get(metric) if row.get("ok") else None
+    return float(v) if v is not None else math.nan
+
+
+def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
+    """{condition: {method: {metric: CI dict}}} over the drives of that condition."""
+    out: dict[str, dict[str, dict[str, dict]]] = {}
+    for cond in sorted({r["condition"] for r in rows}):
+        for method in sorted({r["method"] for r in rows}):
+            sel = [r for r in rows if r["condition"] == cond and r["method"] == method]
+            if sel:
+                out.setdefault(cond, {})[method] = {
+                    m: bootstrap_ci([_value(r, m) for r in sel], seed=SEED).to_dict() for m in METRICS}
+    return out
+
+
+def _paired(rows: list[dict], a: str, b: str) -> dict[str, dict]:
+    """Per condition: CI of mean(ATE_a - ATE_b) over the drives both ran."""
+    out = {}
+    for cond in sorted({r["condition"] for r in rows}):
+        by = {(r["sequence"], r["method"]): r for r in rows if r["condition"] == cond}
+        drives = sorted({s for s, m in by if m == a} & {s for s, m in by if m == b})
+        va = [_value(by[(s, a)], "ate_rmse_m") for s in drives]
+        vb = [_value(by[(s, b)], "ate_rmse_m") for s in drives]
+        out[cond] = paired_bootstrap(va, vb, seed=SEED).to_dict()
+    return out
+
+
+def _fmt(ci: dict) -> str:
+    if ci["n"] == 0:
+        return "-"
+    if math.isnan(ci["lo"]):
+        return f"{ci['mean']:.3f} (n=1)"
+    return f"{ci['mean']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}] (n={ci['n']})"
+
+
+def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, compare) -> str:
+    lines = [f"# Suite {suite.name}", "", suite.meta.description, "",
+             "ATE RMSE in metres (no alignment): mean [95 % bootstrap CI over drives] (drives).", "",
+             "| condition | method | ATE RMSE | tracked % |", "|---|---|---|---|"]
+    for cond, methods in table.items():
+        for method, m in methods.items():
+            lines.append(f"| {cond} | `{method}` | {_fmt(m['ate_rmse_m'])} | {_fmt(m['tracked_pct'])} |")
+    if paired is not None:
+        lines += ["", f"Paired difference ATE(`{compare[0]}`) - ATE(`{compare[1]}`), same drives:", "",
+                  "| condition | mean difference [95 % CI] |", "|---|---|"]
+        lines += [f"| {c} | {_fmt(ci)} |" for c, ci in paired.items()]
+    lines += ["", "Per drive:", "", "| sequence | condition | method | ATE RMSE | tracked % | status |",
+              "|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["condition"], r["method"], r["sequence"])):
+        status = "ok" if r.get("ok") else f"FAILED: {r['error'][:120]}"
+        ate = f"{r['ate_rmse_m']:.3f}" if r.get("ok") else "-"
+        trk = f"{r['tracked_pct']:.1f}" if r.get("ok") else "-"
+        lines.append(f"| {r['sequence']} | {r['condition']} | `{r['method']}` | {ate} | {trk} | {status} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(suite: Suite, rows: list[dict], out_dir: str | Path, *,
+                 compare: tuple[str, str] | None = None) -> dict:
+    out_dir = Path(out_dir)
+    table = _table(rows)
+    paired = _paired(rows, *compare) if compare else None
+    failed = [r for r in rows if not r.get("ok")]
+    report = {"suite": suite.name, "suite_file": str(suite.path), "metrics": list(METRICS), "ci_level": 0.95,
+              "bootstrap_seed": SEED, "table": table, "paired": paired,
+              "compare": list(compare) if compare else None,
+              "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows], "failed": failed}
+    write_json(out_dir / "report.json", report)
+    md = out_dir / "report.md"
+    write_text(md, _markdown(suite, table, rows, paired, compare))
+    return {**report, "markdown_path": str(md)}
+
+
