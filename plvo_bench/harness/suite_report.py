@@ -18,6 +18,11 @@ def _value(row: dict, metric: str) -> float:
     return float(v) if v is not None else math.nan
 
 
+def _ci(ci) -> dict:
+    """CI as JSON: NaN (no drive, or one drive: no spread) becomes null."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in ci.to_dict().items()}
+
+
 def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
     """{condition: {method: {metric: CI dict}}} over the drives of that condition."""
     out: dict[str, dict[str, dict[str, dict]]] = {}
@@ -26,7 +31,7 @@ def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
             sel = [r for r in rows if r["condition"] == cond and r["method"] == method]
             if sel:
                 out.setdefault(cond, {})[method] = {
-                    m: bootstrap_ci([_value(r, m) for r in sel], seed=SEED).to_dict() for m in METRICS}
+                    m: _ci(bootstrap_ci([_value(r, m) for r in sel], seed=SEED)) for m in METRICS}
     return out
 
 
@@ -38,14 +43,14 @@ def _paired(rows: list[dict], a: str, b: str) -> dict[str, dict]:
         drives = sorted({s for s, m in by if m == a} & {s for s, m in by if m == b})
         va = [_value(by[(s, a)], "ate_rmse_m") for s in drives]
         vb = [_value(by[(s, b)], "ate_rmse_m") for s in drives]
-        out[cond] = paired_bootstrap(va, vb, seed=SEED).to_dict()
+        out[cond] = _ci(paired_bootstrap(va, vb, seed=SEED))
     return out
 
 
 def _fmt(ci: dict) -> str:
     if ci["n"] == 0:
         return "-"
-    if math.isnan(ci["lo"]):
+    if ci["lo"] is None:
         return f"{ci['mean']:.3f} (n=1)"
     return f"{ci['mean']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}] (n={ci['n']})"
 

@@ -1,0 +1,105 @@
+"""The tiny suite through every engine (identical bytes), resume after a killed worker,
+`suite run` with its CI report. Each render stays at tiny size (96x72, 3 frames)."""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from plvo_bench.dataset.cache import cache_digest
+from plvo_bench.harness.engines import EngineConfig
+from plvo_bench.harness.suite import list_suite, render_suite, run_suite
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_SUITE = ROOT / "suites" / "tiny.toml"
+
+
+@pytest.fixture(scope="module")
+def local1(tmp_path_factory) -> Path:
+    cache = tmp_path_factory.mktemp("suite_local1")
+    s = render_suite(TINY_SUITE, cache, EngineConfig("local", workers=1), progress=False)
+    assert s["frames_rendered"] == s["frames_total"] == 12 and s["entries"] == 4
+    return cache
+
+
+def _mtimes(cache: Path) -> dict[str, int]:
+    return {str(p): p.stat().st_mtime_ns for p in cache.rglob("*.png")}
+
+
+def test_engines_write_identical_bytes(local1, tmp_path):
+    ref = cache_digest(local1)
+    assert len(ref) > 100
+    render_suite(TINY_SUITE, tmp_path / "l2", EngineConfig("local", workers=2), progress=False)
+    assert cache_digest(tmp_path / "l2") == ref
+    pytest.importorskip("ray")
+    render_suite(TINY_SUITE, tmp_path / "r2", EngineConfig("ray", workers=2), progress=False)
+    assert cache_digest(tmp_path / "r2") == ref
+
+
+def test_rerun_renders_nothing(local1):
+    before = _mtimes(local1)
+    s = render_suite(TINY_SUITE, local1, EngineConfig("local", workers=1), progress=False)
+    assert s["units"] == 0 and s["frames_rendered"] == 0
+    assert _mtimes(local1) == before
+    assert {r["state"] for r in list_suite(TINY_SUITE, local1)} == {"complete"}
+
+
+def _kill_first_worker_after_first_frame(cache: Path, done: threading.Event, killed: list) -> None:
+    """Watch the cache; once a frame is finished, SIGKILL the spawned worker mid-drive."""
+    while not done.is_set():
+        frames = [p for p in cache.rglob("right/*.png") if not p.name.startswith(".")]
+        kids = multiprocessing.active_children()
+        if frames and kids:
+            killed.append({str(p): p.stat().st_mtime_ns for p in frames})
+            os.kill(kids[0].pid, signal.SIGKILL)
+            return
+        time.sleep(0.05)
+
+
+def test_resume_after_killed_worker(tmp_path):
+    suite = tmp_path / "k.toml"
+    suite.write_text(TINY_SUITE.read_text().replace("frames = 3", "frames = 8")
+                     .replace('conditions = ["clear", "fog"]', 'conditions = ["clear"]')
+                     .replace("seeds = [11, 12]", "seeds = [11]").replace("chunk_frames = 2", "chunk_frames = 8")
+                     .replace('"../scenarios/', f'"{ROOT}/scenarios/'))
+    cache = tmp_path / "cache"
+    done, killed = threading.Event(), []
+    watcher = threading.Thread(target=_kill_first_worker_after_first_frame, args=(cache, done, killed))
+    watcher.start()
+    try:
+        s = render_suite(suite, cache, EngineConfig("local", workers=1, retries=2), progress=False)
+    finally:
+        done.set()
+        watcher.join()
+    assert killed, "the watcher never saw a worker and a finished frame"
+    assert s["frames_total"] == 8 and s["frames_rendered"] < 8, "the retry skipped the finished frames"
+    after = _mtimes(cache)
+    assert all(after[p] == t for p, t in killed[0].items()), "finished frames were not rendered again"
+    from plvo_bench.dataset.reader import Sequence
+
+    (row,) = list_suite(suite, cache)
+    assert row["state"] == "complete"
+    seq = Sequence.open(Path(row["dir"]) / "seq" / "clear")
+    assert len(seq) == 8
+    seq.verify_checksums()  # every file matches the manifest checksums: nothing lost or corrupt
+    again = render_suite(suite, cache, EngineConfig("local", workers=1), progress=False)
+    assert again["frames_rendered"] == 0 and _mtimes(cache) == after
+
+
+def test_suite_run_writes_ci_report(local1, tmp_path):
+    rep = run_suite(TINY_SUITE, local1, tmp_path / "out", EngineConfig("local", workers=2), progress=False)
+    assert not rep["failed"]
+    assert set(rep["table"]) == {"clear", "fog"}
+    ci = rep["table"]["clear"]["orb+lsd-lbd/both"]["ate_rmse_m"]
+    assert ci["n"] == 2 and ci["lo"] <= ci["mean"] <= ci["hi"]
+    # orb+lsd-lbd in points / lines / both mode (the main job's suite) x 2 drives x 2 conditions
+    assert len(rep["rows"]) == 12 and Path(rep["markdown_path"]).read_text().count("| tiny_s1") == 12
+    again = run_suite(TINY_SUITE, local1, tmp_path / "out", EngineConfig("local", workers=1), progress=False,
+                      compare=("orb+lsd-lbd/both", "orb+lsd-lbd/both"))
+    assert again["table"] == rep["table"], "finished runs are read back, not rerun"
+    assert again["paired"]["clear"]["mean"] == 0.0
