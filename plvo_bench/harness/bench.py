@@ -92,6 +92,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                   f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)")
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
+    if args.what == "fog-sweep":
+        from . import bench_noise
+
+        out = args.json or RESULTS / "bench_fog_sweep.json"
+        bench_noise.print_sweep(bench_noise.bench_fog_sweep(args.scenario or "scenarios/fog_sweep.toml", out))
+        print(f"written {out}")
+        return 0
     if args.what == "noise":
         from . import bench_noise  # imports bench (machine_info, RESULTS): loaded on demand
 
@@ -107,8 +114,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | vo | matcher")
-    p.add_argument("what", choices=("render", "noise", "vo", "matcher"))
+    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | vo | matcher")
+    p.add_argument("what", choices=("render", "noise", "fog-sweep", "vo", "matcher"))
     p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")
     p.add_argument("--sequence", help="rendered sequence folder (vo bench)")
     p.add_argument("--methods", nargs="+", help="methods to time (vo bench)")

@@ -11,8 +11,11 @@ benchmark's own settings (integrator, spp, denoiser) and at a converged referenc
   ``path``/``volpath``, 16 spp, no denoiser) timed in the same run;
 * for fog: a Koschmieder fit over all non-sky static pixels of the reference, ``J`` from
   the same render with the fog kept off the camera rays (it still lights the scene);
-* ``--sweep``: the fog sweep scenario rendered through the real pipeline; ORB count,
-  ORB repeatability vs clear and the LSD count per visibility (they must fall with it).
+* ``--sweep``: the fog sweep scenario rendered through the real pipeline; per visibility
+  the ORB count, the share of clear keypoints still found, the share of its keypoints
+  found in clear, and the LSD count (all but the third must fall with the visibility;
+  the third stays high when fog only removes keypoints and adds no noise keypoints).
+  ``plvo-bench bench fog-sweep`` runs the sweep alone.
 
 A PNG of crops (raw estimate, denoised, reference, camera output) sits beside the JSON.
 """
@@ -160,17 +163,22 @@ def fog_sweep(scenario: str | Path, cache: Path, progress: bool = True) -> dict:
         clear = next((n for n, c in sc.conditions.items() if c.kind == "clear"), None)
         rows = {}
         for name, seq in seqs.items():
-            orb, rep, lsd = [], [], []
+            orb, rep, kept, lsd = [], [], [], []
             for i in range(len(seq)):
                 img = seq.image("left", i)
                 k = iq.orb_keypoints(img)
                 orb.append(len(k))
                 lsd.append(iq.lsd_long_count(img))
                 if clear is not None:
-                    rep.append(iq.repeatability(k, iq.orb_keypoints(seqs[clear].image("left", i))))
+                    kc = iq.orb_keypoints(seqs[clear].image("left", i))
+                    rep.append(iq.repeatability(k, kc))
+                    kept.append(iq.repeatability(kc, k))
             rows[name] = {"visibility_m": sc.conditions[name].visibility_m if sc.conditions[name].kind == "fog"
                           else None, "orb_per_frame": float(np.mean(orb)), "lsd20_per_frame": float(np.mean(lsd)),
-                          "orb_repeatability_vs_clear": float(np.nanmean(rep)) if rep else None}
+                          # share of this condition's keypoints found in clear (noise keypoints lower it)
+                          "orb_repeatability_vs_clear": float(np.nanmean(rep)) if rep else None,
+                          # share of the clear keypoints still found here (what fog takes away)
+                          "clear_orb_repeated": float(np.nanmean(kept)) if kept else None}
     finally:
         shutil.rmtree(work, ignore_errors=True)
     fogs = sorted((r for r in rows.values() if r["visibility_m"]), key=lambda r: -r["visibility_m"])
@@ -181,7 +189,29 @@ def fog_sweep(scenario: str | Path, cache: Path, progress: bool = True) -> dict:
         return all(a > b for a, b in zip(vals, vals[1:]))
 
     return {"scenario": str(scenario), "conditions": rows,
-            "monotone": {k: falls(k) for k in ("orb_per_frame", "lsd20_per_frame", "orb_repeatability_vs_clear")}}
+            "monotone": {k: falls(k) for k in ("orb_per_frame", "lsd20_per_frame", "clear_orb_repeated",
+                                                "orb_repeatability_vs_clear")}}
+
+
+def bench_fog_sweep(scenario: str | Path = "scenarios/fog_sweep.toml", out_json: str | Path | None = None,
+                    progress: bool = True) -> dict:
+    """The fog sweep alone (``plvo-bench bench fog-sweep``), into results/bench_fog_sweep.json."""
+    cache = Path(tempfile.mkdtemp(prefix="plvo-bench-sweep-cache-"))
+    try:
+        res = fog_sweep(scenario, cache, progress)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+    result = {"benchmark": "fog_sweep", **res, "machine": machine_info(), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    write_json(Path(out_json) if out_json else RESULTS / "bench_fog_sweep.json", result)
+    return result
+
+
+def print_sweep(sweep: dict) -> None:
+    for name, row in sweep["conditions"].items():
+        print(f"  sweep {name:>9}: ORB {row['orb_per_frame']:.0f}, clear keypoints repeated "
+              f"{row['clear_orb_repeated']}, keypoints repeated in clear {row['orb_repeatability_vs_clear']}, "
+              f"LSD20 {row['lsd20_per_frame']:.1f}")
+    print(f"  sweep falls with visibility: {sweep['monotone']}")
 
 
 def _write_png(path: Path, crops: dict[str, dict[str, np.ndarray]]) -> None:
@@ -247,7 +277,4 @@ def print_summary(r: dict) -> None:
         failed = [k for k, ok in c["targets_met"].items() if not ok]
         print(f"{'':>10}targets missed: {', '.join(failed) or 'none'}")
     if r.get("fog_sweep"):
-        for name, row in r["fog_sweep"]["conditions"].items():
-            print(f"  sweep {name:>9}: ORB {row['orb_per_frame']:.0f}, repeat vs clear "
-                  f"{row['orb_repeatability_vs_clear']}, LSD20 {row['lsd20_per_frame']:.1f}")
-        print(f"  sweep monotone: {r['fog_sweep']['monotone']}")
+        print_sweep(r["fog_sweep"])
