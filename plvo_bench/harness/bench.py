@@ -1,8 +1,9 @@
 """Benchmarks that write JSON into results/ (speed targets are checked here, not in tests).
 
 ``plvo-bench bench render``: stereo pairs/s with ground truth per condition and the
-pipeline overhead ratio = pipeline wall time / sum of raw ``mi.render`` times for the
-same frames (colour + ground-truth passes). Target <= 1.2.
+pipeline overhead ratio = pipeline wall time / (sum of raw ``mi.render`` times for the
+same frames, colour + ground-truth passes, + the OIDN denoising of the colour frames).
+Target <= 1.2.
 """
 from __future__ import annotations
 
@@ -60,6 +61,7 @@ def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int
             "scene_load_s": round(st.load_seconds, 3),
             "raw_render_s": round(st.render_seconds, 3),
             "raw_gt_render_s": round(st.gt_render_seconds, 3),
+            "denoise_s": round(st.denoise_seconds, 3),
             "pipeline_wall_s": round(st.wall_seconds, 3),
             "overhead_ratio": round(st.overhead_ratio, 4) if st.overhead_ratio else None,
         }

@@ -47,12 +47,14 @@ class RenderStats:
     wall_seconds: float = 0.0  # the whole per-frame pipeline (render + GT + camera model + writes)
     render_seconds: float = 0.0  # raw mi.render time of the colour frames
     gt_render_seconds: float = 0.0  # raw mi.render time of the AOV (ground-truth) frames
+    denoise_seconds: float = 0.0  # OIDN on the colour frames (part of making the radiance)
     load_seconds: float = 0.0  # scene load (once per drive and condition)
     frame_seconds: list[float] = field(default_factory=list)
 
     @property
     def overhead_ratio(self) -> float | None:
-        raw = self.render_seconds + self.gt_render_seconds
+        """Pipeline wall time / (mi.render of colour and GT + denoising): what the glue costs."""
+        raw = self.render_seconds + self.gt_render_seconds + self.denoise_seconds
         return self.wall_seconds / raw if raw > 0 else None
 
 
@@ -188,7 +190,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
             bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
             for i in bar:
                 t0 = time.perf_counter()
-                _render_one(i, sc, prep, cond, renderer, writer, gt, out, names)
+                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names)
                 st.frame_seconds.append(time.perf_counter() - t0)
                 st.frames_rendered += 1
             st.wall_seconds = float(sum(st.frame_seconds))
@@ -208,7 +210,8 @@ def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> t
     return lo, hi
 
 
-def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> None:
+def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> float:
+    """Render, denoise, expose and write frame i; returns the seconds spent denoising."""
     drive = prep.drive
     t = float(drive.timestamps[i])
     hdr = renderer.render(t, drive.T_world_left[i], frame_index=i)
@@ -216,11 +219,13 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> None:
     # Auto-exposure is metered per frame on the left image and shared with the right one
     # (a stereo rig syncs exposure). No state crosses frames, so a frame re-rendered after
     # an interruption is bit-identical to the original.
-    shared = None
+    shared, denoise_s = None, 0.0
     for cam_idx, (cam, raw, aux) in enumerate((("left", hdr.left, hdr.aux_left),
                                                ("right", hdr.right, hdr.aux_right))):
         # the renderer's residual is removed from the radiance, never from the GT
+        t_dn = time.perf_counter()
         radiance[cam] = denoise(raw, cond.denoiser, aux.albedo if aux else None, aux.normal if aux else None)
+        denoise_s += time.perf_counter() - t_dn
         # Noise stream per (condition, frame, camera): reproducible and independent of resume order.
         noise = np.random.default_rng(derive_seed(prep.seeds["sensor_noise"], writer.condition, i, cam_idx))
         imgs[cam] = apply_camera_model(radiance[cam], cond, noise, shared, rgb=sc.render.write_rgb)
@@ -245,6 +250,7 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> None:
     # (the raw estimate's noise would inflate the contrast of flat areas).
     frame.contrast_left, frame.contrast_right = frame_contrast(*lines, radiance["left"], radiance["right"])
     writer.write_frame(i, frame, gt_from=src)
+    return denoise_s
 
 
 # Keys most likely behind a frame with no information, per kind (checked in this order).
