@@ -31,7 +31,8 @@ def test_round_trip(tmp_path):
     assert metric_series(conn, "orb", "clear", "match_precision") == []  # NaN stored as NULL
     got = latest_flags(conn)
     assert len(got) == 1 and got[0]["mark"] == "regressed" and got[0]["delta"] == 1.0 and got[0]["run_id"] == "r1"
-    seq = conn.execute("SELECT sequence, value FROM metrics WHERE run_id='r1' ORDER BY sequence").fetchall()
+    seq = conn.execute("SELECT sequence, value FROM metrics WHERE run_id = ? AND metric = ? ORDER BY sequence",
+                       ("r1", "ate_rmse_m")).fetchall()
     assert seq == [("*", 1.5), ("a", 1.0), ("b", 2.0)]
     cols = [r[1] for r in conn.execute("PRAGMA table_info(records)")]
     assert cols == ["run_id", "created", "git_commit", "machine", "suite", "baseline", "record_json"]
