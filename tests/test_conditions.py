@@ -182,3 +182,25 @@ def test_a_frame_without_signal_is_an_error_naming_the_likely_keys():
         _check_frame(sc, "fog", sc.conditions["fog"], 1, "right", np.ones((3, 4, 3)), np.full((3, 4), 255, np.uint8))
     with pytest.raises(ScenarioError, match="NaN/inf radiance"):
         _check_frame(sc, "clear", sc.conditions["clear"], 0, "left", np.full((3, 4, 3), np.nan), ok)
+
+
+def test_resume_refuses_a_sequence_rendered_from_other_settings(tmp_path):
+    from plvo_bench.errors import ScenarioError
+    from plvo_bench.harness.render_job import render_scenario
+
+    text = open("scenarios/tiny.toml").read().replace("frames = 4", "frames = 2")
+    a = tmp_path / "a.toml"
+    a.write_text(text)
+    out = tmp_path / "out"
+    render_scenario(a, out, conditions=["clear"], progress=False)
+    first = (out / "tiny" / "clear" / "left" / "000000.png").read_bytes()
+    render_scenario(a, out, conditions=["clear"], progress=False)  # same settings: resumed, nothing redone
+    a.write_text(text.replace("[conditions.clear]", "[conditions.clear]\nsun_elevation_deg = 20.0"))
+    with pytest.raises(ScenarioError, match="rendered from other settings or code"):
+        render_scenario(a, out, conditions=["clear"], progress=False)
+    render_scenario(a, out, conditions=["clear"], progress=False, force=True)
+    assert (out / "tiny" / "clear" / "left" / "000000.png").read_bytes() != first
+    # a description is not a pixel: changing it keeps the folder
+    a.write_text(a.read_text().replace('description = "', 'description = "edited: '))
+    stats = render_scenario(a, out, conditions=["clear"], progress=False)
+    assert stats["clear"].frames_rendered == 0 and stats["clear"].frames_skipped == 2

@@ -145,7 +145,7 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
     suite = available_suite(only=methods)
     out = Path(out)
     check_sequence_dirs(out, sc.name, names)
-    render_scenario(scenario, out, conditions=names, frames=frames, quality=quality)
+    render_scenario(scenario, out, conditions=names, frames=frames, quality=quality, force=force)
     root = out / sc.name
     preview = make_preview(root, root / "preview.png")
     runs, failed = run_suite(root, names, suite, force=force, verify=verify)
@@ -187,6 +187,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="subset of the suite (default: all available)")
     p.add_argument("--results", help="also copy the report folder here (e.g. results/default)")
     p.add_argument("--force", action="store_true",
-                   help="redo runs that already have metrics.json (also those of another configuration)")
+                   help="redo runs that already have metrics.json (also those of another configuration) "
+                        "and render anew sequences rendered from other settings or code")
     p.add_argument("--no-verify", action="store_true", help="skip the checksum check of each sequence before its runs")
     p.set_defaults(func=_cmd_all)

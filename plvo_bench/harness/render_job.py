@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,10 +19,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..atomic import write_json
+from ..dataset.cache import key_inputs
 from ..dataset.layout import GT_KINDS, SequenceLayout
 from ..dataset.reader import read_lines_file
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
+from ..fingerprint import fingerprint
 from ..gt.lines2d import project_lines
 from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
@@ -109,11 +114,51 @@ def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
     return names
 
 
-def _gt_source(root: Path, sequence: str, conditions: list[str], i: int) -> SequenceLayout | None:
-    """A condition folder that already holds frame i's ground truth, if any."""
+RENDER_KEY_FILE = "render_key.json"
+
+
+def render_keys(sc: Scenario, condition: str, variant: str, quality: str) -> dict:
+    """What a sequence folder was rendered from: ``key`` (pixels: the content-addressed
+    cache key plus the quality) and ``gt_key`` (the condition-independent ground truth)."""
+    inputs = key_inputs(sc, condition, variant)
+    c = inputs["content"]
+    gt = {k: c[k] for k in ("seed", "world", "drive", "camera", "recipe_sha256")}
+    return {"key": fingerprint({**inputs, "quality": quality}),
+            "gt_key": fingerprint({**gt, "code": inputs["code"]})}
+
+
+def _stored_keys(lay: SequenceLayout) -> dict | None:
+    p = lay.dir / RENDER_KEY_FILE
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def claim_sequence(lay: SequenceLayout, keys: dict, *, force: bool, file) -> None:
+    """Resume only what was rendered from the same settings and code; ``force`` renders a
+    stale folder anew instead of refusing it."""
+    if lay.dir.is_dir() and any(lay.dir.iterdir()):
+        old = _stored_keys(lay)
+        if old is not None and old.get("key") == keys["key"]:
+            return
+        if not force:
+            was = f"render key {str(old.get('key'))[:12]}" if old else f"no {RENDER_KEY_FILE}"
+            raise ScenarioError(file, "<resume>", f"a fresh --out, or --force to render anew: {lay.dir} holds "
+                                f"frames rendered from other settings or code ({was}, now {keys['key'][:12]})")
+        log.warning("%s was rendered from other settings or code: rendering it anew (--force)", lay.dir)
+        shutil.rmtree(lay.dir)
+    lay.dir.mkdir(parents=True, exist_ok=True)
+    write_json(lay.dir / RENDER_KEY_FILE, keys)
+
+
+def _gt_source(root: Path, sequence: str, conditions: list[str], i: int, gt_key: str) -> SequenceLayout | None:
+    """A condition folder of the same drive and code that already holds frame i's GT."""
     for c in conditions:
         lay = SequenceLayout.of(root, sequence, c)
-        if all(p.is_file() for p in lay.frame_files(i, GT_KINDS)):
+        if all(p.is_file() for p in lay.frame_files(i, GT_KINDS)) \
+                and (_stored_keys(lay) or {}).get("gt_key") == gt_key:
             return lay
     return None
 
@@ -149,8 +194,11 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
                     conditions: list[str] | None = None, frames: int | None = None,
                     quality: str = "full", progress: bool = True,
                     cache_dir: str | Path | None = None,
-                    frame_range: tuple[int, int] | None = None) -> dict[str, RenderStats]:
+                    frame_range: tuple[int, int] | None = None, force: bool = False) -> dict[str, RenderStats]:
     """Render every selected condition of a scenario; returns per-condition timing.
+
+    A folder rendered from other settings or code (``render_key.json``) is refused, or with
+    ``force`` rendered anew; one from the same settings is resumed.
 
     ``frame_range`` (start, stop) renders only those frames (a suite work unit; several
     units may share a folder, so stale temporaries are left to the caller) and writes the
@@ -174,6 +222,8 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     stats: dict[str, RenderStats] = {}
     for cname in names:
         cond = resolve_condition(sc.conditions[cname], drive)
+        keys = render_keys(sc, cname, variant.name, quality)
+        claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=force, file=sc.path)
         writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr,
                                 with_line_contrast=True, clean_tmp=frame_range is None)
         writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
@@ -190,7 +240,8 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
             bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
             for i in bar:
                 t0 = time.perf_counter()
-                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names)
+                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names,
+                                                  keys["gt_key"])
                 st.frame_seconds.append(time.perf_counter() - t0)
                 st.frames_rendered += 1
             st.wall_seconds = float(sum(st.frame_seconds))
@@ -210,7 +261,7 @@ def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> t
     return lo, hi
 
 
-def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> float:
+def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str) -> float:
     """Render, denoise, expose and write frame i; returns the seconds spent denoising."""
     drive = prep.drive
     t = float(drive.timestamps[i])
@@ -239,7 +290,7 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names) -> float:
     if sc.render.write_hdr:
         frame.hdr_left, frame.hdr_right = radiance["left"], radiance["right"]  # as the camera saw it
     # GT already on disk (another condition, or this one before an interruption): link it.
-    src = _gt_source(out, sc.name, names, i)
+    src = _gt_source(out, sc.name, names, i, gt_key)
     if src is None:
         for k, v in gt.frame(i).items():
             setattr(frame, k, v)
@@ -291,7 +342,7 @@ def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: Prepare
 
 def _cmd_render(args: argparse.Namespace) -> int:
     stats = render_scenario(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
-                            quality=args.quality)
+                            quality=args.quality, force=args.force)
     for name, st in stats.items():
         ratio = f"{st.overhead_ratio:.2f}" if st.overhead_ratio else "-"
         print(f"{name}: rendered {st.frames_rendered}, skipped {st.frames_skipped} (already done), "
@@ -308,4 +359,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--conditions", nargs="+", metavar="NAME", help="subset of the scenario's conditions")
     p.add_argument("--frames", type=int, help="render only the first N frames")
     p.add_argument("--quality", choices=("preview", "full"), default="full")
+    p.add_argument("--force", action="store_true",
+                   help="render anew a sequence folder rendered from other settings or code (else refused)")
     p.set_defaults(func=_cmd_render)
