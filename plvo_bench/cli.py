@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.train",  # train-matcher
     "plvo_bench.harness.export",  # export-sold2
     "plvo_bench.harness.suite",  # suite render|run|list|bench-engine
+    "plvo_bench.harness.nightly",  # nightly, baseline accept
 )
 
 

@@ -1,0 +1,93 @@
+"""pytest-benchmark results in the nightly gate: speed as a ratio to a reference benchmark.
+
+``benchmarks/`` holds the render, VO and matcher stages as ``benchmark`` fixtures; each
+sets ``extra_info`` ``stage`` and (VO, matcher) ``method``. Run them with
+``--benchmark-json FILE --benchmark-save-data`` (the per-round times are what makes a
+change testable) and pass FILE to ``plvo-bench nightly --benchmarks``. Every benchmark's
+median is divided by the median of the reference benchmark *of the same JSON* (the VO
+stage of the gate's reference method), so a slower or busier machine cancels out; the gate
+compares these ratios (metric ``bench_time_ratio``, lower is better) with the baseline's,
+using a bootstrap over rounds of both sides for the CI of the change.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PlvoError
+from .gate import Gate, _flag, decide
+from .stats import CI
+
+METRIC = "bench_time_ratio"
+MAX_ROUNDS = 500  # per benchmark kept in the record; enough for the bootstrap, bounded in size
+
+
+def _item(b: dict) -> dict:
+    stats, extra = b.get("stats") or {}, b.get("extra_info") or {}
+    rounds = [float(x) for x in (stats.get("data") or [])][:MAX_ROUNDS]
+    return {"group": b.get("group"), "stage": extra.get("stage", b.get("group")), "method": extra.get("method"),
+            "median_s": float(stats["median"]), "rounds": rounds, "extra_info": extra}
+
+
+def _reference(items: dict[str, dict], reference: str, path: Path) -> str:
+    named = [n for n, it in items.items() if it["stage"] == "vo" and it["method"] == reference]
+    named = named or [n for n, it in items.items() if it["extra_info"].get("reference")]
+    if not named:
+        raise PlvoError(f"{path}: no reference benchmark (stage 'vo', method {reference!r}, or "
+                        "extra_info reference = true); speed ratios need one in the same JSON")
+    return sorted(named)[0]
+
+
+def ingest_benchmarks(path: str | Path, reference: str) -> dict:
+    """The pytest-benchmark JSON as a record section: per benchmark its median, rounds and
+    ratio to the reference benchmark of the same file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        items = {b["fullname"] if "fullname" in b else b["name"]: _item(b) for b in data["benchmarks"]}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise PlvoError(f"{path}: not a pytest-benchmark JSON ({type(e).__name__}: {e})") from e
+    ref = _reference(items, reference, path)
+    for it in items.values():
+        it["ratio"] = it["median_s"] / items[ref]["median_s"] if items[ref]["median_s"] > 0 else None
+    info = data.get("machine_info") or {}
+    return {"source": str(path), "datetime": data.get("datetime"), "reference": ref,
+            "timer": (data.get("benchmarks") or [{}])[0].get("options", {}).get("timer"),
+            "machine": {k: info.get(k) for k in ("node", "processor", "python_version", "cpu") if k in info},
+            "items": items}
+
+
+def _boot_ratio(x: np.ndarray, ref: np.ndarray, rng: np.random.Generator, n_boot: int) -> np.ndarray:
+    """Bootstrap distribution of median(x) / median(ref), rounds resampled independently."""
+    mx = np.median(x[rng.integers(0, len(x), size=(n_boot, len(x)))], axis=1)
+    mr = np.median(ref[rng.integers(0, len(ref), size=(n_boot, len(ref)))], axis=1)
+    return mx / mr
+
+
+def _bench_flag(gate: Gate, name: str, cur: dict, base: dict | None, seed: int) -> dict:
+    it = cur["items"][name]
+    cond = f"bench:{it['stage']}"
+    rule = gate.rule(name, METRIC)
+    if base is None or name not in base.get("items", {}):
+        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"], reason="not in the baseline")
+    sides = [(s["items"][name]["rounds"], s["items"][s["reference"]]["rounds"]) for s in (cur, base)]
+    if any(len(x) < 2 or len(r) < 2 for x, r in sides):
+        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"],
+                     reason="fewer than 2 rounds (run pytest with --benchmark-save-data)")
+    rng = np.random.default_rng(seed)
+    c, b = (_boot_ratio(np.asarray(x), np.asarray(r), rng, gate.meta.n_boot) for x, r in sides)
+    alpha = (1 - gate.meta.level) / 2
+    lo, hi = np.quantile(c - b, [alpha, 1 - alpha])
+    bv, cv = base["items"][name]["ratio"], it["ratio"]
+    ci = CI(cv - bv, float(lo), float(hi), min(len(x) for x, _ in sides), gate.meta.level)
+    return _flag(name, cond, METRIC, decide(rule, bv, cv, float(lo), float(hi)), bv, cv, ci)
+
+
+def compare_benchmarks(cur: dict | None, base: dict | None, gate: Gate) -> list[dict]:
+    """One flag per benchmark (but the reference) with a gate rule for ``bench_time_ratio``."""
+    if not cur:
+        return []
+    names = [n for n in sorted(cur["items"]) if n != cur["reference"] and gate.rule(n, METRIC) is not None]
+    return [_bench_flag(gate, n, cur, base, seed=i) for i, n in enumerate(names)]

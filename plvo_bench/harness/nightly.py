@@ -1,0 +1,506 @@
+"""`plvo-bench nightly SUITE` and `plvo-bench baseline accept RECORD`: the regression gate.
+
+``nightly`` renders what the dataset cache lacks (``suite render``), runs the suite's
+methods on every cached (drive, condition) as work units (stochastic peers ``repeats``
+times, see :mod:`plvo_bench.eval.gate`), and writes under ``--out``/<run id>/:
+
+- ``record.json``: one result record (commit, machine id, package versions, dataset keys,
+  seeds, per-drive and aggregate metrics, CPU time, speed ratios to the gate's reference
+  method on the same drive, and the ``--benchmarks`` pytest-benchmark numbers);
+- ``junit.xml``: one testcase per (method, condition, metric), a failure per regression;
+- ``flags.json``: the gate's marks against the named baseline.
+
+The record is compared with ``results/baselines/<name>.json`` (``--baseline``, default the
+suite's name), a record someone accepted with ``baseline accept`` -- never "the last run",
+so a slow drift cannot become the reference by itself. The record and flags also go into
+the SQLite history (:mod:`plvo_bench.eval.history`). Exit code 3 when anything regressed
+or newly failed.
+"""
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import hashlib
+import json
+import logging
+import platform
+import resource
+import subprocess
+import time
+import tomllib
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..atomic import write_json, write_text
+from ..errors import PlvoError
+from ..eval.gate import Gate, aggregate, compare, gate_failed, load_gate
+from ..paths import NAME_RULE, is_safe_name
+from .engines import EngineConfig, run_units, unit_failure
+
+log = logging.getLogger(__name__)
+
+RECORD_SCHEMA = 1
+RECORD_KIND = "plvo-bench nightly record"
+DEFAULT_GATE = Path("suites") / "gate.toml"
+DEFAULT_BASELINES = Path("results") / "baselines"
+DEFAULT_HISTORY = Path("results") / "history.sqlite"
+DEFAULT_OUT = Path("out") / "nightly"
+EXIT_REGRESSION = 3
+PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba",
+            "drjit", "pyoidn", "pyorbslam3")
+SPEED_RATIOS = {"fps": "fps_ratio", "cpu_s": "cpu_ratio"}  # metric -> its ratio to the reference
+
+
+# ----------------------------------------------------------------------------- provenance
+
+def git_commit(cwd: Path | None = None) -> str | None:
+    """HEAD's hash, None outside a git checkout (or without git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def machine_info() -> dict:
+    """A stable id for this machine (/etc/machine-id, else host + hardware) and what it is."""
+    mid = None
+    for p in ("/etc/machine-id", "/var/lib/dbus/machine-id"):
+        try:
+            mid = Path(p).read_text().strip() or None
+        except OSError:
+            continue
+        if mid:
+            break
+    host = platform.node()
+    if mid is None:
+        mid = hashlib.sha256(f"{host}|{platform.machine()}|{platform.processor()}".encode()).hexdigest()[:32]
+    import os
+
+    return {"id": mid, "hostname": host, "platform": platform.platform(), "python": platform.python_version(),
+            "cpu_count": os.cpu_count()}
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+# ----------------------------------------------------------------------------- --set overrides
+
+def parse_override(text: str) -> tuple[str, list[str], object]:
+    """``[METHOD:]SECTION.KEY=VALUE`` -> (method glob, key path, value); VALUE is a TOML value
+    (``500``, ``1.5``, ``true``, ``"x"``), a bare word is a string."""
+    target, sep, value = text.partition("=")
+    if not sep:
+        raise PlvoError(f"--set {text!r}: expected [METHOD:]SECTION.KEY=VALUE, e.g. point_feature.max_keypoints=500")
+    method, _, dotted = target.rpartition(":") if ":" in target else ("*", "", target)
+    keys = [k for k in dotted.strip().split(".") if k]
+    if len(keys) < 2:
+        raise PlvoError(f"--set {text!r}: expected SECTION.KEY (e.g. point_feature.max_keypoints), got {dotted!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return method.strip() or "*", keys, parsed
+
+
+def config_for(method: str, overrides: list[str]) -> dict | None:
+    """The run config of ``method`` ('name/mode') from the --set overrides that match it."""
+    cfg: dict = {}
+    for text in overrides:
+        glob, keys, value = parse_override(text)
+        if not (fnmatch.fnmatchcase(method, glob) or fnmatch.fnmatchcase(method.split("/")[0], glob)):
+            continue
+        d = cfg
+        for k in keys[:-1]:
+            d = d.setdefault(k, {})
+        d[keys[-1]] = value
+    return cfg or None
+
+
+# ----------------------------------------------------------------------------- run units
+
+@dataclass(frozen=True)
+class NightlyUnit:
+    method: str
+    mode: str
+    mask: str
+    sequence_dir: str
+    run_dir: str
+    config: dict | None
+    label: str
+    ids: dict = field(default_factory=dict)
+
+
+def _cpu_now() -> float:
+    """CPU seconds of this process and its waited-for children (ORB-SLAM3 runs in a child)."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def nightly_unit(u: NightlyUnit) -> dict:
+    """Worker: one VO run, its metrics and the CPU time of the VO itself (not the evaluation)."""
+    from .run import external_runner, read_json, run_method
+
+    inner = external_runner(u.method)
+    if inner is None:
+        from ..vo import run_vo as inner
+    cpu: dict[str, float] = {}
+
+    def timed(*a, **k):
+        t0 = _cpu_now()
+        try:
+            return inner(*a, **k)
+        finally:
+            cpu["s"] = _cpu_now() - t0
+
+    try:
+        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, config=u.config,
+                   runner=timed, progress=False, force=True)
+        m = read_json(Path(u.run_dir) / "metrics.json")
+        return {"unit": u.label, "ok": True, "metrics": run_metrics(m, cpu.get("s")), **u.ids}
+    except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
+        return {**unit_failure(u.label, e), **u.ids}
+
+
+def _ratio_or_none(d: dict, key: str) -> float | None:
+    v = d.get(key)
+    return float(v) if isinstance(v, (int, float)) else None
+
+
+def run_metrics(m: dict, cpu_s: float | None) -> dict[str, float]:
+    """The gate's per-drive numbers from a run's metrics.json (absent: not measured)."""
+    t = m["trajectory"]
+    rpe = [v for v in (t.get("rpe_distance") or {}).values() if v]
+    out = {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"]}
+    if rpe:  # the longest RPE distance the drive allows
+        out.update(rpe_trans_pct=rpe[-1]["trans_pct"], rpe_rot_deg_per_100m=rpe[-1]["rot_deg_per_100m"])
+    out.update(_match_metrics(m.get("matching", {}), m.get("mode", "both")))
+    if (fps := _ratio_or_none(m.get("timing", {}), "fps")) is not None:
+        out["fps"] = fps
+    if cpu_s is not None:
+        out.update(cpu_s=cpu_s, n_frames=float(m["tracking"]["n_frames"]))
+    return {k: float(v) for k, v in out.items() if v is not None}
+
+
+def _match_metrics(match: dict, mode: str) -> dict[str, float]:
+    """Detections and matches per frame pair of the feature kinds the mode uses, and
+    precision / recall against GT where there were matches to judge."""
+    out: dict[str, float] = {}
+    pairs = match.get("n_pairs") or 0
+    for kind in ("points", "lines"):
+        s = match.get(kind) or {}
+        if mode not in (kind, "both") or not pairs:
+            continue
+        out[f"{kind[:-1]}_detections_per_pair"] = s.get("detections", 0) / pairs
+        out[f"{kind[:-1]}_matches_per_pair"] = s.get("matches", 0) / pairs
+        if match.get("gt_evaluated") and s.get("matches"):
+            for k in ("precision", "recall"):
+                if (v := _ratio_or_none(s, k)) is not None:
+                    out[f"{kind[:-1]}_{k}"] = v
+    return out
+
+
+def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str]) -> list[NightlyUnit]:
+    from ..paths import ensure_under
+
+    units = []
+    for p in planned:
+        for method, modes, mask in entries:
+            for mode in modes:
+                label = f"{method}/{mode}"
+                for rep in range(gate.repeats_for(label)):
+                    rd = root / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__r{rep}"
+                    ensure_under(root, rd, "run folder")
+                    ids = {"method": label, "condition": p.condition, "sequence": p.seq.name,
+                           "key": p.entry.key, "repeat": rep}
+                    units.append(NightlyUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd),
+                                             config_for(label, overrides), f"{label} on {p.label} #{rep}", ids))
+    return units
+
+
+# ----------------------------------------------------------------------------- record
+
+def merge_repeats(results: list[dict]) -> list[dict]:
+    """One run per (method, condition, sequence): the median over its reruns of each metric
+    (a stochastic peer is compared on medians); failed if every rerun failed."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["method"], r["condition"], r["sequence"]), []).append(r)
+    runs = []
+    for (method, cond, seq), rs in sorted(groups.items()):
+        ok = [r for r in rs if r.get("ok")]
+        names = sorted({k for r in ok for k in r["metrics"]})
+        metrics = {n: float(np.median([r["metrics"][n] for r in ok if n in r["metrics"]])) for n in names}
+        run = {"method": method, "condition": cond, "sequence": seq, "key": rs[0]["key"], "ok": bool(ok),
+               "repeats": len(rs), "metrics": metrics}
+        if len(rs) > 1:
+            run["repeat_metrics"] = [r.get("metrics") for r in rs]
+        if not ok:
+            run["error"] = rs[0].get("error")
+        runs.append(run)
+    return runs
+
+
+def add_speed_ratios(runs: list[dict], reference: str, min_timed_s: float) -> None:
+    """fps_ratio / cpu_ratio: the method's number over the reference method's on the same
+    drive in the same run, so a slower machine or a busy night cancels out; cpu_s_per_frame
+    for same-machine baselines. Only drives whose VO took at least ``min_timed_s`` CPU
+    seconds on both sides get them: shorter ones time the scheduler, not the method."""
+    def timed(m: dict | None) -> bool:
+        return m is not None and m.get("cpu_s", 0.0) >= min_timed_s
+
+    ref = {(r["condition"], r["sequence"]): r["metrics"] for r in runs if r["method"] == reference and r["ok"]}
+    for r in runs:
+        m, base = r["metrics"], ref.get((r["condition"], r["sequence"]))
+        if not r["ok"] or not timed(m):
+            continue
+        m["cpu_s_per_frame"] = m["cpu_s"] / max(1.0, m.get("n_frames", 1.0))
+        if r["method"] == reference or not timed(base):
+            continue
+        for metric, ratio in SPEED_RATIOS.items():
+            if metric in m and base.get(metric):
+                m[ratio] = m[metric] / base[metric]
+
+
+def new_run_id(created: datetime) -> str:
+    return f"{created.strftime('%Y%m%dT%H%M%SZ')}-{uuid.uuid4().hex[:8]}"
+
+
+def _sequences(planned) -> list[dict]:
+    return [{"sequence": p.seq.name, "condition": p.condition, "key": p.entry.key,
+             "seed": p.seq.scenario.meta.seed, "frames": p.frames, "dir": str(p.entry.dir)} for p in planned]
+
+
+def build_record(suite, planned, results: list[dict], gate: Gate, *, overrides: list[str],
+                 baseline: str | None, created: datetime, wall_s: float) -> dict:
+    runs = merge_repeats(results)
+    add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
+    record = {"schema": RECORD_SCHEMA, "kind": RECORD_KIND, "run_id": new_run_id(created),
+              "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"), "git_commit": git_commit(),
+              "machine": machine_info(), "packages": package_versions(), "suite": suite.name,
+              "suite_file": str(suite.path), "gate_file": str(gate.path), "baseline": baseline,
+              "overrides": list(overrides), "reference": gate.meta.reference, "sequences": _sequences(planned),
+              "runs": runs, "wall_s": wall_s}
+    record["aggregate"] = aggregate(record)
+    return record
+
+
+# ----------------------------------------------------------------------------- nightly
+
+def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool):
+    from .suite import plan, render_suite
+
+    planned = plan(suite, cache, variant)
+    if not all(p.entry.complete for p in planned):
+        log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
+        render_suite(suite_path, cache, cfg, variant=variant, progress=progress)
+        planned = plan(suite, cache, variant)
+    return planned
+
+
+def collect(suite_path: str | Path, cache: str | Path, root: Path, gate: Gate, *, methods: list[str] | None = None,
+            overrides: list[str] = (), cfg: EngineConfig | None = None, variant: str | None = None,
+            baseline: str | None = None, progress: bool = True) -> dict:
+    """Run the suite's methods on its cached drives (rendering what is missing) -> the record."""
+    from ..suites import load_suite
+    from .main_job import available_suite
+
+    cfg = cfg or EngineConfig()
+    suite_path, cache = Path(suite_path), Path(cache)
+    suite = load_suite(suite_path)
+    for o in overrides:
+        parse_override(o)  # a malformed --set fails before any work
+    created = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress)
+    entries = available_suite(only=methods or suite.meta.methods)
+    units = _planned_units(planned, entries, gate, root, list(overrides))
+    bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
+    results = run_units(nightly_unit, units, cfg, lambda: bar.refresh())
+    bar.update(len(units))
+    bar.close()
+    for r in results:
+        if not r.get("ok"):
+            log.error("run %s failed: %s", r["unit"], r.get("error"))
+    return build_record(suite, planned, results, gate, overrides=list(overrides), baseline=baseline,
+                        created=created, wall_s=time.perf_counter() - t0)
+
+
+def baseline_path(name: str, baselines: str | Path = DEFAULT_BASELINES) -> Path:
+    if not is_safe_name(name):
+        raise PlvoError(f"baseline name {name!r}: expected {NAME_RULE}")
+    return Path(baselines) / f"{name}.json"
+
+
+def read_record(path: str | Path) -> dict:
+    p = Path(path)
+    try:
+        rec = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise PlvoError(f"{p}: not a readable nightly record ({type(e).__name__}: {e})") from e
+    if not isinstance(rec, dict) or rec.get("kind") != RECORD_KIND or rec.get("schema") != RECORD_SCHEMA:
+        raise PlvoError(f"{p}: expected a nightly record (kind {RECORD_KIND!r}, schema {RECORD_SCHEMA})")
+    return rec
+
+
+def load_baseline(name: str, baselines: str | Path, suite: str, explicit: bool) -> dict | None:
+    """The accepted baseline ``name``; a missing one is an error only when named explicitly."""
+    p = baseline_path(name, baselines)
+    if not p.is_file():
+        if explicit:
+            raise PlvoError(f"--baseline {name}: {p} not found; accept a record first: "
+                            f"plvo-bench baseline accept RECORD --name {name}")
+        log.warning("no baseline %s: nothing compared; accept this run with 'plvo-bench baseline accept'", p)
+        return None
+    rec = read_record(p)
+    if rec.get("suite") != suite:
+        raise PlvoError(f"{p}: baseline of suite {rec.get('suite')!r}, this run is suite {suite!r}")
+    return rec
+
+
+@dataclass
+class NightlyResult:
+    record: dict
+    flags: list[dict]
+    out: Path
+    failed: bool
+
+
+def nightly(suite_path: str | Path, cache: str | Path = Path("cache"), out: str | Path = DEFAULT_OUT, *,
+            gate_path: str | Path = DEFAULT_GATE, baseline: str | None = None,
+            baselines: str | Path = DEFAULT_BASELINES, history: str | Path | None = DEFAULT_HISTORY,
+            benchmarks: str | Path | None = None, methods: list[str] | None = None, overrides: list[str] = (),
+            cfg: EngineConfig | None = None, variant: str | None = None, progress: bool = True) -> NightlyResult:
+    """Collect a record, compare it with the named baseline, write record/flags/JUnit/history."""
+    from ..eval.junit import junit_xml
+    from ..suites import load_suite
+    from ..eval.bench_gate import compare_benchmarks, ingest_benchmarks
+
+    gate = load_gate(gate_path)
+    suite = load_suite(suite_path)
+    name = baseline or suite.name
+    base = load_baseline(name, baselines, suite.name, explicit=baseline is not None)
+    run_root = Path(out) / suite.name
+    root = run_root / "pending"
+    record = collect(suite_path, cache, root, gate, methods=methods, overrides=overrides, cfg=cfg,
+                     variant=variant, baseline=name if base else None, progress=progress)
+    if benchmarks:
+        record["benchmarks"] = ingest_benchmarks(benchmarks, gate.meta.reference)
+    flags = compare(record, base, gate) if base else []
+    if base and benchmarks:
+        flags += compare_benchmarks(record.get("benchmarks"), base.get("benchmarks"), gate)
+    final = run_root / record["run_id"]
+    root.rename(final) if root.exists() else final.mkdir(parents=True, exist_ok=True)
+    write_json(final / "record.json", record)
+    write_json(final / "flags.json", flags)
+    write_text(final / "junit.xml", junit_xml(record, flags))
+    if history:
+        from ..eval.history import add_record, open_history
+
+        with _closing(open_history(history)) as conn:
+            add_record(conn, record, flags)
+    return NightlyResult(record, flags, final, gate_failed(flags))
+
+
+class _closing:
+    def __init__(self, conn):
+        self.conn = conn
+
+    def __enter__(self):
+        return self.conn
+
+    def __exit__(self, *exc):
+        self.conn.close()
+
+
+def accept_baseline(record_path: str | Path, name: str | None = None, baselines: str | Path = DEFAULT_BASELINES,
+                    *, allow_overrides: bool = False) -> Path:
+    """Store a record as the baseline ``name`` (default: its suite's name)."""
+    rec = read_record(record_path)
+    if rec.get("overrides") and not allow_overrides:
+        raise PlvoError(f"{record_path}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
+                        "unmodified pipeline (--allow-overrides to accept it anyway)")
+    name = name or rec["suite"]
+    p = baseline_path(name, baselines)
+    rec = {**rec, "accepted": {"name": name, "at": datetime.now(timezone.utc).isoformat(),
+                               "from": str(record_path), "by_commit": git_commit()}}
+    write_json(p, rec)
+    return p
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def _summary(res: NightlyResult) -> str:
+    counts: dict[str, int] = {}
+    for f in res.flags:
+        counts[f["mark"]] = counts.get(f["mark"], 0) + 1
+    lines = [f"{f['method']} {f['condition']} {f['metric']}: {f['mark']} ({_num(f['baseline_value'])} -> "
+             f"{_num(f['value'])}, CI of the change [{_num(f['ci_low'])}, {_num(f['ci_high'])}])"
+             for f in res.flags if f["mark"] in ("regressed", "improved", "new failure", "fixed")]
+    tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
+    lines.append(f"nightly {res.record['suite']}: {tally}; record {res.out / 'record.json'}")
+    return "\n".join(lines)
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def _cmd_nightly(args: argparse.Namespace) -> int:
+    cfg = EngineConfig(engine=args.engine, workers=args.workers, address=args.address, retries=args.retries)
+    res = nightly(args.suite, args.cache, args.out, gate_path=args.gate, baseline=args.baseline,
+                  baselines=args.baselines, history=None if args.no_history else args.history,
+                  benchmarks=args.benchmarks, methods=args.methods, overrides=args.set or [], cfg=cfg,
+                  variant=args.variant)
+    print(_summary(res))
+    return EXIT_REGRESSION if res.failed else 0
+
+
+def _cmd_accept(args: argparse.Namespace) -> int:
+    print(accept_baseline(args.record, args.name, args.baselines, allow_overrides=args.allow_overrides))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from .engines import ENGINES
+
+    p = sub.add_parser("nightly", help="regression gate: run a suite, compare with an accepted baseline")
+    p.add_argument("suite", help="suite TOML file, e.g. suites/nightly.toml")
+    p.add_argument("--cache", default="cache", help="dataset cache root (default: ./cache)")
+    p.add_argument("--out", default=str(DEFAULT_OUT), help="records folder (default: out/nightly)")
+    p.add_argument("--baseline", help="accepted baseline name under --baselines (default: the suite's name)")
+    p.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    p.add_argument("--gate", default=str(DEFAULT_GATE), help="gate rules (default: suites/gate.toml)")
+    p.add_argument("--history", default=str(DEFAULT_HISTORY), help="SQLite history (results/history.sqlite)")
+    p.add_argument("--no-history", action="store_true", help="do not add this run to the history")
+    p.add_argument("--benchmarks", help="pytest-benchmark JSON (--benchmark-json, --benchmark-save-data)")
+    p.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
+    p.add_argument("--set", action="append", metavar="[METHOD:]SECTION.KEY=VALUE",
+                   help="run-config override, e.g. point_feature.max_keypoints=500 (repeatable)")
+    p.add_argument("--variant", help="Mitsuba variant of the cached renders")
+    p.add_argument("--engine", choices=ENGINES, default="local")
+    p.add_argument("--workers", type=int, help="local workers (default: one per core)")
+    p.add_argument("--address", help="ray: address of an existing cluster")
+    p.add_argument("--retries", type=int, default=2, help="runs of a unit again after its worker died")
+    p.set_defaults(func=_cmd_nightly)
+    b = sub.add_parser("baseline", help="manage the nightly gate's accepted baselines")
+    bs = b.add_subparsers(dest="baseline_command", metavar="BASELINE_COMMAND", required=True)
+    a = bs.add_parser("accept", help="store a nightly record as a named baseline")
+    a.add_argument("record", help="a record.json written by 'plvo-bench nightly'")
+    a.add_argument("--name", help="baseline name (default: the record's suite name)")
+    a.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    a.add_argument("--allow-overrides", action="store_true", help="accept a record made with --set")
+    a.set_defaults(func=_cmd_accept)
