@@ -153,6 +153,10 @@ def _load_plugins() -> None:
         except ModuleNotFoundError as e:
             if e.name != name:  # a missing dependency inside the plugin is a real error
                 raise
+    # outside packages (entry point group plvo_bench.plugins); a broken one is logged, not fatal
+    from ..plugins import load_entry_points
+
+    load_entry_points()
 
 
 def list_methods() -> dict[str, str]:

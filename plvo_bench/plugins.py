@@ -1,0 +1,405 @@
+"""Plug-in matchers, features and VO methods from outside packages (no edit of plvo-bench).
+
+Discovery
+---------
+* **Entry points**: an installed distribution declares, in its ``pyproject.toml``::
+
+      [project.entry-points."plvo_bench.plugins"]
+      my-matchers = "my_package.plvo:register"
+
+  :func:`load_entry_points` (called by ``plvo-bench leaderboard``, ``methods`` and ``run``
+  when they meet an unknown name) loads every entry point of the group
+  ``plvo_bench.plugins`` through :func:`importlib.metadata.entry_points`.
+* **Explicitly**: ``plvo-bench leaderboard ... --plugin my_package.plvo:register`` (the
+  module must be importable, e.g. on ``PYTHONPATH``), or :func:`load_plugin` in Python.
+
+The object named is a callable ``register(api: PluginAPI) -> None``. It registers
+components by calling the :class:`PluginAPI` methods below; each registration is recorded
+with the plug-in's provenance (distribution, version, entry point), which the leaderboard
+writes next to the row. Loading the same plug-in twice is a no-op.
+
+Interface (the same one the built-in components implement)
+----------------------------------------------------------
+Images are grayscale ``uint8`` arrays ``(H, W)``; pixel coordinates are OpenCV pixels
+(x right, y down, integer = pixel centre, :mod:`plvo_bench.conventions`); ``mask`` is a
+``bool (H, W)`` array, True where a feature may be (static scene; moving objects are
+False). A factory is called with the component's keyword configuration (``factory(**conf)``)
+and returns the component object.
+
+``api.point_feature(name, factory)``
+    object with ``detect_and_describe(image, mask) -> Keypoints`` or with
+    ``detect(image, mask) -> Keypoints`` and ``describe(image, kp) -> Keypoints``.
+    :class:`~plvo_bench.features.types.Keypoints`: ``xy`` float32 ``(N, 2)`` pixels,
+    ``scores`` float32 ``(N,)``, ``desc`` ``(N, D)`` (uint8 bytes with
+    ``desc_kind="binary"``, Hamming; float32 with ``desc_kind="float"``, L2).
+``api.line_detector(name, factory)``
+    ``detector(image, mask) -> Lines``; ``segments`` float32 ``(L, 4)`` = ``(x1, y1, x2, y2)``
+    pixels.
+``api.line_descriptor(name, factory)``
+    ``descriptor(image, lines) -> Lines`` with the same segments in the same order and
+    ``desc`` ``(L, D)`` + ``desc_kind``.
+``api.point_matcher(name, factory, feature="orb")`` / ``api.line_matcher(name, factory,
+detector="lsd", descriptor="lbd")``
+    ``matcher(a, b, allowed=None, **context) -> Matches`` where ``a``, ``b`` are the two
+    images' Keypoints (described Lines), ``allowed`` an optional bool ``(Na, Nb)`` gate
+    (the VO's stereo stage passes its epipolar gate; a match outside it must not be
+    returned), and ``context`` holds ``image0`` / ``image1`` (the two images).
+    :class:`~plvo_bench.matching.types.Matches`: ``idx`` int64 ``(M, 2)`` = (index in
+    ``a``, index in ``b``), each index at most once per side; ``scores`` float32 ``(M,)``
+    in ``[0, 1]``. ``feature`` / ``detector`` + ``descriptor`` (+ ``*_conf``) name the
+    registered components whose output the leaderboard feeds the matcher: rows that share
+    them see exactly the same detections as the built-in rows.
+``api.method(name, description=..., point_feature=..., point_matcher=..., line_detector=...,
+line_descriptor=..., line_matcher=..., mode="both", conf={...})``
+    a whole VO method: a composition of registered components (the plug-in's or the
+    built-ins'), run by ``plvo-bench run NAME SEQUENCE`` and rankable by
+    ``plvo-bench leaderboard --matcher NAME`` (its point and line matchers).
+``api.load_weights(path) -> dict``
+    weights of a submission: ``torch.load(weights_only=True)`` (tensors and plain data
+    only; a file that would run code is refused, :func:`plvo_bench.learned.point_gnn.load_torch_file`).
+
+Scoring: ``plvo-bench leaderboard SEQ --matcher NAME`` adds the plug-in's rows to the
+built-in ones (``--methods`` narrows those) and scores all of them with the same pairs,
+masks and GT rules (:mod:`plvo_bench.harness.leaderboard`). Plug-in output is checked
+(shapes, dtypes, index ranges, one-to-one); a violation is a :class:`PluginError` naming
+the plug-in and what was expected.
+
+Untrusted submissions: names must be ``[A-Za-z0-9._+-]+`` (no path separators; they never
+become file names without :func:`plvo_bench.paths.ensure_under`), labels are escaped in
+every HTML page, weights load without running code, and every output goes under the
+command's ``--out``. A plug-in's *code* runs with your rights, like any Python package you
+install: read it before installing it.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import re
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import PlvoError
+
+log = logging.getLogger(__name__)
+
+GROUP = "plvo_bench.plugins"
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
+MAX_LABEL = 80
+
+
+class PluginError(PlvoError):
+    pass
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where a registration came from (written into the leaderboard JSON)."""
+
+    plugin: str  # entry point name, or the 'module:object' given
+    value: str  # 'module:object'
+    distribution: str | None = None
+    version: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"plugin": self.plugin, "object": self.value, "distribution": self.distribution,
+                "version": self.version}
+
+
+@dataclass(frozen=True)
+class MatcherEntry:
+    """A leaderboard row a plug-in matcher asks for: its matcher on these components."""
+
+    kind: str  # "points" | "lines"
+    name: str
+    label: str
+    components: dict  # feature names (+ confs) feeding the matcher
+
+
+@dataclass
+class _State:
+    loaded: dict[str, Provenance] = field(default_factory=dict)  # value -> provenance
+    components: dict[tuple[str, str], Provenance] = field(default_factory=dict)  # (kind, name)
+    entries: dict[str, MatcherEntry] = field(default_factory=dict)  # matcher name -> row
+    errors: dict[str, str] = field(default_factory=dict)  # entry point -> why it failed
+    scanned: bool = False
+
+
+_STATE = _State()
+
+
+def _check_name(name: object, who: str, what: str) -> str:
+    if not isinstance(name, str) or NAME_RE.fullmatch(name) is None:
+        raise PluginError(f"plugin '{who}': {what} name {name!r}: expected 1-64 characters of "
+                          "letters, digits, '.', '_', '+' or '-', starting with a letter or digit")
+    return name
+
+
+def _check_label(label: object, who: str) -> str:
+    if not isinstance(label, str) or not label.strip() or len(label) > MAX_LABEL or not label.isprintable():
+        raise PluginError(f"plugin '{who}': label {label!r}: expected a printable string of 1-{MAX_LABEL} characters")
+    return label
+
+
+class PluginAPI:
+    """What a plug-in's ``register(api)`` may call (see the module docstring)."""
+
+    def __init__(self, prov: Provenance):
+        self.provenance = prov
+
+    # -- components
+    def point_feature(self, name: str, factory: Callable[..., Any], doc: str = "") -> None:
+        self._component("point_feature", name, factory, doc)
+
+    def line_detector(self, name: str, factory: Callable[..., Any], doc: str = "") -> None:
+        self._component("line_detector", name, factory, doc)
+
+    def line_descriptor(self, name: str, factory: Callable[..., Any], doc: str = "") -> None:
+        self._component("line_descriptor", name, factory, doc)
+
+    def point_matcher(self, name: str, factory: Callable[..., Any], doc: str = "", *, feature: str = "orb",
+                      feature_conf: dict | None = None, label: str | None = None) -> None:
+        self._component("point_matcher", name, factory, doc)
+        comps = {"point_feature": feature, "conf": {"point_feature": dict(feature_conf or {})}}
+        self._entry(MatcherEntry("points", name, _check_label(label or name, self.provenance.plugin), comps))
+
+    def line_matcher(self, name: str, factory: Callable[..., Any], doc: str = "", *, detector: str = "lsd",
+                     descriptor: str = "lbd", detector_conf: dict | None = None,
+                     descriptor_conf: dict | None = None, label: str | None = None) -> None:
+        self._component("line_matcher", name, factory, doc)
+        comps = {"line_detector": detector, "line_descriptor": descriptor,
+                 "conf": {"line_detector": dict(detector_conf or {}), "line_descriptor": dict(descriptor_conf or {})}}
+        self._entry(MatcherEntry("lines", name, _check_label(label or name, self.provenance.plugin), comps))
+
+    # -- whole methods
+    def method(self, name: str, **fields: Any) -> None:
+        from .vo.methods import MethodError, method_from_table, register_method
+
+        _check_name(name, self.provenance.plugin, "method")
+        try:
+            register_method(method_from_table(name, fields, f"plugin '{self.provenance.plugin}'"))
+        except (MethodError, TypeError) as e:
+            raise PluginError(f"plugin '{self.provenance.plugin}': method '{name}': {e}") from None
+        _STATE.components[("method", name)] = self.provenance
+
+    # -- weights
+    @staticmethod
+    def load_weights(path: str | Path) -> dict:
+        return load_weights(path)
+
+    # -- internals
+    def _component(self, kind: str, name: str, factory: Callable[..., Any], doc: str) -> None:
+        who = self.provenance.plugin
+        _check_name(name, who, kind.replace("_", " "))
+        if not callable(factory):
+            raise PluginError(f"plugin '{who}': {kind} '{name}': expected a callable factory, got {type(factory).__name__}")
+        reg = registry(kind)
+        if name in reg:
+            raise PluginError(f"plugin '{who}': {kind.replace('_', ' ')} '{name}' is already registered "
+                              f"({_owner(kind, name)}); choose another name")
+        reg.register(name, doc)(factory)
+        _STATE.components[(kind, name)] = self.provenance
+
+    def _entry(self, e: MatcherEntry) -> None:
+        _STATE.entries[e.name] = e
+
+
+def registry(kind: str):
+    """The project registry of a component kind."""
+    from .features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
+    from .matching import LINE_MATCHERS, POINT_MATCHERS
+
+    regs = {"point_feature": POINT_FEATURES, "line_detector": LINE_DETECTORS, "line_descriptor": LINE_DESCRIPTORS,
+            "point_matcher": POINT_MATCHERS, "line_matcher": LINE_MATCHERS}
+    if kind not in regs:
+        raise PluginError(f"component kind {kind!r}: expected one of {', '.join(regs)}")
+    return regs[kind]
+
+
+def _owner(kind: str, name: str) -> str:
+    p = _STATE.components.get((kind, name))
+    return "built in" if p is None else f"by plugin '{p.plugin}'"
+
+
+def provenance(kind: str, name: str | None) -> Provenance | None:
+    """The plug-in that registered component ``name`` of ``kind`` (None: built in)."""
+    return None if name is None else _STATE.components.get((kind, name))
+
+
+# ----------------------------------------------------------------------------- loading
+
+def _register_with(obj: Any, prov: Provenance) -> None:
+    if not callable(obj):
+        raise PluginError(f"plugin '{prov.plugin}' ({prov.value}): expected a callable register(api), "
+                          f"got {type(obj).__name__}")
+    obj(PluginAPI(prov))
+
+
+def load_plugin(spec: str) -> Provenance:
+    """Load ``module:object`` (an importable module, a callable ``register(api)``)."""
+    if spec in _STATE.loaded:
+        return _STATE.loaded[spec]
+    mod, sep, attr = spec.partition(":")
+    if not sep or not mod or not attr:
+        raise PluginError(f"--plugin {spec!r}: expected 'module:object', e.g. 'my_pkg.plvo:register'")
+    try:
+        obj: Any = importlib.import_module(mod)
+    except ImportError as e:
+        raise PluginError(f"--plugin {spec!r}: cannot import module '{mod}': {e}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise PluginError(f"--plugin {spec!r}: module '{mod}' has no attribute '{attr}'")
+        obj = getattr(obj, part)
+    prov = Provenance(spec, spec)
+    _register_with(obj, prov)
+    _STATE.loaded[spec] = prov
+    return prov
+
+
+def load_entry_points(*, strict: bool = False) -> list[Provenance]:
+    """Load every ``plvo_bench.plugins`` entry point once. A plug-in that fails to load is
+    logged and kept in :func:`load_errors` (one broken package must not break every
+    command) unless ``strict``."""
+    if _STATE.scanned:
+        return list(_STATE.loaded.values())
+    _STATE.scanned = True
+    for ep in metadata.entry_points(group=GROUP):
+        dist = getattr(ep, "dist", None)
+        prov = Provenance(ep.name, ep.value, getattr(dist, "name", None), getattr(dist, "version", None))
+        if ep.value in _STATE.loaded:
+            continue
+        try:
+            _register_with(ep.load(), prov)
+        except Exception as e:  # noqa: BLE001  (third-party code: any failure is reported, not raised)
+            msg = f"plugin '{ep.name}' ({ep.value}, distribution {prov.distribution}): {type(e).__name__}: {e}"
+            if strict:
+                raise PluginError(msg) from e
+            log.warning("%s", msg)
+            _STATE.errors[ep.name] = msg
+            continue
+        _STATE.loaded[ep.value] = prov
+    return list(_STATE.loaded.values())
+
+
+def load_errors() -> dict[str, str]:
+    return dict(_STATE.errors)
+
+
+def loaded() -> list[Provenance]:
+    return list(_STATE.loaded.values())
+
+
+# ----------------------------------------------------------------------------- leaderboard rows
+
+def leaderboard_entries(names: list[str]) -> tuple[list, list]:
+    """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
+    row on the components it was registered with; a VO method name (plug-in or built in)
+    gives a row per matcher kind it has."""
+    from .vo.methods import MethodError, MethodSpec, get_method
+
+    pts: list = []
+    lns: list = []
+    for name in names:
+        e = _STATE.entries.get(name)
+        if e is not None:
+            spec = _spec_for(e, MethodSpec)
+            (pts if e.kind == "points" else lns).append((spec, e.label))
+            continue
+        try:
+            m = get_method(name)
+        except MethodError:
+            raise PluginError(_unknown_matcher(name)) from None
+        if m.has_points:
+            pts.append((m.name, m.name))
+        if m.has_lines:
+            lns.append((m.name, m.name))
+    return pts, lns
+
+
+def _spec_for(e: MatcherEntry, MethodSpec) -> Any:
+    c = e.components
+    if e.kind == "points":
+        return MethodSpec(f"plugin:{e.name}", f"plug-in point matcher {e.name}", point_feature=c["point_feature"],
+                          point_matcher=e.name, mode="points", conf=c["conf"])
+    return MethodSpec(f"plugin:{e.name}", f"plug-in line matcher {e.name}", line_detector=c["line_detector"],
+                      line_descriptor=c["line_descriptor"], line_matcher=e.name, mode="lines", conf=c["conf"])
+
+
+def _unknown_matcher(name: str) -> str:
+    from .vo.methods import list_methods
+
+    known = sorted(_STATE.entries) + list(list_methods())
+    msg = f"--matcher '{name}': expected a plug-in matcher or a VO method, one of {', '.join(known)}"
+    if _STATE.errors:
+        msg += "; plug-ins that failed to load: " + "; ".join(_STATE.errors.values())
+    return msg
+
+
+# ----------------------------------------------------------------------------- output checks
+
+def _fail(who: str, what: str) -> None:
+    raise PluginError(f"plugin {who}: {what}")
+
+
+def check_keypoints(kp: Any, who: str) -> None:
+    """A plug-in point feature's output against the interface (module docstring)."""
+    from .features.types import Keypoints
+
+    if not isinstance(kp, Keypoints):
+        _fail(who, f"expected Keypoints, got {type(kp).__name__}")
+    n = len(kp.xy)
+    xy = np.asarray(kp.xy)
+    if xy.shape != (n, 2) or not np.isfinite(xy).all():
+        _fail(who, f"Keypoints.xy: expected finite (N, 2) pixels, got shape {xy.shape}")
+    if np.asarray(kp.scores).shape != (n,):
+        _fail(who, f"Keypoints.scores: expected shape ({n},), got {np.asarray(kp.scores).shape}")
+    _check_desc(kp.desc, kp.desc_kind, n, who, "Keypoints")
+
+
+def check_lines(lines: Any, who: str, described: bool) -> None:
+    from .features.types import Lines
+
+    if not isinstance(lines, Lines):
+        _fail(who, f"expected Lines, got {type(lines).__name__}")
+    s = np.asarray(lines.segments)
+    if s.ndim != 2 or s.shape[1] != 4 or not np.isfinite(s).all():
+        _fail(who, f"Lines.segments: expected finite (L, 4) (x1, y1, x2, y2) pixels, got shape {s.shape}")
+    if described:
+        _check_desc(lines.desc, lines.desc_kind, len(s), who, "Lines")
+
+
+def _check_desc(desc: Any, kind: Any, n: int, who: str, what: str) -> None:
+    if kind not in ("binary", "float"):
+        _fail(who, f"{what}.desc_kind: expected 'binary' or 'float', got {kind!r}")
+    d = np.asarray(desc)
+    if d.ndim != 2 or d.shape[0] != n:
+        _fail(who, f"{what}.desc: expected ({n}, D), got shape {d.shape}")
+    if kind == "binary" and d.dtype != np.uint8:
+        _fail(who, f"{what}.desc: binary descriptors must be uint8 bytes, got {d.dtype}")
+
+
+def check_matches(m: Any, n0: int, n1: int, who: str) -> None:
+    """A plug-in matcher's output: (M, 2) int indices in range, one-to-one, (M,) scores."""
+    from .matching.types import Matches
+
+    if not isinstance(m, Matches):
+        _fail(who, f"expected Matches, got {type(m).__name__}")
+    idx = np.asarray(m.idx)
+    if idx.ndim != 2 or idx.shape[1] != 2 or not np.issubdtype(idx.dtype, np.integer):
+        _fail(who, f"Matches.idx: expected int (M, 2), got {idx.dtype} {idx.shape}")
+    if len(idx) and (idx.min() < 0 or idx[:, 0].max() >= n0 or idx[:, 1].max() >= n1):
+        _fail(who, f"Matches.idx: indices outside ({n0}, {n1}) features")
+    if len(np.unique(idx[:, 0])) != len(idx) or len(np.unique(idx[:, 1])) != len(idx):
+        _fail(who, "Matches.idx: a feature is matched more than once (expected one-to-one)")
+    if np.asarray(m.scores).shape != (len(idx),):
+        _fail(who, f"Matches.scores: expected shape ({len(idx)},), got {np.asarray(m.scores).shape}")
+
+
+def load_weights(path: str | Path) -> dict:
+    """A submission's weights without running its code (``torch.load(weights_only=True)``)."""
+    from .learned.point_gnn import load_torch_file
+
+    return load_torch_file(path)
