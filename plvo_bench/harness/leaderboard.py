@@ -20,9 +20,17 @@ matcher call only; detection / description are shared and not counted). Line mat
 get the recall over GT lines visible in the condition (``recall_visible``, from the
 sequence's ``line_contrast`` files; None without them, see :mod:`plvo_bench.gt.visibility`).
 
+Precision and recall also get a 95 % percentile-bootstrap CI over the pairs
+(``precision_ci`` / ``recall_ci`` = ``[lo, hi]``, resampling pairs and re-summing their counts;
+None with fewer than 2 pairs or no denominator).
+
 Components are built from registered VO methods (:func:`plvo_bench.vo.methods.get_method`)
 exactly as :class:`plvo_bench.vo.pipeline.StereoVO` builds them, so configs match the VO.
-Outputs: ``leaderboard.json``, ``leaderboard.md``, ``leaderboard.png`` (atomic writes).
+Plug-in matchers / methods from outside packages (:mod:`plvo_bench.plugins`: entry points
+``plvo_bench.plugins`` or ``--plugin module:object``) enter with ``--matcher NAME`` and are
+scored on the same detections; their outputs are checked against the interface.
+Outputs: ``leaderboard.json``, ``leaderboard.md``, ``leaderboard.png``, ``leaderboard.html``
+(a self-contained sortable page, :mod:`plvo_bench.html`; atomic writes).
 """
 from __future__ import annotations
 
@@ -38,6 +46,7 @@ from typing import Any, Iterable
 import numpy as np
 from tqdm import tqdm
 
+from .. import plugins
 from ..atomic import atomic_path, write_json, write_text
 from ..errors import PlvoError
 from ..eval import matching as mt
@@ -49,6 +58,9 @@ from ..vo.pipeline import DEFAULT_TRACKING, set_torch_threads, static_mask
 log = logging.getLogger(__name__)
 
 SCHEMA = 1
+CI_LEVEL = 0.95
+CI_BOOT = 2000
+CI_SEED = 0  # fixed: rerunning the leaderboard gives the same CIs
 # (VO method, row label). Point rows use the method's point feature + matcher, line rows
 # its line detector + descriptor + matcher.
 DEFAULT_POINT_ENTRIES: tuple[tuple[str, str], ...] = (
@@ -97,6 +109,7 @@ class _Entry:
     matcher: Any
     feature_key: tuple  # point feature key, or (detector key, descriptor key)
     components: dict[str, Any] = field(default_factory=dict)  # names + configs, for the JSON
+    plugin: str | None = None  # the plug-in whose matcher this is: its output gets checked
 
 
 class _Components:
@@ -163,7 +176,11 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
                         "conf": {k: conf(k) for k in ("line_detector", "line_descriptor", "line_matcher")}}
             if any(r.label == label for r in rows):
                 raise LeaderboardError(f"leaderboard: two {kind} entries labelled {label!r}")
-            rows.append(_Entry(label, spec.name, kind, m, fk, info))
+            prov = _plugin_of(spec, kind)
+            if prov:
+                info["plugin"] = prov
+            who = None if not prov else f"'{prov[-1]['plugin']}' ({kind} entry {label!r})"
+            rows.append(_Entry(label, spec.name, kind, m, fk, info, who))
         return rows
 
     pts, lns = build(point_entries, "points"), build(line_entries, "lines")
@@ -171,6 +188,18 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
     if len(dets) > 1:  # allowed, but then D differs between line rows: say so
         log.warning("leaderboard: line entries use %d different detector configs; their D differ", len(dets))
     return pts, lns, skipped, comps
+
+
+def _plugin_of(spec, kind: str) -> list[dict]:
+    """Provenance of the plug-in components a row uses (empty: all built in)."""
+    roles = ("point_feature", "point_matcher") if kind == "points" else \
+        ("line_detector", "line_descriptor", "line_matcher")
+    out = []
+    for role in (*roles, "method"):
+        p = plugins.provenance(role, spec.name if role == "method" else getattr(spec, role))
+        if p is not None:
+            out.append({"role": role, **p.to_dict()})
+    return out
 
 
 def entries_for_methods(methods: Iterable[str] | None) -> tuple[list, list]:
@@ -206,6 +235,18 @@ def _detect_points(pf, image: np.ndarray, mask: np.ndarray) -> Keypoints:
     return pf.describe(image, pf.detect(image, mask))
 
 
+def _checked(kind: str, key: tuple, out: Any) -> Any:
+    """A plug-in feature's output checked against the interface (built-ins are trusted)."""
+    p = plugins.provenance(kind, key[0])
+    if p is not None:
+        who = f"'{p.plugin}' ({kind.replace('_', ' ')} '{key[0]}')"
+        if kind == "point_feature":
+            plugins.check_keypoints(out, who)
+        else:
+            plugins.check_lines(out, who, described=kind == "line_descriptor")
+    return out
+
+
 @dataclass
 class _Image:
     index: int
@@ -231,17 +272,18 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
     out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {})
     for e in pts:
         if e.feature_key not in out.points:
-            out.points[e.feature_key] = _detect_points(comps.objs[("pf", e.feature_key)], img, mask)
+            out.points[e.feature_key] = _checked("point_feature", e.feature_key,
+                                                 _detect_points(comps.objs[("pf", e.feature_key)], img, mask))
     raw: dict = {}
     for e in lns:
         dk, ek = e.feature_key
         if dk not in raw:
-            raw[dk] = comps.objs[("ld", dk)](img, mask)
+            raw[dk] = _checked("line_detector", dk, comps.objs[("ld", dk)](img, mask))
             idx = mt.assign_line_segments(raw[dk].segments, gt_lines.segments)
             out.line_ids[dk] = mt.segment_line_ids(idx, gt_lines.line_id)
             out.line_visible[dk] = None if gt_visible is None else mt.detection_visibility(idx, gt_visible)
         if e.feature_key not in out.lines:
-            out.lines[e.feature_key] = comps.objs[("lde", ek)](img, raw[dk])
+            out.lines[e.feature_key] = _checked("line_descriptor", ek, comps.objs[("lde", ek)](img, raw[dk]))
     return out
 
 
@@ -271,11 +313,28 @@ class _Acc:
                 "precision": s.precision, "recall": s.recall, "match_ratio_pct": s.match_ratio_pct,
                 "recall_visible": s.recall_visible,
                 "time_ms_median": float(np.median(self.times)) * 1e3 if self.times else None,
-                "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)}}
+                "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)},
+                "precision_ci": ratio_ci([x.correct for x in self.stats], [x.evaluable for x in self.stats]),
+                "recall_ci": ratio_ci([x.recalled for x in self.stats], [x.gt_pairs for x in self.stats])}
+
+
+def ratio_ci(num: list[int], den: list[int], *, level: float = CI_LEVEL, n_boot: int = CI_BOOT,
+             seed: int = CI_SEED) -> list[float] | None:
+    """Percentile-bootstrap CI of sum(num) / sum(den) resampling pairs (the unit that is
+    drawn: features of one pair are not independent). None with < 2 pairs or sum(den) = 0."""
+    n_, d_ = np.asarray(num, np.float64), np.asarray(den, np.float64)
+    if len(n_) < 2 or d_.sum() <= 0:
+        return None
+    idx = np.random.default_rng(seed).integers(0, len(n_), size=(n_boot, len(n_)))
+    dn = d_[idx].sum(1)
+    r = n_[idx].sum(1)[dn > 0] / dn[dn > 0]
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(r, [alpha, 1.0 - alpha])
+    return [float(lo), float(hi)]
 
 
 def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry],
-                acc: dict[str, _Acc]) -> None:
+                acc: dict[tuple[str, str], _Acc]) -> None:
     gt_cache: dict = {}
     for e in pts:
         k0, k1 = a.points[e.feature_key], b.points[e.feature_key]
@@ -287,16 +346,20 @@ def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry]
         t0 = time.perf_counter()
         m = e.matcher(k0, k1, image0=a.image, image1=b.image)
         dt = time.perf_counter() - t0
-        acc[e.label].times.append(dt)
-        acc[e.label].stats.append(mt.point_match_stats(k0.xy, k1.xy, m.idx, proj, valid))
+        if e.plugin:
+            plugins.check_matches(m, len(k0), len(k1), e.plugin)
+        acc[(e.kind, e.label)].times.append(dt)
+        acc[(e.kind, e.label)].stats.append(mt.point_match_stats(k0.xy, k1.xy, m.idx, proj, valid))
     for e in lns:
         l0, l1 = a.lines[e.feature_key], b.lines[e.feature_key]
         dk = e.feature_key[0]
         t0 = time.perf_counter()
         m = e.matcher(l0, l1, image0=a.image, image1=b.image)
         dt = time.perf_counter() - t0
-        acc[e.label].times.append(dt)
-        acc[e.label].stats.append(mt.line_match_stats(len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk],
+        if e.plugin:
+            plugins.check_matches(m, len(l0), len(l1), e.plugin)
+        acc[(e.kind, e.label)].times.append(dt)
+        acc[(e.kind, e.label)].stats.append(mt.line_match_stats(len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk],
                                                        a.line_visible[dk], b.line_visible[dk]))
 
 
@@ -320,14 +383,32 @@ def _order(names: list[str]) -> list[int]:
 def leaderboard(sequences: Iterable[str | Path], out_dir: str | Path, *, gap: int = 1,
                 max_pairs: int | None = None, point_entries=DEFAULT_POINT_ENTRIES,
                 line_entries=DEFAULT_LINE_ENTRIES, torch_threads: int | None = 1,
-                progress: bool = True) -> dict:
+                progress: bool = True, matchers: Iterable[str] = (), plugin_specs: Iterable[str] = ()) -> dict:
     """Score every point / line matcher on the same detections of left-frame pairs
     ``(i, i + gap)`` of each sequence (a dataset root expands to its sequences); write
     ``leaderboard.json`` / ``.md`` / ``.png`` into ``out_dir`` and return the JSON dict.
     ``max_pairs`` caps the pairs per sequence (evenly spread). ``torch_threads`` sets
-    torch's intra-op threads for the run (restored after; None leaves them alone)."""
+    torch's intra-op threads for the run (restored after; None leaves them alone).
+    ``plugin_specs`` (``module:object``) load plug-ins besides the installed entry points;
+    ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`)."""
+    point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs)
     return _leaderboard(sequences, Path(out_dir), gap, max_pairs, point_entries, line_entries,
                         torch_threads, progress)
+
+
+def with_plugin_rows(point_entries, line_entries, matchers: Iterable[str],
+                     plugin_specs: Iterable[str]) -> tuple[list, list]:
+    """The given rows plus those of ``--matcher`` names, after loading the plug-ins."""
+    for spec in plugin_specs:
+        plugins.load_plugin(spec)
+    plugins.load_entry_points()
+    pts, lns = list(point_entries), list(line_entries)
+    names = list(dict.fromkeys(matchers))
+    if names:
+        extra_p, extra_l = plugins.leaderboard_entries(names)
+        pts += [e for e in extra_p if e not in pts]
+        lns += [e for e in extra_l if e not in lns]
+    return pts, lns
 
 
 @contextmanager
@@ -363,7 +444,8 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
     bar = tqdm(total=sum(map(len, plans)), desc="leaderboard pairs", disable=not progress, leave=False)
     with _torch_threads(torch_threads), bar:
         for path, name, seq, plan in zip(seq_dirs, names, opened, plans):
-            acc = {e.label: _Acc() for e in pts + lns}
+            # keyed by (kind, label): a method's point row and line row may share its name as label
+            acc = {(e.kind, e.label): _Acc() for e in pts + lns}
             cache: dict[int, _Image] = {}
             for i, j in plan:
                 for k in (i, j):
@@ -372,8 +454,8 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
                 _match_pair(cache[i], cache[j], seq.intrinsics, pts, lns, acc)
                 cache = {k: v for k, v in cache.items() if k > i}  # later pairs start after i
                 bar.update(1)
-            results["points"][name] = {e.label: acc[e.label] for e in pts}
-            results["lines"][name] = {e.label: acc[e.label] for e in lns}
+            results["points"][name] = {e.label: acc[(e.kind, e.label)] for e in pts}
+            results["lines"][name] = {e.label: acc[(e.kind, e.label)] for e in lns}
             seq_info.append({"name": name, "path": str(path), "scenario": path.parent.name, "frames": len(seq),
                              "pairs": len(plan), "size": [seq.intrinsics.width, seq.intrinsics.height]})
     order = _order(names)
@@ -396,6 +478,9 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
     write_json(out_dir / "leaderboard.json", _finite(data))
     write_text(out_dir / "leaderboard.md", to_markdown(data))
     plot_leaderboard(data, out_dir / "leaderboard.png")
+    from ..html.pages import write_leaderboard_page
+
+    write_leaderboard_page(data, out_dir / "leaderboard.html", image="leaderboard.png")
     log.info("leaderboard: %d pairs in %.1f s -> %s", data["pairs"], data["wall_s"], out_dir)
     return data
 
@@ -510,10 +595,12 @@ def plot_leaderboard(data: dict, path: str | Path) -> Path:
 # ----------------------------------------------------------------------------- CLI
 
 def _cmd(args: argparse.Namespace) -> int:
+    pts, lns = entries_for_methods(args.methods)
     data = leaderboard(args.sequences, args.out, gap=args.gap, max_pairs=args.max_pairs,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, point_entries=pts, line_entries=lns,
+                       matchers=args.matcher or (), plugin_specs=args.plugin or ())
     print(to_markdown(data))
-    print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png), {data['wall_s']:.1f} s")
+    print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png, .html), {data['wall_s']:.1f} s")
     return 0
 
 
@@ -525,4 +612,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gap", type=int, default=1, help="frame gap of the pairs (default 1)")
     p.add_argument("--max-pairs", type=int, default=None, help="at most N pairs per sequence, evenly spread")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                   help="built-in rows only from these VO methods (default: every default row)")
+    p.add_argument("--matcher", action="append", metavar="NAME",
+                   help="also rank this plug-in matcher or VO method (repeatable; see plvo_bench/plugins.py)")
+    p.add_argument("--plugin", action="append", metavar="MODULE:OBJECT",
+                   help="load a plug-in register(api) besides the installed 'plvo_bench.plugins' entry points")
     p.set_defaults(func=_cmd)

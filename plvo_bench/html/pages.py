@@ -1,0 +1,200 @@
+"""Jinja2 rendering, the sortable-table model and the leaderboard page."""
+from __future__ import annotations
+
+import datetime as _dt
+import re
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Iterable
+
+from ..atomic import write_text
+from ..errors import PlvoError
+
+HERE = Path(__file__).resolve().parent
+DASH = "-"
+# src/href/url() pointing at another host: the page would fetch it (offline rule broken)
+REMOTE_REF = re.compile(r"""(?:\b(?:src|href|action|srcset)\s*=\s*["']?\s*|url\(\s*["']?)(?:[a-z][a-z0-9+.-]*:)?//""",
+                        re.IGNORECASE)
+NAV = (("index.html", "Dashboard"), ("report.html", "Report"), ("leaderboard.html", "Leaderboard"))
+
+
+class HtmlError(PlvoError):
+    pass
+
+
+# ----------------------------------------------------------------------------- table model
+
+@dataclass(frozen=True)
+class Column:
+    key: str  # used by #sort=KEY and data-key
+    title: str
+    num: bool = True  # numeric sort
+    title_attr: str | None = None  # hover text
+
+
+@dataclass(frozen=True)
+class Cell:
+    text: str
+    value: Any = None  # sort value (None: '-', sorts last)
+    css: str | None = None
+
+
+@dataclass
+class Row:
+    key: str
+    cells: list[Cell]
+    css: str | None = None
+
+
+@dataclass
+class Table:
+    id: str
+    columns: list[Column]
+    rows: list[Row] = field(default_factory=list)
+
+    def add(self, key: str, cells: list[Cell], css: str | None = None) -> None:
+        if len(cells) != len(self.columns):
+            raise HtmlError(f"table '{self.id}': row '{key}' has {len(cells)} cells, expected {len(self.columns)}")
+        self.rows.append(Row(key, cells, css))
+
+
+def text(s: Any) -> Cell:
+    return Cell(DASH, None, "na") if s is None else Cell(str(s), str(s))
+
+
+def num(v: Any, fmt: str = ".3f", scale: float = 1.0) -> Cell:
+    """A number cell; None / NaN / non-numbers read '-' (sorted last)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v or v in (float("inf"), float("-inf")):
+        return Cell(DASH, None, "na")
+    x = v * scale if scale != 1.0 else v
+    return Cell(format(int(x) if fmt == "d" else x, fmt), repr(float(x)))
+
+
+def pct_ci(v: Any, ci: Any) -> Cell:
+    """'83.1 [80.2, 85.9]' from a ratio and an optional [lo, hi] ratio CI; sorts by the value."""
+    c = num(v, ".1f", 100.0)
+    if c.value is None or not (isinstance(ci, (list, tuple)) and len(ci) == 2 and None not in ci):
+        return c
+    return Cell(f"{c.text} [{100.0 * ci[0]:.1f}, {100.0 * ci[1]:.1f}]", c.value)
+
+
+def slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", s).strip("-") or "x"
+
+
+# ----------------------------------------------------------------------------- rendering
+
+@lru_cache(maxsize=1)
+def environment():
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(HERE / "templates")),
+                              autoescape=True, undefined=jinja2.StrictUndefined,
+                              trim_blocks=True, lstrip_blocks=True)
+
+
+@lru_cache(maxsize=1)
+def _assets() -> tuple[str, str]:
+    return (HERE / "static" / "style.css").read_text(), (HERE / "static" / "table.js").read_text()
+
+
+def render_page(template: str, out: str | Path, *, page: str, title: str, nav: Iterable = NAV,
+                **context: Any) -> Path:
+    """Render ``templates/<template>`` into ``out`` (atomic), with inline CSS/JS."""
+    from markupsafe import Markup
+
+    from .. import __version__
+
+    css, js = _assets()
+    html = environment().get_template(template).render(
+        page=page, title=title, nav=list(nav), css=Markup(css), js=Markup(js), version=__version__,
+        generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), **context)
+    m = REMOTE_REF.search(html)
+    if m:
+        raise HtmlError(f"{out}: page '{template}' references a remote URL near {html[m.start():m.end() + 40]!r}; "
+                        "expected only files of the output folder (offline page)")
+    out = Path(out)
+    write_text(out, html)
+    return out
+
+
+# ----------------------------------------------------------------------------- leaderboard
+
+def _mean(xs: list) -> float | None:
+    xs = [x for x in xs if isinstance(x, (int, float)) and x == x]
+    return sum(xs) / len(xs) if xs else None
+
+
+def _summary_table(data: dict, kind: str) -> Table:
+    cols, res = data["conditions"], data[kind]["results"]
+    t = Table(f"{kind}-summary", [Column("matcher", "matcher", num=False), Column("method", "method", num=False)]
+              + [Column(f"{slug(c)}_{m}", f"{c} {m[0].upper()}", title_attr=f"{m} % in {c} [95 % CI]")
+                 for c in cols for m in ("precision", "recall")]
+              + [Column("mean_precision", "mean P"), Column("mean_recall", "mean R")])
+    plugin_rows = _plugin_labels(data, kind)
+    for label, per in res.items():
+        cells = [text(label), text(_method_of(data, kind, label))]
+        for c in cols:
+            cells += [pct_ci(per[c]["precision"], per[c].get("precision_ci")),
+                      pct_ci(per[c]["recall"], per[c].get("recall_ci"))]
+        cells += [num(_mean([per[c]["precision"] for c in cols]), ".1f", 100.0),
+                  num(_mean([per[c]["recall"] for c in cols]), ".1f", 100.0)]
+        t.add(slug(label), cells, "plugin" if label in plugin_rows else None)
+    return t
+
+
+def _detail_table(data: dict, kind: str) -> Table:
+    cols = [Column("matcher", "matcher", num=False), Column("condition", "condition", num=False),
+            Column("precision", "P %"), Column("precision_lo", "P lo"), Column("precision_hi", "P hi"),
+            Column("recall", "R %"), Column("recall_lo", "R lo"), Column("recall_hi", "R hi")]
+    if kind == "lines":
+        cols.append(Column("recall_visible", "R vis %", title_attr="recall over GT lines visible in the condition"))
+    cols += [Column("M", "M"), Column("D", "D"), Column("time_ms", "ms / pair")]
+    t = Table(f"{kind}-detail", cols)
+    plugin_rows = _plugin_labels(data, kind)
+    for label, per in data[kind]["results"].items():
+        for c in data["conditions"]:
+            s = per[c]
+            pci, rci = s.get("precision_ci") or (None, None), s.get("recall_ci") or (None, None)
+            cells = [text(label), text(c), num(s["precision"], ".1f", 100.0), num(pci[0], ".1f", 100.0),
+                     num(pci[1], ".1f", 100.0), num(s["recall"], ".1f", 100.0), num(rci[0], ".1f", 100.0),
+                     num(rci[1], ".1f", 100.0)]
+            if kind == "lines":
+                cells.append(num(s.get("recall_visible"), ".1f", 100.0))
+            cells += [num(s["M"], "d"), num(s["D"], ".0f"), num(s["time_ms_median"], ".1f")]
+            t.add(f"{slug(label)}.{slug(c)}", cells, "plugin" if label in plugin_rows else None)
+    return t
+
+
+def _method_of(data: dict, kind: str, label: str) -> str | None:
+    return next((e.get("method") for e in data[kind]["entries"] if e["label"] == label), None)
+
+
+def _plugin_labels(data: dict, kind: str) -> set[str]:
+    return {e["label"] for e in data[kind]["entries"] if e.get("plugin")}
+
+
+def _plugin_list(data: dict) -> list[dict]:
+    return [{"label": e["label"], **p} for kind in ("points", "lines") for e in data[kind]["entries"]
+            for p in e.get("plugin") or []]
+
+
+def leaderboard_tables(data: dict) -> list[tuple[str, str, Table, Table]]:
+    out = []
+    for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
+        if data[kind]["results"]:
+            out.append((kind, title, _summary_table(data, kind), _detail_table(data, kind)))
+    return out
+
+
+def write_leaderboard_page(data: dict, out: str | Path, *, image: str | None = None,
+                           nav: Iterable = (("leaderboard.html", "Leaderboard"),)) -> Path:
+    """``leaderboard.html`` from a leaderboard JSON dict (:mod:`plvo_bench.harness.leaderboard`);
+    ``image`` is a file name in the same folder (the bar plot) or None."""
+    for key in ("conditions", "points", "lines", "gap", "pairs", "protocol", "sequences"):
+        if key not in data:
+            raise HtmlError(f"{out}: leaderboard data has no key '{key}' (expected a leaderboard.json of schema 1)")
+    return render_page("leaderboard.html.j2", out, page="leaderboard", title="Matcher leaderboard", nav=nav,
+                       data=data, tables=leaderboard_tables(data), plugins=_plugin_list(data),
+                       image=image, skipped=data.get("skipped", []))
