@@ -46,7 +46,7 @@ def ingest_benchmarks(path: str | Path, reference: str) -> dict:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
-        items = {b["fullname"] if "fullname" in b else b["name"]: _item(b) for b in data["benchmarks"]}
+        items = {b["name"]: _item(b) for b in data["benchmarks"]}
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise PlvoError(f"{path}: not a pytest-benchmark JSON ({type(e).__name__}: {e})") from e
     ref = _reference(items, reference, path)
