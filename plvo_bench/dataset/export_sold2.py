@@ -1,4 +1,4 @@
-"""Export rendered drives as a SOLD2 fine-tuning dataset with *exact* line labels.
+"""Export rendered drives as SOLD2 fine-tuning data that SOLD2's own code loads unmodified.
 
 The paper (Sec. III) fine-tunes SOLD2 on weather/lighting variants of CARLA drives and
 uses SOLD2's own clear-day detections as pseudo ground truth for the adverse variants.
@@ -6,68 +6,67 @@ We render the same drive under every condition *and* know the exact 2D lines, so
 label of a frame is its GT line set (:mod:`plvo_bench.gt.lines2d`), shared by the
 image of that frame under every condition.
 
-Output layout (``out/``)::
+SOLD2 (cvg/SOLD2) has no generic image-folder dataset: ``get_dataset`` knows only
+synthetic_shape | wireframe | holicity | merge. We write the layout of its **Wireframe**
+class, so ``out/`` *is* a SOLD2 ``DATASET_ROOT``::
 
-    images/<key>.png                 gray uint8, resized to the training frame (H, W)
-    export_datasets/<name>.h5        one group per key: junctions (N, 2) float32 (row, col),
-                                     line_map (N, N) int32; the groups of one frame's
-                                     conditions are HDF5 hard links to one group
-    splits.json, train.txt, val.txt  image keys per split (all conditions of a frame in
-                                     the same split, so no frame leaks across splits)
-    export.json                      manifest: sources, conditions, resize, counts, seed,
-                                     the SOLD2 config keys to set
-    README.md, preview.png
+    wireframe/train/<stem>_0.png         3-channel uint8 (R = G = B): ``gray_scale: true``
+    wireframe/train/<stem>_0_label.npz   runs skimage's rgb2gray, which needs 3 channels
+    wireframe/valid/<stem>_0.png ...     (+ <stem>_line.mat: checked in SOLD2's test mode)
+    export_datasets/<name>_train.h5      key = zero-padded index of the sorted PNG list of
+    export_datasets/<name>_valid.h5      the split (num_pad = ceil(log10(n)) + 1): groups
+                                         junctions (N, 2) float32 (row, col), line_map
+                                         (N, N) int32; one frame's conditions are hard
+                                         links to one group
+    sold2_wireframe_<name>.yaml          SOLD2 dataset config that works as written
+    export.json, splits.json, README.md, preview.png
 
-``key = <sequence>__<condition>__<camera>_<frame:06d>``.
+``stem = <sequence>__<condition>__<camera>_<frame:06d>``; the ``_0`` suffix is L-CNN's
+(SOLD2 derives the ``_line.mat`` name by cutting the last two characters of the prefix).
+``wireframe/valid`` is SOLD2's test split. Train/valid are split by **world** (the
+scenario seed, the rule of :func:`plvo_bench.suites.check_heldout`): a world's drives,
+conditions and frames are all on one side, so held-out worlds never reach training.
 
-Label construction, in the resized frame (SOLD2 reads the coordinates as they are):
-
-1. Segment endpoints are mapped with the pixel-centre-aware scaling of
-   :meth:`plvo_bench.conventions.Intrinsics.scaled` (``u' = (u + 0.5) W'/W - 0.5``),
-   the same mapping ``cv2.resize`` applies to the image.
-2. Endpoints are clipped to the pixel-centre extent ``[0, W'-1] x [0, H'-1]``: GT
-   segments cut by the image border end at -0.5 / W-0.5, and SOLD2 rounds junctions to
-   pixel indices when it draws its heatmaps. This moves a border endpoint by <= 0.5 px.
-3. Segments shorter than ``min_length_px`` (resized frame) are dropped.
-4. Endpoints closer than ``merge_px`` (default 1.5 px) are merged into one junction
-   (single linkage: connected components of the "closer than merge_px" graph; the
-   junction is the mean of its endpoints), so lines meeting at a corner share a
-   junction. Exact GT corners coincide to float precision; the tolerance absorbs the
-   clipping of step 2 and the <= step_px/2 error of occlusion-cut ends. A segment whose
-   two ends merge is dropped.
-5. ``line_map[a, b] = line_map[b, a] = 1`` for every kept segment (a, b); the diagonal is 0.
-
-Known simplification: a T-junction (one line ending on another line's interior) does not
-split the through line; SOLD2's line_map has no notion of it either.
+Labels (:mod:`plvo_bench.dataset.sold2_labels`) are in the resized training frame
+(SOLD2 does not rescale exported junctions): endpoints are mapped with the pixel-centre
+scaling of :meth:`plvo_bench.conventions.Intrinsics.scaled`, clipped along the line to the
+pixel-centre extent, clustered without chaining (radius <= 1.5 px), and every GT segment
+is accounted for as dropped (by reason), merged (duplicate junction pair) or kept.
 """
 from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass, field
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from ..atomic import atomic_path, write_json, write_text
 from ..conventions import Intrinsics
-from ..errors import PlvoError
+from ..errors import DatasetError, PlvoError
+from ..paths import NAME_RULE, is_safe_name
 from ..seeding import rng
-from .formats import read_png, write_png
-from .layout import CAMERAS, MANIFEST
-from .reader import Sequence
+from .formats import read_json, read_png, write_npz, write_png
+from .cache import KEY_FILE, SEQUENCE_DIR
+from .layout import CAMERAS, MANIFEST, is_tmp
+from .reader import Sequence, find_sequences
+from .sold2_labels import (MAX_MERGE_PX, NMS_MODES, FrameLabels, LabelParams, LabelStats, lcnn_label,
+                           segments_to_labels)
+from .sold2_yaml import sold2_dataset_yaml
 
 log = logging.getLogger(__name__)
 
 CONDITION_ORDER = ("clear", "fog", "night", "glare")
-FORMAT = "plvo-sold2-export"
-FORMAT_VERSION = 1
-DEFAULT_SPLIT = {"train": 0.9, "val": 0.1}
+FORMAT = "plvo-sold2-wireframe"
+FORMAT_VERSION = 2
+SPLITS = ("train", "valid")  # SOLD2's folder names; "valid" is its test mode
 PARAMS_FILE = ".export_params.json"  # written first: guards resuming into a foreign export
+LCNN_SUFFIX = "_0"
+SOLD2_CACHE_NAMES = ("wireframe_train_cache.pkl", "wireframe_test_cache.pkl")
 
 
 class ExportError(PlvoError):
@@ -76,38 +75,268 @@ class ExportError(PlvoError):
         super().__init__(f"{where}: {what}")
 
 
-@dataclass
-class FrameLabels:
-    """SOLD2 labels of one image, in the resized frame."""
+# ----------------------------------------------------------------------------- config
 
-    junctions: np.ndarray  # (N, 2) float32 (row, col)
-    line_map: np.ndarray  # (N, N) int32 symmetric 0/1, zero diagonal
-    dropped_short: int = 0
-    merged: int = 0  # endpoints absorbed into another endpoint's junction
+@dataclass
+class ExportConfig:
+    """Every export parameter; a TOML file with these keys (top level) is read strictly."""
+
+    size: tuple[int, int] = (512, 512)  # (H, W) training frame, sides multiples of 8
+    cameras: tuple[str, ...] = ("left",)
+    conditions: tuple[str, ...] | None = None  # None: every rendered condition of each drive
+    min_length_px: float = 8.0
+    merge_px: float = MAX_MERGE_PX
+    nms: str = "off"  # "cell": one junction per nms_cell_px cell, then at most max_junctions
+    nms_cell_px: int = 8
+    max_junctions: int = 300
+    val_fraction: float = 0.2  # of the worlds (ignored when val_worlds is given)
+    val_worlds: tuple[int | str, ...] = ()  # world seeds or sequence names held out as valid
+    seed: int = 0
+    name: str = "plvo"
+
+    def labels(self) -> LabelParams:
+        return LabelParams(self.min_length_px, self.merge_px, self.nms, self.nms_cell_px, self.max_junctions)
+
+
+def check_size(size: object, where: str = "size") -> tuple[int, int]:
+    """(H, W) of the training frame; SOLD2's backbone needs sides that are multiples of 8."""
+    try:
+        h, w = (int(s) for s in size)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise ExportError(where, f"expected (H, W) two integers, got {size!r}") from None
+    if h <= 0 or w <= 0 or h % 8 or w % 8 or (h, w) != tuple(size):  # type: ignore[arg-type]
+        raise ExportError(where, f"expected positive integer sides that are multiples of 8 "
+                                 f"(e.g. 512 512), got {tuple(size)!r}")  # type: ignore[arg-type]
+    return h, w
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_num(v: object) -> bool:
+    return (_is_int(v) or isinstance(v, float)) and math.isfinite(float(v))  # type: ignore[arg-type]
+
+
+def _str_list(v: object, where: str, allowed: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    if isinstance(v, str) or not isinstance(v, (list, tuple)) or not v or \
+            not all(isinstance(x, str) for x in v):
+        raise ExportError(where, f"expected a non-empty list of names, got {v!r}")
+    bad = [x for x in v if allowed is not None and x not in allowed]
+    if bad:
+        raise ExportError(where, f"expected names from {allowed}, got {bad[0]!r}")
+    return tuple(dict.fromkeys(v))
+
+
+def validate_config(cfg: ExportConfig, where: str = "config") -> ExportConfig:
+    """Every value checked; errors name the key and what was expected."""
+    k = lambda key: f"{where}: key '{key}'"  # noqa: E731
+    size = check_size(cfg.size, k("size"))
+    cams = _str_list(cfg.cameras, k("cameras"), CAMERAS)
+    conds = None if cfg.conditions is None else _str_list(cfg.conditions, k("conditions"))
+    if not _is_num(cfg.min_length_px) or cfg.min_length_px < 0:
+        raise ExportError(k("min_length_px"), f"expected a length >= 0 px, got {cfg.min_length_px!r}")
+    if not _is_num(cfg.merge_px) or not 0 <= cfg.merge_px <= MAX_MERGE_PX:
+        raise ExportError(k("merge_px"), f"expected a radius in [0, {MAX_MERGE_PX}] px (junctions stay "
+                                         f"within it of their endpoints), got {cfg.merge_px!r}")
+    if cfg.nms not in NMS_MODES:
+        raise ExportError(k("nms"), f"expected one of {NMS_MODES}, got {cfg.nms!r}")
+    for key in ("nms_cell_px", "max_junctions", "seed"):
+        v = getattr(cfg, key)
+        if not _is_int(v) or v < (0 if key == "seed" else 1):
+            raise ExportError(k(key), f"expected an integer >= {0 if key == 'seed' else 1}, got {v!r}")
+    if not _is_num(cfg.val_fraction) or not 0 < cfg.val_fraction < 1:
+        raise ExportError(k("val_fraction"), f"expected a fraction of the worlds in (0, 1), got {cfg.val_fraction!r}")
+    vw = cfg.val_worlds
+    if isinstance(vw, str) or not isinstance(vw, (list, tuple)) or \
+            not all(_is_int(x) or isinstance(x, str) for x in vw):
+        raise ExportError(k("val_worlds"), f"expected a list of world seeds or sequence names, got {vw!r}")
+    if not is_safe_name(cfg.name):
+        raise ExportError(k("name"), f"expected {NAME_RULE}, got {cfg.name!r}")
+    return ExportConfig(size, cams, conds, float(cfg.min_length_px), float(cfg.merge_px), cfg.nms,
+                        int(cfg.nms_cell_px), int(cfg.max_junctions), float(cfg.val_fraction),
+                        tuple(int(x) if _is_int(x) else x for x in vw), int(cfg.seed), cfg.name)
+
+
+def config_from_dict(data: dict, where: str = "config") -> ExportConfig:
+    """Strict: an unknown key is an error naming it and the known keys."""
+    if not isinstance(data, dict):
+        raise ExportError(where, f"expected a table of export keys, got {type(data).__name__}")
+    known = [f.name for f in fields(ExportConfig)]
+    for key in data:
+        if key not in known:
+            raise ExportError(f"{where}: key '{key}'", f"unknown key (expected one of {', '.join(known)})")
+    values = {key: tuple(v) if isinstance(v, list) else v for key, v in data.items()}
+    return validate_config(ExportConfig(**values), where)
+
+
+def load_config(path: str | Path) -> ExportConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise ExportError(path, f"cannot read the export config ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ExportError(path, f"not valid TOML: {e}") from None
+    return config_from_dict(data, str(path))
+
+
+# ----------------------------------------------------------------------------- drives
+
+@dataclass
+class Drive:
+    """One rendered drive (a sequence name + its seeds) and its condition folders."""
+
+    name: str
+    world: int  # scenario seed: a world is its seed (plvo_bench.suites.check_heldout)
+    identity: str
+    sequences: dict[str, Sequence] = field(repr=False)
 
     @property
-    def num_lines(self) -> int:
-        return int(self.line_map.sum() // 2)
+    def conditions(self) -> list[str]:
+        return sorted(self.sequences, key=_condition_key)
 
-    def segments_rc(self) -> np.ndarray:
-        """(L, 2, 2) junction pairs (row, col) of the lines, i < j."""
-        i, j = np.nonzero(np.triu(self.line_map, 1))
-        return np.stack([self.junctions[i], self.junctions[j]], axis=1)
+    @property
+    def reference(self) -> Sequence:
+        return self.sequences[self.conditions[0]]
+
+    def __len__(self) -> int:
+        return len(self.reference)
+
+
+def _condition_key(name: str) -> tuple[int, str]:
+    return (CONDITION_ORDER.index(name) if name in CONDITION_ORDER else len(CONDITION_ORDER), name)
+
+
+def _drive_name(folder: Path, seq: str) -> str:
+    """A suite cache stores every drive as ``<key>/seq/<condition>`` (the key ignores names):
+    the entry's key.json label ("suite NAME: <sequence>/<condition>") names the drive."""
+    if seq != SEQUENCE_DIR or folder.parent.name != SEQUENCE_DIR:
+        return seq
+    try:
+        label = json.loads((folder.parent.parent / KEY_FILE).read_text())["label"]
+        name = label.rsplit(": ", 1)[-1].rsplit("/", 1)[0]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return seq
+    return name if is_safe_name(name) else seq
+
+
+def _drive_of(folder: Path) -> tuple[str, str, int, str]:
+    """(identity, sequence name, world seed, condition) of one condition folder's manifest.
+    The identity is what makes two condition folders renders of one drive: the world, drive
+    and camera settings and their seeds (not the condition, not the render settings)."""
+    man_path = folder / MANIFEST
+    if not man_path.is_file():
+        raise ExportError(folder, f"no {MANIFEST}: the render is incomplete (finish it, e.g. "
+                                  "'plvo-bench suite render SUITE' or 'plvo-bench render SCENARIO')")
+    man = read_json(man_path)
+    try:
+        seq, cond, seeds, sc = man["sequence"], man["condition"], man["seeds"], man["scenario"]
+        world = int(seeds["scenario"])
+        identity = json.dumps({"seeds": [seeds["scenario"], seeds.get("world"), seeds.get("drive")],
+                               **{k: sc.get(k) for k in ("world", "drive", "camera")}}, sort_keys=True)
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ExportError(man_path, "expected keys 'sequence', 'condition', 'seeds.scenario' and "
+                                    "'scenario' (a table)") from None
+    name = _drive_name(folder, seq)
+    if not is_safe_name(name) or "__" in name:
+        raise ExportError(man_path, f"key 'sequence': expected {NAME_RULE} without '__', got {name!r}")
+    return identity, name, world, cond
+
+
+def find_drives(roots: list[Path], conditions: tuple[str, ...] | None) -> list[Drive]:
+    """Rendered sequences under ``roots`` (sequence folders, scenario outputs, suite caches:
+    :func:`plvo_bench.dataset.reader.find_sequences`), grouped into drives by manifest."""
+    if not roots:
+        raise ExportError("roots", "expected one or more rendered sequence folders or suite caches")
+    try:
+        folders = find_sequences(roots)
+    except DatasetError as e:
+        raise ExportError(e.path, e.what) from None
+    drives: dict[str, Drive] = {}
+    where: dict[tuple[str, str], Path] = {}
+    for folder in folders:
+        identity, seq, world, cond = _drive_of(folder)
+        d = drives.setdefault(identity, Drive(seq, world, identity, {}))
+        if cond in d.sequences:
+            if where[identity, cond].resolve() != folder.resolve():
+                raise ExportError(folder, f"drive '{seq}' condition '{cond}' is also at "
+                                          f"{where[identity, cond]}: give it once")
+            continue
+        where[identity, cond] = folder
+        d.sequences[cond] = Sequence.open(folder)
+    out = _unique_names(list(drives.values()))
+    return [_select(d, conditions) for d in sorted(out, key=lambda d: (d.name, d.world))]
+
+
+def _unique_names(drives: list[Drive]) -> list[Drive]:
+    """Distinct drives sharing a name get ``_w<world seed>``, then a hash of their identity:
+    image names must not collide, and the same inputs must always give the same names."""
+    import hashlib
+
+    for suffix in (lambda d: f"_w{d.world}", lambda d: "_" + hashlib.sha1(d.identity.encode()).hexdigest()[:8]):
+        names = [d.name for d in drives]
+        for d in drives:
+            if names.count(d.name) > 1:
+                d.name += suffix(d)
+    return drives
+
+
+def _select(d: Drive, conditions: tuple[str, ...] | None) -> Drive:
+    if conditions is not None:
+        missing = [c for c in conditions if c not in d.sequences]
+        if missing:
+            raise ExportError(d.reference.path.parent / missing[0],
+                              f"condition '{missing[0]}' of drive '{d.name}' not rendered "
+                              f"(available: {', '.join(d.conditions)})")
+        d = Drive(d.name, d.world, d.identity, {c: d.sequences[c] for c in conditions})
+    ref = d.reference
+    for c, s in d.sequences.items():
+        if len(s) != len(ref) or s.intrinsics != ref.intrinsics:
+            raise ExportError(s.path, f"{len(s)} frames {s.intrinsics.width}x{s.intrinsics.height}, "
+                                      f"expected those of '{d.conditions[0]}' ({len(ref)} frames "
+                                      f"{ref.intrinsics.width}x{ref.intrinsics.height}): conditions "
+                                      "must be renders of the same drive")
+    return d
+
+
+def _check_same_gt(d: Drive, i: int, lines_ref) -> None:
+    """The labels are shared across conditions only if the GT lines really are the same."""
+    for c in d.conditions[1:]:
+        other = d.sequences[c].lines(i)
+        for cam, a, b in zip(CAMERAS, lines_ref, other):
+            if a.segments.shape != b.segments.shape or not np.array_equal(a.segments, b.segments):
+                raise ExportError(d.sequences[c].layout.lines(i),
+                                  f"{cam} GT lines differ from condition '{d.conditions[0]}': "
+                                  "not the same drive, labels cannot be shared")
+
+
+# ----------------------------------------------------------------------------- split
+
+def split_worlds(drives: list[Drive], cfg: ExportConfig) -> dict[int, str]:
+    """World seed -> "train" | "valid". SOLD2 builds its test set from wireframe/valid and
+    fails on an empty folder (``log10(0)``), so both sides must get a world."""
+    worlds = sorted({d.world for d in drives})
+    if cfg.val_worlds:
+        by_name = {d.name: d.world for d in drives}
+        val = set()
+        for w in cfg.val_worlds:
+            if isinstance(w, str) and w not in by_name or _is_int(w) and w not in worlds:
+                raise ExportError("val_worlds", f"unknown world {w!r} (exported worlds: {worlds}, "
+                                                f"sequences: {sorted(by_name)})")
+            val.add(by_name[w] if isinstance(w, str) else int(w))
+    else:
+        n_val = min(len(worlds) - 1, max(1, round(cfg.val_fraction * len(worlds))))
+        order = rng(cfg.seed, "sold2-world-split").permutation(len(worlds))
+        val = {worlds[k] for k in order[:n_val]}
+    if len(worlds) < 2 or not val or val == set(worlds):
+        raise ExportError("split", f"{len(worlds)} world(s) {worlds}, {len(val)} held out: SOLD2 needs "
+                                   "images in both wireframe/train and wireframe/valid, split by world; "
+                                   "export drives of two or more worlds (e.g. a suite's cache)")
+    return {w: "valid" if w in val else "train" for w in worlds}
 
 
 # ----------------------------------------------------------------------------- labels
-
-def check_size(size) -> tuple[int, int]:
-    """(H, W) of the training frame; SOLD2's backbone needs sides that are multiples of 8."""
-    try:
-        h, w = (int(s) for s in size)
-    except (TypeError, ValueError):
-        raise ExportError("size", f"expected (H, W) two integers, got {size!r}") from None
-    if h <= 0 or w <= 0 or h % 8 or w % 8 or (h, w) != tuple(size):
-        raise ExportError("size", f"expected positive integer sides that are multiples of 8 "
-                                  f"(e.g. 512 512), got {tuple(size)!r}")
-    return h, w
-
 
 def scale_segments(segments: np.ndarray, src: Intrinsics, dst: Intrinsics) -> np.ndarray:
     """(S, 4) x1 y1 x2 y2 in ``src`` pixels -> ``dst`` pixels (same field of view)."""
@@ -117,196 +346,138 @@ def scale_segments(segments: np.ndarray, src: Intrinsics, dst: Intrinsics) -> np
     return np.stack([u, v], -1).reshape(-1, 4)
 
 
-def segments_to_labels(segments_xy: np.ndarray, size: tuple[int, int], *,
-                       min_length_px: float, merge_px: float) -> FrameLabels:
-    """Segments (S, 4) x1 y1 x2 y2 already in the (H, W) training frame -> SOLD2 labels."""
-    h, w = size
-    s = np.asarray(segments_xy, np.float64).reshape(-1, 2, 2).copy()
-    s[..., 0] = np.clip(s[..., 0], 0.0, w - 1.0)
-    s[..., 1] = np.clip(s[..., 1], 0.0, h - 1.0)
-    keep = np.linalg.norm(s[:, 0] - s[:, 1], axis=1) >= min_length_px
-    dropped = int((~keep).sum())
-    s = s[keep]
-    if len(s) == 0:
-        return FrameLabels(np.zeros((0, 2), np.float32), np.zeros((0, 0), np.int32), dropped, 0)
-    pts = s.reshape(-1, 2)  # endpoint 2k, 2k+1 of segment k
-    pairs = cKDTree(pts).query_pairs(merge_px, output_type="ndarray")
-    n = len(pts)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    ncomp, comp = connected_components(graph, directed=False)
-    counts = np.bincount(comp, minlength=ncomp)
-    junc_xy = np.zeros((ncomp, 2))
-    np.add.at(junc_xy, comp, pts)
-    junc_xy /= counts[:, None]
-    a, b = comp[0::2], comp[1::2]
-    ok = a != b
-    # Junctions of collapsed segments only: drop them so every junction has a line.
-    used = np.unique(np.concatenate([a[ok], b[ok]]))
-    remap = np.full(ncomp, -1)
-    remap[used] = np.arange(len(used))
-    line_map = np.zeros((len(used), len(used)), np.int32)
-    line_map[remap[a[ok]], remap[b[ok]]] = 1
-    line_map[remap[b[ok]], remap[a[ok]]] = 1
-    junctions = junc_xy[used][:, ::-1].astype(np.float32)  # (x, y) -> (row, col)
-    return FrameLabels(junctions, line_map, dropped + int((~ok).sum()), n - ncomp)
-
-
-# ----------------------------------------------------------------------------- sources
-
 @dataclass
-class Source:
-    """One sequence root (``<render out>/<sequence>``) and the conditions to export."""
+class LabelSet:
+    """The labels of one (drive, camera, frame): shared by its images under every condition."""
 
-    root: Path
-    name: str
-    conditions: list[str]
-    sequences: dict[str, Sequence] = field(repr=False)
+    drive: Drive
+    camera: str
+    frame: int
+    labels: FrameLabels
+    split: str
 
-    @property
-    def reference(self) -> Sequence:
-        """Condition whose GT lines are the labels (all conditions must agree)."""
-        return self.sequences[self.conditions[0]]
-
-    def __len__(self) -> int:
-        return len(self.reference)
+    def stems(self) -> list[str]:
+        return [image_stem(self.drive.name, c, self.camera, self.frame) for c in self.drive.conditions]
 
 
-def _condition_key(name: str):
-    return (CONDITION_ORDER.index(name) if name in CONDITION_ORDER else len(CONDITION_ORDER), name)
+def image_stem(sequence: str, condition: str, camera: str, frame: int) -> str:
+    return f"{sequence}__{condition}__{camera}_{int(frame):06d}{LCNN_SUFFIX}"
 
 
-def open_source(root, conditions=None) -> Source:
-    root = Path(root)
-    if not root.is_dir():
-        raise ExportError(root, "not a directory (expected a rendered sequence folder, e.g. out/tiny)")
-    if (root / "calib.json").is_file() or (root / MANIFEST).is_file():
-        raise ExportError(root, f"is a condition folder; pass the sequence folder {root.parent}")
-    found = sorted((d.name for d in root.iterdir() if d.is_dir() and (d / "calib.json").is_file()),
-                   key=_condition_key)
-    if not found:
-        raise ExportError(root, "no condition folders with calib.json inside "
-                                "(expected <root>/<condition>/calib.json; render the scenario first)")
-    if conditions is None:
-        conds = found
-    else:
-        conds = list(dict.fromkeys(conditions))
-        if not conds:
-            raise ExportError(root, "no conditions selected (expected one or more of "
-                                    f"{', '.join(found)})")
-        missing = [c for c in conds if c not in found]
-        if missing:
-            raise ExportError(root / missing[0], f"condition '{missing[0]}' not rendered here "
-                                                 f"(available: {', '.join(found)})")
-    seqs = {c: Sequence.open(root / c) for c in conds}
-    ref = seqs[conds[0]]
-    for c, s in seqs.items():
-        if len(s) != len(ref) or s.intrinsics != ref.intrinsics:
-            raise ExportError(root / c, f"{len(s)} frames {s.intrinsics.width}x{s.intrinsics.height}"
-                                        f", expected those of '{conds[0]}' ({len(ref)} frames "
-                                        f"{ref.intrinsics.width}x{ref.intrinsics.height}): "
-                                        "conditions must be renders of the same drive")
-    return Source(root, root.name, conds, seqs)
+def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str],
+                   progress: bool) -> list[LabelSet]:
+    from tqdm import tqdm
 
-
-def _check_same_gt(src: Source, i: int, lines_ref) -> None:
-    """The labels are shared across conditions only if the GT lines really are the same."""
-    for c in src.conditions[1:]:
-        other = src.sequences[c].lines(i)
-        for cam, a, b in zip(CAMERAS, lines_ref, other):
-            if a.segments.shape != b.segments.shape or not np.array_equal(a.segments, b.segments):
-                raise ExportError(src.sequences[c].layout.lines(i),
-                                  f"{cam} GT lines differ from condition '{src.conditions[0]}': "
-                                  "not the same drive, labels cannot be shared")
-
-
-# ----------------------------------------------------------------------------- split
-
-def image_key(sequence: str, condition: str, camera: str, frame: int) -> str:
-    return f"{sequence}__{condition}__{camera}_{int(frame):06d}"
-
-
-def _fraction_counts(n: int, fractions: dict[str, float]) -> dict[str, int]:
-    names = list(fractions)
-    f = np.array([fractions[k] for k in names], np.float64)
-    f = f / f.sum()
-    raw = f * n
-    cnt = np.floor(raw).astype(int)
-    for k in np.argsort(-(raw - cnt), kind="stable")[: n - cnt.sum()]:
-        cnt[k] += 1
-    # A requested split is never empty when there are enough frames for all of them.
-    for k in range(len(names)):
-        if f[k] > 0 and cnt[k] == 0 and n >= int((f > 0).sum()):
-            cnt[k] += 1
-            cnt[int(np.argmax(cnt))] -= 1
-    return dict(zip(names, cnt.tolist()))
-
-
-def assign_splits(groups: list[tuple[str, str, int]], split, seed: int) -> dict[tuple, str]:
-    """Frame groups (sequence, camera, frame) -> split name.
-
-    ``split`` maps split names either to fractions (random by frame group, from ``seed``)
-    or to lists of sequence names (by sequence; every sequence exactly once).
-    """
-    split = DEFAULT_SPLIT if split is None else split
-    if not isinstance(split, dict) or not split:
-        raise ExportError("split", f"expected {{name: fraction}} or {{name: [sequence, ...]}}, got {split!r}")
-    values = list(split.values())
-    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        if any(v < 0 for v in values) or sum(values) <= 0:
-            raise ExportError("split", f"fractions must be >= 0 with a positive sum, got {split!r}")
-        order = rng(seed, "sold2-split").permutation(len(groups))
-        out, start = {}, 0
-        for name, c in _fraction_counts(len(groups), split).items():
-            for k in order[start:start + c]:
-                out[groups[k]] = name
-            start += c
-        return out
-    if all(isinstance(v, (list, tuple)) and all(isinstance(s, str) for s in v) for v in values):
-        owner: dict[str, str] = {}
-        for name, seqs in split.items():
-            for s in seqs:
-                if s in owner:
-                    raise ExportError(f"split.{name}", f"sequence '{s}' is also in split '{owner[s]}'")
-                owner[s] = name
-        present = sorted({g[0] for g in groups})
-        for s in present:
-            if s not in owner:
-                raise ExportError("split", f"sequence '{s}' is in no split (splits: {', '.join(split)})")
-        for s in owner:
-            if s not in present:
-                raise ExportError("split", f"unknown sequence '{s}' (exported: {', '.join(present)})")
-        return {g: owner[g[0]] for g in groups}
-    raise ExportError("split", f"expected all fractions or all lists of sequence names, got {split!r}")
+    total = sum(len(d) for d in drives) * len(cfg.cameras)
+    out = []
+    with tqdm(total=total, desc="export-sold2 labels", unit="frame", disable=not progress) as bar:
+        for d in drives:
+            K = d.reference.intrinsics
+            dst = K.scaled(cfg.size[1], cfg.size[0])
+            for i in range(len(d)):
+                lines = d.reference.lines(i)  # both cameras come in one file
+                _check_same_gt(d, i, lines)
+                for cam in cfg.cameras:
+                    seg = scale_segments(lines[CAMERAS.index(cam)].segments, K, dst)
+                    out.append(LabelSet(d, cam, i, segments_to_labels(seg, cfg.size, cfg.labels()),
+                                        split[d.world]))
+                    bar.update(1)
+    return out
 
 
 # ----------------------------------------------------------------------------- writing
 
+def sold2_key(index: int, n: int) -> str:
+    """SOLD2's h5 key of the ``index``-th of ``n`` sorted images (Wireframe.get_padded_filename)."""
+    num_pad = int(math.ceil(math.log10(n)) + 1)
+    return f"{index:0{num_pad}d}"
+
+
 def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     h, w = size
-    if img.shape == (h, w):
+    if img.shape[:2] == (h, w):
         return img
     # INTER_AREA averages when shrinking (no aliasing); it degrades to nearest when growing.
     down = h <= img.shape[0] and w <= img.shape[1]
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if down else cv2.INTER_LINEAR)
 
 
-def _write_h5(path: Path, entries: list[tuple[list[str], FrameLabels]]) -> None:
+def _clean_split_dir(folder: Path, expected: set[str]) -> None:
+    """SOLD2 lists every ``*.png`` of the folder: a killed run's temporaries (named
+    ``.<name>.<random>.tmp.png``) or images of an earlier export would shift the keys."""
+    if not folder.is_dir():
+        return
+    for p in folder.iterdir():
+        base = p.name[:-len("_label.npz")] if p.name.endswith("_label.npz") else p.stem
+        if is_tmp(p) or (p.suffix == ".png" and p.stem not in expected) or \
+                (p.name.endswith("_label.npz") and base not in expected):
+            p.unlink()
+        elif p.name.endswith("_line.mat") and p.name[:-len("_line.mat")] + LCNN_SUFFIX not in expected:
+            p.unlink()
+
+
+def _write_image_files(folder: Path, stem: str, img: np.ndarray, npz: dict, lab: FrameLabels,
+                       valid: bool) -> None:
+    """Labels first, the PNG last: a PNG on disk means its image is complete (resume)."""
+    write_npz(folder / f"{stem}_label.npz", **npz)
+    if valid:
+        from scipy.io import savemat
+
+        # SOLD2 only checks that it exists (test mode); we store the lines as x1 y1 x2 y2.
+        seg = lab.segments_rc()[..., ::-1].reshape(-1, 4).astype(np.float64)
+        with atomic_path(folder / f"{stem[:-len(LCNN_SUFFIX)]}_line.mat") as tmp:
+            savemat(tmp, {"lines": seg})
+    rgb = np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img
+    write_png(folder / f"{stem}.png", rgb)
+
+
+def _done(folder: Path, stem: str, valid: bool) -> bool:
+    need = [f"{stem}.png", f"{stem}_label.npz"] + ([f"{stem[:-len(LCNN_SUFFIX)]}_line.mat"] if valid else [])
+    return all((folder / n).is_file() for n in need)
+
+
+def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwrite: bool,
+                 progress: bool) -> int:
+    """Every image of every label set with its ``_label.npz`` (+ ``_line.mat`` in valid);
+    finished images are kept (resume). Returns the number written now."""
+    from tqdm import tqdm
+
+    written = 0
+    total = sum(len(s.drive.conditions) for s in sets)
+    with tqdm(total=total, desc="export-sold2 images", unit="img", disable=not progress) as bar:
+        for s in sets:
+            folder, valid = out / "wireframe" / s.split, s.split == "valid"
+            todo = [(c, st) for c, st in zip(s.drive.conditions, s.stems())
+                    if overwrite or not _done(folder, st, valid)]
+            npz = lcnn_label(s.labels, size) if todo else {}
+            for c, stem in todo:
+                img = _resize(s.drive.sequences[c].image(s.camera, s.frame), size)
+                _write_image_files(folder, stem, img, npz, s.labels, valid)
+                written += 1
+            bar.update(len(s.drive.conditions))
+    return written
+
+
+def write_h5(path: Path, sets: list[LabelSet], keys: dict[str, str]) -> None:
+    """One group per image key; the images of one label set are hard links to one group."""
     import h5py
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
-            f.attrs["coordinates"] = "junctions (row, col) in the resized frame, integer = pixel centre"
-            for keys, lab in entries:
-                g = f.create_group(keys[0])
-                g.create_dataset("junctions", data=lab.junctions.astype(np.float32))
-                g.create_dataset("line_map", data=lab.line_map.astype(np.int32))
-                for k in keys[1:]:
-                    f[k] = g  # hard link: one frame's conditions share one label group
+            f.attrs["coordinates"] = "junctions (row, col) in the training frame, integer = pixel centre"
+            for s in sets:
+                ks = [keys[st] for st in s.stems()]
+                g = f.create_group(ks[0])
+                g.create_dataset("junctions", data=s.labels.junctions.astype(np.float32))
+                # line_map is mostly zeros: gzip keeps a 500-junction map at a few kB.
+                g.create_dataset("line_map", data=s.labels.line_map, compression="gzip", compression_opts=4)
+                for k in ks[1:]:
+                    f[k] = g
 
 
-def draw_labels(gray: np.ndarray, lab: FrameLabels) -> np.ndarray:
-    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+def draw_labels(rgb: np.ndarray, lab: FrameLabels) -> np.ndarray:
+    img = np.ascontiguousarray(rgb[..., ::-1])
     for (r1, c1), (r2, c2) in lab.segments_rc():
         cv2.line(img, (int(round(c1 * 16)), int(round(r1 * 16))), (int(round(c2 * 16)), int(round(r2 * 16))),
                  (0, 255, 0), 1, cv2.LINE_AA, shift=4)
@@ -315,177 +486,155 @@ def draw_labels(gray: np.ndarray, lab: FrameLabels) -> np.ndarray:
     return img
 
 
-def _label_text(img: np.ndarray, text: str) -> np.ndarray:
-    for col, th in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-        cv2.putText(img, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, col, th, cv2.LINE_AA)
-    return img
-
-
-def write_preview(out: Path, samples: list[tuple[str, FrameLabels]], size: tuple[int, int],
-                  path: Path | None = None, tile_max: int = 384) -> Path:
+def write_preview(out: Path, sets: list[LabelSet], size: tuple[int, int], n: int, tile_max: int = 384) -> Path:
     """Grid of exported images with their junctions (red) and lines (green)."""
     tiles = []
-    for key, lab in samples:
-        gray = read_png(out / "images" / f"{key}.png", dtype=np.uint8, shape=size)
-        tiles.append(_label_text(draw_labels(gray, lab), f"{key}  J={len(lab.junctions)} L={lab.num_lines}"))
-    s = min(1.0, tile_max / max(size))
-    tiles = [cv2.resize(t, (round(size[1] * s), round(size[0] * s)), interpolation=cv2.INTER_AREA)
-             if s < 1 else t for t in tiles]
+    for s in sets[:n]:
+        stem = s.stems()[0]
+        rgb = read_png(out / "wireframe" / s.split / f"{stem}.png", dtype=np.uint8, shape=(*size, 3))
+        t = draw_labels(rgb, s.labels)
+        text = f"{s.split}/{stem} J={len(s.labels.junctions)} L={s.labels.num_lines}"
+        for col, th in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+            cv2.putText(t, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, col, th, cv2.LINE_AA)
+        tiles.append(t)
+    sc = min(1.0, tile_max / max(size))
+    if sc < 1:
+        tiles = [cv2.resize(t, (round(size[1] * sc), round(size[0] * sc)), interpolation=cv2.INTER_AREA)
+                 for t in tiles]
     cols = min(2, len(tiles))
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
     grid = np.vstack([np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)])
-    path = path or out / "preview.png"
+    path = out / "preview.png"
     write_png(path, grid[..., ::-1])  # write_png takes RGB
     return path
 
 
-def _readme(name: str, size: tuple[int, int], manifest: dict) -> str:
-    h, w = size
-    c = manifest["counts"]
-    return f"""# {name}: SOLD2 fine-tuning data exported by plvo-bench
+# ----------------------------------------------------------------------------- driver
 
-Exact line ground truth of rendered drives (not detector pseudo-GT); every condition of a
-frame shares that frame's labels.
-
-- `images/<key>.png`: gray uint8 {h}x{w} (H x W); key = `<sequence>__<condition>__<camera>_<frame>`.
-- `export_datasets/{name}.h5`: group per key with `junctions` (N, 2) float32 **(row, col)**
-  in the {h}x{w} frame (integer = pixel centre) and `line_map` (N, N) int32 symmetric 0/1.
-  The groups of one frame's conditions are HDF5 hard links to one group.
-- `splits.json`, `train.txt`, `val.txt`: keys per split (all conditions of a frame together).
-- `export.json`: sources, parameters, counts ({c['images']} images, {c['label_sets']} label sets,
-  {c['lines']} lines, {c['junctions']} junctions over the label sets).
-
-SOLD2 config (dataset section): `gt_source_train: {name}.h5`, `gt_source_test: {name}.h5`
-(SOLD2 joins them with its `export_dataroot`: point it at `export_datasets/` or link the file
-there), `preprocessing.resize: [{h}, {w}]` (the images already have that size, so the
-loader rescales nothing), `gray_scale: true`. SOLD2 has no generic image-folder dataset: the
-dataset class lists `images/<key>.png` of the split and reads `f[key]` from the h5 file.
-"""
-
-
-def export_sold2(sequence_roots: list[Path], out: Path, *, conditions=None, size=(512, 512),
-                 cameras=("left",), min_length_px: float = 8.0, merge_px: float = 1.5,
-                 split=None, seed: int = 0, name: str = "plvo_sold2", overwrite: bool = False,
-                 preview: int = 4, progress: bool = True) -> Path:
-    """Write a SOLD2-compatible dataset of ``sequence_roots`` into ``out``; returns ``out``.
-
-    ``size`` is (H, W) of the training frame, ``min_length_px`` and ``merge_px`` are in that
-    frame. ``split``: ``{name: fraction}`` (by frame, seeded by ``seed``; default
-    train 0.9 / val 0.1) or ``{name: [sequence names]}``. Rerunning with the same parameters
-    keeps finished images (resume) and rewrites the labels and manifest, giving the same
-    result; other parameters into the same folder need ``overwrite=True``.
-    """
-    from tqdm import tqdm
-
-    size = check_size(size)
-    out = Path(out)
-    roots = [Path(r) for r in sequence_roots]
-    if not roots:
-        raise ExportError("sequence_roots", "expected one or more rendered sequence folders")
-    cams = list(dict.fromkeys(cameras))
-    bad = [c for c in cams if c not in CAMERAS]
-    if not cams or bad:
-        raise ExportError("cameras", f"expected a non-empty subset of {CAMERAS}, got {tuple(cameras)!r}")
-    if not (min_length_px >= 0 and merge_px >= 0):
-        raise ExportError("min_length_px/merge_px", "expected non-negative pixel distances")
-    if not name or "/" in name or name.startswith("."):
-        raise ExportError("name", f"expected a plain file stem, got {name!r}")
-    sources = [open_source(r, conditions) for r in roots]
-    names = [s.name for s in sources]
-    for s in sources:
-        if names.count(s.name) > 1:
-            raise ExportError(s.root, f"sequence name '{s.name}' given twice: keys would collide")
-
-    params = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": name, "size_hw": list(size),
-              "cameras": cams, "min_length_px": float(min_length_px), "merge_px": float(merge_px),
-              "split": split if split is not None else DEFAULT_SPLIT, "seed": int(seed),
-              "sources": [{"path": str(s.root.resolve()), "sequence": s.name, "conditions": s.conditions}
-                          for s in sources]}
+def _guard_params(out: Path, params: dict, overwrite: bool) -> None:
     pfile = out / PARAMS_FILE
     if pfile.is_file() and not overwrite:
-        old = json.loads(pfile.read_text())
-        if old != json.loads(json.dumps(params)):
+        if json.loads(pfile.read_text()) != json.loads(json.dumps(params)):
             raise ExportError(out, "holds an export with other parameters (see export.json); "
-                                   "use another --out folder or overwrite=True (--overwrite)")
+                                   "use another --out folder or --overwrite")
     write_json(pfile, params)
 
-    groups = [(s.name, cam, i) for s in sources for cam in cams for i in range(len(s))]
-    assignment = assign_splits(groups, split, seed)
-    by_name = {s.name: s for s in sources}
-    entries: list[tuple[list[str], FrameLabels]] = []
-    splits: dict[str, list[str]] = {k: [] for k in (split or DEFAULT_SPLIT)}
-    written = 0
-    counts = dict(images=0, label_sets=0, empty_frames=0, lines=0, junctions=0,
-                  gt_segments=0, dropped_segments=0, merged_endpoints=0)
-    bar = tqdm(total=len(groups), desc="export-sold2", unit="frame", disable=not progress)
-    cur = None
-    for seq_name, cam, i in groups:
-        src = by_name[seq_name]
-        if cur != (seq_name, i):  # lines of both cameras come in one file
-            cur, lines_ref = (seq_name, i), src.reference.lines(i)
-            _check_same_gt(src, i, lines_ref)
-        K = src.reference.intrinsics
-        lines = lines_ref[CAMERAS.index(cam)]
-        seg = scale_segments(lines.segments, K, K.scaled(size[1], size[0]))
-        lab = segments_to_labels(seg, size, min_length_px=min_length_px, merge_px=merge_px)
-        counts["gt_segments"] += len(lines)
-        counts["dropped_segments"] += lab.dropped_short
-        counts["merged_endpoints"] += lab.merged
-        bar.update(1)
-        if lab.num_lines == 0:  # SOLD2's heatmap/descriptor code needs at least one line
-            counts["empty_frames"] += 1
-            continue
-        keys = [image_key(seq_name, c, cam, i) for c in src.conditions]
-        for c, key in zip(src.conditions, keys):
-            png = out / "images" / f"{key}.png"
-            if overwrite or not png.is_file():  # atomic writes: an existing PNG is complete
-                write_png(png, _resize(src.sequences[c].image(cam, i), size))
-                written += 1
-        entries.append((keys, lab))
-        splits[assignment[(seq_name, cam, i)]].extend(keys)
-        counts["images"] += len(keys)
-        counts["label_sets"] += 1
-        counts["lines"] += lab.num_lines
-        counts["junctions"] += len(lab.junctions)
-    bar.close()
-    if not entries:
-        raise ExportError(out, f"no frame has a line of >= {min_length_px} px in the {size[0]}x{size[1]} "
-                               "frame: nothing to export")
 
-    # Only reachable with overwrite=True (other parameters are refused): images of the old
-    # export that this one does not have would otherwise look like part of it.
-    current = {k for keys, _ in entries for k in keys}
-    for png in (out / "images").glob("*.png"):
-        if png.stem not in current:
-            png.unlink()
-    h5 = out / "export_datasets" / f"{name}.h5"
-    _write_h5(h5, entries)
-    write_json(out / "splits.json", splits)
-    for k, v in splits.items():
-        write_text(out / f"{k}.txt", "".join(f"{key}\n" for key in v))
-    manifest = dict(params)
-    manifest.update({
-        "h5": h5.relative_to(out).as_posix(),
-        "images": "images/<key>.png",
-        "key_format": "<sequence>__<condition>__<camera>_<frame:06d>",
-        "label_source": "exact GT 2D lines (plvo_bench.gt.lines2d), shared by all conditions of a frame",
-        "counts": counts,
-        "split_counts": {k: len(v) for k, v in splits.items()},
-        "source_manifests": {s.name: {c: {"seeds": s.sequences[c].manifest.get("seeds"),
-                                          "scenario": s.sequences[c].manifest.get("scenario")}
-                                      for c in s.conditions} for s in sources},
-        "sold2_config": {"dataset_name": name, "gt_source_train": h5.name, "gt_source_test": h5.name,
-                         "export_dataroot": str(h5.parent.resolve()),
-                         "preprocessing": {"resize": list(size)}, "gray_scale": True},
-    })
+def _split_sets(sets: list[LabelSet]) -> tuple[dict[str, list[LabelSet]], dict[str, LabelStats], LabelStats]:
+    """Label sets with at least one line, per split; every label set's counts go in."""
+    by_split: dict[str, list[LabelSet]] = {k: [] for k in SPLITS}
+    stats = {k: LabelStats() for k in SPLITS}
+    total = LabelStats()
+    for s in sets:
+        stats[s.split].add(s.labels.stats)
+        total.add(s.labels.stats)
+        if s.labels.num_lines:  # SOLD2's line sampling and heat maps need at least one line
+            by_split[s.split].append(s)
+    for k in SPLITS:
+        stats[k].check()
+    total.check()
+    return by_split, stats, total
+
+
+def _keys(sets: list[LabelSet]) -> dict[str, str]:
+    """stem -> SOLD2 key: the padded index in the sorted list of the split's PNG paths."""
+    names = sorted(f"{st}.png" for s in sets for st in s.stems())
+    return {n[:-4]: sold2_key(i, len(names)) for i, n in enumerate(names)}
+
+
+def _verify_listing(folder: Path, keys: dict[str, str]) -> None:
+    got = sorted(p.name for p in folder.iterdir() if p.suffix == ".png")
+    if got != sorted(f"{k}.png" for k in keys):
+        raise ExportError(folder, f"holds {len(got)} PNGs, expected exactly the {len(keys)} exported: "
+                                  "SOLD2 keys the labels by the sorted PNG list")
+
+
+def export_sold2(roots: list[Path], out: Path, cfg: ExportConfig | None = None, *,
+                 overwrite: bool = False, preview: int = 4, progress: bool = True) -> Path:
+    """Write a SOLD2 Wireframe-layout dataset root of the drives under ``roots`` into ``out``.
+
+    Rerunning with the same parameters keeps finished images (resume) and rewrites the
+    labels, h5 files and manifest, giving the same result; other parameters into the same
+    folder need ``overwrite=True``.
+    """
+    cfg = validate_config(cfg or ExportConfig())
+    out = Path(out)
+    drives = find_drives([Path(r) for r in roots], cfg.conditions)
+    split = split_worlds(drives, cfg)
+    params = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": asdict(cfg),
+              "sources": [{"sequence": d.name, "world": d.world, "conditions": d.conditions,
+                           "paths": [str(d.sequences[c].path.resolve()) for c in d.conditions]} for d in drives]}
+    _guard_params(out, params, overwrite)
+    sets = compute_labels(drives, cfg, split, progress)
+    by_split, stats, total = _split_sets(sets)
+    keys = {k: _keys(v) for k, v in by_split.items()}
+    for k in SPLITS:
+        if not keys[k]:
+            raise ExportError(out / "wireframe" / k, "no image with a line of >= "
+                                                     f"{cfg.min_length_px} px: SOLD2 needs both splits")
+        _clean_split_dir(out / "wireframe" / k, set(keys[k]))
+    written = write_images(out, [s for k in SPLITS for s in by_split[k]], cfg.size, overwrite, progress)
+    for k in SPLITS:
+        _verify_listing(out / "wireframe" / k, keys[k])
+        write_h5(out / "export_datasets" / f"{cfg.name}_{k}.h5", by_split[k], keys[k])
+    for name in SOLD2_CACHE_NAMES:  # SOLD2's filename cache would map old keys to old images
+        (out / "wireframe" / name).unlink(missing_ok=True)
+    yaml_path = out / f"sold2_wireframe_{cfg.name}.yaml"
+    write_text(yaml_path, sold2_dataset_yaml(cfg.name, cfg.size, cfg.seed))
+    manifest = _manifest(params, cfg, drives, split, sets, by_split, keys, stats, total, yaml_path)
     if preview:
-        first = entries[0]
-        samples = [(k, first[1]) for k in first[0]][:preview]
-        samples += [(keys[0], lab) for keys, lab in entries[1:]][: max(0, preview - len(samples))]
-        manifest["preview"] = write_preview(out, samples, size).name
+        manifest["preview"] = write_preview(out, by_split["train"][:1] + by_split["valid"][:1] +
+                                            by_split["train"][1:], cfg.size, preview).name
+    write_json(out / "splits.json", {k: {"worlds": sorted(w for w, s in split.items() if s == k), "keys": v}
+                                     for k, v in keys.items()})
     write_json(out / "export.json", manifest)
-    write_text(out / "README.md", _readme(name, size, manifest))
-    log.info("export-sold2: %d images (%d written now), %d label sets, %d lines -> %s",
-             counts["images"], written, counts["label_sets"], counts["lines"], out)
+    write_text(out / "README.md", _readme(manifest))
+    log.info("export-sold2: %s images (%d written now) -> %s", manifest["counts"]["images"], written, out)
     return out
+
+
+def _manifest(params: dict, cfg: ExportConfig, drives: list[Drive], split: dict[int, str],
+              sets: list[LabelSet], by_split: dict[str, list[LabelSet]], keys: dict[str, dict[str, str]],
+              stats: dict[str, LabelStats], total: LabelStats, yaml_path: Path) -> dict:
+    counts = {"images": {k: len(v) for k, v in keys.items()},
+              "label_sets": {k: len(v) for k, v in by_split.items()},
+              # a label set whose every segment was dropped or merged has no image: SOLD2's
+              # line sampling and heat maps need a line
+              "label_sets_without_lines": {k: sum(1 for s in sets if s.split == k and not s.labels.num_lines)
+                                           for k in SPLITS},
+              "segments": total.as_dict(), "segments_by_split": {k: v.as_dict() for k, v in stats.items()}}
+    return {**params, "layout": "SOLD2 Wireframe dataset root (DATASET_ROOT)",
+            "h5": {k: f"export_datasets/{cfg.name}_{k}.h5" for k in SPLITS},
+            "sold2_config": yaml_path.name,
+            "worlds": {k: sorted(w for w, s in split.items() if s == k) for k in SPLITS},
+            "counts": counts,
+            "label_source": "exact GT 2D lines (plvo_bench.gt.lines2d), shared by all conditions of a frame",
+            "invariant": "segments.dropped_total + segments.merged + segments.kept == segments.gt_segments",
+            "source_manifests": {d.name: {"world": d.world, "seeds": d.reference.manifest.get("seeds")}
+                                 for d in drives}}
+
+
+def _readme(m: dict) -> str:
+    h, w = m["config"]["size"]
+    c, name = m["counts"], m["config"]["name"]
+    return f"""# SOLD2 fine-tuning data exported by plvo-bench
+
+This folder is a SOLD2 `DATASET_ROOT` in the layout of SOLD2's Wireframe dataset class
+(exact GT line labels, not detector pseudo-GT; every condition of a frame shares its labels).
+
+- `wireframe/train/*_0.png`, `wireframe/valid/*_0.png`: 3-channel uint8 {h}x{w} (R = G = B),
+  each with `<image>_label.npz` (L-CNN format) and, in valid, `<prefix>_line.mat`.
+- `export_datasets/{name}_train.h5`, `export_datasets/{name}_valid.h5`: key = zero-padded
+  index of the split's sorted PNG list; `junctions` (N, 2) float32 (row, col), `line_map`
+  (N, N) int32.
+- Images: {c['images']}; worlds train {m['worlds']['train']}, valid {m['worlds']['valid']}.
+
+Train with SOLD2's unmodified code (numpy < 1.24: SOLD2 uses `np.int`):
+
+    DATASET_ROOT=$PWD python -m sold2.experiment --mode train \\
+        --dataset_config {m['sold2_config']} --model_config sold2/config/train_detector.yaml \\
+        --exp_name plvo_finetune
+
+Run it from the SOLD2 checkout with the yaml copied there (or given by absolute path).
+"""
