@@ -2,8 +2,10 @@
 
 ``benchmarks/`` holds the render, VO and matcher stages as ``benchmark`` fixtures; each
 sets ``extra_info`` ``stage`` and (VO, matcher) ``method``. Run them with
-``--benchmark-json FILE --benchmark-save-data`` (the per-round times are what makes a
-change testable) and pass FILE to ``plvo-bench nightly --benchmarks``. Every benchmark's
+``--benchmark-timer time.process_time --benchmark-json FILE --benchmark-save-data`` (CPU
+time: on a shared machine wall time follows the other jobs' load -- measured here, the
+reference VO's wall median halved between two sessions while the matchers' did not; the
+per-round times are what makes a change testable) and pass FILE to ``plvo-bench nightly --benchmarks``. Every benchmark's
 median is divided by the median of the reference benchmark *of the same JSON* (the VO
 stage of the gate's reference method), so a slower or busier machine cancels out; the gate
 compares these ratios (metric ``bench_time_ratio``, lower is better) with the baseline's,
@@ -72,6 +74,9 @@ def _bench_flag(gate: Gate, name: str, cur: dict, base: dict | None, seed: int) 
     rule = gate.rule(name, METRIC)
     if base is None or name not in base.get("items", {}):
         return _flag(name, cond, METRIC, "not comparable", value=it["ratio"], reason="not in the baseline")
+    if cur.get("timer") != base.get("timer"):  # CPU seconds vs wall seconds are not one quantity
+        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"],
+                     reason=f"timer {cur.get('timer')} vs the baseline's {base.get('timer')}")
     sides = [(s["items"][name]["rounds"], s["items"][s["reference"]]["rounds"]) for s in (cur, base)]
     if any(len(x) < 2 or len(r) < 2 for x, r in sides):
         return _flag(name, cond, METRIC, "not comparable", value=it["ratio"],
