@@ -60,7 +60,7 @@ class Table:
 
 
 def text(s: Any) -> Cell:
-    return Cell(DASH, None, "na") if s is None else Cell(str(s), str(s))
+    return Cell(DASH, None, "na") if s is None else Cell(str(s), str(s), "text")
 
 
 def num(v: Any, fmt: str = ".3f", scale: float = 1.0) -> Cell:
