@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.run",  # run, eval, methods
     "plvo_bench.harness.report",  # report
     "plvo_bench.harness.leaderboard",  # leaderboard (matcher-only precision / recall)
+    "plvo_bench.harness.dashboard",  # dashboard (static HTML: report, leaderboard, history)
     "plvo_bench.harness.orbslam",  # orb-vocab
     "plvo_bench.harness.train",  # train-matcher
     "plvo_bench.harness.export",  # export-sold2
