@@ -20,6 +20,17 @@ if ! have_llvm16; then
   fi
 fi
 
+# Headless Chromium for the HTML page tests (tests/test_dashboard.py skips without it).
+if ! command -v chromium >/dev/null; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    echo "[setup] installing chromium (Debian) for the headless-browser tests of the HTML pages"
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+      || echo "[setup] WARNING: chromium did not install; the browser tests of the HTML pages will skip"
+  else
+    echo "[setup] note: no chromium and cannot apt-get; the browser tests of the HTML pages will skip"
+  fi
+fi
+
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 PIP=".venv/bin/python -m pip"
 $PIP install -q --upgrade pip
