@@ -91,12 +91,16 @@ def test_folder_is_self_contained(site):
 
 def test_orbslam3_match_columns_read_dash(site):
     html = (site / "report.html").read_text()
+    # expected values from the shipped report itself (it is regenerated with the renders)
+    shipped = json.loads((SHIPPED / "report.json").read_text())
+    detections = shipped["table_matches"]["orbslam3"]["points"]["clear"]["detections"]
+    ate = shipped["table_rmse"]["clear"]["orbslam3"]["points"]
     cells = _row(html, "orbslam3.points.clear")  # method, features, condition, D, M, M/D, P, R, R vis
-    assert cells[3] == "31175" and cells[4:] == ["-"] * 5
+    assert cells[3] == str(detections) and cells[4:] == ["-"] * 5
     orb = _row(html, "orb-lsd-lbd-gt-mask.points.clear")
     assert orb[4] != "-" and float(orb[7]) > 0
     clear = _row(html, "orbslam3.points")  # the per-condition table: ATE is there, matches are '-'
-    assert clear[2] == "0.140" and clear[-6:] == ["-"] * 6
+    assert clear[2] == f"{ate:.3f}" and clear[-6:] == ["-"] * 6
 
 
 def test_leaderboard_page_escapes_labels_and_shows_cis(site):
