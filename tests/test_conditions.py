@@ -204,3 +204,10 @@ def test_resume_refuses_a_sequence_rendered_from_other_settings(tmp_path):
     a.write_text(a.read_text().replace('description = "', 'description = "edited: '))
     stats = render_scenario(a, out, conditions=["clear"], progress=False)
     assert stats["clear"].frames_rendered == 0 and stats["clear"].frames_skipped == 2
+
+
+def test_scalar_fallback_integrator_gets_colour_denoising():
+    from plvo_bench.render.denoise import effective_mode
+
+    assert effective_mode("aux", "mitsuba") == "color"  # Mitsuba's integrators write no aux buffers
+    assert effective_mode("aux", "plvo") == "aux" and effective_mode("off", "mitsuba") == "off"

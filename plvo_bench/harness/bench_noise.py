@@ -37,7 +37,7 @@ from ..dataset.reader import Sequence
 from ..eval import image_quality as iq
 from ..harness.render_job import PreparedDrive, prepare, render_scenario, resolve_condition
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
-from ..render.denoise import denoise
+from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
 from ..scenario import ConditionSpec, load_scenario
@@ -91,9 +91,10 @@ def _koschmieder(prep: PreparedDrive, cond: ConditionSpec, ref_lin: np.ndarray, 
 
 def _condition(prep: PreparedDrive, name: str, frame: int, ref_spp: int, cache: Path, gt_renderer) -> tuple[dict, dict]:
     sc = prep.scenario
-    cond = resolve_condition(sc.conditions[name], prep.drive)
     variant = select_variant(sc.render.variant)
     integrator = resolve_integrator(sc.render.integrator, variant)
+    cond = resolve_condition(sc.conditions[name], prep.drive)
+    cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
     t, T = float(prep.drive.timestamps[frame]), prep.drive.T_world_left[frame]
     tw, Tw = float(prep.drive.timestamps[frame - 1]), prep.drive.T_world_left[frame - 1]
     gt_renderer.render(tw, Tw)  # warm-up

@@ -29,7 +29,7 @@ from ..fingerprint import fingerprint
 from ..gt.lines2d import project_lines
 from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
-from ..render.denoise import denoise
+from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
 from ..scenario import ConditionSpec, Scenario, load_scenario
@@ -208,6 +208,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     sc = load_scenario(scenario_path)
     names = select_conditions(sc, conditions)
     variant = select_variant(sc.render.variant)
+    integrator = resolve_integrator(sc.render.integrator, variant)
     out = Path(out)
     cache = Path(cache_dir) if cache_dir else out / ".cache"
     t_prep = time.perf_counter()
@@ -222,6 +223,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     stats: dict[str, RenderStats] = {}
     for cname in names:
         cond = resolve_condition(sc.conditions[cname], drive)
+        cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
         keys = render_keys(sc, cname, variant.name, quality)
         claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=force, file=sc.path)
         writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr,

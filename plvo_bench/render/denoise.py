@@ -26,6 +26,12 @@ from .variant import RenderError
 MODES = ("off", "color", "aux")
 
 
+def effective_mode(mode: str, integrator: str) -> str:
+    """``aux`` needs the buffers only ``plvo_path`` writes: Mitsuba's own integrators (the
+    scalar fallback) get colour-only denoising instead of a render that stops."""
+    return "color" if mode == "aux" and integrator != "plvo" else mode
+
+
 def denoise(hdr: np.ndarray, mode: str, albedo: np.ndarray | None = None,
             normal: np.ndarray | None = None) -> np.ndarray:
     """(H, W, 3) float32 linear radiance -> denoised radiance of the same shape."""
