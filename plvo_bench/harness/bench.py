@@ -94,6 +94,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                   f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)")
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
+    if args.what == "engine":  # the same as `plvo-bench suite bench-engine SUITE`
+        from .suite import print_engine_bench
+
+        return print_engine_bench(args.suite or "suites/tiny.toml", args.json)
     if args.what == "fog-sweep":
         from . import bench_noise
 
@@ -116,8 +120,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | vo | matcher")
-    p.add_argument("what", choices=("render", "noise", "fog-sweep", "vo", "matcher"))
+    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo "
+                                     "| matcher")
+    p.add_argument("what", choices=("render", "noise", "fog-sweep", "engine", "vo", "matcher"))
+    p.add_argument("--suite", help="engine bench: suite TOML (default suites/tiny.toml)")
     p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")
     p.add_argument("--sequence", help="rendered sequence folder (vo bench)")
     p.add_argument("--methods", nargs="+", help="methods to time (vo bench)")

@@ -353,9 +353,14 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    return print_engine_bench(args.suite, args.json)
+
+
+def print_engine_bench(suite: str | Path, out_json: str | Path | None) -> int:
+    """Run the engine bench and print it (`suite bench-engine` and `bench engine`)."""
     from .bench_engine import bench_engine
 
-    r = bench_engine(args.suite, out_json=args.json)
+    r = bench_engine(suite, out_json=out_json)
     for name, e in r["engines"].items():
         print(f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
               f"overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial")
