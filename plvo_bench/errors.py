@@ -27,3 +27,7 @@ class DatasetError(PlvoError):
     def __init__(self, path: str, what: str):
         self.path, self.what = str(path), what
         super().__init__(f"{self.path}: {what}")
+
+
+class ConfigError(PlvoError):
+    """A component or VO section got an unknown key or a value of the wrong type."""

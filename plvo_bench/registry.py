@@ -1,15 +1,70 @@
 """A small name -> factory registry (glue-factory style): components are swapped by name."""
 from __future__ import annotations
 
+import copy
+import numbers
 from typing import Any, Callable, Generic, TypeVar
 
-from .errors import PlvoError
+from .errors import ConfigError, PlvoError, _short
 
 T = TypeVar("T")
 
 
 class UnknownComponent(PlvoError):
     pass
+
+
+def _kind(value: Any) -> str:
+    """The config type of a value: TOML's kinds, so a TOML file and Python agree."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_":  # bool is an int subclass
+        return "bool"
+    if isinstance(value, numbers.Integral):
+        return "int"
+    if isinstance(value, numbers.Real):
+        return "float"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, (list, tuple)):
+        return "list"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__
+
+
+def _check_type(component: str, key: str, default: Any, value: Any, error: type[ConfigError]) -> None:
+    want, got = _kind(default), _kind(value)
+    if want == got or (want == "float" and got == "int"):  # 1 for 1.0 is no mistake
+        return
+    raise error(f"{component}: config key '{_short(key)}': expected {want}, got {_short(repr(value))}")
+
+
+def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, Any] | None,
+                 error: type[ConfigError] = ConfigError, _prefix: str = "") -> dict[str, Any]:
+    """``defaults`` updated by ``overrides``, refusing what the component would silently
+    ignore: an unknown key (one line naming the component and the known keys) or a value
+    whose type differs from its default's (int accepted for float; a default of None
+    accepts anything). Dict defaults merge recursively (dotted keys in messages); an empty
+    dict default is an open table that its consumer checks (e.g. a model's own config)."""
+    out = copy.deepcopy(defaults)
+    if overrides is None:
+        return out
+    if not isinstance(overrides, dict):
+        raise error(f"{component}: config{' key ' + repr(_prefix[:-1]) if _prefix else ''}: "
+                    f"expected a table, got {_short(repr(overrides))}")
+    for key, value in overrides.items():
+        path = f"{_prefix}{key}"
+        if key not in defaults:
+            raise error(f"{component}: unknown key '{_short(str(path))}'; "
+                        f"known keys: {', '.join(sorted(map(str, defaults)))}")
+        default = defaults[key]
+        if default is None:
+            out[key] = copy.deepcopy(value)
+        elif isinstance(default, dict) and default:
+            out[key] = merge_config(component, default, value, error, f"{path}.")
+        else:
+            _check_type(component, path, default, value, error)
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 class Registry(Generic[T]):
@@ -31,7 +86,10 @@ class Registry(Generic[T]):
         if name not in self._factories:
             raise UnknownComponent(
                 f"unknown {self.kind} '{name}': expected one of {', '.join(sorted(self._factories))}")
-        return self._factories[name](**config)
+        try:
+            return self._factories[name](**config)
+        except ConfigError as e:  # say which registry entry the user asked for
+            raise type(e)(f"{self.kind} '{name}': {e}") from None
 
     def names(self) -> list[str]:
         return sorted(self._factories)

@@ -84,7 +84,7 @@ def test_denoise_recovers_box_edges_in_heavy_noise(name, seed):
 def test_bad_denoise_config_names_the_key():
     with pytest.raises(PlvoError, match="mode"):
         check_config({"mode": "always"})
-    with pytest.raises(PlvoError, match="unknown keys"):
+    with pytest.raises(PlvoError, match="unknown key"):
         LINE_DETECTORS.create("lsd", denoise={"sigma": 2})
     with pytest.raises(PlvoError, match="2-D gray"):
         estimate_noise_sigma(np.zeros((4, 4, 3), np.uint8))

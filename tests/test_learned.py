@@ -85,7 +85,7 @@ def test_gnn_is_permutation_equivariant():
 
 
 def test_gnn_rejects_bad_config_and_dims():
-    with pytest.raises(ConfigError, match="unknown config keys"):
+    with pytest.raises(ConfigError, match="unknown key"):
         GlueMatcher({"nope": 1})
     with pytest.raises(ConfigError, match="descriptor_dim"):
         GlueMatcher(TINY)(_random_inputs(3, 3, 8))

@@ -1,10 +1,14 @@
 """EDLines (cv2.ximgproc.EdgeDrawing: edge drawing + line fitting, Akinlar & Topal)."""
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
+from ..registry import merge_config
 from .lsd import _keep_longest
+from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -12,10 +16,10 @@ from .types import Lines, filter_segments
 class EDLines:
     default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
                     "line_fit_error": 1.0, "max_lines": 300,
-                    "denoise": {}}
+                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
         c = self.conf
         self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         self._cv = cv2.ximgproc.createEdgeDrawing()

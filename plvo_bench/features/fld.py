@@ -1,10 +1,14 @@
 """Fast Line Detector (cv2.ximgproc.createFastLineDetector, Lee et al. 2014)."""
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
+from ..registry import merge_config
 from .lsd import _keep_longest
+from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -12,10 +16,10 @@ from .types import Lines, filter_segments
 class FLD:
     default_conf = {"min_length": 20.0, "distance_threshold": 1.414, "canny_th1": 50.0, "canny_th2": 50.0,
                     "canny_aperture": 3, "do_merge": False, "max_lines": 300,
-                    "denoise": {}}
+                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
         c = self.conf
         self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         # length_threshold is applied by us (same rule for every detector).

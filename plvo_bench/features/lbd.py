@@ -7,9 +7,12 @@ the survivors back through ``class_id``.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
+from ..registry import merge_config
 from .types import Lines
 
 
@@ -17,8 +20,8 @@ class LBD:
     default_conf = {"n_octaves": 1, "width_of_band": 7, "reduction_ratio": 2}
     desc_kind = "binary"
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
         self._cv = cv2.line_descriptor.BinaryDescriptor.createBinaryDescriptor()
         # Our KeyLines all live in octave 0; a single octave skips building a pyramid.
         self._cv.setNumOfOctaves(int(self.conf["n_octaves"]))

@@ -1,9 +1,13 @@
 """OpenCV LSD line segment detector (cv2.createLineSegmentDetector, sub-pixel segments)."""
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
+from ..registry import merge_config
+from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -11,10 +15,10 @@ from .types import Lines, filter_segments
 class LSD:
     default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
                     "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
-                    "denoise": {}}
+                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
         c = self.conf
         self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         refine = {"none": cv2.LSD_REFINE_NONE, "standard": cv2.LSD_REFINE_STD, "advanced": cv2.LSD_REFINE_ADV}

@@ -2,8 +2,11 @@
 instance, mask handling, conversion to :class:`Keypoints`, descriptor post-processing."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from ..registry import merge_config
 from .types import Keypoints
 
 
@@ -25,8 +28,8 @@ class OpenCVPoints:
     desc_dim = 0
     desc_dtype = np.uint8
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
         # Created once: re-creating detectors per frame costs measurable time.
         self._cv = self._create(self.conf)
 

@@ -50,7 +50,7 @@ DEFAULT_DATA_CONFIG: dict[str, Any] = {
 
 
 def data_config(config: dict[str, Any] | None) -> dict[str, Any]:
-    cfg = merge_config(DEFAULT_DATA_CONFIG, config, "data config")
+    cfg = merge_config("data config", DEFAULT_DATA_CONFIG, config)
     if not cfg["gaps"] and not cfg["stereo"]:
         raise ConfigError("data config: key 'gaps' is empty and 'stereo' is false: no pairs to build")
     if any(int(g) < 1 for g in cfg["gaps"]):

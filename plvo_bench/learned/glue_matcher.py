@@ -3,18 +3,18 @@ L-point matchers (each instantiates its own copy with its own weights and config
 """
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import torch
 from torch import nn
 
-from ..errors import PlvoError
+from ..errors import ConfigError
+from ..registry import merge_config
 from .attention_gnn import AttentionalGNN
 from .encoder import KeypointEncoder, normalize_keypoints
 from .sinkhorn import OptimalMatching, mutual_matches
 
-BASE_CONFIG: dict[str, Any] = {
+_DEFAULT_CONF: dict[str, Any] = {
     "descriptor_dim": 64,  # XFeat's descriptor dimension: no input projection needed
     "encoder_hidden": [32, 64],
     "layers": ["self", "cross"] * 2,
@@ -36,26 +36,15 @@ BASE_CONFIG: dict[str, Any] = {
 }
 
 
-class ConfigError(PlvoError):
-    pass
-
-
-def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, where: str) -> dict[str, Any]:
-    config = dict(config or {})
-    unknown = set(config) - set(defaults)
-    if unknown:
-        raise ConfigError(f"{where}: unknown config keys {sorted(unknown)}; expected some of {sorted(defaults)}")
-    out = copy.deepcopy(defaults)
-    out.update(config)
-    return out
+__all__ = ["ConfigError", "GlueMatcher", "merge_config"]  # the learned modules' config tools
 
 
 class GlueMatcher(nn.Module):
-    default_config: dict[str, Any] = BASE_CONFIG
+    default_conf: dict[str, Any] = _DEFAULT_CONF
 
     def __init__(self, config: dict[str, Any] | None = None):
         super().__init__()
-        self.conf = merge_config(self.default_config, config, type(self).__name__)
+        self.conf = merge_config(type(self).__name__, self.default_conf, config)
         c = self.conf
         self.encoder = KeypointEncoder(c["descriptor_dim"], list(c["encoder_hidden"]), c["identity_init"])
         self.gnn = AttentionalGNN(c["descriptor_dim"], c["heads"], list(c["layers"]), c["identity_init"])

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import line_vote, lpoints
 from .dense import DenseFeatures
-from .glue_matcher import BASE_CONFIG, GlueMatcher, merge_config
+from .glue_matcher import GlueMatcher, merge_config
 from .lpoints import LPoints, sample_lpoints
 from .point_gnn import SHIPPED, inference_config, load_weights, read_checkpoint
 
@@ -28,13 +28,13 @@ class LineMatchResult:
 
 
 class LineGNN(GlueMatcher):
-    default_config: dict[str, Any] = {**BASE_CONFIG}
+    default_conf: dict[str, Any] = {**GlueMatcher.default_conf}
 
     def __init__(self, config: dict[str, Any] | None = None, lpoint_config: dict[str, Any] | None = None,
                  vote_config: dict[str, Any] | None = None):
         super().__init__(config)
-        self.lpoint_conf = merge_config(lpoints.DEFAULT_CONFIG, lpoint_config, "LineGNN lpoints")
-        self.vote_conf = merge_config(line_vote.DEFAULT_CONFIG, vote_config, "LineGNN vote")
+        self.lpoint_conf = merge_config("LineGNN lpoints", lpoints.DEFAULT_CONFIG, lpoint_config)
+        self.vote_conf = merge_config("LineGNN vote", line_vote.DEFAULT_CONFIG, vote_config)
 
     def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
         return sample_lpoints(lines, feats, **self.lpoint_conf)

@@ -9,11 +9,11 @@ import numpy as np
 import torch
 
 from .dense import DenseFeatures, FeatureError
-from .glue_matcher import BASE_CONFIG, GlueMatcher
+from .glue_matcher import GlueMatcher
 
 
 class PointGNN(GlueMatcher):
-    default_config: dict[str, Any] = {**BASE_CONFIG}
+    default_conf: dict[str, Any] = {**GlueMatcher.default_conf}
 
     def match_features(self, f0: DenseFeatures, f1: DenseFeatures) -> tuple[np.ndarray, np.ndarray]:
         """-> (matches (K, 2) int64 indices into f0/f1 keypoints, scores (K,))."""

@@ -27,12 +27,14 @@ from ..features import LINE_DESCRIPTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines, sample_segments
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..matching.types import Matches
+from ..registry import merge_config
 from .dense import DenseFeatures
 from .line_gnn import line_gnn
 from .point_gnn import point_gnn
 from .sold2_matcher import sold2_matcher
-from .xfeat_features import DEFAULT_CONFIG as XFEAT_DEFAULTS
 from .xfeat_features import XFeatDense
+
+XFEAT_DEFAULTS = XFeatDense.default_conf
 
 _CACHE: "OrderedDict[tuple, DenseFeatures]" = OrderedDict()
 _DETECTORS: dict[tuple, XFeatDense] = {}
@@ -49,7 +51,7 @@ def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     Thread-safe: the VO's worker thread runs XFeat on one image while the main thread runs
     it on another (torch releases the GIL, so two images cost about one on two cores); a
     thread asking for an image that another thread is computing waits for that result."""
-    conf = {**XFEAT_DEFAULTS, **xfeat_config}
+    conf = merge_config("xfeat", XFEAT_DEFAULTS, xfeat_config)
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
     key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
@@ -106,7 +108,8 @@ class XFeatPoints:
     desc_dim = 64
 
     def __init__(self, **conf: Any):
-        self.conf = {**self.default_conf, **conf}  # detector built lazily, shared with the matchers
+        # detector built lazily, shared with the matchers
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
         f = dense_features(image, **self.conf)
@@ -137,11 +140,11 @@ class XFeatLineDescriptor:
     L2-normalised). The learned line matchers read the dense maps themselves; this
     descriptor gives them a frame's maps from the same cache."""
 
-    default_conf = {"num_samples": 8, "xfeat": {}}
+    default_conf = {"num_samples": 8, "xfeat": dict(XFEAT_DEFAULTS)}  # nested: checked key by key
     desc_kind = "float"
 
     def __init__(self, **conf: Any):
-        self.conf = {**self.default_conf, **conf}
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
 
     def __call__(self, image: np.ndarray, lines: Lines) -> Lines:
         f = dense_features(image, **self.conf["xfeat"])
@@ -156,7 +159,8 @@ class XFeatLineDescriptor:
 
 class _PointMatcher:
     def __init__(self, build, **conf: Any):
-        self.xfeat_conf = conf.pop("xfeat", {})
+        # the model checks its own keys; the XFeat ones are checked here, not at the first frame
+        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFEAT_DEFAULTS, conf.pop("xfeat", {}))
         self.conf = conf
         self.model = build(**conf)
 
@@ -183,7 +187,7 @@ class PointGNNAdapter(_PointMatcher):
 
 class _LineMatcher:
     def __init__(self, **conf: Any):
-        self.xfeat_conf = conf.pop("xfeat", {})
+        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFEAT_DEFAULTS, conf.pop("xfeat", {}))
         self.conf = conf
 
     def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:

@@ -10,17 +10,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..registry import merge_config
 from .dense import DenseFeatures
-
-DEFAULT_CONFIG: dict[str, Any] = {
-    "num_samples": 5,
-    "min_dist_pts": 8.0,  # px between samples; short lines get fewer (at least 2)
-    "top_k_candidates": 10,
-    "cross_check": True,
-    "gap": 0.0,  # Needleman-Wunsch gap cost
-    "score_offset": 0.1,  # NW runs on S - offset: only pairs above it add to the score
-    "sample_mode": None,  # descriptor sampling mode; None = the features' own
-}
 
 
 def needleman_wunsch(scores: np.ndarray, gap: float = 0.0) -> np.ndarray:
@@ -51,11 +42,18 @@ def sample_line_points(lines: np.ndarray, num_samples: int, min_dist: float) -> 
 
 
 class Sold2LineMatcher:
+    default_conf: dict[str, Any] = {
+        "num_samples": 5,
+        "min_dist_pts": 8.0,  # px between samples; short lines get fewer (at least 2)
+        "top_k_candidates": 10,
+        "cross_check": True,
+        "gap": 0.0,  # Needleman-Wunsch gap cost
+        "score_offset": 0.1,  # NW runs on S - offset: only pairs above it add to the score
+        "sample_mode": None,  # descriptor sampling mode; None = the features' own
+    }
+
     def __init__(self, **config: Any):
-        unknown = set(config) - set(DEFAULT_CONFIG)
-        if unknown:
-            raise ValueError(f"sold2 matcher config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
-        self.conf = {**DEFAULT_CONFIG, **config}
+        self.conf = merge_config(type(self).__name__, self.default_conf, config)
 
     def _describe(self, lines: np.ndarray, feats: DenseFeatures) -> tuple[np.ndarray, np.ndarray]:
         c = self.conf

@@ -138,7 +138,7 @@ def train_matcher(net: str, config: dict[str, Any] | None, data_pairs: Sequence[
                   val_pairs: Sequence[MatchPair] | None = None) -> dict[str, Any]:
     """Train the 'points' or 'lines' network; returns the record also written to
     ``out_dir/record.json`` (final weights: ``out_dir/model.pt``)."""
-    cfg = merge_config(DEFAULT_TRAIN_CONFIG, config, "train_matcher")
+    cfg = merge_config("train_matcher", DEFAULT_TRAIN_CONFIG, config)
     threads = torch.get_num_threads()
     if cfg["num_threads"]:
         torch.set_num_threads(int(cfg["num_threads"]))

@@ -15,17 +15,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..registry import merge_config
 from .dense import DenseFeatures, FeatureError
-
-DEFAULT_CONFIG: dict[str, Any] = {
-    "top_k": 1024,  # keypoints kept, best score first
-    "detection_threshold": 0.05,  # on the keypoint heatmap (XFeat default)
-    "nms_kernel": 5,
-    # XFeat samples its sparse descriptors bicubically; the same mode keeps our sparse
-    # descriptors identical to upstream (LighterGlue was trained on them).
-    "sample_mode": "bicubic",
-    "num_threads": None,  # torch intra-op threads; None = leave as is
-}
 
 
 def _import_xfeat():
@@ -53,11 +44,18 @@ def image_tensor(image: np.ndarray) -> torch.Tensor:
 class XFeatDense:
     """``detect(image) -> DenseFeatures`` with XFeat's shipped weights (offline)."""
 
+    default_conf: dict[str, Any] = {
+        "top_k": 1024,  # keypoints kept, best score first
+        "detection_threshold": 0.05,  # on the keypoint heatmap (XFeat default)
+        "nms_kernel": 5,
+        # XFeat samples its sparse descriptors bicubically; the same mode keeps our sparse
+        # descriptors identical to upstream (LighterGlue was trained on them).
+        "sample_mode": "bicubic",
+        "num_threads": None,  # torch intra-op threads; None = leave as is
+    }
+
     def __init__(self, **config: Any):
-        unknown = set(config) - set(DEFAULT_CONFIG)
-        if unknown:
-            raise FeatureError(f"xfeat config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
-        self.conf = {**DEFAULT_CONFIG, **config}
+        self.conf = merge_config(type(self).__name__, self.default_conf, config)
         if self.conf["num_threads"]:
             torch.set_num_threads(int(self.conf["num_threads"]))
         XFeat = _import_xfeat()

@@ -7,9 +7,12 @@ search (they cannot win the ratio test either).
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..features.types import Lines
+from ..registry import merge_config
 from .nn import nn_match
 from .types import Matches
 
@@ -18,8 +21,8 @@ class LineNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0,
                     "min_length_ratio": 0.4}
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
 
     def gate(self, l0: Lines, l1: Lines) -> np.ndarray:
         c = self.conf

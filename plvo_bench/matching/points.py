@@ -1,9 +1,12 @@
 """Point matcher: mutual nearest neighbour + ratio test (Hamming for binary, L2 for float)."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..features.types import Keypoints
+from ..registry import merge_config
 from .nn import nn_match
 from .types import Matches
 
@@ -11,8 +14,8 @@ from .types import Matches
 class MutualNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
 
-    def __init__(self, **conf):
-        self.conf = {**self.default_conf, **conf}
+    def __init__(self, **conf: Any):
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
 
     def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None,
                  **context) -> Matches:

@@ -38,10 +38,11 @@ import numpy as np
 from tqdm import tqdm
 
 from ..conventions import invert, rotation_angle_deg
-from ..errors import PlvoError
+from ..errors import ConfigError
 from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
+from ..registry import merge_config
 from .geometry import segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import DEFAULT_POSE, estimate_pose
@@ -63,8 +64,24 @@ MASKS = ("none", "gt")
 _THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift", "xfeat", "xfeat-line"}
 
 
-class VOConfigError(PlvoError):
+class VOConfigError(ConfigError):
     pass
+
+
+# The VO config sections (a method's ``conf`` and ``run_vo(config=...)``). Component
+# sections default to None: the component checks its own keys when it is built.
+COMPONENT_SECTIONS = ("point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher",
+                      "right_line_detector")
+default_conf = {"stereo": DEFAULT_STEREO, "pose": DEFAULT_POSE, "tracking": DEFAULT_TRACKING,
+                **dict.fromkeys(COMPONENT_SECTIONS)}
+
+
+def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
+    """Stereo / pose / tracking settings: defaults < the method's conf < the run config,
+    each layer checked key by key (unknown section or key, wrong type)."""
+    method = merge_config(f"method '{spec.name}' conf", default_conf, spec.conf, VOConfigError)
+    layered = {**default_conf, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
+    return merge_config("run_vo config", layered, config, VOConfigError)
 
 
 def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:
@@ -117,10 +134,7 @@ class StereoVO:
         self.mask_kind = mask
         self.rig, self.K = rig, rig.intrinsics
         cfg = copy.deepcopy(config or {})
-        known = {"stereo", "pose", "tracking", "point_feature", "point_matcher", "line_detector",
-                 "line_descriptor", "line_matcher", "right_line_detector"}
-        if set(cfg) - known:
-            raise VOConfigError(f"run_vo config: unknown key(s) {sorted(set(cfg) - known)}; expected {sorted(known)}")
+        sections = vo_sections(self.spec, cfg)
         comp = lambda k: {**self.spec.conf.get(k, {}), **cfg.get(k, {})}  # noqa: E731
         self.use_points = self.mode in ("points", "both")
         self.use_lines = self.mode in ("lines", "both")
@@ -135,10 +149,8 @@ class StereoVO:
         self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **{**comp("line_detector"),
                                           **cfg.get("right_line_detector", {})}) if self.use_lines else None
         self.lde_r = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
-        # a method may carry its own stereo settings (conf["stereo"]); the run config wins
-        self.stereo_conf = {**DEFAULT_STEREO, **self.spec.conf.get("stereo", {}), **cfg.get("stereo", {})}
-        self.pose_conf = {**DEFAULT_POSE, **cfg.get("pose", {})}
-        self.track_conf = {**DEFAULT_TRACKING, **cfg.get("tracking", {})}
+        # a method may carry its own stereo / pose / tracking settings; the run config wins
+        self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
         self.stereo = make_stereo(rig, self.stereo_conf)
         self.config = {"method": self.spec.to_dict(), "mode": self.mode, "mask": mask,
                        "stereo": self.stereo_conf, "pose": self.pose_conf, "tracking": self.track_conf,

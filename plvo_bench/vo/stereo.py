@@ -38,6 +38,7 @@ from ..conventions import StereoRig
 from ..features.types import Keypoints, Lines, sample_segments
 from ..matching.nn import sparse_nn_match
 from ..matching.points import MutualNN
+from ..registry import merge_config
 from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
 DEFAULT_STEREO = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
@@ -383,7 +384,7 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.
 
 
 def make_stereo(rig: StereoRig, conf: dict) -> SparseStereo:
-    c = {**DEFAULT_STEREO, **(conf or {})}
+    c = merge_config("stereo", DEFAULT_STEREO, conf)
     if c["method"] == "sparse":
         return SparseStereo(rig, c)
     if c["method"] == "sgbm":
