@@ -211,3 +211,14 @@ def test_scalar_fallback_integrator_gets_colour_denoising():
 
     assert effective_mode("aux", "mitsuba") == "color"  # Mitsuba's integrators write no aux buffers
     assert effective_mode("aux", "plvo") == "aux" and effective_mode("off", "mitsuba") == "off"
+
+
+@pytest.mark.parametrize("kw, key", [({"frame": 0}, "--frames"), ({"frame": 2, "ref_spp": 0}, "--ref-spp"),
+                                     ({"frame": 2, "conditions": ["rain"]}, "conditions.rain")])
+def test_bench_noise_rejects_bad_arguments_before_rendering(kw, key, tmp_path):
+    from plvo_bench.errors import ScenarioError
+    from plvo_bench.harness.bench_noise import bench_noise
+
+    with pytest.raises(ScenarioError, match=key):
+        bench_noise("scenarios/tiny.toml", sweep=None, out_json=tmp_path / "n.json", progress=False, **kw)
+    assert not (tmp_path / "n.json").exists()

@@ -108,7 +108,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "noise":
         from . import bench_noise  # imports bench (machine_info, RESULTS): loaded on demand
 
-        r = bench_noise.bench_noise(args.scenario or "scenarios/default.toml", frame=args.frames or 16,
+        r = bench_noise.bench_noise(args.scenario or "scenarios/default.toml",
+                                    frame=16 if args.frames is None else args.frames,
                                     ref_spp=args.ref_spp, conditions=args.conditions,
                                     sweep=None if args.no_sweep else args.sweep, out_json=args.json)
         bench_noise.print_summary(r)

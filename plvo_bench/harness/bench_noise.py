@@ -35,12 +35,13 @@ from tqdm import tqdm
 from ..atomic import write_json
 from ..dataset.reader import Sequence
 from ..eval import image_quality as iq
-from ..harness.render_job import PreparedDrive, prepare, render_scenario, resolve_condition
+from ..harness.render_job import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
 from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
-from ..scenario import ConditionSpec, load_scenario
+from ..errors import ScenarioError
+from ..scenario import MAX_SPP, ConditionSpec, load_scenario
 from .bench import RESULTS, machine_info
 
 LEGACY = {"integrator": "mitsuba", "spp": 16, "denoiser": "off"}  # the setting before issue 8
@@ -241,8 +242,11 @@ def bench_noise(scenario: str | Path = "scenarios/default.toml", *, frame: int =
     sc = load_scenario(scenario)
     prep = prepare(sc)
     if not 1 <= frame < len(prep.drive):
-        raise ValueError(f"--frames: frame {frame} is outside the drive (1..{len(prep.drive) - 1})")
-    names = conditions or list(sc.conditions)
+        raise ScenarioError(scenario, "--frames", f"a frame index in [1, {len(prep.drive) - 1}] (the frame "
+                            "before it warms the renderer up)", frame)
+    if not 1 <= ref_spp <= MAX_SPP:
+        raise ScenarioError(scenario, "--ref-spp", f"an integer in [1, {MAX_SPP}]", ref_spp)
+    names = select_conditions(sc, conditions)
     cache = Path(tempfile.mkdtemp(prefix="plvo-bench-noise-"))
     t_start = time.perf_counter()
     try:
