@@ -17,7 +17,6 @@ import json
 import os
 import shutil
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +24,12 @@ import numpy as np
 from ..conventions import StereoRig
 from ..errors import DatasetError
 from ..gt.lines2d import Lines2D
+from ..provenance import PACKAGES, package_versions  # noqa: F401  (re-exported: manifests record them)
 from ..world.types import LineSet
 from . import formats
 from .layout import (CAMERAS, FORMAT_VERSION, FRAME_KINDS, GT_KINDS, STATIC_FILES,
                      SequenceLayout, frame_name, is_tmp)
 
-PACKAGES = ("plvo-bench", "numpy", "scipy", "mitsuba", "drjit", "trimesh",
-            "opencv-contrib-python-headless", "evo", "torch")
 
 
 @dataclass
@@ -83,16 +81,6 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
-
-
-def package_versions(names=PACKAGES) -> dict[str, str | None]:
-    out = {}
-    for n in names:
-        try:
-            out[n] = metadata.version(n)
-        except metadata.PackageNotFoundError:
-            out[n] = None
-    return out
 
 
 def _jsonable(o):

@@ -8,24 +8,15 @@ Target <= 1.2.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 from ..atomic import write_json
+from ..provenance import RESULTS, machine_info
+from . import bench_noise
 
-RESULTS = Path("results")
-
-
-def machine_info() -> dict:
-    from ..dataset.writer import package_versions
-
-    return {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(), "python": platform.python_version(),
-            "packages": package_versions()}
 
 
 def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int = 6,
@@ -99,15 +90,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         return print_engine_bench(args.suite or "suites/tiny.toml", args.json)
     if args.what == "fog-sweep":
-        from . import bench_noise
-
         out = args.json or RESULTS / "bench_fog_sweep.json"
         bench_noise.print_sweep(bench_noise.bench_fog_sweep(args.scenario or "scenarios/fog_sweep.toml", out))
         print(f"written {out}")
         return 0
     if args.what == "noise":
-        from . import bench_noise  # imports bench (machine_info, RESULTS): loaded on demand
-
         r = bench_noise.bench_noise(args.scenario or "scenarios/default.toml",
                                     frame=16 if args.frames is None else args.frames,
                                     ref_spp=args.ref_spp, conditions=args.conditions,

@@ -14,11 +14,11 @@ from pathlib import Path
 
 from ..atomic import write_json
 from ..dataset.cache import cache_digest
+from ..provenance import RESULTS, machine_info
 from ..suites import load_suite
 from .engines import EngineConfig
 from .suite import plan, render_suite
 
-RESULTS = Path("results")
 ENGINES = {"local-1": EngineConfig("local", workers=1), "local-2": EngineConfig("local", workers=2),
            "ray-2": EngineConfig("ray", workers=2)}
 
@@ -36,7 +36,6 @@ def _serial(suite_path: Path, cache: Path) -> float:
 
 
 def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Path | None = None) -> dict:
-    from .bench import machine_info
 
     suite_path = Path(suite_path)
     frames = sum(s.scenario.drive.frames * len(s.conditions) for s in load_suite(suite_path).sequences)

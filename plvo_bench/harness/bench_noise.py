@@ -41,8 +41,8 @@ from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
 from ..errors import ScenarioError
+from ..provenance import RESULTS, machine_info
 from ..scenario import MAX_SPP, ConditionSpec, load_scenario
-from .bench import RESULTS, machine_info
 
 LEGACY = {"integrator": "mitsuba", "spp": 16, "denoiser": "off"}  # the setting before issue 8
 TARGETS = {"render_sigma_le_sensor_sigma": True, "orb_repeatability_min": 0.80, "lsd20_ratio_tolerance": 0.15,

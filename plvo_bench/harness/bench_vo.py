@@ -24,8 +24,8 @@ import numpy as np
 
 from ..atomic import write_json
 from ..errors import PlvoError
+from ..provenance import RESULTS, machine_info
 
-RESULTS = Path("results")
 DEFAULT_METHODS = ("orb+lsd-lbd", "orb", "lsd-lbd-only")
 STAGES = ("detect", "describe", "stereo", "match", "pose", "total")
 TARGET = {"method": "orb+lsd-lbd", "fps": 15.0, "resolution": [640, 480]}
@@ -133,7 +133,6 @@ def bench_vo(sequence, methods: list[str] | None = None, frames: int | None = No
     """Time each VO method on ``sequence`` (a rendered sequence folder, or any stereo source:
     ``rig``, ``timestamps``, ``frame(i)``, ``len``) and write the JSON (see module doc)."""
     from ..vo.methods import get_method
-    from .bench import machine_info
     from .run import open_sequence
 
     methods = list(methods or DEFAULT_METHODS)

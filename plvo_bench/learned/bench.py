@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..provenance import RESULTS, machine_info
+
 KEYPOINT_COUNTS = (512, 1024, 2048)
 
 
@@ -43,7 +45,6 @@ def bench_matchers(sequence: str | None = None, *, runs: int = 5, threads: tuple
     import torch
 
     from ..atomic import write_json
-    from ..harness.bench import RESULTS, machine_info
     from .lighterglue import lighterglue
     from .line_gnn import line_gnn
     from .pairs import lsd_lines

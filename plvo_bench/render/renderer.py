@@ -111,7 +111,8 @@ class _TraverseScene:
 
         self._set_pose(SENSOR_IDS[0], T_world_left)
         self._set_pose(SENSOR_IDS[1], rig.right_pose(T_world_left))
-        needs_poses = self._last_t is None or t != self._last_t or self.built.sampled_lights
+        weighted = bool(self.built.sampled_lights) and self.built.integrator != "plvo"
+        needs_poses = self._last_t is None or t != self._last_t or weighted
         poses = self.world.actor_poses(t) if needs_poses else {}  # once per update
         if self._last_t is None or t != self._last_t:
             for dm in self.built.dynamic:
