@@ -9,7 +9,7 @@ import pytest
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.harness import bench_vo
-from plvo_bench.vo.synthetic import make_sequence
+from helpers.stereo_world import make_sequence
 
 
 @pytest.fixture(scope="module")

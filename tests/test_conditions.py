@@ -18,7 +18,7 @@ from plvo_bench.render import (ConditionRenderer, GeometryRenderer, RenderError,
 from plvo_bench.render.camera_model import exposed, luminance, meter, sensor, tone_float
 from plvo_bench.render.denoise import denoise
 from plvo_bench.render.scene import build_condition_scene
-from plvo_bench.render.testing import make_test_world, texture_provider, view_pose
+from helpers.render_world import make_test_world, texture_provider, view_pose
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
 
 W, H = 96, 72

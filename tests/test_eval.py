@@ -412,7 +412,7 @@ def test_reference_keyframe_is_used_for_gt(tmp_path):
 def test_real_vo_on_synthetic_source_end_to_end(tmp_path, monkeypatch):
     """run_vo (ORB + LSD/LBD) on the exact synthetic canyon: GT precision must be high and
     the ATE small; a wrong GT reprojection or frame pairing would make precision collapse."""
-    from plvo_bench.vo.synthetic import make_sequence
+    from helpers.stereo_world import make_sequence
 
     src = make_sequence(n_frames=5, width=160, height=120, seed=0)
     monkeypatch.setattr(hr, "open_sequence", lambda p: src)

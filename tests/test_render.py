@@ -12,7 +12,7 @@ from plvo_bench.conventions import Intrinsics, StereoRig, invert, project_world,
 from plvo_bench.render import (ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model,
                                select_variant, sun_direction)
 from plvo_bench.render.camera_model import Exposure, luminance
-from plvo_bench.render.testing import make_test_world, view_pose, texture_provider
+from helpers.render_world import make_test_world, view_pose, texture_provider
 from plvo_bench.render.variant import ENV_VAR, VARIANT_ORDER, resolve_request
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
 

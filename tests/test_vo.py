@@ -1,4 +1,4 @@
-"""Stereo point+line VO on a tiny exact synthetic world (plvo_bench.vo.synthetic).
+"""Stereo point+line VO on a tiny exact synthetic world (tests/helpers/stereo_world.py).
 
 Accuracy bound: ATE RMSE < 2 % of the path length for points and points+lines. The images
 are exact ray casts with known poses, so the remaining error is feature localisation
@@ -13,7 +13,7 @@ from plvo_bench.conventions import invert
 from plvo_bench.vo import MethodError, VOConfigError, get_method, list_methods, run_vo
 from plvo_bench.vo.geometry import fit_line_3d, line_residuals, segment_lines
 from plvo_bench.vo.stereo import refine_disparity
-from plvo_bench.vo.synthetic import make_sequence
+from helpers.stereo_world import make_sequence
 
 N = 8
 

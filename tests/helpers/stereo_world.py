@@ -1,4 +1,4 @@
-"""A tiny exact stereo world for tests and smoke benchmarks (numpy ray casting).
+"""A tiny exact stereo world for the tests (numpy ray casting).
 
 Textured (or uniform) rectangles in a street canyon; each view is ray-cast exactly
 (pinhole, rectified pair from :class:`~plvo_bench.conventions.StereoRig`), textures are
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..conventions import Intrinsics, StereoRig, look_at, transform
+from plvo_bench.conventions import Intrinsics, StereoRig, look_at, transform
 
 SKY = 200.0
 

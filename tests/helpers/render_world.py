@@ -1,4 +1,4 @@
-"""Small hand-made worlds and a texture provider for render tests and benchmarks.
+"""Small hand-made worlds and a texture provider for the render tests.
 
 The camera of these worlds stands at (0, 0, 1.6) looking along world +x
 (:func:`view_pose`); objects are placed relative to that view.
@@ -11,8 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..conventions import look_at
-from ..world.types import Actor, Light, LineSet, Material, World, WorldObject
+from plvo_bench.conventions import look_at
+from plvo_bench.world.types import Actor, Light, LineSet, Material, World, WorldObject
 
 EYE = np.array([0.0, 0.0, 1.6])
 
@@ -140,41 +140,3 @@ def make_test_world(*, wall_distance: float = 10.0, with_car: bool = True, with_
     return World(seed=seed, materials=mats, objects=b.objects, lines=LineSet.empty(), lights=lights,
                  actors=actors, bounds=np.array([[-150.0, -150.0, 0.0], [150.0, 150.0, 40.0]]))
 
-
-def make_street_world(n_per_side: int = 12, seed: int = 0) -> World:
-    """A denser hand-made street for benchmarks: the test world plus textured building
-    boxes (world.textures kinds) on both sides of the x axis, lamps every 15 m."""
-    base = make_test_world(wall_distance=120.0, seed=seed)
-    rng = np.random.default_rng(seed)
-    mats = dict(base.materials)
-    kinds = ("brick", "concrete", "plaster", "tiles")
-    for k in kinds:
-        mats[k] = Material(k, (0.45, 0.4, 0.35), texture=k)
-    mats["asphalt"] = Material("asphalt", (0.1, 0.1, 0.1), texture="asphalt")
-    mats["wall"] = Material("wall", (0.6, 0.55, 0.5), texture="concrete")
-    mats["ground"] = mats["asphalt"]
-    del mats["checker"]
-    objects = [o for o in base.objects if o.name != "ground"]
-    g = next(o for o in base.objects if o.name == "ground")
-    objects.insert(0, WorldObject("ground", g.instance_id, "road", g.vertices, g.faces, "asphalt",
-                                  g.uv / 2.0))
-    lights = list(base.lights)
-    nid = max(o.instance_id for o in objects) + 1
-    for side in (-1.0, 1.0):
-        for i in range(n_per_side):
-            h = float(rng.uniform(6, 25))
-            c = [8.0 + 10.0 * i, side * 14.0, h / 2]
-            V, F, UV = box_mesh(c, [9.0, 8.0, h])
-            objects.append(WorldObject(f"bld_{int(side)}_{i}", nid, "building", V, F,
-                                       kinds[i % len(kinds)], UV * np.array([3.0, h / 3.0])))
-            nid += 1
-            if i % 2 == 0:
-                V, F, UV = box_mesh([c[0], side * 8.5, 2.5], [0.15, 0.15, 5.0])
-                objects.append(WorldObject(f"pole_{int(side)}_{i}", nid, "pole", V, F, "pole", UV))
-                V, F, UV = box_mesh([c[0], side * 7.3, 4.9], [0.5, 0.5, 0.1])
-                objects.append(WorldObject(f"head_{int(side)}_{i}", nid + 1, "lamp", V, F, "lamp_head", UV))
-                nid += 2
-                lights.append(Light("spot", np.array([c[0], side * 7.3, 4.8]), np.array([0.0, 0.0, -1.0]),
-                                    0.1, cutoff_deg=45.0, group="street_lamp"))
-    return World(seed=seed, materials=mats, objects=objects, lines=LineSet.empty(), lights=lights,
-                 actors=base.actors, bounds=base.bounds)
