@@ -282,6 +282,23 @@ def test_bad_recipe_names_file_and_key(tmp_path):
         build_world(dataclasses.replace(TINY, recipe="does_not_exist"), seed=0)
 
 
+@pytest.mark.parametrize("section,key", [("building", "roof_material"), ("road", "ground_material")])
+def test_recipe_rejects_removed_material_keys(tmp_path, section, key):
+    """Roofs take the facade's material and the ground plane the asphalt's: a key that
+    pretended to choose them is refused like any unknown key, in one line."""
+    from pathlib import Path
+
+    from plvo_bench.world.assets import load_recipe
+
+    src = (Path(__file__).resolve().parents[1] / "scenes" / "urban.toml").read_text()
+    bad = tmp_path / "old.toml"
+    bad.write_text(src.replace(f"[{section}]\n", f'[{section}]\n{key} = "metal"\n', 1))
+    with pytest.raises(ScenarioError) as e:
+        load_recipe(bad)
+    msg = str(e.value)
+    assert f"{section}.{key}" in msg and "old.toml" in msg and "known keys" in msg and "\n" not in msg
+
+
 def test_textures_are_deterministic_seamless_and_cached(tmp_path):
     a, b = texture_image("brick", 128), texture_image("brick", 128)
     assert np.array_equal(a, b) and a.shape == (128, 128, 3) and 0 <= a.min() and a.max() <= 1

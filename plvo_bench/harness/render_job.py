@@ -166,8 +166,8 @@ def _gt_source(root: Path, sequence: str, conditions: list[str], i: int, gt_key:
 class _GroundTruth:
     """Lazily loaded geometry renderer + 2D line projection for one drive."""
 
-    def __init__(self, prep: PreparedDrive, cache_dir: Path):
-        self.prep, self.cache_dir = prep, cache_dir
+    def __init__(self, prep: PreparedDrive):
+        self.prep = prep
         self._renderer = None
 
     @property
@@ -178,8 +178,7 @@ class _GroundTruth:
         sc, drive = self.prep.scenario, self.prep.drive
         rig = sc.camera.rig()
         if self._renderer is None:
-            self._renderer = GeometryRenderer(self.prep.world, rig, cache_dir=self.cache_dir,
-                                              with_position=False, variant=sc.render.variant)
+            self._renderer = GeometryRenderer(self.prep.world, rig, with_position=False, variant=sc.render.variant)
         t, T_left = float(drive.timestamps[i]), drive.T_world_left[i]
         gt = self._renderer.render(t, T_left)
         lines = self.prep.world.lines_at(t)
@@ -217,7 +216,7 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
              len(prep.world.lines), len(prep.drive), time.perf_counter() - t_prep)
     rig = sc.camera.rig()
     drive = prep.drive
-    gt = _GroundTruth(prep, cache)
+    gt = _GroundTruth(prep)
     actor_poses = {name: np.stack([a.pose_at(float(t)) for t in drive.timestamps])
                    for name, a in prep.world.actors.items()}
     stats: dict[str, RenderStats] = {}

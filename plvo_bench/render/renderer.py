@@ -205,11 +205,9 @@ class ConditionRenderer:
 class GeometryRenderer:
     """Per-pixel ground truth (z-depth, instance id, world position) at pixel centres."""
 
-    def __init__(self, world: World, rig: StereoRig, *, cache_dir: str | Path | None = None,
-                 with_position: bool = True, variant: str = "auto"):
+    def __init__(self, world: World, rig: StereoRig, *, with_position: bool = True, variant: str = "auto"):
         self.variant = select_variant(variant)
         self.rig, self.with_position = rig, with_position
-        self.cache_dir = cache_dir  # unused: the GT scene has no textures; kept for symmetry
         self._scene = _TraverseScene(world, build_geometry_scene(world, rig), self.variant)
         self._lut = shape_index_table(self._scene.scene, {o.name: o.instance_id for o in world.objects})
         self.render_seconds = 0.0

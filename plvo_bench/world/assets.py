@@ -28,10 +28,10 @@ Z = np.array([0.0, 0.0, 1.0])
 
 @dataclass
 class BuildingStyle:
+    # facade materials; the roof closes the facade mesh and takes its material
     textured_materials: list[str] = field(default_factory=lambda: ["brick_red", "brick_yellow", "concrete"])
     plain_materials: list[str] = field(default_factory=lambda: ["plaster_white", "plaster_grey"])
     window_material: str = "glass"
-    roof_material: str = "roof"
     window_width_m: float = 1.2
     window_height_m: float = 1.5
     window_spacing_m: float = 3.0
@@ -47,11 +47,10 @@ class BuildingStyle:
 
 @dataclass
 class RoadStyle:
-    asphalt_material: str = "asphalt"
+    asphalt_material: str = "asphalt"  # roads and the ground plane around the town
     sidewalk_material: str = "sidewalk"
     curb_material: str = "curb"
     marking_material: str = "paint"
-    ground_material: str = "ground"
     lane_offset_frac: float = 0.2  # ego lane centre from the road centre, x road width
     curb_width_m: float = 0.25
     curb_height_m: float = 0.15

@@ -127,7 +127,6 @@ class World:
     actors: dict[str, Actor]
     # Drivable lane centre-lines for the ego drive planner: list of (P, 3) polylines.
     routes: list[np.ndarray] = field(default_factory=list)
-    sun_blocker: bool = False
     bounds: np.ndarray = field(default_factory=lambda: np.array([[-100.0, -100.0, 0.0], [100.0, 100.0, 50.0]]))
 
     def object_by_instance(self) -> dict[int, WorldObject]:
