@@ -56,7 +56,7 @@ line_descriptor=..., line_matcher=..., mode="both", conf={...})``
     ``plvo-bench leaderboard --matcher NAME`` (its point and line matchers).
 ``api.load_weights(path) -> dict``
     weights of a submission: ``torch.load(weights_only=True)`` (tensors and plain data
-    only; a file that would run code is refused, :func:`plvo_bench.learned.point_gnn.load_torch_file`).
+    only; a file that would run code is refused, :func:`plvo_bench.learned.checkpoint.load_torch_file`).
 
 Scoring: ``plvo-bench leaderboard SEQ --matcher NAME`` adds the plug-in's rows to the
 built-in ones (``--methods`` narrows those) and scores all of them with the same pairs,
@@ -400,6 +400,6 @@ def check_matches(m: Any, n0: int, n1: int, who: str) -> None:
 
 def load_weights(path: str | Path) -> dict:
     """A submission's weights without running its code (``torch.load(weights_only=True)``)."""
-    from .learned.point_gnn import load_torch_file
+    from .learned.checkpoint import load_torch_file
 
     return load_torch_file(path)

@@ -19,6 +19,7 @@ from plvo_bench.errors import DatasetError, PlvoError, ScenarioError
 from plvo_bench.fingerprint import fingerprint
 from plvo_bench.harness import run as hr
 from plvo_bench.scenario import load_scenario
+from plvo_bench.vo.records import save_record
 from plvo_bench.vo.types import FrameRecord, VOResult
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -186,7 +187,7 @@ class _Evil:
 def test_weights_load_without_running_code(tmp_path, monkeypatch):
     torch = pytest.importorskip("torch")
     from plvo_bench.learned.dense import FeatureError
-    from plvo_bench.learned.point_gnn import SHIPPED, load_torch_file, read_checkpoint
+    from plvo_bench.learned.checkpoint import SHIPPED, load_torch_file, read_checkpoint
 
     monkeypatch.chdir(tmp_path)
     bad = tmp_path / "evil.pt"
@@ -312,7 +313,7 @@ def test_eval_on_a_shorter_sequence_and_a_changed_one(seq_dir, tmp_path):
     hr.eval_run(rd, progress=False, force=True)
     # a record beyond the sequence's end
     FrameRecord(5, 0.5, "ok")
-    hr.save_record(rd / "matches" / "000005.npz", FrameRecord(5, 0.5, "ok"))
+    save_record(rd / "matches" / "000005.npz", FrameRecord(5, 0.5, "ok"))
     with pytest.raises(PlvoError, match="frames up to 5 but its sequence has only 3"):
         hr.eval_run(rd, progress=False, force=True)
 

@@ -123,7 +123,8 @@ def test_shipped_weights_beat_untrained_on_held_out_pairs(net, held_out_root, tm
 
     from plvo_bench.harness.train import match_metrics, mnn_predictions, net_predictions
     from plvo_bench.learned.line_gnn import line_gnn
-    from plvo_bench.learned.point_gnn import point_gnn, shipped_weights
+    from plvo_bench.learned.checkpoint import shipped_weights
+    from plvo_bench.learned.point_gnn import point_gnn
     from plvo_bench.learned.train import build_net
 
     name = {"points": "point_gnn", "lines": "line_gnn"}[net]

@@ -271,7 +271,7 @@ def run_training(net: str, config: dict[str, Any], out_dir: str | Path, resume: 
 def install(out_dir: str | Path, net: str) -> list[Path]:
     """Copy a finished run's weights, record and curve into the package
     (``plvo_bench/learned/weights/<name>.{pt,record.json,curve.png}``)."""
-    from ..learned.point_gnn import WEIGHTS_DIR
+    from ..learned.checkpoint import WEIGHTS_DIR
 
     out = Path(out_dir)
     name = NETS[net]

@@ -12,14 +12,14 @@ from ..errors import ConfigError
 from ..registry import merge_config
 from .attention_gnn import AttentionalGNN
 from .encoder import KeypointEncoder, normalize_keypoints
-from .sinkhorn import OptimalMatching, mutual_matches
+from .sinkhorn import SINKHORN_ITERS, OptimalMatching, mutual_matches
 
 _DEFAULT_CONF: dict[str, Any] = {
     "descriptor_dim": 64,  # XFeat's descriptor dimension: no input projection needed
     "encoder_hidden": [32, 64],
     "layers": ["self", "cross"] * 2,
     "heads": 4,
-    "sinkhorn_iters": 50,
+    "sinkhorn_iters": SINKHORN_ITERS,
     "match_threshold": 0.2,
     "dustbin_init": 1.0,
     "learn_temperature": True,

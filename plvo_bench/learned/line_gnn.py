@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 
 from . import line_vote, lpoints
+from .checkpoint import SHIPPED, inference_config, load_weights, read_checkpoint
 from .dense import DenseFeatures
 from .glue_matcher import GlueMatcher, merge_config
 from .lpoints import LPoints, sample_lpoints
-from .point_gnn import SHIPPED, inference_config, load_weights, read_checkpoint
 
 
 @dataclass

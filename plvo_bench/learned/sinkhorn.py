@@ -15,6 +15,12 @@ import math
 import torch
 from torch import nn
 
+# Sinkhorn iterations of the matching layer: the network default, with which the shipped
+# weights were trained (learned/configs/train_cpu.toml) — training needs a good gradient,
+# not a converged transport plan. Matching with trained weights uses fewer
+# (checkpoint.INFERENCE_SINKHORN_ITERS); the GPU schedule more (train_gpu.toml).
+SINKHORN_ITERS = 20
+
 
 def log_sinkhorn(Z: torch.Tensor, log_mu: torch.Tensor, log_nu: torch.Tensor, iters: int) -> torch.Tensor:
     """Z (B, M+1, N+1) log-potentials -> Z + u + v with row/col log-marginals mu, nu."""

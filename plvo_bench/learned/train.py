@@ -17,19 +17,25 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from .checkpoint import load_torch_file
 from .glue_matcher import ConfigError, merge_config
 from .line_gnn import LineGNN
 from .loss import UNMATCHED, nll_loss
 from .pairs import MatchPair
-from .point_gnn import PointGNN, load_torch_file
+from .point_gnn import PointGNN
 
 DEFAULT_TRAIN_CONFIG: dict[str, Any] = {
     "seed": 0,
     "steps": 1000,
-    "lr": 1e-3,
+    # 2e-3 and 1e-3 wrecked the identity-initialised network in 25-50 steps (held-out
+    # recall fell to 0.005-0.04, measured in short pilots); 3e-4 refines it.
+    "lr": 3e-4,
     "batch_pairs": 4,  # pairs per optimiser step (gradient accumulation, no padding)
     "max_points": 512,  # random subset per image and step: bounds CPU time and memory
-    "loss_balance": None,  # None = paper's plain NLL mean; 0.5 = glue-factory balance
+    # glue-factory's balance of positive and dustbin terms. The paper's plain NLL mean
+    # (None) is dominated by the dustbin terms and trained the network to reject most
+    # matches (measured recall 0.09 vs 0.28).
+    "loss_balance": 0.5,
     "grad_clip": 1.0,
     "checkpoint_every": 100,
     # Validation during training (0 = only at the end): precision/recall on at most
