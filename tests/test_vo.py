@@ -102,6 +102,28 @@ def test_threads_change_nothing_but_speed(textured):
         assert st <= rb.timings["total"] + 1e-9
 
 
+def test_worker_thread_only_for_components_that_declare_thread_safe(textured, monkeypatch):
+    """The pipeline asks the components, not a list of names: one undeclared component in
+    the worker's share (point feature, line detector, line descriptor) keeps it serial."""
+    from plvo_bench.features import LBD, LSD, ORB
+    from plvo_bench.vo.pipeline import StereoVO, thread_safe
+
+    def threaded(mode: str) -> bool:
+        vo = StereoVO(textured.rig, "orb+lsd-lbd", mode)
+        try:
+            return vo._pool is not None
+        finally:
+            vo.close()
+
+    assert threaded("both") and threaded("lines") and not threaded("points")
+    assert not thread_safe(object())  # undeclared: serial
+    for cls in (ORB, LSD, LBD):
+        with monkeypatch.context() as m:
+            m.setattr(cls, "thread_safe", False)
+            assert not threaded("both")
+            assert threaded("lines") == (cls is ORB)  # lines mode never runs the point feature
+
+
 @pytest.mark.parametrize("line_stereo", ["search", "match"])
 def test_stereo_lines_are_accurate(textured, line_stereo):
     """Triangulated line endpoints against the exact synthetic depth: an endpoint lies on

@@ -17,6 +17,9 @@ class EDLines:
     default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
                     "line_fit_error": 1.0, "max_lines": 300,
                     "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+    # The VO may run it in its worker thread: each instance owns its OpenCV object, which
+    # releases the GIL (see vo/pipeline.py).
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

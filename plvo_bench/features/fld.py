@@ -17,6 +17,9 @@ class FLD:
     default_conf = {"min_length": 20.0, "distance_threshold": 1.414, "canny_th1": 50.0, "canny_th2": 50.0,
                     "canny_aperture": 3, "do_merge": False, "max_lines": 300,
                     "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+    # The VO may run it in its worker thread: each instance owns its OpenCV object, which
+    # releases the GIL (see vo/pipeline.py).
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

@@ -19,6 +19,9 @@ from .types import Lines
 class LBD:
     default_conf = {"n_octaves": 1, "width_of_band": 7, "reduction_ratio": 2}
     desc_kind = "binary"
+    # The VO may run it in its worker thread: each instance owns its OpenCV object, which
+    # releases the GIL (see vo/pipeline.py).
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

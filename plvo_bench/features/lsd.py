@@ -16,6 +16,9 @@ class LSD:
     default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
                     "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
                     "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+    # The VO may run it in its worker thread: each instance owns its OpenCV object, which
+    # releases the GIL (see vo/pipeline.py).
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

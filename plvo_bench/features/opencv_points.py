@@ -27,6 +27,9 @@ class OpenCVPoints:
     desc_kind = "binary"
     desc_dim = 0
     desc_dtype = np.uint8
+    # The VO may run it in its worker thread: each instance owns its OpenCV object, which
+    # releases the GIL (see vo/pipeline.py).
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

@@ -102,7 +102,7 @@ def time_method(src, method: str, warmup: int = 3, config: dict | None = None) -
 
 def idle_estimate(src, method: str, serial: dict) -> dict | None:
     """Two-core estimate from serial measurements: the worker thread's share (left-image
-    lines + point features, ``StereoVO._worker_job``) is timed alone here per frame; the
+    lines + point features, ``StereoVO.worker_job``) is timed alone here per frame; the
     main thread's is the rest of a serial frame. With the next frame's job prefetched, an
     otherwise idle 2-core machine needs about max(main, worker) per frame. An estimate,
     labelled so: where other processes already fill the cores the threads cannot overlap."""
@@ -116,7 +116,7 @@ def idle_estimate(src, method: str, serial: dict) -> dict | None:
         for i in range(len(src)):
             t0 = time.perf_counter()
             f = src.frame(i)
-            vo._worker_job(np.asarray(f.left), np.asarray(f.right), None)
+            vo.worker_job(np.asarray(f.left), np.asarray(f.right), None)
             work.append(time.perf_counter() - t0)
     finally:
         vo.close()  # restores torch's thread setting

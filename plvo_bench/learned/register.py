@@ -106,6 +106,9 @@ class XFeatPoints:
     default_conf = dict(XFEAT_DEFAULTS)
     desc_kind = "float"
     desc_dim = 64
+    # The VO may run it in its worker thread: torch releases the GIL and the dense cache is
+    # locked, so the worker's XFeat on one image overlaps the main thread's on the other.
+    thread_safe = True
 
     def __init__(self, **conf: Any):
         # detector built lazily, shared with the matchers
@@ -142,6 +145,7 @@ class XFeatLineDescriptor:
 
     default_conf = {"num_samples": 8, "xfeat": dict(XFEAT_DEFAULTS)}  # nested: checked key by key
     desc_kind = "float"
+    thread_safe = True  # as XFeatPoints: the same locked dense cache
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf)

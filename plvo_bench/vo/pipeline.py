@@ -11,8 +11,9 @@ Two cores: with OpenCV line components the left image's lines and both images' p
 features run in one worker thread (OpenCV releases the GIL) while the main thread detects
 the right image's lines; :func:`run_vo` queues the *next* frame's worker job too, so it
 runs while the current frame is matched and its pose solved. Results are identical to a
-serial run (``tracking.threads = 1``); the point feature must then be thread-safe beside
-the line components (OpenCV ones are: each object is used by one thread only).
+serial run (``tracking.threads = 1``). The worker runs only when the point feature, line
+detector and line descriptor each declare ``thread_safe = True`` (a class attribute: the
+OpenCV ones and XFeat do); a component without it keeps the frame serial.
 
 Stage timings stored per frame (seconds): ``detect`` (point + line detection; fused ORB /
 SIFT detect+describe counts here), ``describe`` (line descriptors, point descriptors when
@@ -58,10 +59,6 @@ DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_i
                     # (torch's worker threads wait on the busy core). 0 = leave torch's setting.
                     "torch_threads": 1}
 MASKS = ("none", "gt")
-# components known to run safely in a second thread (OpenCV, GIL released, own instances;
-# XFeat: torch releases the GIL and its dense cache is thread-safe, so the worker's XFeat
-# on one image overlaps the main thread's on the other); others run serially
-_THREAD_SAFE = {"lsd", "fld", "edlines", "lbd", "orb", "sift", "xfeat", "xfeat-line"}
 
 
 class VOConfigError(ConfigError):
@@ -92,6 +89,12 @@ def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:
         k = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
         dyn = cv2.dilate(dyn.astype(np.uint8), k) > 0
     return ~dyn
+
+
+def thread_safe(component: object) -> bool:
+    """Whether ``component`` may run in the worker thread while the main thread works:
+    it says so itself (``thread_safe = True``); unknown components are assumed not to."""
+    return getattr(component, "thread_safe", False) is True
 
 
 def set_torch_threads(n: int | None) -> int:
@@ -163,10 +166,9 @@ class StereoVO:
         self.poses: list[np.ndarray] = []
         self.n_lost = 0
         self._ref_images: dict[int, np.ndarray] = {}  # left images of prev/key (for learned matchers)
-        # one worker thread (see _worker_job / prefetch); "threads": 1 runs serially
-        threaded = self.use_lines and self.track_conf["threads"] > 1 and \
-            {self.spec.line_detector, self.spec.line_descriptor,
-             self.spec.point_feature if self.use_points else "lsd"} <= _THREAD_SAFE
+        # one worker thread (see worker_job / prefetch); "threads": 1 runs serially
+        in_worker = (self.ld, self.lde, self.pf) if self.use_points else (self.ld, self.lde)
+        threaded = self.use_lines and self.track_conf["threads"] > 1 and all(map(thread_safe, in_worker))
         self._pool = ThreadPoolExecutor(1) if threaded else None
         self._torch_threads = set_torch_threads(self.track_conf["torch_threads"])
         self._pending: dict = {}  # frame index -> future of its worker job (see prefetch)
@@ -196,10 +198,11 @@ class StereoVO:
         t1 = time.perf_counter()
         return self.pf.describe(image, k), t1 - t0, time.perf_counter() - t1
 
-    def _worker_job(self, left, right, mask) -> dict:
+    def worker_job(self, left, right, mask) -> dict:
         """The worker thread's share of a frame: the left image's lines and, when the
         method has points, both images' point features (~57 ms vs ~70 ms left to the
-        main thread for ORB + LSD/LBD at 640x480, a near-even split of two cores)."""
+        main thread for ORB + LSD/LBD at 640x480, a near-even split of two cores). Public so
+        that a benchmark can time the worker's share alone (``plvo-bench bench vo``)."""
         out = {"lines": self._left_lines(left, mask)}
         if self.use_points:
             out["points"] = (self._points(left, mask), self._points(right))
@@ -207,7 +210,7 @@ class StereoVO:
 
     def _features(self, index, left, right, mask, tm) -> _Frame:
         """Detect + describe both images, stereo -> 3D. With the worker thread, the left
-        lines and the point features run there (see :meth:`_worker_job`, usually queued a
+        lines and the point features run there (see :meth:`worker_job`, usually queued a
         frame ahead by :meth:`prefetch`) while this thread does the right image's lines;
         stage times are per-thread work summed over both threads, ``total`` is wall-clock."""
         t = time.perf_counter
@@ -215,7 +218,7 @@ class StereoVO:
         det = desc = 0.0
         fut = self._pending.pop(index, None)
         if fut is None and self._pool:
-            fut = self._pool.submit(self._worker_job, left, right, mask)
+            fut = self._pool.submit(self.worker_job, left, right, mask)
         sr = None
         if self.use_lines and getattr(self.stereo, "needs_right_lines", True):
             t0 = t()
@@ -251,13 +254,13 @@ class StereoVO:
             self._torch_threads = 0
 
     def prefetch(self, index: int, frame) -> None:
-        """Start the worker's share (:meth:`_worker_job`) of a *later* frame, so
+        """Start the worker's share (:meth:`worker_job`) of a *later* frame, so
         it runs while this frame is still being tracked (stereo, matching, pose); the
         frame's own :meth:`step` then picks the result up. A no-op without the worker."""
         if self._pool is None or index in self._pending:
             return
         left, right = np.asarray(frame.left), np.asarray(frame.right)
-        self._pending[index] = self._pool.submit(self._worker_job, left, right, self._static_mask(frame))
+        self._pending[index] = self._pool.submit(self.worker_job, left, right, self._static_mask(frame))
 
     # ------------------------------------------------------------------ tracking
     def _track(self, ref: _Frame, cur: _Frame, T_pred_cur_ref: np.ndarray, left, ref_img, rec: FrameRecord, tm):
