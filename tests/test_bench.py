@@ -53,7 +53,7 @@ def test_vo_bench_errors(tmp_path):
     assert not (tmp_path / "x.json").exists()
 
 
-def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch):
+def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch, capsys):
     args = argparse.Namespace(what="matcher", sequence=None, methods=None, frames=None, json=None)
     if importlib.util.find_spec("plvo_bench.learned.bench") is None:
         with pytest.raises(PlvoError, match="plvo_bench.learned.bench"):
@@ -62,8 +62,14 @@ def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch):
         from plvo_bench.learned import bench as lb
 
         seen = []
-        monkeypatch.setattr(lb, "run_cli", lambda a: seen.append(a) or 0)
-        assert bench_vo.run_cli(args) == 0 and seen == [args]
+        result = {"points": [{"keypoints": [512, 508], "threads": 1, "point_gnn_s": 0.02, "lighterglue_s": 0.03,
+                              "xfeat_detect_describe_s": 0.1}],
+                  "lines": {"lines": [40, 41], "lpoint_gnn_vote_s": 0.05, "sold2_nw_s": 0.04}}
+        monkeypatch.setattr(lb, "bench_matchers", lambda seq, out_json=None: seen.append((seq, out_json)) or result)
+        assert bench_vo.run_cli(args) == 0 and seen == [(None, None)]
+        # the library returns the result; the CLI prints it
+        assert capsys.readouterr().out == lb.table(result) + "\n"
+        assert "point-gnn    20.0 ms" in lb.table(result) and "sold2-nw 40.0 ms" in lb.table(result)
 
 
 def test_matcher_bench_writes_json(tmp_path, monkeypatch):

@@ -191,7 +191,8 @@ def run_cli(args: argparse.Namespace) -> int:
                              "which is not installed in this checkout")
         from ..learned import bench as learned_bench  # type: ignore[attr-defined]
 
-        return learned_bench.run_cli(args)
+        print(learned_bench.table(learned_bench.bench_matchers(args.sequence, out_json=args.json)))
+        return 0
     if what != "vo":
         raise BenchError(f"bench: expected 'vo' or 'matcher' here, got {what!r}")
     if not getattr(args, "sequence", None):

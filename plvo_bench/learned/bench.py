@@ -6,7 +6,6 @@ Without a sequence a synthetic textured homography pair is used.
 """
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -84,12 +83,13 @@ def bench_matchers(sequence: str | None = None, *, runs: int = 5, threads: tuple
     return result
 
 
-def run_cli(args: argparse.Namespace) -> int:
-    r = bench_matchers(args.sequence, out_json=args.json)
-    for row in r["points"]:
-        print(f"{row['keypoints'][0]:>5} kpts, {row['threads']} thread(s): point-gnn {row['point_gnn_s'] * 1e3:7.1f} ms"
-              f"  lighterglue {row['lighterglue_s'] * 1e3:7.1f} ms  (xfeat {row['xfeat_detect_describe_s'] * 1e3:.0f} ms)")
+def table(r: dict) -> str:
+    """The result of :func:`bench_matchers` as text, one line per keypoint count and thread
+    setting, then the line matchers (the CLI prints it)."""
+    rows = [f"{row['keypoints'][0]:>5} kpts, {row['threads']} thread(s): point-gnn {row['point_gnn_s'] * 1e3:7.1f} ms"
+            f"  lighterglue {row['lighterglue_s'] * 1e3:7.1f} ms  (xfeat {row['xfeat_detect_describe_s'] * 1e3:.0f} ms)"
+            for row in r["points"]]
     ln = r["lines"]
-    print(f"lines {ln['lines']}: lpoint-gnn+vote {ln['lpoint_gnn_vote_s'] * 1e3:.1f} ms, "
-          f"sold2-nw {ln['sold2_nw_s'] * 1e3:.1f} ms")
-    return 0
+    rows.append(f"lines {ln['lines']}: lpoint-gnn+vote {ln['lpoint_gnn_vote_s'] * 1e3:.1f} ms, "
+                f"sold2-nw {ln['sold2_nw_s'] * 1e3:.1f} ms")
+    return "\n".join(rows)
