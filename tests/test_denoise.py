@@ -5,7 +5,7 @@ import pytest
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.features import LINE_DETECTORS
-from plvo_bench.features.denoise import (DEFAULT_CONFIG, adaptive_smooth, check_config,
+from plvo_bench.features.denoise import (DEFAULT_CONF, adaptive_smooth, check_config,
                                          estimate_noise_sigma, smoothing_sigma)
 
 
@@ -62,7 +62,7 @@ def test_smoothing_sigma_grows_with_noise_and_is_capped():
     assert smoothing_sigma(c["threshold"] - 1e-3, c) == 0.0
     s1, s2 = smoothing_sigma(20.0, c), smoothing_sigma(40.0, c)
     assert 0 < s1 < s2
-    assert smoothing_sigma(1e6, c) == DEFAULT_CONFIG["max_sigma"]
+    assert smoothing_sigma(1e6, c) == DEFAULT_CONF["max_sigma"]
 
 
 @pytest.mark.parametrize("name", ["lsd", "fld"])

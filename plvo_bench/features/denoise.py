@@ -21,7 +21,7 @@ from ..errors import PlvoError
 # and (mostly) to image structure, so its response is dominated by the noise.
 _KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
-DEFAULT_CONFIG: dict[str, Any] = {
+DEFAULT_CONF: dict[str, Any] = {
     "mode": "auto",  # "auto" (blur from the noise estimate) | "off"
     # Measured noise sigma (8-bit levels): clear/glare 8-12, fog 24-38, night 26-47
     # (default + val scenarios), so 15 separates them with margin.
@@ -50,10 +50,10 @@ def smoothing_sigma(noise_sigma: float, config: dict[str, Any]) -> float:
 
 
 def check_config(config: dict[str, Any] | None) -> dict[str, Any]:
-    c = {**DEFAULT_CONFIG, **(config or {})}
-    unknown = set(c) - set(DEFAULT_CONFIG)
+    c = {**DEFAULT_CONF, **(config or {})}
+    unknown = set(c) - set(DEFAULT_CONF)
     if unknown:
-        raise PlvoError(f"denoise config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
+        raise PlvoError(f"denoise config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
     if c["mode"] not in ("auto", "off"):
         raise PlvoError(f"denoise config: key 'mode': expected 'auto' or 'off', got {c['mode']!r}")
     return c

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..registry import merge_config
 from .lsd import _keep_longest
-from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
+from . import denoise
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -16,7 +16,7 @@ from .types import Lines, filter_segments
 class EDLines:
     default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
                     "line_fit_error": 1.0, "max_lines": 300,
-                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+                    "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which
     # releases the GIL (see vo/pipeline.py).
     thread_safe = True

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..registry import merge_config
 from .lsd import _keep_longest
-from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
+from . import denoise
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -16,7 +16,7 @@ from .types import Lines, filter_segments
 class FLD:
     default_conf = {"min_length": 20.0, "distance_threshold": 1.414, "canny_th1": 50.0, "canny_th2": 50.0,
                     "canny_aperture": 3, "do_merge": False, "max_lines": 300,
-                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+                    "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which
     # releases the GIL (see vo/pipeline.py).
     thread_safe = True

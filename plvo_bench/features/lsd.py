@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from ..registry import merge_config
-from .denoise import DEFAULT_CONFIG as DENOISE_DEFAULTS
+from . import denoise
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
 
@@ -15,7 +15,7 @@ from .types import Lines, filter_segments
 class LSD:
     default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
                     "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
-                    "denoise": dict(DENOISE_DEFAULTS)}  # nested: checked key by key
+                    "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which
     # releases the GIL (see vo/pipeline.py).
     thread_safe = True

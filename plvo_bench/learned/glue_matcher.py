@@ -14,33 +14,30 @@ from .attention_gnn import AttentionalGNN
 from .encoder import KeypointEncoder, normalize_keypoints
 from .sinkhorn import SINKHORN_ITERS, OptimalMatching, mutual_matches
 
-_DEFAULT_CONF: dict[str, Any] = {
-    "descriptor_dim": 64,  # XFeat's descriptor dimension: no input projection needed
-    "encoder_hidden": [32, 64],
-    "layers": ["self", "cross"] * 2,
-    "heads": 4,
-    "sinkhorn_iters": SINKHORN_ITERS,
-    "match_threshold": 0.2,
-    "dustbin_init": 1.0,
-    "learn_temperature": True,
-    # SuperGlue's sqrt(d) suits large unnormalised descriptors; XFeat's are L2-normalised
-    # (|h| ~ 1), for which sqrt(d) = 8 squeezes every affinity into [-0.13, 0.13] and the
-    # first hundreds of steps only learn the scale. 0.05 starts at affinities of +-20.
-    # None = sqrt(d).
-    "temperature_init": 0.05,
-    # Zero-initialised residual branches (encoder output, GNN updates) and an identity
-    # final projection: the untrained network equals Sinkhorn on the raw descriptors and
-    # training refines it, instead of first having to undo random updates that swamp the
-    # unit-norm descriptors (with random init, 150 CPU steps left precision at 0).
-    "identity_init": True,
-}
-
-
 __all__ = ["ConfigError", "GlueMatcher", "merge_config"]  # the learned modules' config tools
 
 
 class GlueMatcher(nn.Module):
-    default_conf: dict[str, Any] = _DEFAULT_CONF
+    default_conf: dict[str, Any] = {
+        "descriptor_dim": 64,  # XFeat's descriptor dimension: no input projection needed
+        "encoder_hidden": [32, 64],
+        "layers": ["self", "cross"] * 2,
+        "heads": 4,
+        "sinkhorn_iters": SINKHORN_ITERS,
+        "match_threshold": 0.2,
+        "dustbin_init": 1.0,
+        "learn_temperature": True,
+        # SuperGlue's sqrt(d) suits large unnormalised descriptors; XFeat's are L2-normalised
+        # (|h| ~ 1), for which sqrt(d) = 8 squeezes every affinity into [-0.13, 0.13] and the
+        # first hundreds of steps only learn the scale. 0.05 starts at affinities of +-20.
+        # None = sqrt(d).
+        "temperature_init": 0.05,
+        # Zero-initialised residual branches (encoder output, GNN updates) and an identity
+        # final projection: the untrained network equals Sinkhorn on the raw descriptors and
+        # training refines it, instead of first having to undo random updates that swamp the
+        # unit-norm descriptors (with random init, 150 CPU steps left precision at 0).
+        "identity_init": True,
+    }
 
     def __init__(self, config: dict[str, Any] | None = None):
         super().__init__()

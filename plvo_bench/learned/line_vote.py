@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-DEFAULT_CONFIG: dict[str, Any] = {
+DEFAULT_CONF: dict[str, Any] = {
     "min_support": 2,  # at least this many L-point matches between the two lines
     "majority": 0.5,  # votes(l_a, l_b) / matched L-points of l_a must exceed this
     "symmetric": False,  # also require the majority of l_b's matched L-points
@@ -34,10 +34,10 @@ def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_m
     ``allowed`` (L0, L1) bool, optional: line pairs the geometry permits (e.g. the stereo
     epipolar gate). L-point matches between other pairs are dropped *before* voting, so
     they neither win nor dilute the majority of a line's admissible votes."""
-    unknown = set(config) - set(DEFAULT_CONFIG)
+    unknown = set(config) - set(DEFAULT_CONF)
     if unknown:
-        raise ValueError(f"line_vote config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
-    c = {**DEFAULT_CONFIG, **config}
+        raise ValueError(f"line_vote config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
+    c = {**DEFAULT_CONF, **config}
     votes = vote_matrix(line_index0, line_index1, lpoint_matches, n_lines0, n_lines1)
     if allowed is not None:
         allowed = np.asarray(allowed, bool)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .dense import DenseFeatures, FeatureError
 
-DEFAULT_CONFIG: dict[str, Any] = {
+DEFAULT_CONF: dict[str, Any] = {
     "spacing_px": 4.0,  # distance between consecutive samples along a line
     # XFeat score map: keypoints score ~0.06-0.17, the 90th percentile of all pixels is
     # ~0.004 (synthetic 640x480); edges score lower than corners, hence a low default.
@@ -44,10 +44,10 @@ def _check_lines(lines: np.ndarray) -> np.ndarray:
 
 
 def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LPoints:
-    unknown = set(config) - set(DEFAULT_CONFIG)
+    unknown = set(config) - set(DEFAULT_CONF)
     if unknown:
-        raise FeatureError(f"lpoints config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONFIG)}")
-    c = {**DEFAULT_CONFIG, **config}
+        raise FeatureError(f"lpoints config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
+    c = {**DEFAULT_CONF, **config}
     lines = _check_lines(lines)
     W, H = feats.image_size
     b = c["border_px"]

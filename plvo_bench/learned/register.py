@@ -34,8 +34,6 @@ from .point_gnn import point_gnn
 from .sold2_matcher import sold2_matcher
 from .xfeat_features import XFeatDense
 
-XFEAT_DEFAULTS = XFeatDense.default_conf
-
 _CACHE: "OrderedDict[tuple, DenseFeatures]" = OrderedDict()
 _DETECTORS: dict[tuple, XFeatDense] = {}
 # frames: current + previous + keyframe, left + right, and the next frame the VO's worker
@@ -51,7 +49,7 @@ def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     Thread-safe: the VO's worker thread runs XFeat on one image while the main thread runs
     it on another (torch releases the GIL, so two images cost about one on two cores); a
     thread asking for an image that another thread is computing waits for that result."""
-    conf = merge_config("xfeat", XFEAT_DEFAULTS, xfeat_config)
+    conf = merge_config("xfeat", XFeatDense.default_conf, xfeat_config)
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
     key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
@@ -103,7 +101,7 @@ def _gate(m: np.ndarray, s: np.ndarray, allowed: np.ndarray | None) -> Matches:
 class XFeatPoints:
     """XFeat keypoints with 64-d float descriptors (shipped weights, CPU)."""
 
-    default_conf = dict(XFEAT_DEFAULTS)
+    default_conf = dict(XFeatDense.default_conf)
     desc_kind = "float"
     desc_dim = 64
     # The VO may run it in its worker thread: torch releases the GIL and the dense cache is
@@ -143,7 +141,7 @@ class XFeatLineDescriptor:
     L2-normalised). The learned line matchers read the dense maps themselves; this
     descriptor gives them a frame's maps from the same cache."""
 
-    default_conf = {"num_samples": 8, "xfeat": dict(XFEAT_DEFAULTS)}  # nested: checked key by key
+    default_conf = {"num_samples": 8, "xfeat": dict(XFeatDense.default_conf)}  # nested: checked key by key
     desc_kind = "float"
     thread_safe = True  # as XFeatPoints: the same locked dense cache
 
@@ -164,7 +162,8 @@ class XFeatLineDescriptor:
 class _PointMatcher:
     def __init__(self, build, **conf: Any):
         # the model checks its own keys; the XFeat ones are checked here, not at the first frame
-        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFEAT_DEFAULTS, conf.pop("xfeat", {}))
+        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
+                                       conf.pop("xfeat", {}))
         self.conf = conf
         self.model = build(**conf)
 
@@ -191,7 +190,8 @@ class PointGNNAdapter(_PointMatcher):
 
 class _LineMatcher:
     def __init__(self, **conf: Any):
-        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFEAT_DEFAULTS, conf.pop("xfeat", {}))
+        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
+                                       conf.pop("xfeat", {}))
         self.conf = conf
 
     def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:
