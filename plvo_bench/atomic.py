@@ -2,11 +2,15 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import IO, Any
+
+import numpy as np
 
 
 def _current_umask() -> int:
@@ -41,17 +45,43 @@ def write_text(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def write_json(path: str | Path, obj: object) -> None:
-    write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+@contextmanager
+def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
+    """``open(path, "w")`` (newline="", as csv wants) or ``"wb"`` through :func:`atomic_path`:
+    the file is closed before it is renamed over ``path``."""
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w", newline=None if binary else "") as fh:
+        yield fh
 
 
-def _json_default(o: object):
-    import numpy as np
+def write_json(path: str | Path, obj: object, *, sort_keys: bool = False, finite: bool = False) -> None:
+    """Indented JSON and a final newline; numpy values and paths become plain JSON.
+    ``sort_keys`` for files whose bytes are checksummed (dataset files); ``finite`` writes
+    NaN / inf as null (JSON has no NaN; without it Python's ``NaN`` literal is written)."""
+    data = jsonable(obj) if finite else obj
+    write_text(path, json.dumps(data, indent=2, sort_keys=sort_keys, default=_json_default) + "\n")
 
+
+def jsonable(o: Any) -> Any:
+    """``o`` as plain JSON values: numpy scalars / arrays and paths converted, dict keys
+    made strings, non-finite float scalars None."""
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()  # as written since schema 1: NaN inside an array stays NaN
     if isinstance(o, np.integer):
         return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.generic):  # numpy scalars: int, float, bool, str
+        return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, Path):

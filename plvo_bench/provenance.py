@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import platform
+from collections.abc import Iterable
 from importlib import metadata
 from pathlib import Path
 
@@ -16,13 +17,17 @@ PACKAGES = ("plvo-bench", "numpy", "scipy", "mitsuba", "drjit", "trimesh",
             "opencv-contrib-python-headless", "evo", "torch")
 
 
-def package_versions(names=PACKAGES) -> dict[str, str | None]:
-    out = {}
+def package_versions(names: Iterable[str] = PACKAGES, *, installed_only: bool = False) -> dict[str, str | None]:
+    """Installed version per distribution name, in the order given; a missing one maps to
+    None, or is left out with ``installed_only`` (run metrics and the leaderboard list
+    only what is there; manifests and cache keys record the absence too)."""
+    out: dict[str, str | None] = {}
     for n in names:
         try:
             out[n] = metadata.version(n)
         except metadata.PackageNotFoundError:
-            out[n] = None
+            if not installed_only:
+                out[n] = None
     return out
 
 

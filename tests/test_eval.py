@@ -16,9 +16,12 @@ from plvo_bench.conventions import Intrinsics, StereoRig, look_at, make_pose, pr
 from plvo_bench.errors import PlvoError
 from plvo_bench.eval import matching as mt
 from plvo_bench.eval import trajectory as tr
+from plvo_bench.eval.frames import frame_match_stats, frame_stereo_lines, ref_index
+from plvo_bench.eval.run_eval import evaluate_records
 from plvo_bench.gt.lines2d import Lines2D
 from plvo_bench.gt.visibility import VISIBLE_CONTRAST
 from plvo_bench.harness import run as hr
+from plvo_bench.vo.records import load_record, save_record
 from plvo_bench.vo.types import FrameRecord, VOResult
 
 EVO_APE = Path(sys.executable).parent / "evo_ape"
@@ -397,14 +400,14 @@ def test_reference_keyframe_is_used_for_gt(tmp_path):
     cur = wall_reproject(wall_reproject(wall_reproject(kp, 0), 1), 2)  # frame 0 -> 3 (keyframe)
     rec = FrameRecord(3, 0.3, "ok", kpts_prev=kp, kpts_cur=cur,
                       point_matches=np.stack([np.arange(5)] * 2, 1), ref_index=0)
-    ps, _ = hr.frame_match_stats(rec, seq.frame(hr.ref_index(rec)), seq.frame(3), INTR)
+    ps, _ = frame_match_stats(rec, seq.frame(ref_index(rec)), seq.frame(3), INTR)
     assert ps.precision == 1.0 and ps.recall == 1.0
     rec.ref_index = None  # taken as frame 2: the same pixels are now > 3 px off
-    ps, _ = hr.frame_match_stats(rec, seq.frame(hr.ref_index(rec)), seq.frame(3), INTR)
+    ps, _ = frame_match_stats(rec, seq.frame(ref_index(rec)), seq.frame(3), INTR)
     assert ps.correct == 0
     rec.ref_index = 0
-    hr.save_record(tmp_path / "r.npz", rec)
-    back = hr.load_record(tmp_path / "r.npz")
+    save_record(tmp_path / "r.npz", rec)
+    back = load_record(tmp_path / "r.npz")
     assert back.ref_index == 0 and np.allclose(back.kpts_cur, cur)
     assert back.point_scores is None and back.status == "ok"
 
@@ -456,17 +459,17 @@ def _stereo_record(seq, i: int, depth_err: float = 0.2) -> FrameRecord:
 def test_stereo_line_metrics_per_frame_against_gt_lines():
     seq = FakeSequenceL3D(3)
     rec = _stereo_record(seq, 1)
-    fs = hr.frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
-    assert fs["n_left"] == 3 and fs["n_stereo"] == 3 and fs["stereo_ratio"] == 1.0
-    assert fs["n_eval"] == 2  # the spurious segment has no GT id: not evaluated
-    assert np.allclose(np.sort(fs["errors"]), [0, 0, 0.2, 0.2], atol=1e-6)
+    fs = frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
+    assert fs.n_left == 3 and fs.n_stereo == 3 and fs.stereo_ratio == 1.0
+    assert fs.n_eval == 2  # the spurious segment has no GT id: not evaluated
+    assert np.allclose(np.sort(fs.errors), [0, 0, 0.2, 0.2], atol=1e-6)
     # without GT lines: the ratio only
-    no = hr.frame_stereo_lines(rec, seq.frame(1), None)
-    assert no["stereo_ratio"] == 1.0 and no["errors"] is None
+    no = frame_stereo_lines(rec, seq.frame(1), None)
+    assert no.stereo_ratio == 1.0 and no.errors is None and no.median_error is None
     # a record with fewer triangulated lines
     rec.lines3d_idx, rec.lines3d_cur = rec.lines3d_idx[:1], rec.lines3d_cur[:1]
-    fs1 = hr.frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
-    assert fs1["stereo_ratio"] == pytest.approx(1 / 3) and np.allclose(fs1["errors"], 0, atol=1e-6)
+    fs1 = frame_stereo_lines(rec, seq.frame(1), seq.lines3d_at(1))
+    assert fs1.stereo_ratio == pytest.approx(1 / 3) and np.allclose(fs1.errors, 0, atol=1e-6)
 
 
 def test_stereo_lines_in_metrics_frames_csv_and_records(tmp_path, monkeypatch):
@@ -490,7 +493,7 @@ def test_stereo_lines_in_metrics_frames_csv_and_records(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(rd / "frames.csv")))
     assert [float(r["ln_stereo_ratio"]) for r in rows] == [1.0] * 3
     assert [float(r["ln3d_err_median_m"]) for r in rows] == pytest.approx([0.05, 0.1, 0.15])
-    back = hr.load_record(rd / "matches" / "000002.npz")
+    back = load_record(rd / "matches" / "000002.npz")
     assert np.array_equal(back.lines3d_idx, [0, 1, 2]) and back.lines3d_cur.shape == (3, 2, 3)
     assert hr.eval_run(rd, progress=False)["stereo_lines"] == st
 
@@ -523,8 +526,6 @@ def test_evaluate_records_with_an_old_keyframe_reference():
     import numpy as np
 
     from plvo_bench.eval.trajectory import to_evo
-    from plvo_bench.harness.run import evaluate_records
-    from plvo_bench.vo.types import FrameRecord
 
     class Seq:
         intrinsics = None
@@ -543,8 +544,8 @@ def test_evaluate_records_with_an_old_keyframe_reference():
     poses[:, 0, 3] = np.arange(8)
     seq = Seq()
     traj = to_evo(np.arange(8.0), poses)
-    metrics, rows, _ = evaluate_records(recs, traj, to_evo(np.arange(8.0), poses), seq, "none", False)
-    assert len(rows) == 8 and seq.reads.count(0) >= 1
+    ev = evaluate_records(recs, traj, to_evo(np.arange(8.0), poses), seq, "none", False)
+    assert len(ev.frames) == 8 and seq.reads.count(0) >= 1
 
 
 class FakeSequenceContrast(FakeSequence):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from plvo_bench.errors import PlvoError
+from plvo_bench.eval.leaderboard import pair_indices, ratio_ci
 from plvo_bench.harness import leaderboard as lb
 from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS, LineNN, MutualNN
 from plvo_bench.matching.types import Matches
@@ -128,13 +129,20 @@ def test_gap_and_max_pairs(tiny_root, tmp_path):
     d = lb.leaderboard([seq], tmp_path, gap=2, point_entries=POINTS[:1], line_entries=[], progress=False)
     assert d["pairs"] == 1 and d["gap"] == 2 and d["conditions"] == ["clear"]
     assert list(d["lines"]["results"]) == []
-    assert lb.pair_indices(32, 1, 4) == [(0, 1), (10, 11), (20, 21), (30, 31)]
-    assert lb.pair_indices(5, 2, None) == [(0, 2), (1, 3), (2, 4)]
-    assert lb.pair_indices(2, 3, None) == []
+    assert pair_indices(32, 1, 4) == [(0, 1), (10, 11), (20, 21), (30, 31)]
+    assert pair_indices(5, 2, None) == [(0, 2), (1, 3), (2, 4)]
+    assert pair_indices(2, 3, None) == []
     with pytest.raises(PlvoError, match="gap"):
-        lb.pair_indices(10, 0, None)
+        pair_indices(10, 0, None)
     with pytest.raises(PlvoError, match="max_pairs"):
-        lb.pair_indices(10, 1, 0)
+        pair_indices(10, 1, 0)
+
+
+def test_ratio_ci_resamples_pairs():
+    assert ratio_ci([3], [4]) is None and ratio_ci([0, 0], [0, 0]) is None
+    ci = ratio_ci([8, 2, 5, 5], [10, 10, 10, 10])
+    assert ci is not None and 0.2 <= ci[0] < 0.5 < ci[1] <= 0.8  # around the pooled 20 / 40
+    assert ratio_ci([8, 2, 5, 5], [10, 10, 10, 10]) == ci  # seeded: reruns give the same CI
 
 
 def test_bad_inputs_name_the_path(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from plvo_bench.errors import PlvoError
+from plvo_bench.gt.visibility import VISIBLE_CONTRAST
 from plvo_bench.harness import report as rp
 from plvo_bench.harness import run as hr
 from test_eval import FakeSequence, FakeSequenceContrast, make_run
@@ -79,7 +80,7 @@ def test_table_ii_shows_recall_over_visible_lines(runs, tmp_path):
     cells = {(r[0], r[1], r[2]): r[3:] for r in _table(md, "## Table II")}
     assert cells[("m2", "lines", "recall %")] == ["50.0", "50.0"]
     assert cells[("m2", "lines", "recall visible %")] == ["-", "100.0"]
-    assert "Recall visible" in md and f"line >= {rp.hr.VISIBLE_CONTRAST}" in md
+    assert "Recall visible" in md and f"line >= {VISIBLE_CONTRAST}" in md
 
 
 def test_plots_are_written(runs, tmp_path):

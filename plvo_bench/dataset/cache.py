@@ -27,12 +27,12 @@ import hashlib
 import json
 import math
 from functools import lru_cache
-from importlib import metadata
 from pathlib import Path
 
 from ..atomic import write_json, write_text
 from ..errors import PlvoError
 from ..fingerprint import fingerprint, package_version
+from ..provenance import package_versions
 from ..scenario import Scenario, load_scenario
 from .layout import MANIFEST, SequenceLayout
 
@@ -62,16 +62,6 @@ def code_hash() -> str:
     return h.hexdigest()
 
 
-def _versions() -> dict[str, str | None]:
-    out = {}
-    for n in PIXEL_PACKAGES:
-        try:
-            out[n] = metadata.version(n)
-        except metadata.PackageNotFoundError:
-            out[n] = None
-    return out
-
-
 def pixel_content(sc: Scenario, condition: str) -> dict:
     """The part of a scenario that decides the pixels of one condition's sequence."""
     from ..world.assets import resolve_recipe
@@ -87,7 +77,7 @@ def pixel_content(sc: Scenario, condition: str) -> dict:
 def key_inputs(sc: Scenario, condition: str, variant: str) -> dict:
     return {"schema": KEY_SCHEMA, "content": pixel_content(sc, condition),
             "code": {"package": package_version(), "sources_sha256": code_hash()},
-            "variant": variant, "versions": _versions()}
+            "variant": variant, "versions": package_versions(PIXEL_PACKAGES)}
 
 
 def sequence_key(sc: Scenario, condition: str, variant: str) -> str:

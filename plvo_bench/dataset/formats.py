@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_json
 from ..conventions import Intrinsics, StereoRig, quat_xyzw_to_rotmat, rotmat_to_quat_xyzw
 from ..errors import DatasetError
 
@@ -26,10 +26,6 @@ def atomic_write_bytes(path, data: bytes) -> None:
 
 def atomic_write_text(path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def write_json(path, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
 def read_json(path) -> dict:
@@ -233,7 +229,7 @@ def write_calib(calib_txt, calib_json, rig: StereoRig) -> None:
                   for name, P in (("P0", P0), ("P1", P1)))
     atomic_write_text(calib_txt, txt)
     write_json(calib_json, {"intrinsics": rig.intrinsics.to_dict(), "baseline": rig.baseline,
-                            "T_left_right": rig.T_left_right.tolist()})
+                            "T_left_right": rig.T_left_right.tolist()}, sort_keys=True)
 
 
 def read_calib_txt(path) -> dict[str, np.ndarray]:

@@ -13,7 +13,6 @@ Typical use by the render harness::
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_json
 from ..conventions import StereoRig
 from ..errors import DatasetError
 from ..gt.lines2d import Lines2D
@@ -83,16 +83,6 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def _jsonable(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 class SequenceWriter:
     """Atomic, resumable writer of ``<root>/<sequence>/<condition>/``."""
 
@@ -151,7 +141,7 @@ class SequenceWriter:
         ls = lines3d if lines3d is not None else LineSet.empty()
         formats.write_npz(L.lines3d, line_id=ls.line_id.astype(np.int64), endpoints=ls.endpoints,
                           normals=ls.normals, instance_id=ls.instance_id.astype(np.int64))
-        formats.write_json(L.instances, {str(k): v for k, v in (instances or {}).items()})
+        write_json(L.instances, {str(k): v for k, v in (instances or {}).items()}, sort_keys=True)
         if actor_poses:
             for name, P in actor_poses.items():
                 if np.shape(P) != (len(timestamps), 4, 4):
@@ -259,6 +249,5 @@ class SequenceWriter:
             **(manifest_extra or {}),
             "files": files,
         }
-        text = json.dumps(manifest, indent=2, sort_keys=True, default=_jsonable) + "\n"
-        formats.atomic_write_text(L.manifest, text)
+        write_json(L.manifest, manifest, sort_keys=True)
         return manifest

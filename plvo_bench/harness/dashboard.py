@@ -34,9 +34,9 @@ from ..errors import PlvoError
 from ..html.pages import DASH, Cell, Column, Table, num, pct_ci, render_page, slug, text, write_leaderboard_page
 from ..paths import check_writable_dir, ensure_under, is_safe_name
 from ..scenario import CONDITION_KINDS
+from ..vo.methods import MODES
 
 IMG = "img"
-MODES = ("points", "lines", "both")
 
 
 class DashboardError(PlvoError):

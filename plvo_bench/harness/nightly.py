@@ -31,7 +31,6 @@ import tomllib
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +40,7 @@ from ..atomic import write_json, write_text
 from ..errors import PlvoError
 from ..eval.gate import Gate, aggregate, compare, gate_failed, load_gate
 from ..paths import NAME_RULE, is_safe_name
+from ..provenance import package_versions
 from .engines import EngineConfig, run_units, unit_failure
 
 log = logging.getLogger(__name__)
@@ -85,16 +85,6 @@ def machine_info() -> dict:
 
     return {"id": mid, "hostname": host, "platform": platform.platform(), "python": platform.python_version(),
             "cpu_count": os.cpu_count()}
-
-
-def package_versions() -> dict[str, str]:
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
 
 
 # ----------------------------------------------------------------------------- --set overrides
@@ -290,7 +280,7 @@ def build_record(suite, planned, results: list[dict], gate: Gate, *, overrides: 
     add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
     record = {"schema": RECORD_SCHEMA, "kind": RECORD_KIND, "run_id": new_run_id(created),
               "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"), "git_commit": git_commit(),
-              "machine": machine_info(), "packages": package_versions(), "suite": suite.name,
+              "machine": machine_info(), "packages": package_versions(PACKAGES, installed_only=True), "suite": suite.name,
               "suite_file": str(suite.path), "gate_file": str(gate.path), "baseline": baseline,
               "overrides": list(overrides), "reference": gate.meta.reference, "sequences": _sequences(planned),
               "runs": runs, "wall_s": wall_s}

@@ -16,18 +16,21 @@ Missing cells are '-'. Runs are grouped by the condition recorded in their run.j
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..atomic import jsonable, write_json
+from ..errors import PlvoError
+from ..eval.frames import frame_match_labels, ref_index
 from ..scenario import CONDITION_KINDS
+from ..vo.methods import MODES
+from ..vo.records import load_records
 from . import plots
 from . import run as hr
 
-MODES = ("points", "lines", "both")
 DASH = "-"
 
 
@@ -200,7 +203,7 @@ def peer_notes(runs: list[dict]) -> list[str]:
 # ----------------------------------------------------------------------------- plots
 
 def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
-    records = hr.load_records(r["dir"])
+    records = load_records(r["dir"])
     pairs = [rec for rec in records if rec.index > 0]
     if not pairs:
         raise hr.RunError(f"{r['dir']}: no frame pairs to draw")
@@ -208,11 +211,11 @@ def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
     if rec is None:
         raise hr.RunError(f"{r['dir']}: no record for frame {frame}")
     seq = hr.open_sequence(r["metrics"]["sequence"])
-    prev, cur = seq.frame(hr.ref_index(rec)), seq.frame(rec.index)
-    pl, ll = hr.frame_match_labels(rec, prev, cur, seq.intrinsics)
+    prev, cur = seq.frame(ref_index(rec)), seq.frame(rec.index)
+    pl, ll = frame_match_labels(rec, prev, cur, seq.intrinsics)
     name = f"matches_{_slug(r['condition'])}_{_slug(r['label'])}_{rec.index:06d}.png"
     return plots.match_image(prev.left, cur.left, rec, pl, ll, out / name,
-                             f"{r['label']} {r['condition']} {hr.ref_index(rec)}->{rec.index}")
+                             f"{r['label']} {r['condition']} {ref_index(rec)}->{rec.index}")
 
 
 def _slug(s: str) -> str:
@@ -244,7 +247,7 @@ def make_plots(runs: list[dict], out: Path, match_frame: int | None = None) -> t
                 continue
             try:
                 files.append(_match_figure(r, out, match_frame))
-            except hr.PlvoError as e:  # the sequence may have moved: say so in the report
+            except PlvoError as e:  # the sequence may have moved: say so in the report
                 notes.append(f"match image for {lab} / {c} not drawn: {e}")
     return files, notes
 
@@ -291,10 +294,10 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files] + [""]
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
-    report = {"runs": [{"dir": str(r["dir"]), **hr._jsonable(r["metrics"])} for r in runs],
+    report = {"runs": [{"dir": str(r["dir"]), **jsonable(r["metrics"])} for r in runs],
               "table_rmse": d1, "table_matches": d2, "table_trajectory": d3, "table_stereo_lines": d4,
               "figures": [p.name for p in files], "notes": notes}
-    hr.write_json(out / "report.json", report)
+    write_json(out / "report.json", report, finite=True)
     md = out / "report.md"
     tmp = md.with_name(".report.md.tmp")
     tmp.write_text("\n".join(lines))

@@ -13,10 +13,12 @@ RUN_DIR layout (every file written atomically: a hidden temporary name, then ``o
 
 ``eval_run`` recomputes metrics.json / frames.csv / ape.csv from the saved files and the
 sequence (for the GT depth, poses and 2D lines), so metrics can change without rerunning VO.
+The evaluation itself is library code (:mod:`plvo_bench.eval.run_eval`, per frame
+:mod:`plvo_bench.eval.frames`), the records' file format :mod:`plvo_bench.vo.records`; this
+module checks the inputs, writes the files and holds the CLI.
 """
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import re
@@ -26,18 +28,23 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import jsonable, write_json
 from ..errors import PlvoError
-from ..fingerprint import fingerprint, package_version
-from ..eval import matching as mt
 from ..eval import trajectory as tr
-from ..gt.visibility import VISIBLE_CONTRAST, is_visible
+from ..eval.frames import ref_index
+from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
+from ..fingerprint import fingerprint, package_version
+from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
+from ..vo.methods import MODES
+from ..vo.pipeline import MASKS
+from ..vo.records import load_records, save_records
 from ..vo.types import FrameRecord, VOResult
 
-MODES = ("points", "lines", "both")
-MASKS = ("none", "gt")
 SCHEMA = 1
+# versions recorded in metrics.json (those installed)
+PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba",
+            "matplotlib")
 DEFAULT_OUT = Path("out") / "runs"
 log = logging.getLogger(__name__)
 
@@ -46,34 +53,7 @@ class RunError(PlvoError):
     pass
 
 
-# ----------------------------------------------------------------------------- atomic io
-
-def _atomic(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
-    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w", newline=None if binary else "") as fh:
-        write(fh)
-
-
-def write_json(path: Path, obj: dict) -> None:
-    _atomic(path, lambda fh: json.dump(_jsonable(obj), fh, indent=2, sort_keys=False))
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    if isinstance(o, Path):
-        return str(o)
-    return o
-
+# ----------------------------------------------------------------------------- json / trajectories
 
 def read_json(path: Path) -> dict:
     p = Path(path)
@@ -194,7 +174,7 @@ def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) 
     except MethodError:  # external peers and caller-supplied runners: the name is all we know
         spec = {"name": method}
     # config may hold arbitrary objects: hash their JSON form, repr for the rest
-    plain = json.loads(json.dumps(_jsonable(config or {}), default=repr))
+    plain = json.loads(json.dumps(jsonable(config or {}), default=repr))
     return fingerprint({"spec": spec, "mode": mode, "mask": mask, "config": plain})
 
 
@@ -234,292 +214,15 @@ def _check_same_sequence(run_dir: Path, meta: dict, sequence: Any) -> None:
                        "evaluate the old run against it anyway")
 
 
-# ----------------------------------------------------------------------------- records io
-
-_ARRAYS = ("kpts_prev", "kpts_cur", "point_matches", "lines_prev", "lines_cur", "line_matches")
-_INTS = ("index", "n_point_inliers", "n_line_inliers", "n_stereo_points", "n_stereo_lines")
-# arrays added later: records written before them load with the dataclass default
-_OPTIONAL_ARRAYS = ("lines3d_idx", "lines3d_cur")
-
-
-def save_record(path: Path, rec: FrameRecord) -> None:
-    data = {k: np.asarray(getattr(rec, k)) for k in _ARRAYS + _OPTIONAL_ARRAYS}
-    for k in ("point_scores", "line_scores"):
-        if getattr(rec, k) is not None:
-            data[k] = np.asarray(getattr(rec, k))
-    for k in _INTS:
-        data[k] = np.int64(getattr(rec, k))
-    data["timestamp"] = np.float64(rec.timestamp)
-    data["status"] = np.str_(rec.status)
-    data["timings"] = np.str_(json.dumps(rec.timings))
-    data["ref_index"] = np.int64(-1 if rec.ref_index is None else rec.ref_index)
-    _atomic(path, lambda fh: np.savez_compressed(fh, **data), binary=True)
-
-
-def load_record(path: Path) -> FrameRecord:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            kw = {k: z[k] for k in _ARRAYS}
-            kw.update({k: z[k] for k in _OPTIONAL_ARRAYS if k in z.files})
-            for k in ("point_scores", "line_scores"):
-                kw[k] = z[k] if k in z.files else None
-            for k in _INTS:
-                kw[k] = int(z[k])
-            ref = int(z["ref_index"]) if "ref_index" in z.files else -1
-            return FrameRecord(timestamp=float(z["timestamp"]), status=str(z["status"]),
-                               timings=json.loads(str(z["timings"])),
-                               ref_index=None if ref < 0 else ref, **kw)
-    except (OSError, KeyError, ValueError) as e:
-        raise RunError(f"{path}: not a frame record ({e})") from e
-
-
-def load_records(run_dir: Path) -> list[FrameRecord]:
-    d = Path(run_dir) / "matches"
-    files = sorted(d.glob("*.npz")) if d.is_dir() else []
-    if not files:
-        raise RunError(f"{d}: no per-frame match files (matches/NNNNNN.npz)")
-    return [load_record(f) for f in files]
-
-
-# ----------------------------------------------------------------------------- evaluation
-
-def ref_index(rec: FrameRecord) -> int:
-    """Frame the record's *_prev arrays belong to: the VO's reference (previous frame or
-    keyframe), index - 1 when the record does not say."""
-    return rec.index - 1 if rec.ref_index is None else int(rec.ref_index)
-
-
-def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
-    """GT of one record: (proj, valid) of prev keypoints in cur, GT line ids of prev / cur
-    segments; all None when a frame is missing (no GT for this pair)."""
-    return _frame_gt(rec, prev_frame, cur_frame, intr)[:4]
-
-
-def _line_gt(segments: np.ndarray, frame: Any) -> tuple[np.ndarray, np.ndarray | None]:
-    """GT line id per detected segment of a frame's left image, and whether the GT segment
-    it lies on is visible in this condition (None: the sequence stores no line contrast)."""
-    gt = frame.lines_left
-    idx = mt.assign_line_segments(segments, gt.segments)
-    ids = mt.segment_line_ids(idx, gt.line_id)
-    contrast = getattr(frame, "contrast_left", None)
-    if contrast is None:
-        return ids, None
-    return ids, mt.detection_visibility(idx, is_visible(contrast))
-
-
-def _frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any):
-    """frame_gt plus the visibility of the prev / cur segments' GT lines (or None)."""
-    if prev_frame is None or cur_frame is None or rec.index == 0:
-        return None, None, None, None, None, None
-    if len(rec.kpts_prev):
-        proj, valid = mt.reproject_points(
-            rec.kpts_prev, prev_frame.depth_left, prev_frame.T_world_left, intr,
-            cur_frame.depth_left, cur_frame.T_world_left,
-            ignore_mask_prev=getattr(prev_frame, "dynamic_mask_left", None))
-    else:
-        proj, valid = np.zeros((0, 2)), np.zeros(0, bool)
-    lp, lc = getattr(prev_frame, "lines_left", None), getattr(cur_frame, "lines_left", None)
-    if lp is None or lc is None:  # a source without 2D line GT: line counts only
-        return proj, valid, None, None, None, None
-    ids_p, vis_p = _line_gt(rec.lines_prev, prev_frame)
-    ids_c, vis_c = _line_gt(rec.lines_cur, cur_frame)
-    return proj, valid, ids_p, ids_c, vis_p, vis_c
-
-
-def frame_match_stats(rec: FrameRecord, prev_frame: Any = None, cur_frame: Any = None,
-                      intr: Any = None) -> tuple[mt.MatchStats, mt.MatchStats]:
-    """Point and line stats of one record; GT parts need both frames (else counts only).
-    Line stats include the recall over visible lines when both frames carry contrast."""
-    proj, valid, ids_p, ids_c, vis_p, vis_c = _frame_gt(rec, prev_frame, cur_frame, intr)
-    ps = mt.point_match_stats(rec.kpts_prev, rec.kpts_cur, rec.point_matches, proj, valid)
-    ls = mt.line_match_stats(len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, ids_p, ids_c,
-                             vis_p, vis_c)
-    return ps, ls
-
-
-def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any,
-                       intr: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Per-match GT labels (1 correct, 0 wrong, -1 ignored) of points and lines."""
-    proj, valid, ids_p, ids_c = frame_gt(rec, prev_frame, cur_frame, intr)
-    pl = (np.full(len(rec.point_matches), -1, np.int8) if proj is None
-          else mt.point_match_labels(rec.kpts_cur, rec.point_matches, proj, valid))
-    ll = (np.full(len(rec.line_matches), -1, np.int8) if ids_p is None
-          else mt.line_match_labels(rec.line_matches, ids_p, ids_c))
-    return pl, ll
-
-
-def frame_stereo_lines(rec: FrameRecord, cur_frame: Any, lines3d: Any) -> dict:
-    """Stereo line metrics of one frame: stereo ratio (triangulated / detected left lines)
-    and, for triangulated lines whose segment carries a GT line id, the distances (m) of
-    their 3D endpoints to the GT 3D line (both in the left camera frame).
-    ``lines3d``: the sequence's world-frame ``LineSet`` at this frame, or None (no GT)."""
-    n, k = len(rec.lines_cur), len(rec.lines3d_idx)
-    out = {"n_left": n, "n_stereo": k, "stereo_ratio": k / n if n else None, "n_eval": 0, "errors": None}
-    lc = getattr(cur_frame, "lines_left", None)
-    if lines3d is None or lc is None or k == 0:
-        return out
-    ids = mt.assign_line_ids(rec.lines_cur[rec.lines3d_idx], lc.segments, lc.line_id)
-    pos = {int(g): i for i, g in enumerate(np.asarray(lines3d.line_id).tolist())}
-    sel = np.array([i for i, g in enumerate(ids.tolist()) if g in pos], np.int64)
-    if len(sel) == 0:
-        return {**out, "errors": np.zeros(0)}
-    from ..conventions import invert
-
-    T = invert(np.asarray(cur_frame.T_world_left, np.float64))
-    gw = np.asarray(lines3d.endpoints, np.float64)[[pos[int(g)] for g in ids[sel]]]  # (E, 2, 3) world
-    gc = gw @ T[:3, :3].T + T[:3, 3]
-    tri = np.asarray(rec.lines3d_cur, np.float64)[sel]
-    e = mt.point_line_distance(tri, gc[:, None, 0, :], gc[:, None, 1, :]).reshape(-1)
-    return {**out, "n_eval": int(len(sel)), "errors": e}
-
-
-def _lines3d_at(sequence: Any, i: int):
-    try:
-        return sequence.lines3d_at(i)
-    except (PlvoError, OSError):  # a sequence without 3D line GT: ratios only
-        return None
-
-
-def _stereo_summary(per_frame: list[dict], gt: bool) -> dict:
-    n = sum(f["n_left"] for f in per_frame)
-    k = sum(f["n_stereo"] for f in per_frame)
-    errs = [f["errors"] for f in per_frame if f["errors"] is not None and len(f["errors"])]
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    stat = (lambda f: float(f(e)) if len(e) else None)  # noqa: E731
-    return {"n_left": int(n), "n_stereo": int(k), "stereo_ratio": k / n if n else None,
-            "gt_evaluated": gt, "n_eval_lines": int(sum(f["n_eval"] for f in per_frame)),
-            "err_mean_m": stat(np.mean), "err_median_m": stat(np.median),
-            "err_rmse_m": float(np.sqrt(np.mean(e ** 2))) if len(e) else None,
-            "err_below_10cm_pct": float(100.0 * np.mean(e <= 0.1)) if len(e) else None,
-            "error": "distance of triangulated 3D endpoints to the GT 3D line, left camera frame"}
-
-
-def _frame_total_s(rec: FrameRecord) -> float | None:
-    if not rec.timings:
-        return None
-    return float(rec.timings.get("total", sum(rec.timings.values())))
-
-
-def _versions() -> dict:
-    from importlib import metadata
-
-    out = {}
-    for name in ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo",
-                 "torch", "mitsuba", "matplotlib"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
-
-
-def evaluate_records(records: list[FrameRecord], gt_traj, est_traj, sequence: Any = None,
-                     align: str = "none", progress: bool = False) -> tuple[dict, list[dict], dict]:
-    """(metrics, frame rows, APE series) from records + trajectories (+ sequence for GT)."""
-    traj = tr.evaluate_trajectory(gt_traj, est_traj, align=align)
-    series = traj.pop("ape_series")
-    ape_at = dict(zip(np.round(series["timestamps"], 9).tolist(), series["errors"].tolist()))
-    intr = getattr(sequence, "intrinsics", None) or getattr(getattr(sequence, "rig", None), "intrinsics", None)
-    it = records
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(records, desc="eval", unit="frame")
-    rows, pts, lns, stereo = [], [], [], []
-    has_l3d = sequence is not None and hasattr(sequence, "lines3d_at")
-    cache: dict[int, Any] = {}  # frames are read in order; the reference is recent
-
-    def frame(i: int):
-        if i not in cache:
-            cache[i] = sequence.frame(i)
-            for k in sorted(cache)[:-4]:
-                if k != i:  # a keyframe reference can be older than the newest four
-                    del cache[k]
-        return cache[i]
-
-    for rec in it:
-        cur_frame = prev_frame = None
-        if sequence is not None:
-            prev_frame = frame(ref_index(rec)) if rec.index > 0 else None
-            cur_frame = frame(rec.index)
-        ps, ls = frame_match_stats(rec, prev_frame, cur_frame, intr)
-        sl = frame_stereo_lines(rec, cur_frame, _lines3d_at(sequence, rec.index) if has_l3d else None)
-        stereo.append(sl)
-        if rec.index > 0:  # frame 0 has nothing to match against (Table II counts pairs)
-            pts.append(ps)
-            lns.append(ls)
-        row = {"index": rec.index, "ref_index": ref_index(rec) if rec.index > 0 else "",
-               "timestamp": rec.timestamp, "status": rec.status, "tracked": int(rec.tracked)}
-        for pre, s in (("pt", ps), ("ln", ls)):
-            d = s.to_dict()
-            row.update({f"{pre}_D": d["detections"], f"{pre}_M": d["matches"],
-                        f"{pre}_evaluable": d["evaluable"], f"{pre}_correct": d["correct"],
-                        f"{pre}_gt_pairs": d["gt_pairs"], f"{pre}_recalled": d["recalled"],
-                        f"{pre}_precision": d["precision"], f"{pre}_recall": d["recall"]})
-        lv = ls.to_dict()
-        row.update(ln_gt_pairs_visible=lv["gt_pairs_visible"], ln_recalled_visible=lv["recalled_visible"],
-                   ln_recall_visible=lv["recall_visible"])
-        row.update(n_point_inliers=rec.n_point_inliers, n_line_inliers=rec.n_line_inliers,
-                   n_stereo_points=rec.n_stereo_points, n_stereo_lines=rec.n_stereo_lines,
-                   ape_m=ape_at.get(round(rec.timestamp, 9)),
-                   ln_stereo_ratio=sl["stereo_ratio"], ln3d_n_eval=sl["n_eval"],
-                   ln3d_err_median_m=(float(np.median(sl["errors"])) if sl["errors"] is not None
-                                      and len(sl["errors"]) else None))
-        row.update({f"t_{k}": v for k, v in sorted(rec.timings.items())})
-        rows.append(row)
-    stages = sorted({k for r in records for k in r.timings})
-    mean_t = {k: float(np.mean([r.timings[k] for r in records if k in r.timings])) for k in stages}
-    totals = [t for t in (_frame_total_s(r) for r in records[1:]) if t is not None]
-    metrics = {
-        "trajectory": traj,
-        "matching": {"points": mt.total(pts).to_dict(), "lines": mt.total(lns).to_dict(),
-                     "gt_evaluated": sequence is not None, "n_pairs": len(pts),
-                     "thresholds": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX,
-                                    "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP,
-                                    "line_visible_contrast": VISIBLE_CONTRAST}},
-        "stereo_lines": _stereo_summary(stereo, has_l3d),
-        "tracking": {"n_frames": len(records),
-                     "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
-                     "n_fallback": int(sum(r.status == "fallback" for r in records))},
-        "timing": {"mean_stage_s": mean_t,
-                   "mean_frame_s": float(np.mean(totals)) if totals else None,
-                   "fps": float(1.0 / np.mean(totals)) if totals and np.mean(totals) > 0 else None},
-    }
-    return metrics, rows, series
-
-
-def _write_frames_csv(path: Path, rows: list[dict]) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-
-    def w(fh):
-        wr = csv.DictWriter(fh, fieldnames=keys)
-        wr.writeheader()
-        for r in rows:
-            wr.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
-
-    _atomic(path, w)
-
-
-def _write_ape_csv(path: Path, series: dict) -> None:
-    def w(fh):
-        fh.write("timestamp,ape_m\n")
-        for t, e in zip(series["timestamps"], series["errors"]):
-            fh.write(f"{t:.9f},{e:.9f}\n")
-
-    _atomic(path, w)
-
-
 def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: bool) -> dict:
     gt = tr.read_tum(run_dir / "gt.tum")
     est = tr.read_tum(run_dir / "trajectory.tum")
-    metrics, rows, series = evaluate_records(records, gt, est, sequence, align, progress)
-    full = {"schema": SCHEMA, **meta, **metrics, "versions": _versions()}
-    _write_frames_csv(run_dir / "frames.csv", rows)
-    _write_ape_csv(run_dir / "ape.csv", series)
-    write_json(run_dir / "metrics.json", full)
-    return _jsonable(full)
+    ev = evaluate_records(records, gt, est, sequence, align, progress)
+    full = {"schema": SCHEMA, **meta, **ev.metrics, "versions": package_versions(PACKAGES, installed_only=True)}
+    write_frames_csv(run_dir / "frames.csv", ev.frames)
+    write_ape_csv(run_dir / "ape.csv", ev.ape)
+    write_json(run_dir / "metrics.json", full, finite=True)
+    return jsonable(full)
 
 
 def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: str | Path,
@@ -541,15 +244,11 @@ def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: st
             "n_frames": int(len(ts)), "vo_wall_s": wall_s, "config": result.config}
     if fingerprint is not None:
         meta["fingerprint"] = fingerprint
-    write_json(run_dir / "run.json", meta)
+    write_json(run_dir / "run.json", meta, finite=True)
     _write_trajectory(run_dir / "trajectory.tum", "tum", ts, est)
     _write_trajectory(run_dir / "trajectory.kitti", "kitti", ts, est)
     _write_trajectory(run_dir / "gt.tum", "tum", gt_ts, gt_poses)
-    mdir = run_dir / "matches"
-    for old in mdir.glob("*.npz") if mdir.is_dir() else []:
-        old.unlink()  # a rerun into the same dir must not keep frames of the old run
-    for rec in result.records:
-        save_record(mdir / f"{rec.index:06d}.npz", rec)
+    save_records(run_dir, result.records)
     _finish(run_dir, meta, result.records, sequence, align, progress)
     return run_dir
 
@@ -579,11 +278,16 @@ def sequence_name(sequence_dir: str | Path, seq: Any = None) -> str:
     return f"{name or p.parent.name}/{p.name}"
 
 
+def run_dir_name(method: str, mode: str, mask: str) -> str:
+    """The folder name of a run of (method, mode, mask), '+' made '-' (shell and URL safe)."""
+    return f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+
+
 def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str) -> Path:
     from ..paths import ensure_under
 
     slug = sequence_name(sequence_dir).replace("/", "__").replace("+", "-")
-    rd = DEFAULT_OUT / f"{slug}__{method.replace('+', '-')}__{mode}__mask-{mask}"
+    rd = DEFAULT_OUT / f"{slug}__{run_dir_name(method, mode, mask)}"
     ensure_under(DEFAULT_OUT, rd, "default run folder")  # the slug comes from a manifest
     return rd
 
