@@ -131,9 +131,9 @@ def test_stereo_lines_are_accurate(textured, line_stereo):
     is read at). A disparity bias of 1 px would show as ~10 % here."""
     from plvo_bench.features import LINE_DESCRIPTORS, LINE_DETECTORS
     from plvo_bench.matching import LINE_MATCHERS
-    from plvo_bench.vo.stereo import DEFAULT_STEREO, make_stereo
+    from plvo_bench.vo.stereo import DEFAULT_CONF, make_stereo
 
-    conf = {**DEFAULT_STEREO, "line_stereo": line_stereo}
+    conf = {**DEFAULT_CONF, "line_stereo": line_stereo}
     st = make_stereo(textured.rig, conf)
     ld, lde, lm = LINE_DETECTORS.create("lsd"), LINE_DESCRIPTORS.create("lbd"), LINE_MATCHERS.create("lbd-nn")
     f = textured.frame(2)

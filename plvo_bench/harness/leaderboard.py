@@ -58,7 +58,8 @@ from ..features.types import Keypoints
 from ..gt.visibility import VISIBLE_CONTRAST, is_visible
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
-from ..vo.pipeline import DEFAULT_TRACKING, set_torch_threads, static_mask
+from ..vo.pipeline import DEFAULT_CONF as VO_CONF
+from ..vo.pipeline import set_torch_threads, static_mask
 
 log = logging.getLogger(__name__)
 
@@ -391,7 +392,7 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
     if not pts and not lns:
         raise LeaderboardError("leaderboard: no matcher entry is available in this install "
                                f"(skipped: {', '.join(s['method'] for s in skipped) or 'none'})")
-    dilate = int(DEFAULT_TRACKING["mask_dilate_px"])
+    dilate = int(VO_CONF["tracking"]["mask_dilate_px"])
     results: dict[str, dict[str, dict[str, MatcherScores]]] = {"points": {}, "lines": {}}
     seq_info = []
     bar = tqdm(total=sum(map(len, plans)), desc="leaderboard pairs", disable=not progress, leave=False)

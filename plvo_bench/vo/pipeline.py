@@ -46,18 +46,11 @@ from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..registry import merge_config
 from .geometry import segment_lines
 from .methods import MODES, MethodSpec, get_method
-from .pose import DEFAULT_POSE, estimate_pose
-from .stereo import DEFAULT_STEREO, StereoLines, StereoPoints, make_stereo
+from . import pose, stereo
+from .pose import estimate_pose
+from .stereo import StereoLines, StereoPoints, make_stereo
 from .types import FrameRecord, VOResult
 
-DEFAULT_TRACKING = {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
-                    "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
-                    "mask_dilate_px": 5, "threads": 2,
-                    # torch intra-op threads while a learned method runs (restored on close).
-                    # Measured with method2 on the default clear drive, 2 cores with one
-                    # busy with another job: 0.42 s/frame with 1 thread vs 2.4-4.2 s with 2
-                    # (torch's worker threads wait on the busy core). 0 = leave torch's setting.
-                    "torch_threads": 1}
 MASKS = ("none", "gt")
 
 
@@ -65,19 +58,29 @@ class VOConfigError(ConfigError):
     pass
 
 
-# The VO config sections (a method's ``conf`` and ``run_vo(config=...)``). Component
-# sections default to None: the component checks its own keys when it is built.
+# The VO config sections (a method's ``conf`` and ``run_vo(config=...)``): stereo and pose
+# from their modules, tracking from this one. Component sections default to None: the
+# component checks its own keys when it is built.
 COMPONENT_SECTIONS = ("point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher",
                       "right_line_detector")
-default_conf = {"stereo": DEFAULT_STEREO, "pose": DEFAULT_POSE, "tracking": DEFAULT_TRACKING,
+DEFAULT_CONF = {"stereo": stereo.DEFAULT_CONF, "pose": pose.DEFAULT_CONF,
+                "tracking": {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
+                             "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
+                             "mask_dilate_px": 5, "threads": 2,
+                             # torch intra-op threads while a learned method runs (restored on
+                             # close). Measured with method2 on the default clear drive, 2 cores
+                             # with one busy with another job: 0.42 s/frame with 1 thread vs
+                             # 2.4-4.2 s with 2 (torch's worker threads wait on the busy core).
+                             # 0 = leave torch's setting.
+                             "torch_threads": 1},
                 **dict.fromkeys(COMPONENT_SECTIONS)}
 
 
 def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
     """Stereo / pose / tracking settings: defaults < the method's conf < the run config,
     each layer checked key by key (unknown section or key, wrong type)."""
-    method = merge_config(f"method '{spec.name}' conf", default_conf, spec.conf, VOConfigError)
-    layered = {**default_conf, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
+    method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError)
+    layered = {**DEFAULT_CONF, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
     return merge_config("run_vo config", layered, config, VOConfigError)
 
 

@@ -20,7 +20,7 @@ from ..conventions import Intrinsics
 from ..registry import merge_config
 from .geometry import apply_increment, line_jacobian, line_residuals, point_jacobian, point_residuals
 
-DEFAULT_POSE = {"pnp_min_points": 8, "pnp_reproj_px": 2.0, "pnp_iters": 100, "pnp_confidence": 0.999,
+DEFAULT_CONF = {"pnp_min_points": 8, "pnp_reproj_px": 2.0, "pnp_iters": 100, "pnp_confidence": 0.999,
                 "huber_px": 1.0, "gates_px": [20.0, 6.0, 2.5], "inlier_px": 2.5, "line_weight": 1.0,
                 "max_nfev": 30, "analytic_jac": True}
 
@@ -60,7 +60,7 @@ def estimate_pose(K: Intrinsics, P: np.ndarray, uv: np.ndarray, L3: np.ndarray, 
                   T_pred: np.ndarray, conf: dict | None = None) -> PoseResult:
     """P (Np, 3) ref-frame points with observations uv (Np, 2) in cur; L3 (Nl, S, 3) ref-frame
     line points with observed normalised 2D lines l2 (Nl, 3) in cur; T_pred a prior T_cur_ref."""
-    c = merge_config("pose", DEFAULT_POSE, conf)
+    c = merge_config("pose", DEFAULT_CONF, conf)
     T0 = pnp_ransac(K, P, uv, T_pred, c) if len(P) else None
     used_pnp = T0 is not None
     cands = [T0] if used_pnp else [T_pred, np.eye(4)]

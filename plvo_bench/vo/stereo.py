@@ -41,19 +41,19 @@ from ..matching.points import MutualNN
 from ..registry import merge_config
 from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
-DEFAULT_STEREO = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
-                  "patch": 5, "line_samples": 10, "line_min_angle_deg": 12.0, "line_max_depth": 40.0,
-                  "max_depth": 60.0, "line_min_inliers": 5, "line_row_overlap": 0.5,
-                  "sgbm_num_disparities": 128, "sgbm_block": 5,
-                  # lines: "match" = detect + describe right lines and match them (default:
-                  # most accurate), "search" = row search in the right image, no right-image
-                  # line detection (faster, less accurate: see the module doc)
-                  "line_stereo": "match", "search_patch": 2,
-                  "search_uniqueness": 0.15, "search_refine_patch": 3,
-                  # left-right point matching: "method" = the method's own point matcher under
-                  # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
-                  # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
-                  "point_matcher": "method"}
+DEFAULT_CONF = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
+                "patch": 5, "line_samples": 10, "line_min_angle_deg": 12.0, "line_max_depth": 40.0,
+                "max_depth": 60.0, "line_min_inliers": 5, "line_row_overlap": 0.5,
+                "sgbm_num_disparities": 128, "sgbm_block": 5,
+                # lines: "match" = detect + describe right lines and match them (default:
+                # most accurate), "search" = row search in the right image, no right-image
+                # line detection (faster, less accurate: see the module doc)
+                "line_stereo": "match", "search_patch": 2,
+                "search_uniqueness": 0.15, "search_refine_patch": 3,
+                # left-right point matching: "method" = the method's own point matcher under
+                # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
+                # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
+                "point_matcher": "method"}
 
 
 LINE_STEREO = ("match", "search")
@@ -384,7 +384,7 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.
 
 
 def make_stereo(rig: StereoRig, conf: dict) -> SparseStereo:
-    c = merge_config("stereo", DEFAULT_STEREO, conf)
+    c = merge_config("stereo", DEFAULT_CONF, conf)
     if c["method"] == "sparse":
         return SparseStereo(rig, c)
     if c["method"] == "sgbm":
