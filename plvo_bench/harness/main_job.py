@@ -16,6 +16,7 @@ from ..errors import PlvoError
 from ..paths import check_sequence_dirs, ensure_under
 from ..scenario import load_scenario
 from .render_job import DEFAULT_OUT, render_scenario, select_conditions
+from .run import run_dir_name
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
 
 
 def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
-    rd = root / "runs" / cond / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+    rd = root / "runs" / cond / run_dir_name(method, mode, mask)
     ensure_under(root, rd, "run folder")  # condition names come from a scenario file
     return rd
 

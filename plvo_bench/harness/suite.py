@@ -25,6 +25,7 @@ from ..dataset.cache import SEQUENCE_DIR, CacheError, Entry, check_entry, entry_
 from ..errors import PlvoError
 from ..suites import Suite, SuiteSequence, load_suite
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
+from .run import run_dir_name
 
 log = logging.getLogger(__name__)
 
@@ -282,7 +283,7 @@ def _run_units(planned: list[Planned], suite_entries, out: Path,
     for p in planned:
         for method, modes, mask in suite_entries:
             for mode in modes:
-                rd = out / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__mask-{mask}"
+                rd = out / "runs" / p.seq.name / p.condition / run_dir_name(method, mode, mask)
                 ensure_under(out, rd, "run folder")
                 label = f"{method}/{mode} on {p.label}"
                 if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask):
