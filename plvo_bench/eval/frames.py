@@ -84,9 +84,9 @@ def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any,
                        intr: Any) -> tuple[np.ndarray, np.ndarray]:
     """Per-match GT labels (1 correct, 0 wrong, -1 ignored) of points and lines."""
     g = frame_gt(rec, prev_frame, cur_frame, intr)
-    pl = (np.full(len(rec.point_matches), -1, np.int8) if g.proj is None
+    pl = (np.full(len(rec.point_matches), -1, np.int8) if g.proj is None or g.valid is None
           else mt.point_match_labels(rec.kpts_cur, rec.point_matches, g.proj, g.valid))
-    ll = (np.full(len(rec.line_matches), -1, np.int8) if g.ids_prev is None
+    ll = (np.full(len(rec.line_matches), -1, np.int8) if g.ids_prev is None or g.ids_cur is None
           else mt.line_match_labels(rec.line_matches, g.ids_prev, g.ids_cur))
     return pl, ll
 

@@ -36,7 +36,8 @@ class _Frames:
     keyframe reference, which may be older than the newest four kept."""
 
     def __init__(self, sequence: Any):
-        self.sequence, self.cache = sequence, {}
+        self.sequence = sequence
+        self.cache: dict[int, Any] = {}
 
     def __call__(self, i: int) -> Any:
         if i not in self.cache:
@@ -91,8 +92,8 @@ def evaluate_records(records: list[FrameRecord], gt_traj: Any, est_traj: Any, se
 
 def _frame_row(rec: FrameRecord, ps: mt.MatchStats, ls: mt.MatchStats, sl: StereoLineFrame,
                ape_m: float | None) -> dict:
-    row = {"index": rec.index, "ref_index": ref_index(rec) if rec.index > 0 else "",
-           "timestamp": rec.timestamp, "status": rec.status, "tracked": int(rec.tracked)}
+    row: dict[str, Any] = {"index": rec.index, "ref_index": ref_index(rec) if rec.index > 0 else "",
+                           "timestamp": rec.timestamp, "status": rec.status, "tracked": int(rec.tracked)}
     for pre, s in (("pt", ps), ("ln", ls)):
         d = s.to_dict()
         row.update({f"{pre}_D": d["detections"], f"{pre}_M": d["matches"],
