@@ -68,8 +68,9 @@ def test_vo_sections_are_strict():
     assert vo.stereo_conf["row_tol"] == 2 and vo.stereo_conf["d_max"] == 128.0
 
 
-@pytest.mark.parametrize("name", sorted(list_methods()))
+@pytest.mark.parametrize("name", sorted(n for n in list_methods() if not get_method(n).external))
 def test_every_shipped_method_builds(name):
+    """Every method the VO pipeline runs (external peers have their own runner)."""
     spec = get_method(name)
     vo = StereoVO(_rig(), spec, config={"tracking": {"threads": 1}})
     assert vo.config["method"]["name"] == name

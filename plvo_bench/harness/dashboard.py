@@ -34,7 +34,7 @@ from ..errors import PlvoError
 from ..html.pages import DASH, Cell, Column, Table, num, pct_ci, render_page, slug, text, write_leaderboard_page
 from ..paths import check_writable_dir, ensure_under, is_safe_name
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES
+from ..vo.methods import MODES, is_external
 
 IMG = "img"
 
@@ -102,9 +102,7 @@ def _label_methods(report: dict) -> dict[str, str]:
 def exposes_matches(method: str | None, per_cond: dict) -> bool:
     """False for an external peer that recorded no match at all: it reports none (ORB-SLAM3
     gives tracked-point counts only), so M / precision / recall are undefined, not 0."""
-    from .run import EXTERNAL_METHODS
-
-    if method not in EXTERNAL_METHODS:
+    if not is_external(method):
         return True
     return any(isinstance(s, dict) and (s.get("matches") or 0) > 0 for s in per_cond.values())
 

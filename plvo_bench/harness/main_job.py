@@ -15,52 +15,41 @@ from ..atomic import write_json
 from ..errors import PlvoError
 from ..paths import check_sequence_dirs, ensure_under
 from ..scenario import load_scenario
+from ..vo.methods import MethodError, MethodsConfig, builtin_config, find_method, list_methods, use_config
+from .config_args import add_config_args, config_from_args
 from .render_job import DEFAULT_OUT, render_scenario, select_conditions
 from .run import run_dir_name
 
 log = logging.getLogger(__name__)
 
-# (method, modes, mask). Table I needs points / lines / both of the same method; the
+# (method, modes, mask), read from plvo_bench/methods/suite.toml (``--config`` / ``--set``
+# change it for one job): Table I needs points / lines / both of the same method; the
 # paper masks dynamic objects (SegFormer); we use the GT mask, the upper bound of that.
-DEFAULT_SUITE: tuple[tuple[str, tuple[str, ...], str], ...] = (
-    ("orb+lsd-lbd", ("points", "lines", "both"), "gt"),
-    ("sift+lsd-lbd", ("both",), "gt"),
-    ("lsd-lbd-only", ("lines",), "gt"),
-    ("method2", ("points", "lines", "both"), "gt"),
-    ("method1", ("both",), "gt"),
-    ("xfeat+lighterglue", ("points",), "gt"),
-    ("orbslam3", ("points",), "none"),
-)
+DEFAULT_SUITE: tuple[tuple[str, tuple[str, ...], str], ...] = builtin_config().suite
 
 
-def _default_entry(method: str) -> tuple[str, tuple[str, ...], str]:
-    """A method outside the suite runs in its own default mode (with the GT mask)."""
-    from ..vo.methods import get_method
-
-    if method == "orbslam3":
-        return method, ("points",), "none"
-    return method, (get_method(method).mode,), "gt"
+def suite_entry(method: str, modes: tuple[str, ...] = (), mask: str = "") -> tuple[str, tuple[str, ...], str]:
+    """A suite entry with its defaults filled in: the method's own mode, and the GT mask
+    where the method accepts one (an external peer with its own front end may not)."""
+    spec = find_method(method)
+    return method, tuple(modes) or (spec.mode,), mask or ("gt" if "gt" in spec.masks else spec.masks[0])
 
 
 def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
-    """The suite restricted to methods this install can run (ORB-SLAM3 is an optional extra)."""
-    from ..vo.methods import list_methods
-
-    names = set(list_methods())
+    """The suite restricted to methods this install can run (a method's ``requires``: e.g.
+    ORB-SLAM3 is an optional extra); a method outside the suite runs in its own default mode."""
+    names = {n for n in list_methods() if find_method(n).available()}
     try:
-        import importlib.util
-
-        if importlib.util.find_spec("pyorbslam3") is not None:
-            names.add("orbslam3")
-    except (ImportError, ValueError):
-        pass
+        suite = [suite_entry(*s) for s in suite]
+    except MethodError as e:  # a suite entry naming no registered method
+        raise PlvoError(f"suite: {e}") from None
     if only:
         unknown = [m for m in only if m not in names]
         if unknown:
             raise PlvoError(f"--methods: unknown or unavailable method {unknown[0]!r}; "
                             f"expected some of {', '.join(sorted(names))}")
         chosen = [s for s in suite if s[0] in only]
-        chosen += [_default_entry(m) for m in only if m not in {s[0] for s in suite}]
+        chosen += [suite_entry(m) for m in only if m not in {s[0] for s in suite}]
         return chosen
     skipped = [s[0] for s in suite if s[0] not in names]
     if skipped:
@@ -113,14 +102,16 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
     return runs, failed
 
 
-def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | None) -> list[dict]:
-    """Matcher-only leaderboard into the report folder (the default matchers, or those of
-    ``--methods``); a failure is recorded (as a failed run, so the job exits 3) instead of
+def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | None,
+                       config: MethodsConfig | None = None) -> list[dict]:
+    """Matcher-only leaderboard into the report folder (the config's default rows, or those
+    of ``--methods``); a failure is recorded (as a failed run, so the job exits 3) instead of
     costing the finished report."""
     from .leaderboard import entries_for_methods, leaderboard
 
+    cfg = config or builtin_config()
     try:
-        pts, lns = entries_for_methods(methods)
+        pts, lns = entries_for_methods(methods, cfg.point_entries, cfg.line_entries)
         if not pts and not lns:
             log.info("leaderboard skipped: no registered matcher among methods %s", methods)
             return []
@@ -134,17 +125,25 @@ def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | N
 
 def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
              frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
-             results: str | Path | None = None, force: bool = False,
-             verify: bool = True) -> tuple[Path, list[dict]]:
+             results: str | Path | None = None, force: bool = False, verify: bool = True,
+             config: MethodsConfig | None = None) -> tuple[Path, list[dict]]:
     """Render -> preview -> run the suite -> report. Returns the report path and the
-    failed runs (each: condition, method, mode, mask, error)."""
+    failed runs (each: condition, method, mode, mask, error). ``config`` (``--config`` /
+    ``--set``): the methods, suite and leaderboard rows (default: the shipped ones)."""
+    cfg = config or builtin_config()
+    with use_config(cfg):
+        return _main_job(scenario, Path(out), conditions, frames, quality, methods, results, force, verify, cfg)
+
+
+def _main_job(scenario: str | Path, out: Path, conditions: list[str] | None, frames: int | None, quality: str,
+              methods: list[str] | None, results: str | Path | None, force: bool, verify: bool,
+              cfg: MethodsConfig) -> tuple[Path, list[dict]]:
     from .preview import make_preview
     from .report import make_report
 
     sc = load_scenario(scenario)
     names = select_conditions(sc, conditions)
-    suite = available_suite(only=methods)
-    out = Path(out)
+    suite = available_suite(cfg.suite, only=methods)
     check_sequence_dirs(out, sc.name, names)
     render_scenario(scenario, out, conditions=names, frames=frames, quality=quality, force=force)
     root = out / sc.name
@@ -153,9 +152,10 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
     if not runs:
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
-    failed += _leaderboard_stage(root, names, methods)
+    failed += _leaderboard_stage(root, names, methods, cfg)
     write_json(root / "report" / "job.json", {
         "scenario": str(scenario), "conditions": names, "frames": frames, "quality": quality,
+        "config": list(cfg.sources),
         "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
         "runs": [str(r) for r in runs], "failed_runs": failed, "preview": str(preview)})
     if results:
@@ -174,7 +174,7 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
 def _cmd_all(args: argparse.Namespace) -> int:
     _, failed = main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
                          quality=args.quality, methods=args.methods, results=args.results, force=args.force,
-                         verify=not args.no_verify)
+                         verify=not args.no_verify, config=config_from_args(args))
     return 3 if failed else 0  # the report is written either way; CI sees the failure
 
 
@@ -191,4 +191,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="redo runs that already have metrics.json (also those of another configuration) "
                         "and render anew sequences rendered from other settings or code")
     p.add_argument("--no-verify", action="store_true", help="skip the checksum check of each sequence before its runs")
+    add_config_args(p)
     p.set_defaults(func=_cmd_all)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from ..errors import PlvoError
+from ..vo.methods import find_method
 from ..vo.orb_vocab import parse_vocabulary, train_vocabulary, vocab_info
 from ..vo.orbslam3 import OrbSlamConfig, require_pyorbslam3, run_orbslam3
 from ..vo.types import VOResult
@@ -110,19 +111,34 @@ def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = 
 
 def orbslam3_runner(seq, method: str = "orbslam3", mode: str | None = None, mask: str = "none",
                     config: dict | None = None, progress: bool = True) -> VOResult:
-    """Adapter with ``plvo_bench.harness.run.run_method``'s runner signature.
+    """The ``runner`` of the ``orbslam3`` method (``plvo_bench/methods/peers.toml``), with
+    ``plvo_bench.harness.run.run_method``'s runner signature.
 
     ORB-SLAM3 has a single (points) mode: ``None``, ``"points"`` and the CLI default
-    ``"both"`` all run it; ``"lines"`` and mask ``"gt"`` are errors. ``config`` may carry
-    ``out`` (raw output folder) besides the keys of :func:`run_orbslam3_method`.
+    ``"both"`` all run it; ``"lines"`` and mask ``"gt"`` are errors. Settings: the method's
+    ``conf`` (methods data, ``--set methods.orbslam3.conf.n_features=2000``) under
+    ``config``; both may carry ``out`` (raw output folder) besides the keys of
+    :func:`run_orbslam3_method`. Another method entry with this runner is another setting.
     """
-    if method != "orbslam3":
-        raise PlvoError(f"orbslam3 runner: expected method 'orbslam3', got {method!r}")
     if mode == "lines":
-        raise PlvoError("orbslam3: mode 'lines' does not exist (ORB-SLAM3 tracks points only)")
-    cfg = dict(config or {})
+        raise PlvoError(f"{method}: mode 'lines' does not exist (ORB-SLAM3 tracks points only)")
+    cfg = {**find_method(method).conf, **(config or {})}
     out = cfg.pop("out", None)
-    return run_orbslam3_method(seq, out, mode="points", mask=mask, config=cfg, progress=progress)
+    result = run_orbslam3_method(seq, out, mode="points", mask=mask, config=cfg, progress=progress)
+    result.method = method
+    return result
+
+
+def report_note(run: dict) -> str:
+    """The note a report carries for an ORB-SLAM3 run (the method's ``report_note``): its
+    vocabulary is not the stock one, and what it is."""
+    voc = (run["metrics"].get("config") or {}).get("vocab") or {}
+    params = voc.get("params") or {}
+    what = voc.get("vocabulary") or "vocabulary of unknown origin"
+    return (f"ORB-SLAM3 ({run['condition']}): its bag-of-words vocabulary is NOT the stock ORBvoc.txt "
+            f"({what}; {params.get('n_words', '?')} words, k={params.get('k', '?')}, "
+            f"L={params.get('levels', '?')}, {params.get('n_images', '?')} training images; "
+            f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess.")
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -10,7 +10,8 @@ Tables
     * Table IV: stereo lines per run with lines: stereo line-match ratio (triangulated /
       detected left lines) and 3D triangulation error against the GT 3D lines.
 
-Runs of external peers carry notes (e.g. ORB-SLAM3's vocabulary is not the stock ORBvoc.txt).
+Runs of methods whose data entry names a ``report_note`` carry that note (ORB-SLAM3: its
+vocabulary is not the stock ORBvoc.txt).
 
 Missing cells are '-'. Runs are grouped by the condition recorded in their run.json.
 """
@@ -26,7 +27,7 @@ from ..atomic import jsonable, write_json
 from ..errors import PlvoError
 from ..eval.frames import frame_match_labels, ref_index
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES
+from ..vo.methods import MODES, MethodError, find_method, resolve
 from ..vo.records import load_records
 from . import plots
 from . import run as hr
@@ -183,21 +184,24 @@ def table_stereo_lines(runs: list[dict]) -> tuple[str, list[dict]]:
 
 
 def peer_notes(runs: list[dict]) -> list[str]:
-    """Notes a report must carry for external peers (one per distinct fact)."""
+    """Notes a report must carry for methods whose data entry names a ``report_note``
+    (e.g. ORB-SLAM3: its vocabulary is not the stock one), one per distinct text."""
     notes = []
     for r in runs:
-        if r["method"] != "orbslam3":
-            continue
-        voc = (r["metrics"].get("config") or {}).get("vocab") or {}
-        params = voc.get("params") or {}
-        what = voc.get("vocabulary") or "vocabulary of unknown origin"
-        n = (f"ORB-SLAM3 ({r['condition']}): its bag-of-words vocabulary is NOT the stock ORBvoc.txt "
-             f"({what}; {params.get('n_words', '?')} words, k={params.get('k', '?')}, "
-             f"L={params.get('levels', '?')}, {params.get('n_images', '?')} training images; "
-             f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess.")
-        if n not in notes:
+        n = _report_note(r)
+        if n and n not in notes:
             notes.append(n)
     return notes
+
+
+def _report_note(run: dict) -> str | None:
+    try:
+        spec = find_method(run["method"])
+    except MethodError:  # a run of a method this install does not define: nothing to add
+        return None
+    if spec.report_note is None:
+        return None
+    return resolve(spec.report_note, f"method '{spec.name}': key 'report_note'")(run)
 
 
 # ----------------------------------------------------------------------------- plots

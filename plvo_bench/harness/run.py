@@ -36,10 +36,11 @@ from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
 from ..fingerprint import fingerprint, package_version
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES
+from ..vo.methods import MODES, MethodError, find_method, list_methods, runner_of, use_config
 from ..vo.pipeline import MASKS
 from ..vo.records import load_records, save_records
 from ..vo.types import FrameRecord, VOResult
+from .config_args import add_config_args, config_from_args
 
 SCHEMA = 1
 # versions recorded in metrics.json (those installed)
@@ -262,12 +263,9 @@ def _check_run_args(method: str, mode: str, mask: str, registry: bool = True) ->
         raise RunError(f"method: expected a method name, got {method!r}")
     if not registry:  # a caller-supplied runner knows its own methods
         return
-    from ..vo.methods import list_methods
-
     names = list_methods()
     if method not in names:
-        known = sorted([*names, *EXTERNAL_METHODS])  # EXTERNAL_METHODS is defined below
-        raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(known)}")
+        raise RunError(f"method: unknown method {method!r}; expected one of {', '.join(sorted(names))}")
 
 
 def sequence_name(sequence_dir: str | Path, seq: Any = None) -> str:
@@ -292,24 +290,15 @@ def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str)
     return rd
 
 
-# External peers: method name -> ("module:function" with run_method's runner signature,
-# note for 'plvo-bench methods'). Imported lazily: a peer's optional dependency is needed
-# only when that peer runs.
-EXTERNAL_METHODS: dict[str, tuple[str, str]] = {
-    "orbslam3": ("plvo_bench.harness.orbslam:orbslam3_runner",
-                 "ORB-SLAM3 stereo (external peer; GPL-3.0 optional extra 'pyorbslam3', run in a "
-                 "subprocess; vocabulary trained by 'plvo-bench orb-vocab', NOT the stock ORBvoc.txt)"),
-}
-
-
 def external_runner(method: str) -> Callable[..., VOResult] | None:
-    """The runner of an external peer method, None for plvo-bench's own VO methods."""
-    if method not in EXTERNAL_METHODS:
+    """The runner of an external peer (its method entry's ``runner``, e.g. ORB-SLAM3 in
+    ``plvo_bench/methods/peers.toml``; imported now, so a peer's optional dependency is
+    needed only when that peer runs); None for VO-pipeline methods and unknown names."""
+    try:
+        find_method(method)
+    except MethodError:  # unknown here: _check_run_args names the known ones
         return None
-    import importlib
-
-    mod, fn = EXTERNAL_METHODS[method][0].split(":")
-    return getattr(importlib.import_module(mod), fn)
+    return runner_of(method)
 
 
 def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",
@@ -318,8 +307,8 @@ def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: 
                progress: bool = True, verify: bool = True, force: bool = False) -> Path:
     """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
 
-    ``runner`` defaults to the peer's runner for an external method
-    (:data:`EXTERNAL_METHODS`), else ``plvo_bench.vo.run_vo`` (same signature). Before the
+    ``runner`` defaults to the method's own for an external peer (:func:`external_runner`),
+    else ``plvo_bench.vo.run_vo`` (same signature). Before the
     VO starts the sequence is checked (``verify``: checksums too, see :func:`check_sequence`)
     and an existing RUN_DIR of another configuration is refused unless ``force``."""
     if runner is None:
@@ -379,8 +368,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--align", choices=tr.ALIGNMENTS, default="none")
     _add_check_flags(p, "overwrite a run dir that holds a run of another configuration")
-    p.set_defaults(func=lambda a: print(run_method(a.method, a.sequence, a.mode, a.mask, a.out,
-                                                   align=a.align, verify=not a.no_verify, force=a.force)))
+    add_config_args(p)
+    p.set_defaults(func=_cmd_run)
     e = subparsers.add_parser("eval", help="recompute the metrics of a run dir")
     e.add_argument("run_dir", type=Path)
     e.add_argument("--align", choices=tr.ALIGNMENTS, default=None)
@@ -388,7 +377,21 @@ def register(subparsers) -> None:
     e.set_defaults(func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align, verify=not a.no_verify,
                                                           force=a.force))))
     m = subparsers.add_parser("methods", help="list the VO methods 'run' accepts")
-    m.set_defaults(func=lambda a: print(_methods_text()))
+    add_config_args(m)
+    m.set_defaults(func=_cmd_methods)
+
+
+def _cmd_run(a) -> None:
+    """``run`` with the methods of ``--config`` / ``--set`` registered for the run: the
+    method's effective definition goes into run.json and the run's fingerprint."""
+    with use_config(config_from_args(a)):
+        print(run_method(a.method, a.sequence, a.mode, a.mask, a.out, align=a.align, verify=not a.no_verify,
+                         force=a.force))
+
+
+def _cmd_methods(a) -> None:
+    with use_config(config_from_args(a)):
+        print(_methods_text())
 
 
 def _add_check_flags(p, force_help: str) -> None:
@@ -398,10 +401,7 @@ def _add_check_flags(p, force_help: str) -> None:
 
 
 def _methods_text() -> str:
-    from ..vo.methods import list_methods
-
-    rows = {**list_methods(), **{n: note for n, (_, note) in EXTERNAL_METHODS.items()}}
-    return "\n".join(f"{n:24s} {d}" for n, d in sorted(rows.items()))
+    return "\n".join(f"{n:24s} {d}" for n, d in list_methods().items())
 
 
 def _summary(m: dict) -> str:

@@ -1,77 +1,81 @@
-"""Named VO methods: a composition of registered components, defined in TOML.
+"""Named methods, the main job's suite and the leaderboard's rows: TOML data, one loader.
 
-A method names its point feature, line detector, line descriptor, point matcher, line
-matcher (each with optional config overrides) and its default mode. Learned methods
-(another module) call :func:`register_method` with the same fields.
+A method is a composition of registered components (point feature, line detector, line
+descriptor, point matcher, line matcher, each with optional config overrides) and its
+default mode, or an external peer (ORB-SLAM3) run by its own ``runner``. They are data:
+
+1. the files shipped in ``plvo_bench/methods/*.toml`` (read in name order);
+2. ``--config FILE`` on ``run``, ``all``, ``leaderboard`` and ``methods`` (same schema);
+3. ``--set KEY=VALUE`` (repeatable): one key of that schema as a TOML dotted key and a
+   TOML literal, e.g. ``--set methods.orb.conf.point_feature.max_keypoints=500``.
+
+Each layer adds to or replaces keys of the one below (a method's ``conf`` merges key by
+key). Schema; an unknown section or key, or a wrong type, is one line naming the file (or
+``--set``), the method or entry and the key::
+
+    [methods.NAME]            # a new method, or keys replacing those of method NAME
+    description = "..."
+    point_feature = "orb"     # registered component names ("" = none)
+    point_matcher = "mnn"
+    line_detector = "lsd"
+    line_descriptor = "lbd"
+    line_matcher = "lbd-nn"
+    mode = "both"             # default mode: points | lines | both
+    conf = {}                 # VO sections: stereo, pose, tracking, point_feature, ...
+    modules = []              # imported before the components are built (they register them)
+    runner = ""               # "module:function": an external peer instead of the VO pipeline
+    requires = []             # modules that must be installed for it to be available
+    masks = ["none", "gt"]    # the masks it accepts
+    report_note = ""          # "module:function": run dict -> note the report carries, or None
+
+    [suite.METHOD]            # the main job's suite, in this order
+    modes = ["both"]          # [] = the method's own mode
+    mask = "gt"               # "" = gt where the method accepts it, else its first mask
+
+    [leaderboard.points]      # the leaderboard's default rows: METHOD = "label" (also .lines)
+    "orb+lsd-lbd" = "ORB + MNN"
+
+``modules`` is how heavy components register lazily: the learned methods name
+``plvo_bench.learned.register`` (torch), imported by :func:`get_method` only when such a
+method is about to run; listing methods (:func:`find_method`, :func:`list_methods`) never
+imports it. Outside packages may still register methods in Python (:func:`register_method`,
+the plug-in API of :mod:`plvo_bench.plugins`).
 """
 from __future__ import annotations
 
+import copy
+import functools
+import importlib
+import importlib.util
+import re
 import tomllib
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
-from ..errors import PlvoError
+from ..errors import ConfigError, PlvoError, _short
+from ..plugins import NAME_RE, load_entry_points
+from ..registry import merge_config
+from ..scenario import read_toml
 
-METHODS_TOML = """
-[orb]
-description = "ORB points only, mutual-NN Hamming matching"
-point_feature = "orb"
-point_matcher = "mnn"
-mode = "points"
-
-[sift]
-description = "SIFT (RootSIFT) points only, mutual-NN L2 matching"
-point_feature = "sift"
-point_matcher = "mnn"
-mode = "points"
-
-["orb+lsd-lbd"]
-description = "ORB points + LSD lines with LBD descriptors (classical point+line baseline)"
-point_feature = "orb"
-point_matcher = "mnn"
-line_detector = "lsd"
-line_descriptor = "lbd"
-line_matcher = "lbd-nn"
-mode = "both"
-
-["sift+lsd-lbd"]
-description = "SIFT points + LSD lines with LBD descriptors"
-point_feature = "sift"
-point_matcher = "mnn"
-line_detector = "lsd"
-line_descriptor = "lbd"
-line_matcher = "lbd-nn"
-mode = "both"
-
-["orb+edlines-lbd"]
-description = "ORB points + EDLines (EdgeDrawing) lines with LBD descriptors"
-point_feature = "orb"
-point_matcher = "mnn"
-line_detector = "edlines"
-line_descriptor = "lbd"
-line_matcher = "lbd-nn"
-mode = "both"
-
-["orb+fld-lbd"]
-description = "ORB points + Fast Line Detector lines with LBD descriptors"
-point_feature = "orb"
-point_matcher = "mnn"
-line_detector = "fld"
-line_descriptor = "lbd"
-line_matcher = "lbd-nn"
-mode = "both"
-
-["lsd-lbd-only"]
-description = "LSD lines with LBD descriptors only (no points)"
-line_detector = "lsd"
-line_descriptor = "lbd"
-line_matcher = "lbd-nn"
-mode = "lines"
-"""
-
+DATA_DIR = Path(__file__).resolve().parents[1] / "methods"
+SECTIONS = ("methods", "suite", "leaderboard")
 MODES = ("points", "lines", "both")
+MASKS = ("none", "gt")
+COMPONENTS = ("point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher")
+LEADERBOARD_KINDS = ("points", "lines")
+# a method table's keys with their defaults, whose types merge_config checks ("" = unset)
+METHOD_FIELDS: dict[str, Any] = {"description": "", **dict.fromkeys(COMPONENTS, ""), "mode": "both", "conf": {},
+                                 "modules": [], "runner": "", "requires": [], "masks": list(MASKS),
+                                 "report_note": ""}
+SUITE_FIELDS: dict[str, Any] = {"modes": [], "mask": ""}
+_MODULE_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+_REF_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
-class MethodError(PlvoError):
+class MethodError(ConfigError):
     pass
 
 
@@ -86,6 +90,11 @@ class MethodSpec:
     line_matcher: str | None = None
     mode: str = "both"
     conf: dict = field(default_factory=dict)  # component -> overrides, e.g. {"point_feature": {...}}
+    modules: tuple[str, ...] = ()
+    runner: str | None = None
+    requires: tuple[str, ...] = ()
+    masks: tuple[str, ...] = MASKS
+    report_note: str | None = None
 
     @property
     def has_points(self) -> bool:
@@ -95,68 +104,118 @@ class MethodSpec:
     def has_lines(self) -> bool:
         return None not in (self.line_detector, self.line_descriptor, self.line_matcher)
 
+    @property
+    def external(self) -> bool:
+        return self.runner is not None
+
+    def available(self) -> bool:
+        """Whether this install has what the method ``requires`` (looked up, not imported)."""
+        try:
+            return all(importlib.util.find_spec(m) is not None for m in self.requires)
+        except (ImportError, ValueError):  # a parent package that is missing or odd
+            return False
+
     def check_mode(self, mode: str) -> None:
+        """Whether the VO pipeline can run this method in ``mode``."""
+        if self.external:
+            raise MethodError(f"method '{self.name}' is an external peer (runner {self.runner}): run it "
+                              "with 'plvo-bench run' (harness.run.run_method), not the VO pipeline")
+        problem = self._mode_problem(mode)
+        if problem:
+            raise MethodError(f"method '{self.name}' {problem}")
+
+    def _mode_problem(self, mode: str) -> str | None:
         if mode not in MODES:
-            raise MethodError(f"method '{self.name}': key 'mode': expected one of {MODES}, got {mode!r}")
+            return f"key 'mode': expected one of {', '.join(MODES)}, got {_short(repr(mode))}"
         if mode in ("points", "both") and not self.has_points:
-            raise MethodError(f"method '{self.name}' has no point feature/matcher: mode '{mode}' impossible")
+            return f"has no point feature/matcher: mode '{mode}' impossible"
         if mode in ("lines", "both") and not self.has_lines:
-            raise MethodError(f"method '{self.name}' has no line detector/descriptor/matcher: mode '{mode}' impossible")
+            return f"has no line detector/descriptor/matcher: mode '{mode}' impossible"
+        return None
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("name", "description", "point_feature", "point_matcher",
-                                             "line_detector", "line_descriptor", "line_matcher", "mode", "conf")}
+        """What the method is, for run.json and the run fingerprint. How it is loaded
+        (modules, requires) is not part of it; an external peer is its name (+ its conf),
+        its run settings are recorded by its runner."""
+        if self.external:
+            return {"name": self.name, **({"conf": self.conf} if self.conf else {})}
+        return {k: getattr(self, k) for k in ("name", "description", *COMPONENTS, "mode", "conf")}
 
 
-_FIELDS = {"description", "point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher",
-           "mode", "conf"}
 _METHODS: dict[str, MethodSpec] = {}
 
 
+# ----------------------------------------------------------------------------- one method table
+
 def method_from_table(name: str, table: dict, source: str = "<methods>") -> MethodSpec:
-    unknown = set(table) - _FIELDS
-    if unknown:
-        raise MethodError(f"{source}: method '{name}': unknown key(s) {sorted(unknown)}; expected {sorted(_FIELDS)}")
-    spec = MethodSpec(name=name, **table)
-    spec.check_mode(spec.mode)
+    """A :class:`MethodSpec` from a table of :data:`METHOD_FIELDS` keys, checked strictly.
+    ``None`` values (Python callers) mean unset."""
+    _check_name(name, source)
+    where = f"{source}: method '{name}'"
+    if not isinstance(table, dict):
+        raise MethodError(f"{where}: expected a table, got {_short(repr(table))}")
+    t = merge_config(where, METHOD_FIELDS, {k: v for k, v in table.items() if v is not None}, MethodError)
+    for key, rule in (("modules", _MODULE_RE), ("requires", _MODULE_RE), ("masks", None)):
+        _check_strings(where, key, t[key], rule)
+    spec = MethodSpec(name, t["description"], **{c: t[c] or None for c in COMPONENTS}, mode=t["mode"],
+                      conf=t["conf"], modules=tuple(t["modules"]), runner=t["runner"] or None,
+                      requires=tuple(t["requires"]), masks=tuple(t["masks"]), report_note=t["report_note"] or None)
+    _validate(spec, where)
     return spec
 
+
+def _check_name(name: object, source: str) -> None:
+    if not isinstance(name, str) or NAME_RE.fullmatch(name) is None:
+        raise MethodError(f"{source}: method name {_short(repr(name))}: expected 1-64 characters of letters, "
+                          "digits, '.', '_', '+' or '-', starting with a letter or digit")
+
+
+def _check_strings(where: str, key: str, values: list, rule: re.Pattern | None) -> None:
+    for v in values:
+        if not isinstance(v, str) or (rule is not None and rule.fullmatch(v) is None):
+            what = "module names like 'pkg.module'" if rule is not None else "strings"
+            raise MethodError(f"{where}: key '{key}': expected a list of {what}, got {_short(repr(v))}")
+
+
+def _validate(spec: MethodSpec, where: str) -> None:
+    if spec.mode not in MODES:
+        raise MethodError(f"{where}: {spec._mode_problem(spec.mode)}")
+    if not spec.masks or not set(spec.masks) <= set(MASKS):
+        raise MethodError(f"{where}: key 'masks': expected some of {', '.join(MASKS)}, got {list(spec.masks)}")
+    for key in ("runner", "report_note"):
+        ref = getattr(spec, key)
+        if ref is not None and _REF_RE.fullmatch(ref) is None:
+            raise MethodError(f"{where}: key '{key}': expected 'module:function', got {_short(repr(ref))}")
+    if spec.external:
+        comp = next((c for c in COMPONENTS if getattr(spec, c) is not None), None)
+        if comp is not None:
+            raise MethodError(f"{where}: key '{comp}': an external peer (key 'runner') has no components")
+        return
+    problem = spec._mode_problem(spec.mode)
+    if problem:
+        raise MethodError(f"{where} {problem}")
+
+
+# ----------------------------------------------------------------------------- registry
 
 def register_method(spec: MethodSpec) -> MethodSpec:
     if spec.name in _METHODS:
         raise MethodError(f"method '{spec.name}' registered twice")
-    spec.check_mode(spec.mode)
+    _validate(spec, f"method '{spec.name}'")
     _METHODS[spec.name] = spec
     return spec
 
 
-def load_methods_toml(text: str, source: str = "<toml>") -> list[MethodSpec]:
-    return [register_method(method_from_table(n, t, source)) for n, t in tomllib.loads(text).items()]
-
-
-# Modules that register more methods when first asked for the list (torch-based learned
-# matchers are imported only then, so classical runs never pay for importing torch).
-PLUGIN_MODULES = ("plvo_bench.learned.methods",)
 _plugins_loaded = False
 
 
 def _load_plugins() -> None:
+    """Outside packages (entry point group plvo_bench.plugins), loaded when first asked for
+    the list or an unknown name; a broken one is logged, not fatal."""
     global _plugins_loaded
-    if _plugins_loaded:
-        return
-    _plugins_loaded = True
-    import importlib
-
-    for name in PLUGIN_MODULES:
-        try:
-            importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:  # a missing dependency inside the plugin is a real error
-                raise
-    # outside packages (entry point group plvo_bench.plugins); a broken one is logged, not fatal
-    from ..plugins import load_entry_points
-
-    load_entry_points()
+    if not _plugins_loaded:
+        _plugins_loaded = True
+        load_entry_points()
 
 
 def list_methods() -> dict[str, str]:
@@ -164,7 +223,8 @@ def list_methods() -> dict[str, str]:
     return {n: _METHODS[n].description for n in sorted(_METHODS)}
 
 
-def get_method(name: str | MethodSpec) -> MethodSpec:
+def find_method(name: str | MethodSpec) -> MethodSpec:
+    """The registered method ``name``, without importing its ``modules``: for looking at it."""
     if isinstance(name, MethodSpec):
         return name
     if name not in _METHODS:
@@ -174,4 +234,204 @@ def get_method(name: str | MethodSpec) -> MethodSpec:
     return _METHODS[name]
 
 
-load_methods_toml(METHODS_TOML, "plvo_bench/vo/methods.py")
+def is_external(name: str | None) -> bool:
+    """Whether ``name`` is a registered external peer (False for unknown names)."""
+    try:
+        return name is not None and find_method(name).external
+    except MethodError:
+        return False
+
+
+def get_method(name: str | MethodSpec) -> MethodSpec:
+    """The method ready to build: its ``modules`` imported, so its components are registered."""
+    spec = find_method(name)
+    for module in spec.modules:
+        try:
+            importlib.import_module(module)
+        except ImportError as e:  # a missing optional dependency: one line, not a traceback
+            raise MethodError(f"method '{spec.name}': key 'modules': cannot import '{module}' ({e})") from e
+    return spec
+
+
+def resolve(ref: str, where: str) -> Callable[..., Any]:
+    """The object named by ``'module:function'`` (a method's runner or report note)."""
+    mod, _, attr = ref.partition(":")
+    try:
+        obj: Any = importlib.import_module(mod)
+    except ImportError as e:
+        raise MethodError(f"{where}: cannot import '{mod}' ({e})") from e
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise MethodError(f"{where}: module '{mod}' has no attribute '{attr}'")
+        obj = getattr(obj, part)
+    return obj
+
+
+def runner_of(name: str | MethodSpec) -> Callable[..., Any] | None:
+    """An external peer's runner (imported now), None for methods the VO pipeline runs."""
+    spec = find_method(name)
+    return None if spec.runner is None else resolve(spec.runner, f"method '{spec.name}': key 'runner'")
+
+
+# ----------------------------------------------------------------------------- config layers
+
+Layer = tuple[str, dict]  # (source named in errors, parsed TOML)
+
+
+@dataclass(frozen=True)
+class MethodsConfig:
+    """The effective methods, suite and leaderboard rows of the layers it was built from."""
+
+    methods: dict[str, MethodSpec]
+    suite: tuple[tuple[str, tuple[str, ...], str], ...]  # (method, modes, mask); empties: its defaults
+    point_entries: tuple[tuple[str, str], ...]  # (method, label)
+    line_entries: tuple[tuple[str, str], ...]
+    sources: tuple[str, ...] = ()  # the layers above the shipped files ("--config F", "--set K=V")
+
+
+def load_config(path: str | Path | None = None, sets: Iterable[str] = ()) -> MethodsConfig:
+    """Shipped files < ``path`` (``--config``) < ``sets`` (``--set``), checked strictly."""
+    user: list[Layer] = []
+    if path is not None:
+        user.append((str(path), read_toml(path, "methods config", set(SECTIONS))))
+    user += [parse_set(s) for s in sets]
+    sources = ((f"--config {path}",) if path is not None else ()) + tuple(f"--set {s}" for s in sets)
+    return _build([*_shipped_layers(), *user], sources)
+
+
+@functools.cache
+def builtin_config() -> MethodsConfig:
+    """The shipped files alone."""
+    return _build(_shipped_layers(), ())
+
+
+@functools.cache
+def _shipped_layers() -> tuple[Layer, ...]:
+    files = sorted(DATA_DIR.glob("*.toml"))
+    if not files:
+        raise PlvoError(f"{DATA_DIR}: no method files (*.toml); the installation is incomplete")
+    return tuple((f"plvo_bench/methods/{f.name}", read_toml(f, "methods config", set(SECTIONS))) for f in files)
+
+
+def parse_set(text: str) -> Layer:
+    """``--set KEY=VALUE`` as a layer: KEY a TOML dotted key of at least two parts
+    (section.key...), VALUE a TOML literal (strings quoted)."""
+    where = f"--set {_short(str(text))}"
+    key, sep, value = str(text).partition("=")
+    key, value = key.strip(), value.strip()
+    if not sep or not key or not value or "\n" in text or "\r" in text:
+        raise MethodError(f"{where}: expected SECTION.KEY=VALUE on one line, e.g. methods.orb.mode='\"points\"'")
+    try:
+        probe = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        raise MethodError(f"{where}: key {_short(repr(key))}: expected a TOML dotted key "
+                          "(quote names with '+': methods.\"orb+lsd-lbd\".mode)") from None
+    section = next(iter(probe))
+    if not isinstance(probe[section], dict):
+        raise MethodError(f"{where}: key {_short(repr(key))}: expected SECTION.KEY, e.g. methods.orb.mode")
+    try:
+        data = tomllib.loads(f"{key} = {value}")
+    except tomllib.TOMLDecodeError:
+        raise MethodError(f"{where}: value {_short(repr(value))}: expected a TOML value "
+                          f"(a string needs quotes: {key}='\"{value}\"')") from None
+    return f"--set {text}", data
+
+
+def _build(layers: Iterable[Layer], sources: tuple[str, ...]) -> MethodsConfig:
+    methods: dict[str, tuple[dict, str]] = {}  # name -> (merged table, source of its last layer)
+    suite: dict[str, dict] = {}
+    rows: dict[str, dict[str, str]] = {k: {} for k in LEADERBOARD_KINDS}
+    for source, data in layers:
+        unknown = [k for k in data if k not in SECTIONS]
+        if unknown:
+            raise MethodError(f"{source}: unknown section '{_short(str(unknown[0]))}'; "
+                              f"expected one of {', '.join(SECTIONS)}")
+        for name, table in _named_tables(data, "methods", source).items():
+            _check_name(name, source)
+            merge_config(f"{source}: method '{name}'", METHOD_FIELDS, table, MethodError)  # keys + types now
+            methods[name] = (_layered(methods.get(name, ({}, ""))[0], table), source)
+        for name, table in _named_tables(data, "suite", source).items():
+            _check_suite_entry(name, table, source)
+            suite[name] = {**suite.get(name, {}), **table}
+        _add_rows(rows, data.get("leaderboard", {}), source)
+    specs = {n: method_from_table(n, t, src) for n, (t, src) in methods.items()}
+    return MethodsConfig(specs, tuple(_suite_entry(n, e) for n, e in suite.items()),
+                         tuple(rows["points"].items()), tuple(rows["lines"].items()), sources)
+
+
+def _named_tables(data: dict, section: str, source: str) -> dict[str, dict]:
+    tables = data.get(section, {})
+    if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
+        raise MethodError(f"{source}: section '{section}': expected tables [{section}.NAME], "
+                          f"got {_short(repr(tables))}")
+    return tables
+
+
+def _layered(old: dict, new: dict) -> dict:
+    """``new``'s keys over ``old``'s; ``conf`` merged key by key (its sections are checked
+    when the VO is built)."""
+    out = {**old, **{k: v for k, v in new.items() if k != "conf"}}
+    if "conf" in old or "conf" in new:
+        out["conf"] = _deep_merge(old.get("conf", {}), new.get("conf", {}))
+    return out
+
+
+def _deep_merge(a: dict, b: dict) -> dict:
+    out = copy.deepcopy(a)
+    for k, v in b.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _check_suite_entry(name: str, table: dict, source: str) -> None:
+    where = f"{source}: suite entry '{_short(str(name))}'"
+    t = merge_config(where, SUITE_FIELDS, table, MethodError)
+    if any(m not in MODES for m in t["modes"]) or len(set(t["modes"])) < len(t["modes"]):
+        raise MethodError(f"{where}: key 'modes': expected distinct modes of {', '.join(MODES)}, "
+                          f"got {_short(repr(t['modes']))}")
+    if t["mask"] not in ("", *MASKS):
+        raise MethodError(f"{where}: key 'mask': expected one of {', '.join(MASKS)}, got {_short(repr(t['mask']))}")
+
+
+def _suite_entry(name: str, e: dict) -> tuple[str, tuple[str, ...], str]:
+    return name, tuple(e.get("modes", ())), e.get("mask", "")
+
+
+def _add_rows(rows: dict[str, dict[str, str]], table: Any, source: str) -> None:
+    merge_config(f"{source}: leaderboard", {k: {} for k in LEADERBOARD_KINDS}, table, MethodError)
+    for kind, labels in table.items():
+        for method, label in labels.items():
+            if not isinstance(label, str) or not label.strip():
+                raise MethodError(f"{source}: leaderboard.{kind}: key '{_short(method)}': expected a row "
+                                  f"label (a non-empty string), got {_short(repr(label))}")
+            rows[kind][method] = label
+
+
+@contextmanager
+def use_config(config: MethodsConfig) -> Iterator[MethodsConfig]:
+    """Register the config's methods (those it adds or changes) while the block runs,
+    then restore the registry: a command's ``--config`` does not leak into the next."""
+    changed = {n: s for n, s in config.methods.items() if _METHODS.get(n) != s}
+    saved = {n: _METHODS.get(n) for n in changed}
+    _METHODS.update(changed)
+    try:
+        yield config
+    finally:
+        for n, s in saved.items():
+            if s is None:
+                _METHODS.pop(n, None)
+            else:
+                _METHODS[n] = s
+
+
+def load_methods_toml(text: str, source: str = "<toml>") -> list[MethodSpec]:
+    """Register the ``[methods.NAME]`` tables of a TOML text (the schema above)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise MethodError(f"{source}: not valid TOML ({e})") from None
+    return [register_method(s) for s in _build([(source, data)], (source,)).methods.values()]
+
+
+for _spec in builtin_config().methods.values():
+    register_method(_spec)
