@@ -1,6 +1,8 @@
 """Errors users see. Each names the file, the key and what was expected."""
 from __future__ import annotations
 
+import os
+
 
 class PlvoError(Exception):
     """Base class: the CLI prints these as one clear line instead of a traceback."""
@@ -24,7 +26,7 @@ class ScenarioError(PlvoError):
 
 
 class DatasetError(PlvoError):
-    def __init__(self, path: str, what: str):
+    def __init__(self, path: str | os.PathLike[str], what: str):
         self.path, self.what = str(path), what
         super().__init__(f"{self.path}: {what}")
 

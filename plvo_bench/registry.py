@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import numbers
 from typing import Any, Callable, Generic, TypeVar
 
@@ -38,13 +39,40 @@ def _check_type(component: str, key: str, default: Any, value: Any, error: type[
     raise error(f"{component}: config key '{_short(key)}': expected {want}, got {_short(repr(value))}")
 
 
+Range = tuple[float, float]  # inclusive (low, high) of a numeric config value, both ends
+
+
+def _numbers(value: Any) -> list[float]:
+    if _kind(value) in ("int", "float"):
+        return [value]
+    if isinstance(value, (list, tuple)):
+        return [x for v in value for x in _numbers(v)]
+    return []
+
+
+def check_range(component: str, key: str, value: Any, bounds: Range | None,
+                error: type[ConfigError] = ConfigError) -> None:
+    """A numeric value (or every number of a list) is finite and, where the component
+    declares ``bounds``, inside them: NaN, inf or 1e300 would otherwise reach OpenCV or
+    torch and fail far from the config (or run silently wrong)."""
+    for x in _numbers(value):
+        if not math.isfinite(x):
+            raise error(f"{component}: config key '{_short(key)}': expected a finite number, got {_short(repr(x))}")
+        if bounds is not None and not bounds[0] <= x <= bounds[1]:
+            raise error(f"{component}: config key '{_short(key)}': expected a number in "
+                        f"[{bounds[0]:g}, {bounds[1]:g}], got {_short(repr(x))}")
+
+
 def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, Any] | None,
-                 error: type[ConfigError] = ConfigError, _prefix: str = "") -> dict[str, Any]:
+                 error: type[ConfigError] = ConfigError, _prefix: str = "",
+                 ranges: dict[str, Range] | None = None) -> dict[str, Any]:
     """``defaults`` updated by ``overrides``, refusing what the component would silently
     ignore: an unknown key (one line naming the component and the known keys) or a value
     whose type differs from its default's (int accepted for float; a default of None
     accepts anything). Dict defaults merge recursively (dotted keys in messages); an empty
-    dict default is an open table that its consumer checks (e.g. a model's own config)."""
+    dict default is an open table that its consumer checks (e.g. a model's own config).
+    Numbers must be finite, and inside ``ranges[dotted key]`` where the component declares
+    a range (:func:`check_range`)."""
     out = copy.deepcopy(defaults)
     if overrides is None:
         return out
@@ -60,10 +88,37 @@ def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, 
         if default is None:
             out[key] = copy.deepcopy(value)
         elif isinstance(default, dict) and default:
-            out[key] = merge_config(component, default, value, error, f"{path}.")
+            out[key] = merge_config(component, default, value, error, f"{path}.", ranges)
         else:
             _check_type(component, path, default, value, error)
+            check_range(component, str(path), value, (ranges or {}).get(str(path)), error)
             out[key] = copy.deepcopy(value)
+    return out
+
+
+def unranged_keys(defaults: dict[str, Any], ranges: dict[str, Range], _prefix: str = "") -> list[str]:
+    """Numeric keys of ``defaults`` without a declared range (tests demand none), and
+    declared ranges that name no key."""
+    missing = []
+    for key, default in defaults.items():
+        path = f"{_prefix}{key}"
+        if isinstance(default, dict) and default:
+            missing += unranged_keys(default, ranges, f"{path}.")
+        elif _numbers(default) and path not in ranges:
+            missing.append(path)
+    if not _prefix:
+        known = {p for p in _paths(defaults)}
+        missing += [f"{k} (no such key)" for k in ranges if k not in known]
+    return missing
+
+
+def _paths(defaults: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key, default in defaults.items():
+        if isinstance(default, dict) and default:
+            out += _paths(default, f"{prefix}{key}.")
+        else:
+            out.append(f"{prefix}{key}")
     return out
 
 

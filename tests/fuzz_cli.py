@@ -8,7 +8,13 @@ Phases, each counted separately:
 3. ``cli_scenarios``: S generated files through the real CLI (``plvo-bench render FILE
    --frames 2 --quality preview``) in subprocesses; files of this phase have a tiny camera
    so that an accepted one renders in seconds;
-4. ``cli_datasets``: M corrupted copies of one rendered tiny sequence through
+4. ``cli_batch``: K generated files (tiny sizes, hostile values as in phase 1) through the
+   CLI's ``main()`` (``plvo-bench render FILE --frames 2 --quality preview``, stdout/stderr
+   captured, exit code and last stderr line judged as for a subprocess) in long-lived spawned
+   worker processes: the interpreter start (~1.5 s) limits phase 3 to hundreds of files.
+   Every rendered image is checked for a single value (``silent_constant_image``); the
+   per-case log makes an interrupted run resumable;
+5. ``cli_datasets``: M corrupted copies of one rendered tiny sequence through
    ``plvo-bench run`` (or ``eval`` of a run made before the corruption).
 
 Outcomes: ``ok`` (accepted / exit 0), ``clean_error`` (a PlvoError / one ``plvo-bench CMD:
@@ -128,12 +134,29 @@ def _table(rng: random.Random, hints: dict[str, Any], hostility: float, tiny: bo
         t[k] = _hostile(rng, hints[k]) if rng.random() < hostility else _plausible(rng, k, hints[k])
     if rng.random() < hostility / 4:
         t[rng.choice(["typo_key", "widht", "x y", ""])] = 1
-    if tiny and section in ("camera", "render"):  # CLI phase: accepted files must render in seconds
-        for k, hi in (("width", 64), ("height", 48), ("spp", 2), ("preview_spp", 2), ("max_depth", 4)):
-            if k in hints and not (isinstance(t.get(k), int) and not isinstance(t.get(k), bool) and t[k] <= hi):
-                t[k] = min(hi, 32)
+    if tiny and section in TINY_CAPS:  # CLI phases: an accepted file must render in about a second
+        for k, hi in TINY_CAPS[section]:
+            v = t.get(k)
+            if k not in hints:
+                continue
+            if v is None:
+                t[k] = min(hi, 32)  # unset would mean the (full-size) default
+            elif type(v) is int and v > hi:
+                t[k] = hi  # a large size is valid, only slow: the load/build phases judge it
+            # anything else (negative, NaN, a string, a table) stays: hostile input is the point
         t.pop("write_hdr", None)
     return t
+
+
+# The CLI phases render every accepted file: plausible (non-hostile) sizes there are those of
+# scenarios/tiny.toml, or 10000 files would take CPU-days (a 3x3-block town with 8 floors
+# costs ~5 s of world, GT and kernel work per condition). Hostile values are drawn for every
+# key as in the other phases (only a *valid* large integer is lowered to the cap); full-size
+# worlds are exercised by the load and build phases.
+TINY_CAPS = {"camera": (("width", 64), ("height", 48)),
+             "render": (("spp", 2), ("preview_spp", 2), ("max_depth", 4)),
+             "world": (("blocks_x", 1), ("blocks_y", 1), ("floors_min", 2), ("floors_max", 3), ("parked_cars", 1),
+                       ("moving_cars", 1), ("pedestrians", 1), ("signs", 1))}
 
 
 def structured_scenario(rng: random.Random, tiny: bool = False) -> dict:
@@ -351,8 +374,198 @@ def cli_scenario_phase(n: int, rng: random.Random, work: Path, timeout_s: float,
         escaped = _escaped(work, out)
         if escaped:
             outcome, msg = "write_outside_out", str(escaped[:3])
+        elif outcome == "ok" and out.is_dir() and _constant_images(out):
+            outcome, msg = "silent_constant_image", str(_constant_images(out)[:3])
         tally.add(outcome, {"file": p.name, "detail": msg, "text": p.read_text("utf-8", "replace")[:600]})
         shutil.rmtree(out, ignore_errors=True)
+    return tally
+
+
+# ----------------------------------------------------------------------------- CLI, in-process batches
+
+def _constant_images(out: Path) -> list[str]:
+    """Rendered images with a single value: a render that 'succeeded' into a blank frame."""
+    import cv2
+    import numpy as np
+
+    bad = []
+    for img_path in sorted(out.rglob("*.png")):
+        if img_path.parent.name not in ("left", "right"):
+            continue
+        img = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
+        if img is None or int(np.max(img)) == int(np.min(img)):
+            bad.append(str(img_path.relative_to(out)))
+    return bad
+
+
+def _cli_in_process(argv: list[str]) -> tuple[str, str]:
+    """``plvo_bench.cli.main(argv)`` as the console script runs it, outcome classified like
+    :func:`run_cli`: an exception escaping ``main`` is what a user would see as a traceback."""
+    import contextlib
+    import io
+    import logging
+    import traceback
+
+    from plvo_bench import cli
+
+    err = io.StringIO()
+    logging.root.handlers.clear()  # main() calls basicConfig: bind its handler to this call's stderr
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(argv)
+    except SystemExit as e:  # argparse
+        rc = e.code if isinstance(e.code, int) else 1
+    except Exception:  # noqa: BLE001  (what we count)
+        return "traceback", traceback.format_exc()[-800:]
+    text = err.getvalue().strip()
+    if "Traceback (most recent call last)" in text:
+        return "traceback", text[-800:]
+    if rc == 0:
+        return "ok", ""
+    last = text.splitlines()[-1] if text else ""
+    if rc > 0 and last.startswith("plvo-bench ") and ": error: " in last:
+        return "clean_error", last[:300]
+    return "other", f"rc {rc}: {text[-500:]}"
+
+
+def _batch_worker(conn, work: str) -> None:
+    """A long-lived CLI process: one interpreter start for many cases (the start, ~1.5 s,
+    is what limited the subprocess phase to hundreds of files)."""
+    os.environ["PYTHONWARNINGS"] = "ignore"
+    import warnings
+
+    warnings.simplefilter("ignore")
+    wdir = Path(work)
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        k, text = job
+        inp = wdir / "in"
+        shutil.rmtree(inp, ignore_errors=True)
+        inp.mkdir(parents=True)
+        p = inp / f"b{k:05d}.toml"
+        p.write_bytes(text)
+        out = wdir / "out"
+        outcome, msg = _cli_in_process(["render", str(p), "--out", str(out), "--frames", "2", "--quality", "preview"])
+        escaped = [str(q) for q in wdir.iterdir() if q.name not in ("in", "out")]
+        escaped += [str(q) for q in (Path("/tmp/abs_name"), ROOT / "PWNED") if q.exists()]
+        if escaped:
+            outcome, msg = "write_outside_out", str(escaped[:3])
+        elif outcome == "ok":
+            blank = _constant_images(out) if out.is_dir() else []
+            if blank:
+                outcome, msg = "silent_constant_image", str(blank[:3])
+        shutil.rmtree(out, ignore_errors=True)
+        conn.send((outcome, msg))
+
+
+class _Worker:
+    def __init__(self, ctx, work: Path) -> None:
+        work.mkdir(parents=True, exist_ok=True)
+        self.work = work
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_batch_worker, args=(child, str(work)), daemon=True)
+        self.proc.start()
+        self.done = 0
+
+    def stop(self, kill: bool = False) -> None:
+        if kill:
+            self.proc.kill()
+        else:
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+        self.proc.join(10)
+        if self.proc.is_alive():
+            self.proc.kill()
+        shutil.rmtree(self.work, ignore_errors=True)
+
+
+def _read_log(log: Path, header: dict) -> dict[int, tuple[str, str]]:
+    """Finished cases of an interrupted run with the same header (seed, count, code)."""
+    done: dict[int, tuple[str, str]] = {}
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        return done
+    if not lines or json.loads(lines[0]) != header:
+        return done
+    for line in lines[1:]:
+        try:
+            rec = json.loads(line)
+        except ValueError:  # a line cut by the kill: that case runs again
+            continue
+        done[rec["k"]] = (rec["outcome"], rec["detail"])
+    return done
+
+
+def cli_batch_phase(n: int, seed: int, work: Path, timeout_s: float, workers: int, log: Path,
+                    recycle: int = 150) -> Tally:
+    """N generated tiny-camera scenario files through ``plvo-bench render`` (the CLI's
+    ``main``) in ``workers`` spawned long-lived processes; a case past ``timeout_s`` is a hang
+    (its worker is killed and replaced), a worker that dies is ``other``. Each finished case
+    is appended to ``log``: a rerun with the same seed, count and code resumes from it."""
+    from tqdm import tqdm
+
+    if n <= 0:
+        return Tally()
+    ctx = mp.get_context("spawn")  # never fork after drjit/mitsuba are imported
+    rng = random.Random(f"cli-batch-{seed}")  # its own stream: resumable without the other phases
+    texts = [random_scenario(rng, tiny=True) for _ in range(n)]  # drawn up front: scheduling-independent
+    header = {"seed": seed, "n": n, "code": _code_under_test()}
+    done = _read_log(log, header)
+    tally = Tally()
+    for k, (outcome, msg) in sorted(done.items()):
+        tally.add(outcome, {"case": k, "detail": msg, "text": texts[k].decode("utf-8", "replace")[:600]})
+    if not done:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        log.write_text(json.dumps(header) + "\n")
+    logf = log.open("a")
+    queue = [k for k in range(n) if k not in done][::-1]
+    pool: list[_Worker] = []
+    busy: dict[int, tuple[int, float]] = {}
+    bar = tqdm(total=n, initial=len(done), desc="cli batch", unit="file", file=sys.stderr)
+    try:
+        while queue or busy:
+            while queue and len(pool) < workers:
+                pool.append(_Worker(ctx, work / f"w{len(pool)}_{len(queue)}"))
+            for j, w in enumerate(pool):
+                if j not in busy and queue:
+                    k = queue.pop()
+                    w.conn.send((k, texts[k]))
+                    busy[j] = (k, time.monotonic())
+            for j, w in list(enumerate(pool)):
+                if j not in busy:
+                    continue
+                k, t0 = busy[j]
+                outcome = msg = None
+                if w.conn.poll(0.05):
+                    try:
+                        outcome, msg = w.conn.recv()
+                    except (EOFError, OSError):
+                        outcome, msg = "other", f"worker died (exit {w.proc.exitcode})"
+                elif not w.proc.is_alive():
+                    outcome, msg = "other", f"worker died (exit {w.proc.exitcode})"
+                elif time.monotonic() - t0 > timeout_s:
+                    outcome, msg = "hang", f"no result in {timeout_s} s"
+                if outcome is None:
+                    continue
+                del busy[j]
+                tally.add(outcome, {"case": k, "detail": msg, "text": texts[k].decode("utf-8", "replace")[:600]})
+                logf.write(json.dumps({"k": k, "outcome": outcome, "detail": msg}) + "\n")
+                logf.flush()
+                bar.update(1)
+                w.done += 1
+                if outcome in ("hang", "other") or w.done >= recycle:  # fresh interpreter: bounded memory
+                    w.stop(kill=outcome in ("hang", "other"))
+                    pool[j] = _Worker(ctx, work / f"w{j}_{len(queue)}_{k}")
+    finally:
+        bar.close()
+        logf.close()
+        for w in pool:
+            w.stop()
     return tally
 
 
@@ -446,8 +659,10 @@ def make_base_dataset(work: Path) -> tuple[Path, Path, str]:
 
 
 def dataset_phase(m: int, rng: random.Random, work: Path, timeout_s: float) -> Tally:
-    seq0, run0, how = make_base_dataset(work)
     tally = Tally()
+    if m <= 0:
+        return tally
+    seq0, run0, how = make_base_dataset(work)
     tally.examples["base"] = [how]
     for k in range(m):
         case = work / f"d{k:04d}"
@@ -475,12 +690,32 @@ def dataset_phase(m: int, rng: random.Random, work: Path, timeout_s: float) -> T
 
 # ----------------------------------------------------------------------------- main
 
+def _code_under_test() -> dict:
+    """Which plvo_bench was fuzzed (a PYTHONPATH checkout may stand in for the repo's)."""
+    import plvo_bench
+
+    src = Path(plvo_bench.__file__).resolve().parents[1]
+    git = ["git", "-C", str(src)]
+    try:
+        rev = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = bool(subprocess.run(git + ["status", "--porcelain", "--", "plvo_bench"], capture_output=True,
+                                    text=True).stdout.strip())
+    except OSError:
+        rev, dirty = None, None
+    return {"package_dir": str(src), "commit": rev or None, "dirty": dirty}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=10000)
     ap.add_argument("--builds", type=int, default=100)
     ap.add_argument("--cli-scenarios", type=int, default=120)
     ap.add_argument("--max-renders", type=int, default=15)
+    ap.add_argument("--cli-batch", type=int, default=0,
+                    help="generated files through the CLI's main() in long-lived worker processes")
+    ap.add_argument("--workers", type=int, default=2, help="processes of the --cli-batch phase")
+    ap.add_argument("--batch-log", default=None,
+                    help="per-case log of --cli-batch (default OUT.batch.jsonl): a rerun resumes from it")
     ap.add_argument("--datasets", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout", type=float, default=120.0, help="per CLI call / world build (s)")
@@ -488,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     rng = random.Random(a.seed)
     result: dict[str, Any] = {"command": " ".join(["python", "tests/fuzz_cli.py", *(argv or sys.argv[1:])]),
-                              "seed": a.seed}
+                              "seed": a.seed, "code": _code_under_test()}
     with tempfile.TemporaryDirectory(prefix="plvo_fuzz_") as tmp:
         work = Path(tmp) / "work"
         work.mkdir()
@@ -500,6 +735,8 @@ def main(argv: list[str] | None = None) -> int:
         phases += [("build", lambda: build_phase(sample, a.timeout)),
                    ("cli_scenarios", lambda: cli_scenario_phase(a.cli_scenarios, rng, work / "cli", a.timeout,
                                                                 a.max_renders)),
+                   ("cli_batch", lambda: cli_batch_phase(a.cli_batch, a.seed, work / "batch", a.timeout, a.workers,
+                                                         Path(a.batch_log or f"{a.out}.batch.jsonl"))),
                    ("cli_datasets", lambda: dataset_phase(a.datasets, rng, work / "ds", a.timeout))]
         (work / "cli").mkdir()
         (work / "ds").mkdir()
@@ -507,11 +744,13 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             result[name] = {**fn().to_dict(), "wall_s": round(time.perf_counter() - t0, 1)}
             print(name, json.dumps(result[name]["counts"]), flush=True)
-    bad = ("traceback", "hang", "silent_success", "other", "write_outside_out")
-    result["totals"] = {b: sum(result[p]["counts"].get(b, 0) for p in ("load", "build", "cli_scenarios", "cli_datasets"))
-                        for b in bad}
+    bad = ("traceback", "hang", "silent_success", "silent_constant_image", "other", "write_outside_out")
+    phases_run = ("load", "build", "cli_scenarios", "cli_batch", "cli_datasets")
+    result["totals"] = {b: sum(result[p]["counts"].get(b, 0) for p in phases_run) for b in bad}
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(result, indent=2, default=str) + "\n")
+    tmp_out = Path(f"{a.out}.tmp")
+    tmp_out.write_text(json.dumps(result, indent=2, default=str) + "\n")
+    tmp_out.replace(a.out)  # atomic: an interrupted fuzz never leaves half a report
     print(json.dumps(result["totals"]))
     return 1 if any(result["totals"].values()) else 0
 

@@ -22,6 +22,7 @@ afresh; old folders stay until removed by hand.
 """
 from __future__ import annotations
 
+import ast
 import dataclasses
 import hashlib
 import json
@@ -36,7 +37,7 @@ from ..provenance import package_versions
 from ..scenario import Scenario, load_scenario
 from .layout import MANIFEST, SequenceLayout
 
-KEY_SCHEMA = 1
+KEY_SCHEMA = 2  # 2: code keyed by syntax tree, not bytes
 SEQUENCE_DIR = "seq"  # fixed: the folder name must not depend on a name the key ignores
 KEY_FILE = "key.json"
 SCENARIO_FILE = "scenario.toml"
@@ -50,15 +51,33 @@ class CacheError(PlvoError):
     pass
 
 
+def _code_text(path: Path) -> bytes:
+    """A source file as its syntax tree without docstrings: comments, docstrings and
+    formatting (a ``ruff format`` run) decide no pixels, so they must not invalidate hours
+    of cached renders; any change to code does. Unparsable bytes are keyed as they are."""
+    src = path.read_bytes()
+    try:
+        tree = ast.parse(src)
+    except (SyntaxError, ValueError):
+        return src
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode()
+
+
 @lru_cache(maxsize=1)
 def code_hash() -> str:
-    """sha256 over the generator/renderer sources (relative path + bytes, sorted)."""
-    files = {p for d in CODE_DIRS for p in (_PKG / d).rglob("*.py")} | {_PKG / f for f in CODE_FILES}
+    """sha256 over the generator/renderer code (relative path + syntax tree, sorted)."""
+    found = {p for d in CODE_DIRS for p in (_PKG / d).rglob("*.py")} | {_PKG / f for f in CODE_FILES}
     # This module decides no pixels (a change to what it keys bumps KEY_SCHEMA instead).
-    files = sorted(files - {Path(__file__).resolve()})
+    files = sorted(found - {Path(__file__).resolve()})
     h = hashlib.sha256()
     for p in files:
-        h.update(p.relative_to(_PKG).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+        h.update(p.relative_to(_PKG).as_posix().encode() + b"\0" + _code_text(p) + b"\0")
     return h.hexdigest()
 
 

@@ -177,7 +177,10 @@ class SequenceWriter:
                     raise ValueError(f"frame {i}: depth_{cam} has NaN/inf/negative values")
                 formats.write_npz(L.depth(cam, i), depth=depth)
                 formats.write_png(L.instance(cam, i), inst)
-            arrays = {**frame.lines_left.to_arrays("left_"), **frame.lines_right.to_arrays("right_")}
+            lines_l, lines_r = frame.lines_left, frame.lines_right
+            if lines_l is None or lines_r is None:  # checked per camera above; says so to the type checker
+                raise ValueError(f"frame {i}: line GT missing and no gt_from given")
+            arrays = {**lines_l.to_arrays("left_"), **lines_r.to_arrays("right_")}
             formats.write_npz(L.lines(i), **arrays)
         for cam in CAMERAS:
             rgb, hdr = getattr(frame, f"rgb_{cam}"), getattr(frame, f"hdr_{cam}")
@@ -204,6 +207,8 @@ class SequenceWriter:
         if cl is None or cr is None:
             raise ValueError(f"frame {i}: writer expects contrast_left and contrast_right")
         if gt_from is None:
+            if frame.lines_left is None or frame.lines_right is None:
+                raise ValueError(f"frame {i}: line contrast given without line GT")
             counts = (len(frame.lines_left), len(frame.lines_right))
         else:  # GT linked from another condition (already done): count what is stored
             a = formats.read_npz(self.layout.lines(i), ["left_line_id", "right_line_id"])
@@ -238,6 +243,8 @@ class SequenceWriter:
             if p.is_file() and not is_tmp(p) and p != L.manifest:
                 files[p.relative_to(L.dir).as_posix()] = sha256_file(p)
         rig = self.rig
+        if rig is None:
+            raise DatasetError(L.dir, "cannot finalize: no calibration (call write_static)")
         manifest = {
             "format_version": FORMAT_VERSION,
             "sequence": self.sequence,

@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json
-from ..errors import PlvoError
+from ..errors import ConfigError, PlvoError
+from ..registry import merge_config
 
 log = logging.getLogger(__name__)
 
@@ -35,28 +36,17 @@ class TrainConfigError(PlvoError):
     pass
 
 
-def _type_ok(default: Any, value: Any) -> bool:
-    if default is None:
-        return True  # optional keys (None default) take any value
-    if isinstance(default, bool):
-        return isinstance(value, bool)
-    if isinstance(default, (int, float)):
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if isinstance(default, (list, tuple)):
-        return isinstance(value, (list, tuple))
-    return isinstance(value, type(default))
-
-
-def _check_section(values: Any, defaults: dict[str, Any], file: str, section: str) -> dict[str, Any]:
+def _check_section(values: Any, defaults: dict[str, Any], ranges: dict[str, tuple[float, float]],
+                   file: str, section: str) -> dict[str, Any]:
+    """The one strict check every component uses (unknown key, type, finite and in range),
+    reported against the file; returns only what the file sets (defaults merge later)."""
     if not isinstance(values, dict):
         raise TrainConfigError(f"{file}: key '{section}': expected a table, got {type(values).__name__}")
-    for k, v in values.items():
-        key = f"{section}.{k}"
-        if k not in defaults:
-            raise TrainConfigError(f"{file}: unknown key '{key}'; expected one of {sorted(defaults)}")
-        if not _type_ok(defaults[k], v):
-            raise TrainConfigError(f"{file}: key '{key}': expected {type(defaults[k]).__name__}, "
-                                   f"got {type(v).__name__} {v!r}")
+    try:
+        merge_config("training config", defaults, values, _prefix=f"{section}.",
+                     ranges={f"{section}.{k}": r for k, r in ranges.items()})
+    except ConfigError as e:
+        raise TrainConfigError(f"{file}: {e}") from None
     return dict(values)
 
 
@@ -66,8 +56,8 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     ``source``: ``cpu`` / ``gpu`` (built-in), a ``.toml`` / ``.json`` path, a dict, or
     None (= ``cpu``). Unknown keys and wrong types raise :class:`TrainConfigError` naming
     the file and the key."""
-    from ..learned.data import DEFAULT_DATA_CONFIG
-    from ..learned.train import DEFAULT_TRAIN_CONFIG
+    from ..learned.data import DATA_RANGES, DEFAULT_DATA_CONFIG
+    from ..learned.train import DEFAULT_TRAIN_CONFIG, TRAIN_RANGES
 
     if source is None:
         source = "cpu"
@@ -87,8 +77,8 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
-    train = _check_section(raw.get("train", {}), DEFAULT_TRAIN_CONFIG, file, "train")
-    data = _check_section(raw.get("data", {}), DEFAULT_DATA_CONFIG, file, "data")
+    train = _check_section(raw.get("train", {}), DEFAULT_TRAIN_CONFIG, TRAIN_RANGES, file, "train")
+    data = _check_section(raw.get("data", {}), DEFAULT_DATA_CONFIG, DATA_RANGES, file, "data")
     dirs = {}
     for k in ("data_dirs", "val_dirs"):
         v = raw.get(k, [])
