@@ -19,6 +19,7 @@ module checks the inputs, writes the files and holds the CLI.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import re
@@ -37,7 +38,7 @@ from ..fingerprint import fingerprint, package_version
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, find_method, list_methods, runner_of, use_config
-from ..vo.pipeline import MASKS
+from ..vo.pipeline import MASKS, run_vo
 from ..vo.records import load_records, save_records
 from ..vo.types import FrameRecord, VOResult
 from .config_args import add_config_args, config_from_args
@@ -314,16 +315,15 @@ def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: 
     if runner is None:
         runner = external_runner(method)
     _check_run_args(method, mode, mask, registry=runner is None)
+    run: Callable[..., VOResult] = runner or run_vo
     seq = open_sequence(sequence_dir)
     check_sequence(seq, sequence_dir, verify)
     run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, method, mode, mask)
     fp = run_fingerprint(seq, method, mode, mask, config)
     check_resume(run_dir, fp, force)
-    if runner is None:
-        from ..vo import run_vo as runner  # type: ignore[attr-defined,no-redef]
     t0 = time.perf_counter()
     try:
-        result = runner(seq, method, mode, mask, config=config, progress=progress)
+        result = run(seq, method, mode, mask, config=config, progress=progress)
     except KeyError as e:  # registries that raise KeyError still give one clear line
         raise RunError(f"method {method!r}: {e}") from e
     wall = time.perf_counter() - t0
@@ -381,7 +381,7 @@ def register(subparsers) -> None:
     m.set_defaults(func=_cmd_methods)
 
 
-def _cmd_run(a) -> None:
+def _cmd_run(a: argparse.Namespace) -> None:
     """``run`` with the methods of ``--config`` / ``--set`` registered for the run: the
     method's effective definition goes into run.json and the run's fingerprint."""
     with use_config(config_from_args(a)):
@@ -389,7 +389,7 @@ def _cmd_run(a) -> None:
                          force=a.force))
 
 
-def _cmd_methods(a) -> None:
+def _cmd_methods(a: argparse.Namespace) -> None:
     with use_config(config_from_args(a)):
         print(_methods_text())
 
