@@ -7,8 +7,8 @@ import pytest
 
 from plvo_bench.errors import ConfigError
 from plvo_bench.harness.train import TrainConfigError, load_config
-from plvo_bench.learned.data import DATA_RANGES, DEFAULT_DATA_CONFIG
-from plvo_bench.learned.train import DEFAULT_TRAIN_CONFIG, TRAIN_RANGES
+from plvo_bench.learned import data as learned_data
+from plvo_bench.learned import train as learned_train
 from plvo_bench.registry import check_range, merge_config, unranged_keys
 
 D = {"a": 1.0, "n": 4, "l": [1, 2], "t": {"b": 2.0}, "s": "x"}
@@ -45,8 +45,8 @@ def test_unranged_keys_finds_missing_and_stray_ranges():
     assert unranged_keys({"a": 1}, {"a": (0, 1), "zz": (0, 1)}) == ["zz (no such key)"]
 
 
-@pytest.mark.parametrize("defaults, ranges", [(DEFAULT_TRAIN_CONFIG, TRAIN_RANGES),
-                                              (DEFAULT_DATA_CONFIG, DATA_RANGES)])
+@pytest.mark.parametrize("defaults, ranges", [(learned_train.DEFAULT_CONF, learned_train.TRAIN_RANGES),
+                                              (learned_data.DEFAULT_CONF, learned_data.DATA_RANGES)])
 def test_training_numbers_all_have_ranges_that_hold_the_defaults(defaults, ranges):
     assert unranged_keys(defaults, ranges) == []
     merge_config("defaults", defaults, {k: v for k, v in defaults.items() if v is not None}, ranges=ranges)

@@ -3,7 +3,7 @@
 Library functions first (:func:`load_config`, :func:`run_training`, :func:`baselines`,
 :func:`install`), a thin CLI on top. A config (TOML or JSON, or the built-in names
 ``cpu`` / ``gpu``) has two sections, ``[train]`` (:data:`~plvo_bench.learned.train.
-DEFAULT_TRAIN_CONFIG`) and ``[data]`` (:data:`~plvo_bench.learned.data.DEFAULT_DATA_CONFIG`),
+DEFAULT_CONF`) and ``[data]`` (:data:`~plvo_bench.learned.data.DEFAULT_CONF`),
 and the dataset roots ``data_dirs`` / ``val_dirs``. Validation numbers come from the
 ``val_dirs`` worlds only (rendered from seeds never used for training).
 """
@@ -56,8 +56,8 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     ``source``: ``cpu`` / ``gpu`` (built-in), a ``.toml`` / ``.json`` path, a dict, or
     None (= ``cpu``). Unknown keys and wrong types raise :class:`TrainConfigError` naming
     the file and the key."""
-    from ..learned.data import DATA_RANGES, DEFAULT_DATA_CONFIG
-    from ..learned.train import DEFAULT_TRAIN_CONFIG, TRAIN_RANGES
+    from ..learned import data as learned_data
+    from ..learned import train as learned_train
 
     if source is None:
         source = "cpu"
@@ -77,8 +77,9 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
-    train = _check_section(raw.get("train", {}), DEFAULT_TRAIN_CONFIG, TRAIN_RANGES, file, "train")
-    data = _check_section(raw.get("data", {}), DEFAULT_DATA_CONFIG, DATA_RANGES, file, "data")
+    train = _check_section(raw.get("train", {}), learned_train.DEFAULT_CONF, learned_train.TRAIN_RANGES,
+                           file, "train")
+    data = _check_section(raw.get("data", {}), learned_data.DEFAULT_CONF, learned_data.DATA_RANGES, file, "data")
     dirs = {}
     for k in ("data_dirs", "val_dirs"):
         v = raw.get(k, [])

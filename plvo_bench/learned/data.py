@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 KINDS = ("points", "lines")
 CACHE_VERSION = 2  # 2: LSD denoises noisy images (features/denoise.py)
 
-DEFAULT_DATA_CONFIG: dict[str, Any] = {
+DEFAULT_CONF: dict[str, Any] = {
     "gaps": [1, 2, 3, 4],  # temporal pair gaps in frames (left camera)
     "stereo": True,  # also the left/right pair of every frame
     "pos_px": 3.0,
@@ -54,7 +54,7 @@ DATA_RANGES: dict[str, tuple[float, float]] = {
 
 
 def data_config(config: dict[str, Any] | None) -> dict[str, Any]:
-    cfg = merge_config("data config", DEFAULT_DATA_CONFIG, config, ranges=DATA_RANGES)
+    cfg = merge_config("data config", DEFAULT_CONF, config, ranges=DATA_RANGES)
     if not cfg["gaps"] and not cfg["stereo"]:
         raise ConfigError("data config: key 'gaps' is empty and 'stereo' is false: no pairs to build")
     if any(int(g) < 1 for g in cfg["gaps"]):

@@ -24,7 +24,7 @@ from .loss import UNMATCHED, nll_loss
 from .pairs import MatchPair
 from .point_gnn import PointGNN
 
-DEFAULT_TRAIN_CONFIG: dict[str, Any] = {
+DEFAULT_CONF: dict[str, Any] = {
     "seed": 0,
     "steps": 1000,
     # 2e-3 and 1e-3 wrecked the identity-initialised network in 25-50 steps (held-out
@@ -152,7 +152,7 @@ def train_matcher(net: str, config: dict[str, Any] | None, data_pairs: Sequence[
                   val_pairs: Sequence[MatchPair] | None = None) -> dict[str, Any]:
     """Train the 'points' or 'lines' network; returns the record also written to
     ``out_dir/record.json`` (final weights: ``out_dir/model.pt``)."""
-    cfg = merge_config("train_matcher", DEFAULT_TRAIN_CONFIG, config, ranges=TRAIN_RANGES)
+    cfg = merge_config("train_matcher", DEFAULT_CONF, config, ranges=TRAIN_RANGES)
     threads = torch.get_num_threads()
     if cfg["num_threads"]:
         torch.set_num_threads(int(cfg["num_threads"]))
