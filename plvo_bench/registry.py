@@ -96,6 +96,11 @@ def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, 
     return out
 
 
+def prefixed(prefix: str, ranges: dict[str, Range]) -> dict[str, Range]:
+    """The ranges of a nested table, keyed as :func:`merge_config` reports them."""
+    return {f"{prefix}.{k}": r for k, r in ranges.items()}
+
+
 def unranged_keys(defaults: dict[str, Any], ranges: dict[str, Range], _prefix: str = "") -> list[str]:
     """Numeric keys of ``defaults`` without a declared range (tests demand none), and
     declared ranges that name no key."""

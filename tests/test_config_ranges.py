@@ -45,8 +45,8 @@ def test_unranged_keys_finds_missing_and_stray_ranges():
     assert unranged_keys({"a": 1}, {"a": (0, 1), "zz": (0, 1)}) == ["zz (no such key)"]
 
 
-@pytest.mark.parametrize("defaults, ranges", [(learned_train.DEFAULT_CONF, learned_train.TRAIN_RANGES),
-                                              (learned_data.DEFAULT_CONF, learned_data.DATA_RANGES)])
+@pytest.mark.parametrize("defaults, ranges", [(learned_train.DEFAULT_CONF, learned_train.CONF_RANGES),
+                                              (learned_data.DEFAULT_CONF, learned_data.CONF_RANGES)])
 def test_training_numbers_all_have_ranges_that_hold_the_defaults(defaults, ranges):
     assert unranged_keys(defaults, ranges) == []
     merge_config("defaults", defaults, {k: v for k, v in defaults.items() if v is not None}, ranges=ranges)
@@ -61,3 +61,68 @@ def test_training_config_file_values_are_range_checked(tmp_path, section, key, v
     p.write_text(f"[{section}]\n{key} = {lit}\n")
     with pytest.raises(TrainConfigError, match=f"{p}: training config: config key '{section}.{key}'"):
         load_config(p)
+
+
+# ----------------------------------------------------------------------------- components
+
+def _components() -> list[tuple[str, dict, dict]]:
+    """(name, default config, declared ranges) of every registered component with its own
+    defaults, the models the learned adapters delegate to, and the VO / module sections."""
+    import plvo_bench.learned.register  # noqa: F401  (registers the learned components)
+    from plvo_bench.features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES, denoise
+    from plvo_bench.learned import line_vote, lpoints
+    from plvo_bench.learned.glue_matcher import GlueMatcher
+    from plvo_bench.learned.lighterglue import LighterGlueMatcher
+    from plvo_bench.learned.sold2_matcher import Sold2LineMatcher
+    from plvo_bench.learned.xfeat_features import XFeatDense
+    from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS
+    from plvo_bench.vo import pipeline
+
+    out = []
+    for reg in (POINT_FEATURES, LINE_DETECTORS, LINE_DESCRIPTORS, POINT_MATCHERS, LINE_MATCHERS):
+        for name in reg.names():
+            f = reg._factories[name]
+            if getattr(f, "default_conf", None):
+                out.append((f"{reg.kind} {name}", f.default_conf, f.conf_ranges))
+    for cls in (GlueMatcher, LighterGlueMatcher, Sold2LineMatcher, XFeatDense):
+        out.append((cls.__name__, cls.default_conf, cls.conf_ranges))
+    vo = {k: v for k, v in pipeline.DEFAULT_CONF.items() if k in ("stereo", "pose", "tracking")}
+    out += [("vo sections", vo, pipeline.CONF_RANGES), ("lpoints", lpoints.DEFAULT_CONF, lpoints.CONF_RANGES),
+            ("line_vote", line_vote.DEFAULT_CONF, line_vote.CONF_RANGES),
+            ("denoise", denoise.DEFAULT_CONF, denoise.CONF_RANGES)]
+    return out
+
+
+def test_every_component_number_has_a_range_holding_its_default():
+    comps = _components()
+    assert len(comps) >= 18
+    missing = {name: unranged_keys(d, r) for name, d, r in comps if unranged_keys(d, r)}
+    assert not missing
+    for name, d, r in comps:
+        merge_config(name, d, d, ranges=r)  # the shipped defaults are inside their ranges
+
+
+@pytest.mark.parametrize("create, msg", [
+    (lambda: __import__("plvo_bench.features", fromlist=["x"]).POINT_FEATURES.create("orb", max_keypoints=0),
+     r"point feature 'orb': ORB: config key 'max_keypoints': expected a number in \[1, 100000\], got 0"),
+    (lambda: __import__("plvo_bench.features", fromlist=["x"]).LINE_DETECTORS.create(
+        "lsd", denoise={"max_sigma": math.inf}), "key 'denoise.max_sigma': expected a finite number"),
+    (lambda: __import__("plvo_bench.matching", fromlist=["x"]).POINT_MATCHERS.create("mnn", ratio=1.5),
+     r"key 'ratio': expected a number in \[0, 1\]"),
+])
+def test_out_of_range_component_values_fail_at_construction(create, msg):
+    with pytest.raises(ConfigError, match=msg):
+        create()
+
+
+def test_vo_sections_check_ranges_in_method_and_run_configs():
+    from plvo_bench.conventions import Intrinsics, StereoRig
+    from plvo_bench.vo import StereoVO, VOConfigError
+
+    rig = StereoRig(Intrinsics(320, 240, 400.0, 400.0, 160.0, 120.0), baseline=0.5)
+    with pytest.raises(VOConfigError, match=r"key 'pose.pnp_confidence': expected a number in \[0, 1\]"):
+        StereoVO(rig, "orb", config={"pose": {"pnp_confidence": 2.0}})
+    with pytest.raises(VOConfigError, match="key 'stereo.d_max': expected a finite number"):
+        StereoVO(rig, "orb", config={"stereo": {"d_max": math.nan}})
+    with pytest.raises(VOConfigError, match=r"key 'tracking.threads': expected a number in \[1, 1024\]"):
+        StereoVO(rig, "orb", config={"tracking": {"threads": 0}})

@@ -298,7 +298,7 @@ def test_lpoints_on_lines(xfeat_det):
     assert np.bincount(q.line_index, minlength=4)[0] == 36  # 140 px / 4 + 1
     assert (q.keypoints[:, 0] >= 1.5).all()
     assert np.abs(q.descriptors - f.sample_descriptors(q.keypoints).numpy()).max() < 1e-6
-    with pytest.raises(Exception, match="unknown keys"):
+    with pytest.raises(Exception, match="unknown key 'spacing'"):
         sample_lpoints(lines, f, spacing=3)
 
 

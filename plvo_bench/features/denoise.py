@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from ..errors import PlvoError
+from ..registry import merge_config
 
 # Immerkaer's operator: the difference of two Laplacians, blind to linear intensity ramps
 # and (mostly) to image structure, so its response is dominated by the noise.
@@ -30,6 +31,9 @@ DEFAULT_CONF: dict[str, Any] = {
     # segments on the held-out val scenarios among 0.04 / 0.05 / 0.06 / 0.08.
     "sigma_per_noise": 0.05,
     "max_sigma": 3.0,
+}
+CONF_RANGES: dict[str, tuple[float, float]] = {
+    "threshold": (0.0, 255.0), "sigma_per_noise": (0.0, 10.0), "max_sigma": (0.0, 50.0),
 }
 
 
@@ -50,10 +54,7 @@ def smoothing_sigma(noise_sigma: float, config: dict[str, Any]) -> float:
 
 
 def check_config(config: dict[str, Any] | None) -> dict[str, Any]:
-    c = {**DEFAULT_CONF, **(config or {})}
-    unknown = set(c) - set(DEFAULT_CONF)
-    if unknown:
-        raise PlvoError(f"denoise config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
+    c = merge_config("denoise config", DEFAULT_CONF, config, ranges=CONF_RANGES)
     if c["mode"] not in ("auto", "off"):
         raise PlvoError(f"denoise config: key 'mode': expected 'auto' or 'off', got {c['mode']!r}")
     return c

@@ -18,13 +18,16 @@ from .types import Lines
 
 class LBD:
     default_conf = {"n_octaves": 1, "width_of_band": 7, "reduction_ratio": 2}
+    conf_ranges = {
+        "n_octaves": (1, 8), "width_of_band": (1, 64), "reduction_ratio": (1, 16),
+    }
     desc_kind = "binary"
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which
     # releases the GIL (see vo/pipeline.py).
     thread_safe = True
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
         self._cv = cv2.line_descriptor.BinaryDescriptor.createBinaryDescriptor()
         # Our KeyLines all live in octave 0; a single octave skips building a pyramid.
         self._cv.setNumOfOctaves(int(self.conf["n_octaves"]))

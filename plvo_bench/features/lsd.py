@@ -6,7 +6,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..registry import merge_config
+from ..registry import merge_config, prefixed
 from . import denoise
 from .denoise import adaptive_smooth, check_config
 from .types import Lines, filter_segments
@@ -16,12 +16,18 @@ class LSD:
     default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
                     "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
                     "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
+    conf_ranges = {
+        "min_length": (0.0, 10_000.0), "scale": (0.01, 4.0), "sigma_scale": (0.01, 10.0),
+        "quant": (0.01, 100.0), "ang_th": (0.1, 180.0), "log_eps": (-100.0, 100.0), "density_th": (0.0, 1.0),
+        "max_lines": (1, 100_000),
+        **prefixed("denoise", denoise.CONF_RANGES),
+    }
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which
     # releases the GIL (see vo/pipeline.py).
     thread_safe = True
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
         c = self.conf
         self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         refine = {"none": cv2.LSD_REFINE_NONE, "standard": cv2.LSD_REFINE_STD, "advanced": cv2.LSD_REFINE_ADV}

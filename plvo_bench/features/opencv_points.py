@@ -24,6 +24,7 @@ class OpenCVPoints:
     """Subclasses set ``default_conf``, ``desc_kind``, ``desc_dim`` and build ``self._cv``."""
 
     default_conf: dict = {}
+    conf_ranges: dict[str, tuple[float, float]] = {}
     desc_kind = "binary"
     desc_dim = 0
     desc_dtype = np.uint8
@@ -32,7 +33,7 @@ class OpenCVPoints:
     thread_safe = True
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
         # Created once: re-creating detectors per frame costs measurable time.
         self._cv = self._create(self.conf)
 

@@ -10,6 +10,10 @@ from .opencv_points import OpenCVPoints
 class SIFT(OpenCVPoints):
     default_conf = {"max_keypoints": 1000, "n_octave_layers": 3, "contrast_threshold": 0.04,
                     "edge_threshold": 10.0, "sigma": 1.6, "root_sift": True}
+    conf_ranges = {
+        "max_keypoints": (1, 100_000), "n_octave_layers": (1, 16), "contrast_threshold": (0.0, 1.0),
+        "edge_threshold": (0.0, 1000.0), "sigma": (0.1, 10.0),
+    }
     desc_kind = "float"
     desc_dim = 128
     desc_dtype = np.float32

@@ -77,9 +77,9 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
-    train = _check_section(raw.get("train", {}), learned_train.DEFAULT_CONF, learned_train.TRAIN_RANGES,
+    train = _check_section(raw.get("train", {}), learned_train.DEFAULT_CONF, learned_train.CONF_RANGES,
                            file, "train")
-    data = _check_section(raw.get("data", {}), learned_data.DEFAULT_CONF, learned_data.DATA_RANGES, file, "data")
+    data = _check_section(raw.get("data", {}), learned_data.DEFAULT_CONF, learned_data.CONF_RANGES, file, "data")
     dirs = {}
     for k in ("data_dirs", "val_dirs"):
         v = raw.get(k, [])

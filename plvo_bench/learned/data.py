@@ -47,14 +47,14 @@ DEFAULT_CONF: dict[str, Any] = {
     # Pairs with fewer positives (a wall filling the view, a dark night frame) teach nothing.
     "min_positive": 8,
 }
-DATA_RANGES: dict[str, tuple[float, float]] = {
+CONF_RANGES: dict[str, tuple[float, float]] = {
     "gaps": (1, 1000), "pos_px": (0.1, 50.0), "neg_px": (0.1, 100.0), "occlusion_rel": (0.0, 1.0),
     "xfeat.top_k": (16, 16384), "lpoints.max_per_line": (1, 256), "min_positive": (0, 100_000),
 }
 
 
 def data_config(config: dict[str, Any] | None) -> dict[str, Any]:
-    cfg = merge_config("data config", DEFAULT_CONF, config, ranges=DATA_RANGES)
+    cfg = merge_config("data config", DEFAULT_CONF, config, ranges=CONF_RANGES)
     if not cfg["gaps"] and not cfg["stereo"]:
         raise ConfigError("data config: key 'gaps' is empty and 'stereo' is false: no pairs to build")
     if any(int(g) < 1 for g in cfg["gaps"]):

@@ -38,10 +38,16 @@ class GlueMatcher(nn.Module):
         # unit-norm descriptors (with random init, 150 CPU steps left precision at 0).
         "identity_init": True,
     }
+    # Both ends of every number (registry.check_range).
+    conf_ranges: dict[str, tuple[float, float]] = {
+        "descriptor_dim": (1, 4096), "encoder_hidden": (1, 4096), "heads": (1, 64),
+        "sinkhorn_iters": (1, 1000), "match_threshold": (0.0, 1.0), "dustbin_init": (-100.0, 100.0),
+        "temperature_init": (1e-4, 100.0),
+    }
 
     def __init__(self, config: dict[str, Any] | None = None):
         super().__init__()
-        self.conf = merge_config(type(self).__name__, self.default_conf, config)
+        self.conf = merge_config(type(self).__name__, self.default_conf, config, ranges=self.conf_ranges)
         c = self.conf
         self.encoder = KeypointEncoder(c["descriptor_dim"], list(c["encoder_hidden"]), c["identity_init"])
         self.gnn = AttentionalGNN(c["descriptor_dim"], c["heads"], list(c["layers"]), c["identity_init"])

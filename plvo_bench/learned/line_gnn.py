@@ -33,8 +33,8 @@ class LineGNN(GlueMatcher):
     def __init__(self, config: dict[str, Any] | None = None, lpoint_config: dict[str, Any] | None = None,
                  vote_config: dict[str, Any] | None = None):
         super().__init__(config)
-        self.lpoint_conf = merge_config("LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config)
-        self.vote_conf = merge_config("LineGNN vote", line_vote.DEFAULT_CONF, vote_config)
+        self.lpoint_conf = merge_config("LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config, ranges=lpoints.CONF_RANGES)
+        self.vote_conf = merge_config("LineGNN vote", line_vote.DEFAULT_CONF, vote_config, ranges=line_vote.CONF_RANGES)
 
     def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
         return sample_lpoints(lines, feats, **self.lpoint_conf)

@@ -8,11 +8,17 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..errors import ConfigError
+from ..registry import merge_config
+
 DEFAULT_CONF: dict[str, Any] = {
     "min_support": 2,  # at least this many L-point matches between the two lines
     "majority": 0.5,  # votes(l_a, l_b) / matched L-points of l_a must exceed this
     "symmetric": False,  # also require the majority of l_b's matched L-points
     "assignment": "greedy",  # "greedy" (by votes, then ratio) or "hungarian" (max total votes)
+}
+CONF_RANGES: dict[str, tuple[float, float]] = {
+    "min_support": (1, 1024), "majority": (0.0, 1.0),
 }
 
 
@@ -34,10 +40,7 @@ def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_m
     ``allowed`` (L0, L1) bool, optional: line pairs the geometry permits (e.g. the stereo
     epipolar gate). L-point matches between other pairs are dropped *before* voting, so
     they neither win nor dilute the majority of a line's admissible votes."""
-    unknown = set(config) - set(DEFAULT_CONF)
-    if unknown:
-        raise ValueError(f"line_vote config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
-    c = {**DEFAULT_CONF, **config}
+    c = merge_config("line_vote config", DEFAULT_CONF, config, ranges=CONF_RANGES)
     votes = vote_matrix(line_index0, line_index1, lpoint_matches, n_lines0, n_lines1)
     if allowed is not None:
         allowed = np.asarray(allowed, bool)
@@ -64,7 +67,7 @@ def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_m
             sel = ok[r, col]
             ii, jj = r[sel], col[sel]
     else:
-        raise ValueError(f"line_vote config: key 'assignment': expected 'greedy' or 'hungarian', got {c['assignment']!r}")
+        raise ConfigError(f"line_vote config: key 'assignment': expected 'greedy' or 'hungarian', got {c['assignment']!r}")
     o = np.argsort(ii, kind="stable")
     ii, jj = ii[o], jj[o]
     return np.stack([ii, jj], 1).astype(np.int64).reshape(-1, 2), votes[ii, jj], ratio0[ii, jj]

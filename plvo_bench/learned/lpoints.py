@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..registry import merge_config
 from .dense import DenseFeatures, FeatureError
 
 DEFAULT_CONF: dict[str, Any] = {
@@ -19,6 +20,10 @@ DEFAULT_CONF: dict[str, Any] = {
     "min_per_line": 4,  # keep the most confident samples when fewer pass the threshold
     "max_per_line": 32,  # most confident first
     "border_px": 2.0,  # samples closer than this to the image border are dropped
+}
+CONF_RANGES: dict[str, tuple[float, float]] = {
+    "spacing_px": (0.1, 1000.0), "conf_threshold": (0.0, 1.0), "min_per_line": (1, 1024),
+    "max_per_line": (1, 1024), "border_px": (0.0, 1000.0),
 }
 
 
@@ -44,10 +49,7 @@ def _check_lines(lines: np.ndarray) -> np.ndarray:
 
 
 def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LPoints:
-    unknown = set(config) - set(DEFAULT_CONF)
-    if unknown:
-        raise FeatureError(f"lpoints config: unknown keys {sorted(unknown)}; expected {sorted(DEFAULT_CONF)}")
-    c = {**DEFAULT_CONF, **config}
+    c = merge_config("lpoints config", DEFAULT_CONF, config, ranges=CONF_RANGES)
     lines = _check_lines(lines)
     W, H = feats.image_size
     b = c["border_px"]

@@ -27,7 +27,7 @@ from ..features import LINE_DESCRIPTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines, sample_segments
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..matching.types import Matches
-from ..registry import merge_config
+from ..registry import merge_config, prefixed
 from .dense import DenseFeatures
 from .line_gnn import line_gnn
 from .point_gnn import point_gnn
@@ -49,7 +49,7 @@ def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     Thread-safe: the VO's worker thread runs XFeat on one image while the main thread runs
     it on another (torch releases the GIL, so two images cost about one on two cores); a
     thread asking for an image that another thread is computing waits for that result."""
-    conf = merge_config("xfeat", XFeatDense.default_conf, xfeat_config)
+    conf = merge_config("xfeat", XFeatDense.default_conf, xfeat_config, ranges=XFeatDense.conf_ranges)
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
     key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
@@ -102,6 +102,7 @@ class XFeatPoints:
     """XFeat keypoints with 64-d float descriptors (shipped weights, CPU)."""
 
     default_conf = dict(XFeatDense.default_conf)
+    conf_ranges = XFeatDense.conf_ranges
     desc_kind = "float"
     desc_dim = 64
     # The VO may run it in its worker thread: torch releases the GIL and the dense cache is
@@ -110,7 +111,7 @@ class XFeatPoints:
 
     def __init__(self, **conf: Any):
         # detector built lazily, shared with the matchers
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
         f = dense_features(image, **self.conf)
@@ -142,11 +143,12 @@ class XFeatLineDescriptor:
     descriptor gives them a frame's maps from the same cache."""
 
     default_conf = {"num_samples": 8, "xfeat": dict(XFeatDense.default_conf)}  # nested: checked key by key
+    conf_ranges = {"num_samples": (2, 256), **prefixed("xfeat", XFeatDense.conf_ranges)}
     desc_kind = "float"
     thread_safe = True  # as XFeatPoints: the same locked dense cache
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, image: np.ndarray, lines: Lines) -> Lines:
         f = dense_features(image, **self.conf["xfeat"])
@@ -163,7 +165,7 @@ class _PointMatcher:
     def __init__(self, build, **conf: Any):
         # the model checks its own keys; the XFeat ones are checked here, not at the first frame
         self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
-                                       conf.pop("xfeat", {}))
+                                       conf.pop("xfeat", {}), ranges=XFeatDense.conf_ranges)
         self.conf = conf
         self.model = build(**conf)
 
@@ -191,7 +193,7 @@ class PointGNNAdapter(_PointMatcher):
 class _LineMatcher:
     def __init__(self, **conf: Any):
         self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
-                                       conf.pop("xfeat", {}))
+                                       conf.pop("xfeat", {}), ranges=XFeatDense.conf_ranges)
         self.conf = conf
 
     def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:

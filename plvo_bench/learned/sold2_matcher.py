@@ -51,9 +51,13 @@ class Sold2LineMatcher:
         "score_offset": 0.1,  # NW runs on S - offset: only pairs above it add to the score
         "sample_mode": None,  # descriptor sampling mode; None = the features' own
     }
+    conf_ranges: dict[str, tuple[float, float]] = {
+        "num_samples": (2, 256), "min_dist_pts": (0.0, 1000.0), "top_k_candidates": (1, 1000),
+        "gap": (-10.0, 10.0), "score_offset": (0.0, 1.0),
+    }
 
     def __init__(self, **config: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, config)
+        self.conf = merge_config(type(self).__name__, self.default_conf, config, ranges=self.conf_ranges)
 
     def _describe(self, lines: np.ndarray, feats: DenseFeatures) -> tuple[np.ndarray, np.ndarray]:
         c = self.conf

@@ -52,7 +52,7 @@ DEFAULT_CONF: dict[str, Any] = {
 }
 # Both ends of every number above (plvo_bench.registry.check_range): far outside these a
 # run is a typo, not an experiment (lr 30, 1e12 steps, 0 points per image).
-TRAIN_RANGES: dict[str, tuple[float, float]] = {
+CONF_RANGES: dict[str, tuple[float, float]] = {
     "seed": (0, 2**63 - 1), "steps": (1, 10_000_000), "lr": (1e-8, 1.0), "batch_pairs": (1, 1024),
     "max_points": (8, 16384), "loss_balance": (0.0, 1.0), "grad_clip": (0.0, 1e6),
     "checkpoint_every": (1, 10_000_000), "val_every": (0, 10_000_000), "val_max_pairs": (1, 100_000),
@@ -152,7 +152,7 @@ def train_matcher(net: str, config: dict[str, Any] | None, data_pairs: Sequence[
                   val_pairs: Sequence[MatchPair] | None = None) -> dict[str, Any]:
     """Train the 'points' or 'lines' network; returns the record also written to
     ``out_dir/record.json`` (final weights: ``out_dir/model.pt``)."""
-    cfg = merge_config("train_matcher", DEFAULT_CONF, config, ranges=TRAIN_RANGES)
+    cfg = merge_config("train_matcher", DEFAULT_CONF, config, ranges=CONF_RANGES)
     threads = torch.get_num_threads()
     if cfg["num_threads"]:
         torch.set_num_threads(int(cfg["num_threads"]))

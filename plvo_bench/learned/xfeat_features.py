@@ -53,9 +53,13 @@ class XFeatDense:
         "sample_mode": "bicubic",
         "num_threads": None,  # torch intra-op threads; None = leave as is
     }
+    conf_ranges: dict[str, tuple[float, float]] = {
+        "top_k": (1, 65_536), "detection_threshold": (0.0, 1.0), "nms_kernel": (1, 31),
+        "num_threads": (1, 1024),
+    }
 
     def __init__(self, **config: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, config)
+        self.conf = merge_config(type(self).__name__, self.default_conf, config, ranges=self.conf_ranges)
         if self.conf["num_threads"]:
             torch.set_num_threads(int(self.conf["num_threads"]))
         XFeat = _import_xfeat()

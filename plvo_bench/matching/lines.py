@@ -20,9 +20,13 @@ from .types import Matches
 class LineNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0,
                     "min_length_ratio": 0.4}
+    conf_ranges = {
+        "ratio": (0.0, 1.0), "max_distance": (0.0, 1e6), "max_angle_deg": (0.0, 180.0),
+        "min_length_ratio": (0.0, 1.0),
+    }
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def gate(self, l0: Lines, l1: Lines) -> np.ndarray:
         c = self.conf

@@ -13,9 +13,12 @@ from .types import Matches
 
 class MutualNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
+    conf_ranges = {
+        "ratio": (0.0, 1.0), "max_distance": (0.0, 1e6),
+    }
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config(type(self).__name__, self.default_conf, conf)
+        self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None,
                  **context) -> Matches:

@@ -43,7 +43,7 @@ from ..errors import ConfigError
 from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
-from ..registry import merge_config
+from ..registry import merge_config, prefixed
 from .geometry import segment_lines
 from .methods import MODES, MethodSpec, get_method
 from . import pose, stereo
@@ -74,14 +74,23 @@ DEFAULT_CONF = {"stereo": stereo.DEFAULT_CONF, "pose": pose.DEFAULT_CONF,
                              # 0 = leave torch's setting.
                              "torch_threads": 1},
                 **dict.fromkeys(COMPONENT_SECTIONS)}
+TRACKING_RANGES: dict[str, tuple[float, float]] = {
+    "min_point_inliers": (0, 100_000), "min_line_inliers": (0, 100_000), "min_total_inliers": (0, 100_000),
+    "weak_inliers": (0, 100_000), "max_step_m": (0.001, 10_000.0), "max_step_deg": (0.01, 180.0),
+    "reanchor_after": (0, 100_000), "mask_dilate_px": (0, 1000), "threads": (1, 1024), "torch_threads": (0, 1024),
+}
+# Both ends of every number of the VO sections, keyed as merge_config reports them.
+CONF_RANGES = {**prefixed("stereo", stereo.CONF_RANGES), **prefixed("pose", pose.CONF_RANGES),
+               **prefixed("tracking", TRACKING_RANGES)}
 
 
 def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
     """Stereo / pose / tracking settings: defaults < the method's conf < the run config,
     each layer checked key by key (unknown section or key, wrong type)."""
-    method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError)
+    method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError,
+                          ranges=CONF_RANGES)
     layered = {**DEFAULT_CONF, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
-    return merge_config("run_vo config", layered, config, VOConfigError)
+    return merge_config("run_vo config", layered, config, VOConfigError, ranges=CONF_RANGES)
 
 
 def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:

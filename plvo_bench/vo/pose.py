@@ -23,6 +23,12 @@ from .geometry import apply_increment, line_jacobian, line_residuals, point_jaco
 DEFAULT_CONF = {"pnp_min_points": 8, "pnp_reproj_px": 2.0, "pnp_iters": 100, "pnp_confidence": 0.999,
                 "huber_px": 1.0, "gates_px": [20.0, 6.0, 2.5], "inlier_px": 2.5, "line_weight": 1.0,
                 "max_nfev": 30, "analytic_jac": True}
+# Both ends of every number (registry.check_range).
+CONF_RANGES: dict[str, tuple[float, float]] = {
+    "pnp_min_points": (4, 100_000), "pnp_reproj_px": (0.01, 1000.0), "pnp_iters": (1, 1_000_000),
+    "pnp_confidence": (0.0, 1.0), "huber_px": (0.01, 1000.0), "gates_px": (0.01, 10_000.0),
+    "inlier_px": (0.01, 1000.0), "line_weight": (0.0, 1000.0), "max_nfev": (1, 100_000),
+}
 
 
 @dataclass
@@ -60,7 +66,7 @@ def estimate_pose(K: Intrinsics, P: np.ndarray, uv: np.ndarray, L3: np.ndarray, 
                   T_pred: np.ndarray, conf: dict | None = None) -> PoseResult:
     """P (Np, 3) ref-frame points with observations uv (Np, 2) in cur; L3 (Nl, S, 3) ref-frame
     line points with observed normalised 2D lines l2 (Nl, 3) in cur; T_pred a prior T_cur_ref."""
-    c = merge_config("pose", DEFAULT_CONF, conf)
+    c = merge_config("pose", DEFAULT_CONF, conf, ranges=CONF_RANGES)
     T0 = pnp_ransac(K, P, uv, T_pred, c) if len(P) else None
     used_pnp = T0 is not None
     cands = [T0] if used_pnp else [T_pred, np.eye(4)]

@@ -54,6 +54,14 @@ DEFAULT_CONF = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0
                 # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
                 # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
                 "point_matcher": "method"}
+# Both ends of every number (registry.check_range).
+CONF_RANGES: dict[str, tuple[float, float]] = {
+    "row_tol": (0.0, 100.0), "d_min": (0.0, 10_000.0), "d_max": (0.1, 10_000.0), "patch": (1, 101),
+    "line_samples": (2, 1000), "line_min_angle_deg": (0.0, 90.0), "line_max_depth": (0.1, 1e5),
+    "max_depth": (0.1, 1e5), "line_min_inliers": (1, 1000), "line_row_overlap": (0.0, 1.0),
+    "sgbm_num_disparities": (16, 1024), "sgbm_block": (1, 51), "search_patch": (0, 50),
+    "search_uniqueness": (0.0, 1.0), "search_refine_patch": (0, 50),
+}
 
 
 LINE_STEREO = ("match", "search")
@@ -384,7 +392,7 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.
 
 
 def make_stereo(rig: StereoRig, conf: dict) -> SparseStereo:
-    c = merge_config("stereo", DEFAULT_CONF, conf)
+    c = merge_config("stereo", DEFAULT_CONF, conf, ranges=CONF_RANGES)
     if c["method"] == "sparse":
         return SparseStereo(rig, c)
     if c["method"] == "sgbm":
