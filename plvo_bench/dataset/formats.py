@@ -79,7 +79,7 @@ def read_png(path, *, dtype, shape: tuple[int, ...] | None = None) -> np.ndarray
 
 def write_npz(path, **arrays: np.ndarray) -> None:
     bio = io.BytesIO()
-    np.savez_compressed(bio, **arrays)
+    np.savez_compressed(bio, **arrays)  # type: ignore[arg-type]  # numpy stub: **kwds typed as allow_pickle
     atomic_write_bytes(path, bio.getvalue())
 
 

@@ -72,6 +72,8 @@ def _bench_flag(gate: Gate, name: str, cur: dict, base: dict | None, seed: int) 
     it = cur["items"][name]
     cond = f"bench:{it['stage']}"
     rule = gate.rule(name, METRIC)
+    if rule is None:  # callers pass only names with a rule (bench_flags); a direct call says so
+        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"], reason="no gate rule")
     if base is None or name not in base.get("items", {}):
         return _flag(name, cond, METRIC, "not comparable", value=it["ratio"], reason="not in the baseline")
     if cur.get("timer") != base.get("timer"):  # CPU seconds vs wall seconds are not one quantity

@@ -106,8 +106,8 @@ def _check_rule(r: MetricRule, file: str, where: str) -> None:
         raise ScenarioError(file, f"{where}.pattern", "a glob on metric names, e.g. 'rpe_*'")
     if r.direction not in DIRECTIONS:
         raise ScenarioError(file, f"{where}.direction", " | ".join(DIRECTIONS), r.direction)
-    if not (math.isfinite(r.threshold) and r.threshold >= 0):
-        raise ScenarioError(file, f"{where}.threshold", "a finite number >= 0", r.threshold)
+    if not (math.isfinite(r.threshold) and 0 <= r.threshold <= 1e6):
+        raise ScenarioError(file, f"{where}.threshold", "a number in [0, 1e6]", r.threshold)
 
 
 def load_gate(path: str | Path) -> Gate:
@@ -241,8 +241,10 @@ def _cell_flags(gate: Gate, method: str, cond: str, cur: Cell, base: Cell | None
     drives = _same_drives(cur, base)
     out = _status_flags(method, cond, cur, base, drives) if cond != ALL_CONDITIONS else []
     base_names = {k for v in base.values.values() for k in v}
-    for n in sorted(set(gated) | {n for n in base_names if gate.rule(method, n) is not None}):
-        out.append(_metric_flag(gate, gate.rule(method, n), method, cond, n, cur, base, drives, same_machine))
+    for n in sorted(set(gated) | base_names):
+        rule = gate.rule(method, n)
+        if rule is not None:  # gated names have a rule; baseline-only names only when one matches
+            out.append(_metric_flag(gate, rule, method, cond, n, cur, base, drives, same_machine))
     return out
 
 

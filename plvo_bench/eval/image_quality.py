@@ -31,7 +31,7 @@ LSD_MIN_LEN_PX = 20.0
 def render_noise_sigma(x: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray) -> float:
     """Std of ``x``'s deviation from the converged image, reference noise removed."""
     x, a, b = (np.asarray(v, np.float64) for v in (x, ref_a, ref_b))
-    var = np.var(x - (a + b) / 2) - np.var(a - b) / 4
+    var = float(np.var(x - (a + b) / 2) - np.var(a - b) / 4)
     return float(np.sqrt(max(var, 0.0)))
 
 
@@ -43,7 +43,7 @@ def reference_sigma(ref_a: np.ndarray, ref_b: np.ndarray) -> float:
 def psnr(x: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray, peak: float = 255.0) -> float:
     """PSNR vs the converged image (mean squared error with the reference noise removed)."""
     x, a, b = (np.asarray(v, np.float64) for v in (x, ref_a, ref_b))
-    mse = max(np.mean((x - (a + b) / 2) ** 2) - np.var(a - b) / 4, 1e-12)
+    mse = max(float(np.mean((x - (a + b) / 2) ** 2) - np.var(a - b) / 4), 1e-12)
     return float(10.0 * np.log10(peak ** 2 / mse))
 
 
@@ -52,7 +52,7 @@ def to_u8(img: np.ndarray) -> np.ndarray:
 
 
 def orb_keypoints(img_u8: np.ndarray, n: int = ORB_FEATURES) -> np.ndarray:
-    kps = cv2.ORB_create(n).detect(img_u8, None)
+    kps = cv2.ORB_create(n).detect(img_u8, None)  # type: ignore[attr-defined]  # not in cv2 stubs
     return np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
 
 

@@ -35,6 +35,7 @@ Lines
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,7 @@ class MatchStats:
         return MatchStats(*counts, *(_add_known(getattr(self, k), getattr(o, k)) for k in _VISIBLE_KEYS))
 
     def to_dict(self) -> dict:
-        d = {k: int(getattr(self, k)) for k in _COUNT_KEYS}
+        d: dict[str, Any] = {k: int(getattr(self, k)) for k in _COUNT_KEYS}
         d.update(match_ratio_pct=self.match_ratio_pct, precision=self.precision, recall=self.recall)
         d.update({k: getattr(self, k) for k in _VISIBLE_KEYS}, recall_visible=self.recall_visible)
         return d
