@@ -177,3 +177,14 @@ def test_end_to_end_tiny_suite(tmp_path):
     assert any("point_detections_per_pair" in f.get("message", "") or f.get("type") == "regressed" for f in failures)
     conn = open_history(tmp_path / "h.sqlite")
     assert len(metric_series(conn, "orb/points", "clear", "ate_rmse_m")) == 5
+
+
+def test_stochastic_peers_come_from_method_data(tmp_path):
+    from plvo_bench.eval.gate import Gate, GateMeta
+    from plvo_bench.vo.methods import find_method
+
+    assert find_method("orbslam3").stochastic and not find_method("orb").stochastic
+    gate = Gate(tmp_path / "g.toml", GateMeta(repeats=3), [])
+    assert gate.repeats_for("orbslam3/points") == 3 and gate.repeats_for("orb+lsd-lbd/both") == 1
+    gate = Gate(tmp_path / "g.toml", GateMeta(repeats=4, stochastic=["orb+*"]), [])
+    assert gate.repeats_for("orb+lsd-lbd/both") == 4 and gate.repeats_for("sift/points") == 1

@@ -4,7 +4,7 @@ Rules live in a TOML file (``suites/gate.toml``)::
 
     [gate]
     reference = "orb+lsd-lbd/points"  # speed ratios: method / reference on the same drive, same run
-    stochastic = ["orbslam3"]         # methods (glob on 'method/mode') rerun `repeats` times
+    stochastic = []                   # extra 'method/mode' globs rerun `repeats` times (+ methods marked stochastic)
     repeats = 3                       # ... and compared on the median over the reruns
     level = 0.95                      # paired bootstrap CI of the difference over drives
     n_boot = 10000
@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..scenario import from_table, read_toml
+from ..vo.methods import is_stochastic
 from .stats import paired_bootstrap
 
 ALL_CONDITIONS = "all"  # the pooled comparison over every (condition, drive) pair
@@ -49,7 +50,9 @@ STATUS_METRIC = "status"
 @dataclass
 class GateMeta:
     reference: str = "orb+lsd-lbd/points"
-    stochastic: list[str] = field(default_factory=lambda: ["orbslam3/*"])
+    # extra 'method/mode' globs to rerun; methods whose data entry says stochastic = true
+    # (plvo_bench/methods/peers.toml: ORB-SLAM3) are rerun without being named here
+    stochastic: list[str] = field(default_factory=list)
     repeats: int = 3
     level: float = 0.95
     n_boot: int = 10000
@@ -80,7 +83,9 @@ class Gate:
         return next((r for r in self.rules if r.matches(method, metric)), None)
 
     def is_stochastic(self, method: str) -> bool:
-        return any(fnmatch.fnmatchcase(method, p) for p in self.meta.stochastic)
+        """``method`` is a 'name/mode' label of a suite run."""
+        return is_stochastic(method.split("/", 1)[0]) or any(fnmatch.fnmatchcase(method, p)
+                                                             for p in self.meta.stochastic)
 
     def repeats_for(self, method: str) -> int:
         return self.meta.repeats if self.is_stochastic(method) else 1

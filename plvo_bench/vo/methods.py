@@ -69,7 +69,7 @@ LEADERBOARD_KINDS = ("points", "lines")
 # a method table's keys with their defaults, whose types merge_config checks ("" = unset)
 METHOD_FIELDS: dict[str, Any] = {"description": "", **dict.fromkeys(COMPONENTS, ""), "mode": "both", "conf": {},
                                  "modules": [], "runner": "", "requires": [], "masks": list(MASKS),
-                                 "report_note": ""}
+                                 "report_note": "", "stochastic": False}
 SUITE_FIELDS: dict[str, Any] = {"modes": [], "mask": ""}
 _MODULE_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 _REF_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
@@ -95,6 +95,9 @@ class MethodSpec:
     requires: tuple[str, ...] = ()
     masks: tuple[str, ...] = MASKS
     report_note: str | None = None
+    # Not repeatable run to run (ORB-SLAM3's threads): the nightly gate reruns it and compares
+    # medians (eval/gate.py).
+    stochastic: bool = False
 
     @property
     def has_points(self) -> bool:
@@ -159,7 +162,8 @@ def method_from_table(name: str, table: dict, source: str = "<methods>") -> Meth
         _check_strings(where, key, t[key], rule)
     spec = MethodSpec(name, t["description"], **{c: t[c] or None for c in COMPONENTS}, mode=t["mode"],
                       conf=t["conf"], modules=tuple(t["modules"]), runner=t["runner"] or None,
-                      requires=tuple(t["requires"]), masks=tuple(t["masks"]), report_note=t["report_note"] or None)
+                      requires=tuple(t["requires"]), masks=tuple(t["masks"]), report_note=t["report_note"] or None,
+                      stochastic=t["stochastic"])
     _validate(spec, where)
     return spec
 
@@ -232,6 +236,14 @@ def find_method(name: str | MethodSpec) -> MethodSpec:
     if name not in _METHODS:
         raise MethodError(f"unknown VO method '{name}': expected one of {', '.join(sorted(_METHODS))}")
     return _METHODS[name]
+
+
+def is_stochastic(name: str | None) -> bool:
+    """Whether ``name`` is a registered method marked ``stochastic`` (False for unknown names)."""
+    try:
+        return name is not None and find_method(name).stochastic
+    except MethodError:
+        return False
 
 
 def is_external(name: str | None) -> bool:
