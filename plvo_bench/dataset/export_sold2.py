@@ -636,5 +636,9 @@ Train with SOLD2's unmodified code (numpy < 1.24: SOLD2 uses `np.int`):
         --dataset_config {m['sold2_config']} --model_config sold2/config/train_detector.yaml \\
         --exp_name plvo_finetune
 
-Run it from the SOLD2 checkout with the yaml copied there (or given by absolute path).
+Run it from the SOLD2 checkout with the yaml copied there (or given by absolute path);
+add `--pretrained --pretrained_path DIR --checkpoint_name FILE` to start from SOLD2's weights.
+On first use SOLD2 pickles its file list (paths under DATASET_ROOT) to
+`wireframe/wireframe_{{train,test}}_cache.pkl` and trusts it afterwards: delete those two
+files after moving or copying this folder (a re-export deletes them).
 """

@@ -18,6 +18,8 @@ def sold2_dataset_yaml(name: str, size: tuple[int, int], seed: int) -> str:
 #   DATASET_ROOT=/path/to/export python -m sold2.experiment --mode train \\
 #     --dataset_config /path/to/export/sold2_wireframe_{name}.yaml \\
 #     --model_config sold2/config/train_detector.yaml --exp_name plvo_finetune
+# SOLD2 caches its file list in DATASET_ROOT/wireframe/wireframe_{{train,test}}_cache.pkl and
+# trusts it: delete both after moving or copying the export folder.
 ### General dataset parameters
 dataset_name: "wireframe"   # SOLD2's Wireframe class reads DATASET_ROOT/wireframe/{{train,valid}}
 add_augmentation_to_all_splits: False
