@@ -82,7 +82,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import PlvoError
+from .errors import ConfigError, PlvoError
+from .features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
+from .features.types import Keypoints, Lines
+from .matching import LINE_MATCHERS, POINT_MATCHERS
+from .matching.types import Matches
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +134,19 @@ class _State:
 
 _STATE = _State()
 
+# Whole VO methods go to the method registry, plvo_bench.vo.methods. That module sits above
+# this one (it loads the entry points when asked for an unknown method name), so it hands
+# its registration function in when it is imported instead of being imported here:
+# fn(name, table, source) registers a method table or raises ConfigError.
+MethodRegistrar = Callable[[str, dict, str], None]
+_method_registrar: MethodRegistrar | None = None
+
+
+def set_method_registrar(fn: MethodRegistrar) -> None:
+    """Called once, by :mod:`plvo_bench.vo.methods` when it is imported."""
+    global _method_registrar
+    _method_registrar = fn
+
 
 def _check_name(name: object, who: str, what: str) -> str:
     if not isinstance(name, str) or NAME_RE.fullmatch(name) is None:
@@ -176,12 +193,13 @@ class PluginAPI:
 
     # -- whole methods
     def method(self, name: str, **fields: Any) -> None:
-        from .vo.methods import MethodError, method_from_table, register_method
-
         _check_name(name, self.provenance.plugin, "method")
+        if _method_registrar is None:
+            raise PluginError(f"plugin '{self.provenance.plugin}': method '{name}': the method registry is not "
+                              "loaded (import plvo_bench.vo first)")
         try:
-            register_method(method_from_table(name, fields, f"plugin '{self.provenance.plugin}'"))
-        except (MethodError, TypeError) as e:
+            _method_registrar(name, fields, f"plugin '{self.provenance.plugin}'")
+        except (ConfigError, TypeError) as e:
             raise PluginError(f"plugin '{self.provenance.plugin}': method '{name}': {e}") from None
         _STATE.components[("method", name)] = self.provenance
 
@@ -209,9 +227,6 @@ class PluginAPI:
 
 def registry(kind: str):
     """The project registry of a component kind."""
-    from .features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
-    from .matching import LINE_MATCHERS, POINT_MATCHERS
-
     regs = {"point_feature": POINT_FEATURES, "line_detector": LINE_DETECTORS, "line_descriptor": LINE_DESCRIPTORS,
             "point_matcher": POINT_MATCHERS, "line_matcher": LINE_MATCHERS}
     if kind not in regs:
@@ -294,48 +309,15 @@ def loaded() -> list[Provenance]:
 
 # ----------------------------------------------------------------------------- leaderboard rows
 
-def leaderboard_entries(names: list[str]) -> tuple[list, list]:
-    """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
-    row on the components it was registered with; a VO method name (plug-in or built in)
-    gives a row per matcher kind it has."""
-    from .vo.methods import MethodError, MethodSpec, get_method
-
-    pts: list = []
-    lns: list = []
-    for name in names:
-        e = _STATE.entries.get(name)
-        if e is not None:
-            spec = _spec_for(e, MethodSpec)
-            (pts if e.kind == "points" else lns).append((spec, e.label))
-            continue
-        try:
-            m = get_method(name)
-        except MethodError:
-            raise PluginError(_unknown_matcher(name)) from None
-        if m.has_points:
-            pts.append((m.name, m.name))
-        if m.has_lines:
-            lns.append((m.name, m.name))
-    return pts, lns
+def matcher_entry(name: str) -> MatcherEntry | None:
+    """The leaderboard row plug-in matcher ``name`` asked for (None: no plug-in matcher of
+    that name); :mod:`plvo_bench.harness.leaderboard` turns it into a row."""
+    return _STATE.entries.get(name)
 
 
-def _spec_for(e: MatcherEntry, MethodSpec) -> Any:
-    c = e.components
-    if e.kind == "points":
-        return MethodSpec(f"plugin:{e.name}", f"plug-in point matcher {e.name}", point_feature=c["point_feature"],
-                          point_matcher=e.name, mode="points", conf=c["conf"])
-    return MethodSpec(f"plugin:{e.name}", f"plug-in line matcher {e.name}", line_detector=c["line_detector"],
-                      line_descriptor=c["line_descriptor"], line_matcher=e.name, mode="lines", conf=c["conf"])
-
-
-def _unknown_matcher(name: str) -> str:
-    from .vo.methods import list_methods
-
-    known = sorted(_STATE.entries) + list(list_methods())
-    msg = f"--matcher '{name}': expected a plug-in matcher or a VO method, one of {', '.join(known)}"
-    if _STATE.errors:
-        msg += "; plug-ins that failed to load: " + "; ".join(_STATE.errors.values())
-    return msg
+def matcher_names() -> list[str]:
+    """The plug-in matchers that asked for a leaderboard row, sorted."""
+    return sorted(_STATE.entries)
 
 
 # ----------------------------------------------------------------------------- output checks
@@ -346,8 +328,6 @@ def _fail(who: str, what: str) -> None:
 
 def check_keypoints(kp: Any, who: str) -> None:
     """A plug-in point feature's output against the interface (module docstring)."""
-    from .features.types import Keypoints
-
     if not isinstance(kp, Keypoints):
         _fail(who, f"expected Keypoints, got {type(kp).__name__}")
     n = len(kp.xy)
@@ -360,8 +340,6 @@ def check_keypoints(kp: Any, who: str) -> None:
 
 
 def check_lines(lines: Any, who: str, described: bool) -> None:
-    from .features.types import Lines
-
     if not isinstance(lines, Lines):
         _fail(who, f"expected Lines, got {type(lines).__name__}")
     s = np.asarray(lines.segments)
@@ -383,8 +361,6 @@ def _check_desc(desc: Any, kind: Any, n: int, who: str, what: str) -> None:
 
 def check_matches(m: Any, n0: int, n1: int, who: str) -> None:
     """A plug-in matcher's output: (M, 2) int indices in range, one-to-one, (M,) scores."""
-    from .matching.types import Matches
-
     if not isinstance(m, Matches):
         _fail(who, f"expected Matches, got {type(m).__name__}")
     idx = np.asarray(m.idx)

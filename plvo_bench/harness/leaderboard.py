@@ -51,17 +51,22 @@ from tqdm import tqdm
 
 from .. import plugins
 from ..atomic import atomic_path, write_json, write_text
+from ..dataset.reader import find_sequences
 from ..eval import matching as mt
 from ..eval.leaderboard import LeaderboardError, MatcherScores, pair_indices, pair_point_gt
 from ..eval.leaderboard_md import to_markdown
+from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints
 from ..gt.visibility import VISIBLE_CONTRAST, is_visible
+from ..html.pages import write_leaderboard_page
+from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, use_config
+from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, list_methods, use_config
 from ..vo.pipeline import DEFAULT_CONF as VO_CONF
 from ..vo.pipeline import set_torch_threads, static_mask
 from .config_args import add_config_args, config_from_args
+from .run import condition_of, open_sequence
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +86,6 @@ DEFAULT_OUT = Path("out") / "leaderboard"
 def expand_sequences(paths: Iterable[str | Path]) -> list[Path]:
     """Sequence folders: a path holding ``calib.json`` is one; any other folder expands to
     the sequence folders below it (e.g. ``out/default`` -> its condition folders)."""
-    from ..dataset.reader import find_sequences
-
     out = find_sequences(paths)
     if not out:
         raise LeaderboardError("leaderboard: no sequences given")
@@ -124,9 +127,6 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
     """Build the rows. An entry is ``(method, label)``, a method name or a MethodSpec;
     methods that are not registered in this install (learned ones need torch) are skipped
     and listed in the returned ``skipped``."""
-    from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
-    from ..matching import LINE_MATCHERS, POINT_MATCHERS
-
     comps, skipped = _Components(), []
 
     def parse(e) -> tuple[Any, str | None]:
@@ -310,8 +310,6 @@ def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry]
 
 def _sequence_names(seqs: list[Path]) -> list[str]:
     """Column names: the condition, or ``parent/condition`` when two sequences share one."""
-    from .run import condition_of
-
     conds = []
     for p in seqs:
         conds.append(condition_of(p))
@@ -350,10 +348,50 @@ def with_plugin_rows(point_entries, line_entries, matchers: Iterable[str],
     pts, lns = list(point_entries), list(line_entries)
     names = list(dict.fromkeys(matchers))
     if names:
-        extra_p, extra_l = plugins.leaderboard_entries(names)
+        extra_p, extra_l = plugin_rows(names)
         pts += [e for e in extra_p if e not in pts]
         lns += [e for e in extra_l if e not in lns]
     return pts, lns
+
+
+def plugin_rows(names: list[str]) -> tuple[list, list]:
+    """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
+    row on the components it was registered with; a VO method name (plug-in or built in)
+    gives a row per matcher kind it has."""
+    pts: list = []
+    lns: list = []
+    for name in names:
+        e = plugins.matcher_entry(name)
+        if e is not None:
+            (pts if e.kind == "points" else lns).append((_plugin_spec(e), e.label))
+            continue
+        try:
+            m = get_method(name)
+        except MethodError:
+            raise plugins.PluginError(_unknown_matcher(name)) from None
+        if m.has_points:
+            pts.append((m.name, m.name))
+        if m.has_lines:
+            lns.append((m.name, m.name))
+    return pts, lns
+
+
+def _plugin_spec(e: plugins.MatcherEntry) -> MethodSpec:
+    c = e.components
+    if e.kind == "points":
+        return MethodSpec(f"plugin:{e.name}", f"plug-in point matcher {e.name}", point_feature=c["point_feature"],
+                          point_matcher=e.name, mode="points", conf=c["conf"])
+    return MethodSpec(f"plugin:{e.name}", f"plug-in line matcher {e.name}", line_detector=c["line_detector"],
+                      line_descriptor=c["line_descriptor"], line_matcher=e.name, mode="lines", conf=c["conf"])
+
+
+def _unknown_matcher(name: str) -> str:
+    known = plugins.matcher_names() + list(list_methods())
+    msg = f"--matcher '{name}': expected a plug-in matcher or a VO method, one of {', '.join(known)}"
+    errors = plugins.load_errors()
+    if errors:
+        msg += "; plug-ins that failed to load: " + "; ".join(errors.values())
+    return msg
 
 
 @contextmanager
@@ -372,8 +410,6 @@ def _torch_threads(n: int | None):
 
 def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_entries,
                  torch_threads, progress) -> dict:
-    from .run import open_sequence
-
     t_start = time.perf_counter()
     seq_dirs = expand_sequences(sequences)
     names = _sequence_names(seq_dirs)
@@ -423,8 +459,6 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
     write_json(out_dir / "leaderboard.json", data, finite=True)
     write_text(out_dir / "leaderboard.md", to_markdown(data))
     plot_leaderboard(data, out_dir / "leaderboard.png")
-    from ..html.pages import write_leaderboard_page
-
     write_leaderboard_page(data, out_dir / "leaderboard.html", image="leaderboard.png")
     log.info("leaderboard: %d pairs in %.1f s -> %s", data["pairs"], data["wall_s"], out_dir)
     return data

@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, PlvoError, _short
-from ..plugins import NAME_RE, load_entry_points
+from ..plugins import NAME_RE, load_entry_points, set_method_registrar
 from ..registry import merge_config
 from ..scenario import read_toml
 
@@ -209,6 +209,13 @@ def register_method(spec: MethodSpec) -> MethodSpec:
     _METHODS[spec.name] = spec
     return spec
 
+
+def _register_table(name: str, table: dict, source: str) -> None:
+    register_method(method_from_table(name, table, source))
+
+
+# a plug-in's api.method() registers here; plvo_bench.plugins cannot import this module
+set_method_registrar(_register_table)
 
 _plugins_loaded = False
 
