@@ -15,7 +15,11 @@ from pathlib import Path
 
 from ..atomic import write_json
 from ..provenance import RESULTS, machine_info
-from . import bench_noise
+from ..render.variant import select_variant
+from ..scenario import load_scenario
+from . import bench_noise, bench_vo
+from .render_job import render_scenario
+from .suite import print_engine_bench
 
 
 
@@ -27,10 +31,6 @@ def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int
     The first frame of each condition includes scene JIT warm-up; it is reported
     separately and excluded from the steady-state numbers.
     """
-    from ..render.variant import select_variant
-    from ..scenario import load_scenario
-    from .render_job import render_scenario
-
     sc = load_scenario(scenario)
     work = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="plvo-bench-render-"))
     try:
@@ -86,8 +86,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
     if args.what == "engine":  # the same as `plvo-bench suite bench-engine SUITE`
-        from .suite import print_engine_bench
-
         return print_engine_bench(args.suite or "suites/tiny.toml", args.json)
     if args.what == "fog-sweep":
         out = args.json or RESULTS / "bench_fog_sweep.json"
@@ -102,8 +100,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         bench_noise.print_summary(r)
         print(f"written {args.json or RESULTS / 'bench_noise.json'} and its .png")
         return 0
-    from . import bench_vo
-
     return bench_vo.run_cli(args)
 
 

@@ -5,7 +5,7 @@ cache (:mod:`plvo_bench.dataset.cache`) lacks, as (sequence, condition, frame ra
 units on an engine (:mod:`plvo_bench.harness.engines`). ``suite run`` runs the suite's
 methods as (method, sequence) units on the cached sequences and writes a report with the
 mean and 95 % bootstrap CI over drives per condition and method. ``suite list`` shows what
-the cache holds.
+the cache holds. ``suite bench-engine`` times the engines against each other (bottom).
 """
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import logging
 import math
 import os
 import socket
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,11 +22,20 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..dataset.cache import SEQUENCE_DIR, CacheError, Entry, check_entry, entry_for, prepare_entry, sequence_key
+from ..atomic import write_json
+from ..dataset.cache import (SEQUENCE_DIR, CacheError, Entry, cache_digest, check_entry, entry_for, prepare_entry,
+                             sequence_key)
+from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
+from ..paths import ensure_under
+from ..provenance import RESULTS, machine_info
+from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request, select_variant
 from ..suites import Suite, SuiteSequence, load_suite
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
-from .run import run_dir_name
+from .main_job import _finished, available_suite
+from .render_job import prepare, render_scenario
+from .run import read_json, run_dir_name, run_method
+from .suite_report import write_report
 
 log = logging.getLogger(__name__)
 
@@ -38,8 +48,6 @@ DEFAULT_OUT = Path("out") / "suites"
 def resolve_variant(requested: str = "auto") -> str:
     """The Mitsuba variant this machine renders ``requested`` with, found by the renderer's
     own probes (in child processes: the driver never imports Mitsuba)."""
-    from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request
-
     value, source = resolve_request(requested)
     if value != "auto":
         return value
@@ -51,8 +59,6 @@ def resolve_variant(requested: str = "auto") -> str:
 
 def _worker_setup(variant: str, threads: int) -> None:
     """On the worker's main thread: Mitsuba imported, the key's variant set, drjit threads."""
-    from ..render.variant import select_variant
-
     choice = select_variant(variant)
     if choice.name != variant:
         raise PlvoError(f"worker {socket.gethostname()}: renders with {choice.name!r}, but the cache key "
@@ -103,8 +109,6 @@ def plan(suite: Suite, cache: str | Path, variant: str | None = None, *, create:
 
 def drive_length_m(seq: SuiteSequence) -> float:
     """Planned ego path length (builds the world and the drive; no rendering)."""
-    from .render_job import prepare
-
     p = prepare(seq.scenario).drive.T_world_left[:, :3, 3]
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
@@ -139,8 +143,6 @@ def render_unit(u: RenderUnit) -> dict:
     """Worker: render frames [start, stop) of one cached sequence (skips finished frames)."""
     try:
         _worker_setup(u.variant, u.threads)
-        from .render_job import render_scenario
-
         t0 = time.perf_counter()
         st = render_scenario(u.scenario_file, u.entry_dir, conditions=[u.condition], progress=False,
                              cache_dir=Path(u.entry_dir) / ".textures", frame_range=(u.start, u.stop))[u.condition]
@@ -153,8 +155,6 @@ def render_unit(u: RenderUnit) -> dict:
 def _units(planned: list[Planned], chunk: int, threads: int, full: bool = False) -> list[RenderUnit]:
     """Frame-range units of the unfinished entries (``full``: one whole-drive unit each,
     which only finalizes when every frame is already there)."""
-    from ..dataset.writer import SequenceWriter
-
     units = []
     for p in planned:
         if p.entry.complete:
@@ -253,8 +253,6 @@ class RunUnit:
 
 def run_unit(u: RunUnit) -> dict:
     """Worker: one VO run on one cached sequence; returns its headline numbers."""
-    from .run import read_json, run_method
-
     try:
         run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, progress=False)
         return {"unit": u.label, "ok": True, **_headline(read_json(Path(u.run_dir) / "metrics.json"))}
@@ -275,10 +273,6 @@ def _headline(m: dict) -> dict:
 def _run_units(planned: list[Planned], suite_entries, out: Path,
                force: bool) -> tuple[list[RunUnit], list[dict], list[dict]]:
     """(units to run, their ids, records of finished runs)."""
-    from ..paths import ensure_under
-    from .main_job import _finished
-    from .run import read_json
-
     units, ids, done = [], [], []
     for p in planned:
         for method, modes, mask in suite_entries:
@@ -304,8 +298,6 @@ def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: st
               compare: tuple[str, str] | None = None, variant: str | None = None, force: bool = False,
               progress: bool = True) -> dict:
     """Run the suite's methods on its cached sequences, write report.json / report.md."""
-    from .main_job import available_suite
-
     cfg = cfg or EngineConfig()
     suite = load_suite(suite_path)
     out = Path(out) if out else DEFAULT_OUT / suite.name
@@ -321,9 +313,62 @@ def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: st
     bar.update(len(units))
     bar.close()
     rows = done + [{**r, **i} for r, i in zip(records, ids)]
-    from .suite_report import write_report
-
     return write_report(suite, rows, out / "report", compare=compare)
+
+
+# ----------------------------------------------------------------------------- engine benchmark
+# Here rather than in a module of its own: it renders through render_suite, and this
+# module's `suite bench-engine` runs it (a module of its own would import this one and be
+# imported by it).
+
+BENCH_ENGINES = {"local-1": EngineConfig("local", workers=1), "local-2": EngineConfig("local", workers=2),
+                 "ray-2": EngineConfig("ray", workers=2)}
+
+
+def _serial(suite_path: Path, cache: Path) -> float:
+    """The loop without any engine: every sequence rendered in this process, one after another."""
+    planned = plan(load_suite(suite_path), cache, create=True)
+    t0 = time.perf_counter()
+    for p in planned:
+        render_scenario(p.entry.scenario_file, p.entry.dir, conditions=[p.condition], progress=False,
+                        cache_dir=p.entry.dir / ".textures")
+    return time.perf_counter() - t0
+
+
+def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Path | None = None) -> dict:
+    """Engine benchmark: the same suite frames rendered by the plain serial loop (one process,
+    ``render_scenario`` per sequence), ``local`` with 1 and 2 workers and ``ray`` with 2, each
+    into a fresh cache; frames/s, speed-up and engine overhead vs serial, and whether every
+    engine wrote the same bytes. Writes ``results/bench_engine.json``.
+
+    A warm-up render first fills drjit's on-disk kernel cache, so no timed run pays the JIT
+    compilation the others then reuse."""
+    suite_path = Path(suite_path)
+    frames = sum(s.scenario.drive.frames * len(s.conditions) for s in load_suite(suite_path).sequences)
+    with tempfile.TemporaryDirectory(prefix="plvo-bench-engine-") as tmp_name:
+        tmp = Path(tmp_name)
+        render_suite(suite_path, tmp / "warmup", EngineConfig("local", workers=1), progress=False)
+        walls = {}
+        for name, cfg in BENCH_ENGINES.items():
+            t0 = time.perf_counter()
+            render_suite(suite_path, tmp / name, cfg, progress=False)
+            walls[name] = time.perf_counter() - t0
+        walls["serial"] = _serial(suite_path, tmp / "serial")  # last: it imports Mitsuba here
+        digests = {name: cache_digest(tmp / name) for name in walls}
+    ref = digests["serial"]
+    engines = {name: {"wall_s": round(w, 2), "frames_per_s": frames / w,
+                      "speedup_vs_local1": walls["local-1"] / w,
+                      "overhead_vs_serial_pct": 100.0 * (w / walls["serial"] - 1.0),
+                      "identical_to_serial": digests[name] == ref} for name, w in walls.items()}
+    result = {"benchmark": "engine", "suite": str(suite_path), "frames": frames, "engines": engines,
+              "identical_bytes": all(e["identical_to_serial"] for e in engines.values()),
+              "files_compared": len(ref),
+              "note": "wall time of `suite render` per engine (process start, Mitsuba import, variant probe and "
+                      "scene load included); tiny frames make those fixed costs dominate",
+              "machine": machine_info(), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    out = Path(out_json) if out_json else RESULTS / "bench_engine.json"
+    write_json(out, {**result, "json": str(out)})
+    return {**result, "json": str(out)}
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -359,8 +404,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def print_engine_bench(suite: str | Path, out_json: str | Path | None) -> int:
     """Run the engine bench and print it (`suite bench-engine` and `bench engine`)."""
-    from .bench_engine import bench_engine
-
     r = bench_engine(suite, out_json=out_json)
     for name, e in r["engines"].items():
         print(f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
