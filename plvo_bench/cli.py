@@ -11,8 +11,13 @@ import argparse
 import importlib
 import logging
 import sys
+from pathlib import Path
 
 from .errors import PlvoError
+from .harness.preview import check_image_path, default_out
+from .harness.run import DEFAULT_OUT
+from .paths import check_sequence_dirs, check_writable_dir, check_writable_file
+from .scenario import load_scenario
 
 # Order is the order shown by --help.
 COMMAND_MODULES = (
@@ -51,10 +56,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _preflight(args: argparse.Namespace) -> None:
     """Long jobs: a bad output path fails now, in one line, not after minutes of work."""
-    from pathlib import Path
-
-    from .paths import check_writable_dir, check_writable_file
-
     cmd = args.command
     if cmd in ("render", "all"):
         check_writable_dir(args.out)
@@ -62,12 +63,8 @@ def _preflight(args: argparse.Namespace) -> None:
     elif cmd in ("report", "leaderboard", "export-sold2") or (cmd == "train-matcher" and args.out):
         check_writable_dir(args.out)
     elif cmd == "run":
-        from .harness.run import DEFAULT_OUT
-
         check_writable_dir(args.out if args.out is not None else DEFAULT_OUT)
     elif cmd == "preview":
-        from .harness.preview import check_image_path, default_out
-
         out = Path(args.out) if args.out else default_out(args.sequence)
         check_image_path(out)
         check_writable_file(out)
@@ -75,9 +72,6 @@ def _preflight(args: argparse.Namespace) -> None:
 
 def _check_scenario_outputs(args: argparse.Namespace) -> None:
     """The sequence folders a render writes stay under --out (symlinks included)."""
-    from .paths import check_sequence_dirs
-    from .scenario import load_scenario
-
     sc = load_scenario(args.scenario)
     names = [n for n in (args.conditions or sc.conditions) if n in sc.conditions]  # unknown: the job says so
     check_sequence_dirs(args.out, sc.name, names)

@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 # Mitsuba camera axes expressed in OpenCV camera axes (and its own inverse).
 CV_FROM_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -192,13 +193,9 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 def rotmat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
     """Rotation matrix -> unit quaternion (x, y, z, w), w >= 0 (TUM order)."""
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(R[:3, :3]).as_quat()  # x, y, z, w
     return q if q[3] >= 0 else -q
 
 
 def quat_xyzw_to_rotmat(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_quat(np.asarray(q, dtype=np.float64)).as_matrix()

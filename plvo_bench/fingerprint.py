@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import json
 import math
+from importlib import metadata
 from pathlib import PurePath
 from typing import Any
 
@@ -47,8 +48,6 @@ def fingerprint(obj: Any) -> str:
 
 def package_version() -> str:
     """The installed plvo-bench version ("unknown" when run from a bare source tree)."""
-    from importlib import metadata
-
     try:
         return metadata.version("plvo-bench")
     except metadata.PackageNotFoundError:

@@ -17,6 +17,7 @@ from typing import Any
 
 from .conventions import Intrinsics, StereoRig
 from .errors import ScenarioError
+from .paths import NAME_RULE, is_safe_name
 
 CONDITION_KINDS = ("clear", "fog", "night", "glare")
 
@@ -400,8 +401,6 @@ def _check_table_ranges(obj: Any, section: str, ranges: dict[str, tuple[float, f
 
 def _check_names(s: Scenario, file: str) -> None:
     """Scenario and condition names become folder names under --out: one safe component."""
-    from .paths import NAME_RULE, is_safe_name
-
     if not is_safe_name(s.meta.name):
         raise ScenarioError(file, "scenario.name", NAME_RULE, s.meta.name)
     for name in s.conditions:

@@ -35,6 +35,7 @@ from ..errors import PlvoError
 from ..fingerprint import fingerprint, package_version
 from ..provenance import package_versions
 from ..scenario import Scenario, load_scenario
+from ..world.assets import resolve_recipe
 from .layout import MANIFEST, SequenceLayout
 
 KEY_SCHEMA = 2  # 2: code keyed by syntax tree, not bytes
@@ -83,8 +84,6 @@ def code_hash() -> str:
 
 def pixel_content(sc: Scenario, condition: str) -> dict:
     """The part of a scenario that decides the pixels of one condition's sequence."""
-    from ..world.assets import resolve_recipe
-
     d = sc.to_dict()
     recipe = resolve_recipe(sc.world.recipe)
     render = {k: v for k, v in d["render"].items() if k != "variant"}  # the resolved one is keyed apart

@@ -35,6 +35,7 @@ is accounted for as dropped (by reason), merged (duplicate junction pair) or kep
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -43,7 +44,10 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import cv2
+import h5py
 import numpy as np
+from scipy.io import savemat
+from tqdm import tqdm
 
 from ..atomic import atomic_path, write_json, write_text
 from ..conventions import Intrinsics
@@ -272,8 +276,6 @@ def find_drives(roots: list[Path], conditions: tuple[str, ...] | None) -> list[D
 def _unique_names(drives: list[Drive]) -> list[Drive]:
     """Distinct drives sharing a name get ``_w<world seed>``, then a hash of their identity:
     image names must not collide, and the same inputs must always give the same names."""
-    import hashlib
-
     for suffix in (lambda d: f"_w{d.world}", lambda d: "_" + hashlib.sha1(d.identity.encode()).hexdigest()[:8]):
         names = [d.name for d in drives]
         for d in drives:
@@ -366,8 +368,6 @@ def image_stem(sequence: str, condition: str, camera: str, frame: int) -> str:
 
 def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str],
                    progress: bool) -> list[LabelSet]:
-    from tqdm import tqdm
-
     total = sum(len(d) for d in drives) * len(cfg.cameras)
     out = []
     with tqdm(total=total, desc="export-sold2 labels", unit="frame", disable=not progress) as bar:
@@ -421,8 +421,6 @@ def _write_image_files(folder: Path, stem: str, img: np.ndarray, npz: dict, lab:
     """Labels first, the PNG last: a PNG on disk means its image is complete (resume)."""
     write_npz(folder / f"{stem}_label.npz", **npz)
     if valid:
-        from scipy.io import savemat
-
         # SOLD2 only checks that it exists (test mode); we store the lines as x1 y1 x2 y2.
         seg = lab.segments_rc()[..., ::-1].reshape(-1, 4).astype(np.float64)
         with atomic_path(folder / f"{stem[:-len(LCNN_SUFFIX)]}_line.mat") as tmp:
@@ -440,8 +438,6 @@ def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwri
                  progress: bool) -> int:
     """Every image of every label set with its ``_label.npz`` (+ ``_line.mat`` in valid);
     finished images are kept (resume). Returns the number written now."""
-    from tqdm import tqdm
-
     written = 0
     total = sum(len(s.drive.conditions) for s in sets)
     with tqdm(total=total, desc="export-sold2 images", unit="img", disable=not progress) as bar:
@@ -460,8 +456,6 @@ def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwri
 
 def write_h5(path: Path, sets: list[LabelSet], keys: dict[str, str]) -> None:
     """One group per image key; the images of one label set are hard links to one group."""
-    import h5py
-
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT

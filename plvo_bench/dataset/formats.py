@@ -9,6 +9,7 @@ import json
 import zipfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..atomic import atomic_path, write_json
@@ -42,8 +43,6 @@ def read_json(path) -> dict:
 
 def encode_png(img: np.ndarray) -> bytes:
     """uint8 gray (H, W), uint8 RGB (H, W, 3) or uint16 gray (H, W) -> PNG bytes."""
-    import cv2
-
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG needs uint8 or uint16, got {img.dtype}")
     if img.ndim == 3:
@@ -59,8 +58,6 @@ def write_png(path, img: np.ndarray) -> None:
 
 
 def read_png(path, *, dtype, shape: tuple[int, ...] | None = None) -> np.ndarray:
-    import cv2
-
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "missing file")

@@ -6,6 +6,7 @@ instances) at once and every frame on demand; each problem raises
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -13,8 +14,10 @@ from typing import Iterable
 
 import numpy as np
 
+from ..atomic import write_json
 from ..conventions import Intrinsics, StereoRig
 from ..errors import DatasetError
+from ..fingerprint import fingerprint
 from ..gt.lines2d import Lines2D
 from ..world.types import LineSet
 from . import formats
@@ -278,8 +281,6 @@ VERIFY_SCHEMA = 1
 
 def _stat_key(seq: Sequence) -> str:
     """Fingerprint of (size, mtime, inode) of every file: any edit, swap or addition changes it."""
-    from ..fingerprint import fingerprint
-
     stats = {}
     for p in sorted(seq.path.rglob("*")):
         if p.is_file() and not is_tmp(p):
@@ -307,10 +308,6 @@ def verify_sequence(seq: Sequence, use_cache: bool = True) -> int:
     The sha256 pass runs once: its success is cached in :data:`VERIFY_CACHE`, keyed by
     size, mtime and inode of every file, so a later call costs only a stat per file.
     Returns the number of files checked (from the cache when it applies)."""
-    import json
-
-    from ..atomic import write_json
-
     _check_manifest_matches(seq)
     cache = seq.path / VERIFY_CACHE
     key = _stat_key(seq)

@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from ..gt.correspondences import gt_point_matches
+
 POINT_PX = 3.0
 LINE_PX = 3.0
 LINE_DEG = 5.0
@@ -181,8 +183,6 @@ def reproject_points(uv_prev, depth_prev, T_world_prev, intr, depth_cur, T_world
 
     ``ignore_mask_prev`` (H, W) bool marks moving objects: their keypoints are ignored,
     since a static-scene reprojection says nothing about them."""
-    from ..gt.correspondences import gt_point_matches
-
     return gt_point_matches(np.asarray(uv_prev, np.float64), depth_prev, T_world_prev, intr,
                             depth_cur, T_world_cur, occlusion_rel=occlusion_rel,
                             ignore_mask_a=ignore_mask_prev)

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from evo.core import metrics, sync
 from evo.core.trajectory import PoseTrajectory3D
+from evo.tools import file_interface
 
 from ..errors import PlvoError
 
@@ -72,8 +73,6 @@ def to_evo(timestamps: np.ndarray, poses: np.ndarray) -> PoseTrajectory3D:
 
 
 def read_tum(path: str | Path) -> PoseTrajectory3D:
-    from evo.tools import file_interface
-
     p = Path(path)
     if not p.is_file():
         raise EvalError(f"{p}: trajectory file not found (expected TUM 't x y z qx qy qz qw' lines)")

@@ -16,6 +16,7 @@ derives from serial timings what an otherwise idle 2-core machine would reach.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import time
 from pathlib import Path
@@ -25,6 +26,10 @@ import numpy as np
 from ..atomic import write_json
 from ..errors import PlvoError
 from ..provenance import RESULTS, machine_info
+from ..vo import run_vo
+from ..vo.methods import get_method
+from ..vo.pipeline import StereoVO
+from .run import open_sequence
 
 DEFAULT_METHODS = ("orb+lsd-lbd", "orb", "lsd-lbd-only")
 STAGES = ("detect", "describe", "stereo", "match", "pose", "total")
@@ -72,8 +77,6 @@ def _load_avg() -> list[float] | None:
 
 def time_method(src, method: str, warmup: int = 3, config: dict | None = None) -> dict:
     """Run ``method`` over ``src`` (warm-up first) and summarise its speed."""
-    from ..vo import run_vo
-
     if warmup > 1:
         run_vo(_Head(src, min(warmup, len(src))), method, progress=False, config=config)
     t0 = time.perf_counter()
@@ -106,8 +109,6 @@ def idle_estimate(src, method: str, serial: dict) -> dict | None:
     main thread's is the rest of a serial frame. With the next frame's job prefetched, an
     otherwise idle 2-core machine needs about max(main, worker) per frame. An estimate,
     labelled so: where other processes already fill the cores the threads cannot overlap."""
-    from ..vo.pipeline import StereoVO
-
     vo = StereoVO(src.rig, method, config={"tracking": {"threads": 1}})
     try:
         if not vo.use_lines or serial is None or not serial["median_stage_ms"]["total"]:
@@ -132,9 +133,6 @@ def bench_vo(sequence, methods: list[str] | None = None, frames: int | None = No
              out_json: str | Path | None = None, warmup: int = 3) -> dict:
     """Time each VO method on ``sequence`` (a rendered sequence folder, or any stereo source:
     ``rig``, ``timestamps``, ``frame(i)``, ``len``) and write the JSON (see module doc)."""
-    from ..vo.methods import get_method
-    from .run import open_sequence
-
     methods = list(methods or DEFAULT_METHODS)
     for m in methods:
         get_method(m)  # unknown names fail before any work, with the list of known ones
@@ -184,11 +182,10 @@ def run_cli(args: argparse.Namespace) -> int:
     """Entry of ``plvo-bench bench vo|matcher`` (args: .what, .sequence, .methods, .frames, .json)."""
     what = getattr(args, "what", "vo")
     if what == "matcher":
-        import importlib.util
-
         if importlib.util.find_spec("plvo_bench.learned.bench") is None:
             raise BenchError("bench matcher: the learned matcher benchmark lives in plvo_bench.learned.bench, "
                              "which is not installed in this checkout")
+        # here, not at the top: it imports torch (the learned networks), `bench vo` does not
         from ..learned import bench as learned_bench  # type: ignore[attr-defined]
 
         print(learned_bench.table(learned_bench.bench_matchers(args.sequence, out_json=args.json)))

@@ -26,12 +26,15 @@ import argparse
 import json
 import os
 import shutil
+import sqlite3
 from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_path
 from ..errors import PlvoError
+from ..eval.history import latest_flags, latest_run_id, metric_series, open_history
 from ..html.pages import DASH, Cell, Column, Table, num, pct_ci, render_page, slug, text, write_leaderboard_page
+from ..html.svg import line_chart
 from ..paths import check_writable_dir, ensure_under, is_safe_name
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, is_external
@@ -245,9 +248,6 @@ def _flags_table(flags: list[dict]) -> Table:
 
 def _charts(conn, metric_rows: list[tuple[str, str, str]]) -> list[tuple[str, list]]:
     """One SVG per (metric, condition), a line per method."""
-    from ..eval.history import metric_series
-    from ..html.svg import line_chart
-
     by: dict[str, dict[str, list[str]]] = {}
     for metric, cond, method in metric_rows:
         by.setdefault(metric, {}).setdefault(cond, []).append(method)
@@ -273,13 +273,9 @@ def _records_table(conn) -> Table:
 
 
 def history_context(path: str | Path) -> dict:
-    from ..eval.history import latest_flags, latest_run_id, open_history
-
     p = Path(path)
     if not p.is_file():  # open_history would create an empty file for a mistyped path
         raise DashboardError(f"{p}: --history: expected the SQLite history file written by 'plvo-bench nightly'")
-    import sqlite3
-
     try:
         conn = open_history(p)
         rows = conn.execute("SELECT DISTINCT metric, condition, method FROM metrics WHERE sequence = '*' "

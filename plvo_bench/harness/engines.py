@@ -12,8 +12,10 @@ main thread (Ray runs tasks on the worker process's main thread too).
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import time
+import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -46,8 +48,6 @@ class EngineConfig:
 
 def unit_failure(label: str, e: BaseException) -> dict:
     """A unit's failure as a record: project errors hold several init args and do not unpickle."""
-    import traceback
-
     return {"unit": label, "ok": False, "error": f"{type(e).__name__}: {e}",
             "traceback": "".join(traceback.format_exception(e))[-4000:]}
 
@@ -58,8 +58,6 @@ def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig,
                tick: Callable[[], None]) -> list[dict]:
     """Process pool of spawned workers; a dead worker breaks the pool, so the units that
     did not finish run again in a fresh pool (at most ``retries`` times)."""
-    import multiprocessing
-
     ctx = multiprocessing.get_context("spawn")
     pending = list(range(len(units)))
     records: dict[int, dict] = {}

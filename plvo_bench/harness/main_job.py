@@ -16,8 +16,13 @@ from ..errors import PlvoError
 from ..paths import check_sequence_dirs, ensure_under
 from ..scenario import load_scenario
 from ..vo.methods import MethodError, MethodsConfig, builtin_config, find_method, list_methods, use_config
+# modules, not names: looked up at call time, so tests can swap hr.run_method / lb.leaderboard
+from . import leaderboard as lb
+from . import run as hr
 from .config_args import add_config_args, config_from_args
+from .preview import make_preview
 from .render_job import DEFAULT_OUT, render_scenario, select_conditions
+from .report import make_report
 from .run import run_dir_name
 
 log = logging.getLogger(__name__)
@@ -66,11 +71,9 @@ def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
 def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str) -> bool:
     """A finished run of this very configuration; one of another configuration is refused
     (its numbers would be reported as this one's)."""
-    from .run import check_resume, open_sequence, run_fingerprint
-
     if not (rd / "metrics.json").is_file():
         return False
-    check_resume(rd, run_fingerprint(open_sequence(seq_dir), method, mode, mask))
+    hr.check_resume(rd, hr.run_fingerprint(hr.open_sequence(seq_dir), method, mode, mask))
     return True
 
 
@@ -78,8 +81,6 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
               force: bool = False, verify: bool = True) -> tuple[list[Path], list[dict]]:
     """Run every (condition, method, mode); a run that fails with a PlvoError is recorded
     and skipped so one broken method does not cost the rest of a nightly job."""
-    from .run import run_method
-
     runs, failed = [], []
     for cond in conditions:
         seq_dir = sequence_root / cond
@@ -92,7 +93,7 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
                     continue
                 log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
                 try:
-                    run_method(method, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
+                    hr.run_method(method, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
                 except PlvoError as e:
                     log.error("run failed: %s (%s) on %s: %s", method, mode, cond, e)
                     failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask,
@@ -107,15 +108,13 @@ def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | N
     """Matcher-only leaderboard into the report folder (the config's default rows, or those
     of ``--methods``); a failure is recorded (as a failed run, so the job exits 3) instead of
     costing the finished report."""
-    from .leaderboard import entries_for_methods, leaderboard
-
     cfg = config or builtin_config()
     try:
-        pts, lns = entries_for_methods(methods, cfg.point_entries, cfg.line_entries)
+        pts, lns = lb.entries_for_methods(methods, cfg.point_entries, cfg.line_entries)
         if not pts and not lns:
             log.info("leaderboard skipped: no registered matcher among methods %s", methods)
             return []
-        leaderboard([root / c for c in conditions], root / "report", point_entries=pts, line_entries=lns)
+        lb.leaderboard([root / c for c in conditions], root / "report", point_entries=pts, line_entries=lns)
     except Exception as e:  # noqa: BLE001  (any bug here must not lose the suite's report)
         log.exception("leaderboard failed")
         return [{"condition": ",".join(conditions), "method": "leaderboard", "mode": "matchers", "mask": "gt",
@@ -138,9 +137,6 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
 def _main_job(scenario: str | Path, out: Path, conditions: list[str] | None, frames: int | None, quality: str,
               methods: list[str] | None, results: str | Path | None, force: bool, verify: bool,
               cfg: MethodsConfig) -> tuple[Path, list[dict]]:
-    from .preview import make_preview
-    from .report import make_report
-
     sc = load_scenario(scenario)
     names = select_conditions(sc, conditions)
     suite = available_suite(cfg.suite, only=methods)

@@ -23,6 +23,7 @@ import fnmatch
 import hashlib
 import json
 import logging
+import os
 import platform
 import resource
 import subprocess
@@ -38,10 +39,18 @@ from tqdm import tqdm
 
 from ..atomic import write_json, write_text
 from ..errors import PlvoError
+from ..eval.bench_gate import compare_benchmarks, ingest_benchmarks
 from ..eval.gate import Gate, aggregate, compare, gate_failed, load_gate
-from ..paths import NAME_RULE, is_safe_name
+from ..eval.history import add_record, open_history
+from ..eval.junit import junit_xml
+from ..paths import NAME_RULE, ensure_under, is_safe_name
 from ..provenance import package_versions
-from .engines import EngineConfig, run_units, unit_failure
+from ..suites import load_suite
+from ..vo import run_vo
+from .engines import ENGINES, EngineConfig, run_units, unit_failure
+from .main_job import available_suite
+from .run import external_runner, read_json, run_method
+from .suite import plan, render_suite
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +90,6 @@ def machine_info() -> dict:
     host = platform.node()
     if mid is None:
         mid = hashlib.sha256(f"{host}|{platform.machine()}|{platform.processor()}".encode()).hexdigest()[:32]
-    import os
-
     return {"id": mid, "hostname": host, "platform": platform.platform(), "python": platform.python_version(),
             "cpu_count": os.cpu_count()}
 
@@ -142,11 +149,9 @@ def _cpu_now() -> float:
 
 def nightly_unit(u: NightlyUnit) -> dict:
     """Worker: one VO run, its metrics and the CPU time of the VO itself (not the evaluation)."""
-    from .run import external_runner, read_json, run_method
-
     inner = external_runner(u.method)
     if inner is None:
-        from ..vo import run_vo as inner
+        inner = run_vo
     cpu: dict[str, float] = {}
 
     def timed(*a, **k):
@@ -204,8 +209,6 @@ def _match_metrics(match: dict, mode: str) -> dict[str, float]:
 
 
 def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str]) -> list[NightlyUnit]:
-    from ..paths import ensure_under
-
     units = []
     for p in planned:
         for method, modes, mask in entries:
@@ -291,8 +294,6 @@ def build_record(suite, planned, results: list[dict], gate: Gate, *, overrides: 
 # ----------------------------------------------------------------------------- nightly
 
 def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool):
-    from .suite import plan, render_suite
-
     planned = plan(suite, cache, variant)
     if not all(p.entry.complete for p in planned):
         log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
@@ -305,9 +306,6 @@ def collect(suite_path: str | Path, cache: str | Path, root: Path, gate: Gate, *
             overrides: list[str] = (), cfg: EngineConfig | None = None, variant: str | None = None,
             baseline: str | None = None, progress: bool = True) -> dict:
     """Run the suite's methods on its cached drives (rendering what is missing) -> the record."""
-    from ..suites import load_suite
-    from .main_job import available_suite
-
     cfg = cfg or EngineConfig()
     suite_path, cache = Path(suite_path), Path(cache)
     suite = load_suite(suite_path)
@@ -375,10 +373,6 @@ def nightly(suite_path: str | Path, cache: str | Path = Path("cache"), out: str 
             benchmarks: str | Path | None = None, methods: list[str] | None = None, overrides: list[str] = (),
             cfg: EngineConfig | None = None, variant: str | None = None, progress: bool = True) -> NightlyResult:
     """Collect a record, compare it with the named baseline, write record/flags/JUnit/history."""
-    from ..eval.junit import junit_xml
-    from ..suites import load_suite
-    from ..eval.bench_gate import compare_benchmarks, ingest_benchmarks
-
     gate = load_gate(gate_path)
     suite = load_suite(suite_path)
     name = baseline or suite.name
@@ -398,8 +392,6 @@ def nightly(suite_path: str | Path, cache: str | Path = Path("cache"), out: str 
     write_json(final / "flags.json", flags)
     write_text(final / "junit.xml", junit_xml(record, flags))
     if history:
-        from ..eval.history import add_record, open_history
-
         with _closing(open_history(history)) as conn:
             add_record(conn, record, flags)
     return NightlyResult(record, flags, final, gate_failed(flags))
@@ -465,8 +457,6 @@ def _cmd_accept(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from .engines import ENGINES
-
     p = sub.add_parser("nightly", help="regression gate: run a suite, compare with an accepted baseline")
     p.add_argument("suite", help="suite TOML file, e.g. suites/nightly.toml")
     p.add_argument("--cache", default="cache", help="dataset cache root (default: ./cache)")

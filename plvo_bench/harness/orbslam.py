@@ -15,11 +15,14 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from tqdm import tqdm
+
 from ..errors import PlvoError
 from ..vo.methods import find_method
 from ..vo.orb_vocab import parse_vocabulary, train_vocabulary, vocab_info
 from ..vo.orbslam3 import OrbSlamConfig, require_pyorbslam3, run_orbslam3
 from ..vo.types import VOResult
+from .run import open_sequence
 
 VOCAB_DEFAULTS = {"k": 10, "levels": 2, "seed": 0, "stride": 5, "max_images": 100,
                   "max_features_per_image": 1000, "cache_dir": None}
@@ -27,8 +30,6 @@ VOCAB_DEFAULTS = {"k": 10, "levels": 2, "seed": 0, "stride": 5, "max_images": 10
 
 def _open(sequence):
     if isinstance(sequence, (str, os.PathLike)):
-        from .run import open_sequence
-
         return open_sequence(sequence)
     return sequence
 
@@ -53,8 +54,6 @@ def train_from_sequences(sequences: list, *, out: str | Path | None = None, k: i
     total = sum(min(len(range(0, len(s.timestamps), stride)), max_images) for s in sequences)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=total, desc="orb-vocab", unit="img")
     try:
         return train_vocabulary(training_images(sequences, stride, max_images), k=k, levels=levels,

@@ -5,6 +5,7 @@ a *run* here is ``{"label": str, "condition": str, "dir": Path, "metrics": dict}
 """
 from __future__ import annotations
 
+import csv
 import os
 from pathlib import Path
 from typing import Any
@@ -36,8 +37,6 @@ def read_ape_csv(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def read_frames_csv(run_dir: Path) -> dict[str, np.ndarray]:
-    import csv
-
     with open(Path(run_dir) / "frames.csv") as fh:
         rows = list(csv.DictReader(fh))
     cols: dict[str, np.ndarray] = {}

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import atomic_path
 from ..dataset.layout import MANIFEST
 from ..dataset.reader import Sequence
 from ..errors import DatasetError
@@ -110,8 +111,6 @@ def make_preview(sequence_root: str | Path, out: str | Path | None = None, frame
     sheet = np.vstack(rows)
     out = Path(out) if out else dirs[0].parent / "preview.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    from ..atomic import atomic_path
-
     with atomic_path(out) as tmp:
         if not cv2.imwrite(str(tmp), sheet):  # the temp name keeps the .png suffix
             raise DatasetError(out, "could not write the PNG")

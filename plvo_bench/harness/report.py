@@ -29,7 +29,6 @@ from ..eval.frames import frame_match_labels, ref_index
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, find_method, resolve
 from ..vo.records import load_records
-from . import plots
 from . import run as hr
 
 DASH = "-"
@@ -207,6 +206,9 @@ def _report_note(run: dict) -> str | None:
 # ----------------------------------------------------------------------------- plots
 
 def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
+    # plots imports matplotlib (0.5 s): loaded when a report is drawn, not by --help
+    from . import plots
+
     records = load_records(r["dir"])
     pairs = [rec for rec in records if rec.index > 0]
     if not pairs:
@@ -227,6 +229,8 @@ def _slug(s: str) -> str:
 
 
 def make_plots(runs: list[dict], out: Path, match_frame: int | None = None) -> tuple[list[Path], list[str]]:
+    from . import plots  # matplotlib: see _match_figure
+
     files, notes = [], []
     for c in _conditions(runs):
         rc = [r for r in runs if r["condition"] == c]

@@ -30,14 +30,17 @@ from typing import Any, Callable
 import numpy as np
 
 from ..atomic import jsonable, write_json
+from ..dataset import formats
+from ..dataset.reader import Sequence, verify_sequence
 from ..errors import PlvoError
 from ..eval import trajectory as tr
 from ..eval.frames import ref_index
 from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
 from ..fingerprint import fingerprint, package_version
+from ..paths import ensure_under
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES, MethodError, find_method, list_methods, runner_of, use_config
+from ..vo.methods import MODES, MethodError, find_method, get_method, list_methods, runner_of, use_config
 from ..vo.pipeline import MASKS, run_vo
 from ..vo.records import load_records, save_records
 from ..vo.types import FrameRecord, VOResult
@@ -69,8 +72,6 @@ def read_json(path: Path) -> dict:
 
 def _write_trajectory(path: Path, kind: str, ts: np.ndarray, poses: np.ndarray) -> None:
     """TUM / KITTI through the dataset layer's (atomic, round-trip exact) writers."""
-    from ..dataset import formats
-
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     if kind == "tum":
         formats.write_tum(path, ts, poses)
@@ -87,8 +88,6 @@ def open_sequence(path: str | Path):
         raise RunError(f"{p}: sequence directory not found")
     if not p.is_dir():
         raise RunError(f"{p}: not a directory (expected a sequence written by 'plvo-bench render')")
-    from ..dataset.reader import Sequence
-
     try:
         return Sequence.open(p)
     except PlvoError:
@@ -138,8 +137,6 @@ def check_sequence(seq: Any, path: str | Path, verify: bool = True) -> None:
     """A VO run needs at least 2 frames; ``verify`` also checks every checksum and the
     manifest of an on-disk sequence (cached, see ``dataset.reader.verify_sequence``).
     In-memory sources (synthetic drives, test fakes) have nothing to verify."""
-    from ..dataset.reader import Sequence, verify_sequence
-
     n = len(seq)
     if n < 2:
         raise RunError(f"{path}: the sequence has {n} frame(s); a VO run needs at least 2")
@@ -169,8 +166,6 @@ def _sequence_fingerprint(seq: Any) -> str:
 
 
 def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) -> str:
-    from ..vo.methods import MethodError, get_method
-
     try:
         spec: dict = get_method(method).to_dict()
     except MethodError:  # external peers and caller-supplied runners: the name is all we know
@@ -283,8 +278,6 @@ def run_dir_name(method: str, mode: str, mask: str) -> str:
 
 
 def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str) -> Path:
-    from ..paths import ensure_under
-
     slug = sequence_name(sequence_dir).replace("/", "__").replace("+", "-")
     rd = DEFAULT_OUT / f"{slug}__{run_dir_name(method, mode, mask)}"
     ensure_under(DEFAULT_OUT, rd, "default run folder")  # the slug comes from a manifest

@@ -16,6 +16,7 @@ import shutil
 import time
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,9 @@ import numpy as np
 from ..atomic import write_json
 from ..errors import ConfigError, PlvoError
 from ..registry import merge_config
+
+# plvo_bench.learned.* and torch are imported inside the functions that use them: they
+# import torch (~1 s), and the CLI imports this module for every command's --help.
 
 log = logging.getLogger(__name__)
 
@@ -123,8 +127,6 @@ def mnn_predictions(pairs) -> list[np.ndarray]:
 
 def lighterglue_predictions(pairs) -> list[np.ndarray]:
     """LighterGlue (pretrained for XFeat keypoints) on the pairs' keypoints."""
-    from types import SimpleNamespace
-
     from ..learned.lighterglue import lighterglue
 
     lg = lighterglue()

@@ -8,6 +8,10 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable
 
+import jinja2
+from markupsafe import Markup
+
+from .. import __version__
 from ..atomic import write_text
 from ..errors import PlvoError
 
@@ -87,8 +91,6 @@ def slug(s: str) -> str:
 
 @lru_cache(maxsize=1)
 def environment():
-    import jinja2
-
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(HERE / "templates")),
                               autoescape=True, undefined=jinja2.StrictUndefined,
                               trim_blocks=True, lstrip_blocks=True)
@@ -102,10 +104,6 @@ def _assets() -> tuple[str, str]:
 def render_page(template: str, out: str | Path, *, page: str, title: str, nav: Iterable = NAV,
                 **context: Any) -> Path:
     """Render ``templates/<template>`` into ``out`` (atomic), with inline CSS/JS."""
-    from markupsafe import Markup
-
-    from .. import __version__
-
     css, js = _assets()
     html = environment().get_template(template).render(
         page=page, title=title, nav=list(nav), css=Markup(css), js=Markup(js), version=__version__,

@@ -10,8 +10,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from ..atomic import write_json
+from ..dataset.reader import Sequence
 from ..provenance import RESULTS, machine_info
+from .lighterglue import lighterglue
+from .line_gnn import line_gnn
+from .pairs import lsd_lines
+from .point_gnn import point_gnn
+from .sold2_matcher import sold2_matcher
+from .synthetic import homography_pair
+from .xfeat_features import xfeat
 
 KEYPOINT_COUNTS = (512, 1024, 2048)
 
@@ -28,29 +38,15 @@ def _median_time(fn, runs: int) -> float:
 
 def _pair(sequence: str | None) -> tuple[np.ndarray, np.ndarray, str]:
     if sequence:
-        from ..dataset.reader import Sequence
-
         seq = Sequence.open(sequence)
         i = min(len(seq) - 1, len(seq) // 2)
         return seq.image("left", i - 1), seq.image("left", i), f"{sequence} frames {i - 1},{i}"
-    from .synthetic import homography_pair
-
     a, b, _ = homography_pair(np.random.default_rng(0), 640, 480, strength=0.05)
     return a, b, "synthetic homography pair 640x480"
 
 
 def bench_matchers(sequence: str | None = None, *, runs: int = 5, threads: tuple[int, ...] = (1, 2),
                    out_json: str | Path | None = None) -> dict:
-    import torch
-
-    from ..atomic import write_json
-    from .lighterglue import lighterglue
-    from .line_gnn import line_gnn
-    from .pairs import lsd_lines
-    from .point_gnn import point_gnn
-    from .sold2_matcher import sold2_matcher
-    from .xfeat_features import xfeat
-
     img0, img1, source = _pair(sequence)
     rows = []
     lg, pg = lighterglue(), point_gnn()

@@ -26,8 +26,14 @@ from typing import Any, Iterable, Sequence as Seq
 import numpy as np
 
 from ..atomic import atomic_path
+from ..dataset.reader import Sequence
+from ..dataset.reader import find_sequences as _find
+from ..features import LINE_DETECTORS
+from ..gt.correspondences import keypoint_match_labels
 from .glue_matcher import ConfigError, merge_config
+from .lpoints import sample_lpoints
 from .pairs import MatchPair
+from .xfeat_features import XFeatDense
 
 log = logging.getLogger(__name__)
 
@@ -77,8 +83,6 @@ def pair_index(n_frames: int, gaps: Iterable[int], stereo: bool) -> list[tuple[i
 def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
     """Training/validation sequences under ``roots``, sorted (see
     :func:`plvo_bench.dataset.reader.find_sequences`)."""
-    from ..dataset.reader import find_sequences as _find
-
     return sorted(_find(roots))
 
 
@@ -121,12 +125,6 @@ class SequencePairs:
 
     # ---- build
     def _build(self) -> dict[str, np.ndarray]:
-        from ..dataset.reader import Sequence
-        from ..features import LINE_DETECTORS
-        from ..gt.correspondences import keypoint_match_labels
-        from .lpoints import sample_lpoints
-        from .xfeat_features import XFeatDense
-
         seq = Sequence.open(self.path)
         cfg = self.cfg
         xf = XFeatDense(**cfg["xfeat"])

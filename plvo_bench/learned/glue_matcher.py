@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -74,8 +75,6 @@ class GlueMatcher(nn.Module):
     @torch.inference_mode()
     def match_arrays(self, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1) -> tuple:
         """numpy in -> (matches (K, 2) int64, scores (K,) float32) for one pair."""
-        import numpy as np
-
         def t(a, dtype=torch.float32):
             return torch.as_tensor(np.asarray(a), dtype=dtype)[None]
 

@@ -14,6 +14,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
+from ..gt.correspondences import keypoint_match_labels
 from .dense import DenseFeatures
 from .loss import IGNORE, UNMATCHED
 from .lpoints import LPoints
@@ -117,8 +118,6 @@ def depth_pose_pair(a: DenseFeatures | LPoints, b: DenseFeatures | LPoints, dept
                     **meta: Any) -> MatchPair:
     """A pair of rendered views (temporal or stereo: pass the right camera's pose and depth)
     labelled from depth + poses by :mod:`plvo_bench.gt.correspondences`."""
-    from ..gt.correspondences import keypoint_match_labels
-
     lab = keypoint_match_labels(a.keypoints, b.keypoints, depth0, T_world_0, depth1, T_world_1, intr,
                                 ignore_mask_a=ignore_mask0, ignore_mask_b=ignore_mask1)
     size = (intr.width, intr.height)

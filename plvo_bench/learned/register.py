@@ -29,6 +29,7 @@ from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..matching.types import Matches
 from ..registry import merge_config, prefixed
 from .dense import DenseFeatures
+from .lighterglue import lighterglue
 from .line_gnn import line_gnn
 from .point_gnn import point_gnn
 from .sold2_matcher import sold2_matcher
@@ -181,7 +182,6 @@ class _PointMatcher:
 
 class LighterGlueAdapter(_PointMatcher):
     def __init__(self, **conf: Any):
-        from .lighterglue import lighterglue
         super().__init__(lighterglue, **conf)
 
 

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from .checkpoint import load_torch_file
 from .glue_matcher import ConfigError, merge_config
@@ -196,7 +197,6 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
 
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=cfg["steps"], initial=step, desc=f"train {net}")
     model.train()
     while step < cfg["steps"]:

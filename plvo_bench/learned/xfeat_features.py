@@ -8,6 +8,8 @@ as keypoint score), so descriptors and confidences can be read at any pixel: P-p
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 from typing import Any
 
@@ -63,8 +65,6 @@ class XFeatDense:
         if self.conf["num_threads"]:
             torch.set_num_threads(int(self.conf["num_threads"]))
         XFeat = _import_xfeat()
-        import contextlib
-        import io
         with contextlib.redirect_stdout(io.StringIO()):  # it prints the weights path
             self.xfeat = XFeat(top_k=self.conf["top_k"], detection_threshold=self.conf["detection_threshold"])
         self.xfeat.dev = torch.device("cpu")

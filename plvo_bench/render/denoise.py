@@ -19,7 +19,6 @@ re-rendered after an interruption is byte-identical.
 from __future__ import annotations
 
 import numpy as np
-import pyoidn
 
 from .variant import RenderError
 
@@ -41,6 +40,10 @@ def denoise(hdr: np.ndarray, mode: str, albedo: np.ndarray | None = None,
                                            posinf=0.0, neginf=0.0).clip(0.0, None))
     if mode == "off":
         return x
+    # pyoidn imports torch at its top (~1.4 s): loaded on the first denoised frame, not by
+    # every command that can render (the CLI's --help imports them all)
+    import pyoidn
+
     if mode == "aux":
         if albedo is None or normal is None:
             raise RenderError("denoiser 'aux' needs albedo and normal buffers: use render.integrator = 'plvo'")

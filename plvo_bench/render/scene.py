@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from ..conventions import StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
+from ..world.textures import texture_file
 from ..world.types import Light, Material, World, WorldObject
 from .variant import RenderError
 
@@ -101,18 +103,7 @@ def check_rig(rig: StereoRig) -> None:
                           "principal point (Intrinsics.from_fov)")
 
 
-def _default_texture_provider() -> TextureProvider:
-    try:
-        from ..world.textures import texture_file
-    except ImportError as e:
-        raise RenderError(f"materials use textures but plvo_bench.world.textures is unavailable ({e}); "
-                          "pass texture_provider=...") from None
-    return texture_file
-
-
 def _load_texture(path: Path) -> np.ndarray:
-    import cv2
-
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RenderError(f"{path}: texture file could not be read as an image")
@@ -150,7 +141,7 @@ class MaterialFactory:
     def _texture(self, m: Material, color: np.ndarray) -> np.ndarray:
         if self.texture_provider is None:
             # world.textures tints its own pattern (mean-1 modulation x colour): use as is
-            path = _default_texture_provider()(m.texture, self.cache_dir, tint=tuple(map(float, color)))
+            path = texture_file(m.texture, self.cache_dir, tint=tuple(map(float, color)))
             tex = _load_texture(Path(path))
         else:
             # a plain (kind, cache_dir) provider: its luminance modulates the colour

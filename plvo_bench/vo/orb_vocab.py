@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable
 
+import cv2
 import numpy as np
 
 from ..atomic import write_text
@@ -71,8 +72,6 @@ class VocabConfig:
 
 def orb_descriptors(image: np.ndarray, cfg: VocabConfig) -> np.ndarray:
     """(M, 32) uint8 ORB descriptors of one grayscale uint8 image."""
-    import cv2
-
     img = np.asarray(image)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)

@@ -19,6 +19,8 @@ so later frames continue the trajectory instead of jumping back to the start.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import importlib.metadata as md
 import importlib.util
 import json
 import os
@@ -28,10 +30,13 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..conventions import StereoRig, invert
+from ..dataset.reader import Sequence
 from ..errors import PlvoError
+from .orb_vocab import vocab_info
 from .types import FrameRecord, VOResult
 
 INSTALL_HINT = ("ORB-SLAM3 needs the optional GPL-3.0 extra: "
@@ -168,8 +173,6 @@ def _spill_frames(seq, n: int, folder: Path) -> dict:
 def _gray(img) -> np.ndarray:
     img = np.asarray(img)
     if img.ndim == 3:
-        import cv2
-
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     if img.dtype != np.uint8:
         raise OrbSlamError(f"stereo frame: expected uint8 gray images, got {img.dtype}")
@@ -209,8 +212,6 @@ def _sequence_dir(sequence) -> Path | None:
 
 def _open_sequence(sequence):
     if isinstance(sequence, (str, os.PathLike)):
-        from ..dataset.reader import Sequence
-
         return Sequence.open(sequence), str(sequence)
     return sequence, getattr(sequence, "path", "<in-memory sequence>")
 
@@ -282,10 +283,6 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
 
 
 def _vocab_record(path: Path) -> dict:
-    import hashlib
-
-    from .orb_vocab import vocab_info
-
     info = vocab_info(path)
     rec = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "params": info}
     rec["vocabulary"] = ("trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)" if info
@@ -345,8 +342,6 @@ def _frame_source(job: dict):
         left = np.load(job["frames"]["left"], mmap_mode="r")
         right = np.load(job["frames"]["right"], mmap_mode="r")
         return lambda i: (np.ascontiguousarray(left[i]), np.ascontiguousarray(right[i]))
-    from ..dataset.reader import Sequence
-
     seq = Sequence.open(job["sequence_dir"])
 
     def get(i):
@@ -390,8 +385,6 @@ def _child_main(job_path: str) -> int:
     np.savez(out / TRACK, pose_valid=valid, pose_wc=pose_wc, state=np.array(state),
              num_tracked_points=n_tracked, t_track=t_track, kpts=np.concatenate(kpts),
              kpt_offsets=np.asarray(offs, np.int64))
-    import importlib.metadata as md
-
     (out / DONE).write_text(json.dumps({"load_s": round(load_s, 3), "shutdown_s": round(shutdown_s, 3),
                                         "pyorbslam3": md.version("pyorbslam3"), "pid": os.getpid()}))
     return 0

@@ -27,6 +27,7 @@ import os
 import zlib
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 KINDS = ("brick", "concrete", "asphalt", "tiles", "plaster")
@@ -136,8 +137,6 @@ def texture_file(kind: str, cache_dir: Path, size: int = 512,
     The write is atomic (temporary file + ``os.replace``) so parallel renderers sharing a
     cache never read a half-written file.
     """
-    import cv2
-
     cache_dir = Path(cache_dir)
     tag = "default" if tint is None else "-".join(f"{c:.4f}" for c in tint)
     key = zlib.crc32(f"{kind}|{size}|{seed}|{tag}".encode())
