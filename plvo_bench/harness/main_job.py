@@ -16,6 +16,7 @@ from ..errors import PlvoError
 from ..paths import check_sequence_dirs, ensure_under
 from ..scenario import load_scenario
 from ..vo.methods import MethodError, MethodsConfig, builtin_config, find_method, list_methods, use_config
+
 # modules, not names: looked up at call time, so tests can swap hr.run_method / lb.leaderboard
 from . import leaderboard as lb
 from . import run as hr

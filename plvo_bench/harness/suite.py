@@ -23,8 +23,16 @@ import numpy as np
 from tqdm import tqdm
 
 from ..atomic import write_json
-from ..dataset.cache import (SEQUENCE_DIR, CacheError, Entry, cache_digest, check_entry, entry_for, prepare_entry,
-                             sequence_key)
+from ..dataset.cache import (
+    SEQUENCE_DIR,
+    CacheError,
+    Entry,
+    cache_digest,
+    check_entry,
+    entry_for,
+    prepare_entry,
+    sequence_key,
+)
 from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
 from ..paths import ensure_under
