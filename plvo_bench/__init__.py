@@ -3,4 +3,5 @@
 Layers (each talks to the next through plain dataclasses):
 world -> render -> dataset -> features/matching -> vo -> eval -> harness
 """
+
 __version__ = "0.1.0"

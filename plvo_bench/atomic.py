@@ -1,4 +1,5 @@
 """Atomic file writes: a killed job never leaves a half-written file under a final name."""
+
 from __future__ import annotations
 
 import json

@@ -5,6 +5,7 @@ turns :class:`PlvoError` and OSError (output paths: full disk, read-only, not a 
 into one clear line on stderr (exit code 2) instead of a traceback. Long jobs first check
 that their output folder is writable and that no scenario-derived folder escapes --out.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,7 +41,8 @@ COMMAND_MODULES = (
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="plvo-bench",
-        description="Stereo point+line VO benchmark on Mitsuba-rendered drives under clear/fog/night/glare.")
+        description="Stereo point+line VO benchmark on Mitsuba-rendered drives under clear/fog/night/glare.",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
@@ -87,8 +89,9 @@ def _os_error_line(e: OSError) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
@@ -102,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plvo-bench {args.command}: error: {_os_error_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"plvo-bench {args.command}: interrupted; finished work is kept, rerun to resume",
-              file=sys.stderr)
+        print(f"plvo-bench {args.command}: interrupted; finished work is kept, rerun to resume", file=sys.stderr)
         return 130
     return int(result or 0)
 

@@ -29,6 +29,7 @@ Depth
     "depth" in this project is always **z-depth** (distance along the optical axis),
     never ray length. Invalid depth (sky / no hit) is 0.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -68,8 +69,9 @@ class Intrinsics:
     def scaled(self, width: int, height: int) -> "Intrinsics":
         """Same field of view at another resolution (pixel-centre aware)."""
         sx, sy = width / self.width, height / self.height
-        return Intrinsics(width, height, self.fx * sx, self.fy * sy,
-                          (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+        return Intrinsics(
+            width, height, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5
+        )
 
     def project(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame points (N, 3) -> pixels (N, 2) and z (N,). No clipping."""
@@ -90,23 +92,24 @@ class Intrinsics:
 
     def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         u, v = uv[..., 0], uv[..., 1]
-        return ((u >= -0.5 + margin) & (u <= self.width - 0.5 - margin)
-                & (v >= -0.5 + margin) & (v <= self.height - 0.5 - margin))
+        return (
+            (u >= -0.5 + margin)
+            & (u <= self.width - 0.5 - margin)
+            & (v >= -0.5 + margin)
+            & (v <= self.height - 0.5 - margin)
+        )
 
     def pixel_grid(self) -> np.ndarray:
         """(H, W, 2) pixel-centre coordinates (u, v)."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64),
-                           np.arange(self.height, dtype=np.float64))
+        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
         return np.stack([u, v], axis=-1)
 
     def to_dict(self) -> dict:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy}
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Intrinsics":
-        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
-                   float(d["cx"]), float(d["cy"]))
+        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]))
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,7 @@ class StereoRig:
 
 
 # ----------------------------------------------------------------------------- poses
+
 
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid 4x4 transform (cheaper and exacter than np.linalg.inv)."""
@@ -190,6 +194,7 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 
 # ----------------------------------------------------------------------------- quaternions
+
 
 def rotmat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
     """Rotation matrix -> unit quaternion (x, y, z, w), w >= 0 (TUM order)."""

@@ -1,4 +1,5 @@
 """Errors users see. Each names the file, the key and what was expected."""
+
 from __future__ import annotations
 
 import os

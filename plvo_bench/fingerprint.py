@@ -6,6 +6,7 @@ whitespace, tuples as lists, paths as strings, numpy scalars/arrays as numbers/l
 so two equal configs hash the same on every machine and Python version. Leaf module: it
 imports nothing from the project, so any layer (render, run) can use it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,8 +38,7 @@ def _canonical(o: Any) -> Any:
 
 
 def canonical_json(obj: Any) -> str:
-    return json.dumps(_canonical(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True,
-                      allow_nan=False)
+    return json.dumps(_canonical(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
 
 
 def fingerprint(obj: Any) -> str:

@@ -6,6 +6,7 @@ name must be one plain path component and every derived path must resolve to a p
 under the output root: a name like ``../x`` or a symlink inside ``--out`` must never make
 a job write elsewhere.
 """
+
 from __future__ import annotations
 
 import os
@@ -26,8 +27,12 @@ class OutputError(PlvoError):
 
 def is_safe_name(name: object) -> bool:
     """One plain path component: ``[A-Za-z0-9._-]+``, not ``.``/``..``, at most 128 chars."""
-    return (isinstance(name, str) and 0 < len(name) <= MAX_NAME_LEN
-            and NAME_RE.fullmatch(name) is not None and name not in (".", ".."))
+    return (
+        isinstance(name, str)
+        and 0 < len(name) <= MAX_NAME_LEN
+        and NAME_RE.fullmatch(name) is not None
+        and name not in (".", "..")
+    )
 
 
 def ensure_under(root: str | Path, path: str | Path, what: str = "output path") -> Path:
@@ -35,8 +40,9 @@ def ensure_under(root: str | Path, path: str | Path, what: str = "output path") 
     base = Path(root).resolve()
     target = Path(path).resolve()
     if target != base and base not in target.parents:
-        raise OutputError(f"{path}: {what} resolves to {target}, outside the output folder {base}; "
-                          "refusing to write there")
+        raise OutputError(
+            f"{path}: {what} resolves to {target}, outside the output folder {base}; refusing to write there"
+        )
     return target
 
 

@@ -70,6 +70,7 @@ every HTML page, weights load without running code, and every output goes under 
 command's ``--out``. A plug-in's *code* runs with your rights, like any Python package you
 install: read it before installing it.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -109,8 +110,7 @@ class Provenance:
     version: str | None = None
 
     def to_dict(self) -> dict:
-        return {"plugin": self.plugin, "object": self.value, "distribution": self.distribution,
-                "version": self.version}
+        return {"plugin": self.plugin, "object": self.value, "distribution": self.distribution, "version": self.version}
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,10 @@ def set_method_registrar(fn: MethodRegistrar) -> None:
 
 def _check_name(name: object, who: str, what: str) -> str:
     if not isinstance(name, str) or NAME_RE.fullmatch(name) is None:
-        raise PluginError(f"plugin '{who}': {what} name {name!r}: expected 1-64 characters of "
-                          "letters, digits, '.', '_', '+' or '-', starting with a letter or digit")
+        raise PluginError(
+            f"plugin '{who}': {what} name {name!r}: expected 1-64 characters of "
+            "letters, digits, '.', '_', '+' or '-', starting with a letter or digit"
+        )
     return name
 
 
@@ -177,26 +179,48 @@ class PluginAPI:
     def line_descriptor(self, name: str, factory: Callable[..., Any], doc: str = "") -> None:
         self._component("line_descriptor", name, factory, doc)
 
-    def point_matcher(self, name: str, factory: Callable[..., Any], doc: str = "", *, feature: str = "orb",
-                      feature_conf: dict | None = None, label: str | None = None) -> None:
+    def point_matcher(
+        self,
+        name: str,
+        factory: Callable[..., Any],
+        doc: str = "",
+        *,
+        feature: str = "orb",
+        feature_conf: dict | None = None,
+        label: str | None = None,
+    ) -> None:
         self._component("point_matcher", name, factory, doc)
         comps = {"point_feature": feature, "conf": {"point_feature": dict(feature_conf or {})}}
         self._entry(MatcherEntry("points", name, _check_label(label or name, self.provenance.plugin), comps))
 
-    def line_matcher(self, name: str, factory: Callable[..., Any], doc: str = "", *, detector: str = "lsd",
-                     descriptor: str = "lbd", detector_conf: dict | None = None,
-                     descriptor_conf: dict | None = None, label: str | None = None) -> None:
+    def line_matcher(
+        self,
+        name: str,
+        factory: Callable[..., Any],
+        doc: str = "",
+        *,
+        detector: str = "lsd",
+        descriptor: str = "lbd",
+        detector_conf: dict | None = None,
+        descriptor_conf: dict | None = None,
+        label: str | None = None,
+    ) -> None:
         self._component("line_matcher", name, factory, doc)
-        comps = {"line_detector": detector, "line_descriptor": descriptor,
-                 "conf": {"line_detector": dict(detector_conf or {}), "line_descriptor": dict(descriptor_conf or {})}}
+        comps = {
+            "line_detector": detector,
+            "line_descriptor": descriptor,
+            "conf": {"line_detector": dict(detector_conf or {}), "line_descriptor": dict(descriptor_conf or {})},
+        }
         self._entry(MatcherEntry("lines", name, _check_label(label or name, self.provenance.plugin), comps))
 
     # -- whole methods
     def method(self, name: str, **fields: Any) -> None:
         _check_name(name, self.provenance.plugin, "method")
         if _method_registrar is None:
-            raise PluginError(f"plugin '{self.provenance.plugin}': method '{name}': the method registry is not "
-                              "loaded (import plvo_bench.vo first)")
+            raise PluginError(
+                f"plugin '{self.provenance.plugin}': method '{name}': the method registry is not "
+                "loaded (import plvo_bench.vo first)"
+            )
         try:
             _method_registrar(name, fields, f"plugin '{self.provenance.plugin}'")
         except (ConfigError, TypeError) as e:
@@ -213,11 +237,15 @@ class PluginAPI:
         who = self.provenance.plugin
         _check_name(name, who, kind.replace("_", " "))
         if not callable(factory):
-            raise PluginError(f"plugin '{who}': {kind} '{name}': expected a callable factory, got {type(factory).__name__}")
+            raise PluginError(
+                f"plugin '{who}': {kind} '{name}': expected a callable factory, got {type(factory).__name__}"
+            )
         reg = registry(kind)
         if name in reg:
-            raise PluginError(f"plugin '{who}': {kind.replace('_', ' ')} '{name}' is already registered "
-                              f"({_owner(kind, name)}); choose another name")
+            raise PluginError(
+                f"plugin '{who}': {kind.replace('_', ' ')} '{name}' is already registered "
+                f"({_owner(kind, name)}); choose another name"
+            )
         reg.register(name, doc)(factory)
         _STATE.components[(kind, name)] = self.provenance
 
@@ -227,8 +255,13 @@ class PluginAPI:
 
 def registry(kind: str):
     """The project registry of a component kind."""
-    regs = {"point_feature": POINT_FEATURES, "line_detector": LINE_DETECTORS, "line_descriptor": LINE_DESCRIPTORS,
-            "point_matcher": POINT_MATCHERS, "line_matcher": LINE_MATCHERS}
+    regs = {
+        "point_feature": POINT_FEATURES,
+        "line_detector": LINE_DETECTORS,
+        "line_descriptor": LINE_DESCRIPTORS,
+        "point_matcher": POINT_MATCHERS,
+        "line_matcher": LINE_MATCHERS,
+    }
     if kind not in regs:
         raise PluginError(f"component kind {kind!r}: expected one of {', '.join(regs)}")
     return regs[kind]
@@ -246,10 +279,12 @@ def provenance(kind: str, name: str | None) -> Provenance | None:
 
 # ----------------------------------------------------------------------------- loading
 
+
 def _register_with(obj: Any, prov: Provenance) -> None:
     if not callable(obj):
-        raise PluginError(f"plugin '{prov.plugin}' ({prov.value}): expected a callable register(api), "
-                          f"got {type(obj).__name__}")
+        raise PluginError(
+            f"plugin '{prov.plugin}' ({prov.value}): expected a callable register(api), got {type(obj).__name__}"
+        )
     obj(PluginAPI(prov))
 
 
@@ -309,6 +344,7 @@ def loaded() -> list[Provenance]:
 
 # ----------------------------------------------------------------------------- leaderboard rows
 
+
 def matcher_entry(name: str) -> MatcherEntry | None:
     """The leaderboard row plug-in matcher ``name`` asked for (None: no plug-in matcher of
     that name); :mod:`plvo_bench.harness.leaderboard` turns it into a row."""
@@ -321,6 +357,7 @@ def matcher_names() -> list[str]:
 
 
 # ----------------------------------------------------------------------------- output checks
+
 
 def _fail(who: str, what: str) -> None:
     raise PluginError(f"plugin {who}: {what}")

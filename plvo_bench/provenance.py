@@ -4,6 +4,7 @@ Every benchmark and every dataset manifest records these; keeping them here, bel
 layers, lets the harness, the learned layer and the dataset writer share them without
 importing each other.
 """
+
 from __future__ import annotations
 
 import os
@@ -13,8 +14,17 @@ from importlib import metadata
 from pathlib import Path
 
 RESULTS = Path("results")  # where the benchmarks write their JSON by default
-PACKAGES = ("plvo-bench", "numpy", "scipy", "mitsuba", "drjit", "trimesh",
-            "opencv-contrib-python-headless", "evo", "torch")
+PACKAGES = (
+    "plvo-bench",
+    "numpy",
+    "scipy",
+    "mitsuba",
+    "drjit",
+    "trimesh",
+    "opencv-contrib-python-headless",
+    "evo",
+    "torch",
+)
 
 
 def package_versions(names: Iterable[str] = PACKAGES, *, installed_only: bool = False) -> dict[str, str | None]:
@@ -32,6 +42,10 @@ def package_versions(names: Iterable[str] = PACKAGES, *, installed_only: bool = 
 
 
 def machine_info() -> dict:
-    return {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(), "python": platform.python_version(),
-            "packages": package_versions()}
+    return {
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "packages": package_versions(),
+    }

@@ -1,4 +1,5 @@
 """A small name -> factory registry (glue-factory style): components are swapped by name."""
+
 from __future__ import annotations
 
 import copy
@@ -50,8 +51,9 @@ def _numbers(value: Any) -> list[float]:
     return []
 
 
-def check_range(component: str, key: str, value: Any, bounds: Range | None,
-                error: type[ConfigError] = ConfigError) -> None:
+def check_range(
+    component: str, key: str, value: Any, bounds: Range | None, error: type[ConfigError] = ConfigError
+) -> None:
     """A numeric value (or every number of a list) is finite and, where the component
     declares ``bounds``, inside them: NaN, inf or 1e300 would otherwise reach OpenCV or
     torch and fail far from the config (or run silently wrong)."""
@@ -59,13 +61,20 @@ def check_range(component: str, key: str, value: Any, bounds: Range | None,
         if not math.isfinite(x):
             raise error(f"{component}: config key '{_short(key)}': expected a finite number, got {_short(repr(x))}")
         if bounds is not None and not bounds[0] <= x <= bounds[1]:
-            raise error(f"{component}: config key '{_short(key)}': expected a number in "
-                        f"[{bounds[0]:g}, {bounds[1]:g}], got {_short(repr(x))}")
+            raise error(
+                f"{component}: config key '{_short(key)}': expected a number in "
+                f"[{bounds[0]:g}, {bounds[1]:g}], got {_short(repr(x))}"
+            )
 
 
-def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, Any] | None,
-                 error: type[ConfigError] = ConfigError, _prefix: str = "",
-                 ranges: dict[str, Range] | None = None) -> dict[str, Any]:
+def merge_config(
+    component: str,
+    defaults: dict[str, Any],
+    overrides: dict[str, Any] | None,
+    error: type[ConfigError] = ConfigError,
+    _prefix: str = "",
+    ranges: dict[str, Range] | None = None,
+) -> dict[str, Any]:
     """``defaults`` updated by ``overrides``, refusing what the component would silently
     ignore: an unknown key (one line naming the component and the known keys) or a value
     whose type differs from its default's (int accepted for float; a default of None
@@ -77,13 +86,16 @@ def merge_config(component: str, defaults: dict[str, Any], overrides: dict[str, 
     if overrides is None:
         return out
     if not isinstance(overrides, dict):
-        raise error(f"{component}: config{' key ' + repr(_prefix[:-1]) if _prefix else ''}: "
-                    f"expected a table, got {_short(repr(overrides))}")
+        raise error(
+            f"{component}: config{' key ' + repr(_prefix[:-1]) if _prefix else ''}: "
+            f"expected a table, got {_short(repr(overrides))}"
+        )
     for key, value in overrides.items():
         path = f"{_prefix}{key}"
         if key not in defaults:
-            raise error(f"{component}: unknown key '{_short(str(path))}'; "
-                        f"known keys: {', '.join(sorted(map(str, defaults)))}")
+            raise error(
+                f"{component}: unknown key '{_short(str(path))}'; known keys: {', '.join(sorted(map(str, defaults)))}"
+            )
         default = defaults[key]
         if default is None:
             out[key] = copy.deepcopy(value)
@@ -140,12 +152,14 @@ class Registry(Generic[T]):
             self._factories[name] = factory
             self._docs[name] = doc or (factory.__doc__ or "").strip().split("\n")[0]
             return factory
+
         return deco
 
     def create(self, name: str, **config: Any) -> T:
         if name not in self._factories:
             raise UnknownComponent(
-                f"unknown {self.kind} '{name}': expected one of {', '.join(sorted(self._factories))}")
+                f"unknown {self.kind} '{name}': expected one of {', '.join(sorted(self._factories))}"
+            )
         try:
             return self._factories[name](**config)
         except ConfigError as e:  # say which registry entry the user asked for

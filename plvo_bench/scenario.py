@@ -5,6 +5,7 @@ wrong types and out-of-range values raise :class:`ScenarioError` naming the file
 key and what was expected. Defaults live in the dataclasses, so a scenario file only
 states what differs.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -155,14 +156,28 @@ def condition_defaults(kind: str) -> dict[str, Any]:
     if kind == "fog":
         return {"visibility_m": 80.0, "sun_irradiance": 0.0, "sky_radiance": 0.0, "spp": 4, "denoiser": "color"}
     if kind == "night":
-        return {"sun_irradiance": 0.0, "sky_radiance": 0.003, "lamps_on": True,
-                "headlights_on": True, "bloom_strength": 0.04,
-                "light_level": 0.04, "auto_exposure_key": 0.06, "spp": 8}
+        return {
+            "sun_irradiance": 0.0,
+            "sky_radiance": 0.003,
+            "lamps_on": True,
+            "headlights_on": True,
+            "bloom_strength": 0.04,
+            "light_level": 0.04,
+            "auto_exposure_key": 0.06,
+            "spp": 8,
+        }
     if kind == "glare":
-        return {"sun_elevation_deg": 6.0, "sun_azimuth_deg": 10.0, "sun_azimuth_relative": True,
-                "sun_irradiance": 4.0,
-                "sun_disk_visible": True, "headlights_on": True, "bloom_strength": 0.12, "spp": 16,
-                "bloom_radius_px": 18.0}
+        return {
+            "sun_elevation_deg": 6.0,
+            "sun_azimuth_deg": 10.0,
+            "sun_azimuth_relative": True,
+            "sun_irradiance": 4.0,
+            "sun_disk_visible": True,
+            "headlights_on": True,
+            "bloom_strength": 0.12,
+            "spp": 16,
+            "bloom_radius_px": 18.0,
+        }
     raise KeyError(kind)
 
 
@@ -193,6 +208,7 @@ class Scenario:
 
 
 # ----------------------------------------------------------------------------- validation
+
 
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
@@ -243,8 +259,7 @@ def from_table(cls: type, table: Any, file: str, section: str, base: dict | None
     values = dict(base or {})
     for key, value in table.items():
         if key not in names:
-            raise ScenarioError(file, f"{section}.{key}",
-                                f"one of the known keys ({', '.join(sorted(names))})", key)
+            raise ScenarioError(file, f"{section}.{key}", f"one of the known keys ({', '.join(sorted(names))})", key)
         values[key] = _coerce(value, hints[key], file, f"{section}.{key}")
     return cls(**values)
 
@@ -263,13 +278,21 @@ def _check_ranges(s: Scenario, file: str) -> None:
     need(d.fps > 0, "drive.fps", "a positive frame rate", d.fps)
     need(0.0 < d.speed_mps <= 40.0, "drive.speed_mps", "a speed in (0, 40] m/s", d.speed_mps)
     need(d.stops >= 0, "drive.stops", "a non-negative number of stops", d.stops)
-    need(r.variant in ("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"), "render.variant",
-         "auto, cuda_ad_rgb, llvm_ad_rgb or scalar_rgb", r.variant)
+    need(
+        r.variant in ("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"),
+        "render.variant",
+        "auto, cuda_ad_rgb, llvm_ad_rgb or scalar_rgb",
+        r.variant,
+    )
     _check_render_ranges(s, file)
     need(w.layout in ("grid", "corridor"), "world.layout", "grid or corridor", w.layout)
     need(w.blocks_x >= 1 and w.blocks_y >= 1, "world.blocks_x", "at least one block each way", (w.blocks_x, w.blocks_y))
-    need(1 <= w.floors_min <= w.floors_max, "world.floors_min", "1 <= floors_min <= floors_max",
-         (w.floors_min, w.floors_max))
+    need(
+        1 <= w.floors_min <= w.floors_max,
+        "world.floors_min",
+        "1 <= floors_min <= floors_max",
+        (w.floors_min, w.floors_max),
+    )
     for name, cond in s.conditions.items():
         _check_condition_ranges(name, cond, file)
 
@@ -278,7 +301,7 @@ def _check_ranges(s: Scenario, file: str) -> None:
 # [render] and [conditions.*] (both ends; NaN fails `lo <= x <= hi` too)
 
 MAX_SPP = 4096
-MAX_SAMPLES_PER_IMAGE = 2 ** 31  # Mitsuba's wavefront holds at most 2^32 samples; keep margin
+MAX_SAMPLES_PER_IMAGE = 2**31  # Mitsuba's wavefront holds at most 2^32 samples; keep margin
 _RENDER_RANGES: dict[str, tuple[float, float, str]] = {
     "spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
     "preview_spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
@@ -321,8 +344,13 @@ def _check_render_ranges(s: Scenario, file: str) -> None:
     spps = [("render.spp", r.spp)] + [(f"conditions.{n}.spp", c.spp) for n, c in s.conditions.items()]
     for key, spp in spps:
         if pixels * spp > MAX_SAMPLES_PER_IMAGE:
-            raise ScenarioError(file, key, f"at most 2^31 samples per image (width x height x spp; "
-                                f"{s.camera.width}x{s.camera.height} allows {MAX_SAMPLES_PER_IMAGE // pixels})", spp)
+            raise ScenarioError(
+                file,
+                key,
+                f"at most 2^31 samples per image (width x height x spp; "
+                f"{s.camera.width}x{s.camera.height} allows {MAX_SAMPLES_PER_IMAGE // pixels})",
+                spp,
+            )
 
 
 def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
@@ -338,11 +366,16 @@ def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
         except ValueError:
             seconds = float("nan")
         if not 1e-6 <= seconds <= 1.0:
-            raise ScenarioError(file, f"{section}.exposure", '"auto" or an exposure time in [1e-6, 1] seconds',
-                                cond.exposure)
+            raise ScenarioError(
+                file, f"{section}.exposure", '"auto" or an exposure time in [1e-6, 1] seconds', cond.exposure
+            )
     if cond.kind == "fog" and cond.fog_radiance <= 0:
-        raise ScenarioError(file, f"{section}.fog_radiance", "a positive radiance: the fog glow is the only "
-                            "light in fog", cond.fog_radiance)
+        raise ScenarioError(
+            file,
+            f"{section}.fog_radiance",
+            "a positive radiance: the fog glow is the only light in fog",
+            cond.fog_radiance,
+        )
 
 
 # ----------------------------------------------------------------------------- ranges of
@@ -351,7 +384,7 @@ def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
 # `lo <= x <= hi` is False for NaN, so NaN and +-inf are rejected by the same test.
 
 _META_RANGES: dict[str, tuple[float, float, str]] = {
-    "seed": (0, 2 ** 63 - 1, "an integer seed in [0, 2^63 - 1]"),
+    "seed": (0, 2**63 - 1, "an integer seed in [0, 2^63 - 1]"),
 }
 _WORLD_RANGES: dict[str, tuple[float, float, str]] = {
     "blocks_x": (1, 16, "an integer in [1, 16] blocks"),
@@ -391,8 +424,7 @@ MAX_LAMPS = 1000
 MAX_DESCRIPTION_CHARS = 4096
 
 
-def _check_table_ranges(obj: Any, section: str, ranges: dict[str, tuple[float, float, str]],
-                        file: str) -> None:
+def _check_table_ranges(obj: Any, section: str, ranges: dict[str, tuple[float, float, str]], file: str) -> None:
     for key, (lo, hi, expected) in ranges.items():
         value = getattr(obj, key)
         if not lo <= value <= hi:
@@ -422,20 +454,29 @@ def world_budget(w: WorldSpec) -> tuple[float, int]:
 def _check_world_budget(w: WorldSpec, file: str) -> None:
     facade, lamps = world_budget(w)
     if facade > MAX_FACADE_M2:
-        raise ScenarioError(file, "world.blocks_x", f"a town with at most {MAX_FACADE_M2:.0f} m2 of facade "
-                            "(blocks_x x blocks_y x 4 x block_size_m x floors_max x floor_height_m)",
-                            f"{facade:.0f} m2")
+        raise ScenarioError(
+            file,
+            "world.blocks_x",
+            f"a town with at most {MAX_FACADE_M2:.0f} m2 of facade "
+            "(blocks_x x blocks_y x 4 x block_size_m x floors_max x floor_height_m)",
+            f"{facade:.0f} m2",
+        )
     if lamps > MAX_LAMPS:
-        raise ScenarioError(file, "world.lamp_spacing_m", f"at most {MAX_LAMPS} street lamps in the town",
-                            f"about {lamps} lamps")
+        raise ScenarioError(
+            file, "world.lamp_spacing_m", f"at most {MAX_LAMPS} street lamps in the town", f"about {lamps} lamps"
+        )
 
 
 def _check_spec_ranges(s: Scenario, file: str) -> None:
     """Both ends of every [scenario], [world], [drive] and [camera] number."""
     _check_table_ranges(s.meta, "scenario", _META_RANGES, file)
     if len(s.meta.description) > MAX_DESCRIPTION_CHARS:
-        raise ScenarioError(file, "scenario.description", f"at most {MAX_DESCRIPTION_CHARS} characters",
-                            f"{len(s.meta.description)} characters")
+        raise ScenarioError(
+            file,
+            "scenario.description",
+            f"at most {MAX_DESCRIPTION_CHARS} characters",
+            f"{len(s.meta.description)} characters",
+        )
     _check_table_ranges(s.world, "world", _WORLD_RANGES, file)
     _check_world_budget(s.world, file)
     _check_table_ranges(s.drive, "drive", _DRIVE_RANGES, file)
@@ -443,8 +484,12 @@ def _check_spec_ranges(s: Scenario, file: str) -> None:
     d = s.drive
     duration = (d.start_frame + d.frames - 1) / d.fps
     if duration > MAX_DRIVE_S:
-        raise ScenarioError(file, "drive.frames", f"(start_frame + frames - 1) / fps of at most "
-                                                  f"{MAX_DRIVE_S:.0f} seconds", f"{duration:.1f} s")
+        raise ScenarioError(
+            file,
+            "drive.frames",
+            f"(start_frame + frames - 1) / fps of at most {MAX_DRIVE_S:.0f} seconds",
+            f"{duration:.1f} s",
+        )
 
 
 MAX_TOML_BYTES = 1 << 20  # scenario/recipe files are a few kB; a bigger one is not a config
@@ -454,8 +499,7 @@ def _parse_toml(path: Path, file: str) -> dict:
     """tomllib.loads with every way hostile bytes can fail turned into a ScenarioError."""
     try:
         if path.stat().st_size > MAX_TOML_BYTES:
-            raise ScenarioError(file, "<file>", f"a TOML file of at most {MAX_TOML_BYTES} bytes",
-                                path.stat().st_size)
+            raise ScenarioError(file, "<file>", f"a TOML file of at most {MAX_TOML_BYTES} bytes", path.stat().st_size)
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
         raise ScenarioError(file, "<encoding>", f"UTF-8 text (byte {e.start}: {e.reason})") from None
@@ -466,8 +510,9 @@ def _parse_toml(path: Path, file: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
     except RecursionError:  # arrays / inline tables nested hundreds deep
-        raise ScenarioError(file, "<syntax>", "TOML nested less deeply (arrays or inline tables "
-                                              "nested hundreds of levels deep)") from None
+        raise ScenarioError(
+            file, "<syntax>", "TOML nested less deeply (arrays or inline tables nested hundreds of levels deep)"
+        ) from None
     except ValueError as e:  # e.g. an integer literal beyond Python's 4300-digit conversion limit
         raise ScenarioError(file, "<syntax>", f"valid TOML values ({e})") from None
 

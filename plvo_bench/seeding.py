@@ -4,6 +4,7 @@
 hash, not Python's salted ``hash``), so a manifest only needs the scenario seed and the
 names to reproduce any stream.
 """
+
 from __future__ import annotations
 
 import hashlib

@@ -27,6 +27,7 @@ Validation reuses the scenario loader's pieces (``read_toml``, ``from_table``,
 ``ScenarioError``): an unknown key or a bad value is one line naming the suite file, the
 key and what was expected.
 """
+
 from __future__ import annotations
 
 import copy
@@ -36,15 +37,30 @@ from pathlib import Path
 
 from .errors import ScenarioError
 from .paths import NAME_RULE, is_safe_name
-from .scenario import (CameraSpec, DriveSpec, RenderSpec, Scenario, WorldSpec, from_table, load_scenario,
-                       read_toml)
+
 # The scenario loader's range checks: private there, reused so a suite override obeys exactly
 # the rules a scenario file does (one validator, not two).
-from .scenario import _check_names, _check_ranges, _check_spec_ranges  # noqa: PLC2701
+from .scenario import (  # noqa: PLC2701
+    CameraSpec,
+    DriveSpec,
+    RenderSpec,
+    Scenario,
+    WorldSpec,
+    _check_names,
+    _check_ranges,
+    _check_spec_ranges,
+    from_table,
+    load_scenario,
+    read_toml,
+)
 
 SPLITS = ("eval", "train")
-OVERRIDE_SECTIONS: dict[str, type] = {"world": WorldSpec, "drive": DriveSpec, "camera": CameraSpec,
-                                      "render": RenderSpec}
+OVERRIDE_SECTIONS: dict[str, type] = {
+    "world": WorldSpec,
+    "drive": DriveSpec,
+    "camera": CameraSpec,
+    "render": RenderSpec,
+}
 
 
 @dataclass
@@ -127,8 +143,9 @@ def _check_scenario(sc: Scenario, file: str, where: str) -> None:
         _check_ranges(sc, file)
         _check_spec_ranges(sc, file)
     except ScenarioError as e:
-        raise ScenarioError(file, f"{where}.{e.key}", f"{e.expected} (in {sc.path} with this entry's "
-                            "overrides)", e.got) from None
+        raise ScenarioError(
+            file, f"{where}.{e.key}", f"{e.expected} (in {sc.path} with this entry's overrides)", e.got
+        ) from None
 
 
 def _seeds(entry: EntrySpec, sc: Scenario, file: str, where: str) -> list[int]:
@@ -246,13 +263,18 @@ def check_heldout(train: list[SuiteSequence], heldout: list[SuiteSequence], file
     for s in heldout:
         if s.scenario.meta.seed in seeds:
             t = seeds[s.scenario.meta.seed]
-            raise ScenarioError(file, f"sequences ({s.name})", f"a held-out world whose seed is not a training "
-                                f"world's (seed {s.scenario.meta.seed} is also {t.name}, from {t.source})",
-                                s.scenario.meta.seed)
+            raise ScenarioError(
+                file,
+                f"sequences ({s.name})",
+                f"a held-out world whose seed is not a training "
+                f"world's (seed {s.scenario.meta.seed} is also {t.name}, from {t.source})",
+                s.scenario.meta.seed,
+            )
 
 
 def check_suites_disjoint(train_suite: Suite, heldout_suite: Suite) -> None:
     """Every world of ``train_suite`` (all its sequences and its training files) is absent
     from ``heldout_suite``'s evaluation sequences."""
-    check_heldout(train_suite.sequences + training_sequences(train_suite), heldout_suite.split("eval"),
-                  heldout_suite.path)
+    check_heldout(
+        train_suite.sequences + training_sequences(train_suite), heldout_suite.split("eval"), heldout_suite.path
+    )

@@ -6,6 +6,7 @@ tab with the Runtime, Log, Network and Page domains on, navigate, wait for the l
 and for the page's script to set ``data-ready``, run expressions, and collect every console
 message, uncaught exception, log entry (CSP violations land there) and requested URL.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,7 +39,9 @@ class PageLog:
     def errors(self) -> list[str]:
         out = [f"console.{c['type']}: {c['text']}" for c in self.console if c["type"] in ("error", "assert", "warning")]
         out += [f"exception: {e}" for e in self.exceptions]
-        out += [f"log {e['level']}: {e['text']} ({e.get('url')})" for e in self.log if e["level"] in ("error", "warning")]
+        out += [
+            f"log {e['level']}: {e['text']} ({e.get('url')})" for e in self.log if e["level"] in ("error", "warning")
+        ]
         return out
 
     def remote_requests(self) -> list[str]:
@@ -51,11 +54,25 @@ class Browser:
         self._profile = tempfile.mkdtemp(prefix="plvo-chromium-")
         r_cmd, self._w_cmd = os.pipe()  # we write commands, Chromium reads fd 3
         self._r_evt, w_evt = os.pipe()  # Chromium writes fd 4, we read
-        args = [binary, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--no-default-browser-check",
-                "--disable-extensions", "--disable-background-networking", "--remote-debugging-pipe",
-                f"--user-data-dir={self._profile}", "about:blank"]
-        self.proc = subprocess.Popen(["bash", "-c", f'exec "$0" "$@" 3<&{r_cmd} 4>&{w_evt}', *args],
-                                     pass_fds=(r_cmd, w_evt), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        args = [
+            binary,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--no-default-browser-check",
+            "--disable-extensions",
+            "--disable-background-networking",
+            "--remote-debugging-pipe",
+            f"--user-data-dir={self._profile}",
+            "about:blank",
+        ]
+        self.proc = subprocess.Popen(
+            ["bash", "-c", f'exec "$0" "$@" 3<&{r_cmd} 4>&{w_evt}', *args],
+            pass_fds=(r_cmd, w_evt),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         os.close(r_cmd)
         os.close(w_evt)
         self._buf = b""
@@ -133,8 +150,12 @@ class Browser:
             if meth == "Network.requestWillBeSent":
                 out.requests.append(p["request"]["url"])
             elif meth == "Runtime.consoleAPICalled":
-                out.console.append({"type": p["type"],
-                                    "text": " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"])})
+                out.console.append(
+                    {
+                        "type": p["type"],
+                        "text": " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"]),
+                    }
+                )
             elif meth == "Runtime.exceptionThrown":
                 d = p["exceptionDetails"]
                 out.exceptions.append(str((d.get("exception") or {}).get("description") or d.get("text")))
@@ -170,15 +191,42 @@ class Browser:
 def dump_dom(binary: str, url: str, timeout: float = 60.0) -> str:
     """The DOM after load, the way a user would script it: ``chromium --headless --dump-dom``."""
     with tempfile.TemporaryDirectory(prefix="plvo-chromium-") as prof:
-        r = subprocess.run([binary, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-                            f"--user-data-dir={prof}", "--dump-dom", url],
-                           capture_output=True, text=True, timeout=timeout, check=True)
+        r = subprocess.run(
+            [
+                binary,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--no-first-run",
+                f"--user-data-dir={prof}",
+                "--dump-dom",
+                url,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=True,
+        )
     return r.stdout
 
 
 def screenshot(binary: str, url: str, png: Path, size: tuple[int, int] = (1400, 1800), timeout: float = 60.0) -> Path:
     with tempfile.TemporaryDirectory(prefix="plvo-chromium-") as prof:
-        subprocess.run([binary, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--hide-scrollbars",
-                        f"--user-data-dir={prof}", f"--window-size={size[0]},{size[1]}", f"--screenshot={png}", url],
-                       capture_output=True, timeout=timeout, check=True)
+        subprocess.run(
+            [
+                binary,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--no-first-run",
+                "--hide-scrollbars",
+                f"--user-data-dir={prof}",
+                f"--window-size={size[0]},{size[1]}",
+                f"--screenshot={png}",
+                url,
+            ],
+            capture_output=True,
+            timeout=timeout,
+            check=True,
+        )
     return png

@@ -1,4 +1,5 @@
 """Shared fixtures: one tiny rendered drive (all four conditions) for the whole session."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -24,6 +24,7 @@ error:`` line with a non-zero exit), ``traceback``, ``hang`` (timeout), ``silent
     python tests/fuzz_cli.py --scenarios 10000 --builds 100 --cli-scenarios 120 \\
         --datasets 100 --out results/fuzz.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,13 +49,29 @@ MAX_EXAMPLES = 8  # failing inputs kept per outcome, for the report
 
 # ----------------------------------------------------------------------------- scenario generator
 
-HOSTILE_NAMES = ["../escaped_by_name", "/tmp/abs_name", "a/b", ".", "..", "", " ", "x\ny", "caf\u00e9",
-                 "a" * 300, "-", "..hidden", "con", "nul\x00", "semi;colon", "$(touch PWNED)"]
+HOSTILE_NAMES = [
+    "../escaped_by_name",
+    "/tmp/abs_name",
+    "a/b",
+    ".",
+    "..",
+    "",
+    " ",
+    "x\ny",
+    "caf\u00e9",
+    "a" * 300,
+    "-",
+    "..hidden",
+    "con",
+    "nul\x00",
+    "semi;colon",
+    "$(touch PWNED)",
+]
 SAFE_NAMES = ["fz", "fz_a", "v1.2-b", "x"]
 
 
 def _hostile_number(rng: random.Random, integer: bool) -> Any:
-    pool: list[Any] = [0, -1, 1, 2 ** 31, 2 ** 63, -(2 ** 63), 10 ** 30, 8192, 1_000_000_000]
+    pool: list[Any] = [0, -1, 1, 2**31, 2**63, -(2**63), 10**30, 8192, 1_000_000_000]
     if not integer:
         pool += [float("nan"), float("inf"), float("-inf"), 1e-300, 1e300, -0.0, 5e-324, 1e9]
     return rng.choice(pool)
@@ -62,15 +79,40 @@ def _hostile_number(rng: random.Random, integer: bool) -> Any:
 
 def _plausible(rng: random.Random, key: str, tp: Any) -> Any:
     """A value a real scenario might hold: mostly small, so accepted worlds build fast."""
-    small = {"blocks_x": (1, 3), "blocks_y": (1, 3), "floors_min": (1, 4), "floors_max": (2, 8),
-             "parked_cars": (0, 4), "moving_cars": (0, 2), "pedestrians": (0, 3), "signs": (0, 4),
-             "frames": (2, 40), "turns": (0, 2), "stops": (0, 2), "start_frame": (0, 5),
-             "width": (16, 64), "height": (16, 48), "spp": (1, 4), "preview_spp": (1, 2),
-             "max_depth": (1, 8), "seed": (0, 10 ** 6)}
-    floats = {"block_size_m": (10, 80), "road_width_m": (4, 20), "sidewalk_width_m": (0, 6),
-              "floor_height_m": (2, 5), "lamp_spacing_m": (8, 60), "fps": (1, 30), "speed_mps": (0.5, 15),
-              "stop_duration_s": (0, 4), "hfov_deg": (30, 120), "baseline_m": (0.05, 1.5),
-              "mount_height_m": (0.5, 3), "pitch_deg": (-20, 20)}
+    small = {
+        "blocks_x": (1, 3),
+        "blocks_y": (1, 3),
+        "floors_min": (1, 4),
+        "floors_max": (2, 8),
+        "parked_cars": (0, 4),
+        "moving_cars": (0, 2),
+        "pedestrians": (0, 3),
+        "signs": (0, 4),
+        "frames": (2, 40),
+        "turns": (0, 2),
+        "stops": (0, 2),
+        "start_frame": (0, 5),
+        "width": (16, 64),
+        "height": (16, 48),
+        "spp": (1, 4),
+        "preview_spp": (1, 2),
+        "max_depth": (1, 8),
+        "seed": (0, 10**6),
+    }
+    floats = {
+        "block_size_m": (10, 80),
+        "road_width_m": (4, 20),
+        "sidewalk_width_m": (0, 6),
+        "floor_height_m": (2, 5),
+        "lamp_spacing_m": (8, 60),
+        "fps": (1, 30),
+        "speed_mps": (0.5, 15),
+        "stop_duration_s": (0, 4),
+        "hfov_deg": (30, 120),
+        "baseline_m": (0.05, 1.5),
+        "mount_height_m": (0.5, 3),
+        "pitch_deg": (-20, 20),
+    }
     if tp is bool:
         return rng.random() < 0.5
     if tp is int:
@@ -113,13 +155,23 @@ def _section_fields() -> dict[str, dict[str, Any]]:
     from plvo_bench import scenario as sc
 
     out = {}
-    for section, cls in (("scenario", sc.ScenarioMeta), ("world", sc.WorldSpec), ("drive", sc.DriveSpec),
-                         ("camera", sc.CameraSpec), ("render", sc.RenderSpec)):
+    for section, cls in (
+        ("scenario", sc.ScenarioMeta),
+        ("world", sc.WorldSpec),
+        ("drive", sc.DriveSpec),
+        ("camera", sc.CameraSpec),
+        ("render", sc.RenderSpec),
+    ):
         out[section] = typing.get_type_hints(cls)
     out["conditions.*"] = typing.get_type_hints(sc.ConditionSpec)
     for cls in (sc.ScenarioMeta, sc.WorldSpec, sc.DriveSpec, sc.CameraSpec, sc.RenderSpec, sc.ConditionSpec):
-        DEFAULTS.update({f.name: f.default for f in dataclasses.fields(cls)
-                         if isinstance(f.default, (str, float)) and not isinstance(f.default, bool)})
+        DEFAULTS.update(
+            {
+                f.name: f.default
+                for f in dataclasses.fields(cls)
+                if isinstance(f.default, (str, float)) and not isinstance(f.default, bool)
+            }
+        )
     return out
 
 
@@ -153,10 +205,20 @@ def _table(rng: random.Random, hints: dict[str, Any], hostility: float, tiny: bo
 # costs ~5 s of world, GT and kernel work per condition). Hostile values are drawn for every
 # key as in the other phases (only a *valid* large integer is lowered to the cap); full-size
 # worlds are exercised by the load and build phases.
-TINY_CAPS = {"camera": (("width", 64), ("height", 48)),
-             "render": (("spp", 2), ("preview_spp", 2), ("max_depth", 4)),
-             "world": (("blocks_x", 1), ("blocks_y", 1), ("floors_min", 2), ("floors_max", 3), ("parked_cars", 1),
-                       ("moving_cars", 1), ("pedestrians", 1), ("signs", 1))}
+TINY_CAPS = {
+    "camera": (("width", 64), ("height", 48)),
+    "render": (("spp", 2), ("preview_spp", 2), ("max_depth", 4)),
+    "world": (
+        ("blocks_x", 1),
+        ("blocks_y", 1),
+        ("floors_min", 2),
+        ("floors_max", 3),
+        ("parked_cars", 1),
+        ("moving_cars", 1),
+        ("pedestrians", 1),
+        ("signs", 1),
+    ),
+}
 
 
 def structured_scenario(rng: random.Random, tiny: bool = False) -> dict:
@@ -167,13 +229,18 @@ def structured_scenario(rng: random.Random, tiny: bool = False) -> dict:
     for section in ("scenario", "world", "drive", "camera", "render"):
         if tiny or rng.random() < 0.8:
             data[section] = _table(rng, FIELDS[section], hostility, tiny, section)
-    data.setdefault("scenario", {})["name"] = (rng.choice(HOSTILE_NAMES) if rng.random() < hostility
-                                               else rng.choice(SAFE_NAMES))
+    data.setdefault("scenario", {})["name"] = (
+        rng.choice(HOSTILE_NAMES) if rng.random() < hostility else rng.choice(SAFE_NAMES)
+    )
     data.setdefault("drive", {}).setdefault("turns", 0)
     data["drive"].setdefault("stops", 0)
     conds = {}
     for _ in range(rng.randint(1, 2 if tiny else 4)):
-        name = rng.choice(HOSTILE_NAMES) if rng.random() < hostility else rng.choice(["clear", "fog", "night", "glare", "c2"])
+        name = (
+            rng.choice(HOSTILE_NAMES)
+            if rng.random() < hostility
+            else rng.choice(["clear", "fog", "night", "glare", "c2"])
+        )
         conds[name] = _table(rng, FIELDS["conditions.*"], hostility, tiny, "conditions")
         if name not in ("clear", "fog", "night", "glare") and rng.random() > hostility:
             conds[name]["kind"] = rng.choice(["clear", "fog", "night", "glare"])  # so the name itself is judged
@@ -224,9 +291,18 @@ def mutated_bytes(rng: random.Random) -> bytes:
     """A shipped scenario with random byte edits, or a pathological file."""
     r = rng.random()
     if r < 0.15:
-        return rng.choice([b"", b"\xff", b"\x00" * 64, b"x = " + b"[" * 800 + b"]" * 800,
-                           b"x = " + b"{a = " * 700 + b"1" + b"}" * 700, b"[scenario]\nseed = " + b"7" * 5000,
-                           b"[scenario]\nname = \"\xc3\x28\"\n", os.urandom(rng.randint(1, 400))])
+        return rng.choice(
+            [
+                b"",
+                b"\xff",
+                b"\x00" * 64,
+                b"x = " + b"[" * 800 + b"]" * 800,
+                b"x = " + b"{a = " * 700 + b"1" + b"}" * 700,
+                b"[scenario]\nseed = " + b"7" * 5000,
+                b'[scenario]\nname = "\xc3\x28"\n',
+                os.urandom(rng.randint(1, 400)),
+            ]
+        )
     data = bytearray(rng.choice(SCENARIOS).read_bytes())
     for _ in range(rng.randint(1, 6)):
         i = rng.randrange(len(data))
@@ -234,9 +310,9 @@ def mutated_bytes(rng: random.Random) -> bytes:
         if op < 0.4:
             data[i] = rng.randrange(256)
         elif op < 0.7:
-            del data[i:i + rng.randint(1, 20)]
+            del data[i : i + rng.randint(1, 20)]
         else:
-            data[i:i] = rng.choice([b"nan", b"inf", b"-", b"9" * 30, b"\xff", b"[", b"\"", b"../", b"0", b"1e308"])
+            data[i:i] = rng.choice([b"nan", b"inf", b"-", b"9" * 30, b"\xff", b"[", b'"', b"../", b"0", b"1e308"])
     return bytes(data)
 
 
@@ -247,6 +323,7 @@ def random_scenario(rng: random.Random, tiny: bool = False) -> bytes:
 
 
 # ----------------------------------------------------------------------------- in-process phases
+
 
 class Tally:
     def __init__(self) -> None:
@@ -262,8 +339,12 @@ class Tally:
                 ex.append(example)
 
     def to_dict(self) -> dict:
-        return {"counts": dict(sorted(self.counts.items())), "n": sum(self.counts.values()),
-                "breakdown": dict(sorted(self.by.items())), "failing_examples": self.examples}
+        return {
+            "counts": dict(sorted(self.counts.items())),
+            "n": sum(self.counts.values()),
+            "breakdown": dict(sorted(self.by.items())),
+            "failing_examples": self.examples,
+        }
 
 
 def _classify_exception(e: BaseException) -> str:
@@ -282,8 +363,14 @@ def load_phase(n: int, rng: random.Random, work: Path) -> tuple[Tally, list[Path
         try:
             load_scenario(p)
         except Exception as e:  # noqa: BLE001  (what we count)
-            tally.add(_classify_exception(e), {"file": p.name, "error": f"{type(e).__name__}: {e}"[:300],
-                                               "head": p.read_bytes()[:300].decode("utf-8", "replace")})
+            tally.add(
+                _classify_exception(e),
+                {
+                    "file": p.name,
+                    "error": f"{type(e).__name__}: {e}"[:300],
+                    "head": p.read_bytes()[:300].decode("utf-8", "replace"),
+                },
+            )
             continue
         tally.add("ok")
         accepted.append(p)
@@ -324,10 +411,17 @@ def build_phase(files: list[Path], timeout_s: float) -> Tally:
 
 # ----------------------------------------------------------------------------- CLI phases
 
+
 def run_cli(args: list[str], timeout_s: float, cwd: Path) -> tuple[str, str]:
     try:
-        r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout_s, cwd=cwd,
-                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        r = subprocess.run(
+            CLI + args,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            cwd=cwd,
+            env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        )
     except subprocess.TimeoutExpired:
         return "hang", f"timeout {timeout_s} s"
     err = r.stderr.strip()
@@ -369,8 +463,9 @@ def cli_scenario_phase(n: int, rng: random.Random, work: Path, timeout_s: float,
             continue
         renders += accepted
         out = work / f"out{k:04d}"
-        outcome, msg = run_cli(["render", str(p), "--out", str(out), "--frames", "2", "--quality", "preview"],
-                               timeout_s, work)
+        outcome, msg = run_cli(
+            ["render", str(p), "--out", str(out), "--frames", "2", "--quality", "preview"], timeout_s, work
+        )
         escaped = _escaped(work, out)
         if escaped:
             outcome, msg = "write_outside_out", str(escaped[:3])
@@ -382,6 +477,7 @@ def cli_scenario_phase(n: int, rng: random.Random, work: Path, timeout_s: float,
 
 
 # ----------------------------------------------------------------------------- CLI, in-process batches
+
 
 def _constant_images(out: Path) -> list[str]:
     """Rendered images with a single value: a render that 'succeeded' into a blank frame."""
@@ -501,8 +597,9 @@ def _read_log(log: Path, header: dict) -> dict[int, tuple[str, str]]:
     return done
 
 
-def cli_batch_phase(n: int, seed: int, work: Path, timeout_s: float, workers: int, log: Path,
-                    recycle: int = 150) -> Tally:
+def cli_batch_phase(
+    n: int, seed: int, work: Path, timeout_s: float, workers: int, log: Path, recycle: int = 150
+) -> Tally:
     """N generated tiny-camera scenario files through ``plvo-bench render`` (the CLI's
     ``main``) in ``workers`` spawned long-lived processes; a case past ``timeout_s`` is a hang
     (its worker is killed and replaced), a worker that dies is ``other``. Each finished case
@@ -571,6 +668,7 @@ def cli_batch_phase(n: int, seed: int, work: Path, timeout_s: float, workers: in
 
 # ----------------------------------------------------------------------------- corrupted datasets
 
+
 def _flip_byte(p: Path, rng: random.Random) -> None:
     b = bytearray(p.read_bytes())
     i = rng.randrange(len(b))
@@ -590,7 +688,8 @@ def _json_edit(p: Path, rng: random.Random) -> None:
         p.write_text(json.dumps(rng.choice([[1, 2], "x", 3, None])))
     elif choice < 0.6 and p.name == "calib.json":
         d["intrinsics"][rng.choice(["fx", "fy", "cx", "cy", "width", "height"])] = rng.choice(
-            [float("nan"), float("inf"), 96.7, -1, 0, "x", 1e9])
+            [float("nan"), float("inf"), 96.7, -1, 0, "x", 1e9]
+        )
         p.write_text(json.dumps(d))
     elif choice < 0.6 and p.name == "manifest.json":
         rel = rng.choice(sorted(d["files"]))
@@ -602,8 +701,11 @@ def _json_edit(p: Path, rng: random.Random) -> None:
 
 
 CORRUPTIONS: dict[str, Callable[[Path, random.Random], None]] = {
-    "flip_byte": _flip_byte, "truncate": _truncate, "delete": lambda p, r: p.unlink(),
-    "empty": lambda p, r: p.write_bytes(b""), "non_utf8": lambda p, r: p.write_bytes(p.read_bytes() + b"\xff\xfe"),
+    "flip_byte": _flip_byte,
+    "truncate": _truncate,
+    "delete": lambda p, r: p.unlink(),
+    "empty": lambda p, r: p.write_bytes(b""),
+    "non_utf8": lambda p, r: p.write_bytes(p.read_bytes() + b"\xff\xfe"),
     "json_edit": _json_edit,
 }
 
@@ -646,8 +748,22 @@ def _corrupt(seq: Path, rng: random.Random) -> str:
 def make_base_dataset(work: Path) -> tuple[Path, Path, str]:
     """One tiny rendered sequence (2 frames, clear) and a run dir made on it."""
     base = work / "base"
-    outcome, msg = run_cli(["render", str(ROOT / "scenarios" / "tiny.toml"), "--out", str(base), "--frames", "2",
-                            "--conditions", "clear", "--quality", "preview"], 600, work)
+    outcome, msg = run_cli(
+        [
+            "render",
+            str(ROOT / "scenarios" / "tiny.toml"),
+            "--out",
+            str(base),
+            "--frames",
+            "2",
+            "--conditions",
+            "clear",
+            "--quality",
+            "preview",
+        ],
+        600,
+        work,
+    )
     if outcome != "ok":
         raise SystemExit(f"cannot render the base dataset: {outcome}: {msg}")
     seq = base / "tiny" / "clear"
@@ -690,6 +806,7 @@ def dataset_phase(m: int, rng: random.Random, work: Path, timeout_s: float) -> T
 
 # ----------------------------------------------------------------------------- main
 
+
 def _code_under_test() -> dict:
     """Which plvo_bench was fuzzed (a PYTHONPATH checkout may stand in for the repo's)."""
     import plvo_bench
@@ -698,8 +815,11 @@ def _code_under_test() -> dict:
     git = ["git", "-C", str(src)]
     try:
         rev = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-        dirty = bool(subprocess.run(git + ["status", "--porcelain", "--", "plvo_bench"], capture_output=True,
-                                    text=True).stdout.strip())
+        dirty = bool(
+            subprocess.run(
+                git + ["status", "--porcelain", "--", "plvo_bench"], capture_output=True, text=True
+            ).stdout.strip()
+        )
     except OSError:
         rev, dirty = None, None
     return {"package_dir": str(src), "commit": rev or None, "dirty": dirty}
@@ -711,19 +831,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--builds", type=int, default=100)
     ap.add_argument("--cli-scenarios", type=int, default=120)
     ap.add_argument("--max-renders", type=int, default=15)
-    ap.add_argument("--cli-batch", type=int, default=0,
-                    help="generated files through the CLI's main() in long-lived worker processes")
+    ap.add_argument(
+        "--cli-batch",
+        type=int,
+        default=0,
+        help="generated files through the CLI's main() in long-lived worker processes",
+    )
     ap.add_argument("--workers", type=int, default=2, help="processes of the --cli-batch phase")
-    ap.add_argument("--batch-log", default=None,
-                    help="per-case log of --cli-batch (default OUT.batch.jsonl): a rerun resumes from it")
+    ap.add_argument(
+        "--batch-log",
+        default=None,
+        help="per-case log of --cli-batch (default OUT.batch.jsonl): a rerun resumes from it",
+    )
     ap.add_argument("--datasets", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout", type=float, default=120.0, help="per CLI call / world build (s)")
     ap.add_argument("--out", default=str(ROOT / "results" / "fuzz.json"))
     a = ap.parse_args(argv)
     rng = random.Random(a.seed)
-    result: dict[str, Any] = {"command": " ".join(["python", "tests/fuzz_cli.py", *(argv or sys.argv[1:])]),
-                              "seed": a.seed, "code": _code_under_test()}
+    result: dict[str, Any] = {
+        "command": " ".join(["python", "tests/fuzz_cli.py", *(argv or sys.argv[1:])]),
+        "seed": a.seed,
+        "code": _code_under_test(),
+    }
     with tempfile.TemporaryDirectory(prefix="plvo_fuzz_") as tmp:
         work = Path(tmp) / "work"
         work.mkdir()
@@ -732,12 +862,22 @@ def main(argv: list[str] | None = None) -> int:
         load, accepted = load_phase(a.scenarios, rng, work)
         result["load"] = {**load.to_dict(), "wall_s": round(time.perf_counter() - t0, 1)}
         sample = rng.sample(accepted, min(a.builds, len(accepted)))
-        phases += [("build", lambda: build_phase(sample, a.timeout)),
-                   ("cli_scenarios", lambda: cli_scenario_phase(a.cli_scenarios, rng, work / "cli", a.timeout,
-                                                                a.max_renders)),
-                   ("cli_batch", lambda: cli_batch_phase(a.cli_batch, a.seed, work / "batch", a.timeout, a.workers,
-                                                         Path(a.batch_log or f"{a.out}.batch.jsonl"))),
-                   ("cli_datasets", lambda: dataset_phase(a.datasets, rng, work / "ds", a.timeout))]
+        phases += [
+            ("build", lambda: build_phase(sample, a.timeout)),
+            ("cli_scenarios", lambda: cli_scenario_phase(a.cli_scenarios, rng, work / "cli", a.timeout, a.max_renders)),
+            (
+                "cli_batch",
+                lambda: cli_batch_phase(
+                    a.cli_batch,
+                    a.seed,
+                    work / "batch",
+                    a.timeout,
+                    a.workers,
+                    Path(a.batch_log or f"{a.out}.batch.jsonl"),
+                ),
+            ),
+            ("cli_datasets", lambda: dataset_phase(a.datasets, rng, work / "ds", a.timeout)),
+        ]
         (work / "cli").mkdir()
         (work / "ds").mkdir()
         for name, fn in phases:

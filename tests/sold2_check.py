@@ -23,6 +23,7 @@ builtins they always meant) and the record says so; ``--strict`` refuses that in
     python tests/sold2_check.py --sold2 /tmp/sold2 --export /tmp/sold2_export \\
         [--sold2-git /path/to/SOLD2.git] [--strict] [--out results/sold2_check.json]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,17 +48,36 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from plvo_bench.errors import PlvoError
+from plvo_bench.errors import PlvoError  # noqa: E402  (after the sys.path entry: runs from any folder)
 
 # SOLD2 files on the path of get_dataset("wireframe"): checked byte-equal to the SOLD2 commit
-SOLD2_FILES = ("sold2/config/project_config.py", "sold2/dataset/dataset_util.py",
-               "sold2/dataset/wireframe_dataset.py", "sold2/dataset/synthetic_util.py",
-               "sold2/dataset/synthetic_dataset.py", "sold2/dataset/holicity_dataset.py",
-               "sold2/dataset/merge_dataset.py", "sold2/dataset/transforms/homographic_transforms.py",
-               "sold2/dataset/transforms/photometric_transforms.py", "sold2/dataset/transforms/utils.py",
-               "sold2/misc/train_utils.py", "sold2/misc/geometry_utils.py")
-PACKAGES = ("numpy", "torch", "torchvision", "scikit-image", "opencv-python-headless",
-            "opencv-contrib-python-headless", "opencv-python", "h5py", "scipy", "shapely", "PyYAML")
+SOLD2_FILES = (
+    "sold2/config/project_config.py",
+    "sold2/dataset/dataset_util.py",
+    "sold2/dataset/wireframe_dataset.py",
+    "sold2/dataset/synthetic_util.py",
+    "sold2/dataset/synthetic_dataset.py",
+    "sold2/dataset/holicity_dataset.py",
+    "sold2/dataset/merge_dataset.py",
+    "sold2/dataset/transforms/homographic_transforms.py",
+    "sold2/dataset/transforms/photometric_transforms.py",
+    "sold2/dataset/transforms/utils.py",
+    "sold2/misc/train_utils.py",
+    "sold2/misc/geometry_utils.py",
+)
+PACKAGES = (
+    "numpy",
+    "torch",
+    "torchvision",
+    "scikit-image",
+    "opencv-python-headless",
+    "opencv-contrib-python-headless",
+    "opencv-python",
+    "h5py",
+    "scipy",
+    "shapely",
+    "PyYAML",
+)
 BATCH_KEYS = ("image", "junction_map", "valid_mask", "heatmap")  # stacked by SOLD2's collate
 LIST_KEYS = ("junctions", "line_map")  # one entry per item (N varies)
 
@@ -79,12 +99,15 @@ class RunKind:
 
 
 EXPORTED_MAPS, EXPORTED_LINES = ("junction_map", "heatmap", "valid_mask"), ("line_map",)
-RUN_KINDS = {"single": RunKind("single", ("",), EXPORTED_MAPS, EXPORTED_LINES),
-             "paired_desc": RunKind("paired_desc", ("ref_", "target_"), EXPORTED_MAPS, EXPORTED_LINES),
-             # line_map_neg is left out: SOLD2's train_preprocessing warps it with a second random
-             # homography of its own, so its size follows another junction set (SOLD2's doing)
-             "official": RunKind("single", ("",), ("junction_map", "heatmap_pos", "heatmap_neg", "valid_mask"),
-                                 ("line_map_pos",), official=True)}
+RUN_KINDS = {
+    "single": RunKind("single", ("",), EXPORTED_MAPS, EXPORTED_LINES),
+    "paired_desc": RunKind("paired_desc", ("ref_", "target_"), EXPORTED_MAPS, EXPORTED_LINES),
+    # line_map_neg is left out: SOLD2's train_preprocessing warps it with a second random
+    # homography of its own, so its size follows another junction set (SOLD2's doing)
+    "official": RunKind(
+        "single", ("",), ("junction_map", "heatmap_pos", "heatmap_neg", "valid_mask"), ("line_map_pos",), official=True
+    ),
+}
 
 
 class Sold2CheckError(PlvoError):
@@ -93,12 +116,16 @@ class Sold2CheckError(PlvoError):
 
 # ----------------------------------------------------------------------------- setup
 
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sold2", required=True, type=Path, help="SOLD2 source tree (holds sold2/dataset)")
     p.add_argument("--export", required=True, type=Path, help="plvo-bench export-sold2 --out folder")
-    p.add_argument("--sold2-git", type=Path, help="SOLD2 git dir: records its commit and checks that "
-                                                  "the SOLD2 files used are byte-equal to it")
+    p.add_argument(
+        "--sold2-git",
+        type=Path,
+        help="SOLD2 git dir: records its commit and checks that the SOLD2 files used are byte-equal to it",
+    )
     p.add_argument("--out", type=Path, default=ROOT / "results" / "sold2_check.json")
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
@@ -153,6 +180,7 @@ def load_export(export: Path) -> tuple[dict, dict, Path]:
 
 # ----------------------------------------------------------------------------- provenance
 
+
 def git_blob_sha(data: bytes) -> str:
     return hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
 
@@ -164,10 +192,12 @@ def sold2_provenance(sold2_dir: Path, git_dir: Path | None) -> dict:
     if git_dir is None:
         return out
     git = ["git", f"--git-dir={git_dir}"]
-    out["commit"] = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True,
-                                   check=True).stdout.strip()
-    tree = subprocess.run([*git, "ls-tree", "-r", "HEAD", "--", *SOLD2_FILES], capture_output=True,
-                          text=True, check=True).stdout.splitlines()
+    out["commit"] = subprocess.run(
+        [*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    tree = subprocess.run(
+        [*git, "ls-tree", "-r", "HEAD", "--", *SOLD2_FILES], capture_output=True, text=True, check=True
+    ).stdout.splitlines()
     blobs = {line.split("\t")[1]: line.split()[2] for line in tree}
     out["modified"] = sorted(f for f, sha in files.items() if blobs.get(f) != sha)
     out["unmodified"] = not out["modified"]
@@ -185,6 +215,7 @@ def versions() -> dict[str, str]:
 
 
 # ----------------------------------------------------------------------------- describing
+
 
 def describe(v: Any) -> Any:
     """Shape and dtype of a tensor / array, or of each entry of a list."""
@@ -223,7 +254,11 @@ def check_view(batch: dict, prefix: str, hw: tuple[int, int], kind: RunKind, fai
         for k in kind.line_maps:
             lm = batch[prefix + k][i]
             _fail(fails, lm.dtype == torch.int32 and tuple(lm.shape) == (n, n), f"{prefix}{k} {describe(lm)}")
-            _fail(fails, bool((lm == lm.T).all()) and set(lm.unique().tolist()) <= {0, 1}, f"{prefix}{k} not symmetric 0/1")
+            _fail(
+                fails,
+                bool((lm == lm.T).all()) and set(lm.unique().tolist()) <= {0, 1},
+                f"{prefix}{k} not symmetric 0/1",
+            )
     if kind.desc:
         pts, idx = batch[prefix + "line_points"], batch[prefix + "line_indices"]
         _fail(fails, pts.dim() == 3 and pts.shape[0] == b and pts.shape[2] == 2, f"{prefix}line_points {describe(pts)}")
@@ -232,6 +267,7 @@ def check_view(batch: dict, prefix: str, hw: tuple[int, int], kind: RunKind, fai
 
 
 # ----------------------------------------------------------------------------- drawing
+
 
 def draw(get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, args: argparse.Namespace) -> tuple[Any, dict]:
     """Build SOLD2's dataset and draw every item through its DataLoader + collate_fn."""
@@ -242,8 +278,9 @@ def draw(get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, args: argpa
     torch.manual_seed(args.seed)
     dataset, collate = get_dataset(mode, cfg)
     # workers > 0 as in SOLD2's train.py: the dataset must pickle and open its h5 per item
-    loader = DataLoader(dataset, batch_size=args.batch_size, shuffle=False, num_workers=args.workers,
-                        collate_fn=collate)
+    loader = DataLoader(
+        dataset, batch_size=args.batch_size, shuffle=False, num_workers=args.workers, collate_fn=collate
+    )
     hw = tuple(cfg["preprocessing"]["resize"])
     fails: list[str] = []
     batches, items, shapes = 0, 0, {}
@@ -253,18 +290,24 @@ def draw(get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, args: argpa
         for p in kind.prefixes:
             check_view(batch, p, hw, kind, fails)
         batches, items = batches + 1, items + len(batch["file_key"])
-    out = {"items": items, "dataset_len": len(dataset), "batches": batches, "batch_shapes": shapes,
-           "failures": sorted(set(fails))}
+    out = {
+        "items": items,
+        "dataset_len": len(dataset),
+        "batches": batches,
+        "batch_shapes": shapes,
+        "failures": sorted(set(fails)),
+    }
     _fail(out["failures"], items == len(dataset) > 0, f"drew {items} of {len(dataset)} items")
     return dataset, out
 
 
 # ----------------------------------------------------------------------------- our files
 
+
 def check_keys(dataset: Any, manifest: dict, split: str, export: Path) -> list[str]:
     """SOLD2's own key -> image mapping (its filename dataset) is the one in splits.json."""
     ours = json.loads((export / "splits.json").read_text())[split]["keys"]
-    theirs = {Path(v["image"]).name[:-len(".png")]: k for k, v in dataset.filename_dataset.items()}
+    theirs = {Path(v["image"]).name[: -len(".png")]: k for k, v in dataset.filename_dataset.items()}
     fails = [] if theirs == ours else [f"{split}: SOLD2's key->image map differs from splits.json"]
     _fail(fails, len(theirs) == manifest["counts"]["images"][split], f"{split}: image count")
     return fails
@@ -284,7 +327,9 @@ def check_test_items(dataset: Any, h5_path: Path) -> tuple[list[str], dict]:
                 fails.append(f"{h5_path.name}: no key {item['file_key']!r}")
                 continue
             g = f[item["file_key"]]
-            _fail(fails, np.array_equal(item["junctions"].numpy(), g["junctions"][()]), f"{item['file_key']}: junctions")
+            _fail(
+                fails, np.array_equal(item["junctions"].numpy(), g["junctions"][()]), f"{item['file_key']}: junctions"
+            )
             _fail(fails, np.array_equal(item["line_map"].numpy(), g["line_map"][()]), f"{item['file_key']}: line_map")
             png = _read_gray(dataset.filename_dataset[item["file_key"]]["image"])
             img = item["image"].numpy()[0]
@@ -293,8 +338,10 @@ def check_test_items(dataset: Any, h5_path: Path) -> tuple[list[str], dict]:
             heat = item["heatmap"].numpy()[0] > 0
             on.append(grad[heat].mean())
             off.append(grad[~heat].mean())
-    stats = {"mean_gradient_on_heatmap": round(float(np.mean(on)), 4),
-             "mean_gradient_elsewhere": round(float(np.mean(off)), 4)}
+    stats = {
+        "mean_gradient_on_heatmap": round(float(np.mean(on)), 4),
+        "mean_gradient_elsewhere": round(float(np.mean(off)), 4),
+    }
     # (row, col) swapped or mis-scaled junctions would draw the heat map off the edges
     _fail(fails, stats["mean_gradient_on_heatmap"] > 2 * stats["mean_gradient_elsewhere"], "heat map not on edges")
     return fails, stats
@@ -329,6 +376,7 @@ def _read_gray(path: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- controls
+
 
 def _one_channel_png(ds: Path) -> None:
     import cv2
@@ -379,8 +427,12 @@ def _stray_png(ds: Path) -> None:
 
 # Broken variants of the export (the issue's findings and their kin): each must fail the check
 CONTROLS: dict[str, Callable[[Path], None]] = {
-    "one_channel_png": _one_channel_png, "h5_keyed_by_stem": _stem_keys, "junctions_xy": _xy_junctions,
-    "no_line_mat": _no_line_mat, "stray_png": _stray_png}
+    "one_channel_png": _one_channel_png,
+    "h5_keyed_by_stem": _stem_keys,
+    "junctions_xy": _xy_junctions,
+    "no_line_mat": _no_line_mat,
+    "stray_png": _stray_png,
+}
 
 
 def run_controls(args: argparse.Namespace) -> dict:
@@ -392,9 +444,22 @@ def run_controls(args: argparse.Namespace) -> dict:
             ds = Path(tmp) / "ds"
             shutil.copytree(args.export, ds)
             mutate(ds)
-            cmd = [sys.executable, "-W", "ignore::DeprecationWarning", __file__, "--sold2", str(args.sold2),
-                   "--export", str(ds), "--out", f"{tmp}/r.json", "--no-controls", "--workers", "0",
-                   *(["--strict"] if args.strict else [])]
+            cmd = [
+                sys.executable,
+                "-W",
+                "ignore::DeprecationWarning",
+                __file__,
+                "--sold2",
+                str(args.sold2),
+                "--export",
+                str(ds),
+                "--out",
+                f"{tmp}/r.json",
+                "--no-controls",
+                "--workers",
+                "0",
+                *(["--strict"] if args.strict else []),
+            ]
             proc = subprocess.run(cmd, capture_output=True, text=True, check=False)  # 1 = caught
             out[name] = _control_result(proc, Path(tmp) / "r.json", ds)
     return out
@@ -411,8 +476,10 @@ def _control_result(proc: subprocess.CompletedProcess, path: Path, ds: Path) -> 
 
 # ----------------------------------------------------------------------------- main
 
-def one_run(get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, manifest: dict, export: Path,
-            args: argparse.Namespace) -> dict:
+
+def one_run(
+    get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, manifest: dict, export: Path, args: argparse.Namespace
+) -> dict:
     """One (kind, mode): SOLD2 raising is a recorded failure (with SOLD2's file and line),
     not a crash, so the record says where SOLD2 stopped."""
     cfg = {k: v for k, v in cfg.items() if not (kind.official and k.startswith("gt_source_"))}
@@ -421,8 +488,9 @@ def one_run(get_dataset: Callable, mode: str, cfg: dict, kind: RunKind, manifest
         dataset, out = draw(get_dataset, mode, cfg, kind, args)
     except Exception as e:  # noqa: BLE001 - whatever SOLD2 raises is the finding
         if args.workers:  # a worker's traceback is a string: rerun in-process to find SOLD2's line
-            return one_run(get_dataset, mode, cfg, kind, manifest, export,
-                           argparse.Namespace(**{**vars(args), "workers": 0}))
+            return one_run(
+                get_dataset, mode, cfg, kind, manifest, export, argparse.Namespace(**{**vars(args), "workers": 0})
+            )
         first_line = str(e).splitlines()[0] if str(e) else ""
         return {"failures": [f"SOLD2 raised {type(e).__name__}: {first_line} at {_sold2_frame(e)}"]}
     split = "train" if mode == "train" else "valid"
@@ -459,12 +527,25 @@ def run_check(args: argparse.Namespace) -> dict:
     remove_sold2_caches(export)  # SOLD2 must build its file list from the folder, not a stale cache
     with tempfile.TemporaryDirectory(prefix="sold2_exp_") as exp_dir:
         get_dataset = import_get_dataset(args.sold2, export, Path(exp_dir))
-        record = {"sold2": sold2_provenance(args.sold2, args.sold2_git), "versions": versions(),
-                  "numpy_aliases_restored": restored, "export": _export_info(manifest, yaml_path),
-                  "check": {k: getattr(args, k) for k in ("strict", "workers", "batch_size", "seed")},
-                  "config": {k: cfg[k] for k in ("dataset_name", "gray_scale", "gt_source_train",
-                                                 "gt_source_test", "return_type", "preprocessing")},
-                  "runs": {}}
+        record = {
+            "sold2": sold2_provenance(args.sold2, args.sold2_git),
+            "versions": versions(),
+            "numpy_aliases_restored": restored,
+            "export": _export_info(manifest, yaml_path),
+            "check": {k: getattr(args, k) for k in ("strict", "workers", "batch_size", "seed")},
+            "config": {
+                k: cfg[k]
+                for k in (
+                    "dataset_name",
+                    "gray_scale",
+                    "gt_source_train",
+                    "gt_source_test",
+                    "return_type",
+                    "preprocessing",
+                )
+            },
+            "runs": {},
+        }
         for name, kind in RUN_KINDS.items():
             for mode in ("train", "test"):
                 record["runs"][f"{name}/{mode}"] = one_run(get_dataset, mode, cfg, kind, manifest, export, args)
@@ -473,16 +554,24 @@ def run_check(args: argparse.Namespace) -> dict:
         (export / "synthetic_shapes").rmdir()  # SOLD2's Config makes it on import; not part of the export
     if not args.no_controls:
         record["controls"] = run_controls(args)
-    record["ok"] = (record["sold2"].get("unmodified", True) and not any(r["failures"] for r in record["runs"].values())
-                    and all(c["caught"] for c in record.get("controls", {}).values()))
+    record["ok"] = (
+        record["sold2"].get("unmodified", True)
+        and not any(r["failures"] for r in record["runs"].values())
+        and all(c["caught"] for c in record.get("controls", {}).values())
+    )
     return record
 
 
 def _export_info(manifest: dict, yaml_path: Path) -> dict:
     seg = manifest["counts"]["segments"]
-    return {"yaml": yaml_path.name, "images": manifest["counts"]["images"], "worlds": manifest["worlds"],
-            "size": manifest["config"]["size"], "format_version": manifest["format_version"],
-            "segments": {k: seg[k] for k in ("gt_segments", "dropped_total", "merged", "kept", "junctions")}}
+    return {
+        "yaml": yaml_path.name,
+        "images": manifest["counts"]["images"],
+        "worlds": manifest["worlds"],
+        "size": manifest["config"]["size"],
+        "format_version": manifest["format_version"],
+        "segments": {k: seg[k] for k in ("gt_segments", "dropped_total", "merged", "kept", "junctions")},
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -495,13 +584,19 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2) + "\n")
     for name, r in record["runs"].items():
-        print(f"{name}: {r.get('items', 0)} items in {r.get('batches', 0)} batches, "
-              f"{'ok' if not r['failures'] else 'FAILED: ' + '; '.join(r['failures'][:5])}")
+        print(
+            f"{name}: {r.get('items', 0)} items in {r.get('batches', 0)} batches, "
+            f"{'ok' if not r['failures'] else 'FAILED: ' + '; '.join(r['failures'][:5])}"
+        )
     for name, c in record.get("controls", {}).items():
-        print(f"control {name}: {'caught' if c['caught'] else 'NOT CAUGHT'} ({c.get('first_failure') or c.get('error')})")
-    print(f"SOLD2 {record['sold2'].get('commit', '?')[:12]} unmodified={record['sold2'].get('unmodified')}; "
-          f"numpy {np.__version__} aliases restored={record['numpy_aliases_restored']}; "
-          f"{'OK' if record['ok'] else 'FAILED'} -> {args.out}")
+        print(
+            f"control {name}: {'caught' if c['caught'] else 'NOT CAUGHT'} ({c.get('first_failure') or c.get('error')})"
+        )
+    print(
+        f"SOLD2 {record['sold2'].get('commit', '?')[:12]} unmodified={record['sold2'].get('unmodified')}; "
+        f"numpy {np.__version__} aliases restored={record['numpy_aliases_restored']}; "
+        f"{'OK' if record['ok'] else 'FAILED'} -> {args.out}"
+    )
     return 0 if record["ok"] else 1
 
 

@@ -1,4 +1,5 @@
 """VO benchmark: JSON structure and sanity of the numbers (no timing thresholds here)."""
+
 from __future__ import annotations
 
 import argparse
@@ -6,10 +7,10 @@ import importlib.util
 import json
 
 import pytest
+from helpers.stereo_world import make_sequence
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.harness import bench_vo
-from helpers.stereo_world import make_sequence
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def test_vo_bench_json_structure(result):
     r, js = result
     assert js["benchmark"] == "vo" and js["resolution"] == [160, 120] and js["frames"] == 4
     assert set(js["methods"]) == {"orb", "orb+lsd-lbd"}
-    for name, m in js["methods"].items():
+    for _name, m in js["methods"].items():
         assert m["frames"] == 4 and m["fps"] > 0 and m["fps_median_frame"] > 0
         st = m["median_stage_ms"]
         assert set(st) == set(bench_vo.STAGES)
@@ -62,9 +63,18 @@ def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch, capsys):
         from plvo_bench.learned import bench as lb
 
         seen = []
-        result = {"points": [{"keypoints": [512, 508], "threads": 1, "point_gnn_s": 0.02, "lighterglue_s": 0.03,
-                              "xfeat_detect_describe_s": 0.1}],
-                  "lines": {"lines": [40, 41], "lpoint_gnn_vote_s": 0.05, "sold2_nw_s": 0.04}}
+        result = {
+            "points": [
+                {
+                    "keypoints": [512, 508],
+                    "threads": 1,
+                    "point_gnn_s": 0.02,
+                    "lighterglue_s": 0.03,
+                    "xfeat_detect_describe_s": 0.1,
+                }
+            ],
+            "lines": {"lines": [40, 41], "lpoint_gnn_vote_s": 0.05, "sold2_nw_s": 0.04},
+        }
         monkeypatch.setattr(lb, "bench_matchers", lambda seq, out_json=None: seen.append((seq, out_json)) or result)
         assert bench_vo.run_cli(args) == 0 and seen == [(None, None)]
         # the library returns the result; the CLI prints it

@@ -1,4 +1,5 @@
 """The dataset cache keys code by syntax tree: cosmetic edits keep hours of renders valid."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -32,8 +33,12 @@ def f( x ):
 
 def test_code_changes_do_change_the_key(tmp_path):
     base = _text(tmp_path, BASE)
-    for edit in (BASE.replace("x * 2", "x * 3"), BASE.replace("def f(x)", "def f(x, y=0)"),
-                 BASE + "Y = 1\n", BASE.replace('    """Function doc."""\n', '    s = "Function doc."\n')):
+    for edit in (
+        BASE.replace("x * 2", "x * 3"),
+        BASE.replace("def f(x)", "def f(x, y=0)"),
+        BASE + "Y = 1\n",
+        BASE.replace('    """Function doc."""\n', '    s = "Function doc."\n'),
+    ):
         assert _text(tmp_path, edit) != base, edit
 
 

@@ -3,22 +3,22 @@
 Tiny renders (96x72) of the hand-made test world; each test checks a property that a
 wrong integrator, denoiser or fog model would break.
 """
+
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
 import pytest
+from helpers.render_world import make_test_world, texture_provider, view_pose
 
 from plvo_bench.conventions import Intrinsics, StereoRig
 from plvo_bench.eval import image_quality as iq
 from plvo_bench.harness.bench_noise import koschmieder_check
-from plvo_bench.render import (ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model,
-                               select_variant)
+from plvo_bench.render import ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model, select_variant
 from plvo_bench.render.camera_model import exposed, luminance, meter, sensor, tone_float
 from plvo_bench.render.denoise import denoise
 from plvo_bench.render.scene import build_condition_scene
-from helpers.render_world import make_test_world, texture_provider, view_pose
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
 
 W, H = 96, 72
@@ -32,8 +32,15 @@ def cond(kind: str, **kw) -> ConditionSpec:
 
 def render(world, c, tmp_path, *, spp, frame=0, integrator="auto", max_depth=6):
     c = dataclasses.replace(c, spp=0)  # RenderSpec's spp, not the kind's default
-    r = ConditionRenderer(world, RIG, c, RenderSpec(spp=spp, integrator=integrator, max_depth=max_depth),
-                          cache_dir=tmp_path, seed=3, texture_provider=texture_provider)
+    r = ConditionRenderer(
+        world,
+        RIG,
+        c,
+        RenderSpec(spp=spp, integrator=integrator, max_depth=max_depth),
+        cache_dir=tmp_path,
+        seed=3,
+        texture_provider=texture_provider,
+    )
     return r.render(0.0, T0, frame_index=frame)
 
 
@@ -48,8 +55,16 @@ def _pixel_centre_render(world, c, integrator: str, seed: int, tmp_path) -> np.n
     import mitsuba as mi
 
     select_variant("auto")  # as ConditionRenderer does before building a scene
-    built = build_condition_scene(world, RIG, c, RenderSpec(max_depth=2), spp=1, cache_dir=tmp_path,
-                                  integrator=integrator, texture_provider=texture_provider)
+    built = build_condition_scene(
+        world,
+        RIG,
+        c,
+        RenderSpec(max_depth=2),
+        spp=1,
+        cache_dir=tmp_path,
+        integrator=integrator,
+        texture_provider=texture_provider,
+    )
     scene = mi.load_dict(built.scene_dict)
     K = RIG.intrinsics
     d_cam = K.unproject(K.pixel_grid().reshape(-1, 2), np.ones(W * H))
@@ -107,6 +122,7 @@ def test_render_noise_below_sensor_noise_on_a_tiny_frame(world, tmp_path):
     def sigma(x):
         def levels(v):
             return tone_float(sensor(exposed(luminance(v), c, exp), c, exp, None), c.gamma)
+
         return iq.render_noise_sigma(levels(x), levels(ref_a), levels(ref_b))
 
     clean = apply_camera_model(ref, c, None, exp).gray_u8.astype(float)
@@ -120,8 +136,16 @@ def test_render_noise_below_sensor_noise_on_a_tiny_frame(world, tmp_path):
 def test_fog_follows_koschmieder_inside_the_scene(world, tmp_path):
     c = cond("fog", visibility_m=40.0)
     fog = render(world, c, tmp_path, spp=64).left
-    r = ConditionRenderer(world, RIG, dataclasses.replace(c, spp=0), RenderSpec(spp=64), cache_dir=tmp_path, seed=3,
-                          texture_provider=texture_provider, fog_camera_rays=False)
+    r = ConditionRenderer(
+        world,
+        RIG,
+        dataclasses.replace(c, spp=0),
+        RenderSpec(spp=64),
+        cache_dir=tmp_path,
+        seed=3,
+        texture_provider=texture_provider,
+        fog_camera_rays=False,
+    )
     surface = r.render(0.0, T0, frame_index=0).left
     gt = GeometryRenderer(world, RIG).render(0.0, T0).left
     k = koschmieder_check(fog, surface, gt.depth, gt.instance, world, RIG.intrinsics, c.visibility_m)
@@ -144,11 +168,18 @@ def test_legacy_mitsuba_integrator_still_renders_every_condition(world, tmp_path
 
 
 def test_condition_spp_overrides_the_scenario_spp(world, tmp_path):
-    r = ConditionRenderer(world, RIG, cond("fog", spp=3), RenderSpec(spp=16), cache_dir=tmp_path,
-                          texture_provider=texture_provider)
+    r = ConditionRenderer(
+        world, RIG, cond("fog", spp=3), RenderSpec(spp=16), cache_dir=tmp_path, texture_provider=texture_provider
+    )
     assert r.spp == 3
-    r = ConditionRenderer(world, RIG, dataclasses.replace(cond("fog"), spp=0), RenderSpec(spp=5),
-                          cache_dir=tmp_path, texture_provider=texture_provider)
+    r = ConditionRenderer(
+        world,
+        RIG,
+        dataclasses.replace(cond("fog"), spp=0),
+        RenderSpec(spp=5),
+        cache_dir=tmp_path,
+        texture_provider=texture_provider,
+    )
     assert r.spp == 5
 
 
@@ -213,8 +244,14 @@ def test_scalar_fallback_integrator_gets_colour_denoising():
     assert effective_mode("aux", "plvo") == "aux" and effective_mode("off", "mitsuba") == "off"
 
 
-@pytest.mark.parametrize("kw, key", [({"frame": 0}, "--frames"), ({"frame": 2, "ref_spp": 0}, "--ref-spp"),
-                                     ({"frame": 2, "conditions": ["rain"]}, "conditions.rain")])
+@pytest.mark.parametrize(
+    "kw, key",
+    [
+        ({"frame": 0}, "--frames"),
+        ({"frame": 2, "ref_spp": 0}, "--ref-spp"),
+        ({"frame": 2, "conditions": ["rain"]}, "conditions.rain"),
+    ],
+)
 def test_bench_noise_rejects_bad_arguments_before_rendering(kw, key, tmp_path):
     from plvo_bench.errors import ScenarioError
     from plvo_bench.harness.bench_noise import bench_noise

@@ -1,5 +1,6 @@
 """One strict config mechanism: unknown keys and wrong types fail at construction with
 one line naming the component and the known keys; every shipped method still builds."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,9 +13,13 @@ from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS
 from plvo_bench.registry import merge_config
 from plvo_bench.vo import StereoVO, VOConfigError, get_method, list_methods
 
-CASES = [(POINT_FEATURES, "orb", "max_keypoints"), (LINE_DETECTORS, "lsd", "min_length"),
-         (LINE_DESCRIPTORS, "lbd", "width_of_band"), (POINT_MATCHERS, "mnn", "ratio"),
-         (LINE_MATCHERS, "lbd-nn", "max_angle_deg")]
+CASES = [
+    (POINT_FEATURES, "orb", "max_keypoints"),
+    (LINE_DETECTORS, "lsd", "min_length"),
+    (LINE_DESCRIPTORS, "lbd", "width_of_band"),
+    (POINT_MATCHERS, "mnn", "ratio"),
+    (LINE_MATCHERS, "lbd-nn", "max_angle_deg"),
+]
 
 
 @pytest.mark.parametrize("registry,name,known", CASES)

@@ -1,4 +1,5 @@
 """Every number a user can set has both ends checked (issue 9): one-line errors, no NaN."""
+
 from __future__ import annotations
 
 import math
@@ -15,14 +16,17 @@ D = {"a": 1.0, "n": 4, "l": [1, 2], "t": {"b": 2.0}, "s": "x"}
 R = {"a": (0.0, 10.0), "n": (1, 8), "l": (1, 5), "t.b": (0.0, 3.0)}
 
 
-@pytest.mark.parametrize("over, msg", [
-    ({"a": math.nan}, "key 'a': expected a finite number, got nan"),
-    ({"a": math.inf}, "key 'a': expected a finite number"),
-    ({"a": 1e300}, r"key 'a': expected a number in \[0, 10\]"),
-    ({"n": 0}, r"key 'n': expected a number in \[1, 8\], got 0"),
-    ({"l": [1, 9]}, r"key 'l': expected a number in \[1, 5\], got 9"),
-    ({"t": {"b": -1}}, r"key 't.b': expected a number in \[0, 3\]"),
-])
+@pytest.mark.parametrize(
+    "over, msg",
+    [
+        ({"a": math.nan}, "key 'a': expected a finite number, got nan"),
+        ({"a": math.inf}, "key 'a': expected a finite number"),
+        ({"a": 1e300}, r"key 'a': expected a number in \[0, 10\]"),
+        ({"n": 0}, r"key 'n': expected a number in \[1, 8\], got 0"),
+        ({"l": [1, 9]}, r"key 'l': expected a number in \[1, 5\], got 9"),
+        ({"t": {"b": -1}}, r"key 't.b': expected a number in \[0, 3\]"),
+    ],
+)
 def test_out_of_range_values_fail_in_one_line(over, msg):
     with pytest.raises(ConfigError, match=msg):
         merge_config("comp", D, over, ranges=R)
@@ -45,16 +49,25 @@ def test_unranged_keys_finds_missing_and_stray_ranges():
     assert unranged_keys({"a": 1}, {"a": (0, 1), "zz": (0, 1)}) == ["zz (no such key)"]
 
 
-@pytest.mark.parametrize("defaults, ranges", [(learned_train.DEFAULT_CONF, learned_train.CONF_RANGES),
-                                              (learned_data.DEFAULT_CONF, learned_data.CONF_RANGES)])
+@pytest.mark.parametrize(
+    "defaults, ranges",
+    [(learned_train.DEFAULT_CONF, learned_train.CONF_RANGES), (learned_data.DEFAULT_CONF, learned_data.CONF_RANGES)],
+)
 def test_training_numbers_all_have_ranges_that_hold_the_defaults(defaults, ranges):
     assert unranged_keys(defaults, ranges) == []
     merge_config("defaults", defaults, {k: v for k, v in defaults.items() if v is not None}, ranges=ranges)
 
 
-@pytest.mark.parametrize("section, key, value", [("train", "lr", 30.0), ("train", "steps", 0),
-                                                  ("train", "max_points", 10**9), ("data", "pos_px", math.nan),
-                                                  ("data", "gaps", [0, 1])])
+@pytest.mark.parametrize(
+    "section, key, value",
+    [
+        ("train", "lr", 30.0),
+        ("train", "steps", 0),
+        ("train", "max_points", 10**9),
+        ("data", "pos_px", math.nan),
+        ("data", "gaps", [0, 1]),
+    ],
+)
 def test_training_config_file_values_are_range_checked(tmp_path, section, key, value):
     p = tmp_path / "t.toml"
     lit = "nan" if isinstance(value, float) and math.isnan(value) else repr(value)
@@ -64,6 +77,7 @@ def test_training_config_file_values_are_range_checked(tmp_path, section, key, v
 
 
 # ----------------------------------------------------------------------------- components
+
 
 def _components() -> list[tuple[str, dict, dict]]:
     """(name, default config, declared ranges) of every registered component with its own
@@ -87,9 +101,12 @@ def _components() -> list[tuple[str, dict, dict]]:
     for cls in (GlueMatcher, LighterGlueMatcher, Sold2LineMatcher, XFeatDense):
         out.append((cls.__name__, cls.default_conf, cls.conf_ranges))
     vo = {k: v for k, v in pipeline.DEFAULT_CONF.items() if k in ("stereo", "pose", "tracking")}
-    out += [("vo sections", vo, pipeline.CONF_RANGES), ("lpoints", lpoints.DEFAULT_CONF, lpoints.CONF_RANGES),
-            ("line_vote", line_vote.DEFAULT_CONF, line_vote.CONF_RANGES),
-            ("denoise", denoise.DEFAULT_CONF, denoise.CONF_RANGES)]
+    out += [
+        ("vo sections", vo, pipeline.CONF_RANGES),
+        ("lpoints", lpoints.DEFAULT_CONF, lpoints.CONF_RANGES),
+        ("line_vote", line_vote.DEFAULT_CONF, line_vote.CONF_RANGES),
+        ("denoise", denoise.DEFAULT_CONF, denoise.CONF_RANGES),
+    ]
     return out
 
 
@@ -102,14 +119,25 @@ def test_every_component_number_has_a_range_holding_its_default():
         merge_config(name, d, d, ranges=r)  # the shipped defaults are inside their ranges
 
 
-@pytest.mark.parametrize("create, msg", [
-    (lambda: __import__("plvo_bench.features", fromlist=["x"]).POINT_FEATURES.create("orb", max_keypoints=0),
-     r"point feature 'orb': ORB: config key 'max_keypoints': expected a number in \[1, 100000\], got 0"),
-    (lambda: __import__("plvo_bench.features", fromlist=["x"]).LINE_DETECTORS.create(
-        "lsd", denoise={"max_sigma": math.inf}), "key 'denoise.max_sigma': expected a finite number"),
-    (lambda: __import__("plvo_bench.matching", fromlist=["x"]).POINT_MATCHERS.create("mnn", ratio=1.5),
-     r"key 'ratio': expected a number in \[0, 1\]"),
-])
+@pytest.mark.parametrize(
+    "create, msg",
+    [
+        (
+            lambda: __import__("plvo_bench.features", fromlist=["x"]).POINT_FEATURES.create("orb", max_keypoints=0),
+            r"point feature 'orb': ORB: config key 'max_keypoints': expected a number in \[1, 100000\], got 0",
+        ),
+        (
+            lambda: __import__("plvo_bench.features", fromlist=["x"]).LINE_DETECTORS.create(
+                "lsd", denoise={"max_sigma": math.inf}
+            ),
+            "key 'denoise.max_sigma': expected a finite number",
+        ),
+        (
+            lambda: __import__("plvo_bench.matching", fromlist=["x"]).POINT_MATCHERS.create("mnn", ratio=1.5),
+            r"key 'ratio': expected a number in \[0, 1\]",
+        ),
+    ],
+)
 def test_out_of_range_component_values_fail_at_construction(create, msg):
     with pytest.raises(ConfigError, match=msg):
         create()

@@ -1,6 +1,7 @@
 """Static HTML dashboard and leaderboard page (plvo_bench.harness.dashboard, plvo_bench.html):
 built from the shipped default report (trimmed to three figures), a tiny-render leaderboard and
 a history file; checked as text here and in headless Chromium (DOM, sort, console, requests)."""
+
 from __future__ import annotations
 
 import json
@@ -11,8 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from chromium_cdp import Browser, chromium_binary, dump_dom
+
 from plvo_bench.eval.history import add_record, open_history
 from plvo_bench.harness import dashboard as dash
 from plvo_bench.harness import leaderboard as lb
@@ -24,7 +25,9 @@ SHIPPED = ROOT / "results" / "default"
 HOSTILE = '<script>alert("x")</script> & co'
 CHROMIUM = chromium_binary()
 needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None, reason="chromium not installed (Debian: apt-get install chromium; setup.sh does it where apt exists)")
+    CHROMIUM is None,
+    reason="chromium not installed (Debian: apt-get install chromium; setup.sh does it where apt exists)",
+)
 
 
 def _report(tmp: Path) -> Path:
@@ -43,17 +46,59 @@ def _report(tmp: Path) -> Path:
 def _history(path: Path) -> Path:
     conn = open_history(path)
     for k, (day, ate) in enumerate([("01", 0.10), ("02", 0.12), ("03", 0.25)]):
-        rec = {"run_id": f"r{k}", "created": f"2025-01-{day}T03:00:00Z", "git_commit": f"c{k}", "machine": {"id": "m"},
-               "suite": "nightly", "baseline": "main", "runs": [],
-               "aggregate": [{"method": m, "condition": c, "metrics": {"ate_rmse_m": ate * (i + 1), "tracked_pct": 99.0}}
-                             for i, m in enumerate(("orb+lsd-lbd", "method2")) for c in ("clear", "fog")]}
-        flags = [] if k < 2 else [
-            {"method": "orb+lsd-lbd", "condition": "clear", "metric": "ate_rmse_m", "mark": "regressed",
-             "baseline_value": 0.10, "value": 0.25, "delta": 0.15, "ci_low": 0.1, "ci_high": 0.2},
-            {"method": "method2", "condition": "fog", "metric": "tracked_pct", "mark": "improved",
-             "baseline_value": 90.0, "value": 99.0, "delta": 9.0, "ci_low": 2.0, "ci_high": 12.0},
-            {"method": "method2", "condition": "clear", "metric": "ate_rmse_m", "mark": "ok",
-             "baseline_value": 0.5, "value": 0.5, "delta": 0.0, "ci_low": -0.1, "ci_high": 0.1}]
+        rec = {
+            "run_id": f"r{k}",
+            "created": f"2025-01-{day}T03:00:00Z",
+            "git_commit": f"c{k}",
+            "machine": {"id": "m"},
+            "suite": "nightly",
+            "baseline": "main",
+            "runs": [],
+            "aggregate": [
+                {"method": m, "condition": c, "metrics": {"ate_rmse_m": ate * (i + 1), "tracked_pct": 99.0}}
+                for i, m in enumerate(("orb+lsd-lbd", "method2"))
+                for c in ("clear", "fog")
+            ],
+        }
+        flags = (
+            []
+            if k < 2
+            else [
+                {
+                    "method": "orb+lsd-lbd",
+                    "condition": "clear",
+                    "metric": "ate_rmse_m",
+                    "mark": "regressed",
+                    "baseline_value": 0.10,
+                    "value": 0.25,
+                    "delta": 0.15,
+                    "ci_low": 0.1,
+                    "ci_high": 0.2,
+                },
+                {
+                    "method": "method2",
+                    "condition": "fog",
+                    "metric": "tracked_pct",
+                    "mark": "improved",
+                    "baseline_value": 90.0,
+                    "value": 99.0,
+                    "delta": 9.0,
+                    "ci_low": 2.0,
+                    "ci_high": 12.0,
+                },
+                {
+                    "method": "method2",
+                    "condition": "clear",
+                    "metric": "ate_rmse_m",
+                    "mark": "ok",
+                    "baseline_value": 0.5,
+                    "value": 0.5,
+                    "delta": 0.0,
+                    "ci_low": -0.1,
+                    "ci_high": 0.1,
+                },
+            ]
+        )
         add_record(conn, rec, flags)
     conn.close()
     return path
@@ -63,8 +108,14 @@ def _history(path: Path) -> Path:
 def site(tiny_root, tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("dashboard")
     hostile = MethodSpec("test-hostile", point_feature="orb", point_matcher="mnn", mode="points")
-    lb.leaderboard([tiny_root / "tiny"], tmp / "board", point_entries=[("orb+lsd-lbd", "ORB + MNN"), (hostile, HOSTILE)],
-                   line_entries=[("orb+lsd-lbd", "LSD + LBD")], max_pairs=2, progress=False)
+    lb.leaderboard(
+        [tiny_root / "tiny"],
+        tmp / "board",
+        point_entries=[("orb+lsd-lbd", "ORB + MNN"), (hostile, HOSTILE)],
+        line_entries=[("orb+lsd-lbd", "LSD + LBD")],
+        max_pairs=2,
+        progress=False,
+    )
     out = tmp / "site"
     dash.dashboard(out, report=_report(tmp), leaderboard=tmp / "board", history=_history(tmp / "h.sqlite"))
     return out
@@ -78,10 +129,18 @@ def _row(html: str, key: str) -> list[str]:
 
 # ----------------------------------------------------------------------------- as text
 
+
 def test_folder_is_self_contained(site):
     names = sorted(str(p.relative_to(site)) for p in site.rglob("*") if p.is_file())
-    assert names == ["img/ape_box.png", "img/leaderboard.png", "img/matches_clear_orb-lsd-lbd--gt-mask_000016.png",
-                     "img/matches_clear_orbslam3_000016.png", "index.html", "leaderboard.html", "report.html"]
+    assert names == [
+        "img/ape_box.png",
+        "img/leaderboard.png",
+        "img/matches_clear_orb-lsd-lbd--gt-mask_000016.png",
+        "img/matches_clear_orbslam3_000016.png",
+        "index.html",
+        "leaderboard.html",
+        "report.html",
+    ]
     for page in ("index", "report", "leaderboard"):
         html = (site / f"{page}.html").read_text()
         assert not re.search(r"https?://|//cdn|<link\b|<script\s+src", html, re.I), page
@@ -150,28 +209,51 @@ def test_inputs_are_checked(tmp_path, site):
     data = json.loads((site.parent / "board" / "leaderboard.json").read_text())
     with pytest.raises(HtmlError, match="remote URL"):
         write_leaderboard_page(data, tmp_path / "x.html", image="https://example.com/p.png")
-    r = subprocess.run([sys.executable, "-m", "plvo_bench.cli", "dashboard", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "plvo_bench.cli", "dashboard", "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and r.stderr.startswith("plvo-bench dashboard: error: dashboard: nothing to show")
 
 
 def test_suite_report_with_cis(tmp_path):
-    rep = {"suite": "tiny", "metrics": ["ate_rmse_m", "tracked_pct"], "table": {
-        "clear": {"orb": {"ate_rmse_m": {"mean": 0.2, "lo": 0.1, "hi": 0.3, "n": 2, "level": 0.95},
-                          "tracked_pct": {"mean": 100.0, "lo": None, "hi": None, "n": 1, "level": 0.95}}}}}
+    rep = {
+        "suite": "tiny",
+        "metrics": ["ate_rmse_m", "tracked_pct"],
+        "table": {
+            "clear": {
+                "orb": {
+                    "ate_rmse_m": {"mean": 0.2, "lo": 0.1, "hi": 0.3, "n": 2, "level": 0.95},
+                    "tracked_pct": {"mean": 100.0, "lo": None, "hi": None, "n": 1, "level": 0.95},
+                }
+            }
+        },
+    }
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "report.json").write_text(json.dumps(rep))
     dash.dashboard(tmp_path / "o", report=tmp_path / "r")
-    assert _row((tmp_path / "o" / "report.html").read_text(), "clear.orb") == \
-        ["clear", "orb", "0.200 [0.100, 0.300]", "100.000", "2"]
+    assert _row((tmp_path / "o" / "report.html").read_text(), "clear.orb") == [
+        "clear",
+        "orb",
+        "0.200 [0.100, 0.300]",
+        "100.000",
+        "2",
+    ]
 
 
 # ----------------------------------------------------------------------------- in Chromium
 
+
 @needs_chromium
 def test_pages_load_clean_in_chromium(site):
     with Browser(CHROMIUM) as b:
-        for page, table, n_rows in (("index", "flags", 2), ("report", "cond-clear", 11), ("leaderboard", "points-summary", 2)):
+        for page, table, n_rows in (
+            ("index", "flags", 2),
+            ("report", "cond-clear", 11),
+            ("leaderboard", "points-summary", 2),
+        ):
             log = b.open((site / f"{page}.html").as_uri())
             assert log.errors() == [], (page, log.errors())
             assert log.requests and log.remote_requests() == [], (page, log.requests)
@@ -181,8 +263,9 @@ def test_pages_load_clean_in_chromium(site):
         b.open((site / "leaderboard.html").as_uri())
         th = "document.querySelector('#points-detail th[data-key=M]')"
         b.evaluate(f"{th}.click()")
-        m_asc = b.evaluate("Array.from(document.querySelectorAll('#points-detail tbody tr td:nth-child(9)'))"
-                           ".map(td => td.textContent)")
+        m_asc = b.evaluate(
+            "Array.from(document.querySelectorAll('#points-detail tbody tr td:nth-child(9)')).map(td => td.textContent)"
+        )
         assert [int(x) for x in m_asc] == sorted(int(x) for x in m_asc)
         b.evaluate(f"{th}.click()")
         assert b.evaluate("document.getElementById('points-detail').dataset.sorted") == "M:desc"

@@ -1,4 +1,5 @@
 """Dataset format: round trip, evo compatibility, checksums, clear errors, atomic resume."""
+
 from __future__ import annotations
 
 import os
@@ -10,8 +11,7 @@ import numpy as np
 import pytest
 
 from plvo_bench.conventions import Intrinsics, StereoRig, look_at
-from plvo_bench.dataset import FrameData, Sequence, SequenceLayout, SequenceWriter, link_or_copy
-from plvo_bench.dataset import formats
+from plvo_bench.dataset import FrameData, Sequence, SequenceLayout, SequenceWriter, formats, link_or_copy
 from plvo_bench.dataset.layout import is_tmp
 from plvo_bench.errors import DatasetError
 from plvo_bench.gt import Lines2D
@@ -31,8 +31,13 @@ def _poses(n=N, seed=0):
 
 
 def _lines(rng, n):
-    return Lines2D(rng.uniform(0, W, (n, 4)).astype(np.float32), rng.integers(0, 100, n),
-                   rng.integers(1, 5, n), rng.normal(size=(n, 2, 3)), rng.uniform(0, 1, (n, 2)))
+    return Lines2D(
+        rng.uniform(0, W, (n, 4)).astype(np.float32),
+        rng.integers(0, 100, n),
+        rng.integers(1, 5, n),
+        rng.normal(size=(n, 2, 3)),
+        rng.uniform(0, 1, (n, 2)),
+    )
 
 
 def _frame(i):
@@ -41,24 +46,30 @@ def _frame(i):
     inst[0, 0] = 40000  # beyond int16: the PNG must really be 16 bit
     depth = rng.uniform(1, 50, (H, W)).astype(np.float32)
     depth[inst == 0] = 0
-    return FrameData(left=rng.integers(0, 256, (H, W), dtype=np.uint8),
-                     right=rng.integers(0, 256, (H, W), dtype=np.uint8),
-                     depth_left=depth, depth_right=depth[:, ::-1].copy(),
-                     instance_left=inst, instance_right=inst[::-1].copy(),
-                     lines_left=_lines(rng, 7), lines_right=_lines(rng, 0),
-                     rgb_left=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
-                     rgb_right=rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+    return FrameData(
+        left=rng.integers(0, 256, (H, W), dtype=np.uint8),
+        right=rng.integers(0, 256, (H, W), dtype=np.uint8),
+        depth_left=depth,
+        depth_right=depth[:, ::-1].copy(),
+        instance_left=inst,
+        instance_right=inst[::-1].copy(),
+        lines_left=_lines(rng, 7),
+        lines_right=_lines(rng, 0),
+        rgb_left=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+        rgb_right=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+    )
 
 
-INSTANCES = {1: {"name": "road", "semantic": "road", "dynamic": False, "actor": None},
-             3: {"name": "car0", "semantic": "car", "dynamic": True, "actor": "car0"},
-             40000: {"name": "ped", "semantic": "pedestrian", "dynamic": True, "actor": "ped0"}}
+INSTANCES = {
+    1: {"name": "road", "semantic": "road", "dynamic": False, "actor": None},
+    3: {"name": "car0", "semantic": "car", "dynamic": True, "actor": "car0"},
+    40000: {"name": "ped", "semantic": "pedestrian", "dynamic": True, "actor": "ped0"},
+}
 
 
 def _lines3d():
     rng = np.random.default_rng(7)
-    return LineSet(np.arange(5), rng.normal(size=(5, 2, 3)), rng.normal(size=(5, 2, 3)),
-                   np.array([1, 1, 3, 3, 40000]))
+    return LineSet(np.arange(5), rng.normal(size=(5, 2, 3)), rng.normal(size=(5, 2, 3)), np.array([1, 1, 3, 3, 40000]))
 
 
 def _actor_poses():
@@ -69,13 +80,13 @@ def _actor_poses():
 
 def _write(root, condition="clear", frames=range(N), with_rgb=True, finalize=True):
     w = SequenceWriter(root, "seq", condition, with_rgb=with_rgb)
-    w.write_static(RIG, np.arange(N) * 0.1, _poses(), lines3d=_lines3d(), instances=INSTANCES,
-                   actor_poses=_actor_poses())
+    w.write_static(
+        RIG, np.arange(N) * 0.1, _poses(), lines3d=_lines3d(), instances=INSTANCES, actor_poses=_actor_poses()
+    )
     for i in frames:
         w.write_frame(i, _frame(i))
     if finalize:
-        w.finalize({"scenario": {"name": "t"}, "seeds": {"world": np.int64(3)},
-                    "mitsuba_variant": "llvm_ad_rgb"})
+        w.finalize({"scenario": {"name": "t"}, "seeds": {"world": np.int64(3)}, "mitsuba_variant": "llvm_ad_rgb"})
     return w
 
 
@@ -94,8 +105,7 @@ def test_round_trip_is_bit_exact(tmp_path):
             np.testing.assert_array_equal(a, b)
         for name in ("lines_left", "lines_right"):
             for fld in Lines2D.FIELDS:
-                np.testing.assert_array_equal(getattr(getattr(f, name), fld),
-                                              getattr(getattr(src, name), fld))
+                np.testing.assert_array_equal(getattr(getattr(f, name), fld), getattr(getattr(src, name), fld))
         np.testing.assert_array_equal(seq.rgb("left", i), src.rgb_left)
         np.testing.assert_array_equal(f.dynamic_mask_left, np.isin(src.instance_left, [3, 40000]))
         assert f.timestamp == pytest.approx(0.1 * i)
@@ -203,10 +213,12 @@ def test_interrupted_write_leaves_no_visible_file(tmp_path):
             raise KeyboardInterrupt
     assert not target.exists() and not list(target.parent.glob(".*"))
     # A hard kill in the middle of a write (no cleanup runs) leaves only a hidden temporary.
-    code = ("import os, sys; from plvo_bench.dataset import formats\n"
-            "with formats.atomic_path(sys.argv[1]) as tmp:\n"
-            "    tmp.write_bytes(b'half a png')\n"
-            "    os._exit(9)\n")
+    code = (
+        "import os, sys; from plvo_bench.dataset import formats\n"
+        "with formats.atomic_path(sys.argv[1]) as tmp:\n"
+        "    tmp.write_bytes(b'half a png')\n"
+        "    os._exit(9)\n"
+    )
     rc = subprocess.run([sys.executable, "-c", code, str(target)]).returncode
     assert rc == 9
     (tmp,) = target.parent.glob(".*")
@@ -226,8 +238,7 @@ def test_interrupted_write_leaves_no_visible_file(tmp_path):
 def test_gt_written_once_and_hard_linked(tmp_path):
     clear = _write(tmp_path, "clear", finalize=False)
     fog = SequenceWriter(tmp_path, "seq", "fog")
-    fog.write_static(RIG, np.arange(N) * 0.1, _poses(), instances=INSTANCES,
-                     actor_poses=_actor_poses())
+    fog.write_static(RIG, np.arange(N) * 0.1, _poses(), instances=INSTANCES, actor_poses=_actor_poses())
     for i in range(N):
         f = _frame(i)
         fog.write_frame(i, FrameData(left=255 - f.left, right=255 - f.right), gt_from=clear.layout)
@@ -301,8 +312,11 @@ def test_line_contrast_round_trip_per_condition(tmp_path):
         f.contrast_left[3] = np.nan  # not measurable
         f.contrast_right = np.zeros(0, np.float32)
         clear.write_frame(i, f)
-        fog.write_frame(i, FrameData(left=f.left, right=f.right, contrast_left=f.contrast_left * 0.5,
-                                     contrast_right=f.contrast_right), gt_from=clear.layout)
+        fog.write_frame(
+            i,
+            FrameData(left=f.left, right=f.right, contrast_left=f.contrast_left * 0.5, contrast_right=f.contrast_right),
+            gt_from=clear.layout,
+        )
     assert not fog.frame_done(N)
     m = fog.finalize()
     assert "line_contrast/000001.npz" in m["files"] and "line_contrast" in m["optional_outputs"]

@@ -1,13 +1,17 @@
 """Noise-adaptive smoothing in front of the line detectors (features/denoise.py)."""
-import cv2
+
 import numpy as np
 import pytest
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.features import LINE_DETECTORS
-from plvo_bench.features.denoise import (DEFAULT_CONF, adaptive_smooth, check_config,
-                                         estimate_noise_sigma, smoothing_sigma)
-
+from plvo_bench.features.denoise import (
+    DEFAULT_CONF,
+    adaptive_smooth,
+    check_config,
+    estimate_noise_sigma,
+    smoothing_sigma,
+)
 
 BOXES = ((40, 40, 150, 200), (190, 60, 290, 180))  # x0, y0, x1, y1 (exclusive)
 

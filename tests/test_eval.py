@@ -1,4 +1,5 @@
 """Evaluation: ATE/RPE against the evo CLI, precision/recall on constructed cases, run dirs."""
+
 from __future__ import annotations
 
 import csv
@@ -29,10 +30,12 @@ EVO_APE = Path(sys.executable).parent / "evo_ape"
 
 # ----------------------------------------------------------------------------- fakes
 
+
 def wavy_path(n: int, rng: np.random.Generator, noise: float = 0.1):
     ts = np.arange(n) * 0.1
-    gt = np.stack([make_pose(Rotation.from_euler("z", 0.01 * i).as_matrix(),
-                             [0.5 * i, 0.02 * i ** 1.2, 0.0]) for i in range(n)])
+    gt = np.stack(
+        [make_pose(Rotation.from_euler("z", 0.01 * i).as_matrix(), [0.5 * i, 0.02 * i**1.2, 0.0]) for i in range(n)]
+    )
     est = gt.copy()
     est[:, :3, 3] += rng.normal(0.0, noise, (n, 3))
     est[:, :3, :3] = est[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.01, (n, 3))).as_matrix()
@@ -56,8 +59,13 @@ class FakeFrame:
             segs.append(uv.reshape(4))
             ids.append(lid)
         n = len(ids)
-        self.lines_left = Lines2D(np.array(segs, np.float32), np.array(ids, np.int64),
-                                  np.zeros(n, np.int64), np.zeros((n, 2, 3)), np.tile([0.0, 1.0], (n, 1)))
+        self.lines_left = Lines2D(
+            np.array(segs, np.float32),
+            np.array(ids, np.int64),
+            np.zeros(n, np.int64),
+            np.zeros((n, 2, 3)),
+            np.tile([0.0, 1.0], (n, 1)),
+        )
 
 
 class FakeSequence:
@@ -91,19 +99,36 @@ KPTS = np.array([[20.0, 15.0], [40.0, 15.0], [25.0, 30.0], [38.0, 32.0], [31.0, 
 def fake_records(seq: FakeSequence) -> list[FrameRecord]:
     """Per pair: 5 point matches, 3 correct + 2 swapped; 2 line matches, 1 correct + 1 to a
     spurious segment (no GT id)."""
-    recs = [FrameRecord(0, 0.0, "init", kpts_cur=KPTS.astype(np.float32),
-                        lines_cur=seq.frames[0].lines_left.segments, timings={"total": 0.05})]
+    recs = [
+        FrameRecord(
+            0,
+            0.0,
+            "init",
+            kpts_cur=KPTS.astype(np.float32),
+            lines_cur=seq.frames[0].lines_left.segments,
+            timings={"total": 0.05},
+        )
+    ]
     for i in range(1, len(seq)):
         cur = wall_reproject(KPTS, i - 1)
         lp = seq.frames[i - 1].lines_left.segments + 0.5
         lc = np.vstack([seq.frames[i].lines_left.segments - 0.5, [[2, 40, 12, 46]]])
-        recs.append(FrameRecord(
-            i, float(seq.timestamps[i]), "ok" if i != 2 else "fallback",
-            kpts_prev=KPTS.astype(np.float32), kpts_cur=cur.astype(np.float32),
-            point_matches=np.array([[0, 0], [1, 1], [2, 2], [3, 4], [4, 3]]),
-            lines_prev=lp.astype(np.float32), lines_cur=lc.astype(np.float32),
-            line_matches=np.array([[0, 0], [1, 2]]), n_point_inliers=3, n_line_inliers=1,
-            timings={"detect": 0.02, "match": 0.01, "total": 0.05}))
+        recs.append(
+            FrameRecord(
+                i,
+                float(seq.timestamps[i]),
+                "ok" if i != 2 else "fallback",
+                kpts_prev=KPTS.astype(np.float32),
+                kpts_cur=cur.astype(np.float32),
+                point_matches=np.array([[0, 0], [1, 1], [2, 2], [3, 4], [4, 3]]),
+                lines_prev=lp.astype(np.float32),
+                lines_cur=lc.astype(np.float32),
+                line_matches=np.array([[0, 0], [1, 2]]),
+                n_point_inliers=3,
+                n_line_inliers=1,
+                timings={"detect": 0.02, "match": 0.01, "total": 0.05},
+            )
+        )
     return recs
 
 
@@ -111,19 +136,26 @@ def fake_runner(offset: float = 0.1):
     def run(seq, method, mode, mask, config=None, progress=True):
         est = seq.poses_left.copy()
         est[1:, 1, 3] += offset * np.arange(1, len(seq))  # lateral drift
-        return VOResult(method, mode, mask, seq.timestamps.copy(), est, fake_records(seq),
-                        config={"seed": 0})
+        return VOResult(method, mode, mask, seq.timestamps.copy(), est, fake_records(seq), config={"seed": 0})
+
     return run
 
 
-def make_run(tmp_path: Path, name: str = "street_fog", method: str = "m2", mode: str = "both",
-             offset: float = 0.1, n: int = 4) -> Path:
+def make_run(
+    tmp_path: Path, name: str = "street_fog", method: str = "m2", mode: str = "both", offset: float = 0.1, n: int = 4
+) -> Path:
     seq_dir = tmp_path / name
     seq_dir.mkdir(exist_ok=True)
     seq = FakeSequence(n)
     hr.open_sequence = lambda p, _s=seq: _s  # the dataset reader is not what is tested here
-    return hr.run_method(method, seq_dir, mode=mode, out=tmp_path / f"run_{name}_{method}_{mode}",
-                         runner=fake_runner(offset), progress=False)
+    return hr.run_method(
+        method,
+        seq_dir,
+        mode=mode,
+        out=tmp_path / f"run_{name}_{method}_{mode}",
+        runner=fake_runner(offset),
+        progress=False,
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -133,10 +165,15 @@ def _restore_open_sequence(monkeypatch):
 
 # ----------------------------------------------------------------------------- trajectory
 
+
 def _evo_cli_stats(tmp_path: Path, gt: Path, est: Path, *flags: str) -> dict:
     zp = tmp_path / f"res{len(list(tmp_path.glob('res*.zip')))}.zip"
-    subprocess.run([str(EVO_APE), "tum", str(gt), str(est), *flags, "--save_results", str(zp),
-                    "--no_warnings"], check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [str(EVO_APE), "tum", str(gt), str(est), *flags, "--save_results", str(zp), "--no_warnings"],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     with zipfile.ZipFile(zp) as z:
         return json.loads(z.read("stats.json"))
 
@@ -195,6 +232,7 @@ def test_bad_alignment_and_bad_tum_file(tmp_path):
 
 # ----------------------------------------------------------------------------- matching
 
+
 def test_point_precision_recall_constructed():
     proj = np.array([[10.0, 10.0], [40.0, 10.0], [10.0, 40.0], [40.0, 40.0], [60.0, 60.0]])
     valid = np.array([True, True, True, True, False])  # point 4: occluded / no depth
@@ -222,14 +260,16 @@ def test_point_gt_pairs_are_mutual_nearest():
 def test_line_id_assignment_thresholds():
     gt = np.array([[10, 10, 50, 10], [20, 20, 20, 60], [60, 0, 60, 40]], float)
     ids = np.array([10, 20, 30])
-    det = np.array([
-        [12, 11, 45, 12],  # 1-2 px off, 1.7 deg: id 10
-        [20.5, 25, 21, 55],  # id 20
-        [10, 14.5, 50, 14.5],  # 4.5 px off: none
-        [40, 10, 80, 10],  # only 25 % of its length on the GT segment: none
-        [10, 10, 50, 14],  # 5.7 deg and 4 px: none
-        [60.5, 30, 60, 5],  # reversed direction is the same line: id 30
-    ])
+    det = np.array(
+        [
+            [12, 11, 45, 12],  # 1-2 px off, 1.7 deg: id 10
+            [20.5, 25, 21, 55],  # id 20
+            [10, 14.5, 50, 14.5],  # 4.5 px off: none
+            [40, 10, 80, 10],  # only 25 % of its length on the GT segment: none
+            [10, 10, 50, 14],  # 5.7 deg and 4 px: none
+            [60.5, 30, 60, 5],  # reversed direction is the same line: id 30
+        ]
+    )
     assert mt.assign_line_ids(det, gt, ids).tolist() == [10, 20, -1, -1, -1, 30]
     # overlap threshold is a parameter: at 20 % the partial segment gets its id
     assert mt.assign_line_ids(det[3:4], gt, ids, min_overlap=0.2).tolist() == [10]
@@ -306,10 +346,10 @@ def test_stereo_line_metrics():
 
 # ----------------------------------------------------------------------------- run dirs
 
+
 def test_run_dir_contents_and_numbers(tmp_path):
     rd = make_run(tmp_path)
-    for f in ("run.json", "trajectory.tum", "trajectory.kitti", "gt.tum", "metrics.json",
-              "frames.csv", "ape.csv"):
+    for f in ("run.json", "trajectory.tum", "trajectory.kitti", "gt.tum", "metrics.json", "frames.csv", "ape.csv"):
         assert (rd / f).is_file() and (rd / f).stat().st_size > 0, f
     assert len(list((rd / "matches").glob("*.npz"))) == 4
     assert not list(rd.rglob(".*.tmp"))
@@ -326,7 +366,7 @@ def test_run_dir_contents_and_numbers(tmp_path):
     assert m["timing"]["fps"] == pytest.approx(20.0)
     assert m["timing"]["mean_stage_s"]["detect"] == pytest.approx(0.02)
     # lateral drift 0.1 m per frame: APE = 0, .1, .2, .3
-    assert m["trajectory"]["ate"]["rmse"] == pytest.approx(np.sqrt(np.mean([0, .01, .04, .09])))
+    assert m["trajectory"]["ate"]["rmse"] == pytest.approx(np.sqrt(np.mean([0, 0.01, 0.04, 0.09])))
     assert m["trajectory"]["ate"]["max"] == pytest.approx(0.3)
     with open(rd / "frames.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -398,8 +438,9 @@ def test_reference_keyframe_is_used_for_gt(tmp_path):
     seq = FakeSequence(4)
     kp = np.array([INTR.cx, INTR.cy]) + np.array([[-15, -10], [15, -10], [-15, 10], [15, 10], [16, 0]])
     cur = wall_reproject(wall_reproject(wall_reproject(kp, 0), 1), 2)  # frame 0 -> 3 (keyframe)
-    rec = FrameRecord(3, 0.3, "ok", kpts_prev=kp, kpts_cur=cur,
-                      point_matches=np.stack([np.arange(5)] * 2, 1), ref_index=0)
+    rec = FrameRecord(
+        3, 0.3, "ok", kpts_prev=kp, kpts_cur=cur, point_matches=np.stack([np.arange(5)] * 2, 1), ref_index=0
+    )
     ps, _ = frame_match_stats(rec, seq.frame(ref_index(rec)), seq.frame(3), INTR)
     assert ps.precision == 1.0 and ps.recall == 1.0
     rec.ref_index = None  # taken as frame 2: the same pixels are now > 3 px off
@@ -432,6 +473,7 @@ def test_real_vo_on_synthetic_source_end_to_end(tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------------- stereo lines
 
+
 class FakeSequenceL3D(FakeSequence):
     """FakeSequence with the world-frame GT 3D lines of LINES3D."""
 
@@ -451,9 +493,15 @@ def _stereo_record(seq, i: int, depth_err: float = 0.2) -> FrameRecord:
     cam = [np.array(LINES3D[k]) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3] for k in (7, 9)]
     cam[1] = cam[1] + [0.0, 0.0, depth_err]
     segs = np.vstack([f.lines_left.segments, [[2, 40, 12, 46]]]).astype(np.float32)
-    return FrameRecord(i, float(seq.timestamps[i]), "ok", lines_cur=segs,
-                       lines3d_idx=np.array([0, 1, 2]),
-                       lines3d_cur=np.stack([cam[0], cam[1], cam[1] + 5.0]), n_stereo_lines=3)
+    return FrameRecord(
+        i,
+        float(seq.timestamps[i]),
+        "ok",
+        lines_cur=segs,
+        lines3d_idx=np.array([0, 1, 2]),
+        lines3d_cur=np.stack([cam[0], cam[1], cam[1] + 5.0]),
+        n_stereo_lines=3,
+    )
 
 
 def test_stereo_line_metrics_per_frame_against_gt_lines():
@@ -537,8 +585,7 @@ def test_evaluate_records_with_an_old_keyframe_reference():
             self.reads.append(i)
             return None  # no GT: match statistics are then counted without precision/recall
 
-    recs = [FrameRecord(index=i, timestamp=float(i), status="ok", ref_index=i - 1 if i else None)
-            for i in range(8)]
+    recs = [FrameRecord(index=i, timestamp=float(i), status="ok", ref_index=i - 1 if i else None) for i in range(8)]
     recs[7].ref_index = 0  # re-localised against the first keyframe
     poses = np.repeat(np.eye(4)[None], 8, axis=0)
     poses[:, 0, 3] = np.arange(8)

@@ -1,5 +1,6 @@
 """SOLD2 export: read back through a reader written from SOLD2's documented loading rules,
 bounded clustering, segment accounting, world-level split, resume, config and CLI errors."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,10 +13,15 @@ import h5py
 import numpy as np
 import pytest
 
-from plvo_bench.dataset.export_sold2 import (ExportConfig, ExportError, config_from_dict, export_sold2,
-                                             load_config, sold2_key)
-from plvo_bench.dataset.sold2_labels import (LabelParams, cluster_endpoints, lcnn_label,
-                                             segments_to_labels)
+from plvo_bench.dataset.export_sold2 import (
+    ExportConfig,
+    ExportError,
+    config_from_dict,
+    export_sold2,
+    load_config,
+    sold2_key,
+)
+from plvo_bench.dataset.sold2_labels import LabelParams, cluster_endpoints, lcnn_label, segments_to_labels
 from plvo_bench.errors import PlvoError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,8 +37,14 @@ def second_world(tmp_path_factory) -> Path:
     text = (ROOT / "scenarios" / "tiny.toml").read_text()
     text = text.replace('name = "tiny"', 'name = "tinyb"').replace("seed = 11", "seed = 12")
     (root / "tinyb.toml").write_text(text)
-    render_scenario(root / "tinyb.toml", root / "out", conditions=["clear", "fog"], frames=3,
-                    progress=False, cache_dir=root / ".cache")
+    render_scenario(
+        root / "tinyb.toml",
+        root / "out",
+        conditions=["clear", "fog"],
+        frames=3,
+        progress=False,
+        cache_dir=root / ".cache",
+    )
     return root / "out"
 
 
@@ -44,6 +56,7 @@ def export(tiny_root, second_world, tmp_path_factory) -> Path:
 
 
 # ----------------------------------------------------------------------------- SOLD2 reader
+
 
 def _yaml_values(text: str) -> dict:
     """The few top-level scalars and preprocessing.resize of the yaml, without PyYAML."""
@@ -89,8 +102,9 @@ def sold2_read(dataset_root: Path, yaml_name: str) -> dict[str, list[dict]]:
                 j, lm = f[key]["junctions"][()], f[key]["line_map"][()]
                 img = read_png(img_path, dtype=np.uint8)
                 assert img.shape == (h, w, 3) and cfg["gray_scale"] == "True"
-                items.append({"key": key, "path": img_path, "junctions": j, "line_map": lm,
-                              "label": label, "image": img})
+                items.append(
+                    {"key": key, "path": img_path, "junctions": j, "line_map": lm, "label": label, "image": img}
+                )
         out[mode] = items
     return out
 
@@ -98,8 +112,10 @@ def sold2_read(dataset_root: Path, yaml_name: str) -> dict[str, list[dict]]:
 def test_sold2_reader_accepts_the_export(export):
     data = sold2_read(export, "sold2_wireframe_plvo.yaml")
     m = json.loads((export / "export.json").read_text())
-    assert {k: len(v) for k, v in data.items()} == {"train": m["counts"]["images"]["train"],
-                                                   "test": m["counts"]["images"]["valid"]}
+    assert {k: len(v) for k, v in data.items()} == {
+        "train": m["counts"]["images"]["train"],
+        "test": m["counts"]["images"]["valid"],
+    }
     for item in data["train"] + data["test"]:
         j, lm = item["junctions"], item["line_map"]
         n = len(j)
@@ -147,6 +163,7 @@ def test_padded_keys_follow_sold2():
 
 # ----------------------------------------------------------------------------- labels
 
+
 def test_chain_does_not_collapse_and_radius_is_bounded():
     chain = np.stack([np.arange(21.0), np.zeros(21)], axis=1)  # 1 px apart: single linkage joins all
     labels, centres = cluster_endpoints(chain, 1.5)
@@ -169,10 +186,14 @@ def test_random_endpoints_never_exceed_the_cap():
 
 def test_counts_invariant_with_every_reason():
     sq = np.array([[10, 10, 30, 10], [30.6, 10, 30, 30], [30, 30.4, 10, 30], [10, 30, 10, 10.5]])
-    extra = np.array([[50, 50, 53, 50],  # short
-                      [-0.5, 40, 20, 40],  # border end: clipped along the line to col 0
-                      [10.2, 10, 30, 10.3],  # duplicate of the first side: merged
-                      [-5, -5, -1, -1]])  # outside
+    extra = np.array(
+        [
+            [50, 50, 53, 50],  # short
+            [-0.5, 40, 20, 40],  # border end: clipped along the line to col 0
+            [10.2, 10, 30, 10.3],  # duplicate of the first side: merged
+            [-5, -5, -1, -1],
+        ]
+    )  # outside
     lab = segments_to_labels(np.vstack([sq, extra]), (64, 64))
     st = lab.stats.as_dict()
     assert st["gt_segments"] == 8 and st["dropped"]["short"] == 1 and st["dropped"]["outside"] == 1
@@ -203,6 +224,7 @@ def test_export_counts_invariant(export):
 
 # ----------------------------------------------------------------------------- split
 
+
 def test_split_is_by_world(export):
     m = json.loads((export / "export.json").read_text())
     assert m["worlds"]["train"] and m["worlds"]["valid"]
@@ -214,19 +236,28 @@ def test_split_is_by_world(export):
 
 
 def test_val_worlds_and_single_world_refused(tiny_root, second_world, tmp_path):
-    out = export_sold2([tiny_root / "tiny", second_world], tmp_path / "a",
-                       ExportConfig(size=SIZE, conditions=("clear",), val_worlds=("tiny",)), progress=False,
-                       preview=0)
+    out = export_sold2(
+        [tiny_root / "tiny", second_world],
+        tmp_path / "a",
+        ExportConfig(size=SIZE, conditions=("clear",), val_worlds=("tiny",)),
+        progress=False,
+        preview=0,
+    )
     m = json.loads((out / "export.json").read_text())
     assert m["worlds"] == {"train": [12], "valid": [11]}
     with pytest.raises(ExportError, match="both wireframe/train and wireframe/valid"):
         export_sold2([tiny_root / "tiny"], tmp_path / "b", ExportConfig(size=SIZE), progress=False)
     with pytest.raises(ExportError, match="unknown world 99"):
-        export_sold2([tiny_root / "tiny", second_world], tmp_path / "c",
-                     ExportConfig(size=SIZE, val_worlds=(99,)), progress=False)
+        export_sold2(
+            [tiny_root / "tiny", second_world],
+            tmp_path / "c",
+            ExportConfig(size=SIZE, val_worlds=(99,)),
+            progress=False,
+        )
 
 
 # ----------------------------------------------------------------------------- resume, errors
+
 
 def test_resume_keeps_images_and_cleans_temporaries(tiny_root, second_world, tmp_path):
     cfg = ExportConfig(size=(72, 96), conditions=("clear", "fog"))
@@ -240,7 +271,7 @@ def test_resume_keeps_images_and_cleans_temporaries(tiny_root, second_world, tmp
     assert {p: p.stat().st_mtime_ns for p in pngs} == mtimes
     assert sorted((out / "wireframe").rglob("*.png")) == pngs
     assert not (out / "wireframe" / "wireframe_train_cache.pkl").exists()
-    for name, data in h5.items():
+    for name, _data in h5.items():
         with h5py.File(out / "export_datasets" / name) as f:
             assert len(f) == len([p for p in pngs if p.parent.name == name.split("_")[-1][:-3]])
     with pytest.raises(ExportError, match="other parameters"):
@@ -280,14 +311,31 @@ def test_cli(tiny_root, second_world, tmp_path, capsys):
 
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers())
-    args = parser.parse_args(["export-sold2", str(tiny_root / "tiny"), str(second_world), "--out",
-                              str(tmp_path / "ds"), "--conditions", "clear", "--size", "72", "96",
-                              "--val-worlds", "12", "--nms", "cell", "--no-progress"])
+    args = parser.parse_args(
+        [
+            "export-sold2",
+            str(tiny_root / "tiny"),
+            str(second_world),
+            "--out",
+            str(tmp_path / "ds"),
+            "--conditions",
+            "clear",
+            "--size",
+            "72",
+            "96",
+            "--val-worlds",
+            "12",
+            "--nms",
+            "cell",
+            "--no-progress",
+        ]
+    )
     assert args.func(args) == 0
     text = capsys.readouterr().out
     assert "worlds [11] / [12]" in text and "= dropped" in text
     assert json.loads((tmp_path / "ds" / "export.json").read_text())["config"]["nms"] == "cell"
-    bad = parser.parse_args(["export-sold2", str(tiny_root / "tiny"), "--out", str(tmp_path / "x"),
-                             "--size", "70", "96"])
+    bad = parser.parse_args(
+        ["export-sold2", str(tiny_root / "tiny"), "--out", str(tmp_path / "x"), "--size", "70", "96"]
+    )
     with pytest.raises(PlvoError, match="multiples of 8"):
         bad.func(bad)

@@ -1,4 +1,5 @@
 """Classical features and matchers: registries, detections, descriptors, matching."""
+
 import cv2
 import numpy as np
 import pytest
@@ -12,14 +13,20 @@ def _texture(h=240, w=320, seed=0):
     rng = np.random.default_rng(seed)
     t = np.zeros((h, w), np.float32)
     for s, a in ((16, 60), (4, 40)):
-        t += a * cv2.resize(rng.standard_normal((h // s + 1, w // s + 1)).astype(np.float32), (w, h),
-                            interpolation=cv2.INTER_CUBIC)
+        t += a * cv2.resize(
+            rng.standard_normal((h // s + 1, w // s + 1)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC
+        )
     return np.clip(t + 128, 0, 255).astype(np.uint8)
 
 
 def _shift(img, dx, dy):
-    return cv2.warpAffine(img, np.float32([[1, 0, dx], [0, 1, dy]]), img.shape[::-1], flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REFLECT)
+    return cv2.warpAffine(
+        img,
+        np.float32([[1, 0, dx], [0, 1, dy]]),
+        img.shape[::-1],
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REFLECT,
+    )
 
 
 def _boxes_image(h=240, w=320):
@@ -140,8 +147,11 @@ def test_sparse_match_equals_masked_brute_force(kind):
     if kind == "binary":
         d0 = rng.integers(0, 256, (n0, 32), dtype=np.uint8)
         d1 = rng.integers(0, 256, (n1, 32), dtype=np.uint8)
-        flip = rng.integers(0, 256, (200, 32), dtype=np.uint8) & rng.integers(0, 256, (200, 32), dtype=np.uint8) \
+        flip = (
+            rng.integers(0, 256, (200, 32), dtype=np.uint8)
             & rng.integers(0, 256, (200, 32), dtype=np.uint8)
+            & rng.integers(0, 256, (200, 32), dtype=np.uint8)
+        )
         d1[:200] = d0[:200] ^ flip
     else:
         d0 = rng.standard_normal((n0, 16)).astype(np.float32)

@@ -1,12 +1,21 @@
 """Exact 2D line GT and point/line correspondences on analytic scenes (numpy ray casting)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from plvo_bench.conventions import Intrinsics, invert, look_at, project_world, transform
-from plvo_bench.gt import (IGNORE, UNMATCHED, Lines2D, gt_line_matches, gt_point_matches,
-                           keypoint_match_labels, project_lines, reproject_points)
+from plvo_bench.gt import (
+    IGNORE,
+    UNMATCHED,
+    Lines2D,
+    gt_line_matches,
+    gt_point_matches,
+    keypoint_match_labels,
+    project_lines,
+    reproject_points,
+)
 from plvo_bench.gt.correspondences import OCCLUDED, OUT_OF_VIEW, VISIBLE
 from plvo_bench.world.types import LineSet
 
@@ -15,11 +24,11 @@ INTR = Intrinsics.from_fov(160, 120, 70.0)
 
 # ----------------------------------------------------------------------------- synthetic scenes
 
+
 def cam_rays(intr: Intrinsics, T_world_cam):
     """Per pixel centre: camera origin and world ray with unit z in the camera (t == z-depth)."""
     g = intr.pixel_grid()
-    d_cam = np.stack([(g[..., 0] - intr.cx) / intr.fx, (g[..., 1] - intr.cy) / intr.fy,
-                      np.ones(g.shape[:2])], axis=-1)
+    d_cam = np.stack([(g[..., 0] - intr.cx) / intr.fx, (g[..., 1] - intr.cy) / intr.fy, np.ones(g.shape[:2])], axis=-1)
     return T_world_cam[:3, 3], d_cam @ T_world_cam[:3, :3].T
 
 
@@ -61,8 +70,7 @@ def box_lines(lo, hi, first_id=0, instance=1) -> LineSet:
                 eps.append([p, q])
                 nrm.append([nb, nc])
     n = len(eps)
-    return LineSet(np.arange(first_id, first_id + n), np.array(eps), np.array(nrm),
-                   np.full(n, instance))
+    return LineSet(np.arange(first_id, first_id + n), np.array(eps), np.array(nrm), np.full(n, instance))
 
 
 def segment_lines(endpoints, normal=(0.0, 0.0, 0.0), first_id=100, instance=2) -> LineSet:
@@ -78,6 +86,7 @@ WALL_NORMAL = (0.0, -1.0, 0.0)
 
 
 # ----------------------------------------------------------------------------- lines2d
+
 
 def test_unoccluded_endpoints_project_exactly():
     depth = render_depth(INTR, T_CAM, planes=[WALL])
@@ -129,8 +138,7 @@ def test_back_face_culling_removes_hidden_edges_of_a_box():
     T = look_at([-1.0, 1.0, 4.0], (lo + hi) / 2)  # sees the front (-y), left (-x) and top faces
     ls = box_lines(lo, hi)
     hidden_corner = np.array([hi[0], hi[1], lo[2]])
-    touches_hidden = np.array([np.any(np.all(np.isclose(e, hidden_corner), axis=1))
-                               for e in ls.endpoints])
+    touches_hidden = np.array([np.any(np.all(np.isclose(e, hidden_corner), axis=1)) for e in ls.endpoints])
     assert touches_hidden.sum() == 3
     # Back faces alone (an all-sky depth buffer never occludes).
     sky = np.zeros((INTR.height, INTR.width), np.float32)
@@ -140,8 +148,7 @@ def test_back_face_culling_removes_hidden_edges_of_a_box():
     depth = render_depth(INTR, T, boxes=[(lo, hi)])
     out = project_lines(ls, INTR, T, depth, min_length_px=1)
     assert sorted(out.line_id) == sorted(ls.line_id[~touches_hidden])
-    np.testing.assert_allclose(np.sort(out.t_range, axis=0),
-                               np.sort(np.tile([0.0, 1.0], (9, 1)), axis=0))
+    np.testing.assert_allclose(np.sort(out.t_range, axis=0), np.sort(np.tile([0.0, 1.0], (9, 1)), axis=0))
 
 
 def test_ground_markings_survive_at_grazing_angles():
@@ -149,9 +156,14 @@ def test_ground_markings_survive_at_grazing_angles():
     ground = ((0.0, 0.0, 1.0), 0.0)
     depth = render_depth(INTR, T_CAM, planes=[ground])
     up = (0.0, 0.0, 1.0)
-    ls = segment_lines([[[-3.0, 40.0, 0.0], [3.0, 40.0, 0.0]],     # across, 40 m ahead
-                        [[1.0, 5.0, 0.0], [1.0, 60.0, 0.0]],       # along the road
-                        [[-1.2, 8.0, 0.0], [-1.7, 30.0, 0.0]]], normal=up)
+    ls = segment_lines(
+        [
+            [[-3.0, 40.0, 0.0], [3.0, 40.0, 0.0]],  # across, 40 m ahead
+            [[1.0, 5.0, 0.0], [1.0, 60.0, 0.0]],  # along the road
+            [[-1.2, 8.0, 0.0], [-1.7, 30.0, 0.0]],
+        ],
+        normal=up,
+    )
     out = project_lines(ls, INTR, T_CAM, depth, min_length_px=1)
     assert sorted(out.line_id) == sorted(ls.line_id)
     np.testing.assert_array_equal(out.t_range, np.tile([0.0, 1.0], (3, 1)))
@@ -169,8 +181,10 @@ def test_clipping_at_image_border_and_near_plane():
     x1, y1, x2, y2 = out.segments[0]
     assert abs(x1 - (-0.5)) < 1e-4 and abs(x2 - (INTR.width - 0.5)) < 1e-4
     assert abs(y1 - INTR.cy) < 1e-4 and abs(y2 - INTR.cy) < 1e-4
-    np.testing.assert_allclose(out.t_range[0], [0.5 - 0.5 * 10 / 50 * (INTR.cx + 0.5) / INTR.fx,
-                                                0.5 + 0.5 * 10 / 50 * (INTR.width - 0.5 - INTR.cx) / INTR.fx])
+    np.testing.assert_allclose(
+        out.t_range[0],
+        [0.5 - 0.5 * 10 / 50 * (INTR.cx + 0.5) / INTR.fx, 0.5 + 0.5 * 10 / 50 * (INTR.width - 0.5 - INTR.cx) / INTR.fx],
+    )
     # A line running from behind the camera forward, clipped at a 2 m near plane.
     ls = segment_lines([[[0.3, -5.0, 1.2], [0.3, 10.0, 1.2]]])
     out = project_lines(ls, INTR, T_CAM, depth, near_m=2.0)
@@ -188,14 +202,14 @@ def test_clipping_at_image_border_and_near_plane():
 def test_min_length_drops_short_pieces():
     depth = np.zeros((INTR.height, INTR.width), np.float32)
     px = 10.0 / INTR.fx  # metres per pixel at 10 m
-    ls = segment_lines([[[0.0, 10.0, 1.5], [5 * px, 10.0, 1.5]],
-                        [[0.0, 10.0, 1.0], [15 * px, 10.0, 1.0]]])
+    ls = segment_lines([[[0.0, 10.0, 1.5], [5 * px, 10.0, 1.5]], [[0.0, 10.0, 1.0], [15 * px, 10.0, 1.0]]])
     out = project_lines(ls, INTR, T_CAM, depth, min_length_px=10)
     np.testing.assert_array_equal(out.line_id, [ls.line_id[1]])
     np.testing.assert_allclose(out.lengths, [15.0], atol=1e-3)
 
 
 # ----------------------------------------------------------------------------- points
+
 
 def test_fronto_parallel_plane_with_known_motion_gives_exact_uv():
     T_a = look_at([0.0, 0.0, 1.5], [0.0, 10.0, 1.5])
@@ -209,8 +223,7 @@ def test_fronto_parallel_plane_with_known_motion_gives_exact_uv():
     uv_b, valid = gt_point_matches(uv, da, T_a, INTR, db, T_b)
     z = 20.0  # fronto-parallel wall: z-depth 20 m everywhere in view a
     x, y = (uv[:, 0] - INTR.cx) / INTR.fx * z, (uv[:, 1] - INTR.cy) / INTR.fy * z
-    exp = np.stack([INTR.fx * (x - t[0]) / (z - t[2]) + INTR.cx,
-                    INTR.fy * (y - t[1]) / (z - t[2]) + INTR.cy], axis=1)
+    exp = np.stack([INTR.fx * (x - t[0]) / (z - t[2]) + INTR.cx, INTR.fy * (y - t[1]) / (z - t[2]) + INTR.cy], axis=1)
     inside = INTR.in_image(exp)
     np.testing.assert_array_equal(valid, inside)
     np.testing.assert_allclose(uv_b[valid], exp[valid], atol=1e-6)
@@ -234,13 +247,18 @@ def test_occlusion_detected():
     uv = np.stack([np.arange(0.0, INTR.width, 2.0), np.full(INTR.width // 2, 70.0)], axis=1)
     rp = reproject_points(uv, da, T_a, INTR, db, T_b)
     p_world = transform(T_a, INTR.unproject(uv, da[70, ::2]))
-    expect_occ = np.array([da[70, int(u)] > 15 and _segment_hits_box(T_b[:3, 3], p, *box)
-                           for u, p in zip(uv[:, 0], p_world)])
+    expect_occ = np.array(
+        [da[70, int(u)] > 15 and _segment_hits_box(T_b[:3, 3], p, *box) for u, p in zip(uv[:, 0], p_world)]
+    )
     assert expect_occ.sum() >= 3
     in_b = INTR.in_image(project_world(INTR, T_b, p_world)[0])
     # Points next to the box silhouette in b may be decided either way at pixel level.
-    sil = np.array([abs(np.diff(db[70, max(int(u) - 2, 0):int(u) + 3].astype(float))).max() > 1
-                    if i else False for (u, _), i in zip(rp.uv, in_b)])
+    sil = np.array(
+        [
+            abs(np.diff(db[70, max(int(u) - 2, 0) : int(u) + 3].astype(float))).max() > 1 if i else False
+            for (u, _), i in zip(rp.uv, in_b)
+        ]
+    )
     ok = ~sil
     np.testing.assert_array_equal((rp.status == OCCLUDED)[ok], expect_occ[ok])
     np.testing.assert_array_equal((rp.status == OUT_OF_VIEW)[ok], ~in_b[ok])
@@ -254,19 +272,27 @@ def test_keypoint_labels_on_constructed_keypoints():
     T_b[:3, 3] += T_a[:3, :3] @ np.array([0.4, 0.5, 0.0])
     da = render_depth(INTR, T_a, boxes=[wall_box])
     db = render_depth(INTR, T_b, boxes=[wall_box])
-    kpts_a = np.array([[40.0, 60.0],    # 0 positive with b0 (b4 is farther)
-                       [80.0, 60.0],    # 1 ambiguous: b1 4 px away -> ignored
-                       [120.0, 70.0],   # 2 nothing within 5 px -> unmatched
-                       [80.0, 2.0],     # 3 sky -> ignored
-                       [1.0, 60.0]])    # 4 leaves the view of b -> unmatched
+    kpts_a = np.array(
+        [
+            [40.0, 60.0],  # 0 positive with b0 (b4 is farther)
+            [80.0, 60.0],  # 1 ambiguous: b1 4 px away -> ignored
+            [120.0, 70.0],  # 2 nothing within 5 px -> unmatched
+            [80.0, 2.0],  # 3 sky -> ignored
+            [1.0, 60.0],
+        ]
+    )  # 4 leaves the view of b -> unmatched
     assert da[2, 80] == 0 and da[60, 80] > 0
     rp = reproject_points(kpts_a, da, T_a, INTR, db, T_b)
     assert rp.status[4] == OUT_OF_VIEW
-    kpts_b = np.array([rp.uv[0] + [0.5, 0.0],
-                       rp.uv[1] + [0.0, 4.0],
-                       rp.uv[2] + [20.0, 0.0],
-                       [100.0, 66.0],              # 3 far from every a keypoint -> unmatched
-                       rp.uv[0] + [0.0, -1.5]])    # 4 second-nearest to a0 -> ignored
+    kpts_b = np.array(
+        [
+            rp.uv[0] + [0.5, 0.0],
+            rp.uv[1] + [0.0, 4.0],
+            rp.uv[2] + [20.0, 0.0],
+            [100.0, 66.0],  # 3 far from every a keypoint -> unmatched
+            rp.uv[0] + [0.0, -1.5],
+        ]
+    )  # 4 second-nearest to a0 -> ignored
     lab = keypoint_match_labels(kpts_a, kpts_b, da, T_a, db, T_b, INTR)
     np.testing.assert_array_equal(lab.matches0, [0, IGNORE, UNMATCHED, IGNORE, UNMATCHED])
     np.testing.assert_array_equal(lab.matches1, [0, IGNORE, UNMATCHED, UNMATCHED, IGNORE])
@@ -281,10 +307,16 @@ def test_keypoint_labels_on_constructed_keypoints():
 
 # ----------------------------------------------------------------------------- lines
 
+
 def _l2d(ids, t_ranges):
     n = len(ids)
-    return Lines2D(np.zeros((n, 4), np.float32), np.asarray(ids, np.int64), np.ones(n, np.int64),
-                   np.zeros((n, 2, 3)), np.asarray(t_ranges, float))
+    return Lines2D(
+        np.zeros((n, 4), np.float32),
+        np.asarray(ids, np.int64),
+        np.ones(n, np.int64),
+        np.zeros((n, 2, 3)),
+        np.asarray(t_ranges, float),
+    )
 
 
 def test_line_matches_by_id_and_overlap():
@@ -311,8 +343,7 @@ def test_stereo_line_gt_shares_ids():
     assert len(ia) >= 4
     np.testing.assert_array_equal(la.line_id[ia], lb.line_id[ib])
     # Pieces of the same 3D point project consistently: horizontal rows agree (rectified).
-    np.testing.assert_allclose(la.segments[ia][:, [1, 3]].mean(1), lb.segments[ib][:, [1, 3]].mean(1),
-                               atol=1.0)
+    np.testing.assert_allclose(la.segments[ia][:, [1, 3]].mean(1), lb.segments[ib][:, [1, 3]].mean(1), atol=1.0)
 
 
 def _dense_labels(ka, kb, ra, rb, pos_px=3.0, neg_px=5.0):

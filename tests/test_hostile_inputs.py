@@ -1,5 +1,6 @@
 """Hostile and broken input (issue 9): one-line PlvoErrors instead of tracebacks, no writes
 outside --out, no silent runs on corrupt data, no code run from a weights file."""
+
 from __future__ import annotations
 
 import json
@@ -13,7 +14,6 @@ import numpy as np
 import pytest
 
 from plvo_bench import cli, paths
-from plvo_bench.dataset import formats
 from plvo_bench.dataset.reader import VERIFY_CACHE, Sequence, verify_sequence
 from plvo_bench.errors import DatasetError, PlvoError, ScenarioError
 from plvo_bench.fingerprint import fingerprint
@@ -42,13 +42,17 @@ def _error(path: Path) -> ScenarioError:
 
 # ----------------------------------------------------------------------------- TOML reading
 
-@pytest.mark.parametrize("body, key", [
-    (b"[scenario]\nname = \"caf\xe9\"\n", "<encoding>"),  # Latin-1 byte: not UTF-8
-    (b"\xff", "<encoding>"),
-    ("[scenario]\nx = " + "[" * 600 + "]" * 600 + "\n", "<syntax>"),
-    ("[scenario]\nx = " + "{a = " * 600 + "1" + "}" * 600 + "\n", "<syntax>"),
-    ("[scenario]\nseed = " + "9" * 5000 + "\n", "<syntax>"),
-])
+
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        (b'[scenario]\nname = "caf\xe9"\n', "<encoding>"),  # Latin-1 byte: not UTF-8
+        (b"\xff", "<encoding>"),
+        ("[scenario]\nx = " + "[" * 600 + "]" * 600 + "\n", "<syntax>"),
+        ("[scenario]\nx = " + "{a = " * 600 + "1" + "}" * 600 + "\n", "<syntax>"),
+        ("[scenario]\nseed = " + "9" * 5000 + "\n", "<syntax>"),
+    ],
+)
 def test_unreadable_toml_is_one_scenario_error(tmp_path, body, key):
     assert _error(_scenario(tmp_path, body)).key == key
 
@@ -66,52 +70,65 @@ def test_recipe_loader_shares_the_guarded_reader(tmp_path):
 
 
 def test_error_message_stays_one_short_line(tmp_path):
-    e = _error(_scenario(tmp_path, "[scenario]\nname = \"" + "a" * 100_000 + "\"\n"))
+    e = _error(_scenario(tmp_path, '[scenario]\nname = "' + "a" * 100_000 + '"\n'))
     assert e.key == "scenario.name" and "100002 characters" in str(e)
 
 
 # ----------------------------------------------------------------------------- ranges
 
-@pytest.mark.parametrize("body, key", [
-    ("[world]\nblock_size_m = nan\n", "world.block_size_m"),
-    ("[world]\nblock_size_m = 1e9\n", "world.block_size_m"),
-    ("[world]\nblocks_x = 8192\n", "world.blocks_x"),
-    ("[world]\nblocks_y = 100000\n", "world.blocks_y"),
-    ("[world]\nfloors_max = 1000000000\n", "world.floors_max"),
-    ("[world]\nlamp_spacing_m = 0\n", "world.lamp_spacing_m"),
-    ("[world]\nlamp_spacing_m = inf\n", "world.lamp_spacing_m"),
-    ("[world]\nwindow_facade_ratio = -0.1\n", "world.window_facade_ratio"),
-    ("[world]\nparked_cars = -1\n", "world.parked_cars"),
-    # each value in range, the town too big together
-    ("[world]\nblocks_x = 16\nblocks_y = 16\nblock_size_m = 300.0\n", "world.blocks_x"),
-    ("[world]\nblocks_x = 16\nblocks_y = 16\nblock_size_m = 10.0\nlamp_spacing_m = 5.0\nfloors_max = 2\n",
-     "world.lamp_spacing_m"),
-    ("[drive]\nfps = inf\n", "drive.fps"),
-    ("[drive]\nfps = nan\n", "drive.fps"),
-    ("[drive]\nframes = 10000000\n", "drive.frames"),
-    ("[drive]\nframes = 36000\nfps = 1.0\n", "drive.frames"),  # a 10-hour drive
-    ("[drive]\nstop_duration_s = -1.0\n", "drive.stop_duration_s"),
-    ("[drive]\nstart_frame = -5\n", "drive.start_frame"),
-    ("[camera]\nmount_height_m = -1.0\n", "camera.mount_height_m"),
-    ("[camera]\npitch_deg = nan\n", "camera.pitch_deg"),
-    ("[camera]\nhfov_deg = nan\n", "camera.hfov_deg"),
-    ("[scenario]\nseed = -1\n", "scenario.seed"),
-    ("[scenario]\nseed = 9223372036854775808\n", "scenario.seed"),
-])
+
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        ("[world]\nblock_size_m = nan\n", "world.block_size_m"),
+        ("[world]\nblock_size_m = 1e9\n", "world.block_size_m"),
+        ("[world]\nblocks_x = 8192\n", "world.blocks_x"),
+        ("[world]\nblocks_y = 100000\n", "world.blocks_y"),
+        ("[world]\nfloors_max = 1000000000\n", "world.floors_max"),
+        ("[world]\nlamp_spacing_m = 0\n", "world.lamp_spacing_m"),
+        ("[world]\nlamp_spacing_m = inf\n", "world.lamp_spacing_m"),
+        ("[world]\nwindow_facade_ratio = -0.1\n", "world.window_facade_ratio"),
+        ("[world]\nparked_cars = -1\n", "world.parked_cars"),
+        # each value in range, the town too big together
+        ("[world]\nblocks_x = 16\nblocks_y = 16\nblock_size_m = 300.0\n", "world.blocks_x"),
+        (
+            "[world]\nblocks_x = 16\nblocks_y = 16\nblock_size_m = 10.0\nlamp_spacing_m = 5.0\nfloors_max = 2\n",
+            "world.lamp_spacing_m",
+        ),
+        ("[drive]\nfps = inf\n", "drive.fps"),
+        ("[drive]\nfps = nan\n", "drive.fps"),
+        ("[drive]\nframes = 10000000\n", "drive.frames"),
+        ("[drive]\nframes = 36000\nfps = 1.0\n", "drive.frames"),  # a 10-hour drive
+        ("[drive]\nstop_duration_s = -1.0\n", "drive.stop_duration_s"),
+        ("[drive]\nstart_frame = -5\n", "drive.start_frame"),
+        ("[camera]\nmount_height_m = -1.0\n", "camera.mount_height_m"),
+        ("[camera]\npitch_deg = nan\n", "camera.pitch_deg"),
+        ("[camera]\nhfov_deg = nan\n", "camera.hfov_deg"),
+        ("[scenario]\nseed = -1\n", "scenario.seed"),
+        ("[scenario]\nseed = 9223372036854775808\n", "scenario.seed"),
+    ],
+)
 def test_out_of_range_values_name_their_key(tmp_path, body, key):
     assert _error(_scenario(tmp_path, body)).key == key
 
 
 def test_range_edges_are_accepted(tmp_path):
-    s = load_scenario(_scenario(tmp_path, "[world]\nblocks_x = 1\nsidewalk_width_m = 0.0\nlamp_spacing_m = 500.0\n"
-                                          "[drive]\nframes = 2\nfps = 120.0\n[camera]\npitch_deg = -60.0\n"))
+    s = load_scenario(
+        _scenario(
+            tmp_path,
+            "[world]\nblocks_x = 1\nsidewalk_width_m = 0.0\nlamp_spacing_m = 500.0\n"
+            "[drive]\nframes = 2\nfps = 120.0\n[camera]\npitch_deg = -60.0\n",
+        )
+    )
     assert (s.world.blocks_x, s.drive.fps, s.camera.pitch_deg) == (1, 120.0, -60.0)
 
 
 # ----------------------------------------------------------------------------- names and paths
 
-@pytest.mark.parametrize("name", ["../escaped_by_name", "/tmp/abs", "a/b", ".", "..", "", "x y", "caf\u00e9",
-                                  "a\\b", "n" * 129])
+
+@pytest.mark.parametrize(
+    "name", ["../escaped_by_name", "/tmp/abs", "a/b", ".", "..", "", "x y", "caf\u00e9", "a\\b", "n" * 129]
+)
 def test_scenario_names_that_are_not_one_path_component_are_refused(tmp_path, name):
     e = _error(_scenario(tmp_path, f"[scenario]\nname = {json.dumps(name)}\n"))
     assert e.key == "scenario.name" and "letters, digits" in e.expected
@@ -119,7 +136,7 @@ def test_scenario_names_that_are_not_one_path_component_are_refused(tmp_path, na
 
 @pytest.mark.parametrize("cond", ["../up", "a/b", "..", "/abs"])
 def test_condition_names_that_are_paths_are_refused(tmp_path, cond):
-    e = _error(_scenario(tmp_path, f"[conditions.{json.dumps(cond)}]\nkind = \"clear\"\n"))
+    e = _error(_scenario(tmp_path, f'[conditions.{json.dumps(cond)}]\nkind = "clear"\n'))
     assert e.key == f"conditions.{cond}"
 
 
@@ -154,9 +171,14 @@ def test_unwritable_out_fails_in_one_line_before_work(tmp_path, capsys, make):
     out = {"file": tmp_path / "f", "devnull": Path("/dev/null"), "proc": Path("/proc/plvo/out")}[make]
     if make == "file":
         out.write_text("x")
-    for argv in (["render", str(TINY), "--out", str(out)], ["leaderboard", str(tmp_path), "--out", str(out)],
-                 ["report", str(tmp_path), "--out", str(out)], ["run", "orb", str(tmp_path), "--out", str(out)],
-                 ["export-sold2", str(tmp_path), "--out", str(out)], ["preview", str(tmp_path), "--out", str(out)]):
+    for argv in (
+        ["render", str(TINY), "--out", str(out)],
+        ["leaderboard", str(tmp_path), "--out", str(out)],
+        ["report", str(tmp_path), "--out", str(out)],
+        ["run", "orb", str(tmp_path), "--out", str(out)],
+        ["export-sold2", str(tmp_path), "--out", str(out)],
+        ["preview", str(tmp_path), "--out", str(out)],
+    ):
         assert cli.main(argv) == 2, argv
         err = capsys.readouterr().err.strip()
         assert err.startswith(f"plvo-bench {argv[0]}: error:") and "\n" not in err, err
@@ -179,6 +201,7 @@ def test_preview_unknown_suffix_is_refused(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- weights
 
+
 class _Evil:
     def __reduce__(self):
         return (os.system, ("touch PWNED",))
@@ -186,8 +209,8 @@ class _Evil:
 
 def test_weights_load_without_running_code(tmp_path, monkeypatch):
     torch = pytest.importorskip("torch")
-    from plvo_bench.learned.dense import FeatureError
     from plvo_bench.learned.checkpoint import SHIPPED, load_torch_file, read_checkpoint
+    from plvo_bench.learned.dense import FeatureError
 
     monkeypatch.chdir(tmp_path)
     bad = tmp_path / "evil.pt"
@@ -205,6 +228,7 @@ def test_weights_load_without_running_code(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- datasets
+
 
 @pytest.fixture()
 def seq_dir(tmp_path) -> Path:
@@ -233,9 +257,17 @@ def test_non_utf8_poses(seq_dir):
         Sequence.open(seq_dir)
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("fx", float("nan"), "NaN"), ("cy", float("inf"), "infinite"), ("width", 96.7, "whole number"),
-    ("height", "24", "whole number"), ("width", 0, "whole number"), ("cx", 1e6, "principal point")])
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("fx", float("nan"), "NaN"),
+        ("cy", float("inf"), "infinite"),
+        ("width", 96.7, "whole number"),
+        ("height", "24", "whole number"),
+        ("width", 0, "whole number"),
+        ("cx", 1e6, "principal point"),
+    ],
+)
 def test_calib_sanity(seq_dir, field, value, match):
     p = seq_dir / "calib.json"
     d = json.loads(p.read_text())
@@ -262,12 +294,14 @@ def test_verify_is_cached_by_file_stats(seq_dir, monkeypatch):
 
 # ----------------------------------------------------------------------------- run / eval
 
+
 def _gt_runner(calls: list | None = None):
     def run(seq, method, mode, mask, config=None, progress=True):
         if calls is not None:
             calls.append(method)
         recs = [FrameRecord(i, float(t), "ok") for i, t in enumerate(seq.timestamps)]
         return VOResult(method, mode, mask, np.asarray(seq.timestamps), np.asarray(seq.poses_left), recs)
+
     return run
 
 
@@ -346,6 +380,7 @@ def test_main_job_suite_refuses_a_stale_run(seq_dir, tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------------- fingerprint
 
+
 def test_fingerprint_is_canonical():
     a = fingerprint({"x": [1, 2.5, (3, "a")], "y": {"b": None, "a": np.float64(1.0)}, "p": Path("/q")})
     b = fingerprint({"p": "/q", "y": {"a": 1.0, "b": None}, "x": [1, 2.5, [3, "a"]]})
@@ -358,19 +393,27 @@ def test_fingerprint_is_canonical():
 
 def test_fingerprint_is_stable_across_processes():
     code = "from plvo_bench.fingerprint import fingerprint; print(fingerprint({'b': [1, 2], 'a': 'x'}))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHONHASHSEED": "123"}).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONHASHSEED": "123"},
+    ).stdout.strip()
     assert out == fingerprint({"a": "x", "b": [1, 2]})
 
 
-@pytest.mark.parametrize("body, key", [
-    ("[building]\nlot_width_min_m = 0.0\n", "building.lot_width_min_m"),  # looped forever
-    ("[road]\ndash_m = nan\n", "road.dash_m"),
-    ("[road]\ncurb_width_m = -0.2\n", "road.curb_width_m"),
-    ("[car]\nspeed_mps_min = 20.0\nspeed_mps_max = 5.0\n", "car.speed_mps_min"),
-    ("[lamp]\nhead_size_m = [0.6, inf, 0.1]\n", "lamp.head_size_m"),
-    ("[bridge]\nbay_m = 1e9\n", "bridge.bay_m"),
-])
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        ("[building]\nlot_width_min_m = 0.0\n", "building.lot_width_min_m"),  # looped forever
+        ("[road]\ndash_m = nan\n", "road.dash_m"),
+        ("[road]\ncurb_width_m = -0.2\n", "road.curb_width_m"),
+        ("[car]\nspeed_mps_min = 20.0\nspeed_mps_max = 5.0\n", "car.speed_mps_min"),
+        ("[lamp]\nhead_size_m = [0.6, inf, 0.1]\n", "lamp.head_size_m"),
+        ("[bridge]\nbay_m = 1e9\n", "bridge.bay_m"),
+    ],
+)
 def test_recipe_style_numbers_have_ranges(tmp_path, body, key):
     from plvo_bench.world.assets import load_recipe
 

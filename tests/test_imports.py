@@ -8,6 +8,7 @@ also an edge to each package above it (except the importer's own packages, which
 already running). Imports under ``if TYPE_CHECKING:`` never run and are not edges.
 A failure lists the offending edges as ``file:line importer -> imported``.
 """
+
 from __future__ import annotations
 
 import ast
@@ -30,8 +31,7 @@ SRC = ROOT / PKG
 LAYERS: tuple[tuple[str, ...], ...] = (
     # leaves, usable from anywhere: conventions, errors, file I/O helpers, the strict config
     # helpers (registry), the scenario loader, provenance; plvo_bench itself holds __version__
-    (PKG, "conventions", "errors", "atomic", "paths", "fingerprint", "provenance", "registry", "scenario",
-     "seeding"),
+    (PKG, "conventions", "errors", "atomic", "paths", "fingerprint", "provenance", "registry", "scenario", "seeding"),
     ("world",),
     ("render",),
     # exact GT from the world's 3D lines and rendered depth; the dataset stores it (Lines2D)
@@ -110,7 +110,7 @@ def imports() -> tuple[Import, ...]:
     for mod, path in mods.items():
         package = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
 
-        def visit(node: ast.AST, local: bool) -> None:
+        def visit(node: ast.AST, local: bool, mod: str = mod, package: list[str] = package) -> None:
             if isinstance(node, ast.If) and _is_type_checking(node.test):
                 for sub in node.orelse:
                     visit(sub, local)
@@ -118,8 +118,11 @@ def imports() -> tuple[Import, ...]:
             if isinstance(node, ast.Import):
                 out.extend(Import(mod, a.name, node.lineno, local) for a in node.names)
             elif isinstance(node, ast.ImportFrom):
-                base = ".".join(package[:len(package) - node.level + 1] + ([node.module] if node.module else [])) \
-                    if node.level else str(node.module)
+                base = (
+                    ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+                    if node.level
+                    else str(node.module)
+                )
                 for a in node.names:
                     sub = f"{base}.{a.name}"  # 'from pkg import submodule' imports the submodule
                     out.append(Import(mod, sub if sub in mods else base, node.lineno, local))
@@ -212,7 +215,7 @@ def layer(mod: str) -> int:
     for i, names in enumerate(LAYERS):
         for name in names:
             key = [] if name == PKG else name.split(".")
-            if rel[:len(key)] == key and len(key) > depth:
+            if rel[: len(key)] == key and len(key) > depth:
                 best, depth = i, len(key)
     assert best is not None, f"{mod}: in no layer of LAYERS; add it"
     return best
@@ -238,6 +241,7 @@ def heavy_at_top(mod: str) -> str | None:
 
 
 # ----------------------------------------------------------------------------- tests
+
 
 def test_every_module_is_in_a_layer():
     for mod in modules():
@@ -269,8 +273,10 @@ def test_function_local_imports_are_heavy_optional_modules():
         if own is not None and heavy_at_top(own) is not None:
             continue
         bad.append(f"{_path(imp.src)}:{imp.line} {imp.src}: import {imp.target}")
-    assert not bad, ("\nimports inside functions of light modules (move them to the module top; "
-                     "if that makes a cycle, move the shared code down a layer):\n" + "\n".join(bad))
+    assert not bad, (
+        "\nimports inside functions of light modules (move them to the module top; "
+        "if that makes a cycle, move the shared code down a layer):\n" + "\n".join(bad)
+    )
 
 
 def test_checker_finds_cycles():
@@ -290,18 +296,26 @@ def test_graph_is_read():
 
 # ----------------------------------------------------------------------------- what runs
 
+
 def _loaded_after(code: str) -> set[str]:
-    r = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert r.returncode == 0, r.stderr
     return {m.split(".")[0] for m in r.stdout.split()}
 
 
-_WALK = ("import importlib, pkgutil\n"
-         "for name in {pkgs!r}:\n"
-         "    p = importlib.import_module(name)\n"
-         "    for m in pkgutil.walk_packages(p.__path__, name + '.'):\n"
-         "        importlib.import_module(m.name)\n")
+_WALK = (
+    "import importlib, pkgutil\n"
+    "for name in {pkgs!r}:\n"
+    "    p = importlib.import_module(name)\n"
+    "    for m in pkgutil.walk_packages(p.__path__, name + '.'):\n"
+    "        importlib.import_module(m.name)\n"
+)
 
 
 @pytest.mark.parametrize("pkg", ["vo", "eval"])

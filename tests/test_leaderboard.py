@@ -1,4 +1,5 @@
 """Matcher-only leaderboard (plvo_bench.harness.leaderboard) on the tiny rendered drive."""
+
 from __future__ import annotations
 
 import json
@@ -42,10 +43,17 @@ if "test-rolled-lbd" not in LINE_MATCHERS:
     LINE_MATCHERS.register("test-rolled-lbd", "test only: LBD NN with deranged matches")(_RolledLineNN)
 
 ROLLED_ORB = MethodSpec("test-rolled-orb", point_feature="orb", point_matcher="test-rolled-mnn", mode="points")
-LBD8 = MethodSpec("test-lsd8-lbd", line_detector="lsd", line_descriptor="lbd", line_matcher="lbd-nn",
-                  mode="lines", conf=LSD8)
-ROLLED_LBD8 = MethodSpec("test-rolled-lsd8", line_detector="lsd", line_descriptor="lbd",
-                         line_matcher="test-rolled-lbd", mode="lines", conf=LSD8)
+LBD8 = MethodSpec(
+    "test-lsd8-lbd", line_detector="lsd", line_descriptor="lbd", line_matcher="lbd-nn", mode="lines", conf=LSD8
+)
+ROLLED_LBD8 = MethodSpec(
+    "test-rolled-lsd8",
+    line_detector="lsd",
+    line_descriptor="lbd",
+    line_matcher="test-rolled-lbd",
+    mode="lines",
+    conf=LSD8,
+)
 POINTS = [("orb+lsd-lbd", "ORB"), ("sift+lsd-lbd", "SIFT"), (ROLLED_ORB, "ORB rolled")]
 LINES = [("orb+lsd-lbd", "LBD"), ("lsd-lbd-only", "LBD lines-only"), (LBD8, "LBD8"), (ROLLED_LBD8, "LBD8 rolled")]
 
@@ -79,7 +87,7 @@ def test_outputs_written_and_consistent(board):
 def test_ratios_are_the_counts_ratios(board):
     data, _ = board
     for kind in ("points", "lines"):
-        for label, cond, c in _cells(data, kind):
+        for _label, _cond, c in _cells(data, kind):
             n = c["counts"]
             assert c["pairs"] == 2 and c["D"] == pytest.approx(n["detections"] / 2)
             assert c["M"] == n["matches"] <= n["detections"]
@@ -156,14 +164,14 @@ def test_bad_inputs_name_the_path(tmp_path):
 
 
 def test_unregistered_methods_are_skipped_and_recorded(tiny_clear, tmp_path):
-    d = lb.leaderboard([tiny_clear], tmp_path, point_entries=[("no-such-method", "X"), POINTS[0]],
-                       line_entries=[], progress=False)
+    d = lb.leaderboard(
+        [tiny_clear], tmp_path, point_entries=[("no-such-method", "X"), POINTS[0]], line_entries=[], progress=False
+    )
     assert list(d["points"]["results"]) == ["ORB"]
     assert d["skipped"][0]["method"] == "no-such-method"
     assert "no-such-method" in (tmp_path / "leaderboard.md").read_text()
     with pytest.raises(PlvoError, match="no matcher entry"):
-        lb.leaderboard([tiny_clear], tmp_path, point_entries=[("no-such-method", "X")], line_entries=[],
-                       progress=False)
+        lb.leaderboard([tiny_clear], tmp_path, point_entries=[("no-such-method", "X")], line_entries=[], progress=False)
     with pytest.raises(PlvoError, match="no line matcher"):
         lb.leaderboard([tiny_clear], tmp_path, point_entries=[], line_entries=[("orb", "ORB")], progress=False)
 
@@ -186,8 +194,15 @@ def test_main_job_records_a_failing_leaderboard(tmp_path, monkeypatch):
 
     monkeypatch.setattr(lb, "leaderboard", boom)
     failed = mj._leaderboard_stage(tmp_path, ["clear"], ["orb"])
-    assert failed == [{"condition": "clear", "method": "leaderboard", "mode": "matchers", "mask": "gt",
-                       "error": "RuntimeError: simulated leaderboard bug"}]
+    assert failed == [
+        {
+            "condition": "clear",
+            "method": "leaderboard",
+            "mode": "matchers",
+            "mask": "gt",
+            "error": "RuntimeError: simulated leaderboard bug",
+        }
+    ]
     assert mj._leaderboard_stage(tmp_path, ["clear"], ["orbslam3"]) == []  # nothing to compare: no error
 
 
@@ -198,8 +213,13 @@ def test_learned_line_matchers_see_the_same_lsd_lines(tiny_clear, tmp_path):
     pytest.importorskip("kornia")
     torch = pytest.importorskip("torch")
     before = torch.get_num_threads()
-    d = lb.leaderboard([tiny_clear], tmp_path, point_entries=[("xfeat+mnn", "XFeat MNN"), ("method2", "GNN")],
-                       line_entries=[("orb+lsd-lbd", "LBD"), ("method2", "L-point GNN")], progress=False)
+    d = lb.leaderboard(
+        [tiny_clear],
+        tmp_path,
+        point_entries=[("xfeat+mnn", "XFeat MNN"), ("method2", "GNN")],
+        line_entries=[("orb+lsd-lbd", "LBD"), ("method2", "L-point GNN")],
+        progress=False,
+    )
     assert torch.get_num_threads() == before and d["torch_threads"] == 1
     if d["skipped"]:
         pytest.skip(f"learned methods not available: {d['skipped']}")
@@ -249,8 +269,9 @@ def test_recall_over_visible_lines_without_and_with_contrast(board, tiny_clear, 
     seq_dir = tmp_path / "tiny" / "clear"
     shutil.copytree(tiny_clear, seq_dir)
     shutil.rmtree(seq_dir / "line_contrast")
-    d2 = lb.leaderboard([seq_dir], tmp_path / "lb", point_entries=[], line_entries=[(LBD8, "LBD8")],
-                        max_pairs=2, progress=False)
+    d2 = lb.leaderboard(
+        [seq_dir], tmp_path / "lb", point_entries=[], line_entries=[(LBD8, "LBD8")], max_pairs=2, progress=False
+    )
     c2 = d2["lines"]["results"]["LBD8"]["clear"]
     assert c2["recall_visible"] is None
     assert c2["recall"] == pytest.approx(c["recall"])  # the all-lines numbers do not move

@@ -4,6 +4,7 @@ The headline check: a new matcher is one module (tests/example_matcher/greedy_nn
 registry decorator) + one data entry (tests/example_matcher/methods.toml, passed with
 --config) and runs through the real ``plvo-bench run`` on a sequence written to disk.
 """
+
 from __future__ import annotations
 
 import json
@@ -42,8 +43,19 @@ def seq_dir(tmp_path_factory) -> Path:
     for i in range(len(src)):
         f = src.frame(i)
         zero_d, zero_i = np.zeros((K.height, K.width), np.float32), np.zeros((K.height, K.width), np.uint16)
-        w.write_frame(i, FrameData(f.left, f.right, f.depth_left.astype(np.float32), zero_d, zero_i, zero_i,
-                                   Lines2D.empty(), Lines2D.empty()))
+        w.write_frame(
+            i,
+            FrameData(
+                f.left,
+                f.right,
+                f.depth_left.astype(np.float32),
+                zero_d,
+                zero_i,
+                zero_i,
+                Lines2D.empty(),
+                Lines2D.empty(),
+            ),
+        )
     w.finalize()
     return root / "canyon" / "clear"
 
@@ -54,6 +66,7 @@ def _write(path: Path, text: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- a new matcher
+
 
 def test_a_new_matcher_is_one_module_and_one_data_entry(seq_dir, tmp_path, monkeypatch, capsys):
     monkeypatch.syspath_prepend(str(EXAMPLE))
@@ -71,16 +84,33 @@ def test_a_new_matcher_is_one_module_and_one_data_entry(seq_dir, tmp_path, monke
     assert m["trajectory"]["ate"]["rmse"] < 0.2
     # the same entry ranks on the leaderboard next to a built-in row
     lb = tmp_path / "lb"
-    assert main(["leaderboard", str(seq_dir), "--out", str(lb), "--methods", "orb", "--matcher", "orb+greedy-nn",
-                 "--no-progress", *cfg]) == 0
+    assert (
+        main(
+            [
+                "leaderboard",
+                str(seq_dir),
+                "--out",
+                str(lb),
+                "--methods",
+                "orb",
+                "--matcher",
+                "orb+greedy-nn",
+                "--no-progress",
+                *cfg,
+            ]
+        )
+        == 0
+    )
     rows = json.loads((lb / "leaderboard.json").read_text())["points"]["results"]
     assert list(rows) == ["orb", "orb+greedy-nn"] and rows["orb+greedy-nn"]["clear"]["precision"] > 0.8
     # --set changes the effective config: in run.json, in the fingerprint, so resume refuses it
     tighter = ["--set", 'methods."orb+greedy-nn".conf.point_matcher.max_distance=40']
     assert main(["run", "orb+greedy-nn", str(seq_dir), "--mode", "points", "--out", str(out), *cfg, *tighter]) == 2
     assert "another configuration" in capsys.readouterr().err
-    assert main(["run", "orb+greedy-nn", str(seq_dir), "--mode", "points", "--out", str(out), *cfg, *tighter,
-                 "--force"]) == 0
+    assert (
+        main(["run", "orb+greedy-nn", str(seq_dir), "--mode", "points", "--out", str(out), *cfg, *tighter, "--force"])
+        == 0
+    )
     meta = json.loads((out / "run.json").read_text())
     assert meta["config"]["components"]["point_matcher"] == {"max_distance": 40}
     with pytest.raises(MethodError, match="unknown VO method 'orb\\+greedy-nn'"):
@@ -88,8 +118,11 @@ def test_a_new_matcher_is_one_module_and_one_data_entry(seq_dir, tmp_path, monke
 
 
 def test_a_config_module_that_does_not_import_is_one_line(seq_dir, tmp_path, capsys):
-    f = _write(tmp_path / "m.toml", '[methods.x]\nmodules = ["no_such_module_here"]\npoint_feature = "orb"\n'
-                                     'point_matcher = "mnn"\nmode = "points"\n')
+    f = _write(
+        tmp_path / "m.toml",
+        '[methods.x]\nmodules = ["no_such_module_here"]\npoint_feature = "orb"\n'
+        'point_matcher = "mnn"\nmode = "points"\n',
+    )
     assert main(["run", "x", str(seq_dir), "--out", str(tmp_path / "r"), "--config", str(f)]) == 2
     err = capsys.readouterr().err.strip()
     assert "method 'x': key 'modules': cannot import 'no_such_module_here'" in err and "\n" not in err
@@ -97,25 +130,35 @@ def test_a_config_module_that_does_not_import_is_one_line(seq_dir, tmp_path, cap
 
 # ----------------------------------------------------------------------------- --set
 
-@pytest.mark.parametrize("text,expected", [
-    ("methods.orb.mode=\"lines\"", {"methods": {"orb": {"mode": "lines"}}}),
-    ('methods."orb+lsd-lbd".conf.stereo.patch=7', {"methods": {"orb+lsd-lbd": {"conf": {"stereo": {"patch": 7}}}}}),
-    ('suite.orb.modes=["points", "both"]', {"suite": {"orb": {"modes": ["points", "both"]}}}),
-    ("methods.orb.conf.tracking.max_step_m = 2.5", {"methods": {"orb": {"conf": {"tracking": {"max_step_m": 2.5}}}}}),
-    ("methods.orb.conf.tracking.threads=1", {"methods": {"orb": {"conf": {"tracking": {"threads": 1}}}}}),
-])
+
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        ('methods.orb.mode="lines"', {"methods": {"orb": {"mode": "lines"}}}),
+        ('methods."orb+lsd-lbd".conf.stereo.patch=7', {"methods": {"orb+lsd-lbd": {"conf": {"stereo": {"patch": 7}}}}}),
+        ('suite.orb.modes=["points", "both"]', {"suite": {"orb": {"modes": ["points", "both"]}}}),
+        (
+            "methods.orb.conf.tracking.max_step_m = 2.5",
+            {"methods": {"orb": {"conf": {"tracking": {"max_step_m": 2.5}}}}},
+        ),
+        ("methods.orb.conf.tracking.threads=1", {"methods": {"orb": {"conf": {"tracking": {"threads": 1}}}}}),
+    ],
+)
 def test_set_is_a_toml_dotted_key_and_literal(text, expected):
     assert parse_set(text)[1] == expected
 
 
-@pytest.mark.parametrize("text,match", [
-    ("methods.orb.mode", "expected SECTION.KEY=VALUE"),
-    ("methods.orb.mode=", "expected SECTION.KEY=VALUE"),
-    ("methods=1", "expected SECTION.KEY"),
-    ("methods.orb+x.mode=1", "expected a TOML dotted key"),
-    ("methods.orb.point_matcher=my-nn", "a string needs quotes"),
-    ('methods.orb.mode="points"\nsuite.x.mask="gt"', "on one line"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("methods.orb.mode", "expected SECTION.KEY=VALUE"),
+        ("methods.orb.mode=", "expected SECTION.KEY=VALUE"),
+        ("methods=1", "expected SECTION.KEY"),
+        ("methods.orb+x.mode=1", "expected a TOML dotted key"),
+        ("methods.orb.point_matcher=my-nn", "a string needs quotes"),
+        ('methods.orb.mode="points"\nsuite.x.mask="gt"', "on one line"),
+    ],
+)
 def test_bad_set_is_one_line_naming_it(text, match):
     with pytest.raises(MethodError, match=match) as e:
         parse_set(text)
@@ -123,14 +166,19 @@ def test_bad_set_is_one_line_naming_it(text, match):
 
 
 def test_set_layers_over_config_over_shipped(tmp_path):
-    f = _write(tmp_path / "c.toml", '[methods.orb.conf.point_feature]\nmax_keypoints = 500\n'
-                                     '[methods.orb.conf.stereo]\npatch = 7\n')
+    f = _write(
+        tmp_path / "c.toml",
+        "[methods.orb.conf.point_feature]\nmax_keypoints = 500\n[methods.orb.conf.stereo]\npatch = 7\n",
+    )
     cfg = load_config(f, ["methods.orb.conf.point_feature.max_keypoints=300", 'methods.orb.description="x"'])
     orb = cfg.methods["orb"]
     assert orb.conf == {"point_feature": {"max_keypoints": 300}, "stereo": {"patch": 7}}  # merged key by key
     assert (orb.description, orb.point_feature, orb.point_matcher, orb.mode) == ("x", "orb", "mnn", "points")
-    assert cfg.sources == (f"--config {f}", "--set methods.orb.conf.point_feature.max_keypoints=300",
-                           '--set methods.orb.description="x"')
+    assert cfg.sources == (
+        f"--config {f}",
+        "--set methods.orb.conf.point_feature.max_keypoints=300",
+        '--set methods.orb.description="x"',
+    )
     with use_config(cfg):
         assert find_method("orb").conf["stereo"] == {"patch": 7}
     assert find_method("orb").conf == {}
@@ -138,24 +186,31 @@ def test_set_layers_over_config_over_shipped(tmp_path):
 
 # ----------------------------------------------------------------------------- strictness
 
-@pytest.mark.parametrize("text,match", [
-    ("[method.orb]\nmode = 'points'\n", r"c.toml: key 'method': expected one of the sections \['leaderboard'"),
-    ("[methods.orb]\npointmatcher = 'mnn'\n", r"c.toml: method 'orb': unknown key 'pointmatcher'; known keys: conf,"),
-    ("[methods.orb]\nmode = 3\n", r"c.toml: method 'orb': config key 'mode': expected string, got 3"),
-    ("[methods.orb]\nmode = 'all'\n", r"c.toml: method 'orb': key 'mode': expected one of points, lines, both"),
-    ("[methods.y]\npoint_feature = 'orb'\nmode = 'both'\n", "c.toml: method 'y' has no point feature/matcher"),
-    ("[methods.y]\nrunner = 'x:y'\npoint_feature = 'orb'\n", "key 'point_feature': an external peer"),
-    ("[methods.y]\nrunner = 'no-colon'\n", "key 'runner': expected 'module:function'"),
-    ("[methods.y]\nmasks = ['segformer']\nrunner = 'a:b'\n", "key 'masks': expected some of none, gt"),
-    ("[methods.'a/b']\nrunner = 'a:b'\n", "method name 'a/b'"),
-    ("[methods.orb]\nmodules = ['not a module']\n", "key 'modules': expected a list of module names"),
-    ("[suite.orb]\nmodes = ['all']\n", "c.toml: suite entry 'orb': key 'modes'"),
-    ("[suite.orb]\nmask = 'x'\n", "c.toml: suite entry 'orb': key 'mask'"),
-    ("[suite.orb]\nmodess = []\n", "c.toml: suite entry 'orb': unknown key 'modess'"),
-    ("[leaderboard.point]\norb = 'ORB'\n", "c.toml: leaderboard: unknown key 'point'; known keys: lines, points"),
-    ("[leaderboard.points]\norb = 1\n", "c.toml: leaderboard.points: key 'orb': expected a row label"),
-    ("methods = 1\n", "section 'methods': expected tables"),
-])
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("[method.orb]\nmode = 'points'\n", r"c.toml: key 'method': expected one of the sections \['leaderboard'"),
+        (
+            "[methods.orb]\npointmatcher = 'mnn'\n",
+            r"c.toml: method 'orb': unknown key 'pointmatcher'; known keys: conf,",
+        ),
+        ("[methods.orb]\nmode = 3\n", r"c.toml: method 'orb': config key 'mode': expected string, got 3"),
+        ("[methods.orb]\nmode = 'all'\n", r"c.toml: method 'orb': key 'mode': expected one of points, lines, both"),
+        ("[methods.y]\npoint_feature = 'orb'\nmode = 'both'\n", "c.toml: method 'y' has no point feature/matcher"),
+        ("[methods.y]\nrunner = 'x:y'\npoint_feature = 'orb'\n", "key 'point_feature': an external peer"),
+        ("[methods.y]\nrunner = 'no-colon'\n", "key 'runner': expected 'module:function'"),
+        ("[methods.y]\nmasks = ['segformer']\nrunner = 'a:b'\n", "key 'masks': expected some of none, gt"),
+        ("[methods.'a/b']\nrunner = 'a:b'\n", "method name 'a/b'"),
+        ("[methods.orb]\nmodules = ['not a module']\n", "key 'modules': expected a list of module names"),
+        ("[suite.orb]\nmodes = ['all']\n", "c.toml: suite entry 'orb': key 'modes'"),
+        ("[suite.orb]\nmask = 'x'\n", "c.toml: suite entry 'orb': key 'mask'"),
+        ("[suite.orb]\nmodess = []\n", "c.toml: suite entry 'orb': unknown key 'modess'"),
+        ("[leaderboard.point]\norb = 'ORB'\n", "c.toml: leaderboard: unknown key 'point'; known keys: lines, points"),
+        ("[leaderboard.points]\norb = 1\n", "c.toml: leaderboard.points: key 'orb': expected a row label"),
+        ("methods = 1\n", "section 'methods': expected tables"),
+    ],
+)
 def test_config_files_are_strict(tmp_path, text, match):
     f = _write(tmp_path / "c.toml", text)
     with pytest.raises(PlvoError, match=match) as e:
@@ -165,8 +220,12 @@ def test_config_files_are_strict(tmp_path, text, match):
 
 def test_cli_rejects_a_bad_config_in_one_line(tmp_path, capsys):
     f = _write(tmp_path / "c.toml", "[methods.orb]\nfoo = 1\n")
-    for cmd in (["run", "orb", str(tmp_path)], ["all", "scenarios/tiny.toml", "--out", str(tmp_path / "o")],
-                ["leaderboard", str(tmp_path), "--out", str(tmp_path / "lb")], ["methods"]):
+    for cmd in (
+        ["run", "orb", str(tmp_path)],
+        ["all", "scenarios/tiny.toml", "--out", str(tmp_path / "o")],
+        ["leaderboard", str(tmp_path), "--out", str(tmp_path / "lb")],
+        ["methods"],
+    ):
         assert main([*cmd, "--config", str(f)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "method 'orb': unknown key 'foo'" in err[0], err
@@ -174,30 +233,46 @@ def test_cli_rejects_a_bad_config_in_one_line(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- shipped data
 
+
 def test_shipped_suite_and_rows_are_the_former_constants():
     assert mj.DEFAULT_SUITE == (
-        ("orb+lsd-lbd", ("points", "lines", "both"), "gt"), ("sift+lsd-lbd", ("both",), "gt"),
-        ("lsd-lbd-only", ("lines",), "gt"), ("method2", ("points", "lines", "both"), "gt"),
-        ("method1", ("both",), "gt"), ("xfeat+lighterglue", ("points",), "gt"), ("orbslam3", ("points",), "none"))
+        ("orb+lsd-lbd", ("points", "lines", "both"), "gt"),
+        ("sift+lsd-lbd", ("both",), "gt"),
+        ("lsd-lbd-only", ("lines",), "gt"),
+        ("method2", ("points", "lines", "both"), "gt"),
+        ("method1", ("both",), "gt"),
+        ("xfeat+lighterglue", ("points",), "gt"),
+        ("orbslam3", ("points",), "none"),
+    )
     cfg = vm.builtin_config()
-    assert cfg.point_entries == (("orb+lsd-lbd", "ORB + MNN"), ("sift+lsd-lbd", "SIFT + MNN"),
-                                 ("xfeat+mnn", "XFeat + MNN"), ("xfeat+lighterglue", "XFeat + LighterGlue"),
-                                 ("method2", "XFeat + P-point GNN"))
-    assert cfg.line_entries == (("orb+lsd-lbd", "LSD + LBD"), ("method1", "LSD + SOLD2-style NW"),
-                                ("method2", "LSD + L-point GNN + vote"))
+    assert cfg.point_entries == (
+        ("orb+lsd-lbd", "ORB + MNN"),
+        ("sift+lsd-lbd", "SIFT + MNN"),
+        ("xfeat+mnn", "XFeat + MNN"),
+        ("xfeat+lighterglue", "XFeat + LighterGlue"),
+        ("method2", "XFeat + P-point GNN"),
+    )
+    assert cfg.line_entries == (
+        ("orb+lsd-lbd", "LSD + LBD"),
+        ("method1", "LSD + SOLD2-style NW"),
+        ("method2", "LSD + L-point GNN + vote"),
+    )
 
 
 def test_listing_learned_methods_imports_no_torch():
-    code = ("import sys\nfrom plvo_bench.vo.methods import find_method, list_methods\n"
-            "assert 'method2' in list_methods() and find_method('method1').modules\n"
-            "assert 'torch' not in sys.modules, 'torch imported'\n")
+    code = (
+        "import sys\nfrom plvo_bench.vo.methods import find_method, list_methods\n"
+        "assert 'method2' in list_methods() and find_method('method1').modules\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 0, r.stderr
 
 
 def test_suite_and_rows_from_config(tmp_path, monkeypatch):
-    cfg = load_config(None, ['suite.orb.modes=["points"]', 'suite."lsd-lbd-only".mask="none"',
-                             'leaderboard.points.orb="ORB alone"'])
+    cfg = load_config(
+        None, ['suite.orb.modes=["points"]', 'suite."lsd-lbd-only".mask="none"', 'leaderboard.points.orb="ORB alone"']
+    )
     with use_config(cfg):
         suite = mj.available_suite(cfg.suite)
         pts, lns = entries_for_methods(None, cfg.point_entries, cfg.line_entries)
@@ -209,6 +284,7 @@ def test_suite_and_rows_from_config(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- external peers
+
 
 def test_orbslam3_is_a_method_entry_like_any_other(monkeypatch):
     spec = find_method("orbslam3")
@@ -237,13 +313,22 @@ def test_a_second_peer_entry_reuses_the_runner_with_its_conf(monkeypatch):
         return VOResult("orbslam3", "points", mask, np.zeros(0), np.zeros((0, 4, 4)), [], {})
 
     monkeypatch.setattr(orbslam, "run_orbslam3_method", fake)
-    cfg = load_config(None, ['methods.orbslam3-2k.runner="plvo_bench.harness.orbslam:orbslam3_runner"',
-                             'methods.orbslam3-2k.masks=["none"]', 'methods.orbslam3-2k.mode="points"',
-                             "methods.orbslam3-2k.conf.n_features=2000"])
+    cfg = load_config(
+        None,
+        [
+            'methods.orbslam3-2k.runner="plvo_bench.harness.orbslam:orbslam3_runner"',
+            'methods.orbslam3-2k.masks=["none"]',
+            'methods.orbslam3-2k.mode="points"',
+            "methods.orbslam3-2k.conf.n_features=2000",
+        ],
+    )
     with use_config(cfg):
         res = external_runner("orbslam3-2k")(None, "orbslam3-2k", "both", "none", config={"fps": 10.0})
         notes = __import__("plvo_bench.harness.report", fromlist=["peer_notes"]).peer_notes(
-            [{"method": "orbslam3", "condition": "fog", "metrics": {"config": {"vocab": {"source": "s"}}}},
-             {"method": "orb", "condition": "fog", "metrics": {}}])
+            [
+                {"method": "orbslam3", "condition": "fog", "metrics": {"config": {"vocab": {"source": "s"}}}},
+                {"method": "orb", "condition": "fog", "metrics": {}},
+            ]
+        )
     assert seen["config"] == {"n_features": 2000, "fps": 10.0} and res.method == "orbslam3-2k"
     assert len(notes) == 1 and notes[0].startswith("ORB-SLAM3 (fog): its bag-of-words vocabulary is NOT")

@@ -1,5 +1,6 @@
 """Nightly regression gate: marks from constructed records (no rendering), JUnit, config,
 benchmark ratios, and one end-to-end run through the CLI on the tiny suite."""
+
 from __future__ import annotations
 
 import json
@@ -24,10 +25,17 @@ BASE_TRACKED = np.array([90.0, 85.0, 95.0, 80.0, 88.0, 92.0])
 
 
 def _record(ate=BASE_ATE, tracked=BASE_TRACKED, failed=(), keys=None, method="m/both") -> dict:
-    runs = [{"method": method, "condition": "clear", "sequence": d, "key": (keys or {}).get(d, f"k{d}"),
-             "ok": d not in failed, "metrics": {} if d in failed else
-             {"ate_rmse_m": float(a), "tracked_pct": float(t), "fps": 10.0}}
-            for d, a, t in zip(DRIVES, ate, tracked)]
+    runs = [
+        {
+            "method": method,
+            "condition": "clear",
+            "sequence": d,
+            "key": (keys or {}).get(d, f"k{d}"),
+            "ok": d not in failed,
+            "metrics": {} if d in failed else {"ate_rmse_m": float(a), "tracked_pct": float(t), "fps": 10.0},
+        }
+        for d, a, t in zip(DRIVES, ate, tracked)
+    ]
     return {"suite": "s", "created": "2025-01-01T00:00:00Z", "machine": {"id": "m"}, "runs": runs}
 
 
@@ -46,8 +54,9 @@ def test_seeded_regression_flagged():
 def test_unchanged_reruns_not_flagged():
     rng = np.random.default_rng(7)
     for _ in range(3):  # run-to-run noise of 1 %: below every threshold
-        cur = _record(ate=BASE_ATE * (1 + 0.01 * rng.standard_normal(6)),
-                      tracked=BASE_TRACKED + 0.2 * rng.standard_normal(6))
+        cur = _record(
+            ate=BASE_ATE * (1 + 0.01 * rng.standard_normal(6)), tracked=BASE_TRACKED + 0.2 * rng.standard_normal(6)
+        )
         flags = compare(cur, _record(), GATE)
         assert {f["mark"] for f in flags} == {"ok"} and not gate_failed(flags)
 
@@ -85,10 +94,27 @@ def test_not_comparable():
 
 
 def test_stochastic_median_and_speed_ratios():
-    rs = [{"method": "p/points", "condition": "c", "sequence": "d", "key": "k", "ok": True,
-           "metrics": {"ate_rmse_m": v, "cpu_s": 2.0, "n_frames": 4.0, "fps": 5.0}} for v in (1.0, 9.0, 2.0)]
-    rs.append({"method": "ref/points", "condition": "c", "sequence": "d", "key": "k", "ok": True,
-               "metrics": {"ate_rmse_m": 1.0, "cpu_s": 1.0, "n_frames": 4.0, "fps": 10.0}})
+    rs = [
+        {
+            "method": "p/points",
+            "condition": "c",
+            "sequence": "d",
+            "key": "k",
+            "ok": True,
+            "metrics": {"ate_rmse_m": v, "cpu_s": 2.0, "n_frames": 4.0, "fps": 5.0},
+        }
+        for v in (1.0, 9.0, 2.0)
+    ]
+    rs.append(
+        {
+            "method": "ref/points",
+            "condition": "c",
+            "sequence": "d",
+            "key": "k",
+            "ok": True,
+            "metrics": {"ate_rmse_m": 1.0, "cpu_s": 1.0, "n_frames": 4.0, "fps": 10.0},
+        }
+    )
     runs = merge_repeats(rs)
     peer = next(r for r in runs if r["method"] == "p/points")
     assert peer["metrics"]["ate_rmse_m"] == 2.0 and peer["repeats"] == 3  # median, not mean (4.0)
@@ -109,8 +135,9 @@ def test_junit_failures():
     failed = {(c.get("classname"), c.get("name")) for c in cases if c.find("failure") is not None}
     assert failed == {("s.m/both.clear", "ate_rmse_m"), ("s.m/both.all", "ate_rmse_m"), ("s.m/both.clear", "status")}
     assert root.get("failures") == "3"
-    unjudged = ET.fromstring(junit_xml({**rec, "aggregate": [{"method": "m", "condition": "c",
-                                                              "metrics": {"ate_rmse_m": 1.0}}]}, []))
+    unjudged = ET.fromstring(
+        junit_xml({**rec, "aggregate": [{"method": "m", "condition": "c", "metrics": {"ate_rmse_m": 1.0}}]}, [])
+    )
     assert unjudged.find(".//testcase/skipped") is not None
 
 
@@ -126,9 +153,13 @@ def test_gate_config_strict(tmp_path):
 
 def test_overrides():
     assert parse_override("orb+lsd-lbd:point_feature.max_keypoints=500") == (
-        "orb+lsd-lbd", ["point_feature", "max_keypoints"], 500)
+        "orb+lsd-lbd",
+        ["point_feature", "max_keypoints"],
+        500,
+    )
     assert config_for("orb+lsd-lbd/both", ["orb+lsd-lbd:point_feature.max_keypoints=500", "sift:stereo.x=1"]) == {
-        "point_feature": {"max_keypoints": 500}}
+        "point_feature": {"max_keypoints": 500}
+    }
     assert config_for("sift/points", ["orb:point_feature.max_keypoints=5"]) is None
     with pytest.raises(PlvoError, match="SECTION.KEY"):
         parse_override("max_keypoints=5")
@@ -139,11 +170,24 @@ def _bench_json(path: Path, slow: float, seed: int) -> Path:
 
     def item(name, stage, method, t):
         data = (t * (1 + 0.02 * rng.standard_normal(20))).tolist()
-        return {"name": name, "group": None, "extra_info": {"stage": stage, "method": method},
-                "stats": {"median": float(np.median(data)), "data": data}}
-    path.write_text(json.dumps({"benchmarks": [item("vo_ref", "vo", "orb+lsd-lbd/points", 0.05),
-                                               item("vo_x", "vo", "x/both", 0.08 * slow),
-                                               item("match", "matcher", "points/mnn", 0.001)]}))
+        return {
+            "name": name,
+            "group": None,
+            "extra_info": {"stage": stage, "method": method},
+            "stats": {"median": float(np.median(data)), "data": data},
+        }
+
+    path.write_text(
+        json.dumps(
+            {
+                "benchmarks": [
+                    item("vo_ref", "vo", "orb+lsd-lbd/points", 0.05),
+                    item("vo_x", "vo", "x/both", 0.08 * slow),
+                    item("match", "matcher", "points/mnn", 0.001),
+                ]
+            }
+        )
+    )
     return path
 
 
@@ -162,16 +206,40 @@ def test_end_to_end_tiny_suite(tmp_path):
     regression (ORB capped at 10 keypoints, about half what the smallest tiny drive finds) -> exit 3."""
     from plvo_bench.cli import main
 
-    common = ["--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "out"), "--baselines",
-              str(tmp_path / "bl"), "--history", str(tmp_path / "h.sqlite"), "--methods", "orb", "--workers", "1"]
+    common = [
+        "--cache",
+        str(tmp_path / "cache"),
+        "--out",
+        str(tmp_path / "out"),
+        "--baselines",
+        str(tmp_path / "bl"),
+        "--history",
+        str(tmp_path / "h.sqlite"),
+        "--methods",
+        "orb",
+        "--workers",
+        "1",
+    ]
     assert main(["nightly", str(ROOT / "suites" / "tiny.toml"), *common]) == 0
     (rec,) = (tmp_path / "out" / "tiny").glob("*/record.json")
     assert main(["baseline", "accept", str(rec), "--baselines", str(tmp_path / "bl")]) == 0
     assert (tmp_path / "bl" / "tiny.json").is_file()
     for _ in range(3):
         assert main(["nightly", str(ROOT / "suites" / "tiny.toml"), *common, "--baseline", "tiny"]) == 0
-    assert main(["nightly", str(ROOT / "suites" / "tiny.toml"), *common, "--baseline", "tiny",
-                 "--set", "orb:point_feature.max_keypoints=10"]) == 3
+    assert (
+        main(
+            [
+                "nightly",
+                str(ROOT / "suites" / "tiny.toml"),
+                *common,
+                "--baseline",
+                "tiny",
+                "--set",
+                "orb:point_feature.max_keypoints=10",
+            ]
+        )
+        == 3
+    )
     newest = max((tmp_path / "out" / "tiny").glob("*/junit.xml"), key=lambda p: p.parent.name)
     failures = ET.parse(newest).getroot().findall(".//failure")
     assert any("point_detections_per_pair" in f.get("message", "") or f.get("type") == "regressed" for f in failures)

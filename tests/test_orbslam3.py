@@ -3,6 +3,7 @@
 The tracking tests drive ORB-SLAM3 (optional GPL extra ``pyorbslam3``) through an exactly
 ray-cast synthetic stereo corridor with known poses (textured ground and walls).
 """
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -13,11 +14,17 @@ import pytest
 
 from plvo_bench.conventions import Intrinsics, StereoRig, look_at
 from plvo_bench.errors import PlvoError
-from plvo_bench.vo.orb_vocab import (VocabConfig, VocabularyError, orb_descriptors,
-                                     parse_vocabulary, train_vocabulary, vocab_info)
-
+from plvo_bench.vo.orb_vocab import (
+    VocabConfig,
+    VocabularyError,
+    orb_descriptors,
+    parse_vocabulary,
+    train_vocabulary,
+    vocab_info,
+)
 
 # ----------------------------------------------------------------------------- synthetic drive
+
 
 def _texture(rng: np.random.Generator, size: int = 512) -> np.ndarray:
     """Random grey rectangles: plenty of FAST corners at every pyramid level."""
@@ -25,7 +32,7 @@ def _texture(rng: np.random.Generator, size: int = 512) -> np.ndarray:
     for _ in range(1500):
         x, y = rng.integers(0, size, 2)
         w, h = rng.integers(3, 30, 2)
-        tex[y:y + h, x:x + w] = rng.uniform(20, 235)
+        tex[y : y + h, x : x + w] = rng.uniform(20, 235)
     return cv2.GaussianBlur(tex, (0, 0), 0.8)
 
 
@@ -37,15 +44,19 @@ def _render(K: Intrinsics, T_wc: np.ndarray, texs, half_width=4.0, wall_h=8.0, f
     d = rays.reshape(-1, 3) @ T_wc[:3, :3].T.astype(np.float32)
     o = T_wc[:3, 3].astype(np.float32)
     # (axis, plane value, texture axes, shade) of ground, left wall, right wall, end wall
-    planes = [(2, 0.0, (0, 1), 0.8), (0, -half_width, (1, 2), 1.0), (0, half_width, (1, 2), 0.9),
-              (1, far, (0, 2), 0.7)]
+    planes = [(2, 0.0, (0, 1), 0.8), (0, -half_width, (1, 2), 1.0), (0, half_width, (1, 2), 0.9), (1, far, (0, 2), 0.7)]
     ts = []
     for ax, val, _, _ in planes:
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (val - o[ax]) / d[:, ax]
         p = o + t[:, None] * d
-        inside = ((t > 1e-6) & (p[:, 2] >= -1e-4) & (p[:, 2] <= wall_h)
-                  & (np.abs(p[:, 0]) <= half_width + 1e-4) & (p[:, 1] <= far + 1e-4))
+        inside = (
+            (t > 1e-6)
+            & (p[:, 2] >= -1e-4)
+            & (p[:, 2] <= wall_h)
+            & (np.abs(p[:, 0]) <= half_width + 1e-4)
+            & (p[:, 1] <= far + 1e-4)
+        )
         ts.append(np.where(inside, t, np.inf))
     ts = np.stack(ts)
     which = np.argmin(ts, 0)
@@ -57,11 +68,11 @@ def _render(K: Intrinsics, T_wc: np.ndarray, texs, half_width=4.0, wall_h=8.0, f
         s = tex.shape[0]
         m = len(sel)
         rows = -(-m // 4096) if m else 0  # cv2.remap maps must stay below 32767 columns
-        mx, my = (np.resize(np.mod(p[:, c] / texel, s).astype(np.float32), rows * 4096).reshape(rows, 4096)
-                  for c in (a, b))
+        mx, my = (
+            np.resize(np.mod(p[:, c] / texel, s).astype(np.float32), rows * 4096).reshape(rows, 4096) for c in (a, b)
+        )
         if m:
-            img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_WRAP).reshape(-1)[:m] * shade
+            img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1)[:m] * shade
     return np.clip(img, 0, 255).astype(np.uint8).reshape(H, W)
 
 
@@ -85,8 +96,9 @@ class SyntheticDrive:
     def frame(self, i):
         if i not in self._frames:  # several tests read the same frames: render once
             T, K = self.poses_left[i], self.rig.intrinsics
-            self._frames[i] = SimpleNamespace(left=_render(K, T, self.texs),
-                                              right=_render(K, self.rig.right_pose(T), self.texs))
+            self._frames[i] = SimpleNamespace(
+                left=_render(K, T, self.texs), right=_render(K, self.rig.right_pose(T), self.texs)
+            )
         return self._frames[i]
 
 
@@ -104,20 +116,21 @@ def vocab(drive, tmp_path_factory):
 
 # ----------------------------------------------------------------------------- vocabulary
 
+
 def test_vocabulary_format_roundtrip(vocab, drive):
     text = vocab.read_text()
     assert not text.endswith("\n"), "ORB-SLAM's loader would read a bogus node"
     assert text.split("\n")[0].split() == ["10", "2", "0", "0"]
     v = parse_vocabulary(vocab)
     k, L = 10, 2
-    assert len(v.parents) == sum(k ** l for l in range(1, L + 1))  # full tree: 10 + 100 nodes
+    assert len(v.parents) == sum(k**l for l in range(1, L + 1))  # full tree: 10 + 100 nodes
     depth = np.zeros(len(v.parents) + 1, int)
     for i, p in enumerate(v.parents, start=1):
         depth[i] = depth[p] + 1
     has_child = np.zeros(len(v.parents) + 1, bool)
     has_child[v.parents] = True
     np.testing.assert_array_equal(v.is_leaf, ~has_child[1:])  # leaf flag <=> no children
-    assert np.all(depth[1:][v.is_leaf] == L) and v.n_words == k ** L
+    assert np.all(depth[1:][v.is_leaf] == L) and v.n_words == k**L
     assert np.all(np.bincount(v.parents) == k)  # every inner node has exactly k children
     # smoothed idf: every word > 0 (ORB-SLAM drops features of weight-0 words), inner nodes 0
     assert np.all(v.weights[v.is_leaf] > 0) and np.all(v.weights[~v.is_leaf] == 0)
@@ -161,6 +174,7 @@ def test_vocabulary_bad_input(tmp_path):
 
 # ----------------------------------------------------------------------------- ORB-SLAM3
 
+
 def test_orbslam3_tracks_synthetic_drive(drive, vocab, tmp_path):
     pytest.importorskip("pyorbslam3")
     from plvo_bench.vo.orbslam3 import run_orbslam3
@@ -172,7 +186,7 @@ def test_orbslam3_tracks_synthetic_drive(drive, vocab, tmp_path):
     assert tracked >= n - 2, [r.status for r in res.records]
     np.testing.assert_allclose(res.T_world_left[0], drive.poses_left[0], atol=1e-4)
     err = np.linalg.norm(res.T_world_left[:, :3, 3] - drive.poses_left[:, :3, 3], axis=1)
-    ate = float(np.sqrt(np.mean(err ** 2)))
+    ate = float(np.sqrt(np.mean(err**2)))
     assert ate < 0.15, f"ATE {ate:.3f} m over a {n * 0.3:.0f} m drive"  # measured ~0.07 m
     assert all(r.timings["track"] > 0 for r in res.records)
     assert np.median([r.n_point_inliers for r in res.records]) > 100
@@ -183,12 +197,18 @@ def test_orbslam3_bad_settings_clear_error(drive, vocab, tmp_path):
     pytest.importorskip("pyorbslam3")
     from plvo_bench.vo.orbslam3 import run_orbslam3
 
-    short = SimpleNamespace(rig=drive.rig, timestamps=drive.timestamps[:3],
-                            poses_left=drive.poses_left[:3], frame=drive.frame)
+    short = SimpleNamespace(
+        rig=drive.rig, timestamps=drive.timestamps[:3], poses_left=drive.poses_left[:3], frame=drive.frame
+    )
     # ORB-SLAM3 ends the child process, not us; its own complaint is in the message
     with pytest.raises(PlvoError, match=r"exit code .*Camera\.fx parameter"):
-        run_orbslam3(short, vocab_path=vocab, out_dir=tmp_path, timeout_s=60,
-                     config={"extra_settings": {"Camera.fx": "not-a-number"}})
+        run_orbslam3(
+            short,
+            vocab_path=vocab,
+            out_dir=tmp_path,
+            timeout_s=60,
+            config={"extra_settings": {"Camera.fx": "not-a-number"}},
+        )
 
 
 def test_orbslam3_bad_vocabulary_clear_error(drive, tmp_path):
@@ -197,8 +217,9 @@ def test_orbslam3_bad_vocabulary_clear_error(drive, tmp_path):
 
     bad = tmp_path / "voc.txt"
     bad.write_text("99 2 0 0")  # k outside ORB-SLAM's accepted 0..20
-    short = SimpleNamespace(rig=drive.rig, timestamps=drive.timestamps[:3],
-                            poses_left=drive.poses_left[:3], frame=drive.frame)
+    short = SimpleNamespace(
+        rig=drive.rig, timestamps=drive.timestamps[:3], poses_left=drive.poses_left[:3], frame=drive.frame
+    )
     with pytest.raises(PlvoError, match="exit code 255: Vocabulary loading failure") as e:
         run_orbslam3(short, vocab_path=bad, out_dir=tmp_path / "run", timeout_s=60)
     assert str(bad) in str(e.value)
@@ -206,17 +227,20 @@ def test_orbslam3_bad_vocabulary_clear_error(drive, tmp_path):
 
 # ----------------------------------------------------------------------------- harness
 
+
 def _short(drive, n):
-    return SimpleNamespace(rig=drive.rig, timestamps=drive.timestamps[:n],
-                           poses_left=drive.poses_left[:n], frame=drive.frame)
+    return SimpleNamespace(
+        rig=drive.rig, timestamps=drive.timestamps[:n], poses_left=drive.poses_left[:n], frame=drive.frame
+    )
 
 
 def test_method_trains_vocab_and_tracks(drive, tmp_path):
     pytest.importorskip("pyorbslam3")
     from plvo_bench.harness.orbslam import run_orbslam3_method
 
-    res = run_orbslam3_method(_short(drive, 12), tmp_path / "raw", progress=False,
-                              vocab={"cache_dir": tmp_path / "cache", "stride": 4})
+    res = run_orbslam3_method(
+        _short(drive, 12), tmp_path / "raw", progress=False, vocab={"cache_dir": tmp_path / "cache", "stride": 4}
+    )
     assert res.config["vocab"]["source"].startswith("trained from this sequence")
     assert res.config["vocab"]["params"]["n_images"] == 3  # frames 0, 4, 8
     assert sum(r.tracked for r in res.records) >= 11
@@ -237,8 +261,7 @@ def test_missing_extra_names_install(monkeypatch, drive):
     from plvo_bench.harness.orbslam import run_orbslam3_method
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name == "pyorbslam3" else real(name, *a))
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pyorbslam3" else real(name, *a))
     with pytest.raises(PlvoError, match=r"pip install 'plvo-bench\[orbslam3\]'"):
         run_orbslam3_method(_short(drive, 3))
 
@@ -250,8 +273,9 @@ def test_orb_vocab_cli_registers(tmp_path):
 
     ap = argparse.ArgumentParser()
     register(ap.add_subparsers(dest="command"))
-    a = ap.parse_args(["orb-vocab", "seqA", "seqB", "--k", "8", "--levels", "3", "--seed", "7",
-                       "--out", str(tmp_path / "v.txt")])
+    a = ap.parse_args(
+        ["orb-vocab", "seqA", "seqB", "--k", "8", "--levels", "3", "--seed", "7", "--out", str(tmp_path / "v.txt")]
+    )
     assert (a.k, a.levels, a.seed, len(a.sequences)) == (8, 3, 7, 2) and callable(a.func)
 
 
@@ -260,17 +284,27 @@ def test_assemble_fallback_and_new_map_reanchor():
     from plvo_bench.vo.orbslam3 import assemble_result
 
     n = 16  # constant-velocity GT (0.5 m/frame along x, slow yaw): prediction is exact
-    gt = np.stack([make_pose(cv2.Rodrigues(np.array([0.0, 0.02 * i, 0.0]))[0], [0.5 * i, 0, 0])
-                   @ make_pose(np.eye(3), [1.0, 2.0, 3.0]) for i in range(n)])
+    gt = np.stack(
+        [
+            make_pose(cv2.Rodrigues(np.array([0.0, 0.02 * i, 0.0]))[0], [0.5 * i, 0, 0])
+            @ make_pose(np.eye(3), [1.0, 2.0, 3.0])
+            for i in range(n)
+        ]
+    )
     gt = np.stack([gt[0] @ np.linalg.matrix_power(invert(gt[0]) @ gt[1], i) for i in range(n)])
     rel = np.stack([invert(gt[0]) @ g for g in gt])  # ORB-SLAM3 world = first camera
     valid = np.ones(n, bool)
     valid[[6, 7]] = False  # lost for two frames ...
     rel[8:] = np.stack([invert(gt[8]) @ g for g in gt[8:]])  # ... then a new map at frame 8
-    track = {"pose_valid": valid, "pose_wc": rel,
-             "state": np.array(["LOST" if not v else "OK" for v in valid]),
-             "num_tracked_points": np.full(n, 200), "t_track": np.full(n, 0.01),
-             "kpts": np.zeros((0, 2), np.float32), "kpt_offsets": np.zeros(n + 1, np.int64)}
+    track = {
+        "pose_valid": valid,
+        "pose_wc": rel,
+        "state": np.array(["LOST" if not v else "OK" for v in valid]),
+        "num_tracked_points": np.full(n, 200),
+        "t_track": np.full(n, 0.01),
+        "kpts": np.zeros((0, 2), np.float32),
+        "kpt_offsets": np.zeros(n + 1, np.int64),
+    }
     res = assemble_result(track, np.arange(n) * 0.1, gt[0])
     status = [r.status for r in res.records]
     assert status[0] == "init" and status[6:9] == ["fallback"] * 3 and set(status[9:]) == {"ok"}
@@ -292,8 +326,7 @@ def test_method_on_a_written_sequence_dir(drive, vocab, tmp_path):
     for i in range(n):
         f = drive.frame(i)
         zero_d, zero_i = np.zeros((K.height, K.width), np.float32), np.zeros((K.height, K.width), np.uint16)
-        w.write_frame(i, FrameData(f.left, f.right, zero_d, zero_d, zero_i, zero_i,
-                                   Lines2D.empty(), Lines2D.empty()))
+        w.write_frame(i, FrameData(f.left, f.right, zero_d, zero_d, zero_i, zero_i, Lines2D.empty(), Lines2D.empty()))
     w.finalize()
     seq_dir = tmp_path / "data" / "corridor" / "clear"
     res = run_orbslam3_method(seq_dir, tmp_path / "raw", vocab_path=vocab, progress=False)
@@ -311,8 +344,11 @@ def test_too_many_pyramid_levels_for_tiny_images(drive, vocab, tmp_path):
     # by default the level count is capped to what the image allows, 8 for normal sizes
     assert pyramid_levels(96, 72, OrbSlamConfig()) == 5
     assert pyramid_levels(640, 480, OrbSlamConfig()) == 8
-    tiny = SimpleNamespace(rig=StereoRig(Intrinsics.from_fov(96, 72, 70.0), 0.3),
-                           timestamps=drive.timestamps[:3], poses_left=drive.poses_left[:3],
-                           frame=drive.frame)
+    tiny = SimpleNamespace(
+        rig=StereoRig(Intrinsics.from_fov(96, 72, 70.0), 0.3),
+        timestamps=drive.timestamps[:3],
+        poses_left=drive.poses_left[:3],
+        frame=drive.frame,
+    )
     with pytest.raises(PlvoError, match=r"nLevels: expected <= 5 for 96x72"):
         run_orbslam3(tiny, vocab_path=vocab, out_dir=tmp_path, timeout_s=30, config={"n_levels": 8})

@@ -1,19 +1,18 @@
 """End-to-end render pipeline on the tiny scenario: exact GT, resume, determinism, CLI errors."""
+
 from __future__ import annotations
 
 import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
-import pytest
 
 from plvo_bench.cli import main as cli_main
-from plvo_bench.conventions import invert, project_world, transform
+from plvo_bench.conventions import project_world, transform
 from plvo_bench.dataset.reader import Sequence
 from plvo_bench.harness.render_job import render_scenario
-
-from pathlib import Path
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 
@@ -57,8 +56,9 @@ def test_gt_lines_are_projections_of_the_3d_lines(tiny_clear):
     lines3d = seq.lines3d_at(2)
     ep = {int(i): e for i, e in zip(lines3d.line_id, lines3d.endpoints)}
     checked = 0
-    for seg, lid, e3, tr in zip(f.lines_left.segments, f.lines_left.line_id, f.lines_left.endpoints3d,
-                                f.lines_left.t_range):
+    for seg, lid, e3, tr in zip(
+        f.lines_left.segments, f.lines_left.line_id, f.lines_left.endpoints3d, f.lines_left.t_range
+    ):
         # 3D endpoints of the piece lie on the GT 3D line at the recorded parameters...
         a, b = ep[int(lid)]
         np.testing.assert_allclose(e3, [a + tr[0] * (b - a), a + tr[1] * (b - a)], atol=1e-6)
@@ -110,8 +110,14 @@ def test_gt_lines_lie_on_image_edges_in_clear(tmp_path):
 
     segs = f.lines_left.segments
     rng = np.random.default_rng(0)
-    rand = np.column_stack([rng.uniform(0, 95, len(segs)), rng.uniform(0, 71, len(segs)),
-                            rng.uniform(0, 95, len(segs)), rng.uniform(0, 71, len(segs))])
+    rand = np.column_stack(
+        [
+            rng.uniform(0, 95, len(segs)),
+            rng.uniform(0, 71, len(segs)),
+            rng.uniform(0, 95, len(segs)),
+            rng.uniform(0, 71, len(segs)),
+        ]
+    )
     assert mean_grad(segs) > 2.0 * mean_grad(rand)
 
 
@@ -123,8 +129,7 @@ def test_resume_skips_finished_frames_and_is_deterministic(tmp_path, tiny_root):
     # Simulate a kill in the middle of frame 2: its image is gone, a temp file is left over.
     (d / "left" / "000002.png").unlink()
     (d / "left" / ".000002.png.abc.tmp.png").write_bytes(b"half")
-    stats = render_scenario(TINY, out, conditions=["clear"], frames=3, progress=False,
-                            cache_dir=tiny_root / ".cache")
+    stats = render_scenario(TINY, out, conditions=["clear"], frames=3, progress=False, cache_dir=tiny_root / ".cache")
     assert stats["clear"].frames_rendered == 1 and stats["clear"].frames_skipped == 2
     assert not list(d.rglob("*.tmp*")), "stale temporary files are cleaned"
     after = json.loads((d / "manifest.json").read_text())["files"]
@@ -165,8 +170,11 @@ def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
     assert (tmp_path / "tiny" / "preview.png").is_file()
     assert (tmp_path / "res" / "report.md").is_file()
     runs = sorted((tmp_path / "tiny" / "runs" / "clear").iterdir())
-    assert [r.name for r in runs] == ["orb-lsd-lbd__both__mask-gt", "orb-lsd-lbd__lines__mask-gt",
-                                      "orb-lsd-lbd__points__mask-gt"]
+    assert [r.name for r in runs] == [
+        "orb-lsd-lbd__both__mask-gt",
+        "orb-lsd-lbd__lines__mask-gt",
+        "orb-lsd-lbd__points__mask-gt",
+    ]
     m = json.loads((runs[0] / "metrics.json").read_text())
     assert m["method"] == "orb+lsd-lbd" and m["condition"] == "clear"
 
@@ -181,8 +189,15 @@ def test_gt_correspondences_are_photometrically_consistent(tiny_clear):
     seq = Sequence.open(tiny_clear)
     a, b = seq.frame(1), seq.frame(2)
     grid = seq.intrinsics.pixel_grid().reshape(-1, 2)
-    uv_b, valid = gt_point_matches(grid, a.depth_left, a.T_world_left, seq.intrinsics, b.depth_left,
-                                   b.T_world_left, ignore_mask_a=a.dynamic_mask_left)
+    uv_b, valid = gt_point_matches(
+        grid,
+        a.depth_left,
+        a.T_world_left,
+        seq.intrinsics,
+        b.depth_left,
+        b.T_world_left,
+        ignore_mask_a=a.dynamic_mask_left,
+    )
     assert valid.mean() > 0.3
     ia = cv2.GaussianBlur(a.left.astype(np.float32), (0, 0), 0.7)
     ib = cv2.GaussianBlur(b.left.astype(np.float32), (0, 0), 0.7)

@@ -1,6 +1,7 @@
 """Plug-ins (plvo_bench.plugins): the example package under tests/plugin_example installed into
 a temporary folder and found through its entry point, ranked by the real CLI; interface checks,
 names, weights."""
+
 from __future__ import annotations
 
 import json
@@ -36,8 +37,25 @@ def installed(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("plugin")
     src, target = tmp / "src", tmp / "site"
     shutil.copytree(EXAMPLE, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--no-index",
-                    "--target", str(target), str(src)], check=True, capture_output=True, text=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "--target",
+            str(target),
+            str(src),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     # a second, broken distribution beside it: its entry point names a module that is not there
     broken = target / BROKEN_DIST
     broken.mkdir()
@@ -59,10 +77,28 @@ def test_example_is_not_importable_without_the_install():
 def test_example_plugin_ranks_on_the_leaderboard(installed, tiny_root, tmp_path):
     out = tmp_path / "board"
     before = _files(tiny_root)
-    r = subprocess.run(CLI + ["leaderboard", str(tiny_root / "tiny"), "--methods", "orb+lsd-lbd",
-                              "--matcher", "spatial-mnn", "--matcher", "geom-nn", "--out", str(out),
-                              "--max-pairs", "2", "--no-progress"],
-                       env=_env(installed), capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        CLI
+        + [
+            "leaderboard",
+            str(tiny_root / "tiny"),
+            "--methods",
+            "orb+lsd-lbd",
+            "--matcher",
+            "spatial-mnn",
+            "--matcher",
+            "geom-nn",
+            "--out",
+            str(out),
+            "--max-pairs",
+            "2",
+            "--no-progress",
+        ],
+        env=_env(installed),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "plvo_no_such_module" in r.stderr  # the broken plug-in is reported, not fatal
     data = json.loads((out / "leaderboard.json").read_text())
@@ -81,10 +117,17 @@ def test_example_plugin_ranks_on_the_leaderboard(installed, tiny_root, tmp_path)
         assert b["M"] == b["counts"]["matches"] and (b["precision"] is None or 0 <= b["precision"] <= 1)
     assert sum(res[p_label][c]["M"] for c in data["conditions"]) > 0
     # built-in numbers are those of a run without any plug-in
-    ref = lb.leaderboard([tiny_root / "tiny"], tmp_path / "ref", point_entries=[("orb+lsd-lbd", "ORB + MNN")],
-                         line_entries=[], max_pairs=2, progress=False)
-    assert {c: v["counts"] for c, v in ref["points"]["results"]["ORB + MNN"].items()} == \
-        {c: v["counts"] for c, v in res["ORB + MNN"].items()}
+    ref = lb.leaderboard(
+        [tiny_root / "tiny"],
+        tmp_path / "ref",
+        point_entries=[("orb+lsd-lbd", "ORB + MNN")],
+        line_entries=[],
+        max_pairs=2,
+        progress=False,
+    )
+    assert {c: v["counts"] for c, v in ref["points"]["results"]["ORB + MNN"].items()} == {
+        c: v["counts"] for c, v in res["ORB + MNN"].items()
+    }
     html = (out / "leaderboard.html").read_text()
     assert 'class="plugin"' in html and "ORB + spatial MNN (plug-in)" in html
     assert _files(out) == {"leaderboard.json", "leaderboard.md", "leaderboard.png", "leaderboard.html"}
@@ -96,17 +139,35 @@ def test_example_method_runs_as_a_vo_method(installed, tiny_clear, tmp_path):
     r = subprocess.run(CLI + ["methods"], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "orb+geom" in r.stdout, r.stderr
     run = tmp_path / "run"
-    r = subprocess.run(CLI + ["run", "orb+geom", str(tiny_clear), "--mask", "gt", "--out", str(run), "--no-verify"],
-                       env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        CLI + ["run", "orb+geom", str(tiny_clear), "--mask", "gt", "--out", str(run), "--no-verify"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     m = json.loads((run / "metrics.json").read_text())
     assert m["method"] == "orb+geom" and m["matching"]["points"]["matches"] > 0
 
 
 def test_unknown_matcher_names_the_choices_and_the_broken_plugin(installed, tiny_root, tmp_path):
-    r = subprocess.run(CLI + ["leaderboard", str(tiny_root / "tiny"), "--matcher", "no-such", "--out",
-                              str(tmp_path / "o"), "--no-progress"],
-                       env=_env(installed), capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        CLI
+        + [
+            "leaderboard",
+            str(tiny_root / "tiny"),
+            "--matcher",
+            "no-such",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-progress",
+        ],
+        env=_env(installed),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     err = r.stderr.strip().splitlines()[-1]
     assert "--matcher 'no-such'" in err and "spatial-mnn" in err and "orb+lsd-lbd" in err
@@ -114,6 +175,7 @@ def test_unknown_matcher_names_the_choices_and_the_broken_plugin(installed, tiny
 
 
 # ----------------------------------------------------------------------------- in process
+
 
 class _Twice:
     """Matches every keypoint of image 0 to keypoint 0 of image 1: not one-to-one."""
@@ -134,8 +196,14 @@ def test_plugin_output_is_checked(tiny_root, tmp_path):
     plugins.load_plugin("test_plugins:register_bad")
     assert plugins.load_plugin("test_plugins:register_bad").plugin == "test_plugins:register_bad"  # no-op twice
     with pytest.raises(plugins.PluginError, match=r"test_plugins:register_bad.*more than once"):
-        lb.leaderboard([tiny_root / "tiny" / "clear"], tmp_path, point_entries=[], line_entries=[],
-                       matchers=["test-plugin-twice"], progress=False)
+        lb.leaderboard(
+            [tiny_root / "tiny" / "clear"],
+            tmp_path,
+            point_entries=[],
+            line_entries=[],
+            matchers=["test-plugin-twice"],
+            progress=False,
+        )
 
 
 def test_check_functions_name_what_was_expected():
@@ -166,8 +234,12 @@ def test_names_labels_and_specs_are_checked():
         api.line_matcher("test-plugin-notcallable", 3)
     with pytest.raises(plugins.PluginError, match="unknown key"):
         api.method("test-plugin-method", point_feature="orb", point_matcher="mnn", mode="points", weights="x")
-    for spec, msg in (("nocolon", "expected 'module:object'"), ("plvo_no_such_mod:x", "cannot import"),
-                      ("plvo_bench:no_such_object", "has no attribute"), ("plvo_bench:__version__", "callable")):
+    for spec, msg in (
+        ("nocolon", "expected 'module:object'"),
+        ("plvo_no_such_mod:x", "cannot import"),
+        ("plvo_bench:no_such_object", "has no attribute"),
+        ("plvo_bench:__version__", "callable"),
+    ):
         with pytest.raises(plugins.PluginError, match=msg):
             plugins.load_plugin(spec)
 

@@ -1,5 +1,6 @@
 """FrameRecord files (plvo_bench.vo.records): every field round-trips, the entry order is the
 one of the files written so far, and records from before later fields load with defaults."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,21 +15,52 @@ from plvo_bench.vo.records import load_record, load_records, save_record, save_r
 from plvo_bench.vo.types import FrameRecord
 
 # the member order of records written before the field lists were derived from the dataclass
-SCHEMA1_ORDER = ["kpts_prev", "kpts_cur", "point_matches", "lines_prev", "lines_cur", "line_matches",
-                 "lines3d_idx", "lines3d_cur", "point_scores", "line_scores", "index", "n_point_inliers",
-                 "n_line_inliers", "n_stereo_points", "n_stereo_lines", "timestamp", "status", "timings",
-                 "ref_index"]
+SCHEMA1_ORDER = [
+    "kpts_prev",
+    "kpts_cur",
+    "point_matches",
+    "lines_prev",
+    "lines_cur",
+    "line_matches",
+    "lines3d_idx",
+    "lines3d_cur",
+    "point_scores",
+    "line_scores",
+    "index",
+    "n_point_inliers",
+    "n_line_inliers",
+    "n_stereo_points",
+    "n_stereo_lines",
+    "timestamp",
+    "status",
+    "timings",
+    "ref_index",
+]
 
 
 def _full_record() -> FrameRecord:
     rng = np.random.default_rng(0)
-    return FrameRecord(7, 0.7, "fallback", kpts_prev=rng.random((5, 2), np.float32),
-                       kpts_cur=rng.random((6, 2), np.float32), point_matches=np.array([[0, 1], [2, 3]]),
-                       lines_prev=rng.random((3, 4), np.float32), lines_cur=rng.random((2, 4), np.float32),
-                       line_matches=np.array([[1, 0]]), point_scores=np.array([0.5, 0.25], np.float32),
-                       line_scores=np.array([0.75], np.float32), n_point_inliers=2, n_line_inliers=1,
-                       n_stereo_points=4, n_stereo_lines=2, timings={"detect": 0.01, "total": 0.05},
-                       ref_index=5, lines3d_idx=np.array([0, 1]), lines3d_cur=rng.random((2, 2, 3)))
+    return FrameRecord(
+        7,
+        0.7,
+        "fallback",
+        kpts_prev=rng.random((5, 2), np.float32),
+        kpts_cur=rng.random((6, 2), np.float32),
+        point_matches=np.array([[0, 1], [2, 3]]),
+        lines_prev=rng.random((3, 4), np.float32),
+        lines_cur=rng.random((2, 4), np.float32),
+        line_matches=np.array([[1, 0]]),
+        point_scores=np.array([0.5, 0.25], np.float32),
+        line_scores=np.array([0.75], np.float32),
+        n_point_inliers=2,
+        n_line_inliers=1,
+        n_stereo_points=4,
+        n_stereo_lines=2,
+        timings={"detect": 0.01, "total": 0.05},
+        ref_index=5,
+        lines3d_idx=np.array([0, 1]),
+        lines3d_cur=rng.random((2, 2, 3)),
+    )
 
 
 def test_every_field_round_trips_in_the_schema1_order(tmp_path):
@@ -52,8 +84,7 @@ def test_unset_optional_fields_and_older_records(tmp_path):
     back = load_record(tmp_path / "r.npz")
     assert back.point_scores is None and back.ref_index is None and back.timings == {}
     # a record written before ref_index and the stereo lines existed
-    old = {k: v for k, v in np.load(tmp_path / "r.npz").items()
-           if k not in ("ref_index", "lines3d_idx", "lines3d_cur")}
+    old = {k: v for k, v in np.load(tmp_path / "r.npz").items() if k not in ("ref_index", "lines3d_idx", "lines3d_cur")}
     np.savez_compressed(tmp_path / "old.npz", **old)
     back = load_record(tmp_path / "old.npz")
     assert back.ref_index is None and back.lines3d_cur.shape == (0, 2, 3)

@@ -1,4 +1,5 @@
 """Render layer: variant choice, GT geometry, conditions, determinism, camera model."""
+
 from __future__ import annotations
 
 import os
@@ -7,12 +8,18 @@ import sys
 
 import numpy as np
 import pytest
+from helpers.render_world import make_test_world, texture_provider, view_pose
 
 from plvo_bench.conventions import Intrinsics, StereoRig, invert, project_world, transform
-from plvo_bench.render import (ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model,
-                               select_variant, sun_direction)
+from plvo_bench.render import (
+    ConditionRenderer,
+    GeometryRenderer,
+    RenderError,
+    apply_camera_model,
+    select_variant,
+    sun_direction,
+)
 from plvo_bench.render.camera_model import Exposure, luminance
-from helpers.render_world import make_test_world, view_pose, texture_provider
 from plvo_bench.render.variant import ENV_VAR, VARIANT_ORDER, resolve_request
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
 
@@ -27,8 +34,7 @@ def cond(kind: str, **kw) -> ConditionSpec:
 
 
 def colour(world, c, tmp_path, spp=4, seed=0, t=0.0, T=T0, frame=0, provider=texture_provider):
-    r = ConditionRenderer(world, RIG, c, RenderSpec(spp=spp), cache_dir=tmp_path, seed=seed,
-                          texture_provider=provider)
+    r = ConditionRenderer(world, RIG, c, RenderSpec(spp=spp), cache_dir=tmp_path, seed=seed, texture_provider=provider)
     return r, r.render(t, T, frame_index=frame)
 
 
@@ -47,6 +53,7 @@ def geo(world):
 
 
 # ----------------------------------------------------------------------------- variant
+
 
 def test_variant_selection_returns_working_variant():
     choice = select_variant("auto")
@@ -75,6 +82,7 @@ def test_env_override_selects_variant_in_fresh_process():
 
 
 # ----------------------------------------------------------------------------- geometry GT
+
 
 def test_zdepth_of_fronto_parallel_wall(world, geo):
     gt = geo.render(0.0, T0).left
@@ -140,6 +148,7 @@ def test_moving_actor_changes_only_its_pixels(world, geo):
 
 # ----------------------------------------------------------------------------- conditions
 
+
 def _contrast(lum, mask, bright):
     """Michelson contrast of cell means: averaging keeps Monte Carlo noise out of it."""
     hi, lo = lum[mask & bright].mean(), lum[mask & ~bright].mean()
@@ -173,17 +182,16 @@ def test_night_dark_but_bright_near_lamp(world, tmp_path):
     assert np.median(lum_night) < 0.05 * np.median(lum_day)
     uv, _ = project_world(K, T0, np.array([[5.0, -1.8, 0.0], [5.0, -1.8, 4.85]]))
     (ug, vg), (uh, vh) = np.rint(uv).astype(int)
-    pool = lum_night[vg - 3:vg + 4, ug - 3:ug + 4].mean()
+    pool = lum_night[vg - 3 : vg + 4, ug - 3 : ug + 4].mean()
     assert pool > 5 * np.median(lum_night)  # the lamp's light pool on the ground
     assert lum_night[vh, uh] > 5.0  # the emissive lamp head is visible
     _, lamps_off = colour(world, cond("night", lamps_on=False, headlights_on=False), tmp_path)
-    assert luminance(lamps_off.left)[vg - 3:vg + 4, ug - 3:ug + 4].mean() < 0.1 * pool
+    assert luminance(lamps_off.left)[vg - 3 : vg + 4, ug - 3 : ug + 4].mean() < 0.1 * pool
 
 
 def test_glare_saturates_near_sun_and_headlights(tmp_path):
     # no wall, a car driving towards the camera along y = 2
-    w = make_test_world(wall=False, with_lamp=False,
-                        car_path=np.array([[40.0, 2.0, 0.0], [-40.0, 2.0, 0.0]]))
+    w = make_test_world(wall=False, with_lamp=False, car_path=np.array([[40.0, 2.0, 0.0], [-40.0, 2.0, 0.0]]))
     c = cond("glare")
     _, hdr = colour(w, c, tmp_path, t=4.0)  # car front at about x = 18
     rng = np.random.default_rng(0)
@@ -194,11 +202,11 @@ def test_glare_saturates_near_sun_and_headlights(tmp_path):
     assert img[vs, us] == 255
     uv_hl, _ = project_world(K, T0, np.array([[40.0 - 20.0 + 2.01, 2.0 - 0.6, 0.7]]))
     uh, vh = np.rint(uv_hl[0]).astype(int)
-    assert img[vh - 1:vh + 2, uh - 1:uh + 2].max() == 255
+    assert img[vh - 1 : vh + 2, uh - 1 : uh + 2].max() == 255
     # bloom: the sun brightens its surroundings relative to no bloom
     no_bloom = apply_camera_model(hdr.left, cond("glare", bloom_strength=0.0), np.random.default_rng(0))
-    ring = img[vs + 4:vs + 8, us - 6:us + 6].astype(float).mean()
-    assert ring > no_bloom.gray_u8[vs + 4:vs + 8, us - 6:us + 6].astype(float).mean() + 5
+    ring = img[vs + 4 : vs + 8, us - 6 : us + 6].astype(float).mean()
+    assert ring > no_bloom.gray_u8[vs + 4 : vs + 8, us - 6 : us + 6].astype(float).mean() + 5
 
 
 def test_same_seed_same_image_and_traverse_update(world, tmp_path):
@@ -221,10 +229,18 @@ def test_same_seed_same_image_and_traverse_update(world, tmp_path):
 
 # ----------------------------------------------------------------------------- camera model
 
+
 def test_camera_model_exposure_noise_and_determinism():
     # fixed exposure 1 ms, gain 1: radiance 0.5 -> 0.5 * 4e6 * 1e-3 = 2000 electrons of 8000
-    c = cond("clear", exposure="0.001", gamma=1.0, sensitivity_e=4.0e6, full_well_e=8000.0,
-             read_noise_e=0.0, dark_current_e_s=0.0)
+    c = cond(
+        "clear",
+        exposure="0.001",
+        gamma=1.0,
+        sensitivity_e=4.0e6,
+        full_well_e=8000.0,
+        read_noise_e=0.0,
+        dark_current_e_s=0.0,
+    )
     hdr = np.full((64, 64, 3), 0.5, np.float32)
     img = apply_camera_model(hdr, c, np.random.default_rng(1))
     assert img.exposure == Exposure(0.001, 1.0)
@@ -250,10 +266,12 @@ def test_auto_exposure_prefers_time_then_gain_and_night_is_noisier():
     # a 300x darker scene: the exposure time saturates first, then the gain rises
     dark = apply_camera_model(hdr * 1e-3, c, rng)
     assert dark.exposure.time_s == c.max_exposure_s and 1.0 < dark.exposure.gain <= c.max_gain
+
     # same brightness after metering, but far fewer photons: more noise in 8-bit levels
     def noise(scale):
         a = apply_camera_model(hdr * scale, c, np.random.default_rng(3)).gray_u8.astype(float)
         return float(np.std(a - apply_camera_model(hdr * scale, c, None).gray_u8))
+
     assert noise(1e-3) > 2.0 * noise(0.3)  # ~sqrt(gain 6.4) more shot noise, plus read noise
     # beyond both limits the image stays dark instead of amplifying forever
     darker = apply_camera_model(hdr * 1e-6, c, None)

@@ -1,4 +1,5 @@
 """Report: paper-shaped tables hold the right numbers in the right cells; plots are written."""
+
 from __future__ import annotations
 
 import json
@@ -6,12 +7,12 @@ import json
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from test_eval import FakeSequence, FakeSequenceContrast, make_run
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.gt.visibility import VISIBLE_CONTRAST
 from plvo_bench.harness import report as rp
 from plvo_bench.harness import run as hr
-from test_eval import FakeSequence, FakeSequenceContrast, make_run
 
 K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o, 2o, 3o)
 
@@ -19,9 +20,13 @@ K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o
 @pytest.fixture
 def runs(tmp_path, monkeypatch):
     monkeypatch.setattr(hr, "open_sequence", lambda p: FakeSequence())
-    spec = [("street_fog", "m2", "both", 0.1), ("street_fog", "m2", "points", 0.2),
-            ("street_fog", "m1", "both", 0.3), ("street_clear", "m2", "both", 0.05),
-            ("street_clear", "m2", "lines", 0.4)]
+    spec = [
+        ("street_fog", "m2", "both", 0.1),
+        ("street_fog", "m2", "points", 0.2),
+        ("street_fog", "m1", "both", 0.3),
+        ("street_clear", "m2", "both", 0.05),
+        ("street_clear", "m2", "lines", 0.4),
+    ]
     return [make_run(tmp_path, name, method, mode, off) for name, method, mode, off in spec]
 
 
@@ -89,11 +94,20 @@ def test_plots_are_written(runs, tmp_path):
     rj = json.loads((out / "report.json").read_text())
     assert rj["notes"] == []
     names = set(rj["figures"])
-    for f in ("trajectory_fog.png", "trajectory_clear.png", "ape_time_fog.png", "ape_box.png",
-              "counts_m2_both.png", "counts_m1_both.png"):
+    for f in (
+        "trajectory_fog.png",
+        "trajectory_clear.png",
+        "ape_time_fog.png",
+        "ape_box.png",
+        "counts_m2_both.png",
+        "counts_m1_both.png",
+    ):
         assert f in names, f
     assert {n for n in names if n.startswith("matches_")} == {
-        "matches_clear_m2_000002.png", "matches_fog_m1_000002.png", "matches_fog_m2_000002.png"}
+        "matches_clear_m2_000002.png",
+        "matches_fog_m1_000002.png",
+        "matches_fog_m2_000002.png",
+    }
     for n in names:
         img = mpimg.imread(out / n)
         assert img.shape[0] > 50 and img.shape[1] > 50 and img[..., :3].std() > 0.01, n
@@ -108,6 +122,7 @@ def test_plots_are_written(runs, tmp_path):
 def test_missing_sequence_is_a_note_not_a_crash(runs, tmp_path, monkeypatch):
     def gone(p):
         raise hr.RunError(f"{p}: sequence directory not found")
+
     monkeypatch.setattr(hr, "open_sequence", gone)
     rp.make_report(runs[:1], tmp_path / "rep2")
     rj = json.loads((tmp_path / "rep2" / "report.json").read_text())
@@ -146,8 +161,9 @@ def test_cli_registration(runs, tmp_path):
 
 
 def test_stereo_line_table_and_orbslam3_vocabulary_note(tmp_path, monkeypatch):
-    from plvo_bench.vo.types import VOResult
     from test_eval import FakeSequenceL3D, _stereo_record, fake_runner
+
+    from plvo_bench.vo.types import VOResult
 
     seq = FakeSequenceL3D(3)
     monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
@@ -158,9 +174,13 @@ def test_stereo_line_table_and_orbslam3_vocabulary_note(tmp_path, monkeypatch):
 
     def slam_runner(s, method, mode, mask, config=None, progress=True):
         r = fake_runner(0.0)(s, method, "points", mask)
-        r.config = {"vocab": {"vocabulary": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)",
-                              "params": {"n_words": 100, "k": 10, "levels": 2, "n_images": 2},
-                              "source": "trained from this sequence's left frames"}}
+        r.config = {
+            "vocab": {
+                "vocabulary": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)",
+                "params": {"n_words": 100, "k": 10, "levels": 2, "n_images": 2},
+                "source": "trained from this sequence's left frames",
+            }
+        }
         return r
 
     (tmp_path / "s_clear").mkdir()

@@ -1,4 +1,5 @@
 """Scenario files: every shipped one validates; malformed ones give errors naming file and key."""
+
 from pathlib import Path
 
 import pytest
@@ -31,28 +32,31 @@ def _write(tmp_path, text):
     return p
 
 
-@pytest.mark.parametrize("text, key, expected", [
-    ("[camera]\nwidth = 'wide'\n", "camera.width", "an integer"),
-    ("[camera]\nwidht = 640\n", "camera.widht", "one of the known keys"),
-    ("[drive]\nframes = 1\n", "drive.frames", "at least 2"),
-    ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | glare"),
-    ("[conditions.fog]\nvisibility_m = -3\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
-    ("[conditions.fog]\nvisibility_m = nan\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
-    ("[conditions.night]\nexposure = 'bright'\n", "conditions.night.exposure", '"auto" or an exposure time'),
-    ("[conditions.night]\nfull_well_e = 0\n", "conditions.night.full_well_e", "a full-well capacity"),
-    ("[conditions.night]\nread_noise_e = inf\n", "conditions.night.read_noise_e", "a read noise in"),
-    ("[conditions.glare]\nbloom_strength = inf\n", "conditions.glare.bloom_strength", "a bloom strength"),
-    ("[conditions.clear]\ngamma = 0\n", "conditions.clear.gamma", "a gamma in"),
-    ("[conditions.clear]\ndenoiser = 'magic'\n", "conditions.clear.denoiser", "off | color | aux"),
-    ("[conditions.fog]\nfog_radiance = 0\n", "conditions.fog.fog_radiance", "only light in fog"),
-    ("[render]\nspp = 1000000000\n", "render.spp", "samples per pixel"),
-    ("[render]\nspp = 4096\n[camera]\nwidth = 8192\nheight = 8192\n", "render.spp", "at most 2^31 samples"),
-    ("[render]\nmax_depth = 0\n", "render.max_depth", "path depth"),
-    ("[render]\nintegrator = 'pbrt'\n", "render.integrator", "auto | plvo | mitsuba"),
-    ("[render]\nvariant = 'vulkan'\n", "render.variant", "llvm_ad_rgb"),
-    ("[weather]\nrain = 1\n", "weather", "one of the sections"),
-    ("[camera\nwidth = 3\n", "<syntax>", "valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, key, expected",
+    [
+        ("[camera]\nwidth = 'wide'\n", "camera.width", "an integer"),
+        ("[camera]\nwidht = 640\n", "camera.widht", "one of the known keys"),
+        ("[drive]\nframes = 1\n", "drive.frames", "at least 2"),
+        ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | glare"),
+        ("[conditions.fog]\nvisibility_m = -3\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
+        ("[conditions.fog]\nvisibility_m = nan\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
+        ("[conditions.night]\nexposure = 'bright'\n", "conditions.night.exposure", '"auto" or an exposure time'),
+        ("[conditions.night]\nfull_well_e = 0\n", "conditions.night.full_well_e", "a full-well capacity"),
+        ("[conditions.night]\nread_noise_e = inf\n", "conditions.night.read_noise_e", "a read noise in"),
+        ("[conditions.glare]\nbloom_strength = inf\n", "conditions.glare.bloom_strength", "a bloom strength"),
+        ("[conditions.clear]\ngamma = 0\n", "conditions.clear.gamma", "a gamma in"),
+        ("[conditions.clear]\ndenoiser = 'magic'\n", "conditions.clear.denoiser", "off | color | aux"),
+        ("[conditions.fog]\nfog_radiance = 0\n", "conditions.fog.fog_radiance", "only light in fog"),
+        ("[render]\nspp = 1000000000\n", "render.spp", "samples per pixel"),
+        ("[render]\nspp = 4096\n[camera]\nwidth = 8192\nheight = 8192\n", "render.spp", "at most 2^31 samples"),
+        ("[render]\nmax_depth = 0\n", "render.max_depth", "path depth"),
+        ("[render]\nintegrator = 'pbrt'\n", "render.integrator", "auto | plvo | mitsuba"),
+        ("[render]\nvariant = 'vulkan'\n", "render.variant", "llvm_ad_rgb"),
+        ("[weather]\nrain = 1\n", "weather", "one of the sections"),
+        ("[camera\nwidth = 3\n", "<syntax>", "valid TOML"),
+    ],
+)
 def test_malformed_scenarios_name_file_and_key(tmp_path, text, key, expected):
     p = _write(tmp_path, text)
     with pytest.raises(ScenarioError) as ei:

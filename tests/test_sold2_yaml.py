@@ -9,6 +9,7 @@ read from cvg/SOLD2 (commit b2e49f2): WireframeDataset's ``self.config[...]`` ac
 ``sample_homography``'s keywords, ``photometric_transforms.available_augmentations`` and
 their constructors' keywords.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -17,18 +18,45 @@ import yaml
 from plvo_bench.dataset.sold2_yaml import sold2_dataset_yaml
 
 # every path WireframeDataset indexes with [] (no default) in train, test and paired_desc
-REQUIRED = ("dataset_name", "add_augmentation_to_all_splits", "gray_scale", "max_num_samples", "max_pts",
-            "min_dist_pts", "preprocessing.resize", "augmentation.random_scaling.enable",
-            "augmentation.random_scaling.range", "augmentation.photometric.enable",
-            "augmentation.photometric.primitives", "augmentation.photometric.params",
-            "augmentation.homographic.enable", "augmentation.homographic.params")
-HOMOGRAPHY_KWARGS = {"perspective", "scaling", "rotation", "translation", "n_scales", "n_angles",
-                     "scaling_amplitude", "perspective_amplitude_x", "perspective_amplitude_y",
-                     "patch_ratio", "max_angle", "allow_artifacts", "translation_overflow"}
-PHOTOMETRIC_KWARGS = {"additive_gaussian_noise": {"stddev_range"}, "additive_speckle_noise": {"prob_range"},
-                      "random_brightness": {"brightness"}, "random_contrast": {"contrast"},
-                      "additive_shade": {"nb_ellipses", "transparency_range", "kernel_size_range"},
-                      "motion_blur": {"max_kernel_size"}}
+REQUIRED = (
+    "dataset_name",
+    "add_augmentation_to_all_splits",
+    "gray_scale",
+    "max_num_samples",
+    "max_pts",
+    "min_dist_pts",
+    "preprocessing.resize",
+    "augmentation.random_scaling.enable",
+    "augmentation.random_scaling.range",
+    "augmentation.photometric.enable",
+    "augmentation.photometric.primitives",
+    "augmentation.photometric.params",
+    "augmentation.homographic.enable",
+    "augmentation.homographic.params",
+)
+HOMOGRAPHY_KWARGS = {
+    "perspective",
+    "scaling",
+    "rotation",
+    "translation",
+    "n_scales",
+    "n_angles",
+    "scaling_amplitude",
+    "perspective_amplitude_x",
+    "perspective_amplitude_y",
+    "patch_ratio",
+    "max_angle",
+    "allow_artifacts",
+    "translation_overflow",
+}
+PHOTOMETRIC_KWARGS = {
+    "additive_gaussian_noise": {"stddev_range"},
+    "additive_speckle_noise": {"prob_range"},
+    "random_brightness": {"brightness"},
+    "random_contrast": {"contrast"},
+    "additive_shade": {"nb_ellipses", "transparency_range", "kernel_size_range"},
+    "motion_blur": {"max_kernel_size"},
+}
 
 
 def _get(cfg: dict, path: str) -> object:
@@ -72,4 +100,3 @@ def test_augmentation_parameters_are_sold2_keywords(cfg):
         assert name in PHOTOMETRIC_KWARGS and set(params) <= PHOTOMETRIC_KWARGS[name], name
     lo, hi = aug["random_scaling"]["range"]
     assert 0 < lo < 1 < hi  # SOLD2's random_scaling crops when > 1 and pads when < 1
-

@@ -1,5 +1,6 @@
 """The tiny suite through every engine (identical bytes), resume after a killed worker,
 `suite run` with its CI report. Each render stays at tiny size (96x72, 3 frames)."""
+
 from __future__ import annotations
 
 import multiprocessing
@@ -63,10 +64,14 @@ def _kill_first_worker_after_first_frame(cache: Path, done: threading.Event, kil
 
 def test_resume_after_killed_worker(tmp_path):
     suite = tmp_path / "k.toml"
-    suite.write_text(TINY_SUITE.read_text().replace("frames = 3", "frames = 8")
-                     .replace('conditions = ["clear", "fog"]', 'conditions = ["clear"]')
-                     .replace("seeds = [11, 12]", "seeds = [11]").replace("chunk_frames = 2", "chunk_frames = 8")
-                     .replace('"../scenarios/', f'"{ROOT}/scenarios/'))
+    suite.write_text(
+        TINY_SUITE.read_text()
+        .replace("frames = 3", "frames = 8")
+        .replace('conditions = ["clear", "fog"]', 'conditions = ["clear"]')
+        .replace("seeds = [11, 12]", "seeds = [11]")
+        .replace("chunk_frames = 2", "chunk_frames = 8")
+        .replace('"../scenarios/', f'"{ROOT}/scenarios/')
+    )
     cache = tmp_path / "cache"
     done, killed = threading.Event(), []
     watcher = threading.Thread(target=_kill_first_worker_after_first_frame, args=(cache, done, killed))
@@ -99,7 +104,13 @@ def test_suite_run_writes_ci_report(local1, tmp_path):
     assert ci["n"] == 2 and ci["lo"] <= ci["mean"] <= ci["hi"]
     # orb+lsd-lbd in points / lines / both mode (the main job's suite) x 2 drives x 2 conditions
     assert len(rep["rows"]) == 12 and Path(rep["markdown_path"]).read_text().count("| tiny_s1") == 12
-    again = run_suite(TINY_SUITE, local1, tmp_path / "out", EngineConfig("local", workers=1), progress=False,
-                      compare=("orb+lsd-lbd/both", "orb+lsd-lbd/both"))
+    again = run_suite(
+        TINY_SUITE,
+        local1,
+        tmp_path / "out",
+        EngineConfig("local", workers=1),
+        progress=False,
+        compare=("orb+lsd-lbd/both", "orb+lsd-lbd/both"),
+    )
     assert again["table"] == rep["table"], "finished runs are read back, not rerun"
     assert again["paired"]["clear"]["mean"] == 0.0

@@ -1,4 +1,5 @@
 """Suites: strict loader, held-out check, cache keys, stale folders, bootstrap statistics."""
+
 from __future__ import annotations
 
 import json
@@ -26,6 +27,7 @@ def _suite(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
 
 # ----------------------------------------------------------------------------- loader
 
+
 def test_tiny_suite_expands_to_concrete_scenarios():
     s = load_suite(ROOT / "suites" / "tiny.toml")
     assert [q.name for q in s.sequences] == ["tiny_s11", "tiny_s12"]
@@ -39,24 +41,29 @@ def test_shipped_suites_are_sized_as_documented():
     layouts = {q.scenario.world.layout for q in nightly.sequences}
     assert layouts == {"grid", "corridor"} and any(q.scenario.world.bridge for q in nightly.sequences)
     assert any(sum(nightly_c.startswith("fog") for nightly_c in q.conditions) == 3 for q in nightly.sequences)
-    assert all(len(q.conditions) == 4 and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
-               for q in nightly.sequences)
+    assert all(
+        len(q.conditions) == 4 and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
+        for q in nightly.sequences
+    )
     assert nightly.meta.min_drive_m >= 100
     full = load_suite(ROOT / "suites" / "full.toml")
     assert len(full.sequences) >= 20 and full.meta.min_drive_m >= 500
     assert len({q.scenario.meta.seed for q in full.sequences}) == len(full.sequences)
 
 
-@pytest.mark.parametrize("body, key", [
-    ("colour = 1\n", "sequences[0].colour"),
-    ("[sequences.drive]\nframez = 3\n", "sequences[0].drive.framez"),
-    ("[sequences.drive]\nframes = 'many'\n", "sequences[0].drive.frames"),
-    ("[sequences.drive]\nframes = 1\n", "sequences[0].drive.frames"),
-    ("[sequences.camera]\nwidth = 99999\n", "sequences[0].camera.width"),
-    ("conditions = ['rain']\n", "sequences[0].conditions"),
-    ("seed = 1\nseeds = [2, 3]\n", "sequences[0].seeds"),
-    ("split = 'test'\n", "sequences[0].split"),
-])
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        ("colour = 1\n", "sequences[0].colour"),
+        ("[sequences.drive]\nframez = 3\n", "sequences[0].drive.framez"),
+        ("[sequences.drive]\nframes = 'many'\n", "sequences[0].drive.frames"),
+        ("[sequences.drive]\nframes = 1\n", "sequences[0].drive.frames"),
+        ("[sequences.camera]\nwidth = 99999\n", "sequences[0].camera.width"),
+        ("conditions = ['rain']\n", "sequences[0].conditions"),
+        ("seed = 1\nseeds = [2, 3]\n", "sequences[0].seeds"),
+        ("split = 'test'\n", "sequences[0].split"),
+    ],
+)
 def test_loader_errors_name_file_and_key(tmp_path, body, key):
     p = _suite(tmp_path, body)
     with pytest.raises(ScenarioError) as e:
@@ -86,16 +93,20 @@ def test_cli_prints_one_line(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- held-out worlds
 
+
 def test_eval_world_may_not_reuse_a_training_seed(tmp_path):
     train = ROOT / "scenarios" / "train_a.toml"  # seed 1101
     p = tmp_path / "s.toml"
-    p.write_text(f'[suite]\nname = "t"\ntraining = ["{train}"]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\n'
-                 "seeds = [5, 1101]\n")
+    p.write_text(
+        f'[suite]\nname = "t"\ntraining = ["{train}"]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nseeds = [5, 1101]\n'
+    )
     with pytest.raises(ScenarioError, match="seed 1101 is also train_a"):
         load_suite(p)
     # train and eval splits inside one suite
-    p.write_text(f'[suite]\nname = "t"\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "a"\nsplit = "train"\n'
-                 f'seeds = [7, 8]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "b"\nseed = 8\n')
+    p.write_text(
+        f'[suite]\nname = "t"\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "a"\nsplit = "train"\n'
+        f'seeds = [7, 8]\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\nname = "b"\nseed = 8\n'
+    )
     with pytest.raises(ScenarioError, match="seed 8 is also a_s8"):
         load_suite(p)
 
@@ -111,6 +122,7 @@ def test_suites_disjoint(tmp_path):
 
 # ----------------------------------------------------------------------------- cache keys
 
+
 def _variant(tmp_path: Path, text: str):
     p = tmp_path / "v.toml"
     p.write_text(text)
@@ -120,11 +132,19 @@ def _variant(tmp_path: Path, text: str):
 def test_key_follows_pixels_not_names_or_comments(tmp_path):
     text = TINY_SCENARIO.read_text()
     base = sequence_key(load_scenario(TINY_SCENARIO), "fog", "llvm_ad_rgb")
-    cosmetic = _variant(tmp_path, "# another comment\n" + text.replace('name = "tiny"', 'name = "renamed"')
-                        .replace("One block, low buildings", "Another description"))
+    cosmetic = _variant(
+        tmp_path,
+        "# another comment\n"
+        + text.replace('name = "tiny"', 'name = "renamed"').replace("One block, low buildings", "Another description"),
+    )
     assert sequence_key(cosmetic, "fog", "llvm_ad_rgb") == base
-    for old, new in (("blocks_x = 1", "blocks_x = 2"), ("visibility_m = 40.0", "visibility_m = 41.0"),
-                     ("seed = 11", "seed = 12"), ("spp = 4", "spp = 5"), ("width = 96", "width = 98")):
+    for old, new in (
+        ("blocks_x = 1", "blocks_x = 2"),
+        ("visibility_m = 40.0", "visibility_m = 41.0"),
+        ("seed = 11", "seed = 12"),
+        ("spp = 4", "spp = 5"),
+        ("width = 96", "width = 98"),
+    ):
         assert old in text
         assert sequence_key(_variant(tmp_path, text.replace(old, new)), "fog", "llvm_ad_rgb") != base, new
     assert sequence_key(load_scenario(TINY_SCENARIO), "fog", "scalar_rgb") != base
@@ -147,10 +167,12 @@ def test_stale_folder_is_refused(tmp_path):
 
 # ----------------------------------------------------------------------------- statistics
 
+
 def test_bootstrap_ci_covers_the_true_mean():
     rng = np.random.default_rng(1)
-    hits = sum(bool((ci := bootstrap_ci(rng.normal(2.0, 1.0, 20), n_boot=2000, seed=i)).lo <= 2.0 <= ci.hi)
-               for i in range(300))
+    hits = sum(
+        bool((ci := bootstrap_ci(rng.normal(2.0, 1.0, 20), n_boot=2000, seed=i)).lo <= 2.0 <= ci.hi) for i in range(300)
+    )
     assert 0.88 <= hits / 300 <= 0.99  # nominal 0.95; the percentile bootstrap runs slightly narrow
 
 

@@ -1,5 +1,6 @@
 """Training data from rendered pairs, the train-matcher CLI, the shipped weights and the
 learned VO methods (issue 4)."""
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,12 @@ def held_out_root(tmp_path_factory) -> Path:
 
     d = tmp_path_factory.mktemp("held_out")
     text = (ROOT / "scenarios" / "tiny.toml").read_text()
-    text = (text.replace('name = "tiny"', 'name = "tiny_heldout"').replace("seed = 11", "seed = 9901")
-            .replace("width = 96", "width = 640").replace("height = 72", "height = 480"))
+    text = (
+        text.replace('name = "tiny"', 'name = "tiny_heldout"')
+        .replace("seed = 11", "seed = 9901")
+        .replace("width = 96", "width = 640")
+        .replace("height = 72", "height = 480")
+    )
     assert "9901" in text and "640" in text
     (d / "tiny_heldout.toml").write_text(text)
     render_scenario(d / "tiny_heldout.toml", d / "render", frames=3, progress=False, conditions=["clear"])
@@ -38,6 +43,7 @@ def held_out_root(tmp_path_factory) -> Path:
 
 
 # ----------------------------------------------------------------------------- pair building
+
 
 def test_pair_index_gaps_and_stereo():
     idx = pair_index(5, [1, 3], True)
@@ -113,6 +119,7 @@ def test_data_config_errors():
 
 # ----------------------------------------------------------------------------- shipped weights
 
+
 def _f1(m):
     return 2 * m["precision"] * m["recall"] / max(m["precision"] + m["recall"], 1e-9)
 
@@ -122,8 +129,8 @@ def test_shipped_weights_beat_untrained_on_held_out_pairs(net, held_out_root, tm
     import torch
 
     from plvo_bench.harness.train import match_metrics, mnn_predictions, net_predictions
-    from plvo_bench.learned.line_gnn import line_gnn
     from plvo_bench.learned.checkpoint import shipped_weights
+    from plvo_bench.learned.line_gnn import line_gnn
     from plvo_bench.learned.point_gnn import point_gnn
     from plvo_bench.learned.train import build_net
 
@@ -135,8 +142,7 @@ def test_shipped_weights_beat_untrained_on_held_out_pairs(net, held_out_root, tm
     assert not set(rec["data"]["seeds"]["train"].values()) & set(rec["data"]["seeds"]["val"].values())
     model = point_gnn() if net == "points" else line_gnn()
     cfg = {"lpoints": rec["data_config"]["lpoints"]} if net == "lines" else {}
-    pairs, _ = load_pairs([held_out_root], net, {**SMALL, "xfeat": {}, "gaps": [1, 2], **cfg},
-                          cache_dir=tmp_path / "c")
+    pairs, _ = load_pairs([held_out_root], net, {**SMALL, "xfeat": {}, "gaps": [1, 2], **cfg}, cache_dir=tmp_path / "c")
     assert label_stats(pairs)["positive"] > 30
     gt = [p.matches0 for p in pairs]
     torch.manual_seed(0)
@@ -155,6 +161,7 @@ def test_shipped_weights_beat_untrained_on_held_out_pairs(net, held_out_root, tm
 
 
 # ----------------------------------------------------------------------------- CLI
+
 
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
@@ -209,8 +216,22 @@ def test_builtin_configs_are_valid():
 def test_cli_trains_checkpoints_and_resumes(tiny_root, held_out_root, tmp_path, capsys):
     cfg = _write(tmp_path / "tiny.toml", TINY_CFG)
     out = tmp_path / "run"
-    args = ["train-matcher", "--net", "points", "--config", str(cfg), "--data", str(tiny_root),
-            "--val", str(held_out_root), "--out", str(out), "--no-progress", "--cache", str(tmp_path / "c")]
+    args = [
+        "train-matcher",
+        "--net",
+        "points",
+        "--config",
+        str(cfg),
+        "--data",
+        str(tiny_root),
+        "--val",
+        str(held_out_root),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "c"),
+    ]
     assert cli_main(args) == 0
     assert "val precision" in capsys.readouterr().out
     rec = json.loads((out / "record.json").read_text())
@@ -226,21 +247,41 @@ def test_cli_trains_checkpoints_and_resumes(tiny_root, held_out_root, tmp_path, 
     rec2 = json.loads((out / "record.json").read_text())
     assert rec2["step"] == 6 and rec2["curve"][:4] == rec["curve"]
     # a straight 6-step run gives the same curve (fixed seeds, exact resume)
-    assert cli_main(args[:-2] + ["--out", str(tmp_path / "straight"), "--steps", "6",
-                                 "--cache", str(tmp_path / "c")]) == 0
+    assert (
+        cli_main(args[:-2] + ["--out", str(tmp_path / "straight"), "--steps", "6", "--cache", str(tmp_path / "c")]) == 0
+    )
     rec3 = json.loads((tmp_path / "straight" / "record.json").read_text())
     assert np.allclose(np.array(rec3["curve"])[:, 1], np.array(rec2["curve"])[:, 1], atol=1e-5)
 
 
 def test_cli_refuses_validation_on_training_worlds(tiny_root, tmp_path, capsys):
     cfg = _write(tmp_path / "tiny.toml", TINY_CFG)
-    assert cli_main(["train-matcher", "--net", "points", "--config", str(cfg), "--data", str(tiny_root),
-                     "--val", str(tiny_root / "tiny" / "clear"), "--out", str(tmp_path / "r"), "--no-progress",
-                     "--cache", str(tmp_path / "c")]) == 2
+    assert (
+        cli_main(
+            [
+                "train-matcher",
+                "--net",
+                "points",
+                "--config",
+                str(cfg),
+                "--data",
+                str(tiny_root),
+                "--val",
+                str(tiny_root / "tiny" / "clear"),
+                "--out",
+                str(tmp_path / "r"),
+                "--no-progress",
+                "--cache",
+                str(tmp_path / "c"),
+            ]
+        )
+        == 2
+    )
     assert "share" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- VO methods
+
 
 def test_learned_methods_registered():
     from plvo_bench.features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
@@ -252,9 +293,13 @@ def test_learned_methods_registered():
         assert n in names
         m = get_method(n)
         m.check_mode(m.mode)
-        for reg, comp in ((POINT_FEATURES, m.point_feature), (POINT_MATCHERS, m.point_matcher),
-                          (LINE_DETECTORS, m.line_detector), (LINE_DESCRIPTORS, m.line_descriptor),
-                          (LINE_MATCHERS, m.line_matcher)):
+        for reg, comp in (
+            (POINT_FEATURES, m.point_feature),
+            (POINT_MATCHERS, m.point_matcher),
+            (LINE_DETECTORS, m.line_detector),
+            (LINE_DESCRIPTORS, m.line_descriptor),
+            (LINE_MATCHERS, m.line_matcher),
+        ):
             assert comp is None or comp in reg
     assert get_method("method1").line_matcher == "sold2-nw"
     assert get_method("method2").line_matcher == "lpoint-gnn"

@@ -1,4 +1,5 @@
 """Per-condition line visibility (plvo_bench.gt.visibility) on synthetic radiance images."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,13 @@ def step_image(p0, p1, dark=DARK, bright=BRIGHT) -> np.ndarray:
 
 def lines(*segs) -> Lines2D:
     n = len(segs)
-    return Lines2D(np.array(segs, np.float32), np.arange(n), np.zeros(n, np.int64),
-                   np.zeros((n, 2, 3)), np.tile([0.0, 1.0], (n, 1)))
+    return Lines2D(
+        np.array(segs, np.float32),
+        np.arange(n),
+        np.zeros(n, np.int64),
+        np.zeros((n, 2, 3)),
+        np.tile([0.0, 1.0], (n, 1)),
+    )
 
 
 def michelson(a: float, b: float, eps: float = 0.0) -> float:
@@ -44,8 +50,9 @@ def test_step_edge_has_its_michelson_contrast_and_flat_regions_none():
     np.testing.assert_array_equal(c_, c)
 
 
-@pytest.mark.parametrize("p0,p1", [((10.3, 52.1), (70.8, 8.4)), ((70.8, 8.4), (10.3, 52.1)),
-                                   ((5.0, 30.2), (74.0, 31.7))])
+@pytest.mark.parametrize(
+    "p0,p1", [((10.3, 52.1), (70.8, 8.4)), ((70.8, 8.4), (10.3, 52.1)), ((5.0, 30.2), (74.0, 31.7))]
+)
 def test_oblique_edges_in_either_direction(p0, p1):
     img = step_image(p0, p1)
     c = vis.segment_contrast(lines([*p0, *p1]), img, dark_floor=0.0)
@@ -82,9 +89,11 @@ def test_median_ignores_a_short_occluder_on_the_line():
 
 def test_unmeasurable_segments_are_nan_and_not_visible():
     img = step_image((39.5, 0), (39.5, 59))
-    segs = lines([39.5, 10, 39.5, 13],  # 3 px < two 2 px end margins
-                 [0, 0, 79, 0],  # along the top border: one side is outside the image
-                 [39.5, 10, 39.5, 10])  # degenerate
+    segs = lines(
+        [39.5, 10, 39.5, 13],  # 3 px < two 2 px end margins
+        [0, 0, 79, 0],  # along the top border: one side is outside the image
+        [39.5, 10, 39.5, 10],
+    )  # degenerate
     c = vis.segment_contrast(segs, img)
     assert np.isnan(c).all() and not vis.is_visible(c).any()
     assert vis.segment_contrast(Lines2D.empty(), img).shape == (0,)

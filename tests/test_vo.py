@@ -6,14 +6,15 @@ are exact ray casts with known poses, so the remaining error is feature localisa
 frame-to-frame steps; measured 0.7-1.2 %, so 2 % leaves margin yet fails on any
 convention or scale error (a 1 % depth-scale bias alone costs ~1 %, a wrong sign tens of %).
 """
+
 import numpy as np
 import pytest
+from helpers.stereo_world import make_sequence
 
 from plvo_bench.conventions import invert
 from plvo_bench.vo import MethodError, VOConfigError, get_method, list_methods, run_vo
 from plvo_bench.vo.geometry import fit_line_3d, line_residuals, segment_lines
 from plvo_bench.vo.stereo import refine_disparity
-from helpers.stereo_world import make_sequence
 
 N = 8
 
@@ -33,7 +34,7 @@ def stripes():
 
 def ate(res, seq):
     e = np.linalg.norm(res.T_world_left[:, :3, 3] - seq.poses_left[:, :3, 3], axis=1)
-    return float(np.sqrt(np.mean(e ** 2)))
+    return float(np.sqrt(np.mean(e**2)))
 
 
 def test_methods_are_listed_and_checked():
@@ -227,6 +228,7 @@ class _Blackout:
         if i not in self.black:
             return f
         from dataclasses import replace
+
         return replace(f, left=np.zeros_like(f.left), right=np.zeros_like(f.right))
 
 
@@ -246,8 +248,10 @@ def test_gt_mask_discards_dynamic_features():
         uv = np.rint(r.kpts_cur).astype(int)
         assert dyn.any() and not dyn[uv[:, 1], uv[:, 0]].any()
     raw = run_vo(seq, "orb", progress=False)
-    hits = [seq.frame(r.index).dynamic_mask_left[tuple(np.rint(r.kpts_cur[:, ::-1]).astype(int).T)].sum()
-            for r in raw.records]
+    hits = [
+        seq.frame(r.index).dynamic_mask_left[tuple(np.rint(r.kpts_cur[:, ::-1]).astype(int).T)].sum()
+        for r in raw.records
+    ]
     assert min(hits) > 5  # the box does carry features without the mask
 
     class NoMask:
@@ -257,6 +261,7 @@ def test_gt_mask_discards_dynamic_features():
         def frame(self, i):
             f = seq.frame(i)
             return type("F", (), {"left": f.left, "right": f.right, "T_world_left": f.T_world_left})()
+
     with pytest.raises(VOConfigError, match="dynamic_mask_left"):
         run_vo(NoMask(), "orb", mask="gt", progress=False)
 
@@ -285,7 +290,6 @@ def test_line_residual_zero_for_exact_and_grows_with_perturbation(textured):
 
 
 def test_fit_line_3d_rejects_outliers():
-    rng = np.random.default_rng(0)
     d = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
     P = np.array([0.0, 0, 10]) + np.linspace(-2, 2, 12)[:, None] * d
     P[3] += [0.5, -0.4, 0.8]  # a bad disparity
@@ -295,6 +299,7 @@ def test_fit_line_3d_rejects_outliers():
 
 def test_subpixel_disparity_refinement():
     import cv2
+
     rng = np.random.default_rng(0)
     left = cv2.GaussianBlur((rng.random((60, 120)) * 255).astype(np.float32), (0, 0), 1.5)
     true_d = 7.3

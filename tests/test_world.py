@@ -1,4 +1,5 @@
 """World layer: procedural town, 3D line ground truth, drive planner, textures, recipe."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,8 +16,17 @@ from plvo_bench.world.textures import texture_file, texture_image
 from plvo_bench.world.town import triangle_count
 from plvo_bench.world.types import SEMANTICS
 
-TINY = WorldSpec(blocks_x=1, blocks_y=1, floors_min=2, floors_max=3, bridge=True, parked_cars=2,
-                 moving_cars=2, pedestrians=2, signs=2)
+TINY = WorldSpec(
+    blocks_x=1,
+    blocks_y=1,
+    floors_min=2,
+    floors_max=3,
+    bridge=True,
+    parked_cars=2,
+    moving_cars=2,
+    pedestrians=2,
+    signs=2,
+)
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +70,20 @@ def test_objects_ids_semantics_and_budget(tiny):
     assert all(o.semantic in SEMANTICS for o in tiny.objects)
     assert all(o.material in tiny.materials for o in tiny.objects)
     sems = {o.semantic for o in tiny.objects}
-    assert {"road", "sidewalk", "curb", "building", "window", "marking", "pole", "lamp", "sign", "bridge",
-            "car", "pedestrian"} <= sems
+    assert {
+        "road",
+        "sidewalk",
+        "curb",
+        "building",
+        "window",
+        "marking",
+        "pole",
+        "lamp",
+        "sign",
+        "bridge",
+        "car",
+        "pedestrian",
+    } <= sems
     assert 1000 < triangle_count(tiny) < 10000
     assert len(np.unique(tiny.lines.line_id)) == len(tiny.lines)
     # Closed assets have outward normals (positive volume): the renderer's one-sided BSDFs rely on it.
@@ -112,8 +134,9 @@ def test_markings_give_outline_lines(tiny):
 
 
 def test_facade_windows_are_recessed_creases(tiny):
-    b = next(o for o in tiny.objects if o.semantic == "building" and f"{o.name}_glass" in
-             {x.name for x in tiny.objects})
+    b = next(
+        o for o in tiny.objects if o.semantic == "building" and f"{o.name}_glass" in {x.name for x in tiny.objects}
+    )
     glass = next(o for o in tiny.objects if o.name == f"{b.name}_glass")
     lines = tiny.lines.subset(tiny.lines.instance_id == b.instance_id)
     # Walls + panes form one conforming mesh: its only open edges are at the building's base.
@@ -190,14 +213,14 @@ def _drive_checks(world, drive, spec: DriveSpec, cam: CameraSpec, min_turn_deg: 
     assert len(drive) == spec.frames and np.allclose(np.diff(drive.timestamps), 1 / spec.fps)
     assert np.allclose(p[:, 2], cam.mount_height_m)
     # Full stop: identical positions and zero speed over at least the stop duration.
-    still = (drive.speed_mps == 0.0)
+    still = drive.speed_mps == 0.0
     best, cur = 0, 0
     for s in still:
         cur = cur + 1 if s else 0
         best = max(best, cur)
     assert (best - 1) / spec.fps >= spec.stop_duration_s - 1e-9
     k0 = int(np.flatnonzero(still)[0])
-    assert np.allclose(p[k0: k0 + best], p[k0])
+    assert np.allclose(p[k0 : k0 + best], p[k0])
     # Speed never jumps (smooth accelerate/decelerate) and matches the motion.
     assert np.abs(np.diff(drive.speed_mps)).max() * spec.fps < 3.5
     step = np.linalg.norm(np.diff(p, axis=0), axis=1) * spec.fps

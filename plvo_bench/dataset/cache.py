@@ -20,6 +20,7 @@ A folder whose ``key.json`` is missing or holds another key is *stale* and is ne
 reused: :func:`open_entry` refuses it. A changed key is a different folder, so it renders
 afresh; old folders stay until removed by hand.
 """
+
 from __future__ import annotations
 
 import ast
@@ -63,9 +64,13 @@ def _code_text(path: Path) -> bytes:
         return src
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
-        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
-                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
-                and isinstance(body[0].value.value, str)):
+        if (
+            isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
             node.body = body[1:] or [ast.Pass()]
     return ast.dump(tree).encode()
 
@@ -87,15 +92,25 @@ def pixel_content(sc: Scenario, condition: str) -> dict:
     d = sc.to_dict()
     recipe = resolve_recipe(sc.world.recipe)
     render = {k: v for k, v in d["render"].items() if k != "variant"}  # the resolved one is keyed apart
-    return {"seed": sc.meta.seed, "world": d["world"], "drive": d["drive"], "camera": d["camera"],
-            "render": render, "condition": {"name": condition, **d["conditions"][condition]},
-            "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest() if recipe.is_file() else None}
+    return {
+        "seed": sc.meta.seed,
+        "world": d["world"],
+        "drive": d["drive"],
+        "camera": d["camera"],
+        "render": render,
+        "condition": {"name": condition, **d["conditions"][condition]},
+        "recipe_sha256": hashlib.sha256(recipe.read_bytes()).hexdigest() if recipe.is_file() else None,
+    }
 
 
 def key_inputs(sc: Scenario, condition: str, variant: str) -> dict:
-    return {"schema": KEY_SCHEMA, "content": pixel_content(sc, condition),
-            "code": {"package": package_version(), "sources_sha256": code_hash()},
-            "variant": variant, "versions": package_versions(PIXEL_PACKAGES)}
+    return {
+        "schema": KEY_SCHEMA,
+        "content": pixel_content(sc, condition),
+        "code": {"package": package_version(), "sources_sha256": code_hash()},
+        "variant": variant,
+        "versions": package_versions(PIXEL_PACKAGES),
+    }
 
 
 def sequence_key(sc: Scenario, condition: str, variant: str) -> str:
@@ -103,6 +118,7 @@ def sequence_key(sc: Scenario, condition: str, variant: str) -> str:
 
 
 # ----------------------------------------------------------------------------- TOML out
+
 
 def _toml_value(v) -> str:
     if isinstance(v, bool):
@@ -127,8 +143,10 @@ def _toml_table(name: str, table: dict) -> str:
 
 def scenario_toml(sc: Scenario, condition: str, name: str, description: str) -> str:
     """Every value written out, so loading it needs no defaults and reproduces ``sc``."""
-    parts = ["# Materialised by plvo-bench suite render: the exact scenario of this cache entry.\n",
-             _toml_table("scenario", {"name": name, "seed": sc.meta.seed, "description": description})]
+    parts = [
+        "# Materialised by plvo-bench suite render: the exact scenario of this cache entry.\n",
+        _toml_table("scenario", {"name": name, "seed": sc.meta.seed, "description": description}),
+    ]
     for section in ("world", "drive", "camera", "render"):
         parts.append(_toml_table(section, dataclasses.asdict(getattr(sc, section))))
     parts.append(_toml_table(f"conditions.{condition}", dataclasses.asdict(sc.conditions[condition])))
@@ -136,6 +154,7 @@ def scenario_toml(sc: Scenario, condition: str, name: str, description: str) -> 
 
 
 # ----------------------------------------------------------------------------- entries
+
 
 @dataclasses.dataclass
 class Entry:
@@ -181,8 +200,10 @@ def check_entry(entry: Entry) -> None:
     got = stored_key(entry)
     if got != entry.key:
         what = "no readable key.json" if got is None else f"key {got[:16]}..."
-        raise CacheError(f"{entry.dir}: stale cache folder ({what}, expected key {entry.key[:16]}...); "
-                         "it is never reused: remove it and render again")
+        raise CacheError(
+            f"{entry.dir}: stale cache folder ({what}, expected key {entry.key[:16]}...); "
+            "it is never reused: remove it and render again"
+        )
 
 
 def prepare_entry(root: str | Path, sc: Scenario, condition: str, variant: str, label: str) -> Entry:
@@ -195,8 +216,9 @@ def prepare_entry(root: str | Path, sc: Scenario, condition: str, variant: str, 
         write_json(entry.dir / KEY_FILE, {"key": key, "label": label, "inputs": inputs})
     if not entry.scenario_file.is_file():
         mat = _materialised(sc, condition, variant)
-        write_text(entry.scenario_file, scenario_toml(mat, condition, SEQUENCE_DIR,
-                                                      f"{label} ({sc.path}), cache key {key}"))
+        write_text(
+            entry.scenario_file, scenario_toml(mat, condition, SEQUENCE_DIR, f"{label} ({sc.path}), cache key {key}")
+        )
         _check_round_trip(entry, mat, condition, variant)
     return entry
 
@@ -210,8 +232,10 @@ def _check_round_trip(entry: Entry, sc: Scenario, condition: str, variant: str) 
     """The written file must load back to the very content the key was made of."""
     back = load_scenario(entry.scenario_file)
     if pixel_content(back, condition) != pixel_content(sc, condition):
-        raise CacheError(f"{entry.scenario_file}: does not reproduce the scenario it was written from "
-                         "(a bug in the TOML writer); nothing was rendered")
+        raise CacheError(
+            f"{entry.scenario_file}: does not reproduce the scenario it was written from "
+            "(a bug in the TOML writer); nothing was rendered"
+        )
 
 
 # ----------------------------------------------------------------------------- comparison

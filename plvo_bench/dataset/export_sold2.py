@@ -33,6 +33,7 @@ scaling of :meth:`plvo_bench.conventions.Intrinsics.scaled`, clipped along the l
 pixel-centre extent, clustered without chaining (radius <= 1.5 px), and every GT segment
 is accounted for as dropped (by reason), merged (duplicate junction pair) or kept.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -42,6 +43,7 @@ import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import cv2
 import h5py
@@ -54,12 +56,11 @@ from ..conventions import Intrinsics
 from ..errors import DatasetError, PlvoError
 from ..paths import NAME_RULE, is_safe_name
 from ..seeding import rng
-from .formats import read_json, read_png, write_npz, write_png
 from .cache import KEY_FILE, SEQUENCE_DIR
+from .formats import read_json, read_png, write_npz, write_png
 from .layout import CAMERAS, MANIFEST, is_tmp
 from .reader import Sequence, find_sequences
-from .sold2_labels import (MAX_MERGE_PX, NMS_MODES, FrameLabels, LabelParams, LabelStats, lcnn_label,
-                           segments_to_labels)
+from .sold2_labels import MAX_MERGE_PX, NMS_MODES, FrameLabels, LabelParams, LabelStats, lcnn_label, segments_to_labels
 from .sold2_yaml import sold2_dataset_yaml
 
 log = logging.getLogger(__name__)
@@ -80,6 +81,7 @@ class ExportError(PlvoError):
 
 
 # ----------------------------------------------------------------------------- config
+
 
 @dataclass
 class ExportConfig:
@@ -102,15 +104,16 @@ class ExportConfig:
         return LabelParams(self.min_length_px, self.merge_px, self.nms, self.nms_cell_px, self.max_junctions)
 
 
-def check_size(size: object, where: str = "size") -> tuple[int, int]:
+def check_size(size: Any, where: str = "size") -> tuple[int, int]:
     """(H, W) of the training frame; SOLD2's backbone needs sides that are multiples of 8."""
     try:
-        h, w = (int(s) for s in size)  # type: ignore[union-attr]
+        h, w = (int(s) for s in size)
     except (TypeError, ValueError):
         raise ExportError(where, f"expected (H, W) two integers, got {size!r}") from None
-    if h <= 0 or w <= 0 or h % 8 or w % 8 or (h, w) != tuple(size):  # type: ignore[arg-type]
-        raise ExportError(where, f"expected positive integer sides that are multiples of 8 "
-                                 f"(e.g. 512 512), got {tuple(size)!r}")  # type: ignore[arg-type]
+    if h <= 0 or w <= 0 or h % 8 or w % 8 or (h, w) != tuple(size):
+        raise ExportError(
+            where, f"expected positive integer sides that are multiples of 8 (e.g. 512 512), got {tuple(size)!r}"
+        )
     return h, w
 
 
@@ -123,8 +126,7 @@ def _is_num(v: object) -> bool:
 
 
 def _str_list(v: object, where: str, allowed: tuple[str, ...] | None = None) -> tuple[str, ...]:
-    if isinstance(v, str) or not isinstance(v, (list, tuple)) or not v or \
-            not all(isinstance(x, str) for x in v):
+    if isinstance(v, str) or not isinstance(v, (list, tuple)) or not v or not all(isinstance(x, str) for x in v):
         raise ExportError(where, f"expected a non-empty list of names, got {v!r}")
     bad = [x for x in v if allowed is not None and x not in allowed]
     if bad:
@@ -141,8 +143,11 @@ def validate_config(cfg: ExportConfig, where: str = "config") -> ExportConfig:
     if not _is_num(cfg.min_length_px) or cfg.min_length_px < 0:
         raise ExportError(k("min_length_px"), f"expected a length >= 0 px, got {cfg.min_length_px!r}")
     if not _is_num(cfg.merge_px) or not 0 <= cfg.merge_px <= MAX_MERGE_PX:
-        raise ExportError(k("merge_px"), f"expected a radius in [0, {MAX_MERGE_PX}] px (junctions stay "
-                                         f"within it of their endpoints), got {cfg.merge_px!r}")
+        raise ExportError(
+            k("merge_px"),
+            f"expected a radius in [0, {MAX_MERGE_PX}] px (junctions stay "
+            f"within it of their endpoints), got {cfg.merge_px!r}",
+        )
     if cfg.nms not in NMS_MODES:
         raise ExportError(k("nms"), f"expected one of {NMS_MODES}, got {cfg.nms!r}")
     for key in ("nms_cell_px", "max_junctions", "seed"):
@@ -152,14 +157,28 @@ def validate_config(cfg: ExportConfig, where: str = "config") -> ExportConfig:
     if not _is_num(cfg.val_fraction) or not 0 < cfg.val_fraction < 1:
         raise ExportError(k("val_fraction"), f"expected a fraction of the worlds in (0, 1), got {cfg.val_fraction!r}")
     vw = cfg.val_worlds
-    if isinstance(vw, str) or not isinstance(vw, (list, tuple)) or \
-            not all(_is_int(x) or isinstance(x, str) for x in vw):
+    if (
+        isinstance(vw, str)
+        or not isinstance(vw, (list, tuple))
+        or not all(_is_int(x) or isinstance(x, str) for x in vw)
+    ):
         raise ExportError(k("val_worlds"), f"expected a list of world seeds or sequence names, got {vw!r}")
     if not is_safe_name(cfg.name):
         raise ExportError(k("name"), f"expected {NAME_RULE}, got {cfg.name!r}")
-    return ExportConfig(size, cams, conds, float(cfg.min_length_px), float(cfg.merge_px), cfg.nms,
-                        int(cfg.nms_cell_px), int(cfg.max_junctions), float(cfg.val_fraction),
-                        tuple(int(x) if _is_int(x) else x for x in vw), int(cfg.seed), cfg.name)
+    return ExportConfig(
+        size,
+        cams,
+        conds,
+        float(cfg.min_length_px),
+        float(cfg.merge_px),
+        cfg.nms,
+        int(cfg.nms_cell_px),
+        int(cfg.max_junctions),
+        float(cfg.val_fraction),
+        tuple(int(x) if _is_int(x) else x for x in vw),
+        int(cfg.seed),
+        cfg.name,
+    )
 
 
 def config_from_dict(data: dict, where: str = "config") -> ExportConfig:
@@ -170,7 +189,7 @@ def config_from_dict(data: dict, where: str = "config") -> ExportConfig:
     for key in data:
         if key not in known:
             raise ExportError(f"{where}: key '{key}'", f"unknown key (expected one of {', '.join(known)})")
-    values = {key: tuple(v) if isinstance(v, list) else v for key, v in data.items()}
+    values: dict[str, Any] = {key: tuple(v) if isinstance(v, list) else v for key, v in data.items()}
     return validate_config(ExportConfig(**values), where)
 
 
@@ -186,6 +205,7 @@ def load_config(path: str | Path) -> ExportConfig:
 
 
 # ----------------------------------------------------------------------------- drives
+
 
 @dataclass
 class Drive:
@@ -231,17 +251,26 @@ def _drive_of(folder: Path) -> tuple[str, str, int, str]:
     and camera settings and their seeds (not the condition, not the render settings)."""
     man_path = folder / MANIFEST
     if not man_path.is_file():
-        raise ExportError(folder, f"no {MANIFEST}: the render is incomplete (finish it, e.g. "
-                                  "'plvo-bench suite render SUITE' or 'plvo-bench render SCENARIO')")
+        raise ExportError(
+            folder,
+            f"no {MANIFEST}: the render is incomplete (finish it, e.g. "
+            "'plvo-bench suite render SUITE' or 'plvo-bench render SCENARIO')",
+        )
     man = read_json(man_path)
     try:
         seq, cond, seeds, sc = man["sequence"], man["condition"], man["seeds"], man["scenario"]
         world = int(seeds["scenario"])
-        identity = json.dumps({"seeds": [seeds["scenario"], seeds.get("world"), seeds.get("drive")],
-                               **{k: sc.get(k) for k in ("world", "drive", "camera")}}, sort_keys=True)
+        identity = json.dumps(
+            {
+                "seeds": [seeds["scenario"], seeds.get("world"), seeds.get("drive")],
+                **{k: sc.get(k) for k in ("world", "drive", "camera")},
+            },
+            sort_keys=True,
+        )
     except (KeyError, TypeError, ValueError, AttributeError):
-        raise ExportError(man_path, "expected keys 'sequence', 'condition', 'seeds.scenario' and "
-                                    "'scenario' (a table)") from None
+        raise ExportError(
+            man_path, "expected keys 'sequence', 'condition', 'seeds.scenario' and 'scenario' (a table)"
+        ) from None
     name = _drive_name(folder, seq)
     if not is_safe_name(name) or "__" in name:
         raise ExportError(man_path, f"key 'sequence': expected {NAME_RULE} without '__', got {name!r}")
@@ -264,8 +293,9 @@ def find_drives(roots: list[Path], conditions: tuple[str, ...] | None) -> list[D
         d = drives.setdefault(identity, Drive(seq, world, identity, {}))
         if cond in d.sequences:
             if where[identity, cond].resolve() != folder.resolve():
-                raise ExportError(folder, f"drive '{seq}' condition '{cond}' is also at "
-                                          f"{where[identity, cond]}: give it once")
+                raise ExportError(
+                    folder, f"drive '{seq}' condition '{cond}' is also at {where[identity, cond]}: give it once"
+                )
             continue
         where[identity, cond] = folder
         d.sequences[cond] = Sequence.open(folder)
@@ -288,17 +318,21 @@ def _select(d: Drive, conditions: tuple[str, ...] | None) -> Drive:
     if conditions is not None:
         missing = [c for c in conditions if c not in d.sequences]
         if missing:
-            raise ExportError(d.reference.path.parent / missing[0],
-                              f"condition '{missing[0]}' of drive '{d.name}' not rendered "
-                              f"(available: {', '.join(d.conditions)})")
+            raise ExportError(
+                d.reference.path.parent / missing[0],
+                f"condition '{missing[0]}' of drive '{d.name}' not rendered (available: {', '.join(d.conditions)})",
+            )
         d = Drive(d.name, d.world, d.identity, {c: d.sequences[c] for c in conditions})
     ref = d.reference
-    for c, s in d.sequences.items():
+    for s in d.sequences.values():
         if len(s) != len(ref) or s.intrinsics != ref.intrinsics:
-            raise ExportError(s.path, f"{len(s)} frames {s.intrinsics.width}x{s.intrinsics.height}, "
-                                      f"expected those of '{d.conditions[0]}' ({len(ref)} frames "
-                                      f"{ref.intrinsics.width}x{ref.intrinsics.height}): conditions "
-                                      "must be renders of the same drive")
+            raise ExportError(
+                s.path,
+                f"{len(s)} frames {s.intrinsics.width}x{s.intrinsics.height}, "
+                f"expected those of '{d.conditions[0]}' ({len(ref)} frames "
+                f"{ref.intrinsics.width}x{ref.intrinsics.height}): conditions "
+                "must be renders of the same drive",
+            )
     return d
 
 
@@ -308,12 +342,15 @@ def _check_same_gt(d: Drive, i: int, lines_ref) -> None:
         other = d.sequences[c].lines(i)
         for cam, a, b in zip(CAMERAS, lines_ref, other):
             if a.segments.shape != b.segments.shape or not np.array_equal(a.segments, b.segments):
-                raise ExportError(d.sequences[c].layout.lines(i),
-                                  f"{cam} GT lines differ from condition '{d.conditions[0]}': "
-                                  "not the same drive, labels cannot be shared")
+                raise ExportError(
+                    d.sequences[c].layout.lines(i),
+                    f"{cam} GT lines differ from condition '{d.conditions[0]}': "
+                    "not the same drive, labels cannot be shared",
+                )
 
 
 # ----------------------------------------------------------------------------- split
+
 
 def split_worlds(drives: list[Drive], cfg: ExportConfig) -> dict[int, str]:
     """World seed -> "train" | "valid". SOLD2 builds its test set from wireframe/valid and
@@ -324,21 +361,26 @@ def split_worlds(drives: list[Drive], cfg: ExportConfig) -> dict[int, str]:
         val = set()
         for w in cfg.val_worlds:
             if isinstance(w, str) and w not in by_name or _is_int(w) and w not in worlds:
-                raise ExportError("val_worlds", f"unknown world {w!r} (exported worlds: {worlds}, "
-                                                f"sequences: {sorted(by_name)})")
+                raise ExportError(
+                    "val_worlds", f"unknown world {w!r} (exported worlds: {worlds}, sequences: {sorted(by_name)})"
+                )
             val.add(by_name[w] if isinstance(w, str) else int(w))
     else:
         n_val = min(len(worlds) - 1, max(1, round(cfg.val_fraction * len(worlds))))
         order = rng(cfg.seed, "sold2-world-split").permutation(len(worlds))
         val = {worlds[k] for k in order[:n_val]}
     if len(worlds) < 2 or not val or val == set(worlds):
-        raise ExportError("split", f"{len(worlds)} world(s) {worlds}, {len(val)} held out: SOLD2 needs "
-                                   "images in both wireframe/train and wireframe/valid, split by world; "
-                                   "export drives of two or more worlds (e.g. a suite's cache)")
+        raise ExportError(
+            "split",
+            f"{len(worlds)} world(s) {worlds}, {len(val)} held out: SOLD2 needs "
+            "images in both wireframe/train and wireframe/valid, split by world; "
+            "export drives of two or more worlds (e.g. a suite's cache)",
+        )
     return {w: "valid" if w in val else "train" for w in worlds}
 
 
 # ----------------------------------------------------------------------------- labels
+
 
 def scale_segments(segments: np.ndarray, src: Intrinsics, dst: Intrinsics) -> np.ndarray:
     """(S, 4) x1 y1 x2 y2 in ``src`` pixels -> ``dst`` pixels (same field of view)."""
@@ -366,8 +408,7 @@ def image_stem(sequence: str, condition: str, camera: str, frame: int) -> str:
     return f"{sequence}__{condition}__{camera}_{int(frame):06d}{LCNN_SUFFIX}"
 
 
-def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str],
-                   progress: bool) -> list[LabelSet]:
+def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str], progress: bool) -> list[LabelSet]:
     total = sum(len(d) for d in drives) * len(cfg.cameras)
     out = []
     with tqdm(total=total, desc="export-sold2 labels", unit="frame", disable=not progress) as bar:
@@ -379,13 +420,13 @@ def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str]
                 _check_same_gt(d, i, lines)
                 for cam in cfg.cameras:
                     seg = scale_segments(lines[CAMERAS.index(cam)].segments, K, dst)
-                    out.append(LabelSet(d, cam, i, segments_to_labels(seg, cfg.size, cfg.labels()),
-                                        split[d.world]))
+                    out.append(LabelSet(d, cam, i, segments_to_labels(seg, cfg.size, cfg.labels()), split[d.world]))
                     bar.update(1)
     return out
 
 
 # ----------------------------------------------------------------------------- writing
+
 
 def sold2_key(index: int, n: int) -> str:
     """SOLD2's h5 key of the ``index``-th of ``n`` sorted images (Wireframe.get_padded_filename)."""
@@ -408,34 +449,35 @@ def _clean_split_dir(folder: Path, expected: set[str]) -> None:
     if not folder.is_dir():
         return
     for p in folder.iterdir():
-        base = p.name[:-len("_label.npz")] if p.name.endswith("_label.npz") else p.stem
-        if is_tmp(p) or (p.suffix == ".png" and p.stem not in expected) or \
-                (p.name.endswith("_label.npz") and base not in expected):
+        base = p.name[: -len("_label.npz")] if p.name.endswith("_label.npz") else p.stem
+        if (
+            is_tmp(p)
+            or (p.suffix == ".png" and p.stem not in expected)
+            or (p.name.endswith("_label.npz") and base not in expected)
+        ):
             p.unlink()
-        elif p.name.endswith("_line.mat") and p.name[:-len("_line.mat")] + LCNN_SUFFIX not in expected:
+        elif p.name.endswith("_line.mat") and p.name[: -len("_line.mat")] + LCNN_SUFFIX not in expected:
             p.unlink()
 
 
-def _write_image_files(folder: Path, stem: str, img: np.ndarray, npz: dict, lab: FrameLabels,
-                       valid: bool) -> None:
+def _write_image_files(folder: Path, stem: str, img: np.ndarray, npz: dict, lab: FrameLabels, valid: bool) -> None:
     """Labels first, the PNG last: a PNG on disk means its image is complete (resume)."""
     write_npz(folder / f"{stem}_label.npz", **npz)
     if valid:
         # SOLD2 only checks that it exists (test mode); we store the lines as x1 y1 x2 y2.
         seg = lab.segments_rc()[..., ::-1].reshape(-1, 4).astype(np.float64)
-        with atomic_path(folder / f"{stem[:-len(LCNN_SUFFIX)]}_line.mat") as tmp:
+        with atomic_path(folder / f"{stem[: -len(LCNN_SUFFIX)]}_line.mat") as tmp:
             savemat(tmp, {"lines": seg})
     rgb = np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img
     write_png(folder / f"{stem}.png", rgb)
 
 
 def _done(folder: Path, stem: str, valid: bool) -> bool:
-    need = [f"{stem}.png", f"{stem}_label.npz"] + ([f"{stem[:-len(LCNN_SUFFIX)]}_line.mat"] if valid else [])
+    need = [f"{stem}.png", f"{stem}_label.npz"] + ([f"{stem[: -len(LCNN_SUFFIX)]}_line.mat"] if valid else [])
     return all((folder / n).is_file() for n in need)
 
 
-def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwrite: bool,
-                 progress: bool) -> int:
+def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwrite: bool, progress: bool) -> int:
     """Every image of every label set with its ``_label.npz`` (+ ``_line.mat`` in valid);
     finished images are kept (resume). Returns the number written now."""
     written = 0
@@ -443,8 +485,9 @@ def write_images(out: Path, sets: list[LabelSet], size: tuple[int, int], overwri
     with tqdm(total=total, desc="export-sold2 images", unit="img", disable=not progress) as bar:
         for s in sets:
             folder, valid = out / "wireframe" / s.split, s.split == "valid"
-            todo = [(c, st) for c, st in zip(s.drive.conditions, s.stems())
-                    if overwrite or not _done(folder, st, valid)]
+            todo = [
+                (c, st) for c, st in zip(s.drive.conditions, s.stems()) if overwrite or not _done(folder, st, valid)
+            ]
             npz = lcnn_label(s.labels, size) if todo else {}
             for c, stem in todo:
                 img = _resize(s.drive.sequences[c].image(s.camera, s.frame), size)
@@ -473,8 +516,15 @@ def write_h5(path: Path, sets: list[LabelSet], keys: dict[str, str]) -> None:
 def draw_labels(rgb: np.ndarray, lab: FrameLabels) -> np.ndarray:
     img = np.ascontiguousarray(rgb[..., ::-1])
     for (r1, c1), (r2, c2) in lab.segments_rc():
-        cv2.line(img, (int(round(c1 * 16)), int(round(r1 * 16))), (int(round(c2 * 16)), int(round(r2 * 16))),
-                 (0, 255, 0), 1, cv2.LINE_AA, shift=4)
+        cv2.line(
+            img,
+            (int(round(c1 * 16)), int(round(r1 * 16))),
+            (int(round(c2 * 16)), int(round(r2 * 16))),
+            (0, 255, 0),
+            1,
+            cv2.LINE_AA,
+            shift=4,
+        )
     for r, c in lab.junctions:
         cv2.circle(img, (int(round(c * 16)), int(round(r * 16))), 3 * 16, (0, 0, 255), 1, cv2.LINE_AA, shift=4)
     return img
@@ -493,12 +543,11 @@ def write_preview(out: Path, sets: list[LabelSet], size: tuple[int, int], n: int
         tiles.append(t)
     sc = min(1.0, tile_max / max(size))
     if sc < 1:
-        tiles = [cv2.resize(t, (round(size[1] * sc), round(size[0] * sc)), interpolation=cv2.INTER_AREA)
-                 for t in tiles]
+        tiles = [cv2.resize(t, (round(size[1] * sc), round(size[0] * sc)), interpolation=cv2.INTER_AREA) for t in tiles]
     cols = min(2, len(tiles))
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
-    grid = np.vstack([np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)])
+    grid = np.vstack([np.hstack(tiles[r : r + cols]) for r in range(0, len(tiles), cols)])
     path = out / "preview.png"
     write_png(path, grid[..., ::-1])  # write_png takes RGB
     return path
@@ -506,12 +555,14 @@ def write_preview(out: Path, sets: list[LabelSet], size: tuple[int, int], n: int
 
 # ----------------------------------------------------------------------------- driver
 
+
 def _guard_params(out: Path, params: dict, overwrite: bool) -> None:
     pfile = out / PARAMS_FILE
     if pfile.is_file() and not overwrite:
         if json.loads(pfile.read_text()) != json.loads(json.dumps(params)):
-            raise ExportError(out, "holds an export with other parameters (see export.json); "
-                                   "use another --out folder or --overwrite")
+            raise ExportError(
+                out, "holds an export with other parameters (see export.json); use another --out folder or --overwrite"
+            )
     write_json(pfile, params)
 
 
@@ -540,12 +591,22 @@ def _keys(sets: list[LabelSet]) -> dict[str, str]:
 def _verify_listing(folder: Path, keys: dict[str, str]) -> None:
     got = sorted(p.name for p in folder.iterdir() if p.suffix == ".png")
     if got != sorted(f"{k}.png" for k in keys):
-        raise ExportError(folder, f"holds {len(got)} PNGs, expected exactly the {len(keys)} exported: "
-                                  "SOLD2 keys the labels by the sorted PNG list")
+        raise ExportError(
+            folder,
+            f"holds {len(got)} PNGs, expected exactly the {len(keys)} exported: "
+            "SOLD2 keys the labels by the sorted PNG list",
+        )
 
 
-def export_sold2(roots: list[Path], out: Path, cfg: ExportConfig | None = None, *,
-                 overwrite: bool = False, preview: int = 4, progress: bool = True) -> Path:
+def export_sold2(
+    roots: list[Path],
+    out: Path,
+    cfg: ExportConfig | None = None,
+    *,
+    overwrite: bool = False,
+    preview: int = 4,
+    progress: bool = True,
+) -> Path:
     """Write a SOLD2 Wireframe-layout dataset root of the drives under ``roots`` into ``out``.
 
     Rerunning with the same parameters keeps finished images (resume) and rewrites the
@@ -556,17 +617,29 @@ def export_sold2(roots: list[Path], out: Path, cfg: ExportConfig | None = None, 
     out = Path(out)
     drives = find_drives([Path(r) for r in roots], cfg.conditions)
     split = split_worlds(drives, cfg)
-    params = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": asdict(cfg),
-              "sources": [{"sequence": d.name, "world": d.world, "conditions": d.conditions,
-                           "paths": [str(d.sequences[c].path.resolve()) for c in d.conditions]} for d in drives]}
+    params = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": asdict(cfg),
+        "sources": [
+            {
+                "sequence": d.name,
+                "world": d.world,
+                "conditions": d.conditions,
+                "paths": [str(d.sequences[c].path.resolve()) for c in d.conditions],
+            }
+            for d in drives
+        ],
+    }
     _guard_params(out, params, overwrite)
     sets = compute_labels(drives, cfg, split, progress)
     by_split, stats, total = _split_sets(sets)
     keys = {k: _keys(v) for k, v in by_split.items()}
     for k in SPLITS:
         if not keys[k]:
-            raise ExportError(out / "wireframe" / k, "no image with a line of >= "
-                                                     f"{cfg.min_length_px} px: SOLD2 needs both splits")
+            raise ExportError(
+                out / "wireframe" / k, f"no image with a line of >= {cfg.min_length_px} px: SOLD2 needs both splits"
+            )
         _clean_split_dir(out / "wireframe" / k, set(keys[k]))
     written = write_images(out, [s for k in SPLITS for s in by_split[k]], cfg.size, overwrite, progress)
     for k in SPLITS:
@@ -578,35 +651,53 @@ def export_sold2(roots: list[Path], out: Path, cfg: ExportConfig | None = None, 
     write_text(yaml_path, sold2_dataset_yaml(cfg.name, cfg.size, cfg.seed))
     manifest = _manifest(params, cfg, drives, split, sets, by_split, keys, stats, total, yaml_path)
     if preview:
-        manifest["preview"] = write_preview(out, by_split["train"][:1] + by_split["valid"][:1] +
-                                            by_split["train"][1:], cfg.size, preview).name
-    write_json(out / "splits.json", {k: {"worlds": sorted(w for w, s in split.items() if s == k), "keys": v}
-                                     for k, v in keys.items()})
+        manifest["preview"] = write_preview(
+            out, by_split["train"][:1] + by_split["valid"][:1] + by_split["train"][1:], cfg.size, preview
+        ).name
+    write_json(
+        out / "splits.json",
+        {k: {"worlds": sorted(w for w, s in split.items() if s == k), "keys": v} for k, v in keys.items()},
+    )
     write_json(out / "export.json", manifest)
     write_text(out / "README.md", _readme(manifest))
     log.info("export-sold2: %s images (%d written now) -> %s", manifest["counts"]["images"], written, out)
     return out
 
 
-def _manifest(params: dict, cfg: ExportConfig, drives: list[Drive], split: dict[int, str],
-              sets: list[LabelSet], by_split: dict[str, list[LabelSet]], keys: dict[str, dict[str, str]],
-              stats: dict[str, LabelStats], total: LabelStats, yaml_path: Path) -> dict:
-    counts = {"images": {k: len(v) for k, v in keys.items()},
-              "label_sets": {k: len(v) for k, v in by_split.items()},
-              # a label set whose every segment was dropped or merged has no image: SOLD2's
-              # line sampling and heat maps need a line
-              "label_sets_without_lines": {k: sum(1 for s in sets if s.split == k and not s.labels.num_lines)
-                                           for k in SPLITS},
-              "segments": total.as_dict(), "segments_by_split": {k: v.as_dict() for k, v in stats.items()}}
-    return {**params, "layout": "SOLD2 Wireframe dataset root (DATASET_ROOT)",
-            "h5": {k: f"export_datasets/{cfg.name}_{k}.h5" for k in SPLITS},
-            "sold2_config": yaml_path.name,
-            "worlds": {k: sorted(w for w, s in split.items() if s == k) for k in SPLITS},
-            "counts": counts,
-            "label_source": "exact GT 2D lines (plvo_bench.gt.lines2d), shared by all conditions of a frame",
-            "invariant": "segments.dropped_total + segments.merged + segments.kept == segments.gt_segments",
-            "source_manifests": {d.name: {"world": d.world, "seeds": d.reference.manifest.get("seeds")}
-                                 for d in drives}}
+def _manifest(
+    params: dict,
+    cfg: ExportConfig,
+    drives: list[Drive],
+    split: dict[int, str],
+    sets: list[LabelSet],
+    by_split: dict[str, list[LabelSet]],
+    keys: dict[str, dict[str, str]],
+    stats: dict[str, LabelStats],
+    total: LabelStats,
+    yaml_path: Path,
+) -> dict:
+    counts = {
+        "images": {k: len(v) for k, v in keys.items()},
+        "label_sets": {k: len(v) for k, v in by_split.items()},
+        # a label set whose every segment was dropped or merged has no image: SOLD2's
+        # line sampling and heat maps need a line
+        "label_sets_without_lines": {
+            k: sum(1 for s in sets if s.split == k and not s.labels.num_lines) for k in SPLITS
+        },
+        "segments": total.as_dict(),
+        "segments_by_split": {k: v.as_dict() for k, v in stats.items()},
+    }
+    return {
+        **params,
+        "layout": "SOLD2 Wireframe dataset root (DATASET_ROOT)",
+        "h5": {k: f"export_datasets/{cfg.name}_{k}.h5" for k in SPLITS},
+        "sold2_config": yaml_path.name,
+        "worlds": {k: sorted(w for w, s in split.items() if s == k) for k in SPLITS},
+        "counts": counts,
+        "label_source": "exact GT 2D lines (plvo_bench.gt.lines2d), shared by all conditions of a frame",
+        "invariant": "segments.dropped_total + segments.merged + segments.kept == segments.gt_segments",
+        "source_manifests": {d.name: {"world": d.world, "seeds": d.reference.manifest.get("seeds")} for d in drives},
+    }
 
 
 def _readme(m: dict) -> str:
@@ -622,12 +713,12 @@ This folder is a SOLD2 `DATASET_ROOT` in the layout of SOLD2's Wireframe dataset
 - `export_datasets/{name}_train.h5`, `export_datasets/{name}_valid.h5`: key = zero-padded
   index of the split's sorted PNG list; `junctions` (N, 2) float32 (row, col), `line_map`
   (N, N) int32.
-- Images: {c['images']}; worlds train {m['worlds']['train']}, valid {m['worlds']['valid']}.
+- Images: {c["images"]}; worlds train {m["worlds"]["train"]}, valid {m["worlds"]["valid"]}.
 
 Train with SOLD2's unmodified code (numpy < 1.24: SOLD2 uses `np.int`):
 
     DATASET_ROOT=$PWD python -m sold2.experiment --mode train \\
-        --dataset_config {m['sold2_config']} --model_config sold2/config/train_detector.yaml \\
+        --dataset_config {m["sold2_config"]} --model_config sold2/config/train_detector.yaml \\
         --exp_name plvo_finetune
 
 Run it from the SOLD2 checkout with the yaml copied there (or given by absolute path);

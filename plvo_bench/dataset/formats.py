@@ -2,6 +2,7 @@
 
 Every reader raises :class:`DatasetError` naming the file and what was wrong.
 """
+
 from __future__ import annotations
 
 import io
@@ -17,6 +18,7 @@ from ..conventions import Intrinsics, StereoRig, quat_xyzw_to_rotmat, rotmat_to_
 from ..errors import DatasetError
 
 # ----------------------------------------------------------------------------- atomic writes
+
 
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write via :func:`plvo_bench.atomic.atomic_path`: the final name only ever holds a
@@ -40,6 +42,7 @@ def read_json(path) -> dict:
 
 
 # ----------------------------------------------------------------------------- arrays
+
 
 def encode_png(img: np.ndarray) -> bytes:
     """uint8 gray (H, W), uint8 RGB (H, W, 3) or uint16 gray (H, W) -> PNG bytes."""
@@ -118,6 +121,7 @@ def read_exr(path) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- poses
+
 
 def _fmt(x: float) -> str:
     return repr(float(x))  # shortest string that round-trips the float exactly
@@ -212,6 +216,7 @@ def read_times(path) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- calibration
 
+
 def projection_matrices(rig: StereoRig) -> tuple[np.ndarray, np.ndarray]:
     """KITTI P0 (left) and P1 (right) of a rectified rig, in the left camera frame."""
     P0 = np.hstack([rig.intrinsics.K, np.zeros((3, 1))])
@@ -222,11 +227,15 @@ def projection_matrices(rig: StereoRig) -> tuple[np.ndarray, np.ndarray]:
 
 def write_calib(calib_txt, calib_json, rig: StereoRig) -> None:
     P0, P1 = projection_matrices(rig)
-    txt = "".join(f"{name}: " + " ".join(f"{v:.12e}" for v in P.reshape(-1)) + "\n"
-                  for name, P in (("P0", P0), ("P1", P1)))
+    txt = "".join(
+        f"{name}: " + " ".join(f"{v:.12e}" for v in P.reshape(-1)) + "\n" for name, P in (("P0", P0), ("P1", P1))
+    )
     atomic_write_text(calib_txt, txt)
-    write_json(calib_json, {"intrinsics": rig.intrinsics.to_dict(), "baseline": rig.baseline,
-                            "T_left_right": rig.T_left_right.tolist()}, sort_keys=True)
+    write_json(
+        calib_json,
+        {"intrinsics": rig.intrinsics.to_dict(), "baseline": rig.baseline, "T_left_right": rig.T_left_right.tolist()},
+        sort_keys=True,
+    )
 
 
 def read_calib_txt(path) -> dict[str, np.ndarray]:
@@ -251,8 +260,9 @@ def read_calib_json(path) -> StereoRig:
         intr = Intrinsics.from_dict(d["intrinsics"])
         baseline = float(d["baseline"])
     except (KeyError, TypeError, ValueError) as e:
-        raise DatasetError(path, f"expected 'intrinsics' {{width, height, fx, fy, cx, cy}} and "
-                                 f"'baseline' ({e!r})") from None
+        raise DatasetError(
+            path, f"expected 'intrinsics' {{width, height, fx, fy, cx, cy}} and 'baseline' ({e!r})"
+        ) from None
     _check_calib(path, d["intrinsics"], intr, baseline)
     return StereoRig(intr, baseline)
 
@@ -271,5 +281,4 @@ def _check_calib(path, raw: dict, intr: Intrinsics, baseline: float) -> None:
     if intr.fx <= 0 or intr.fy <= 0 or baseline <= 0:
         raise DatasetError(path, "intrinsics and baseline must be positive")
     if not (-0.5 <= intr.cx <= intr.width - 0.5 and -0.5 <= intr.cy <= intr.height - 0.5):
-        raise DatasetError(path, f"principal point ({intr.cx}, {intr.cy}) outside the "
-                                 f"{intr.width}x{intr.height} image")
+        raise DatasetError(path, f"principal point ({intr.cx}, {intr.cy}) outside the {intr.width}x{intr.height} image")

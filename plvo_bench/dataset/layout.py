@@ -48,6 +48,7 @@ temporary names start with "." and contain ".tmp". The depth, instance and line 
 conditions; they may be hard links to one copy (see :func:`plvo_bench.dataset.writer.link_or_copy`).
 The line contrast is measured in each condition's own radiance, so it is never linked.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -64,8 +65,17 @@ OPTIONAL_KINDS = ("rgb", "hdr", "line_contrast")
 # Kinds stored as one file for both cameras.
 PAIR_KINDS = ("lines", "line_contrast")
 
-STATIC_FILES = ("poses_left.tum", "poses_right.tum", "poses_left.kitti", "poses_right.kitti",
-                "times.txt", "calib.txt", "calib.json", "instances.json", "lines3d.npz")
+STATIC_FILES = (
+    "poses_left.tum",
+    "poses_right.tum",
+    "poses_left.kitti",
+    "poses_right.kitti",
+    "times.txt",
+    "calib.txt",
+    "calib.json",
+    "instances.json",
+    "lines3d.npz",
+)
 MANIFEST = "manifest.json"
 ACTORS = "actors.npz"
 

@@ -4,6 +4,7 @@
 instances) at once and every frame on demand; each problem raises
 :class:`DatasetError` naming the file and what was wrong.
 """
+
 from __future__ import annotations
 
 import json
@@ -53,8 +54,9 @@ def _validate_lines(path: Path, arrays: dict, prefix: str) -> Lines2D:
         if n is None:
             n = a.shape[0] if a.ndim else -1
         if a.shape != (n, *tail) or a.dtype != dtype:
-            raise DatasetError(path, f"array '{prefix}{f}': {a.dtype} {a.shape}, expected "
-                                     f"{np.dtype(dtype)} {(n, *tail)}")
+            raise DatasetError(
+                path, f"array '{prefix}{f}': {a.dtype} {a.shape}, expected {np.dtype(dtype)} {(n, *tail)}"
+            )
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise DatasetError(path, f"array '{prefix}{f}' has NaN or infinite values")
     return Lines2D.from_arrays(arrays, prefix)
@@ -88,14 +90,12 @@ class Sequence:
             raise DatasetError(L.poses_tum("right"), "right poses are not left poses @ T_left_right")
         raw = formats.read_json(L.instances)
         if not isinstance(raw, dict):
-            raise DatasetError(L.instances, f"expected a JSON object {{\"<int id>\": {{...}}}}, "
-                                            f"got {type(raw).__name__}")
+            raise DatasetError(L.instances, f'expected a JSON object {{"<int id>": {{...}}}}, got {type(raw).__name__}')
         try:
             self.instances = {int(k): dict(v) for k, v in raw.items()}
         except (ValueError, TypeError):
-            raise DatasetError(L.instances, "expected {\"<int id>\": {name, semantic, dynamic}}") from None
-        self.dynamic_ids = np.array(sorted(k for k, v in self.instances.items() if v.get("dynamic")),
-                                    dtype=np.int64)
+            raise DatasetError(L.instances, 'expected {"<int id>": {name, semantic, dynamic}}') from None
+        self.dynamic_ids = np.array(sorted(k for k, v in self.instances.items() if v.get("dynamic")), dtype=np.int64)
 
     @classmethod
     def open(cls, path) -> "Sequence":
@@ -122,8 +122,7 @@ class Sequence:
         p = self.layout.lines3d
         a = formats.read_npz(p, ["line_id", "endpoints", "normals", "instance_id"])
         n = a["line_id"].shape[0]
-        for k, shape in (("line_id", (n,)), ("endpoints", (n, 2, 3)), ("normals", (n, 2, 3)),
-                         ("instance_id", (n,))):
+        for k, shape in (("line_id", (n,)), ("endpoints", (n, 2, 3)), ("normals", (n, 2, 3)), ("instance_id", (n,))):
             if a[k].shape != shape:
                 raise DatasetError(p, f"array '{k}': shape {a[k].shape}, expected {shape}")
         if not (np.all(np.isfinite(a["endpoints"])) and np.all(np.isfinite(a["normals"]))):
@@ -171,8 +170,7 @@ class Sequence:
         return formats.read_png(self.layout.image(cam, self._index(i)), dtype=np.uint8, shape=self._hw())
 
     def rgb(self, cam: str, i: int) -> np.ndarray:
-        return formats.read_png(self.layout.rgb(cam, self._index(i)), dtype=np.uint8,
-                                shape=(*self._hw(), 3))
+        return formats.read_png(self.layout.rgb(cam, self._index(i)), dtype=np.uint8, shape=(*self._hw(), 3))
 
     def hdr(self, cam: str, i: int) -> np.ndarray:
         p = self.layout.hdr(cam, self._index(i))
@@ -193,14 +191,14 @@ class Sequence:
         return d
 
     def instance(self, cam: str, i: int) -> np.ndarray:
-        return formats.read_png(self.layout.instance(cam, self._index(i)), dtype=np.uint16,
-                                shape=self._hw())
+        return formats.read_png(self.layout.instance(cam, self._index(i)), dtype=np.uint16, shape=self._hw())
 
     def lines(self, i: int) -> tuple[Lines2D, Lines2D]:
         return read_lines_file(self.layout.lines(self._index(i)))
 
-    def line_contrast(self, i: int, lines: tuple[Lines2D, Lines2D] | None = None
-                      ) -> tuple[np.ndarray, np.ndarray] | None:
+    def line_contrast(
+        self, i: int, lines: tuple[Lines2D, Lines2D] | None = None
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """(left, right) contrast per GT segment of frame i (plvo_bench.gt.visibility), or
         None when the sequence has no line_contrast file (rendered before it existed).
         ``lines``: frame i's GT lines when already read (their counts are checked)."""
@@ -212,8 +210,11 @@ class Sequence:
         for cam, n in zip(CAMERAS, counts):
             c = a[cam]
             if c.dtype != np.float32 or c.shape != (n,):
-                raise DatasetError(p, f"array '{cam}': {c.dtype} {c.shape}, expected float32 "
-                                      f"({n},), one value per {cam} segment of lines/{p.name}")
+                raise DatasetError(
+                    p,
+                    f"array '{cam}': {c.dtype} {c.shape}, expected float32 "
+                    f"({n},), one value per {cam} segment of lines/{p.name}",
+                )
             if np.any(np.isinf(c)) or np.any(c < 0):
                 raise DatasetError(p, f"array '{cam}': infinite or negative contrast (NaN marks unmeasured)")
         return a["left"], a["right"]
@@ -226,15 +227,24 @@ class Sequence:
         inst_l, inst_r = self.instance("left", i), self.instance("right", i)
         lines_l, lines_r = self.lines(i)
         contrast = self.line_contrast(i, (lines_l, lines_r)) or (None, None)
-        return Frame(index=i, timestamp=float(self.timestamps[i]),
-                     left=self.image("left", i), right=self.image("right", i),
-                     depth_left=self.depth("left", i), depth_right=self.depth("right", i),
-                     instance_left=inst_l, instance_right=inst_r,
-                     lines_left=lines_l, lines_right=lines_r,
-                     T_world_left=self.poses_left[i], T_world_right=self.poses_right[i],
-                     dynamic_mask_left=self.dynamic_mask(inst_l),
-                     dynamic_mask_right=self.dynamic_mask(inst_r),
-                     contrast_left=contrast[0], contrast_right=contrast[1])
+        return Frame(
+            index=i,
+            timestamp=float(self.timestamps[i]),
+            left=self.image("left", i),
+            right=self.image("right", i),
+            depth_left=self.depth("left", i),
+            depth_right=self.depth("right", i),
+            instance_left=inst_l,
+            instance_right=inst_r,
+            lines_left=lines_l,
+            lines_right=lines_r,
+            T_world_left=self.poses_left[i],
+            T_world_right=self.poses_right[i],
+            dynamic_mask_left=self.dynamic_mask(inst_l),
+            dynamic_mask_right=self.dynamic_mask(inst_r),
+            contrast_left=contrast[0],
+            contrast_right=contrast[1],
+        )
 
     def __getitem__(self, i: int) -> Frame:
         return self.frame(i)
@@ -335,12 +345,20 @@ def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
     for r in map(Path, roots):
         if not r.is_dir():
             raise DatasetError(r, "folder not found (expected a rendered sequence or a dataset root)")
-        found = [r] if (r / "calib.json").is_file() else sorted(
-            c.parent for c in r.rglob("calib.json")
-            if not any(part.startswith(".") for part in c.relative_to(r).parts))
+        found = (
+            [r]
+            if (r / "calib.json").is_file()
+            else sorted(
+                c.parent
+                for c in r.rglob("calib.json")
+                if not any(part.startswith(".") for part in c.relative_to(r).parts)
+            )
+        )
         if not found:
-            raise DatasetError(r, "no rendered sequence below it (no calib.json); "
-                                  "render one with 'plvo-bench render SCENARIO --out DIR'")
+            raise DatasetError(
+                r,
+                "no rendered sequence below it (no calib.json); render one with 'plvo-bench render SCENARIO --out DIR'",
+            )
         out.extend(found)
     return list(dict.fromkeys(out))
 

@@ -15,9 +15,11 @@ gt_segments`` holds by construction and is checked):
   optional NMS (``nms = "cell"``);
 - ``kept``: one ``line_map`` entry each.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 from scipy.ndimage import zoom
 from scipy.spatial import cKDTree
@@ -52,8 +54,15 @@ class LabelStats:
     junctions_over_cap: int = 0  # clusters with an endpoint > MAX_MERGE_PX away (0 by construction)
 
     def add(self, other: "LabelStats") -> None:
-        for k in ("gt_segments", "merged", "kept", "endpoints", "junctions_before_nms", "junctions",
-                  "junctions_over_cap"):
+        for k in (
+            "gt_segments",
+            "merged",
+            "kept",
+            "endpoints",
+            "junctions_before_nms",
+            "junctions",
+            "junctions_over_cap",
+        ):
             setattr(self, k, getattr(self, k) + getattr(other, k))
         for k, v in other.dropped.items():
             self.dropped[k] += v
@@ -62,15 +71,24 @@ class LabelStats:
     def check(self) -> None:
         total = sum(self.dropped.values()) + self.merged + self.kept
         if total != self.gt_segments:  # a bug, never a data problem
-            raise AssertionError(f"segment accounting: dropped {self.dropped} + merged {self.merged} + "
-                                 f"kept {self.kept} = {total} != gt_segments {self.gt_segments}")
+            raise AssertionError(
+                f"segment accounting: dropped {self.dropped} + merged {self.merged} + "
+                f"kept {self.kept} = {total} != gt_segments {self.gt_segments}"
+            )
 
     def as_dict(self) -> dict:
-        return {"gt_segments": self.gt_segments, "dropped": dict(self.dropped),
-                "dropped_total": sum(self.dropped.values()), "merged": self.merged, "kept": self.kept,
-                "endpoints": self.endpoints, "junctions_before_nms": self.junctions_before_nms,
-                "junctions": self.junctions, "max_junction_dist_px": round(self.max_junction_dist_px, 6),
-                f"junctions_over_{MAX_MERGE_PX:g}px": self.junctions_over_cap}
+        return {
+            "gt_segments": self.gt_segments,
+            "dropped": dict(self.dropped),
+            "dropped_total": sum(self.dropped.values()),
+            "merged": self.merged,
+            "kept": self.kept,
+            "endpoints": self.endpoints,
+            "junctions_before_nms": self.junctions_before_nms,
+            "junctions": self.junctions,
+            "max_junction_dist_px": round(self.max_junction_dist_px, 6),
+            f"junctions_over_{MAX_MERGE_PX:g}px": self.junctions_over_cap,
+        }
 
 
 @dataclass
@@ -101,6 +119,7 @@ class FrameLabels:
 
 
 # ----------------------------------------------------------------------------- geometry
+
 
 def clip_segments(seg_xy: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Clip (S, 2, 2) x, y segments to the pixel-centre box ``[0, W-1] x [0, H-1]`` along the
@@ -140,7 +159,7 @@ def cluster_endpoints(pts: np.ndarray, radius: float) -> tuple[np.ndarray, np.nd
         return labels, np.zeros((0, 2))
     nbrs = cKDTree(pts).query_ball_point(pts, radius)
     order = sorted(range(n), key=lambda i: (-len(nbrs[i]), i))
-    centres = []
+    centres: list[np.ndarray] = []
     for i in order:
         if labels[i] >= 0:
             continue
@@ -154,8 +173,10 @@ def cluster_endpoints(pts: np.ndarray, radius: float) -> tuple[np.ndarray, np.nd
 
 # ----------------------------------------------------------------------------- labels
 
-def segments_to_labels(segments_xy: np.ndarray, size: tuple[int, int],
-                       params: LabelParams | None = None) -> FrameLabels:
+
+def segments_to_labels(
+    segments_xy: np.ndarray, size: tuple[int, int], params: LabelParams | None = None
+) -> FrameLabels:
     """Segments (S, 4) x1 y1 x2 y2 already in the (H, W) training frame -> SOLD2 labels."""
     p = params or LabelParams()
     st = LabelStats(gt_segments=len(segments_xy))
@@ -194,8 +215,7 @@ def _unique_pairs(ends: np.ndarray, st: LabelStats) -> np.ndarray:
     return uniq
 
 
-def _nms(pairs: np.ndarray, centres: np.ndarray, size: tuple[int, int], p: LabelParams,
-         st: LabelStats) -> np.ndarray:
+def _nms(pairs: np.ndarray, centres: np.ndarray, size: tuple[int, int], p: LabelParams, st: LabelStats) -> np.ndarray:
     """SOLD2-like junction set: one junction per ``nms_cell_px`` cell of the rounded pixel
     (SOLD2's junction loss has one label per 8x8 cell), then at most ``max_junctions``.
     Without detector scores, a junction ranks by its degree, then by the total length of
@@ -240,6 +260,7 @@ def _assemble(pairs: np.ndarray, centres: np.ndarray, st: LabelStats) -> FrameLa
 
 
 # ----------------------------------------------------------------------------- L-CNN npz
+
 
 def _wu_pixels(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Anti-aliased (Wu) rasterisation of M segments between integer (row, col) points at
@@ -291,11 +312,17 @@ def lcnn_label(lab: FrameLabels, size: tuple[int, int]) -> dict[str, np.ndarray]
     neg, score = _negatives(junc, pos, zoom(lmap, [0.5, 0.5]))
     order = np.argsort(-score, kind="stable")
     neg = neg[order]
-    return {"aspect_ratio": np.float64(w / h), "jmap": jmap, "joff": joff, "lmap": lmap, "junc": junc,
-            "Lpos": pos.astype(np.int64).reshape(-1, 2),
-            "Lneg": neg[:LCNN_MAX_LNEG_IDX].astype(np.int64).reshape(-1, 2),
-            "lpos": junc[pos].astype(np.float32).reshape(-1, 2, 3),
-            "lneg": junc[neg[:LCNN_MAX_LNEG]].astype(np.float32).reshape(-1, 2, 3)}
+    return {
+        "aspect_ratio": np.float64(w / h),
+        "jmap": jmap,
+        "joff": joff,
+        "lmap": lmap,
+        "junc": junc,
+        "Lpos": pos.astype(np.int64).reshape(-1, 2),
+        "Lneg": neg[:LCNN_MAX_LNEG_IDX].astype(np.int64).reshape(-1, 2),
+        "lpos": junc[pos].astype(np.float32).reshape(-1, 2, 3),
+        "lneg": junc[neg[:LCNN_MAX_LNEG]].astype(np.float32).reshape(-1, 2, 3),
+    }
 
 
 def _negatives(junc: np.ndarray, pos: np.ndarray, llmap: np.ndarray, chunk: int = 1 << 21):

@@ -7,6 +7,7 @@ filename cache it writes is ``DATASET_ROOT/wireframe/wireframe_{train,test}_cach
 (the export deletes those, so a re-export is never read through a stale cache). The
 augmentation values are SOLD2's own defaults for Wireframe fine-tuning.
 """
+
 from __future__ import annotations
 
 

@@ -10,6 +10,7 @@ Typical use by the render harness::
             w.write_frame(i, FrameData(...), gt_from=clear_writer.layout)
     w.finalize({"scenario": ..., "seeds": ..., "mitsuba_variant": ..., "condition": ...})
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -27,9 +28,7 @@ from ..gt.lines2d import Lines2D
 from ..provenance import PACKAGES, package_versions  # noqa: F401  (re-exported: manifests record them)
 from ..world.types import LineSet
 from . import formats
-from .layout import (CAMERAS, FORMAT_VERSION, FRAME_KINDS, GT_KINDS, STATIC_FILES,
-                     SequenceLayout, frame_name, is_tmp)
-
+from .layout import CAMERAS, FORMAT_VERSION, FRAME_KINDS, GT_KINDS, STATIC_FILES, SequenceLayout, frame_name, is_tmp
 
 
 @dataclass
@@ -71,8 +70,10 @@ def link_or_copy(src, dst) -> None:
 
 def instances_from_objects(objects) -> dict[int, dict]:
     """instances.json content from ``World.objects``."""
-    return {int(o.instance_id): {"name": o.name, "semantic": o.semantic, "dynamic": bool(o.dynamic),
-                                 "actor": o.actor} for o in objects}
+    return {
+        int(o.instance_id): {"name": o.name, "semantic": o.semantic, "dynamic": bool(o.dynamic), "actor": o.actor}
+        for o in objects
+    }
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -86,13 +87,23 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
 class SequenceWriter:
     """Atomic, resumable writer of ``<root>/<sequence>/<condition>/``."""
 
-    def __init__(self, root, sequence: str, condition: str, *, with_rgb: bool = False,
-                 with_hdr: bool = False, with_line_contrast: bool = False, clean_tmp: bool = True):
+    def __init__(
+        self,
+        root,
+        sequence: str,
+        condition: str,
+        *,
+        with_rgb: bool = False,
+        with_hdr: bool = False,
+        with_line_contrast: bool = False,
+        clean_tmp: bool = True,
+    ):
         self.sequence, self.condition = sequence, condition
         self.layout = SequenceLayout.of(root, sequence, condition)
         self.layout.dir.mkdir(parents=True, exist_ok=True)
-        self.kinds = FRAME_KINDS + tuple(k for k, on in (("rgb", with_rgb), ("hdr", with_hdr),
-                                                          ("line_contrast", with_line_contrast)) if on)
+        self.kinds = FRAME_KINDS + tuple(
+            k for k, on in (("rgb", with_rgb), ("hdr", with_hdr), ("line_contrast", with_line_contrast)) if on
+        )
         self._rig: StereoRig | None = None
         if clean_tmp:
             self.remove_stale_tmp()
@@ -121,16 +132,22 @@ class SequenceWriter:
         return all(p.is_file() for p in self.frame_files(i))
 
     # ---- static files
-    def write_static(self, rig: StereoRig, timestamps: np.ndarray, T_world_left: np.ndarray, *,
-                     lines3d: LineSet | None = None, instances: dict[int, dict] | None = None,
-                     actor_poses: dict[str, np.ndarray] | None = None) -> None:
+    def write_static(
+        self,
+        rig: StereoRig,
+        timestamps: np.ndarray,
+        T_world_left: np.ndarray,
+        *,
+        lines3d: LineSet | None = None,
+        instances: dict[int, dict] | None = None,
+        actor_poses: dict[str, np.ndarray] | None = None,
+    ) -> None:
         """Calibration, timestamps, poses of both cameras, 3D lines, instances, actor poses."""
         L = self.layout
         timestamps = np.asarray(timestamps, dtype=np.float64)
         T_world_left = np.asarray(T_world_left, dtype=np.float64)
         if T_world_left.shape != (len(timestamps), 4, 4):
-            raise ValueError(f"T_world_left {T_world_left.shape} does not match "
-                             f"{len(timestamps)} timestamps")
+            raise ValueError(f"T_world_left {T_world_left.shape} does not match {len(timestamps)} timestamps")
         T_world_right = T_world_left @ rig.T_left_right
         self._rig = rig
         formats.write_calib(L.calib_txt, L.calib_json, rig)
@@ -139,21 +156,24 @@ class SequenceWriter:
             formats.write_tum(L.poses_tum(cam), timestamps, poses)
             formats.write_kitti(L.poses_kitti(cam), poses)
         ls = lines3d if lines3d is not None else LineSet.empty()
-        formats.write_npz(L.lines3d, line_id=ls.line_id.astype(np.int64), endpoints=ls.endpoints,
-                          normals=ls.normals, instance_id=ls.instance_id.astype(np.int64))
+        formats.write_npz(
+            L.lines3d,
+            line_id=ls.line_id.astype(np.int64),
+            endpoints=ls.endpoints,
+            normals=ls.normals,
+            instance_id=ls.instance_id.astype(np.int64),
+        )
         write_json(L.instances, {str(k): v for k, v in (instances or {}).items()}, sort_keys=True)
         if actor_poses:
             for name, P in actor_poses.items():
                 if np.shape(P) != (len(timestamps), 4, 4):
-                    raise ValueError(f"actor '{name}': poses {np.shape(P)}, expected "
-                                     f"({len(timestamps)}, 4, 4)")
+                    raise ValueError(f"actor '{name}': poses {np.shape(P)}, expected ({len(timestamps)}, 4, 4)")
             formats.write_npz(L.actors, **{k: np.asarray(v, np.float64) for k, v in actor_poses.items()})
 
     # ---- frames
     def _check(self, name: str, a: np.ndarray, dtype, shape) -> None:
         if a.dtype != dtype or a.shape != shape:
-            raise ValueError(f"frame field '{name}': expected {np.dtype(dtype)} {shape}, "
-                             f"got {a.dtype} {a.shape}")
+            raise ValueError(f"frame field '{name}': expected {np.dtype(dtype)} {shape}, got {a.dtype} {a.shape}")
 
     def write_frame(self, i: int, frame: FrameData, *, gt_from: SequenceLayout | None = None) -> None:
         """Write frame i. With ``gt_from`` (another condition of the same drive), the depth,
@@ -216,8 +236,10 @@ class SequenceWriter:
         for cam, c, n in (("left", cl, counts[0]), ("right", cr, counts[1])):
             self._check(f"contrast_{cam}", np.asarray(c), np.float32, (n,))
             if np.any(np.isinf(c)) or np.any(c < 0):
-                raise ValueError(f"frame {i}: contrast_{cam} has infinite or negative values "
-                                 "(NaN marks a segment that could not be measured)")
+                raise ValueError(
+                    f"frame {i}: contrast_{cam} has infinite or negative values "
+                    "(NaN marks a segment that could not be measured)"
+                )
         formats.write_npz(self.layout.line_contrast(i), left=cl, right=cr)
 
     def link_gt(self, i: int, src: SequenceLayout) -> None:
@@ -236,8 +258,7 @@ class SequenceWriter:
         for i in range(n):
             if not self.frame_done(i):
                 absent = [str(p.relative_to(L.dir)) for p in self.frame_files(i) if not p.is_file()]
-                raise DatasetError(L.dir, f"cannot finalize: frame {frame_name(i)} incomplete, "
-                                          f"missing {absent}")
+                raise DatasetError(L.dir, f"cannot finalize: frame {frame_name(i)} incomplete, missing {absent}")
         files = {}
         for p in sorted(L.dir.rglob("*")):
             if p.is_file() and not is_tmp(p) and p != L.manifest:

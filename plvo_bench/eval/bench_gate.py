@@ -5,12 +5,14 @@ sets ``extra_info`` ``stage`` and (VO, matcher) ``method``. Run them with
 ``--benchmark-timer time.process_time --benchmark-json FILE --benchmark-save-data`` (CPU
 time: on a shared machine wall time follows the other jobs' load -- measured here, the
 reference VO's wall median halved between two sessions while the matchers' did not; the
-per-round times are what makes a change testable) and pass FILE to ``plvo-bench nightly --benchmarks``. Every benchmark's
-median is divided by the median of the reference benchmark *of the same JSON* (the VO
-stage of the gate's reference method), so a slower or busier machine cancels out; the gate
-compares these ratios (metric ``bench_time_ratio``, lower is better) with the baseline's,
-using a bootstrap over rounds of both sides for the CI of the change.
+per-round times are what makes a change testable) and pass FILE to
+``plvo-bench nightly --benchmarks``. Every benchmark's median is divided by the median of
+the reference benchmark *of the same JSON* (the VO stage of the gate's reference method),
+so a slower or busier machine cancels out; the gate compares these ratios (metric
+``bench_time_ratio``, lower is better) with the baseline's, using a bootstrap over rounds
+of both sides for the CI of the change.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,16 +31,24 @@ MAX_ROUNDS = 500  # per benchmark kept in the record; enough for the bootstrap, 
 def _item(b: dict) -> dict:
     stats, extra = b.get("stats") or {}, b.get("extra_info") or {}
     rounds = [float(x) for x in (stats.get("data") or [])][:MAX_ROUNDS]
-    return {"group": b.get("group"), "stage": extra.get("stage", b.get("group")), "method": extra.get("method"),
-            "median_s": float(stats["median"]), "rounds": rounds, "extra_info": extra}
+    return {
+        "group": b.get("group"),
+        "stage": extra.get("stage", b.get("group")),
+        "method": extra.get("method"),
+        "median_s": float(stats["median"]),
+        "rounds": rounds,
+        "extra_info": extra,
+    }
 
 
 def _reference(items: dict[str, dict], reference: str, path: Path) -> str:
     named = [n for n, it in items.items() if it["stage"] == "vo" and it["method"] == reference]
     named = named or [n for n, it in items.items() if it["extra_info"].get("reference")]
     if not named:
-        raise PlvoError(f"{path}: no reference benchmark (stage 'vo', method {reference!r}, or "
-                        "extra_info reference = true); speed ratios need one in the same JSON")
+        raise PlvoError(
+            f"{path}: no reference benchmark (stage 'vo', method {reference!r}, or "
+            "extra_info reference = true); speed ratios need one in the same JSON"
+        )
     return sorted(named)[0]
 
 
@@ -55,10 +65,14 @@ def ingest_benchmarks(path: str | Path, reference: str) -> dict:
     for it in items.values():
         it["ratio"] = it["median_s"] / items[ref]["median_s"] if items[ref]["median_s"] > 0 else None
     info = data.get("machine_info") or {}
-    return {"source": str(path), "datetime": data.get("datetime"), "reference": ref,
-            "timer": (data.get("benchmarks") or [{}])[0].get("options", {}).get("timer"),
-            "machine": {k: info.get(k) for k in ("node", "processor", "python_version", "cpu") if k in info},
-            "items": items}
+    return {
+        "source": str(path),
+        "datetime": data.get("datetime"),
+        "reference": ref,
+        "timer": (data.get("benchmarks") or [{}])[0].get("options", {}).get("timer"),
+        "machine": {k: info.get(k) for k in ("node", "processor", "python_version", "cpu") if k in info},
+        "items": items,
+    }
 
 
 def _boot_ratio(x: np.ndarray, ref: np.ndarray, rng: np.random.Generator, n_boot: int) -> np.ndarray:
@@ -77,12 +91,24 @@ def _bench_flag(gate: Gate, name: str, cur: dict, base: dict | None, seed: int) 
     if base is None or name not in base.get("items", {}):
         return _flag(name, cond, METRIC, "not comparable", value=it["ratio"], reason="not in the baseline")
     if cur.get("timer") != base.get("timer"):  # CPU seconds vs wall seconds are not one quantity
-        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"],
-                     reason=f"timer {cur.get('timer')} vs the baseline's {base.get('timer')}")
+        return _flag(
+            name,
+            cond,
+            METRIC,
+            "not comparable",
+            value=it["ratio"],
+            reason=f"timer {cur.get('timer')} vs the baseline's {base.get('timer')}",
+        )
     sides = [(s["items"][name]["rounds"], s["items"][s["reference"]]["rounds"]) for s in (cur, base)]
     if any(len(x) < 2 or len(r) < 2 for x, r in sides):
-        return _flag(name, cond, METRIC, "not comparable", value=it["ratio"],
-                     reason="fewer than 2 rounds (run pytest with --benchmark-save-data)")
+        return _flag(
+            name,
+            cond,
+            METRIC,
+            "not comparable",
+            value=it["ratio"],
+            reason="fewer than 2 rounds (run pytest with --benchmark-save-data)",
+        )
     rng = np.random.default_rng(seed)
     c, b = (_boot_ratio(np.asarray(x), np.asarray(r), rng, gate.meta.n_boot) for x, r in sides)
     alpha = (1 - gate.meta.level) / 2

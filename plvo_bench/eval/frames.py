@@ -6,6 +6,7 @@ A record holds the matches of frame ``index`` against its reference frame
 with the attributes the dataset reader's frames have; a missing attribute means that GT
 is absent (counts only), never an error. No I/O here.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -56,9 +57,14 @@ def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any) -> Fr
         return FrameGT()
     if len(rec.kpts_prev):
         proj, valid = mt.reproject_points(
-            rec.kpts_prev, prev_frame.depth_left, prev_frame.T_world_left, intr,
-            cur_frame.depth_left, cur_frame.T_world_left,
-            ignore_mask_prev=getattr(prev_frame, "dynamic_mask_left", None))
+            rec.kpts_prev,
+            prev_frame.depth_left,
+            prev_frame.T_world_left,
+            intr,
+            cur_frame.depth_left,
+            cur_frame.T_world_left,
+            ignore_mask_prev=getattr(prev_frame, "dynamic_mask_left", None),
+        )
     else:
         proj, valid = np.zeros((0, 2)), np.zeros(0, bool)
     lp, lc = getattr(prev_frame, "lines_left", None), getattr(cur_frame, "lines_left", None)
@@ -69,25 +75,32 @@ def frame_gt(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any) -> Fr
     return FrameGT(proj, valid, ids_p, ids_c, vis_p, vis_c)
 
 
-def frame_match_stats(rec: FrameRecord, prev_frame: Any = None, cur_frame: Any = None,
-                      intr: Any = None) -> tuple[mt.MatchStats, mt.MatchStats]:
+def frame_match_stats(
+    rec: FrameRecord, prev_frame: Any = None, cur_frame: Any = None, intr: Any = None
+) -> tuple[mt.MatchStats, mt.MatchStats]:
     """Point and line stats of one record; GT parts need both frames (else counts only).
     Line stats include the recall over visible lines when both frames carry contrast."""
     g = frame_gt(rec, prev_frame, cur_frame, intr)
     ps = mt.point_match_stats(rec.kpts_prev, rec.kpts_cur, rec.point_matches, g.proj, g.valid)
-    ls = mt.line_match_stats(len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, g.ids_prev,
-                             g.ids_cur, g.visible_prev, g.visible_cur)
+    ls = mt.line_match_stats(
+        len(rec.lines_prev), len(rec.lines_cur), rec.line_matches, g.ids_prev, g.ids_cur, g.visible_prev, g.visible_cur
+    )
     return ps, ls
 
 
-def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any,
-                       intr: Any) -> tuple[np.ndarray, np.ndarray]:
+def frame_match_labels(rec: FrameRecord, prev_frame: Any, cur_frame: Any, intr: Any) -> tuple[np.ndarray, np.ndarray]:
     """Per-match GT labels (1 correct, 0 wrong, -1 ignored) of points and lines."""
     g = frame_gt(rec, prev_frame, cur_frame, intr)
-    pl = (np.full(len(rec.point_matches), -1, np.int8) if g.proj is None or g.valid is None
-          else mt.point_match_labels(rec.kpts_cur, rec.point_matches, g.proj, g.valid))
-    ll = (np.full(len(rec.line_matches), -1, np.int8) if g.ids_prev is None or g.ids_cur is None
-          else mt.line_match_labels(rec.line_matches, g.ids_prev, g.ids_cur))
+    pl = (
+        np.full(len(rec.point_matches), -1, np.int8)
+        if g.proj is None or g.valid is None
+        else mt.point_match_labels(rec.kpts_cur, rec.point_matches, g.proj, g.valid)
+    )
+    ll = (
+        np.full(len(rec.line_matches), -1, np.int8)
+        if g.ids_prev is None or g.ids_cur is None
+        else mt.line_match_labels(rec.line_matches, g.ids_prev, g.ids_cur)
+    )
     return pl, ll
 
 

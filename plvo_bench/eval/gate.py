@@ -27,6 +27,7 @@ runs that fail (an error or no finite ATE) on a drive where the other side did n
 ``not comparable`` where the baseline lacks the metric or the drives, or the machine differs
 for a ``same_machine`` rule. Metrics no rule matches are recorded, not gated.
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -84,8 +85,9 @@ class Gate:
 
     def is_stochastic(self, method: str) -> bool:
         """``method`` is a 'name/mode' label of a suite run."""
-        return is_stochastic(method.split("/", 1)[0]) or any(fnmatch.fnmatchcase(method, p)
-                                                             for p in self.meta.stochastic)
+        return is_stochastic(method.split("/", 1)[0]) or any(
+            fnmatch.fnmatchcase(method, p) for p in self.meta.stochastic
+        )
 
     def repeats_for(self, method: str) -> int:
         return self.meta.repeats if self.is_stochastic(method) else 1
@@ -135,6 +137,7 @@ def load_gate(path: str | Path) -> Gate:
 
 # ----------------------------------------------------------------------------- record tables
 
+
 def run_failed(run: dict) -> bool:
     """An error, or a run with no finite ATE (lost from the start): a failed drive."""
     ate = (run.get("metrics") or {}).get("ate_rmse_m")
@@ -174,19 +177,38 @@ def aggregate(record: dict) -> list[dict]:
     for (method, cond), c in sorted(cells(record).items()):
         names = sorted({k for v in c.values.values() for k in v})
         metrics = {n: float(np.mean([v[n] for v in c.values.values() if n in v])) for n in names}
-        rows.append({"method": method, "condition": cond, "metrics": metrics,
-                     "drives": len(c.keys), "failed": len(c.failed)})
+        rows.append(
+            {"method": method, "condition": cond, "metrics": metrics, "drives": len(c.keys), "failed": len(c.failed)}
+        )
     return rows
 
 
 # ----------------------------------------------------------------------------- comparison
 
-def _flag(method: str, cond: str, metric: str, mark: str, base: float | None = None, value: float | None = None,
-          ci=None, **extra) -> dict:
+
+def _flag(
+    method: str,
+    cond: str,
+    metric: str,
+    mark: str,
+    base: float | None = None,
+    value: float | None = None,
+    ci=None,
+    **extra,
+) -> dict:
     delta = value - base if base is not None and value is not None else None
-    return {"method": method, "condition": cond, "metric": metric, "mark": mark, "baseline_value": base,
-            "value": value, "delta": delta, "ci_low": ci.lo if ci is not None else None,
-            "ci_high": ci.hi if ci is not None else None, **extra}
+    return {
+        "method": method,
+        "condition": cond,
+        "metric": metric,
+        "mark": mark,
+        "baseline_value": base,
+        "value": value,
+        "delta": delta,
+        "ci_low": ci.lo if ci is not None else None,
+        "ci_high": ci.hi if ci is not None else None,
+        **extra,
+    }
 
 
 def _same_drives(cur: Cell, base: Cell) -> list[str]:
@@ -201,8 +223,16 @@ def _status_flags(method: str, cond: str, cur: Cell, base: Cell, drives: list[st
         return [_flag(method, cond, STATUS_METRIC, "new failure", len(fixed), len(new), drives=new)]
     if fixed:
         return [_flag(method, cond, STATUS_METRIC, "fixed", float(len(fixed)), 0.0, drives=fixed)]
-    return [_flag(method, cond, STATUS_METRIC, "ok", float(len(base.failed & set(drives))),
-                  float(len(cur.failed & set(drives))))]
+    return [
+        _flag(
+            method,
+            cond,
+            STATUS_METRIC,
+            "ok",
+            float(len(base.failed & set(drives))),
+            float(len(cur.failed & set(drives))),
+        )
+    ]
 
 
 def judge(rule: MetricRule, base: np.ndarray, cur: np.ndarray, meta: GateMeta, seed: int = 0):
@@ -223,14 +253,28 @@ def decide(rule: MetricRule, base: float, value: float, ci_lo: float, ci_hi: flo
     return "regressed" if worse else "improved"
 
 
-def _metric_flag(gate: Gate, rule: MetricRule, method: str, cond: str, metric: str, cur: Cell, base: Cell,
-                 drives: list[str], same_machine: bool) -> dict:
+def _metric_flag(
+    gate: Gate,
+    rule: MetricRule,
+    method: str,
+    cond: str,
+    metric: str,
+    cur: Cell,
+    base: Cell,
+    drives: list[str],
+    same_machine: bool,
+) -> dict:
     if rule.same_machine and not same_machine:
         return _flag(method, cond, metric, "not comparable", reason="baseline from another machine")
     paired = [d for d in drives if metric in cur.values.get(d, {}) and metric in base.values.get(d, {})]
     if len(paired) < gate.meta.min_drives:
-        return _flag(method, cond, metric, "not comparable",
-                     reason=f"{len(paired)} drives with the metric on both sides (need {gate.meta.min_drives})")
+        return _flag(
+            method,
+            cond,
+            metric,
+            "not comparable",
+            reason=f"{len(paired)} drives with the metric on both sides (need {gate.meta.min_drives})",
+        )
     b = np.array([base.values[d][metric] for d in paired])
     c = np.array([cur.values[d][metric] for d in paired])
     mark, bm, cm, ci = judge(rule, b, c, gate.meta)
@@ -241,8 +285,7 @@ def _cell_flags(gate: Gate, method: str, cond: str, cur: Cell, base: Cell | None
     names = sorted({k for v in cur.values.values() for k in v})
     gated = [n for n in names if gate.rule(method, n) is not None]
     if base is None:
-        return [_flag(method, cond, n, "not comparable", reason="not in the baseline")
-                for n in [STATUS_METRIC, *gated]]
+        return [_flag(method, cond, n, "not comparable", reason="not in the baseline") for n in [STATUS_METRIC, *gated]]
     drives = _same_drives(cur, base)
     out = _status_flags(method, cond, cur, base, drives) if cond != ALL_CONDITIONS else []
     base_names = {k for v in base.values.values() for k in v}
@@ -261,7 +304,7 @@ def compare(record: dict, baseline: dict, gate: Gate) -> list[dict]:
     flags = []
     for (method, cond), c in sorted(cur.items()):
         flags += _cell_flags(gate, method, cond, c, base.get((method, cond)), same_machine)
-    for (method, cond) in sorted(set(base) - set(cur)):
+    for method, cond in sorted(set(base) - set(cur)):
         flags.append(_flag(method, cond, STATUS_METRIC, "not comparable", reason="in the baseline, not in this run"))
     return flags
 

@@ -23,6 +23,7 @@ A record carries its per-sequence numbers in ``record["runs"]`` (``method``, ``c
 (``method``, ``condition``, ``metrics``); both become ``metrics`` rows. ``created`` is an
 ISO-8601 UTC timestamp, so text order is time order.
 """
+
 from __future__ import annotations
 
 import json
@@ -87,13 +88,25 @@ def add_record(conn: sqlite3.Connection, record: dict, flags: list[dict]) -> str
     with conn:
         conn.execute("DELETE FROM metrics WHERE run_id = ?", (run_id,))
         conn.execute("DELETE FROM flags WHERE run_id = ?", (run_id,))
-        conn.execute("INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?, ?)",
-                     (run_id, record.get("created"), record.get("git_commit"), _machine_id(record),
-                      record.get("suite"), record.get("baseline"), json.dumps(record, default=str)))
-        conn.executemany("INSERT INTO metrics VALUES (?, ?, ?, ?, ?, ?)",
-                         [(run_id, *row) for row in _metric_rows(record)])
-        conn.executemany("INSERT INTO flags VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                         [(run_id, *(_flag_value(f, c) for c in FLAG_COLUMNS)) for f in flags])
+        conn.execute(
+            "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (
+                run_id,
+                record.get("created"),
+                record.get("git_commit"),
+                _machine_id(record),
+                record.get("suite"),
+                record.get("baseline"),
+                json.dumps(record, default=str),
+            ),
+        )
+        conn.executemany(
+            "INSERT INTO metrics VALUES (?, ?, ?, ?, ?, ?)", [(run_id, *row) for row in _metric_rows(record)]
+        )
+        conn.executemany(
+            "INSERT INTO flags VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            [(run_id, *(_flag_value(f, c) for c in FLAG_COLUMNS)) for f in flags],
+        )
     return run_id
 
 
@@ -107,7 +120,9 @@ def metric_series(conn: sqlite3.Connection, method: str, condition: str, metric:
     rows = conn.execute(
         "SELECT r.created, m.value FROM metrics m JOIN records r ON r.run_id = m.run_id "
         "WHERE m.method = ? AND m.condition = ? AND m.metric = ? AND m.sequence = ? AND m.value IS NOT NULL "
-        "ORDER BY r.created, r.rowid", (method, condition, metric, AGGREGATE)).fetchall()
+        "ORDER BY r.created, r.rowid",
+        (method, condition, metric, AGGREGATE),
+    ).fetchall()
     return [(str(c), float(v)) for c, v in rows]
 
 
@@ -121,7 +136,8 @@ def latest_flags(conn: sqlite3.Connection) -> list[dict]:
     run_id = latest_run_id(conn)
     if run_id is None:
         return []
-    cur = conn.execute(f"SELECT run_id, {', '.join(FLAG_COLUMNS)} FROM flags WHERE run_id = ? ORDER BY rowid",
-                       (run_id,))
+    cur = conn.execute(
+        f"SELECT run_id, {', '.join(FLAG_COLUMNS)} FROM flags WHERE run_id = ? ORDER BY rowid", (run_id,)
+    )
     names = [d[0] for d in cur.description]
     return [dict(zip(names, row)) for row in cur.fetchall()]

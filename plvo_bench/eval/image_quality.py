@@ -15,6 +15,7 @@ Pure numpy/OpenCV on images the caller renders (``plvo-bench bench noise`` does)
   all non-sky static pixels for ``beta`` and the airlight ``A`` (pixels whose depth
   changes by more than 5 % to a neighbour excluded: :func:`smooth_depth_mask`).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ def psnr(x: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray, peak: float = 255.
     """PSNR vs the converged image (mean squared error with the reference noise removed)."""
     x, a, b = (np.asarray(v, np.float64) for v in (x, ref_a, ref_b))
     mse = max(float(np.mean((x - (a + b) / 2) ** 2) - np.var(a - b) / 4), 1e-12)
-    return float(10.0 * np.log10(peak ** 2 / mse))
+    return float(10.0 * np.log10(peak**2 / mse))
 
 
 def to_u8(img: np.ndarray) -> np.ndarray:
@@ -64,7 +65,7 @@ def repeatability(a: np.ndarray, b: np.ndarray, px: float = REPEAT_PX) -> float:
         return 0.0
     d2 = np.full(len(a), np.inf)
     for s in range(0, len(b), 512):  # chunked: 2000 x 2000 distances at most at a time
-        d2 = np.minimum(d2, ((a[:, None, :] - b[None, s:s + 512, :]) ** 2).sum(-1).min(1))
+        d2 = np.minimum(d2, ((a[:, None, :] - b[None, s : s + 512, :]) ** 2).sum(-1).min(1))
     return float(np.mean(d2 <= px * px))
 
 
@@ -90,15 +91,22 @@ class FeatureStability:
         return self.lsd / self.lsd_ref if self.lsd_ref else float("nan")
 
     def to_dict(self) -> dict:
-        return {"orb": self.orb, "orb_ref": self.orb_ref, "orb_repeatability": round(self.orb_repeat, 4),
-                "orb_repeatability_of_ref": round(self.orb_repeat_ref, 4), "lsd20": self.lsd,
-                "lsd20_ref": self.lsd_ref, "lsd20_ratio": round(self.lsd_ratio, 4)}
+        return {
+            "orb": self.orb,
+            "orb_ref": self.orb_ref,
+            "orb_repeatability": round(self.orb_repeat, 4),
+            "orb_repeatability_of_ref": round(self.orb_repeat_ref, 4),
+            "lsd20": self.lsd,
+            "lsd20_ref": self.lsd_ref,
+            "lsd20_ratio": round(self.lsd_ratio, 4),
+        }
 
 
 def feature_stability(img_u8: np.ndarray, ref_u8: np.ndarray) -> FeatureStability:
     k, kr = orb_keypoints(img_u8), orb_keypoints(ref_u8)
-    return FeatureStability(len(k), len(kr), repeatability(k, kr), repeatability(kr, k),
-                            lsd_long_count(img_u8), lsd_long_count(ref_u8))
+    return FeatureStability(
+        len(k), len(kr), repeatability(k, kr), repeatability(kr, k), lsd_long_count(img_u8), lsd_long_count(ref_u8)
+    )
 
 
 @dataclass
@@ -109,8 +117,7 @@ class KoschmiederFit:
     pixels: int
 
     def to_dict(self) -> dict:
-        return {"beta": self.beta, "airlight": self.airlight, "relative_residual": self.residual,
-                "pixels": self.pixels}
+        return {"beta": self.beta, "airlight": self.airlight, "relative_residual": self.residual, "pixels": self.pixels}
 
 
 def smooth_depth_mask(distance: np.ndarray, tol: float = 0.05) -> np.ndarray:
@@ -130,8 +137,9 @@ def smooth_depth_mask(distance: np.ndarray, tol: float = 0.05) -> np.ndarray:
     return ok
 
 
-def fit_koschmieder(fogged: np.ndarray, clear: np.ndarray, distance: np.ndarray, mask: np.ndarray,
-                    beta_max: float = 1.0) -> KoschmiederFit:
+def fit_koschmieder(
+    fogged: np.ndarray, clear: np.ndarray, distance: np.ndarray, mask: np.ndarray, beta_max: float = 1.0
+) -> KoschmiederFit:
     """Least-squares ``beta`` and ``A`` of ``I = J t + A (1 - t)`` over ``mask``.
 
     For a given beta the best A is linear (closed form); beta is a bounded 1-D search.
@@ -147,7 +155,11 @@ def fit_koschmieder(fogged: np.ndarray, clear: np.ndarray, distance: np.ndarray,
         a = float(np.dot(w, i - j * t) / max(np.dot(w, w), 1e-12))
         return a, i - (j * t + a * w)
 
-    res = minimize_scalar(lambda b: float(np.mean(airlight(b)[1] ** 2)), bounds=(1e-6, beta_max),
-                          method="bounded", options={"xatol": 1e-7})
+    res = minimize_scalar(
+        lambda b: float(np.mean(airlight(b)[1] ** 2)),
+        bounds=(1e-6, beta_max),
+        method="bounded",
+        options={"xatol": 1e-7},
+    )
     a, r = airlight(float(res.x))
-    return KoschmiederFit(float(res.x), a, float(np.sqrt(np.mean(r ** 2)) / max(np.mean(i), 1e-12)), int(i.size))
+    return KoschmiederFit(float(res.x), a, float(np.sqrt(np.mean(r**2)) / max(np.mean(i), 1e-12)), int(i.size))

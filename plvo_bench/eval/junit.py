@@ -5,6 +5,7 @@ One ``<testcase>`` per (method, condition, metric): ``<failure>`` for ``regresse
 baseline was compared), a pass otherwise (``ok``, ``improved``, ``fixed``; the mark is in
 ``system-out``).
 """
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
@@ -17,10 +18,13 @@ def _num(v) -> str:
 
 
 def _case(parent: ET.Element, suite: str, f: dict) -> str:
-    case = ET.SubElement(parent, "testcase", classname=f"{suite}.{f['method']}.{f['condition']}", name=f["metric"],
-                         time="0")
-    text = (f"{f['mark']}: baseline {_num(f.get('baseline_value'))} -> {_num(f.get('value'))} "
-            f"(change {_num(f.get('delta'))}, CI [{_num(f.get('ci_low'))}, {_num(f.get('ci_high'))}])")
+    case = ET.SubElement(
+        parent, "testcase", classname=f"{suite}.{f['method']}.{f['condition']}", name=f["metric"], time="0"
+    )
+    text = (
+        f"{f['mark']}: baseline {_num(f.get('baseline_value'))} -> {_num(f.get('value'))} "
+        f"(change {_num(f.get('delta'))}, CI [{_num(f.get('ci_low'))}, {_num(f.get('ci_high'))}])"
+    )
     if f["mark"] in GATING_MARKS:
         ET.SubElement(case, "failure", message=text, type=f["mark"]).text = text
         return "failure"
@@ -33,16 +37,30 @@ def _case(parent: ET.Element, suite: str, f: dict) -> str:
 
 def _unjudged(record: dict) -> list[dict]:
     """Without a baseline every aggregate metric is a skipped case (visible, not passing)."""
-    return [{"method": a["method"], "condition": a["condition"], "metric": m, "mark": "not comparable",
-             "value": v, "reason": "no baseline compared"}
-            for a in record.get("aggregate", []) for m, v in sorted(a["metrics"].items())]
+    return [
+        {
+            "method": a["method"],
+            "condition": a["condition"],
+            "metric": m,
+            "mark": "not comparable",
+            "value": v,
+            "reason": "no baseline compared",
+        }
+        for a in record.get("aggregate", [])
+        for m, v in sorted(a["metrics"].items())
+    ]
 
 
 def junit_xml(record: dict, flags: list[dict]) -> str:
     suite = record.get("suite", "suite")
     root = ET.Element("testsuites", name="plvo-bench nightly")
-    ts = ET.SubElement(root, "testsuite", name=f"nightly.{suite}", timestamp=record.get("created", ""),
-                       hostname=(record.get("machine") or {}).get("hostname", ""))
+    ts = ET.SubElement(
+        root,
+        "testsuite",
+        name=f"nightly.{suite}",
+        timestamp=record.get("created", ""),
+        hostname=(record.get("machine") or {}).get("hostname", ""),
+    )
     props = ET.SubElement(ts, "properties")
     for k in ("run_id", "git_commit", "baseline", "suite_file"):
         ET.SubElement(props, "property", name=k, value=str(record.get(k)))

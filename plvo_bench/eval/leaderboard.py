@@ -6,6 +6,7 @@ The rules are those of :mod:`plvo_bench.eval.matching` (points: GT reprojection 
 alike. Precision and recall come from counts summed over the pairs; their CI resamples
 pairs (the unit that is drawn). No I/O here; the harness runs the matchers.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -37,8 +38,15 @@ def pair_indices(n_frames: int, gap: int, max_pairs: int | None) -> list[tuple[i
     return [(int(i), int(i) + gap) for i in starts]
 
 
-def pair_point_gt(xy0: np.ndarray, depth0: np.ndarray, T0: np.ndarray, dynamic0: np.ndarray | None,
-                  intr: Any, depth1: np.ndarray, T1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pair_point_gt(
+    xy0: np.ndarray,
+    depth0: np.ndarray,
+    T0: np.ndarray,
+    dynamic0: np.ndarray | None,
+    intr: Any,
+    depth1: np.ndarray,
+    T1: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """(proj, valid): GT reprojection of the first image's keypoints into the second; points
     on moving objects (``dynamic0``) are not valid."""
     if not len(xy0):
@@ -46,8 +54,9 @@ def pair_point_gt(xy0: np.ndarray, depth0: np.ndarray, T0: np.ndarray, dynamic0:
     return mt.reproject_points(xy0, depth0, T0, intr, depth1, T1, ignore_mask_prev=dynamic0)
 
 
-def ratio_ci(num: list[int], den: list[int], *, level: float = CI_LEVEL, n_boot: int = CI_BOOT,
-             seed: int = CI_SEED) -> list[float] | None:
+def ratio_ci(
+    num: list[int], den: list[int], *, level: float = CI_LEVEL, n_boot: int = CI_BOOT, seed: int = CI_SEED
+) -> list[float] | None:
     """Percentile-bootstrap CI of sum(num) / sum(den) resampling pairs (the unit that is
     drawn: features of one pair are not independent). None with < 2 pairs or sum(den) = 0."""
     n_, d_ = np.asarray(num, np.float64), np.asarray(den, np.float64)
@@ -68,13 +77,23 @@ class MatcherScores:
     stats: list[mt.MatchStats] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
 
-    def add_points(self, xy0: np.ndarray, xy1: np.ndarray, matches: np.ndarray,
-                   gt: tuple[np.ndarray, np.ndarray], seconds: float) -> None:
+    def add_points(
+        self, xy0: np.ndarray, xy1: np.ndarray, matches: np.ndarray, gt: tuple[np.ndarray, np.ndarray], seconds: float
+    ) -> None:
         self.times.append(seconds)
         self.stats.append(mt.point_match_stats(xy0, xy1, matches, *gt))
 
-    def add_lines(self, n0: int, n1: int, matches: np.ndarray, ids0: np.ndarray, ids1: np.ndarray,
-                  visible0: np.ndarray | None, visible1: np.ndarray | None, seconds: float) -> None:
+    def add_lines(
+        self,
+        n0: int,
+        n1: int,
+        matches: np.ndarray,
+        ids0: np.ndarray,
+        ids1: np.ndarray,
+        visible0: np.ndarray | None,
+        visible1: np.ndarray | None,
+        seconds: float,
+    ) -> None:
         self.times.append(seconds)
         self.stats.append(mt.line_match_stats(n0, n1, matches, ids0, ids1, visible0, visible1))
 
@@ -82,10 +101,16 @@ class MatcherScores:
         """One leaderboard.json cell (its keys are read by the markdown, the HTML page and the dashboard)."""
         s = mt.total(self.stats)
         n = len(self.stats)
-        return {"pairs": n, "D": s.detections / n if n else None, "M": s.matches,
-                "precision": s.precision, "recall": s.recall, "match_ratio_pct": s.match_ratio_pct,
-                "recall_visible": s.recall_visible,
-                "time_ms_median": float(np.median(self.times)) * 1e3 if self.times else None,
-                "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)},
-                "precision_ci": ratio_ci([x.correct for x in self.stats], [x.evaluable for x in self.stats]),
-                "recall_ci": ratio_ci([x.recalled for x in self.stats], [x.gt_pairs for x in self.stats])}
+        return {
+            "pairs": n,
+            "D": s.detections / n if n else None,
+            "M": s.matches,
+            "precision": s.precision,
+            "recall": s.recall,
+            "match_ratio_pct": s.match_ratio_pct,
+            "recall_visible": s.recall_visible,
+            "time_ms_median": float(np.median(self.times)) * 1e3 if self.times else None,
+            "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)},
+            "precision_ci": ratio_ci([x.correct for x in self.stats], [x.evaluable for x in self.stats]),
+            "recall_ci": ratio_ci([x.recalled for x in self.stats], [x.gt_pairs for x in self.stats]),
+        }

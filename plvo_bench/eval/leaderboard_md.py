@@ -3,6 +3,7 @@
 The dict is the one ``plvo-bench leaderboard`` writes to ``leaderboard.json`` (cells from
 :meth:`plvo_bench.eval.leaderboard.MatcherScores.summary`).
 """
+
 from __future__ import annotations
 
 from ..gt.visibility import VISIBLE_CONTRAST
@@ -24,8 +25,9 @@ def _table(data: dict, kind: str) -> list[str]:
         out.append(f"| {label} | " + " | ".join(cells) + " |")
     out += ["", "Detections D (mean per image) / median matcher time per pair (ms):", "", *_header(cols)]
     for label, per in res.items():
-        cells = ["-" if per[c]["D"] is None else
-                 f"D {per[c]['D']:.0f} / {per[c]['time_ms_median']:.1f} ms" for c in cols]
+        cells = [
+            "-" if per[c]["D"] is None else f"D {per[c]['D']:.0f} / {per[c]['time_ms_median']:.1f} ms" for c in cols
+        ]
         out.append(f"| {label} | " + " | ".join(cells) + " |")
     return out
 
@@ -34,9 +36,13 @@ def _visible_table(data: dict) -> list[str]:
     """Line recall over all GT lines next to the recall over the lines visible in the condition."""
     cols, res = data["conditions"], data["lines"]["results"]
     thr = data["protocol"].get("line_visible_contrast", VISIBLE_CONTRAST)
-    out = ["Line recall over all GT lines / over GT lines visible in both images of the pair "
-           f"(Michelson contrast >= {thr:g} in that condition, plvo_bench.gt.visibility; "
-           "'-' where the sequence stores no line contrast):", "", *_header(cols)]
+    out = [
+        "Line recall over all GT lines / over GT lines visible in both images of the pair "
+        f"(Michelson contrast >= {thr:g} in that condition, plvo_bench.gt.visibility; "
+        "'-' where the sequence stores no line contrast):",
+        "",
+        *_header(cols),
+    ]
     for label, per in res.items():
         cells = [f"R {_pct(per[c]['recall'])} / R vis {_pct(per[c].get('recall_visible'))}" for c in cols]
         out.append(f"| {label} | " + " | ".join(cells) + " |")
@@ -44,12 +50,16 @@ def _visible_table(data: dict) -> list[str]:
 
 
 def to_markdown(data: dict) -> str:
-    lines = ["# Matcher leaderboard", "",
-             f"Pairs of left frames (i, i+{data['gap']}), {data['pairs']} pairs in all; every matcher of a "
-             "table sees the same detections of its feature/detector (all of them, no stereo gating); "
-             f"moving objects masked (GT mask, dilated {data['mask_dilate_px']} px). "
-             f"Points correct within {data['protocol']['point_px']:g} px of the GT reprojection; lines by GT "
-             "line id. P = precision %, R = recall %, M = matches summed over pairs.", ""]
+    lines = [
+        "# Matcher leaderboard",
+        "",
+        f"Pairs of left frames (i, i+{data['gap']}), {data['pairs']} pairs in all; every matcher of a "
+        "table sees the same detections of its feature/detector (all of them, no stereo gating); "
+        f"moving objects masked (GT mask, dilated {data['mask_dilate_px']} px). "
+        f"Points correct within {data['protocol']['point_px']:g} px of the GT reprojection; lines by GT "
+        "line id. P = precision %, R = recall %, M = matches summed over pairs.",
+        "",
+    ]
     for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
         lines += [f"## {title}", ""]
         lines += _table(data, kind) if data[kind]["results"] else ["(no entry available)"]
@@ -57,8 +67,11 @@ def to_markdown(data: dict) -> str:
     if data["lines"]["results"]:
         lines += _visible_table(data)
     if data["skipped"]:
-        lines += ["Skipped (not available in this install): " +
-                  ", ".join(f"{s['method']} ({s['kind']})" for s in data["skipped"]), ""]
+        lines += [
+            "Skipped (not available in this install): "
+            + ", ".join(f"{s['method']} ({s['kind']})" for s in data["skipped"]),
+            "",
+        ]
     seqs = ", ".join(f"{s['name']}: {s['path']} ({s['pairs']} pairs)" for s in data["sequences"])
     lines += [f"Sequences: {seqs}.", ""]
     return "\n".join(lines)

@@ -32,9 +32,10 @@ Lines
       among current segments whose GT segment is visible in the current image. None
       without contrast data.
 """
+
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -121,8 +122,8 @@ def _check_matches(matches: np.ndarray, n_prev: int, n_cur: int, what: str) -> n
 
 # ----------------------------------------------------------------------------- points
 
-def gt_point_pairs(proj: np.ndarray, valid: np.ndarray, kpts_cur: np.ndarray,
-                   px: float = POINT_PX) -> np.ndarray:
+
+def gt_point_pairs(proj: np.ndarray, valid: np.ndarray, kpts_cur: np.ndarray, px: float = POINT_PX) -> np.ndarray:
     """(P, 2) GT pairs (i, j): mutual nearest neighbours of valid ``proj`` and ``kpts_cur``
     within ``px`` pixels."""
     proj = np.asarray(proj, dtype=np.float64).reshape(-1, 2)
@@ -139,8 +140,9 @@ def gt_point_pairs(proj: np.ndarray, valid: np.ndarray, kpts_cur: np.ndarray,
     return np.stack([vi[keep], nn_ij[keep]], axis=1).astype(np.int64)
 
 
-def point_match_labels(kpts_cur: np.ndarray, matches: np.ndarray, proj: np.ndarray,
-                       valid: np.ndarray, px: float = POINT_PX) -> np.ndarray:
+def point_match_labels(
+    kpts_cur: np.ndarray, matches: np.ndarray, proj: np.ndarray, valid: np.ndarray, px: float = POINT_PX
+) -> np.ndarray:
     """Per match: 1 correct, 0 wrong, -1 ignored (prev keypoint without a valid GT reprojection)."""
     m = np.asarray(matches, np.int64).reshape(-1, 2)
     proj = np.asarray(proj, np.float64).reshape(-1, 2)
@@ -152,9 +154,14 @@ def point_match_labels(kpts_cur: np.ndarray, matches: np.ndarray, proj: np.ndarr
     return np.where(ev, (err <= px).astype(np.int8), np.int8(-1)).astype(np.int8)
 
 
-def point_match_stats(kpts_prev: np.ndarray, kpts_cur: np.ndarray, matches: np.ndarray,
-                      proj: np.ndarray | None = None, valid: np.ndarray | None = None,
-                      px: float = POINT_PX) -> MatchStats:
+def point_match_stats(
+    kpts_prev: np.ndarray,
+    kpts_cur: np.ndarray,
+    matches: np.ndarray,
+    proj: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+    px: float = POINT_PX,
+) -> MatchStats:
     """Stats of one frame pair. Without ``proj`` only D and M are filled (no GT)."""
     n_prev, n_cur = len(kpts_prev), len(kpts_cur)
     m = _check_matches(matches, n_prev, n_cur, "point")
@@ -177,22 +184,43 @@ def point_match_stats(kpts_prev: np.ndarray, kpts_cur: np.ndarray, matches: np.n
     return s
 
 
-def reproject_points(uv_prev, depth_prev, T_world_prev, intr, depth_cur, T_world_cur,
-                     occlusion_rel: float = 0.1, ignore_mask_prev: np.ndarray | None = None):
+def reproject_points(
+    uv_prev,
+    depth_prev,
+    T_world_prev,
+    intr,
+    depth_cur,
+    T_world_cur,
+    occlusion_rel: float = 0.1,
+    ignore_mask_prev: np.ndarray | None = None,
+):
     """GT reprojection of prev keypoints into the current image (delegates to ``plvo_bench.gt``).
 
     ``ignore_mask_prev`` (H, W) bool marks moving objects: their keypoints are ignored,
     since a static-scene reprojection says nothing about them."""
-    return gt_point_matches(np.asarray(uv_prev, np.float64), depth_prev, T_world_prev, intr,
-                            depth_cur, T_world_cur, occlusion_rel=occlusion_rel,
-                            ignore_mask_a=ignore_mask_prev)
+    return gt_point_matches(
+        np.asarray(uv_prev, np.float64),
+        depth_prev,
+        T_world_prev,
+        intr,
+        depth_cur,
+        T_world_cur,
+        occlusion_rel=occlusion_rel,
+        ignore_mask_a=ignore_mask_prev,
+    )
 
 
 # ----------------------------------------------------------------------------- lines
 
-def assign_line_ids(det: np.ndarray, gt_segments: np.ndarray, gt_ids: np.ndarray,
-                    px: float = LINE_PX, max_deg: float = LINE_DEG,
-                    min_overlap: float = LINE_OVERLAP) -> np.ndarray:
+
+def assign_line_ids(
+    det: np.ndarray,
+    gt_segments: np.ndarray,
+    gt_ids: np.ndarray,
+    px: float = LINE_PX,
+    max_deg: float = LINE_DEG,
+    min_overlap: float = LINE_OVERLAP,
+) -> np.ndarray:
     """GT line id per detected segment (S,), ``NO_ID`` where none fits (see module doc).
 
     Among the GT segments that pass, the one with the largest overlap wins (ties: smaller
@@ -210,8 +238,13 @@ def segment_line_ids(seg_idx: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
     return out
 
 
-def assign_line_segments(det: np.ndarray, gt_segments: np.ndarray, px: float = LINE_PX,
-                         max_deg: float = LINE_DEG, min_overlap: float = LINE_OVERLAP) -> np.ndarray:
+def assign_line_segments(
+    det: np.ndarray,
+    gt_segments: np.ndarray,
+    px: float = LINE_PX,
+    max_deg: float = LINE_DEG,
+    min_overlap: float = LINE_OVERLAP,
+) -> np.ndarray:
     """Index of the GT segment each detected segment lies on (S,), -1 where none fits
     (the rule of :func:`assign_line_ids`, which returns that segment's line id)."""
     det = np.asarray(det, dtype=np.float64).reshape(-1, 4)
@@ -240,8 +273,7 @@ def assign_line_segments(det: np.ndarray, gt_segments: np.ndarray, px: float = L
     lo, hi = np.minimum(tp, tq), np.maximum(tp, tq)
     inter = np.clip(np.minimum(hi, g_len[None]) - np.maximum(lo, 0.0), 0.0, None)
     overlap = inter / np.maximum(d_len, 1e-9)[:, None]
-    ok = (dp <= px) & (dq <= px) & ang_ok & (overlap >= min_overlap) & ok_g[None] \
-        & (d_len[:, None] > 1e-9)
+    ok = (dp <= px) & (dq <= px) & ang_ok & (overlap >= min_overlap) & ok_g[None] & (d_len[:, None] > 1e-9)
     score = np.where(ok, overlap - 1e-3 * (dp + dq) / 2.0, -np.inf)
     best = score.argmax(1)
     has = np.isfinite(score[np.arange(len(det)), best])
@@ -270,11 +302,15 @@ def detection_visibility(seg_idx: np.ndarray, gt_visible: np.ndarray) -> np.ndar
     return out
 
 
-def line_match_stats(n_prev: int, n_cur: int, matches: np.ndarray,
-                     ids_prev: np.ndarray | None = None,
-                     ids_cur: np.ndarray | None = None,
-                     visible_prev: np.ndarray | None = None,
-                     visible_cur: np.ndarray | None = None) -> MatchStats:
+def line_match_stats(
+    n_prev: int,
+    n_cur: int,
+    matches: np.ndarray,
+    ids_prev: np.ndarray | None = None,
+    ids_cur: np.ndarray | None = None,
+    visible_prev: np.ndarray | None = None,
+    visible_cur: np.ndarray | None = None,
+) -> MatchStats:
     """Stats of one frame pair of line matches; without ids only D and M are filled.
 
     ``visible_prev`` / ``visible_cur`` (per detected segment, see
@@ -301,8 +337,9 @@ def line_match_stats(n_prev: int, n_cur: int, matches: np.ndarray,
     return s
 
 
-def _visible_recall(s: MatchStats, m: np.ndarray, ip: np.ndarray, ic: np.ndarray,
-                    visible_prev: np.ndarray, visible_cur: np.ndarray) -> None:
+def _visible_recall(
+    s: MatchStats, m: np.ndarray, ip: np.ndarray, ic: np.ndarray, visible_prev: np.ndarray, visible_cur: np.ndarray
+) -> None:
     """Fill the visible-line recall counts of ``s`` (rule in the module docstring)."""
     vp = np.asarray(visible_prev, bool).reshape(-1)
     vc = np.asarray(visible_cur, bool).reshape(-1)
@@ -319,6 +356,7 @@ def _visible_recall(s: MatchStats, m: np.ndarray, ip: np.ndarray, ic: np.ndarray
 
 # ----------------------------------------------------------------------------- stereo lines
 
+
 def point_line_distance(points: np.ndarray, line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray:
     """Distance of 3D points (..., 3) to the infinite 3D lines through line_a, line_b (..., 3)."""
     p = np.asarray(points, np.float64)
@@ -330,8 +368,7 @@ def point_line_distance(points: np.ndarray, line_a: np.ndarray, line_b: np.ndarr
     return np.linalg.norm(np.cross(p - a, d / n), axis=-1)
 
 
-def stereo_line_metrics(n_left_lines: int, tri_endpoints: np.ndarray,
-                        gt_lines: np.ndarray) -> dict:
+def stereo_line_metrics(n_left_lines: int, tri_endpoints: np.ndarray, gt_lines: np.ndarray) -> dict:
     """Stereo line metrics of one frame.
 
     ``tri_endpoints`` (K, 2, 3): endpoints of the K left lines that got a stereo match and a
@@ -345,10 +382,13 @@ def stereo_line_metrics(n_left_lines: int, tri_endpoints: np.ndarray,
         raise ValueError(f"{len(tri)} triangulated lines but {len(gt)} GT lines")
     if len(tri) > n_left_lines:
         raise ValueError(f"{len(tri)} stereo lines exceed {n_left_lines} left lines")
-    out: dict = {"n_left": int(n_left_lines), "n_stereo": int(len(tri)),
-                 "stereo_ratio": _ratio(len(tri), n_left_lines)}
+    out: dict = {"n_left": int(n_left_lines), "n_stereo": int(len(tri)), "stereo_ratio": _ratio(len(tri), n_left_lines)}
     if len(tri) == 0:
         return {**out, "err_mean_m": None, "err_median_m": None, "err_rmse_m": None}
     e = point_line_distance(tri, gt[:, None, 0, :], gt[:, None, 1, :]).reshape(-1)
-    return {**out, "err_mean_m": float(e.mean()), "err_median_m": float(np.median(e)),
-            "err_rmse_m": float(np.sqrt(np.mean(e ** 2)))}
+    return {
+        **out,
+        "err_mean_m": float(e.mean()),
+        "err_median_m": float(np.median(e)),
+        "err_rmse_m": float(np.sqrt(np.mean(e**2))),
+    }

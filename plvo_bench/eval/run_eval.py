@@ -5,6 +5,7 @@ matching, stereo lines, tracking, timing), one row per frame (``frames.csv``) an
 series (``ape.csv``); :func:`write_frames_csv` / :func:`write_ape_csv` write the two CSVs.
 The JSON keys and CSV columns are read by reports, the dashboard and ``results/``: keep them.
 """
+
 from __future__ import annotations
 
 import csv
@@ -62,8 +63,14 @@ def _frame_total_s(rec: FrameRecord) -> float | None:
     return float(rec.timings.get("total", sum(rec.timings.values())))
 
 
-def evaluate_records(records: list[FrameRecord], gt_traj: Any, est_traj: Any, sequence: Any = None,
-                     align: str = "none", progress: bool = False) -> RunEvaluation:
+def evaluate_records(
+    records: list[FrameRecord],
+    gt_traj: Any,
+    est_traj: Any,
+    sequence: Any = None,
+    align: str = "none",
+    progress: bool = False,
+) -> RunEvaluation:
     """Metrics, frame rows and APE series from records + trajectories (+ sequence for GT)."""
     traj = tr.evaluate_trajectory(gt_traj, est_traj, align=align)
     series = traj.pop("ape_series")
@@ -84,38 +91,74 @@ def evaluate_records(records: list[FrameRecord], gt_traj: Any, est_traj: Any, se
             pts.append(ps)
             lns.append(ls)
         rows.append(_frame_row(rec, ps, ls, sl, ape_at.get(round(rec.timestamp, 9))))
-    metrics = {"trajectory": traj, "matching": _matching(pts, lns, sequence is not None),
-               "stereo_lines": _stereo_summary(stereo, has_l3d), "tracking": _tracking(records),
-               "timing": _timing(records)}
+    metrics = {
+        "trajectory": traj,
+        "matching": _matching(pts, lns, sequence is not None),
+        "stereo_lines": _stereo_summary(stereo, has_l3d),
+        "tracking": _tracking(records),
+        "timing": _timing(records),
+    }
     return RunEvaluation(metrics, rows, series)
 
 
-def _frame_row(rec: FrameRecord, ps: mt.MatchStats, ls: mt.MatchStats, sl: StereoLineFrame,
-               ape_m: float | None) -> dict:
-    row: dict[str, Any] = {"index": rec.index, "ref_index": ref_index(rec) if rec.index > 0 else "",
-                           "timestamp": rec.timestamp, "status": rec.status, "tracked": int(rec.tracked)}
+def _frame_row(
+    rec: FrameRecord, ps: mt.MatchStats, ls: mt.MatchStats, sl: StereoLineFrame, ape_m: float | None
+) -> dict:
+    row: dict[str, Any] = {
+        "index": rec.index,
+        "ref_index": ref_index(rec) if rec.index > 0 else "",
+        "timestamp": rec.timestamp,
+        "status": rec.status,
+        "tracked": int(rec.tracked),
+    }
     for pre, s in (("pt", ps), ("ln", ls)):
         d = s.to_dict()
-        row.update({f"{pre}_D": d["detections"], f"{pre}_M": d["matches"],
-                    f"{pre}_evaluable": d["evaluable"], f"{pre}_correct": d["correct"],
-                    f"{pre}_gt_pairs": d["gt_pairs"], f"{pre}_recalled": d["recalled"],
-                    f"{pre}_precision": d["precision"], f"{pre}_recall": d["recall"]})
+        row.update(
+            {
+                f"{pre}_D": d["detections"],
+                f"{pre}_M": d["matches"],
+                f"{pre}_evaluable": d["evaluable"],
+                f"{pre}_correct": d["correct"],
+                f"{pre}_gt_pairs": d["gt_pairs"],
+                f"{pre}_recalled": d["recalled"],
+                f"{pre}_precision": d["precision"],
+                f"{pre}_recall": d["recall"],
+            }
+        )
     lv = ls.to_dict()
-    row.update(ln_gt_pairs_visible=lv["gt_pairs_visible"], ln_recalled_visible=lv["recalled_visible"],
-               ln_recall_visible=lv["recall_visible"])
-    row.update(n_point_inliers=rec.n_point_inliers, n_line_inliers=rec.n_line_inliers,
-               n_stereo_points=rec.n_stereo_points, n_stereo_lines=rec.n_stereo_lines, ape_m=ape_m,
-               ln_stereo_ratio=sl.stereo_ratio, ln3d_n_eval=sl.n_eval, ln3d_err_median_m=sl.median_error)
+    row.update(
+        ln_gt_pairs_visible=lv["gt_pairs_visible"],
+        ln_recalled_visible=lv["recalled_visible"],
+        ln_recall_visible=lv["recall_visible"],
+    )
+    row.update(
+        n_point_inliers=rec.n_point_inliers,
+        n_line_inliers=rec.n_line_inliers,
+        n_stereo_points=rec.n_stereo_points,
+        n_stereo_lines=rec.n_stereo_lines,
+        ape_m=ape_m,
+        ln_stereo_ratio=sl.stereo_ratio,
+        ln3d_n_eval=sl.n_eval,
+        ln3d_err_median_m=sl.median_error,
+    )
     row.update({f"t_{k}": v for k, v in sorted(rec.timings.items())})
     return row
 
 
 def _matching(pts: list[mt.MatchStats], lns: list[mt.MatchStats], gt: bool) -> dict:
-    return {"points": mt.total(pts).to_dict(), "lines": mt.total(lns).to_dict(),
-            "gt_evaluated": gt, "n_pairs": len(pts),
-            "thresholds": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX,
-                           "line_deg": mt.LINE_DEG, "line_overlap": mt.LINE_OVERLAP,
-                           "line_visible_contrast": VISIBLE_CONTRAST}}
+    return {
+        "points": mt.total(pts).to_dict(),
+        "lines": mt.total(lns).to_dict(),
+        "gt_evaluated": gt,
+        "n_pairs": len(pts),
+        "thresholds": {
+            "point_px": mt.POINT_PX,
+            "line_px": mt.LINE_PX,
+            "line_deg": mt.LINE_DEG,
+            "line_overlap": mt.LINE_OVERLAP,
+            "line_visible_contrast": VISIBLE_CONTRAST,
+        },
+    }
 
 
 def _stereo_summary(per_frame: list[StereoLineFrame], gt: bool) -> dict:
@@ -128,27 +171,37 @@ def _stereo_summary(per_frame: list[StereoLineFrame], gt: bool) -> dict:
     def stat(fn: Any) -> float | None:
         return float(fn(e)) if len(e) else None
 
-    return {"n_left": int(n), "n_stereo": int(k), "stereo_ratio": k / n if n else None,
-            "gt_evaluated": gt, "n_eval_lines": int(sum(f.n_eval for f in per_frame)),
-            "err_mean_m": stat(np.mean), "err_median_m": stat(np.median),
-            "err_rmse_m": float(np.sqrt(np.mean(e ** 2))) if len(e) else None,
-            "err_below_10cm_pct": float(100.0 * np.mean(e <= 0.1)) if len(e) else None,
-            "error": "distance of triangulated 3D endpoints to the GT 3D line, left camera frame"}
+    return {
+        "n_left": int(n),
+        "n_stereo": int(k),
+        "stereo_ratio": k / n if n else None,
+        "gt_evaluated": gt,
+        "n_eval_lines": int(sum(f.n_eval for f in per_frame)),
+        "err_mean_m": stat(np.mean),
+        "err_median_m": stat(np.median),
+        "err_rmse_m": float(np.sqrt(np.mean(e**2))) if len(e) else None,
+        "err_below_10cm_pct": float(100.0 * np.mean(e <= 0.1)) if len(e) else None,
+        "error": "distance of triangulated 3D endpoints to the GT 3D line, left camera frame",
+    }
 
 
 def _tracking(records: list[FrameRecord]) -> dict:
-    return {"n_frames": len(records),
-            "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
-            "n_fallback": int(sum(r.status == "fallback" for r in records))}
+    return {
+        "n_frames": len(records),
+        "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
+        "n_fallback": int(sum(r.status == "fallback" for r in records)),
+    }
 
 
 def _timing(records: list[FrameRecord]) -> dict:
     stages = sorted({k for r in records for k in r.timings})
     mean_t = {k: float(np.mean([r.timings[k] for r in records if k in r.timings])) for k in stages}
     totals = [t for t in (_frame_total_s(r) for r in records[1:]) if t is not None]
-    return {"mean_stage_s": mean_t,
-            "mean_frame_s": float(np.mean(totals)) if totals else None,
-            "fps": float(1.0 / np.mean(totals)) if totals and np.mean(totals) > 0 else None}
+    return {
+        "mean_stage_s": mean_t,
+        "mean_frame_s": float(np.mean(totals)) if totals else None,
+        "fps": float(1.0 / np.mean(totals)) if totals and np.mean(totals) > 0 else None,
+    }
 
 
 def write_frames_csv(path: str | Path, rows: list[dict]) -> None:

@@ -5,6 +5,7 @@ over drives and its 95 % CI say whether two means differ by more than drive-to-d
 spread. The paired bootstrap resamples *drives*, keeping both methods' numbers of a drive
 together, so the spread shared by both (a hard drive is hard for everyone) cancels.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

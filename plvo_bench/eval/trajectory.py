@@ -19,6 +19,7 @@ ATE is evo's APE on the translation part (metres). RPE is evo's RPE:
   tolerance); translational error in % of the actual GT segment length and rotational
   error in deg per 100 m. A distance longer than the GT path is skipped (``None``).
 """
+
 from __future__ import annotations
 
 import copy
@@ -56,8 +57,15 @@ class Stats:
         v = np.asarray(values, dtype=np.float64)
         if v.size == 0:
             raise EvalError("no values to compute statistics of (empty trajectory overlap?)")
-        return cls(float(np.sqrt(np.mean(v ** 2))), float(np.mean(v)), float(np.median(v)),
-                   float(np.std(v)), float(np.min(v)), float(np.max(v)), int(v.size))
+        return cls(
+            float(np.sqrt(np.mean(v**2))),
+            float(np.mean(v)),
+            float(np.median(v)),
+            float(np.std(v)),
+            float(np.min(v)),
+            float(np.max(v)),
+            int(v.size),
+        )
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -82,8 +90,9 @@ def read_tum(path: str | Path) -> PoseTrajectory3D:
         raise EvalError(f"{p}: not a TUM trajectory ({e})") from e
 
 
-def associate(gt: PoseTrajectory3D, est: PoseTrajectory3D,
-              max_diff: float = SYNC_MAX_DIFF) -> tuple[PoseTrajectory3D, PoseTrajectory3D]:
+def associate(
+    gt: PoseTrajectory3D, est: PoseTrajectory3D, max_diff: float = SYNC_MAX_DIFF
+) -> tuple[PoseTrajectory3D, PoseTrajectory3D]:
     try:
         ref, e = sync.associate_trajectories(gt, est, max_diff=max_diff)
     except Exception as ex:
@@ -127,8 +136,10 @@ def rpe_frames(gt: PoseTrajectory3D, est: PoseTrajectory3D, delta: int = 1) -> d
     out: dict = {"delta_frames": int(delta)}
     if ref.num_poses <= delta:
         return {**out, "trans_m": None, "rot_deg": None}
-    for key, rel in (("trans_m", metrics.PoseRelation.translation_part),
-                     ("rot_deg", metrics.PoseRelation.rotation_angle_deg)):
+    for key, rel in (
+        ("trans_m", metrics.PoseRelation.translation_part),
+        ("rot_deg", metrics.PoseRelation.rotation_angle_deg),
+    ):
         m = metrics.RPE(rel, delta=delta, delta_unit=metrics.Unit.frames, all_pairs=False)
         m.process_data((ref, e))
         out[key] = Stats.of(m.error).to_dict()
@@ -143,30 +154,38 @@ def rpe_distance(gt: PoseTrajectory3D, est: PoseTrajectory3D, delta_m: float) ->
         return None
     tol = 0.1
     try:
-        pairs = metrics.id_pairs_from_delta(ref.poses_se3, delta_m, metrics.Unit.meters,
-                                            tol, all_pairs=True)
+        pairs = metrics.id_pairs_from_delta(ref.poses_se3, delta_m, metrics.Unit.meters, tol, all_pairs=True)
     except Exception:
         return None
     if not pairs:
         return None
     seg = np.array([lengths[j] - lengths[i] for i, j in pairs])
     res = {}
-    for key, rel in (("t", metrics.PoseRelation.translation_part),
-                     ("r", metrics.PoseRelation.rotation_angle_deg)):
-        m = metrics.RPE(rel, delta=delta_m, delta_unit=metrics.Unit.meters, rel_delta_tol=tol,
-                        all_pairs=True, pairs_from_reference=True)
+    for key, rel in (("t", metrics.PoseRelation.translation_part), ("r", metrics.PoseRelation.rotation_angle_deg)):
+        m = metrics.RPE(
+            rel,
+            delta=delta_m,
+            delta_unit=metrics.Unit.meters,
+            rel_delta_tol=tol,
+            all_pairs=True,
+            pairs_from_reference=True,
+        )
         m.process_data((ref, e))
         if len(m.error) != len(seg):  # same pair rule as above; guard against evo changes
             raise EvalError(f"evo RPE returned {len(m.error)} pairs, expected {len(seg)}")
         res[key] = np.asarray(m.error)
-    return {"delta_m": float(delta_m), "n_pairs": int(len(seg)),
-            "trans_pct": float(np.mean(res["t"] / seg) * 100.0),
-            "rot_deg_per_100m": float(np.mean(res["r"] / seg) * 100.0),
-            "trans_m": Stats.of(res["t"]).to_dict()}
+    return {
+        "delta_m": float(delta_m),
+        "n_pairs": int(len(seg)),
+        "trans_pct": float(np.mean(res["t"] / seg) * 100.0),
+        "rot_deg_per_100m": float(np.mean(res["r"] / seg) * 100.0),
+        "trans_m": Stats.of(res["t"]).to_dict(),
+    }
 
 
-def evaluate_trajectory(gt: PoseTrajectory3D, est: PoseTrajectory3D, align: str = "none",
-                        rpe_distances=DEFAULT_RPE_DISTANCES) -> dict:
+def evaluate_trajectory(
+    gt: PoseTrajectory3D, est: PoseTrajectory3D, align: str = "none", rpe_distances=DEFAULT_RPE_DISTANCES
+) -> dict:
     """All trajectory numbers of one run, JSON-ready (the APE series is returned separately
     under ``ape_series`` as arrays; callers that write JSON drop or convert it)."""
     a = ape(gt, est, align)

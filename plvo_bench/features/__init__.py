@@ -4,6 +4,7 @@
 ``default_conf`` dict; keyword arguments override it. Learned features (another module)
 register themselves into these same registries.
 """
+
 from __future__ import annotations
 
 from ..registry import Registry
@@ -27,6 +28,20 @@ LINE_DETECTORS.register("fld", "OpenCV ximgproc Fast Line Detector")(FLD)
 LINE_DETECTORS.register("edlines", "OpenCV ximgproc EdgeDrawing (EDLines)")(EDLines)
 LINE_DESCRIPTORS.register("lbd", "LBD binary line band descriptor (cv2.line_descriptor)")(LBD)
 
-__all__ = ["POINT_FEATURES", "LINE_DETECTORS", "LINE_DESCRIPTORS", "Keypoints", "Lines", "DenseDescriptor",
-           "sample_descriptor_map", "sample_segments", "filter_segments", "ORB", "SIFT", "LSD", "FLD",
-           "EDLines", "LBD"]
+__all__ = [
+    "POINT_FEATURES",
+    "LINE_DETECTORS",
+    "LINE_DESCRIPTORS",
+    "Keypoints",
+    "Lines",
+    "DenseDescriptor",
+    "sample_descriptor_map",
+    "sample_segments",
+    "filter_segments",
+    "ORB",
+    "SIFT",
+    "LSD",
+    "FLD",
+    "EDLines",
+    "LBD",
+]

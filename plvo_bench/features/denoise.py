@@ -8,6 +8,7 @@ chosen per image from an estimate of its noise: none below ``threshold``, otherw
 Gaussian whose sigma grows with the noise. The estimate only looks at the image, so a
 method never learns which condition it is in.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -33,7 +34,9 @@ DEFAULT_CONF: dict[str, Any] = {
     "max_sigma": 3.0,
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "threshold": (0.0, 255.0), "sigma_per_noise": (0.0, 10.0), "max_sigma": (0.0, 50.0),
+    "threshold": (0.0, 255.0),
+    "sigma_per_noise": (0.0, 10.0),
+    "max_sigma": (0.0, 50.0),
 }
 
 

@@ -1,4 +1,5 @@
 """EDLines (cv2.ximgproc.EdgeDrawing: edge drawing + line fitting, Akinlar & Topal)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -7,19 +8,29 @@ import cv2
 import numpy as np
 
 from ..registry import merge_config, prefixed
-from .lsd import _keep_longest
 from . import denoise
 from .denoise import adaptive_smooth, check_config
+from .lsd import _keep_longest
 from .types import Lines, filter_segments
 
 
 class EDLines:
-    default_conf = {"min_length": 20.0, "gradient_threshold": 36, "anchor_threshold": 8, "sigma": 1.0,
-                    "line_fit_error": 1.0, "max_lines": 300,
-                    "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
+    default_conf = {
+        "min_length": 20.0,
+        "gradient_threshold": 36,
+        "anchor_threshold": 8,
+        "sigma": 1.0,
+        "line_fit_error": 1.0,
+        "max_lines": 300,
+        "denoise": dict(denoise.DEFAULT_CONF),
+    }  # nested: checked key by key
     conf_ranges = {
-        "min_length": (0.0, 10_000.0), "gradient_threshold": (1, 255), "anchor_threshold": (0, 255),
-        "sigma": (0.1, 10.0), "line_fit_error": (0.01, 100.0), "max_lines": (1, 100_000),
+        "min_length": (0.0, 10_000.0),
+        "gradient_threshold": (1, 255),
+        "anchor_threshold": (0, 255),
+        "sigma": (0.1, 10.0),
+        "line_fit_error": (0.01, 100.0),
+        "max_lines": (1, 100_000),
         **prefixed("denoise", denoise.CONF_RANGES),
     }
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which

@@ -5,6 +5,7 @@ KeyLines we build from any detector's segments (octave 0, in-octave points = ima
 points). It returns 32-byte (256-bit) binary descriptors and may drop KeyLines; we map
 the survivors back through ``class_id``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -19,7 +20,9 @@ from .types import Lines
 class LBD:
     default_conf = {"n_octaves": 1, "width_of_band": 7, "reduction_ratio": 2}
     conf_ranges = {
-        "n_octaves": (1, 8), "width_of_band": (1, 64), "reduction_ratio": (1, 16),
+        "n_octaves": (1, 8),
+        "width_of_band": (1, 64),
+        "reduction_ratio": (1, 16),
     }
     desc_kind = "binary"
     # The VO may run it in its worker thread: each instance owns its OpenCV object, which

@@ -1,4 +1,5 @@
 """OpenCV LSD line segment detector (cv2.createLineSegmentDetector, sub-pixel segments)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -13,12 +14,26 @@ from .types import Lines, filter_segments
 
 
 class LSD:
-    default_conf = {"min_length": 20.0, "refine": "standard", "scale": 0.8, "sigma_scale": 0.6,
-                    "quant": 2.0, "ang_th": 22.5, "log_eps": 0.0, "density_th": 0.7, "max_lines": 300,
-                    "denoise": dict(denoise.DEFAULT_CONF)}  # nested: checked key by key
+    default_conf = {
+        "min_length": 20.0,
+        "refine": "standard",
+        "scale": 0.8,
+        "sigma_scale": 0.6,
+        "quant": 2.0,
+        "ang_th": 22.5,
+        "log_eps": 0.0,
+        "density_th": 0.7,
+        "max_lines": 300,
+        "denoise": dict(denoise.DEFAULT_CONF),
+    }  # nested: checked key by key
     conf_ranges = {
-        "min_length": (0.0, 10_000.0), "scale": (0.01, 4.0), "sigma_scale": (0.01, 10.0),
-        "quant": (0.01, 100.0), "ang_th": (0.1, 180.0), "log_eps": (-100.0, 100.0), "density_th": (0.0, 1.0),
+        "min_length": (0.0, 10_000.0),
+        "scale": (0.01, 4.0),
+        "sigma_scale": (0.01, 10.0),
+        "quant": (0.01, 100.0),
+        "ang_th": (0.1, 180.0),
+        "log_eps": (-100.0, 100.0),
+        "density_th": (0.0, 1.0),
         "max_lines": (1, 100_000),
         **prefixed("denoise", denoise.CONF_RANGES),
     }
@@ -31,8 +46,9 @@ class LSD:
         c = self.conf
         self._denoise = check_config(c["denoise"])  # noise-adaptive blur, see features/denoise.py
         refine = {"none": cv2.LSD_REFINE_NONE, "standard": cv2.LSD_REFINE_STD, "advanced": cv2.LSD_REFINE_ADV}
-        self._cv = cv2.createLineSegmentDetector(refine[c["refine"]], c["scale"], c["sigma_scale"], c["quant"],
-                                                 c["ang_th"], c["log_eps"], c["density_th"])
+        self._cv = cv2.createLineSegmentDetector(
+            refine[c["refine"]], c["scale"], c["sigma_scale"], c["quant"], c["ang_th"], c["log_eps"], c["density_th"]
+        )
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Lines:
         image = adaptive_smooth(image, self._denoise)

@@ -1,5 +1,6 @@
 """Shared wrapper of OpenCV ``Feature2D`` point detectors (ORB, SIFT): one cv object per
 instance, mask handling, conversion to :class:`Keypoints`, descriptor post-processing."""
+
 from __future__ import annotations
 
 from typing import Any

@@ -1,4 +1,5 @@
 """Plain data produced by feature components (points, line segments)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -70,8 +71,9 @@ def sample_segments(segments: np.ndarray, n: int) -> np.ndarray:
     return (p0 + t * (p1 - p0)).astype(np.float64)
 
 
-def filter_segments(segments: np.ndarray | None, min_length: float, mask: np.ndarray | None,
-                    max_masked_fraction: float = 0.2) -> np.ndarray:
+def filter_segments(
+    segments: np.ndarray | None, min_length: float, mask: np.ndarray | None, max_masked_fraction: float = 0.2
+) -> np.ndarray:
     """Drop short segments and those lying mostly outside ``mask`` (True = usable pixel)."""
     if segments is None or len(segments) == 0:
         return np.zeros((0, 4), np.float32)

@@ -5,6 +5,7 @@ by the ID of their 3D line (see :mod:`plvo_bench.gt.lines2d`). Reprojection assu
 static scene: pass ``ignore_mask_a`` (e.g. ``Frame.dynamic_mask_left``) to exclude
 pixels on moving objects, which are then *ignored*, never labelled unmatched.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,8 +36,9 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, *, consistent_rel: float = 0
     u = np.where(inside, u, 0.0)
     v = np.where(inside, v, 0.0)
     d = depth.astype(np.float64)
-    near = d[np.clip(np.floor(v + 0.5).astype(np.int64), 0, H - 1),
-             np.clip(np.floor(u + 0.5).astype(np.int64), 0, W - 1)]
+    near = d[
+        np.clip(np.floor(v + 0.5).astype(np.int64), 0, H - 1), np.clip(np.floor(u + 0.5).astype(np.int64), 0, W - 1)
+    ]
     u0 = np.clip(np.floor(u).astype(np.int64), 0, W - 1)
     v0 = np.clip(np.floor(v).astype(np.int64), 0, H - 1)
     u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)
@@ -61,10 +63,18 @@ class Reprojection:
         return self.status == VISIBLE
 
 
-def reproject_points(uv_a: np.ndarray, depth_a: np.ndarray, T_world_a: np.ndarray, intr: Intrinsics,
-                     depth_b: np.ndarray, T_world_b: np.ndarray, *, occlusion_rel: float = 0.1,
-                     intr_b: Intrinsics | None = None,
-                     ignore_mask_a: np.ndarray | None = None) -> Reprojection:
+def reproject_points(
+    uv_a: np.ndarray,
+    depth_a: np.ndarray,
+    T_world_a: np.ndarray,
+    intr: Intrinsics,
+    depth_b: np.ndarray,
+    T_world_b: np.ndarray,
+    *,
+    occlusion_rel: float = 0.1,
+    intr_b: Intrinsics | None = None,
+    ignore_mask_a: np.ndarray | None = None,
+) -> Reprojection:
     """Reproject pixels of view a into view b with depth and pose, with a status per point.
 
     Occluded: the depth rendered in b at the reprojected position differs from the
@@ -95,16 +105,25 @@ def reproject_points(uv_a: np.ndarray, depth_a: np.ndarray, T_world_a: np.ndarra
     return Reprojection(uv_b, z_b, status)
 
 
-def gt_point_matches(uv_a: np.ndarray, depth_a: np.ndarray, T_world_a: np.ndarray, intr: Intrinsics,
-                     depth_b: np.ndarray, T_world_b: np.ndarray, *, occlusion_rel: float = 0.1,
-                     ignore_mask_a: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def gt_point_matches(
+    uv_a: np.ndarray,
+    depth_a: np.ndarray,
+    T_world_a: np.ndarray,
+    intr: Intrinsics,
+    depth_b: np.ndarray,
+    T_world_b: np.ndarray,
+    *,
+    occlusion_rel: float = 0.1,
+    ignore_mask_a: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Where pixels of view a land in view b: ``(uv_in_b (N, 2), valid (N,))``.
 
     ``valid`` is True when a has depth there, the point is in front of b, inside b's
     image and not occluded in b (relative depth error <= ``occlusion_rel``).
     """
-    rp = reproject_points(uv_a, depth_a, T_world_a, intr, depth_b, T_world_b,
-                          occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_a)
+    rp = reproject_points(
+        uv_a, depth_a, T_world_a, intr, depth_b, T_world_b, occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_a
+    )
     return rp.uv, rp.valid
 
 
@@ -137,11 +156,21 @@ class MatchLabels:
         return np.stack([i, self.matches0[i]], axis=1)
 
 
-def keypoint_match_labels(kpts_a: np.ndarray, kpts_b: np.ndarray, depth_a: np.ndarray,
-                          T_world_a: np.ndarray, depth_b: np.ndarray, T_world_b: np.ndarray,
-                          intr: Intrinsics, *, pos_px: float = 3.0, neg_px: float = 5.0,
-                          occlusion_rel: float = 0.1, ignore_mask_a: np.ndarray | None = None,
-                          ignore_mask_b: np.ndarray | None = None) -> MatchLabels:
+def keypoint_match_labels(
+    kpts_a: np.ndarray,
+    kpts_b: np.ndarray,
+    depth_a: np.ndarray,
+    T_world_a: np.ndarray,
+    depth_b: np.ndarray,
+    T_world_b: np.ndarray,
+    intr: Intrinsics,
+    *,
+    pos_px: float = 3.0,
+    neg_px: float = 5.0,
+    occlusion_rel: float = 0.1,
+    ignore_mask_a: np.ndarray | None = None,
+    ignore_mask_b: np.ndarray | None = None,
+) -> MatchLabels:
     """Labels from depth and pose (PROTOCOLS.md, glue-factory style).
 
     With d_ab[i, j] the distance of a_i reprojected into b to b_j and d_ba[i, j] the
@@ -155,10 +184,12 @@ def keypoint_match_labels(kpts_a: np.ndarray, kpts_b: np.ndarray, depth_a: np.nd
     """
     kpts_a = np.asarray(kpts_a, dtype=np.float64).reshape(-1, 2)
     kpts_b = np.asarray(kpts_b, dtype=np.float64).reshape(-1, 2)
-    ra = reproject_points(kpts_a, depth_a, T_world_a, intr, depth_b, T_world_b,
-                          occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_a)
-    rb = reproject_points(kpts_b, depth_b, T_world_b, intr, depth_a, T_world_a,
-                          occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_b)
+    ra = reproject_points(
+        kpts_a, depth_a, T_world_a, intr, depth_b, T_world_b, occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_a
+    )
+    rb = reproject_points(
+        kpts_b, depth_b, T_world_b, intr, depth_a, T_world_a, occlusion_rel=occlusion_rel, ignore_mask_a=ignore_mask_b
+    )
     N, M = len(kpts_a), len(kpts_b)
     m0 = np.full(N, IGNORE, np.int64)
     m1 = np.full(M, IGNORE, np.int64)
@@ -207,8 +238,9 @@ def _argmin_by_group(g: np.ndarray, other: np.ndarray, d: np.ndarray) -> dict[in
     return dict(zip(g[first].tolist(), other[first].tolist()))
 
 
-def gt_line_matches(lines_a: Lines2D, lines_b: Lines2D, *, min_overlap: float = 0.0,
-                    one_to_one: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def gt_line_matches(
+    lines_a: Lines2D, lines_b: Lines2D, *, min_overlap: float = 0.0, one_to_one: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pieces of the same 3D line seen in both views: ``(idx_a, idx_b, overlap)``.
 
     A pair is returned when both pieces carry the same ``line_id`` and their parameter
@@ -242,7 +274,9 @@ def gt_line_matches(lines_a: Lines2D, lines_b: Lines2D, *, min_overlap: float = 
         used_a, used_b, keep = set(), set(), []
         for k in order:  # few candidates per line: a Python loop is cheap here
             if ia[k] not in used_a and ib[k] not in used_b:
-                used_a.add(ia[k]); used_b.add(ib[k]); keep.append(k)
+                used_a.add(ia[k])
+                used_b.add(ib[k])
+                keep.append(k)
         keep = np.sort(np.asarray(keep, np.int64))
         ia, ib, overlap = ia[keep], ib[keep], overlap[keep]
     return ia.astype(np.int64), ib.astype(np.int64), overlap

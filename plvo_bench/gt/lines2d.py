@@ -38,6 +38,7 @@ Every piece keeps the ``line_id`` of its 3D line and its parameter range ``t_ran
 on that line, so stereo and temporal correspondences between pieces are exact (see
 :func:`plvo_bench.gt.correspondences.gt_line_matches`).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,17 +62,26 @@ class Lines2D:
 
     FIELDS = ("segments", "line_id", "instance_id", "endpoints3d", "t_range")
     # Canonical dtype and per-row shape of each field (what the dataset stores).
-    SCHEMA = {"segments": (np.float32, (4,)), "line_id": (np.int64, ()),
-              "instance_id": (np.int64, ()), "endpoints3d": (np.float64, (2, 3)),
-              "t_range": (np.float64, (2,))}
+    SCHEMA = {
+        "segments": (np.float32, (4,)),
+        "line_id": (np.int64, ()),
+        "instance_id": (np.int64, ()),
+        "endpoints3d": (np.float64, (2, 3)),
+        "t_range": (np.float64, (2,)),
+    }
 
     def __len__(self) -> int:
         return int(self.segments.shape[0])
 
     @staticmethod
     def empty() -> "Lines2D":
-        return Lines2D(np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                       np.zeros((0, 2, 3)), np.zeros((0, 2)))
+        return Lines2D(
+            np.zeros((0, 4), np.float32),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((0, 2, 3)),
+            np.zeros((0, 2)),
+        )
 
     def subset(self, mask: np.ndarray) -> "Lines2D":
         return Lines2D(*(getattr(self, f)[mask] for f in self.FIELDS))
@@ -82,8 +92,7 @@ class Lines2D:
         return np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])
 
     def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
-        return {prefix + f: np.asarray(getattr(self, f), dtype=self.SCHEMA[f][0])
-                for f in self.FIELDS}
+        return {prefix + f: np.asarray(getattr(self, f), dtype=self.SCHEMA[f][0]) for f in self.FIELDS}
 
     @staticmethod
     def from_arrays(arrays, prefix: str = "") -> "Lines2D":
@@ -93,13 +102,15 @@ class Lines2D:
 def _clip_planes(intr: Intrinsics, near_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Half-spaces a . p + b >= 0 (camera frame) bounding the visible frustum."""
     fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
-    a = np.array([
-        [0.0, 0.0, 1.0],                          # z >= near
-        [fx, 0.0, cx + 0.5],                      # u >= -0.5
-        [-fx, 0.0, intr.width - 0.5 - cx],        # u <= W - 0.5
-        [0.0, fy, cy + 0.5],                      # v >= -0.5
-        [0.0, -fy, intr.height - 0.5 - cy],       # v <= H - 0.5
-    ])
+    a = np.array(
+        [
+            [0.0, 0.0, 1.0],  # z >= near
+            [fx, 0.0, cx + 0.5],  # u >= -0.5
+            [-fx, 0.0, intr.width - 0.5 - cx],  # u <= W - 0.5
+            [0.0, fy, cy + 0.5],  # v >= -0.5
+            [0.0, -fy, intr.height - 0.5 - cy],  # v <= H - 0.5
+        ]
+    )
     b = np.array([-near_m, 0.0, 0.0, 0.0, 0.0])
     return a, b
 
@@ -149,10 +160,20 @@ def _runs(group: np.ndarray, value: np.ndarray):
     return starts, ends, value[starts]
 
 
-def project_lines(lines: LineSet, intr: Intrinsics, T_world_cam: np.ndarray, depth: np.ndarray,
-                  *, min_length_px: float = 10.0, step_px: float = 0.5, near_m: float = 0.05,
-                  depth_rel_tol: float = 0.02, depth_abs_tol: float = 0.05,
-                  neighbourhood_px: int = 1, fill_gap_px: float = 1.0) -> Lines2D:
+def project_lines(
+    lines: LineSet,
+    intr: Intrinsics,
+    T_world_cam: np.ndarray,
+    depth: np.ndarray,
+    *,
+    min_length_px: float = 10.0,
+    step_px: float = 0.5,
+    near_m: float = 0.05,
+    depth_rel_tol: float = 0.02,
+    depth_abs_tol: float = 0.05,
+    neighbourhood_px: int = 1,
+    fill_gap_px: float = 1.0,
+) -> Lines2D:
     """Visible 2D pieces of ``lines`` in a camera (rule in the module docstring).
 
     ``depth`` is the rendered (H, W) z-depth of the same view (0 = sky).

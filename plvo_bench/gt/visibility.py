@@ -63,6 +63,7 @@ about 117 * 2c / 2.2 levels, ~10 levels at c = 0.1, twice LSD's gradient thresho
 HDR at 64 spp is not converged, so its figure is an upper bound). The rendered 8-bit
 benchmark images gave the same detection rates within 0.05 in clear and fog.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -143,9 +144,15 @@ def _group_median(group: np.ndarray, values: np.ndarray, n_groups: int) -> np.nd
     return out
 
 
-def segment_contrast(segments: Lines2D | np.ndarray, luminance: np.ndarray, *,
-                     offset_px: float = OFFSET_PX, step_px: float = STEP_PX,
-                     end_skip_px: float = END_SKIP_PX, dark_floor: float = DARK_FLOOR) -> np.ndarray:
+def segment_contrast(
+    segments: Lines2D | np.ndarray,
+    luminance: np.ndarray,
+    *,
+    offset_px: float = OFFSET_PX,
+    step_px: float = STEP_PX,
+    end_skip_px: float = END_SKIP_PX,
+    dark_floor: float = DARK_FLOOR,
+) -> np.ndarray:
     """(N,) float32 Michelson contrast across each 2D GT segment (rule in the module doc).
 
     ``segments``: the :class:`Lines2D` of one image (or its (N, 4) ``segments`` array);
@@ -155,8 +162,7 @@ def segment_contrast(segments: Lines2D | np.ndarray, luminance: np.ndarray, *,
     if lum.ndim != 2 or min(lum.shape) < 2:
         raise ValueError(f"segment_contrast: expected an (H, W) luminance image, got shape {lum.shape}")
     if step_px <= 0 or offset_px <= 0 or end_skip_px < 0 or dark_floor < 0:
-        raise ValueError("segment_contrast: step_px and offset_px must be > 0, "
-                         "end_skip_px and dark_floor >= 0")
+        raise ValueError("segment_contrast: step_px and offset_px must be > 0, end_skip_px and dark_floor >= 0")
     # Renderer output can hold NaN or tiny negative values; radiance is >= 0.
     lum = np.clip(np.nan_to_num(lum, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
     segs = _segments(segments)
@@ -177,18 +183,19 @@ def is_visible(contrast: np.ndarray, threshold: float = VISIBLE_CONTRAST) -> np.
     return np.nan_to_num(c, nan=-np.inf) >= threshold
 
 
-def line_visibility(segments: Lines2D | np.ndarray, luminance: np.ndarray, *,
-                    threshold: float = VISIBLE_CONTRAST, **kw) -> tuple[np.ndarray, np.ndarray]:
+def line_visibility(
+    segments: Lines2D | np.ndarray, luminance: np.ndarray, *, threshold: float = VISIBLE_CONTRAST, **kw
+) -> tuple[np.ndarray, np.ndarray]:
     """``(contrast (N,) float32, visible (N,) bool)`` of one image's GT segments."""
     c = segment_contrast(segments, luminance, **kw)
     return c, is_visible(c, threshold)
 
 
-def frame_contrast(lines_left: Lines2D, lines_right: Lines2D, image_left: np.ndarray,
-                   image_right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def frame_contrast(
+    lines_left: Lines2D, lines_right: Lines2D, image_left: np.ndarray, image_right: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Contrast of both cameras' GT segments, for ``FrameData.contrast_left`` / ``_right``.
 
     ``image_*``: the condition's converged linear radiance, (H, W, 3) RGB or (H, W)
     luminance, of the same view as ``lines_*``."""
-    return (segment_contrast(lines_left, luminance(image_left)),
-            segment_contrast(lines_right, luminance(image_right)))
+    return (segment_contrast(lines_left, luminance(image_left)), segment_contrast(lines_right, luminance(image_right)))

@@ -5,6 +5,7 @@ pipeline overhead ratio = pipeline wall time / (sum of raw ``mi.render`` times f
 same frames, colour + ground-truth passes, + the OIDN denoising of the colour frames).
 Target <= 1.2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,10 +23,15 @@ from .render_job import render_scenario
 from .suite import print_engine_bench
 
 
-
-def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int = 6,
-                 conditions: list[str] | None = None, quality: str = "full",
-                 out_json: str | Path | None = None, keep: str | Path | None = None) -> dict:
+def bench_render(
+    scenario: str | Path = "scenarios/default.toml",
+    *,
+    frames: int = 6,
+    conditions: list[str] | None = None,
+    quality: str = "full",
+    out_json: str | Path | None = None,
+    keep: str | Path | None = None,
+) -> dict:
     """Render the first ``frames`` frames of each condition into a fresh folder and time it.
 
     The first frame of each condition includes scene JIT warm-up; it is reported
@@ -35,8 +41,15 @@ def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int
     work = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="plvo-bench-render-"))
     try:
         t0 = time.perf_counter()
-        stats = render_scenario(scenario, work, conditions=conditions, frames=frames, quality=quality,
-                                progress=True, cache_dir=work / ".cache")
+        stats = render_scenario(
+            scenario,
+            work,
+            conditions=conditions,
+            frames=frames,
+            quality=quality,
+            progress=True,
+            cache_dir=work / ".cache",
+        )
         total = time.perf_counter() - t0
     finally:
         if not keep:
@@ -78,11 +91,18 @@ def bench_render(scenario: str | Path = "scenarios/default.toml", *, frames: int
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "render":
-        r = bench_render(args.scenario or "scenarios/default.toml", frames=args.frames or 6,
-                         conditions=args.conditions, quality=args.quality, out_json=args.json)
+        r = bench_render(
+            args.scenario or "scenarios/default.toml",
+            frames=args.frames or 6,
+            conditions=args.conditions,
+            quality=args.quality,
+            out_json=args.json,
+        )
         for name, c in r["conditions"].items():
-            print(f"{name:>8}: {c['stereo_pairs_per_s']} stereo pairs/s with GT, overhead ratio "
-                  f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)")
+            print(
+                f"{name:>8}: {c['stereo_pairs_per_s']} stereo pairs/s with GT, overhead ratio "
+                f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)"
+            )
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
     if args.what == "engine":  # the same as `plvo-bench suite bench-engine SUITE`
@@ -93,10 +113,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"written {out}")
         return 0
     if args.what == "noise":
-        r = bench_noise.bench_noise(args.scenario or "scenarios/default.toml",
-                                    frame=16 if args.frames is None else args.frames,
-                                    ref_spp=args.ref_spp, conditions=args.conditions,
-                                    sweep=None if args.no_sweep else args.sweep, out_json=args.json)
+        r = bench_noise.bench_noise(
+            args.scenario or "scenarios/default.toml",
+            frame=16 if args.frames is None else args.frames,
+            ref_spp=args.ref_spp,
+            conditions=args.conditions,
+            sweep=None if args.no_sweep else args.sweep,
+            out_json=args.json,
+        )
         bench_noise.print_summary(r)
         print(f"written {args.json or RESULTS / 'bench_noise.json'} and its .png")
         return 0
@@ -104,8 +128,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo "
-                                     "| matcher")
+    p = sub.add_parser(
+        "bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo | matcher"
+    )
     p.add_argument("what", choices=("render", "noise", "fog-sweep", "engine", "vo", "matcher"))
     p.add_argument("--suite", help="engine bench: suite TOML (default suites/tiny.toml)")
     p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")

@@ -19,9 +19,9 @@ benchmark's own settings (integrator, spp, denoiser) and at a converged referenc
 
 A PNG of crops (raw estimate, denoised, reference, camera output) sits beside the JSON.
 """
+
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import shutil
 import tempfile
@@ -34,19 +34,25 @@ from tqdm import tqdm
 
 from ..atomic import write_json
 from ..dataset.reader import Sequence
+from ..errors import ScenarioError
 from ..eval import image_quality as iq
 from ..harness.render_job import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
+from ..provenance import RESULTS, machine_info
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
 from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
-from ..errors import ScenarioError
-from ..provenance import RESULTS, machine_info
 from ..scenario import MAX_SPP, ConditionSpec, load_scenario
 
 LEGACY = {"integrator": "mitsuba", "spp": 16, "denoiser": "off"}  # the setting before issue 8
-TARGETS = {"render_sigma_le_sensor_sigma": True, "orb_repeatability_min": 0.80, "lsd20_ratio_tolerance": 0.15,
-           "koschmieder_beta_tolerance": 0.05, "koschmieder_residual_max": 0.10, "time_ratio_max": 1.5}
+TARGETS = {
+    "render_sigma_le_sensor_sigma": True,
+    "orb_repeatability_min": 0.80,
+    "lsd20_ratio_tolerance": 0.15,
+    "koschmieder_beta_tolerance": 0.05,
+    "koschmieder_residual_max": 0.10,
+    "time_ratio_max": 1.5,
+}
 REF_SEEDS = (1_000_003, 2_000_003)  # frame indices that seed the two reference renders
 
 
@@ -58,20 +64,31 @@ def _tone(lin: np.ndarray, cond: ConditionSpec, exp) -> np.ndarray:
 def _timed_pair(renderer: ConditionRenderer, cond: ConditionSpec, t: float, T: np.ndarray, fi: int):
     t0 = time.perf_counter()
     hdr = renderer.render(t, T, frame_index=fi)
-    out = [denoise(raw, cond.denoiser, aux.albedo if aux else None, aux.normal if aux else None)
-           for raw, aux in ((hdr.left, hdr.aux_left), (hdr.right, hdr.aux_right))]
+    out = [
+        denoise(raw, cond.denoiser, aux.albedo if aux else None, aux.normal if aux else None)
+        for raw, aux in ((hdr.left, hdr.aux_left), (hdr.right, hdr.aux_right))
+    ]
     return hdr, out, time.perf_counter() - t0
 
 
-def _renderer(prep: PreparedDrive, cond: ConditionSpec, spp: int, integrator: str, cache: Path,
-              fog_camera_rays: bool = True):
+def _renderer(
+    prep: PreparedDrive, cond: ConditionSpec, spp: int, integrator: str, cache: Path, fog_camera_rays: bool = True
+):
     spec = dataclasses.replace(prep.scenario.render, spp=spp, integrator=integrator)
-    return ConditionRenderer(prep.world, prep.scenario.camera.rig(), dataclasses.replace(cond, spp=0),
-                             spec, cache_dir=cache, seed=prep.seeds["render"], fog_camera_rays=fog_camera_rays)
+    return ConditionRenderer(
+        prep.world,
+        prep.scenario.camera.rig(),
+        dataclasses.replace(cond, spp=0),
+        spec,
+        cache_dir=cache,
+        seed=prep.seeds["render"],
+        fog_camera_rays=fog_camera_rays,
+    )
 
 
-def koschmieder_check(fogged: np.ndarray, surface: np.ndarray, depth: np.ndarray, instance: np.ndarray,
-                      world, intr, visibility_m: float) -> dict:
+def koschmieder_check(
+    fogged: np.ndarray, surface: np.ndarray, depth: np.ndarray, instance: np.ndarray, world, intr, visibility_m: float
+) -> dict:
     """Fit ``I = J t + A (1 - t)`` over the non-sky static pixels (see image_quality)."""
     dist = np.linalg.norm(intr.unproject(intr.pixel_grid(), depth), axis=-1)
     dynamic = [o.instance_id for o in world.objects if o.actor is not None]
@@ -81,13 +98,29 @@ def koschmieder_check(fogged: np.ndarray, surface: np.ndarray, depth: np.ndarray
     return {**fit.to_dict(), "beta_configured": want, "beta_error": abs(fit.beta - want) / want}
 
 
-def _koschmieder(prep: PreparedDrive, cond: ConditionSpec, ref_lin: np.ndarray, gt, integrator: str,
-                 ref_spp: int, t: float, T: np.ndarray, cache: Path) -> dict:
+def _koschmieder(
+    prep: PreparedDrive,
+    cond: ConditionSpec,
+    ref_lin: np.ndarray,
+    gt,
+    integrator: str,
+    ref_spp: int,
+    t: float,
+    T: np.ndarray,
+    cache: Path,
+) -> dict:
     # J: the same fog-lit scene seen through a camera ray that the fog leaves alone
     surface = _renderer(prep, cond, ref_spp, integrator, cache, fog_camera_rays=False)
     j = surface.render(t, T, frame_index=REF_SEEDS[0]).left
-    return koschmieder_check(ref_lin, j, gt.left.depth, gt.left.instance, prep.world,
-                             prep.scenario.camera.rig().intrinsics, cond.visibility_m)
+    return koschmieder_check(
+        ref_lin,
+        j,
+        gt.left.depth,
+        gt.left.instance,
+        prep.world,
+        prep.scenario.camera.rig().intrinsics,
+        cond.visibility_m,
+    )
 
 
 def _condition(prep: PreparedDrive, name: str, frame: int, ref_spp: int, cache: Path, gt_renderer) -> tuple[dict, dict]:
@@ -122,18 +155,23 @@ def _condition(prep: PreparedDrive, name: str, frame: int, ref_spp: int, cache: 
     noisy_bench = apply_camera_model(den[0], cond, np.random.default_rng(frame + 1), exp).gray_u8
     ref_u8 = iq.to_u8((xa + xb) / 2)
     out = {
-        "integrator": integrator, "spp": condition_spp(cond, sc.render), "denoiser": cond.denoiser,
-        "exposure_s": exp.time_s, "gain": exp.gain,
+        "integrator": integrator,
+        "spp": condition_spp(cond, sc.render),
+        "denoiser": cond.denoiser,
+        "exposure_s": exp.time_s,
+        "gain": exp.gain,
         "render_sigma": iq.render_noise_sigma(xd, xa, xb),
         "render_sigma_raw": iq.render_noise_sigma(xr, xa, xb),
         "reference_sigma": iq.reference_sigma(xa, xb),
         "sensor_sigma": float(np.std(noisy.astype(np.float64) - clean)),
-        "psnr_db": iq.psnr(xd, xa, xb), "psnr_raw_db": iq.psnr(xr, xa, xb),
+        "psnr_db": iq.psnr(xd, xa, xb),
+        "psnr_raw_db": iq.psnr(xr, xa, xb),
         "features": iq.feature_stability(iq.to_u8(xd), ref_u8).to_dict(),
         "features_raw": iq.feature_stability(iq.to_u8(xr), ref_u8).to_dict(),
         # the camera's output vs the reference through the same camera: what a VO sees
         "features_with_sensor": iq.feature_stability(noisy_bench, noisy).to_dict(),
-        "s_per_stereo_pair": bench_s + gt_s, "legacy_s_per_stereo_pair": legacy_s + gt_s,
+        "s_per_stereo_pair": bench_s + gt_s,
+        "legacy_s_per_stereo_pair": legacy_s + gt_s,
         "gt_s_per_stereo_pair": gt_s,
     }
     if cond.kind == "fog":
@@ -144,14 +182,19 @@ def _condition(prep: PreparedDrive, name: str, frame: int, ref_spp: int, cache: 
 
 def _verdict(c: dict) -> dict:
     f = c["features"]
-    v = {"render_sigma_le_sensor_sigma": c["render_sigma"] <= c["sensor_sigma"],
-         "orb_repeatability": min(f["orb_repeatability"], f["orb_repeatability_of_ref"]) >= TARGETS["orb_repeatability_min"],
-         "lsd20_ratio": abs(f["lsd20_ratio"] - 1.0) <= TARGETS["lsd20_ratio_tolerance"],
-         "time_ratio": c["s_per_stereo_pair"] <= TARGETS["time_ratio_max"] * c["legacy_s_per_stereo_pair"]}
+    v = {
+        "render_sigma_le_sensor_sigma": c["render_sigma"] <= c["sensor_sigma"],
+        "orb_repeatability": min(f["orb_repeatability"], f["orb_repeatability_of_ref"])
+        >= TARGETS["orb_repeatability_min"],
+        "lsd20_ratio": abs(f["lsd20_ratio"] - 1.0) <= TARGETS["lsd20_ratio_tolerance"],
+        "time_ratio": c["s_per_stereo_pair"] <= TARGETS["time_ratio_max"] * c["legacy_s_per_stereo_pair"],
+    }
     if "koschmieder" in c:
         k = c["koschmieder"]
-        v["koschmieder"] = (k["beta_error"] <= TARGETS["koschmieder_beta_tolerance"]
-                            and k["relative_residual"] <= TARGETS["koschmieder_residual_max"])
+        v["koschmieder"] = (
+            k["beta_error"] <= TARGETS["koschmieder_beta_tolerance"]
+            and k["relative_residual"] <= TARGETS["koschmieder_residual_max"]
+        )
     return v
 
 
@@ -175,12 +218,15 @@ def fog_sweep(scenario: str | Path, cache: Path, progress: bool = True) -> dict:
                     kc = iq.orb_keypoints(seqs[clear].image("left", i))
                     rep.append(iq.repeatability(k, kc))
                     kept.append(iq.repeatability(kc, k))
-            rows[name] = {"visibility_m": sc.conditions[name].visibility_m if sc.conditions[name].kind == "fog"
-                          else None, "orb_per_frame": float(np.mean(orb)), "lsd20_per_frame": float(np.mean(lsd)),
-                          # share of this condition's keypoints found in clear (noise keypoints lower it)
-                          "orb_repeatability_vs_clear": float(np.nanmean(rep)) if rep else None,
-                          # share of the clear keypoints still found here (what fog takes away)
-                          "clear_orb_repeated": float(np.nanmean(kept)) if kept else None}
+            rows[name] = {
+                "visibility_m": sc.conditions[name].visibility_m if sc.conditions[name].kind == "fog" else None,
+                "orb_per_frame": float(np.mean(orb)),
+                "lsd20_per_frame": float(np.mean(lsd)),
+                # share of this condition's keypoints found in clear (noise keypoints lower it)
+                "orb_repeatability_vs_clear": float(np.nanmean(rep)) if rep else None,
+                # share of the clear keypoints still found here (what fog takes away)
+                "clear_orb_repeated": float(np.nanmean(kept)) if kept else None,
+            }
     finally:
         shutil.rmtree(work, ignore_errors=True)
     fogs = sorted((r for r in rows.values() if r["visibility_m"]), key=lambda r: -r["visibility_m"])
@@ -190,13 +236,19 @@ def fog_sweep(scenario: str | Path, cache: Path, progress: bool = True) -> dict:
         vals = [r[key] for r in chain if r[key] is not None]
         return all(a > b for a, b in zip(vals, vals[1:]))
 
-    return {"scenario": str(scenario), "conditions": rows,
-            "monotone": {k: falls(k) for k in ("orb_per_frame", "lsd20_per_frame", "clear_orb_repeated",
-                                                "orb_repeatability_vs_clear")}}
+    return {
+        "scenario": str(scenario),
+        "conditions": rows,
+        "monotone": {
+            k: falls(k)
+            for k in ("orb_per_frame", "lsd20_per_frame", "clear_orb_repeated", "orb_repeatability_vs_clear")
+        },
+    }
 
 
-def bench_fog_sweep(scenario: str | Path = "scenarios/fog_sweep.toml", out_json: str | Path | None = None,
-                    progress: bool = True) -> dict:
+def bench_fog_sweep(
+    scenario: str | Path = "scenarios/fog_sweep.toml", out_json: str | Path | None = None, progress: bool = True
+) -> dict:
     """The fog sweep alone (``plvo-bench bench fog-sweep``), into results/bench_fog_sweep.json."""
     cache = Path(tempfile.mkdtemp(prefix="plvo-bench-sweep-cache-"))
     try:
@@ -210,9 +262,11 @@ def bench_fog_sweep(scenario: str | Path = "scenarios/fog_sweep.toml", out_json:
 
 def print_sweep(sweep: dict) -> None:
     for name, row in sweep["conditions"].items():
-        print(f"  sweep {name:>9}: ORB {row['orb_per_frame']:.0f}, clear keypoints repeated "
-              f"{row['clear_orb_repeated']}, keypoints repeated in clear {row['orb_repeatability_vs_clear']}, "
-              f"LSD20 {row['lsd20_per_frame']:.1f}")
+        print(
+            f"  sweep {name:>9}: ORB {row['orb_per_frame']:.0f}, clear keypoints repeated "
+            f"{row['clear_orb_repeated']}, keypoints repeated in clear {row['orb_repeatability_vs_clear']}, "
+            f"LSD20 {row['lsd20_per_frame']:.1f}"
+        )
     print(f"  sweep falls with visibility: {sweep['monotone']}")
 
 
@@ -223,7 +277,7 @@ def _write_png(path: Path, crops: dict[str, dict[str, np.ndarray]]) -> None:
         for label, img in c.items():
             h, w = img.shape
             y0, x0 = h // 4, w // 4
-            tile = cv2.cvtColor(img[y0:y0 + h // 2, x0:x0 + w // 2], cv2.COLOR_GRAY2BGR)
+            tile = cv2.cvtColor(img[y0 : y0 + h // 2, x0 : x0 + w // 2], cv2.COLOR_GRAY2BGR)
             cv2.putText(tile, f"{name}: {label}", (5, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 255, 255), 1)
             row.append(tile)
         tiles.append(np.concatenate(row, axis=1))
@@ -236,14 +290,25 @@ def _write_png(path: Path, crops: dict[str, dict[str, np.ndarray]]) -> None:
     tmp.replace(path)
 
 
-def bench_noise(scenario: str | Path = "scenarios/default.toml", *, frame: int = 16, ref_spp: int = 256,
-                conditions: list[str] | None = None, sweep: str | Path | None = "scenarios/fog_sweep.toml",
-                out_json: str | Path | None = None, progress: bool = True) -> dict:
+def bench_noise(
+    scenario: str | Path = "scenarios/default.toml",
+    *,
+    frame: int = 16,
+    ref_spp: int = 256,
+    conditions: list[str] | None = None,
+    sweep: str | Path | None = "scenarios/fog_sweep.toml",
+    out_json: str | Path | None = None,
+    progress: bool = True,
+) -> dict:
     sc = load_scenario(scenario)
     prep = prepare(sc)
     if not 1 <= frame < len(prep.drive):
-        raise ScenarioError(scenario, "--frames", f"a frame index in [1, {len(prep.drive) - 1}] (the frame "
-                            "before it warms the renderer up)", frame)
+        raise ScenarioError(
+            scenario,
+            "--frames",
+            f"a frame index in [1, {len(prep.drive) - 1}] (the frame before it warms the renderer up)",
+            frame,
+        )
     if not 1 <= ref_spp <= MAX_SPP:
         raise ScenarioError(scenario, "--ref-spp", f"an integer in [1, {MAX_SPP}]", ref_spp)
     names = select_conditions(sc, conditions)
@@ -261,11 +326,22 @@ def bench_noise(scenario: str | Path = "scenarios/default.toml", *, frame: int =
     out_json = Path(out_json) if out_json else RESULTS / "bench_noise.json"
     png = out_json.with_suffix(".png")
     _write_png(png, crops)
-    result = {"benchmark": "noise", "scenario": str(scenario), "frame": frame, "camera": "left",
-              "reference_spp": ref_spp, "legacy_setting": LEGACY, "targets": TARGETS,
-              "resolution": [sc.camera.width, sc.camera.height], "conditions": per, "fog_sweep": sweep_res,
-              "crops_png": str(png), "total_wall_s": round(time.perf_counter() - t_start, 1),
-              "machine": machine_info(), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    result = {
+        "benchmark": "noise",
+        "scenario": str(scenario),
+        "frame": frame,
+        "camera": "left",
+        "reference_spp": ref_spp,
+        "legacy_setting": LEGACY,
+        "targets": TARGETS,
+        "resolution": [sc.camera.width, sc.camera.height],
+        "conditions": per,
+        "fog_sweep": sweep_res,
+        "crops_png": str(png),
+        "total_wall_s": round(time.perf_counter() - t_start, 1),
+        "machine": machine_info(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
     write_json(out_json, result)
     return result
 
@@ -273,12 +349,18 @@ def bench_noise(scenario: str | Path = "scenarios/default.toml", *, frame: int =
 def print_summary(r: dict) -> None:
     for name, c in r["conditions"].items():
         f = c["features"]
-        print(f"{name:>8}: render sigma {c['render_sigma']:.2f} (raw {c['render_sigma_raw']:.2f}) vs sensor "
-              f"{c['sensor_sigma']:.2f} | PSNR {c['psnr_db']:.1f} dB | ORB rep {f['orb_repeatability']:.2f}/"
-              f"{f['orb_repeatability_of_ref']:.2f} | LSD ratio {f['lsd20_ratio']:.2f} | "
-              f"{c['s_per_stereo_pair']:.2f} s/pair (legacy {c['legacy_s_per_stereo_pair']:.2f})"
-              + (f" | Koschmieder beta {c['koschmieder']['beta']:.4f} vs {c['koschmieder']['beta_configured']:.4f},"
-                 f" residual {c['koschmieder']['relative_residual']:.3f}" if "koschmieder" in c else ""))
+        print(
+            f"{name:>8}: render sigma {c['render_sigma']:.2f} (raw {c['render_sigma_raw']:.2f}) vs sensor "
+            f"{c['sensor_sigma']:.2f} | PSNR {c['psnr_db']:.1f} dB | ORB rep {f['orb_repeatability']:.2f}/"
+            f"{f['orb_repeatability_of_ref']:.2f} | LSD ratio {f['lsd20_ratio']:.2f} | "
+            f"{c['s_per_stereo_pair']:.2f} s/pair (legacy {c['legacy_s_per_stereo_pair']:.2f})"
+            + (
+                f" | Koschmieder beta {c['koschmieder']['beta']:.4f} vs {c['koschmieder']['beta_configured']:.4f},"
+                f" residual {c['koschmieder']['relative_residual']:.3f}"
+                if "koschmieder" in c
+                else ""
+            )
+        )
         failed = [k for k, ok in c["targets_met"].items() if not ok]
         print(f"{'':>10}targets missed: {', '.join(failed) or 'none'}")
     if r.get("fog_sweep"):

@@ -13,6 +13,7 @@ features, a frame ahead), so stages can add up to more than ``total``, which is 
 ``target_serial`` times the target method with one thread; ``target_idle_2core_estimate``
 derives from serial timings what an otherwise idle 2-core machine would reach.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -92,15 +93,20 @@ def time_method(src, method: str, warmup: int = 3, config: dict | None = None) -
     ate = None
     if gt is not None:  # a quick accuracy check beside the speed (no alignment, as 'run')
         e = np.linalg.norm(res.T_world_left[:, :3, 3] - np.asarray(gt)[: len(res.records), :3, 3], axis=1)
-        ate = round(float(np.sqrt(np.mean(e ** 2))), 5)
-    return {"method": method, "mode": res.mode, "frames": len(res.records),
-            "fps": round(len(recs) / float(totals.sum()), 3) if totals.sum() > 0 else None,
-            "fps_median_frame": round(1.0 / float(np.median(totals)), 3) if len(totals) else None,
-            "median_stage_ms": stages, "run_wall_s": round(wall, 3),
-            "tracked_pct": round(100.0 * float(np.mean([r.tracked for r in res.records])), 2),
-            "n_lines_median": float(np.median([r.n_lines for r in res.records])),
-            "n_points_median": float(np.median([r.n_points for r in res.records])),
-            "ate_rmse_m": ate}
+        ate = round(float(np.sqrt(np.mean(e**2))), 5)
+    return {
+        "method": method,
+        "mode": res.mode,
+        "frames": len(res.records),
+        "fps": round(len(recs) / float(totals.sum()), 3) if totals.sum() > 0 else None,
+        "fps_median_frame": round(1.0 / float(np.median(totals)), 3) if len(totals) else None,
+        "median_stage_ms": stages,
+        "run_wall_s": round(wall, 3),
+        "tracked_pct": round(100.0 * float(np.mean([r.tracked for r in res.records])), 2),
+        "n_lines_median": float(np.median([r.n_lines for r in res.records])),
+        "n_points_median": float(np.median([r.n_points for r in res.records])),
+        "ate_rmse_m": ate,
+    }
 
 
 def idle_estimate(src, method: str, serial: dict) -> dict | None:
@@ -124,13 +130,22 @@ def idle_estimate(src, method: str, serial: dict) -> dict | None:
     worker = 1000.0 * float(np.median(work[1:]))
     main = serial["median_stage_ms"]["total"] - worker
     wall = max(main, worker)
-    return {"worker_ms": round(worker, 3), "main_ms": round(main, 3), "frame_ms": round(wall, 3),
-            "fps": round(1000.0 / wall, 3) if wall > 0 else None,
-            "note": "ESTIMATE for an idle 2-core machine from serial timings (not a measurement)"}
+    return {
+        "worker_ms": round(worker, 3),
+        "main_ms": round(main, 3),
+        "frame_ms": round(wall, 3),
+        "fps": round(1000.0 / wall, 3) if wall > 0 else None,
+        "note": "ESTIMATE for an idle 2-core machine from serial timings (not a measurement)",
+    }
 
 
-def bench_vo(sequence, methods: list[str] | None = None, frames: int | None = None,
-             out_json: str | Path | None = None, warmup: int = 3) -> dict:
+def bench_vo(
+    sequence,
+    methods: list[str] | None = None,
+    frames: int | None = None,
+    out_json: str | Path | None = None,
+    warmup: int = 3,
+) -> dict:
     """Time each VO method on ``sequence`` (a rendered sequence folder, or any stereo source:
     ``rig``, ``timestamps``, ``frame(i)``, ``len``) and write the JSON (see module doc)."""
     methods = list(methods or DEFAULT_METHODS)
@@ -148,19 +163,24 @@ def bench_vo(sequence, methods: list[str] | None = None, frames: int | None = No
     res_ok = [K.width, K.height] == TARGET["resolution"]
     result = {
         "benchmark": "vo",
-        "sequence": str(Path(sequence).resolve()) if isinstance(sequence, (str, os.PathLike))
+        "sequence": str(Path(sequence).resolve())
+        if isinstance(sequence, (str, os.PathLike))
         else type(sequence).__name__,
         "resolution": [K.width, K.height],
         "frames": len(src),
         "methods": per,
-        "target": {**TARGET, "measured_fps": None if tgt is None else tgt["fps"],
-                   "ok": None if tgt is None or not res_ok else bool((tgt["fps"] or 0) >= TARGET["fps"]),
-                   "note": None if res_ok else f"sequence is {K.width}x{K.height}: the target is for 640x480"},
+        "target": {
+            **TARGET,
+            "measured_fps": None if tgt is None else tgt["fps"],
+            "ok": None if tgt is None or not res_ok else bool((tgt["fps"] or 0) >= TARGET["fps"]),
+            "note": None if res_ok else f"sequence is {K.width}x{K.height}: the target is for 640x480",
+        },
         "target_serial": serial,
         "target_idle_2core_estimate": idle_estimate(src, TARGET["method"], serial) if tgt else None,
         "stages_note": "median ms per frame (frame 0 excluded); detect/describe/stereo are work summed "
-                       "over the VO's two threads, total is wall-clock",
-        "load_avg_before": load_before, "load_avg_after": _load_avg(),
+        "over the VO's two threads, total is wall-clock",
+        "load_avg_before": load_before,
+        "load_avg_after": _load_avg(),
         "machine": machine_info(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
@@ -173,8 +193,10 @@ def _table(r: dict) -> str:
     rows = [head]
     for m, v in r["methods"].items():
         st = v["median_stage_ms"]
-        rows.append(f"{m:16s} {v['fps'] or 0:6.2f} " + " ".join(
-            f"{'-' if st[s] is None else format(st[s], '.1f'):>9s}" for s in STAGES))
+        rows.append(
+            f"{m:16s} {v['fps'] or 0:6.2f} "
+            + " ".join(f"{'-' if st[s] is None else format(st[s], '.1f'):>9s}" for s in STAGES)
+        )
     return "\n".join(rows)
 
 
@@ -183,8 +205,10 @@ def run_cli(args: argparse.Namespace) -> int:
     what = getattr(args, "what", "vo")
     if what == "matcher":
         if importlib.util.find_spec("plvo_bench.learned.bench") is None:
-            raise BenchError("bench matcher: the learned matcher benchmark lives in plvo_bench.learned.bench, "
-                             "which is not installed in this checkout")
+            raise BenchError(
+                "bench matcher: the learned matcher benchmark lives in plvo_bench.learned.bench, "
+                "which is not installed in this checkout"
+            )
         # here, not at the top: it imports torch (the learned networks), `bench vo` does not
         from ..learned import bench as learned_bench  # type: ignore[attr-defined]
 
@@ -193,14 +217,17 @@ def run_cli(args: argparse.Namespace) -> int:
     if what != "vo":
         raise BenchError(f"bench: expected 'vo' or 'matcher' here, got {what!r}")
     if not getattr(args, "sequence", None):
-        raise BenchError("bench vo: --sequence is required (a rendered 640x480 sequence folder, e.g. "
-                         "out/vo_dev/default/clear)")
+        raise BenchError(
+            "bench vo: --sequence is required (a rendered 640x480 sequence folder, e.g. out/vo_dev/default/clear)"
+        )
     out = getattr(args, "json", None) or RESULTS / "bench_vo.json"
     r = bench_vo(args.sequence, getattr(args, "methods", None), getattr(args, "frames", None), out)
     print(_table(r))
     t = r["target"]
-    print(f"target {t['method']} >= {t['fps']} FPS: measured {t['measured_fps']} -> "
-          f"{'ok' if t['ok'] else 'NOT met' if t['ok'] is False else 'n/a'} (load {r['load_avg_before']})")
+    print(
+        f"target {t['method']} >= {t['fps']} FPS: measured {t['measured_fps']} -> "
+        f"{'ok' if t['ok'] else 'NOT met' if t['ok'] is False else 'n/a'} (load {r['load_avg_before']})"
+    )
     if r.get("target_serial"):
         print(f"  serial (threads=1): {r['target_serial']['fps']} FPS")
     est = r.get("target_idle_2core_estimate")

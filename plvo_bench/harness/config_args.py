@@ -1,6 +1,7 @@
 """``--config FILE`` / ``--set KEY=VALUE`` of the commands that run or list methods (run,
 methods, all, leaderboard): layers over the shipped ``plvo_bench/methods/*.toml`` (schema:
 :mod:`plvo_bench.vo.methods`)."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,12 +11,22 @@ from ..vo.methods import MethodsConfig, load_config
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, metavar="FILE",
-                   help="TOML file of [methods.NAME] / [suite.METHOD] / [leaderboard.points|lines] tables "
-                        "layered over the shipped ones (schema: plvo_bench/vo/methods.py)")
-    p.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE",
-                   help="override one key after --config: a TOML dotted key and a TOML literal, e.g. "
-                        "methods.orb.conf.point_feature.max_keypoints=500 (repeatable)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="TOML file of [methods.NAME] / [suite.METHOD] / [leaderboard.points|lines] tables "
+        "layered over the shipped ones (schema: plvo_bench/vo/methods.py)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="sets",
+        metavar="KEY=VALUE",
+        help="override one key after --config: a TOML dotted key and a TOML literal, e.g. "
+        "methods.orb.conf.point_feature.max_keypoints=500 (repeatable)",
+    )
 
 
 def config_from_args(a: argparse.Namespace) -> MethodsConfig:

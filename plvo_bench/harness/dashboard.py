@@ -20,6 +20,7 @@ tracked points, not matches: 0 there would read as a matcher that found nothing)
 File names taken from a report (figures) must be plain names of files inside the report
 folder and are written only under ``out`` (:func:`plvo_bench.paths.ensure_under`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,7 +34,7 @@ from typing import Any
 from ..atomic import atomic_path
 from ..errors import PlvoError
 from ..eval.history import latest_flags, latest_run_id, metric_series, open_history
-from ..html.pages import DASH, Cell, Column, Table, num, pct_ci, render_page, slug, text, write_leaderboard_page
+from ..html.pages import DASH, Cell, Column, Table, num, render_page, slug, text, write_leaderboard_page
 from ..html.svg import line_chart
 from ..paths import check_writable_dir, ensure_under, is_safe_name
 from ..scenario import CONDITION_KINDS
@@ -47,6 +48,7 @@ class DashboardError(PlvoError):
 
 
 # ----------------------------------------------------------------------------- inputs
+
 
 def _json_file(path: str | Path, name: str, what: str) -> tuple[dict, Path]:
     """``path`` itself or ``path/name``; returns (data, folder holding the file)."""
@@ -93,6 +95,7 @@ def _conditions(names) -> list[str]:
 
 # ----------------------------------------------------------------------------- report tables
 
+
 def _label_methods(report: dict) -> dict[str, str]:
     """Report label ('orb+lsd-lbd [gt mask]') -> method name, from the runs."""
     out = {}
@@ -116,16 +119,28 @@ def _match_cells(s: dict | None, exposed: bool, lines: bool) -> list[Cell]:
     d = num(s.get("detections"), "d")
     if not exposed:
         return [d] + [Cell(DASH, None, "na")] * (5 if lines else 4)
-    cells = [d, num(s.get("matches"), "d"), num(s.get("match_ratio_pct"), ".1f"),
-             num(s.get("precision"), ".1f", 100.0), num(s.get("recall"), ".1f", 100.0)]
+    cells = [
+        d,
+        num(s.get("matches"), "d"),
+        num(s.get("match_ratio_pct"), ".1f"),
+        num(s.get("precision"), ".1f", 100.0),
+        num(s.get("recall"), ".1f", 100.0),
+    ]
     return cells + ([num(s.get("recall_visible"), ".1f", 100.0)] if lines else [])
 
 
 def matches_table(report: dict) -> Table:
-    cols = [Column("method", "method", num=False), Column("features", "features", num=False),
-            Column("condition", "condition", num=False), Column("D", "D"), Column("M", "M"),
-            Column("ratio", "M/D %"), Column("precision", "precision %"), Column("recall", "recall %"),
-            Column("recall_visible", "recall visible %")]
+    cols = [
+        Column("method", "method", num=False),
+        Column("features", "features", num=False),
+        Column("condition", "condition", num=False),
+        Column("D", "D"),
+        Column("M", "M"),
+        Column("ratio", "M/D %"),
+        Column("precision", "precision %"),
+        Column("recall", "recall %"),
+        Column("recall_visible", "recall visible %"),
+    ]
     t = Table("matches", cols)
     methods = _label_methods(report)
     for label, feats in (report.get("table_matches") or {}).items():
@@ -141,26 +156,41 @@ def matches_table(report: dict) -> Table:
 
 
 def ate_table(report: dict) -> Table:
-    t = Table("ate", [Column("condition", "condition", num=False), Column("method", "method", num=False)]
-              + [Column(f"ate_{m}", m) for m in MODES])
+    t = Table(
+        "ate",
+        [Column("condition", "condition", num=False), Column("method", "method", num=False)]
+        + [Column(f"ate_{m}", m) for m in MODES],
+    )
     rmse = report.get("table_rmse") or {}
     for c in _conditions(rmse):
         for label, cells in (rmse[c] or {}).items():
-            t.add(f"{slug(c)}.{slug(label)}", [text(c), text(label)] + [num((cells or {}).get(m), ".3f") for m in MODES])
+            t.add(
+                f"{slug(c)}.{slug(label)}", [text(c), text(label)] + [num((cells or {}).get(m), ".3f") for m in MODES]
+            )
     return t
 
 
-TRAJ_COLS = (("ate_rmse", "ATE RMSE (m)", ".3f"), ("ate_mean", "ATE mean (m)", ".3f"), ("ate_max", "ATE max (m)", ".3f"),
-             ("rpe_trans_m", "RPE/frame t (m)", ".4f"), ("rpe_rot_deg", "RPE/frame r (deg)", ".3f"),
-             ("rpe10_trans_pct", "RPE 10 m t (%)", ".2f"), ("tracked_pct", "tracked %", ".1f"), ("fps", "FPS", ".1f"))
+TRAJ_COLS = (
+    ("ate_rmse", "ATE RMSE (m)", ".3f"),
+    ("ate_mean", "ATE mean (m)", ".3f"),
+    ("ate_max", "ATE max (m)", ".3f"),
+    ("rpe_trans_m", "RPE/frame t (m)", ".4f"),
+    ("rpe_rot_deg", "RPE/frame r (deg)", ".3f"),
+    ("rpe10_trans_pct", "RPE 10 m t (%)", ".2f"),
+    ("tracked_pct", "tracked %", ".1f"),
+    ("fps", "FPS", ".1f"),
+)
 
 
 def condition_table(report: dict, cond: str) -> Table:
     """Every method and mode of one condition: trajectory metrics and both match summaries."""
     cols = [Column("method", "method", num=False), Column("mode", "mode", num=False)]
     cols += [Column(k, title) for k, title, _ in TRAJ_COLS]
-    cols += [Column(f"{f}_{k}", f"{f} {title}") for f in ("points", "lines")
-             for k, title in (("M", "M"), ("P", "P %"), ("R", "R %"))]
+    cols += [
+        Column(f"{f}_{k}", f"{f} {title}")
+        for f in ("points", "lines")
+        for k, title in (("M", "M"), ("P", "P %"), ("R", "R %"))
+    ]
     t = Table(f"cond-{slug(cond)}", cols)
     methods, tm = _label_methods(report), report.get("table_matches") or {}
     for row in report.get("table_trajectory") or []:
@@ -179,13 +209,20 @@ def condition_table(report: dict, cond: str) -> Table:
 def suite_table(report: dict, src: Path) -> Table:
     table = _need(report, "table", dict, src)
     metrics = [m for m in report.get("metrics", []) if isinstance(m, str)]
-    t = Table("suite", [Column("condition", "condition", num=False), Column("method", "method", num=False)]
-              + [Column(slug(m), m) for m in metrics] + [Column("drives", "drives")])
+    t = Table(
+        "suite",
+        [Column("condition", "condition", num=False), Column("method", "method", num=False)]
+        + [Column(slug(m), m) for m in metrics]
+        + [Column("drives", "drives")],
+    )
     for c in _conditions(table):
         for method, per in (table[c] or {}).items():
             cis = [(per or {}).get(m) or {} for m in metrics]
             cells = [_ci_cell(ci) for ci in cis]
-            t.add(f"{slug(c)}.{slug(method)}", [text(c), text(method)] + cells + [num(max((ci.get("n") or 0 for ci in cis), default=0), "d")])
+            t.add(
+                f"{slug(c)}.{slug(method)}",
+                [text(c), text(method)] + cells + [num(max((ci.get("n") or 0 for ci in cis), default=0), "d")],
+            )
     return t
 
 
@@ -215,34 +252,63 @@ def write_report_page(report_path: str | Path, out: Path, nav) -> Path:
     if "suite" in report:
         suite = {"name": str(report["suite"]), "table": suite_table(report, src)}
     elif "table_trajectory" not in report:
-        raise DashboardError(f"{src / 'report.json'}: key 'table_trajectory' (or 'suite'): expected a report.json "
-                             "written by 'plvo-bench report' or 'plvo-bench suite run'")
+        raise DashboardError(
+            f"{src / 'report.json'}: key 'table_trajectory' (or 'suite'): expected a report.json "
+            "written by 'plvo-bench report' or 'plvo-bench suite run'"
+        )
     conds = _conditions({r.get("condition") for r in report.get("table_trajectory") or [] if isinstance(r, dict)})
     gallery, plots = _figures(report, src, out)
-    return render_page("report.html.j2", out / "report.html", page="report", title="Benchmark report", nav=nav,
-                       source=str(src), suite=suite, per_condition=[(c, condition_table(report, c)) for c in conds],
-                       ate=ate_table(report) if report.get("table_rmse") else None,
-                       matches=matches_table(report) if report.get("table_matches") else None,
-                       gallery=gallery, plots=plots, notes=[str(n) for n in report.get("notes") or []])
+    return render_page(
+        "report.html.j2",
+        out / "report.html",
+        page="report",
+        title="Benchmark report",
+        nav=nav,
+        source=str(src),
+        suite=suite,
+        per_condition=[(c, condition_table(report, c)) for c in conds],
+        ate=ate_table(report) if report.get("table_rmse") else None,
+        matches=matches_table(report) if report.get("table_matches") else None,
+        gallery=gallery,
+        plots=plots,
+        notes=[str(n) for n in report.get("notes") or []],
+    )
 
 
 # ----------------------------------------------------------------------------- history
 
+
 def _flags_table(flags: list[dict]) -> Table:
-    cols = [Column("method", "method", num=False), Column("condition", "condition", num=False),
-            Column("metric", "metric", num=False), Column("mark", "mark", num=False),
-            Column("baseline", "baseline"), Column("value", "value"), Column("delta", "delta"),
-            Column("ci_low", "CI low"), Column("ci_high", "CI high")]
+    cols = [
+        Column("method", "method", num=False),
+        Column("condition", "condition", num=False),
+        Column("metric", "metric", num=False),
+        Column("mark", "mark", num=False),
+        Column("baseline", "baseline"),
+        Column("value", "value"),
+        Column("delta", "delta"),
+        Column("ci_low", "CI low"),
+        Column("ci_high", "CI high"),
+    ]
     t = Table("flags", cols)
     order = {"regressed": 0, "new failure": 1, "not comparable": 2, "improved": 3, "fixed": 4}
     shown = [f for f in flags if f.get("mark") != "ok"]
     for i, f in enumerate(sorted(shown, key=lambda f: order.get(f.get("mark"), 9))):
         mark = f.get("mark")
-        t.add(f"{i}.{slug(str(f.get('method')))}.{slug(str(f.get('metric')))}",
-              [text(f.get("method")), text(f.get("condition")), text(f.get("metric")),
-               Cell(str(mark), str(mark), f"text flag-{slug(str(mark))}"),
-               num(f.get("baseline_value"), ".4g"), num(f.get("value"), ".4g"), num(f.get("delta"), "+.4g"),
-               num(f.get("ci_low"), ".4g"), num(f.get("ci_high"), ".4g")])
+        t.add(
+            f"{i}.{slug(str(f.get('method')))}.{slug(str(f.get('metric')))}",
+            [
+                text(f.get("method")),
+                text(f.get("condition")),
+                text(f.get("metric")),
+                Cell(str(mark), str(mark), f"text flag-{slug(str(mark))}"),
+                num(f.get("baseline_value"), ".4g"),
+                num(f.get("value"), ".4g"),
+                num(f.get("delta"), "+.4g"),
+                num(f.get("ci_low"), ".4g"),
+                num(f.get("ci_high"), ".4g"),
+            ],
+        )
     return t
 
 
@@ -262,13 +328,23 @@ def _charts(conn, metric_rows: list[tuple[str, str, str]]) -> list[tuple[str, li
 
 
 def _records_table(conn) -> Table:
-    t = Table("records", [Column("created", "created", num=False), Column("run_id", "run", num=False),
-                          Column("commit", "commit", num=False), Column("machine", "machine", num=False),
-                          Column("suite", "suite", num=False), Column("baseline", "baseline", num=False)])
+    t = Table(
+        "records",
+        [
+            Column("created", "created", num=False),
+            Column("run_id", "run", num=False),
+            Column("commit", "commit", num=False),
+            Column("machine", "machine", num=False),
+            Column("suite", "suite", num=False),
+            Column("baseline", "baseline", num=False),
+        ],
+    )
     for run_id, created, commit, machine, suite, baseline in conn.execute(
-            "SELECT run_id, created, git_commit, machine, suite, baseline FROM records ORDER BY created DESC"):
-        t.add(slug(str(run_id)), [text(created), text(run_id), text(commit), text(machine), text(suite),
-                                  text(baseline)])
+        "SELECT run_id, created, git_commit, machine, suite, baseline FROM records ORDER BY created DESC"
+    ):
+        t.add(
+            slug(str(run_id)), [text(created), text(run_id), text(commit), text(machine), text(suite), text(baseline)]
+        )
     return t
 
 
@@ -278,18 +354,27 @@ def history_context(path: str | Path) -> dict:
         raise DashboardError(f"{p}: --history: expected the SQLite history file written by 'plvo-bench nightly'")
     try:
         conn = open_history(p)
-        rows = conn.execute("SELECT DISTINCT metric, condition, method FROM metrics WHERE sequence = '*' "
-                            "ORDER BY metric, condition, method").fetchall()
+        rows = conn.execute(
+            "SELECT DISTINCT metric, condition, method FROM metrics WHERE sequence = '*' "
+            "ORDER BY metric, condition, method"
+        ).fetchall()
         flags = latest_flags(conn)
         rid = latest_run_id(conn)
         latest = None
         if rid is not None:
-            r = conn.execute("SELECT created, git_commit, suite, baseline FROM records WHERE run_id = ?", (rid,)).fetchone()
+            r = conn.execute(
+                "SELECT created, git_commit, suite, baseline FROM records WHERE run_id = ?", (rid,)
+            ).fetchone()
             latest = dict(zip(("created", "git_commit", "suite", "baseline"), r))
-        ctx = {"path": str(p), "n_records": conn.execute("SELECT COUNT(*) FROM records").fetchone()[0],
-               "latest": latest, "flags": _flags_table(flags),
-               "n_flagged": sum(1 for f in flags if f.get("mark") != "ok"),
-               "charts": _charts(conn, rows), "records": _records_table(conn)}
+        ctx = {
+            "path": str(p),
+            "n_records": conn.execute("SELECT COUNT(*) FROM records").fetchone()[0],
+            "latest": latest,
+            "flags": _flags_table(flags),
+            "n_flagged": sum(1 for f in flags if f.get("mark") != "ok"),
+            "charts": _charts(conn, rows),
+            "records": _records_table(conn),
+        }
         conn.close()
     except sqlite3.DatabaseError as e:
         raise DashboardError(f"{p}: --history: not a readable history database ({e})") from None
@@ -298,8 +383,14 @@ def history_context(path: str | Path) -> dict:
 
 # ----------------------------------------------------------------------------- main
 
-def dashboard(out: str | Path, *, report: str | Path | None = None, leaderboard: str | Path | None = None,
-              history: str | Path | None = None) -> Path:
+
+def dashboard(
+    out: str | Path,
+    *,
+    report: str | Path | None = None,
+    leaderboard: str | Path | None = None,
+    history: str | Path | None = None,
+) -> Path:
     """Write the dashboard folder ``out`` (index.html + the pages the inputs allow); returns index.html."""
     if report is None and leaderboard is None and history is None:
         raise DashboardError("dashboard: nothing to show: give --report, --leaderboard and/or --history")
@@ -319,21 +410,32 @@ def dashboard(out: str | Path, *, report: str | Path | None = None, leaderboard:
         img = copy_asset(src, "leaderboard.png", out, "leaderboard plot")
         write_leaderboard_page(data, out / "leaderboard.html", image=img, nav=nav)
     ctx = history_context(history) if history is not None else None
-    return render_page("index.html.j2", out / "index.html", page="index", title="plvo-bench dashboard", nav=nav,
-                       pages=pages, history=ctx)
+    return render_page(
+        "index.html.j2",
+        out / "index.html",
+        page="index",
+        title="plvo-bench dashboard",
+        nav=nav,
+        pages=pages,
+        history=ctx,
+    )
 
 
 def _cmd(args: argparse.Namespace) -> int:
     index = dashboard(args.out, report=args.report, leaderboard=args.leaderboard, history=args.history)
-    print(f"written: {index} ({', '.join(sorted(p.name for p in index.parent.glob('*.html')))}); "
-          f"open file://{os.path.abspath(index)}")
+    print(
+        f"written: {index} ({', '.join(sorted(p.name for p in index.parent.glob('*.html')))}); "
+        f"open file://{os.path.abspath(index)}"
+    )
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("dashboard", help="static HTML dashboard (report, leaderboard, nightly history) in one folder")
     p.add_argument("--report", default=None, metavar="DIR", help="report folder (report.json) or the file itself")
-    p.add_argument("--leaderboard", default=None, metavar="DIR", help="leaderboard folder (leaderboard.json) or the file")
+    p.add_argument(
+        "--leaderboard", default=None, metavar="DIR", help="leaderboard folder (leaderboard.json) or the file"
+    )
     p.add_argument("--history", default=None, metavar="FILE", help="SQLite history of 'plvo-bench nightly'")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (self-contained, works offline)")
     p.set_defaults(func=_cmd)

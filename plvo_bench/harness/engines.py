@@ -9,6 +9,7 @@ Mitsuba/drjit start an LLVM thread pool that is not fork-safe, so local workers 
 *spawned*, never forked; every unit imports Mitsuba and sets the variant on the worker's
 main thread (Ray runs tasks on the worker process's main thread too).
 """
+
 from __future__ import annotations
 
 import logging
@@ -48,14 +49,18 @@ class EngineConfig:
 
 def unit_failure(label: str, e: BaseException) -> dict:
     """A unit's failure as a record: project errors hold several init args and do not unpickle."""
-    return {"unit": label, "ok": False, "error": f"{type(e).__name__}: {e}",
-            "traceback": "".join(traceback.format_exception(e))[-4000:]}
+    return {
+        "unit": label,
+        "ok": False,
+        "error": f"{type(e).__name__}: {e}",
+        "traceback": "".join(traceback.format_exception(e))[-4000:],
+    }
 
 
 # ----------------------------------------------------------------------------- local
 
-def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig,
-               tick: Callable[[], None]) -> list[dict]:
+
+def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Callable[[], None]) -> list[dict]:
     """Process pool of spawned workers; a dead worker breaks the pool, so the units that
     did not finish run again in a fresh pool (at most ``retries`` times)."""
     ctx = multiprocessing.get_context("spawn")
@@ -68,11 +73,14 @@ def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig,
             break
         if not broken:
             raise EngineError(f"local engine: {len(pending)} units returned nothing")
-        log.warning("a worker died: %d unfinished units run again (retry %d of %d)", len(pending),
-                    attempt + 1, cfg.retries)
+        log.warning(
+            "a worker died: %d unfinished units run again (retry %d of %d)", len(pending), attempt + 1, cfg.retries
+        )
     if pending:
-        raise EngineError(f"local engine: workers died {cfg.retries + 1} times; unfinished: "
-                          f"{', '.join(_label(units[i]) for i in pending[:5])}")
+        raise EngineError(
+            f"local engine: workers died {cfg.retries + 1} times; unfinished: "
+            f"{', '.join(_label(units[i]) for i in pending[:5])}"
+        )
     return [records[i] for i in range(len(units))]
 
 
@@ -98,6 +106,7 @@ def _label(unit: Any) -> str:
 
 # ----------------------------------------------------------------------------- ray
 
+
 def _ray():
     try:
         import ray
@@ -115,17 +124,17 @@ def _ray_init(ray, cfg: EngineConfig) -> bool:
         ray.init(address=cfg.address, **kw)
     else:
         # A small object store: results are small records, frames go to the filesystem.
-        ray.init(num_cpus=cfg.worker_count(), object_store_memory=100 * 2 ** 20, **kw)
+        ray.init(num_cpus=cfg.worker_count(), object_store_memory=100 * 2**20, **kw)
     return True
 
 
-def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig,
-             tick: Callable[[], None]) -> list[dict]:
+def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Callable[[], None]) -> list[dict]:
     ray = _ray()
     started = _ray_init(ray, cfg)
     try:
-        remote = ray.remote(num_cpus=cfg.cpus_per_unit, num_gpus=cfg.gpus_per_unit,
-                            max_retries=cfg.retries)(fn)  # retried by Ray when a worker dies
+        remote = ray.remote(num_cpus=cfg.cpus_per_unit, num_gpus=cfg.gpus_per_unit, max_retries=cfg.retries)(
+            fn
+        )  # retried by Ray when a worker dies
         refs = [remote.remote(u) for u in units]
         index = {r: i for i, r in enumerate(refs)}
         records: dict[int, dict] = {}
@@ -144,8 +153,9 @@ def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig,
             ray.shutdown()
 
 
-def run_units(fn: Callable[[Any], dict], units: Iterable, cfg: EngineConfig,
-              tick: Callable[[], None] = lambda: None) -> list[dict]:
+def run_units(
+    fn: Callable[[Any], dict], units: Iterable, cfg: EngineConfig, tick: Callable[[], None] = lambda: None
+) -> list[dict]:
     """Run ``fn(unit)`` for every unit on the chosen engine; records in unit order.
     ``tick`` is called about every second on the driver (progress bars)."""
     units = list(units)

@@ -3,6 +3,7 @@
 Thin layer over :func:`plvo_bench.dataset.export_sold2.export_sold2`. Settings come from
 ``--config FILE.toml`` (strict: an unknown key is an error) with any flag given here on top.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -13,9 +14,19 @@ from pathlib import Path
 from ..dataset.export_sold2 import ExportConfig, config_from_dict, export_sold2, load_config
 
 # flag dest -> ExportConfig field (flags left out keep the config file's / default value)
-FLAG_KEYS = {"conditions": "conditions", "size": "size", "cameras": "cameras", "min_length": "min_length_px",
-             "merge_px": "merge_px", "nms": "nms", "max_junctions": "max_junctions",
-             "val_fraction": "val_fraction", "val_worlds": "val_worlds", "seed": "seed", "name": "name"}
+FLAG_KEYS = {
+    "conditions": "conditions",
+    "size": "size",
+    "cameras": "cameras",
+    "min_length": "min_length_px",
+    "merge_px": "merge_px",
+    "nms": "nms",
+    "max_junctions": "max_junctions",
+    "val_fraction": "val_fraction",
+    "val_worlds": "val_worlds",
+    "seed": "seed",
+    "name": "name",
+}
 
 
 def _world(text: str) -> int | str:
@@ -37,39 +48,65 @@ def config_from_args(args: argparse.Namespace) -> ExportConfig:
 
 
 def _cmd_export_sold2(args: argparse.Namespace) -> int:
-    out = export_sold2([Path(p) for p in args.roots], Path(args.out), config_from_args(args),
-                       overwrite=args.overwrite, progress=not args.no_progress)
+    out = export_sold2(
+        [Path(p) for p in args.roots],
+        Path(args.out),
+        config_from_args(args),
+        overwrite=args.overwrite,
+        progress=not args.no_progress,
+    )
     m = json.loads((out / "export.json").read_text())
     c, s = m["counts"], m["counts"]["segments"]
-    print(f"{out}: images train {c['images']['train']} / valid {c['images']['valid']} (worlds "
-          f"{m['worlds']['train']} / {m['worlds']['valid']}); GT segments {s['gt_segments']} = dropped "
-          f"{s['dropped_total']} + merged {s['merged']} + kept {s['kept']}; junctions {s['junctions']}; "
-          f"config {out / m['sold2_config']}")
+    print(
+        f"{out}: images train {c['images']['train']} / valid {c['images']['valid']} (worlds "
+        f"{m['worlds']['train']} / {m['worlds']['valid']}); GT segments {s['gt_segments']} = dropped "
+        f"{s['dropped_total']} + merged {s['merged']} + kept {s['kept']}; junctions {s['junctions']}; "
+        f"config {out / m['sold2_config']}"
+    )
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export-sold2", help="SOLD2 Wireframe-layout dataset root (images, L-CNN npz, h5 "
-                                            "labels, dataset yaml) from rendered drives or suite caches")
-    p.add_argument("roots", nargs="+", metavar="ROOT",
-                   help="rendered sequence folders, scenario outputs (out/tiny) or suite caches; "
-                        "every sequence below is exported")
+    p = sub.add_parser(
+        "export-sold2",
+        help="SOLD2 Wireframe-layout dataset root (images, L-CNN npz, h5 "
+        "labels, dataset yaml) from rendered drives or suite caches",
+    )
+    p.add_argument(
+        "roots",
+        nargs="+",
+        metavar="ROOT",
+        help="rendered sequence folders, scenario outputs (out/tiny) or suite caches; every sequence below is exported",
+    )
     p.add_argument("--out", required=True, help="dataset root to write (SOLD2's DATASET_ROOT)")
-    p.add_argument("--config", help="TOML file with export keys (size, cameras, conditions, min_length_px, "
-                                    "merge_px, nms, nms_cell_px, max_junctions, val_fraction, val_worlds, seed, name)")
+    p.add_argument(
+        "--config",
+        help="TOML file with export keys (size, cameras, conditions, min_length_px, "
+        "merge_px, nms, nms_cell_px, max_junctions, val_fraction, val_worlds, seed, name)",
+    )
     p.add_argument("--conditions", nargs="+", help="conditions to export (default: all rendered)")
-    p.add_argument("--size", nargs=2, type=int, metavar=("H", "W"),
-                   help="training frame, sides multiples of 8 (default 512 512)")
+    p.add_argument(
+        "--size", nargs=2, type=int, metavar=("H", "W"), help="training frame, sides multiples of 8 (default 512 512)"
+    )
     p.add_argument("--cameras", nargs="+", choices=["left", "right"], help="default: left")
-    p.add_argument("--min-length", type=float, help="drop segments shorter than this in the training frame "
-                                                    "(px, default 8)")
+    p.add_argument(
+        "--min-length", type=float, help="drop segments shorter than this in the training frame (px, default 8)"
+    )
     p.add_argument("--merge-px", type=float, help="junction cluster radius, at most 1.5 px (default 1.5)")
-    p.add_argument("--nms", choices=["off", "cell"], help="'cell': one junction per 8x8 cell and at most "
-                                                          "--max-junctions, like SOLD2's pseudo-GT (default off)")
+    p.add_argument(
+        "--nms",
+        choices=["off", "cell"],
+        help="'cell': one junction per 8x8 cell and at most --max-junctions, like SOLD2's pseudo-GT (default off)",
+    )
     p.add_argument("--max-junctions", type=int, help="junction cap with --nms cell (default 300)")
     p.add_argument("--val-fraction", type=float, help="fraction of the worlds held out as valid (default 0.2)")
-    p.add_argument("--val-worlds", nargs="+", type=_world, metavar="SEED_OR_NAME",
-                   help="held-out worlds: world (scenario) seeds or sequence names")
+    p.add_argument(
+        "--val-worlds",
+        nargs="+",
+        type=_world,
+        metavar="SEED_OR_NAME",
+        help="held-out worlds: world (scenario) seeds or sequence names",
+    )
     p.add_argument("--seed", type=int, help="seed of the world split (default 0)")
     p.add_argument("--name", help="h5 / yaml file stem (default plvo)")
     p.add_argument("--overwrite", action="store_true", help="replace an export with other parameters")

@@ -35,6 +35,7 @@ Outputs: ``leaderboard.json``, ``leaderboard.md``, ``leaderboard.png``, ``leader
 the images, runs the components and writes the files; the scoring and the markdown are
 library code (:mod:`plvo_bench.eval.leaderboard`, :mod:`plvo_bench.eval.leaderboard_md`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,6 +84,7 @@ DEFAULT_OUT = Path("out") / "leaderboard"
 
 # ----------------------------------------------------------------------------- inputs
 
+
 def expand_sequences(paths: Iterable[str | Path]) -> list[Path]:
     """Sequence folders: a path holding ``calib.json`` is one; any other folder expands to
     the sequence folders below it (e.g. ``out/default`` -> its condition folders)."""
@@ -122,8 +124,7 @@ class _Components:
         return self.objs[k]
 
 
-def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_Entry], list[dict],
-                                                             _Components]:
+def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_Entry], list[dict], _Components]:
     """Build the rows. An entry is ``(method, label)``, a method name or a MethodSpec;
     methods that are not registered in this install (learned ones need torch) are skipped
     and listed in the returned ``skipped``."""
@@ -148,25 +149,34 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
                 continue
             has = spec.has_points if kind == "points" else spec.has_lines
             if not has:
-                raise LeaderboardError(f"leaderboard: method '{spec.name}' has no {kind[:-1]} matcher; "
-                                       f"it cannot be a {kind} entry")
-            conf = lambda k: dict(spec.conf.get(k, {}))  # noqa: E731  (as StereoVO.__init__ does)
+                raise LeaderboardError(
+                    f"leaderboard: method '{spec.name}' has no {kind[:-1]} matcher; it cannot be a {kind} entry"
+                )
+            conf = lambda k, spec=spec: dict(spec.conf.get(k, {}))  # noqa: E731  (as StereoVO.__init__ does)
             label = label or spec.name
             if kind == "points":
                 comps.get(POINT_FEATURES, "pf", spec.point_feature, conf("point_feature"))
                 fk = _key(spec.point_feature, conf("point_feature"))
                 m = POINT_MATCHERS.create(spec.point_matcher, **conf("point_matcher"))
-                info = {"point_feature": spec.point_feature, "point_matcher": spec.point_matcher,
-                        "conf": {k: conf(k) for k in ("point_feature", "point_matcher")}}
+                info = {
+                    "point_feature": spec.point_feature,
+                    "point_matcher": spec.point_matcher,
+                    "conf": {k: conf(k) for k in ("point_feature", "point_matcher")},
+                }
             else:
                 comps.get(LINE_DETECTORS, "ld", spec.line_detector, conf("line_detector"))
                 comps.get(LINE_DESCRIPTORS, "lde", spec.line_descriptor, conf("line_descriptor"))
-                fk = (_key(spec.line_detector, conf("line_detector")),
-                      _key(spec.line_descriptor, conf("line_descriptor")))
+                fk = (
+                    _key(spec.line_detector, conf("line_detector")),
+                    _key(spec.line_descriptor, conf("line_descriptor")),
+                )
                 m = LINE_MATCHERS.create(spec.line_matcher, **conf("line_matcher"))
-                info = {"line_detector": spec.line_detector, "line_descriptor": spec.line_descriptor,
-                        "line_matcher": spec.line_matcher,
-                        "conf": {k: conf(k) for k in ("line_detector", "line_descriptor", "line_matcher")}}
+                info = {
+                    "line_detector": spec.line_detector,
+                    "line_descriptor": spec.line_descriptor,
+                    "line_matcher": spec.line_matcher,
+                    "conf": {k: conf(k) for k in ("line_detector", "line_descriptor", "line_matcher")},
+                }
             if any(r.label == label for r in rows):
                 raise LeaderboardError(f"leaderboard: two {kind} entries labelled {label!r}")
             prov = _plugin_of(spec, kind)
@@ -185,8 +195,9 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
 
 def _plugin_of(spec, kind: str) -> list[dict]:
     """Provenance of the plug-in components a row uses (empty: all built in)."""
-    roles = ("point_feature", "point_matcher") if kind == "points" else \
-        ("line_detector", "line_descriptor", "line_matcher")
+    roles = (
+        ("point_feature", "point_matcher") if kind == "points" else ("line_detector", "line_descriptor", "line_matcher")
+    )
     out = []
     for role in (*roles, "method"):
         p = plugins.provenance(role, spec.name if role == "method" else getattr(spec, role))
@@ -195,8 +206,11 @@ def _plugin_of(spec, kind: str) -> list[dict]:
     return out
 
 
-def entries_for_methods(methods: Iterable[str] | None, point_defaults: Iterable[tuple[str, str]] = DEFAULT_POINT_ENTRIES,
-                        line_defaults: Iterable[tuple[str, str]] = DEFAULT_LINE_ENTRIES) -> tuple[list, list]:
+def entries_for_methods(
+    methods: Iterable[str] | None,
+    point_defaults: Iterable[tuple[str, str]] = DEFAULT_POINT_ENTRIES,
+    line_defaults: Iterable[tuple[str, str]] = DEFAULT_LINE_ENTRIES,
+) -> tuple[list, list]:
     """(point entries, line entries) for a subset of VO methods (None: the default rows).
     Default rows of those methods keep their labels; other registered methods get a row
     per feature kind they have, labelled by name; unknown names and methods without
@@ -219,6 +233,7 @@ def entries_for_methods(methods: Iterable[str] | None, point_defaults: Iterable[
 
 
 # ----------------------------------------------------------------------------- per image
+
 
 def _detect_points(pf, image: np.ndarray, mask: np.ndarray) -> Keypoints:
     fused = getattr(pf, "detect_and_describe", None)  # the call StereoVO._points makes
@@ -252,8 +267,7 @@ class _Image:
     line_visible: dict  # detector key -> its GT segment visible in this condition (or None)
 
 
-def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_Entry],
-                dilate_px: int) -> _Image:
+def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_Entry], dilate_px: int) -> _Image:
     # only the left camera's files: the right image / depth are never needed here
     img = seq.image("left", i)
     dyn = seq.dynamic_mask(seq.instance("left", i))
@@ -264,8 +278,9 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
     out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {})
     for e in pts:
         if e.feature_key not in out.points:
-            out.points[e.feature_key] = _checked("point_feature", e.feature_key,
-                                                 _detect_points(comps.objs[("pf", e.feature_key)], img, mask))
+            out.points[e.feature_key] = _checked(
+                "point_feature", e.feature_key, _detect_points(comps.objs[("pf", e.feature_key)], img, mask)
+            )
     raw: dict = {}
     for e in lns:
         dk, ek = e.feature_key
@@ -281,6 +296,7 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
 
 # ----------------------------------------------------------------------------- scoring
 
+
 def _timed_match(e: _Entry, f0: Any, f1: Any, a: _Image, b: _Image) -> tuple[Any, float]:
     """The row's matcher on one pair (a plug-in's output checked) and its seconds."""
     t0 = time.perf_counter()
@@ -291,8 +307,9 @@ def _timed_match(e: _Entry, f0: Any, f1: Any, a: _Image, b: _Image) -> tuple[Any
     return m, dt
 
 
-def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry],
-                acc: dict[tuple[str, str], MatcherScores]) -> None:
+def _match_pair(
+    a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry], acc: dict[tuple[str, str], MatcherScores]
+) -> None:
     gt_cache: dict = {}
     for e in pts:
         k0, k1 = a.points[e.feature_key], b.points[e.feature_key]
@@ -304,8 +321,9 @@ def _match_pair(a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry]
         l0, l1 = a.lines[e.feature_key], b.lines[e.feature_key]
         dk = e.feature_key[0]
         m, dt = _timed_match(e, l0, l1, a, b)
-        acc[(e.kind, e.label)].add_lines(len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk],
-                                         a.line_visible[dk], b.line_visible[dk], dt)
+        acc[(e.kind, e.label)].add_lines(
+            len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk], a.line_visible[dk], b.line_visible[dk], dt
+        )
 
 
 def _sequence_names(seqs: list[Path]) -> list[str]:
@@ -323,10 +341,20 @@ def _order(names: list[str]) -> list[int]:
 
 # ----------------------------------------------------------------------------- main
 
-def leaderboard(sequences: Iterable[str | Path], out_dir: str | Path, *, gap: int = 1,
-                max_pairs: int | None = None, point_entries=DEFAULT_POINT_ENTRIES,
-                line_entries=DEFAULT_LINE_ENTRIES, torch_threads: int | None = 1,
-                progress: bool = True, matchers: Iterable[str] = (), plugin_specs: Iterable[str] = ()) -> dict:
+
+def leaderboard(
+    sequences: Iterable[str | Path],
+    out_dir: str | Path,
+    *,
+    gap: int = 1,
+    max_pairs: int | None = None,
+    point_entries=DEFAULT_POINT_ENTRIES,
+    line_entries=DEFAULT_LINE_ENTRIES,
+    torch_threads: int | None = 1,
+    progress: bool = True,
+    matchers: Iterable[str] = (),
+    plugin_specs: Iterable[str] = (),
+) -> dict:
     """Score every point / line matcher on the same detections of left-frame pairs
     ``(i, i + gap)`` of each sequence (a dataset root expands to its sequences); write
     ``leaderboard.json`` / ``.md`` / ``.png`` into ``out_dir`` and return the JSON dict.
@@ -335,12 +363,12 @@ def leaderboard(sequences: Iterable[str | Path], out_dir: str | Path, *, gap: in
     ``plugin_specs`` (``module:object``) load plug-ins besides the installed entry points;
     ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`)."""
     point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs)
-    return _leaderboard(sequences, Path(out_dir), gap, max_pairs, point_entries, line_entries,
-                        torch_threads, progress)
+    return _leaderboard(sequences, Path(out_dir), gap, max_pairs, point_entries, line_entries, torch_threads, progress)
 
 
-def with_plugin_rows(point_entries, line_entries, matchers: Iterable[str],
-                     plugin_specs: Iterable[str]) -> tuple[list, list]:
+def with_plugin_rows(
+    point_entries, line_entries, matchers: Iterable[str], plugin_specs: Iterable[str]
+) -> tuple[list, list]:
     """The given rows plus those of ``--matcher`` names, after loading the plug-ins."""
     for spec in plugin_specs:
         plugins.load_plugin(spec)
@@ -379,10 +407,23 @@ def plugin_rows(names: list[str]) -> tuple[list, list]:
 def _plugin_spec(e: plugins.MatcherEntry) -> MethodSpec:
     c = e.components
     if e.kind == "points":
-        return MethodSpec(f"plugin:{e.name}", f"plug-in point matcher {e.name}", point_feature=c["point_feature"],
-                          point_matcher=e.name, mode="points", conf=c["conf"])
-    return MethodSpec(f"plugin:{e.name}", f"plug-in line matcher {e.name}", line_detector=c["line_detector"],
-                      line_descriptor=c["line_descriptor"], line_matcher=e.name, mode="lines", conf=c["conf"])
+        return MethodSpec(
+            f"plugin:{e.name}",
+            f"plug-in point matcher {e.name}",
+            point_feature=c["point_feature"],
+            point_matcher=e.name,
+            mode="points",
+            conf=c["conf"],
+        )
+    return MethodSpec(
+        f"plugin:{e.name}",
+        f"plug-in line matcher {e.name}",
+        line_detector=c["line_detector"],
+        line_descriptor=c["line_descriptor"],
+        line_matcher=e.name,
+        mode="lines",
+        conf=c["conf"],
+    )
 
 
 def _unknown_matcher(name: str) -> str:
@@ -408,8 +449,9 @@ def _torch_threads(n: int | None):
             set_torch_threads(old)
 
 
-def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_entries,
-                 torch_threads, progress) -> dict:
+def _leaderboard(
+    sequences, out_dir: Path, gap, max_pairs, point_entries, line_entries, torch_threads, progress
+) -> dict:
     t_start = time.perf_counter()
     seq_dirs = expand_sequences(sequences)
     names = _sequence_names(seq_dirs)
@@ -417,8 +459,10 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
     plans = [pair_indices(len(s), gap, max_pairs) for s in opened]
     pts, lns, skipped, comps = resolve_entries(point_entries, line_entries)
     if not pts and not lns:
-        raise LeaderboardError("leaderboard: no matcher entry is available in this install "
-                               f"(skipped: {', '.join(s['method'] for s in skipped) or 'none'})")
+        raise LeaderboardError(
+            "leaderboard: no matcher entry is available in this install "
+            f"(skipped: {', '.join(s['method'] for s in skipped) or 'none'})"
+        )
     dilate = int(VO_CONF["tracking"]["mask_dilate_px"])
     results: dict[str, dict[str, dict[str, MatcherScores]]] = {"points": {}, "lines": {}}
     seq_info = []
@@ -437,23 +481,47 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
                 bar.update(1)
             results["points"][name] = {e.label: acc[(e.kind, e.label)] for e in pts}
             results["lines"][name] = {e.label: acc[(e.kind, e.label)] for e in lns}
-            seq_info.append({"name": name, "path": str(path), "scenario": path.parent.name, "frames": len(seq),
-                             "pairs": len(plan), "size": [seq.intrinsics.width, seq.intrinsics.height]})
+            seq_info.append(
+                {
+                    "name": name,
+                    "path": str(path),
+                    "scenario": path.parent.name,
+                    "frames": len(seq),
+                    "pairs": len(plan),
+                    "size": [seq.intrinsics.width, seq.intrinsics.height],
+                }
+            )
     order = _order(names)
     cols = [names[i] for i in order]
     data = {
-        "schema": SCHEMA, "gap": gap, "max_pairs": max_pairs, "mask": "gt", "mask_dilate_px": dilate,
+        "schema": SCHEMA,
+        "gap": gap,
+        "max_pairs": max_pairs,
+        "mask": "gt",
+        "mask_dilate_px": dilate,
         "torch_threads": torch_threads,
-        "pairs": sum(map(len, plans)), "conditions": cols, "sequences": [seq_info[i] for i in order],
-        "protocol": {"point_px": mt.POINT_PX, "line_px": mt.LINE_PX, "line_deg": mt.LINE_DEG,
-                     "line_overlap": mt.LINE_OVERLAP, "line_visible_contrast": VISIBLE_CONTRAST,
-                     "note": "all detections of consecutive left frames, no stereo gating; "
-                             "precision / recall from summed counts (plvo_bench.eval.matching)"},
-        "points": {"entries": [{"label": e.label, "method": e.method, **e.components} for e in pts],
-                   "results": {e.label: {c: results["points"][c][e.label].summary() for c in cols} for e in pts}},
-        "lines": {"entries": [{"label": e.label, "method": e.method, **e.components} for e in lns],
-                  "results": {e.label: {c: results["lines"][c][e.label].summary() for c in cols} for e in lns}},
-        "skipped": skipped, "versions": package_versions(PACKAGES, installed_only=True),
+        "pairs": sum(map(len, plans)),
+        "conditions": cols,
+        "sequences": [seq_info[i] for i in order],
+        "protocol": {
+            "point_px": mt.POINT_PX,
+            "line_px": mt.LINE_PX,
+            "line_deg": mt.LINE_DEG,
+            "line_overlap": mt.LINE_OVERLAP,
+            "line_visible_contrast": VISIBLE_CONTRAST,
+            "note": "all detections of consecutive left frames, no stereo gating; "
+            "precision / recall from summed counts (plvo_bench.eval.matching)",
+        },
+        "points": {
+            "entries": [{"label": e.label, "method": e.method, **e.components} for e in pts],
+            "results": {e.label: {c: results["points"][c][e.label].summary() for c in cols} for e in pts},
+        },
+        "lines": {
+            "entries": [{"label": e.label, "method": e.method, **e.components} for e in lns],
+            "results": {e.label: {c: results["lines"][c][e.label].summary() for c in cols} for e in lns},
+        },
+        "skipped": skipped,
+        "versions": package_versions(PACKAGES, installed_only=True),
     }
     data["wall_s"] = time.perf_counter() - t_start
     write_json(out_dir / "leaderboard.json", data, finite=True)
@@ -465,6 +533,7 @@ def _leaderboard(sequences, out_dir: Path, gap, max_pairs, point_entries, line_e
 
 
 # ----------------------------------------------------------------------------- outputs
+
 
 def plot_leaderboard(data: dict, path: str | Path) -> Path:
     """Precision and recall bars per condition: one row for points, one for lines."""
@@ -502,12 +571,21 @@ def plot_leaderboard(data: dict, path: str | Path) -> Path:
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def _cmd(args: argparse.Namespace) -> int:
     with use_config(config_from_args(args)) as cfg:
         pts, lns = entries_for_methods(args.methods, cfg.point_entries, cfg.line_entries)
-        data = leaderboard(args.sequences, args.out, gap=args.gap, max_pairs=args.max_pairs,
-                           progress=not args.no_progress, point_entries=pts, line_entries=lns,
-                           matchers=args.matcher or (), plugin_specs=args.plugin or ())
+        data = leaderboard(
+            args.sequences,
+            args.out,
+            gap=args.gap,
+            max_pairs=args.max_pairs,
+            progress=not args.no_progress,
+            point_entries=pts,
+            line_entries=lns,
+            matchers=args.matcher or (),
+            plugin_specs=args.plugin or (),
+        )
     print(to_markdown(data))
     print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png, .html), {data['wall_s']:.1f} s")
     return 0
@@ -515,17 +593,34 @@ def _cmd(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("leaderboard", help="matcher-only precision/recall on the same detections (no VO)")
-    p.add_argument("sequences", nargs="+", metavar="SEQ_OR_ROOT",
-                   help="sequence folders, or dataset roots (e.g. out/default) that expand to them")
+    p.add_argument(
+        "sequences",
+        nargs="+",
+        metavar="SEQ_OR_ROOT",
+        help="sequence folders, or dataset roots (e.g. out/default) that expand to them",
+    )
     p.add_argument("--out", default=str(DEFAULT_OUT), help=f"output folder (default: {DEFAULT_OUT})")
     p.add_argument("--gap", type=int, default=1, help="frame gap of the pairs (default 1)")
     p.add_argument("--max-pairs", type=int, default=None, help="at most N pairs per sequence, evenly spread")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
-                   help="built-in rows only from these VO methods (default: every default row)")
-    p.add_argument("--matcher", action="append", metavar="NAME",
-                   help="also rank this plug-in matcher or VO method (repeatable; see plvo_bench/plugins.py)")
-    p.add_argument("--plugin", action="append", metavar="MODULE:OBJECT",
-                   help="load a plug-in register(api) besides the installed 'plvo_bench.plugins' entry points")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        metavar="METHOD",
+        help="built-in rows only from these VO methods (default: every default row)",
+    )
+    p.add_argument(
+        "--matcher",
+        action="append",
+        metavar="NAME",
+        help="also rank this plug-in matcher or VO method (repeatable; see plvo_bench/plugins.py)",
+    )
+    p.add_argument(
+        "--plugin",
+        action="append",
+        metavar="MODULE:OBJECT",
+        help="load a plug-in register(api) besides the installed 'plvo_bench.plugins' entry points",
+    )
     add_config_args(p)
     p.set_defaults(func=_cmd)

@@ -4,6 +4,7 @@ write the report (paper's Table I / Table II analogues plus plots).
 ``plvo-bench all scenarios/default.toml`` is README's first command. Every stage is
 resumable: finished frames and finished runs (a run dir with metrics.json) are skipped.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +53,9 @@ def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
     if only:
         unknown = [m for m in only if m not in names]
         if unknown:
-            raise PlvoError(f"--methods: unknown or unavailable method {unknown[0]!r}; "
-                            f"expected some of {', '.join(sorted(names))}")
+            raise PlvoError(
+                f"--methods: unknown or unavailable method {unknown[0]!r}; expected some of {', '.join(sorted(names))}"
+            )
         chosen = [s for s in suite if s[0] in only]
         chosen += [suite_entry(m) for m in only if m not in {s[0] for s in suite}]
         return chosen
@@ -78,8 +80,9 @@ def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str) -> boo
     return True
 
 
-def run_suite(sequence_root: Path, conditions: list[str], suite, *,
-              force: bool = False, verify: bool = True) -> tuple[list[Path], list[dict]]:
+def run_suite(
+    sequence_root: Path, conditions: list[str], suite, *, force: bool = False, verify: bool = True
+) -> tuple[list[Path], list[dict]]:
     """Run every (condition, method, mode); a run that fails with a PlvoError is recorded
     and skipped so one broken method does not cost the rest of a nightly job."""
     runs, failed = [], []
@@ -97,15 +100,15 @@ def run_suite(sequence_root: Path, conditions: list[str], suite, *,
                     hr.run_method(method, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
                 except PlvoError as e:
                     log.error("run failed: %s (%s) on %s: %s", method, mode, cond, e)
-                    failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask,
-                                   "error": str(e)})
+                    failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask, "error": str(e)})
                     continue
                 runs.append(rd)
     return runs, failed
 
 
-def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | None,
-                       config: MethodsConfig | None = None) -> list[dict]:
+def _leaderboard_stage(
+    root: Path, conditions: list[str], methods: list[str] | None, config: MethodsConfig | None = None
+) -> list[dict]:
     """Matcher-only leaderboard into the report folder (the config's default rows, or those
     of ``--methods``); a failure is recorded (as a failed run, so the job exits 3) instead of
     costing the finished report."""
@@ -118,15 +121,31 @@ def _leaderboard_stage(root: Path, conditions: list[str], methods: list[str] | N
         lb.leaderboard([root / c for c in conditions], root / "report", point_entries=pts, line_entries=lns)
     except Exception as e:  # noqa: BLE001  (any bug here must not lose the suite's report)
         log.exception("leaderboard failed")
-        return [{"condition": ",".join(conditions), "method": "leaderboard", "mode": "matchers", "mask": "gt",
-                 "error": f"{type(e).__name__}: {e}"}]
+        return [
+            {
+                "condition": ",".join(conditions),
+                "method": "leaderboard",
+                "mode": "matchers",
+                "mask": "gt",
+                "error": f"{type(e).__name__}: {e}",
+            }
+        ]
     return []
 
 
-def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions: list[str] | None = None,
-             frames: int | None = None, quality: str = "full", methods: list[str] | None = None,
-             results: str | Path | None = None, force: bool = False, verify: bool = True,
-             config: MethodsConfig | None = None) -> tuple[Path, list[dict]]:
+def main_job(
+    scenario: str | Path,
+    out: str | Path = DEFAULT_OUT,
+    *,
+    conditions: list[str] | None = None,
+    frames: int | None = None,
+    quality: str = "full",
+    methods: list[str] | None = None,
+    results: str | Path | None = None,
+    force: bool = False,
+    verify: bool = True,
+    config: MethodsConfig | None = None,
+) -> tuple[Path, list[dict]]:
     """Render -> preview -> run the suite -> report. Returns the report path and the
     failed runs (each: condition, method, mode, mask, error). ``config`` (``--config`` /
     ``--set``): the methods, suite and leaderboard rows (default: the shipped ones)."""
@@ -135,9 +154,18 @@ def main_job(scenario: str | Path, out: str | Path = DEFAULT_OUT, *, conditions:
         return _main_job(scenario, Path(out), conditions, frames, quality, methods, results, force, verify, cfg)
 
 
-def _main_job(scenario: str | Path, out: Path, conditions: list[str] | None, frames: int | None, quality: str,
-              methods: list[str] | None, results: str | Path | None, force: bool, verify: bool,
-              cfg: MethodsConfig) -> tuple[Path, list[dict]]:
+def _main_job(
+    scenario: str | Path,
+    out: Path,
+    conditions: list[str] | None,
+    frames: int | None,
+    quality: str,
+    methods: list[str] | None,
+    results: str | Path | None,
+    force: bool,
+    verify: bool,
+    cfg: MethodsConfig,
+) -> tuple[Path, list[dict]]:
     sc = load_scenario(scenario)
     names = select_conditions(sc, conditions)
     suite = available_suite(cfg.suite, only=methods)
@@ -150,11 +178,20 @@ def _main_job(scenario: str | Path, out: Path, conditions: list[str] | None, fra
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
     failed += _leaderboard_stage(root, names, methods, cfg)
-    write_json(root / "report" / "job.json", {
-        "scenario": str(scenario), "conditions": names, "frames": frames, "quality": quality,
-        "config": list(cfg.sources),
-        "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
-        "runs": [str(r) for r in runs], "failed_runs": failed, "preview": str(preview)})
+    write_json(
+        root / "report" / "job.json",
+        {
+            "scenario": str(scenario),
+            "conditions": names,
+            "frames": frames,
+            "quality": quality,
+            "config": list(cfg.sources),
+            "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
+            "runs": [str(r) for r in runs],
+            "failed_runs": failed,
+            "preview": str(preview),
+        },
+    )
     if results:
         dest = Path(results)
         if dest.exists():
@@ -169,9 +206,18 @@ def _main_job(scenario: str | Path, out: Path, conditions: list[str] | None, fra
 
 
 def _cmd_all(args: argparse.Namespace) -> int:
-    _, failed = main_job(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
-                         quality=args.quality, methods=args.methods, results=args.results, force=args.force,
-                         verify=not args.no_verify, config=config_from_args(args))
+    _, failed = main_job(
+        args.scenario,
+        args.out,
+        conditions=args.conditions,
+        frames=args.frames,
+        quality=args.quality,
+        methods=args.methods,
+        results=args.results,
+        force=args.force,
+        verify=not args.no_verify,
+        config=config_from_args(args),
+    )
     return 3 if failed else 0  # the report is written either way; CI sees the failure
 
 
@@ -184,9 +230,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quality", choices=("preview", "full"), default="full")
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="subset of the suite (default: all available)")
     p.add_argument("--results", help="also copy the report folder here (e.g. results/default)")
-    p.add_argument("--force", action="store_true",
-                   help="redo runs that already have metrics.json (also those of another configuration) "
-                        "and render anew sequences rendered from other settings or code")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="redo runs that already have metrics.json (also those of another configuration) "
+        "and render anew sequences rendered from other settings or code",
+    )
     p.add_argument("--no-verify", action="store_true", help="skip the checksum check of each sequence before its runs")
     add_config_args(p)
     p.set_defaults(func=_cmd_all)

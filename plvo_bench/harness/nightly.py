@@ -16,6 +16,7 @@ so a slow drift cannot become the reference by itself. The record and flags also
 the SQLite history (:mod:`plvo_bench.eval.history`). Exit code 3 when anything regressed
 or newly failed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,12 +62,23 @@ DEFAULT_BASELINES = Path("results") / "baselines"
 DEFAULT_HISTORY = Path("results") / "history.sqlite"
 DEFAULT_OUT = Path("out") / "nightly"
 EXIT_REGRESSION = 3
-PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba",
-            "drjit", "pyoidn", "pyorbslam3")
+PACKAGES = (
+    "plvo-bench",
+    "numpy",
+    "scipy",
+    "opencv-contrib-python-headless",
+    "evo",
+    "torch",
+    "mitsuba",
+    "drjit",
+    "pyoidn",
+    "pyorbslam3",
+)
 SPEED_RATIOS = {"fps": "fps_ratio", "cpu_s": "cpu_ratio"}  # metric -> its ratio to the reference
 
 
 # ----------------------------------------------------------------------------- provenance
+
 
 def git_commit(cwd: Path | None = None) -> str | None:
     """HEAD's hash, None outside a git checkout (or without git)."""
@@ -90,11 +102,17 @@ def machine_info() -> dict:
     host = platform.node()
     if mid is None:
         mid = hashlib.sha256(f"{host}|{platform.machine()}|{platform.processor()}".encode()).hexdigest()[:32]
-    return {"id": mid, "hostname": host, "platform": platform.platform(), "python": platform.python_version(),
-            "cpu_count": os.cpu_count()}
+    return {
+        "id": mid,
+        "hostname": host,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+    }
 
 
 # ----------------------------------------------------------------------------- --set overrides
+
 
 def parse_override(text: str) -> tuple[str, list[str], object]:
     """``[METHOD:]SECTION.KEY=VALUE`` -> (method glob, key path, value); VALUE is a TOML value
@@ -129,6 +147,7 @@ def config_for(method: str, overrides: list[str]) -> dict | None:
 
 # ----------------------------------------------------------------------------- run units
 
+
 @dataclass(frozen=True)
 class NightlyUnit:
     method: str
@@ -162,8 +181,17 @@ def nightly_unit(u: NightlyUnit) -> dict:
             cpu["s"] = _cpu_now() - t0
 
     try:
-        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, config=u.config,
-                   runner=timed, progress=False, force=True)
+        run_method(
+            u.method,
+            u.sequence_dir,
+            mode=u.mode,
+            mask=u.mask,
+            out=u.run_dir,
+            config=u.config,
+            runner=timed,
+            progress=False,
+            force=True,
+        )
         m = read_json(Path(u.run_dir) / "metrics.json")
         return {"unit": u.label, "ok": True, "metrics": run_metrics(m, cpu.get("s")), **u.ids}
     except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
@@ -217,14 +245,30 @@ def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str
                 for rep in range(gate.repeats_for(label)):
                     rd = root / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__r{rep}"
                     ensure_under(root, rd, "run folder")
-                    ids = {"method": label, "condition": p.condition, "sequence": p.seq.name,
-                           "key": p.entry.key, "repeat": rep}
-                    units.append(NightlyUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd),
-                                             config_for(label, overrides), f"{label} on {p.label} #{rep}", ids))
+                    ids = {
+                        "method": label,
+                        "condition": p.condition,
+                        "sequence": p.seq.name,
+                        "key": p.entry.key,
+                        "repeat": rep,
+                    }
+                    units.append(
+                        NightlyUnit(
+                            method,
+                            mode,
+                            mask,
+                            str(p.entry.sequence_dir),
+                            str(rd),
+                            config_for(label, overrides),
+                            f"{label} on {p.label} #{rep}",
+                            ids,
+                        )
+                    )
     return units
 
 
 # ----------------------------------------------------------------------------- record
+
 
 def merge_repeats(results: list[dict]) -> list[dict]:
     """One run per (method, condition, sequence): the median over its reruns of each metric
@@ -237,8 +281,15 @@ def merge_repeats(results: list[dict]) -> list[dict]:
         ok = [r for r in rs if r.get("ok")]
         names = sorted({k for r in ok for k in r["metrics"]})
         metrics = {n: float(np.median([r["metrics"][n] for r in ok if n in r["metrics"]])) for n in names}
-        run = {"method": method, "condition": cond, "sequence": seq, "key": rs[0]["key"], "ok": bool(ok),
-               "repeats": len(rs), "metrics": metrics}
+        run = {
+            "method": method,
+            "condition": cond,
+            "sequence": seq,
+            "key": rs[0]["key"],
+            "ok": bool(ok),
+            "repeats": len(rs),
+            "metrics": metrics,
+        }
         if len(rs) > 1:
             run["repeat_metrics"] = [r.get("metrics") for r in rs]
         if not ok:
@@ -252,6 +303,7 @@ def add_speed_ratios(runs: list[dict], reference: str, min_timed_s: float) -> No
     drive in the same run, so a slower machine or a busy night cancels out; cpu_s_per_frame
     for same-machine baselines. Only drives whose VO took at least ``min_timed_s`` CPU
     seconds on both sides get them: shorter ones time the scheduler, not the method."""
+
     def timed(m: dict | None) -> bool:
         return m is not None and m.get("cpu_s", 0.0) >= min_timed_s
 
@@ -273,25 +325,56 @@ def new_run_id(created: datetime) -> str:
 
 
 def _sequences(planned) -> list[dict]:
-    return [{"sequence": p.seq.name, "condition": p.condition, "key": p.entry.key,
-             "seed": p.seq.scenario.meta.seed, "frames": p.frames, "dir": str(p.entry.dir)} for p in planned]
+    return [
+        {
+            "sequence": p.seq.name,
+            "condition": p.condition,
+            "key": p.entry.key,
+            "seed": p.seq.scenario.meta.seed,
+            "frames": p.frames,
+            "dir": str(p.entry.dir),
+        }
+        for p in planned
+    ]
 
 
-def build_record(suite, planned, results: list[dict], gate: Gate, *, overrides: list[str],
-                 baseline: str | None, created: datetime, wall_s: float) -> dict:
+def build_record(
+    suite,
+    planned,
+    results: list[dict],
+    gate: Gate,
+    *,
+    overrides: list[str],
+    baseline: str | None,
+    created: datetime,
+    wall_s: float,
+) -> dict:
     runs = merge_repeats(results)
     add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
-    record = {"schema": RECORD_SCHEMA, "kind": RECORD_KIND, "run_id": new_run_id(created),
-              "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"), "git_commit": git_commit(),
-              "machine": machine_info(), "packages": package_versions(PACKAGES, installed_only=True), "suite": suite.name,
-              "suite_file": str(suite.path), "gate_file": str(gate.path), "baseline": baseline,
-              "overrides": list(overrides), "reference": gate.meta.reference, "sequences": _sequences(planned),
-              "runs": runs, "wall_s": wall_s}
+    record = {
+        "schema": RECORD_SCHEMA,
+        "kind": RECORD_KIND,
+        "run_id": new_run_id(created),
+        "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
+        "git_commit": git_commit(),
+        "machine": machine_info(),
+        "packages": package_versions(PACKAGES, installed_only=True),
+        "suite": suite.name,
+        "suite_file": str(suite.path),
+        "gate_file": str(gate.path),
+        "baseline": baseline,
+        "overrides": list(overrides),
+        "reference": gate.meta.reference,
+        "sequences": _sequences(planned),
+        "runs": runs,
+        "wall_s": wall_s,
+    }
     record["aggregate"] = aggregate(record)
     return record
 
 
 # ----------------------------------------------------------------------------- nightly
+
 
 def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool):
     planned = plan(suite, cache, variant)
@@ -302,9 +385,19 @@ def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, va
     return planned
 
 
-def collect(suite_path: str | Path, cache: str | Path, root: Path, gate: Gate, *, methods: list[str] | None = None,
-            overrides: list[str] = (), cfg: EngineConfig | None = None, variant: str | None = None,
-            baseline: str | None = None, progress: bool = True) -> dict:
+def collect(
+    suite_path: str | Path,
+    cache: str | Path,
+    root: Path,
+    gate: Gate,
+    *,
+    methods: list[str] | None = None,
+    overrides: list[str] = (),
+    cfg: EngineConfig | None = None,
+    variant: str | None = None,
+    baseline: str | None = None,
+    progress: bool = True,
+) -> dict:
     """Run the suite's methods on its cached drives (rendering what is missing) -> the record."""
     cfg = cfg or EngineConfig()
     suite_path, cache = Path(suite_path), Path(cache)
@@ -323,8 +416,16 @@ def collect(suite_path: str | Path, cache: str | Path, root: Path, gate: Gate, *
     for r in results:
         if not r.get("ok"):
             log.error("run %s failed: %s", r["unit"], r.get("error"))
-    return build_record(suite, planned, results, gate, overrides=list(overrides), baseline=baseline,
-                        created=created, wall_s=time.perf_counter() - t0)
+    return build_record(
+        suite,
+        planned,
+        results,
+        gate,
+        overrides=list(overrides),
+        baseline=baseline,
+        created=created,
+        wall_s=time.perf_counter() - t0,
+    )
 
 
 def baseline_path(name: str, baselines: str | Path = DEFAULT_BASELINES) -> Path:
@@ -349,8 +450,10 @@ def load_baseline(name: str, baselines: str | Path, suite: str, explicit: bool) 
     p = baseline_path(name, baselines)
     if not p.is_file():
         if explicit:
-            raise PlvoError(f"--baseline {name}: {p} not found; accept a record first: "
-                            f"plvo-bench baseline accept RECORD --name {name}")
+            raise PlvoError(
+                f"--baseline {name}: {p} not found; accept a record first: "
+                f"plvo-bench baseline accept RECORD --name {name}"
+            )
         log.warning("no baseline %s: nothing compared; accept this run with 'plvo-bench baseline accept'", p)
         return None
     rec = read_record(p)
@@ -367,11 +470,22 @@ class NightlyResult:
     failed: bool
 
 
-def nightly(suite_path: str | Path, cache: str | Path = Path("cache"), out: str | Path = DEFAULT_OUT, *,
-            gate_path: str | Path = DEFAULT_GATE, baseline: str | None = None,
-            baselines: str | Path = DEFAULT_BASELINES, history: str | Path | None = DEFAULT_HISTORY,
-            benchmarks: str | Path | None = None, methods: list[str] | None = None, overrides: list[str] = (),
-            cfg: EngineConfig | None = None, variant: str | None = None, progress: bool = True) -> NightlyResult:
+def nightly(
+    suite_path: str | Path,
+    cache: str | Path = Path("cache"),
+    out: str | Path = DEFAULT_OUT,
+    *,
+    gate_path: str | Path = DEFAULT_GATE,
+    baseline: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    history: str | Path | None = DEFAULT_HISTORY,
+    benchmarks: str | Path | None = None,
+    methods: list[str] | None = None,
+    overrides: list[str] = (),
+    cfg: EngineConfig | None = None,
+    variant: str | None = None,
+    progress: bool = True,
+) -> NightlyResult:
     """Collect a record, compare it with the named baseline, write record/flags/JUnit/history."""
     gate = load_gate(gate_path)
     suite = load_suite(suite_path)
@@ -379,8 +493,18 @@ def nightly(suite_path: str | Path, cache: str | Path = Path("cache"), out: str 
     base = load_baseline(name, baselines, suite.name, explicit=baseline is not None)
     run_root = Path(out) / suite.name
     root = run_root / "pending"
-    record = collect(suite_path, cache, root, gate, methods=methods, overrides=overrides, cfg=cfg,
-                     variant=variant, baseline=name if base else None, progress=progress)
+    record = collect(
+        suite_path,
+        cache,
+        root,
+        gate,
+        methods=methods,
+        overrides=overrides,
+        cfg=cfg,
+        variant=variant,
+        baseline=name if base else None,
+        progress=progress,
+    )
     if benchmarks:
         record["benchmarks"] = ingest_benchmarks(benchmarks, gate.meta.reference)
     flags = compare(record, base, gate) if base else []
@@ -408,30 +532,48 @@ class _closing:
         self.conn.close()
 
 
-def accept_baseline(record_path: str | Path, name: str | None = None, baselines: str | Path = DEFAULT_BASELINES,
-                    *, allow_overrides: bool = False) -> Path:
+def accept_baseline(
+    record_path: str | Path,
+    name: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    *,
+    allow_overrides: bool = False,
+) -> Path:
     """Store a record as the baseline ``name`` (default: its suite's name)."""
     rec = read_record(record_path)
     if rec.get("overrides") and not allow_overrides:
-        raise PlvoError(f"{record_path}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
-                        "unmodified pipeline (--allow-overrides to accept it anyway)")
+        raise PlvoError(
+            f"{record_path}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
+            "unmodified pipeline (--allow-overrides to accept it anyway)"
+        )
     name = name or rec["suite"]
     p = baseline_path(name, baselines)
-    rec = {**rec, "accepted": {"name": name, "at": datetime.now(timezone.utc).isoformat(),
-                               "from": str(record_path), "by_commit": git_commit()}}
+    rec = {
+        **rec,
+        "accepted": {
+            "name": name,
+            "at": datetime.now(timezone.utc).isoformat(),
+            "from": str(record_path),
+            "by_commit": git_commit(),
+        },
+    }
     write_json(p, rec)
     return p
 
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def _summary(res: NightlyResult) -> str:
     counts: dict[str, int] = {}
     for f in res.flags:
         counts[f["mark"]] = counts.get(f["mark"], 0) + 1
-    lines = [f"{f['method']} {f['condition']} {f['metric']}: {f['mark']} ({_num(f['baseline_value'])} -> "
-             f"{_num(f['value'])}, CI of the change [{_num(f['ci_low'])}, {_num(f['ci_high'])}])"
-             for f in res.flags if f["mark"] in ("regressed", "improved", "new failure", "fixed")]
+    lines = [
+        f"{f['method']} {f['condition']} {f['metric']}: {f['mark']} ({_num(f['baseline_value'])} -> "
+        f"{_num(f['value'])}, CI of the change [{_num(f['ci_low'])}, {_num(f['ci_high'])}])"
+        for f in res.flags
+        if f["mark"] in ("regressed", "improved", "new failure", "fixed")
+    ]
     tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
     lines.append(f"nightly {res.record['suite']}: {tally}; record {res.out / 'record.json'}")
     return "\n".join(lines)
@@ -443,10 +585,20 @@ def _num(v) -> str:
 
 def _cmd_nightly(args: argparse.Namespace) -> int:
     cfg = EngineConfig(engine=args.engine, workers=args.workers, address=args.address, retries=args.retries)
-    res = nightly(args.suite, args.cache, args.out, gate_path=args.gate, baseline=args.baseline,
-                  baselines=args.baselines, history=None if args.no_history else args.history,
-                  benchmarks=args.benchmarks, methods=args.methods, overrides=args.set or [], cfg=cfg,
-                  variant=args.variant)
+    res = nightly(
+        args.suite,
+        args.cache,
+        args.out,
+        gate_path=args.gate,
+        baseline=args.baseline,
+        baselines=args.baselines,
+        history=None if args.no_history else args.history,
+        benchmarks=args.benchmarks,
+        methods=args.methods,
+        overrides=args.set or [],
+        cfg=cfg,
+        variant=args.variant,
+    )
     print(_summary(res))
     return EXIT_REGRESSION if res.failed else 0
 
@@ -468,8 +620,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-history", action="store_true", help="do not add this run to the history")
     p.add_argument("--benchmarks", help="pytest-benchmark JSON (--benchmark-json, --benchmark-save-data)")
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
-    p.add_argument("--set", action="append", metavar="[METHOD:]SECTION.KEY=VALUE",
-                   help="run-config override, e.g. point_feature.max_keypoints=500 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="[METHOD:]SECTION.KEY=VALUE",
+        help="run-config override, e.g. point_feature.max_keypoints=500 (repeatable)",
+    )
     p.add_argument("--variant", help="Mitsuba variant of the cached renders")
     p.add_argument("--engine", choices=ENGINES, default="local")
     p.add_argument("--workers", type=int, help="local workers (default: one per core)")

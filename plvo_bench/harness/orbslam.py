@@ -7,6 +7,7 @@ Vocabulary choice for the method (first that applies), recorded in the result's 
 ``vocab_path`` argument / config key, the ``PLVO_ORB_VOCAB`` environment variable, else a
 vocabulary trained (and cached by content hash) from the sequence's own left frames.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,15 @@ from ..vo.orbslam3 import OrbSlamConfig, require_pyorbslam3, run_orbslam3
 from ..vo.types import VOResult
 from .run import open_sequence
 
-VOCAB_DEFAULTS = {"k": 10, "levels": 2, "seed": 0, "stride": 5, "max_images": 100,
-                  "max_features_per_image": 1000, "cache_dir": None}
+VOCAB_DEFAULTS = {
+    "k": 10,
+    "levels": 2,
+    "seed": 0,
+    "stride": 5,
+    "max_images": 100,
+    "max_features_per_image": 1000,
+    "cache_dir": None,
+}
 
 
 def _open(sequence):
@@ -45,10 +53,19 @@ def training_images(sequences: Iterable, stride: int = 5, max_images: int = 100)
             yield seq.image("left", i) if hasattr(seq, "image") else seq.frame(i).left
 
 
-def train_from_sequences(sequences: list, *, out: str | Path | None = None, k: int = 10,
-                         levels: int = 2, seed: int = 0, stride: int = 5, max_images: int = 100,
-                         max_features_per_image: int = 1000, cache_dir=None,
-                         progress: bool = True) -> Path:
+def train_from_sequences(
+    sequences: list,
+    *,
+    out: str | Path | None = None,
+    k: int = 10,
+    levels: int = 2,
+    seed: int = 0,
+    stride: int = 5,
+    max_images: int = 100,
+    max_features_per_image: int = 1000,
+    cache_dir=None,
+    progress: bool = True,
+) -> Path:
     """Train (or fetch from the cache) a vocabulary from rendered frames of ``sequences``."""
     sequences = [_open(s) for s in sequences]
     total = sum(min(len(range(0, len(s.timestamps), stride)), max_images) for s in sequences)
@@ -56,18 +73,32 @@ def train_from_sequences(sequences: list, *, out: str | Path | None = None, k: i
     if progress:
         bar = tqdm(total=total, desc="orb-vocab", unit="img")
     try:
-        return train_vocabulary(training_images(sequences, stride, max_images), k=k, levels=levels,
-                                seed=seed, max_features_per_image=max_features_per_image,
-                                out_path=out, cache_dir=cache_dir,
-                                progress=bar.update if bar is not None else None)
+        return train_vocabulary(
+            training_images(sequences, stride, max_images),
+            k=k,
+            levels=levels,
+            seed=seed,
+            max_features_per_image=max_features_per_image,
+            out_path=out,
+            cache_dir=cache_dir,
+            progress=bar.update if bar is not None else None,
+        )
     finally:
         if bar is not None:
             bar.close()
 
 
-def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = "points",
-                        mask: str = "none", config: dict | None = None, progress: bool = True,
-                        timeout_s: float | None = None, **kw) -> VOResult:
+def run_orbslam3_method(
+    sequence,
+    out: str | Path | None = None,
+    *,
+    mode: str = "points",
+    mask: str = "none",
+    config: dict | None = None,
+    progress: bool = True,
+    timeout_s: float | None = None,
+    **kw,
+) -> VOResult:
     """The ``orbslam3`` method: find/train the vocabulary, run ORB-SLAM3 stereo on ``sequence``.
 
     ``sequence``: a sequence directory or an open sequence. ``out``: folder for ORB-SLAM3's
@@ -77,19 +108,22 @@ def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = 
     """
     require_pyorbslam3()
     if mode != "points" or mask != "none":
-        raise PlvoError(f"orbslam3: only mode 'points' and mask 'none' exist (ORB-SLAM3 is a "
-                        f"point-feature system with its own front end), got mode {mode!r}, mask {mask!r}")
+        raise PlvoError(
+            f"orbslam3: only mode 'points' and mask 'none' exist (ORB-SLAM3 is a "
+            f"point-feature system with its own front end), got mode {mode!r}, mask {mask!r}"
+        )
     cfg = {**(config or {}), **kw}
     vocab_path = cfg.pop("vocab_path", None) or os.environ.get("PLVO_ORB_VOCAB")
     vocab_cfg = {**VOCAB_DEFAULTS, **cfg.pop("vocab", {})}
     unknown = set(vocab_cfg) - set(VOCAB_DEFAULTS)
     if unknown:
-        raise PlvoError(f"orbslam3 config 'vocab': unknown keys {sorted(unknown)}; "
-                        f"expected {sorted(VOCAB_DEFAULTS)}")
+        raise PlvoError(f"orbslam3 config 'vocab': unknown keys {sorted(unknown)}; expected {sorted(VOCAB_DEFAULTS)}")
     fields = set(OrbSlamConfig.__dataclass_fields__)
     if set(cfg) - fields:
-        raise PlvoError(f"orbslam3 config: unknown keys {sorted(set(cfg) - fields)}; expected "
-                        f"vocab_path, vocab or one of {sorted(fields)}")
+        raise PlvoError(
+            f"orbslam3 config: unknown keys {sorted(set(cfg) - fields)}; expected "
+            f"vocab_path, vocab or one of {sorted(fields)}"
+        )
     seq = _open(sequence)
     source = "given"
     if vocab_path is None:
@@ -101,15 +135,22 @@ def run_orbslam3_method(sequence, out: str | Path | None = None, *, mode: str = 
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="plvo_orbslam3_"))
     # hand the child the directory when we have one, so it reads frames itself
     target = sequence if isinstance(sequence, (str, os.PathLike)) else seq
-    result = run_orbslam3(target, vocab_path=vocab_path, out_dir=out_dir, timeout_s=timeout_s,
-                          config=OrbSlamConfig(**cfg))
+    result = run_orbslam3(
+        target, vocab_path=vocab_path, out_dir=out_dir, timeout_s=timeout_s, config=OrbSlamConfig(**cfg)
+    )
     result.config["vocab"]["source"] = source
     result.config["raw_dir"] = str(out_dir)
     return result
 
 
-def orbslam3_runner(seq, method: str = "orbslam3", mode: str | None = None, mask: str = "none",
-                    config: dict | None = None, progress: bool = True) -> VOResult:
+def orbslam3_runner(
+    seq,
+    method: str = "orbslam3",
+    mode: str | None = None,
+    mask: str = "none",
+    config: dict | None = None,
+    progress: bool = True,
+) -> VOResult:
     """The ``runner`` of the ``orbslam3`` method (``plvo_bench/methods/peers.toml``), with
     ``plvo_bench.harness.run.run_method``'s runner signature.
 
@@ -134,40 +175,60 @@ def report_note(run: dict) -> str:
     voc = (run["metrics"].get("config") or {}).get("vocab") or {}
     params = voc.get("params") or {}
     what = voc.get("vocabulary") or "vocabulary of unknown origin"
-    return (f"ORB-SLAM3 ({run['condition']}): its bag-of-words vocabulary is NOT the stock ORBvoc.txt "
-            f"({what}; {params.get('n_words', '?')} words, k={params.get('k', '?')}, "
-            f"L={params.get('levels', '?')}, {params.get('n_images', '?')} training images; "
-            f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess.")
+    return (
+        f"ORB-SLAM3 ({run['condition']}): its bag-of-words vocabulary is NOT the stock ORBvoc.txt "
+        f"({what}; {params.get('n_words', '?')} words, k={params.get('k', '?')}, "
+        f"L={params.get('levels', '?')}, {params.get('n_images', '?')} training images; "
+        f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess."
+    )
 
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def _cmd_orb_vocab(a: argparse.Namespace) -> int:
-    path = train_from_sequences(a.sequences, out=a.out, k=a.k, levels=a.levels, seed=a.seed,
-                                stride=a.stride, max_images=a.max_images,
-                                max_features_per_image=a.max_features, cache_dir=a.cache_dir)
+    path = train_from_sequences(
+        a.sequences,
+        out=a.out,
+        k=a.k,
+        levels=a.levels,
+        seed=a.seed,
+        stride=a.stride,
+        max_images=a.max_images,
+        max_features_per_image=a.max_features,
+        cache_dir=a.cache_dir,
+    )
     v, info = parse_vocabulary(path), vocab_info(path)
-    print(f"{path}: {v.n_words} words, {len(v.parents)} nodes, k={v.k} L={v.levels}, "
-          f"{info.get('n_images', '?')} images, {info.get('n_descriptors', '?')} descriptors, "
-          f"trained in {info.get('train_s', '?')} s (not the stock ORBvoc.txt)")
+    print(
+        f"{path}: {v.n_words} words, {len(v.parents)} nodes, k={v.k} L={v.levels}, "
+        f"{info.get('n_images', '?')} images, {info.get('n_descriptors', '?')} descriptors, "
+        f"trained in {info.get('train_s', '?')} s (not the stock ORBvoc.txt)"
+    )
     return 0
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "orb-vocab", help="train an ORBvoc.txt-format vocabulary for ORB-SLAM3 from rendered frames",
+        "orb-vocab",
+        help="train an ORBvoc.txt-format vocabulary for ORB-SLAM3 from rendered frames",
         description="Train a DBoW2/ORB-SLAM text vocabulary (hierarchical k-majority tree over ORB "
-                    "descriptors, idf weights) from the left frames of SEQUENCE dirs. Cached by "
-                    "content hash; the result is NOT the stock ORBvoc.txt.")
+        "descriptors, idf weights) from the left frames of SEQUENCE dirs. Cached by "
+        "content hash; the result is NOT the stock ORBvoc.txt.",
+    )
     p.add_argument("sequences", nargs="+", type=Path, metavar="SEQUENCE")
     p.add_argument("--out", type=Path, default=None, help="also write the vocabulary here")
     p.add_argument("--k", type=int, default=VOCAB_DEFAULTS["k"], help="branching factor (2..20)")
     p.add_argument("--levels", type=int, default=VOCAB_DEFAULTS["levels"], help="tree depth L")
     p.add_argument("--seed", type=int, default=VOCAB_DEFAULTS["seed"])
     p.add_argument("--stride", type=int, default=VOCAB_DEFAULTS["stride"], help="use every N-th frame")
-    p.add_argument("--max-images", type=int, default=VOCAB_DEFAULTS["max_images"],
-                   help="at most this many frames per sequence")
+    p.add_argument(
+        "--max-images", type=int, default=VOCAB_DEFAULTS["max_images"], help="at most this many frames per sequence"
+    )
     p.add_argument("--max-features", type=int, default=VOCAB_DEFAULTS["max_features_per_image"])
-    p.add_argument("--cache-dir", type=Path, default=None,
-                   help="default $PLVO_BENCH_CACHE/orbvocab or ~/.cache/plvo-bench/orbvocab")
+    p.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="default $PLVO_BENCH_CACHE/orbvocab or ~/.cache/plvo-bench/orbvocab",
+    )
     p.set_defaults(func=_cmd_orb_vocab)

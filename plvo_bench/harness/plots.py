@@ -3,6 +3,7 @@
 Inputs are plain data read from run dirs (see :mod:`plvo_bench.harness.report`):
 a *run* here is ``{"label": str, "condition": str, "dir": Path, "metrics": dict}``.
 """
+
 from __future__ import annotations
 
 import csv
@@ -40,7 +41,7 @@ def read_frames_csv(run_dir: Path) -> dict[str, np.ndarray]:
     with open(Path(run_dir) / "frames.csv") as fh:
         rows = list(csv.DictReader(fh))
     cols: dict[str, np.ndarray] = {}
-    for k in (rows[0].keys() if rows else []):
+    for k in rows[0].keys() if rows else []:
         try:
             cols[k] = np.array([float(r[k]) if r[k] != "" else np.nan for r in rows])
         except ValueError:
@@ -86,8 +87,7 @@ def ape_boxplot(runs: list[dict], path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(runs) + 1.5), 4))
     ax.boxplot(data, showfliers=True)
     ax.set_xticks(range(1, len(runs) + 1))
-    ax.set_xticklabels([f"{r['condition']}\n{r['label']}" for r in runs], fontsize=7, rotation=30,
-                       ha="right")
+    ax.set_xticklabels([f"{r['condition']}\n{r['label']}" for r in runs], fontsize=7, rotation=30, ha="right")
     ax.set_ylabel("APE (m)")
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
@@ -97,8 +97,12 @@ def ape_boxplot(runs: list[dict], path: Path, title: str) -> Path:
 def counts_per_frame(runs: list[dict], path: Path, title: str) -> Path:
     """Per-frame point detections / matches and line detections / matches, one curve per
     condition (paper Fig. 8)."""
-    panels = (("pt_D", "point detections"), ("pt_M", "point matches"),
-              ("ln_D", "line detections"), ("ln_M", "line matches"))
+    panels = (
+        ("pt_D", "point detections"),
+        ("pt_M", "point matches"),
+        ("ln_D", "line detections"),
+        ("ln_M", "line matches"),
+    )
     fig, axes = plt.subplots(len(panels), 1, figsize=(7, 8), sharex=True)
     for r in sorted(runs, key=lambda r: r["condition"]):
         cols = read_frames_csv(r["dir"])
@@ -124,8 +128,15 @@ def _gray_rgb(img: np.ndarray) -> np.ndarray:
     return a / 255.0 if a.max() > 1.0 else a
 
 
-def match_image(img_prev: np.ndarray, img_cur: np.ndarray, rec: Any, point_labels: np.ndarray,
-                line_labels: np.ndarray, path: Path, title: str) -> Path:
+def match_image(
+    img_prev: np.ndarray,
+    img_cur: np.ndarray,
+    rec: Any,
+    point_labels: np.ndarray,
+    line_labels: np.ndarray,
+    path: Path,
+    title: str,
+) -> Path:
     """Frame i above frame i+1. Point matches: green = correct, red = wrong, grey = no GT.
     Line matches: the two segments of a match share one colour; wrong ones are dashed."""
     a, b = _gray_rgb(img_prev), _gray_rgb(img_cur)

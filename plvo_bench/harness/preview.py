@@ -1,5 +1,6 @@
 """Contact sheet of a rendered sequence: one frame under every condition with its GT lines,
 plus the depth and the instance map of that frame (what a person wants to look at first)."""
+
 from __future__ import annotations
 
 import argparse
@@ -102,12 +103,18 @@ def make_preview(sequence_root: str | Path, out: str | Path | None = None, frame
     for d, s in zip(dirs, seqs):
         f = s.frame(i)
         tiles.append(_label(cv2.cvtColor(f.left, cv2.COLOR_GRAY2BGR), f"{d.name} (left)"))
-        tiles.append(_label(draw_lines(f.left, f.lines_left.segments, f.lines_left.line_id),
-                            f"{d.name}: {len(f.lines_left)} GT lines"))
+        tiles.append(
+            _label(
+                draw_lines(f.left, f.lines_left.segments, f.lines_left.line_id),
+                f"{d.name}: {len(f.lines_left)} GT lines",
+            )
+        )
     f0 = seqs[0].frame(i)
-    extra = [_label(depth_view(f0.depth_left), "z-depth (left)"),
-             _label(instance_view(f0.instance_left, f0.dynamic_mask_left), "instances (dynamic magenta)")]
-    rows = [np.hstack(tiles[k:k + 2]) for k in range(0, len(tiles), 2)] + [np.hstack(extra)]
+    extra = [
+        _label(depth_view(f0.depth_left), "z-depth (left)"),
+        _label(instance_view(f0.instance_left, f0.dynamic_mask_left), "instances (dynamic magenta)"),
+    ]
+    rows = [np.hstack(tiles[k : k + 2]) for k in range(0, len(tiles), 2)] + [np.hstack(extra)]
     sheet = np.vstack(rows)
     out = Path(out) if out else dirs[0].parent / "preview.png"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ when all its files exist, so a killed job loses nothing finished and a rerun ski
 The condition-independent ground truth (depth, instances, 2D lines) of a frame is
 rendered once per drive and hard-linked into the other conditions' folders.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -73,11 +74,13 @@ class PreparedDrive:
 
 def prepare(scenario: Scenario, frames: int | None = None) -> PreparedDrive:
     """Build the world and the ego drive of a scenario (deterministic in its seed)."""
-    seeds = {"scenario": scenario.meta.seed,
-             "world": derive_seed(scenario.meta.seed, "world"),
-             "drive": derive_seed(scenario.meta.seed, "drive"),
-             "render": derive_seed(scenario.meta.seed, "render"),
-             "sensor_noise": derive_seed(scenario.meta.seed, "sensor_noise")}
+    seeds = {
+        "scenario": scenario.meta.seed,
+        "world": derive_seed(scenario.meta.seed, "world"),
+        "drive": derive_seed(scenario.meta.seed, "drive"),
+        "render": derive_seed(scenario.meta.seed, "render"),
+        "sensor_noise": derive_seed(scenario.meta.seed, "sensor_noise"),
+    }
     try:
         world = build_world(scenario.world, seeds["world"])
         drive = plan_drive(world, scenario.drive, scenario.camera, seeds["drive"])
@@ -99,8 +102,9 @@ def resolve_condition(cond: ConditionSpec, drive: Drive) -> ConditionSpec:
         return cond
     fwd = drive.T_world_left[0][:3, 2]  # optical axis in the world (z up)
     heading = float(np.degrees(np.arctan2(fwd[1], fwd[0])))  # ccw from +x, like the renderer
-    return dataclasses.replace(cond, sun_azimuth_deg=(heading + cond.sun_azimuth_deg) % 360.0,
-                               sun_azimuth_relative=False)
+    return dataclasses.replace(
+        cond, sun_azimuth_deg=(heading + cond.sun_azimuth_deg) % 360.0, sun_azimuth_relative=False
+    )
 
 
 def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
@@ -108,9 +112,12 @@ def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
         return list(scenario.conditions)
     unknown = [n for n in names if n not in scenario.conditions]
     if unknown:
-        raise ScenarioError(scenario.path, f"conditions.{unknown[0]}",
-                            f"a condition defined in the scenario ({', '.join(scenario.conditions)})",
-                            unknown[0])
+        raise ScenarioError(
+            scenario.path,
+            f"conditions.{unknown[0]}",
+            f"a condition defined in the scenario ({', '.join(scenario.conditions)})",
+            unknown[0],
+        )
     return names
 
 
@@ -123,8 +130,7 @@ def render_keys(sc: Scenario, condition: str, variant: str, quality: str) -> dic
     inputs = key_inputs(sc, condition, variant)
     c = inputs["content"]
     gt = {k: c[k] for k in ("seed", "world", "drive", "camera", "recipe_sha256")}
-    return {"key": fingerprint({**inputs, "quality": quality}),
-            "gt_key": fingerprint({**gt, "code": inputs["code"]})}
+    return {"key": fingerprint({**inputs, "quality": quality}), "gt_key": fingerprint({**gt, "code": inputs["code"]})}
 
 
 def _stored_keys(lay: SequenceLayout) -> dict | None:
@@ -145,8 +151,12 @@ def claim_sequence(lay: SequenceLayout, keys: dict, *, force: bool, file) -> Non
             return
         if not force:
             was = f"render key {str(old.get('key'))[:12]}" if old else f"no {RENDER_KEY_FILE}"
-            raise ScenarioError(file, "<resume>", f"a fresh --out, or --force to render anew: {lay.dir} holds "
-                                f"frames rendered from other settings or code ({was}, now {keys['key'][:12]})")
+            raise ScenarioError(
+                file,
+                "<resume>",
+                f"a fresh --out, or --force to render anew: {lay.dir} holds "
+                f"frames rendered from other settings or code ({was}, now {keys['key'][:12]})",
+            )
         log.warning("%s was rendered from other settings or code: rendering it anew (--force)", lay.dir)
         shutil.rmtree(lay.dir)
     lay.dir.mkdir(parents=True, exist_ok=True)
@@ -157,8 +167,7 @@ def _gt_source(root: Path, sequence: str, conditions: list[str], i: int, gt_key:
     """A condition folder of the same drive and code that already holds frame i's GT."""
     for c in conditions:
         lay = SequenceLayout.of(root, sequence, c)
-        if all(p.is_file() for p in lay.frame_files(i, GT_KINDS)) \
-                and (_stored_keys(lay) or {}).get("gt_key") == gt_key:
+        if all(p.is_file() for p in lay.frame_files(i, GT_KINDS)) and (_stored_keys(lay) or {}).get("gt_key") == gt_key:
             return lay
     return None
 
@@ -183,17 +192,28 @@ class _GroundTruth:
         gt = self._renderer.render(t, T_left)
         lines = self.prep.world.lines_at(t)
         T_right = rig.right_pose(T_left)
-        return {"depth_left": gt.left.depth, "depth_right": gt.right.depth,
-                "instance_left": gt.left.instance, "instance_right": gt.right.instance,
-                "lines_left": project_lines(lines, rig.intrinsics, T_left, gt.left.depth),
-                "lines_right": project_lines(lines, rig.intrinsics, T_right, gt.right.depth)}
+        return {
+            "depth_left": gt.left.depth,
+            "depth_right": gt.right.depth,
+            "instance_left": gt.left.instance,
+            "instance_right": gt.right.instance,
+            "lines_left": project_lines(lines, rig.intrinsics, T_left, gt.left.depth),
+            "lines_right": project_lines(lines, rig.intrinsics, T_right, gt.right.depth),
+        }
 
 
-def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
-                    conditions: list[str] | None = None, frames: int | None = None,
-                    quality: str = "full", progress: bool = True,
-                    cache_dir: str | Path | None = None,
-                    frame_range: tuple[int, int] | None = None, force: bool = False) -> dict[str, RenderStats]:
+def render_scenario(
+    scenario_path: str | Path,
+    out: str | Path = DEFAULT_OUT,
+    *,
+    conditions: list[str] | None = None,
+    frames: int | None = None,
+    quality: str = "full",
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+    frame_range: tuple[int, int] | None = None,
+    force: bool = False,
+) -> dict[str, RenderStats]:
     """Render every selected condition of a scenario; returns per-condition timing.
 
     A folder rendered from other settings or code (``render_key.json``) is refused, or with
@@ -212,37 +232,62 @@ def render_scenario(scenario_path: str | Path, out: str | Path = DEFAULT_OUT, *,
     cache = Path(cache_dir) if cache_dir else out / ".cache"
     t_prep = time.perf_counter()
     prep = prepare(sc, frames)
-    log.info("world: %d objects, %d 3D lines; drive: %d frames (%.1fs to build)", len(prep.world.objects),
-             len(prep.world.lines), len(prep.drive), time.perf_counter() - t_prep)
+    log.info(
+        "world: %d objects, %d 3D lines; drive: %d frames (%.1fs to build)",
+        len(prep.world.objects),
+        len(prep.world.lines),
+        len(prep.drive),
+        time.perf_counter() - t_prep,
+    )
     rig = sc.camera.rig()
     drive = prep.drive
     gt = _GroundTruth(prep)
-    actor_poses = {name: np.stack([a.pose_at(float(t)) for t in drive.timestamps])
-                   for name, a in prep.world.actors.items()}
+    actor_poses = {
+        name: np.stack([a.pose_at(float(t)) for t in drive.timestamps]) for name, a in prep.world.actors.items()
+    }
     stats: dict[str, RenderStats] = {}
     for cname in names:
         cond = resolve_condition(sc.conditions[cname], drive)
         cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
         keys = render_keys(sc, cname, variant.name, quality)
         claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=force, file=sc.path)
-        writer = SequenceWriter(out, sc.name, cname, with_rgb=sc.render.write_rgb, with_hdr=sc.render.write_hdr,
-                                with_line_contrast=True, clean_tmp=frame_range is None)
-        writer.write_static(rig, drive.timestamps, drive.T_world_left, lines3d=prep.world.lines,
-                            instances=instances_from_objects(prep.world.objects), actor_poses=actor_poses)
+        writer = SequenceWriter(
+            out,
+            sc.name,
+            cname,
+            with_rgb=sc.render.write_rgb,
+            with_hdr=sc.render.write_hdr,
+            with_line_contrast=True,
+            clean_tmp=frame_range is None,
+        )
+        writer.write_static(
+            rig,
+            drive.timestamps,
+            drive.T_world_left,
+            lines3d=prep.world.lines,
+            instances=instances_from_objects(prep.world.objects),
+            actor_poses=actor_poses,
+        )
         lo, hi = _frame_range(sc, frame_range, len(drive))
         todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
         st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
         stats[cname] = st
         if todo:
-            renderer = ConditionRenderer(prep.world, rig, cond, sc.render, preview=(quality == "preview"),
-                                         cache_dir=cache, seed=prep.seeds["render"])
+            renderer = ConditionRenderer(
+                prep.world,
+                rig,
+                cond,
+                sc.render,
+                preview=(quality == "preview"),
+                cache_dir=cache,
+                seed=prep.seeds["render"],
+            )
             st.load_seconds = renderer.load_seconds
             gt_before = gt.render_seconds
             bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
             for i in bar:
                 t0 = time.perf_counter()
-                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names,
-                                                  keys["gt_key"])
+                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, keys["gt_key"])
                 st.frame_seconds.append(time.perf_counter() - t0)
                 st.frames_rendered += 1
             st.wall_seconds = float(sum(st.frame_seconds))
@@ -272,8 +317,7 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str
     # (a stereo rig syncs exposure). No state crosses frames, so a frame re-rendered after
     # an interruption is bit-identical to the original.
     shared, denoise_s = None, 0.0
-    for cam_idx, (cam, raw, aux) in enumerate((("left", hdr.left, hdr.aux_left),
-                                               ("right", hdr.right, hdr.aux_right))):
+    for cam_idx, (cam, raw, aux) in enumerate((("left", hdr.left, hdr.aux_left), ("right", hdr.right, hdr.aux_right))):
         # the renderer's residual is removed from the radiance, never from the GT
         t_dn = time.perf_counter()
         radiance[cam] = denoise(raw, cond.denoiser, aux.albedo if aux else None, aux.normal if aux else None)
@@ -283,8 +327,15 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str
         imgs[cam] = apply_camera_model(radiance[cam], cond, noise, shared, rgb=sc.render.write_rgb)
         shared = imgs[cam].exposure
         # the noise-free image must carry signal: sensor noise alone would hide a black frame
-        _check_frame(sc, writer.condition, cond, i, cam, raw,
-                     apply_camera_model(radiance[cam], cond, None, imgs[cam].exposure).gray_u8)
+        _check_frame(
+            sc,
+            writer.condition,
+            cond,
+            i,
+            cam,
+            raw,
+            apply_camera_model(radiance[cam], cond, None, imgs[cam].exposure).gray_u8,
+        )
     frame = FrameData(left=imgs["left"].gray_u8, right=imgs["right"].gray_u8)
     if sc.render.write_rgb:
         frame.rgb_left, frame.rgb_right = imgs["left"].rgb_u8, imgs["right"].rgb_u8
@@ -306,48 +357,66 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str
 
 
 # Keys most likely behind a frame with no information, per kind (checked in this order).
-_SUSPECT_KEYS = {"clear": ("sun_irradiance", "sky_radiance"), "glare": ("sun_irradiance", "sky_radiance"),
-                 "fog": ("visibility_m", "fog_radiance"), "night": ("light_level", "lamp_intensity")}
+_SUSPECT_KEYS = {
+    "clear": ("sun_irradiance", "sky_radiance"),
+    "glare": ("sun_irradiance", "sky_radiance"),
+    "fog": ("visibility_m", "fog_radiance"),
+    "night": ("light_level", "lamp_intensity"),
+}
 
 
-def _check_frame(sc: Scenario, cname: str, cond: ConditionSpec, i: int, cam: str, raw: np.ndarray,
-                 img: np.ndarray) -> None:
+def _check_frame(
+    sc: Scenario, cname: str, cond: ConditionSpec, i: int, cam: str, raw: np.ndarray, img: np.ndarray
+) -> None:
     """A frame that carries nothing (NaN radiance, a constant noise-free image) is an error."""
     where = f"{sc.path}: condition '{cname}', frame {i}, {cam} camera"
     if not np.isfinite(raw).all():
-        raise ScenarioError(sc.path, f"conditions.{cname}", "settings that render finite radiance "
-                            f"({where} has NaN/inf radiance)")
+        raise ScenarioError(
+            sc.path, f"conditions.{cname}", f"settings that render finite radiance ({where} has NaN/inf radiance)"
+        )
     if img.min() == img.max():
         keys = ", ".join(f"conditions.{cname}.{k}" for k in _SUSPECT_KEYS[cond.kind])
-        raise ScenarioError(sc.path, f"conditions.{cname}", f"an image with some contrast: {where} is "
-                            f"constant at {int(img.min())}; check {keys} and the camera keys (exposure, "
-                            "full_well_e, read_noise_e, bloom_*)")
+        raise ScenarioError(
+            sc.path,
+            f"conditions.{cname}",
+            f"an image with some contrast: {where} is "
+            f"constant at {int(img.min())}; check {keys} and the camera keys (exposure, "
+            "full_well_e, read_noise_e, bloom_*)",
+        )
 
 
-def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, variant,
-                    quality: str) -> dict:
+def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, variant, quality: str) -> dict:
     return {
         "scenario": sc.to_dict(),
         "seeds": prep.seeds,
-        "renderer": {"variant": variant.to_dict(), "quality": quality,
-                     "integrator": resolve_integrator(sc.render.integrator, variant),
-                     "spp": condition_spp(cond, sc.render, preview=quality == "preview"),
-                     "denoiser": cond.denoiser},
+        "renderer": {
+            "variant": variant.to_dict(),
+            "quality": quality,
+            "integrator": resolve_integrator(sc.render.integrator, variant),
+            "spp": condition_spp(cond, sc.render, preview=quality == "preview"),
+            "denoiser": cond.denoiser,
+        },
         "condition_params": dataclasses.asdict(cond),  # as rendered (sun azimuth resolved)
-        "world": {"objects": len(prep.world.objects), "lines3d": len(prep.world.lines),
-                  "triangles": int(sum(len(o.faces) for o in prep.world.objects))},
+        "world": {
+            "objects": len(prep.world.objects),
+            "lines3d": len(prep.world.lines),
+            "triangles": int(sum(len(o.faces) for o in prep.world.objects)),
+        },
     }
 
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def _cmd_render(args: argparse.Namespace) -> int:
-    stats = render_scenario(args.scenario, args.out, conditions=args.conditions, frames=args.frames,
-                            quality=args.quality, force=args.force)
+    stats = render_scenario(
+        args.scenario, args.out, conditions=args.conditions, frames=args.frames, quality=args.quality, force=args.force
+    )
     for name, st in stats.items():
         ratio = f"{st.overhead_ratio:.2f}" if st.overhead_ratio else "-"
-        print(f"{name}: rendered {st.frames_rendered}, skipped {st.frames_skipped} (already done), "
-              f"overhead ratio {ratio}")
+        print(
+            f"{name}: rendered {st.frames_rendered}, skipped {st.frames_skipped} (already done), overhead ratio {ratio}"
+        )
     sc = load_scenario(args.scenario)
     print(f"sequences in {Path(args.out) / sc.name}")
     return 0
@@ -360,6 +429,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--conditions", nargs="+", metavar="NAME", help="subset of the scenario's conditions")
     p.add_argument("--frames", type=int, help="render only the first N frames")
     p.add_argument("--quality", choices=("preview", "full"), default="full")
-    p.add_argument("--force", action="store_true",
-                   help="render anew a sequence folder rendered from other settings or code (else refused)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="render anew a sequence folder rendered from other settings or code (else refused)",
+    )
     p.set_defaults(func=_cmd_render)

@@ -15,6 +15,7 @@ vocabulary is not the stock ORBvoc.txt).
 
 Missing cells are '-'. Runs are grouped by the condition recorded in their run.json.
 """
+
 from __future__ import annotations
 
 import os
@@ -43,8 +44,15 @@ def load_run(run_dir: str | Path) -> dict:
         if key not in m:
             raise hr.RunError(f"{d / 'metrics.json'}: key '{key}' missing (rerun 'plvo-bench eval')")
     label = m["method"] + (" [gt mask]" if m["mask"] == "gt" else "")
-    return {"dir": d, "metrics": m, "method": m["method"], "mode": m["mode"], "mask": m["mask"],
-            "condition": m["condition"], "label": label}
+    return {
+        "dir": d,
+        "metrics": m,
+        "method": m["method"],
+        "mode": m["mode"],
+        "mask": m["mask"],
+        "condition": m["condition"],
+        "label": label,
+    }
 
 
 def _index(runs: list[dict]) -> dict[tuple[str, str, str], dict]:
@@ -52,8 +60,10 @@ def _index(runs: list[dict]) -> dict[tuple[str, str, str], dict]:
     for r in runs:
         k = (r["label"], r["mode"], r["condition"])
         if k in idx:
-            raise hr.RunError(f"two runs of {k[0]} / {k[1]} / {k[2]}: {idx[k]['dir']} and {r['dir']}; "
-                              "report one run per method, mode and condition")
+            raise hr.RunError(
+                f"two runs of {k[0]} / {k[1]} / {k[2]}: {idx[k]['dir']} and {r['dir']}; "
+                "report one run per method, mode and condition"
+            )
         idx[k] = r
     return idx
 
@@ -84,6 +94,7 @@ def _md(header: list[str], rows: list[list[str]]) -> str:
 
 # ----------------------------------------------------------------------------- tables
 
+
 def table_rmse(runs: list[dict]) -> tuple[str, dict]:
     idx = _index(runs)
     data: dict = {}
@@ -111,9 +122,13 @@ def table_matches(runs: list[dict]) -> tuple[str, dict]:
     conds = _conditions(runs)
     data: dict = {}
     rows = []
-    stats = (("D", "detections", lambda v: _f(v, "d")), ("M", "matches", lambda v: _f(v, "d")),
-             ("%", "match_ratio_pct", lambda v: _f(v, ".1f")),
-             ("precision %", "precision", _pct), ("recall %", "recall", _pct))
+    stats = (
+        ("D", "detections", lambda v: _f(v, "d")),
+        ("M", "matches", lambda v: _f(v, "d")),
+        ("%", "match_ratio_pct", lambda v: _f(v, ".1f")),
+        ("precision %", "precision", _pct),
+        ("recall %", "recall", _pct),
+    )
     # Lines also over the GT lines visible in the condition (runs without contrast: '-').
     line_stats = stats + (("recall visible %", "recall_visible", _pct),)
     for lab in _labels(runs):
@@ -125,9 +140,10 @@ def table_matches(runs: list[dict]) -> tuple[str, dict]:
             if all(v is None for v in per_cond.values()):
                 continue
             data.setdefault(lab, {})[feature] = per_cond
-            for name, key, fmt in (line_stats if feature == "lines" else stats):
-                rows.append([lab, feature, name] + [DASH if per_cond[c] is None else fmt(per_cond[c].get(key))
-                                                    for c in conds])
+            for name, key, fmt in line_stats if feature == "lines" else stats:
+                rows.append(
+                    [lab, feature, name] + [DASH if per_cond[c] is None else fmt(per_cond[c].get(key)) for c in conds]
+                )
     return _md(["Method", "Features", "", *conds], rows), data
 
 
@@ -141,23 +157,54 @@ def table_trajectory(runs: list[dict]) -> tuple[str, dict]:
         ate, rf = t["ate"], t.get("rpe_frame", {})
         rd = t.get("rpe_distance", {}) or {}
         d10 = rd.get("10m") or {}
-        row = {"method": r["label"], "mode": r["mode"], "condition": r["condition"],
-               "align": t.get("align"), "ate_rmse": ate["rmse"], "ate_mean": ate["mean"],
-               "ate_max": ate["max"],
-               "rpe_trans_m": (rf.get("trans_m") or {}).get("mean"),
-               "rpe_rot_deg": (rf.get("rot_deg") or {}).get("mean"),
-               "rpe10_trans_pct": d10.get("trans_pct"), "rpe10_rot_deg_100m": d10.get("rot_deg_per_100m"),
-               "tracked_pct": m.get("tracking", {}).get("frames_tracked_pct"),
-               "fps": m.get("timing", {}).get("fps")}
+        row = {
+            "method": r["label"],
+            "mode": r["mode"],
+            "condition": r["condition"],
+            "align": t.get("align"),
+            "ate_rmse": ate["rmse"],
+            "ate_mean": ate["mean"],
+            "ate_max": ate["max"],
+            "rpe_trans_m": (rf.get("trans_m") or {}).get("mean"),
+            "rpe_rot_deg": (rf.get("rot_deg") or {}).get("mean"),
+            "rpe10_trans_pct": d10.get("trans_pct"),
+            "rpe10_rot_deg_100m": d10.get("rot_deg_per_100m"),
+            "tracked_pct": m.get("tracking", {}).get("frames_tracked_pct"),
+            "fps": m.get("timing", {}).get("fps"),
+        }
         data.append(row)
-        rows.append([row["method"], row["mode"], row["condition"], str(row["align"]),
-                     _f(row["ate_rmse"], ".4f"), _f(row["ate_mean"], ".4f"), _f(row["ate_max"], ".4f"),
-                     _f(row["rpe_trans_m"], ".4f"), _f(row["rpe_rot_deg"], ".3f"),
-                     _f(row["rpe10_trans_pct"], ".2f"), _f(row["rpe10_rot_deg_100m"], ".2f"),
-                     _f(row["tracked_pct"], ".1f"), _f(row["fps"], ".1f")])
-    header = ["Method", "Mode", "Condition", "Align", "ATE RMSE (m)", "ATE mean (m)", "ATE max (m)",
-              "RPE/frame t (m)", "RPE/frame r (deg)", "RPE 10 m t (%)", "RPE 10 m r (deg/100 m)",
-              "tracked (%)", "FPS"]
+        rows.append(
+            [
+                row["method"],
+                row["mode"],
+                row["condition"],
+                str(row["align"]),
+                _f(row["ate_rmse"], ".4f"),
+                _f(row["ate_mean"], ".4f"),
+                _f(row["ate_max"], ".4f"),
+                _f(row["rpe_trans_m"], ".4f"),
+                _f(row["rpe_rot_deg"], ".3f"),
+                _f(row["rpe10_trans_pct"], ".2f"),
+                _f(row["rpe10_rot_deg_100m"], ".2f"),
+                _f(row["tracked_pct"], ".1f"),
+                _f(row["fps"], ".1f"),
+            ]
+        )
+    header = [
+        "Method",
+        "Mode",
+        "Condition",
+        "Align",
+        "ATE RMSE (m)",
+        "ATE mean (m)",
+        "ATE max (m)",
+        "RPE/frame t (m)",
+        "RPE/frame r (deg)",
+        "RPE 10 m t (%)",
+        "RPE 10 m r (deg/100 m)",
+        "tracked (%)",
+        "FPS",
+    ]
     return _md(header, rows), data
 
 
@@ -173,12 +220,32 @@ def table_stereo_lines(runs: list[dict]) -> tuple[str, list[dict]]:
         row = {"method": r["label"], "mode": r["mode"], "condition": r["condition"], **st}
         data.append(row)
         ratio = st.get("stereo_ratio")
-        rows.append([row["method"], row["mode"], row["condition"], _f(st["n_left"], "d"), _f(st["n_stereo"], "d"),
-                     DASH if ratio is None else f"{100.0 * ratio:.1f}", _f(st.get("n_eval_lines"), "d"),
-                     _f(st.get("err_median_m"), ".3f"), _f(st.get("err_mean_m"), ".3f"),
-                     _f(st.get("err_below_10cm_pct"), ".1f")])
-    header = ["Method", "Mode", "Condition", "left lines", "stereo lines", "stereo ratio (%)",
-              "GT-evaluated", "3D err median (m)", "3D err mean (m)", "err <= 10 cm (%)"]
+        rows.append(
+            [
+                row["method"],
+                row["mode"],
+                row["condition"],
+                _f(st["n_left"], "d"),
+                _f(st["n_stereo"], "d"),
+                DASH if ratio is None else f"{100.0 * ratio:.1f}",
+                _f(st.get("n_eval_lines"), "d"),
+                _f(st.get("err_median_m"), ".3f"),
+                _f(st.get("err_mean_m"), ".3f"),
+                _f(st.get("err_below_10cm_pct"), ".1f"),
+            ]
+        )
+    header = [
+        "Method",
+        "Mode",
+        "Condition",
+        "left lines",
+        "stereo lines",
+        "stereo ratio (%)",
+        "GT-evaluated",
+        "3D err median (m)",
+        "3D err mean (m)",
+        "err <= 10 cm (%)",
+    ]
     return _md(header, rows), data
 
 
@@ -205,6 +272,7 @@ def _report_note(run: dict) -> str | None:
 
 # ----------------------------------------------------------------------------- plots
 
+
 def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
     # plots imports matplotlib (0.5 s): loaded when a report is drawn, not by --help
     from . import plots
@@ -220,8 +288,9 @@ def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
     prev, cur = seq.frame(ref_index(rec)), seq.frame(rec.index)
     pl, ll = frame_match_labels(rec, prev, cur, seq.intrinsics)
     name = f"matches_{_slug(r['condition'])}_{_slug(r['label'])}_{rec.index:06d}.png"
-    return plots.match_image(prev.left, cur.left, rec, pl, ll, out / name,
-                             f"{r['label']} {r['condition']} {ref_index(rec)}->{rec.index}")
+    return plots.match_image(
+        prev.left, cur.left, rec, pl, ll, out / name, f"{r['label']} {r['condition']} {ref_index(rec)}->{rec.index}"
+    )
 
 
 def _slug(s: str) -> str:
@@ -234,19 +303,34 @@ def make_plots(runs: list[dict], out: Path, match_frame: int | None = None) -> t
     files, notes = [], []
     for c in _conditions(runs):
         rc = [r for r in runs if r["condition"] == c]
-        files.append(plots.trajectories_top_view(
-            [dict(r, label=f"{r['label']} ({r['mode']})") for r in rc],
-            out / f"trajectory_{_slug(c)}.png", f"Top view, {c}"))
-        files.append(plots.ape_over_time([dict(r, label=f"{r['label']} ({r['mode']})") for r in rc],
-                                         out / f"ape_time_{_slug(c)}.png", f"APE over time, {c}"))
-    files.append(plots.ape_boxplot([dict(r, label=f"{r['label']} ({r['mode']})") for r in runs],
-                                   out / "ape_box.png", "APE per condition"))
+        files.append(
+            plots.trajectories_top_view(
+                [dict(r, label=f"{r['label']} ({r['mode']})") for r in rc],
+                out / f"trajectory_{_slug(c)}.png",
+                f"Top view, {c}",
+            )
+        )
+        files.append(
+            plots.ape_over_time(
+                [dict(r, label=f"{r['label']} ({r['mode']})") for r in rc],
+                out / f"ape_time_{_slug(c)}.png",
+                f"APE over time, {c}",
+            )
+        )
+    files.append(
+        plots.ape_boxplot(
+            [dict(r, label=f"{r['label']} ({r['mode']})") for r in runs], out / "ape_box.png", "APE per condition"
+        )
+    )
     for lab in _labels(runs):
         for mode in MODES:
             rm = [r for r in runs if r["label"] == lab and r["mode"] == mode]
             if rm:
-                files.append(plots.counts_per_frame(rm, out / f"counts_{_slug(lab)}_{mode}.png",
-                                                    f"Per-frame counts, {lab} ({mode})"))
+                files.append(
+                    plots.counts_per_frame(
+                        rm, out / f"counts_{_slug(lab)}_{mode}.png", f"Per-frame counts, {lab} ({mode})"
+                    )
+                )
     idx = _index(runs)
     for c in _conditions(runs):
         for lab in _labels(runs):
@@ -262,8 +346,8 @@ def make_plots(runs: list[dict], out: Path, match_frame: int | None = None) -> t
 
 # ----------------------------------------------------------------------------- report
 
-def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
-                with_plots: bool = True) -> Path:
+
+def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None, with_plots: bool = True) -> Path:
     """Write ``out/report.md``, ``out/report.json`` and the PNG plots; returns report.md."""
     if not run_dirs:
         raise hr.RunError("report: no run directories given")
@@ -279,32 +363,56 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
     notes = peer_notes(runs) + notes
     thr = runs[0]["metrics"]["matching"].get("thresholds", {})
     lines = [
-        "# plvo-bench report", "",
+        "# plvo-bench report",
+        "",
         f"{len(runs)} runs, conditions: {', '.join(_conditions(runs))}; trajectory alignment: "
-        f"{', '.join(aligns)} (none = estimate starts at the GT pose, nothing fitted).", "",
-        "## Table I: ATE RMSE (m) with points / lines / both", "", t1, "",
-        "## Table II: detections (D), matches (M), M/D % and GT precision / recall", "",
+        f"{', '.join(aligns)} (none = estimate starts at the GT pose, nothing fitted).",
+        "",
+        "## Table I: ATE RMSE (m) with points / lines / both",
+        "",
+        t1,
+        "",
+        "## Table II: detections (D), matches (M), M/D % and GT precision / recall",
+        "",
         "Summed over all frame pairs. Points: correct when the GT reprojection lands within "
         f"{thr.get('point_px', '-')} px; lines: correct when both segments carry the same GT line id "
         f"(endpoints within {thr.get('line_px', '-')} px, angle within {thr.get('line_deg', '-')} deg, "
         f"overlap >= {thr.get('line_overlap', '-')}). Recall visible: line recall over the GT lines "
         "visible in both images of the pair in that condition (Michelson contrast across the "
         f"line >= {thr.get('line_visible_contrast', '-')}, plvo_bench.gt.visibility); '-' where the "
-        "sequence stores no line contrast.", "", t2, "",
-        "## Table III: ATE / RPE per method, mode and condition", "", t3, "",
+        "sequence stores no line contrast.",
+        "",
+        t2,
+        "",
+        "## Table III: ATE / RPE per method, mode and condition",
+        "",
+        t3,
+        "",
     ]
     if d4:
-        lines += ["## Table IV: stereo lines (left-right match ratio, 3D error vs GT 3D lines)", "",
-                  "Stereo ratio = left lines with a triangulated 3D line / detected left lines, summed "
-                  "over frames. 3D error: distance of each triangulated endpoint to the GT 3D line of "
-                  "the segment's GT id (left camera frame), over lines with a GT id.", "", t4, ""]
+        lines += [
+            "## Table IV: stereo lines (left-right match ratio, 3D error vs GT 3D lines)",
+            "",
+            "Stereo ratio = left lines with a triangulated 3D line / detected left lines, summed "
+            "over frames. 3D error: distance of each triangulated endpoint to the GT 3D line of "
+            "the segment's GT id (left camera frame), over lines with a GT id.",
+            "",
+            t4,
+            "",
+        ]
     if files:
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files] + [""]
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
-    report = {"runs": [{"dir": str(r["dir"]), **jsonable(r["metrics"])} for r in runs],
-              "table_rmse": d1, "table_matches": d2, "table_trajectory": d3, "table_stereo_lines": d4,
-              "figures": [p.name for p in files], "notes": notes}
+    report = {
+        "runs": [{"dir": str(r["dir"]), **jsonable(r["metrics"])} for r in runs],
+        "table_rmse": d1,
+        "table_matches": d2,
+        "table_trajectory": d3,
+        "table_stereo_lines": d4,
+        "figures": [p.name for p in files],
+        "notes": notes,
+    }
     write_json(out / "report.json", report, finite=True)
     md = out / "report.md"
     tmp = md.with_name(".report.md.tmp")

@@ -17,6 +17,7 @@ The evaluation itself is library code (:mod:`plvo_bench.eval.run_eval`, per fram
 :mod:`plvo_bench.eval.frames`), the records' file format :mod:`plvo_bench.vo.records`; this
 module checks the inputs, writes the files and holds the CLI.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,8 +49,7 @@ from .config_args import add_config_args, config_from_args
 
 SCHEMA = 1
 # versions recorded in metrics.json (those installed)
-PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba",
-            "matplotlib")
+PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba", "matplotlib")
 DEFAULT_OUT = Path("out") / "runs"
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,7 @@ class RunError(PlvoError):
 
 
 # ----------------------------------------------------------------------------- json / trajectories
+
 
 def read_json(path: Path) -> dict:
     p = Path(path)
@@ -80,6 +81,7 @@ def _write_trajectory(path: Path, kind: str, ts: np.ndarray, poses: np.ndarray) 
 
 
 # ----------------------------------------------------------------------------- sequence
+
 
 def open_sequence(path: str | Path):
     """The dataset reader's ``Sequence.open`` with errors that name the path."""
@@ -133,6 +135,7 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
 
 # ----------------------------------------------------------------------------- checks before work
 
+
 def check_sequence(seq: Any, path: str | Path, verify: bool = True) -> None:
     """A VO run needs at least 2 frames; ``verify`` also checks every checksum and the
     manifest of an on-disk sequence (cached, see ``dataset.reader.verify_sequence``).
@@ -151,8 +154,10 @@ def _check_records_fit(run_dir: Path, records: list[FrameRecord], sequence: Any)
         return
     top = max(max(r.index, ref_index(r)) for r in records)
     if top >= len(sequence):
-        raise RunError(f"{run_dir}: the run has frames up to {top} but its sequence has only "
-                       f"{len(sequence)} frames (re-rendered shorter?); rerun the method on it")
+        raise RunError(
+            f"{run_dir}: the run has frames up to {top} but its sequence has only "
+            f"{len(sequence)} frames (re-rendered shorter?); rerun the method on it"
+        )
 
 
 def _sequence_fingerprint(seq: Any) -> str:
@@ -161,8 +166,9 @@ def _sequence_fingerprint(seq: Any) -> str:
     man = _manifest(seq)
     if man is not None:
         return fingerprint({k: man.get(k) for k in ("scenario", "condition", "condition_params", "files")})
-    return fingerprint({"timestamps": np.asarray(seq.timestamps, np.float64),
-                        "poses_left": np.asarray(seq.poses_left, np.float64)})
+    return fingerprint(
+        {"timestamps": np.asarray(seq.timestamps, np.float64), "poses_left": np.asarray(seq.poses_left, np.float64)}
+    )
 
 
 def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) -> str:
@@ -177,8 +183,11 @@ def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) 
 
 def run_fingerprint(seq: Any, method: str, mode: str, mask: str, config: dict | None = None) -> dict:
     """{"value": hash of the parts, "parts": {sequence, method, version}} of one run."""
-    parts = {"sequence": _sequence_fingerprint(seq), "method": _method_fingerprint(method, mode, mask, config),
-             "version": package_version()}
+    parts = {
+        "sequence": _sequence_fingerprint(seq),
+        "method": _method_fingerprint(method, mode, mask, config),
+        "version": package_version(),
+    }
     return {"value": fingerprint(parts), "parts": parts}
 
 
@@ -197,18 +206,24 @@ def check_resume(run_dir: str | Path, fp: dict, force: bool = False) -> None:
         return
     before = old.get("parts") if isinstance(old.get("parts"), dict) else {}
     changed = [k for k in fp["parts"] if before.get(k) != fp["parts"][k]] if before else []
-    why = (f"its {', '.join(changed)} changed" if changed
-           else "it has no config fingerprint (written by an older plvo-bench)")
-    raise RunError(f"{run_dir}: holds a run of another configuration ({why}); "
-                   "use --force to overwrite it, or another --out")
+    why = (
+        f"its {', '.join(changed)} changed"
+        if changed
+        else "it has no config fingerprint (written by an older plvo-bench)"
+    )
+    raise RunError(
+        f"{run_dir}: holds a run of another configuration ({why}); use --force to overwrite it, or another --out"
+    )
 
 
 def _check_same_sequence(run_dir: Path, meta: dict, sequence: Any) -> None:
     old = (meta.get("fingerprint") or {}).get("parts", {}) if isinstance(meta.get("fingerprint"), dict) else {}
     if "sequence" in old and old["sequence"] != _sequence_fingerprint(sequence):
-        raise RunError(f"{run_dir}: the sequence {meta.get('sequence')} changed since this run was made "
-                       "(another scenario, condition or files); rerun the method, or use --force to "
-                       "evaluate the old run against it anyway")
+        raise RunError(
+            f"{run_dir}: the sequence {meta.get('sequence')} changed since this run was made "
+            "(another scenario, condition or files); rerun the method, or use --force to "
+            "evaluate the old run against it anyway"
+        )
 
 
 def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: bool) -> dict:
@@ -222,9 +237,16 @@ def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: 
     return jsonable(full)
 
 
-def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: str | Path,
-              wall_s: float | None = None, align: str = "none", progress: bool = True,
-              fingerprint: dict | None = None) -> Path:
+def write_run(
+    result: VOResult,
+    sequence: Any,
+    sequence_dir: str | Path,
+    out: str | Path,
+    wall_s: float | None = None,
+    align: str = "none",
+    progress: bool = True,
+    fingerprint: dict | None = None,
+) -> Path:
     """Write RUN_DIR for a finished VO run and evaluate it."""
     run_dir = Path(out)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -235,10 +257,18 @@ def write_run(result: VOResult, sequence: Any, sequence_dir: str | Path, out: st
     gt_poses = np.asarray(sequence.poses_left, np.float64)
     if len(est) != len(ts):
         raise RunError(f"VO result has {len(est)} poses but {len(ts)} timestamps")
-    meta = {"method": result.method, "mode": result.mode, "mask": result.mask,
-            "sequence": str(seq_dir), "sequence_name": sequence_name(seq_dir, sequence),
-            "condition": condition_of(seq_dir, sequence), "align": align,
-            "n_frames": int(len(ts)), "vo_wall_s": wall_s, "config": result.config}
+    meta = {
+        "method": result.method,
+        "mode": result.mode,
+        "mask": result.mask,
+        "sequence": str(seq_dir),
+        "sequence_name": sequence_name(seq_dir, sequence),
+        "condition": condition_of(seq_dir, sequence),
+        "align": align,
+        "n_frames": int(len(ts)),
+        "vo_wall_s": wall_s,
+        "config": result.config,
+    }
     if fingerprint is not None:
         meta["fingerprint"] = fingerprint
     write_json(run_dir / "run.json", meta, finite=True)
@@ -295,10 +325,20 @@ def external_runner(method: str) -> Callable[..., VOResult] | None:
     return runner_of(method)
 
 
-def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: str = "none",
-               out: str | Path | None = None, config: dict | None = None, *,
-               runner: Callable[..., VOResult] | None = None, align: str = "none",
-               progress: bool = True, verify: bool = True, force: bool = False) -> Path:
+def run_method(
+    method: str,
+    sequence_dir: str | Path,
+    mode: str = "both",
+    mask: str = "none",
+    out: str | Path | None = None,
+    config: dict | None = None,
+    *,
+    runner: Callable[..., VOResult] | None = None,
+    align: str = "none",
+    progress: bool = True,
+    verify: bool = True,
+    force: bool = False,
+) -> Path:
     """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
 
     ``runner`` defaults to the method's own for an external peer (:func:`external_runner`),
@@ -320,12 +360,17 @@ def run_method(method: str, sequence_dir: str | Path, mode: str = "both", mask: 
     except KeyError as e:  # registries that raise KeyError still give one clear line
         raise RunError(f"method {method!r}: {e}") from e
     wall = time.perf_counter() - t0
-    return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress,
-                     fingerprint=fp)
+    return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress, fingerprint=fp)
 
 
-def eval_run(run_dir: str | Path, sequence: Any = None, align: str | None = None,
-             progress: bool = True, verify: bool = True, force: bool = False) -> dict:
+def eval_run(
+    run_dir: str | Path,
+    sequence: Any = None,
+    align: str | None = None,
+    progress: bool = True,
+    verify: bool = True,
+    force: bool = False,
+) -> dict:
     """Recompute metrics from RUN_DIR's files (+ the sequence named in run.json) and
     rewrite metrics.json, frames.csv and ape.csv. Returns the metrics dict.
 
@@ -352,6 +397,7 @@ def eval_run(run_dir: str | Path, sequence: Any = None, align: str | None = None
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("run", help="run a VO method on a sequence, write a run dir")
     p.add_argument("method")
@@ -367,8 +413,9 @@ def register(subparsers) -> None:
     e.add_argument("run_dir", type=Path)
     e.add_argument("--align", choices=tr.ALIGNMENTS, default=None)
     _add_check_flags(e, "evaluate even if the sequence changed since the run")
-    e.set_defaults(func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align, verify=not a.no_verify,
-                                                          force=a.force))))
+    e.set_defaults(
+        func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align, verify=not a.no_verify, force=a.force)))
+    )
     m = subparsers.add_parser("methods", help="list the VO methods 'run' accepts")
     add_config_args(m)
     m.set_defaults(func=_cmd_methods)
@@ -378,8 +425,11 @@ def _cmd_run(a: argparse.Namespace) -> None:
     """``run`` with the methods of ``--config`` / ``--set`` registered for the run: the
     method's effective definition goes into run.json and the run's fingerprint."""
     with use_config(config_from_args(a)):
-        print(run_method(a.method, a.sequence, a.mode, a.mask, a.out, align=a.align, verify=not a.no_verify,
-                         force=a.force))
+        print(
+            run_method(
+                a.method, a.sequence, a.mode, a.mask, a.out, align=a.align, verify=not a.no_verify, force=a.force
+            )
+        )
 
 
 def _cmd_methods(a: argparse.Namespace) -> None:
@@ -388,8 +438,11 @@ def _cmd_methods(a: argparse.Namespace) -> None:
 
 
 def _add_check_flags(p, force_help: str) -> None:
-    p.add_argument("--no-verify", action="store_true",
-                   help="skip the sequence checksum check (it is cached, so only the first run pays)")
+    p.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="skip the sequence checksum check (it is cached, so only the first run pays)",
+    )
     p.add_argument("--force", action="store_true", help=force_help)
 
 
@@ -400,7 +453,9 @@ def _methods_text() -> str:
 def _summary(m: dict) -> str:
     ate = m["trajectory"]["ate"]
     p, l = m["matching"]["points"], m["matching"]["lines"]
-    return (f"{m['method']} {m['mode']} {m['condition']}: ATE rmse {ate['rmse']:.4f} m "
-            f"(align {m['trajectory']['align']}), points D {p['detections']} M {p['matches']}, "
-            f"lines D {l['detections']} M {l['matches']}, tracked "
-            f"{m['tracking']['frames_tracked_pct']:.1f} %")
+    return (
+        f"{m['method']} {m['mode']} {m['condition']}: ATE rmse {ate['rmse']:.4f} m "
+        f"(align {m['trajectory']['align']}), points D {p['detections']} M {p['matches']}, "
+        f"lines D {l['detections']} M {l['matches']}, tracked "
+        f"{m['tracking']['frames_tracked_pct']:.1f} %"
+    )

@@ -7,11 +7,11 @@ methods as (method, sequence) units on the cached sequences and writes a report 
 mean and 95 % bootstrap CI over drives per condition and method. ``suite list`` shows what
 the cache holds. ``suite bench-engine`` times the engines against each other (bottom).
 """
+
 from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import socket
 import tempfile
@@ -53,6 +53,7 @@ DEFAULT_OUT = Path("out") / "suites"
 
 # ----------------------------------------------------------------------------- variant
 
+
 def resolve_variant(requested: str = "auto") -> str:
     """The Mitsuba variant this machine renders ``requested`` with, found by the renderer's
     own probes (in child processes: the driver never imports Mitsuba)."""
@@ -69,8 +70,10 @@ def _worker_setup(variant: str, threads: int) -> None:
     """On the worker's main thread: Mitsuba imported, the key's variant set, drjit threads."""
     choice = select_variant(variant)
     if choice.name != variant:
-        raise PlvoError(f"worker {socket.gethostname()}: renders with {choice.name!r}, but the cache key "
-                        f"was made for {variant!r} (unset PLVO_MITSUBA_VARIANT or pass --variant)")
+        raise PlvoError(
+            f"worker {socket.gethostname()}: renders with {choice.name!r}, but the cache key "
+            f"was made for {variant!r} (unset PLVO_MITSUBA_VARIANT or pass --variant)"
+        )
     if threads > 0 and choice.name != "scalar_rgb":
         import drjit as dr
 
@@ -78,6 +81,7 @@ def _worker_setup(variant: str, threads: int) -> None:
 
 
 # ----------------------------------------------------------------------------- planning
+
 
 @dataclass
 class Planned:
@@ -128,12 +132,15 @@ def check_drive_lengths(suite: Suite) -> dict[str, float]:
     for s in suite.sequences:
         lengths[s.name] = length = drive_length_m(s)
         if length < suite.meta.min_drive_m:
-            raise PlvoError(f"{suite.path}: sequence {s.name}: planned drive is {length:.1f} m, expected at "
-                            f"least suite.min_drive_m = {suite.meta.min_drive_m:g} m (more frames or speed)")
+            raise PlvoError(
+                f"{suite.path}: sequence {s.name}: planned drive is {length:.1f} m, expected at "
+                f"least suite.min_drive_m = {suite.meta.min_drive_m:g} m (more frames or speed)"
+            )
     return lengths
 
 
 # ----------------------------------------------------------------------------- render units
+
 
 @dataclass(frozen=True)
 class RenderUnit:
@@ -152,10 +159,23 @@ def render_unit(u: RenderUnit) -> dict:
     try:
         _worker_setup(u.variant, u.threads)
         t0 = time.perf_counter()
-        st = render_scenario(u.scenario_file, u.entry_dir, conditions=[u.condition], progress=False,
-                             cache_dir=Path(u.entry_dir) / ".textures", frame_range=(u.start, u.stop))[u.condition]
-        return {"unit": u.label, "ok": True, "rendered": st.frames_rendered, "skipped": st.frames_skipped,
-                "wall_s": time.perf_counter() - t0, "pid": os.getpid(), "host": socket.gethostname()}
+        st = render_scenario(
+            u.scenario_file,
+            u.entry_dir,
+            conditions=[u.condition],
+            progress=False,
+            cache_dir=Path(u.entry_dir) / ".textures",
+            frame_range=(u.start, u.stop),
+        )[u.condition]
+        return {
+            "unit": u.label,
+            "ok": True,
+            "rendered": st.frames_rendered,
+            "skipped": st.frames_skipped,
+            "wall_s": time.perf_counter() - t0,
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+        }
     except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
         return unit_failure(u.label, e)
 
@@ -172,8 +192,18 @@ def _units(planned: list[Planned], chunk: int, threads: int, full: bool = False)
         ranges = [(0, p.frames)] if full else [(a, min(a + chunk, p.frames)) for a in range(0, p.frames, chunk)]
         for a, b in ranges:
             if full or not all(w.frame_done(i) for i in range(a, b)):
-                units.append(RenderUnit(str(p.entry.scenario_file), str(p.entry.dir), p.condition, a, b,
-                                        p.variant, threads, f"{p.label}[{a}:{b}]"))
+                units.append(
+                    RenderUnit(
+                        str(p.entry.scenario_file),
+                        str(p.entry.dir),
+                        p.condition,
+                        a,
+                        b,
+                        p.variant,
+                        threads,
+                        f"{p.label}[{a}:{b}]",
+                    )
+                )
     return units
 
 
@@ -191,8 +221,15 @@ def _raise_failures(records: list[dict], what: str) -> None:
         raise PlvoError(f"{len(bad)} {what} units failed; first: {bad[0]['unit']}: {bad[0]['error']}")
 
 
-def render_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, cfg: EngineConfig | None = None, *,
-                 chunk: int | None = None, variant: str | None = None, progress: bool = True) -> dict:
+def render_suite(
+    suite_path: str | Path,
+    cache: str | Path = DEFAULT_CACHE,
+    cfg: EngineConfig | None = None,
+    *,
+    chunk: int | None = None,
+    variant: str | None = None,
+    progress: bool = True,
+) -> dict:
     """Render what the cache lacks; returns a summary (entries, units, frames, seconds)."""
     cfg = cfg or EngineConfig()
     suite = load_suite(suite_path)
@@ -221,13 +258,22 @@ def render_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, cfg:
     missing = [p.label for p in planned if not p.entry.complete]
     if missing:
         raise PlvoError(f"suite {suite.name}: sequences still incomplete after rendering: {', '.join(missing)}")
-    return {"suite": suite.name, "cache": str(cache), "engine": cfg.engine, "entries": len(planned),
-            "units": len(units), "frames_rendered": sum(r.get("rendered", 0) for r in records + finals),
-            "frames_total": total, "wall_s": time.perf_counter() - t0, "drive_lengths_m": lengths,
-            "records": records + finals}
+    return {
+        "suite": suite.name,
+        "cache": str(cache),
+        "engine": cfg.engine,
+        "entries": len(planned),
+        "units": len(units),
+        "frames_rendered": sum(r.get("rendered", 0) for r in records + finals),
+        "frames_total": total,
+        "wall_s": time.perf_counter() - t0,
+        "drive_lengths_m": lengths,
+        "records": records + finals,
+    }
 
 
 # ----------------------------------------------------------------------------- list
+
 
 def list_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, variant: str | None = None) -> list[dict]:
     suite = load_suite(suite_path)
@@ -238,16 +284,30 @@ def list_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, varian
             entry = entry_for(cache, sequence_key(s.scenario, c, v), c)
             try:
                 check_entry(entry)
-                state = "complete" if entry.complete else (
-                    f"partial {entry.frames_done()}/{s.scenario.drive.frames}" if entry.dir.exists() else "missing")
+                state = (
+                    "complete"
+                    if entry.complete
+                    else (
+                        f"partial {entry.frames_done()}/{s.scenario.drive.frames}" if entry.dir.exists() else "missing"
+                    )
+                )
             except CacheError:
                 state = "STALE (refused)"
-            rows.append({"sequence": s.name, "condition": c, "split": s.split, "key": entry.key,
-                         "state": state, "dir": str(entry.dir)})
+            rows.append(
+                {
+                    "sequence": s.name,
+                    "condition": c,
+                    "split": s.split,
+                    "key": entry.key,
+                    "state": state,
+                    "dir": str(entry.dir),
+                }
+            )
     return rows
 
 
 # ----------------------------------------------------------------------------- run units
+
 
 @dataclass(frozen=True)
 class RunUnit:
@@ -270,16 +330,20 @@ def run_unit(u: RunUnit) -> dict:
 
 def _headline(m: dict) -> dict:
     t = m["trajectory"]
-    rpe = (t.get("rpe_distance") or {})
+    rpe = t.get("rpe_distance") or {}
     longest = [v for v in rpe.values() if v]
-    return {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"],
-            "path_length_m": t.get("path_length_m"),
-            "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
-            "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None}
+    return {
+        "ate_rmse_m": t["ate"]["rmse"],
+        "tracked_pct": m["tracking"]["frames_tracked_pct"],
+        "path_length_m": t.get("path_length_m"),
+        "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
+        "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None,
+    }
 
 
-def _run_units(planned: list[Planned], suite_entries, out: Path,
-               force: bool) -> tuple[list[RunUnit], list[dict], list[dict]]:
+def _run_units(
+    planned: list[Planned], suite_entries, out: Path, force: bool
+) -> tuple[list[RunUnit], list[dict], list[dict]]:
     """(units to run, their ids, records of finished runs)."""
     units, ids, done = [], [], []
     for p in planned:
@@ -289,8 +353,14 @@ def _run_units(planned: list[Planned], suite_entries, out: Path,
                 ensure_under(out, rd, "run folder")
                 label = f"{method}/{mode} on {p.label}"
                 if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask):
-                    done.append({"unit": label, "ok": True, **_headline(read_json(rd / "metrics.json")),
-                                 **_ids(p, method, mode)})
+                    done.append(
+                        {
+                            "unit": label,
+                            "ok": True,
+                            **_headline(read_json(rd / "metrics.json")),
+                            **_ids(p, method, mode),
+                        }
+                    )
                     continue
                 units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label))
                 ids.append(_ids(p, method, mode))
@@ -301,10 +371,18 @@ def _ids(p: Planned, method: str, mode: str) -> dict:
     return {"sequence": p.seq.name, "condition": p.condition, "method": f"{method}/{mode}"}
 
 
-def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: str | Path | None = None,
-              cfg: EngineConfig | None = None, *, methods: list[str] | None = None,
-              compare: tuple[str, str] | None = None, variant: str | None = None, force: bool = False,
-              progress: bool = True) -> dict:
+def run_suite(
+    suite_path: str | Path,
+    cache: str | Path = DEFAULT_CACHE,
+    out: str | Path | None = None,
+    cfg: EngineConfig | None = None,
+    *,
+    methods: list[str] | None = None,
+    compare: tuple[str, str] | None = None,
+    variant: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> dict:
     """Run the suite's methods on its cached sequences, write report.json / report.md."""
     cfg = cfg or EngineConfig()
     suite = load_suite(suite_path)
@@ -312,8 +390,10 @@ def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: st
     planned = plan(suite, cache, variant)
     missing = [p.label for p in planned if not p.entry.complete]
     if missing:
-        raise PlvoError(f"suite {suite.name}: {len(missing)} sequences are not in the cache {cache} (first: "
-                        f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first")
+        raise PlvoError(
+            f"suite {suite.name}: {len(missing)} sequences are not in the cache {cache} (first: "
+            f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first"
+        )
     entries = available_suite(only=methods or suite.meta.methods)
     units, ids, done = _run_units(planned, entries, out, force)
     bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
@@ -329,8 +409,11 @@ def run_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, out: st
 # module's `suite bench-engine` runs it (a module of its own would import this one and be
 # imported by it).
 
-BENCH_ENGINES = {"local-1": EngineConfig("local", workers=1), "local-2": EngineConfig("local", workers=2),
-                 "ray-2": EngineConfig("ray", workers=2)}
+BENCH_ENGINES = {
+    "local-1": EngineConfig("local", workers=1),
+    "local-2": EngineConfig("local", workers=2),
+    "ray-2": EngineConfig("ray", workers=2),
+}
 
 
 def _serial(suite_path: Path, cache: Path) -> float:
@@ -338,8 +421,13 @@ def _serial(suite_path: Path, cache: Path) -> float:
     planned = plan(load_suite(suite_path), cache, create=True)
     t0 = time.perf_counter()
     for p in planned:
-        render_scenario(p.entry.scenario_file, p.entry.dir, conditions=[p.condition], progress=False,
-                        cache_dir=p.entry.dir / ".textures")
+        render_scenario(
+            p.entry.scenario_file,
+            p.entry.dir,
+            conditions=[p.condition],
+            progress=False,
+            cache_dir=p.entry.dir / ".textures",
+        )
     return time.perf_counter() - t0
 
 
@@ -364,16 +452,28 @@ def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Pa
         walls["serial"] = _serial(suite_path, tmp / "serial")  # last: it imports Mitsuba here
         digests = {name: cache_digest(tmp / name) for name in walls}
     ref = digests["serial"]
-    engines = {name: {"wall_s": round(w, 2), "frames_per_s": frames / w,
-                      "speedup_vs_local1": walls["local-1"] / w,
-                      "overhead_vs_serial_pct": 100.0 * (w / walls["serial"] - 1.0),
-                      "identical_to_serial": digests[name] == ref} for name, w in walls.items()}
-    result = {"benchmark": "engine", "suite": str(suite_path), "frames": frames, "engines": engines,
-              "identical_bytes": all(e["identical_to_serial"] for e in engines.values()),
-              "files_compared": len(ref),
-              "note": "wall time of `suite render` per engine (process start, Mitsuba import, variant probe and "
-                      "scene load included); tiny frames make those fixed costs dominate",
-              "machine": machine_info(), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    engines = {
+        name: {
+            "wall_s": round(w, 2),
+            "frames_per_s": frames / w,
+            "speedup_vs_local1": walls["local-1"] / w,
+            "overhead_vs_serial_pct": 100.0 * (w / walls["serial"] - 1.0),
+            "identical_to_serial": digests[name] == ref,
+        }
+        for name, w in walls.items()
+    }
+    result = {
+        "benchmark": "engine",
+        "suite": str(suite_path),
+        "frames": frames,
+        "engines": engines,
+        "identical_bytes": all(e["identical_to_serial"] for e in engines.values()),
+        "files_compared": len(ref),
+        "note": "wall time of `suite render` per engine (process start, Mitsuba import, variant probe and "
+        "scene load included); tiny frames make those fixed costs dominate",
+        "machine": machine_info(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
     out = Path(out_json) if out_json else RESULTS / "bench_engine.json"
     write_json(out, {**result, "json": str(out)})
     return {**result, "json": str(out)}
@@ -381,21 +481,37 @@ def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Pa
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def _engine_config(args: argparse.Namespace) -> EngineConfig:
-    return EngineConfig(engine=args.engine, workers=args.workers, address=args.address, retries=args.retries,
-                        gpus_per_unit=getattr(args, "gpus", 0.0))
+    return EngineConfig(
+        engine=args.engine,
+        workers=args.workers,
+        address=args.address,
+        retries=args.retries,
+        gpus_per_unit=getattr(args, "gpus", 0.0),
+    )
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
     s = render_suite(args.suite, args.cache, _engine_config(args), chunk=args.chunk, variant=args.variant)
-    print(f"suite {s['suite']}: {s['entries']} sequences in {s['cache']}, rendered {s['frames_rendered']} of "
-          f"{s['frames_total']} frames in {s['units']} units ({s['engine']} engine, {s['wall_s']:.1f} s)")
+    print(
+        f"suite {s['suite']}: {s['entries']} sequences in {s['cache']}, rendered {s['frames_rendered']} of "
+        f"{s['frames_total']} frames in {s['units']} units ({s['engine']} engine, {s['wall_s']:.1f} s)"
+    )
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    rep = run_suite(args.suite, args.cache, args.out, _engine_config(args), methods=args.methods,
-                    compare=tuple(args.compare) if args.compare else None, variant=args.variant, force=args.force)
+    rep = run_suite(
+        args.suite,
+        args.cache,
+        args.out,
+        _engine_config(args),
+        methods=args.methods,
+        compare=tuple(args.compare) if args.compare else None,
+        variant=args.variant,
+        force=args.force,
+    )
     print(rep["markdown_path"])
     return 3 if rep["failed"] else 0
 
@@ -414,8 +530,10 @@ def print_engine_bench(suite: str | Path, out_json: str | Path | None) -> int:
     """Run the engine bench and print it (`suite bench-engine` and `bench engine`)."""
     r = bench_engine(suite, out_json=out_json)
     for name, e in r["engines"].items():
-        print(f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
-              f"overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial")
+        print(
+            f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
+            f"overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial"
+        )
     print(f"identical bytes across engines: {r['identical_bytes']}; written {r['json']}")
     return 0
 
@@ -425,8 +543,12 @@ def _common(p: argparse.ArgumentParser, engine: bool = True) -> None:
     p.add_argument("--cache", default=str(DEFAULT_CACHE), help="dataset cache root (default: ./cache)")
     p.add_argument("--variant", help="Mitsuba variant of the cached renders (default: what this machine uses)")
     if engine:
-        p.add_argument("--engine", choices=ENGINES, default="local",
-                       help="local: spawned worker processes (default); ray: Ray tasks")
+        p.add_argument(
+            "--engine",
+            choices=ENGINES,
+            default="local",
+            help="local: spawned worker processes (default); ray: Ray tasks",
+        )
         p.add_argument("--workers", type=int, help="local workers / local Ray CPUs (default: one per core)")
         p.add_argument("--address", help="ray: address of an existing cluster (default: start a local instance)")
         p.add_argument("--retries", type=int, default=2, help="runs of a unit again after its worker died")
@@ -444,8 +566,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(u)
     u.add_argument("--out", help="runs and report folder (default: out/suites/<suite name>)")
     u.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
-    u.add_argument("--compare", nargs=2, metavar=("A", "B"),
-                   help="paired comparison of two 'method/mode' labels, e.g. orb+lsd-lbd/both method2/both")
+    u.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("A", "B"),
+        help="paired comparison of two 'method/mode' labels, e.g. orb+lsd-lbd/both method2/both",
+    )
     u.add_argument("--force", action="store_true", help="redo finished runs")
     u.set_defaults(func=_cmd_run)
     ls = ss.add_parser("list", help="what the cache holds for a suite")

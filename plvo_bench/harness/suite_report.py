@@ -1,5 +1,6 @@
 """Suite report: per condition x method the mean and 95 % bootstrap CI over drives, the
 per-drive rows, and an optional paired comparison of two methods on the same drives."""
+
 from __future__ import annotations
 
 import math
@@ -31,7 +32,8 @@ def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
             sel = [r for r in rows if r["condition"] == cond and r["method"] == method]
             if sel:
                 out.setdefault(cond, {})[method] = {
-                    m: _ci(bootstrap_ci([_value(r, m) for r in sel], seed=SEED)) for m in METRICS}
+                    m: _ci(bootstrap_ci([_value(r, m) for r in sel], seed=SEED)) for m in METRICS
+                }
     return out
 
 
@@ -56,18 +58,35 @@ def _fmt(ci: dict) -> str:
 
 
 def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, compare) -> str:
-    lines = [f"# Suite {suite.name}", "", suite.meta.description, "",
-             "ATE RMSE in metres (no alignment): mean [95 % bootstrap CI over drives] (drives).", "",
-             "| condition | method | ATE RMSE | tracked % |", "|---|---|---|---|"]
+    lines = [
+        f"# Suite {suite.name}",
+        "",
+        suite.meta.description,
+        "",
+        "ATE RMSE in metres (no alignment): mean [95 % bootstrap CI over drives] (drives).",
+        "",
+        "| condition | method | ATE RMSE | tracked % |",
+        "|---|---|---|---|",
+    ]
     for cond, methods in table.items():
         for method, m in methods.items():
             lines.append(f"| {cond} | `{method}` | {_fmt(m['ate_rmse_m'])} | {_fmt(m['tracked_pct'])} |")
     if paired is not None:
-        lines += ["", f"Paired difference ATE(`{compare[0]}`) - ATE(`{compare[1]}`), same drives:", "",
-                  "| condition | mean difference [95 % CI] |", "|---|---|"]
+        lines += [
+            "",
+            f"Paired difference ATE(`{compare[0]}`) - ATE(`{compare[1]}`), same drives:",
+            "",
+            "| condition | mean difference [95 % CI] |",
+            "|---|---|",
+        ]
         lines += [f"| {c} | {_fmt(ci)} |" for c, ci in paired.items()]
-    lines += ["", "Per drive:", "", "| sequence | condition | method | ATE RMSE | tracked % | status |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "Per drive:",
+        "",
+        "| sequence | condition | method | ATE RMSE | tracked % | status |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in sorted(rows, key=lambda r: (r["condition"], r["method"], r["sequence"])):
         status = "ok" if r.get("ok") else f"FAILED: {r['error'][:120]}"
         ate = f"{r['ate_rmse_m']:.3f}" if r.get("ok") else "-"
@@ -76,19 +95,26 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
     return "\n".join(lines) + "\n"
 
 
-def write_report(suite: Suite, rows: list[dict], out_dir: str | Path, *,
-                 compare: tuple[str, str] | None = None) -> dict:
+def write_report(
+    suite: Suite, rows: list[dict], out_dir: str | Path, *, compare: tuple[str, str] | None = None
+) -> dict:
     out_dir = Path(out_dir)
     table = _table(rows)
     paired = _paired(rows, *compare) if compare else None
     failed = [r for r in rows if not r.get("ok")]
-    report = {"suite": suite.name, "suite_file": str(suite.path), "metrics": list(METRICS), "ci_level": 0.95,
-              "bootstrap_seed": SEED, "table": table, "paired": paired,
-              "compare": list(compare) if compare else None,
-              "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows], "failed": failed}
+    report = {
+        "suite": suite.name,
+        "suite_file": str(suite.path),
+        "metrics": list(METRICS),
+        "ci_level": 0.95,
+        "bootstrap_seed": SEED,
+        "table": table,
+        "paired": paired,
+        "compare": list(compare) if compare else None,
+        "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows],
+        "failed": failed,
+    }
     write_json(out_dir / "report.json", report)
     md = out_dir / "report.md"
     write_text(md, _markdown(suite, table, rows, paired, compare))
     return {**report, "markdown_path": str(md)}
-
-

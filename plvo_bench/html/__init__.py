@@ -5,6 +5,7 @@ same folder, a Content-Security-Policy forbids any other fetch, and :func:`rende
 refuses to write a page that references an http(s) or protocol-relative URL. Tables are
 sortable in the page (``static/table.js``; ``#sort=KEY[:desc]`` sorts on load).
 """
+
 from .pages import Cell, Column, HtmlError, Row, Table, render_page, write_leaderboard_page
 
 __all__ = ["Cell", "Column", "Row", "Table", "HtmlError", "render_page", "write_leaderboard_page"]

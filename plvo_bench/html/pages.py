@@ -1,4 +1,5 @@
 """Jinja2 rendering, the sortable-table model and the leaderboard page."""
+
 from __future__ import annotations
 
 import datetime as _dt
@@ -18,8 +19,9 @@ from ..errors import PlvoError
 HERE = Path(__file__).resolve().parent
 DASH = "-"
 # src/href/url() pointing at another host: the page would fetch it (offline rule broken)
-REMOTE_REF = re.compile(r"""(?:\b(?:src|href|action|srcset)\s*=\s*["']?\s*|url\(\s*["']?)(?:[a-z][a-z0-9+.-]*:)?//""",
-                        re.IGNORECASE)
+REMOTE_REF = re.compile(
+    r"""(?:\b(?:src|href|action|srcset)\s*=\s*["']?\s*|url\(\s*["']?)(?:[a-z][a-z0-9+.-]*:)?//""", re.IGNORECASE
+)
 NAV = (("index.html", "Dashboard"), ("report.html", "Report"), ("leaderboard.html", "Leaderboard"))
 
 
@@ -28,6 +30,7 @@ class HtmlError(PlvoError):
 
 
 # ----------------------------------------------------------------------------- table model
+
 
 @dataclass(frozen=True)
 class Column:
@@ -89,11 +92,16 @@ def slug(s: str) -> str:
 
 # ----------------------------------------------------------------------------- rendering
 
+
 @lru_cache(maxsize=1)
 def environment():
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(HERE / "templates")),
-                              autoescape=True, undefined=jinja2.StrictUndefined,
-                              trim_blocks=True, lstrip_blocks=True)
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(HERE / "templates")),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
 
 
 @lru_cache(maxsize=1)
@@ -101,23 +109,36 @@ def _assets() -> tuple[str, str]:
     return (HERE / "static" / "style.css").read_text(), (HERE / "static" / "table.js").read_text()
 
 
-def render_page(template: str, out: str | Path, *, page: str, title: str, nav: Iterable = NAV,
-                **context: Any) -> Path:
+def render_page(template: str, out: str | Path, *, page: str, title: str, nav: Iterable = NAV, **context: Any) -> Path:
     """Render ``templates/<template>`` into ``out`` (atomic), with inline CSS/JS."""
     css, js = _assets()
-    html = environment().get_template(template).render(
-        page=page, title=title, nav=list(nav), css=Markup(css), js=Markup(js), version=__version__,
-        generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), **context)
+    html = (
+        environment()
+        .get_template(template)
+        .render(
+            page=page,
+            title=title,
+            nav=list(nav),
+            css=Markup(css),
+            js=Markup(js),
+            version=__version__,
+            generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            **context,
+        )
+    )
     m = REMOTE_REF.search(html)
     if m:
-        raise HtmlError(f"{out}: page '{template}' references a remote URL near {html[m.start():m.end() + 40]!r}; "
-                        "expected only files of the output folder (offline page)")
+        raise HtmlError(
+            f"{out}: page '{template}' references a remote URL near {html[m.start() : m.end() + 40]!r}; "
+            "expected only files of the output folder (offline page)"
+        )
     out = Path(out)
     write_text(out, html)
     return out
 
 
 # ----------------------------------------------------------------------------- leaderboard
+
 
 def _mean(xs: list) -> float | None:
     xs = [x for x in xs if isinstance(x, (int, float)) and x == x]
@@ -126,26 +147,43 @@ def _mean(xs: list) -> float | None:
 
 def _summary_table(data: dict, kind: str) -> Table:
     cols, res = data["conditions"], data[kind]["results"]
-    t = Table(f"{kind}-summary", [Column("matcher", "matcher", num=False), Column("method", "method", num=False)]
-              + [Column(f"{slug(c)}_{m}", f"{c} {m[0].upper()}", title_attr=f"{m} % in {c} [95 % CI]")
-                 for c in cols for m in ("precision", "recall")]
-              + [Column("mean_precision", "mean P"), Column("mean_recall", "mean R")])
+    t = Table(
+        f"{kind}-summary",
+        [Column("matcher", "matcher", num=False), Column("method", "method", num=False)]
+        + [
+            Column(f"{slug(c)}_{m}", f"{c} {m[0].upper()}", title_attr=f"{m} % in {c} [95 % CI]")
+            for c in cols
+            for m in ("precision", "recall")
+        ]
+        + [Column("mean_precision", "mean P"), Column("mean_recall", "mean R")],
+    )
     plugin_rows = _plugin_labels(data, kind)
     for label, per in res.items():
         cells = [text(label), text(_method_of(data, kind, label))]
         for c in cols:
-            cells += [pct_ci(per[c]["precision"], per[c].get("precision_ci")),
-                      pct_ci(per[c]["recall"], per[c].get("recall_ci"))]
-        cells += [num(_mean([per[c]["precision"] for c in cols]), ".1f", 100.0),
-                  num(_mean([per[c]["recall"] for c in cols]), ".1f", 100.0)]
+            cells += [
+                pct_ci(per[c]["precision"], per[c].get("precision_ci")),
+                pct_ci(per[c]["recall"], per[c].get("recall_ci")),
+            ]
+        cells += [
+            num(_mean([per[c]["precision"] for c in cols]), ".1f", 100.0),
+            num(_mean([per[c]["recall"] for c in cols]), ".1f", 100.0),
+        ]
         t.add(slug(label), cells, "plugin" if label in plugin_rows else None)
     return t
 
 
 def _detail_table(data: dict, kind: str) -> Table:
-    cols = [Column("matcher", "matcher", num=False), Column("condition", "condition", num=False),
-            Column("precision", "P %"), Column("precision_lo", "P lo"), Column("precision_hi", "P hi"),
-            Column("recall", "R %"), Column("recall_lo", "R lo"), Column("recall_hi", "R hi")]
+    cols = [
+        Column("matcher", "matcher", num=False),
+        Column("condition", "condition", num=False),
+        Column("precision", "P %"),
+        Column("precision_lo", "P lo"),
+        Column("precision_hi", "P hi"),
+        Column("recall", "R %"),
+        Column("recall_lo", "R lo"),
+        Column("recall_hi", "R hi"),
+    ]
     if kind == "lines":
         cols.append(Column("recall_visible", "R vis %", title_attr="recall over GT lines visible in the condition"))
     cols += [Column("M", "M"), Column("D", "D"), Column("time_ms", "ms / pair")]
@@ -155,9 +193,16 @@ def _detail_table(data: dict, kind: str) -> Table:
         for c in data["conditions"]:
             s = per[c]
             pci, rci = s.get("precision_ci") or (None, None), s.get("recall_ci") or (None, None)
-            cells = [text(label), text(c), num(s["precision"], ".1f", 100.0), num(pci[0], ".1f", 100.0),
-                     num(pci[1], ".1f", 100.0), num(s["recall"], ".1f", 100.0), num(rci[0], ".1f", 100.0),
-                     num(rci[1], ".1f", 100.0)]
+            cells = [
+                text(label),
+                text(c),
+                num(s["precision"], ".1f", 100.0),
+                num(pci[0], ".1f", 100.0),
+                num(pci[1], ".1f", 100.0),
+                num(s["recall"], ".1f", 100.0),
+                num(rci[0], ".1f", 100.0),
+                num(rci[1], ".1f", 100.0),
+            ]
             if kind == "lines":
                 cells.append(num(s.get("recall_visible"), ".1f", 100.0))
             cells += [num(s["M"], "d"), num(s["D"], ".0f"), num(s["time_ms_median"], ".1f")]
@@ -174,8 +219,12 @@ def _plugin_labels(data: dict, kind: str) -> set[str]:
 
 
 def _plugin_list(data: dict) -> list[dict]:
-    return [{"label": e["label"], **p} for kind in ("points", "lines") for e in data[kind]["entries"]
-            for p in e.get("plugin") or []]
+    return [
+        {"label": e["label"], **p}
+        for kind in ("points", "lines")
+        for e in data[kind]["entries"]
+        for p in e.get("plugin") or []
+    ]
 
 
 def leaderboard_tables(data: dict) -> list[tuple[str, str, Table, Table]]:
@@ -186,13 +235,23 @@ def leaderboard_tables(data: dict) -> list[tuple[str, str, Table, Table]]:
     return out
 
 
-def write_leaderboard_page(data: dict, out: str | Path, *, image: str | None = None,
-                           nav: Iterable = (("leaderboard.html", "Leaderboard"),)) -> Path:
+def write_leaderboard_page(
+    data: dict, out: str | Path, *, image: str | None = None, nav: Iterable = (("leaderboard.html", "Leaderboard"),)
+) -> Path:
     """``leaderboard.html`` from a leaderboard JSON dict (:mod:`plvo_bench.harness.leaderboard`);
     ``image`` is a file name in the same folder (the bar plot) or None."""
     for key in ("conditions", "points", "lines", "gap", "pairs", "protocol", "sequences"):
         if key not in data:
             raise HtmlError(f"{out}: leaderboard data has no key '{key}' (expected a leaderboard.json of schema 1)")
-    return render_page("leaderboard.html.j2", out, page="leaderboard", title="Matcher leaderboard", nav=nav,
-                       data=data, tables=leaderboard_tables(data), plugins=_plugin_list(data),
-                       image=image, skipped=data.get("skipped", []))
+    return render_page(
+        "leaderboard.html.j2",
+        out,
+        page="leaderboard",
+        title="Matcher leaderboard",
+        nav=nav,
+        data=data,
+        tables=leaderboard_tables(data),
+        plugins=_plugin_list(data),
+        image=image,
+        skipped=data.get("skipped", []),
+    )

@@ -5,6 +5,7 @@ Layers alternate self-attention (messages from the same image) and cross-attenti
 x <- x + MLP([x || m]). The final projection h = W x + b gives the matching descriptors
 (paper Eq. 2).
 """
+
 from __future__ import annotations
 
 import torch

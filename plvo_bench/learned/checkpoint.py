@@ -5,6 +5,7 @@ with from a checkpoint.
 Every load goes through :func:`load_torch_file` (``torch.load(weights_only=True)``): a
 weights file made by someone else must not run their code.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -37,8 +38,10 @@ def shipped_weights(name: str) -> Path:
     """Path of the weights shipped in the package (``point_gnn`` | ``line_gnn``)."""
     p = WEIGHTS_DIR / f"{name}.pt"
     if not p.is_file():
-        raise FeatureError(f"{p}: shipped weights missing; train them with 'plvo-bench train-matcher "
-                           f"--net {'points' if name == 'point_gnn' else 'lines'} --install' or pass weights=PATH")
+        raise FeatureError(
+            f"{p}: shipped weights missing; train them with 'plvo-bench train-matcher "
+            f"--net {'points' if name == 'point_gnn' else 'lines'} --install' or pass weights=PATH"
+        )
     return p
 
 
@@ -61,8 +64,9 @@ def load_torch_file(path: str | Path) -> dict[str, Any]:
         st = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise FeatureError(f"{path}: not a weights file loadable without running code "
-                           f"(torch.load weights_only=True: {first})") from None
+        raise FeatureError(
+            f"{path}: not a weights file loadable without running code (torch.load weights_only=True: {first})"
+        ) from None
     if not isinstance(st, dict):
         raise FeatureError(f"{path}: expected a checkpoint dict, got {type(st).__name__}")
     return st

@@ -15,13 +15,15 @@ Two kinds of pair, both with the same labelling rule:
 XFeat, LSD and the labels are computed once per sequence and config and cached as one
 ``.npz`` (descriptors as float16), so training epochs never re-run XFeat.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import logging
 from pathlib import Path
-from typing import Any, Iterable, Sequence as Seq
+from typing import Any, Iterable
+from typing import Sequence as Seq
 
 import numpy as np
 
@@ -54,8 +56,13 @@ DEFAULT_CONF: dict[str, Any] = {
     "min_positive": 8,
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "gaps": (1, 1000), "pos_px": (0.1, 50.0), "neg_px": (0.1, 100.0), "occlusion_rel": (0.0, 1.0),
-    "xfeat.top_k": (16, 16384), "lpoints.max_per_line": (1, 256), "min_positive": (0, 100_000),
+    "gaps": (1, 1000),
+    "pos_px": (0.1, 50.0),
+    "neg_px": (0.1, 100.0),
+    "occlusion_rel": (0.0, 1.0),
+    "xfeat.top_k": (16, 16384),
+    "lpoints.max_per_line": (1, 256),
+    "min_positive": (0, 100_000),
 }
 
 
@@ -92,8 +99,11 @@ def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:
     h = hashlib.blake2b(digest_size=8)
     h.update(ident)
     # min_positive only filters pairs after loading: it does not change the cached content.
-    h.update(json.dumps({"v": CACHE_VERSION, **{k: v for k, v in cfg.items() if k != "min_positive"}},
-                        sort_keys=True).encode())
+    h.update(
+        json.dumps(
+            {"v": CACHE_VERSION, **{k: v for k, v in cfg.items() if k != "min_positive"}}, sort_keys=True
+        ).encode()
+    )
     return h.hexdigest()
 
 
@@ -105,8 +115,13 @@ def default_cache_dir(seq_path: Path) -> Path:
 class SequencePairs:
     """Features and labelled pairs of one rendered sequence (built once, then cached)."""
 
-    def __init__(self, seq_path: str | Path, config: dict[str, Any] | None = None,
-                 cache_dir: str | Path | None = None, rebuild: bool = False):
+    def __init__(
+        self,
+        seq_path: str | Path,
+        config: dict[str, Any] | None = None,
+        cache_dir: str | Path | None = None,
+        rebuild: bool = False,
+    ):
         self.path = Path(seq_path)
         self.cfg = data_config(config)
         cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir(self.path)
@@ -159,10 +174,20 @@ class SequencePairs:
             T0, T1 = getattr(fa, f"T_world_{c0}"), getattr(fb, f"T_world_{c1}")
             m0_, m1_ = getattr(fa, f"dynamic_mask_{c0}"), getattr(fb, f"dynamic_mask_{c1}")
             for kind, key in (("points", "kp"), ("lines", "lkp")):
-                lab = keypoint_match_labels(a[f"f{i}_{c0}_{key}"], a[f"f{j}_{c1}_{key}"], d0, T0, d1, T1, intr,
-                                            pos_px=cfg["pos_px"], neg_px=cfg["neg_px"],
-                                            occlusion_rel=cfg["occlusion_rel"], ignore_mask_a=m0_,
-                                            ignore_mask_b=m1_)
+                lab = keypoint_match_labels(
+                    a[f"f{i}_{c0}_{key}"],
+                    a[f"f{j}_{c1}_{key}"],
+                    d0,
+                    T0,
+                    d1,
+                    T1,
+                    intr,
+                    pos_px=cfg["pos_px"],
+                    neg_px=cfg["neg_px"],
+                    occlusion_rel=cfg["occlusion_rel"],
+                    ignore_mask_a=m0_,
+                    ignore_mask_b=m1_,
+                )
                 a[f"p{k}_{kind}_m0"], a[f"p{k}_{kind}_m1"] = lab.matches0, lab.matches1
         cams = {"left": 0, "right": 1}
         a["pairs"] = np.array([[i, cams[c0], j, cams[c1]] for i, c0, j, c1 in index], np.int64).reshape(-1, 4)
@@ -183,20 +208,38 @@ class SequencePairs:
         pre = "" if kind == "points" else "l"
         a = self.arrays
         size = tuple(int(v) for v in a["image_size"])
-        meta = {"scenario": self.scenario, "condition": self.condition, "frame0": i, "cam0": cams[c0],
-                "frame1": j, "cam1": cams[c1], "kind": "stereo" if i == j else f"gap{j - i}"}
+        meta = {
+            "scenario": self.scenario,
+            "condition": self.condition,
+            "frame0": i,
+            "cam0": cams[c0],
+            "frame1": j,
+            "cam1": cams[c1],
+            "kind": "stereo" if i == j else f"gap{j - i}",
+        }
         if kind == "lines":
             meta["line_index0"], meta["line_index1"] = a[p0 + "lidx"], a[p1 + "lidx"]
-        return MatchPair(a[p0 + pre + "kp"], a[p0 + pre + "sc"], a[p0 + pre + "de"].astype(np.float32), size,
-                         a[p1 + pre + "kp"], a[p1 + pre + "sc"], a[p1 + pre + "de"].astype(np.float32), size,
-                         a[f"p{k}_{kind}_m0"], a[f"p{k}_{kind}_m1"], meta)
+        return MatchPair(
+            a[p0 + pre + "kp"],
+            a[p0 + pre + "sc"],
+            a[p0 + pre + "de"].astype(np.float32),
+            size,
+            a[p1 + pre + "kp"],
+            a[p1 + pre + "sc"],
+            a[p1 + pre + "de"].astype(np.float32),
+            size,
+            a[f"p{k}_{kind}_m0"],
+            a[f"p{k}_{kind}_m1"],
+            meta,
+        )
 
     def pairs(self, kind: str) -> list[MatchPair]:
         return [self.pair(k, kind) for k in range(len(self))]
 
 
-def load_pairs(roots: Seq[str | Path], kind: str, config: dict[str, Any] | None = None,
-               cache_dir: str | Path | None = None) -> tuple[list[MatchPair], list[str]]:
+def load_pairs(
+    roots: Seq[str | Path], kind: str, config: dict[str, Any] | None = None, cache_dir: str | Path | None = None
+) -> tuple[list[MatchPair], list[str]]:
     """All labelled pairs under ``roots`` (dataset roots or sequence folders) with at least
     ``min_positive`` positives, and the ``scenario/condition`` names they came from."""
     cfg = data_config(config)
@@ -211,5 +254,9 @@ def load_pairs(roots: Seq[str | Path], kind: str, config: dict[str, Any] | None 
 def label_stats(pairs: Seq[MatchPair]) -> dict[str, int]:
     """Counts of positive / dustbin / ignored labels over both images of every pair."""
     m = np.concatenate([np.concatenate([p.matches0, p.matches1]) for p in pairs]) if pairs else np.zeros(0)
-    return {"pairs": len(pairs), "positive": int((m >= 0).sum()), "dustbin": int((m == -1).sum()),
-            "ignored": int((m == -2).sum())}
+    return {
+        "pairs": len(pairs),
+        "positive": int((m >= 0).sum()),
+        "dustbin": int((m == -1).sum()),
+        "ignored": int((m == -2).sum()),
+    }

@@ -5,6 +5,7 @@ The map-to-pixel mapping is a property of the network that produced the maps, so
 sampler is stored with the maps (``grid_size``, ``scale``) instead of being guessed by
 the caller.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,8 +22,9 @@ class FeatureError(PlvoError):
 
 
 def _as_uv_tensor(uv, device) -> torch.Tensor:
-    uv = torch.as_tensor(np.asarray(uv, dtype=np.float32) if not torch.is_tensor(uv) else uv,
-                         dtype=torch.float32, device=device)
+    uv = torch.as_tensor(
+        np.asarray(uv, dtype=np.float32) if not torch.is_tensor(uv) else uv, dtype=torch.float32, device=device
+    )
     if uv.ndim != 2 or uv.shape[-1] != 2:
         raise FeatureError(f"pixel positions: expected an (N, 2) array of (u, v), got shape {tuple(uv.shape)}")
     return uv
@@ -61,8 +63,7 @@ class DenseFeatures:
         uv = _as_uv_tensor(uv, self.desc_map.device)
         if len(uv) == 0:
             return torch.zeros((0, self.desc_map.shape[0]), dtype=self.desc_map.dtype)
-        d = F.grid_sample(self.desc_map[None], self._grid(uv), mode=mode or self.sample_mode,
-                          align_corners=False)
+        d = F.grid_sample(self.desc_map[None], self._grid(uv), mode=mode or self.sample_mode, align_corners=False)
         return F.normalize(d[0, :, :, 0].t(), dim=-1)
 
     def sample_scores(self, uv) -> torch.Tensor:
@@ -74,8 +75,9 @@ class DenseFeatures:
         Wp, Hp = self.score_map.shape[1], self.score_map.shape[0]
         # The score map is at full input resolution: pixel-centre mapping.
         g = (uv / s + 0.5) / torch.tensor([Wp, Hp], dtype=uv.dtype) * 2.0 - 1.0
-        out = F.grid_sample(self.score_map[None, None], g[None, :, None, :], mode="bilinear",
-                            align_corners=False, padding_mode="border")
+        out = F.grid_sample(
+            self.score_map[None, None], g[None, :, None, :], mode="bilinear", align_corners=False, padding_mode="border"
+        )
         return out[0, 0, :, 0]
 
     @property

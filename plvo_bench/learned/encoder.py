@@ -3,6 +3,7 @@
 Positions are centred and divided by 0.7 * max(W, H) (SuperGlue's normalisation) so the
 encoder sees resolution-independent inputs; c is the detector confidence.
 """
+
 from __future__ import annotations
 
 import torch

@@ -2,6 +2,7 @@
 matched by their own attentional GNN + optimal matching layer (separate weights and
 loss from the P-point network), then lines are matched by L-point votes (constraint 3).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,17 +31,29 @@ class LineMatchResult:
 class LineGNN(GlueMatcher):
     default_conf: dict[str, Any] = {**GlueMatcher.default_conf}
 
-    def __init__(self, config: dict[str, Any] | None = None, lpoint_config: dict[str, Any] | None = None,
-                 vote_config: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        config: dict[str, Any] | None = None,
+        lpoint_config: dict[str, Any] | None = None,
+        vote_config: dict[str, Any] | None = None,
+    ):
         super().__init__(config)
-        self.lpoint_conf = merge_config("LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config, ranges=lpoints.CONF_RANGES)
+        self.lpoint_conf = merge_config(
+            "LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config, ranges=lpoints.CONF_RANGES
+        )
         self.vote_conf = merge_config("LineGNN vote", line_vote.DEFAULT_CONF, vote_config, ranges=line_vote.CONF_RANGES)
 
     def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
         return sample_lpoints(lines, feats, **self.lpoint_conf)
 
-    def match_lines(self, lines0: np.ndarray, f0: DenseFeatures, lines1: np.ndarray,
-                    f1: DenseFeatures, allowed: np.ndarray | None = None) -> LineMatchResult:
+    def match_lines(
+        self,
+        lines0: np.ndarray,
+        f0: DenseFeatures,
+        lines1: np.ndarray,
+        f1: DenseFeatures,
+        allowed: np.ndarray | None = None,
+    ) -> LineMatchResult:
         """``allowed`` (L0, L1): admissible line pairs, applied to the votes (see
         :func:`line_vote.vote_line_matches`)."""
         lines0 = np.asarray(lines0, dtype=np.float64).reshape(-1, 4)
@@ -49,20 +62,38 @@ class LineGNN(GlueMatcher):
         if len(q0) == 0 or len(q1) == 0:
             pm, ps = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
         else:
-            pm, ps = self.match_arrays(q0.keypoints, q0.scores, q0.descriptors, f0.image_size,
-                                       q1.keypoints, q1.scores, q1.descriptors, f1.image_size)
-        m, v, r = line_vote.vote_line_matches(q0.line_index, q1.line_index, pm, len(lines0), len(lines1),
-                                              allowed, **self.vote_conf)
+            pm, ps = self.match_arrays(
+                q0.keypoints,
+                q0.scores,
+                q0.descriptors,
+                f0.image_size,
+                q1.keypoints,
+                q1.scores,
+                q1.descriptors,
+                f1.image_size,
+            )
+        m, v, r = line_vote.vote_line_matches(
+            q0.line_index, q1.line_index, pm, len(lines0), len(lines1), allowed, **self.vote_conf
+        )
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 
 
-def line_gnn(weights: str | None = SHIPPED, lpoint_config: dict[str, Any] | None = None,
-             vote_config: dict[str, Any] | None = None, **config: Any) -> LineGNN:
+def line_gnn(
+    weights: str | None = SHIPPED,
+    lpoint_config: dict[str, Any] | None = None,
+    vote_config: dict[str, Any] | None = None,
+    **config: Any,
+) -> LineGNN:
     """Paper's L-point line matcher (GNN over L-points + voting) with the shipped weights by
     default (``weights=PATH``: a training run's ``model.pt``; ``None``: untrained). The
     L-point sampling config saved with the weights is used, so inference samples L-points
     the way the training data did."""
     st = read_checkpoint(weights, "line_gnn")
-    return load_weights(LineGNN(inference_config(st.get("model_config", {}), config),
-                                {**st.get("lpoints", {}), **(lpoint_config or {})},
-                                {**st.get("vote", {}), **(vote_config or {})}), st)
+    return load_weights(
+        LineGNN(
+            inference_config(st.get("model_config", {}), config),
+            {**st.get("lpoints", {}), **(lpoint_config or {})},
+            {**st.get("vote", {}), **(vote_config or {})},
+        ),
+        st,
+    )

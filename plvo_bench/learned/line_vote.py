@@ -1,6 +1,7 @@
 """Line matches from L-point matches (paper constraint 3): l_a matches l_b when most of
 l_a's matched L-points are matched to L-points on l_b; resolved one-to-one.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -18,12 +19,14 @@ DEFAULT_CONF: dict[str, Any] = {
     "assignment": "greedy",  # "greedy" (by votes, then ratio) or "hungarian" (max total votes)
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "min_support": (1, 1024), "majority": (0.0, 1.0),
+    "min_support": (1, 1024),
+    "majority": (0.0, 1.0),
 }
 
 
-def vote_matrix(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray,
-                n_lines0: int, n_lines1: int) -> np.ndarray:
+def vote_matrix(
+    line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray, n_lines0: int, n_lines1: int
+) -> np.ndarray:
     """(L0, L1) counts of L-point matches between each pair of lines."""
     votes = np.zeros((n_lines0, n_lines1), np.int64)
     m = np.asarray(lpoint_matches, dtype=np.int64).reshape(-1, 2)
@@ -32,9 +35,15 @@ def vote_matrix(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches
     return votes
 
 
-def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_matches: np.ndarray,
-                      n_lines0: int, n_lines1: int, allowed: np.ndarray | None = None,
-                      **config: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vote_line_matches(
+    line_index0: np.ndarray,
+    line_index1: np.ndarray,
+    lpoint_matches: np.ndarray,
+    n_lines0: int,
+    n_lines1: int,
+    allowed: np.ndarray | None = None,
+    **config: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-> (matches (K, 2) int64, votes (K,), ratio (K,)) sorted by line index in image 0.
 
     ``allowed`` (L0, L1) bool, optional: line pairs the geometry permits (e.g. the stereo
@@ -58,7 +67,9 @@ def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_m
         used0, used1, keep = set(), set(), []
         for k in order:
             if ii[k] not in used0 and jj[k] not in used1:
-                used0.add(ii[k]); used1.add(jj[k]); keep.append(k)
+                used0.add(ii[k])
+                used1.add(jj[k])
+                keep.append(k)
         ii, jj = ii[keep], jj[keep]
     elif c["assignment"] == "hungarian":
         if len(ii):
@@ -67,7 +78,9 @@ def vote_line_matches(line_index0: np.ndarray, line_index1: np.ndarray, lpoint_m
             sel = ok[r, col]
             ii, jj = r[sel], col[sel]
     else:
-        raise ConfigError(f"line_vote config: key 'assignment': expected 'greedy' or 'hungarian', got {c['assignment']!r}")
+        raise ConfigError(
+            f"line_vote config: key 'assignment': expected 'greedy' or 'hungarian', got {c['assignment']!r}"
+        )
     o = np.argsort(ii, kind="stable")
     ii, jj = ii[o], jj[o]
     return np.stack([ii, jj], 1).astype(np.int64).reshape(-1, 2), votes[ii, jj], ratio0[ii, jj]

@@ -4,6 +4,7 @@ unmatched points in either image; ignored points contribute nothing.
 Labels follow glue-factory / ``plvo_bench.gt.correspondences``: ``matches0[i]`` = j >= 0
 for a positive, -1 (UNMATCHED) for the dustbin, -2 (IGNORE) for unknown.
 """
+
 from __future__ import annotations
 
 import torch
@@ -11,8 +12,9 @@ import torch
 UNMATCHED, IGNORE = -1, -2
 
 
-def nll_loss(log_assignment: torch.Tensor, matches0: torch.Tensor, matches1: torch.Tensor,
-             balance: float | None = None) -> dict[str, torch.Tensor]:
+def nll_loss(
+    log_assignment: torch.Tensor, matches0: torch.Tensor, matches1: torch.Tensor, balance: float | None = None
+) -> dict[str, torch.Tensor]:
     """log_assignment (B, M+1, N+1); matches0 (B, M), matches1 (B, N) long.
 
     ``balance=None``: the paper's sum of all terms divided by their count (a mean, so the
@@ -35,6 +37,10 @@ def nll_loss(log_assignment: torch.Tensor, matches0: torch.Tensor, matches1: tor
         mp = pos_terms.mean() if n_pos else zero
         mn = neg_terms.mean() if n_neg else zero
         total = balance * mp + (1.0 - balance) * mn
-    return {"total": total, "n_pos": torch.tensor(n_pos), "n_neg": torch.tensor(n_neg),
-            "pos": pos_terms.mean().detach() if n_pos else zero.detach(),
-            "neg": neg_terms.mean().detach() if n_neg else zero.detach()}
+    return {
+        "total": total,
+        "n_pos": torch.tensor(n_pos),
+        "n_neg": torch.tensor(n_neg),
+        "pos": pos_terms.mean().detach() if n_pos else zero.detach(),
+        "neg": neg_terms.mean().detach() if n_neg else zero.detach(),
+    }

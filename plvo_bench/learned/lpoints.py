@@ -2,6 +2,7 @@
 detector is confident, described by sampling the dense descriptor map, each carrying
 the index of its line.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,8 +23,11 @@ DEFAULT_CONF: dict[str, Any] = {
     "border_px": 2.0,  # samples closer than this to the image border are dropped
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "spacing_px": (0.1, 1000.0), "conf_threshold": (0.0, 1.0), "min_per_line": (1, 1024),
-    "max_per_line": (1, 1024), "border_px": (0.0, 1000.0),
+    "spacing_px": (0.1, 1000.0),
+    "conf_threshold": (0.0, 1.0),
+    "min_per_line": (1, 1024),
+    "max_per_line": (1, 1024),
+    "border_px": (0.0, 1000.0),
 }
 
 
@@ -65,8 +69,13 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
         idx.append(np.full(int(inside.sum()), li))
     if not pts or sum(len(p) for p in pts) == 0:
         D = feats.dim
-        return LPoints(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, D), np.float32),
-                       np.zeros(0, np.int64), np.zeros(0))
+        return LPoints(
+            np.zeros((0, 2), np.float32),
+            np.zeros(0, np.float32),
+            np.zeros((0, D), np.float32),
+            np.zeros(0, np.int64),
+            np.zeros(0),
+        )
     allp, allt, alli = np.concatenate(pts), np.concatenate(ts), np.concatenate(idx)
     conf = feats.sample_scores(allp).numpy()
     keep = np.zeros(len(allp), bool)
@@ -83,5 +92,10 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
         keep[sl] = k
     kp = allp[keep]
     desc = feats.sample_descriptors(kp).numpy()
-    return LPoints(kp.astype(np.float32), conf[keep].astype(np.float32), desc.astype(np.float32),
-                   alli[keep].astype(np.int64), allt[keep])
+    return LPoints(
+        kp.astype(np.float32),
+        conf[keep].astype(np.float32),
+        desc.astype(np.float32),
+        alli[keep].astype(np.int64),
+        allt[keep],
+    )

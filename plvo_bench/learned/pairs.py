@@ -6,6 +6,7 @@ distance > 5 px or not visible in the other view; everything else ignored. Rende
 frames use :func:`plvo_bench.gt.correspondences.keypoint_match_labels` (depth + poses);
 synthetic homography pairs use the same rule with the exact warp.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -43,9 +44,16 @@ class MatchPair:
         return int((self.matches0 >= 0).sum())
 
 
-def warp_match_labels(kpts0: np.ndarray, kpts1: np.ndarray, proj0: np.ndarray, valid0: np.ndarray,
-                      proj1: np.ndarray, valid1: np.ndarray, pos_px: float = 3.0,
-                      neg_px: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
+def warp_match_labels(
+    kpts0: np.ndarray,
+    kpts1: np.ndarray,
+    proj0: np.ndarray,
+    valid0: np.ndarray,
+    proj1: np.ndarray,
+    valid1: np.ndarray,
+    pos_px: float = 3.0,
+    neg_px: float = 5.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Labels from exact warps: proj0 = kpts0 mapped into image 1 (valid0 = visible there),
     proj1 = kpts1 mapped into image 0."""
     N, M = len(kpts0), len(kpts1)
@@ -65,8 +73,9 @@ def warp_match_labels(kpts0: np.ndarray, kpts1: np.ndarray, proj0: np.ndarray, v
     return m0, m1
 
 
-def homography_labels(kpts0: np.ndarray, kpts1: np.ndarray, H: np.ndarray, size: tuple[int, int],
-                      **kw: float) -> tuple[np.ndarray, np.ndarray]:
+def homography_labels(
+    kpts0: np.ndarray, kpts1: np.ndarray, H: np.ndarray, size: tuple[int, int], **kw: float
+) -> tuple[np.ndarray, np.ndarray]:
     W, Hh = size
 
     def inside(p: np.ndarray) -> np.ndarray:
@@ -76,10 +85,28 @@ def homography_labels(kpts0: np.ndarray, kpts1: np.ndarray, H: np.ndarray, size:
     return warp_match_labels(np.asarray(kpts0, float), np.asarray(kpts1, float), p0, inside(p0), p1, inside(p1), **kw)
 
 
-def make_pair(a: DenseFeatures | LPoints, b: DenseFeatures | LPoints, size0: tuple[int, int],
-              size1: tuple[int, int], m0: np.ndarray, m1: np.ndarray, **meta: Any) -> MatchPair:
-    return MatchPair(a.keypoints, a.scores, a.descriptors, tuple(size0), b.keypoints, b.scores,
-                     b.descriptors, tuple(size1), m0, m1, dict(meta))
+def make_pair(
+    a: DenseFeatures | LPoints,
+    b: DenseFeatures | LPoints,
+    size0: tuple[int, int],
+    size1: tuple[int, int],
+    m0: np.ndarray,
+    m1: np.ndarray,
+    **meta: Any,
+) -> MatchPair:
+    return MatchPair(
+        a.keypoints,
+        a.scores,
+        a.descriptors,
+        tuple(size0),
+        b.keypoints,
+        b.scores,
+        b.descriptors,
+        tuple(size1),
+        m0,
+        m1,
+        dict(meta),
+    )
 
 
 def lsd_lines(image: np.ndarray, min_length: float = 10.0) -> np.ndarray:
@@ -89,10 +116,17 @@ def lsd_lines(image: np.ndarray, min_length: float = 10.0) -> np.ndarray:
     return seg[np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) >= min_length]
 
 
-def synthetic_pairs(n: int, seed: int, detector: Callable[[np.ndarray], DenseFeatures], kind: str = "points",
-                    width: int = 160, height: int = 120, strength: float = 0.12,
-                    lpoint_sampler: Callable[[np.ndarray, DenseFeatures], LPoints] | None = None,
-                    line_detector: Callable[[np.ndarray], np.ndarray] = lsd_lines) -> list[MatchPair]:
+def synthetic_pairs(
+    n: int,
+    seed: int,
+    detector: Callable[[np.ndarray], DenseFeatures],
+    kind: str = "points",
+    width: int = 160,
+    height: int = 120,
+    strength: float = 0.12,
+    lpoint_sampler: Callable[[np.ndarray, DenseFeatures], LPoints] | None = None,
+    line_detector: Callable[[np.ndarray], np.ndarray] = lsd_lines,
+) -> list[MatchPair]:
     """Homography pairs of textured images, labelled exactly. ``kind``: points | lines."""
     if kind not in ("points", "lines"):
         raise ValueError(f"synthetic_pairs: kind must be 'points' or 'lines', got {kind!r}")
@@ -112,13 +146,30 @@ def synthetic_pairs(n: int, seed: int, detector: Callable[[np.ndarray], DenseFea
     return out
 
 
-def depth_pose_pair(a: DenseFeatures | LPoints, b: DenseFeatures | LPoints, depth0: np.ndarray,
-                    T_world_0: np.ndarray, depth1: np.ndarray, T_world_1: np.ndarray, intr,
-                    ignore_mask0: np.ndarray | None = None, ignore_mask1: np.ndarray | None = None,
-                    **meta: Any) -> MatchPair:
+def depth_pose_pair(
+    a: DenseFeatures | LPoints,
+    b: DenseFeatures | LPoints,
+    depth0: np.ndarray,
+    T_world_0: np.ndarray,
+    depth1: np.ndarray,
+    T_world_1: np.ndarray,
+    intr,
+    ignore_mask0: np.ndarray | None = None,
+    ignore_mask1: np.ndarray | None = None,
+    **meta: Any,
+) -> MatchPair:
     """A pair of rendered views (temporal or stereo: pass the right camera's pose and depth)
     labelled from depth + poses by :mod:`plvo_bench.gt.correspondences`."""
-    lab = keypoint_match_labels(a.keypoints, b.keypoints, depth0, T_world_0, depth1, T_world_1, intr,
-                                ignore_mask_a=ignore_mask0, ignore_mask_b=ignore_mask1)
+    lab = keypoint_match_labels(
+        a.keypoints,
+        b.keypoints,
+        depth0,
+        T_world_0,
+        depth1,
+        T_world_1,
+        intr,
+        ignore_mask_a=ignore_mask0,
+        ignore_mask_b=ignore_mask1,
+    )
     size = (intr.width, intr.height)
     return make_pair(a, b, size, size, lab.matches0, lab.matches1, source="depth_pose", **meta)

@@ -1,5 +1,6 @@
 """P-point network: the attentional GNN + optimal matching layer over detected keypoints
 (the paper's SuperGlue stage; own weights and loss)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,8 +20,16 @@ class PointGNN(GlueMatcher):
         """-> (matches (K, 2) int64 indices into f0/f1 keypoints, scores (K,))."""
         if len(f0.keypoints) == 0 or len(f1.keypoints) == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
-        return self.match_arrays(f0.keypoints, f0.scores, f0.descriptors, f0.image_size,
-                                 f1.keypoints, f1.scores, f1.descriptors, f1.image_size)
+        return self.match_arrays(
+            f0.keypoints,
+            f0.scores,
+            f0.descriptors,
+            f0.image_size,
+            f1.keypoints,
+            f1.scores,
+            f1.descriptors,
+            f1.image_size,
+        )
 
 
 def point_gnn(weights: str | Path | None = SHIPPED, **config: Any) -> PointGNN:

@@ -13,6 +13,7 @@ The matchers need the images' dense XFeat maps: pass ``image0=`` / ``image1=`` i
 matcher call's context. Dense maps are cached by image content, so the point detector,
 the point matcher and the line matcher of one frame run XFeat once.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -88,8 +89,17 @@ def _context_image(context: dict, k: int, who: str) -> np.ndarray:
 
 def _subset_features(f: DenseFeatures, kp: Keypoints) -> DenseFeatures:
     """Features restricted to the given keypoints (e.g. after masking), maps shared."""
-    return DenseFeatures(kp.xy.astype(np.float32), kp.scores.astype(np.float32), kp.desc.astype(np.float32),
-                         f.desc_map, f.score_map, f.image_size, f.grid_size, f.scale, f.sample_mode)
+    return DenseFeatures(
+        kp.xy.astype(np.float32),
+        kp.scores.astype(np.float32),
+        kp.desc.astype(np.float32),
+        f.desc_map,
+        f.score_map,
+        f.image_size,
+        f.grid_size,
+        f.scale,
+        f.sample_mode,
+    )
 
 
 def _gate(m: np.ndarray, s: np.ndarray, allowed: np.ndarray | None) -> Matches:
@@ -165,8 +175,12 @@ class XFeatLineDescriptor:
 class _PointMatcher:
     def __init__(self, build, **conf: Any):
         # the model checks its own keys; the XFeat ones are checked here, not at the first frame
-        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
-                                       conf.pop("xfeat", {}), ranges=XFeatDense.conf_ranges)
+        self.xfeat_conf = merge_config(
+            f"{type(self).__name__} xfeat",
+            XFeatDense.default_conf,
+            conf.pop("xfeat", {}),
+            ranges=XFeatDense.conf_ranges,
+        )
         self.conf = conf
         self.model = build(**conf)
 
@@ -192,14 +206,20 @@ class PointGNNAdapter(_PointMatcher):
 
 class _LineMatcher:
     def __init__(self, **conf: Any):
-        self.xfeat_conf = merge_config(f"{type(self).__name__} xfeat", XFeatDense.default_conf,
-                                       conf.pop("xfeat", {}), ranges=XFeatDense.conf_ranges)
+        self.xfeat_conf = merge_config(
+            f"{type(self).__name__} xfeat",
+            XFeatDense.default_conf,
+            conf.pop("xfeat", {}),
+            ranges=XFeatDense.conf_ranges,
+        )
         self.conf = conf
 
     def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:
         who = type(self).__name__
-        return (dense_features(_context_image(context, 0, who), **self.xfeat_conf),
-                dense_features(_context_image(context, 1, who), **self.xfeat_conf))
+        return (
+            dense_features(_context_image(context, 0, who), **self.xfeat_conf),
+            dense_features(_context_image(context, 1, who), **self.xfeat_conf),
+        )
 
 
 class Sold2Adapter(_LineMatcher):
@@ -237,7 +257,12 @@ def _register() -> None:
         (POINT_MATCHERS, "point-gnn", PointGNNAdapter, "paper's P-point attention GNN + Sinkhorn (shipped weights)"),
         (LINE_DESCRIPTORS, "xfeat-line", XFeatLineDescriptor, "mean XFeat descriptor along each segment (float)"),
         (LINE_MATCHERS, "sold2-nw", Sold2Adapter, "SOLD2-style NW line matcher on XFeat samples (Method 1)"),
-        (LINE_MATCHERS, "lpoint-gnn", LPointGNNAdapter, "paper's L-point GNN + line voting (Method 2, shipped weights)"),
+        (
+            LINE_MATCHERS,
+            "lpoint-gnn",
+            LPointGNNAdapter,
+            "paper's L-point GNN + line voting (Method 2, shipped weights)",
+        ),
     ]:
         if name not in reg:  # importing twice (e.g. reload) must not raise
             reg.register(name, doc)(factory)

@@ -8,6 +8,7 @@ space with SuperGlue's marginals: each of the M rows carries 1/(M+N) and the dus
 N/(M+N) (columns likewise), and the result is shifted by log(M+N) so that real rows and
 columns of exp(log P) sum to 1.
 """
+
 from __future__ import annotations
 
 import math
@@ -36,8 +37,13 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     B, M, N = scores.shape
     one = scores.new_tensor(1.0)
     ms, ns = M * one, N * one
-    Z = torch.cat([torch.cat([scores, dustbin.expand(B, M, 1)], -1),
-                   torch.cat([dustbin.expand(B, 1, N), dustbin.expand(B, 1, 1)], -1)], 1)
+    Z = torch.cat(
+        [
+            torch.cat([scores, dustbin.expand(B, M, 1)], -1),
+            torch.cat([dustbin.expand(B, 1, N), dustbin.expand(B, 1, 1)], -1),
+        ],
+        1,
+    )
     norm = -(ms + ns).log()
     log_mu = torch.cat([norm.expand(M), ns.log()[None] + norm]).expand(B, -1)
     log_nu = torch.cat([norm.expand(N), ms.log()[None] + norm]).expand(B, -1)
@@ -45,8 +51,14 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
 
 
 class OptimalMatching(nn.Module):
-    def __init__(self, dim: int, iters: int, dustbin_init: float = 1.0, learn_temperature: bool = True,
-                 temperature_init: float | None = None):
+    def __init__(
+        self,
+        dim: int,
+        iters: int,
+        dustbin_init: float = 1.0,
+        learn_temperature: bool = True,
+        temperature_init: float | None = None,
+    ):
         super().__init__()
         self.iters = iters
         self.E = nn.Parameter(torch.eye(dim))
@@ -64,7 +76,9 @@ class OptimalMatching(nn.Module):
         return log_optimal_transport(self.affinity(h0, h1), self.dustbin, self.iters)
 
 
-def mutual_matches(log_assignment: torch.Tensor, threshold: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def mutual_matches(
+    log_assignment: torch.Tensor, threshold: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mutual argmax on the inner block, kept when exp(score) > threshold.
 
     Returns matches0 (B, M), matches1 (B, N) (index or -1) and their scores.

@@ -3,12 +3,12 @@
 similarities, Needleman-Wunsch over the ordered samples of each candidate and of the
 candidate reversed, and a mutual cross-check.
 """
+
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
-import torch
 
 from ..registry import merge_config
 from .dense import DenseFeatures
@@ -23,8 +23,9 @@ def needleman_wunsch(scores: np.ndarray, gap: float = 0.0) -> np.ndarray:
     G[..., 0, :] = -gap * np.arange(m + 1)
     for i in range(n):
         for j in range(m):
-            G[..., i + 1, j + 1] = np.maximum(np.maximum(G[..., i + 1, j] - gap, G[..., i, j + 1] - gap),
-                                              G[..., i, j] + s[..., i, j])
+            G[..., i + 1, j + 1] = np.maximum(
+                np.maximum(G[..., i + 1, j] - gap, G[..., i, j + 1] - gap), G[..., i, j] + s[..., i, j]
+            )
     return G[..., n, m]
 
 
@@ -52,8 +53,11 @@ class Sold2LineMatcher:
         "sample_mode": None,  # descriptor sampling mode; None = the features' own
     }
     conf_ranges: dict[str, tuple[float, float]] = {
-        "num_samples": (2, 256), "min_dist_pts": (0.0, 1000.0), "top_k_candidates": (1, 1000),
-        "gap": (-10.0, 10.0), "score_offset": (0.0, 1.0),
+        "num_samples": (2, 256),
+        "min_dist_pts": (0.0, 1000.0),
+        "top_k_candidates": (1, 1000),
+        "gap": (-10.0, 10.0),
+        "score_offset": (0.0, 1.0),
     }
 
     def __init__(self, **config: Any):
@@ -83,8 +87,9 @@ class Sold2LineMatcher:
         b = nw.argmax(1)
         return cand[np.arange(L0), b % k], nw[np.arange(L0), b]
 
-    def match(self, lines0: np.ndarray, feats0: DenseFeatures, lines1: np.ndarray,
-              feats1: DenseFeatures) -> tuple[np.ndarray, np.ndarray]:
+    def match(
+        self, lines0: np.ndarray, feats0: DenseFeatures, lines1: np.ndarray, feats1: DenseFeatures
+    ) -> tuple[np.ndarray, np.ndarray]:
         """-> (matches (K, 2) int64, NW scores (K,) float32)."""
         lines0 = np.asarray(lines0, dtype=np.float64).reshape(-1, 4)
         lines1 = np.asarray(lines1, dtype=np.float64).reshape(-1, 4)
@@ -94,8 +99,9 @@ class Sold2LineMatcher:
         d1, v1 = self._describe(lines1, feats1)
         return self.match_descriptors(d0, v0, d1, v1)
 
-    def match_descriptors(self, d0: np.ndarray, v0: np.ndarray, d1: np.ndarray,
-                          v1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def match_descriptors(
+        self, d0: np.ndarray, v0: np.ndarray, d1: np.ndarray, v1: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Sampled descriptors (L, ns, D) + valid masks (L, ns) -> matches, scores."""
         S = np.einsum("ind,jmd->ijnm", d0, d1)
         S = np.where(v0[:, None, :, None] & v1[None, :, None, :], S, -1.0)

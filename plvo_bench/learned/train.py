@@ -6,6 +6,7 @@ caller's choice and is recorded through ``data_seeds``. Checkpoints every
 ``checkpoint_every`` steps hold model, optimiser, step, curve and RNG states, so an
 interrupted run resumes exactly where it stopped.
 """
+
 from __future__ import annotations
 
 import copy
@@ -54,9 +55,16 @@ DEFAULT_CONF: dict[str, Any] = {
 # Both ends of every number above (plvo_bench.registry.check_range): far outside these a
 # run is a typo, not an experiment (lr 30, 1e12 steps, 0 points per image).
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "seed": (0, 2**63 - 1), "steps": (1, 10_000_000), "lr": (1e-8, 1.0), "batch_pairs": (1, 1024),
-    "max_points": (8, 16384), "loss_balance": (0.0, 1.0), "grad_clip": (0.0, 1e6),
-    "checkpoint_every": (1, 10_000_000), "val_every": (0, 10_000_000), "val_max_pairs": (1, 100_000),
+    "seed": (0, 2**63 - 1),
+    "steps": (1, 10_000_000),
+    "lr": (1e-8, 1.0),
+    "batch_pairs": (1, 1024),
+    "max_points": (8, 16384),
+    "loss_balance": (0.0, 1.0),
+    "grad_clip": (0.0, 1e6),
+    "checkpoint_every": (1, 10_000_000),
+    "val_every": (0, 10_000_000),
+    "val_max_pairs": (1, 100_000),
     "num_threads": (1, 1024),
 }
 
@@ -86,8 +94,10 @@ def pair_tensors(p: MatchPair, max_points: int, rng: np.random.Generator) -> dic
         i1 = np.sort(np.concatenate([partners, extra]).astype(np.int64))
     else:
         i1 = np.arange(len(p.keypoints1))
-    new1 = np.full(len(p.keypoints1), -1, np.int64); new1[i1] = np.arange(len(i1))
-    new0 = np.full(len(p.keypoints0), -1, np.int64); new0[i0] = np.arange(len(i0))
+    new1 = np.full(len(p.keypoints1), -1, np.int64)
+    new1[i1] = np.arange(len(i1))
+    new0 = np.full(len(p.keypoints0), -1, np.int64)
+    new0[i0] = np.arange(len(i0))
 
     def remap(m: np.ndarray, new: np.ndarray) -> np.ndarray:
         m = m.copy()
@@ -100,10 +110,18 @@ def pair_tensors(p: MatchPair, max_points: int, rng: np.random.Generator) -> dic
     def t(a, dtype=torch.float32):
         return torch.as_tensor(np.asarray(a), dtype=dtype)[None]
 
-    return {"keypoints0": t(p.keypoints0[i0]), "scores0": t(p.scores0[i0]), "descriptors0": t(p.descriptors0[i0]),
-            "image_size0": t(p.image_size0), "keypoints1": t(p.keypoints1[i1]), "scores1": t(p.scores1[i1]),
-            "descriptors1": t(p.descriptors1[i1]), "image_size1": t(p.image_size1),
-            "gt_matches0": t(m0, torch.long), "gt_matches1": t(m1, torch.long)}
+    return {
+        "keypoints0": t(p.keypoints0[i0]),
+        "scores0": t(p.scores0[i0]),
+        "descriptors0": t(p.descriptors0[i0]),
+        "image_size0": t(p.image_size0),
+        "keypoints1": t(p.keypoints1[i1]),
+        "scores1": t(p.scores1[i1]),
+        "descriptors1": t(p.descriptors1[i1]),
+        "image_size1": t(p.image_size1),
+        "gt_matches0": t(m0, torch.long),
+        "gt_matches1": t(m1, torch.long),
+    }
 
 
 def _resumable(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -144,13 +162,23 @@ def evaluate(model: torch.nn.Module, pairs: Sequence[MatchPair], max_points: int
             tp += int(((pred == gt) & (pred >= 0) & known).sum())
             n_pred += int(((pred >= 0) & known).sum())
             n_gt += int((gt >= 0).sum())
-    return {"loss": float(np.mean(losses)) if losses else float("nan"),
-            "precision": tp / max(n_pred, 1), "recall": tp / max(n_gt, 1)}
+    return {
+        "loss": float(np.mean(losses)) if losses else float("nan"),
+        "precision": tp / max(n_pred, 1),
+        "recall": tp / max(n_gt, 1),
+    }
 
 
-def train_matcher(net: str, config: dict[str, Any] | None, data_pairs: Sequence[MatchPair], out_dir: str | Path,
-                  resume: bool = True, progress: bool = True, data_seeds: dict[str, Any] | None = None,
-                  val_pairs: Sequence[MatchPair] | None = None) -> dict[str, Any]:
+def train_matcher(
+    net: str,
+    config: dict[str, Any] | None,
+    data_pairs: Sequence[MatchPair],
+    out_dir: str | Path,
+    resume: bool = True,
+    progress: bool = True,
+    data_seeds: dict[str, Any] | None = None,
+    val_pairs: Sequence[MatchPair] | None = None,
+) -> dict[str, Any]:
     """Train the 'points' or 'lines' network; returns the record also written to
     ``out_dir/record.json`` (final weights: ``out_dir/model.pt``)."""
     cfg = merge_config("train_matcher", DEFAULT_CONF, config, ranges=CONF_RANGES)
@@ -177,19 +205,34 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
     if resume and ckpt.exists():
         st = load_torch_file(ckpt)  # weights_only: a checkpoint cannot run code
         if st["net"] != net or _resumable(st["config"]) != _resumable(cfg):
-            raise ConfigError(f"{ckpt}: checkpoint was written for net={st['net']!r} with another config; "
-                              "use a new out_dir or resume=False")
-        model.load_state_dict(st["model"]); opt.load_state_dict(st["optim"])
+            raise ConfigError(
+                f"{ckpt}: checkpoint was written for net={st['net']!r} with another config; "
+                "use a new out_dir or resume=False"
+            )
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["optim"])
         step, curve, elapsed = st["step"], st["curve"], st["elapsed_s"]
         val_curve = st.get("val_curve", [])
-        rng.bit_generator.state = st["np_rng"]; torch.set_rng_state(st["torch_rng"])
+        rng.bit_generator.state = st["np_rng"]
+        torch.set_rng_state(st["torch_rng"])
 
     def record() -> dict[str, Any]:
-        return {"net": net, "config": cfg, "model_config": model.conf,
-                "data": {"n_pairs": len(data_pairs), "seeds": data_seeds,
-                         "n_positive": int(sum(p.n_positive for p in data_pairs))},
-                "step": step, "curve": curve, "val_curve": val_curve, "elapsed_s": elapsed,
-                "torch": torch.__version__, "threads": torch.get_num_threads()}
+        return {
+            "net": net,
+            "config": cfg,
+            "model_config": model.conf,
+            "data": {
+                "n_pairs": len(data_pairs),
+                "seeds": data_seeds,
+                "n_positive": int(sum(p.n_positive for p in data_pairs)),
+            },
+            "step": step,
+            "curve": curve,
+            "val_curve": val_curve,
+            "elapsed_s": elapsed,
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+        }
 
     val_sub = list(val_pairs or [])
     if len(val_sub) > cfg["val_max_pairs"]:  # a fixed, evenly spread subset: comparable points on the curve
@@ -216,21 +259,42 @@ def _train(net, cfg, data_pairs, out, resume, progress, data_seeds, val_pairs) -
         elapsed += time.perf_counter() - t0
         curve.append([step, total])
         if bar is not None:
-            bar.update(1); bar.set_postfix(loss=f"{total:.3f}")
+            bar.update(1)
+            bar.set_postfix(loss=f"{total:.3f}")
         if val_sub and cfg["val_every"] and step % cfg["val_every"] == 0:
             v = evaluate(model, val_sub)
             val_curve.append([step, v["loss"], v["precision"], v["recall"]])
             model.train()
         if step % cfg["checkpoint_every"] == 0 or step == cfg["steps"]:
-            _save(ckpt, {"net": net, "config": cfg, "model": model.state_dict(), "optim": opt.state_dict(),
-                         "step": step, "curve": curve, "elapsed_s": elapsed, "val_curve": val_curve,
-                         "np_rng": copy.deepcopy(rng.bit_generator.state), "torch_rng": torch.get_rng_state()})
+            _save(
+                ckpt,
+                {
+                    "net": net,
+                    "config": cfg,
+                    "model": model.state_dict(),
+                    "optim": opt.state_dict(),
+                    "step": step,
+                    "curve": curve,
+                    "elapsed_s": elapsed,
+                    "val_curve": val_curve,
+                    "np_rng": copy.deepcopy(rng.bit_generator.state),
+                    "torch_rng": torch.get_rng_state(),
+                },
+            )
     if bar is not None:
         bar.close()
     rec = record()
     if val_pairs:
         rec["val"] = evaluate(model, val_pairs)
-    _save(out / "model.pt", {"net": net, "model": {k: v.cpu() for k, v in model.state_dict().items()}, "model_config": model.conf,
-                             "lpoints": cfg["lpoints"], "vote": cfg["vote"]})
+    _save(
+        out / "model.pt",
+        {
+            "net": net,
+            "model": {k: v.cpu() for k, v in model.state_dict().items()},
+            "model_config": model.conf,
+            "lpoints": cfg["lpoints"],
+            "vote": cfg["vote"],
+        },
+    )
     (out / "record.json").write_text(json.dumps(rec, indent=1))
     return rec

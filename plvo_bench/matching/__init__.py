@@ -5,6 +5,7 @@ Keypoints (points) or described Lines (lines) and ``allowed`` an optional (Na, N
 gate. Learned matchers (plvo_bench.learned) register into these registries and may use
 ``context`` (e.g. ``image0``, ``image1``).
 """
+
 from __future__ import annotations
 
 from ..registry import Registry

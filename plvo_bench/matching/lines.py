@@ -5,6 +5,7 @@ and length, so pairs whose direction differs by more than ``max_angle_deg`` or w
 length ratio is below ``min_length_ratio`` are gated out before the nearest-neighbour
 search (they cannot win the ratio test either).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -18,10 +19,11 @@ from .types import Matches
 
 
 class LineNN:
-    default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0,
-                    "min_length_ratio": 0.4}
+    default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0, "min_length_ratio": 0.4}
     conf_ranges = {
-        "ratio": (0.0, 1.0), "max_distance": (0.0, 1e6), "max_angle_deg": (0.0, 180.0),
+        "ratio": (0.0, 1.0),
+        "max_distance": (0.0, 1e6),
+        "max_angle_deg": (0.0, 180.0),
         "min_length_ratio": (0.0, 1.0),
     }
 

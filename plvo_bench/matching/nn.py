@@ -4,6 +4,7 @@ Shared by the point and line matchers. OpenCV's brute-force matcher does the dis
 work (SIMD Hamming / L2); an optional boolean ``allowed`` (N0, N1) mask encodes geometric
 gates (epipolar rows, angle consistency) so gated pairs never compete in the ratio test.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -14,8 +15,15 @@ from .types import Matches
 _MAX_DIST = {"binary": 256.0, "float": 2.0}
 
 
-def nn_match(d0: np.ndarray, d1: np.ndarray, kind: str, ratio: float = 0.8, mutual: bool = True,
-             max_distance: float | None = None, allowed: np.ndarray | None = None) -> Matches:
+def nn_match(
+    d0: np.ndarray,
+    d1: np.ndarray,
+    kind: str,
+    ratio: float = 0.8,
+    mutual: bool = True,
+    max_distance: float | None = None,
+    allowed: np.ndarray | None = None,
+) -> Matches:
     if len(d0) == 0 or len(d1) == 0:
         return Matches.empty()
     norm = cv2.NORM_HAMMING if kind == "binary" else cv2.NORM_L2
@@ -27,7 +35,6 @@ def nn_match(d0: np.ndarray, d1: np.ndarray, kind: str, ratio: float = 0.8, mutu
     j, dist, ok = _best2(bf, d0, d1, mask, ratio) if ratio < 1.0 else _best(bf, d0, d1, mask)
     if mutual:
         jb, _, okb = _best(bf, d1, d0, None if allowed is None else allowed.T.astype(np.uint8).copy())
-        back = np.full(len(d0), -1)
         valid = np.where(okb)[0]
         back_ok = np.zeros(len(d1), bool)
         back_ok[valid] = True
@@ -76,8 +83,16 @@ def pair_distances(d0: np.ndarray, d1: np.ndarray, i: np.ndarray, j: np.ndarray,
     return np.sqrt((diff * diff).sum(axis=1)).astype(np.float64)
 
 
-def sparse_nn_match(d0: np.ndarray, d1: np.ndarray, i: np.ndarray, j: np.ndarray, kind: str,
-                    ratio: float = 0.8, mutual: bool = True, max_distance: float | None = None) -> Matches:
+def sparse_nn_match(
+    d0: np.ndarray,
+    d1: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    kind: str,
+    ratio: float = 0.8,
+    mutual: bool = True,
+    max_distance: float | None = None,
+) -> Matches:
     """:func:`nn_match` restricted to candidate pairs (i[k], j[k]): same rules (ratio test
     among a query's candidates, a lone candidate is unambiguous, mutual check), but only the
     listed distances are computed. For sparse gates (stereo rows) this is far cheaper than

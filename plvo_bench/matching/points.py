@@ -1,4 +1,5 @@
 """Point matcher: mutual nearest neighbour + ratio test (Hamming for binary, L2 for float)."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -14,14 +15,14 @@ from .types import Matches
 class MutualNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
     conf_ranges = {
-        "ratio": (0.0, 1.0), "max_distance": (0.0, 1e6),
+        "ratio": (0.0, 1.0),
+        "max_distance": (0.0, 1e6),
     }
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
-    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None,
-                 **context) -> Matches:
+    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None, **context) -> Matches:
         if kp0.desc_kind != kp1.desc_kind:
             raise ValueError(f"cannot match {kp0.desc_kind} against {kp1.desc_kind} descriptors")
         c = self.conf

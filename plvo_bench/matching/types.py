@@ -1,4 +1,5 @@
 """Plain data produced by matchers."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

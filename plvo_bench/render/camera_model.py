@@ -29,6 +29,7 @@ The primary output is a mono sensor (Rec. 709 luminance, noise drawn on it); RGB
 optional and draws its own per-channel noise. The same HDR, condition, exposure and rng
 state give the same bytes.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -125,8 +126,14 @@ def exposed(hdr_rgb: np.ndarray, cond: ConditionSpec, exp: Exposure) -> np.ndarr
     return bloom(hdr_rgb * exp.scale(cond), cond.bloom_strength, cond.bloom_radius_px, cond.bloom_threshold)
 
 
-def apply_camera_model(hdr_rgb: np.ndarray, cond: ConditionSpec, rng: np.random.Generator | None,
-                       exposure: Exposure | None = None, *, rgb: bool = False) -> CameraImage:
+def apply_camera_model(
+    hdr_rgb: np.ndarray,
+    cond: ConditionSpec,
+    rng: np.random.Generator | None,
+    exposure: Exposure | None = None,
+    *,
+    rgb: bool = False,
+) -> CameraImage:
     """Radiance -> camera image; ``exposure=None`` meters it; ``rng=None`` switches noise off."""
     hdr = np.asarray(hdr_rgb, np.float32)
     if hdr.ndim != 3 or hdr.shape[2] < 3:

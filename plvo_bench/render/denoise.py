@@ -16,6 +16,7 @@ Modes (``ConditionSpec.denoiser``):
 OIDN's CPU filter is deterministic for the same input (tested: same bytes), so a frame
 re-rendered after an interruption is byte-identical.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,13 +32,15 @@ def effective_mode(mode: str, integrator: str) -> str:
     return "color" if mode == "aux" and integrator != "plvo" else mode
 
 
-def denoise(hdr: np.ndarray, mode: str, albedo: np.ndarray | None = None,
-            normal: np.ndarray | None = None) -> np.ndarray:
+def denoise(
+    hdr: np.ndarray, mode: str, albedo: np.ndarray | None = None, normal: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W, 3) float32 linear radiance -> denoised radiance of the same shape."""
     if mode not in MODES:
         raise RenderError(f"denoiser must be one of {', '.join(MODES)}, got {mode!r}")
-    x = np.ascontiguousarray(np.nan_to_num(np.asarray(hdr, np.float32)[..., :3], nan=0.0,
-                                           posinf=0.0, neginf=0.0).clip(0.0, None))
+    x = np.ascontiguousarray(
+        np.nan_to_num(np.asarray(hdr, np.float32)[..., :3], nan=0.0, posinf=0.0, neginf=0.0).clip(0.0, None)
+    )
     if mode == "off":
         return x
     # pyoidn imports torch at its top (~1.4 s): loaded on the first denoised frame, not by

@@ -37,6 +37,7 @@ It is a Python integrator traced into the same LLVM/CUDA kernel as Mitsuba's own
 needs a JIT variant; on ``scalar_rgb`` (called per sample from C++) use Mitsuba's
 integrators (``render.integrator = "mitsuba"``).
 """
+
 from __future__ import annotations
 
 # Module-level imports (not inside _make_class): @dr.syntax recompiles ``sample`` against the

@@ -4,6 +4,7 @@ ENVIRONMENT.md: repeated ``load_dict`` leaks memory and re-JITs kernels, so each
 renderer loads its scene exactly once; frames only move sensors, dynamic meshes and
 actor-attached lights through ``params.update()``.
 """
+
 from __future__ import annotations
 
 import logging
@@ -16,8 +17,14 @@ import numpy as np
 from ..conventions import StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.types import World
-from .scene import (SENSOR_IDS, BuiltScene, TextureProvider, build_condition_scene,
-                    build_geometry_scene, shape_index_table)
+from .scene import (
+    SENSOR_IDS,
+    BuiltScene,
+    TextureProvider,
+    build_condition_scene,
+    build_geometry_scene,
+    shape_index_table,
+)
 from .variant import RenderError, VariantChoice, select_variant
 
 log = logging.getLogger(__name__)
@@ -54,8 +61,10 @@ def resolve_integrator(requested: str, variant: VariantChoice) -> str:
     if requested == "auto":
         return "mitsuba" if variant.name.startswith("scalar") else "plvo"
     if requested == "plvo" and variant.name.startswith("scalar"):
-        raise RenderError("render.integrator = 'plvo' needs a JIT variant (llvm_ad_rgb or cuda_ad_rgb); "
-                          f"{variant.name} is active: use 'mitsuba' or install libLLVM >= 16")
+        raise RenderError(
+            "render.integrator = 'plvo' needs a JIT variant (llvm_ad_rgb or cuda_ad_rgb); "
+            f"{variant.name} is active: use 'mitsuba' or install libLLVM >= 16"
+        )
     return requested
 
 
@@ -74,8 +83,7 @@ class StereoGT:
 
 def render_seed(seed: int, frame_index: int, camera: int) -> int:
     """Deterministic 32-bit Mitsuba seed from (scenario seed, frame, camera)."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)])
-               .generate_state(1)[0])
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)]).generate_state(1)[0])
 
 
 def frame_index_from_time(t: float) -> int:
@@ -151,8 +159,10 @@ class _TraverseScene:
         for T in (T_world_left, rig.right_pose(T_world_left)):
             c = np.asarray(T)[:3, 3]
             if np.any(c <= box[0]) or np.any(c >= box[1]):
-                raise RenderError(f"camera at {c.round(2).tolist()} is outside the fog volume "
-                                  f"{box.round(1).tolist()}: enlarge world.bounds")
+                raise RenderError(
+                    f"camera at {c.round(2).tolist()} is outside the fog volume "
+                    f"{box.round(1).tolist()}: enlarge world.bounds"
+                )
 
     def render(self, sensor: str, seed: int, spp: int) -> tuple[np.ndarray, float]:
         import drjit as dr
@@ -168,22 +178,46 @@ class _TraverseScene:
 class ConditionRenderer:
     """Colour HDR stereo frames of one condition; the scene is loaded once."""
 
-    def __init__(self, world: World, rig: StereoRig, condition: ConditionSpec, render_spec: RenderSpec,
-                 *, preview: bool = False, cache_dir: str | Path, seed: int = 0,
-                 texture_provider: TextureProvider | None = None, fog_camera_rays: bool = True):
+    def __init__(
+        self,
+        world: World,
+        rig: StereoRig,
+        condition: ConditionSpec,
+        render_spec: RenderSpec,
+        *,
+        preview: bool = False,
+        cache_dir: str | Path,
+        seed: int = 0,
+        texture_provider: TextureProvider | None = None,
+        fog_camera_rays: bool = True,
+    ):
         self.variant = select_variant(render_spec.variant)
         self.rig, self.condition, self.seed = rig, condition, int(seed)
         self.spp = condition_spp(condition, render_spec, preview=preview)
         self.integrator = resolve_integrator(render_spec.integrator, self.variant)
-        built = build_condition_scene(world, rig, condition, render_spec, spp=self.spp,
-                                      cache_dir=Path(cache_dir), integrator=self.integrator,
-                                      texture_provider=texture_provider, fog_camera_rays=fog_camera_rays)
+        built = build_condition_scene(
+            world,
+            rig,
+            condition,
+            render_spec,
+            spp=self.spp,
+            cache_dir=Path(cache_dir),
+            integrator=self.integrator,
+            texture_provider=texture_provider,
+            fog_camera_rays=fog_camera_rays,
+        )
         self._scene = _TraverseScene(world, built, self.variant)
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)
         self.frame_seconds: list[float] = []  # raw render time per stereo frame
-        log.info("loaded %s scene (%d objects, %d spp) in %.2f s on %s", condition.kind,
-                 len(world.objects), self.spp, self.load_seconds, self.variant.name)
+        log.info(
+            "loaded %s scene (%d objects, %d spp) in %.2f s on %s",
+            condition.kind,
+            len(world.objects),
+            self.spp,
+            self.load_seconds,
+            self.variant.name,
+        )
 
     def render(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> StereoHDR:
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
@@ -194,8 +228,11 @@ class ConditionRenderer:
             arr, dt = self._scene.render(sensor, render_seed(self.seed, fi, cam), self.spp)
             out.append(np.ascontiguousarray(arr[..., :3]))
             # plvo_path appends its AOVs (integrator.AOV_NAMES) after the colour channels
-            aux.append(AuxBuffers(np.ascontiguousarray(arr[..., 3:6]), np.ascontiguousarray(arr[..., 6:9]))
-                       if arr.shape[-1] >= 9 else None)
+            aux.append(
+                AuxBuffers(np.ascontiguousarray(arr[..., 3:6]), np.ascontiguousarray(arr[..., 6:9]))
+                if arr.shape[-1] >= 9
+                else None
+            )
             total += dt
         self.render_seconds += total
         self.frame_seconds.append(total)

@@ -9,6 +9,7 @@ Sun direction convention (used by the drive planner for glare too): the sun sits
 elevation ``sun_elevation_deg`` above the horizon and azimuth ``sun_azimuth_deg``
 measured counter-clockwise from world +x (east) towards +y (north).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -73,6 +74,7 @@ class BuiltScene:
 
 # ----------------------------------------------------------------------------- helpers
 
+
 def sun_direction(cond: ConditionSpec) -> np.ndarray:
     """Unit vector from the scene towards the sun (see module docstring)."""
     el, az = np.radians(cond.sun_elevation_deg), np.radians(cond.sun_azimuth_deg)
@@ -97,10 +99,15 @@ def light_local_transform(light: Light) -> np.ndarray:
 
 def check_rig(rig: StereoRig) -> None:
     K = rig.intrinsics
-    if abs(K.fx - K.fy) > 1e-6 * K.fx or abs(K.cx - (K.width / 2 - 0.5)) > 1e-6 \
-            or abs(K.cy - (K.height / 2 - 0.5)) > 1e-6:
-        raise RenderError(f"camera intrinsics {K}: the renderer needs square pixels and a centred "
-                          "principal point (Intrinsics.from_fov)")
+    if (
+        abs(K.fx - K.fy) > 1e-6 * K.fx
+        or abs(K.cx - (K.width / 2 - 0.5)) > 1e-6
+        or abs(K.cy - (K.height / 2 - 0.5)) > 1e-6
+    ):
+        raise RenderError(
+            f"camera intrinsics {K}: the renderer needs square pixels and a centred "
+            "principal point (Intrinsics.from_fov)"
+        )
 
 
 def _load_texture(path: Path) -> np.ndarray:
@@ -118,8 +125,7 @@ def _load_texture(path: Path) -> np.ndarray:
 class MaterialFactory:
     """One Mitsuba BSDF per world material, shared by all meshes using it."""
 
-    def __init__(self, materials: dict[str, Material], cache_dir: Path,
-                 texture_provider: TextureProvider | None):
+    def __init__(self, materials: dict[str, Material], cache_dir: Path, texture_provider: TextureProvider | None):
         self.materials, self.cache_dir = materials, Path(cache_dir)
         self.texture_provider = texture_provider
         self._bsdfs: dict[str, object] = {}
@@ -135,8 +141,13 @@ class MaterialFactory:
         except (KeyError, ValueError, OSError) as e:
             raise RenderError(f"material {m.name!r}: texture {m.texture!r} failed: {e}") from None
         tex = np.clip(tex, 0.0, 0.95).astype(np.float32)  # albedo 1 would never absorb
-        return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(tex)),
-                "filter_type": "bilinear", "wrap_mode": "repeat", "raw": True}
+        return {
+            "type": "bitmap",
+            "bitmap": mi.Bitmap(np.ascontiguousarray(tex)),
+            "filter_type": "bilinear",
+            "wrap_mode": "repeat",
+            "raw": True,
+        }
 
     def _texture(self, m: Material, color: np.ndarray) -> np.ndarray:
         if self.texture_provider is None:
@@ -161,14 +172,16 @@ class MaterialFactory:
             if m.roughness is None:
                 d = {"type": "diffuse", "reflectance": refl}
             else:
-                d = {"type": "roughplastic", "diffuse_reflectance": refl,
-                     "alpha": float(np.clip(m.roughness, 0.01, 1.0))}
+                d = {
+                    "type": "roughplastic",
+                    "diffuse_reflectance": refl,
+                    "alpha": float(np.clip(m.roughness, 0.01, 1.0)),
+                }
             self._bsdfs[name] = mi.load_dict(d)
         return self._bsdfs[name]
 
 
-def make_mesh(obj: WorldObject, vertices: np.ndarray, *, bsdf=None, emitter=None,
-              with_uv: bool = True):
+def make_mesh(obj: WorldObject, vertices: np.ndarray, *, bsdf=None, emitter=None, with_uv: bool = True):
     """An in-memory ``mi.Mesh`` named after the object (its shape id)."""
     import mitsuba as mi
 
@@ -180,8 +193,14 @@ def make_mesh(obj: WorldObject, vertices: np.ndarray, *, bsdf=None, emitter=None
     uv = obj.uv if with_uv else None
     if len(obj.faces) == 0 or len(vertices) == 0:
         raise RenderError(f"world object {obj.name!r} has no faces or vertices")
-    mesh = mi.Mesh(obj.name, len(vertices), len(obj.faces), props=props,
-                   has_vertex_normals=False, has_vertex_texcoords=uv is not None)
+    mesh = mi.Mesh(
+        obj.name,
+        len(vertices),
+        len(obj.faces),
+        props=props,
+        has_vertex_normals=False,
+        has_vertex_texcoords=uv is not None,
+    )
     p = mi.traverse(mesh)
     p["vertex_positions"] = type(p["vertex_positions"])(np.asarray(vertices, np.float32).ravel())
     p["faces"] = type(p["faces"])(np.asarray(obj.faces, np.uint32).ravel())
@@ -203,20 +222,33 @@ def _sensor(name: str, rig: StereoRig, *, spp: int, gt: bool, medium: bool) -> d
 
     K = rig.intrinsics
     d = {
-        "type": "perspective", "id": name, "fov_axis": "x", "fov": K.hfov_deg,
-        "near_clip": 0.01, "far_clip": 1.0e5,
+        "type": "perspective",
+        "id": name,
+        "fov_axis": "x",
+        "fov": K.hfov_deg,
+        "near_clip": 0.01,
+        "far_clip": 1.0e5,
         # Distinct initial poses matter: Mitsuba merges plugins with identical
         # properties, so two identical sensor dicts would become ONE sensor.
-        "to_world": mi.ScalarTransform4f(mitsuba_to_world(
-            np.eye(4) if name == SENSOR_IDS[0] else rig.T_left_right).tolist()),
+        "to_world": mi.ScalarTransform4f(
+            mitsuba_to_world(np.eye(4) if name == SENSOR_IDS[0] else rig.T_left_right).tolist()
+        ),
         # Box filter for colour too: a real pixel integrates light over its own area
         # (box), keeps edges/lines as sharp as the sensor would see them, and keeps
         # colour pixels aligned with the pixel-centre GT; a gaussian would blur
         # across neighbours.
-        "film": {"type": "hdrfilm", "width": K.width, "height": K.height,
-                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-        "sampler": ({"type": "stratified", "sample_count": 1, "jitter": False} if gt
-                    else {"type": COLOUR_SAMPLER, "sample_count": int(spp)}),
+        "film": {
+            "type": "hdrfilm",
+            "width": K.width,
+            "height": K.height,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
+        "sampler": (
+            {"type": "stratified", "sample_count": 1, "jitter": False}
+            if gt
+            else {"type": COLOUR_SAMPLER, "sample_count": int(spp)}
+        ),
     }
     if medium:
         d["medium"] = {"type": "ref", "id": "fog"}
@@ -240,10 +272,19 @@ def _fog_box(world: World) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- scenes
 
-def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, render: RenderSpec, *,
-                          spp: int, cache_dir: Path, integrator: str = "plvo",
-                          texture_provider: TextureProvider | None = None,
-                          fog_camera_rays: bool = True) -> BuiltScene:
+
+def build_condition_scene(
+    world: World,
+    rig: StereoRig,
+    cond: ConditionSpec,
+    render: RenderSpec,
+    *,
+    spp: int,
+    cache_dir: Path,
+    integrator: str = "plvo",
+    texture_provider: TextureProvider | None = None,
+    fog_camera_rays: bool = True,
+) -> BuiltScene:
     """The scene dict for the colour pass of one condition (not yet loaded).
 
     ``integrator``: ``"plvo"`` (our ``plvo_path``: exact direct light from delta lights,
@@ -271,12 +312,15 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
     for obj in world.objects:
         m = world.materials.get(obj.material)
         emitter = None
-        if m is not None and m.emission is not None and cond.kind in m.emissive_in \
-                and _switched_on(obj, cond):
-            emitter = mi.load_dict({"type": "area", "sampling_weight": AREA_SAMPLING_WEIGHT,
-                                    "radiance": {"type": "rgb", "value": list(map(float, m.emission))}})
-        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0),
-                                bsdf=mats.bsdf(obj.material), emitter=emitter)
+        if m is not None and m.emission is not None and cond.kind in m.emissive_in and _switched_on(obj, cond):
+            emitter = mi.load_dict(
+                {
+                    "type": "area",
+                    "sampling_weight": AREA_SAMPLING_WEIGHT,
+                    "radiance": {"type": "rgb", "value": list(map(float, m.emission))},
+                }
+            )
+        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), bsdf=mats.bsdf(obj.material), emitter=emitter)
         if obj.actor is not None:
             out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
     if not fog:
@@ -288,11 +332,18 @@ def build_condition_scene(world: World, rig: StereoRig, cond: ConditionSpec, ren
     if fog and not ours:
         box = _fog_box(world)
         c, h = box.mean(axis=0), (box[1] - box[0]) / 2
-        d["fog"] = {"type": "homogeneous", "id": "fog", "sigma_t": 3.912 / cond.visibility_m,
-                    "albedo": float(cond.fog_albedo)}
-        d["fog_box"] = {"type": "cube", "bsdf": {"type": "null"},
-                        "interior": {"type": "ref", "id": "fog"},
-                        "to_world": mi.ScalarTransform4f().translate(c.tolist()).scale(h.tolist())}
+        d["fog"] = {
+            "type": "homogeneous",
+            "id": "fog",
+            "sigma_t": 3.912 / cond.visibility_m,
+            "albedo": float(cond.fog_albedo),
+        }
+        d["fog_box"] = {
+            "type": "cube",
+            "bsdf": {"type": "null"},
+            "interior": {"type": "ref", "id": "fog"},
+            "to_world": mi.ScalarTransform4f().translate(c.tolist()).scale(h.tolist()),
+        }
         out.fog_box = box
     out.scene_dict = d
     return out
@@ -305,9 +356,13 @@ def _integrator_dict(integrator: str, cond: ConditionSpec, render: RenderSpec) -
     from .integrator import NAME, register
 
     register()
-    return {"type": NAME, "max_depth": int(render.max_depth), "aux": True,
-            "fog_sigma_t": 3.912 / cond.visibility_m if fog else 0.0,
-            "fog_radiance": float(cond.fog_radiance) if fog else 0.0}
+    return {
+        "type": NAME,
+        "max_depth": int(render.max_depth),
+        "aux": True,
+        "fog_sigma_t": 3.912 / cond.visibility_m if fog else 0.0,
+        "fog_radiance": float(cond.fog_radiance) if fog else 0.0,
+    }
 
 
 # Emissive lamp heads/headlights are there to be *seen*; their spot lights do the lighting,
@@ -343,8 +398,11 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
     s = sun_direction(cond)
     share = SUN_DISK_IRRADIANCE_SHARE if cond.sun_disk_visible else 0.0
     lit_share = 0.0 if visual_disk else share
-    d["sun"] = {"type": "directional", "direction": (-s).tolist(),
-                "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - lit_share)] * 3}}
+    d["sun"] = {
+        "type": "directional",
+        "direction": (-s).tolist(),
+        "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - lit_share)] * 3},
+    }
     if cond.sun_disk_visible:
         # Delta lights are invisible to the camera: a far emissive disk is the visible
         # sun. Its radiance carries `share` of the irradiance so the total stays right.
@@ -353,15 +411,17 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
         dist = 20.0 * float(np.linalg.norm(b[1] - b[0])) + 1000.0
         theta = np.radians(SUN_DISK_ANGULAR_RADIUS_DEG)
         radius = dist * np.tan(theta)
-        solid_angle = np.pi * theta ** 2
+        solid_angle = np.pi * theta**2
         radiance = cond.sun_irradiance * share / solid_angle
         pos = centre + dist * s
         up = [0.0, 0.0, 1.0] if abs(s[2]) < 0.99 else [1.0, 0.0, 0.0]
-        d["sun_disk"] = {"type": "disk",
-                         "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(),
-                                                                     target=centre.tolist(), up=up)
-                         .scale([radius, radius, 1.0]),
-                         "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [radiance] * 3}}}
+        d["sun_disk"] = {
+            "type": "disk",
+            "to_world": mi.ScalarTransform4f()
+            .look_at(origin=pos.tolist(), target=centre.tolist(), up=up)
+            .scale([radius, radius, 1.0]),
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [radiance] * 3}},
+        }
 
 
 def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec) -> None:
@@ -380,8 +440,12 @@ def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec) -> 
         T = T_local if light.actor is None else world.actors[light.actor].pose_at(0.0) @ T_local
         key = f"light_{i}"
         rgb = (np.asarray(light.color, float) * light.intensity * scale).tolist()
-        e = {"type": light.kind, "id": key, "to_world": mi.ScalarTransform4f(T.tolist()),
-             "intensity": {"type": "rgb", "value": rgb}}
+        e = {
+            "type": light.kind,
+            "id": key,
+            "to_world": mi.ScalarTransform4f(T.tolist()),
+            "intensity": {"type": "rgb", "value": rgb},
+        }
         if light.kind == "spot":
             e["cutoff_angle"] = float(light.cutoff_deg)
             e["beam_width"] = float(0.75 * light.cutoff_deg)
@@ -402,8 +466,7 @@ def build_geometry_scene(world: World, rig: StereoRig) -> BuiltScene:
         d[name] = _sensor(name, rig, spp=1, gt=True, medium=False)
     for obj in world.objects:
         if obj.instance_id < 1 or obj.instance_id > 65535:
-            raise RenderError(f"world object {obj.name!r}: instance_id must be in [1, 65535], "
-                              f"got {obj.instance_id}")
+            raise RenderError(f"world object {obj.name!r}: instance_id must be in [1, 65535], got {obj.instance_id}")
         d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), with_uv=False)
         if obj.actor is not None:
             out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
@@ -429,4 +492,3 @@ def shape_index_table(scene, instance_of: dict[str, int]) -> np.ndarray:
     for v, sh in zip(values, shapes):
         lut[v] = instance_of.get(sh.id(), 0)
     return lut
-

@@ -9,6 +9,7 @@ cached for the process.
 Precedence: the environment variable ``PLVO_MITSUBA_VARIANT`` overrides the
 scenario's ``render.variant``; ``auto`` walks the order above.
 """
+
 from __future__ import annotations
 
 import functools
@@ -81,8 +82,13 @@ def probe_variant(name: str) -> tuple[bool, str]:
     if name == "cuda_ad_rgb" and not gpu_present():
         return False, "no GPU present"
     try:
-        r = subprocess.run([sys.executable, "-c", _PROBE, name], capture_output=True,
-                           text=True, timeout=PROBE_TIMEOUT_S, env=dict(os.environ))
+        r = subprocess.run(
+            [sys.executable, "-c", _PROBE, name],
+            capture_output=True,
+            text=True,
+            timeout=PROBE_TIMEOUT_S,
+            env=dict(os.environ),
+        )
     except subprocess.TimeoutExpired:
         return False, f"probe timed out after {PROBE_TIMEOUT_S:.0f} s"
     if r.returncode == 0 and r.stdout.strip().endswith("OK"):
@@ -99,8 +105,10 @@ def select_variant(requested: str = "auto") -> VariantChoice:
     value, source = resolve_request(requested)
     if _CHOSEN is not None:
         if value not in ("auto", _CHOSEN.name):
-            raise RenderError(f"{source}: variant {value!r} requested, but this process already "
-                              f"uses {_CHOSEN.name!r} (Mitsuba variants cannot be mixed)")
+            raise RenderError(
+                f"{source}: variant {value!r} requested, but this process already "
+                f"uses {_CHOSEN.name!r} (Mitsuba variants cannot be mixed)"
+            )
         return _CHOSEN
     current = mi.variant()
     if current is not None and value in ("auto", current):
@@ -126,8 +134,10 @@ def select_variant(requested: str = "auto") -> VariantChoice:
         if choice is None:
             choice = VariantChoice("scalar_rgb", "auto: " + "; ".join(notes + ["scalar_rgb: fallback"]))
     if current is not None and current != choice.name:
-        raise RenderError(f"Mitsuba variant {current!r} was set before plvo_bench chose "
-                          f"{choice.name!r}; set {ENV_VAR}={current} or avoid setting it elsewhere")
+        raise RenderError(
+            f"Mitsuba variant {current!r} was set before plvo_bench chose "
+            f"{choice.name!r}; set {ENV_VAR}={current} or avoid setting it elsewhere"
+        )
     mi.set_variant(choice.name)
     _CHOSEN = choice
     log.info("Mitsuba variant %s (%s)", choice.name, choice.reason)

@@ -1,4 +1,5 @@
 """Small geometric pieces of the VO: pose increments, point/line residuals, 3D line fit."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -137,8 +138,8 @@ def _proj_jac(K: Intrinsics, pc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     zs = np.where(z > 1e-6, z, 1e-6)
     u, v = K.fx * x / zs + K.cx, K.fy * y / zs + K.cy
     dproj = np.zeros((len(pc), 2, 3))
-    dproj[:, 0, 0], dproj[:, 0, 2] = K.fx / zs, -K.fx * x / zs ** 2
-    dproj[:, 1, 1], dproj[:, 1, 2] = K.fy / zs, -K.fy * y / zs ** 2
+    dproj[:, 0, 0], dproj[:, 0, 2] = K.fx / zs, -K.fx * x / zs**2
+    dproj[:, 1, 1], dproj[:, 1, 2] = K.fy / zs, -K.fy * y / zs**2
     # p' = R(w) p + v at w = v = 0: dp'/dw = -[p]_x, dp'/dv = I
     dp = np.zeros((len(pc), 3, 6))
     dp[:, 0, 1], dp[:, 0, 2] = z, -y

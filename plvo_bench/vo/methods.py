@@ -41,6 +41,7 @@ method is about to run; listing methods (:func:`find_method`, :func:`list_method
 imports it. Outside packages may still register methods in Python (:func:`register_method`,
 the plug-in API of :mod:`plvo_bench.plugins`).
 """
+
 from __future__ import annotations
 
 import copy
@@ -67,9 +68,18 @@ MASKS = ("none", "gt")
 COMPONENTS = ("point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher")
 LEADERBOARD_KINDS = ("points", "lines")
 # a method table's keys with their defaults, whose types merge_config checks ("" = unset)
-METHOD_FIELDS: dict[str, Any] = {"description": "", **dict.fromkeys(COMPONENTS, ""), "mode": "both", "conf": {},
-                                 "modules": [], "runner": "", "requires": [], "masks": list(MASKS),
-                                 "report_note": "", "stochastic": False}
+METHOD_FIELDS: dict[str, Any] = {
+    "description": "",
+    **dict.fromkeys(COMPONENTS, ""),
+    "mode": "both",
+    "conf": {},
+    "modules": [],
+    "runner": "",
+    "requires": [],
+    "masks": list(MASKS),
+    "report_note": "",
+    "stochastic": False,
+}
 SUITE_FIELDS: dict[str, Any] = {"modes": [], "mask": ""}
 _MODULE_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 _REF_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
@@ -121,8 +131,10 @@ class MethodSpec:
     def check_mode(self, mode: str) -> None:
         """Whether the VO pipeline can run this method in ``mode``."""
         if self.external:
-            raise MethodError(f"method '{self.name}' is an external peer (runner {self.runner}): run it "
-                              "with 'plvo-bench run' (harness.run.run_method), not the VO pipeline")
+            raise MethodError(
+                f"method '{self.name}' is an external peer (runner {self.runner}): run it "
+                "with 'plvo-bench run' (harness.run.run_method), not the VO pipeline"
+            )
         problem = self._mode_problem(mode)
         if problem:
             raise MethodError(f"method '{self.name}' {problem}")
@@ -150,6 +162,7 @@ _METHODS: dict[str, MethodSpec] = {}
 
 # ----------------------------------------------------------------------------- one method table
 
+
 def method_from_table(name: str, table: dict, source: str = "<methods>") -> MethodSpec:
     """A :class:`MethodSpec` from a table of :data:`METHOD_FIELDS` keys, checked strictly.
     ``None`` values (Python callers) mean unset."""
@@ -160,18 +173,29 @@ def method_from_table(name: str, table: dict, source: str = "<methods>") -> Meth
     t = merge_config(where, METHOD_FIELDS, {k: v for k, v in table.items() if v is not None}, MethodError)
     for key, rule in (("modules", _MODULE_RE), ("requires", _MODULE_RE), ("masks", None)):
         _check_strings(where, key, t[key], rule)
-    spec = MethodSpec(name, t["description"], **{c: t[c] or None for c in COMPONENTS}, mode=t["mode"],
-                      conf=t["conf"], modules=tuple(t["modules"]), runner=t["runner"] or None,
-                      requires=tuple(t["requires"]), masks=tuple(t["masks"]), report_note=t["report_note"] or None,
-                      stochastic=t["stochastic"])
+    spec = MethodSpec(
+        name,
+        t["description"],
+        **{c: t[c] or None for c in COMPONENTS},
+        mode=t["mode"],
+        conf=t["conf"],
+        modules=tuple(t["modules"]),
+        runner=t["runner"] or None,
+        requires=tuple(t["requires"]),
+        masks=tuple(t["masks"]),
+        report_note=t["report_note"] or None,
+        stochastic=t["stochastic"],
+    )
     _validate(spec, where)
     return spec
 
 
 def _check_name(name: object, source: str) -> None:
     if not isinstance(name, str) or NAME_RE.fullmatch(name) is None:
-        raise MethodError(f"{source}: method name {_short(repr(name))}: expected 1-64 characters of letters, "
-                          "digits, '.', '_', '+' or '-', starting with a letter or digit")
+        raise MethodError(
+            f"{source}: method name {_short(repr(name))}: expected 1-64 characters of letters, "
+            "digits, '.', '_', '+' or '-', starting with a letter or digit"
+        )
 
 
 def _check_strings(where: str, key: str, values: list, rule: re.Pattern | None) -> None:
@@ -201,6 +225,7 @@ def _validate(spec: MethodSpec, where: str) -> None:
 
 
 # ----------------------------------------------------------------------------- registry
+
 
 def register_method(spec: MethodSpec) -> MethodSpec:
     if spec.name in _METHODS:
@@ -343,16 +368,19 @@ def parse_set(text: str) -> Layer:
     try:
         probe = tomllib.loads(f"{key} = 0")
     except tomllib.TOMLDecodeError:
-        raise MethodError(f"{where}: key {_short(repr(key))}: expected a TOML dotted key "
-                          "(quote names with '+': methods.\"orb+lsd-lbd\".mode)") from None
+        raise MethodError(
+            f"{where}: key {_short(repr(key))}: expected a TOML dotted key "
+            "(quote names with '+': methods.\"orb+lsd-lbd\".mode)"
+        ) from None
     section = next(iter(probe))
     if not isinstance(probe[section], dict):
         raise MethodError(f"{where}: key {_short(repr(key))}: expected SECTION.KEY, e.g. methods.orb.mode")
     try:
         data = tomllib.loads(f"{key} = {value}")
     except tomllib.TOMLDecodeError:
-        raise MethodError(f"{where}: value {_short(repr(value))}: expected a TOML value "
-                          f"(a string needs quotes: {key}='\"{value}\"')") from None
+        raise MethodError(
+            f"{where}: value {_short(repr(value))}: expected a TOML value (a string needs quotes: {key}='\"{value}\"')"
+        ) from None
     return f"--set {text}", data
 
 
@@ -363,8 +391,9 @@ def _build(layers: Iterable[Layer], sources: tuple[str, ...]) -> MethodsConfig:
     for source, data in layers:
         unknown = [k for k in data if k not in SECTIONS]
         if unknown:
-            raise MethodError(f"{source}: unknown section '{_short(str(unknown[0]))}'; "
-                              f"expected one of {', '.join(SECTIONS)}")
+            raise MethodError(
+                f"{source}: unknown section '{_short(str(unknown[0]))}'; expected one of {', '.join(SECTIONS)}"
+            )
         for name, table in _named_tables(data, "methods", source).items():
             _check_name(name, source)
             merge_config(f"{source}: method '{name}'", METHOD_FIELDS, table, MethodError)  # keys + types now
@@ -374,15 +403,21 @@ def _build(layers: Iterable[Layer], sources: tuple[str, ...]) -> MethodsConfig:
             suite[name] = {**suite.get(name, {}), **table}
         _add_rows(rows, data.get("leaderboard", {}), source)
     specs = {n: method_from_table(n, t, src) for n, (t, src) in methods.items()}
-    return MethodsConfig(specs, tuple(_suite_entry(n, e) for n, e in suite.items()),
-                         tuple(rows["points"].items()), tuple(rows["lines"].items()), sources)
+    return MethodsConfig(
+        specs,
+        tuple(_suite_entry(n, e) for n, e in suite.items()),
+        tuple(rows["points"].items()),
+        tuple(rows["lines"].items()),
+        sources,
+    )
 
 
 def _named_tables(data: dict, section: str, source: str) -> dict[str, dict]:
     tables = data.get(section, {})
     if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
-        raise MethodError(f"{source}: section '{section}': expected tables [{section}.NAME], "
-                          f"got {_short(repr(tables))}")
+        raise MethodError(
+            f"{source}: section '{section}': expected tables [{section}.NAME], got {_short(repr(tables))}"
+        )
     return tables
 
 
@@ -406,8 +441,9 @@ def _check_suite_entry(name: str, table: dict, source: str) -> None:
     where = f"{source}: suite entry '{_short(str(name))}'"
     t = merge_config(where, SUITE_FIELDS, table, MethodError)
     if any(m not in MODES for m in t["modes"]) or len(set(t["modes"])) < len(t["modes"]):
-        raise MethodError(f"{where}: key 'modes': expected distinct modes of {', '.join(MODES)}, "
-                          f"got {_short(repr(t['modes']))}")
+        raise MethodError(
+            f"{where}: key 'modes': expected distinct modes of {', '.join(MODES)}, got {_short(repr(t['modes']))}"
+        )
     if t["mask"] not in ("", *MASKS):
         raise MethodError(f"{where}: key 'mask': expected one of {', '.join(MASKS)}, got {_short(repr(t['mask']))}")
 
@@ -421,8 +457,10 @@ def _add_rows(rows: dict[str, dict[str, str]], table: Any, source: str) -> None:
     for kind, labels in table.items():
         for method, label in labels.items():
             if not isinstance(label, str) or not label.strip():
-                raise MethodError(f"{source}: leaderboard.{kind}: key '{_short(method)}': expected a row "
-                                  f"label (a non-empty string), got {_short(repr(label))}")
+                raise MethodError(
+                    f"{source}: leaderboard.{kind}: key '{_short(method)}': expected a row "
+                    f"label (a non-empty string), got {_short(repr(label))}"
+                )
             rows[kind][method] = label
 
 

@@ -19,6 +19,7 @@ Text format (what ORB-SLAM's ``loadFromTextFile`` parses):
 
 A vocabulary trained here is *not* the stock ORBvoc.txt; results must say so.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -65,10 +66,12 @@ class VocabConfig:
             raise VocabularyError(f"vocabulary levels: expected 1..10, got {self.levels}")
         if self.max_features_per_image < 1:
             raise VocabularyError(
-                f"vocabulary max_features_per_image: expected >= 1, got {self.max_features_per_image}")
+                f"vocabulary max_features_per_image: expected >= 1, got {self.max_features_per_image}"
+            )
 
 
 # ----------------------------------------------------------------------------- descriptors
+
 
 def orb_descriptors(image: np.ndarray, cfg: VocabConfig) -> np.ndarray:
     """(M, 32) uint8 ORB descriptors of one grayscale uint8 image."""
@@ -77,8 +80,12 @@ def orb_descriptors(image: np.ndarray, cfg: VocabConfig) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     if img.dtype != np.uint8:
         raise VocabularyError(f"vocabulary training image: expected uint8, got {img.dtype}")
-    orb = cv2.ORB_create(nfeatures=cfg.max_features_per_image, scaleFactor=cfg.scale_factor,
-                         nlevels=cfg.n_levels, fastThreshold=cfg.fast_threshold)
+    orb = cv2.ORB_create(
+        nfeatures=cfg.max_features_per_image,
+        scaleFactor=cfg.scale_factor,
+        nlevels=cfg.n_levels,
+        fastThreshold=cfg.fast_threshold,
+    )
     _, desc = orb.detectAndCompute(img, None)
     return np.zeros((0, DESC_BYTES), np.uint8) if desc is None else desc
 
@@ -93,6 +100,7 @@ def _hamming(bits: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- k-majority
+
 
 def _seed_centres(bits: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """k-means++ seeding under Hamming distance (as DBoW2 does)."""
@@ -207,12 +215,12 @@ def set_idf_weights(nodes: list[Node], per_image_desc: list[np.ndarray]) -> None
 
 # ----------------------------------------------------------------------------- text format
 
+
 def format_vocabulary(nodes: list[Node], cfg: VocabConfig) -> str:
     lines = [f"{cfg.k} {cfg.levels}  {SCORING_L1} {WEIGHTING_TF_IDF}"]
     for node in nodes[1:]:
         desc = np.packbits(node.bits.astype(np.uint8))
-        lines.append(f"{node.parent} {int(node.is_leaf)} {' '.join(map(str, desc.tolist()))} "
-                     f"{node.weight:.17g}")
+        lines.append(f"{node.parent} {int(node.is_leaf)} {' '.join(map(str, desc.tolist()))} {node.weight:.17g}")
     return "\n".join(lines)  # no trailing newline: see module docstring
 
 
@@ -257,21 +265,30 @@ def parse_vocabulary(path: str | os.PathLike) -> ParsedVocabulary:
             raise VocabularyError(f"{path}: line {ln}: parent {parent} is marked as a leaf")
         parents.append(parent)
         leaf.append(f[1] == "1")
-        descs.append([int(x) for x in f[2:2 + DESC_BYTES]])
+        descs.append([int(x) for x in f[2 : 2 + DESC_BYTES]])
         weights.append(float(f[-1]))
     descriptors = np.asarray(descs, dtype=np.int64)
     if descriptors.size and (descriptors.min() < 0 or descriptors.max() > 255):
         raise VocabularyError(f"{path}: descriptor bytes outside 0..255")
-    return ParsedVocabulary(k, levels, scoring, weighting, np.asarray(parents, np.int64),
-                            np.asarray(leaf, bool), descriptors.astype(np.uint8).reshape(-1, DESC_BYTES),
-                            np.asarray(weights, np.float64))
+    return ParsedVocabulary(
+        k,
+        levels,
+        scoring,
+        weighting,
+        np.asarray(parents, np.int64),
+        np.asarray(leaf, bool),
+        descriptors.astype(np.uint8).reshape(-1, DESC_BYTES),
+        np.asarray(weights, np.float64),
+    )
 
 
 # ----------------------------------------------------------------------------- public API
 
+
 def default_cache_dir() -> Path:
     root = os.environ.get("PLVO_BENCH_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "plvo-bench")
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "plvo-bench"
+    )
     return Path(root) / "orbvocab"
 
 
@@ -281,9 +298,17 @@ def vocab_info(path: str | os.PathLike) -> dict:
     return json.loads(side.read_text()) if side.exists() else {}
 
 
-def train_vocabulary(images: Iterable[np.ndarray], *, k: int = 10, levels: int = 2, seed: int = 0,
-                     max_features_per_image: int = 1000, out_path: str | os.PathLike | None = None,
-                     cache_dir: str | os.PathLike | None = None, progress=None) -> Path:
+def train_vocabulary(
+    images: Iterable[np.ndarray],
+    *,
+    k: int = 10,
+    levels: int = 2,
+    seed: int = 0,
+    max_features_per_image: int = 1000,
+    out_path: str | os.PathLike | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    progress=None,
+) -> Path:
     """Train (or fetch from the cache) an ORBvoc.txt-format vocabulary; returns its path.
 
     The cache key is a SHA-256 over the settings and the bytes of every training image,
@@ -314,7 +339,8 @@ def train_vocabulary(images: Iterable[np.ndarray], *, k: int = 10, levels: int =
         if len(desc) < k:
             raise VocabularyError(
                 f"vocabulary training: only {len(desc)} ORB descriptors in {len(per_image)} images "
-                f"(need >= k={k}); the images are too dark/flat")
+                f"(need >= k={k}); the images are too dark/flat"
+            )
         if len(desc) > cfg.max_descriptors:
             sub = np.random.default_rng(cfg.seed).choice(len(desc), cfg.max_descriptors, replace=False)
             desc = desc[np.sort(sub)]
@@ -322,12 +348,19 @@ def train_vocabulary(images: Iterable[np.ndarray], *, k: int = 10, levels: int =
         nodes = build_tree(desc, cfg)
         set_idf_weights(nodes, per_image)
         text = format_vocabulary(nodes, cfg)
-        info = {"key": key, "format_version": FORMAT_VERSION, **asdict(cfg),
-                "n_images": len(per_image), "n_descriptors": int(len(desc)),
-                "n_nodes": len(nodes) - 1, "n_words": sum(n.is_leaf for n in nodes),
-                "sha256": hashlib.sha256(text.encode()).hexdigest(),
-                "extract_s": round(t_extract, 3), "train_s": round(time.perf_counter() - t1, 3),
-                "note": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)"}
+        info = {
+            "key": key,
+            "format_version": FORMAT_VERSION,
+            **asdict(cfg),
+            "n_images": len(per_image),
+            "n_descriptors": int(len(desc)),
+            "n_nodes": len(nodes) - 1,
+            "n_words": sum(n.is_leaf for n in nodes),
+            "sha256": hashlib.sha256(text.encode()).hexdigest(),
+            "extract_s": round(t_extract, 3),
+            "train_s": round(time.perf_counter() - t1, 3),
+            "note": "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)",
+        }
         write_text(cached.with_suffix(".json"), json.dumps(info, indent=1))
         write_text(cached, text)  # last: its existence marks a complete cache entry
     if out_path is None:

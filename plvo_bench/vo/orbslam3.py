@@ -16,6 +16,7 @@ constant-velocity pose and status ``fallback``. When ORB-SLAM3 starts a new map 
 track, the new map's first pose is the identity; we re-anchor that map at our predicted pose,
 so later frames continue the trajectory instead of jumping back to the start.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,10 @@ from ..errors import PlvoError
 from .orb_vocab import vocab_info
 from .types import FrameRecord, VOResult
 
-INSTALL_HINT = ("ORB-SLAM3 needs the optional GPL-3.0 extra: "
-                "pip install 'plvo-bench[orbslam3]'  (or: pip install pyorbslam3==0.1.1)")
+INSTALL_HINT = (
+    "ORB-SLAM3 needs the optional GPL-3.0 extra: "
+    "pip install 'plvo-bench[orbslam3]'  (or: pip install pyorbslam3==0.1.1)"
+)
 TRACKED_STATES = ("OK", "OK_KLT")
 JOB, TRACK, DONE, LOG = "orbslam3_job.json", "orbslam3_track.npz", "orbslam3_done.json", "orbslam3.log"
 
@@ -71,6 +74,7 @@ def require_pyorbslam3() -> None:
 
 # ----------------------------------------------------------------------------- settings
 
+
 def _yaml_value(v) -> str:
     if isinstance(v, bool):
         return str(int(v))
@@ -86,10 +90,16 @@ def settings_dict(rig: StereoRig, fps: float, cfg: OrbSlamConfig) -> dict:
     K = rig.intrinsics
     s = {
         "Camera.type": "PinHole",
-        "Camera.fx": float(K.fx), "Camera.fy": float(K.fy),
-        "Camera.cx": float(K.cx), "Camera.cy": float(K.cy),
-        "Camera.k1": 0.0, "Camera.k2": 0.0, "Camera.p1": 0.0, "Camera.p2": 0.0,
-        "Camera.width": int(K.width), "Camera.height": int(K.height),
+        "Camera.fx": float(K.fx),
+        "Camera.fy": float(K.fy),
+        "Camera.cx": float(K.cx),
+        "Camera.cy": float(K.cy),
+        "Camera.k1": 0.0,
+        "Camera.k2": 0.0,
+        "Camera.p1": 0.0,
+        "Camera.p2": 0.0,
+        "Camera.width": int(K.width),
+        "Camera.height": int(K.height),
         "Camera.fps": float(fps),
         "Camera.bf": float(rig.baseline * K.fx),  # baseline (m) x fx (px)
         "Camera.RGB": 0,
@@ -100,9 +110,15 @@ def settings_dict(rig: StereoRig, fps: float, cfg: OrbSlamConfig) -> dict:
         "ORBextractor.iniThFAST": int(cfg.ini_th_fast),
         "ORBextractor.minThFAST": int(cfg.min_th_fast),
         # read by ORB-SLAM's map drawer even without a viewer
-        "Viewer.KeyFrameSize": 0.05, "Viewer.KeyFrameLineWidth": 1.0, "Viewer.GraphLineWidth": 0.9,
-        "Viewer.PointSize": 2.0, "Viewer.CameraSize": 0.08, "Viewer.CameraLineWidth": 3.0,
-        "Viewer.ViewpointX": 0.0, "Viewer.ViewpointY": -0.7, "Viewer.ViewpointZ": -1.8,
+        "Viewer.KeyFrameSize": 0.05,
+        "Viewer.KeyFrameLineWidth": 1.0,
+        "Viewer.GraphLineWidth": 0.9,
+        "Viewer.PointSize": 2.0,
+        "Viewer.CameraSize": 0.08,
+        "Viewer.CameraLineWidth": 3.0,
+        "Viewer.ViewpointX": 0.0,
+        "Viewer.ViewpointY": -0.7,
+        "Viewer.ViewpointZ": -1.8,
         "Viewer.ViewpointF": 500.0,
     }
     s.update(cfg.extra_settings or {})
@@ -120,7 +136,7 @@ MIN_LEVEL_SIDE_PX = 32
 
 def max_pyramid_levels(width: int, height: int, scale_factor: float) -> int:
     n = 1
-    while min(width, height) / scale_factor ** n > MIN_LEVEL_SIDE_PX:
+    while min(width, height) / scale_factor**n > MIN_LEVEL_SIDE_PX:
         n += 1
     return n
 
@@ -135,33 +151,34 @@ def pyramid_levels(width: int, height: int, cfg: OrbSlamConfig) -> int:
     return min(DEFAULT_LEVELS, max_pyramid_levels(width, height, cfg.scale_factor))
 
 
-def _check_inputs(rig: StereoRig, timestamps: np.ndarray, poses: np.ndarray, where: str,
-                  cfg: OrbSlamConfig) -> None:
+def _check_inputs(rig: StereoRig, timestamps: np.ndarray, poses: np.ndarray, where: str, cfg: OrbSlamConfig) -> None:
     K = rig.intrinsics
     n_max = max_pyramid_levels(K.width, K.height, cfg.scale_factor)
     if cfg.n_levels is not None and cfg.n_levels > n_max:
-        raise OrbSlamError(f"{where}: ORB-SLAM3 setting ORBextractor.nLevels: expected <= {n_max} for "
-                           f"{K.width}x{K.height} images at scale {cfg.scale_factor} (the coarsest level "
-                           f"must exceed {MIN_LEVEL_SIDE_PX} px or ORB-SLAM3 aborts), got {cfg.n_levels}")
+        raise OrbSlamError(
+            f"{where}: ORB-SLAM3 setting ORBextractor.nLevels: expected <= {n_max} for "
+            f"{K.width}x{K.height} images at scale {cfg.scale_factor} (the coarsest level "
+            f"must exceed {MIN_LEVEL_SIDE_PX} px or ORB-SLAM3 aborts), got {cfg.n_levels}"
+        )
     if not (K.fx > 0 and K.fy > 0 and rig.baseline > 0):
-        raise OrbSlamError(f"{where}: rig: expected fx, fy, baseline > 0, got fx={K.fx}, fy={K.fy}, "
-                           f"baseline={rig.baseline}")
+        raise OrbSlamError(
+            f"{where}: rig: expected fx, fy, baseline > 0, got fx={K.fx}, fy={K.fy}, baseline={rig.baseline}"
+        )
     if len(timestamps) < 2 or np.any(np.diff(timestamps) <= 0):
         raise OrbSlamError(f"{where}: timestamps: expected >= 2 strictly increasing values")
     if poses.shape != (len(timestamps), 4, 4):
-        raise OrbSlamError(f"{where}: poses_left: expected shape ({len(timestamps)}, 4, 4), "
-                           f"got {poses.shape}")
+        raise OrbSlamError(f"{where}: poses_left: expected shape ({len(timestamps)}, 4, 4), got {poses.shape}")
 
 
 # ----------------------------------------------------------------------------- parent side
+
 
 def _spill_frames(seq, n: int, folder: Path) -> dict:
     """Write an in-memory sequence's frames as .npy stacks the child can memory-map."""
     f0 = seq.frame(0)
     shape = (n,) + np.asarray(f0.left).shape[:2]
     paths = {"left": folder / "orbslam3_left.npy", "right": folder / "orbslam3_right.npy"}
-    mm = {s: np.lib.format.open_memmap(p, mode="w+", dtype=np.uint8, shape=shape)
-          for s, p in paths.items()}
+    mm = {s: np.lib.format.open_memmap(p, mode="w+", dtype=np.uint8, shape=shape) for s, p in paths.items()}
     for i in range(n):
         fr = f0 if i == 0 else seq.frame(i)
         mm["left"][i], mm["right"][i] = _gray(fr.left), _gray(fr.right)
@@ -186,8 +203,17 @@ def _tail(path: Path, n_chars: int = 3000) -> str:
     return text[-n_chars:]
 
 
-_REASON_MARKERS = ("error", "doesn't exist", "does not exist", "not a real", "wrong path",
-                   "failure", "failed", "exception", "terminate")
+_REASON_MARKERS = (
+    "error",
+    "doesn't exist",
+    "does not exist",
+    "not a real",
+    "wrong path",
+    "failure",
+    "failed",
+    "exception",
+    "terminate",
+)
 
 
 def _reasons(path: Path) -> str:
@@ -216,8 +242,9 @@ def _open_sequence(sequence):
     return sequence, getattr(sequence, "path", "<in-memory sequence>")
 
 
-def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None = None,
-                 config: OrbSlamConfig | dict | None = None) -> VOResult:
+def run_orbslam3(
+    sequence_dir, *, vocab_path, out_dir, timeout_s: float | None = None, config: OrbSlamConfig | dict | None = None
+) -> VOResult:
     """Run ORB-SLAM3 stereo on one sequence in a fresh subprocess; returns our VOResult.
 
     ``sequence_dir``: a dataset sequence directory (opened with ``Sequence.open``) or an
@@ -243,8 +270,12 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
     fps = cfg.fps or float(1.0 / np.median(np.diff(ts)))
     settings = settings_dict(seq.rig, fps, cfg)
     (out / "orbslam3_settings.yaml").write_text(settings_yaml(settings))
-    job = {"vocab": str(vocab_path.resolve()), "settings": str((out / "orbslam3_settings.yaml").resolve()),
-           "timestamps": ts.tolist(), "out_dir": str(out.resolve())}
+    job = {
+        "vocab": str(vocab_path.resolve()),
+        "settings": str((out / "orbslam3_settings.yaml").resolve()),
+        "timestamps": ts.tolist(),
+        "out_dir": str(out.resolve()),
+    }
     seq_dir = _sequence_dir(sequence_dir)
     if seq_dir is not None:
         job["sequence_dir"] = str(seq_dir)
@@ -259,11 +290,17 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
     t0 = time.perf_counter()
     with open(out / LOG, "w") as log:
         try:
-            proc = subprocess.run([sys.executable, "-m", "plvo_bench.vo.orbslam3", str(out / JOB)],
-                                  stdout=log, stderr=subprocess.STDOUT, env=env, timeout=timeout)
+            proc = subprocess.run(
+                [sys.executable, "-m", "plvo_bench.vo.orbslam3", str(out / JOB)],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                timeout=timeout,
+            )
         except subprocess.TimeoutExpired:  # subprocess.run has killed the child
-            raise OrbSlamError(f"{where}: ORB-SLAM3 timed out after {timeout:.0f} s "
-                               f"(log: {out / LOG}):\n{_tail(out / LOG)}") from None
+            raise OrbSlamError(
+                f"{where}: ORB-SLAM3 timed out after {timeout:.0f} s (log: {out / LOG}):\n{_tail(out / LOG)}"
+            ) from None
         finally:
             for name in ("orbslam3_left.npy", "orbslam3_right.npy"):  # spilled frames are scratch
                 (out / name).unlink(missing_ok=True)
@@ -273,24 +310,38 @@ def run_orbslam3(sequence_dir, *, vocab_path, out_dir, timeout_s: float | None =
         raise OrbSlamError(
             f"{where}: ORB-SLAM3 child process failed with exit code {proc.returncode}"
             f"{': ' + reason if reason else ''} (settings {out / 'orbslam3_settings.yaml'}, "
-            f"vocabulary {vocab_path}; full log {out / LOG}). Last output:\n{_tail(out / LOG, 1500)}")
+            f"vocabulary {vocab_path}; full log {out / LOG}). Last output:\n{_tail(out / LOG, 1500)}"
+        )
     done = json.loads((out / DONE).read_text())
     with np.load(out / TRACK) as z:
         track = {k: z[k] for k in z.files}
-    return assemble_result(track, ts, poses[0], config={
-        "orbslam3": asdict(cfg), "settings": settings, "vocab": _vocab_record(vocab_path),
-        "child": {**done, "wall_s": round(wall, 3)}, "sequence": where})
+    return assemble_result(
+        track,
+        ts,
+        poses[0],
+        config={
+            "orbslam3": asdict(cfg),
+            "settings": settings,
+            "vocab": _vocab_record(vocab_path),
+            "child": {**done, "wall_s": round(wall, 3)},
+            "sequence": where,
+        },
+    )
 
 
 def _vocab_record(path: Path) -> dict:
     info = vocab_info(path)
     rec = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "params": info}
-    rec["vocabulary"] = ("trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)" if info
-                         else "user-supplied file without a plvo-bench sidecar (origin unknown)")
+    rec["vocabulary"] = (
+        "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)"
+        if info
+        else "user-supplied file without a plvo-bench sidecar (origin unknown)"
+    )
     return rec
 
 
 # ----------------------------------------------------------------------------- poses
+
 
 def _const_velocity(T: list[np.ndarray]) -> np.ndarray:
     if len(T) < 2:
@@ -298,8 +349,9 @@ def _const_velocity(T: list[np.ndarray]) -> np.ndarray:
     return T[-1] @ (invert(T[-2]) @ T[-1])
 
 
-def assemble_result(track: dict, timestamps: np.ndarray, T_world_start: np.ndarray,
-                    config: dict | None = None) -> VOResult:
+def assemble_result(
+    track: dict, timestamps: np.ndarray, T_world_start: np.ndarray, config: dict | None = None
+) -> VOResult:
     """Child output -> VOResult in our world frame (see module docstring for the rules)."""
     valid, pose_wc = track["pose_valid"].astype(bool), track["pose_wc"]
     states = [str(s) for s in track["state"]]
@@ -320,22 +372,39 @@ def assemble_result(track: dict, timestamps: np.ndarray, T_world_start: np.ndarr
             T, status = anchor @ P, ("init" if i == 0 else "ok")
         was_tracked = ok
         poses.append(T)
-        records.append(FrameRecord(
-            index=i, timestamp=float(t), status=status,
-            kpts_prev=records[-1].kpts_cur if records else np.zeros((0, 2), np.float32),
-            kpts_cur=kp[offs[i]:offs[i + 1]].astype(np.float32),
-            n_point_inliers=int(track["num_tracked_points"][i]),
-            timings={"track": float(track["t_track"][i])}))
+        records.append(
+            FrameRecord(
+                index=i,
+                timestamp=float(t),
+                status=status,
+                kpts_prev=records[-1].kpts_cur if records else np.zeros((0, 2), np.float32),
+                kpts_cur=kp[offs[i] : offs[i + 1]].astype(np.float32),
+                n_point_inliers=int(track["num_tracked_points"][i]),
+                timings={"track": float(track["t_track"][i])},
+            )
+        )
     cfg = dict(config or {})
-    cfg.update({"n_reinit": n_reinit, "states": states,
-                "note": "n_point_inliers = ORB-SLAM3 num_tracked_points; kpts_cur = all ORB keypoints "
-                        "of the frame; no point_matches (ORB-SLAM3 does not expose them)"})
-    return VOResult(method="orbslam3", mode="points", mask="none",
-                    timestamps=np.asarray(timestamps, dtype=np.float64),
-                    T_world_left=np.stack(poses), records=records, config=cfg)
+    cfg.update(
+        {
+            "n_reinit": n_reinit,
+            "states": states,
+            "note": "n_point_inliers = ORB-SLAM3 num_tracked_points; kpts_cur = all ORB keypoints "
+            "of the frame; no point_matches (ORB-SLAM3 does not expose them)",
+        }
+    )
+    return VOResult(
+        method="orbslam3",
+        mode="points",
+        mask="none",
+        timestamps=np.asarray(timestamps, dtype=np.float64),
+        T_world_left=np.stack(poses),
+        records=records,
+        config=cfg,
+    )
 
 
 # ----------------------------------------------------------------------------- child side
+
 
 def _frame_source(job: dict):
     if "frames" in job:
@@ -349,6 +418,7 @@ def _frame_source(job: dict):
             return _gray(seq.image("left", i)), _gray(seq.image("right", i))
         fr = seq.frame(i)
         return _gray(fr.left), _gray(fr.right)
+
     return get
 
 
@@ -382,11 +452,26 @@ def _child_main(job_path: str) -> int:
     t = time.perf_counter()
     slam.shutdown()
     shutdown_s = time.perf_counter() - t
-    np.savez(out / TRACK, pose_valid=valid, pose_wc=pose_wc, state=np.array(state),
-             num_tracked_points=n_tracked, t_track=t_track, kpts=np.concatenate(kpts),
-             kpt_offsets=np.asarray(offs, np.int64))
-    (out / DONE).write_text(json.dumps({"load_s": round(load_s, 3), "shutdown_s": round(shutdown_s, 3),
-                                        "pyorbslam3": md.version("pyorbslam3"), "pid": os.getpid()}))
+    np.savez(
+        out / TRACK,
+        pose_valid=valid,
+        pose_wc=pose_wc,
+        state=np.array(state),
+        num_tracked_points=n_tracked,
+        t_track=t_track,
+        kpts=np.concatenate(kpts),
+        kpt_offsets=np.asarray(offs, np.int64),
+    )
+    (out / DONE).write_text(
+        json.dumps(
+            {
+                "load_s": round(load_s, 3),
+                "shutdown_s": round(shutdown_s, 3),
+                "pyorbslam3": md.version("pyorbslam3"),
+                "pid": os.getpid(),
+            }
+        )
+    )
     return 0
 
 

@@ -26,6 +26,7 @@ Dynamic objects: ``mask='gt'`` drops features on the frame's ``dynamic_mask_left
 (dilated by a few pixels). SegFormer weights are not available offline, so the GT mask
 stands in as the upper bound a semantic segmenter could reach.
 """
+
 from __future__ import annotations
 
 import copy
@@ -44,9 +45,9 @@ from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..registry import merge_config, prefixed
+from . import pose, stereo
 from .geometry import segment_lines
 from .methods import MODES, MethodSpec, get_method
-from . import pose, stereo
 from .pose import estimate_pose
 from .stereo import StereoLines, StereoPoints, make_stereo
 from .types import FrameRecord, VOResult
@@ -61,34 +62,60 @@ class VOConfigError(ConfigError):
 # The VO config sections (a method's ``conf`` and ``run_vo(config=...)``): stereo and pose
 # from their modules, tracking from this one. Component sections default to None: the
 # component checks its own keys when it is built.
-COMPONENT_SECTIONS = ("point_feature", "point_matcher", "line_detector", "line_descriptor", "line_matcher",
-                      "right_line_detector")
-DEFAULT_CONF = {"stereo": stereo.DEFAULT_CONF, "pose": pose.DEFAULT_CONF,
-                "tracking": {"min_point_inliers": 12, "min_line_inliers": 8, "min_total_inliers": 12,
-                             "weak_inliers": 40, "max_step_m": 5.0, "max_step_deg": 30.0, "reanchor_after": 3,
-                             "mask_dilate_px": 5, "threads": 2,
-                             # torch intra-op threads while a learned method runs (restored on
-                             # close). Measured with method2 on the default clear drive, 2 cores
-                             # with one busy with another job: 0.42 s/frame with 1 thread vs
-                             # 2.4-4.2 s with 2 (torch's worker threads wait on the busy core).
-                             # 0 = leave torch's setting.
-                             "torch_threads": 1},
-                **dict.fromkeys(COMPONENT_SECTIONS)}
+COMPONENT_SECTIONS = (
+    "point_feature",
+    "point_matcher",
+    "line_detector",
+    "line_descriptor",
+    "line_matcher",
+    "right_line_detector",
+)
+DEFAULT_CONF = {
+    "stereo": stereo.DEFAULT_CONF,
+    "pose": pose.DEFAULT_CONF,
+    "tracking": {
+        "min_point_inliers": 12,
+        "min_line_inliers": 8,
+        "min_total_inliers": 12,
+        "weak_inliers": 40,
+        "max_step_m": 5.0,
+        "max_step_deg": 30.0,
+        "reanchor_after": 3,
+        "mask_dilate_px": 5,
+        "threads": 2,
+        # torch intra-op threads while a learned method runs (restored on
+        # close). Measured with method2 on the default clear drive, 2 cores
+        # with one busy with another job: 0.42 s/frame with 1 thread vs
+        # 2.4-4.2 s with 2 (torch's worker threads wait on the busy core).
+        # 0 = leave torch's setting.
+        "torch_threads": 1,
+    },
+    **dict.fromkeys(COMPONENT_SECTIONS),
+}
 TRACKING_RANGES: dict[str, tuple[float, float]] = {
-    "min_point_inliers": (0, 100_000), "min_line_inliers": (0, 100_000), "min_total_inliers": (0, 100_000),
-    "weak_inliers": (0, 100_000), "max_step_m": (0.001, 10_000.0), "max_step_deg": (0.01, 180.0),
-    "reanchor_after": (0, 100_000), "mask_dilate_px": (0, 1000), "threads": (1, 1024), "torch_threads": (0, 1024),
+    "min_point_inliers": (0, 100_000),
+    "min_line_inliers": (0, 100_000),
+    "min_total_inliers": (0, 100_000),
+    "weak_inliers": (0, 100_000),
+    "max_step_m": (0.001, 10_000.0),
+    "max_step_deg": (0.01, 180.0),
+    "reanchor_after": (0, 100_000),
+    "mask_dilate_px": (0, 1000),
+    "threads": (1, 1024),
+    "torch_threads": (0, 1024),
 }
 # Both ends of every number of the VO sections, keyed as merge_config reports them.
-CONF_RANGES = {**prefixed("stereo", stereo.CONF_RANGES), **prefixed("pose", pose.CONF_RANGES),
-               **prefixed("tracking", TRACKING_RANGES)}
+CONF_RANGES = {
+    **prefixed("stereo", stereo.CONF_RANGES),
+    **prefixed("pose", pose.CONF_RANGES),
+    **prefixed("tracking", TRACKING_RANGES),
+}
 
 
 def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
     """Stereo / pose / tracking settings: defaults < the method's conf < the run config,
     each layer checked key by key (unknown section or key, wrong type)."""
-    method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError,
-                          ranges=CONF_RANGES)
+    method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError, ranges=CONF_RANGES)
     layered = {**DEFAULT_CONF, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
     return merge_config("run_vo config", layered, config, VOConfigError, ranges=CONF_RANGES)
 
@@ -131,14 +158,17 @@ class _Frame:
 
     @property
     def n_3d(self) -> int:
-        return int((self.P.valid.sum() if self.P is not None else 0) + (self.L.valid.sum() if self.L is not None else 0))
+        return int(
+            (self.P.valid.sum() if self.P is not None else 0) + (self.L.valid.sum() if self.L is not None else 0)
+        )
 
 
 class StereoVO:
     """Stateful VO over frames; :func:`run_vo` drives it over a whole source."""
 
-    def __init__(self, rig, method: str | MethodSpec, mode: str | None = None, mask: str = "none",
-                 config: dict | None = None):
+    def __init__(
+        self, rig, method: str | MethodSpec, mode: str | None = None, mask: str = "none", config: dict | None = None
+    ):
         self.spec = get_method(method)
         self.mode = mode or self.spec.mode
         if self.mode not in MODES:
@@ -156,23 +186,45 @@ class StereoVO:
         self.pf = POINT_FEATURES.create(self.spec.point_feature, **comp("point_feature")) if self.use_points else None
         self.pm = POINT_MATCHERS.create(self.spec.point_matcher, **comp("point_matcher")) if self.use_points else None
         self.ld = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
-        self.lde = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
+        self.lde = (
+            LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
+        )
         self.lm = LINE_MATCHERS.create(self.spec.line_matcher, **comp("line_matcher")) if self.use_lines else None
         # OpenCV detector objects are not thread-safe: the right image gets its own pair
         # the right image's lines only give disparities: "right_line_detector" may override
         # the detector's config for them (e.g. a coarser LSD scale)
-        self.ld_r = LINE_DETECTORS.create(self.spec.line_detector, **{**comp("line_detector"),
-                                          **cfg.get("right_line_detector", {})}) if self.use_lines else None
-        self.lde_r = LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
+        self.ld_r = (
+            LINE_DETECTORS.create(
+                self.spec.line_detector, **{**comp("line_detector"), **cfg.get("right_line_detector", {})}
+            )
+            if self.use_lines
+            else None
+        )
+        self.lde_r = (
+            LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
+        )
         # a method may carry its own stereo / pose / tracking settings; the run config wins
         self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
         self.stereo = make_stereo(rig, self.stereo_conf)
-        self.config = {"method": self.spec.to_dict(), "mode": self.mode, "mask": mask,
-                       "stereo": self.stereo_conf, "pose": self.pose_conf, "tracking": self.track_conf,
-                       "components": {k: getattr(c, "conf", {}) for k, c in
-                                      [("point_feature", self.pf), ("point_matcher", self.pm),
-                                       ("line_detector", self.ld), ("line_descriptor", self.lde),
-                                       ("line_matcher", self.lm)] if c is not None}}
+        self.config = {
+            "method": self.spec.to_dict(),
+            "mode": self.mode,
+            "mask": mask,
+            "stereo": self.stereo_conf,
+            "pose": self.pose_conf,
+            "tracking": self.track_conf,
+            "components": {
+                k: getattr(c, "conf", {})
+                for k, c in [
+                    ("point_feature", self.pf),
+                    ("point_matcher", self.pm),
+                    ("line_detector", self.ld),
+                    ("line_descriptor", self.lde),
+                    ("line_matcher", self.lm),
+                ]
+                if c is not None
+            },
+        }
         self.prev: _Frame | None = None  # last tracked frame (reference)
         self.key: _Frame | None = None  # last strongly tracked frame
         self.poses: list[np.ndarray] = []
@@ -308,9 +360,13 @@ class StereoVO:
     def _accept(self, res, rec: FrameRecord) -> bool:
         c = self.track_conf
         npi, nli = rec.n_point_inliers, rec.n_line_inliers
-        enough = {"points": npi >= c["min_point_inliers"], "lines": nli >= c["min_line_inliers"],
-                  "both": npi >= c["min_point_inliers"] or nli >= c["min_line_inliers"]
-                  or npi + nli >= c["min_total_inliers"]}[self.mode]
+        enough = {
+            "points": npi >= c["min_point_inliers"],
+            "lines": nli >= c["min_line_inliers"],
+            "both": npi >= c["min_point_inliers"]
+            or nli >= c["min_line_inliers"]
+            or npi + nli >= c["min_total_inliers"],
+        }[self.mode]
         T = res.T_cur_ref
         sane = np.linalg.norm(T[:3, 3]) <= c["max_step_m"] and rotation_angle_deg(T[:3, :3]) <= c["max_step_deg"]
         return bool(enough and sane)
@@ -321,8 +377,10 @@ class StereoVO:
         tm: dict[str, float] = {}
         left, right = np.asarray(frame.left), np.asarray(frame.right)
         if left.ndim != 2 or left.dtype != np.uint8 or right.shape != left.shape:
-            raise VOConfigError(f"frame {index}: expected left/right uint8 (H, W) gray images of one size, "
-                                f"got {left.dtype}{left.shape} / {right.dtype}{right.shape}")
+            raise VOConfigError(
+                f"frame {index}: expected left/right uint8 (H, W) gray images of one size, "
+                f"got {left.dtype}{left.shape} / {right.dtype}{right.shape}"
+            )
         cur = self._features(index, left, right, self._static_mask(frame), tm)
         rec = FrameRecord(index=index, timestamp=float(timestamp), status="init")
         rec.kpts_cur = cur.kp.xy if cur.kp is not None else rec.kpts_cur
@@ -351,8 +409,17 @@ class StereoVO:
             if ok and score[1] >= self.track_conf["weak_inliers"]:
                 break
         (ok, n_inl), r, res, ref = best
-        for k in ("kpts_prev", "point_matches", "lines_prev", "line_matches", "point_scores", "line_scores",
-                  "n_point_inliers", "n_line_inliers", "ref_index"):
+        for k in (
+            "kpts_prev",
+            "point_matches",
+            "lines_prev",
+            "line_matches",
+            "point_scores",
+            "line_scores",
+            "n_point_inliers",
+            "n_line_inliers",
+            "ref_index",
+        ):
             setattr(rec, k, getattr(r, k))
         if ok:
             rec.status = "ok"
@@ -390,8 +457,14 @@ class StereoVO:
         rec.timings = tm
 
 
-def run_vo(source, method: str | MethodSpec, mode: str | None = None, mask: str = "none",
-           config: dict | None = None, progress: bool = True) -> VOResult:
+def run_vo(
+    source,
+    method: str | MethodSpec,
+    mode: str | None = None,
+    mask: str = "none",
+    config: dict | None = None,
+    progress: bool = True,
+) -> VOResult:
     """Run stereo VO over every frame of ``source`` (see :mod:`.source`). ``mode`` defaults
     to the method's own; ``config`` overrides sections ``stereo``, ``pose``, ``tracking`` and
     component configs (``point_feature``, ``line_detector``, ...; ``right_line_detector``
@@ -412,5 +485,12 @@ def run_vo(source, method: str | MethodSpec, mode: str | None = None, mask: str 
             frame = nxt
     finally:
         vo.close()
-    return VOResult(method=vo.spec.name, mode=vo.mode, mask=mask, timestamps=ts,
-                    T_world_left=np.stack(vo.poses), records=records, config=vo.config)
+    return VOResult(
+        method=vo.spec.name,
+        mode=vo.mode,
+        mask=mask,
+        timestamps=ts,
+        T_world_left=np.stack(vo.poses),
+        records=records,
+        config=vo.config,
+    )

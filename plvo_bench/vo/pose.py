@@ -8,6 +8,7 @@
    endpoints to the observed infinite 2D line), with a shrinking gate schedule: each
    round keeps only correspondences whose residual is within the gate at the current pose.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,14 +21,29 @@ from ..conventions import Intrinsics
 from ..registry import merge_config
 from .geometry import apply_increment, line_jacobian, line_residuals, point_jacobian, point_residuals
 
-DEFAULT_CONF = {"pnp_min_points": 8, "pnp_reproj_px": 2.0, "pnp_iters": 100, "pnp_confidence": 0.999,
-                "huber_px": 1.0, "gates_px": [20.0, 6.0, 2.5], "inlier_px": 2.5, "line_weight": 1.0,
-                "max_nfev": 30, "analytic_jac": True}
+DEFAULT_CONF = {
+    "pnp_min_points": 8,
+    "pnp_reproj_px": 2.0,
+    "pnp_iters": 100,
+    "pnp_confidence": 0.999,
+    "huber_px": 1.0,
+    "gates_px": [20.0, 6.0, 2.5],
+    "inlier_px": 2.5,
+    "line_weight": 1.0,
+    "max_nfev": 30,
+    "analytic_jac": True,
+}
 # Both ends of every number (registry.check_range).
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "pnp_min_points": (4, 100_000), "pnp_reproj_px": (0.01, 1000.0), "pnp_iters": (1, 1_000_000),
-    "pnp_confidence": (0.0, 1.0), "huber_px": (0.01, 1000.0), "gates_px": (0.01, 10_000.0),
-    "inlier_px": (0.01, 1000.0), "line_weight": (0.0, 1000.0), "max_nfev": (1, 100_000),
+    "pnp_min_points": (4, 100_000),
+    "pnp_reproj_px": (0.01, 1000.0),
+    "pnp_iters": (1, 1_000_000),
+    "pnp_confidence": (0.0, 1.0),
+    "huber_px": (0.01, 1000.0),
+    "gates_px": (0.01, 10_000.0),
+    "inlier_px": (0.01, 1000.0),
+    "line_weight": (0.0, 1000.0),
+    "max_nfev": (1, 100_000),
 }
 
 
@@ -52,18 +68,33 @@ def pnp_ransac(K: Intrinsics, P: np.ndarray, uv: np.ndarray, T_guess: np.ndarray
         return None
     rvec0 = cv2.Rodrigues(T_guess[:3, :3])[0]
     tvec0 = T_guess[:3, 3].reshape(3, 1).copy()
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(P.astype(np.float64), uv.astype(np.float64), K.K, None,
-                                             rvec0, tvec0, useExtrinsicGuess=False,
-                                             iterationsCount=int(c["pnp_iters"]),
-                                             reprojectionError=float(c["pnp_reproj_px"]),
-                                             confidence=float(c["pnp_confidence"]), flags=cv2.SOLVEPNP_EPNP)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        P.astype(np.float64),
+        uv.astype(np.float64),
+        K.K,
+        None,
+        rvec0,
+        tvec0,
+        useExtrinsicGuess=False,
+        iterationsCount=int(c["pnp_iters"]),
+        reprojectionError=float(c["pnp_reproj_px"]),
+        confidence=float(c["pnp_confidence"]),
+        flags=cv2.SOLVEPNP_EPNP,
+    )
     if not ok or inl is None or len(inl) < max(4, c["pnp_min_points"]):
         return None
     return _rt_to_T(rvec, tvec)
 
 
-def estimate_pose(K: Intrinsics, P: np.ndarray, uv: np.ndarray, L3: np.ndarray, l2: np.ndarray,
-                  T_pred: np.ndarray, conf: dict | None = None) -> PoseResult:
+def estimate_pose(
+    K: Intrinsics,
+    P: np.ndarray,
+    uv: np.ndarray,
+    L3: np.ndarray,
+    l2: np.ndarray,
+    T_pred: np.ndarray,
+    conf: dict | None = None,
+) -> PoseResult:
     """P (Np, 3) ref-frame points with observations uv (Np, 2) in cur; L3 (Nl, S, 3) ref-frame
     line points with observed normalised 2D lines l2 (Nl, 3) in cur; T_pred a prior T_cur_ref."""
     c = merge_config("pose", DEFAULT_CONF, conf, ranges=CONF_RANGES)
@@ -73,8 +104,10 @@ def estimate_pose(K: Intrinsics, P: np.ndarray, uv: np.ndarray, L3: np.ndarray, 
     best = None
     for Ti in cands:
         r = _refine(K, P, uv, L3, l2, Ti, c)
-        if best is None or (r.point_inliers.sum() + r.line_inliers.sum(), -r.cost) > \
-                (best.point_inliers.sum() + best.line_inliers.sum(), -best.cost):
+        if best is None or (r.point_inliers.sum() + r.line_inliers.sum(), -r.cost) > (
+            best.point_inliers.sum() + best.line_inliers.sum(),
+            -best.cost,
+        ):
             best = r
     best.used_pnp = used_pnp
     return best
@@ -91,7 +124,7 @@ def _refine(K, P, uv, L3, l2, T, c) -> PoseResult:
             break
         Ps, uvs, Ls, ls = P[sp], uv[sp], L3[sl], l2[sl]
 
-        def fun(x, T0=T):
+        def fun(x, T0=T, Ps=Ps, uvs=uvs, Ls=Ls, ls=ls):
             Tx = apply_increment(x, T0)
             parts = []
             if len(Ps):
@@ -100,7 +133,7 @@ def _refine(K, P, uv, L3, l2, T, c) -> PoseResult:
                 parts.append(w * line_residuals(Tx, K, Ls, ls).ravel())
             return np.concatenate(parts)
 
-        def jac(x, T0=T):
+        def jac(x, T0=T, Ps=Ps, Ls=Ls, ls=ls):
             Tx = apply_increment(x, T0)
             parts = []
             if len(Ps):
@@ -111,9 +144,16 @@ def _refine(K, P, uv, L3, l2, T, c) -> PoseResult:
 
         # analytic Jacobian (left increment at the current pose): measured ~3x cheaper
         # per solve than 2-point finite differences (7 residual evaluations per Jacobian)
-        sol = least_squares(fun, np.zeros(6), jac=jac if c["analytic_jac"] else "2-point", loss="huber",
-                            f_scale=float(c["huber_px"]), method="trf",
-                            x_scale=np.array([1e-2] * 3 + [1e-1] * 3), max_nfev=int(c["max_nfev"]))
+        sol = least_squares(
+            fun,
+            np.zeros(6),
+            jac=jac if c["analytic_jac"] else "2-point",
+            loss="huber",
+            f_scale=float(c["huber_px"]),
+            method="trf",
+            x_scale=np.array([1e-2] * 3 + [1e-1] * 3),
+            max_nfev=int(c["max_nfev"]),
+        )
         T = apply_increment(sol.x, T)
         cost = float(sol.cost)
     rp = np.abs(point_residuals(T, K, P, uv)).max(axis=1) if len(P) else np.zeros(0)

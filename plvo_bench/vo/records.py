@@ -6,6 +6,7 @@ A new field needs no edit here unless its type is new (then importing this modul
 naming the field), and records written before it load with its dataclass default when it
 is listed in :data:`_ADDED_LATER`.
 """
+
 from __future__ import annotations
 
 import dataclasses

@@ -2,6 +2,7 @@
 
 ``plvo_bench.dataset.reader.Sequence`` satisfies it; so does the synthetic test world.
 """
+
 from __future__ import annotations
 
 from typing import Protocol

@@ -27,6 +27,7 @@ Two back ends, chosen by ``stereo.method``:
 Why sparse by default: SGBM costs several times the whole sparse stereo stage and is
 least reliable exactly at the depth edges where lines sit.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,26 +42,50 @@ from ..matching.points import MutualNN
 from ..registry import merge_config
 from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
-DEFAULT_CONF = {"method": "sparse", "row_tol": 1.0, "d_min": 1.0, "d_max": 128.0, "subpixel": True,
-                "patch": 5, "line_samples": 10, "line_min_angle_deg": 12.0, "line_max_depth": 40.0,
-                "max_depth": 60.0, "line_min_inliers": 5, "line_row_overlap": 0.5,
-                "sgbm_num_disparities": 128, "sgbm_block": 5,
-                # lines: "match" = detect + describe right lines and match them (default:
-                # most accurate), "search" = row search in the right image, no right-image
-                # line detection (faster, less accurate: see the module doc)
-                "line_stereo": "match", "search_patch": 2,
-                "search_uniqueness": 0.15, "search_refine_patch": 3,
-                # left-right point matching: "method" = the method's own point matcher under
-                # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
-                # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
-                "point_matcher": "method"}
+DEFAULT_CONF = {
+    "method": "sparse",
+    "row_tol": 1.0,
+    "d_min": 1.0,
+    "d_max": 128.0,
+    "subpixel": True,
+    "patch": 5,
+    "line_samples": 10,
+    "line_min_angle_deg": 12.0,
+    "line_max_depth": 40.0,
+    "max_depth": 60.0,
+    "line_min_inliers": 5,
+    "line_row_overlap": 0.5,
+    "sgbm_num_disparities": 128,
+    "sgbm_block": 5,
+    # lines: "match" = detect + describe right lines and match them (default:
+    # most accurate), "search" = row search in the right image, no right-image
+    # line detection (faster, less accurate: see the module doc)
+    "line_stereo": "match",
+    "search_patch": 2,
+    "search_uniqueness": 0.15,
+    "search_refine_patch": 3,
+    # left-right point matching: "method" = the method's own point matcher under
+    # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
+    # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
+    "point_matcher": "method",
+}
 # Both ends of every number (registry.check_range).
 CONF_RANGES: dict[str, tuple[float, float]] = {
-    "row_tol": (0.0, 100.0), "d_min": (0.0, 10_000.0), "d_max": (0.1, 10_000.0), "patch": (1, 101),
-    "line_samples": (2, 1000), "line_min_angle_deg": (0.0, 90.0), "line_max_depth": (0.1, 1e5),
-    "max_depth": (0.1, 1e5), "line_min_inliers": (1, 1000), "line_row_overlap": (0.0, 1.0),
-    "sgbm_num_disparities": (16, 1024), "sgbm_block": (1, 51), "search_patch": (0, 50),
-    "search_uniqueness": (0.0, 1.0), "search_refine_patch": (0, 50),
+    "row_tol": (0.0, 100.0),
+    "d_min": (0.0, 10_000.0),
+    "d_max": (0.1, 10_000.0),
+    "patch": (1, 101),
+    "line_samples": (2, 1000),
+    "line_min_angle_deg": (0.0, 90.0),
+    "line_max_depth": (0.1, 1e5),
+    "max_depth": (0.1, 1e5),
+    "line_min_inliers": (1, 1000),
+    "line_row_overlap": (0.0, 1.0),
+    "sgbm_num_disparities": (16, 1024),
+    "sgbm_block": (1, 51),
+    "search_patch": (0, 50),
+    "search_uniqueness": (0.0, 1.0),
+    "search_refine_patch": (0, 50),
 }
 
 
@@ -102,8 +127,9 @@ class SparseStereo:
         if conf["line_stereo"] not in LINE_STEREO:
             raise ValueError(f"stereo.line_stereo: expected one of {LINE_STEREO}, got {conf['line_stereo']!r}")
         if conf["point_matcher"] not in STEREO_POINT_MATCHERS:
-            raise ValueError(f"stereo.point_matcher: expected one of {STEREO_POINT_MATCHERS}, "
-                             f"got {conf['point_matcher']!r}")
+            raise ValueError(
+                f"stereo.point_matcher: expected one of {STEREO_POINT_MATCHERS}, got {conf['point_matcher']!r}"
+            )
         self._mnn = MutualNN()
 
     @property
@@ -158,7 +184,7 @@ class SparseStereo:
         # row overlap of the vertical extents, relative to the left segment's extent
         lo_l, hi_l = np.minimum(sl[:, 1], sl[:, 3]), np.maximum(sl[:, 1], sl[:, 3])
         lo_r, hi_r = np.minimum(sr[:, 1], sr[:, 3]), np.maximum(sr[:, 1], sr[:, 3])
-        ov = (np.minimum(hi_l[:, None], hi_r[None]) - np.maximum(lo_l[:, None], lo_r[None]))
+        ov = np.minimum(hi_l[:, None], hi_r[None]) - np.maximum(lo_l[:, None], lo_r[None])
         ov = ov / np.maximum(hi_l - lo_l, 1e-6)[:, None]
         mid = (sl[:, :2] + sl[:, 2:]) / 2
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -255,7 +281,7 @@ def search_disparities(left: np.ndarray, right: np.ndarray, xy: np.ndarray, c: d
     cost = np.zeros((len(idx), nd), np.int32)
     for r in range(3):
         for k in range(2 * p + 1):
-            cost += np.abs(strip[:, r, k:k + nd] - Lp[:, r, k:k + 1])
+            cost += np.abs(strip[:, r, k : k + nd] - Lp[:, r, k : k + 1])
     cost = cost.astype(np.float64)
     dk = dhi - np.arange(nd)
     cost[(u[:, None] - dk[None] - p) < 0] = np.inf  # right patch left of the image
@@ -278,9 +304,17 @@ class SGBMStereo(SparseStereo):
         super().__init__(rig, conf)
         nd = int(np.ceil(conf["sgbm_num_disparities"] / 16) * 16)
         b = int(conf["sgbm_block"])
-        self._sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=b, P1=8 * b * b,
-                                           P2=32 * b * b, uniquenessRatio=10, speckleWindowSize=50,
-                                           speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM)
+        self._sgbm = cv2.StereoSGBM_create(
+            minDisparity=0,
+            numDisparities=nd,
+            blockSize=b,
+            P1=8 * b * b,
+            P2=32 * b * b,
+            uniquenessRatio=10,
+            speckleWindowSize=50,
+            speckleRange=2,
+            mode=cv2.STEREO_SGBM_MODE_SGBM,
+        )
         self._cache = (None, None)
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -326,8 +360,9 @@ def _not_horizontal(lines: Lines, min_angle_deg: float) -> np.ndarray:
     return np.minimum(a, np.pi - a) >= np.radians(min_angle_deg)
 
 
-def lift_lines(rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray, ok: np.ndarray,
-               c: dict) -> tuple[np.ndarray, np.ndarray]:
+def lift_lines(
+    rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray, ok: np.ndarray, c: dict
+) -> tuple[np.ndarray, np.ndarray]:
     """Sampled pixels + disparities -> robust 3D lines -> 3D endpoints, all lines at once.
 
     ``segs`` (K, 4) left segments, ``pts`` (K, S, 2) their samples, ``d`` (K, S)
@@ -340,7 +375,7 @@ def lift_lines(rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray,
     z = rig.depth_from_disparity(np.where(ok, d, 1.0).reshape(-1)).reshape(K_, S)
     P = K.unproject(pts.reshape(-1, 2), z.reshape(-1)).reshape(K_, S, 3)
     # tolerance: 3 sigma of the depth error for a 0.5 px disparity error, at least 2 cm
-    tol = np.maximum(0.02, 3.0 * z ** 2 / (K.fx * rig.baseline) * 0.5)
+    tol = np.maximum(0.02, 3.0 * z**2 / (K.fx * rig.baseline) * 0.5)
     cen, dirn, keep, valid = fit_lines_3d(P, tol, ok, c["line_min_inliers"])
     valid &= ok.sum(1) >= c["line_min_inliers"]
     zk = np.where(keep, z, np.nan)
@@ -353,8 +388,9 @@ def lift_lines(rig: StereoRig, segs: np.ndarray, pts: np.ndarray, d: np.ndarray,
     return ends, valid
 
 
-def refine_disparity(left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.ndarray, patch: int,
-                     radius: int = 2) -> np.ndarray:
+def refine_disparity(
+    left: np.ndarray, right: np.ndarray, xy: np.ndarray, d: np.ndarray, patch: int, radius: int = 2
+) -> np.ndarray:
     """Sub-pixel disparity: SAD of a (2p+1)^2 patch over integer shifts +-radius around the
     matched disparity, parabola through the best cost and its neighbours. NaN if the
     minimum lies on the search border (the descriptor match was off)."""

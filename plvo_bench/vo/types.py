@@ -1,4 +1,5 @@
 """Plain data produced by a VO run and consumed by evaluation and reports."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

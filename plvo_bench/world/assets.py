@@ -8,6 +8,7 @@ Object frames: static assets are built directly in world coordinates; cars and
 pedestrians in their own frame (+x forward, +z up, origin on the ground), matching
 :class:`plvo_bench.world.types.Actor`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
@@ -25,6 +26,7 @@ Z = np.array([0.0, 0.0, 1.0])
 
 
 # ----------------------------------------------------------------------------- recipe
+
 
 @dataclass
 class BuildingStyle:
@@ -135,9 +137,15 @@ class Recipe:
     bridge: BridgeStyle
 
 
-_STYLE_SECTIONS = {"building": BuildingStyle, "road": RoadStyle, "car": CarStyle,
-                   "pedestrian": PedestrianStyle, "lamp": LampStyle, "sign": SignStyle,
-                   "bridge": BridgeStyle}
+_STYLE_SECTIONS = {
+    "building": BuildingStyle,
+    "road": RoadStyle,
+    "car": CarStyle,
+    "pedestrian": PedestrianStyle,
+    "lamp": LampStyle,
+    "sign": SignStyle,
+    "bridge": BridgeStyle,
+}
 
 
 def resolve_recipe(name: str, recipe_dir: Path | None = None) -> Path:
@@ -189,20 +197,30 @@ def load_recipe(path: str | Path) -> Recipe:
                 raise ScenarioError(file, f"{s}.{f.name}", "at least one material name", val)
             for n in names:
                 if n not in materials:
-                    raise ScenarioError(file, f"{s}.{f.name}", f"a material defined under [materials] "
-                                        f"({', '.join(sorted(materials))})", n)
+                    raise ScenarioError(
+                        file,
+                        f"{s}.{f.name}",
+                        f"a material defined under [materials] ({', '.join(sorted(materials))})",
+                        n,
+                    )
     if len(styles["lamp"].head_size_m) != 3 or not all(0 < v <= MAX_SIZE_M for v in styles["lamp"].head_size_m):
-        raise ScenarioError(file, "lamp.head_size_m", f"three sizes in (0, {MAX_SIZE_M:g}] metres",
-                            styles["lamp"].head_size_m)
+        raise ScenarioError(
+            file, "lamp.head_size_m", f"three sizes in (0, {MAX_SIZE_M:g}] metres", styles["lamp"].head_size_m
+        )
     _check_style_ranges(styles, file)
     return Recipe(path=path, materials=materials, **styles)
 
 
 MAX_SIZE_M = 100.0  # no asset part is bigger; lengths also drive loops (dashes, lots, bays)
 # (section.key, low, high, inclusive low): ranges other than the generic (0, MAX_SIZE_M]
-_STYLE_RANGES = {"building.lot_width_min_m": (2.0, MAX_SIZE_M), "road.lane_offset_frac": (0.0, 0.5),
-                 "lamp.light_cutoff_deg": (1.0, 89.0), "bridge.bay_m": (0.1, MAX_SIZE_M),
-                 "road.dash_m": (0.1, MAX_SIZE_M), "road.gap_m": (0.1, MAX_SIZE_M)}
+_STYLE_RANGES = {
+    "building.lot_width_min_m": (2.0, MAX_SIZE_M),
+    "road.lane_offset_frac": (0.0, 0.5),
+    "lamp.light_cutoff_deg": (1.0, 89.0),
+    "bridge.bay_m": (0.1, MAX_SIZE_M),
+    "road.dash_m": (0.1, MAX_SIZE_M),
+    "road.gap_m": (0.1, MAX_SIZE_M),
+}
 
 
 def _check_style_ranges(styles: dict, file: str) -> None:
@@ -218,16 +236,20 @@ def _check_style_ranges(styles: dict, file: str) -> None:
             strict = key not in _STYLE_RANGES  # generic sizes and speeds must be > 0
             if not (lo < v <= hi if strict else lo <= v <= hi):
                 raise ScenarioError(file, key, f"a value in {'(' if strict else '['}{lo:g}, {hi:g}]", v)
-    for s, lo_key, hi_key in (("building", "lot_width_min_m", "lot_width_max_m"),
-                              ("car", "speed_mps_min", "speed_mps_max"),
-                              ("pedestrian", "speed_mps_min", "speed_mps_max")):
+    for s, lo_key, hi_key in (
+        ("building", "lot_width_min_m", "lot_width_max_m"),
+        ("car", "speed_mps_min", "speed_mps_max"),
+        ("pedestrian", "speed_mps_min", "speed_mps_max"),
+    ):
         obj = styles[s]
         if getattr(obj, lo_key) > getattr(obj, hi_key):
-            raise ScenarioError(file, f"{s}.{lo_key}", f"at most {s}.{hi_key} ({getattr(obj, hi_key)})",
-                                getattr(obj, lo_key))
+            raise ScenarioError(
+                file, f"{s}.{lo_key}", f"at most {s}.{hi_key} ({getattr(obj, hi_key)})", getattr(obj, lo_key)
+            )
 
 
 # ----------------------------------------------------------------------------- mesh building
+
 
 class MeshBuilder:
     """Accumulates triangles; vertices are shared only inside one added part."""
@@ -334,6 +356,7 @@ def box_uv(vertices: np.ndarray, faces: np.ndarray, tile_m: float):
 
 # ----------------------------------------------------------------------------- buildings
 
+
 @dataclass
 class Facade:
     """One wall: origin (bottom-left seen from outside), unit direction along it, width."""
@@ -352,9 +375,18 @@ def _window_columns(width: float, spacing: float, win_w: float, margin: float) -
     return [(x0 + k * spacing - win_w / 2, x0 + k * spacing + win_w / 2) for k in range(n)]
 
 
-def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, floors: int,
-                    floor_h: float, street: tuple[bool, bool, bool, bool], windows: bool,
-                    st: BuildingStyle):
+def building_meshes(
+    x0: float,
+    y0: float,
+    x1: float,
+    y1: float,
+    base_z: float,
+    floors: int,
+    floor_h: float,
+    street: tuple[bool, bool, bool, bool],
+    windows: bool,
+    st: BuildingStyle,
+):
     """Walls + roof mesh and glass mesh of a box building with recessed window grids.
 
     ``street`` flags the four walls (south, east, north, west) that face a street; only
@@ -369,8 +401,9 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
         a, b = corners[i], corners[(i + 1) % 4]
         d = b - a
         w = float(np.linalg.norm(d))
-        facades.append(Facade(np.array([a[0], a[1], base_z]), np.array([d[0] / w, d[1] / w, 0.0]), w,
-                              windows and street[i]))
+        facades.append(
+            Facade(np.array([a[0], a[1], base_z]), np.array([d[0] / w, d[1] / w, 0.0]), w, windows and street[i])
+        )
     # Window rows: a shop-window row on the ground floor, regular rows above.
     rows = []
     if windows:
@@ -388,7 +421,9 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
         if fa.windows:
             for kind, za, zb in rows:
                 if kind == "shop":
-                    cols = _window_columns(fa.width, st.shop_window_spacing_m, st.shop_window_width_m, st.corner_margin_m)
+                    cols = _window_columns(
+                        fa.width, st.shop_window_spacing_m, st.shop_window_width_m, st.corner_margin_m
+                    )
                 else:
                     cols = _window_columns(fa.width, st.window_spacing_m, st.window_width_m, st.corner_margin_m)
                 holes += [(xa, xb, za, zb) for xa, xb in cols]
@@ -404,7 +439,7 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
                     hole_set.add((i, j))
         # Wall cells as one grid part (shared vertices -> conforming).
         nx, nz = len(xs), len(zs)
-        vid = lambda i, j: j * nx + i  # noqa: E731
+        vid = lambda i, j, nx=nx: j * nx + i  # noqa: E731
         cells = [(i, j) for j in range(nz - 1) for i in range(nx - 1) if (i, j) not in hole_set]
         fcs = []
         for i, j in cells:
@@ -414,7 +449,10 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
         # Holes may span several grid columns (shop and upper windows use different
         # spacings): reveals and panes are split at the same columns to stay conforming.
         for xa, xb, za, zb in holes:
-            p = lambda x, z, depth=0.0: fa.origin + x * fa.u + (z - fa.origin[2]) * Z - depth * n_out  # noqa: E731
+
+            def p(x, z, depth=0.0, fa=fa, n_out=n_out):
+                return fa.origin + x * fa.u + (z - fa.origin[2]) * Z - depth * n_out
+
             cuts = [x for x in xs if xa <= x <= xb]
             for ca, cb in zip(cuts[:-1], cuts[1:]):
                 walls.quad(p(ca, za), p(cb, za), p(cb, za, d), p(ca, za, d), normal=Z)
@@ -431,6 +469,7 @@ def building_meshes(x0: float, y0: float, x1: float, y1: float, base_z: float, f
 
 
 # ----------------------------------------------------------------------------- actors and props
+
 
 def car_meshes(st: CarStyle):
     """(body+cabin mesh, headlight mesh, headlight positions) in the car frame."""
@@ -487,9 +526,11 @@ def sign_meshes(xy, facing, base_z: float, st: SignStyle):
     f = np.array([facing[0], facing[1], 0.0])
     T = np.eye(4)
     T[:3, :3] = np.stack([f, np.cross(Z, f), Z], axis=1)
-    T[:3, 3] = [xy[0] + f[0] * (st.pole_radius_m + st.plate_thickness_m / 2),
-                xy[1] + f[1] * (st.pole_radius_m + st.plate_thickness_m / 2),
-                base_z + st.height_m - st.plate_size_m / 2]
+    T[:3, 3] = [
+        xy[0] + f[0] * (st.pole_radius_m + st.plate_thickness_m / 2),
+        xy[1] + f[1] * (st.pole_radius_m + st.plate_thickness_m / 2),
+        base_z + st.height_m - st.plate_size_m / 2,
+    ]
     plate = MeshBuilder()
     plate.box([st.plate_thickness_m, st.plate_size_m, st.plate_size_m], T)
     return pole.build(), plate.build()
@@ -516,8 +557,8 @@ def bridge_meshes(a, b, base_z: float, st: BridgeStyle):
     nb = max(2, int(round(L / st.bay_m)))
     for side in (-1.0, 1.0):
         off = y * side * (st.deck_width_m / 2 - s / 2)
-        lo = lambda k: A + x * (L * k / nb) + off + Z * (zt + s / 2)  # noqa: E731
-        hi = lambda k: A + x * (L * k / nb) + off + Z * (zt + st.truss_height_m)  # noqa: E731
+        lo = lambda k, off=off: A + x * (L * k / nb) + off + Z * (zt + s / 2)  # noqa: E731
+        hi = lambda k, off=off: A + x * (L * k / nb) + off + Z * (zt + st.truss_height_m)  # noqa: E731
         truss.member(lo(0), lo(nb), s)
         truss.member(hi(0), hi(nb), s)
         for k in range(nb + 1):

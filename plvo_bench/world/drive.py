@@ -24,6 +24,7 @@ Poses are left-camera ``T_world_left`` in the OpenCV frame at ``mount_height_m``
 road, looking along the direction of travel, pitched down by ``pitch_deg`` (positive =
 down). Drive timestamps start at ``start_frame / fps``; the same clock drives the actors.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -55,7 +56,7 @@ def _fillet(P: np.ndarray, radius: float) -> np.ndarray:
             continue
         r = min(radius, 0.45 * min(np.linalg.norm(b - a), np.linalg.norm(c - b)) / np.tan(ang / 2))
         tlen = r * np.tan(ang / 2)
-        p0, p1 = b - d1 * tlen, b + d2 * tlen
+        p0 = b - d1 * tlen  # the arc's start (it ends at b + d2 * tlen)
         turn = np.sign(d1[0] * d2[1] - d1[1] * d2[0])
         centre = p0 + r * turn * np.array([-d1[1], d1[0]])
         a0 = np.arctan2(p0[1] - centre[1], p0[0] - centre[0])
@@ -84,8 +85,9 @@ def _path(route: np.ndarray, min_len: float):
         P = np.vstack([P[:-1]] * reps + [P[:1]])
     s, xy = _resample(_fillet(P, FILLET_M), DS)
     sig = SMOOTH_M / DS
-    xy = np.column_stack([gaussian_filter1d(xy[:, 0], sig, mode="nearest"),
-                          gaussian_filter1d(xy[:, 1], sig, mode="nearest")])
+    xy = np.column_stack(
+        [gaussian_filter1d(xy[:, 0], sig, mode="nearest"), gaussian_filter1d(xy[:, 1], sig, mode="nearest")]
+    )
     # Re-parametrise by arc length after smoothing (smoothing shortens arcs slightly).
     s, xy = _resample(xy, DS)
     d = np.gradient(xy, axis=0)
@@ -160,7 +162,7 @@ def plan_drive(world: World, drive: DriveSpec, camera: CameraSpec, seed: int) ->
     for e in events[: drive.turns]:
         # A turn counts once 70 % of its absolute heading change is done (>= 63 deg of a
         # 90 deg corner); the rest may run past the window's end.
-        acc = np.cumsum(np.abs(kappa[e[0]: e[1] + 1]))
+        acc = np.cumsum(np.abs(kappa[e[0] : e[1] + 1]))
         i70 = e[0] + int(np.searchsorted(acc, 0.7 * acc[-1]))
         req.append((t_of(e[0]), t_of(i70)))
     for i in stops_idx[: drive.stops]:
@@ -171,9 +173,13 @@ def plan_drive(world: World, drive: DriveSpec, camera: CameraSpec, seed: int) ->
     if req:
         e0, e1 = min(r[0] for r in req), max(r[1] for r in req)
         if e1 - e0 > T:
-            raise ScenarioError("<drive>", "drive.frames",
-                                f"at least {int(np.ceil((e1 - e0) * drive.fps)) + 1} frames at {drive.fps} fps "
-                                f"to fit {drive.turns} turn(s) and {drive.stops} stop(s)", drive.frames)
+            raise ScenarioError(
+                "<drive>",
+                "drive.frames",
+                f"at least {int(np.ceil((e1 - e0) * drive.fps)) + 1} frames at {drive.fps} fps "
+                f"to fit {drive.turns} turn(s) and {drive.stops} stop(s)",
+                drive.frames,
+            )
         t_a = float(np.clip(0.5 * (e0 + e1) - 0.5 * T, 0.0, max(0.0, t_grid[-1] - T)))
     else:
         t_a = float(rng.uniform(0.0, 5.0))

@@ -24,6 +24,7 @@ boundary edge) for exact back-face culling, and its object's instance id. Line i
 a canonical sort, so they are unique and stable for a given seed. Lines of dynamic
 objects stay in the object frame (``World.lines_at`` moves them).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,8 +39,7 @@ _COLLINEAR_TOL = 1e-6  # 1 - |cos| between edge directions
 _NORMAL_TOL = 1e-6
 
 
-def feature_edges(vertices: np.ndarray, faces: np.ndarray, angle_deg: float = CREASE_ANGLE_DEG,
-                  boundary: bool = True):
+def feature_edges(vertices: np.ndarray, faces: np.ndarray, angle_deg: float = CREASE_ANGLE_DEG, boundary: bool = True):
     """Crease and boundary edges: (merged vertices (V, 3), edges (E, 2), normals (E, 2, 3))."""
     mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=True)
     mesh.update_faces(mesh.nondegenerate_faces())
@@ -103,8 +103,13 @@ def merge_collinear(vertices: np.ndarray, edges: np.ndarray, normals: np.ndarray
     return np.array(segs), np.array(nrm)
 
 
-def mesh_lines(vertices: np.ndarray, faces: np.ndarray, angle_deg: float = CREASE_ANGLE_DEG,
-               min_length: float = MIN_LENGTH_M, boundary: bool = True):
+def mesh_lines(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    angle_deg: float = CREASE_ANGLE_DEG,
+    min_length: float = MIN_LENGTH_M,
+    boundary: bool = True,
+):
     """Lines of one mesh in canonical order: endpoints (L, 2, 3), normals (L, 2, 3)."""
     v, e, n = feature_edges(vertices, faces, angle_deg, boundary)
     segs, nrm = merge_collinear(v, e, n)
@@ -114,7 +119,9 @@ def mesh_lines(vertices: np.ndarray, faces: np.ndarray, angle_deg: float = CREAS
     segs, nrm = segs[keep], nrm[keep]
     # Canonical endpoint order (lexicographically smaller first), then a stable sort.
     a, b = segs[:, 0], segs[:, 1]
-    less = (a[:, 0] < b[:, 0]) | ((a[:, 0] == b[:, 0]) & ((a[:, 1] < b[:, 1]) | ((a[:, 1] == b[:, 1]) & (a[:, 2] <= b[:, 2]))))
+    less = (a[:, 0] < b[:, 0]) | (
+        (a[:, 0] == b[:, 0]) & ((a[:, 1] < b[:, 1]) | ((a[:, 1] == b[:, 1]) & (a[:, 2] <= b[:, 2])))
+    )
     segs = np.where(less[:, None, None], segs, segs[:, ::-1])
     key = np.round(segs.reshape(-1, 6), 6)
     order = np.lexsort(key.T[::-1])
@@ -141,5 +148,9 @@ def build_lineset(groups: list[tuple[int, list[tuple[np.ndarray, np.ndarray]], b
         inst.append(np.full(len(segs), owner, np.int64))
     if not ids:
         return LineSet.empty()
-    return LineSet(np.concatenate(ids), np.concatenate(eps).reshape(-1, 2, 3),
-                   np.concatenate(nrs).reshape(-1, 2, 3), np.concatenate(inst))
+    return LineSet(
+        np.concatenate(ids),
+        np.concatenate(eps).reshape(-1, 2, 3),
+        np.concatenate(nrs).reshape(-1, 2, 3),
+        np.concatenate(inst),
+    )

@@ -21,6 +21,7 @@ its default ``raw=False`` and gets back the linear albedo. With ``tint`` the pat
 luminance modulation (mean 1) multiplies the given linear RGB colour, which is how the
 recipe's red and yellow brick share one pattern.
 """
+
 from __future__ import annotations
 
 import os
@@ -47,8 +48,9 @@ def _rng(kind: str, seed: int) -> np.random.Generator:
     return np.random.default_rng([zlib.crc32(kind.encode()), int(seed)])
 
 
-def periodic_noise(size: int, rng: np.random.Generator, beta: float = 2.0,
-                   fmin: float = 1.0, fmax: float | None = None) -> np.ndarray:
+def periodic_noise(
+    size: int, rng: np.random.Generator, beta: float = 2.0, fmin: float = 1.0, fmax: float | None = None
+) -> np.ndarray:
     """Seamless 1/f^beta noise (size x size), zero mean, unit std."""
     fx = np.fft.fftfreq(size) * size
     f = np.sqrt(fx[None, :] ** 2 + fx[:, None] ** 2)
@@ -75,8 +77,7 @@ def _brick(size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _concrete(size: int, rng: np.random.Generator) -> np.ndarray:
-    m = 1.0 + 0.12 * periodic_noise(size, rng, 2.5, 1.0, size / 8) \
-        + 0.08 * periodic_noise(size, rng, 0.5, size / 8)
+    m = 1.0 + 0.12 * periodic_noise(size, rng, 2.5, 1.0, size / 8) + 0.08 * periodic_noise(size, rng, 0.5, size / 8)
     # Panel joints at 0 and 1/2 of the tile, symmetric about the wrap so the tile is seamless.
     y, x = (np.mgrid[0:size, 0:size] + 0.5) / size
     fx, fy = (2 * x) % 1.0, (2 * y) % 1.0
@@ -107,8 +108,7 @@ def _plaster(size: int, rng: np.random.Generator) -> np.ndarray:
     return 1.0 + 0.04 * periodic_noise(size, rng, 3.0, 1.0, 8.0)
 
 
-_PATTERNS = {"brick": _brick, "concrete": _concrete, "asphalt": _asphalt, "tiles": _tiles,
-             "plaster": _plaster}
+_PATTERNS = {"brick": _brick, "concrete": _concrete, "asphalt": _asphalt, "tiles": _tiles, "plaster": _plaster}
 
 
 def modulation(kind: str, size: int = 512, seed: int = 0) -> np.ndarray:
@@ -119,8 +119,9 @@ def modulation(kind: str, size: int = 512, seed: int = 0) -> np.ndarray:
     return (m / m.mean()).astype(np.float32)
 
 
-def texture_image(kind: str, size: int = 512, seed: int = 0,
-                  tint: tuple[float, float, float] | None = None) -> np.ndarray:
+def texture_image(
+    kind: str, size: int = 512, seed: int = 0, tint: tuple[float, float, float] | None = None
+) -> np.ndarray:
     """Linear albedo image (size, size, 3) float32 in [0, 1]."""
     rgb = np.asarray(tint if tint is not None else _DEFAULT_TINT[kind], dtype=np.float32)
     return np.clip(modulation(kind, size, seed)[..., None] * rgb[None, None, :], 0.0, 1.0)
@@ -130,8 +131,9 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0), 1 / 2.4) - 0.055)
 
 
-def texture_file(kind: str, cache_dir: Path, size: int = 512,
-                 tint: tuple[float, float, float] | None = None, seed: int = 0) -> Path:
+def texture_file(
+    kind: str, cache_dir: Path, size: int = 512, tint: tuple[float, float, float] | None = None, seed: int = 0
+) -> Path:
     """Write the texture once as an sRGB PNG into ``cache_dir`` and return its path.
 
     The write is atomic (temporary file + ``os.replace``) so parallel renderers sharing a

@@ -17,6 +17,7 @@ Each block is a 0.14 m sidewalk slab inside a 0.15 m curb ring (a real 1 cm step
 buildings stand on the slab. Lines are computed per object (buildings together with their
 glass panes) by :mod:`plvo_bench.world.lines3d`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,8 +45,16 @@ class _Town:
     lights: list[Light] = field(default_factory=list)
     actors: dict[str, Actor] = field(default_factory=dict)
 
-    def add(self, name: str, semantic: str, mesh, material: str, actor: str | None = None,
-            lines: bool = True, extra_line_parts=()) -> WorldObject:
+    def add(
+        self,
+        name: str,
+        semantic: str,
+        mesh,
+        material: str,
+        actor: str | None = None,
+        lines: bool = True,
+        extra_line_parts=(),
+    ) -> WorldObject:
         assert semantic in SEMANTICS, semantic
         V, F = mesh
         if len(F) == 0:
@@ -57,8 +66,9 @@ class _Town:
         uv = None
         if mat.texture is not None:
             V, F, uv = box_uv(V, F, mat.texture_scale_m)
-        obj = WorldObject(name=name, instance_id=iid, semantic=semantic, vertices=V, faces=F,
-                          material=material, uv=uv, actor=actor)
+        obj = WorldObject(
+            name=name, instance_id=iid, semantic=semantic, vertices=V, faces=F, material=material, uv=uv, actor=actor
+        )
         self.objects.append(obj)
         return obj
 
@@ -81,8 +91,11 @@ def _rect_ring(x0, y0, x1, y1, w, z0, z1):
 
 def _slab(x0, y0, x1, y1, z1):
     b = MeshBuilder()
-    b.prism([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]],
-            [[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], cap_bottom=False)
+    b.prism(
+        [[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]],
+        [[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]],
+        cap_bottom=False,
+    )
     return b.build()
 
 
@@ -129,15 +142,19 @@ def _with_z(P2: np.ndarray, z: float = 0.0) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- pieces
 
+
 def _block(t: _Town, name: str, rect, spec: WorldSpec, rng: np.random.Generator, rows: str) -> list:
     """Curb, sidewalk and buildings of one block; returns building footprints."""
     rs, bs = t.recipe.road, t.recipe.building
     x0, y0, x1, y1 = rect
-    t.add(f"{name}_curb", "curb", _rect_ring(x0, y0, x1, y1, rs.curb_width_m, 0.0, rs.curb_height_m),
-          rs.curb_material)
+    t.add(f"{name}_curb", "curb", _rect_ring(x0, y0, x1, y1, rs.curb_width_m, 0.0, rs.curb_height_m), rs.curb_material)
     cw = rs.curb_width_m
-    t.add(f"{name}_sidewalk", "sidewalk", _slab(x0 + cw, y0 + cw, x1 - cw, y1 - cw, rs.sidewalk_height_m),
-          rs.sidewalk_material)
+    t.add(
+        f"{name}_sidewalk",
+        "sidewalk",
+        _slab(x0 + cw, y0 + cw, x1 - cw, y1 - cw, rs.sidewalk_height_m),
+        rs.sidewalk_material,
+    )
     S = spec.sidewalk_width_m
     ix0, iy0, ix1, iy1 = x0 + S, y0 + S, x1 - S, y1 - S
     if ix1 - ix0 < 4 or iy1 - iy0 < 4:
@@ -164,8 +181,9 @@ def _block(t: _Town, name: str, rect, spec: WorldSpec, rng: np.random.Generator,
             pool = bs.plain_materials if plain else bs.textured_materials
             mat = pool[int(rng.integers(len(pool)))]
             street = (side == "S", ends and k == len(xs) - 2, side == "N", ends and k == 0)
-            walls, glass, top = assets.building_meshes(xs[k], ry0, xs[k + 1], ry1, rs.sidewalk_height_m, floors,
-                                                       spec.floor_height_m, street, windows, bs)
+            walls, glass, top = assets.building_meshes(
+                xs[k], ry0, xs[k + 1], ry1, rs.sidewalk_height_m, floors, spec.floor_height_m, street, windows, bs
+            )
             bname = f"{name}_bldg{len(footprints)}"
             extra = []
             if len(glass[1]):
@@ -178,8 +196,7 @@ def _block(t: _Town, name: str, rect, spec: WorldSpec, rng: np.random.Generator,
     return footprints
 
 
-def _markings(t: _Town, name: str, a, b, spec: WorldSpec, crosswalk_a: bool, crosswalk_b: bool,
-              clear_m: float):
+def _markings(t: _Town, name: str, a, b, spec: WorldSpec, crosswalk_a: bool, crosswalk_b: bool, clear_m: float):
     """Dashed centre line and zebra crossings of the road segment a -> b (2D centre-line)."""
     rs = t.recipe.road
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -196,8 +213,10 @@ def _markings(t: _Town, name: str, a, b, spec: WorldSpec, crosswalk_a: bool, cro
         s += rs.dash_m + rs.gap_m
     pitch = rs.crosswalk_stripe_m + rs.crosswalk_gap_m
     k = int(np.floor((R - 1.0) / pitch))
-    for flag, s_c in ((crosswalk_a, clear_m + 0.5 + rs.crosswalk_length_m / 2),
-                      (crosswalk_b, L - clear_m - 0.5 - rs.crosswalk_length_m / 2)):
+    for flag, s_c in (
+        (crosswalk_a, clear_m + 0.5 + rs.crosswalk_length_m / 2),
+        (crosswalk_b, L - clear_m - 0.5 - rs.crosswalk_length_m / 2),
+    ):
         if not (flag and spec.crosswalks):
             continue
         for j in range(k):
@@ -212,8 +231,16 @@ def _lamp(t: _Town, name: str, xy, toward):
     pole, head, pos = assets.lamp_meshes(xy, toward, t.recipe.road.sidewalk_height_m, ls)
     t.add(f"{name}_pole", "pole", pole, ls.pole_material)
     t.add(f"{name}_head", "lamp", head, ls.head_material)
-    t.lights.append(Light(kind="spot", position=pos, direction=np.array([0.0, 0.0, -1.0]), intensity=1.0,
-                          cutoff_deg=ls.light_cutoff_deg, group="street_lamp"))
+    t.lights.append(
+        Light(
+            kind="spot",
+            position=pos,
+            direction=np.array([0.0, 0.0, -1.0]),
+            intensity=1.0,
+            cutoff_deg=ls.light_cutoff_deg,
+            group="street_lamp",
+        )
+    )
 
 
 def _sign(t: _Town, name: str, xy, facing, rng):
@@ -238,8 +265,18 @@ def _car(t: _Town, name: str, rng, actor: Actor | None, T_world: np.ndarray | No
     t.add(f"{name}_headlights", "car", (lv, lf), cs.headlight_material, actor=actor.name)
     d = np.array([1.0, 0.0, -0.08])
     for p in lpos:
-        t.lights.append(Light(kind="spot", position=p, direction=d / np.linalg.norm(d), intensity=1.0,
-                              cutoff_deg=30.0, color=(1.0, 0.95, 0.85), group="headlight", actor=actor.name))
+        t.lights.append(
+            Light(
+                kind="spot",
+                position=p,
+                direction=d / np.linalg.norm(d),
+                intensity=1.0,
+                cutoff_deg=30.0,
+                color=(1.0, 0.95, 0.85),
+                group="headlight",
+                actor=actor.name,
+            )
+        )
 
 
 def _pose2d(xy, heading, z=0.0):
@@ -267,8 +304,13 @@ def _pedestrians(t: _Town, loops: list[np.ndarray], n: int, rng):
             loop = loop[::-1].copy()
         speed = float(rng.uniform(ps.speed_mps_min, ps.speed_mps_max))
         total = float(np.linalg.norm(np.diff(loop, axis=0), axis=1).sum())
-        a = Actor(f"ped{k}", _with_z(loop, t.recipe.road.sidewalk_height_m), speed,
-                  offset_m=float(rng.uniform(0, total)), loop=True)
+        a = Actor(
+            f"ped{k}",
+            _with_z(loop, t.recipe.road.sidewalk_height_m),
+            speed,
+            offset_m=float(rng.uniform(0, total)),
+            loop=True,
+        )
         t.actors[a.name] = a
         mat = ps.materials[int(rng.integers(len(ps.materials)))]
         t.add(f"ped{k}", "pedestrian", assets.pedestrian_mesh(ps), mat, actor=a.name)
@@ -307,6 +349,7 @@ def _bridge(t: _Town, a, b, base_z: float):
 
 # ----------------------------------------------------------------------------- layouts
 
+
 def _grid(t: _Town, spec: WorldSpec, rng) -> tuple[list[np.ndarray], np.ndarray]:
     B, R, S = spec.block_size_m, spec.road_width_m, spec.sidewalk_width_m
     P = B + R
@@ -340,8 +383,12 @@ def _grid(t: _Town, spec: WorldSpec, rng) -> tuple[list[np.ndarray], np.ndarray]
     for i in range(nx):
         for j in range(ny):
             bx0, by0, bx1, by1 = i * P + R / 2, j * P + R / 2, (i + 1) * P - R / 2, (j + 1) * P - R / 2
-            sides = [((bx0, by0), (bx1, by0), (0, -1)), ((bx1, by0), (bx1, by1), (1, 0)),
-                     ((bx1, by1), (bx0, by1), (0, 1)), ((bx0, by1), (bx0, by0), (-1, 0))]
+            sides = [
+                ((bx0, by0), (bx1, by0), (0, -1)),
+                ((bx1, by0), (bx1, by1), (1, 0)),
+                ((bx1, by1), (bx0, by1), (0, 1)),
+                ((bx0, by1), (bx0, by0), (-1, 0)),
+            ]
             for a, b, out in sides:
                 a, b, out = np.array(a), np.array(b), np.array(out, float)
                 L = np.linalg.norm(b - a)
@@ -356,8 +403,12 @@ def _grid(t: _Town, spec: WorldSpec, rng) -> tuple[list[np.ndarray], np.ndarray]
     for i in range(nx):
         for j in range(ny):
             bx0, by0, bx1, by1 = i * P + R / 2, j * P + R / 2, (i + 1) * P - R / 2, (j + 1) * P - R / 2
-            corners += [((bx0 + 0.6, by0 + 2.5), (0, -1)), ((bx1 - 0.6, by1 - 2.5), (0, 1)),
-                        ((bx1 - 2.5, by0 + 0.6), (1, 0)), ((bx0 + 2.5, by1 - 0.6), (-1, 0))]
+            corners += [
+                ((bx0 + 0.6, by0 + 2.5), (0, -1)),
+                ((bx1 - 0.6, by1 - 2.5), (0, 1)),
+                ((bx1 - 2.5, by0 + 0.6), (1, 0)),
+                ((bx0 + 2.5, by1 - 0.6), (-1, 0)),
+            ]
     pick = rng.choice(len(corners), size=min(spec.signs, len(corners)), replace=False)
     for k, ci in enumerate(sorted(pick.tolist())):
         _sign(t, f"sign{k}", corners[ci][0], corners[ci][1], rng)
@@ -405,7 +456,7 @@ def _lane_change_route(x_start, x_end, y_a, y_b, every, length):
         other = y_b if y == y_a else y_a
         pts.append([x, y])
         for u in np.linspace(0, 1, 13)[1:]:
-            pts.append([x + u * length, y + (other - y) * (3 * u ** 2 - 2 * u ** 3)])
+            pts.append([x + u * length, y + (other - y) * (3 * u**2 - 2 * u**3)])
         y, x = other, x + length + every
     pts.append([x_end, y])
     return np.array(pts)
@@ -458,6 +509,7 @@ def _corridor(t: _Town, spec: WorldSpec, rng):
 
 # ----------------------------------------------------------------------------- API
 
+
 def build_world(spec: WorldSpec, seed: int, recipe_dir: Path | None = None) -> World:
     """Build the town described by ``spec`` with all random choices drawn from ``seed``."""
     recipe_name = getattr(spec, "recipe", "urban")
@@ -474,8 +526,16 @@ def build_world(spec: WorldSpec, seed: int, recipe_dir: Path | None = None) -> W
     g.quad([lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0], normal=Z)
     t.add("ground", "road", g.build(), rs.asphalt_material, lines=False)
     lines = build_lineset(t.groups)
-    world = World(seed=int(seed), materials=dict(recipe.materials), objects=t.objects, lines=lines,
-                  lights=t.lights, actors=t.actors, routes=routes, bounds=bounds)
+    world = World(
+        seed=int(seed),
+        materials=dict(recipe.materials),
+        objects=t.objects,
+        lines=lines,
+        lights=t.lights,
+        actors=t.actors,
+        routes=routes,
+        bounds=bounds,
+    )
     return world
 
 
@@ -490,9 +550,19 @@ def plot_world_topview(world: World, drive=None, path: str | Path = "topview.png
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {"building": "#8c6d5a", "window": "#3a5f7a", "sidewalk": "#c8c3b8", "curb": "#999999",
-              "marking": "#ffffff", "pole": "#333333", "lamp": "#ffcc00", "sign": "#cc2222",
-              "bridge": "#556b2f", "car": "#1f77b4", "pedestrian": "#d62728"}
+    colors = {
+        "building": "#8c6d5a",
+        "window": "#3a5f7a",
+        "sidewalk": "#c8c3b8",
+        "curb": "#999999",
+        "marking": "#ffffff",
+        "pole": "#333333",
+        "lamp": "#ffcc00",
+        "sign": "#cc2222",
+        "bridge": "#556b2f",
+        "car": "#1f77b4",
+        "pedestrian": "#d62728",
+    }
     fig, ax = plt.subplots(figsize=(9, 9))
     ax.set_facecolor("#3a3a3a")
     order = ["sidewalk", "curb", "marking", "building", "bridge", "pole", "lamp", "sign", "car", "pedestrian"]
@@ -512,8 +582,11 @@ def plot_world_topview(world: World, drive=None, path: str | Path = "topview.png
                 continue
             from matplotlib.collections import PolyCollection
 
-            ax.add_collection(PolyCollection(tri[up], facecolors=colors.get(sem, "#777777"), edgecolors="none",
-                                             zorder=order.index(sem)))
+            ax.add_collection(
+                PolyCollection(
+                    tri[up], facecolors=colors.get(sem, "#777777"), edgecolors="none", zorder=order.index(sem)
+                )
+            )
     for r in world.routes:
         ax.plot(r[:, 0], r[:, 1], "--", color="#00ff88", lw=0.8, zorder=20)
     for a in world.actors.values():
@@ -530,8 +603,9 @@ def plot_world_topview(world: World, drive=None, path: str | Path = "topview.png
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_title(f"seed {world.seed}: {len(world.objects)} objects, {triangle_count(world)} triangles, "
-                 f"{len(world.lines)} lines")
+    ax.set_title(
+        f"seed {world.seed}: {len(world.objects)} objects, {triangle_count(world)} triangles, {len(world.lines)} lines"
+    )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -3,6 +3,7 @@
 Nothing here knows about Mitsuba. Geometry is numpy; poses follow
 :mod:`plvo_bench.conventions` (world z up, ``T_world_obj`` maps object -> world).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -10,8 +11,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 # Semantic classes; "dynamic" is a property of an object, not a class.
-SEMANTICS = ("sky", "road", "sidewalk", "curb", "building", "window", "marking", "pole",
-             "lamp", "sign", "bridge", "car", "pedestrian", "ground")
+SEMANTICS = (
+    "sky",
+    "road",
+    "sidewalk",
+    "curb",
+    "building",
+    "window",
+    "marking",
+    "pole",
+    "lamp",
+    "sign",
+    "bridge",
+    "car",
+    "pedestrian",
+    "ground",
+)
 
 
 @dataclass
@@ -61,12 +76,10 @@ class LineSet:
 
     @staticmethod
     def empty() -> "LineSet":
-        return LineSet(np.zeros(0, np.int64), np.zeros((0, 2, 3)), np.zeros((0, 2, 3)),
-                       np.zeros(0, np.int64))
+        return LineSet(np.zeros(0, np.int64), np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), np.zeros(0, np.int64))
 
     def subset(self, mask: np.ndarray) -> "LineSet":
-        return LineSet(self.line_id[mask], self.endpoints[mask], self.normals[mask],
-                       self.instance_id[mask])
+        return LineSet(self.line_id[mask], self.endpoints[mask], self.normals[mask], self.instance_id[mask])
 
 
 @dataclass

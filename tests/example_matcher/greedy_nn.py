@@ -6,6 +6,7 @@ it is the one data entry that makes it a VO method. Registered when the method's
 for binary descriptors, L2 for float), inside the caller's ``allowed`` gate and below
 ``max_distance``; a keypoint of image 1 claimed twice keeps the closer claim (one-to-one).
 """
+
 from __future__ import annotations
 
 from typing import Any, ClassVar
@@ -25,7 +26,7 @@ def distances(d0: np.ndarray, d1: np.ndarray, kind: str) -> np.ndarray:
     if kind == "binary":
         return _POPCOUNT[np.bitwise_xor(d0[:, None, :], d1[None, :, :])].sum(-1).astype(np.float32)
     diff = d0[:, None, :].astype(np.float32) - d1[None, :, :].astype(np.float32)
-    return np.sqrt((diff ** 2).sum(-1))
+    return np.sqrt((diff**2).sum(-1))
 
 
 @POINT_MATCHERS.register("greedy-nn", "one-way nearest neighbour, one-to-one by distance (example)")
@@ -35,8 +36,7 @@ class GreedyNN:
     def __init__(self, **conf: Any):
         self.conf = merge_config("greedy-nn", self.default_conf, conf)
 
-    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None,
-                 **context: Any) -> Matches:
+    def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None, **context: Any) -> Matches:
         if len(kp0) == 0 or len(kp1) == 0:
             return Matches.empty()
         dist = distances(np.asarray(kp0.desc), np.asarray(kp1.desc), kp0.desc_kind)

@@ -3,6 +3,7 @@
 The camera of these worlds stands at (0, 0, 1.6) looking along world +x
 (:func:`view_pose`); objects are placed relative to that view.
 """
+
 from __future__ import annotations
 
 import zlib
@@ -84,9 +85,16 @@ class _Builder:
         return o
 
 
-def make_test_world(*, wall_distance: float = 10.0, with_car: bool = True, with_lamp: bool = True,
-                    targets: bool = False, wall: bool = True, car_path: np.ndarray | None = None,
-                    seed: int = 0) -> World:
+def make_test_world(
+    *,
+    wall_distance: float = 10.0,
+    with_car: bool = True,
+    with_lamp: bool = True,
+    targets: bool = False,
+    wall: bool = True,
+    car_path: np.ndarray | None = None,
+    seed: int = 0,
+) -> World:
     """Ground, a fronto-parallel wall at ``wall_distance`` m, a box, a lamp, a moving car.
 
     ``targets=True`` replaces the wall with two checker panels subtending the same
@@ -98,22 +106,30 @@ def make_test_world(*, wall_distance: float = 10.0, with_car: bool = True, with_
         "checker": Material("checker", (0.8, 0.8, 0.8), texture="checker"),
         "box": Material("box", (0.2, 0.4, 0.7)),
         "pole": Material("pole", (0.2, 0.2, 0.2)),
-        "lamp_head": Material("lamp_head", (0.9, 0.9, 0.8), emission=(40.0, 36.0, 30.0),
-                              emissive_in=("night",)),
+        "lamp_head": Material("lamp_head", (0.9, 0.9, 0.8), emission=(40.0, 36.0, 30.0), emissive_in=("night",)),
         "car": Material("car", (0.7, 0.1, 0.1), roughness=0.3),
-        "headlight": Material("headlight", (0.9, 0.9, 0.9), emission=(200.0, 200.0, 180.0),
-                              emissive_in=("night", "glare")),
+        "headlight": Material(
+            "headlight", (0.9, 0.9, 0.9), emission=(200.0, 200.0, 180.0), emissive_in=("night", "glare")
+        ),
     }
     b = _Builder()
-    b.add("ground", "ground", quad_mesh([[-150, -150, 0], [150, -150, 0], [150, 150, 0], [-150, 150, 0]],
-                                        (150.0, 150.0)), "ground")
+    b.add(
+        "ground",
+        "ground",
+        quad_mesh([[-150, -150, 0], [150, -150, 0], [150, 150, 0], [-150, 150, 0]], (150.0, 150.0)),
+        "ground",
+    )
     if targets:
         # same angular size: 2 m at 5 m and 16 m at 40 m, centred at +-12 deg off axis
         for name, dist, half in (("near_target", 5.0, 1.0), ("far_target", 40.0, 8.0)):
             side = 1.0 if name == "near_target" else -1.0  # +y is the camera's left
             yc = side * dist * np.tan(np.radians(12.0))
-            b.add(name, "building", wall_x(dist, yc - half, yc + half, EYE[2] - half, EYE[2] + half,
-                                           (0.5, 0.5)), "checker")
+            b.add(
+                name,
+                "building",
+                wall_x(dist, yc - half, yc + half, EYE[2] - half, EYE[2] + half, (0.5, 0.5)),
+                "checker",
+            )
     elif wall:
         b.add("wall", "building", wall_x(wall_distance, -30, 30, 0, 20, (6.0, 2.0)), "wall")
     b.add("box", "building", box_mesh([0.6 * wall_distance, 3.0, 1.0], [2.0, 2.0, 2.0]), "box")
@@ -123,8 +139,16 @@ def make_test_world(*, wall_distance: float = 10.0, with_car: bool = True, with_
         b.add("pole", "pole", box_mesh([lx, ly, 2.5], [0.15, 0.15, 5.0]), "pole")
         b.add("lamp_arm", "pole", box_mesh([lx, ly + 0.6, 5.0], [0.1, 1.2, 0.1]), "pole")
         b.add("lamp_head", "lamp", box_mesh([lx, ly + 1.2, 4.9], [0.5, 0.5, 0.1]), "lamp_head")
-        lights.append(Light("spot", np.array([lx, ly + 1.2, 4.8]), np.array([0.0, 0.0, -1.0]), 0.1,
-                            cutoff_deg=45.0, group="street_lamp"))
+        lights.append(
+            Light(
+                "spot",
+                np.array([lx, ly + 1.2, 4.8]),
+                np.array([0.0, 0.0, -1.0]),
+                0.1,
+                cutoff_deg=45.0,
+                group="street_lamp",
+            )
+        )
     actors: dict[str, Actor] = {}
     if with_car:
         # drives across the view (towards -y, i.e. left to right in the image) at 0.7 wall distance
@@ -133,10 +157,24 @@ def make_test_world(*, wall_distance: float = 10.0, with_car: bool = True, with_
         actors["car0"] = Actor("car0", path, speed_mps=5.0, loop=False)
         b.add("car0_body", "car", box_mesh([0.0, 0.0, 0.75], [4.0, 1.8, 1.5]), "car", actor="car0")
         for k, side in enumerate((-0.6, 0.6)):
-            b.add(f"car0_headlight{k}", "car", box_mesh([2.01, side, 0.7], [0.02, 0.3, 0.2]),
-                  "headlight", actor="car0")
-            lights.append(Light("spot", np.array([2.05, side, 0.7]), np.array([1.0, 0.0, -0.05]), 0.1,
-                                cutoff_deg=30.0, group="headlight", actor="car0"))
-    return World(seed=seed, materials=mats, objects=b.objects, lines=LineSet.empty(), lights=lights,
-                 actors=actors, bounds=np.array([[-150.0, -150.0, 0.0], [150.0, 150.0, 40.0]]))
-
+            b.add(f"car0_headlight{k}", "car", box_mesh([2.01, side, 0.7], [0.02, 0.3, 0.2]), "headlight", actor="car0")
+            lights.append(
+                Light(
+                    "spot",
+                    np.array([2.05, side, 0.7]),
+                    np.array([1.0, 0.0, -0.05]),
+                    0.1,
+                    cutoff_deg=30.0,
+                    group="headlight",
+                    actor="car0",
+                )
+            )
+    return World(
+        seed=seed,
+        materials=mats,
+        objects=b.objects,
+        lines=LineSet.empty(),
+        lights=lights,
+        actors=actors,
+        bounds=np.array([[-150.0, -150.0, 0.0], [150.0, 150.0, 40.0]]),
+    )

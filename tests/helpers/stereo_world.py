@@ -6,6 +6,7 @@ sampled bilinearly with ``cv2.remap`` on 2x2 supersampled rays, so the only imag
 is the texture resampling itself. Optionally one box moves with the camera (a "dynamic
 object", flagged in ``dynamic_mask_left``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from plvo_bench.conventions import Intrinsics, StereoRig, look_at, transform
+from plvo_bench.conventions import Intrinsics, StereoRig, look_at
 
 SKY = 200.0
 
@@ -40,7 +41,7 @@ def _tex(rng: np.random.Generator, w_m: float, h_m: float, texel: float, windows
         for _ in range(max(1, int(w_m * h_m / 6))):
             x0, y0 = rng.integers(0, w - 20), rng.integers(0, h - 20)
             ww, hh = rng.integers(12, 40), rng.integers(15, 50)
-            t[y0:y0 + hh, x0:x0 + ww] = rng.uniform(20, 70)
+            t[y0 : y0 + hh, x0 : x0 + ww] = rng.uniform(20, 70)
     return np.clip(t, 5, 250).astype(np.float32)
 
 
@@ -50,10 +51,15 @@ def _box(center, size, tex, texel=0.04, dynamic=False) -> list[Rect]:
     sx, sy, sz = size
     X, Y, Z = np.eye(3)
     o = np.array([cx - sx / 2, cy - sy / 2, 0.0])
-    faces = [(o, X, Z, (sx, sz)), (o + sy * Y, X, Z, (sx, sz)), (o, Y, Z, (sy, sz)),
-             (o + sx * X, Y, Z, (sy, sz)), (o + sz * Z, X, Y, (sx, sy))]
+    faces = [
+        (o, X, Z, (sx, sz)),
+        (o + sy * Y, X, Z, (sx, sz)),
+        (o, Y, Z, (sy, sz)),
+        (o + sx * X, Y, Z, (sy, sz)),
+        (o + sz * Z, X, Y, (sx, sy)),
+    ]
     out = []
-    for k, (org, u, v, sz2) in enumerate(faces):
+    for _k, (org, u, v, sz2) in enumerate(faces):
         t = tex(sz2) if callable(tex) else tex
         out.append(Rect(org, u, v, sz2, t, texel, dynamic))
     return out
@@ -67,10 +73,12 @@ def street_world(seed: int = 0, textured: bool = True, dynamic_box: bool = False
     else:
         shades = iter(rng.uniform(40, 170, size=200))
         tex = lambda s: float(next(shades))  # noqa: E731
-    rects = [Rect(np.array([-5.0, -5, 0]), Y, Z, (70.0, 8.0), tex((70.0, 8.0))),
-             Rect(np.array([5.0, -5, 0]), Y, Z, (70.0, 6.0), tex((70.0, 6.0))),
-             Rect(np.array([-5.0, -5, 0]), X, Y, (10.0, 70.0), tex((10.0, 70.0)) if textured else 90.0),
-             Rect(np.array([-5.0, 65, 0]), X, Z, (10.0, 10.0), tex((10.0, 10.0)))]
+    rects = [
+        Rect(np.array([-5.0, -5, 0]), Y, Z, (70.0, 8.0), tex((70.0, 8.0))),
+        Rect(np.array([5.0, -5, 0]), Y, Z, (70.0, 6.0), tex((70.0, 6.0))),
+        Rect(np.array([-5.0, -5, 0]), X, Y, (10.0, 70.0), tex((10.0, 70.0)) if textured else 90.0),
+        Rect(np.array([-5.0, 65, 0]), X, Z, (10.0, 10.0), tex((10.0, 10.0))),
+    ]
     for c, s in [((-3.2, 9.0), (1.2, 1.5, 1.6)), ((3.0, 14.0), (1.5, 2.5, 2.2)), ((-2.5, 22.0), (2.0, 2.0, 3.0))]:
         rects += _box(c, s, tex)
     for y in (6.0, 12.0, 18.0, 26.0):  # thin poles: long vertical lines, few corners
@@ -82,8 +90,9 @@ def street_world(seed: int = 0, textured: bool = True, dynamic_box: bool = False
     return rects
 
 
-def stripes(angle_deg: float, period: float = 1.6, width: float = 0.4, base: float = 80.0,
-            amp: float = 90.0, edge: float = 0.01):
+def stripes(
+    angle_deg: float, period: float = 1.6, width: float = 0.4, base: float = 80.0, amp: float = 90.0, edge: float = 0.01
+):
     """Procedural parallel stripes on a plane (in-plane coordinates a, b in metres)."""
     ca, sa = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
 
@@ -91,6 +100,7 @@ def stripes(angle_deg: float, period: float = 1.6, width: float = 0.4, base: flo
         s = np.mod(-a * sa + b * ca, period)
         inside = np.clip((width / 2 - np.abs(s - width / 2)) / edge + 0.5, 0, 1)  # soft edges, no aliasing steps
         return (base + amp * inside).astype(np.float32)
+
     return f
 
 
@@ -100,12 +110,15 @@ def stripes_world() -> list[Rect]:
     Straight stripe edges give many long lines in two non-parallel 3D directions (the pose
     is observable from lines alone) and, by design, almost no corners: point VO starves."""
     X, Y, Z = np.eye(3)
-    return [Rect(np.array([-5.0, -20, -60]), Y, Z, (170.0, 200.0), stripes(50.0)),
-            Rect(np.array([5.0, -20, -60]), Y, Z, (170.0, 200.0), stripes(-35.0, base=110.0, amp=-80.0))]
+    return [
+        Rect(np.array([-5.0, -20, -60]), Y, Z, (170.0, 200.0), stripes(50.0)),
+        Rect(np.array([5.0, -20, -60]), Y, Z, (170.0, 200.0), stripes(-35.0, base=110.0, amp=-80.0)),
+    ]
 
 
-def render(rects: list[Rect], K: Intrinsics, T_world_cam: np.ndarray, offsets: dict[int, np.ndarray] | None = None,
-           ss: int = 2):
+def render(
+    rects: list[Rect], K: Intrinsics, T_world_cam: np.ndarray, offsets: dict[int, np.ndarray] | None = None, ss: int = 2
+):
     """Ray-cast one view: (uint8 image (H, W), z-depth (H, W), dynamic mask (H, W))."""
     W, H = K.width, K.height
     o = (np.arange(ss) + 0.5) / ss - 0.5
@@ -181,8 +194,7 @@ def _sample(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     mx = np.zeros(m, np.float32)
     my = np.zeros(m, np.float32)
     mx[:n], my[:n] = x, y
-    out = cv2.remap(tex, mx.reshape(-1, 1024), my.reshape(-1, 1024), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(tex, mx.reshape(-1, 1024), my.reshape(-1, 1024), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.ravel()[:n]
 
 
@@ -230,9 +242,20 @@ class SyntheticStereo:
         return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def make_sequence(n_frames: int = 8, width: int = 320, height: int = 240, hfov_deg: float = 70.0,
-                  baseline: float = 0.5, step_m: float = 0.35, seed: int = 0, textured: bool = True,
-                  dynamic_box: bool = False, scene: str | None = None, black_frames: tuple[int, ...] = (), fps: float = 10.0) -> SyntheticStereo:
+def make_sequence(
+    n_frames: int = 8,
+    width: int = 320,
+    height: int = 240,
+    hfov_deg: float = 70.0,
+    baseline: float = 0.5,
+    step_m: float = 0.35,
+    seed: int = 0,
+    textured: bool = True,
+    dynamic_box: bool = False,
+    scene: str | None = None,
+    black_frames: tuple[int, ...] = (),
+    fps: float = 10.0,
+) -> SyntheticStereo:
     """A forward drive down the canyon with a gentle weave and yaw (known GT poses).
 
     ``scene``: None = :func:`street_world` (``textured`` picks textured or uniform faces),
@@ -248,5 +271,6 @@ def make_sequence(n_frames: int = 8, width: int = 320, height: int = 240, hfov_d
         poses.append(look_at(eye, target))
     vel = np.array([0.0, step_m, 0.0])
     world = stripes_world() if scene == "stripes" else street_world(seed, textured, dynamic_box)
-    return SyntheticStereo(StereoRig(K, baseline), np.stack(poses), world,
-                           np.arange(n_frames) / fps, tuple(black_frames), vel)
+    return SyntheticStereo(
+        StereoRig(K, baseline), np.stack(poses), world, np.arange(n_frames) / fps, tuple(black_frames), vel
+    )

@@ -8,6 +8,7 @@
   distance, undirected angle, log length ratio), no descriptor at all.
 * ``orb+geom`` VO method: ORB + ``spatial-mnn``, LSD + LBD + ``geom-nn``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -31,7 +32,7 @@ def _l1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = a.astype(np.float32), b.astype(np.float32)
     out = np.empty((len(a), len(b)), np.float32)
     for s in range(0, len(a), ROWS_PER_CHUNK):
-        out[s:s + ROWS_PER_CHUNK] = np.abs(a[s:s + ROWS_PER_CHUNK, None, :] - b[None, :, :]).sum(-1)
+        out[s : s + ROWS_PER_CHUNK] = np.abs(a[s : s + ROWS_PER_CHUNK, None, :] - b[None, :, :]).sum(-1)
     return out
 
 
@@ -106,10 +107,28 @@ class GeometricLineNN:
 
 def register(api: Any) -> None:
     """Entry point ``plvo_bench.plugins``: called once with a :class:`plvo_bench.plugins.PluginAPI`."""
-    api.point_matcher("spatial-mnn", SpatialMNN, "mutual NN within a pixel radius (Hamming / L1)",
-                      feature="orb", label="ORB + spatial MNN (plug-in)")
-    api.line_matcher("geom-nn", GeometricLineNN, "mutual NN on segment geometry (no descriptor)",
-                     detector="lsd", descriptor="lbd", label="LSD + geometric NN (plug-in)")
-    api.method("orb+geom", description="ORB + spatial MNN points; LSD lines matched by geometry (example plug-in)",
-               point_feature="orb", point_matcher="spatial-mnn", line_detector="lsd", line_descriptor="lbd",
-               line_matcher="geom-nn", mode="both")
+    api.point_matcher(
+        "spatial-mnn",
+        SpatialMNN,
+        "mutual NN within a pixel radius (Hamming / L1)",
+        feature="orb",
+        label="ORB + spatial MNN (plug-in)",
+    )
+    api.line_matcher(
+        "geom-nn",
+        GeometricLineNN,
+        "mutual NN on segment geometry (no descriptor)",
+        detector="lsd",
+        descriptor="lbd",
+        label="LSD + geometric NN (plug-in)",
+    )
+    api.method(
+        "orb+geom",
+        description="ORB + spatial MNN points; LSD lines matched by geometry (example plug-in)",
+        point_feature="orb",
+        point_matcher="spatial-mnn",
+        line_detector="lsd",
+        line_descriptor="lbd",
+        line_matcher="geom-nn",
+        mode="both",
+    )
