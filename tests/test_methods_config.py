@@ -17,6 +17,7 @@ import pytest
 
 from plvo_bench.cli import main
 from plvo_bench.errors import PlvoError
+from plvo_bench.eval.report import peer_notes
 from plvo_bench.harness import main_job as mj
 from plvo_bench.harness import orbslam
 from plvo_bench.harness.leaderboard import entries_for_methods
@@ -324,7 +325,7 @@ def test_a_second_peer_entry_reuses_the_runner_with_its_conf(monkeypatch):
     )
     with use_config(cfg):
         res = external_runner("orbslam3-2k")(None, "orbslam3-2k", "both", "none", config={"fps": 10.0})
-        notes = __import__("plvo_bench.harness.report", fromlist=["peer_notes"]).peer_notes(
+        notes = peer_notes(
             [
                 {"method": "orbslam3", "condition": "fog", "metrics": {"config": {"vocab": {"source": "s"}}}},
                 {"method": "orb", "condition": "fog", "metrics": {}},

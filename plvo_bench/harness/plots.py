@@ -1,6 +1,6 @@
 """Report figures (matplotlib, Agg backend, PNG). Each function writes one file and returns it.
 
-Inputs are plain data read from run dirs (see :mod:`plvo_bench.harness.report`):
+Inputs are plain data read from run dirs (see :mod:`plvo_bench.eval.report`):
 a *run* here is ``{"label": str, "condition": str, "dir": Path, "metrics": dict}``.
 """
 
