@@ -1,4 +1,4 @@
-"""Static HTML dashboard and leaderboard page (plvo_bench.harness.dashboard, plvo_bench.html):
+"""Static HTML dashboard and leaderboard page (plvo_bench.html.dashboard):
 built from the shipped default report (trimmed to three figures), a tiny-render leaderboard and
 a history file; checked as text here and in headless Chromium (DOM, sort, console, requests)."""
 
@@ -15,9 +15,9 @@ import pytest
 from chromium_cdp import Browser, chromium_binary, dump_dom
 
 from plvo_bench.eval.history import add_record, open_history
-from plvo_bench.harness import dashboard as dash
 from plvo_bench.harness import leaderboard as lb
 from plvo_bench.html import HtmlError, write_leaderboard_page
+from plvo_bench.html import dashboard as dash
 from plvo_bench.vo.methods import MethodSpec
 
 ROOT = Path(__file__).resolve().parents[1]
