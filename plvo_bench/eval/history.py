@@ -4,7 +4,7 @@ Public API (the dashboard is written against these names; keep them stable):
 
 - :func:`open_history` ``(path) -> sqlite3.Connection`` creates the tables if missing;
 - :func:`add_record` ``(conn, record, flags) -> run_id`` stores one nightly result record
-  (:mod:`plvo_bench.harness.nightly`) and the gate's flags for it;
+  (:mod:`plvo_bench.eval.record`) and the gate's flags for it;
 - :func:`metric_series` ``(conn, method, condition, metric)`` -> ``[(created, value)]``, the
   aggregate over drives in time order;
 - :func:`latest_flags` ``(conn)`` -> the flags of the newest record, as dicts.

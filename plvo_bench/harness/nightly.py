@@ -12,7 +12,8 @@ times, see :mod:`plvo_bench.eval.gate`), and writes under ``--out``/<run id>/:
 
 The record is compared with ``results/baselines/<name>.json`` (``--baseline``, default the
 suite's name), a record someone accepted with ``baseline accept`` -- never "the last run",
-so a slow drift cannot become the reference by itself. The record and flags also go into
+so a slow drift cannot become the reference by itself (record, comparison and baselines:
+:mod:`plvo_bench.eval.record`). The record and flags also go into
 the SQLite history (:mod:`plvo_bench.eval.history`). Exit code 3 when anything regressed
 or newly failed.
 """
@@ -21,31 +22,33 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
-import hashlib
-import json
 import logging
-import os
-import platform
 import resource
-import subprocess
 import time
 import tomllib
-import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from ..atomic import write_json, write_text
 from ..errors import PlvoError
-from ..eval.bench_gate import compare_benchmarks, ingest_benchmarks
-from ..eval.gate import Gate, aggregate, compare, gate_failed, load_gate
+from ..eval.bench_gate import ingest_benchmarks
+from ..eval.gate import Gate, gate_failed, load_gate
 from ..eval.history import add_record, open_history
 from ..eval.junit import junit_xml
-from ..paths import NAME_RULE, ensure_under, is_safe_name
-from ..provenance import package_versions
+from ..eval.record import (
+    DEFAULT_BASELINES,
+    accepted_record,
+    baseline_path,
+    build_record,
+    compare_with_baseline,
+    load_baseline,
+    read_record,
+    run_metrics,
+)
+from ..paths import ensure_under
 from ..suites import load_suite
 from ..vo import run_vo
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
@@ -55,60 +58,10 @@ from .suite import plan, render_suite
 
 log = logging.getLogger(__name__)
 
-RECORD_SCHEMA = 1
-RECORD_KIND = "plvo-bench nightly record"
 DEFAULT_GATE = Path("suites") / "gate.toml"
-DEFAULT_BASELINES = Path("results") / "baselines"
 DEFAULT_HISTORY = Path("results") / "history.sqlite"
 DEFAULT_OUT = Path("out") / "nightly"
 EXIT_REGRESSION = 3
-PACKAGES = (
-    "plvo-bench",
-    "numpy",
-    "scipy",
-    "opencv-contrib-python-headless",
-    "evo",
-    "torch",
-    "mitsuba",
-    "drjit",
-    "pyoidn",
-    "pyorbslam3",
-)
-SPEED_RATIOS = {"fps": "fps_ratio", "cpu_s": "cpu_ratio"}  # metric -> its ratio to the reference
-
-
-# ----------------------------------------------------------------------------- provenance
-
-
-def git_commit(cwd: Path | None = None) -> str | None:
-    """HEAD's hash, None outside a git checkout (or without git)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
-def machine_info() -> dict:
-    """A stable id for this machine (/etc/machine-id, else host + hardware) and what it is."""
-    mid = None
-    for p in ("/etc/machine-id", "/var/lib/dbus/machine-id"):
-        try:
-            mid = Path(p).read_text().strip() or None
-        except OSError:
-            continue
-        if mid:
-            break
-    host = platform.node()
-    if mid is None:
-        mid = hashlib.sha256(f"{host}|{platform.machine()}|{platform.processor()}".encode()).hexdigest()[:32]
-    return {
-        "id": mid,
-        "hostname": host,
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "cpu_count": os.cpu_count(),
-    }
 
 
 # ----------------------------------------------------------------------------- --set overrides
@@ -198,44 +151,6 @@ def nightly_unit(u: NightlyUnit) -> dict:
         return {**unit_failure(u.label, e), **u.ids}
 
 
-def _ratio_or_none(d: dict, key: str) -> float | None:
-    v = d.get(key)
-    return float(v) if isinstance(v, (int, float)) else None
-
-
-def run_metrics(m: dict, cpu_s: float | None) -> dict[str, float]:
-    """The gate's per-drive numbers from a run's metrics.json (absent: not measured)."""
-    t = m["trajectory"]
-    rpe = [v for v in (t.get("rpe_distance") or {}).values() if v]
-    out = {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"]}
-    if rpe:  # the longest RPE distance the drive allows
-        out.update(rpe_trans_pct=rpe[-1]["trans_pct"], rpe_rot_deg_per_100m=rpe[-1]["rot_deg_per_100m"])
-    out.update(_match_metrics(m.get("matching", {}), m.get("mode", "both")))
-    if (fps := _ratio_or_none(m.get("timing", {}), "fps")) is not None:
-        out["fps"] = fps
-    if cpu_s is not None:
-        out.update(cpu_s=cpu_s, n_frames=float(m["tracking"]["n_frames"]))
-    return {k: float(v) for k, v in out.items() if v is not None}
-
-
-def _match_metrics(match: dict, mode: str) -> dict[str, float]:
-    """Detections and matches per frame pair of the feature kinds the mode uses, and
-    precision / recall against GT where there were matches to judge."""
-    out: dict[str, float] = {}
-    pairs = match.get("n_pairs") or 0
-    for kind in ("points", "lines"):
-        s = match.get(kind) or {}
-        if mode not in (kind, "both") or not pairs:
-            continue
-        out[f"{kind[:-1]}_detections_per_pair"] = s.get("detections", 0) / pairs
-        out[f"{kind[:-1]}_matches_per_pair"] = s.get("matches", 0) / pairs
-        if match.get("gt_evaluated") and s.get("matches"):
-            for k in ("precision", "recall"):
-                if (v := _ratio_or_none(s, k)) is not None:
-                    out[f"{kind[:-1]}_{k}"] = v
-    return out
-
-
 def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str]) -> list[NightlyUnit]:
     units = []
     for p in planned:
@@ -270,60 +185,6 @@ def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str
 # ----------------------------------------------------------------------------- record
 
 
-def merge_repeats(results: list[dict]) -> list[dict]:
-    """One run per (method, condition, sequence): the median over its reruns of each metric
-    (a stochastic peer is compared on medians); failed if every rerun failed."""
-    groups: dict[tuple, list[dict]] = {}
-    for r in results:
-        groups.setdefault((r["method"], r["condition"], r["sequence"]), []).append(r)
-    runs = []
-    for (method, cond, seq), rs in sorted(groups.items()):
-        ok = [r for r in rs if r.get("ok")]
-        names = sorted({k for r in ok for k in r["metrics"]})
-        metrics = {n: float(np.median([r["metrics"][n] for r in ok if n in r["metrics"]])) for n in names}
-        run = {
-            "method": method,
-            "condition": cond,
-            "sequence": seq,
-            "key": rs[0]["key"],
-            "ok": bool(ok),
-            "repeats": len(rs),
-            "metrics": metrics,
-        }
-        if len(rs) > 1:
-            run["repeat_metrics"] = [r.get("metrics") for r in rs]
-        if not ok:
-            run["error"] = rs[0].get("error")
-        runs.append(run)
-    return runs
-
-
-def add_speed_ratios(runs: list[dict], reference: str, min_timed_s: float) -> None:
-    """fps_ratio / cpu_ratio: the method's number over the reference method's on the same
-    drive in the same run, so a slower machine or a busy night cancels out; cpu_s_per_frame
-    for same-machine baselines. Only drives whose VO took at least ``min_timed_s`` CPU
-    seconds on both sides get them: shorter ones time the scheduler, not the method."""
-
-    def timed(m: dict | None) -> bool:
-        return m is not None and m.get("cpu_s", 0.0) >= min_timed_s
-
-    ref = {(r["condition"], r["sequence"]): r["metrics"] for r in runs if r["method"] == reference and r["ok"]}
-    for r in runs:
-        m, base = r["metrics"], ref.get((r["condition"], r["sequence"]))
-        if not r["ok"] or not timed(m):
-            continue
-        m["cpu_s_per_frame"] = m["cpu_s"] / max(1.0, m.get("n_frames", 1.0))
-        if r["method"] == reference or not timed(base):
-            continue
-        for metric, ratio in SPEED_RATIOS.items():
-            if metric in m and base.get(metric):
-                m[ratio] = m[metric] / base[metric]
-
-
-def new_run_id(created: datetime) -> str:
-    return f"{created.strftime('%Y%m%dT%H%M%SZ')}-{uuid.uuid4().hex[:8]}"
-
-
 def _sequences(planned) -> list[dict]:
     return [
         {
@@ -336,41 +197,6 @@ def _sequences(planned) -> list[dict]:
         }
         for p in planned
     ]
-
-
-def build_record(
-    suite,
-    planned,
-    results: list[dict],
-    gate: Gate,
-    *,
-    overrides: list[str],
-    baseline: str | None,
-    created: datetime,
-    wall_s: float,
-) -> dict:
-    runs = merge_repeats(results)
-    add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
-    record = {
-        "schema": RECORD_SCHEMA,
-        "kind": RECORD_KIND,
-        "run_id": new_run_id(created),
-        "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
-        "git_commit": git_commit(),
-        "machine": machine_info(),
-        "packages": package_versions(PACKAGES, installed_only=True),
-        "suite": suite.name,
-        "suite_file": str(suite.path),
-        "gate_file": str(gate.path),
-        "baseline": baseline,
-        "overrides": list(overrides),
-        "reference": gate.meta.reference,
-        "sequences": _sequences(planned),
-        "runs": runs,
-        "wall_s": wall_s,
-    }
-    record["aggregate"] = aggregate(record)
-    return record
 
 
 # ----------------------------------------------------------------------------- nightly
@@ -417,8 +243,9 @@ def collect(
         if not r.get("ok"):
             log.error("run %s failed: %s", r["unit"], r.get("error"))
     return build_record(
-        suite,
-        planned,
+        suite.name,
+        suite.path,
+        _sequences(planned),
         results,
         gate,
         overrides=list(overrides),
@@ -426,40 +253,6 @@ def collect(
         created=created,
         wall_s=time.perf_counter() - t0,
     )
-
-
-def baseline_path(name: str, baselines: str | Path = DEFAULT_BASELINES) -> Path:
-    if not is_safe_name(name):
-        raise PlvoError(f"baseline name {name!r}: expected {NAME_RULE}")
-    return Path(baselines) / f"{name}.json"
-
-
-def read_record(path: str | Path) -> dict:
-    p = Path(path)
-    try:
-        rec = json.loads(p.read_text())
-    except (OSError, ValueError) as e:
-        raise PlvoError(f"{p}: not a readable nightly record ({type(e).__name__}: {e})") from e
-    if not isinstance(rec, dict) or rec.get("kind") != RECORD_KIND or rec.get("schema") != RECORD_SCHEMA:
-        raise PlvoError(f"{p}: expected a nightly record (kind {RECORD_KIND!r}, schema {RECORD_SCHEMA})")
-    return rec
-
-
-def load_baseline(name: str, baselines: str | Path, suite: str, explicit: bool) -> dict | None:
-    """The accepted baseline ``name``; a missing one is an error only when named explicitly."""
-    p = baseline_path(name, baselines)
-    if not p.is_file():
-        if explicit:
-            raise PlvoError(
-                f"--baseline {name}: {p} not found; accept a record first: "
-                f"plvo-bench baseline accept RECORD --name {name}"
-            )
-        log.warning("no baseline %s: nothing compared; accept this run with 'plvo-bench baseline accept'", p)
-        return None
-    rec = read_record(p)
-    if rec.get("suite") != suite:
-        raise PlvoError(f"{p}: baseline of suite {rec.get('suite')!r}, this run is suite {suite!r}")
-    return rec
 
 
 @dataclass
@@ -507,9 +300,7 @@ def nightly(
     )
     if benchmarks:
         record["benchmarks"] = ingest_benchmarks(benchmarks, gate.meta.reference)
-    flags = compare(record, base, gate) if base else []
-    if base and benchmarks:
-        flags += compare_benchmarks(record.get("benchmarks"), base.get("benchmarks"), gate)
+    flags = compare_with_baseline(record, base, gate)
     final = run_root / record["run_id"]
     root.rename(final) if root.exists() else final.mkdir(parents=True, exist_ok=True)
     write_json(final / "record.json", record)
@@ -541,22 +332,9 @@ def accept_baseline(
 ) -> Path:
     """Store a record as the baseline ``name`` (default: its suite's name)."""
     rec = read_record(record_path)
-    if rec.get("overrides") and not allow_overrides:
-        raise PlvoError(
-            f"{record_path}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
-            "unmodified pipeline (--allow-overrides to accept it anyway)"
-        )
     name = name or rec["suite"]
     p = baseline_path(name, baselines)
-    rec = {
-        **rec,
-        "accepted": {
-            "name": name,
-            "at": datetime.now(timezone.utc).isoformat(),
-            "from": str(record_path),
-            "by_commit": git_commit(),
-        },
-    }
+    rec = accepted_record(rec, name, record_path, allow_overrides=allow_overrides)
     write_json(p, rec)
     return p
 

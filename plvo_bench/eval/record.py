@@ -1,0 +1,286 @@
+"""The nightly gate's result record: built from the suite's run results, read back, compared
+with an accepted baseline (the gate's rules: :mod:`plvo_bench.eval.gate`).
+
+A record holds the commit, machine id, package versions, the drives (sequence, condition,
+dataset key, seed), one run per (method, condition, sequence) -- the median over a
+stochastic peer's reruns -- with the gate's metrics, speed ratios to the gate's reference
+method on the same drive, and the aggregate per (method, condition). ``plvo-bench nightly``
+(:mod:`plvo_bench.harness.nightly`) runs the suite and writes the record, flags and JUnit.
+The keys are read by the gate, the history and the dashboard: keep them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import platform
+import subprocess
+import uuid
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PlvoError
+from ..paths import NAME_RULE, is_safe_name
+from ..provenance import package_versions
+from .bench_gate import compare_benchmarks
+from .gate import Gate, aggregate, compare
+
+log = logging.getLogger(__name__)
+
+RECORD_SCHEMA = 1
+RECORD_KIND = "plvo-bench nightly record"
+DEFAULT_BASELINES = Path("results") / "baselines"
+PACKAGES = (
+    "plvo-bench",
+    "numpy",
+    "scipy",
+    "opencv-contrib-python-headless",
+    "evo",
+    "torch",
+    "mitsuba",
+    "drjit",
+    "pyoidn",
+    "pyorbslam3",
+)
+SPEED_RATIOS = {"fps": "fps_ratio", "cpu_s": "cpu_ratio"}  # metric -> its ratio to the reference
+
+
+# ----------------------------------------------------------------------------- provenance
+
+
+def git_commit(cwd: Path | None = None) -> str | None:
+    """HEAD's hash, None outside a git checkout (or without git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def machine_info() -> dict:
+    """A stable id for this machine (/etc/machine-id, else host + hardware) and what it is."""
+    mid = None
+    for p in ("/etc/machine-id", "/var/lib/dbus/machine-id"):
+        try:
+            mid = Path(p).read_text().strip() or None
+        except OSError:
+            continue
+        if mid:
+            break
+    host = platform.node()
+    if mid is None:
+        mid = hashlib.sha256(f"{host}|{platform.machine()}|{platform.processor()}".encode()).hexdigest()[:32]
+    return {
+        "id": mid,
+        "hostname": host,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+# ----------------------------------------------------------------------------- run metrics
+
+
+def _ratio_or_none(d: dict, key: str) -> float | None:
+    v = d.get(key)
+    return float(v) if isinstance(v, (int, float)) else None
+
+
+def run_metrics(m: dict, cpu_s: float | None) -> dict[str, float]:
+    """The gate's per-drive numbers from a run's metrics.json (absent: not measured)."""
+    t = m["trajectory"]
+    rpe = [v for v in (t.get("rpe_distance") or {}).values() if v]
+    out = {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"]}
+    if rpe:  # the longest RPE distance the drive allows
+        out.update(rpe_trans_pct=rpe[-1]["trans_pct"], rpe_rot_deg_per_100m=rpe[-1]["rot_deg_per_100m"])
+    out.update(_match_metrics(m.get("matching", {}), m.get("mode", "both")))
+    if (fps := _ratio_or_none(m.get("timing", {}), "fps")) is not None:
+        out["fps"] = fps
+    if cpu_s is not None:
+        out.update(cpu_s=cpu_s, n_frames=float(m["tracking"]["n_frames"]))
+    return {k: float(v) for k, v in out.items() if v is not None}
+
+
+def _match_metrics(match: dict, mode: str) -> dict[str, float]:
+    """Detections and matches per frame pair of the feature kinds the mode uses, and
+    precision / recall against GT where there were matches to judge."""
+    out: dict[str, float] = {}
+    pairs = match.get("n_pairs") or 0
+    for kind in ("points", "lines"):
+        s = match.get(kind) or {}
+        if mode not in (kind, "both") or not pairs:
+            continue
+        out[f"{kind[:-1]}_detections_per_pair"] = s.get("detections", 0) / pairs
+        out[f"{kind[:-1]}_matches_per_pair"] = s.get("matches", 0) / pairs
+        if match.get("gt_evaluated") and s.get("matches"):
+            for k in ("precision", "recall"):
+                if (v := _ratio_or_none(s, k)) is not None:
+                    out[f"{kind[:-1]}_{k}"] = v
+    return out
+
+
+# ----------------------------------------------------------------------------- record
+
+
+def merge_repeats(results: list[dict]) -> list[dict]:
+    """One run per (method, condition, sequence): the median over its reruns of each metric
+    (a stochastic peer is compared on medians); failed if every rerun failed."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["method"], r["condition"], r["sequence"]), []).append(r)
+    runs = []
+    for (method, cond, seq), rs in sorted(groups.items()):
+        ok = [r for r in rs if r.get("ok")]
+        names = sorted({k for r in ok for k in r["metrics"]})
+        metrics = {n: float(np.median([r["metrics"][n] for r in ok if n in r["metrics"]])) for n in names}
+        run = {
+            "method": method,
+            "condition": cond,
+            "sequence": seq,
+            "key": rs[0]["key"],
+            "ok": bool(ok),
+            "repeats": len(rs),
+            "metrics": metrics,
+        }
+        if len(rs) > 1:
+            run["repeat_metrics"] = [r.get("metrics") for r in rs]
+        if not ok:
+            run["error"] = rs[0].get("error")
+        runs.append(run)
+    return runs
+
+
+def add_speed_ratios(runs: list[dict], reference: str, min_timed_s: float) -> None:
+    """fps_ratio / cpu_ratio: the method's number over the reference method's on the same
+    drive in the same run, so a slower machine or a busy night cancels out; cpu_s_per_frame
+    for same-machine baselines. Only drives whose VO took at least ``min_timed_s`` CPU
+    seconds on both sides get them: shorter ones time the scheduler, not the method."""
+
+    def timed(m: dict | None) -> bool:
+        return m is not None and m.get("cpu_s", 0.0) >= min_timed_s
+
+    ref = {(r["condition"], r["sequence"]): r["metrics"] for r in runs if r["method"] == reference and r["ok"]}
+    for r in runs:
+        m, base = r["metrics"], ref.get((r["condition"], r["sequence"]))
+        if not r["ok"] or not timed(m):
+            continue
+        m["cpu_s_per_frame"] = m["cpu_s"] / max(1.0, m.get("n_frames", 1.0))
+        if r["method"] == reference or base is None or not timed(base):
+            continue
+        for metric, ratio in SPEED_RATIOS.items():
+            if metric in m and base.get(metric):
+                m[ratio] = m[metric] / base[metric]
+
+
+def new_run_id(created: datetime) -> str:
+    return f"{created.strftime('%Y%m%dT%H%M%SZ')}-{uuid.uuid4().hex[:8]}"
+
+
+def build_record(
+    suite_name: str,
+    suite_file: str | Path,
+    sequences: list[dict],
+    results: list[dict],
+    gate: Gate,
+    *,
+    overrides: list[str],
+    baseline: str | None,
+    created: datetime,
+    wall_s: float,
+) -> dict:
+    """The record of one nightly: ``results`` are the work units' dicts (``ok``, ``metrics``
+    and the unit's ids: method, condition, sequence, key, repeat), ``sequences`` the drives."""
+    runs = merge_repeats(results)
+    add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
+    record = {
+        "schema": RECORD_SCHEMA,
+        "kind": RECORD_KIND,
+        "run_id": new_run_id(created),
+        "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
+        "git_commit": git_commit(),
+        "machine": machine_info(),
+        "packages": package_versions(PACKAGES, installed_only=True),
+        "suite": suite_name,
+        "suite_file": str(suite_file),
+        "gate_file": str(gate.path),
+        "baseline": baseline,
+        "overrides": list(overrides),
+        "reference": gate.meta.reference,
+        "sequences": sequences,
+        "runs": runs,
+        "wall_s": wall_s,
+    }
+    record["aggregate"] = aggregate(record)
+    return record
+
+
+# ----------------------------------------------------------------------------- baselines
+
+
+def baseline_path(name: str, baselines: str | Path = DEFAULT_BASELINES) -> Path:
+    if not is_safe_name(name):
+        raise PlvoError(f"baseline name {name!r}: expected {NAME_RULE}")
+    return Path(baselines) / f"{name}.json"
+
+
+def read_record(path: str | Path) -> dict:
+    p = Path(path)
+    try:
+        rec = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise PlvoError(f"{p}: not a readable nightly record ({type(e).__name__}: {e})") from e
+    if not isinstance(rec, dict) or rec.get("kind") != RECORD_KIND or rec.get("schema") != RECORD_SCHEMA:
+        raise PlvoError(f"{p}: expected a nightly record (kind {RECORD_KIND!r}, schema {RECORD_SCHEMA})")
+    return rec
+
+
+def load_baseline(name: str, baselines: str | Path, suite: str, explicit: bool) -> dict | None:
+    """The accepted baseline ``name``; a missing one is an error only when named explicitly."""
+    p = baseline_path(name, baselines)
+    if not p.is_file():
+        if explicit:
+            raise PlvoError(
+                f"--baseline {name}: {p} not found; accept a record first: "
+                f"plvo-bench baseline accept RECORD --name {name}"
+            )
+        log.warning("no baseline %s: nothing compared; accept this run with 'plvo-bench baseline accept'", p)
+        return None
+    rec = read_record(p)
+    if rec.get("suite") != suite:
+        raise PlvoError(f"{p}: baseline of suite {rec.get('suite')!r}, this run is suite {suite!r}")
+    return rec
+
+
+def compare_with_baseline(record: dict, base: dict | None, gate: Gate) -> list[dict]:
+    """The gate's flags of ``record`` against ``base`` (None: nothing compared), benchmark
+    numbers included when the record carries them."""
+    if not base:
+        return []
+    flags = compare(record, base, gate)
+    if "benchmarks" in record:
+        flags += compare_benchmarks(record.get("benchmarks"), base.get("benchmarks"), gate)
+    return flags
+
+
+def accepted_record(rec: dict, name: str, source: str | Path, *, allow_overrides: bool = False) -> dict:
+    """``rec`` stamped as the accepted baseline ``name``; a record made with ``--set`` is not the
+    unmodified pipeline and is refused unless ``allow_overrides``."""
+    if rec.get("overrides") and not allow_overrides:
+        raise PlvoError(
+            f"{source}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
+            "unmodified pipeline (--allow-overrides to accept it anyway)"
+        )
+    return {
+        **rec,
+        "accepted": {
+            "name": name,
+            "at": datetime.now(timezone.utc).isoformat(),
+            "from": str(source),
+            "by_commit": git_commit(),
+        },
+    }
