@@ -1,4 +1,4 @@
-"""Matcher-only leaderboard (plvo_bench.harness.leaderboard) on the tiny rendered drive."""
+"""Matcher-only leaderboard (plvo_bench.eval.matcher_bench and its CLI) on the tiny rendered drive."""
 
 from __future__ import annotations
 
@@ -235,7 +235,7 @@ def test_detections_are_masked_like_the_vo(board, tiny_root):
     moving car in view)."""
     from plvo_bench.dataset.reader import Sequence
     from plvo_bench.features import LINE_DETECTORS, POINT_FEATURES
-    from plvo_bench.vo.pipeline import DEFAULT_CONF
+    from plvo_bench.vo.pipeline import DEFAULT_CONF, static_mask
 
     data, _ = board
     orb, lsd8 = POINT_FEATURES.create("orb"), LINE_DETECTORS.create("lsd", **LSD8["line_detector"])
@@ -245,7 +245,7 @@ def test_detections_are_masked_like_the_vo(board, tiny_root):
         n_orb = n_lsd = n_raw = 0
         for i in (1, 2):
             img = seq.image("left", i)
-            mask = lb.static_mask(seq.dynamic_mask(seq.instance("left", i)), DEFAULT_CONF["tracking"]["mask_dilate_px"])
+            mask = static_mask(seq.dynamic_mask(seq.instance("left", i)), DEFAULT_CONF["tracking"]["mask_dilate_px"])
             n_orb += len(orb.detect_and_describe(img, mask))
             n_lsd += len(lsd8(img, mask))
             n_raw += len(orb.detect_and_describe(img, None))

@@ -238,7 +238,7 @@ def leaderboard_tables(data: dict) -> list[tuple[str, str, Table, Table]]:
 def write_leaderboard_page(
     data: dict, out: str | Path, *, image: str | None = None, nav: Iterable = (("leaderboard.html", "Leaderboard"),)
 ) -> Path:
-    """``leaderboard.html`` from a leaderboard JSON dict (:mod:`plvo_bench.harness.leaderboard`);
+    """``leaderboard.html`` from a leaderboard JSON dict (:class:`plvo_bench.eval.matcher_bench.LeaderboardResult`);
     ``image`` is a file name in the same folder (the bar plot) or None."""
     for key in ("conditions", "points", "lines", "gap", "pairs", "protocol", "sequences"):
         if key not in data:
