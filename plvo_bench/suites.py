@@ -72,6 +72,9 @@ class SuiteMeta:
     chunk_frames: int = 25
     min_drive_m: float = 0.0
     training: list[str] = field(default_factory=list)
+    # runs per sequence of a method marked stochastic (ORB-SLAM3): its row is the median,
+    # with the spread beside it (one run of a stochastic peer says little)
+    repeats: int = 3
 
 
 @dataclass
@@ -196,6 +199,8 @@ def _check_meta(meta: SuiteMeta, file: str) -> None:
         raise ScenarioError(file, "suite.name", NAME_RULE, meta.name)
     if not 1 <= meta.chunk_frames <= 10000:
         raise ScenarioError(file, "suite.chunk_frames", "an integer in [1, 10000] frames", meta.chunk_frames)
+    if not 1 <= meta.repeats <= 100:
+        raise ScenarioError(file, "suite.repeats", "an integer in [1, 100] runs of a stochastic method", meta.repeats)
     if not 0.0 <= meta.min_drive_m <= 1e6:
         raise ScenarioError(file, "suite.min_drive_m", "a length in [0, 1e6] metres", meta.min_drive_m)
 

@@ -51,13 +51,15 @@ def test_rerun_renders_nothing(local1):
 
 
 def _kill_first_worker_after_first_frame(cache: Path, done: threading.Event, killed: list) -> None:
-    """Watch the cache; once a frame is finished, SIGKILL the spawned worker mid-drive."""
+    """Watch the cache; once a frame is finished, SIGKILL the spawned workers mid-drive (all
+    of them: a busy machine may list another child of this process first)."""
     while not done.is_set():
         frames = [p for p in cache.rglob("right/*.png") if not p.name.startswith(".")]
         kids = multiprocessing.active_children()
         if frames and kids:
             killed.append({str(p): p.stat().st_mtime_ns for p in frames})
-            os.kill(kids[0].pid, signal.SIGKILL)
+            for kid in kids:
+                os.kill(kid.pid, signal.SIGKILL)
             return
         time.sleep(0.05)
 

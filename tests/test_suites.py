@@ -195,3 +195,28 @@ def test_paired_bootstrap_sees_a_shift_hidden_by_drive_spread():
     assert d.lo > 0 and d.mean == pytest.approx(float(np.mean(a - b)))
     with pytest.raises(ValueError):
         paired_bootstrap([1, 2], [1])
+
+
+def test_stochastic_methods_run_repeats_times_and_report_the_median(tmp_path):
+    from plvo_bench.harness.suite import _run_units, median_of_repeats, plan
+
+    suite = load_suite(ROOT / "suites" / "tiny.toml")
+    planned = plan(suite, tmp_path / "cache")
+    units, ids, done = _run_units(
+        planned, [("orbslam3", ("points",), "none"), ("orb+lsd-lbd", ("both",), "gt")], tmp_path / "o", False, 3
+    )
+    assert not done and len(units) == len(planned) * (3 + 1)
+    reps = sorted(Path(u.run_dir).name for u in units if u.method == "orbslam3")[:3]
+    assert reps == [f"orbslam3__points__mask-none__r{k}" for k in range(3)]
+    base = {"sequence": "s", "condition": "clear", "method": "orbslam3/points", "unit": "u"}
+    rows = [
+        {**base, "ok": True, "repeat": k, "ate_rmse_m": a, "tracked_pct": 100.0} for k, a in enumerate((0.3, 0.1, 0.6))
+    ]
+    rows += [{**base, "method": "orb+lsd-lbd/both", "ok": True, "repeat": 0, "ate_rmse_m": 0.2, "tracked_pct": 99.0}]
+    out = {r["method"]: r for r in median_of_repeats(rows)}
+    peer = out["orbslam3/points"]
+    assert peer["ate_rmse_m"] == 0.3 and peer["spread"]["ate_rmse_m"] == [0.1, 0.6] and peer["repeats_ok"] == 3
+    assert out["orb+lsd-lbd/both"]["ate_rmse_m"] == 0.2 and "repeats" not in out["orb+lsd-lbd/both"]
+    failed = [{**base, "ok": False, "repeat": k, "error": "boom"} for k in range(3)]
+    (row,) = median_of_repeats(failed)
+    assert not row["ok"] and row["repeats_ok"] == 0 and row["error"] == "boom"

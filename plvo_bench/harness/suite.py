@@ -39,6 +39,7 @@ from ..paths import ensure_under
 from ..provenance import RESULTS, machine_info
 from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request, select_variant
 from ..suites import Suite, SuiteSequence, load_suite
+from ..vo.methods import is_stochastic
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
 from .main_job import _finished, available_suite
 from .render_job import prepare, render_scenario
@@ -342,33 +343,64 @@ def _headline(m: dict) -> dict:
 
 
 def _run_units(
-    planned: list[Planned], suite_entries, out: Path, force: bool
+    planned: list[Planned], suite_entries, out: Path, force: bool, repeats: int = 1
 ) -> tuple[list[RunUnit], list[dict], list[dict]]:
-    """(units to run, their ids, records of finished runs)."""
+    """(units to run, their ids, records of finished runs); a stochastic method runs
+    ``repeats`` times per sequence, into ``<run dir>__r<k>``."""
     units, ids, done = [], [], []
     for p in planned:
         for method, modes, mask in suite_entries:
-            for mode in modes:
-                rd = out / "runs" / p.seq.name / p.condition / run_dir_name(method, mode, mask)
+            reps = repeats if is_stochastic(method) else 1
+            for mode, rep in ((m, r) for m in modes for r in range(reps)):
+                name = run_dir_name(method, mode, mask) + (f"__r{rep}" if reps > 1 else "")
+                rd = out / "runs" / p.seq.name / p.condition / name
                 ensure_under(out, rd, "run folder")
-                label = f"{method}/{mode} on {p.label}"
+                label = f"{method}/{mode} on {p.label}" + (f" (run {rep + 1}/{reps})" if reps > 1 else "")
                 if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask):
                     done.append(
                         {
                             "unit": label,
                             "ok": True,
                             **_headline(read_json(rd / "metrics.json")),
-                            **_ids(p, method, mode),
+                            **_ids(p, method, mode, rep),
                         }
                     )
                     continue
                 units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label))
-                ids.append(_ids(p, method, mode))
+                ids.append(_ids(p, method, mode, rep))
     return units, ids, done
 
 
-def _ids(p: Planned, method: str, mode: str) -> dict:
-    return {"sequence": p.seq.name, "condition": p.condition, "method": f"{method}/{mode}"}
+def _ids(p: Planned, method: str, mode: str, rep: int = 0) -> dict:
+    return {"sequence": p.seq.name, "condition": p.condition, "method": f"{method}/{mode}", "repeat": rep}
+
+
+HEADLINE = ("ate_rmse_m", "tracked_pct", "path_length_m", "rpe_trans_pct", "rpe_rot_deg_per_100m")
+
+
+def median_of_repeats(rows: list[dict]) -> list[dict]:
+    """One row per (sequence, condition, method): reruns of a stochastic method become their
+    median per metric, with ``repeats``, ``repeats_ok`` and ``spread`` = [min, max] beside it;
+    a row whose every rerun failed stays a failure."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["sequence"], r["condition"], r["method"]), []).append(r)
+    out = []
+    for group in groups.values():
+        if len(group) == 1:
+            out.append({k: v for k, v in group[0].items() if k != "repeat"})
+            continue
+        ok = [r for r in group if r.get("ok")]
+        base = {k: v for k, v in (ok or group)[0].items() if k not in (*HEADLINE, "repeat", "unit")}
+        row = {**base, "repeats": len(group), "repeats_ok": len(ok)}
+        if ok:
+            for m in HEADLINE:
+                vals = [float(r[m]) for r in ok if r.get(m) is not None]
+                row[m] = float(np.median(vals)) if vals else None
+                if vals:
+                    row.setdefault("spread", {})[m] = [min(vals), max(vals)]
+        out.append(row)
+    return out
 
 
 def run_suite(
@@ -395,12 +427,12 @@ def run_suite(
             f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first"
         )
     entries = available_suite(only=methods or suite.meta.methods)
-    units, ids, done = _run_units(planned, entries, out, force)
+    units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats)
     bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
     records = run_units(run_unit, units, cfg, lambda: bar.refresh())
     bar.update(len(units))
     bar.close()
-    rows = done + [{**r, **i} for r, i in zip(records, ids)]
+    rows = median_of_repeats(done + [{**r, **i} for r, i in zip(records, ids)])
     return write_report(suite, rows, out / "report", compare=compare)
 
 

@@ -90,6 +90,9 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
     for r in sorted(rows, key=lambda r: (r["condition"], r["method"], r["sequence"])):
         status = "ok" if r.get("ok") else f"FAILED: {r['error'][:120]}"
         ate = f"{r['ate_rmse_m']:.3f}" if r.get("ok") else "-"
+        if r.get("repeats") and r.get("spread", {}).get("ate_rmse_m"):
+            lo, hi = r["spread"]["ate_rmse_m"]  # a stochastic peer: median of its reruns and their range
+            ate += f" (median of {r['repeats_ok']}/{r['repeats']}, {lo:.3f}-{hi:.3f})"
         trk = f"{r['tracked_pct']:.1f}" if r.get("ok") else "-"
         lines.append(f"| {r['sequence']} | {r['condition']} | `{r['method']}` | {ate} | {trk} | {status} |")
     return "\n".join(lines) + "\n"

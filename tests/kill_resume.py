@@ -1,0 +1,129 @@
+"""kill -9 a render at random moments, resume it, compare with an uninterrupted render (issue 9).
+
+Not collected by pytest (no test_ prefix): each trial renders the tiny scenario through the
+real CLI (``plvo-bench render``) in a subprocess, SIGKILLs it after a random delay (one or
+more times), reruns it to completion and then requires every file to be byte-identical to
+a reference render of the same scenario, and no temporary of an atomic write to be left.
+``.verified.tmp.json`` caches are not part of a render. Usage::
+
+    python tests/kill_resume.py --trials 8 --out results/kill_resume.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from plvo_bench.dataset.layout import is_tmp
+from plvo_bench.dataset.reader import VERIFY_CACHE
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "plvo_bench.cli"]
+SCENARIO = ROOT / "scenarios" / "tiny.toml"
+ARGS = ["--frames", "4", "--quality", "preview"]
+
+
+def _render(out: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*CLI, "render", str(SCENARIO), "--out", str(out), *ARGS], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not p.name.startswith(".")
+    }
+
+
+def _leftovers(root: Path) -> list[str]:
+    return [str(p.relative_to(root)) for p in root.rglob("*") if is_tmp(p) and p.name != VERIFY_CACHE]
+
+
+def trial(work: Path, ref: dict[str, str], rng: random.Random, full_s: float) -> dict:
+    out = work / "out"
+    shutil.rmtree(out, ignore_errors=True)
+    kills = []
+    for _ in range(rng.randint(1, 3)):
+        delay = rng.uniform(0.3, full_s)
+        proc = subprocess.Popen(
+            [*CLI, "render", str(SCENARIO), "--out", str(out), *ARGS],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        time.sleep(delay)
+        finished = proc.poll() is not None
+        proc.kill()  # SIGKILL: no handler runs, no cleanup
+        proc.wait()
+        files = len(_digest(out)) if out.is_dir() else 0
+        kills.append({"after_s": round(delay, 2), "already_finished": finished, "files_at_kill": files})
+    r = _render(out)
+    got = _digest(out)
+    differ = sorted(k for k in set(ref) | set(got) if ref.get(k) != got.get(k))
+    return {
+        "kills": kills,
+        "resume_rc": r.returncode,
+        "files": len(got),
+        "differing_files": differ[:20],
+        "n_differing": len(differ),
+        "leftover_temporaries": _leftovers(out),
+        "ok": r.returncode == 0 and not differ and not _leftovers(out),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(ROOT / "results" / "kill_resume.json"))
+    a = ap.parse_args(argv)
+    rng = random.Random(a.seed)
+    with tempfile.TemporaryDirectory(prefix="plvo_kill_") as tmp:
+        work = Path(tmp)
+        t0 = time.perf_counter()
+        r = _render(work / "ref")
+        if r.returncode != 0:
+            raise SystemExit(f"reference render failed: {r.stderr[-500:]}")
+        full_s = time.perf_counter() - t0
+        ref = _digest(work / "ref")
+        trials = []
+        for k in range(a.trials):
+            t = trial(work, ref, rng, full_s)
+            trials.append(t)
+            print(
+                f"trial {k}: {'ok' if t['ok'] else 'FAILED'} kills={[x['after_s'] for x in t['kills']]} "
+                f"differing={t['n_differing']} leftovers={len(t['leftover_temporaries'])}",
+                flush=True,
+            )
+    result = {
+        "command": " ".join(["python", "tests/kill_resume.py", *(argv or sys.argv[1:])]),
+        "seed": a.seed,
+        "scenario": str(SCENARIO.relative_to(ROOT)),
+        "render_args": ARGS,
+        "reference_render_s": round(full_s, 1),
+        "reference_files": len(ref),
+        "trials": trials,
+        "kills": sum(len(t["kills"]) for t in trials),
+        "kills_mid_render": sum(not k["already_finished"] for t in trials for k in t["kills"]),
+        "failed_trials": sum(not t["ok"] for t in trials),
+    }
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_name(f".{out.name}.tmp")
+    tmp_out.write_text(json.dumps(result, indent=2) + "\n")
+    tmp_out.replace(out)
+    print(json.dumps({k: result[k] for k in ("kills", "kills_mid_render", "failed_trials")}))
+    return 1 if result["failed_trials"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
