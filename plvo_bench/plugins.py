@@ -60,7 +60,7 @@ line_descriptor=..., line_matcher=..., mode="both", conf={...})``
 
 Scoring: ``plvo-bench leaderboard SEQ --matcher NAME`` adds the plug-in's rows to the
 built-in ones (``--methods`` narrows those) and scores all of them with the same pairs,
-masks and GT rules (:mod:`plvo_bench.harness.leaderboard`). Plug-in output is checked
+masks and GT rules (:mod:`plvo_bench.eval.matcher_bench`). Plug-in output is checked
 (shapes, dtypes, index ranges, one-to-one); a violation is a :class:`PluginError` naming
 the plug-in and what was expected.
 
@@ -347,7 +347,8 @@ def loaded() -> list[Provenance]:
 
 def matcher_entry(name: str) -> MatcherEntry | None:
     """The leaderboard row plug-in matcher ``name`` asked for (None: no plug-in matcher of
-    that name); :mod:`plvo_bench.harness.leaderboard` turns it into a row."""
+    that name); :mod:`plvo_bench.harness.leaderboard` turns it into a row,
+    :mod:`plvo_bench.eval.matcher_bench` ranks it."""
     return _STATE.entries.get(name)
 
 
