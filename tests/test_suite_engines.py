@@ -116,3 +116,26 @@ def test_suite_run_writes_ci_report(local1, tmp_path):
     )
     assert again["table"] == rep["table"], "finished runs are read back, not rerun"
     assert again["paired"]["clear"]["mean"] == 0.0
+
+
+def test_leaderboard_reads_exactly_the_suites_current_entries(local1, tmp_path, capsys):
+    import json
+    import shutil
+
+    from plvo_bench.cli import main as cli_main
+
+    stale = local1 / "0000stale000000000000000"  # an old key's folder: a cache-root scan would pick it up
+    first = next(p for p in local1.iterdir() if (p / "seq").is_dir())
+    shutil.copytree(first, stale)
+    try:
+        args = ["leaderboard", "--suite", str(TINY_SUITE), "--cache", str(local1), "--out", str(tmp_path / "lb")]
+        rc = cli_main([*args, "--max-pairs", "1", "--methods", "orb+lsd-lbd", "--no-progress"])
+        assert rc == 0, capsys.readouterr().err
+        seqs = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())["sequences"]
+        assert len(seqs) == 4 and not any("stale" in str(s) for s in seqs)
+    finally:
+        shutil.rmtree(stale)
+    assert cli_main(["leaderboard", "--suite", str(TINY_SUITE), "--cache", str(tmp_path / "empty")]) == 2
+    assert "not complete in the cache" in capsys.readouterr().err
+    assert cli_main(["leaderboard", "--out", str(tmp_path / "x")]) == 2
+    assert "no sequences" in capsys.readouterr().err

@@ -206,7 +206,8 @@ def test_stochastic_methods_run_repeats_times_and_report_the_median(tmp_path):
         planned, [("orbslam3", ("points",), "none"), ("orb+lsd-lbd", ("both",), "gt")], tmp_path / "o", False, 3
     )
     assert not done and len(units) == len(planned) * (3 + 1)
-    reps = sorted(Path(u.run_dir).name for u in units if u.method == "orbslam3")[:3]
+    first = str(planned[0].entry.sequence_dir)
+    reps = sorted(Path(u.run_dir).name for u in units if u.method == "orbslam3" and u.sequence_dir == first)
     assert reps == [f"orbslam3__points__mask-none__r{k}" for k in range(3)]
     base = {"sequence": "s", "condition": "clear", "method": "orbslam3/points", "unit": "u"}
     rows = [

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from ..dataset.export_sold2 import ExportConfig, config_from_dict, export_sold2, load_config
+from .suite_cache import add_suite_source, sources
 
 # flag dest -> ExportConfig field (flags left out keep the config file's / default value)
 FLAG_KEYS = {
@@ -49,7 +50,7 @@ def config_from_args(args: argparse.Namespace) -> ExportConfig:
 
 def _cmd_export_sold2(args: argparse.Namespace) -> int:
     out = export_sold2(
-        [Path(p) for p in args.roots],
+        [Path(p) for p in sources(args, args.roots)],
         Path(args.out),
         config_from_args(args),
         overwrite=args.overwrite,
@@ -74,10 +75,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "roots",
-        nargs="+",
+        nargs="*",
         metavar="ROOT",
         help="rendered sequence folders, scenario outputs (out/tiny) or suite caches; every sequence below is exported",
     )
+    add_suite_source(p)
     p.add_argument("--out", required=True, help="dataset root to write (SOLD2's DATASET_ROOT)")
     p.add_argument(
         "--config",

@@ -31,6 +31,7 @@ from ..html.pages import write_leaderboard_page
 from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, list_methods, use_config
 from .config_args import add_config_args, config_from_args
 from .run import condition_of, open_sequence
+from .suite_cache import add_suite_source, sources
 
 log = logging.getLogger(__name__)
 
@@ -252,7 +253,7 @@ def _cmd(args: argparse.Namespace) -> int:
     with use_config(config_from_args(args)) as cfg:
         pts, lns = entries_for_methods(args.methods, cfg.point_entries, cfg.line_entries)
         data = leaderboard(
-            args.sequences,
+            sources(args, args.sequences),
             args.out,
             gap=args.gap,
             max_pairs=args.max_pairs,
@@ -271,10 +272,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("leaderboard", help="matcher-only precision/recall on the same detections (no VO)")
     p.add_argument(
         "sequences",
-        nargs="+",
+        nargs="*",
         metavar="SEQ_OR_ROOT",
-        help="sequence folders, or dataset roots (e.g. out/default) that expand to them",
+        help="sequence folders, or dataset roots (e.g. out/default) that expand to them (or --suite)",
     )
+    add_suite_source(p)
     p.add_argument("--out", default=str(DEFAULT_OUT), help=f"output folder (default: {DEFAULT_OUT})")
     p.add_argument("--gap", type=int, default=1, help="frame gap of the pairs (default 1)")
     p.add_argument("--max-pairs", type=int, default=None, help="at most N pairs per sequence, evenly spread")

@@ -54,7 +54,8 @@ from ..vo import run_vo
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
 from .main_job import available_suite
 from .run import external_runner, read_json, run_method
-from .suite import plan, render_suite
+from .suite import render_suite
+from .suite_cache import plan
 
 log = logging.getLogger(__name__)
 

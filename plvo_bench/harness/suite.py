@@ -26,45 +26,28 @@ from ..atomic import write_json
 from ..dataset.cache import (
     SEQUENCE_DIR,
     CacheError,
-    Entry,
     cache_digest,
     check_entry,
     entry_for,
-    prepare_entry,
     sequence_key,
 )
 from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
 from ..paths import ensure_under
 from ..provenance import RESULTS, machine_info
-from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request, select_variant
+from ..render.variant import select_variant
 from ..suites import Suite, SuiteSequence, load_suite
 from ..vo.methods import is_stochastic
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
 from .main_job import _finished, available_suite
 from .render_job import prepare, render_scenario
 from .run import read_json, run_dir_name, run_method
+from .suite_cache import DEFAULT_CACHE, Planned, plan, resolve_variant
 from .suite_report import write_report
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CACHE = Path("cache")
 DEFAULT_OUT = Path("out") / "suites"
-
-
-# ----------------------------------------------------------------------------- variant
-
-
-def resolve_variant(requested: str = "auto") -> str:
-    """The Mitsuba variant this machine renders ``requested`` with, found by the renderer's
-    own probes (in child processes: the driver never imports Mitsuba)."""
-    value, source = resolve_request(requested)
-    if value != "auto":
-        return value
-    for name in VARIANT_ORDER[:-1]:
-        if probe_variant(name)[0]:
-            return name
-    return "scalar_rgb"
 
 
 def _worker_setup(variant: str, threads: int) -> None:
@@ -82,42 +65,6 @@ def _worker_setup(variant: str, threads: int) -> None:
 
 
 # ----------------------------------------------------------------------------- planning
-
-
-@dataclass
-class Planned:
-    """One (drive, condition) of a suite and its cache entry."""
-
-    seq: SuiteSequence
-    condition: str
-    entry: Entry
-    variant: str
-
-    @property
-    def label(self) -> str:
-        return f"{self.seq.name}/{self.condition}"
-
-    @property
-    def frames(self) -> int:
-        return self.seq.scenario.drive.frames
-
-
-def plan(suite: Suite, cache: str | Path, variant: str | None = None, *, create: bool = False) -> list[Planned]:
-    """Every sequence's entry; ``create`` writes key.json + scenario.toml for missing ones.
-    A stale folder (another key under the same name) raises :class:`CacheError`."""
-    out, variants = [], {}
-    for s in suite.sequences:
-        req = variant or s.scenario.render.variant
-        v = variants.setdefault(req, resolve_variant(req))
-        for c in s.conditions:
-            label = f"suite {suite.name}: {s.name}/{c}"
-            if create:
-                entry = prepare_entry(cache, s.scenario, c, v, label)
-            else:
-                entry = entry_for(cache, sequence_key(s.scenario, c, v), c)
-                check_entry(entry)
-            out.append(Planned(s, c, entry, v))
-    return out
 
 
 def drive_length_m(seq: SuiteSequence) -> float:
