@@ -480,13 +480,16 @@ def cli_scenario_phase(n: int, rng: random.Random, work: Path, timeout_s: float,
 
 
 def _constant_images(out: Path) -> list[str]:
-    """Rendered images with a single value: a render that 'succeeded' into a blank frame."""
+    """Camera images (``<sequence>/<condition>/{left,right}/NNNNNN.png``) with a single value:
+    a render that 'succeeded' into a blank frame. GT instance masks (``.../instance/left/``)
+    may be constant (a camera that sees one object), so they are not judged."""
     import cv2
     import numpy as np
 
     bad = []
     for img_path in sorted(out.rglob("*.png")):
-        if img_path.parent.name not in ("left", "right"):
+        rel = img_path.relative_to(out).parts
+        if len(rel) != 4 or rel[2] not in ("left", "right"):
             continue
         img = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
         if img is None or int(np.max(img)) == int(np.min(img)):
