@@ -73,7 +73,6 @@ install: read it before installing it.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import re
 from dataclasses import dataclass, field
@@ -88,6 +87,7 @@ from .features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from .features.types import Keypoints, Lines
 from .matching import LINE_MATCHERS, POINT_MATCHERS
 from .matching.types import Matches
+from .registry import import_object
 
 log = logging.getLogger(__name__)
 
@@ -296,13 +296,11 @@ def load_plugin(spec: str) -> Provenance:
     if not sep or not mod or not attr:
         raise PluginError(f"--plugin {spec!r}: expected 'module:object', e.g. 'my_pkg.plvo:register'")
     try:
-        obj: Any = importlib.import_module(mod)
+        obj = import_object(mod, attr)
     except ImportError as e:
         raise PluginError(f"--plugin {spec!r}: cannot import module '{mod}': {e}") from None
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise PluginError(f"--plugin {spec!r}: module '{mod}' has no attribute '{attr}'")
-        obj = getattr(obj, part)
+    except AttributeError as e:
+        raise PluginError(f"--plugin {spec!r}: {e}") from None
     prov = Provenance(spec, spec)
     _register_with(obj, prov)
     _STATE.loaded[spec] = prov

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import importlib
 import math
 import numbers
 from typing import Any, Callable, Generic, TypeVar
@@ -14,6 +15,18 @@ T = TypeVar("T")
 
 class UnknownComponent(PlvoError):
     pass
+
+
+def import_object(module: str, attr: str) -> Any:
+    """``attr`` (dotted) of the imported ``module``: how a data file or a command line names
+    code (``'pkg.mod:obj'``: a method's runner, a ``--plugin``). Raises ImportError, or
+    AttributeError naming the attribute; callers turn both into their one-line errors."""
+    obj: Any = importlib.import_module(module)
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise AttributeError(f"module '{module}' has no attribute '{attr}'")
+        obj = getattr(obj, part)
+    return obj
 
 
 def _kind(value: Any) -> str:

@@ -58,7 +58,7 @@ from typing import Any
 
 from ..errors import ConfigError, PlvoError, _short
 from ..plugins import NAME_RE, load_entry_points, set_method_registrar
-from ..registry import merge_config
+from ..registry import import_object, merge_config
 from ..scenario import read_toml
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "methods"
@@ -301,14 +301,11 @@ def resolve(ref: str, where: str) -> Callable[..., Any]:
     """The object named by ``'module:function'`` (a method's runner or report note)."""
     mod, _, attr = ref.partition(":")
     try:
-        obj: Any = importlib.import_module(mod)
+        return import_object(mod, attr)
     except ImportError as e:
         raise MethodError(f"{where}: cannot import '{mod}' ({e})") from e
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise MethodError(f"{where}: module '{mod}' has no attribute '{attr}'")
-        obj = getattr(obj, part)
-    return obj
+    except AttributeError as e:
+        raise MethodError(f"{where}: {e}") from None
 
 
 def runner_of(name: str | MethodSpec) -> Callable[..., Any] | None:
