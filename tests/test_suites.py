@@ -198,7 +198,8 @@ def test_paired_bootstrap_sees_a_shift_hidden_by_drive_spread():
 
 
 def test_stochastic_methods_run_repeats_times_and_report_the_median(tmp_path):
-    from plvo_bench.harness.suite import _run_units, median_of_repeats, plan
+    from plvo_bench.eval.record import median_of_repeats
+    from plvo_bench.harness.suite import _run_units, plan
 
     suite = load_suite(ROOT / "suites" / "tiny.toml")
     planned = plan(suite, tmp_path / "cache")

@@ -155,6 +155,35 @@ def merge_repeats(results: list[dict]) -> list[dict]:
     return runs
 
 
+# the flat per-run numbers of a suite row (harness/suite.py _headline)
+SUITE_HEADLINE = ("ate_rmse_m", "tracked_pct", "path_length_m", "rpe_trans_pct", "rpe_rot_deg_per_100m")
+
+
+def median_of_repeats(rows: list[dict]) -> list[dict]:
+    """One row per (sequence, condition, method): reruns of a stochastic method become their
+    median per metric, with ``repeats``, ``repeats_ok`` and ``spread`` = [min, max] beside it;
+    a row whose every rerun failed stays a failure."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["sequence"], r["condition"], r["method"]), []).append(r)
+    out = []
+    for group in groups.values():
+        if len(group) == 1:
+            out.append({k: v for k, v in group[0].items() if k != "repeat"})
+            continue
+        ok = [r for r in group if r.get("ok")]
+        base = {k: v for k, v in (ok or group)[0].items() if k not in (*SUITE_HEADLINE, "repeat", "unit")}
+        row = {**base, "repeats": len(group), "repeats_ok": len(ok)}
+        if ok:
+            for m in SUITE_HEADLINE:
+                vals = [float(r[m]) for r in ok if r.get(m) is not None]
+                row[m] = float(np.median(vals)) if vals else None
+                if vals:
+                    row.setdefault("spread", {})[m] = [min(vals), max(vals)]
+        out.append(row)
+    return out
+
+
 def add_speed_ratios(runs: list[dict], reference: str, min_timed_s: float) -> None:
     """fps_ratio / cpu_ratio: the method's number over the reference method's on the same
     drive in the same run, so a slower machine or a busy night cancels out; cpu_s_per_frame

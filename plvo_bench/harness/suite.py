@@ -33,6 +33,7 @@ from ..dataset.cache import (
 )
 from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
+from ..eval.record import median_of_repeats
 from ..paths import ensure_under
 from ..provenance import RESULTS, machine_info
 from ..render.variant import select_variant
@@ -320,34 +321,6 @@ def _run_units(
 
 def _ids(p: Planned, method: str, mode: str, rep: int = 0) -> dict:
     return {"sequence": p.seq.name, "condition": p.condition, "method": f"{method}/{mode}", "repeat": rep}
-
-
-HEADLINE = ("ate_rmse_m", "tracked_pct", "path_length_m", "rpe_trans_pct", "rpe_rot_deg_per_100m")
-
-
-def median_of_repeats(rows: list[dict]) -> list[dict]:
-    """One row per (sequence, condition, method): reruns of a stochastic method become their
-    median per metric, with ``repeats``, ``repeats_ok`` and ``spread`` = [min, max] beside it;
-    a row whose every rerun failed stays a failure."""
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["sequence"], r["condition"], r["method"]), []).append(r)
-    out = []
-    for group in groups.values():
-        if len(group) == 1:
-            out.append({k: v for k, v in group[0].items() if k != "repeat"})
-            continue
-        ok = [r for r in group if r.get("ok")]
-        base = {k: v for k, v in (ok or group)[0].items() if k not in (*HEADLINE, "repeat", "unit")}
-        row = {**base, "repeats": len(group), "repeats_ok": len(ok)}
-        if ok:
-            for m in HEADLINE:
-                vals = [float(r[m]) for r in ok if r.get(m) is not None]
-                row[m] = float(np.median(vals)) if vals else None
-                if vals:
-                    row.setdefault("spread", {})[m] = [min(vals), max(vals)]
-        out.append(row)
-    return out
 
 
 def run_suite(
