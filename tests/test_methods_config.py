@@ -257,6 +257,7 @@ def test_shipped_suite_and_rows_are_the_former_constants():
         ("orb+lsd-lbd", "LSD + LBD"),
         ("method1", "LSD + SOLD2-style NW"),
         ("method2", "LSD + L-point GNN + vote"),
+        ("method2-lg", "LSD + L-points + LighterGlue + vote"),
     )
 
 

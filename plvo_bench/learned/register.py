@@ -7,7 +7,8 @@
   for meaningful output)
 - ``LINE_DESCRIPTORS``: ``xfeat-line`` (mean XFeat descriptor along the segment; it also
   computes the frame's dense maps that the learned line matchers read)
-- ``LINE_MATCHERS``: ``sold2-nw`` (paper's Method 1), ``lpoint-gnn`` (paper's Method 2)
+- ``LINE_MATCHERS``: ``sold2-nw`` (paper's Method 1), ``lpoint-gnn`` (paper's Method 2),
+  ``lpoint-lighterglue`` (Method 2's L-points and vote, pretrained LighterGlue as the matcher)
 
 The matchers need the images' dense XFeat maps: pass ``image0=`` / ``image1=`` in the
 matcher call's context. Dense maps are cached by image content, so the point detector,
@@ -32,6 +33,7 @@ from ..registry import merge_config, prefixed
 from .dense import DenseFeatures
 from .lighterglue import lighterglue
 from .line_gnn import line_gnn
+from .lpoint_lighterglue import LPointLighterGlue, lpoint_lighterglue
 from .point_gnn import point_gnn
 from .sold2_matcher import sold2_matcher
 from .xfeat_features import XFeatDense
@@ -250,6 +252,25 @@ class LPointGNNAdapter(_LineMatcher):
         return _gate(r.matches, r.ratio, allowed)
 
 
+class LPointLighterGlueAdapter(_LineMatcher):
+    """Method 2's L-points and vote with the pretrained LighterGlue in place of our GNN."""
+
+    # The model's keys (the XFeat ones are popped by _LineMatcher, as for the other rows)
+    default_conf = LPointLighterGlue.default_conf
+    conf_ranges = LPointLighterGlue.conf_ranges
+
+    def __init__(self, **conf: Any):
+        super().__init__(**conf)
+        self.model = lpoint_lighterglue(**self.conf)
+
+    def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
+        if len(l0) == 0 or len(l1) == 0:
+            return Matches.empty()
+        f0, f1 = self._features(context)
+        r = self.model.match_lines(l0.segments, f0, l1.segments, f1, allowed)  # gate inside the vote
+        return _gate(r.matches, r.ratio, allowed)
+
+
 def _register() -> None:
     for reg, name, factory, doc in [
         (POINT_FEATURES, "xfeat", XFeatPoints, "XFeat (shipped weights): keypoints + dense 64-d descriptors"),
@@ -262,6 +283,12 @@ def _register() -> None:
             "lpoint-gnn",
             LPointGNNAdapter,
             "paper's L-point GNN + line voting (Method 2, shipped weights)",
+        ),
+        (
+            LINE_MATCHERS,
+            "lpoint-lighterglue",
+            LPointLighterGlueAdapter,
+            "Method 2's L-points matched by pretrained LighterGlue + line voting",
         ),
     ]:
         if name not in reg:  # importing twice (e.g. reload) must not raise
