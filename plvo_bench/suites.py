@@ -11,6 +11,10 @@ A suite names scenario files plus per-entry overrides; loading it yields concret
     min_drive_m = 100.0                # `suite render` refuses shorter planned drives
     training = ["../scenarios/train_a.toml"]  # worlds the learned matchers were trained on
 
+    [suite.orb_vocab]                  # ORB-SLAM3's bag-of-words vocabulary (default: source = "sequence")
+    source = "training"                # train it on the training worlds' frames, rendered into the cache
+    stride = 1                         # every stride-th left frame of each training drive and condition
+
     [defaults.drive]                   # layered under every entry's own overrides
     fps = 10.0
 
@@ -64,6 +68,39 @@ OVERRIDE_SECTIONS: dict[str, type] = {
 
 
 @dataclass
+class OrbVocabSpec:
+    """``[suite.orb_vocab]``: the frames ORB-SLAM3's vocabulary is trained on, and its size.
+
+    ``source = "sequence"`` (the default) trains one from each run's own left frames, which
+    gives the peer a vocabulary of the very drive it is scored on. ``"training"`` trains one
+    vocabulary from the suite's training worlds (``training`` files and ``split = "train"``
+    entries, all their conditions): closer to ORB-SLAM3's stock vocabulary, which is trained
+    on images it never tracks. ``suite render`` renders those worlds into the cache as well.
+    """
+
+    source: str = "sequence"
+    k: int = 10  # branching factor
+    levels: int = 2  # tree depth: up to k**levels words
+    seed: int = 0
+    stride: int = 5
+    max_images: int = 100  # per training sequence
+    max_features_per_image: int = 1000
+
+
+VOCAB_SOURCES = ("sequence", "training")
+# Both ends of every number (k and levels: ORB-SLAM's loader limits; 20**6 words is already
+# more than the stock vocabulary's 10**6).
+VOCAB_RANGES: dict[str, tuple[int, int]] = {
+    "k": (2, 20),
+    "levels": (1, 6),
+    "seed": (0, 2**32 - 1),
+    "stride": (1, 10000),
+    "max_images": (1, 100000),
+    "max_features_per_image": (1, 100000),
+}
+
+
+@dataclass
 class SuiteMeta:
     name: str = "unnamed"
     description: str = ""
@@ -75,6 +112,7 @@ class SuiteMeta:
     # runs per sequence of a method marked stochastic (ORB-SLAM3): its row is the median,
     # with the spread beside it (one run of a stochastic peer says little)
     repeats: int = 3
+    orb_vocab: OrbVocabSpec = field(default_factory=OrbVocabSpec)
 
 
 @dataclass
@@ -203,6 +241,12 @@ def _check_meta(meta: SuiteMeta, file: str) -> None:
         raise ScenarioError(file, "suite.repeats", "an integer in [1, 100] runs of a stochastic method", meta.repeats)
     if not 0.0 <= meta.min_drive_m <= 1e6:
         raise ScenarioError(file, "suite.min_drive_m", "a length in [0, 1e6] metres", meta.min_drive_m)
+    v = meta.orb_vocab
+    if v.source not in VOCAB_SOURCES:
+        raise ScenarioError(file, "suite.orb_vocab.source", " or ".join(VOCAB_SOURCES), v.source)
+    for key, (lo, hi) in VOCAB_RANGES.items():
+        if not lo <= getattr(v, key) <= hi:
+            raise ScenarioError(file, f"suite.orb_vocab.{key}", f"an integer in [{lo}, {hi}]", getattr(v, key))
 
 
 def _defaults(data: dict, file: str) -> dict[str, dict]:
@@ -222,7 +266,13 @@ def load_suite(path: str | Path) -> Suite:
     path = Path(path)
     file = str(path)
     data = read_toml(path, "suite", {"suite", "defaults", "sequences"})
-    meta = from_table(SuiteMeta, data.get("suite", {}), file, "suite")
+    table = data.get("suite", {})
+    if not isinstance(table, dict):
+        raise ScenarioError(file, "suite", "a table", table)
+    table = dict(table)
+    vocab = from_table(OrbVocabSpec, table.pop("orb_vocab", {}), file, "suite.orb_vocab")
+    meta = from_table(SuiteMeta, table, file, "suite")
+    meta.orb_vocab = vocab
     _check_meta(meta, file)
     defaults = _defaults(data, file)
     entries = data.get("sequences", [])
@@ -259,6 +309,22 @@ def training_sequences(suite: Suite) -> list[SuiteSequence]:
         sc = load_scenario(src)
         out.append(SuiteSequence(sc.name, sc, list(sc.conditions), "train", src))
     return out
+
+
+def vocab_sequences(suite: Suite) -> list[SuiteSequence]:
+    """The drives ORB-SLAM3's vocabulary is trained on (``[suite.orb_vocab] source``):
+    none for ``"sequence"``, the training worlds for ``"training"``."""
+    if suite.meta.orb_vocab.source != "training":
+        return []
+    seqs = training_sequences(suite) + suite.split("train")
+    if not seqs:
+        raise ScenarioError(
+            suite.path,
+            "suite.orb_vocab.source",
+            'training worlds to train on (suite.training or split = "train")',
+            "training",
+        )
+    return seqs
 
 
 def check_heldout(train: list[SuiteSequence], heldout: list[SuiteSequence], file: str | Path) -> None:

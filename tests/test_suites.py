@@ -222,3 +222,88 @@ def test_stochastic_methods_run_repeats_times_and_report_the_median(tmp_path):
     failed = [{**base, "ok": False, "repeat": k, "error": "boom"} for k in range(3)]
     (row,) = median_of_repeats(failed)
     assert not row["ok"] and row["repeats_ok"] == 0 and row["error"] == "boom"
+
+
+# ----------------------------------------------------------------------------- ORB-SLAM3 vocabulary
+
+
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        ("[suite.orb_vocab]\nsource = 'stock'\n", "suite.orb_vocab.source"),
+        ("[suite.orb_vocab]\nk = 1\n", "suite.orb_vocab.k"),
+        ("[suite.orb_vocab]\nlevels = 9\n", "suite.orb_vocab.levels"),
+        ("[suite.orb_vocab]\nstride = 0\n", "suite.orb_vocab.stride"),
+        ("[suite.orb_vocab]\nwords = 10\n", "suite.orb_vocab.words"),
+        ("[suite.orb_vocab]\nsource = 'training'\n", "suite.orb_vocab.source"),  # no training worlds
+    ],
+)
+def test_orb_vocab_table_is_strict(tmp_path, body, key):
+    p = tmp_path / "s.toml"
+    p.write_text(f'[suite]\nname = "t"\n{body}\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\n')
+    with pytest.raises(ScenarioError) as e:
+        s = load_suite(p)
+        from plvo_bench.suites import vocab_sequences
+
+        vocab_sequences(s)
+    assert e.value.file == str(p) and e.value.key == key
+
+
+def _vocab_suite(tmp_path: Path, source: str = "training") -> Path:
+    """The tiny suite (seed 11, clear) plus a one-condition tiny training world (seed 77)."""
+    train = tmp_path / "train_tiny.toml"
+    text = TINY_SCENARIO.read_text().replace("seed = 11", "seed = 77").replace('name = "tiny"', 'name = "train_tiny"')
+    train.write_text(text.split("[conditions.clear]")[0] + "[conditions.clear]\n")
+    p = tmp_path / "v.toml"
+    p.write_text(
+        f'[suite]\nname = "v"\nconditions = ["clear"]\nmethods = ["orbslam3"]\ntraining = ["{train}"]\n'
+        f'[suite.orb_vocab]\nsource = "{source}"\nk = 3\nlevels = 2\nstride = 2\n'
+        f'[[sequences]]\nscenario = "{TINY_SCENARIO}"\n[sequences.drive]\nframes = 3\n'
+    )
+    return p
+
+
+def test_vocab_training_worlds_are_planned_listed_and_given_to_orbslam3_only(tmp_path):
+    from plvo_bench.harness.orbslam import with_vocab_config
+    from plvo_bench.harness.suite import _run_units, list_suite, plan
+    from plvo_bench.harness.suite_cache import vocab_plan, with_vocab
+
+    suite = load_suite(_vocab_suite(tmp_path))
+    planned, vocab = plan(suite, tmp_path / "c"), vocab_plan(suite, tmp_path / "c")
+    assert [p.label for p in vocab] == ["train_tiny/clear"] and vocab[0].frames == 4
+    assert [p.label for p in with_vocab(planned, vocab)] == ["tiny/clear", "train_tiny/clear"]
+    assert with_vocab(planned, planned) == planned  # a suite's own train drives are not planned twice
+    rows = list_suite(suite.path, tmp_path / "c")
+    assert [(r["sequence"], r["split"]) for r in rows] == [("tiny", "eval"), ("train_tiny", "vocab")]
+    voc = tmp_path / "voc.txt"
+    units, _, _ = _run_units(
+        planned, [("orbslam3", ("points",), "none"), ("orb+lsd-lbd", ("both",), "gt")], tmp_path / "o", False, 1, voc
+    )
+    assert {u.method: u.config for u in units} == {"orbslam3": {"vocab_path": str(voc)}, "orb+lsd-lbd": None}
+    assert with_vocab_config("orbslam3", {"vocab_path": "mine.txt"}, voc) == {"vocab_path": "mine.txt"}
+    assert with_vocab_config("orbslam3", None, None) is None
+    (tmp_path / "x").mkdir()
+    assert vocab_plan(load_suite(_vocab_suite(tmp_path / "x", "sequence")), tmp_path / "c") == []
+
+
+def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
+    from plvo_bench.harness.engines import EngineConfig
+    from plvo_bench.harness.orbslam import suite_vocabulary
+    from plvo_bench.harness.suite import render_suite
+    from plvo_bench.harness.suite_cache import vocab_plan
+    from plvo_bench.vo.orb_vocab import parse_vocabulary, vocab_info
+
+    path = _vocab_suite(tmp_path)
+    suite, cache = load_suite(path), tmp_path / "c"
+    with pytest.raises(Exception, match="not in the cache"):
+        suite_vocabulary(suite, vocab_plan(suite, cache), cache, progress=False)
+    s = render_suite(path, cache, EngineConfig("local", workers=1), progress=False)
+    assert s["entries"] == 2 and s["frames_rendered"] == 3 + 4  # the eval drive and the training world
+    voc = suite_vocabulary(suite, vocab_plan(suite, cache), cache, progress=False)
+    assert voc.is_absolute() and voc.parent == (cache / "orbvocab").resolve()
+    info = vocab_info(voc)
+    assert info["n_images"] == 2 and info["k"] == 3 and info["levels"] == 2  # frames 0 and 2 of 4 (stride 2)
+    assert parse_vocabulary(voc).k == 3
+    mtime = voc.stat().st_mtime_ns
+    assert suite_vocabulary(suite, vocab_plan(suite, cache), cache, progress=False) == voc
+    assert voc.stat().st_mtime_ns == mtime  # same images and settings: read from the cache, not retrained

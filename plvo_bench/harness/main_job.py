@@ -71,12 +71,12 @@ def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
     return rd
 
 
-def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str) -> bool:
+def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str, config: dict | None = None) -> bool:
     """A finished run of this very configuration; one of another configuration is refused
     (its numbers would be reported as this one's)."""
     if not (rd / "metrics.json").is_file():
         return False
-    hr.check_resume(rd, hr.run_fingerprint(hr.open_sequence(seq_dir), method, mode, mask))
+    hr.check_resume(rd, hr.run_fingerprint(hr.open_sequence(seq_dir), method, mode, mask, config))
     return True
 
 

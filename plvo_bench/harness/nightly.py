@@ -53,9 +53,10 @@ from ..suites import load_suite
 from ..vo import run_vo
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
 from .main_job import available_suite
+from .orbslam import suite_vocabulary, uses_orb_vocab, with_vocab_config
 from .run import external_runner, read_json, run_method
 from .suite import render_suite
-from .suite_cache import plan
+from .suite_cache import plan, vocab_plan
 
 log = logging.getLogger(__name__)
 
@@ -152,12 +153,15 @@ def nightly_unit(u: NightlyUnit) -> dict:
         return {**unit_failure(u.label, e), **u.ids}
 
 
-def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str]) -> list[NightlyUnit]:
+def _planned_units(
+    planned, entries, gate: Gate, root: Path, overrides: list[str], vocab: Path | None = None
+) -> list[NightlyUnit]:
     units = []
     for p in planned:
         for method, modes, mask in entries:
             for mode in modes:
                 label = f"{method}/{mode}"
+                config = with_vocab_config(method, config_for(label, overrides), vocab)
                 for rep in range(gate.repeats_for(label)):
                     rd = root / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__r{rep}"
                     ensure_under(root, rd, "run folder")
@@ -175,7 +179,7 @@ def _planned_units(planned, entries, gate: Gate, root: Path, overrides: list[str
                             mask,
                             str(p.entry.sequence_dir),
                             str(rd),
-                            config_for(label, overrides),
+                            config,
                             f"{label} on {p.label} #{rep}",
                             ids,
                         )
@@ -205,7 +209,7 @@ def _sequences(planned) -> list[dict]:
 
 def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool):
     planned = plan(suite, cache, variant)
-    if not all(p.entry.complete for p in planned):
+    if not all(p.entry.complete for p in planned + vocab_plan(suite, cache, variant)):
         log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
         render_suite(suite_path, cache, cfg, variant=variant, progress=progress)
         planned = plan(suite, cache, variant)
@@ -235,7 +239,10 @@ def collect(
     t0 = time.perf_counter()
     planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress)
     entries = available_suite(only=methods or suite.meta.methods)
-    units = _planned_units(planned, entries, gate, root, list(overrides))
+    vocab = None
+    if any(uses_orb_vocab(m) for m, _, _ in entries):
+        vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
+    units = _planned_units(planned, entries, gate, root, list(overrides), vocab)
     bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
     results = run_units(nightly_unit, units, cfg, lambda: bar.refresh())
     bar.update(len(units))

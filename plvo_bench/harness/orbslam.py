@@ -88,6 +88,51 @@ def train_from_sequences(
             bar.close()
 
 
+RUNNER = f"{__name__}:orbslam3_runner"
+
+
+def uses_orb_vocab(method: str) -> bool:
+    """Whether ``method`` runs ORB-SLAM3 through :func:`orbslam3_runner` (and so takes a
+    ``vocab_path``); another method entry with this runner is another ORB-SLAM3 setting."""
+    return find_method(method).runner == RUNNER
+
+
+def suite_vocabulary(suite, vocab_planned: list, cache: str | Path, progress: bool = True) -> Path | None:
+    """The vocabulary a suite's ORB-SLAM3 runs use: ``None`` for ``[suite.orb_vocab]
+    source = "sequence"`` (each run trains its own), else one trained on the left frames of
+    the suite's training worlds (``vocab_planned``: their cache entries, all complete),
+    cached under ``<cache>/orbvocab`` by the hash of its images and settings."""
+    spec = suite.meta.orb_vocab
+    if spec.source != "training":
+        return None
+    missing = [p.label for p in vocab_planned if not p.entry.complete]
+    if missing:
+        raise PlvoError(
+            f"suite {suite.name}: ORB-SLAM3's vocabulary is trained on the training worlds, but {len(missing)} "
+            f"of them are not in the cache {cache} (first: {missing[0]}); run 'plvo-bench suite render' first"
+        )
+    path = train_from_sequences(
+        [p.entry.sequence_dir for p in vocab_planned],
+        k=spec.k,
+        levels=spec.levels,
+        seed=spec.seed,
+        stride=spec.stride,
+        max_images=spec.max_images,
+        max_features_per_image=spec.max_features_per_image,
+        cache_dir=Path(cache) / "orbvocab",
+        progress=progress,
+    )
+    return path.resolve()  # workers may run elsewhere; the name holds the content hash
+
+
+def with_vocab_config(method: str, config: dict | None, vocab: Path | None) -> dict | None:
+    """``config`` plus ``vocab_path`` when ``method`` is an ORB-SLAM3 run and the suite
+    trained a vocabulary for it (an explicit ``vocab_path`` in ``config`` wins)."""
+    if vocab is None or not uses_orb_vocab(method):
+        return config
+    return {"vocab_path": str(vocab), **(config or {})}
+
+
 def run_orbslam3_method(
     sequence,
     out: str | Path | None = None,

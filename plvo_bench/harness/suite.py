@@ -37,13 +37,14 @@ from ..eval.record import median_of_repeats
 from ..paths import ensure_under
 from ..provenance import RESULTS, machine_info
 from ..render.variant import select_variant
-from ..suites import Suite, SuiteSequence, load_suite
+from ..suites import Suite, SuiteSequence, load_suite, vocab_sequences
 from ..vo.methods import is_stochastic
 from .engines import ENGINES, EngineConfig, run_units, unit_failure
 from .main_job import _finished, available_suite
+from .orbslam import suite_vocabulary, uses_orb_vocab, with_vocab_config
 from .render_job import prepare, render_scenario
 from .run import read_json, run_dir_name, run_method
-from .suite_cache import DEFAULT_CACHE, Planned, plan, resolve_variant
+from .suite_cache import DEFAULT_CACHE, Planned, plan, resolve_variant, vocab_plan, with_vocab
 from .suite_report import write_report
 
 log = logging.getLogger(__name__)
@@ -182,8 +183,10 @@ def render_suite(
     """Render what the cache lacks; returns a summary (entries, units, frames, seconds)."""
     cfg = cfg or EngineConfig()
     suite = load_suite(suite_path)
-    planned = plan(suite, cache, variant, create=True)
     lengths = check_drive_lengths(suite)
+    # the training worlds of ORB-SLAM3's vocabulary (if the suite asks for one) come last:
+    # the evaluation drives are what a user waits for
+    planned = with_vocab(plan(suite, cache, variant, create=True), vocab_plan(suite, cache, variant, create=True))
     chunk = chunk or suite.meta.chunk_frames
     t0 = time.perf_counter()
     threads = _threads(cfg)
@@ -227,7 +230,9 @@ def render_suite(
 def list_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, variant: str | None = None) -> list[dict]:
     suite = load_suite(suite_path)
     rows = []
-    for s in suite.sequences:
+    own = {id(s) for s in suite.sequences}
+    vocab = [s for s in vocab_sequences(suite) if id(s) not in own]
+    for s in suite.sequences + vocab:
         v = resolve_variant(variant or s.scenario.render.variant)
         for c in s.conditions:
             entry = entry_for(cache, sequence_key(s.scenario, c, v), c)
@@ -246,7 +251,7 @@ def list_suite(suite_path: str | Path, cache: str | Path = DEFAULT_CACHE, varian
                 {
                     "sequence": s.name,
                     "condition": c,
-                    "split": s.split,
+                    "split": s.split if id(s) in own else "vocab",
                     "key": entry.key,
                     "state": state,
                     "dir": str(entry.dir),
@@ -266,12 +271,13 @@ class RunUnit:
     sequence_dir: str
     run_dir: str
     label: str
+    config: dict | None = None
 
 
 def run_unit(u: RunUnit) -> dict:
     """Worker: one VO run on one cached sequence; returns its headline numbers."""
     try:
-        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, progress=False)
+        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, config=u.config, progress=False)
         return {"unit": u.label, "ok": True, **_headline(read_json(Path(u.run_dir) / "metrics.json"))}
     except Exception as e:  # noqa: BLE001
         return unit_failure(u.label, e)
@@ -291,20 +297,21 @@ def _headline(m: dict) -> dict:
 
 
 def _run_units(
-    planned: list[Planned], suite_entries, out: Path, force: bool, repeats: int = 1
+    planned: list[Planned], suite_entries, out: Path, force: bool, repeats: int = 1, vocab: Path | None = None
 ) -> tuple[list[RunUnit], list[dict], list[dict]]:
     """(units to run, their ids, records of finished runs); a stochastic method runs
-    ``repeats`` times per sequence, into ``<run dir>__r<k>``."""
+    ``repeats`` times per sequence, into ``<run dir>__r<k>``; ORB-SLAM3 runs get ``vocab``."""
     units, ids, done = [], [], []
     for p in planned:
         for method, modes, mask in suite_entries:
+            config = with_vocab_config(method, None, vocab)
             reps = repeats if is_stochastic(method) else 1
             for mode, rep in ((m, r) for m in modes for r in range(reps)):
                 name = run_dir_name(method, mode, mask) + (f"__r{rep}" if reps > 1 else "")
                 rd = out / "runs" / p.seq.name / p.condition / name
                 ensure_under(out, rd, "run folder")
                 label = f"{method}/{mode} on {p.label}" + (f" (run {rep + 1}/{reps})" if reps > 1 else "")
-                if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask):
+                if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask, config):
                     done.append(
                         {
                             "unit": label,
@@ -314,7 +321,7 @@ def _run_units(
                         }
                     )
                     continue
-                units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label))
+                units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label, config))
                 ids.append(_ids(p, method, mode, rep))
     return units, ids, done
 
@@ -347,7 +354,10 @@ def run_suite(
             f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first"
         )
     entries = available_suite(only=methods or suite.meta.methods)
-    units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats)
+    vocab = None
+    if any(uses_orb_vocab(m) for m, _, _ in entries):
+        vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
+    units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats, vocab)
     bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
     records = run_units(run_unit, units, cfg, lambda: bar.refresh())
     bar.update(len(units))

@@ -12,7 +12,7 @@ from pathlib import Path
 from ..dataset.cache import Entry, check_entry, entry_for, prepare_entry, sequence_key
 from ..errors import PlvoError
 from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request
-from ..suites import Suite, SuiteSequence, load_suite
+from ..suites import Suite, SuiteSequence, load_suite, vocab_sequences
 
 DEFAULT_CACHE = Path("cache")
 SPLITS = ("eval", "train")
@@ -53,8 +53,25 @@ class Planned:
 def plan(suite: Suite, cache: str | Path, variant: str | None = None, *, create: bool = False) -> list[Planned]:
     """Every sequence's entry; ``create`` writes key.json + scenario.toml for missing ones.
     A stale folder (another key under the same name) raises :class:`CacheError`."""
+    return _plan(suite, suite.sequences, cache, variant, create)
+
+
+def vocab_plan(suite: Suite, cache: str | Path, variant: str | None = None, *, create: bool = False) -> list[Planned]:
+    """The entries of the drives ORB-SLAM3's vocabulary is trained on (none unless the suite
+    says ``[suite.orb_vocab] source = "training"``); ``suite render`` renders them too."""
+    return _plan(suite, vocab_sequences(suite), cache, variant, create)
+
+
+def with_vocab(planned: list[Planned], vocab: list[Planned]) -> list[Planned]:
+    """``planned`` plus the vocabulary drives it does not hold already (a suite's own
+    ``split = "train"`` drives are in both)."""
+    keys = {p.entry.key for p in planned}
+    return planned + [v for v in vocab if v.entry.key not in keys]
+
+
+def _plan(suite: Suite, seqs: list[SuiteSequence], cache, variant: str | None, create: bool) -> list[Planned]:
     out, variants = [], {}
-    for s in suite.sequences:
+    for s in seqs:
         req = variant or s.scenario.render.variant
         v = variants.setdefault(req, resolve_variant(req))
         for c in s.conditions:

@@ -54,15 +54,20 @@ class OrbSlamError(PlvoError):
 
 @dataclass
 class OrbSlamConfig:
-    """ORB-SLAM3 settings (legacy settings-file keys in comments)."""
+    """ORB-SLAM3 settings (legacy settings-file keys in comments).
 
-    n_features: int = 1000  # ORBextractor.nFeatures
+    Defaults are ORB-SLAM3's own recommended stereo settings (its Examples/Stereo files):
+    1200 features as in EuRoC.yaml, the example nearest our 640x480 images (752x480; the
+    KITTI files use 2000 at 1241x376), ThDepth 35 as in both the EuRoC and KITTI files,
+    8 levels at scale 1.2, FAST thresholds 20 / 7."""
+
+    n_features: int = 1200  # ORBextractor.nFeatures
     scale_factor: float = 1.2  # ORBextractor.scaleFactor
     # ORBextractor.nLevels; None = ORB-SLAM3's usual 8, or as many as small images allow
     n_levels: int | None = None
     ini_th_fast: int = 20  # ORBextractor.iniThFAST
     min_th_fast: int = 7  # ORBextractor.minThFAST
-    th_depth: float = 40.0  # ThDepth: close/far point threshold in baselines
+    th_depth: float = 35.0  # ThDepth: close/far point threshold in baselines
     fps: float | None = None  # Camera.fps; None = from the timestamps
     extra_settings: dict | None = None  # raw legacy keys that override the generated ones
 
