@@ -37,9 +37,24 @@ def test_engines_write_identical_bytes(local1, tmp_path):
     assert len(ref) > 100
     render_suite(TINY_SUITE, tmp_path / "l2", EngineConfig("local", workers=2), progress=False)
     assert cache_digest(tmp_path / "l2") == ref
+    # single-threaded workers (the engine bench's -1t rows): same bytes, drjit threads as asked
+    from plvo_bench.harness.suite import _threads
+
+    assert _threads(EngineConfig("local", workers=2, threads=1)) == 1
+    assert _threads(EngineConfig("local", workers=1)) == max(1, os.cpu_count() or 1)
+    render_suite(TINY_SUITE, tmp_path / "l2t", EngineConfig("local", workers=2, threads=1), progress=False)
+    assert cache_digest(tmp_path / "l2t") == ref
     pytest.importorskip("ray")
     render_suite(TINY_SUITE, tmp_path / "r2", EngineConfig("ray", workers=2), progress=False)
     assert cache_digest(tmp_path / "r2") == ref
+
+
+def test_engine_bench_refuses_unknown_engines():
+    from plvo_bench.errors import PlvoError
+    from plvo_bench.harness.suite import bench_engine
+
+    with pytest.raises(PlvoError, match="unknown engine.*local-2-1t"):
+        bench_engine(TINY_SUITE, engines=("local-3",))
 
 
 def test_rerun_renders_nothing(local1):

@@ -20,7 +20,7 @@ from ..render.variant import select_variant
 from ..scenario import load_scenario
 from . import bench_noise, bench_vo
 from .render_job import render_scenario
-from .suite import print_engine_bench
+from .suite import add_engine_choice, print_engine_bench
 
 
 def bench_render(
@@ -106,7 +106,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"written {args.json or RESULTS / 'bench_render.json'}")
         return 0
     if args.what == "engine":  # the same as `plvo-bench suite bench-engine SUITE`
-        return print_engine_bench(args.suite or "suites/tiny.toml", args.json)
+        return print_engine_bench(args.suite or "suites/tiny.toml", args.json, args.engines)
     if args.what == "fog-sweep":
         out = args.json or RESULTS / "bench_fog_sweep.json"
         bench_noise.print_sweep(bench_noise.bench_fog_sweep(args.scenario or "scenarios/fog_sweep.toml", out))
@@ -143,4 +143,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--conditions", nargs="+", metavar="NAME")
     p.add_argument("--quality", choices=("preview", "full"), default="full")
     p.add_argument("--json", help="output JSON path (default results/bench_<what>.json)")
+    add_engine_choice(p)
     p.set_defaults(func=_cmd_bench)

@@ -42,6 +42,10 @@ class EngineConfig:
     retries: int = 2  # times a unit may be run again after its worker died
     cpus_per_unit: int = 1  # ray: CPUs requested per task
     gpus_per_unit: float = 0.0  # ray: GPUs requested per task (one render per GPU: 1)
+    # drjit threads per render unit; None: the cores shared out (local: cores / workers,
+    # ray: cpus_per_unit). 1 makes every worker single-threaded, which isolates the
+    # engine's own scaling from Mitsuba's threads (the engine bench's "-1t" rows).
+    threads: int | None = None
 
     def worker_count(self) -> int:
         return self.workers or os.cpu_count() or 1

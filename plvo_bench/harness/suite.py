@@ -158,6 +158,8 @@ def _units(planned: list[Planned], chunk: int, threads: int, full: bool = False)
 
 
 def _threads(cfg: EngineConfig) -> int:
+    if cfg.threads:
+        return cfg.threads
     if cfg.engine == "ray":
         return cfg.cpus_per_unit
     return max(1, (os.cpu_count() or 1) // cfg.worker_count())
@@ -375,7 +377,13 @@ BENCH_ENGINES = {
     "local-1": EngineConfig("local", workers=1),
     "local-2": EngineConfig("local", workers=2),
     "ray-2": EngineConfig("ray", workers=2),
+    # One drjit thread per worker: one worker then uses one core, two use two, so the ratio
+    # is the engine's own scaling. With the cores shared out (above) one worker already
+    # renders on every core and a second has nothing left to add.
+    "local-1-1t": EngineConfig("local", workers=1, threads=1),
+    "local-2-1t": EngineConfig("local", workers=2, threads=1),
 }
+DEFAULT_BENCH_ENGINES = ("local-1", "local-2", "ray-2", "local-1-1t", "local-2-1t")
 
 
 def _serial(suite_path: Path, cache: Path) -> float:
@@ -393,32 +401,45 @@ def _serial(suite_path: Path, cache: Path) -> float:
     return time.perf_counter() - t0
 
 
-def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Path | None = None) -> dict:
+def bench_engine(
+    suite_path: str | Path = "suites/tiny.toml",
+    out_json: str | Path | None = None,
+    engines: list[str] | tuple[str, ...] = DEFAULT_BENCH_ENGINES,
+) -> dict:
     """Engine benchmark: the same suite frames rendered by the plain serial loop (one process,
-    ``render_scenario`` per sequence), ``local`` with 1 and 2 workers and ``ray`` with 2, each
-    into a fresh cache; frames/s, speed-up and engine overhead vs serial, and whether every
-    engine wrote the same bytes. Writes ``results/bench_engine.json``.
+    ``render_scenario`` per sequence) and by each of ``engines`` (names in
+    :data:`BENCH_ENGINES`: ``local`` with 1 and 2 workers, ``ray`` with 2, and ``local`` with
+    1 and 2 single-threaded workers), each into a fresh cache; frames/s, speed-up and engine
+    overhead vs serial, and whether every engine wrote the same bytes. Writes
+    ``results/bench_engine.json``.
 
     A warm-up render first fills drjit's on-disk kernel cache, so no timed run pays the JIT
     compilation the others then reuse."""
+    unknown = [e for e in engines if e not in BENCH_ENGINES]
+    if unknown or not engines:
+        raise PlvoError(
+            f"bench engine: unknown engine {unknown[:1] or engines}; expected some of {', '.join(BENCH_ENGINES)}"
+        )
     suite_path = Path(suite_path)
     frames = sum(s.scenario.drive.frames * len(s.conditions) for s in load_suite(suite_path).sequences)
     with tempfile.TemporaryDirectory(prefix="plvo-bench-engine-") as tmp_name:
         tmp = Path(tmp_name)
         render_suite(suite_path, tmp / "warmup", EngineConfig("local", workers=1), progress=False)
         walls = {}
-        for name, cfg in BENCH_ENGINES.items():
+        for name in engines:
+            cfg = BENCH_ENGINES[name]
             t0 = time.perf_counter()
             render_suite(suite_path, tmp / name, cfg, progress=False)
             walls[name] = time.perf_counter() - t0
         walls["serial"] = _serial(suite_path, tmp / "serial")  # last: it imports Mitsuba here
         digests = {name: cache_digest(tmp / name) for name in walls}
     ref = digests["serial"]
-    engines = {
+    table = {
         name: {
             "wall_s": round(w, 2),
             "frames_per_s": frames / w,
-            "speedup_vs_local1": walls["local-1"] / w,
+            "threads_per_worker": _threads(BENCH_ENGINES[name]) if name in BENCH_ENGINES else None,
+            "speedup_vs_local1": walls["local-1"] / w if "local-1" in walls else None,
             "overhead_vs_serial_pct": 100.0 * (w / walls["serial"] - 1.0),
             "identical_to_serial": digests[name] == ref,
         }
@@ -428,8 +449,12 @@ def bench_engine(suite_path: str | Path = "suites/tiny.toml", out_json: str | Pa
         "benchmark": "engine",
         "suite": str(suite_path),
         "frames": frames,
-        "engines": engines,
-        "identical_bytes": all(e["identical_to_serial"] for e in engines.values()),
+        "engines": table,
+        "identical_bytes": all(e["identical_to_serial"] for e in table.values()),
+        # the engine's scaling with single-threaded workers: 2 workers vs 1
+        "speedup_2_vs_1_worker_1t": (
+            walls["local-1-1t"] / walls["local-2-1t"] if {"local-1-1t", "local-2-1t"} <= set(walls) else None
+        ),
         "files_compared": len(ref),
         "note": "wall time of `suite render` per engine (process start, Mitsuba import, variant probe and "
         "scene load included); tiny frames make those fixed costs dominate",
@@ -451,6 +476,7 @@ def _engine_config(args: argparse.Namespace) -> EngineConfig:
         address=args.address,
         retries=args.retries,
         gpus_per_unit=getattr(args, "gpus", 0.0),
+        threads=args.threads,
     )
 
 
@@ -485,19 +511,31 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    return print_engine_bench(args.suite, args.json)
+    return print_engine_bench(args.suite, args.json, args.engines)
 
 
-def print_engine_bench(suite: str | Path, out_json: str | Path | None) -> int:
+def print_engine_bench(suite: str | Path, out_json: str | Path | None, engines=None) -> int:
     """Run the engine bench and print it (`suite bench-engine` and `bench engine`)."""
-    r = bench_engine(suite, out_json=out_json)
+    r = bench_engine(suite, out_json=out_json, engines=tuple(engines or DEFAULT_BENCH_ENGINES))
     for name, e in r["engines"].items():
+        vs = f", speed-up {e['speedup_vs_local1']:.2f}x vs local-1" if e["speedup_vs_local1"] is not None else ""
         print(
-            f"{name:>8}: {e['frames_per_s']:.3f} frames/s, speed-up {e['speedup_vs_local1']:.2f}x vs local-1, "
-            f"overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial"
+            f"{name:>10}: {e['frames_per_s']:.3f} frames/s{vs}, overhead {e['overhead_vs_serial_pct']:+.1f} % vs serial"
         )
+    if r["speedup_2_vs_1_worker_1t"] is not None:
+        print(f"2 vs 1 single-threaded workers: {r['speedup_2_vs_1_worker_1t']:.2f}x")
     print(f"identical bytes across engines: {r['identical_bytes']}; written {r['json']}")
     return 0
+
+
+def add_engine_choice(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--engines",
+        nargs="+",
+        choices=list(BENCH_ENGINES),
+        metavar="ENGINE",
+        help=f"engines to time besides the serial loop (default: {' '.join(DEFAULT_BENCH_ENGINES)})",
+    )
 
 
 def _common(p: argparse.ArgumentParser, engine: bool = True) -> None:
@@ -514,6 +552,7 @@ def _common(p: argparse.ArgumentParser, engine: bool = True) -> None:
         p.add_argument("--workers", type=int, help="local workers / local Ray CPUs (default: one per core)")
         p.add_argument("--address", help="ray: address of an existing cluster (default: start a local instance)")
         p.add_argument("--retries", type=int, default=2, help="runs of a unit again after its worker died")
+        p.add_argument("--threads", type=int, help="drjit threads per render unit (default: cores / workers; ray: 1)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -542,4 +581,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = ss.add_parser("bench-engine", help="serial vs local-1 / local-2 / ray-2 render timing -> JSON")
     b.add_argument("suite", nargs="?", default="suites/tiny.toml")
     b.add_argument("--json", help="output (default results/bench_engine.json)")
+    add_engine_choice(b)
     b.set_defaults(func=_cmd_bench)
