@@ -9,6 +9,7 @@ import pytest
 from plvo_bench.errors import ConfigError
 from plvo_bench.harness.train import TrainConfigError, load_config
 from plvo_bench.learned import data as learned_data
+from plvo_bench.learned import homography_data as learned_homography
 from plvo_bench.learned import train as learned_train
 from plvo_bench.registry import check_range, merge_config, unranged_keys
 
@@ -51,7 +52,12 @@ def test_unranged_keys_finds_missing_and_stray_ranges():
 
 @pytest.mark.parametrize(
     "defaults, ranges",
-    [(learned_train.DEFAULT_CONF, learned_train.CONF_RANGES), (learned_data.DEFAULT_CONF, learned_data.CONF_RANGES)],
+    [
+        (learned_train.DEFAULT_CONF, learned_train.CONF_RANGES),
+        (learned_data.DEFAULT_CONF, learned_data.CONF_RANGES),
+        (learned_homography.DEFAULT_CONF, learned_homography.CONF_RANGES),
+        (learned_train.STAGE_DEFAULT, learned_train.STAGE_RANGES),
+    ],
 )
 def test_training_numbers_all_have_ranges_that_hold_the_defaults(defaults, ranges):
     assert unranged_keys(defaults, ranges) == []
@@ -66,6 +72,9 @@ def test_training_numbers_all_have_ranges_that_hold_the_defaults(defaults, range
         ("train", "max_points", 10**9),
         ("data", "pos_px", math.nan),
         ("data", "gaps", [0, 1]),
+        ("homography", "min_scale", 0.0),
+        ("homography", "perspective", 0.9),
+        ("homography", "noise_std", math.nan),
     ],
 )
 def test_training_config_file_values_are_range_checked(tmp_path, section, key, value):

@@ -229,7 +229,7 @@ def test_cli_trains_checkpoints_and_resumes(tiny_root, held_out_root, tmp_path, 
         "--out",
         str(out),
         "--no-progress",
-        "--cache",
+        "--label-cache",
         str(tmp_path / "c"),
     ]
     assert cli_main(args) == 0
@@ -248,7 +248,10 @@ def test_cli_trains_checkpoints_and_resumes(tiny_root, held_out_root, tmp_path, 
     assert rec2["step"] == 6 and rec2["curve"][:4] == rec["curve"]
     # a straight 6-step run gives the same curve (fixed seeds, exact resume)
     assert (
-        cli_main(args[:-2] + ["--out", str(tmp_path / "straight"), "--steps", "6", "--cache", str(tmp_path / "c")]) == 0
+        cli_main(
+            args[:-2] + ["--out", str(tmp_path / "straight"), "--steps", "6", "--label-cache", str(tmp_path / "c")]
+        )
+        == 0
     )
     rec3 = json.loads((tmp_path / "straight" / "record.json").read_text())
     assert np.allclose(np.array(rec3["curve"])[:, 1], np.array(rec2["curve"])[:, 1], atol=1e-5)
@@ -271,7 +274,7 @@ def test_cli_refuses_validation_on_training_worlds(tiny_root, tmp_path, capsys):
                 "--out",
                 str(tmp_path / "r"),
                 "--no-progress",
-                "--cache",
+                "--label-cache",
                 str(tmp_path / "c"),
             ]
         )

@@ -2,10 +2,15 @@
 
 Library functions first (:func:`load_config`, :func:`run_training`, :func:`baselines`,
 :func:`install`), a thin CLI on top. A config (TOML or JSON, or the built-in names
-``cpu`` / ``gpu``) has two sections, ``[train]`` (:data:`~plvo_bench.learned.train.
-DEFAULT_CONF`) and ``[data]`` (:data:`~plvo_bench.learned.data.DEFAULT_CONF`),
-and the dataset roots ``data_dirs`` / ``val_dirs``. Validation numbers come from the
-``val_dirs`` worlds only (rendered from seeds never used for training).
+``cpu`` / ``gpu`` / ``cpu-scale`` / ``gpu-scale``) has the sections ``[train]``
+(:data:`~plvo_bench.learned.train.DEFAULT_CONF`, with ``[[train.stages]]`` for a staged
+schedule), ``[data]`` (:data:`~plvo_bench.learned.data.DEFAULT_CONF`: the rendered 3D-GT
+pairs and the features of every pair) and ``[homography]``
+(:data:`~plvo_bench.learned.homography_data.DEFAULT_CONF`: warped rendered frames, the
+``homography`` source of a stage), and the dataset roots ``data_dirs`` / ``val_dirs``.
+Training and validation sequences also come from suites in the dataset cache
+(``--suite`` / ``--val-suite``). Validation numbers come from the held-out worlds only
+(seeds never used for training: refused otherwise).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 from ..atomic import write_json
 from ..errors import ConfigError, PlvoError
 from ..registry import merge_config
+from .suite_cache import add_suite_source
 
 # plvo_bench.learned.* and torch are imported inside the functions that use them: they
 # import torch (~1 s), and the CLI imports this module for every command's --help.
@@ -32,9 +38,15 @@ from ..registry import merge_config
 log = logging.getLogger(__name__)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "learned" / "configs"
-BUILTIN_CONFIGS = {"cpu": CONFIG_DIR / "train_cpu.toml", "gpu": CONFIG_DIR / "train_gpu.toml"}
+BUILTIN_CONFIGS = {
+    "cpu": CONFIG_DIR / "train_cpu.toml",
+    "gpu": CONFIG_DIR / "train_gpu.toml",
+    "cpu-scale": CONFIG_DIR / "train_cpu_scale.toml",
+    "gpu-scale": CONFIG_DIR / "train_gpu_scale.toml",
+}
 NETS = {"points": "point_gnn", "lines": "line_gnn"}
-TOP_KEYS = {"train", "data", "data_dirs", "val_dirs"}
+TOP_KEYS = {"train", "data", "homography", "data_dirs", "val_dirs"}
+SOURCES = ("rendered", "homography")  # data sources a stage may read
 
 
 class TrainConfigError(PlvoError):
@@ -89,8 +101,29 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
+    from ..learned import homography_data
+
     train = _check_section(raw.get("train", {}), learned_train.DEFAULT_CONF, learned_train.CONF_RANGES, file, "train")
     data = _check_section(raw.get("data", {}), learned_data.DEFAULT_CONF, learned_data.CONF_RANGES, file, "data")
+    homography = _check_section(
+        raw.get("homography", {}), homography_data.DEFAULT_CONF, homography_data.CONF_RANGES, file, "homography"
+    )
+    merged = merge_config("training config", learned_train.DEFAULT_CONF, train)  # checked just above
+    if merged["select"] not in learned_train.SELECT:
+        raise TrainConfigError(
+            f"{file}: key 'train.select': expected one of {list(learned_train.SELECT)}, got {merged['select']!r}"
+        )
+    try:
+        plan = learned_train.stage_plan(merged, _prefix="train.")
+        learned_data.data_config(data)
+        homography_data.homography_config(homography)
+    except ConfigError as e:
+        raise TrainConfigError(f"{file}: {e}") from None
+    for i, st in enumerate(plan if train.get("stages") else []):
+        if st["source"] not in SOURCES:
+            raise TrainConfigError(
+                f"{file}: key 'train.stages[{i}].source': expected one of {list(SOURCES)}, got {st['source']!r}"
+            )
     dirs = {}
     for k in ("data_dirs", "val_dirs"):
         v = raw.get(k, [])
@@ -102,7 +135,7 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
             f"{file}: key 'train.lpoints': set L-point sampling in [data] lpoints "
             "(it is saved with the network from there)"
         )
-    return {"train": train, "data": data, **dirs, "source": file}
+    return {"train": train, "data": data, "homography": homography, **dirs, "source": file}
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -227,15 +260,44 @@ def plot_curve(record: dict[str, Any], path: str | Path) -> Path:
     return Path(path)
 
 
-def _scenario_seeds(roots: list[str]) -> dict[str, int]:
-    from ..learned.data import find_sequences
+def _seeds(sources) -> dict[str, int]:
+    """{world name: world (scenario) seed} of sequence sources (one entry per world)."""
+    return {s.name: s.seed for s in sources if s.seed is not None}
 
-    seeds = {}
-    for p in find_sequences(roots):
-        man = p / "manifest.json"
-        if man.is_file():
-            seeds[p.parent.name] = json.loads(man.read_text())["seeds"]["scenario"]
-    return seeds
+
+def suite_sources(suite_path: str | Path, cache: str | Path, split: str) -> tuple[list, Any]:
+    """The complete sequences of a suite's ``split`` in the dataset cache, named and seeded
+    by the suite (cache folders are all called ``seq``), and the loaded suite."""
+    from ..learned.data import SequenceSource
+    from ..suites import load_suite
+    from .suite_cache import plan, suite_sequences
+
+    paths = suite_sequences(suite_path, cache, split)  # every one complete, or one clear error
+    suite = load_suite(suite_path)
+    planned = [p for p in plan(suite, cache) if p.seq.split == split]
+    out = [
+        SequenceSource(Path(p.entry.sequence_dir), p.seq.name, p.seq.scenario.meta.seed, f"suite {suite.name} {split}")
+        for p in planned
+    ]
+    assert [s.path for s in out] == [Path(p) for p in paths]
+    return out, suite
+
+
+def check_disjoint(train_sources, val_sources) -> None:
+    """Training and validation share no sequence folder, world name or world seed."""
+    tp, vp = {str(s.path.resolve()) for s in train_sources}, {str(s.path.resolve()) for s in val_sources}
+    if tp & vp:
+        raise TrainConfigError(f"validation and training share sequences {sorted(tp & vp)[:3]}")
+    ts, vs = _seeds(train_sources), _seeds(val_sources)
+    shared = {k for k in ts if k in vs} | (set(ts.values()) & set(vs.values()))
+    if shared:
+        raise TrainConfigError(
+            f"validation worlds share scenario names/seeds with training: {sorted(map(str, shared))}"
+        )
+
+
+def _describe(sources) -> list[dict[str, Any]]:
+    return [{"name": s.name, "condition": s.condition, "seed": s.seed, "origin": s.origin} for s in sources]
 
 
 def run_training(
@@ -245,19 +307,30 @@ def run_training(
     resume: bool = False,
     progress: bool = True,
     cache_dir: str | Path | None = None,
+    train_sources: list | None = None,
+    val_sources: list | None = None,
+    data_only: bool = False,
 ) -> dict[str, Any]:
     """Build (or read cached) pairs, train, validate on the held-out worlds, compare with
-    baselines, write ``record.json`` + ``curve.png`` beside ``model.pt`` in ``out_dir``."""
-    from ..learned.data import label_stats, load_pairs
-    from ..learned.train import train_matcher
+    baselines, write ``record.json`` + ``curve.png`` beside ``model.pt`` in ``out_dir``.
+
+    Training sequences: ``config['data_dirs']`` plus ``train_sources``
+    (:class:`~plvo_bench.learned.data.SequenceSource`, e.g. :func:`suite_sources`);
+    validation: ``config['val_dirs']`` plus ``val_sources``. Every stage of the schedule
+    reads its source from the training sequences: ``rendered`` = pairs labelled from depth
+    + poses, ``homography`` = their frames warped. Validation is always on rendered 3D-GT
+    pairs of the held-out worlds. ``data_only``: build the caches and return the counts."""
+    from ..learned.data import as_sources, data_config, label_stats, load_pairs
+    from ..learned.homography_data import homography_config, load_homography_pairs
+    from ..learned.train import sources_needed, train_config, train_matcher
 
     if net not in NETS:
         raise TrainConfigError(f"--net: expected one of {sorted(NETS)}, got {net!r}")
-    if not config["data_dirs"]:
-        raise TrainConfigError(f"{config['source']}: no training data: give --data DIR or data_dirs")
-    if not config["val_dirs"]:
+    if not config["data_dirs"] and not train_sources:
+        raise TrainConfigError(f"{config['source']}: no training data: give --data DIR, --suite SUITE or data_dirs")
+    if not config["val_dirs"] and not val_sources:
         raise TrainConfigError(
-            f"{config['source']}: no validation data: give --val DIR or val_dirs "
+            f"{config['source']}: no validation data: give --val DIR, --val-suite SUITE or val_dirs "
             "(held-out worlds, e.g. scenarios/val_*.toml rendered)"
         )
     overlap = set(map(lambda p: str(Path(p).resolve()), config["data_dirs"])) & set(
@@ -266,35 +339,53 @@ def run_training(
     if overlap:
         raise TrainConfigError(f"validation folders {sorted(overlap)} are also training folders")
     t0 = time.perf_counter()
-    train_pairs, train_seqs = load_pairs(config["data_dirs"], net, config["data"], cache_dir)
-    val_pairs, val_seqs = load_pairs(config["val_dirs"], net, config["data"], cache_dir)
-    train_seeds = _scenario_seeds(config["data_dirs"])
-    val_seeds = _scenario_seeds(config["val_dirs"])
-    shared = {k for k in train_seeds if k in val_seeds} | (set(train_seeds.values()) & set(val_seeds.values()))
-    if shared:
-        raise TrainConfigError(
-            f"validation worlds share scenario names/seeds with training: {sorted(map(str, shared))}"
-        )
+    train_src = as_sources(list(config["data_dirs"]) + list(train_sources or []))
+    val_src = as_sources(list(config["val_dirs"]) + list(val_sources or []))
+    if not train_src:
+        raise TrainConfigError(f"no rendered sequences found under the training folders {config['data_dirs']}")
+    if not val_src:
+        raise TrainConfigError(f"no rendered sequences found under the validation folders {config['val_dirs']}")
+    check_disjoint(train_src, val_src)  # before any feature is computed
+    dcfg = data_config(config["data"])
+    hcfg = homography_config(config.get("homography"))
+    tcfg = {**config["train"]}
+    if net == "lines":
+        tcfg["lpoints"] = dcfg["lpoints"]  # inference must sample L-points like the training data
+    needed = sources_needed(train_config(tcfg))
+    train_sets: dict[str, Any] = {}
+    train_seqs: list[str] = []
+    for source in needed:
+        if source == "homography":
+            train_sets[source], names = load_homography_pairs(train_src, net, dcfg, hcfg, cache_dir)
+        else:
+            train_sets[source], names = load_pairs(train_src, net, dcfg, cache_dir)
+        train_seqs = train_seqs or names
+    val_pairs, val_seqs = load_pairs(val_src, net, dcfg, cache_dir)
+    train_seeds, val_seeds = _seeds(train_src), _seeds(val_src)
     t_data = time.perf_counter() - t0
     log.info(
-        "train-matcher %s: %d training pairs from %d sequences, %d validation pairs (%.0f s to load)",
+        "train-matcher %s: %s training pairs from %d sequences, %d validation pairs (%.0f s to load)",
         net,
-        len(train_pairs),
+        ", ".join(f"{len(v)} {k}" for k, v in train_sets.items()),
         len(train_seqs),
         len(val_pairs),
         t_data,
     )
-    from ..learned.data import data_config
-
-    dcfg = data_config(config["data"])
-    tcfg = {**config["train"]}
-    if net == "lines":
-        tcfg["lpoints"] = dcfg["lpoints"]  # inference must sample L-points like the training data
+    train_labels = {k: label_stats(v) for k, v in train_sets.items()}
+    summary: dict[str, Any] = {
+        "train_labels": train_labels,
+        "val_labels": label_stats(val_pairs),
+        "train_sequences": train_seqs,
+        "val_sequences": val_seqs,
+        "time_s": {"data": round(t_data, 1)},
+    }
+    if data_only:
+        return summary
     t1 = time.perf_counter()
     rec = train_matcher(
         net,
         tcfg,
-        train_pairs,
+        train_sets if config["train"].get("stages") else train_sets[needed[0]],
         out_dir,
         resume=resume,
         progress=progress,
@@ -306,11 +397,15 @@ def run_training(
     rec.update(
         {
             "data_config": dcfg,
+            "homography_config": hcfg if "homography" in train_sets else None,
             "config_source": config["source"],
             "train_sequences": train_seqs,
             "val_sequences": val_seqs,
-            "train_labels": label_stats(train_pairs),
-            "val_labels": label_stats(val_pairs),
+            "data_sources": {"train": _describe(train_src), "val": _describe(val_src)},
+            # the rendered 3D-GT labels under the old key, every source's beside them
+            "train_labels": train_labels.get("rendered") or next(iter(train_labels.values())),
+            "train_labels_by_source": train_labels,
+            "val_labels": summary["val_labels"],
             "time_s": {
                 "data": round(t_data, 1),
                 "train_wall": round(t_train, 1),
@@ -346,26 +441,70 @@ def install(out_dir: str | Path, net: str) -> list[Path]:
 # ----------------------------------------------------------------------------- CLI
 
 
+def _suite_args(args: argparse.Namespace) -> tuple[list, list]:
+    """Training / validation sequences named by --suite / --val-suite (split train / eval
+    unless --split / --val-split say otherwise); held-out worlds checked by the suites' rule."""
+    from ..suites import check_heldout, load_suite
+
+    if args.split and not args.suite:
+        raise TrainConfigError("--split needs --suite")
+    if args.val_split and not args.val_suite:
+        raise TrainConfigError("--val-split needs --val-suite")
+    split, val_split = args.split or "train", args.val_split or "eval"
+    if args.suite and args.val_suite:  # before the cache is read: a wrong pairing fails at once
+        tr, va = load_suite(args.suite), load_suite(args.val_suite)
+        check_heldout(tr.split(split), va.split(val_split), va.path)
+    train = suite_sources(args.suite, args.cache, split)[0] if args.suite else []
+    val = suite_sources(args.val_suite, args.cache, val_split)[0] if args.val_suite else []
+    return train, val
+
+
 def _cmd(args: argparse.Namespace) -> int:
     import torch
 
     cfg = load_config(args.config)
+    train_src, val_src = _suite_args(args)
     if args.data:
         cfg["data_dirs"] = list(args.data)
+    elif train_src:
+        cfg["data_dirs"] = []  # --suite replaces the config's folders (--data adds them back)
     if args.val:
         cfg["val_dirs"] = list(args.val)
+    elif val_src:
+        cfg["val_dirs"] = []
     if args.steps is not None:
         cfg["train"]["steps"] = args.steps
     out = Path(args.out) if args.out else Path("out") / "train_matcher" / args.net
+    label_cache = args.label_cache
+    if label_cache is None and (train_src or val_src):
+        # beside the run folders (shared by both nets and every stage), never inside the
+        # suite's dataset cache
+        label_cache = out.parent / ".learned_cache"
+    if args.data_only:
+        summary = run_training(
+            args.net, cfg, out, progress=not args.no_progress, cache_dir=label_cache,
+            train_sources=train_src, val_sources=val_src, data_only=True,
+        )  # fmt: skip
+        for k, v in summary["train_labels"].items():
+            print(f"{args.net}: {k} training pairs {v['pairs']} ({v['positive']} positive labels)")
+        v = summary["val_labels"]
+        t = summary["time_s"]["data"]
+        print(f"{args.net}: validation pairs {v['pairs']} ({v['positive']} positive labels); data {t} s")
+        return 0
     if not args.resume and (out / "last.pt").exists():
         raise TrainConfigError(f"{out / 'last.pt'} exists: pass --resume to continue it, or another --out")
     threads = torch.get_num_threads()
-    rec = run_training(args.net, cfg, out, resume=args.resume, progress=not args.no_progress, cache_dir=args.cache)
+    rec = run_training(
+        args.net, cfg, out, resume=args.resume, progress=not args.no_progress, cache_dir=label_cache,
+        train_sources=train_src, val_sources=val_src,
+    )  # fmt: skip
     torch.set_num_threads(threads)
     v = rec["val"]
+    sel = rec.get("selected")
+    picked = f" (step {sel['step']} of {rec['step']}, stage {sel['stage']}, best {sel['select']})" if sel else ""
     print(
         f"{args.net}: val precision {v['precision']:.3f} recall {v['recall']:.3f} "
-        f"({rec['val_labels']['pairs']} held-out pairs); weights {out / 'model.pt'}"
+        f"({rec['val_labels']['pairs']} held-out pairs); weights {out / 'model.pt'}{picked}"
     )
     for name, b in rec["val_baselines"].items():
         print(f"  baseline {name}: precision {b['precision']:.3f} recall {b['recall']:.3f}")
@@ -380,20 +519,42 @@ def register(subparsers) -> None:
         "train-matcher",
         help="train the P-point (points) or L-point (lines) matching network",
         description="Train the paper's P-point or L-point attention-GNN matcher on rendered drives "
-        "(pairs labelled from depth + poses), validate on held-out worlds.",
+        "(pairs labelled from depth + poses, and homography-warped rendered frames for a "
+        "pre-training stage), validate on held-out worlds and keep the best validation step.",
     )
     p.add_argument("--net", required=True, choices=sorted(NETS))
     p.add_argument(
         "--config",
         default="cpu",
-        help="built-in 'cpu' (default, ~10-15 min per net on 2 cores) or 'gpu', or a .toml/.json file",
+        help="built-in 'cpu' (default, ~10-15 min per net on 2 cores), 'gpu', 'cpu-scale' "
+        "(homography pre-training + 3D-GT fine-tune on suites/train.toml, ~1.5 h for both nets "
+        "on 2 cores, estimated), "
+        "'gpu-scale', or a .toml/.json file",
     )
     p.add_argument("--data", nargs="+", metavar="DIR", help="training dataset roots (default: the config's data_dirs)")
     p.add_argument("--val", nargs="+", metavar="DIR", help="held-out validation roots (default: the config's val_dirs)")
+    add_suite_source(p)  # --suite / --cache / --split: the training sequences of a suite
+    helps = {
+        "suite": "training worlds: this suite's sequences in --cache (split train unless --split)",
+        "split": "split of --suite to train on (default train)",
+    }
+    for action in p._actions:
+        action.help = helps.get(action.dest, action.help)
+    p.add_argument(
+        "--val-suite",
+        metavar="SUITE",
+        help="held-out validation worlds from this suite's sequences in --cache (split eval unless --val-split)",
+    )
+    p.add_argument("--val-split", choices=["eval", "train"], default=None, help="split of --val-suite (default eval)")
     p.add_argument("--out", help="run folder (default: out/train_matcher/NET)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--steps", type=int, help="override train.steps (e.g. to extend a run with --resume)")
-    p.add_argument("--cache", help="feature/label cache folder (default: ROOT/.learned_cache per dataset root)")
+    p.add_argument("--steps", type=int, help="override train.steps, the total (e.g. to extend a run with --resume)")
+    p.add_argument(
+        "--label-cache",
+        help="feature/label cache folder (default: ROOT/.learned_cache per dataset root; with --suite / "
+        "--val-suite: .learned_cache beside --out)",
+    )
+    p.add_argument("--data-only", action="store_true", help="build the feature/label caches and exit")
     p.add_argument("--install", action="store_true", help="copy the weights into plvo_bench/learned/weights/")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd)

@@ -21,8 +21,11 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
+from collections.abc import Sequence as SequenceABC
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator, Protocol, Union, overload
 from typing import Sequence as Seq
 
 import numpy as np
@@ -93,6 +96,85 @@ def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
     return sorted(_find(roots))
 
 
+@dataclass(frozen=True)
+class SequenceSource:
+    """One rendered sequence to train or validate on: its folder, the name and seed of its
+    world (``seed`` None when the folder has no manifest) and where it came from. A suite's
+    cached sequences all live in folders named ``<key>/seq/<condition>``, so their name
+    comes from the suite, not from the folder."""
+
+    path: Path
+    name: str
+    seed: int | None
+    origin: str = "folder"
+
+    @property
+    def condition(self) -> str:
+        return self.path.name
+
+
+SourceLike = Union[str, Path, SequenceSource]
+
+
+def manifest_seed(seq_path: Path) -> int | None:
+    man = seq_path / "manifest.json"
+    return int(json.loads(man.read_text())["seeds"]["scenario"]) if man.is_file() else None
+
+
+def as_sources(items: Iterable[SourceLike]) -> list[SequenceSource]:
+    """Sources as given, and every sequence below a folder (named by its scenario folder)."""
+    out: list[SequenceSource] = []
+    folders: list[str | Path] = []
+    for it in items:
+        if isinstance(it, SequenceSource):
+            out.append(it)
+        else:
+            folders.append(it)
+    for p in find_sequences(folders) if folders else []:
+        out.append(SequenceSource(p, p.parent.name, manifest_seed(p), "folder"))
+    return out
+
+
+class PairSource(Protocol):
+    def pair(self, k: int, kind: str) -> MatchPair: ...
+
+    def matches(self, k: int, kind: str) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class PairList(SequenceABC):
+    """Labelled pairs built on access from the per-sequence arrays, which hold the
+    descriptors once as float16: tens of worlds' pairs cost those arrays, not a float32
+    copy of every pair (a list of MatchPair would hold each image once per pair)."""
+
+    def __init__(self, items: Seq[tuple[PairSource, int]], kind: str):
+        self._items = list(items)
+        self.kind = kind
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @overload
+    def __getitem__(self, i: int) -> MatchPair: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> "PairList": ...
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return PairList(self._items[i], self.kind)
+        src, k = self._items[i]
+        return src.pair(k, self.kind)
+
+    def __iter__(self) -> Iterator[MatchPair]:
+        for src, k in self._items:
+            yield src.pair(k, self.kind)
+
+    def labels(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(matches0, matches1) of every pair without building its descriptors."""
+        for src, k in self._items:
+            yield src.matches(k, self.kind)
+
+
 def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:
     man = seq_path / "manifest.json"
     ident = man.read_bytes() if man.is_file() else str(seq_path.resolve()).encode()
@@ -105,6 +187,18 @@ def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:
         ).encode()
     )
     return h.hexdigest()
+
+
+_KIND_KEY = {
+    "points": re.compile(r"^(f\d+_\w+?_(kp|sc|de)|p\d+_points_m[01])$"),
+    "lines": re.compile(r"^(f\d+_\w+?_(lkp|lsc|lde|lidx|segs)|p\d+_lines_(m[01]|gt))$"),
+}
+
+
+def kept_key(key: str, kinds: Seq[str]) -> bool:
+    """Whether a cached array is needed for pairs of ``kinds`` (shared arrays always are)."""
+    own = [k for k, rx in _KIND_KEY.items() if rx.match(key)]
+    return not own or own[0] in kinds
 
 
 def default_cache_dir(seq_path: Path) -> Path:
@@ -121,21 +215,26 @@ class SequencePairs:
         config: dict[str, Any] | None = None,
         cache_dir: str | Path | None = None,
         rebuild: bool = False,
+        name: str | None = None,
+        kinds: Seq[str] = KINDS,
     ):
+        """``name``: the world's name in pair metadata and cache file names (default: the
+        scenario folder); ``kinds``: the pair kinds kept in memory (the cache holds both)."""
         self.path = Path(seq_path)
         self.cfg = data_config(config)
         cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir(self.path)
-        self.scenario, self.condition = self.path.parent.name, self.path.name
+        self.scenario, self.condition = name or self.path.parent.name, self.path.name
         self.cache_file = cache_dir / f"{self.scenario}__{self.condition}__{_cache_key(self.path, self.cfg)}.npz"
         if self.cache_file.is_file() and not rebuild:
             with np.load(self.cache_file, allow_pickle=False) as z:
-                self.arrays = {k: z[k] for k in z.files}
+                self.arrays = {k: z[k] for k in z.files if kept_key(k, kinds)}
         else:
-            self.arrays = self._build()
+            arrays = self._build()
             self.cache_file.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(self.cache_file) as tmp:
                 with open(tmp, "wb") as fh:
-                    np.savez_compressed(fh, **self.arrays)
+                    np.savez_compressed(fh, **arrays)
+            self.arrays = {k: v for k, v in arrays.items() if kept_key(k, kinds)}
         self.pairs_ijk = [tuple(r) for r in self.arrays["pairs"].tolist()]
 
     # ---- build
@@ -233,27 +332,36 @@ class SequencePairs:
             meta,
         )
 
+    def matches(self, k: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.arrays[f"p{k}_{kind}_m0"], self.arrays[f"p{k}_{kind}_m1"]
+
     def pairs(self, kind: str) -> list[MatchPair]:
         return [self.pair(k, kind) for k in range(len(self))]
 
 
 def load_pairs(
-    roots: Seq[str | Path], kind: str, config: dict[str, Any] | None = None, cache_dir: str | Path | None = None
-) -> tuple[list[MatchPair], list[str]]:
-    """All labelled pairs under ``roots`` (dataset roots or sequence folders) with at least
-    ``min_positive`` positives, and the ``scenario/condition`` names they came from."""
+    roots: Seq[SourceLike], kind: str, config: dict[str, Any] | None = None, cache_dir: str | Path | None = None
+) -> tuple[PairList, list[str]]:
+    """All labelled pairs of ``roots`` (dataset roots, sequence folders or
+    :class:`SequenceSource`) with at least ``min_positive`` positives, and the
+    ``scenario/condition`` names they came from."""
+    if kind not in KINDS:
+        raise ConfigError(f"data: kind must be one of {KINDS}, got {kind!r}")
     cfg = data_config(config)
-    out, names = [], []
-    for p in find_sequences(roots):
-        sp = SequencePairs(p, cfg, cache_dir)
+    items: list[tuple[PairSource, int]] = []
+    names = []
+    for src in as_sources(roots):
+        sp = SequencePairs(src.path, cfg, cache_dir, name=src.name, kinds=(kind,))
         names.append(f"{sp.scenario}/{sp.condition}")
-        out.extend(q for q in sp.pairs(kind) if q.n_positive >= cfg["min_positive"])
-    return out, names
+        items += [(sp, k) for k in range(len(sp)) if int((sp.matches(k, kind)[0] >= 0).sum()) >= cfg["min_positive"]]
+    return PairList(items, kind), names
 
 
-def label_stats(pairs: Seq[MatchPair]) -> dict[str, int]:
+def label_stats(pairs: Seq[MatchPair] | PairList) -> dict[str, int]:
     """Counts of positive / dustbin / ignored labels over both images of every pair."""
-    m = np.concatenate([np.concatenate([p.matches0, p.matches1]) for p in pairs]) if pairs else np.zeros(0)
+    labels = pairs.labels() if isinstance(pairs, PairList) else ((p.matches0, p.matches1) for p in pairs)
+    parts = [np.concatenate([m0, m1]) for m0, m1 in labels]
+    m = np.concatenate(parts) if parts else np.zeros(0)
     return {
         "pairs": len(pairs),
         "positive": int((m >= 0).sum()),

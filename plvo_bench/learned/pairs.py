@@ -53,9 +53,12 @@ def warp_match_labels(
     valid1: np.ndarray,
     pos_px: float = 3.0,
     neg_px: float = 5.0,
+    allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels from exact warps: proj0 = kpts0 mapped into image 1 (valid0 = visible there),
-    proj1 = kpts1 mapped into image 0."""
+    proj1 = kpts1 mapped into image 0. ``allowed`` (N, M) bool, optional: only these pairs
+    may be partners (e.g. L-points on lines that coincide under the warp); the others
+    count as infinitely far, for the positive and the dustbin rule alike."""
     N, M = len(kpts0), len(kpts1)
     m0, m1 = np.full(N, IGNORE, np.int64), np.full(M, IGNORE, np.int64)
     m0[~valid0], m1[~valid1] = UNMATCHED, UNMATCHED
@@ -63,6 +66,9 @@ def warp_match_labels(
         return np.full(N, UNMATCHED, np.int64), np.full(M, UNMATCHED, np.int64)
     d01 = np.where(valid0[:, None], np.linalg.norm(proj0[:, None] - kpts1[None], axis=-1), np.inf)
     d10 = np.where(valid1[None], np.linalg.norm(kpts0[:, None] - proj1[None], axis=-1), np.inf)
+    if allowed is not None:
+        d01 = np.where(allowed, d01, np.inf)
+        d10 = np.where(allowed, d10, np.inf)
     d = np.maximum(d01, d10)
     m0[valid0 & (d01.min(1) > neg_px)] = UNMATCHED
     m1[valid1 & (d10.min(0) > neg_px)] = UNMATCHED
@@ -74,7 +80,7 @@ def warp_match_labels(
 
 
 def homography_labels(
-    kpts0: np.ndarray, kpts1: np.ndarray, H: np.ndarray, size: tuple[int, int], **kw: float
+    kpts0: np.ndarray, kpts1: np.ndarray, H: np.ndarray, size: tuple[int, int], **kw: Any
 ) -> tuple[np.ndarray, np.ndarray]:
     W, Hh = size
 
