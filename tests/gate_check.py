@@ -1,0 +1,146 @@
+"""The nightly gate's own acceptance check (issue 12): accept a baseline, rerun unchanged K
+times (every flag is a false alarm), then run with a seeded regression (it must be flagged).
+
+Not collected by pytest (no test_ prefix): every step is the real CLI (``plvo-bench nightly``
+and ``plvo-bench baseline accept``) in a subprocess, exactly as a user or CI runs it, on the
+suite's cached data. Each finished step is recorded in ``--state`` at once (atomically), so a
+killed check resumes at the step it was in; the summary goes to ``--json``. Usage::
+
+    python tests/gate_check.py --suite suites/tiny.toml --cache cache --json /tmp/gate_tiny.json
+    python tests/gate_check.py --suite suites/nightly.toml --cache cache \\
+        --regression "orb+lsd-lbd:point_feature.max_keypoints=500" --json results/gate_check_nightly.json
+
+The baseline lands in ``--baselines`` (default: a folder next to ``--state``, so a check never
+replaces the shipped ``results/baselines``; pass ``--baselines results/baselines`` to ship it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CLI = [sys.executable, "-m", "plvo_bench.cli"]
+# marks that say "this changed" (the gate's other marks: unchanged / not comparable)
+CHANGE_MARKS = ("regressed", "improved", "new failure", "fixed")
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def _nightly(args, out: Path, extra: list[str]) -> dict:
+    """One ``plvo-bench nightly`` run -> its exit code, record path and the gate's marks."""
+    cmd = [
+        *CLI,
+        "nightly",
+        args.suite,
+        "--cache",
+        args.cache,
+        "--out",
+        str(out),
+        "--baselines",
+        str(args.baselines),
+        "--history",
+        str(args.history),
+        *extra,
+    ]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    last = (p.stdout.strip().splitlines() or [""])[-1]
+    if p.returncode not in (0, 3) or "record " not in last:
+        raise SystemExit(f"nightly failed (exit {p.returncode}): {' '.join(cmd)}\n{p.stderr[-3000:]}")
+    record = Path(last.rsplit("record ", 1)[1])
+    flags = json.loads((record.parent / "flags.json").read_text())
+    tally: dict[str, int] = {}
+    for f in flags:
+        tally[f["mark"]] = tally.get(f["mark"], 0) + 1
+    changed = [
+        {k: f.get(k) for k in ("method", "condition", "metric", "mark", "baseline_value", "value", "ci_low", "ci_high")}
+        for f in flags
+        if f["mark"] in CHANGE_MARKS
+    ]
+    return {
+        "command": " ".join(cmd[2:]),
+        "exit_code": p.returncode,
+        "wall_s": round(wall, 1),
+        "record": str(record),
+        "marks": tally,
+        "changes": changed,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--suite", required=True)
+    ap.add_argument("--cache", default="cache")
+    ap.add_argument("--reruns", type=int, default=3, help="unchanged reruns after the baseline")
+    ap.add_argument(
+        "--regression",
+        default="orb+lsd-lbd:point_feature.max_keypoints=500",
+        help="the seeded regression, a nightly --set override (default: halve ORB's keypoints)",
+    )
+    ap.add_argument("--expect-method", default="orb+lsd-lbd", help="the method the regression must be flagged on")
+    ap.add_argument("--work", default="out/gate_check", help="records, state and (default) baselines")
+    ap.add_argument("--baselines", help="baselines folder (default: WORK/baselines)")
+    ap.add_argument("--json", required=True, help="summary JSON")
+    args = ap.parse_args(argv)
+    work = Path(args.work) / Path(args.suite).stem
+    work.mkdir(parents=True, exist_ok=True)
+    args.baselines = Path(args.baselines) if args.baselines else work / "baselines"
+    args.history = work / "history.sqlite"
+    state_path = work / "state.json"
+    state = json.loads(state_path.read_text()) if state_path.is_file() else {"steps": {}}
+    steps = state["steps"]
+
+    def step(name: str, fn):
+        if name not in steps:
+            print(f"gate check: {name} ...", flush=True)
+            steps[name] = fn()
+            _write_json(state_path, state)
+        return steps[name]
+
+    base = step("baseline run", lambda: _nightly(args, work / "records", []))
+    step("accept", lambda: _accept(args, base["record"]))
+    reruns = [step(f"rerun {k + 1}", lambda: _nightly(args, work / "records", [])) for k in range(args.reruns)]
+    seeded = step("seeded regression", lambda: _nightly(args, work / "records", ["--set", args.regression]))
+    false_alarms = sum(len(r["changes"]) for r in reruns)
+    caught = [c for c in seeded["changes"] if c["mark"] == "regressed" and c["method"].startswith(args.expect_method)]
+    summary = {
+        "suite": args.suite,
+        "reruns": len(reruns),
+        "false_alarms": false_alarms,
+        "false_alarm_runs": sum(bool(r["changes"]) for r in reruns),
+        "regression": args.regression,
+        "regression_flagged": bool(caught) and seeded["exit_code"] == 3,
+        "regression_flags": caught,
+        "target_met": false_alarms == 0 and bool(caught) and seeded["exit_code"] == 3,
+        "steps": steps,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    _write_json(Path(args.json), summary)
+    print(
+        f"gate check {args.suite}: {false_alarms} false alarms in {len(reruns)} unchanged reruns; seeded "
+        f"regression {'FLAGGED' if summary['regression_flagged'] else 'NOT flagged'} "
+        f"({len(caught)} regressed marks on {args.expect_method}); written {args.json}"
+    )
+    return 0 if summary["target_met"] else 1
+
+
+def _accept(args, record: str) -> dict:
+    cmd = [*CLI, "baseline", "accept", record, "--baselines", str(args.baselines)]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"baseline accept failed: {p.stderr[-2000:]}")
+    return {"command": " ".join(cmd[2:]), "baseline": p.stdout.strip()}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
