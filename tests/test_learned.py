@@ -15,6 +15,7 @@ from plvo_bench.learned.pairs import MatchPair, homography_labels, warp_match_la
 from plvo_bench.learned.sinkhorn import log_optimal_transport, mutual_matches
 from plvo_bench.learned.sold2_matcher import Sold2LineMatcher, needleman_wunsch, sample_line_points
 from plvo_bench.learned.train import evaluate, train_matcher
+from plvo_bench.learned.xfeat_features import nms_positions
 
 TINY = {
     "descriptor_dim": 16,
@@ -49,6 +50,132 @@ def test_sinkhorn_prefers_strong_pairs_and_mutual_matches():
     assert m0[0].tolist() == [2, 0, -1]
     assert m1[0].tolist() == [1, -1, 0]
     assert (s0[0, :2] > 0.2).all()
+
+
+@pytest.mark.parametrize("scale", [0.5, 4.0, 7.0])
+def test_scaling_sinkhorn_equals_the_log_domain(scale):
+    """Matching runs Sinkhorn in the scaling form: the same log assignment to float32
+    rounding and the same mutual matches; with a gradient it stays in the log domain
+    (bit-identical), and where float32 cannot hold exp(Z) it falls back to it."""
+    g = torch.Generator().manual_seed(int(scale * 10))
+    scores = torch.randn(2, 37, 29, generator=g) * scale
+    scores[:, :20, :20] += 3 * scale * torch.eye(20)
+    dust = torch.tensor(1.3)
+    with torch.inference_mode():
+        ref = log_optimal_transport(scores, dust, 10)
+        fast = log_optimal_transport(scores, dust, 10, scaling=True)
+    assert torch.allclose(ref, fast, atol=1e-4) and not torch.equal(ref, fast)  # the scaling form ran
+    for a, b in zip(mutual_matches(ref, 0.2), mutual_matches(fast, 0.2)):
+        assert torch.allclose(a.float(), b.float(), atol=1e-4)
+    s = scores.clone().requires_grad_(True)
+    out = log_optimal_transport(s, dust, 10, scaling=True)
+    assert torch.equal(out.detach(), ref)  # training: the log domain
+    out[:, :-1, :-1].exp().sum().backward()
+    assert s.grad is not None and torch.isfinite(s.grad).all()
+    wide = scores.clone()
+    wide[0, 0, 0] = 200.0  # a spread float32 exp() cannot hold
+    with torch.inference_mode():
+        assert torch.equal(log_optimal_transport(wide, dust, 10, scaling=True), log_optimal_transport(wide, dust, 10))
+
+
+def test_glue_matcher_self_cache_is_exact_and_dropped_with_the_weights():
+    """The first (self) layer's state is kept per keypoint set while matching: the same
+    output as without it, a hit on the second call with one set repeated, nothing used in
+    training, and dropped when the weights or the mode change."""
+    torch.manual_seed(0)
+    net = GlueMatcher({**TINY, "identity_init": False}).eval()
+    plain = GlueMatcher({**TINY, "identity_init": False, "self_cache": 0}).eval()
+    plain.load_state_dict(net.state_dict())
+    d = _random_inputs(12, 9, 16, seed=3)
+    other = _random_inputs(12, 7, 16, seed=4)
+    mixed = {**d, **{k: v for k, v in other.items() if k.endswith("1")}}  # image 0 repeated
+    with torch.inference_mode():
+        for data in (d, mixed, d):
+            assert torch.equal(net(data)["log_assignment"], plain(data)["log_assignment"])
+    assert len(net._self_cache) == 3  # d0, d1, other1: d0 was reused
+    with torch.inference_mode():
+        before = net(d)["log_assignment"]
+    sd = {k: v + 0.05 if k.startswith("gnn.layers.0.") else v for k, v in net.state_dict().items()}
+    net.load_state_dict(sd)
+    plain.load_state_dict(sd)
+    assert len(net._self_cache) == 0
+    with torch.inference_mode():
+        after = net(d)["log_assignment"]
+    assert not torch.allclose(before, after) and torch.equal(after, plain(d)["log_assignment"])
+    net.train()
+    assert len(net._self_cache) == 0
+    net(d)["log_assignment"].sum().backward()  # training: no cache, gradients through layer 0
+    assert len(net._self_cache) == 0 and net.gnn.layers[0].mlp[-1].weight.grad is not None
+
+
+def _lpoints_per_line(
+    lines, feats, spacing_px=4.0, conf_threshold=0.004, min_per_line=4, max_per_line=32, border_px=2.0
+):
+    """The loop over lines that sample_lpoints replaced (the oracle for its vectorised form)."""
+    W, H = feats.image_size
+    b = border_px
+    pts, idx, ts = [], [], []
+    for li, (x1, y1, x2, y2) in enumerate(np.asarray(lines, np.float64).reshape(-1, 4)):
+        n = max(2, int(np.floor(float(np.hypot(x2 - x1, y2 - y1)) / spacing_px)) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        p = np.stack([x1 + t * (x2 - x1), y1 + t * (y2 - y1)], 1)
+        inside = (p[:, 0] >= b - 0.5) & (p[:, 0] <= W - 0.5 - b) & (p[:, 1] >= b - 0.5) & (p[:, 1] <= H - 0.5 - b)
+        pts.append(p[inside])
+        ts.append(t[inside])
+        idx.append(np.full(int(inside.sum()), li))
+    if sum(len(p) for p in pts) == 0:
+        return None
+    allp, allt, alli = np.concatenate(pts), np.concatenate(ts), np.concatenate(idx)
+    conf = feats.sample_scores(allp).numpy()
+    keep = np.zeros(len(allp), bool)
+    start = 0
+    for p in pts:
+        sl = slice(start, start + len(p))
+        start += len(p)
+        cf = conf[sl]
+        order = np.argsort(-cf, kind="stable")
+        n_keep = min(len(cf), max(int((cf >= conf_threshold).sum()), min_per_line), max_per_line)
+        k = np.zeros(len(cf), bool)
+        k[order[:n_keep]] = True
+        keep[sl] = k
+    kp = allp[keep]
+    return kp, conf[keep], feats.sample_descriptors(kp).numpy(), alli[keep], allt[keep]
+
+
+def test_sample_lpoints_equals_the_per_line_loop():
+    """The vectorised L-point sampling gives, bit for bit, what the loop over lines gave:
+    positions, t, selection (with ties in confidence: the earlier sample), descriptors."""
+    from plvo_bench.learned.dense import DenseFeatures
+    from plvo_bench.learned.lpoints import sample_lpoints
+
+    g = torch.Generator().manual_seed(0)
+    score = torch.floor(torch.rand(90, 120, generator=g) * 4) / 200  # plateaus: confidence ties
+    f = DenseFeatures(
+        np.zeros((0, 2), np.float32),
+        np.zeros(0, np.float32),
+        np.zeros((0, 8), np.float32),
+        torch.randn(8, 12, 15, generator=g),
+        score,
+        (120, 90),
+        (120, 90),
+        (1.0, 1.0),
+        "bilinear",
+    )
+    rng = np.random.default_rng(1)
+    lines = np.concatenate(
+        [rng.uniform(-20, 140, (40, 4)), [[5, 5, 5, 5], [-30, -30, -10, -10], [0.3, 40.2, 119.7, 40.2]]]
+    )
+    for conf in (
+        {},
+        {"max_per_line": 3},
+        {"min_per_line": 1, "conf_threshold": 0.0},
+        {"spacing_px": 7.3, "border_px": 9},
+    ):
+        q, ref = sample_lpoints(lines, f, **conf), _lpoints_per_line(lines, f, **conf)
+        for got, want in zip((q.keypoints, q.scores, q.descriptors, q.line_index, q.t), ref):
+            assert np.array_equal(got, want.astype(got.dtype))
+        assert q.keypoints.dtype == np.float32 and q.line_index.dtype == np.int64
+    assert len(sample_lpoints(np.zeros((0, 4)), f)) == 0 and len(sample_lpoints(lines[-2:-1], f)) == 0
 
 
 def test_nll_loss_terms():
@@ -437,6 +564,35 @@ def test_dense_cache_is_shared_across_threads_and_computes_each_image_once(xfeat
     assert got[0] is got[2] is got[4] and got[1] is got[3]
     serial = xfeat_det.__class__(top_k=300).detect(imgs[1])
     assert np.array_equal(got[1].keypoints, serial.keypoints)
+
+
+def test_nms_positions_equal_xfeat_nms(xfeat_det):
+    """Our NMS (OpenCV dilation at the threshold's candidates) returns XFeat's positions in
+    XFeat's order, on heat maps with plateaus, border maxima and nothing above threshold."""
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        h = np.floor(rng.random((1, 1, 48, 64)) * (3 + trial % 5)) / 10  # ties
+        h[0, 0, 0, :] = h[0, 0, :, -1] = 0.5 * (trial % 2)
+        heat = torch.from_numpy(h.astype(np.float32))
+        for thr, k in ((0.05, 5), (0.25, 3), (0.95, 5)):
+            want = xfeat_det.xfeat.NMS(heat, threshold=thr, kernel_size=k)[0]
+            got = nms_positions(heat, thr, k)
+            assert torch.equal(got, want.reshape(-1, 2))
+
+
+def test_channels_last_gives_the_same_features_to_rounding(xfeat_det):
+    """XFeat in channels_last memory order (default: ~20 % faster on CPU) gives the same
+    keypoints and the same descriptors and scores to float rounding, deterministically."""
+    from plvo_bench.learned.synthetic import textured_image
+    from plvo_bench.learned.xfeat_features import xfeat
+
+    img = textured_image(np.random.default_rng(7), 160, 120)
+    det = xfeat(top_k=500)
+    a, b = det.detect(img), xfeat(top_k=500, channels_last=False).detect(img)
+    assert det.conf["channels_last"] is True and len(a.keypoints) > 50
+    assert np.array_equal(a.keypoints, b.keypoints)
+    assert np.abs(a.descriptors - b.descriptors).max() < 1e-5 and np.abs(a.scores - b.scores).max() < 1e-5
+    assert np.array_equal(det.detect(img).descriptors, a.descriptors)
 
 
 def test_learned_vo_threads_change_nothing_but_speed():

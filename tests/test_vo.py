@@ -336,3 +336,139 @@ def test_method_stereo_config_and_torch_threads_are_applied_and_restored(texture
         torch.set_num_threads(before)
     r = run_vo(textured, spec, progress=False, config={"stereo": {"patch": 3}})
     assert r.config["stereo"]["patch"] == 3
+
+
+# ----------------------------------------------------------------------------- worker stereo
+
+
+@pytest.mark.parametrize("where", ["none", "points", "lines", "both"])
+def test_worker_stereo_changes_nothing_but_speed(textured, where):
+    """tracking.worker_stereo moves the frame's left-right matching into the worker thread
+    (the ORB + LBD matchers declare thread_safe): same trajectory, matches and 3D lines as
+    the serial run, whichever thread ran which task."""
+    from plvo_bench.vo.pipeline import StereoVO
+
+    vo = StereoVO(textured.rig, "orb+lsd-lbd", config={"tracking": {"worker_stereo": where}})
+    try:
+        assert (vo._worker_points, vo._worker_lines) == (where in ("points", "both"), where in ("lines", "both"))
+    finally:
+        vo.close()
+    a = run_vo(textured, "orb+lsd-lbd", progress=False, config={"tracking": {"worker_stereo": where}})
+    b = run_vo(textured, "orb+lsd-lbd", progress=False, config={"tracking": {"threads": 1}})
+    assert np.array_equal(a.T_world_left, b.T_world_left)
+    for ra, rb in zip(a.records, b.records):
+        assert np.array_equal(ra.point_matches, rb.point_matches) and np.array_equal(ra.line_matches, rb.line_matches)
+        assert ra.n_stereo_points == rb.n_stereo_points and np.array_equal(ra.lines3d_cur, rb.lines3d_cur)
+
+
+def test_worker_stereo_only_where_safe(textured, monkeypatch):
+    """No stereo in the worker for SGBM (it caches a disparity map on its object), for a
+    matcher that does not declare thread_safe, or without the worker; a bad value fails."""
+    from plvo_bench.matching.points import MutualNN
+    from plvo_bench.vo.pipeline import StereoVO
+
+    def flags(config, mode="both"):
+        vo = StereoVO(textured.rig, "orb+lsd-lbd", mode, config=config)
+        try:
+            return vo._worker_points, vo._worker_lines
+        finally:
+            vo.close()
+
+    assert flags({"tracking": {"worker_stereo": "both"}}) == (True, True)
+    assert flags({"tracking": {"worker_stereo": "both"}, "stereo": {"method": "sgbm"}}) == (False, False)
+    assert flags({"tracking": {"worker_stereo": "both", "threads": 1}}) == (False, False)
+    assert flags({"tracking": {"worker_stereo": "both"}}, "lines") == (False, True)
+    with monkeypatch.context() as m:
+        m.setattr(MutualNN, "thread_safe", False)
+        assert flags({"tracking": {"worker_stereo": "both"}}) == (False, True)
+    with pytest.raises(VOConfigError, match="tracking.worker_stereo"):
+        StereoVO(textured.rig, "orb+lsd-lbd", config={"tracking": {"worker_stereo": "main"}})
+
+
+def test_job_runs_each_task_once_waits_and_reraises():
+    """_Job: a claimed task is not run again, get() waits for the thread that runs it and
+    re-raises its error."""
+    import threading
+
+    from plvo_bench.vo.pipeline import _Job
+
+    calls, gate = [], threading.Event()
+
+    def slow():
+        gate.wait(5)
+        calls.append("slow")
+        return 1
+
+    def bad():
+        raise RuntimeError("boom")
+
+    job = _Job({"slow": slow, "fast": lambda: calls.append("fast") or 2, "bad": bad})
+    t = threading.Thread(target=lambda: job.run("slow"))
+    t.start()
+    while "slow" not in job._claimed:
+        pass
+    assert job.run("slow") is False  # claimed by the other thread
+    gate.set()
+    assert job.get("slow") == 1 and job.get("fast") == 2 and job.run("fast") is False
+    t.join()
+    with pytest.raises(RuntimeError, match="boom"):
+        job.run("bad")
+    with pytest.raises(RuntimeError, match="boom"):
+        job.get("bad")
+    assert calls == ["slow", "fast"] and job.run("nope") is False
+
+
+def test_dense_gate_equals_the_full_table():
+    """The gate from candidate pairs equals the (N0, N1) float32 arithmetic it replaces,
+    on integer and fractional coordinates and at the gate's exact edges."""
+    from plvo_bench.vo.stereo import dense_gate
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n0, n1 = rng.integers(0, 80, 2)
+        xy0 = rng.integers(0, 64, (n0, 2)).astype(np.float32)
+        xy1 = rng.integers(0, 64, (n1, 2)).astype(np.float32)
+        if trial % 2:
+            xy0 += rng.random((n0, 2)).astype(np.float32) * 1.7
+            xy1 += rng.random((n1, 2)).astype(np.float32) * 1.7
+        for tol, dmin, dmax in ((1.0, 1.0, 32.0), (0.0, 0.0, 8.0), (2.5, 0.3, 20.7)):
+            dv = np.abs(xy0[:, None, 1] - xy1[None, :, 1])
+            du = xy0[:, None, 0] - xy1[None, :, 0]
+            ref = (dv <= tol) & (du >= dmin) & (du <= dmax)
+            assert np.array_equal(dense_gate(xy0, xy1, tol, dmin, dmax), ref)
+
+
+def test_gated_subsets_match_only_features_with_a_partner():
+    """stereo.*_gate_prune: the matcher sees only the features with a partner in the gate,
+    with the gate restricted to them, and its indices come back in the full sets."""
+    from plvo_bench.features.types import Lines
+    from plvo_bench.matching.types import Matches
+    from plvo_bench.vo.stereo import _gated_subsets
+
+    allowed = np.zeros((5, 4), bool)
+    allowed[1, 2] = allowed[3, 0] = allowed[3, 2] = True
+    seen = {}
+
+    def matcher(a, b, allowed, image0, image1):
+        seen.update(n0=len(a), n1=len(b), allowed=allowed.copy())
+        return Matches(np.array([[0, 1], [1, 0]]), np.array([0.9, 0.8], np.float32))  # (1, 2), (3, 0)
+
+    l0, l1 = Lines(np.arange(20, dtype=np.float32).reshape(5, 4)), Lines(np.ones((4, 4), np.float32))
+    m = _gated_subsets(matcher, l0, l1, allowed, None, None)
+    assert (seen["n0"], seen["n1"]) == (2, 2) and seen["allowed"].tolist() == [[False, True], [True, True]]
+    assert m.idx.tolist() == [[1, 2], [3, 0]] and m.scores.tolist() == pytest.approx([0.9, 0.8])
+    assert len(_gated_subsets(matcher, l0, l1, np.zeros((5, 4), bool), None, None)) == 0
+
+
+def test_gate_prune_and_mnn_ratio_options_reach_the_stereo(textured):
+    from plvo_bench.vo.stereo import DEFAULT_CONF, make_stereo
+
+    s = make_stereo(textured.rig, {**DEFAULT_CONF, "point_mnn_ratio": 0.5})
+    assert s._mnn.conf["ratio"] == 0.5
+    r = run_vo(textured, "orb+lsd-lbd", progress=False, config={"stereo": {"line_gate_prune": True}})
+    b = run_vo(textured, "orb+lsd-lbd", progress=False)
+    assert r.config["stereo"]["line_gate_prune"] is True
+    # LBD nearest neighbours only ever compete inside the gate: pruning changes nothing for
+    # them (it matters for a learned matcher, whose context it removes)
+    assert np.array_equal(r.T_world_left, b.T_world_left)
+    assert all(np.array_equal(x.lines3d_cur, y.lines3d_cur) for x, y in zip(r.records, b.records))

@@ -65,8 +65,10 @@ class AttentionalGNN(nn.Module):
             nn.init.eye_(self.final_proj.weight)
             nn.init.zeros_(self.final_proj.bias)
 
-    def forward(self, x0: torch.Tensor, x1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        for kind, layer in zip(self.layer_types, self.layers):
+    def forward(self, x0: torch.Tensor, x1: torch.Tensor, start: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """``start``: the first layer to run (the inputs are the states after the earlier
+        ones, e.g. a cached first self layer, see GlueMatcher)."""
+        for kind, layer in list(zip(self.layer_types, self.layers))[start:]:
             s0, s1 = (x0, x1) if kind == "self" else (x1, x0)
             # Both images update from the same (previous) state: symmetric in A and B.
             x0, x1 = layer(x0, s0), layer(x1, s1)

@@ -53,21 +53,27 @@ def _check_lines(lines: np.ndarray) -> np.ndarray:
 
 
 def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LPoints:
+    """L-points of every line at once (the VO samples ~170 lines per image three times a
+    frame; a loop over lines cost ~10 ms per call). Per line: ``n = max(2, floor(length /
+    spacing_px) + 1)`` evenly spaced samples, ``t`` as ``np.linspace(0, 1, n)`` to the
+    bit, those inside the border kept, then its ``max(n_ok, min_per_line)`` most confident
+    (at most ``max_per_line``; ties keep the earlier sample), in line order."""
     c = merge_config("lpoints config", DEFAULT_CONF, config, ranges=CONF_RANGES)
     lines = _check_lines(lines)
     W, H = feats.image_size
     b = c["border_px"]
-    pts, idx, ts = [], [], []
-    for li, (x1, y1, x2, y2) in enumerate(lines):
-        length = float(np.hypot(x2 - x1, y2 - y1))
-        n = max(2, int(np.floor(length / c["spacing_px"])) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        p = np.stack([x1 + t * (x2 - x1), y1 + t * (y2 - y1)], 1)
-        inside = (p[:, 0] >= b - 0.5) & (p[:, 0] <= W - 0.5 - b) & (p[:, 1] >= b - 0.5) & (p[:, 1] <= H - 0.5 - b)
-        pts.append(p[inside])
-        ts.append(t[inside])
-        idx.append(np.full(int(inside.sum()), li))
-    if not pts or sum(len(p) for p in pts) == 0:
+    x1, y1, x2, y2 = lines.T
+    length = np.hypot(x2 - x1, y2 - y1)
+    n = np.maximum(2, np.floor(length / c["spacing_px"]).astype(np.int64) + 1) if len(lines) else np.zeros(0, int)
+    li = np.repeat(np.arange(len(lines)), n)
+    k = np.arange(len(li)) - np.repeat(np.cumsum(n) - n, n)  # sample index within its line
+    # np.linspace(0, 1, n) computes arange(n) * (1 / (n - 1)) and sets the last to 1 exactly
+    t = k * (1.0 / (n - 1))[li]
+    t[k == n[li] - 1] = 1.0
+    px = x1[li] + t * (x2 - x1)[li]
+    py = y1[li] + t * (y2 - y1)[li]
+    inside = (px >= b - 0.5) & (px <= W - 0.5 - b) & (py >= b - 0.5) & (py <= H - 0.5 - b)
+    if not inside.any():
         D = feats.dim
         return LPoints(
             np.zeros((0, 2), np.float32),
@@ -76,20 +82,16 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
             np.zeros(0, np.int64),
             np.zeros(0),
         )
-    allp, allt, alli = np.concatenate(pts), np.concatenate(ts), np.concatenate(idx)
+    allp, allt, alli = np.stack([px, py], 1)[inside], t[inside], li[inside]
     conf = feats.sample_scores(allp).numpy()
-    keep = np.zeros(len(allp), bool)
-    start = 0
-    for p in pts:
-        sl = slice(start, start + len(p))
-        start += len(p)
-        cf = conf[sl]
-        order = np.argsort(-cf, kind="stable")
-        n_ok = int((cf >= c["conf_threshold"]).sum())
-        n_keep = min(len(cf), max(n_ok, c["min_per_line"]), c["max_per_line"])
-        k = np.zeros(len(cf), bool)
-        k[order[:n_keep]] = True
-        keep[sl] = k
+    # per line: most confident first, ties in sample order (a stable sort within the line)
+    order = np.lexsort((np.arange(len(allp)), -conf, alli))
+    cnt = np.bincount(alli, minlength=len(lines))
+    rank = np.empty(len(allp), np.int64)
+    rank[order] = np.arange(len(allp)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    n_ok = np.bincount(alli, weights=conf >= c["conf_threshold"], minlength=len(lines)).astype(np.int64)
+    n_keep = np.minimum(np.minimum(cnt, np.maximum(n_ok, c["min_per_line"])), c["max_per_line"])
+    keep = rank < n_keep[alli]
     kp = allp[keep]
     desc = feats.sample_descriptors(kp).numpy()
     return LPoints(

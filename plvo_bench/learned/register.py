@@ -47,6 +47,12 @@ _LOCK = threading.Lock()  # guards the dicts only; networks run outside it
 _IN_FLIGHT: dict[tuple, threading.Event] = {}
 
 
+def _image_key(img: np.ndarray, ck: tuple) -> tuple:
+    # every matcher call looks its two images up (~14 lookups a frame in the VO): SHA-1
+    # (hardware-accelerated) hashes a 640x480 image in ~0.17 ms, BLAKE2b in ~0.33
+    return (hashlib.sha1(memoryview(img).cast("B")).hexdigest(), img.shape, img.dtype.str, ck)
+
+
 def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     """XFeat dense features of ``image``, computed once per image content and config.
 
@@ -56,7 +62,7 @@ def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
     conf = merge_config("xfeat", XFeatDense.default_conf, xfeat_config, ranges=XFeatDense.conf_ranges)
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
-    key = (hashlib.blake2b(img.tobytes(), digest_size=16).hexdigest(), img.shape, ck)
+    key = _image_key(img, ck)
     while True:
         with _LOCK:
             if key in _CACHE:
@@ -202,6 +208,10 @@ class LighterGlueAdapter(_PointMatcher):
 
 
 class PointGNNAdapter(_PointMatcher):
+    # no state between calls (an eval network under inference_mode, the locked dense
+    # cache): the VO's worker thread may run its stereo matching beside the main thread's
+    thread_safe = True
+
     def __init__(self, **conf: Any):
         super().__init__(point_gnn, **conf)
 
@@ -240,6 +250,8 @@ class Sold2Adapter(_LineMatcher):
 
 
 class LPointGNNAdapter(_LineMatcher):
+    thread_safe = True  # as PointGNNAdapter (tracking.worker_stereo = "lines" / "both")
+
     def __init__(self, **conf: Any):
         super().__init__(**conf)
         self.model = line_gnn(**self.conf)

@@ -14,6 +14,7 @@ import io
 import time
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -45,6 +46,20 @@ def image_tensor(image: np.ndarray) -> torch.Tensor:
     return x[None, None]
 
 
+def nms_positions(heat: torch.Tensor, threshold: float, kernel_size: int) -> torch.Tensor:
+    """(1, 1, H, W) heatmap -> (N, 2) long (x, y) of its local maxima above ``threshold``,
+    row-major: the same positions, in the same order, as ``XFeat.NMS`` for one image.
+
+    XFeat max-pools the full-resolution map with torch (k x k, stride 1), which cost about
+    a third of its network pass on one CPU thread; OpenCV's dilation is the same k x k
+    maximum (its default border acts as XFeat's -inf padding, float max is exact: the test
+    compares against XFeat.NMS) at a small part of the cost."""
+    x = np.ascontiguousarray(heat[0, 0].numpy(), dtype=np.float32)
+    local_max = cv2.dilate(x, np.ones((kernel_size, kernel_size), np.uint8))
+    yx = np.nonzero((x == local_max) & (x > threshold))  # row-major, as torch's nonzero
+    return torch.from_numpy(np.stack([yx[1], yx[0]], 1).astype(np.int64))
+
+
 class XFeatDense:
     """``detect(image) -> DenseFeatures`` with XFeat's shipped weights (offline)."""
 
@@ -56,6 +71,12 @@ class XFeatDense:
         # descriptors identical to upstream (LighterGlue was trained on them).
         "sample_mode": "bicubic",
         "num_threads": None,  # torch intra-op threads; None = leave as is
+        # The network in channels_last memory order: oneDNN's convolutions for XFeat's
+        # few-channel full-resolution layers are ~15 % faster on CPU (~85 vs ~100 ms for a
+        # 640x480 pair, one thread). Not bit-identical: descriptors and scores move by
+        # < 1e-6, keypoints stay; method2's trajectories on the four default drives were
+        # byte-identical in clear, night and glare and within 1e-9 m in fog.
+        "channels_last": True,
     }
     conf_ranges: dict[str, tuple[float, float]] = {
         "top_k": (1, 65_536),
@@ -73,24 +94,45 @@ class XFeatDense:
             self.xfeat = XFeat(top_k=self.conf["top_k"], detection_threshold=self.conf["detection_threshold"])
         self.xfeat.dev = torch.device("cpu")
         self.xfeat.net.to("cpu").eval()
+        if self.conf["channels_last"]:
+            self.xfeat.net.to(memory_format=torch.channels_last)
         self.last_time_s = 0.0
+        self._grids: dict[tuple[int, int], torch.Tensor] = {}  # (W', H') -> sampling grid
+
+    def _grid(self, Wp: int, Hp: int) -> torch.Tensor:
+        """Normalised grid of every pixel of the network's input frame, through XFeat's
+        (W' - 1) normalisation; built once per size (it cost ~5 ms a frame)."""
+        g = self._grids.get((Wp, Hp))
+        if g is None:
+            uu, vv = torch.meshgrid(
+                torch.arange(Wp, dtype=torch.float32), torch.arange(Hp, dtype=torch.float32), indexing="xy"
+            )
+            g = torch.stack([uu, vv], -1).reshape(1, -1, 1, 2)
+            g = 2.0 * g / torch.tensor([Wp - 1, Hp - 1], dtype=torch.float32) - 1.0
+            self._grids[(Wp, Hp)] = g
+        return g
 
     @torch.inference_mode()
     def detect(self, image: np.ndarray) -> DenseFeatures:
         t0 = time.perf_counter()
         x0 = image_tensor(image)
+        pre = self.xfeat.preprocess_tensor(x0)  # resize to multiples of 32
+        fmt = torch.channels_last if self.conf["channels_last"] else torch.contiguous_format
+        out = tuple(o.contiguous() for o in self.xfeat.net(pre[0].contiguous(memory_format=fmt)))
+        feats = self._features(x0, pre, out)
+        self.last_time_s = time.perf_counter() - t0
+        return feats
+
+    def _features(self, x0: torch.Tensor, pre: tuple, out: tuple) -> DenseFeatures:
+        """One image's DenseFeatures from its network output (M1, K1, H1), batch of one."""
         H, W = x0.shape[-2:]
-        x, rh, rw = self.xfeat.preprocess_tensor(x0)  # resize to multiples of 32
+        x, rh, rw = pre
         Hp, Wp = x.shape[-2:]
-        M1, K1, H1 = self.xfeat.net(x)
+        M1, K1, H1 = out
         M1 = F.normalize(M1, dim=1)
         heat = self.xfeat.get_kpts_heatmap(K1)  # (1, 1, H', W')
         # Reliability bilinearly up-sampled exactly as XFeat reads it at keypoints.
-        uu, vv = torch.meshgrid(
-            torch.arange(Wp, dtype=torch.float32), torch.arange(Hp, dtype=torch.float32), indexing="xy"
-        )
-        grid = torch.stack([uu, vv], -1).reshape(1, -1, 1, 2)
-        grid = 2.0 * grid / torch.tensor([Wp - 1, Hp - 1], dtype=torch.float32) - 1.0
+        grid = self._grid(Wp, Hp)
         rel = F.grid_sample(H1, grid, mode="bilinear", align_corners=False).reshape(Hp, Wp)
         # XFeat reads the heatmap with 'nearest' through the same (W' - 1) normalisation,
         # which is off by up to one pixel near the right/bottom border; reproduce it so
@@ -98,9 +140,11 @@ class XFeatDense:
         heat_nn = F.grid_sample(heat, grid, mode="nearest", align_corners=False).reshape(Hp, Wp)
         score_map = heat_nn * rel
 
-        pos = self.xfeat.NMS(heat, threshold=self.conf["detection_threshold"], kernel_size=self.conf["nms_kernel"])[0]
+        pos = nms_positions(heat, self.conf["detection_threshold"], self.conf["nms_kernel"])
         sc = score_map[pos[:, 1], pos[:, 0]] if len(pos) else torch.zeros(0)
-        sc = torch.where(torch.all(pos == 0, dim=-1), torch.full_like(sc, -1.0), sc)  # NMS padding
+        # XFeat's batched NMS pads with (0, 0) and scores those -1 (dropped below); a
+        # maximum at pixel (0, 0) went with them, so it goes here too (same keypoints)
+        sc = torch.where(torch.all(pos == 0, dim=-1), torch.full_like(sc, -1.0), sc)
         order = torch.argsort(-sc)[: self.conf["top_k"]]
         pos, sc = pos[order], sc[order]
         keep = sc > 0
@@ -118,7 +162,6 @@ class XFeatDense:
             sample_mode=self.conf["sample_mode"],
         )
         feats.descriptors = feats.sample_descriptors(kpts).numpy().astype(np.float32)
-        self.last_time_s = time.perf_counter() - t0
         return feats
 
     __call__ = detect

@@ -27,6 +27,10 @@ class LineNN:
         "min_length_ratio": (0.0, 1.0),
     }
 
+    # no state between calls: the VO may run its stereo matching in the worker thread
+    # while the main thread matches over time (tracking.worker_stereo)
+    thread_safe = True
+
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 

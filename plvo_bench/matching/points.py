@@ -14,6 +14,9 @@ from .types import Matches
 
 class MutualNN:
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
+    # no state between calls (a new OpenCV matcher per call): the VO may run its stereo
+    # matching in the worker thread while the main thread matches over time
+    thread_safe = True
     conf_ranges = {
         "ratio": (0.0, 1.0),
         "max_distance": (0.0, 1e6),

@@ -13,7 +13,10 @@ the right image's lines; :func:`run_vo` queues the *next* frame's worker job too
 runs while the current frame is matched and its pose solved. Results are identical to a
 serial run (``tracking.threads = 1``). The worker runs only when the point feature, line
 detector and line descriptor each declare ``thread_safe = True`` (a class attribute: the
-OpenCV ones and XFeat do); a component without it keeps the frame serial.
+OpenCV ones and XFeat do); a component without it keeps the frame serial. The frame's
+left-right matching goes to the worker too (``tracking.worker_stereo``, default the
+points) when its matcher declares ``thread_safe`` (the main thread uses the same matcher
+for temporal matching at the same time).
 
 Stage timings stored per frame (seconds): ``detect`` (point + line detection; fused ORB /
 SIFT detect+describe counts here), ``describe`` (line descriptors, point descriptors when
@@ -31,9 +34,11 @@ from __future__ import annotations
 
 import copy
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -49,10 +54,11 @@ from . import pose, stereo
 from .geometry import segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
-from .stereo import StereoLines, StereoPoints, make_stereo
+from .stereo import SparseStereo, StereoLines, StereoPoints, make_stereo
 from .types import FrameRecord, VOResult
 
 MASKS = ("none", "gt")
+WORKER_STEREO = ("none", "points", "lines", "both")
 
 
 class VOConfigError(ConfigError):
@@ -89,6 +95,13 @@ DEFAULT_CONF = {
         # 2.4-4.2 s with 2 (torch's worker threads wait on the busy core).
         # 0 = leave torch's setting.
         "torch_threads": 1,
+        # Left-right matching (stereo) that the worker thread runs with the frame's
+        # features, a frame ahead like them: "points", "lines", "both" or "none". It
+        # depends on nothing but the frame itself, so it moves off the main thread, which
+        # then only tracks (temporal matching + pose): for method2 the main thread held
+        # ~250 ms of a frame's ~370 ms CPU against the worker's ~120. Only for the sparse
+        # back end and matchers that declare thread_safe; results are the same either way.
+        "worker_stereo": "points",
     },
     **dict.fromkeys(COMPONENT_SECTIONS),
 }
@@ -145,6 +158,50 @@ def set_torch_threads(n: int | None) -> int:
     old = torch.get_num_threads()
     torch.set_num_threads(int(n))
     return old
+
+
+class _Job:
+    """Named tasks of one frame, each run once by whichever thread claims it first: the
+    worker runs them in order (:meth:`run_all`), the main thread may claim one it is
+    ready for before the worker got to it (:meth:`run`). A task is the same computation
+    in either thread, so results do not depend on who ran it."""
+
+    def __init__(self, tasks: dict[str, Callable[[], Any]]):
+        self.tasks = tasks
+        self.results: dict[str, Any] = {}
+        self._errors: dict[str, BaseException] = {}
+        self._done = {name: threading.Event() for name in tasks}
+        self._claimed: set[str] = set()
+        self._lock = threading.Lock()
+
+    def run(self, name: str) -> bool:
+        """Run task ``name`` in this thread unless a thread has claimed it already;
+        True when this call ran it."""
+        with self._lock:
+            if name not in self.tasks or name in self._claimed:
+                return False
+            self._claimed.add(name)
+        try:
+            self.results[name] = self.tasks[name]()
+        except BaseException as e:  # a thread waiting in get() re-raises it
+            self._errors[name] = e
+            raise
+        finally:
+            self._done[name].set()
+        return True
+
+    def get(self, name: str) -> Any:
+        """The result of task ``name``: run here if unclaimed, else wait for its thread."""
+        self.run(name)
+        self._done[name].wait()
+        if name in self._errors:
+            raise self._errors[name]
+        return self.results[name]
+
+    def run_all(self) -> dict[str, Any]:
+        for name in self.tasks:
+            self.run(name)
+        return self.results
 
 
 @dataclass
@@ -234,8 +291,28 @@ class StereoVO:
         in_worker = (self.ld, self.lde, self.pf) if self.use_points else (self.ld, self.lde)
         threaded = self.use_lines and self.track_conf["threads"] > 1 and all(map(thread_safe, in_worker))
         self._pool = ThreadPoolExecutor(1) if threaded else None
+        ws = self.track_conf["worker_stereo"]
+        if ws not in WORKER_STEREO:
+            raise VOConfigError(f"run_vo: key 'tracking.worker_stereo': expected one of {WORKER_STEREO}, got {ws!r}")
+        # SGBM caches the frame's disparity map on its object: one thread only
+        sparse = type(self.stereo) is SparseStereo
+        self._worker_points = bool(
+            threaded and self.use_points and ws in ("points", "both") and sparse and thread_safe(self.pm)
+        )
+        self._worker_lines = bool(
+            threaded
+            and ws in ("lines", "both")
+            and sparse
+            and thread_safe(self.lm)
+            and thread_safe(self.ld_r)
+            and thread_safe(self.lde_r)
+        )
         self._torch_threads = set_torch_threads(self.track_conf["torch_threads"])
-        self._pending: dict = {}  # frame index -> future of its worker job (see prefetch)
+        self._pending: dict = {}  # frame index -> (its worker job, future of run_all) (see prefetch)
+        # The line objects are not thread-safe (OpenCV): either thread may run a frame's
+        # line tasks, and the worker may start the next frame's while this thread still
+        # runs one of the current frame's, so each side's detector + descriptor is locked.
+        self._left_lock, self._right_lock = threading.Lock(), threading.Lock()
 
     # ------------------------------------------------------------------ features
     def _static_mask(self, frame) -> np.ndarray | None:
@@ -247,11 +324,12 @@ class StereoVO:
         return static_mask(dyn, int(self.track_conf["mask_dilate_px"]))
 
     def _left_lines(self, left, mask) -> tuple[Lines, float, float]:
-        t0 = time.perf_counter()
-        sl = self.ld(left, mask)
-        t1 = time.perf_counter()
-        sl = self.lde(left, sl)
-        return sl, t1 - t0, time.perf_counter() - t1
+        with self._left_lock:  # one frame at a time (see __init__)
+            t0 = time.perf_counter()
+            sl = self.ld(left, mask)
+            t1 = time.perf_counter()
+            sl = self.lde(left, sl)
+            return sl, t1 - t0, time.perf_counter() - t1
 
     def _points(self, image, mask=None) -> tuple[Keypoints, float, float]:
         t0 = time.perf_counter()
@@ -262,48 +340,116 @@ class StereoVO:
         t1 = time.perf_counter()
         return self.pf.describe(image, k), t1 - t0, time.perf_counter() - t1
 
-    def worker_job(self, left, right, mask) -> dict:
-        """The worker thread's share of a frame: the left image's lines and, when the
-        method has points, both images' point features (~57 ms vs ~70 ms left to the
-        main thread for ORB + LSD/LBD at 640x480, a near-even split of two cores). Public so
-        that a benchmark can time the worker's share alone (``plvo-bench bench vo``)."""
-        out = {"lines": self._left_lines(left, mask)}
+    def _right_lines(self, right) -> tuple[Lines, float, float]:
+        with self._right_lock:
+            t0 = time.perf_counter()
+            sr = self.ld_r(right)
+            t1 = time.perf_counter()
+            sr = self.lde_r(right, sr)
+            return sr, t1 - t0, time.perf_counter() - t1
+
+    def _job(self, left, right, mask) -> _Job:
+        """A frame's features and stereo as tasks for the two threads (:class:`_Job`). The
+        worker runs them in this order: both images' point features when the method has
+        points, the stereo points when ``tracking.worker_stereo`` gives them to it, the
+        right image's lines, the left image's lines, the stereo lines when it gives them.
+        The main thread, when it starts the frame, claims the lines and stereo lines the
+        worker has not started (:meth:`_features`), so each thread takes what the other
+        has not reached: a frame ahead the worker does them, otherwise the main thread.
+        For ORB + LSD/LBD at 640x480 the point features are ~57 ms of ~127 CPU per frame;
+        for method2 (2 cores, ~345 ms CPU per frame) XFeat on both images (~85) and the
+        left-right point GNN (~65) stay with the worker, the lines (~35) go to whichever
+        thread gets there first, the stereo lines (~75) and tracking (~70) are the main
+        thread's, ~170 ms each."""
+        t = time.perf_counter
+        tasks: dict[str, Callable[[], Any]] = {}
         if self.use_points:
-            out["points"] = (self._points(left, mask), self._points(right))
-        return out
+            tasks["points"] = lambda: (self._points(left, mask), self._points(right))
+        if self._worker_points:
+
+            def stereo_points():
+                (kl, _, _), (kr, _, _) = job.get("points")
+                t0 = t()
+                return self.stereo.points(left, right, kl, kr, self.pm), t() - t0
+
+            tasks["P"] = stereo_points
+        if self.use_lines:
+            if getattr(self.stereo, "needs_right_lines", True):
+                tasks["right_lines"] = lambda: self._right_lines(right)
+            tasks["lines"] = lambda: self._left_lines(left, mask)
+        if self._worker_lines:
+
+            def stereo_lines():
+                sl, sr = job.get("lines")[0], job.get("right_lines")[0] if "right_lines" in tasks else None
+                t0 = t()
+                return self.stereo.lines(left, right, sl, sr, self.lm), t() - t0
+
+            tasks["L"] = stereo_lines
+        job = _Job(tasks)
+        return job
+
+    def worker_job(self, left, right, mask) -> dict:
+        """Run the worker thread's usual share of a frame here and return its results: the
+        tasks of :meth:`_job` but the right image's lines, which the main thread takes
+        first when it starts a frame (the split is dynamic; this is its common case).
+        Public so that a benchmark can time the worker's share alone (``plvo-bench bench
+        vo``)."""
+        job = self._job(left, right, mask)
+        for name in job.tasks:
+            if name != "right_lines":
+                job.run(name)
+        return job.results
 
     def _features(self, index, left, right, mask, tm) -> _Frame:
-        """Detect + describe both images, stereo -> 3D. With the worker thread, the left
-        lines and the point features run there (see :meth:`worker_job`, usually queued a
-        frame ahead by :meth:`prefetch`) while this thread does the right image's lines;
-        stage times are per-thread work summed over both threads, ``total`` is wall-clock."""
+        """Detect + describe both images, stereo -> 3D. With the worker thread, the point
+        features and (``tracking.worker_stereo``) the stereo run there (see :meth:`_job`,
+        usually queued a frame ahead by :meth:`prefetch`) while this thread takes the
+        line tasks the worker has not started; the rest (here: the stereo the worker does
+        not get) follows. Stage times are per-thread work summed over both threads,
+        ``total`` is wall-clock."""
         t = time.perf_counter
         kp = P = lines = L = None
         det = desc = 0.0
-        fut = self._pending.pop(index, None)
-        if fut is None and self._pool:
-            fut = self._pool.submit(self.worker_job, left, right, mask)
+        pending = self._pending.pop(index, None)
+        if pending is None and self._pool:
+            pending = self._submit(left, right, mask)
         sr = None
-        if self.use_lines and getattr(self.stereo, "needs_right_lines", True):
-            t0 = t()
-            sr = self.ld_r(right)
-            t1 = t()
-            sr = self.lde_r(right, sr)
-            det, desc = det + t1 - t0, desc + t() - t1
-        job = fut.result() if fut is not None else None
+        if pending is not None:
+            job, fut = pending
+            for name in ("right_lines", "lines", "L"):  # unless the worker has them already
+                job.run(name)
+            job = fut.result()
+        else:
+            job = None
+            if self.use_lines and getattr(self.stereo, "needs_right_lines", True):
+                sr, a, b = self._right_lines(right)
+                det, desc = det + a, desc + b
+        st = 0.0
+        if job and "right_lines" in job:
+            sr, a, b = job["right_lines"]
+            det, desc = det + a, desc + b
         if self.use_points:
             (kl, a, b), (kr, a2, b2) = job["points"] if job else (self._points(left, mask), self._points(right))
             det, desc = det + a + a2, desc + b + b2
-        t2 = t()
-        if self.use_points:
-            kp, P = kl, self.stereo.points(left, right, kl, kr, self.pm)
-        st = t() - t2
+            if job and "P" in job:  # matched in the worker thread
+                P, dt = job["P"]
+                st += dt
+            else:
+                t2 = t()
+                P = self.stereo.points(left, right, kl, kr, self.pm)
+                st += t() - t2
+            kp = kl
         if self.use_lines:
             sl, a, b = job["lines"] if job else self._left_lines(left, mask)
             det, desc = det + a, desc + b
-            t3 = t()
-            lines, L = sl, self.stereo.lines(left, right, sl, sr, self.lm)
-            st += t() - t3
+            if job and "L" in job:
+                L, dt = job["L"]
+                st += dt
+            else:
+                t3 = t()
+                L = self.stereo.lines(left, right, sl, sr, self.lm)
+                st += t() - t3
+            lines = sl
         tm.update(detect=det, describe=desc, stereo=st)
         return _Frame(index, kp, P, lines, L, np.eye(4))
 
@@ -317,14 +463,19 @@ class StereoVO:
             set_torch_threads(self._torch_threads)
             self._torch_threads = 0
 
+    def _submit(self, left, right, mask) -> tuple[_Job, Future]:
+        job = self._job(left, right, mask)
+        assert self._pool is not None
+        return job, self._pool.submit(job.run_all)
+
     def prefetch(self, index: int, frame) -> None:
-        """Start the worker's share (:meth:`worker_job`) of a *later* frame, so
+        """Start the worker's share (:meth:`_job`) of a *later* frame, so
         it runs while this frame is still being tracked (stereo, matching, pose); the
         frame's own :meth:`step` then picks the result up. A no-op without the worker."""
         if self._pool is None or index in self._pending:
             return
         left, right = np.asarray(frame.left), np.asarray(frame.right)
-        self._pending[index] = self._pool.submit(self.worker_job, left, right, self._static_mask(frame))
+        self._pending[index] = self._submit(left, right, self._static_mask(frame))
 
     # ------------------------------------------------------------------ tracking
     def _track(self, ref: _Frame, cur: _Frame, T_pred_cur_ref: np.ndarray, left, ref_img, rec: FrameRecord, tm):

@@ -39,6 +39,7 @@ from ..conventions import StereoRig
 from ..features.types import Keypoints, Lines, sample_segments
 from ..matching.nn import sparse_nn_match
 from ..matching.points import MutualNN
+from ..matching.types import Matches
 from ..registry import merge_config
 from .geometry import closest_on_lines_to_rays, fit_lines_3d, segment_lines
 
@@ -68,6 +69,23 @@ DEFAULT_CONF = {
     # the epipolar gate, "mnn" = mutual nearest neighbour descriptor matching
     # under the sparse epipolar gate (cheap; what the ORB/SIFT methods use anyway)
     "point_matcher": "method",
+    # Lowe ratio of the "mnn" stereo point matcher (best / second-best descriptor distance
+    # among a keypoint's same-row candidates); 0.85 = MutualNN's default. For method2 the
+    # GNN stays the default: XFeat + mnn left-right had 0.845 / 0.872 disparity precision
+    # (within 1 px of GT, clear) at ratio 0.85 / 0.7 against the GNN's 0.901, and ATE
+    # 0.123 / 0.102 m (clear) and 0.68 / 0.52 m (fog) against 0.050 / 0.229.
+    "point_mnn_ratio": 0.85,
+    # the method's matcher sees only the features that have at least one partner inside
+    # the epipolar gate (a rectified pair: same rows, disparity in range); the others
+    # cannot be matched left-right, they were only context for a learned matcher and cost
+    # its attention O(N0 N1). Points: ~88 % have a partner; lines: ~55-60 % of the L-points
+    # lie on a line with one (near-horizontal lines never do). Off by default: for method2
+    # on the default drive (clear / fog / night / glare, mask gt) line pruning cut the
+    # stereo-line GNN ~3x and triangulated 5-7 % more lines, but moved ATE from 0.050 /
+    # 0.229 / 0.128 / 0.071 m to 0.060 / 0.210 / 0.122 / 0.078, point pruning to 0.058 /
+    # 0.312 / 0.130 / 0.060 (the network sees other context, so other matches).
+    "point_gate_prune": False,
+    "line_gate_prune": False,
 }
 # Both ends of every number (registry.check_range).
 CONF_RANGES: dict[str, tuple[float, float]] = {
@@ -86,6 +104,7 @@ CONF_RANGES: dict[str, tuple[float, float]] = {
     "search_patch": (0, 50),
     "search_uniqueness": (0.0, 1.0),
     "search_refine_patch": (0, 50),
+    "point_mnn_ratio": (0.0, 1.0),
 }
 
 
@@ -121,6 +140,22 @@ def epipolar_pairs(xy0: np.ndarray, xy1: np.ndarray, row_tol: float, d_min: floa
     return i[keep], j[keep]
 
 
+def dense_gate(xy0: np.ndarray, xy1: np.ndarray, row_tol: float, d_min: float, d_max: float) -> np.ndarray:
+    """(N0, N1) bool: ``|y0 - y1| <= row_tol`` and ``d_min <= x0 - x1 <= d_max``, the
+    rectified stereo gate as a table for matchers that take one. Evaluated on the pairs
+    :func:`epipolar_pairs` finds within a slightly wider gate (a superset, rounding aside)
+    with the same float expressions as the full (N0, N1) arithmetic, so the table is the
+    same (1024 x 1024 XFeat keypoints: ~0.5 ms instead of ~5)."""
+    eps = 1e-2  # far above float32 rounding at image coordinates
+    i, j = epipolar_pairs(xy0, xy1, row_tol + eps, d_min - eps, d_max + eps)
+    dv = np.abs(xy0[i, 1] - xy1[j, 1])
+    du = xy0[i, 0] - xy1[j, 0]
+    keep = (dv <= row_tol) & (du >= d_min) & (du <= d_max)
+    out = np.zeros((len(xy0), len(xy1)), bool)
+    out[i[keep], j[keep]] = True
+    return out
+
+
 class SparseStereo:
     def __init__(self, rig: StereoRig, conf: dict):
         self.rig, self.c = rig, conf
@@ -130,7 +165,7 @@ class SparseStereo:
             raise ValueError(
                 f"stereo.point_matcher: expected one of {STEREO_POINT_MATCHERS}, got {conf['point_matcher']!r}"
             )
-        self._mnn = MutualNN()
+        self._mnn = MutualNN(ratio=conf["point_mnn_ratio"])
 
     @property
     def needs_right_lines(self) -> bool:
@@ -153,10 +188,11 @@ class SparseStereo:
             mc = matcher.conf
             m = sparse_nn_match(kl.desc, kr.desc, ii, jj, kl.desc_kind, mc["ratio"], mc["mutual"], mc["max_distance"])
         else:  # other matchers get the dense gate
-            dv = np.abs(kl.xy[:, None, 1] - kr.xy[None, :, 1])
-            du = kl.xy[:, None, 0] - kr.xy[None, :, 0]
-            allowed = (dv <= c["row_tol"]) & (du >= c["d_min"]) & (du <= c["d_max"])
-            m = matcher(kl, kr, allowed=allowed, image0=left, image1=right)
+            allowed = dense_gate(kl.xy, kr.xy, c["row_tol"], c["d_min"], c["d_max"])
+            if c["point_gate_prune"]:
+                m = _gated_subsets(matcher, kl, kr, allowed, left, right)
+            else:
+                m = matcher(kl, kr, allowed=allowed, image0=left, image1=right)
         if len(m) == 0:
             return StereoPoints(P, valid)
         i, j = m.idx[:, 0], m.idx[:, 1]
@@ -192,7 +228,10 @@ class SparseStereo:
         dmid = mid[:, None, 0] - ur
         allowed = (ov >= c["line_row_overlap"]) & (dmid >= c["d_min"]) & (dmid <= c["d_max"])
         allowed &= _not_horizontal(ll, c["line_min_angle_deg"])[:, None]
-        m = matcher(ll, lr, allowed=allowed, image0=left, image1=right)
+        if c["line_gate_prune"]:
+            m = _gated_subsets(matcher, ll, lr, allowed, left, right)
+        else:
+            m = matcher(ll, lr, allowed=allowed, image0=left, image1=right)
         if len(m) == 0:
             return out
         i, j = m.idx[:, 0], m.idx[:, 1]
@@ -352,6 +391,18 @@ class SGBMStereo(SparseStereo):
         P, valid = lift_lines(self.rig, segs, pts, np.where(ok, d, 1.0), ok, self.c)
         out.P[good[valid]], out.valid[good[valid]] = P[valid], True
         return out
+
+
+def _gated_subsets(matcher, f0, f1, allowed: np.ndarray, left: np.ndarray, right: np.ndarray) -> Matches:
+    """``matcher`` on the features of each side that have a partner in ``allowed`` (the
+    rest could not be matched), indices mapped back to the full sets."""
+    i0, i1 = np.flatnonzero(allowed.any(1)), np.flatnonzero(allowed.any(0))
+    if len(i0) == 0:
+        return Matches.empty()
+    m = matcher(f0.subset(i0), f1.subset(i1), allowed=allowed[np.ix_(i0, i1)], image0=left, image1=right)
+    if len(m) == 0:
+        return Matches.empty()
+    return Matches(np.stack([i0[m.idx[:, 0]], i1[m.idx[:, 1]]], 1).astype(np.int64), m.scores)
 
 
 def _not_horizontal(lines: Lines, min_angle_deg: float) -> np.ndarray:
