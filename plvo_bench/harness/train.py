@@ -30,7 +30,8 @@ import numpy as np
 from ..atomic import write_json
 from ..errors import ConfigError, PlvoError
 from ..registry import merge_config
-from .suite_cache import add_suite_source
+from ..suites import check_heldout, load_suite
+from .suite_cache import add_suite_source, plan, suite_sequences
 
 # plvo_bench.learned.* and torch are imported inside the functions that use them: they
 # import torch (~1 s), and the CLI imports this module for every command's --help.
@@ -269,8 +270,6 @@ def suite_sources(suite_path: str | Path, cache: str | Path, split: str) -> tupl
     """The complete sequences of a suite's ``split`` in the dataset cache, named and seeded
     by the suite (cache folders are all called ``seq``), and the loaded suite."""
     from ..learned.data import SequenceSource
-    from ..suites import load_suite
-    from .suite_cache import plan, suite_sequences
 
     paths = suite_sequences(suite_path, cache, split)  # every one complete, or one clear error
     suite = load_suite(suite_path)
@@ -444,8 +443,6 @@ def install(out_dir: str | Path, net: str) -> list[Path]:
 def _suite_args(args: argparse.Namespace) -> tuple[list, list]:
     """Training / validation sequences named by --suite / --val-suite (split train / eval
     unless --split / --val-split say otherwise); held-out worlds checked by the suites' rule."""
-    from ..suites import check_heldout, load_suite
-
     if args.split and not args.suite:
         raise TrainConfigError("--split needs --suite")
     if args.val_split and not args.val_suite:
