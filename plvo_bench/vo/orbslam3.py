@@ -56,10 +56,13 @@ class OrbSlamError(PlvoError):
 class OrbSlamConfig:
     """ORB-SLAM3 settings (legacy settings-file keys in comments).
 
-    Defaults are ORB-SLAM3's own recommended stereo settings (its Examples/Stereo files):
-    1200 features as in EuRoC.yaml, the example nearest our 640x480 images (752x480; the
-    KITTI files use 2000 at 1241x376), ThDepth 35 as in both the EuRoC and KITTI files,
-    8 levels at scale 1.2, FAST thresholds 20 / 7."""
+    Defaults start from ORB-SLAM3's own stereo examples (Examples/Stereo): 1200 features
+    as in EuRoC.yaml, the example nearest our 640x480 images (752x480; KITTI's use 2000 at
+    1241x376), 8 levels at scale 1.2, FAST thresholds 20 / 7. ThDepth stays 40 baselines
+    rather than the examples' 35: on the default drive (3 runs each, ATE m) 1200/35 gave
+    0.38-0.69 in clear and 0.07-0.19 in glare, 1200/40 0.029-0.037 and 0.07-0.23, 1000/40
+    0.08-0.20 and 0.052-0.056, 2000/35 0.08-0.09 in clear. At 35 (17.5 m with our 0.5 m
+    baseline) too few points count as close for stereo initialisation on these streets."""
 
     n_features: int = 1200  # ORBextractor.nFeatures
     scale_factor: float = 1.2  # ORBextractor.scaleFactor
@@ -67,7 +70,7 @@ class OrbSlamConfig:
     n_levels: int | None = None
     ini_th_fast: int = 20  # ORBextractor.iniThFAST
     min_th_fast: int = 7  # ORBextractor.minThFAST
-    th_depth: float = 35.0  # ThDepth: close/far point threshold in baselines
+    th_depth: float = 40.0  # ThDepth: close/far point threshold in baselines
     fps: float | None = None  # Camera.fps; None = from the timestamps
     extra_settings: dict | None = None  # raw legacy keys that override the generated ones
 
