@@ -249,12 +249,10 @@ class Sold2Adapter(_LineMatcher):
         return _gate(m, np.clip(s / top, 0.0, 1.0), allowed)
 
 
-class LPointGNNAdapter(_LineMatcher):
-    thread_safe = True  # as PointGNNAdapter (tracking.worker_stereo = "lines" / "both")
+class _LPointVoteAdapter(_LineMatcher):
+    """A line matcher over L-points with the majority vote: ``self.model.match_lines``."""
 
-    def __init__(self, **conf: Any):
-        super().__init__(**conf)
-        self.model = line_gnn(**self.conf)
+    model: Any
 
     def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
         if len(l0) == 0 or len(l1) == 0:
@@ -264,7 +262,15 @@ class LPointGNNAdapter(_LineMatcher):
         return _gate(r.matches, r.ratio, allowed)
 
 
-class LPointLighterGlueAdapter(_LineMatcher):
+class LPointGNNAdapter(_LPointVoteAdapter):
+    thread_safe = True  # as PointGNNAdapter (tracking.worker_stereo = "lines" / "both")
+
+    def __init__(self, **conf: Any):
+        super().__init__(**conf)
+        self.model = line_gnn(**self.conf)
+
+
+class LPointLighterGlueAdapter(_LPointVoteAdapter):
     """Method 2's L-points and vote with the pretrained LighterGlue in place of our GNN."""
 
     # The model's keys (the XFeat ones are popped by _LineMatcher, as for the other rows)
@@ -274,13 +280,6 @@ class LPointLighterGlueAdapter(_LineMatcher):
     def __init__(self, **conf: Any):
         super().__init__(**conf)
         self.model = lpoint_lighterglue(**self.conf)
-
-    def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
-        if len(l0) == 0 or len(l1) == 0:
-            return Matches.empty()
-        f0, f1 = self._features(context)
-        r = self.model.match_lines(l0.segments, f0, l1.segments, f1, allowed)  # gate inside the vote
-        return _gate(r.matches, r.ratio, allowed)
 
 
 def _register() -> None:
