@@ -14,6 +14,7 @@ our GNN's encoder uses, are not an input here.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -80,16 +81,11 @@ def _as_keypoints(q: LPoints, f: DenseFeatures) -> DenseFeatures:
     """The L-points as the keypoints of their image (the maps and image size kept): the
     form LighterGlue's wrapper takes. Its positional encoding normalises by image size,
     so the size must be the image's, not the L-points' extent."""
-    return DenseFeatures(
-        q.keypoints.astype(np.float32),
-        q.scores.astype(np.float32),
-        q.descriptors.astype(np.float32),
-        f.desc_map,
-        f.score_map,
-        f.image_size,
-        f.grid_size,
-        f.scale,
-        f.sample_mode,
+    return dataclasses.replace(
+        f,
+        keypoints=q.keypoints.astype(np.float32),
+        scores=q.scores.astype(np.float32),
+        descriptors=q.descriptors.astype(np.float32),
     )
 
 

@@ -17,6 +17,7 @@ the point matcher and the line matcher of one frame run XFeat once.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import threading
 from collections import OrderedDict
@@ -97,16 +98,11 @@ def _context_image(context: dict, k: int, who: str) -> np.ndarray:
 
 def _subset_features(f: DenseFeatures, kp: Keypoints) -> DenseFeatures:
     """Features restricted to the given keypoints (e.g. after masking), maps shared."""
-    return DenseFeatures(
-        kp.xy.astype(np.float32),
-        kp.scores.astype(np.float32),
-        kp.desc.astype(np.float32),
-        f.desc_map,
-        f.score_map,
-        f.image_size,
-        f.grid_size,
-        f.scale,
-        f.sample_mode,
+    return dataclasses.replace(
+        f,
+        keypoints=kp.xy.astype(np.float32),
+        scores=kp.scores.astype(np.float32),
+        descriptors=kp.desc.astype(np.float32),
     )
 
 
