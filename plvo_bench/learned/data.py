@@ -35,6 +35,8 @@ from ..dataset.reader import Sequence
 from ..dataset.reader import find_sequences as _find
 from ..features import LINE_DETECTORS
 from ..gt.correspondences import keypoint_match_labels
+from ..registry import prefixed
+from . import lpoints
 from .glue_matcher import ConfigError, merge_config
 from .lpoints import sample_lpoints
 from .pairs import MatchPair
@@ -53,8 +55,9 @@ DEFAULT_CONF: dict[str, Any] = {
     "occlusion_rel": 0.1,
     "xfeat": {"top_k": 1024},  # XFeatDense config
     "lsd": {},  # LINE_DETECTORS 'lsd' config (the VO methods' line detector)
-    # L-point sampling (saved with the lines network, so inference samples the same way).
-    "lpoints": {"max_per_line": 16},
+    # L-point sampling (saved with the lines network, so inference samples the same way);
+    # every key of lpoints.DEFAULT_CONF, line-aware descriptors included.
+    "lpoints": {**lpoints.DEFAULT_CONF, "max_per_line": 16},
     # Pairs with fewer positives (a wall filling the view, a dark night frame) teach nothing.
     "min_positive": 8,
 }
@@ -64,6 +67,7 @@ CONF_RANGES: dict[str, tuple[float, float]] = {
     "neg_px": (0.1, 100.0),
     "occlusion_rel": (0.0, 1.0),
     "xfeat.top_k": (16, 16384),
+    **prefixed("lpoints", lpoints.CONF_RANGES),
     "lpoints.max_per_line": (1, 256),
     "min_positive": (0, 100_000),
 }

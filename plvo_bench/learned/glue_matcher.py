@@ -24,7 +24,12 @@ __all__ = ["ConfigError", "GlueMatcher", "merge_config"]  # the learned modules'
 
 class GlueMatcher(nn.Module):
     default_conf: dict[str, Any] = {
-        "descriptor_dim": 64,  # XFeat's descriptor dimension: no input projection needed
+        "descriptor_dim": 64,  # XFeat's descriptor dimension: the network's width
+        # Length of the input descriptors when it differs from descriptor_dim (0 = the same):
+        # line-aware L-point descriptors (lpoints.descriptor_dim) are mapped to the width by
+        # a linear layer that starts as "keep the first descriptor_dim channels", so an
+        # untrained network still matches on the plain centre descriptors.
+        "input_dim": 0,
         "encoder_hidden": [32, 64],
         "layers": ["self", "cross"] * 2,
         "heads": 4,
@@ -56,6 +61,7 @@ class GlueMatcher(nn.Module):
     # Both ends of every number (registry.check_range).
     conf_ranges: dict[str, tuple[float, float]] = {
         "descriptor_dim": (1, 4096),
+        "input_dim": (0, 65536),
         "encoder_hidden": (1, 4096),
         "heads": (1, 64),
         "sinkhorn_iters": (1, 1000),
@@ -70,6 +76,7 @@ class GlueMatcher(nn.Module):
         self.conf = merge_config(type(self).__name__, self.default_conf, config, ranges=self.conf_ranges)
         c = self.conf
         self.encoder = KeypointEncoder(c["descriptor_dim"], list(c["encoder_hidden"]), c["identity_init"])
+        self.input_proj = self._input_projection(c["input_dim"], c["descriptor_dim"])
         self.gnn = AttentionalGNN(c["descriptor_dim"], c["heads"], list(c["layers"]), c["identity_init"])
         self._self_cache: OrderedDict[tuple, torch.Tensor] = OrderedDict()
         self._cache_lock = threading.Lock()  # the VO matches from two threads
@@ -81,6 +88,23 @@ class GlueMatcher(nn.Module):
             c["temperature_init"],
             c["sinkhorn_scaling"],
         )
+
+    @staticmethod
+    def _input_projection(input_dim: int, dim: int) -> nn.Linear | None:
+        if input_dim in (0, dim):
+            return None  # no layer: weights trained without one keep loading
+        if input_dim < dim:
+            raise ConfigError(f"GlueMatcher: input_dim {input_dim} is below descriptor_dim {dim}")
+        proj = nn.Linear(input_dim, dim)
+        with torch.no_grad():
+            proj.weight.zero_()
+            proj.weight[:, :dim] = torch.eye(dim)
+            proj.bias.zero_()
+        return proj
+
+    @property
+    def input_dim(self) -> int:
+        return self.conf["input_dim"] or self.conf["descriptor_dim"]
 
     def forward(self, data: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """data: keypoints{0,1} (B, N, 2) px, scores{0,1} (B, N), descriptors{0,1} (B, N, D),
@@ -96,16 +120,17 @@ class GlueMatcher(nn.Module):
         y = []
         for k in "01":
             d = data[f"descriptors{k}"]
-            if d.shape[-1] != self.conf["descriptor_dim"]:
+            if d.shape[-1] != self.input_dim:
                 raise ConfigError(
-                    f"{type(self).__name__}: descriptors{k} have dim {d.shape[-1]}, "
-                    f"config descriptor_dim is {self.conf['descriptor_dim']}"
+                    f"{type(self).__name__}: descriptors{k} have dim {d.shape[-1]}, the network expects "
+                    f"{self.input_dim} (config descriptor_dim {self.conf['descriptor_dim']}, "
+                    f"input_dim {self.conf['input_dim']})"
                 )
             key = self._set_key(data, k) if cached else None
             x = self._cache_get(key)
             if x is None:
                 kn = normalize_keypoints(data[f"keypoints{k}"], data[f"image_size{k}"])
-                x = d + self.encoder(kn, data[f"scores{k}"])
+                x = (d if self.input_proj is None else self.input_proj(d)) + self.encoder(kn, data[f"scores{k}"])
                 if cached:
                     x = self.gnn.layers[0](x, x)
                     self._cache_put(key, x)

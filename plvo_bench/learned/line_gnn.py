@@ -13,7 +13,7 @@ import numpy as np
 from . import line_vote, lpoints
 from .checkpoint import SHIPPED, inference_config, load_weights, read_checkpoint
 from .dense import DenseFeatures
-from .glue_matcher import GlueMatcher, merge_config
+from .glue_matcher import ConfigError, GlueMatcher, merge_config
 from .lpoints import LPoints, sample_lpoints
 
 
@@ -37,10 +37,9 @@ class LineGNN(GlueMatcher):
         lpoint_config: dict[str, Any] | None = None,
         vote_config: dict[str, Any] | None = None,
     ):
-        super().__init__(config)
-        self.lpoint_conf = merge_config(
-            "LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config, ranges=lpoints.CONF_RANGES
-        )
+        lp = merge_config("LineGNN lpoints", lpoints.DEFAULT_CONF, lpoint_config, ranges=lpoints.CONF_RANGES)
+        super().__init__(_with_input_dim(config, lp))
+        self.lpoint_conf = lp
         self.vote_conf = merge_config("LineGNN vote", line_vote.DEFAULT_CONF, vote_config, ranges=line_vote.CONF_RANGES)
 
     def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
@@ -76,6 +75,24 @@ class LineGNN(GlueMatcher):
             q0.line_index, q1.line_index, pm, len(lines0), len(lines1), allowed, **self.vote_conf
         )
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
+
+
+def _with_input_dim(config: dict[str, Any] | None, lp: dict[str, Any]) -> dict[str, Any]:
+    """The network config with ``input_dim`` set to the L-point descriptor length that the
+    L-point config produces (line-aware descriptors, see :mod:`lpoints`); a conflicting
+    explicit value is an error, not a silent mismatch found at the first pair."""
+    config = dict(config or {})
+    dense = config.get("descriptor_dim", GlueMatcher.default_conf["descriptor_dim"])
+    want = lpoints.descriptor_dim(dense, lp)
+    given = config.get("input_dim", 0)
+    if given not in (0, want):
+        raise ConfigError(
+            f"LineGNN: input_dim {given} does not match the L-point descriptors ({want} = "
+            f"descriptor_dim {dense} with side_offset_px {lp['side_offset_px']}, line_geometry {lp['line_geometry']})"
+        )
+    if want != dense:
+        config["input_dim"] = want
+    return config
 
 
 def line_gnn(

@@ -1,6 +1,21 @@
 """L-points (paper Sec. III-A): pixels sampled along each detected line where the point
 detector is confident, described by sampling the dense descriptor map, each carrying
 the index of its line.
+
+Line-aware descriptors (issue 13, item 3): XFeat's descriptor map has 8-px cells, so two
+parallel lines 2-5 px apart get nearly the same centre descriptor, and position encoding
+alone cannot tell them apart. Two optional additions say what distinguishes an L-point's
+line: ``side_offset_px`` > 0 also samples the map at that distance on both sides of the
+line (along its normal), and ``line_geometry`` appends the line's orientation (as
+cos 2a, sin 2a, which does not change when the endpoints swap) and its length over the
+image's longer side. The descriptor then is ``[centre (D), side + (D), side - (D),
+geometry (3)]`` (:func:`descriptor_dim`); a matcher maps it back to D with a learned
+projection that starts as "centre only" (``GlueMatcher`` ``input_dim``).
+
+Which side is "+" must be the same in both images although line detectors do not keep
+endpoint order: the direction is made canonical (``dx + dy >= 0``), so only lines close
+to the (1, -1) diagonal can flip between views, a direction rarer in street scenes than
+the horizontal and vertical edges a "dx >= 0" or "dy >= 0" rule would put on the seam.
 """
 
 from __future__ import annotations
@@ -21,6 +36,9 @@ DEFAULT_CONF: dict[str, Any] = {
     "min_per_line": 4,  # keep the most confident samples when fewer pass the threshold
     "max_per_line": 32,  # most confident first
     "border_px": 2.0,  # samples closer than this to the image border are dropped
+    # 0 = off; else also describe each L-point by the map this far on both sides of its line
+    "side_offset_px": 0.0,
+    "line_geometry": False,  # append (cos 2a, sin 2a, length / max(W, H)) of the line
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
     "spacing_px": (0.1, 1000.0),
@@ -28,14 +46,22 @@ CONF_RANGES: dict[str, tuple[float, float]] = {
     "min_per_line": (1, 1024),
     "max_per_line": (1, 1024),
     "border_px": (0.0, 1000.0),
+    "side_offset_px": (0.0, 64.0),
 }
+N_GEOMETRY = 3  # cos 2a, sin 2a, relative length
+
+
+def descriptor_dim(dense_dim: int, config: dict[str, Any] | None = None) -> int:
+    """Length of an L-point descriptor sampled with ``config`` from a D-dim dense map."""
+    c = merge_config("lpoints config", DEFAULT_CONF, config, ranges=CONF_RANGES)
+    return dense_dim * (3 if c["side_offset_px"] > 0 else 1) + (N_GEOMETRY if c["line_geometry"] else 0)
 
 
 @dataclass
 class LPoints:
     keypoints: np.ndarray  # (Q, 2) float32 pixels
     scores: np.ndarray  # (Q,) detector confidence
-    descriptors: np.ndarray  # (Q, D) L2-normalised
+    descriptors: np.ndarray  # (Q, descriptor_dim(D, config)): L2-normalised centre first, then sides, geometry
     line_index: np.ndarray  # (Q,) int64 index into the line array
     t: np.ndarray  # (Q,) position along the line in [0, 1] (0 = first endpoint)
 
@@ -74,7 +100,7 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
     py = y1[li] + t * (y2 - y1)[li]
     inside = (px >= b - 0.5) & (px <= W - 0.5 - b) & (py >= b - 0.5) & (py <= H - 0.5 - b)
     if not inside.any():
-        D = feats.dim
+        D = descriptor_dim(feats.dim, c)
         return LPoints(
             np.zeros((0, 2), np.float32),
             np.zeros(0, np.float32),
@@ -93,7 +119,7 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
     n_keep = np.minimum(np.minimum(cnt, np.maximum(n_ok, c["min_per_line"])), c["max_per_line"])
     keep = rank < n_keep[alli]
     kp = allp[keep]
-    desc = feats.sample_descriptors(kp).numpy()
+    desc = _describe(feats, kp, lines, alli[keep], c)
     return LPoints(
         kp.astype(np.float32),
         conf[keep].astype(np.float32),
@@ -101,3 +127,36 @@ def sample_lpoints(lines: np.ndarray, feats: DenseFeatures, **config: Any) -> LP
         alli[keep].astype(np.int64),
         allt[keep],
     )
+
+
+def canonical_directions(lines: np.ndarray) -> np.ndarray:
+    """(L, 2) unit direction of each line with ``dx + dy >= 0`` (see the module docstring)."""
+    d = lines[:, 2:4] - lines[:, 0:2]
+    d = np.where((d[:, 0] + d[:, 1] < 0)[:, None], -d, d)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    return d / np.where(n > 0, n, 1.0)
+
+
+def _describe(feats: DenseFeatures, kp: np.ndarray, lines: np.ndarray, li: np.ndarray, c: dict) -> np.ndarray:
+    """[centre, side +, side -, geometry] descriptors of L-points ``kp`` on lines ``li``."""
+    parts = [feats.sample_descriptors(kp).numpy()]
+    if c["side_offset_px"] > 0 or c["line_geometry"]:
+        u = canonical_directions(lines)[li]
+    if c["side_offset_px"] > 0:
+        W, H = feats.image_size
+        normal = np.stack([-u[:, 1], u[:, 0]], 1)
+        # Clamped to the outermost pixel centres: the dense sampler maps those to the map's
+        # edge, where half the bilinear weight still falls on the map; farther out it reads
+        # only zero padding, whose normalised descriptor would be all zeros.
+        lo, hi = np.array([0.0, 0.0]), np.array([W - 1.0, H - 1.0])
+        for sign in (1.0, -1.0):
+            side = np.clip(kp + sign * c["side_offset_px"] * normal, lo, hi)
+            parts.append(feats.sample_descriptors(side).numpy())
+    if c["line_geometry"]:
+        W, H = feats.image_size
+        seg = lines[li]
+        length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) / max(W, H)
+        # angle doubling: a and a + pi (swapped endpoints) give the same values
+        cos2, sin2 = u[:, 0] ** 2 - u[:, 1] ** 2, 2.0 * u[:, 0] * u[:, 1]
+        parts.append(np.stack([cos2, sin2, length], 1))
+    return np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]
