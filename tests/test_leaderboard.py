@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from plvo_bench.errors import PlvoError
+from plvo_bench.eval import line_errors as le
 from plvo_bench.eval.leaderboard import pair_indices, ratio_ci
 from plvo_bench.harness import leaderboard as lb
 from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS, LineNN, MutualNN
@@ -80,6 +81,8 @@ def test_outputs_written_and_consistent(board):
         assert f"| {label} |" in md
     c = data["points"]["results"]["ORB"]["clear"]
     assert f"P {100 * c['precision']:.1f} / R {100 * c['recall']:.1f} (M {c['M']})" in md
+    w = data["lines"]["results"]["LBD"]["clear"]["wrong_kinds"]
+    assert "Wrong line matches by kind" in md and "/".join(str(w[k]) for k in le.KINDS) in md
     img = cv2.imread(str(out / "leaderboard.png"))
     assert img is not None and img.shape[0] > 100 and img.shape[1] > 100
 
@@ -99,6 +102,8 @@ def test_ratios_are_the_counts_ratios(board):
                 else:
                     assert c[r] is None
             assert c["time_ms_median"] is not None and c["time_ms_median"] >= 0
+            if kind == "lines":  # every wrong line match is sorted into exactly one kind
+                assert sum(c["wrong_kinds"].values()) == n["evaluable"] - n["correct"]
 
 
 def test_matchers_of_one_detector_share_detections(board):

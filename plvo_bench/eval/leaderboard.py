@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PlvoError
+from . import line_errors as le
 from . import matching as mt
 
 CI_LEVEL = 0.95
@@ -76,6 +77,7 @@ class MatcherScores:
 
     stats: list[mt.MatchStats] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
+    wrong_kinds: dict[str, int] | None = None  # lines with 3D GT: wrong matches by kind
 
     def add_points(
         self, xy0: np.ndarray, xy1: np.ndarray, matches: np.ndarray, gt: tuple[np.ndarray, np.ndarray], seconds: float
@@ -93,9 +95,16 @@ class MatcherScores:
         visible0: np.ndarray | None,
         visible1: np.ndarray | None,
         seconds: float,
+        gt0: le.SegmentGT | None = None,
+        gt1: le.SegmentGT | None = None,
     ) -> None:
+        """``gt0`` / ``gt1``: the 3D GT of both images' segments, to sort the wrong matches
+        by kind (:mod:`plvo_bench.eval.line_errors`)."""
         self.times.append(seconds)
         self.stats.append(mt.line_match_stats(n0, n1, matches, ids0, ids1, visible0, visible1))
+        if gt0 is not None and gt1 is not None:
+            kinds = le.sort_wrong_matches(matches, ids0, ids1, gt0, gt1)
+            self.wrong_kinds = le.add_counts(self.wrong_kinds or {}, kinds)
 
     def summary(self) -> dict:
         """One leaderboard.json cell (its keys are read by the markdown, the HTML page and the dashboard)."""
@@ -113,4 +122,5 @@ class MatcherScores:
             "counts": {k: v for k, v in s.to_dict().items() if isinstance(v, int)},
             "precision_ci": ratio_ci([x.correct for x in self.stats], [x.evaluable for x in self.stats]),
             "recall_ci": ratio_ci([x.recalled for x in self.stats], [x.gt_pairs for x in self.stats]),
+            **({"wrong_kinds": dict(self.wrong_kinds)} if self.wrong_kinds is not None else {}),
         }

@@ -7,6 +7,7 @@ The dict is the one ``plvo-bench leaderboard`` writes to ``leaderboard.json`` (c
 from __future__ import annotations
 
 from ..gt.visibility import VISIBLE_CONTRAST
+from .line_errors import KINDS
 
 
 def _pct(x: float | None) -> str:
@@ -49,6 +50,27 @@ def _visible_table(data: dict) -> list[str]:
     return out + [""]
 
 
+def _wrong_kinds_table(data: dict) -> list[str]:
+    """Wrong line matches sorted by kind (plvo_bench.eval.line_errors), where the cells have them."""
+    cols, res = data["conditions"], data["lines"]["results"]
+    if not any("wrong_kinds" in per[c] for per in res.values() for c in cols):
+        return []
+    out = [
+        "Wrong line matches by kind, summed over pairs (plvo_bench.eval.line_errors): "
+        + " / ".join(k.replace("_", "-") for k in KINDS)
+        + ":",
+        "",
+        *_header(cols),
+    ]
+    for label, per in res.items():
+        cells = [
+            "/".join(str(per[c]["wrong_kinds"].get(k, 0)) for k in KINDS) if "wrong_kinds" in per[c] else "-"
+            for c in cols
+        ]
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
 def to_markdown(data: dict) -> str:
     lines = [
         "# Matcher leaderboard",
@@ -66,6 +88,7 @@ def to_markdown(data: dict) -> str:
         lines.append("")
     if data["lines"]["results"]:
         lines += _visible_table(data)
+        lines += _wrong_kinds_table(data)
     if data["skipped"]:
         lines += [
             "Skipped (not available in this install): "

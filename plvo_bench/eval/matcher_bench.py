@@ -54,6 +54,7 @@ from ..scenario import CONDITION_KINDS
 from ..vo.methods import MethodError, MethodSpec, get_method
 from ..vo.pipeline import DEFAULT_CONF as VO_CONF
 from ..vo.pipeline import set_torch_threads, static_mask
+from . import line_errors as le
 from . import matching as mt
 from .leaderboard import LeaderboardError, MatcherScores, pair_indices, pair_point_gt
 
@@ -232,6 +233,7 @@ class _Image:
     lines: dict  # (detector key, descriptor key) -> described Lines
     line_ids: dict  # detector key -> GT line id per segment
     line_visible: dict  # detector key -> its GT segment visible in this condition (or None)
+    line_gt: dict  # detector key -> line_errors.SegmentGT (sorting wrong matches by kind)
 
 
 def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_Entry], dilate_px: int) -> _Image:
@@ -242,7 +244,7 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
     gt_lines, gt_right = seq.lines(i)
     contrast = seq.line_contrast(i, (gt_lines, gt_right))  # None for sequences without it
     gt_visible = None if contrast is None else is_visible(contrast[0])
-    out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {})
+    out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {}, {})
     for e in pts:
         if e.feature_key not in out.points:
             out.points[e.feature_key] = _checked(
@@ -253,7 +255,9 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
         dk, ek = e.feature_key
         if dk not in raw:
             raw[dk] = _checked("line_detector", dk, comps.objs[("ld", dk)](img, mask))
-            idx = mt.assign_line_segments(raw[dk].segments, gt_lines.segments)
+            sg = le.segment_gt(raw[dk].segments, gt_lines.segments, gt_lines.line_id, gt_lines.endpoints3d)
+            idx = sg.seg_idx
+            out.line_gt[dk] = sg
             out.line_ids[dk] = mt.segment_line_ids(idx, gt_lines.line_id)
             out.line_visible[dk] = None if gt_visible is None else mt.detection_visibility(idx, gt_visible)
         if e.feature_key not in out.lines:
@@ -289,7 +293,16 @@ def _match_pair(
         dk = e.feature_key[0]
         m, dt = _timed_match(e, l0, l1, a, b)
         acc[(e.kind, e.label)].add_lines(
-            len(l0), len(l1), m.idx, a.line_ids[dk], b.line_ids[dk], a.line_visible[dk], b.line_visible[dk], dt
+            len(l0),
+            len(l1),
+            m.idx,
+            a.line_ids[dk],
+            b.line_ids[dk],
+            a.line_visible[dk],
+            b.line_visible[dk],
+            dt,
+            a.line_gt[dk],
+            b.line_gt[dk],
         )
 
 
