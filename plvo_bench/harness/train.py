@@ -45,7 +45,9 @@ BUILTIN_CONFIGS = {
     "cpu-scale": CONFIG_DIR / "train_cpu_scale.toml",
     "gpu-scale": CONFIG_DIR / "train_gpu_scale.toml",
 }
-NETS = {"points": "point_gnn", "lines": "line_gnn"}
+# --net -> the package weights' file name. 'lines-lg' fine-tunes the pretrained LighterGlue
+# on L-point pairs (the L-point rows' pretrained start, issue 13 item 2).
+NETS = {"points": "point_gnn", "lines": "line_gnn", "lines-lg": "lpoint_lighterglue"}
 TOP_KEYS = {"train", "data", "homography", "data_dirs", "val_dirs"}
 SOURCES = ("rendered", "homography")  # data sources a stage may read
 
@@ -321,7 +323,8 @@ def run_training(
     pairs of the held-out worlds. ``data_only``: build the caches and return the counts."""
     from ..learned.data import as_sources, data_config, label_stats, load_pairs
     from ..learned.homography_data import homography_config, load_homography_pairs
-    from ..learned.train import sources_needed, train_config, train_matcher
+    from ..learned.lpoints import descriptor_dim
+    from ..learned.train import NET_KINDS, sources_needed, train_config, train_matcher
 
     if net not in NETS:
         raise TrainConfigError(f"--net: expected one of {sorted(NETS)}, got {net!r}")
@@ -348,18 +351,24 @@ def run_training(
     dcfg = data_config(config["data"])
     hcfg = homography_config(config.get("homography"))
     tcfg = {**config["train"]}
-    if net == "lines":
+    kind = NET_KINDS[net]  # the pairs the net learns from: points or L-points
+    if kind == "lines":
         tcfg["lpoints"] = dcfg["lpoints"]  # inference must sample L-points like the training data
+    if net == "lines-lg" and descriptor_dim(64, dcfg["lpoints"]) != 64:
+        raise TrainConfigError(
+            f"{config['source']}: key 'data.lpoints': --net lines-lg takes plain XFeat descriptors; "
+            "line-aware L-points (side_offset_px > 0, line_geometry) are for --net lines"
+        )
     needed = sources_needed(train_config(tcfg))
     train_sets: dict[str, Any] = {}
     train_seqs: list[str] = []
     for source in needed:
         if source == "homography":
-            train_sets[source], names = load_homography_pairs(train_src, net, dcfg, hcfg, cache_dir)
+            train_sets[source], names = load_homography_pairs(train_src, kind, dcfg, hcfg, cache_dir)
         else:
-            train_sets[source], names = load_pairs(train_src, net, dcfg, cache_dir)
+            train_sets[source], names = load_pairs(train_src, kind, dcfg, cache_dir)
         train_seqs = train_seqs or names
-    val_pairs, val_seqs = load_pairs(val_src, net, dcfg, cache_dir)
+    val_pairs, val_seqs = load_pairs(val_src, kind, dcfg, cache_dir)
     train_seeds, val_seeds = _seeds(train_src), _seeds(val_src)
     t_data = time.perf_counter() - t0
     log.info(

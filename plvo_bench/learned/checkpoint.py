@@ -19,6 +19,7 @@ from .dense import FeatureError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = "shipped"  # weights= value meaning the package's own trained weights
+_NET_OF = {"point_gnn": "points", "line_gnn": "lines", "lpoint_lighterglue": "lines-lg"}  # train-matcher --net
 # Sinkhorn iterations when matching, fewer than the network default the weights were
 # trained with (sinkhorn.SINKHORN_ITERS = 20). Measured on the held-out val pairs with the
 # shipped weights: 10 iterations give the same precision / recall as 20 and 50 (points
@@ -40,7 +41,7 @@ def shipped_weights(name: str) -> Path:
     if not p.is_file():
         raise FeatureError(
             f"{p}: shipped weights missing; train them with 'plvo-bench train-matcher "
-            f"--net {'points' if name == 'point_gnn' else 'lines'} --install' or pass weights=PATH"
+            f"--net {_NET_OF.get(name, name)} --install' or pass weights=PATH"
         )
     return p
 

@@ -21,7 +21,8 @@ import numpy as np
 
 from ..registry import merge_config, prefixed
 from . import line_vote, lpoints
-from .dense import DenseFeatures
+from .checkpoint import SHIPPED, read_checkpoint
+from .dense import DenseFeatures, FeatureError
 from .lighterglue import LighterGlueMatcher
 from .line_gnn import LineMatchResult
 from .lpoints import LPoints, sample_lpoints
@@ -36,6 +37,10 @@ class LPointLighterGlue:
         # A test checks this against the shipped weights.
         "lpoints": {**lpoints.DEFAULT_CONF, "max_per_line": 16},
         "vote": dict(line_vote.DEFAULT_CONF),
+        # None: LighterGlue's upstream weights; a path (or "shipped"): weights fine-tuned on
+        # our L-point labels by 'plvo-bench train-matcher --net lines-lg', whose L-point
+        # and vote configs are then used unless given here.
+        "weights": None,
     }
     conf_ranges: dict[str, tuple[float, float]] = {
         **LighterGlueMatcher.conf_ranges,
@@ -44,8 +49,22 @@ class LPointLighterGlue:
     }
 
     def __init__(self, **config: Any):
+        w = config.get("weights")
+        if w is not None and not isinstance(w, str):
+            raise FeatureError(f"{type(self).__name__}: key 'weights': expected a path or {SHIPPED!r}, got {w!r}")
+        st = read_checkpoint(w, "lpoint_lighterglue")
+        if st and st.get("net") != "lines-lg":
+            raise FeatureError(f"{config['weights']}: weights of net {st.get('net')!r}, expected 'lines-lg'")
+        stored = {k: {**self.default_conf[k], **st[k]} for k in ("lpoints", "vote") if st.get(k)}
+        for k, v in stored.items():  # the fine-tuned weights' sampling, under explicit overrides
+            config = {**config, k: {**v, **config.get(k, {})}}
         self.conf = merge_config(type(self).__name__, self.default_conf, config, ranges=self.conf_ranges)
         self.glue = LighterGlueMatcher(**{k: self.conf[k] for k in LighterGlueMatcher.default_conf})
+        if st:
+            # train_matcher saves LighterGlueNet's state: the kornia module under 'lightglue.'
+            pre = "lightglue."
+            self.glue.net.load_state_dict({k[len(pre) :]: v for k, v in st["model"].items() if k.startswith(pre)})
+            self.glue.net.eval()
 
     def lpoints(self, lines: np.ndarray, feats: DenseFeatures) -> LPoints:
         return sample_lpoints(lines, feats, **self.conf["lpoints"])

@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from .checkpoint import load_torch_file
 from .glue_matcher import ConfigError, merge_config
+from .lighterglue_net import LighterGlueNet
 from .line_gnn import LineGNN
 from .loss import UNMATCHED, nll_loss
 from .pairs import MatchPair
@@ -172,12 +173,19 @@ def score(v: dict[str, float], select: str) -> float:
     return float(v[select])
 
 
-def build_net(net: str, config: dict[str, Any]) -> PointGNN | LineGNN:
+# The networks train_matcher trains and the pairs each learns from: 'lines-lg' is the
+# pretrained LighterGlue fine-tuned on L-point pairs (lighterglue_net.py).
+NET_KINDS = {"points": "points", "lines": "lines", "lines-lg": "lines"}
+
+
+def build_net(net: str, config: dict[str, Any]) -> PointGNN | LineGNN | LighterGlueNet:
     if net == "points":
         return PointGNN(config.get("model"))
     if net == "lines":
         return LineGNN(config.get("model"), config.get("lpoints"), config.get("vote"))
-    raise ConfigError(f"train_matcher: net must be 'points' or 'lines', got {net!r}")
+    if net == "lines-lg":
+        return LighterGlueNet(config.get("model"))
+    raise ConfigError(f"train_matcher: net must be one of {sorted(NET_KINDS)}, got {net!r}")
 
 
 def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
