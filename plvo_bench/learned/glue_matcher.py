@@ -182,22 +182,28 @@ class GlueMatcher(nn.Module):
     @torch.inference_mode()
     def match_arrays(self, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1) -> tuple:
         """numpy in -> (matches (K, 2) int64, scores (K,) float32) for one pair."""
+        return match_pair(self, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1)
 
-        def t(a, dtype=torch.float32):
-            return torch.as_tensor(np.asarray(a), dtype=dtype)[None]
 
-        out = self.forward(
-            {
-                "keypoints0": t(kpts0),
-                "scores0": t(scores0),
-                "descriptors0": t(desc0),
-                "image_size0": t(size0),
-                "keypoints1": t(kpts1),
-                "scores1": t(scores1),
-                "descriptors1": t(desc1),
-                "image_size1": t(size1),
-            }
-        )
-        m0 = out["matches0"][0].numpy()
-        i = np.flatnonzero(m0 >= 0)
-        return (np.stack([i, m0[i]], 1).astype(np.int64), out["matching_scores0"][0].numpy()[i].astype(np.float32))
+def match_pair(model: nn.Module, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1) -> tuple:
+    """One pair of numpy arrays through a matcher network's ``forward`` (the data dict of
+    :meth:`GlueMatcher.forward`) -> (matches (K, 2) int64, scores (K,) float32)."""
+
+    def t(a):
+        return torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]
+
+    out = model(
+        {
+            "keypoints0": t(kpts0),
+            "scores0": t(scores0),
+            "descriptors0": t(desc0),
+            "image_size0": t(size0),
+            "keypoints1": t(kpts1),
+            "scores1": t(scores1),
+            "descriptors1": t(desc1),
+            "image_size1": t(size1),
+        }
+    )
+    m0 = out["matches0"][0].numpy()
+    i = np.flatnonzero(m0 >= 0)
+    return np.stack([i, m0[i]], 1).astype(np.int64), out["matching_scores0"][0].numpy()[i].astype(np.float32)

@@ -49,7 +49,11 @@ class LighterGlueMatcher:
             {
                 f"image{i}": {
                     k: torch.as_tensor(np.asarray(v), dtype=torch.float32)[None]
-                    for k, v in (("keypoints", f.keypoints), ("descriptors", f.descriptors), ("image_size", f.image_size))
+                    for k, v in (
+                        ("keypoints", f.keypoints),
+                        ("descriptors", f.descriptors),
+                        ("image_size", f.image_size),
+                    )
                 }
                 for i, f in enumerate((f0, f1))
             }

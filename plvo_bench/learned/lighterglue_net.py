@@ -23,6 +23,7 @@ from torch import nn
 
 from ..registry import merge_config
 from .dense import FeatureError
+from .glue_matcher import match_pair
 
 
 def pretrained_lightglue(depth_confidence: float = -1.0, width_confidence: float = -1.0) -> nn.Module:
@@ -80,24 +81,7 @@ class LighterGlueNet(nn.Module):
 
     @torch.inference_mode()
     def match_arrays(self, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1) -> tuple:
-        """numpy in -> (matches (K, 2) int64, scores (K,) float32) for one pair, as
-        :meth:`GlueMatcher.match_arrays` (the scores arguments are unused)."""
-
-        def t(a):
-            return torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]
-
+        """As :meth:`GlueMatcher.match_arrays` (the scores are not an input of LighterGlue)."""
         if len(kpts0) == 0 or len(kpts1) == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
-        out = self.forward(
-            {
-                "keypoints0": t(kpts0),
-                "descriptors0": t(desc0),
-                "image_size0": t(size0),
-                "keypoints1": t(kpts1),
-                "descriptors1": t(desc1),
-                "image_size1": t(size1),
-            }
-        )
-        m0 = out["matches0"][0].numpy()
-        i = np.flatnonzero(m0 >= 0)
-        return np.stack([i, m0[i]], 1).astype(np.int64), out["matching_scores0"][0].numpy()[i].astype(np.float32)
+        return match_pair(self, kpts0, scores0, desc0, size0, kpts1, scores1, desc1, size1)
