@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.dashboard",  # dashboard (static HTML: report, leaderboard, history)
     "plvo_bench.harness.orbslam",  # orb-vocab
     "plvo_bench.harness.train",  # train-matcher
+    "plvo_bench.harness.train_detector",  # train-detector (learned line detector)
     "plvo_bench.harness.export",  # export-sold2
     "plvo_bench.harness.suite",  # suite render|run|list|bench-engine
     "plvo_bench.harness.nightly",  # nightly, baseline accept

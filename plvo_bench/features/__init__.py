@@ -7,7 +7,9 @@ register themselves into these same registries.
 
 from __future__ import annotations
 
-from ..registry import Registry
+from typing import Any
+
+from ..registry import Registry, import_object
 from .dense import DenseDescriptor, sample_descriptor_map
 from .edlines import EDLines
 from .fld import FLD
@@ -26,6 +28,16 @@ POINT_FEATURES.register("sift", "SIFT (OpenCV): DoG + 128-d RootSIFT, float")(SI
 LINE_DETECTORS.register("lsd", "OpenCV LSD line segment detector")(LSD)
 LINE_DETECTORS.register("fld", "OpenCV ximgproc Fast Line Detector")(FLD)
 LINE_DETECTORS.register("edlines", "OpenCV ximgproc EdgeDrawing (EDLines)")(EDLines)
+
+
+@LINE_DETECTORS.register("sold2-lite", "learned junction + line-heatmap detector (SOLD2-class; needs weights)")
+def _sold2_lite(**conf: Any) -> Any:
+    """plvo_bench.learned.line_detector.Sold2Lite. Named, not imported, like the learned
+    modules a method's data entry names: it needs torch (importing this package must not)
+    and lives in the learned layer, above this one."""
+    return import_object("plvo_bench.learned.line_detector", "Sold2Lite")(**conf)
+
+
 LINE_DESCRIPTORS.register("lbd", "LBD binary line band descriptor (cv2.line_descriptor)")(LBD)
 
 __all__ = [

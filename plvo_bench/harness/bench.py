@@ -18,7 +18,7 @@ from ..atomic import write_json
 from ..provenance import RESULTS, machine_info
 from ..render.variant import select_variant
 from ..scenario import load_scenario
-from . import bench_noise, bench_vo
+from . import bench_line_detect, bench_noise, bench_vo
 from .render_job import render_scenario
 from .suite import add_engine_choice, print_engine_bench
 
@@ -90,6 +90,10 @@ def bench_render(
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "line-detect":
+        return bench_line_detect.run_cli(args)
+    if getattr(args, "paths", None):
+        raise bench_vo.BenchError(f"bench {args.what}: unexpected arguments {' '.join(args.paths)}")
     if args.what == "render":
         r = bench_render(
             args.scenario or "scenarios/default.toml",
@@ -129,10 +133,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "bench", help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo | matcher"
+        "bench",
+        help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo | matcher | line-detect",
     )
-    p.add_argument("what", choices=("render", "noise", "fog-sweep", "engine", "vo", "matcher"))
-    p.add_argument("--suite", help="engine bench: suite TOML (default suites/tiny.toml)")
+    p.add_argument("what", choices=("render", "noise", "fog-sweep", "engine", "vo", "matcher", "line-detect"))
+    p.add_argument(
+        "--suite", help="engine bench: suite TOML (default suites/tiny.toml); line-detect: score its cached sequences"
+    )
     p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")
     p.add_argument("--sequence", help="rendered sequence folder (vo bench)")
     p.add_argument("--methods", nargs="+", help="methods to time (vo bench)")
@@ -144,4 +151,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quality", choices=("preview", "full"), default="full")
     p.add_argument("--json", help="output JSON path (default results/bench_<what>.json)")
     add_engine_choice(p)
+    bench_line_detect.add_arguments(p)
     p.set_defaults(func=_cmd_bench)
