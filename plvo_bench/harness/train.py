@@ -449,7 +449,7 @@ def install(out_dir: str | Path, net: str) -> list[Path]:
 # ----------------------------------------------------------------------------- CLI
 
 
-def _suite_args(args: argparse.Namespace) -> tuple[list, list]:
+def suite_args(args: argparse.Namespace) -> tuple[list, list]:
     """Training / validation sequences named by --suite / --val-suite (split train / eval
     unless --split / --val-split say otherwise); held-out worlds checked by the suites' rule."""
     if args.split and not args.suite:
@@ -469,7 +469,7 @@ def _cmd(args: argparse.Namespace) -> int:
     import torch
 
     cfg = load_config(args.config)
-    train_src, val_src = _suite_args(args)
+    train_src, val_src = suite_args(args)
     if args.data:
         cfg["data_dirs"] = list(args.data)
     elif train_src:

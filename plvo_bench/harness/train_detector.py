@@ -32,7 +32,7 @@ from ..features import LINE_DETECTORS
 from ..learned.detector_data import DetectorData
 from ..paths import check_writable_dir
 from .suite_cache import add_suite_source
-from .train import TrainConfigError, _suite_args, check_disjoint
+from .train import TrainConfigError, check_disjoint, suite_args
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
 # (~1 s), since the CLI imports this module for every command's --help.
@@ -237,7 +237,7 @@ def _cmd(args: argparse.Namespace) -> int:
         if args.steps < 1:
             raise TrainConfigError(f"--steps: expected an integer >= 1, got {args.steps}")
         cfg["train"]["steps"] = args.steps
-    train_src, val_src = _suite_args(args)
+    train_src, val_src = suite_args(args)
     if args.data:
         cfg["data_dirs"] = list(args.data)
     elif train_src:
