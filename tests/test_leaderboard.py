@@ -281,3 +281,25 @@ def test_recall_over_visible_lines_without_and_with_contrast(board, tiny_clear, 
     assert c2["recall_visible"] is None
     assert c2["recall"] == pytest.approx(c["recall"])  # the all-lines numbers do not move
     assert f"R {100 * c2['recall']:.1f} / R vis - |" in (tmp_path / "lb" / "leaderboard.md").read_text()
+
+
+def test_column_names_never_merge_two_sequences(tmp_path):
+    """Sequences of the dataset cache all sit in <key>/seq/<condition>: their columns take
+    the cache entry's name/condition, and no two sequences ever share a column (their
+    scores would overwrite each other)."""
+    from plvo_bench.harness.leaderboard import _sequence_names
+
+    def entry(key: str, label: str | None, cond: str):
+        d = tmp_path / key / "seq" / cond
+        d.mkdir(parents=True)
+        if label is not None:
+            (tmp_path / key / "key.json").write_text(json.dumps({"key": key, "label": label}))
+        return d
+
+    a = entry("k1", "suite nightly: town_s3001/clear", "clear")
+    b = entry("k2", "suite nightly: canyon/clear", "clear")
+    c = entry("k3", "suite nightly: canyon/fog", "fog")
+    assert _sequence_names([a, b, c]) == ["town_s3001/clear", "canyon/clear", "fog"]
+    d, e = entry("k4", None, "night"), entry("k5", None, "night")  # no key.json: parent names collide
+    assert _sequence_names([d, e]) == [str(d), str(e)]
+    assert _sequence_names([a, c]) == ["clear", "fog"]

@@ -206,6 +206,20 @@ def check_entry(entry: Entry) -> None:
         )
 
 
+def entry_label(seq_dir: str | Path) -> str | None:
+    """``name/condition`` of a sequence folder inside the cache (from its entry's key.json
+    label, "suite S: name/condition"), None for a folder that is not a cache entry's."""
+    d = Path(seq_dir)
+    key_file = d.parent.parent / KEY_FILE
+    if d.parent.name != SEQUENCE_DIR or not key_file.is_file():
+        return None
+    try:
+        label = json.loads(key_file.read_text()).get("label")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return label.split(": ", 1)[-1] if isinstance(label, str) and label else None
+
+
 def prepare_entry(root: str | Path, sc: Scenario, condition: str, variant: str, label: str) -> Entry:
     """Create (or check) the entry of one sequence; key.json first, then scenario.toml."""
     inputs = key_inputs(sc, condition, variant)

@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import plugins
 from ..atomic import atomic_path, write_json, write_text
+from ..dataset.cache import entry_label
 from ..dataset.reader import find_sequences
 from ..eval import matcher_bench as mb
 from ..eval.leaderboard import LeaderboardError
@@ -82,11 +83,12 @@ def entries_for_methods(
 
 
 def _sequence_names(seqs: list[Path]) -> list[str]:
-    """Column names: the condition, or ``parent/condition`` when two sequences share one."""
-    conds = []
-    for p in seqs:
-        conds.append(condition_of(p))
-    return [c if conds.count(c) == 1 else f"{p.parent.name}/{c}" for p, c in zip(seqs, conds)]
+    """Column names, one per sequence and never shared (scores are keyed by them): the
+    condition; where two share one, the dataset cache's ``name/condition`` or
+    ``parent/condition``; the full path where even that is shared."""
+    conds = [condition_of(p) for p in seqs]
+    names = [c if conds.count(c) == 1 else (entry_label(p) or f"{p.parent.name}/{c}") for p, c in zip(seqs, conds)]
+    return [n if names.count(n) == 1 else str(p) for p, n in zip(seqs, names)]
 
 
 # ----------------------------------------------------------------------------- main
