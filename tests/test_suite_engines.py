@@ -154,3 +154,15 @@ def test_leaderboard_reads_exactly_the_suites_current_entries(local1, tmp_path, 
     assert "not complete in the cache" in capsys.readouterr().err
     assert cli_main(["leaderboard", "--out", str(tmp_path / "x")]) == 2
     assert "no sequences" in capsys.readouterr().err
+
+
+def test_progress_callback_counts_finished_units():
+    """The run bars of 'suite run' / 'nightly' advance with the units that finished (they
+    used to sit at 0 until the very end)."""
+    from plvo_bench.harness.engines import run_units
+
+    seen: list[int] = []
+    units = [[("i", i)] for i in range(5)]
+    records = run_units(dict, units, EngineConfig("local", workers=2), seen.append)
+    assert records == [{"i": i} for i in range(5)]
+    assert seen and seen == sorted(seen) and seen[-1] == 5 and 0 <= seen[0] <= 5

@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterable
 
 from ..errors import PlvoError
 
+Tick = Callable[[int], None]  # progress callback: units finished so far
 log = logging.getLogger(__name__)
 
 ENGINES = ("local", "ray")
@@ -64,7 +65,7 @@ def unit_failure(label: str, e: BaseException) -> dict:
 # ----------------------------------------------------------------------------- local
 
 
-def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Callable[[], None]) -> list[dict]:
+def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Tick) -> list[dict]:
     """Process pool of spawned workers; a dead worker breaks the pool, so the units that
     did not finish run again in a fresh pool (at most ``retries`` times)."""
     ctx = multiprocessing.get_context("spawn")
@@ -100,7 +101,7 @@ def _local_round(fn, units, pending, records, cfg, ctx, tick) -> bool:
                     records[futures[f]] = f.result()
                 except BrokenProcessPool:
                     broken = True
-            tick()
+            tick(len(records))
     return broken
 
 
@@ -132,7 +133,7 @@ def _ray_init(ray, cfg: EngineConfig) -> bool:
     return True
 
 
-def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Callable[[], None]) -> list[dict]:
+def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Tick) -> list[dict]:
     ray = _ray()
     started = _ray_init(ray, cfg)
     try:
@@ -150,7 +151,7 @@ def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Ca
                     records[index[r]] = ray.get(r)
                 except ray.exceptions.RayError as e:  # worker died more than max_retries times
                     raise EngineError(f"ray engine: unit {_label(units[index[r]])} failed: {e}") from None
-            tick()
+            tick(len(records))
         return [records[i] for i in range(len(units))]
     finally:
         if started:
@@ -158,10 +159,11 @@ def _run_ray(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Ca
 
 
 def run_units(
-    fn: Callable[[Any], dict], units: Iterable, cfg: EngineConfig, tick: Callable[[], None] = lambda: None
+    fn: Callable[[Any], dict], units: Iterable, cfg: EngineConfig, tick: Tick = lambda done: None
 ) -> list[dict]:
     """Run ``fn(unit)`` for every unit on the chosen engine; records in unit order.
-    ``tick`` is called about every second on the driver (progress bars)."""
+    ``tick(done)`` is called about every second on the driver with the number of units
+    finished so far (progress bars)."""
     units = list(units)
     if not units:
         return []

@@ -244,8 +244,7 @@ def collect(
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
     units = _planned_units(planned, entries, gate, root, list(overrides), vocab)
     bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
-    results = run_units(nightly_unit, units, cfg, lambda: bar.refresh())
-    bar.update(len(units))
+    results = run_units(nightly_unit, units, cfg, lambda done: bar.update(done - bar.n))
     bar.close()
     for r in results:
         if not r.get("ok"):

@@ -197,7 +197,7 @@ def render_suite(
     before = sum(p.entry.frames_done() for p in planned)
     bar = tqdm(total=total, initial=before, desc=f"suite {suite.name}", unit="frame", disable=not progress)
 
-    def tick() -> None:
+    def tick(_units_done: int = 0) -> None:  # frames on disk are the progress, not units
         bar.n = sum(p.entry.frames_done() for p in planned)
         bar.refresh()
 
@@ -361,8 +361,7 @@ def run_suite(
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
     units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats, vocab)
     bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
-    records = run_units(run_unit, units, cfg, lambda: bar.refresh())
-    bar.update(len(units))
+    records = run_units(run_unit, units, cfg, lambda done: bar.update(done - bar.n))
     bar.close()
     rows = median_of_repeats(done + [{**r, **i} for r, i in zip(records, ids)])
     return write_report(suite, rows, out / "report", compare=compare)
