@@ -16,6 +16,30 @@ def apply_increment(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return T @ T0
 
 
+ORTHO_TOL = 1e-9  # |R^T R - I| above which nearest_pose re-projects a rotation
+
+
+def nearest_pose(T: np.ndarray, tol: float = ORTHO_TOL) -> np.ndarray:
+    """``T`` with its rotation block replaced by the nearest rotation (SVD projection) once
+    it is more than ``tol`` off SO(3); a rotation within ``tol`` is returned bit for bit.
+
+    The VO composes poses frame after frame, and while tracking is lost it extrapolates
+    ``T_last @ (T_prev^-1 @ T_last)``, where :func:`invert` takes ``R^T`` for ``R^-1``: a
+    rotation that is off SO(3) by e then comes back off by ~2.4 e per frame (measured on a
+    fog drive: 4e-16 at frame 0, 7e-5 at frame 30, det 1e9 at frame 59, then overflow and a
+    crash). Only drifted rotations are touched because lines-only VO is chaotic at rounding
+    level (projecting every pose, 1e-16 changes, moved one 32-frame lines-only trajectory by
+    7 m), and tracked poses never drift: they are products of two rotations."""
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() <= tol and np.linalg.det(R) > 0:  # a reflection is no pose either
+        return np.asarray(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    out = np.array(T, dtype=np.float64, copy=True)
+    out[:3, :3] = U @ D @ Vt
+    return out
+
+
 def point_residuals(T_cur_ref: np.ndarray, K: Intrinsics, P_ref: np.ndarray, uv_cur: np.ndarray) -> np.ndarray:
     """(N, 2) reprojection residuals in pixels; points behind the camera get a large value."""
     pc = transform(T_cur_ref, P_ref)

@@ -51,7 +51,7 @@ from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..registry import merge_config, prefixed
 from . import pose, stereo
-from .geometry import segment_lines
+from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
 from .stereo import SparseStereo, StereoLines, StereoPoints, make_stereo
@@ -603,7 +603,11 @@ class StereoVO:
         self._ref_images[cur.index] = left
         keep = {f.index for f in (self.prev, self.key) if f is not None}
         self._ref_images = {k: v for k, v in self._ref_images.items() if k in keep}
-        self.poses.append(np.asarray(cur.T_world, dtype=np.float64))
+        T = np.asarray(cur.T_world, dtype=np.float64)
+        if not np.all(np.isfinite(T)):  # never seen after nearest_pose; a NaN pose must not spread
+            T = self.poses[-1] if self.poses else np.eye(4)
+        cur.T_world = nearest_pose(T)  # later frames are tracked against it (ref.T_world)
+        self.poses.append(cur.T_world)
         tm["total"] = time.perf_counter() - t_start
         rec.timings = tm
 
