@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import signal
@@ -10,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from plvo_bench.dataset.cache import cache_digest
@@ -131,6 +133,19 @@ def test_suite_run_writes_ci_report(local1, tmp_path):
     )
     assert again["table"] == rep["table"], "finished runs are read back, not rerun"
     assert again["paired"]["clear"]["mean"] == 0.0
+    assert again["paired"]["clear"]["relative"]["mean"] == 0.0
+    # the VO's match precision / recall per condition and method, from each run's metrics.json
+    row = next(r for r in rep["rows"] if r["method"] == "orb+lsd-lbd/both" and r["condition"] == "clear")
+    m = json.loads(
+        (
+            tmp_path / "out" / "runs" / row["sequence"] / "clear" / "orb-lsd-lbd__both__mask-gt" / "metrics.json"
+        ).read_text()
+    )
+    assert row["line_precision"] == m["matching"]["lines"]["precision"]
+    pts = [r["point_recall"] for r in rep["rows"] if r["method"] == "orb+lsd-lbd/both" and r["condition"] == "clear"]
+    assert rep["table"]["clear"]["orb+lsd-lbd/both"]["point_recall"]["mean"] == pytest.approx(np.mean(pts))
+    assert rep["table"]["clear"]["orb+lsd-lbd/lines"]["point_precision"]["n"] == 0  # lines-only: no point matches
+    assert "line P %" in Path(rep["markdown_path"]).read_text()
 
 
 def test_leaderboard_reads_exactly_the_suites_current_entries(local1, tmp_path, capsys):

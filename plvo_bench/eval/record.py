@@ -156,7 +156,17 @@ def merge_repeats(results: list[dict]) -> list[dict]:
 
 
 # the flat per-run numbers of a suite row (harness/suite.py _headline)
-SUITE_HEADLINE = ("ate_rmse_m", "tracked_pct", "path_length_m", "rpe_trans_pct", "rpe_rot_deg_per_100m")
+SUITE_HEADLINE = (
+    "ate_rmse_m",
+    "tracked_pct",
+    "path_length_m",
+    "rpe_trans_pct",
+    "rpe_rot_deg_per_100m",
+    "point_precision",
+    "point_recall",
+    "line_precision",
+    "line_recall",
+)
 
 
 def median_of_repeats(rows: list[dict]) -> list[dict]:

@@ -289,12 +289,15 @@ def _headline(m: dict) -> dict:
     t = m["trajectory"]
     rpe = t.get("rpe_distance") or {}
     longest = [v for v in rpe.values() if v]
+    match = m.get("matching") or {}
     return {
         "ate_rmse_m": t["ate"]["rmse"],
         "tracked_pct": m["tracking"]["frames_tracked_pct"],
         "path_length_m": t.get("path_length_m"),
         "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
         "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None,
+        # the VO's own temporal matches against the GT (None: the method exposes none, e.g. ORB-SLAM3)
+        **{f"{k}_{r}": (match.get(f"{k}s") or {}).get(r) for k in ("point", "line") for r in ("precision", "recall")},
     }
 
 

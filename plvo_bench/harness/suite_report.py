@@ -10,7 +10,27 @@ from ..atomic import write_json, write_text
 from ..eval.stats import bootstrap_ci, paired_bootstrap
 from ..suites import Suite
 
-METRICS = ("ate_rmse_m", "tracked_pct", "rpe_trans_pct", "rpe_rot_deg_per_100m")
+METRICS = (
+    "ate_rmse_m",
+    "tracked_pct",
+    "rpe_trans_pct",
+    "rpe_rot_deg_per_100m",
+    "point_precision",
+    "point_recall",
+    "line_precision",
+    "line_recall",
+)
+# markdown columns of the per-condition table: (metric, header, scale)
+COLUMNS = (
+    ("ate_rmse_m", "ATE RMSE (m)", 1.0),
+    ("rpe_trans_pct", "RPE %", 1.0),
+    ("rpe_rot_deg_per_100m", "RPE deg/100 m", 1.0),
+    ("tracked_pct", "tracked %", 1.0),
+    ("point_precision", "point P %", 100.0),
+    ("point_recall", "point R %", 100.0),
+    ("line_precision", "line P %", 100.0),
+    ("line_recall", "line R %", 100.0),
+)
 SEED = 0  # one bootstrap stream for the whole report: rerunning it gives the same CIs
 
 
@@ -38,23 +58,32 @@ def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
 
 
 def _paired(rows: list[dict], a: str, b: str) -> dict[str, dict]:
-    """Per condition: CI of mean(ATE_a - ATE_b) over the drives both ran."""
+    """Per condition: CI of mean(ATE_a - ATE_b) over the drives both ran, and of the mean
+    relative change mean(ATE_a / ATE_b - 1) (a 20 % regression of every drive is 0.2)."""
     out = {}
     for cond in sorted({r["condition"] for r in rows}):
         by = {(r["sequence"], r["method"]): r for r in rows if r["condition"] == cond}
         drives = sorted({s for s, m in by if m == a} & {s for s, m in by if m == b})
         va = [_value(by[(s, a)], "ate_rmse_m") for s in drives]
         vb = [_value(by[(s, b)], "ate_rmse_m") for s in drives]
-        out[cond] = _ci(paired_bootstrap(va, vb, seed=SEED))
+        rel = [x / y - 1.0 if y > 0 else math.nan for x, y in zip(va, vb)]
+        out[cond] = {**_ci(paired_bootstrap(va, vb, seed=SEED)), "relative": _ci(bootstrap_ci(rel, seed=SEED))}
     return out
 
 
-def _fmt(ci: dict) -> str:
-    if ci["n"] == 0:
+def _fmt(ci: dict, scale: float = 1.0) -> str:
+    if ci["n"] == 0 or ci["mean"] is None:
         return "-"
     if ci["lo"] is None:
-        return f"{ci['mean']:.3f} (n=1)"
-    return f"{ci['mean']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}] (n={ci['n']})"
+        return f"{scale * ci['mean']:.3f} (n=1)"
+    return f"{scale * ci['mean']:.3f} [{scale * ci['lo']:.3f}, {scale * ci['hi']:.3f}] (n={ci['n']})"
+
+
+def _half_width_pct(ci: dict) -> str:
+    """Half the CI's width as % of its mean: the smallest unpaired change it can see."""
+    if ci["lo"] is None or not ci["mean"]:
+        return "-"
+    return f"{50.0 * (ci['hi'] - ci['lo']) / abs(ci['mean']):.0f}"
 
 
 def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, compare) -> str:
@@ -63,29 +92,33 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
         "",
         suite.meta.description,
         "",
-        "ATE RMSE in metres (no alignment): mean [95 % bootstrap CI over drives] (drives).",
+        "Mean [95 % bootstrap CI over drives] (drives) per condition and method: ATE RMSE in metres "
+        "(no alignment), RPE over the longest evaluated distance, tracked frames, and precision / recall "
+        "of the VO's own temporal point and line matches against the GT ('-': the method exposes none). "
+        "ATE CI +-%: half the CI width as % of the mean.",
         "",
-        "| condition | method | ATE RMSE | tracked % |",
-        "|---|---|---|---|",
+        "| condition | method | " + " | ".join(h for _, h, _ in COLUMNS) + " | ATE CI +-% |",
+        "|---|---|" + "---|" * (len(COLUMNS) + 1),
     ]
     for cond, methods in table.items():
         for method, m in methods.items():
-            lines.append(f"| {cond} | `{method}` | {_fmt(m['ate_rmse_m'])} | {_fmt(m['tracked_pct'])} |")
+            cells = [_fmt(m[k], sc) for k, _, sc in COLUMNS]
+            lines.append(f"| {cond} | `{method}` | " + " | ".join(cells) + f" | {_half_width_pct(m['ate_rmse_m'])} |")
     if paired is not None:
         lines += [
             "",
             f"Paired difference ATE(`{compare[0]}`) - ATE(`{compare[1]}`), same drives:",
             "",
-            "| condition | mean difference [95 % CI] |",
-            "|---|---|",
+            "| condition | mean difference (m) [95 % CI] | mean relative change [95 % CI] |",
+            "|---|---|---|",
         ]
-        lines += [f"| {c} | {_fmt(ci)} |" for c, ci in paired.items()]
+        lines += [f"| {c} | {_fmt(ci)} | {_fmt(ci['relative'])} |" for c, ci in paired.items()]
     lines += [
         "",
         "Per drive:",
         "",
-        "| sequence | condition | method | ATE RMSE | tracked % | status |",
-        "|---|---|---|---|---|---|",
+        "| sequence | condition | method | ATE RMSE | RPE % | tracked % | status |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r["condition"], r["method"], r["sequence"])):
         status = "ok" if r.get("ok") else f"FAILED: {r['error'][:120]}"
@@ -94,7 +127,8 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
             lo, hi = r["spread"]["ate_rmse_m"]  # a stochastic peer: median of its reruns and their range
             ate += f" (median of {r['repeats_ok']}/{r['repeats']}, {lo:.3f}-{hi:.3f})"
         trk = f"{r['tracked_pct']:.1f}" if r.get("ok") else "-"
-        lines.append(f"| {r['sequence']} | {r['condition']} | `{r['method']}` | {ate} | {trk} | {status} |")
+        rpe = f"{r['rpe_trans_pct']:.2f}" if r.get("ok") and r.get("rpe_trans_pct") is not None else "-"
+        lines.append(f"| {r['sequence']} | {r['condition']} | `{r['method']}` | {ate} | {rpe} | {trk} | {status} |")
     return "\n".join(lines) + "\n"
 
 
