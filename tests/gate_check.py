@@ -49,6 +49,7 @@ def _nightly(args, out: Path, extra: list[str]) -> dict:
         str(args.baselines),
         "--history",
         str(args.history),
+        *(["--methods", *args.methods] if args.methods else []),
         *extra,
     ]
     t0 = time.perf_counter()
@@ -91,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", default="out/gate_check", help="records, state and (default) baselines")
     ap.add_argument("--baselines", help="baselines folder (default: WORK/baselines)")
     ap.add_argument("--json", required=True, help="summary JSON")
+    ap.add_argument("--methods", nargs="+", help="nightly --methods: a subset of the suite's methods")
     args = ap.parse_args(argv)
-    work = Path(args.work) / Path(args.suite).stem
+    work = Path(args.work) / (Path(args.suite).stem + ("__" + "_".join(args.methods) if args.methods else ""))
     work.mkdir(parents=True, exist_ok=True)
     args.baselines = Path(args.baselines) if args.baselines else work / "baselines"
     args.history = work / "history.sqlite"
@@ -115,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     caught = [c for c in seeded["changes"] if c["mark"] == "regressed" and c["method"].startswith(args.expect_method)]
     summary = {
         "suite": args.suite,
+        "methods": args.methods or "the suite's",
         "reruns": len(reruns),
         "false_alarms": false_alarms,
         "false_alarm_runs": sum(bool(r["changes"]) for r in reruns),
