@@ -307,3 +307,26 @@ def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
     mtime = voc.stat().st_mtime_ns
     assert suite_vocabulary(suite, vocab_plan(suite, cache), cache, progress=False) == voc
     assert voc.stat().st_mtime_ns == mtime  # same images and settings: read from the cache, not retrained
+
+
+def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, monkeypatch):
+    """A nightly without ORB-SLAM3 must not render (or wait for) the vocabulary's training
+    worlds: with them missing it used to start a second renderer on the same cache."""
+    from plvo_bench.harness import nightly
+    from plvo_bench.harness.engines import EngineConfig
+    from plvo_bench.harness.suite import plan, render_suite
+
+    path = _vocab_suite(tmp_path)
+    suite, cache = load_suite(path), tmp_path / "c"
+    # only the eval drive: render with a suite copy that has no vocabulary table
+    text = path.read_text()
+    bare = tmp_path / "bare.toml"
+    bare.write_text(text.split("[suite.orb_vocab]")[0] + "[[sequences]]" + text.split("[[sequences]]")[1])
+    render_suite(bare, cache, EngineConfig("local", workers=1), progress=False)
+    assert all(p.entry.complete for p in plan(suite, cache))
+    calls = []
+    monkeypatch.setattr(nightly, "render_suite", lambda *a, **k: calls.append(a))
+    nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=False)
+    assert calls == []
+    nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=True)
+    assert len(calls) == 1  # the training world is missing: rendered first

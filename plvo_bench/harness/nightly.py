@@ -207,9 +207,13 @@ def _sequences(planned) -> list[dict]:
 # ----------------------------------------------------------------------------- nightly
 
 
-def _ensure_rendered(suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool):
+def _ensure_rendered(
+    suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool, vocab: bool
+):
+    """The suite's drives (and, when ``vocab``, ORB-SLAM3's vocabulary worlds) rendered: what
+    the cache lacks is rendered first. A run without ORB-SLAM3 does not wait for its worlds."""
     planned = plan(suite, cache, variant)
-    if not all(p.entry.complete for p in planned + vocab_plan(suite, cache, variant)):
+    if not all(p.entry.complete for p in planned + (vocab_plan(suite, cache, variant) if vocab else [])):
         log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
         render_suite(suite_path, cache, cfg, variant=variant, progress=progress)
         planned = plan(suite, cache, variant)
@@ -237,10 +241,11 @@ def collect(
         parse_override(o)  # a malformed --set fails before any work
     created = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress)
     entries = available_suite(only=methods or suite.meta.methods)
+    needs_vocab = any(uses_orb_vocab(m) for m, _, _ in entries)
+    planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress, needs_vocab)
     vocab = None
-    if any(uses_orb_vocab(m) for m, _, _ in entries):
+    if needs_vocab:
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
     units = _planned_units(planned, entries, gate, root, list(overrides), vocab)
     bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
