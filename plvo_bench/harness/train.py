@@ -76,6 +76,34 @@ def _check_section(
     return dict(values)
 
 
+def read_config_file(
+    source: str | Path | dict | None, builtins: dict[str, Path], top_keys: set[str]
+) -> tuple[dict[str, Any], str]:
+    """(top-level table, file name for messages) of a training config: a built-in name (None
+    = ``cpu``), a ``.toml`` / ``.json`` path or a dict; a missing or unparsable file or an
+    unknown top-level key raises :class:`TrainConfigError` naming the file."""
+    if source is None:
+        source = "cpu"
+    if isinstance(source, dict):
+        raw, file = dict(source), "<config>"
+    else:
+        path = builtins.get(str(source), Path(source))
+        file = str(path)
+        if not path.is_file():
+            raise TrainConfigError(
+                f"{file}: config not found (expected a .toml/.json file or one of {sorted(builtins)})"
+            )
+        text = path.read_text()
+        try:
+            raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+            raise TrainConfigError(f"{file}: not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {e}") from None
+    unknown = set(raw) - top_keys
+    if unknown:
+        raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(top_keys)}")
+    return raw, file
+
+
 def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     """Read and validate a training config -> {train, data, data_dirs, val_dirs, source}.
 
@@ -85,25 +113,7 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     from ..learned import data as learned_data
     from ..learned import train as learned_train
 
-    if source is None:
-        source = "cpu"
-    if isinstance(source, dict):
-        raw, file = dict(source), "<config>"
-    else:
-        path = BUILTIN_CONFIGS.get(str(source), Path(source))
-        file = str(path)
-        if not path.is_file():
-            raise TrainConfigError(
-                f"{file}: config not found (expected a .toml/.json file or one of {sorted(BUILTIN_CONFIGS)})"
-            )
-        text = path.read_text()
-        try:
-            raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-            raise TrainConfigError(f"{file}: not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {e}") from None
-    unknown = set(raw) - TOP_KEYS
-    if unknown:
-        raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
+    raw, file = read_config_file(source, BUILTIN_CONFIGS, TOP_KEYS)
     from ..learned import homography_data
 
     train = _check_section(raw.get("train", {}), learned_train.DEFAULT_CONF, learned_train.CONF_RANGES, file, "train")

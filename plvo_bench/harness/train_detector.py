@@ -19,7 +19,6 @@ import argparse
 import json
 import shutil
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +31,7 @@ from ..features import LINE_DETECTORS
 from ..learned.detector_data import DetectorData
 from ..paths import check_writable_dir
 from .suite_cache import add_suite_source
-from .train import TrainConfigError, check_disjoint, suite_args
+from .train import TrainConfigError, check_disjoint, read_config_file, suite_args
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
 # (~1 s), since the CLI imports this module for every command's --help.
@@ -50,25 +49,7 @@ def load_config(source: str | Path | dict | None = "cpu") -> dict[str, Any]:
     source}. Raises :class:`TrainConfigError` naming the file and the key."""
     from ..learned.train_detector import detector_config
 
-    if source is None:
-        source = "cpu"
-    if isinstance(source, dict):
-        raw, file = dict(source), "<config>"
-    else:
-        path = BUILTIN_CONFIGS.get(str(source), Path(source))
-        file = str(path)
-        if not path.is_file():
-            raise TrainConfigError(
-                f"{file}: config not found (expected a .toml/.json file or one of {sorted(BUILTIN_CONFIGS)})"
-            )
-        text = path.read_text()
-        try:
-            raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-            raise TrainConfigError(f"{file}: not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {e}") from None
-    unknown = set(raw) - TOP_KEYS
-    if unknown:
-        raise TrainConfigError(f"{file}: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
+    raw, file = read_config_file(source, BUILTIN_CONFIGS, TOP_KEYS)
     try:
         cfg = detector_config({k: raw[k] for k in SECTIONS if k in raw})
     except ConfigError as e:
