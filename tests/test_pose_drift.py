@@ -31,7 +31,8 @@ def _extrapolate(project: bool, n: int = 80) -> list[np.ndarray]:
 
 
 def test_lost_tracking_extrapolation_stays_rigid():
-    raw = _extrapolate(project=False)
+    with np.errstate(over="ignore", invalid="ignore"):  # the unprojected chain overflows: that is the point
+        raw = _extrapolate(project=False)
     assert _ortho_err(raw[-1]) > 1e-3 or not np.all(np.isfinite(raw[-1]))  # the failure it fixes
     fixed = _extrapolate(project=True)
     assert max(_ortho_err(T) for T in fixed) <= ORTHO_TOL
