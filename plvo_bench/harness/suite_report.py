@@ -7,19 +7,12 @@ import math
 from pathlib import Path
 
 from ..atomic import write_json, write_text
+from ..eval.record import SUITE_HEADLINE
 from ..eval.stats import bootstrap_ci, paired_bootstrap
 from ..suites import Suite
 
-METRICS = (
-    "ate_rmse_m",
-    "tracked_pct",
-    "rpe_trans_pct",
-    "rpe_rot_deg_per_100m",
-    "point_precision",
-    "point_recall",
-    "line_precision",
-    "line_recall",
-)
+# every per-drive number of a suite row but the path length (eval.record.SUITE_HEADLINE)
+METRICS = tuple(m for m in SUITE_HEADLINE if m != "path_length_m")
 # markdown columns of the per-condition table: (metric, header, scale)
 COLUMNS = (
     ("ate_rmse_m", "ATE RMSE (m)", 1.0),

@@ -475,19 +475,26 @@ def suite_args(args: argparse.Namespace) -> tuple[list, list]:
     return train, val
 
 
-def _cmd(args: argparse.Namespace) -> int:
-    import torch
-
-    cfg = load_config(args.config)
+def data_args(cfg: dict[str, Any], args: argparse.Namespace) -> tuple[list, list]:
+    """--suite / --val-suite sources, and ``cfg``'s data_dirs / val_dirs as --data / --val
+    set them (a suite replaces the config's folders; --data / --val add folders back)."""
     train_src, val_src = suite_args(args)
     if args.data:
         cfg["data_dirs"] = list(args.data)
     elif train_src:
-        cfg["data_dirs"] = []  # --suite replaces the config's folders (--data adds them back)
+        cfg["data_dirs"] = []
     if args.val:
         cfg["val_dirs"] = list(args.val)
     elif val_src:
         cfg["val_dirs"] = []
+    return train_src, val_src
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    import torch
+
+    cfg = load_config(args.config)
+    train_src, val_src = data_args(cfg, args)
     if args.steps is not None:
         cfg["train"]["steps"] = args.steps
     out = Path(args.out) if args.out else Path("out") / "train_matcher" / args.net

@@ -31,7 +31,7 @@ from ..features import LINE_DETECTORS
 from ..learned.detector_data import DetectorData
 from ..paths import check_writable_dir
 from .suite_cache import add_suite_source
-from .train import TrainConfigError, check_disjoint, read_config_file, suite_args
+from .train import TrainConfigError, check_disjoint, data_args, read_config_file
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
 # (~1 s), since the CLI imports this module for every command's --help.
@@ -218,15 +218,7 @@ def _cmd(args: argparse.Namespace) -> int:
         if args.steps < 1:
             raise TrainConfigError(f"--steps: expected an integer >= 1, got {args.steps}")
         cfg["train"]["steps"] = args.steps
-    train_src, val_src = suite_args(args)
-    if args.data:
-        cfg["data_dirs"] = list(args.data)
-    elif train_src:
-        cfg["data_dirs"] = []  # --suite replaces the config's folders (--data adds them back)
-    if args.val:
-        cfg["val_dirs"] = list(args.val)
-    elif val_src:
-        cfg["val_dirs"] = []
+    train_src, val_src = data_args(cfg, args)
     out = Path(args.out) if args.out else DEFAULT_OUT
     check_writable_dir(out)
     if not args.resume and (out / "last.pt").exists():
