@@ -3,8 +3,10 @@ times (every flag is a false alarm), then run with a seeded regression (it must 
 
 Not collected by pytest (no test_ prefix): every step is the real CLI (``plvo-bench nightly``
 and ``plvo-bench baseline accept``) in a subprocess, exactly as a user or CI runs it, on the
-suite's cached data. Each finished step is recorded in ``--state`` at once (atomically), so a
-killed check resumes at the step it was in; the summary goes to ``--json``. Usage::
+suite's cached data. The summary judges every finished run under the gate file as it is when the
+summary is written (``baseline compare``: the comparison is a pure function of record, baseline
+and rules), and keeps the marks each run got when it ran. Each finished step is recorded in
+``--state`` at once (atomically), so a killed check resumes at the step it was in; the summary goes to ``--json``. Usage::
 
     python tests/gate_check.py --suite suites/tiny.toml --cache cache --json /tmp/gate_tiny.json
     python tests/gate_check.py --suite suites/nightly.toml --cache cache \\
@@ -59,15 +61,7 @@ def _nightly(args, out: Path, extra: list[str]) -> dict:
     if p.returncode not in (0, 3) or "record " not in last:
         raise SystemExit(f"nightly failed (exit {p.returncode}): {' '.join(cmd)}\n{p.stderr[-3000:]}")
     record = Path(last.rsplit("record ", 1)[1])
-    flags = json.loads((record.parent / "flags.json").read_text())
-    tally: dict[str, int] = {}
-    for f in flags:
-        tally[f["mark"]] = tally.get(f["mark"], 0) + 1
-    changed = [
-        {k: f.get(k) for k in ("method", "condition", "metric", "mark", "baseline_value", "value", "ci_low", "ci_high")}
-        for f in flags
-        if f["mark"] in CHANGE_MARKS
-    ]
+    tally, changed = _tally(json.loads((record.parent / "flags.json").read_text()))
     return {
         "command": " ".join(cmd[2:]),
         "exit_code": p.returncode,
@@ -76,6 +70,30 @@ def _nightly(args, out: Path, extra: list[str]) -> dict:
         "marks": tally,
         "changes": changed,
     }
+
+
+def _tally(flags: list[dict]) -> tuple[dict[str, int], list[dict]]:
+    tally: dict[str, int] = {}
+    for f in flags:
+        tally[f["mark"]] = tally.get(f["mark"], 0) + 1
+    changed = [
+        {k: f.get(k) for k in ("method", "condition", "metric", "mark", "baseline_value", "value", "ci_low", "ci_high")}
+        for f in flags
+        if f["mark"] in CHANGE_MARKS
+    ]
+    return tally, changed
+
+
+def _regate(args, work: Path, name: str, run: dict) -> dict:
+    """The finished run's record gated again under today's gate file (``baseline compare``):
+    the rules may have changed since the run; the runs themselves need not be repeated."""
+    out = work / "regate" / name.replace(" ", "_")
+    cmd = [*CLI, "baseline", "compare", run["record"], "--baselines", str(args.baselines), "--out", str(out)]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode not in (0, 3):
+        raise SystemExit(f"baseline compare failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    tally, changed = _tally(json.loads((out / "flags.json").read_text()))
+    return {"command": " ".join(cmd[2:]), "exit_code": p.returncode, "marks": tally, "changes": changed}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,14 +131,22 @@ def main(argv: list[str] | None = None) -> int:
     step("accept", lambda: _accept(args, base["record"]))
     reruns = [step(f"rerun {k + 1}", lambda: _nightly(args, work / "records", [])) for k in range(args.reruns)]
     seeded = step("seeded regression", lambda: _nightly(args, work / "records", ["--set", args.regression]))
+    when_run = sum(len(r["changes"]) for r in reruns)
+    # judged under the gate file as it is now; the marks each run got when it ran stay in steps
+    regated = {f"rerun {k + 1}": _regate(args, work, f"rerun {k + 1}", r) for k, r in enumerate(reruns)}
+    regated["seeded regression"] = _regate(args, work, "seeded regression", seeded)
+    reruns, seeded = [regated[f"rerun {k + 1}"] for k in range(len(reruns))], regated["seeded regression"]
     false_alarms = sum(len(r["changes"]) for r in reruns)
     caught = [c for c in seeded["changes"] if c["mark"] == "regressed" and c["method"].startswith(args.expect_method)]
     summary = {
         "suite": args.suite,
         "methods": args.methods or "the suite's",
+        "gate": "suites/gate.toml",
         "reruns": len(reruns),
         "false_alarms": false_alarms,
+        "false_alarms_when_run": when_run,
         "false_alarm_runs": sum(bool(r["changes"]) for r in reruns),
+        "regated": regated,
         "regression": args.regression,
         "regression_flagged": bool(caught) and seeded["exit_code"] == 3,
         "regression_flags": caught,

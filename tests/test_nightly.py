@@ -246,6 +246,15 @@ def test_end_to_end_tiny_suite(tmp_path):
     assert any("point_detections_per_pair" in f.get("message", "") or f.get("type") == "regressed" for f in failures)
     conn = open_history(tmp_path / "h.sqlite")
     assert len(metric_series(conn, "orb/points", "clear", "ate_rmse_m")) == 5
+    # `baseline compare` re-gates a stored record without rerunning: the seeded one still fails,
+    # the accepted one against itself passes, and the flags land in --out, not beside the record
+    seeded = newest.parent / "record.json"
+    bl = ["--baselines", str(tmp_path / "bl")]
+    assert main(["baseline", "compare", str(seeded), *bl, "--out", str(tmp_path / "cmp")]) == 3
+    again = json.loads((tmp_path / "cmp" / "flags.json").read_text())
+    assert again == json.loads((newest.parent / "flags.json").read_text())
+    assert main(["baseline", "compare", str(rec), *bl]) == 0
+    assert main(["baseline", "compare", str(rec), *bl, "--baseline", "nope"]) == 2  # a clear error, no traceback
 
 
 def test_stochastic_peers_come_from_method_data(tmp_path):

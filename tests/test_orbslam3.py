@@ -312,6 +312,36 @@ def test_assemble_fallback_and_new_map_reanchor():
     np.testing.assert_allclose(res.T_world_left, gt, atol=1e-9)  # no jump back to the start
 
 
+def test_long_loss_of_float32_poses_stays_rigid():
+    """ORB-SLAM3 lost for 100 frames after two float32 poses (its output type): the
+    constant-velocity fallback stays on SO(3) instead of overflowing (fog drives crashed)."""
+    from plvo_bench.conventions import make_pose
+    from plvo_bench.vo.orbslam3 import assemble_result
+
+    n = 102
+    rel = np.stack([np.eye(4)] * n)
+    rel[1] = make_pose(cv2.Rodrigues(np.array([0.01, -0.02, 0.03]))[0], [0.1, 0.0, 1.4])
+    rel = rel.astype(np.float32)  # ~1e-7 off SO(3), as ORB-SLAM3 hands them over
+    valid = np.zeros(n, bool)
+    valid[:2] = True
+    track = {
+        "pose_valid": valid,
+        "pose_wc": rel,
+        "state": np.array(["OK" if v else "LOST" for v in valid]),
+        "num_tracked_points": np.full(n, 200),
+        "t_track": np.full(n, 0.01),
+        "kpts": np.zeros((0, 2), np.float32),
+        "kpt_offsets": np.zeros(n + 1, np.int64),
+    }
+    T = assemble_result(track, np.arange(n) * 0.1, np.eye(4)).T_world_left
+    assert np.all(np.isfinite(T))
+    R = T[:, :3, :3]
+    assert np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max() < 1e-6
+    assert np.all(np.linalg.det(R) > 0.999)
+    step = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    np.testing.assert_allclose(step, step[0], rtol=1e-4)  # still a constant velocity
+
+
 def test_method_on_a_written_sequence_dir(drive, vocab, tmp_path):
     """The real path: the child process re-opens the sequence directory with the reader."""
     pytest.importorskip("pyorbslam3")

@@ -181,3 +181,61 @@ def test_progress_callback_counts_finished_units():
     records = run_units(dict, units, EngineConfig("local", workers=2), seen.append)
     assert records == [{"i": i} for i in range(5)]
     assert seen and seen == sorted(seen) and seen[-1] == 5 and 0 <= seen[0] <= 5
+
+
+def _pool_workers(driver_pid: int) -> list[int]:
+    """The spawned pool workers among a process's children (not its resource tracker)."""
+    kids = []
+    for task in Path(f"/proc/{driver_pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    out = []
+    for k in kids:
+        try:
+            cmd = Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "spawn_main" in cmd and "resource_tracker" not in cmd:
+            out.append(k)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; only its reaping is pending
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc to find the workers")
+def test_local_workers_die_with_a_killed_driver():
+    """SIGKILL the driver mid-unit: its worker must not keep running the unit on its own."""
+    import subprocess
+    import sys
+
+    driver = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time; from plvo_bench.harness.engines import EngineConfig, run_units; "
+            "run_units(time.sleep, [120.0], EngineConfig('local', workers=1))",
+        ]
+    )
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not workers and time.monotonic() < deadline:
+            time.sleep(0.2)
+            workers = _pool_workers(driver.pid)
+        assert workers, "the pool worker never started"
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(10)
+        deadline = time.monotonic() + 15
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "a worker outlived its killed driver"
+    finally:
+        driver.kill()
+        for w in workers:  # without the fix they are orphans: do not leave them sleeping
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)

@@ -42,9 +42,12 @@ def test_shipped_suites_are_sized_as_documented():
     assert layouts == {"grid", "corridor"} and any(q.scenario.world.bridge for q in nightly.sequences)
     assert any(sum(nightly_c.startswith("fog") for nightly_c in q.conditions) == 3 for q in nightly.sequences)
     assert all(
-        len(q.conditions) == 4 and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
+        len(q.conditions) in (1, 4) and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
         for q in nightly.sequences
     )
+    # clear-only entries are the extra drives for the clear CI: 8 clear drives in all
+    assert all(q.conditions == ["clear"] for q in nightly.sequences if len(q.conditions) == 1)
+    assert sum("clear" in q.conditions for q in nightly.sequences) == 8
     assert nightly.meta.min_drive_m >= 100
     full = load_suite(ROOT / "suites" / "full.toml")
     assert len(full.sequences) >= 20 and full.meta.min_drive_m >= 500

@@ -328,7 +328,7 @@ def test_validation_picks_the_checkpoint_written_as_model(tmp_path):
 def test_scale_configs_load_and_stage_errors_name_the_file(tmp_path):
     from plvo_bench.harness.train import TrainConfigError, load_config
 
-    for name in ("cpu-scale", "gpu-scale"):
+    for name in ("cpu-scale", "gpu-scale", "cpu-session"):
         c = load_config(name)
         plan = stage_plan(train_config(c["train"]))
         assert [s["source"] for s in plan] == ["homography", "rendered"] and plan[0]["end"] < plan[1]["end"]
@@ -366,6 +366,28 @@ def test_train_suite_worlds_are_disjoint_from_the_eval_suites():
         suite = load_suite(ROOT / "suites" / f"{other}.toml")
         check_suites_disjoint(train, suite)  # raises on a shared seed
         assert not set(seeds) & {s.scenario.meta.seed for s in suite.sequences}
+
+
+def test_session_suite_reuses_the_training_and_validation_entries():
+    """suites/matchers.toml: the nine training worlds exactly as suites/nightly.toml renders them
+    for ORB-SLAM3's vocabulary, and suites/train.toml's first validation worlds (same cache
+    keys, so nothing renders twice), disjoint from the benchmark suites."""
+    from plvo_bench.dataset.cache import sequence_key
+    from plvo_bench.suites import training_sequences
+
+    session = load_suite(ROOT / "suites" / "matchers.toml")
+    nightly, train = load_suite(ROOT / "suites" / "nightly.toml"), load_suite(ROOT / "suites" / "train.toml")
+
+    def keys(seqs):
+        variant = "llvm_ad_rgb"
+        return {(s.scenario.meta.seed, c): sequence_key(s.scenario, c, variant) for s in seqs for c in s.conditions}
+
+    tr, va = keys(session.split("train")), keys(session.split("eval"))
+    assert len(tr) == 9 * 4 and len(va) == 3 * 4
+    assert tr == keys(training_sequences(nightly))
+    assert va.items() <= keys(train.split("eval")).items()
+    for other in (nightly, load_suite(ROOT / "suites" / "full.toml")):
+        check_suites_disjoint(session, other)
 
 
 def _tiny_suite(path: Path, train_seed: int = 11, val_seed: int = 12, val_split: str = "eval") -> Path:

@@ -7,14 +7,19 @@ run), so an engine may run a unit again after a worker died.
 
 Mitsuba/drjit start an LLVM thread pool that is not fork-safe, so local workers are
 *spawned*, never forked; every unit imports Mitsuba and sets the variant on the worker's
-main thread (Ray runs tasks on the worker process's main thread too).
+main thread (Ray runs tasks on the worker process's main thread too). A local worker dies
+with its driver (:func:`_die_with_driver`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
 import os
+import signal
+import sys
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -64,6 +69,31 @@ def unit_failure(label: str, e: BaseException) -> dict:
 
 # ----------------------------------------------------------------------------- local
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _watch_driver(driver_pid: int) -> None:
+    while True:
+        time.sleep(POLL_S)
+        if os.getppid() != driver_pid:
+            os._exit(1)
+
+
+def _die_with_driver(driver_pid: int) -> None:
+    """Worker initializer. A worker whose driver was killed would otherwise finish its unit
+    (minutes of rendering) with nobody to collect it, and a rerun's workers would render
+    the same frames beside it (seen: a killed `suite render` left a worker rendering for
+    14 minutes). On Linux the kernel sends SIGTERM when the driver dies (prctl); a watcher
+    thread covers other systems and a driver that died before the prctl took effect."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != driver_pid:
+        os._exit(1)
+    threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True, name="driver-watch").start()
+
 
 def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: Tick) -> list[dict]:
     """Process pool of spawned workers; a dead worker breaks the pool, so the units that
@@ -91,7 +121,12 @@ def _run_local(fn: Callable[[Any], dict], units: list, cfg: EngineConfig, tick: 
 
 def _local_round(fn, units, pending, records, cfg, ctx, tick) -> bool:
     broken = False
-    with ProcessPoolExecutor(max_workers=min(cfg.worker_count(), len(pending)), mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(cfg.worker_count(), len(pending)),
+        mp_context=ctx,
+        initializer=_die_with_driver,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures: dict[Future, int] = {pool.submit(fn, units[i]): i for i in pending}
         waiting = set(futures)
         while waiting:

@@ -1,4 +1,5 @@
-"""`plvo-bench nightly SUITE` and `plvo-bench baseline accept RECORD`: the regression gate.
+"""`plvo-bench nightly SUITE`, `plvo-bench baseline accept RECORD` and `plvo-bench baseline
+compare RECORD`: the regression gate.
 
 ``nightly`` renders what the dataset cache lacks (``suite render``), runs the suite's
 methods on every cached (drive, condition) as work units (stochastic peers ``repeats``
@@ -273,6 +274,7 @@ class NightlyResult:
     flags: list[dict]
     out: Path
     failed: bool
+    record_file: Path | None = None
 
 
 def nightly(
@@ -351,6 +353,30 @@ def accept_baseline(
     return p
 
 
+def compare_record(
+    record_path: str | Path,
+    *,
+    gate_path: str | Path = DEFAULT_GATE,
+    baseline: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    out: str | Path | None = None,
+) -> NightlyResult:
+    """Gate an existing record again: against another baseline or under changed rules (the
+    comparison is a pure function of record, baseline and rules, so nothing is rerun).
+    Writes flags.json and junit.xml into ``out`` when given, never over the record's own."""
+    gate = load_gate(gate_path)
+    record = read_record(record_path)
+    name = baseline or record["suite"]
+    base = load_baseline(name, baselines, record["suite"], explicit=True)
+    flags = compare_with_baseline(record, base, gate)
+    folder = Path(out) if out else Path(record_path).parent
+    if out:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "flags.json", flags)
+        write_text(folder / "junit.xml", junit_xml(record, flags))
+    return NightlyResult(record, flags, folder, gate_failed(flags))
+
+
 # ----------------------------------------------------------------------------- CLI
 
 
@@ -365,7 +391,7 @@ def _summary(res: NightlyResult) -> str:
         if f["mark"] in ("regressed", "improved", "new failure", "fixed")
     ]
     tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
-    lines.append(f"nightly {res.record['suite']}: {tally}; record {res.out / 'record.json'}")
+    lines.append(f"nightly {res.record['suite']}: {tally}; record {res.record_file or res.out / 'record.json'}")
     return "\n".join(lines)
 
 
@@ -389,6 +415,15 @@ def _cmd_nightly(args: argparse.Namespace) -> int:
         cfg=cfg,
         variant=args.variant,
     )
+    print(_summary(res))
+    return EXIT_REGRESSION if res.failed else 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    res = compare_record(
+        args.record, gate_path=args.gate, baseline=args.baseline, baselines=args.baselines, out=args.out
+    )
+    res.record_file = Path(args.record)
     print(_summary(res))
     return EXIT_REGRESSION if res.failed else 0
 
@@ -430,3 +465,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
     a.add_argument("--allow-overrides", action="store_true", help="accept a record made with --set")
     a.set_defaults(func=_cmd_accept)
+    c = bs.add_parser("compare", help="gate an existing record against a baseline (new rules, other baseline)")
+    c.add_argument("record", help="a record.json written by 'plvo-bench nightly'")
+    c.add_argument("--baseline", help="accepted baseline name (default: the record's suite name)")
+    c.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    c.add_argument("--gate", default=str(DEFAULT_GATE), help="gate rules (default: suites/gate.toml)")
+    c.add_argument("--out", help="write flags.json and junit.xml here (default: print only)")
+    c.set_defaults(func=_cmd_compare)

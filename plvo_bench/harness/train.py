@@ -43,6 +43,7 @@ BUILTIN_CONFIGS = {
     "cpu": CONFIG_DIR / "train_cpu.toml",
     "gpu": CONFIG_DIR / "train_gpu.toml",
     "cpu-scale": CONFIG_DIR / "train_cpu_scale.toml",
+    "cpu-session": CONFIG_DIR / "train_cpu_session.toml",
     "gpu-scale": CONFIG_DIR / "train_gpu_scale.toml",
 }
 # --net -> the package weights' file name. 'lines-lg' fine-tunes the pretrained LighterGlue
@@ -551,7 +552,8 @@ def register(subparsers) -> None:
         default="cpu",
         help="built-in 'cpu' (default, ~10-15 min per net on 2 cores), 'gpu', 'cpu-scale' "
         "(homography pre-training + 3D-GT fine-tune on suites/train.toml, ~1.5 h for both nets "
-        "on 2 cores, estimated), "
+        "on 2 cores, estimated), 'cpu-session' (the same on suites/matchers.toml: 9 training + 3 "
+        "validation worlds, 10,000 steps, about an hour), "
         "'gpu-scale', or a .toml/.json file",
     )
     p.add_argument("--data", nargs="+", metavar="DIR", help="training dataset roots (default: the config's data_dirs)")

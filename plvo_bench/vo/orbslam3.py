@@ -37,6 +37,7 @@ import numpy as np
 from ..conventions import StereoRig, invert
 from ..dataset.reader import Sequence
 from ..errors import PlvoError
+from .geometry import nearest_pose
 from .orb_vocab import vocab_info
 from .types import FrameRecord, VOResult
 
@@ -352,9 +353,13 @@ def _vocab_record(path: Path) -> dict:
 
 
 def _const_velocity(T: list[np.ndarray]) -> np.ndarray:
+    """The lost-frame prediction, kept a rigid motion: ORB-SLAM3's float32 poses are ~1e-7
+    off SO(3), and the chain ``T[-1] @ (T[-2]^-1 @ T[-1])`` multiplies that by ~2.4 per lost
+    frame (every fog drive of suites/nightly.toml crashed: 'SVD did not converge',
+    'Non-positive determinant' after ~30 lost frames), as in our VO (vo.geometry.nearest_pose)."""
     if len(T) < 2:
         return T[-1].copy()
-    return T[-1] @ (invert(T[-2]) @ T[-1])
+    return nearest_pose(T[-1] @ (invert(T[-2]) @ T[-1]))
 
 
 def assemble_result(
