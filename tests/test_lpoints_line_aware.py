@@ -170,3 +170,15 @@ def test_input_dim_conflicts_and_projection_is_trainable(tmp_path):
     assert back.lpoint_conf["side_offset_px"] == 4.0 and back.conf["input_dim"] == Din
     assert torch.equal(back.input_proj.weight, net.input_proj.weight)
     assert descriptor_dim(D, lpoints.DEFAULT_CONF) == D  # off by default: shipped weights unchanged
+
+
+def test_training_baselines_build_the_line_aware_architecture():
+    """The record's 'untrained' baseline is the trained network's architecture: with
+    line-aware L-points its input is wider than the dense map (a cpu-session run crashed at
+    its very end building it with the default L-point config)."""
+    from plvo_bench.harness.train import baselines
+
+    lp = {"side_offset_px": 2.0, "line_geometry": True}
+    model = {"descriptor_dim": 64, "input_dim": 64 * 3 + 3}
+    res = baselines("lines", model, [], lpoints=lp)
+    assert set(res) == {"untrained", "mnn"}

@@ -217,16 +217,19 @@ def net_predictions(model, pairs) -> list[np.ndarray]:
     return out
 
 
-def baselines(net: str, model_config: dict[str, Any], pairs, seed: int = 0) -> dict[str, dict[str, float]]:
+def baselines(
+    net: str, model_config: dict[str, Any], pairs, seed: int = 0, lpoints: dict[str, Any] | None = None
+) -> dict[str, dict[str, float]]:
     """Untrained network (same architecture, seeded init), mutual NN and, for points,
-    LighterGlue on the same pairs."""
+    LighterGlue on the same pairs. ``lpoints``: the lines network's L-point config, which
+    decides its input width (line-aware descriptors)."""
     import torch
 
     from ..learned.train import build_net
 
     gt = [p.matches0 for p in pairs]
     torch.manual_seed(seed)
-    untrained = build_net(net, {"model": model_config}).eval()
+    untrained = build_net(net, {"model": model_config, "lpoints": lpoints}).eval()
     res = {
         "untrained": match_metrics(net_predictions(untrained, pairs), gt),
         "mnn": match_metrics(mnn_predictions(pairs), gt),
@@ -412,7 +415,9 @@ def run_training(
         val_pairs=val_pairs,
     )
     t_train = time.perf_counter() - t1
-    rec["val_baselines"] = baselines(net, rec["model_config"], val_pairs, seed=rec["config"]["seed"])
+    rec["val_baselines"] = baselines(
+        net, rec["model_config"], val_pairs, seed=rec["config"]["seed"], lpoints=rec["config"].get("lpoints")
+    )
     rec.update(
         {
             "data_config": dcfg,
