@@ -6,7 +6,8 @@ and ``plvo-bench baseline accept``) in a subprocess, exactly as a user or CI run
 suite's cached data. The summary judges every finished run under the gate file as it is when the
 summary is written (``baseline compare``: the comparison is a pure function of record, baseline
 and rules), and keeps the marks each run got when it ran. Each finished step is recorded in
-``--state`` at once (atomically), so a killed check resumes at the step it was in; the summary goes to ``--json``. Usage::
+``--state`` at once (atomically), so a killed check resumes at the step it was in; the
+summary goes to ``--json``. Usage::
 
     python tests/gate_check.py --suite suites/tiny.toml --cache cache --json /tmp/gate_tiny.json
     python tests/gate_check.py --suite suites/nightly.toml --cache cache \\
