@@ -67,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wanted = f"/{args.condition}"
     seqs = [p for p in suite_sequences(args.suite, args.cache, "eval") if (entry_label(p) or "").endswith(wanted)]
+    if len(seqs) < 2:
+        raise SystemExit(f"{args.suite}: {len(seqs)} cached eval drives in condition {args.condition!r}; a CI needs 2+")
     work = Path(args.work) / Path(args.suite).stem / args.condition
     summary: dict = {"suite": args.suite, "condition": args.condition, "method": args.method, "set": args.set}
     for mode in args.modes:
