@@ -374,7 +374,7 @@ def compare_record(
         folder.mkdir(parents=True, exist_ok=True)
         write_json(folder / "flags.json", flags)
         write_text(folder / "junit.xml", junit_xml(record, flags))
-    return NightlyResult(record, flags, folder, gate_failed(flags))
+    return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path))
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -423,7 +423,6 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     res = compare_record(
         args.record, gate_path=args.gate, baseline=args.baseline, baselines=args.baselines, out=args.out
     )
-    res.record_file = Path(args.record)
     print(_summary(res))
     return EXIT_REGRESSION if res.failed else 0
 
