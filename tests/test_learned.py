@@ -290,6 +290,47 @@ def test_vote_gate_drops_inadmissible_votes_before_the_majority():
         vote_line_matches(li0, li1, m, 1, 3, np.ones((2, 3), bool))
 
 
+def _two_view_lpoints(n_lines: int, per_line: int, seed: int):
+    """L-points of ``n_lines`` random 3D segments seen by two pinhole cameras 1.5 m apart
+    (forward and sideways, slightly rotated): (xy0, xy1, line_index), row k of both the
+    projection of the same 3D point."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform([-6, -3, 8], [6, 3, 30], (n_lines, 3))
+    b = a + rng.normal(0, 2.0, (n_lines, 3))
+    t = np.linspace(0, 1, per_line)
+    X = (a[:, None] + t[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    c, s = np.cos(0.05), np.sin(0.05)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    T = np.array([0.4, 0.05, -1.4])
+
+    def proj(P):
+        q = P @ K.T
+        return q[:, :2] / q[:, 2:]
+
+    return proj(X), proj(X @ R.T + T), np.repeat(np.arange(n_lines), per_line)
+
+
+def test_vote_epipolar_filter_drops_matches_off_the_geometry():
+    """epipolar_px > 0: L-point matches that break the pair's epipolar geometry (here line 8's
+    L-points sent to line 9's) are dropped before voting, so the wrong line match goes;
+    the true ones stay. Off (the default), the vote keeps the wrong match."""
+    xy0, xy1, li = _two_view_lpoints(10, 6, seed=4)
+    idx = np.arange(len(li))
+    m = np.stack([idx[li < 8], idx[li < 8]], 1)  # lines 0-7: every L-point to itself
+    wrong = np.stack([idx[li == 8], idx[li == 9]], 1)  # line 8 of image 0 -> line 9 of image 1
+    m = np.concatenate([m, wrong])
+    plain = vote_line_matches(li, li, m, 10, 10)[0].tolist()
+    assert [8, 9] in plain and len(plain) == 9
+    gated = vote_line_matches(li, li, m, 10, 10, xy0=xy0, xy1=xy1, epipolar_px=1.0)[0].tolist()
+    assert gated == [[k, k] for k in range(8)]
+    # too few matches to fit a fundamental matrix: nothing is dropped
+    few = wrong
+    assert vote_line_matches(li, li, few, 10, 10, xy0=xy0, xy1=xy1, epipolar_px=1.0)[0].tolist() == [[8, 9]]
+    with pytest.raises(ConfigError, match="epipolar_px"):
+        vote_line_matches(li, li, m, 10, 10, epipolar_px=1.0)
+
+
 # ----------------------------------------------------------------------------- SOLD2 / NW
 
 

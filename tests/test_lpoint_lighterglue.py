@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,29 @@ def test_method2_lg_is_method2_with_only_the_line_matcher_swapped():
     diff = {k for k in a if a[k] != b[k]}
     assert diff <= {"name", "description"}, diff
     assert ("method2-lg", "LSD + L-points + LighterGlue + vote") in builtin_config().line_entries
+
+
+def test_vote_sweep_rows_build_with_their_settings():
+    """plvo_bench/learned/configs/leaderboard_vote_sweep.toml (the measured vote sweep): every
+    row loads, is a line-only row and builds its matcher with the vote keys it names, so a
+    misspelt or misplaced key (lpoint-gnn: vote_config, lpoint-lighterglue: vote) fails here."""
+    from pathlib import Path
+
+    import plvo_bench.learned as learned
+    from plvo_bench.vo.methods import load_config
+
+    path = Path(learned.__file__).parent / "configs" / "leaderboard_vote_sweep.toml"
+    cfg = load_config(path)
+    rows = [m for m in cfg.methods if m.startswith(("lg-", "gnn-"))]
+    assert len(rows) >= 15
+    seen = set()
+    for name in rows:
+        spec = cfg.methods[name]
+        assert spec.mode == "lines" and not spec.has_points
+        conf = dict(spec.conf.get("line_matcher", {}))
+        m = LINE_MATCHERS.create(str(spec.line_matcher), **conf)
+        vote = m.model.vote_conf if spec.line_matcher == "lpoint-gnn" else m.model.conf["vote"]
+        for k, v in {**conf.get("vote", {}), **conf.get("vote_config", {})}.items():
+            assert vote[k] == v, (name, k)
+        seen.add(json.dumps(vote, sort_keys=True))
+    assert len(seen) >= 12  # the rows are distinct settings, not copies

@@ -164,6 +164,11 @@ def test_overrides():
     assert config_for("sift/points", ["orb:point_feature.max_keypoints=5"]) is None
     with pytest.raises(PlvoError, match="SECTION.KEY"):
         parse_override("max_keypoints=5")
+    # a named method with flat settings (ORB-SLAM3) takes a bare key; all methods never do
+    assert parse_override("orbslam3:n_features=600") == ("orbslam3", ["n_features"], 600)
+    assert config_for("orbslam3/points", ["orbslam3:n_features=600"]) == {"n_features": 600}
+    with pytest.raises(PlvoError, match="SECTION.KEY"):
+        parse_override("*:n_features=600")
 
 
 def _bench_json(path: Path, slow: float, seed: int) -> Path:

@@ -72,13 +72,16 @@ EXIT_REGRESSION = 3
 
 def parse_override(text: str) -> tuple[str, list[str], object]:
     """``[METHOD:]SECTION.KEY=VALUE`` -> (method glob, key path, value); VALUE is a TOML value
-    (``500``, ``1.5``, ``true``, ``"x"``), a bare word is a string."""
+    (``500``, ``1.5``, ``true``, ``"x"``), a bare word is a string. ``METHOD:KEY=VALUE`` (one
+    key, a method named) sets a top-level key of a method whose settings are flat, as
+    ORB-SLAM3's are (``orbslam3:n_features=600``); the method's own check rejects a key it
+    does not have."""
     target, sep, value = text.partition("=")
     if not sep:
         raise PlvoError(f"--set {text!r}: expected [METHOD:]SECTION.KEY=VALUE, e.g. point_feature.max_keypoints=500")
     method, _, dotted = target.rpartition(":") if ":" in target else ("*", "", target)
     keys = [k for k in dotted.strip().split(".") if k]
-    if len(keys) < 2:
+    if len(keys) < (1 if method.strip() not in ("", "*") else 2):
         raise PlvoError(f"--set {text!r}: expected SECTION.KEY (e.g. point_feature.max_keypoints), got {dotted!r}")
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]

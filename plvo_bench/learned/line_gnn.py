@@ -72,7 +72,15 @@ class LineGNN(GlueMatcher):
                 f1.image_size,
             )
         m, v, r = line_vote.vote_line_matches(
-            q0.line_index, q1.line_index, pm, len(lines0), len(lines1), allowed, **self.vote_conf
+            q0.line_index,
+            q1.line_index,
+            pm,
+            len(lines0),
+            len(lines1),
+            allowed,
+            q0.keypoints,
+            q1.keypoints,
+            **self.vote_conf,
         )
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -17,11 +18,36 @@ DEFAULT_CONF: dict[str, Any] = {
     "majority": 0.5,  # votes(l_a, l_b) / matched L-points of l_a must exceed this
     "symmetric": False,  # also require the majority of l_b's matched L-points
     "assignment": "greedy",  # "greedy" (by votes, then ratio) or "hungarian" (max total votes)
+    # 0 = off; else a fundamental matrix is fitted (RANSAC, this threshold in px) to all L-point
+    # matches of the pair and the ones off it are dropped before voting. Why: the wrong line
+    # matches that survive a strict vote are confident ones (repetitive facades, parallel lines;
+    # min_support 4 cut recall 70 -> 23 % for +3 points of precision), which only geometry tells
+    # apart. Off by default: the shipped weights' records were measured without it.
+    "epipolar_px": 0.0,
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
     "min_support": (1, 1024),
     "majority": (0.0, 1.0),
+    "epipolar_px": (0.0, 100.0),
 }
+MIN_EPIPOLAR_MATCHES = 15  # fewer L-point matches: no fundamental matrix is fitted (nothing dropped)
+
+
+def epipolar_inliers(p0: np.ndarray, p1: np.ndarray, px: float, seed: int = 0) -> np.ndarray:
+    """(K,) bool: the matched positions p0[k] <-> p1[k] that lie within ``px`` of the epipolar
+    geometry of a fundamental matrix fitted to all of them (OpenCV RANSAC, seeded, so the
+    same pair always gives the same answer). Fewer than MIN_EPIPOLAR_MATCHES matches or a
+    degenerate fit: all kept, since there is no geometry to test them against."""
+    keep = np.ones(len(p0), bool)
+    if len(p0) < MIN_EPIPOLAR_MATCHES:
+        return keep
+    cv2.setRNGSeed(seed)
+    F, mask = cv2.findFundamentalMat(
+        np.asarray(p0, np.float64), np.asarray(p1, np.float64), cv2.FM_RANSAC, float(px), 0.999, 2000
+    )
+    if F is None or F.shape != (3, 3) or mask is None:
+        return keep
+    return mask.ravel().astype(bool)
 
 
 def vote_matrix(
@@ -42,14 +68,22 @@ def vote_line_matches(
     n_lines0: int,
     n_lines1: int,
     allowed: np.ndarray | None = None,
+    xy0: np.ndarray | None = None,
+    xy1: np.ndarray | None = None,
     **config: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-> (matches (K, 2) int64, votes (K,), ratio (K,)) sorted by line index in image 0.
 
     ``allowed`` (L0, L1) bool, optional: line pairs the geometry permits (e.g. the stereo
     epipolar gate). L-point matches between other pairs are dropped *before* voting, so
-    they neither win nor dilute the majority of a line's admissible votes."""
+    they neither win nor dilute the majority of a line's admissible votes. ``xy0`` / ``xy1``
+    (Q, 2): the L-points' pixel positions, needed when ``epipolar_px`` > 0."""
     c = merge_config("line_vote config", DEFAULT_CONF, config, ranges=CONF_RANGES)
+    if c["epipolar_px"] > 0:
+        if xy0 is None or xy1 is None:
+            raise ConfigError("line_vote config: key 'epipolar_px' > 0 needs the L-points' positions (xy0, xy1)")
+        m = np.asarray(lpoint_matches, dtype=np.int64).reshape(-1, 2)
+        lpoint_matches = m[epipolar_inliers(np.asarray(xy0)[m[:, 0]], np.asarray(xy1)[m[:, 1]], c["epipolar_px"])]
     votes = vote_matrix(line_index0, line_index1, lpoint_matches, n_lines0, n_lines1)
     if allowed is not None:
         allowed = np.asarray(allowed, bool)
