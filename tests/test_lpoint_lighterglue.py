@@ -110,7 +110,7 @@ def test_method2_lg_is_method2_with_only_the_line_matcher_swapped():
 def test_vote_sweep_rows_build_with_their_settings():
     """plvo_bench/learned/configs/leaderboard_vote_sweep.toml (the measured vote sweep): every
     row loads, is a line-only row and builds its matcher with the vote keys it names, so a
-    misspelt or misplaced key (lpoint-gnn: vote_config, lpoint-lighterglue: vote) fails here."""
+    misspelt or misplaced key fails here; both L-point matchers take the vote keys as 'vote'."""
     from pathlib import Path
 
     import plvo_bench.learned as learned
@@ -127,7 +127,7 @@ def test_vote_sweep_rows_build_with_their_settings():
         conf = dict(spec.conf.get("line_matcher", {}))
         m = LINE_MATCHERS.create(str(spec.line_matcher), **conf)
         vote = m.model.vote_conf if spec.line_matcher == "lpoint-gnn" else m.model.conf["vote"]
-        for k, v in {**conf.get("vote", {}), **conf.get("vote_config", {})}.items():
+        for k, v in conf.get("vote", {}).items():
             assert vote[k] == v, (name, k)
         seen.add(json.dumps(vote, sort_keys=True))
     assert len(seen) >= 12  # the rows are distinct settings, not copies

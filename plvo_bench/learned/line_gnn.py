@@ -105,20 +105,21 @@ def _with_input_dim(config: dict[str, Any] | None, lp: dict[str, Any]) -> dict[s
 
 def line_gnn(
     weights: str | None = SHIPPED,
-    lpoint_config: dict[str, Any] | None = None,
-    vote_config: dict[str, Any] | None = None,
+    lpoints: dict[str, Any] | None = None,
+    vote: dict[str, Any] | None = None,
     **config: Any,
 ) -> LineGNN:
     """Paper's L-point line matcher (GNN over L-points + voting) with the shipped weights by
     default (``weights=PATH``: a training run's ``model.pt``; ``None``: untrained). The
     L-point sampling config saved with the weights is used, so inference samples L-points
-    the way the training data did."""
+    the way the training data did; ``lpoints`` / ``vote`` override keys of it and of the
+    vote (the names 'lpoint-lighterglue' takes too)."""
     st = read_checkpoint(weights, "line_gnn")
     return load_weights(
         LineGNN(
             inference_config(st.get("model_config", {}), config),
-            {**st.get("lpoints", {}), **(lpoint_config or {})},
-            {**st.get("vote", {}), **(vote_config or {})},
+            {**st.get("lpoints", {}), **(lpoints or {})},
+            {**st.get("vote", {}), **(vote or {})},
         ),
         st,
     )
