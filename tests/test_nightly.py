@@ -127,6 +127,40 @@ def test_stochastic_median_and_speed_ratios():
     assert "fps_ratio" not in again[0]["metrics"] and "cpu_s_per_frame" in again[0]["metrics"]
 
 
+def _peer_record(reps: list[list[float]]) -> dict:
+    """A stochastic peer's record: per drive the ATE of each rerun, merged as nightly does."""
+    rs = [
+        {
+            "method": "p/points",
+            "condition": "clear",
+            "sequence": d,
+            "key": f"k{d}",
+            "ok": True,
+            "metrics": {"ate_rmse_m": v},
+        }
+        for d, vals in zip(DRIVES, reps)
+        for v in vals
+    ]
+    return {"suite": "s", "created": "2025-01-01T00:00:00Z", "machine": {"id": "m"}, "runs": merge_repeats(rs)}
+
+
+def test_stochastic_peer_ci_resamples_its_reruns():
+    """A stochastic peer's medians of 3 reruns differ by +16 % on every drive, but the reruns
+    of both sides overlap widely: resampling the drives alone would call that significant
+    (every drive's difference is the same), the nested CI over drives x reruns does not. A
+    shift well past the reruns' spread is still flagged."""
+    base = [[1.0, 1.4, 1.9]] * 6
+    noise = [[1.05, 1.62, 2.0]] * 6
+    flags = compare(_peer_record(noise), _peer_record(base), GATE)
+    f = next(f for f in flags if f["metric"] == "ate_rmse_m" and f["condition"] == "clear")
+    assert f["mark"] == "ok" and f["ci_over"] == "drives x reruns" and f["ci_low"] < 0 < f["ci_high"]
+    assert f["delta"] == pytest.approx(0.22)  # the medians' difference, as before
+    medians_only = compare(_record(ate=np.full(6, 1.62)), _record(ate=np.full(6, 1.4)), GATE)
+    assert _marks(medians_only, "ate_rmse_m") == ["regressed"]  # what the drives-only CI said
+    worse = compare(_peer_record([[3.0, 3.5, 4.1]] * 6), _peer_record(base), GATE)
+    assert _marks(worse, "ate_rmse_m") == ["regressed"]
+
+
 def test_junit_failures():
     rec = _record(ate=BASE_ATE * 1.5, failed=("d0",))
     flags = compare(rec, _record(), GATE)

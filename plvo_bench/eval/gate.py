@@ -22,6 +22,9 @@ Rules live in a TOML file (``suites/gate.toml``)::
 A change is flagged only when |mean difference| exceeds the threshold **and** the paired
 bootstrap CI of (record - baseline) over the drives both have (same dataset key) excludes 0:
 one noisy drive cannot raise an alarm, and a tiny-but-consistent change is not one either.
+For a stochastic method the record keeps every rerun, and the CI resamples the reruns inside
+each drive as well (``ci_over = "drives x reruns"`` in the flag): with the drives alone, the
+median of 3 ORB-SLAM3 reruns moved enough between unchanged nightlies to flag RPE once in 3.
 Marks: ``regressed`` / ``improved`` / ``ok`` per metric; ``new failure`` / ``fixed`` for
 runs that fail (an error or no finite ATE) on a drive where the other side did not;
 ``not comparable`` where the baseline lacks the metric or the drives, or the machine differs
@@ -40,7 +43,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..scenario import from_table, read_toml
 from ..vo.methods import is_stochastic
-from .stats import paired_bootstrap
+from .stats import paired_bootstrap, paired_bootstrap_nested
 
 ALL_CONDITIONS = "all"  # the pooled comparison over every (condition, drive) pair
 DIRECTIONS = ("lower", "higher")
@@ -151,6 +154,8 @@ class Cell:
     values: dict[str, dict[str, float]] = field(default_factory=dict)  # drive -> metric -> value
     keys: dict[str, str] = field(default_factory=dict)  # drive -> dataset key
     failed: set[str] = field(default_factory=set)
+    # drive -> metric -> the finite values of its reruns (stochastic peers; values holds the median)
+    repeats: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
 
 def cells(record: dict) -> dict[tuple[str, str], Cell]:
@@ -164,6 +169,18 @@ def cells(record: dict) -> dict[tuple[str, str], Cell]:
                 c.failed.add(drive)
             else:
                 c.values[drive] = {k: v for k, v in (r.get("metrics") or {}).items() if _finite(v)}
+                if r.get("repeat_metrics"):
+                    c.repeats[drive] = _repeat_values(r["repeat_metrics"])
+    return out
+
+
+def _repeat_values(repeat_metrics: list) -> dict[str, list[float]]:
+    """metric -> the finite values of the reruns that have it (a failed rerun has none)."""
+    out: dict[str, list[float]] = {}
+    for m in repeat_metrics:
+        for k, v in (m or {}).items():
+            if _finite(v):
+                out.setdefault(k, []).append(float(v))
     return out
 
 
@@ -235,11 +252,31 @@ def _status_flags(method: str, cond: str, cur: Cell, base: Cell, drives: list[st
     ]
 
 
-def judge(rule: MetricRule, base: np.ndarray, cur: np.ndarray, meta: GateMeta, seed: int = 0):
-    """(mark, baseline mean, mean, CI of the mean difference) of paired per-drive values."""
-    ci = paired_bootstrap(cur, base, level=meta.level, n_boot=meta.n_boot, seed=seed)
+def judge(
+    rule: MetricRule,
+    base: np.ndarray,
+    cur: np.ndarray,
+    meta: GateMeta,
+    seed: int = 0,
+    reruns: tuple[list, list] | None = None,
+):
+    """(mark, baseline mean, mean, CI of the mean difference) of paired per-drive values.
+    ``reruns`` (current, baseline): per drive the values of a stochastic method's reruns,
+    whose medians ``cur`` / ``base`` are; the CI then resamples them too (nested bootstrap)."""
+    if reruns is not None:
+        ci = paired_bootstrap_nested(reruns[0], reruns[1], level=meta.level, n_boot=meta.n_boot, seed=seed)
+    else:
+        ci = paired_bootstrap(cur, base, level=meta.level, n_boot=meta.n_boot, seed=seed)
     b, v = float(base.mean()), float(cur.mean())
     return decide(rule, b, v, ci.lo, ci.hi), b, v, ci
+
+
+def _reruns(cur: Cell, base: Cell, drives: list[str], metric: str) -> tuple[list, list] | None:
+    """Both sides' rerun values per drive when every drive has several on both sides, else
+    None (a deterministic method, or a baseline recorded before reruns were kept)."""
+    c = [cur.repeats.get(d, {}).get(metric, []) for d in drives]
+    b = [base.repeats.get(d, {}).get(metric, []) for d in drives]
+    return (c, b) if all(len(x) > 1 for x in c + b) else None
 
 
 def decide(rule: MetricRule, base: float, value: float, ci_lo: float, ci_hi: float) -> str:
@@ -277,8 +314,10 @@ def _metric_flag(
         )
     b = np.array([base.values[d][metric] for d in paired])
     c = np.array([cur.values[d][metric] for d in paired])
-    mark, bm, cm, ci = judge(rule, b, c, gate.meta)
-    return _flag(method, cond, metric, mark, bm, cm, ci, drives=len(paired))
+    reruns = _reruns(cur, base, paired, metric)
+    mark, bm, cm, ci = judge(rule, b, c, gate.meta, reruns=reruns)
+    extra = {"ci_over": "drives x reruns"} if reruns is not None else {}
+    return _flag(method, cond, metric, mark, bm, cm, ci, drives=len(paired), **extra)
 
 
 def _cell_flags(gate: Gate, method: str, cond: str, cur: Cell, base: Cell | None, same_machine: bool) -> list[dict]:
