@@ -71,17 +71,7 @@ class LineGNN(GlueMatcher):
                 q1.descriptors,
                 f1.image_size,
             )
-        m, v, r = line_vote.vote_line_matches(
-            q0.line_index,
-            q1.line_index,
-            pm,
-            len(lines0),
-            len(lines1),
-            allowed,
-            q0.keypoints,
-            q1.keypoints,
-            **self.vote_conf,
-        )
+        m, v, r = line_vote.vote_lpoints(q0, q1, pm, len(lines0), len(lines1), allowed, **self.vote_conf)
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 
 

@@ -4,7 +4,7 @@ l_a's matched L-points are matched to L-points on l_b; resolved one-to-one.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -12,6 +12,9 @@ from scipy.optimize import linear_sum_assignment
 
 from ..errors import ConfigError
 from ..registry import merge_config
+
+if TYPE_CHECKING:  # lpoints imports the dense-feature layer; the vote itself is numpy only
+    from .lpoints import LPoints
 
 DEFAULT_CONF: dict[str, Any] = {
     "min_support": 2,  # at least this many L-point matches between the two lines
@@ -118,3 +121,13 @@ def vote_line_matches(
     o = np.argsort(ii, kind="stable")
     ii, jj = ii[o], jj[o]
     return np.stack([ii, jj], 1).astype(np.int64).reshape(-1, 2), votes[ii, jj], ratio0[ii, jj]
+
+
+def vote_lpoints(
+    q0: LPoints, q1: LPoints, lpoint_matches: np.ndarray, n_lines0: int, n_lines1: int, allowed=None, **config: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`vote_line_matches` for two images' :class:`~.lpoints.LPoints` (their line
+    indices and positions): the one call both L-point matchers make."""
+    return vote_line_matches(
+        q0.line_index, q1.line_index, lpoint_matches, n_lines0, n_lines1, allowed, q0.keypoints, q1.keypoints, **config
+    )

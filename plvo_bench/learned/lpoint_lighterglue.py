@@ -85,17 +85,7 @@ class LPointLighterGlue:
         q0, q1 = self.lpoints(lines0, f0), self.lpoints(lines1, f1)
         # LighterGlue's wrapper empties itself on zero points; L-points are just its keypoints
         pm, ps = self.glue.match_features(_as_keypoints(q0, f0), _as_keypoints(q1, f1))
-        m, v, r = line_vote.vote_line_matches(
-            q0.line_index,
-            q1.line_index,
-            pm,
-            len(lines0),
-            len(lines1),
-            allowed,
-            q0.keypoints,
-            q1.keypoints,
-            **self.conf["vote"],
-        )
+        m, v, r = line_vote.vote_lpoints(q0, q1, pm, len(lines0), len(lines1), allowed, **self.conf["vote"])
         return LineMatchResult(m, v, r, q0, q1, pm, ps)
 
     @property
