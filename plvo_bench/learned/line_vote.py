@@ -22,10 +22,11 @@ DEFAULT_CONF: dict[str, Any] = {
     "symmetric": False,  # also require the majority of l_b's matched L-points
     "assignment": "greedy",  # "greedy" (by votes, then ratio) or "hungarian" (max total votes)
     # 0 = off; else a fundamental matrix is fitted (RANSAC, this threshold in px) to all L-point
-    # matches of the pair and the ones off it are dropped before voting. Why: the wrong line
-    # matches that survive a strict vote are confident ones (repetitive facades, parallel lines;
-    # min_support 4 cut recall 70 -> 23 % for +3 points of precision), which only geometry tells
-    # apart. Off by default: the shipped weights' records were measured without it.
+    # matches of the pair and the ones off it are dropped before voting. Tried because the wrong
+    # line matches that survive a strict vote are confident ones (min_support 4 cut recall 70 ->
+    # 23 % for +3 points of precision). Measured (results/vote_sweep_val): it does not pay either,
+    # since L-points of one line match along the line, not point to point (1 px: a third of the
+    # recall for ~1 point of precision). Off by default.
     "epipolar_px": 0.0,
 }
 CONF_RANGES: dict[str, tuple[float, float]] = {
