@@ -5,6 +5,7 @@ Not collected by ``pytest tests``; run them with
 and pass the JSON to ``plvo-bench nightly --benchmarks`` (speed as ratios to the reference
 method's VO benchmark of the same file).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,7 +18,7 @@ TINY = ROOT / "scenarios" / "tiny.toml"
 
 @pytest.fixture(scope="session")
 def tiny_sequence(tmp_path_factory) -> Path:
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     root = tmp_path_factory.mktemp("bench_tiny")
     render_scenario(TINY, root, frames=3, conditions=["clear"], progress=False, cache_dir=root / ".cache")

@@ -4,12 +4,12 @@
 every median by the VO median of its reference method (suites/gate.toml ``reference``) from
 the same JSON, so only ratios measured on the same machine in the same session are compared.
 """
+
 from __future__ import annotations
 
 import itertools
 
 import pytest
-
 from conftest import TINY
 
 VO_METHODS = [("orb+lsd-lbd", "points"), ("orb+lsd-lbd", "both"), ("orb+lsd-lbd", "lines"), ("sift", "points")]
@@ -18,7 +18,7 @@ VO_METHODS = [("orb+lsd-lbd", "points"), ("orb+lsd-lbd", "both"), ("orb+lsd-lbd"
 def test_render_frame(benchmark, tmp_path):
     """Two 96x72 stereo frames (the fewest a drive has) of the tiny world, clear: scene build,
     render, sensor model, GT."""
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     count = itertools.count()
 
@@ -35,7 +35,7 @@ def test_render_frame(benchmark, tmp_path):
 @pytest.mark.parametrize("method,mode", VO_METHODS, ids=[f"{m}/{d}" for m, d in VO_METHODS])
 def test_vo(benchmark, tiny_sequence, method, mode):
     """The whole stereo VO over the 3 tiny frames (features, stereo, matching, pose)."""
-    from plvo_bench.harness.run import open_sequence
+    from plvo_bench.dataset.reader import open_sequence
     from plvo_bench.vo import run_vo
 
     seq = open_sequence(tiny_sequence)
@@ -58,7 +58,7 @@ def _features(seq, kind: str):
 @pytest.mark.parametrize("kind,name", [("points", "mnn"), ("lines", "lbd-nn")], ids=["orb-mnn", "lsd-lbd-nn"])
 def test_matcher(benchmark, tiny_sequence, kind, name):
     """Matching frame 0 against frame 1 (detections made once, outside the timing)."""
-    from plvo_bench.harness.run import open_sequence
+    from plvo_bench.dataset.reader import open_sequence
     from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS
 
     a, b = _features(open_sequence(tiny_sequence), kind)

@@ -15,10 +15,10 @@ import sys
 from pathlib import Path
 
 from .errors import PlvoError
-from .harness.preview import check_image_path, default_out
-from .harness.run import DEFAULT_OUT
 from .paths import check_sequence_dirs, check_writable_dir, check_writable_file
+from .runs.runner import DEFAULT_OUT
 from .scenario import load_scenario
+from .viz.preview import check_image_path, default_out
 
 # Order is the order shown by --help.
 COMMAND_MODULES = (

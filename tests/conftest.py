@@ -13,7 +13,7 @@ TINY = ROOT / "scenarios" / "tiny.toml"
 @pytest.fixture(scope="session")
 def tiny_root(tmp_path_factory) -> Path:
     """Dataset root holding scenarios/tiny.toml rendered (3 frames, every condition)."""
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     root = tmp_path_factory.mktemp("tiny_render")
     render_scenario(TINY, root, frames=3, progress=False, cache_dir=root / ".cache")

@@ -9,8 +9,8 @@ import json
 import pytest
 from helpers.stereo_world import make_sequence
 
+from plvo_bench.bench import vo as bench_vo
 from plvo_bench.errors import PlvoError
-from plvo_bench.harness import bench_vo
 
 
 @pytest.fixture(scope="module")
@@ -49,16 +49,23 @@ def test_vo_bench_errors(tmp_path):
         bench_vo.bench_vo(make_sequence(2, width=96, height=72), ["nope"], out_json=tmp_path / "x.json")
     with pytest.raises(PlvoError, match="at least 2 frames"):
         bench_vo.bench_vo(make_sequence(2, width=96, height=72), ["orb"], frames=1, out_json=tmp_path / "x.json")
-    with pytest.raises(PlvoError, match="--sequence is required"):
-        bench_vo.run_cli(argparse.Namespace(what="vo", sequence=None, methods=None, frames=None, json=None))
     assert not (tmp_path / "x.json").exists()
 
 
-def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch, capsys):
+def test_vo_bench_cli_needs_a_sequence():
+    from plvo_bench.harness import bench_vo as bench_vo_cli
+
+    with pytest.raises(PlvoError, match="--sequence is required"):
+        bench_vo_cli.run_cli(argparse.Namespace(what="vo", sequence=None, methods=None, frames=None, json=None))
+
+
+def test_matcher_bench_cli_is_delegated_or_a_clear_error(monkeypatch, capsys):
+    from plvo_bench.harness import bench_vo as bench_vo_cli
+
     args = argparse.Namespace(what="matcher", sequence=None, methods=None, frames=None, json=None)
     if importlib.util.find_spec("plvo_bench.learned.bench") is None:
         with pytest.raises(PlvoError, match="plvo_bench.learned.bench"):
-            bench_vo.run_cli(args)
+            bench_vo_cli.run_cli(args)
     else:
         from plvo_bench.learned import bench as lb
 
@@ -76,7 +83,7 @@ def test_matcher_bench_is_delegated_or_a_clear_error(monkeypatch, capsys):
             "lines": {"lines": [40, 41], "lpoint_gnn_vote_s": 0.05, "sold2_nw_s": 0.04},
         }
         monkeypatch.setattr(lb, "bench_matchers", lambda seq, out_json=None: seen.append((seq, out_json)) or result)
-        assert bench_vo.run_cli(args) == 0 and seen == [(None, None)]
+        assert bench_vo_cli.run_cli(args) == 0 and seen == [(None, None)]
         # the library returns the result; the CLI prints it
         assert capsys.readouterr().out == lb.table(result) + "\n"
         assert "point-gnn    20.0 ms" in lb.table(result) and "sold2-nw 40.0 ms" in lb.table(result)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from helpers.render_world import make_test_world, texture_provider, view_pose
 
+from plvo_bench.bench.noise import koschmieder_check
 from plvo_bench.conventions import Intrinsics, StereoRig
 from plvo_bench.eval import image_quality as iq
-from plvo_bench.harness.bench_noise import koschmieder_check
 from plvo_bench.render import ConditionRenderer, GeometryRenderer, RenderError, apply_camera_model, select_variant
 from plvo_bench.render.camera_model import exposed, luminance, meter, sensor, tone_float
 from plvo_bench.render.denoise import denoise
@@ -201,7 +201,7 @@ def test_image_quality_metrics_recover_known_values():
 
 def test_a_frame_without_signal_is_an_error_naming_the_likely_keys():
     from plvo_bench.errors import ScenarioError
-    from plvo_bench.harness.render_job import _check_frame
+    from plvo_bench.jobs.render import _check_frame
     from plvo_bench.scenario import load_scenario
 
     sc = load_scenario("scenarios/tiny.toml")
@@ -217,7 +217,7 @@ def test_a_frame_without_signal_is_an_error_naming_the_likely_keys():
 
 def test_resume_refuses_a_sequence_rendered_from_other_settings(tmp_path):
     from plvo_bench.errors import ScenarioError
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     text = open("scenarios/tiny.toml").read().replace("frames = 4", "frames = 2")
     a = tmp_path / "a.toml"
@@ -253,8 +253,8 @@ def test_scalar_fallback_integrator_gets_colour_denoising():
     ],
 )
 def test_bench_noise_rejects_bad_arguments_before_rendering(kw, key, tmp_path):
+    from plvo_bench.bench.noise import bench_noise
     from plvo_bench.errors import ScenarioError
-    from plvo_bench.harness.bench_noise import bench_noise
 
     with pytest.raises(ScenarioError, match=key):
         bench_noise("scenarios/tiny.toml", sweep=None, out_json=tmp_path / "n.json", progress=False, **kw)

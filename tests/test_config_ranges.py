@@ -7,7 +7,7 @@ import math
 import pytest
 
 from plvo_bench.errors import ConfigError
-from plvo_bench.harness.train import TrainConfigError, load_config
+from plvo_bench.jobs.train_matcher import TrainConfigError, load_config
 from plvo_bench.learned import data as learned_data
 from plvo_bench.learned import homography_data as learned_homography
 from plvo_bench.learned import train as learned_train

@@ -15,9 +15,9 @@ import pytest
 from chromium_cdp import Browser, chromium_binary, dump_dom
 
 from plvo_bench.eval.history import add_record, open_history
-from plvo_bench.harness import leaderboard as lb
 from plvo_bench.html import HtmlError, write_leaderboard_page
 from plvo_bench.html import dashboard as dash
+from plvo_bench.jobs import leaderboard as lb
 from plvo_bench.vo.methods import MethodSpec
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ from plvo_bench.eval.frames import frame_match_stats, frame_stereo_lines, ref_in
 from plvo_bench.eval.run_eval import evaluate_records
 from plvo_bench.gt.lines2d import Lines2D
 from plvo_bench.gt.visibility import VISIBLE_CONTRAST
-from plvo_bench.harness import run as hr
+from plvo_bench.runs import runner as hr
 from plvo_bench.vo.records import load_record, save_record
 from plvo_bench.vo.types import FrameRecord, VOResult
 
@@ -547,7 +547,7 @@ def test_stereo_lines_in_metrics_frames_csv_and_records(tmp_path, monkeypatch):
 
 
 def test_external_peer_dispatch(tmp_path, monkeypatch):
-    from plvo_bench.harness import orbslam
+    from plvo_bench.vo import orbslam3_runner as orbslam
 
     seq = FakeSequence(3)
     monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
@@ -563,7 +563,13 @@ def test_external_peer_dispatch(tmp_path, monkeypatch):
     rd = hr.run_method("orbslam3", tmp_path / "seq_clear", out=tmp_path / "run", progress=False)
     assert calls == [("orbslam3", "both", "none")]
     assert json.loads((rd / "metrics.json").read_text())["method"] == "orbslam3"
-    text = hr._methods_text()
+
+
+def test_methods_command_lists_the_peer_cli(capsys):
+    from plvo_bench.cli import main
+
+    assert main(["methods"]) == 0
+    text = capsys.readouterr().out
     line = next(ln for ln in text.splitlines() if ln.startswith("orbslam3 "))
     assert "GPL-3.0" in line and "subprocess" in line and "orb-vocab" in line and "NOT the stock" in line
     assert "orb+lsd-lbd" in text

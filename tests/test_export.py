@@ -31,7 +31,7 @@ SIZE = (128, 160)  # (H, W): non-uniform scaling of the 72x96 render, sides mult
 @pytest.fixture(scope="module")
 def second_world(tmp_path_factory) -> Path:
     """scenarios/tiny.toml with another seed (a second world), clear + fog, 3 frames."""
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     root = tmp_path_factory.mktemp("world12")
     text = (ROOT / "scenarios" / "tiny.toml").read_text()

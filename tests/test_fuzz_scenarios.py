@@ -1,6 +1,6 @@
 """Property: any scenario file either loads or raises a PlvoError (one line); an accepted
 one builds its world and drive or raises a PlvoError, in bounded time. The generator is
-the one tests/fuzz_cli.py uses at scale (see results/fuzz.json)."""
+the one tools/fuzz_cli.py uses at scale (see results/fuzz.json)."""
 
 from __future__ import annotations
 
@@ -87,7 +87,7 @@ def test_typed_values_of_any_size_load_or_raise_plvo_error(data):
 @settings(FUZZ, max_examples=16)
 @given(st.randoms(use_true_random=False))
 def test_accepted_scenarios_build_world_and_drive(rng):
-    from plvo_bench.harness.render_job import prepare
+    from plvo_bench.jobs.render import prepare
 
     sc = _load(to_toml(structured_scenario(rng, tiny=True)).encode("utf-8", "surrogatepass"))
     if sc is None:

@@ -17,7 +17,7 @@ from plvo_bench import cli, paths
 from plvo_bench.dataset.reader import VERIFY_CACHE, Sequence, verify_sequence
 from plvo_bench.errors import DatasetError, PlvoError, ScenarioError
 from plvo_bench.fingerprint import fingerprint
-from plvo_bench.harness import run as hr
+from plvo_bench.runs import runner as hr
 from plvo_bench.scenario import load_scenario
 from plvo_bench.vo.records import save_record
 from plvo_bench.vo.types import FrameRecord, VOResult
@@ -189,7 +189,9 @@ def test_os_error_inside_a_command_is_one_line(monkeypatch, capsys):
     def boom():
         raise PermissionError(13, "Permission denied", "/root/out/x.json")
 
-    monkeypatch.setattr(hr, "_methods_text", boom)
+    from plvo_bench.harness import run as run_cli
+
+    monkeypatch.setattr(run_cli, "_methods_text", boom)
     assert cli.main(["methods"]) == 2
     assert capsys.readouterr().err.strip() == "plvo-bench methods: error: /root/out/x.json: Permission denied"
 
@@ -366,7 +368,7 @@ def test_resume_refuses_another_configuration_unless_forced(seq_dir, tmp_path):
 
 
 def test_main_job_suite_refuses_a_stale_run(seq_dir, tmp_path, monkeypatch):
-    from plvo_bench.harness import main_job as mj
+    from plvo_bench.jobs import main as mj
 
     root = seq_dir.parent
     rd = mj._run_dir(root, "clear", "m", "both", "none")

@@ -44,8 +44,17 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("learned", "plugins"),
     ("vo",),
     ("eval",),
-    # HTML pages and suite files are used by the commands only
-    ("harness", "html", "suites"),
+    # the suite file and its cache plan are data (like a scenario): the jobs read them
+    ("suites", "suites.spec", "suites.cache"),
+    # application layer: pictures and pages, run folders, jobs, suite runs and the nightly
+    # gate, benchmarks, the public API; then argparse only (harness) and the entry point
+    ("html", "viz"),
+    ("runs",),
+    ("jobs",),
+    ("suites.units", "suites.engines", "suites.report", "suites.nightly"),
+    ("bench",),
+    ("api",),
+    ("harness",),
     ("cli",),
 )
 
@@ -329,3 +338,60 @@ def test_cli_parser_imports_no_heavy_module():
     """``plvo-bench --help`` builds every command's parser: it must stay fast to start."""
     loaded = _loaded_after(f"from {PKG}.cli import build_parser\nbuild_parser()")
     assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
+
+
+# ----------------------------------------------------------------------------- the CLI layer
+
+HARNESS = f"{PKG}.harness"
+HARNESS_MAX_LINES = 1500  # argparse, one library call and printing per command; nothing else
+
+
+def test_only_the_cli_imports_harness():
+    """harness/ is argparse only: the library (every layer, the API included) never needs it."""
+    bad = [
+        e
+        for e in edges()
+        if (e.dst == HARNESS or e.dst.startswith(HARNESS + "."))
+        and not (e.src == f"{PKG}.cli" or e.src == HARNESS or e.src.startswith(HARNESS + "."))
+    ]
+    assert not bad, "\n" + "\n".join(map(str, bad))
+
+
+def test_harness_stays_thin():
+    lines = sum(len(p.read_text().splitlines()) for p in (SRC / "harness").glob("*.py"))
+    assert lines <= HARNESS_MAX_LINES, f"plvo_bench/harness/ has {lines} lines (at most {HARNESS_MAX_LINES})"
+
+
+_CLI_TEST = ("cli", "register", "parser", "help", "command")
+
+
+def _harness_imports_in(path: Path) -> list[tuple[int, str]]:
+    """(line, enclosing test function or '<module>') of each import of plvo_bench.harness."""
+    found: list[tuple[int, str]] = []
+
+    def visit(node: ast.AST, func: str) -> None:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            func = node.name
+        names: list[str] = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        if any(n == HARNESS or n.startswith(HARNESS + ".") for n in names):
+            found.append((node.lineno, func))
+        for ch in ast.iter_child_nodes(node):
+            visit(ch, func)
+
+    visit(ast.parse(path.read_text()), "<module>")
+    return found
+
+
+def test_only_cli_tests_import_harness():
+    """Tests call the library; a test of the argparse layer itself says so in its name."""
+    bad = []
+    for folder in ("tests", "benchmarks", "tools"):
+        for p in sorted((ROOT / folder).rglob("*.py")):
+            for line, func in _harness_imports_in(p):
+                if not any(w in func for w in _CLI_TEST):
+                    bad.append(f"{p.relative_to(ROOT)}:{line} in {func}")
+    assert not bad, "\nimports of plvo_bench.harness outside CLI tests:\n" + "\n".join(bad)

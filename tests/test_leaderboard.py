@@ -11,7 +11,7 @@ import pytest
 from plvo_bench.errors import PlvoError
 from plvo_bench.eval import line_errors as le
 from plvo_bench.eval.leaderboard import pair_indices, ratio_ci
-from plvo_bench.harness import leaderboard as lb
+from plvo_bench.jobs import leaderboard as lb
 from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS, LineNN, MutualNN
 from plvo_bench.matching.types import Matches
 from plvo_bench.scenario import CONDITION_KINDS
@@ -192,7 +192,7 @@ def test_cli_errors_and_main_job_entries(tmp_path, capsys):
 
 
 def test_main_job_records_a_failing_leaderboard(tmp_path, monkeypatch):
-    from plvo_bench.harness import main_job as mj
+    from plvo_bench.jobs import main as mj
 
     def boom(*a, **k):
         raise RuntimeError("simulated leaderboard bug")
@@ -287,7 +287,7 @@ def test_column_names_never_merge_two_sequences(tmp_path):
     """Sequences of the dataset cache all sit in <key>/seq/<condition>: their columns take
     the cache entry's name/condition, and no two sequences ever share a column (their
     scores would overwrite each other)."""
-    from plvo_bench.harness.leaderboard import _sequence_names
+    from plvo_bench.jobs.leaderboard import _sequence_names
 
     def entry(key: str, label: str | None, cond: str):
         d = tmp_path / key / "seq" / cond

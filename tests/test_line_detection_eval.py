@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from helpers.drawn_lines import rect_edges, write_drawn_sequence
 
+from plvo_bench.bench.line_detect import bench_line_detect, parse_sets
 from plvo_bench.cli import main
 from plvo_bench.dataset.reader import Sequence
 from plvo_bench.eval.line_detection import (
@@ -20,7 +21,6 @@ from plvo_bench.eval.line_detection import (
     evaluate_detectors,
     score_image,
 )
-from plvo_bench.harness.bench_line_detect import bench_line_detect, parse_sets
 
 GT = np.concatenate([rect_edges(10, 10, 110, 70), [[150.0, 20.0, 150.0, 28.0]]])  # 4 long edges + one 8 px
 

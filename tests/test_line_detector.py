@@ -18,7 +18,7 @@ from plvo_bench.cli import main
 from plvo_bench.errors import ConfigError, PlvoError
 from plvo_bench.eval.line_detection import score_image
 from plvo_bench.features import LINE_DETECTORS
-from plvo_bench.harness.train_detector import detection_score, load_config
+from plvo_bench.jobs.train_detector import detection_score, load_config
 from plvo_bench.learned import detector_data, line_detector, line_extraction, train_detector
 from plvo_bench.learned.detector_data import DUSTBIN, DetectorData, frame_labels, heatmap_labels, junction_labels
 from plvo_bench.learned.line_detector import HeatmapLineNet, Sold2Lite, predict_maps

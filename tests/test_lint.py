@@ -30,14 +30,16 @@ def _require(module: str) -> None:
 
 def test_ruff_lint_is_clean():
     _require("ruff")
-    r = _run("ruff", "check", "--no-cache", "plvo_bench", "tests")
+    r = _run("ruff", "check", "--no-cache", "plvo_bench", "tests", "tools", "benchmarks")
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
 
 
 def test_ruff_format_is_applied():
     _require("ruff")
-    r = _run("ruff", "format", "--no-cache", "--check", "plvo_bench", "tests")
-    assert r.returncode == 0, "run 'ruff format plvo_bench tests':\n" + r.stdout[-4000:] + r.stderr[-2000:]
+    r = _run("ruff", "format", "--no-cache", "--check", "plvo_bench", "tests", "tools", "benchmarks")
+    assert r.returncode == 0, (
+        "run 'ruff format plvo_bench tests tools benchmarks':\n" + r.stdout[-4000:] + r.stderr[-2000:]
+    )
 
 
 def test_mypy_is_clean_on_the_core_modules():

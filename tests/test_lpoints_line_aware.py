@@ -176,7 +176,7 @@ def test_training_baselines_build_the_line_aware_architecture():
     """The record's 'untrained' baseline is the trained network's architecture: with
     line-aware L-points its input is wider than the dense map (a cpu-session run crashed at
     its very end building it with the default L-point config)."""
-    from plvo_bench.harness.train import baselines
+    from plvo_bench.jobs.train_matcher import baselines
 
     lp = {"side_offset_px": 2.0, "line_geometry": True}
     model = {"descriptor_dim": 64, "input_dim": 64 * 3 + 3}

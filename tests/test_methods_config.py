@@ -18,11 +18,11 @@ import pytest
 from plvo_bench.cli import main
 from plvo_bench.errors import PlvoError
 from plvo_bench.eval.report import peer_notes
-from plvo_bench.harness import main_job as mj
-from plvo_bench.harness import orbslam
-from plvo_bench.harness.leaderboard import entries_for_methods
-from plvo_bench.harness.run import external_runner
+from plvo_bench.jobs import main as mj
+from plvo_bench.jobs.leaderboard import entries_for_methods
+from plvo_bench.runs.runner import external_runner
 from plvo_bench.vo import methods as vm
+from plvo_bench.vo import orbslam3_runner as orbslam
 from plvo_bench.vo.methods import MethodError, find_method, load_config, parse_set, use_config
 
 EXAMPLE = Path(__file__).resolve().parent / "example_matcher"
@@ -318,7 +318,7 @@ def test_a_second_peer_entry_reuses_the_runner_with_its_conf(monkeypatch):
     cfg = load_config(
         None,
         [
-            'methods.orbslam3-2k.runner="plvo_bench.harness.orbslam:orbslam3_runner"',
+            'methods.orbslam3-2k.runner="plvo_bench.vo.orbslam3_runner:orbslam3_runner"',
             'methods.orbslam3-2k.masks=["none"]',
             'methods.orbslam3-2k.mode="points"',
             "methods.orbslam3-2k.conf.n_features=2000",

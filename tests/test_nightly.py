@@ -16,7 +16,7 @@ from plvo_bench.eval.gate import compare, gate_failed, load_gate
 from plvo_bench.eval.history import metric_series, open_history
 from plvo_bench.eval.junit import junit_xml
 from plvo_bench.eval.record import add_speed_ratios, merge_repeats
-from plvo_bench.harness.nightly import config_for, parse_override
+from plvo_bench.suites.nightly import config_for, parse_override
 
 ROOT = Path(__file__).resolve().parents[1]
 GATE = load_gate(ROOT / "suites" / "gate.toml")

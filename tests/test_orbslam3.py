@@ -236,7 +236,7 @@ def _short(drive, n):
 
 def test_method_trains_vocab_and_tracks(drive, tmp_path):
     pytest.importorskip("pyorbslam3")
-    from plvo_bench.harness.orbslam import run_orbslam3_method
+    from plvo_bench.vo.orbslam3_runner import run_orbslam3_method
 
     res = run_orbslam3_method(
         _short(drive, 12), tmp_path / "raw", progress=False, vocab={"cache_dir": tmp_path / "cache", "stride": 4}
@@ -249,7 +249,7 @@ def test_method_trains_vocab_and_tracks(drive, tmp_path):
         run_orbslam3_method(_short(drive, 3), mode="both")
     with pytest.raises(PlvoError, match="unknown keys"):
         run_orbslam3_method(_short(drive, 3), config={"n_feature": 500})
-    from plvo_bench.harness.orbslam import orbslam3_runner
+    from plvo_bench.vo.orbslam3_runner import orbslam3_runner
 
     with pytest.raises(PlvoError, match="mode 'lines' does not exist"):
         orbslam3_runner(_short(drive, 3), "orbslam3", "lines")
@@ -258,7 +258,7 @@ def test_method_trains_vocab_and_tracks(drive, tmp_path):
 def test_missing_extra_names_install(monkeypatch, drive):
     import importlib.util
 
-    from plvo_bench.harness.orbslam import run_orbslam3_method
+    from plvo_bench.vo.orbslam3_runner import run_orbslam3_method
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pyorbslam3" else real(name, *a))
@@ -347,7 +347,7 @@ def test_method_on_a_written_sequence_dir(drive, vocab, tmp_path):
     pytest.importorskip("pyorbslam3")
     from plvo_bench.dataset.writer import FrameData, SequenceWriter
     from plvo_bench.gt.lines2d import Lines2D
-    from plvo_bench.harness.orbslam import run_orbslam3_method
+    from plvo_bench.vo.orbslam3_runner import run_orbslam3_method
 
     n = 10
     w = SequenceWriter(tmp_path / "data", "corridor", "clear")

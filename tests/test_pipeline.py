@@ -12,7 +12,7 @@ import numpy as np
 from plvo_bench.cli import main as cli_main
 from plvo_bench.conventions import project_world, transform
 from plvo_bench.dataset.reader import Sequence
-from plvo_bench.harness.render_job import render_scenario
+from plvo_bench.jobs.render import render_scenario
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 
@@ -149,7 +149,7 @@ def test_cli_reports_bad_scenario_clearly(tmp_path, capsys):
 def test_preview_png(tiny_root, tmp_path):
     import cv2
 
-    from plvo_bench.harness.preview import make_preview
+    from plvo_bench.viz.preview import make_preview
 
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
@@ -158,7 +158,7 @@ def test_preview_png(tiny_root, tmp_path):
 
 def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
     """README's main command on the tiny scenario: render (resumed), preview, runs, report."""
-    from plvo_bench.harness.main_job import main_job
+    from plvo_bench.jobs.main import main_job
 
     shutil.copytree(tiny_root / "tiny", tmp_path / "tiny")
     report, failed = main_job(TINY, tmp_path, frames=3, methods=["orb+lsd-lbd"], results=tmp_path / "res")
@@ -219,7 +219,7 @@ def test_gt_correspondences_are_photometrically_consistent(tiny_clear):
 def test_mitsuba_camera_matches_our_conventions():
     """The world position Mitsuba hits at each pixel projects back onto that pixel's centre
     under conventions.Intrinsics/T_world_cam: one conversion, checked end to end."""
-    from plvo_bench.harness.render_job import prepare
+    from plvo_bench.jobs.render import prepare
     from plvo_bench.render.renderer import GeometryRenderer
     from plvo_bench.scenario import load_scenario
 
@@ -239,8 +239,8 @@ def test_mitsuba_camera_matches_our_conventions():
 
 def test_main_job_records_a_failing_run_and_goes_on(tmp_path, tiny_root, monkeypatch):
     from plvo_bench.errors import PlvoError
-    from plvo_bench.harness import main_job as mj
-    from plvo_bench.harness import run as run_mod
+    from plvo_bench.jobs import main as mj
+    from plvo_bench.runs import runner as run_mod
 
     shutil.copytree(tiny_root / "tiny", tmp_path / "tiny")
     real = run_mod.run_method

@@ -16,7 +16,7 @@ import pytest
 
 from plvo_bench import plugins
 from plvo_bench.features.types import Keypoints, Lines
-from plvo_bench.harness import leaderboard as lb
+from plvo_bench.jobs import leaderboard as lb
 from plvo_bench.matching.types import Matches
 
 ROOT = Path(__file__).resolve().parents[1]

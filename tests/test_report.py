@@ -11,8 +11,8 @@ from test_eval import FakeSequence, FakeSequenceContrast, make_run
 
 from plvo_bench.errors import PlvoError
 from plvo_bench.gt.visibility import VISIBLE_CONTRAST
-from plvo_bench.harness import report as rp
-from plvo_bench.harness import run as hr
+from plvo_bench.jobs import report as rp
+from plvo_bench.runs import runner as hr
 
 K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o, 2o, 3o)
 
@@ -20,6 +20,7 @@ K = np.sqrt(14 / 4)  # ATE RMSE of the fake lateral drift = offset * K (APE 0, o
 @pytest.fixture
 def runs(tmp_path, monkeypatch):
     monkeypatch.setattr(hr, "open_sequence", lambda p: FakeSequence())
+    monkeypatch.setattr(rp, "open_sequence", lambda p: FakeSequence())
     spec = [
         ("street_fog", "m2", "both", 0.1),
         ("street_fog", "m2", "points", 0.2),
@@ -124,6 +125,7 @@ def test_missing_sequence_is_a_note_not_a_crash(runs, tmp_path, monkeypatch):
         raise hr.RunError(f"{p}: sequence directory not found")
 
     monkeypatch.setattr(hr, "open_sequence", gone)
+    monkeypatch.setattr(rp, "open_sequence", gone)
     rp.make_report(runs[:1], tmp_path / "rep2")
     rj = json.loads((tmp_path / "rep2" / "report.json").read_text())
     assert len(rj["notes"]) == 1 and "not found" in rj["notes"][0]
@@ -147,8 +149,11 @@ def test_cli_registration(runs, tmp_path):
 
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd")
-    hr.register(sub)
-    rp.register(sub)
+    from plvo_bench.harness import report as report_cli
+    from plvo_bench.harness import run as run_cli
+
+    run_cli.register(sub)
+    report_cli.register(sub)
     a = ap.parse_args(["run", "m2", "seq", "--mode", "lines", "--mask", "gt", "--out", "x"])
     assert (a.method, a.mode, a.mask, str(a.out)) == ("m2", "lines", "gt", "x")
     with pytest.raises(SystemExit):
@@ -167,6 +172,7 @@ def test_stereo_line_table_and_orbslam3_vocabulary_note(tmp_path, monkeypatch):
 
     seq = FakeSequenceL3D(3)
     monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
+    monkeypatch.setattr(rp, "open_sequence", lambda p: seq)
 
     def lines_runner(s, method, mode, mask, config=None, progress=True):
         recs = [_stereo_record(s, i, depth_err=0.2) for i in range(len(s))]

@@ -1,6 +1,6 @@
 """The SOLD2 dataset yaml against the rules SOLD2's own code enforces when it reads it.
 
-Found by loading an export through SOLD2's unmodified Wireframe dataset (tests/sold2_check.py,
+Found by loading an export through SOLD2's unmodified Wireframe dataset (tools/sold2_check.py,
 record in results/sold2_check.json): a missing key is a KeyError deep inside SOLD2, an
 unknown augmentation parameter a TypeError (SOLD2 passes them as ``**kwargs``), and a
 ``preprocessing.resize`` other than the exported frame silently mislabels every image

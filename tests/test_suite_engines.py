@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from plvo_bench.dataset.cache import cache_digest
-from plvo_bench.harness.engines import EngineConfig
-from plvo_bench.harness.suite import list_suite, render_suite, run_suite
+from plvo_bench.suites.engines import EngineConfig
+from plvo_bench.suites.units import list_suite, render_suite, run_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_SUITE = ROOT / "suites" / "tiny.toml"
@@ -40,7 +40,7 @@ def test_engines_write_identical_bytes(local1, tmp_path):
     render_suite(TINY_SUITE, tmp_path / "l2", EngineConfig("local", workers=2), progress=False)
     assert cache_digest(tmp_path / "l2") == ref
     # single-threaded workers (the engine bench's -1t rows): same bytes, drjit threads as asked
-    from plvo_bench.harness.suite import _threads
+    from plvo_bench.suites.units import _threads
 
     assert _threads(EngineConfig("local", workers=2, threads=1)) == 1
     assert _threads(EngineConfig("local", workers=1)) == max(1, os.cpu_count() or 1)
@@ -53,7 +53,7 @@ def test_engines_write_identical_bytes(local1, tmp_path):
 
 def test_engine_bench_refuses_unknown_engines():
     from plvo_bench.errors import PlvoError
-    from plvo_bench.harness.suite import bench_engine
+    from plvo_bench.suites.units import bench_engine
 
     with pytest.raises(PlvoError, match="unknown engine.*local-2-1t"):
         bench_engine(TINY_SUITE, engines=("local-3",))
@@ -174,7 +174,7 @@ def test_leaderboard_reads_exactly_the_suites_current_entries(local1, tmp_path, 
 def test_progress_callback_counts_finished_units():
     """The run bars of 'suite run' / 'nightly' advance with the units that finished (they
     used to sit at 0 until the very end)."""
-    from plvo_bench.harness.engines import run_units
+    from plvo_bench.suites.engines import run_units
 
     seen: list[int] = []
     units = [[("i", i)] for i in range(5)]
@@ -217,7 +217,7 @@ def test_local_workers_die_with_a_killed_driver():
         [
             sys.executable,
             "-c",
-            "import time; from plvo_bench.harness.engines import EngineConfig, run_units; "
+            "import time; from plvo_bench.suites.engines import EngineConfig, run_units; "
             "run_units(time.sleep, [120.0], EngineConfig('local', workers=1))",
         ]
     )

@@ -13,7 +13,7 @@ from plvo_bench.dataset.cache import CacheError, check_entry, entry_for, sequenc
 from plvo_bench.errors import ScenarioError
 from plvo_bench.eval.stats import bootstrap_ci, paired_bootstrap
 from plvo_bench.scenario import load_scenario
-from plvo_bench.suites import check_suites_disjoint, load_suite
+from plvo_bench.suites.spec import check_suites_disjoint, load_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_SCENARIO = ROOT / "scenarios" / "tiny.toml"
@@ -202,7 +202,7 @@ def test_paired_bootstrap_sees_a_shift_hidden_by_drive_spread():
 
 def test_stochastic_methods_run_repeats_times_and_report_the_median(tmp_path):
     from plvo_bench.eval.record import median_of_repeats
-    from plvo_bench.harness.suite import _run_units, plan
+    from plvo_bench.suites.units import _run_units, plan
 
     suite = load_suite(ROOT / "suites" / "tiny.toml")
     planned = plan(suite, tmp_path / "cache")
@@ -246,7 +246,7 @@ def test_orb_vocab_table_is_strict(tmp_path, body, key):
     p.write_text(f'[suite]\nname = "t"\n{body}\n[[sequences]]\nscenario = "{TINY_SCENARIO}"\n')
     with pytest.raises(ScenarioError) as e:
         s = load_suite(p)
-        from plvo_bench.suites import vocab_sequences
+        from plvo_bench.suites.spec import vocab_sequences
 
         vocab_sequences(s)
     assert e.value.file == str(p) and e.value.key == key
@@ -267,9 +267,9 @@ def _vocab_suite(tmp_path: Path, source: str = "training") -> Path:
 
 
 def test_vocab_training_worlds_are_planned_listed_and_given_to_orbslam3_only(tmp_path):
-    from plvo_bench.harness.orbslam import with_vocab_config
-    from plvo_bench.harness.suite import _run_units, list_suite, plan
-    from plvo_bench.harness.suite_cache import vocab_plan, with_vocab
+    from plvo_bench.suites.cache import vocab_plan, with_vocab
+    from plvo_bench.suites.units import _run_units, list_suite, plan
+    from plvo_bench.vo.orbslam3_runner import with_vocab_config
 
     suite = load_suite(_vocab_suite(tmp_path))
     planned, vocab = plan(suite, tmp_path / "c"), vocab_plan(suite, tmp_path / "c")
@@ -290,11 +290,11 @@ def test_vocab_training_worlds_are_planned_listed_and_given_to_orbslam3_only(tmp
 
 
 def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
-    from plvo_bench.harness.engines import EngineConfig
-    from plvo_bench.harness.orbslam import suite_vocabulary
-    from plvo_bench.harness.suite import render_suite
-    from plvo_bench.harness.suite_cache import vocab_plan
+    from plvo_bench.suites.cache import vocab_plan
+    from plvo_bench.suites.engines import EngineConfig
+    from plvo_bench.suites.units import render_suite
     from plvo_bench.vo.orb_vocab import parse_vocabulary, vocab_info
+    from plvo_bench.vo.orbslam3_runner import suite_vocabulary
 
     path = _vocab_suite(tmp_path)
     suite, cache = load_suite(path), tmp_path / "c"
@@ -315,9 +315,9 @@ def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
 def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, monkeypatch):
     """A nightly without ORB-SLAM3 must not render (or wait for) the vocabulary's training
     worlds: with them missing it used to start a second renderer on the same cache."""
-    from plvo_bench.harness import nightly
-    from plvo_bench.harness.engines import EngineConfig
-    from plvo_bench.harness.suite import plan, render_suite
+    from plvo_bench.suites import nightly as nightly
+    from plvo_bench.suites.engines import EngineConfig
+    from plvo_bench.suites.units import plan, render_suite
 
     path = _vocab_suite(tmp_path)
     suite, cache = load_suite(path), tmp_path / "c"

@@ -27,7 +27,7 @@ def held_out_root(tmp_path_factory) -> Path:
     640x480: the resolution every benchmark scenario and the training data use (at
     320x240 the current line weights lose their edge over the untrained network: F1 0.31
     vs 0.31, measured, so the check is made where the weights are meant to work)."""
-    from plvo_bench.harness.render_job import render_scenario
+    from plvo_bench.jobs.render import render_scenario
 
     d = tmp_path_factory.mktemp("held_out")
     text = (ROOT / "scenarios" / "tiny.toml").read_text()
@@ -129,7 +129,7 @@ def _f1(m):
 def test_shipped_weights_beat_untrained_on_held_out_pairs(net, held_out_root, tmp_path):
     import torch
 
-    from plvo_bench.harness.train import match_metrics, mnn_predictions, net_predictions
+    from plvo_bench.jobs.train_matcher import match_metrics, mnn_predictions, net_predictions
     from plvo_bench.learned.checkpoint import shipped_weights
     from plvo_bench.learned.line_gnn import line_gnn
     from plvo_bench.learned.point_gnn import point_gnn
@@ -205,7 +205,7 @@ def test_cli_rejects_bad_config_naming_the_key(tmp_path, capsys):
 
 
 def test_builtin_configs_are_valid():
-    from plvo_bench.harness.train import load_config
+    from plvo_bench.jobs.train_matcher import load_config
     from plvo_bench.learned.data import data_config
 
     for name in ("cpu", "gpu"):

@@ -24,7 +24,7 @@ from plvo_bench.learned.homography_data import (
 from plvo_bench.learned.pairs import MatchPair, warp_match_labels
 from plvo_bench.learned.synthetic import warp_points
 from plvo_bench.learned.train import stage_at, stage_plan, train_config, train_matcher
-from plvo_bench.suites import check_suites_disjoint, load_suite
+from plvo_bench.suites.spec import check_suites_disjoint, load_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -326,7 +326,7 @@ def test_validation_picks_the_checkpoint_written_as_model(tmp_path):
 
 
 def test_scale_configs_load_and_stage_errors_name_the_file(tmp_path):
-    from plvo_bench.harness.train import TrainConfigError, load_config
+    from plvo_bench.jobs.train_matcher import TrainConfigError, load_config
 
     for name in ("cpu-scale", "gpu-scale", "cpu-session"):
         c = load_config(name)
@@ -373,7 +373,7 @@ def test_session_suite_reuses_the_training_and_validation_entries():
     for ORB-SLAM3's vocabulary, and suites/train.toml's first validation worlds (same cache
     keys, so nothing renders twice), disjoint from the benchmark suites."""
     from plvo_bench.dataset.cache import sequence_key
-    from plvo_bench.suites import training_sequences
+    from plvo_bench.suites.spec import training_sequences
 
     session = load_suite(ROOT / "suites" / "matchers.toml")
     nightly, train = load_suite(ROOT / "suites" / "nightly.toml"), load_suite(ROOT / "suites" / "train.toml")
@@ -445,8 +445,8 @@ def test_suite_sources_refuse_overlapping_seeds_before_reading_the_cache(tmp_pat
 @pytest.fixture(scope="module")
 def tiny_suite_cache(tmp_path_factory):
     """A tiny suite (training world 11, validation world 12; clear, 3 frames, 96x72) rendered."""
-    from plvo_bench.harness.engines import EngineConfig
-    from plvo_bench.harness.suite import render_suite
+    from plvo_bench.suites.engines import EngineConfig
+    from plvo_bench.suites.units import render_suite
 
     d = tmp_path_factory.mktemp("train_suite")
     path = _tiny_suite(d / "s.toml")

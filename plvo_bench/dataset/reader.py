@@ -17,7 +17,7 @@ import numpy as np
 
 from ..atomic import write_json
 from ..conventions import Intrinsics, StereoRig
-from ..errors import DatasetError
+from ..errors import DatasetError, PlvoError
 from ..fingerprint import fingerprint
 from ..gt.lines2d import Lines2D
 from ..world.types import LineSet
@@ -368,3 +368,19 @@ def read_lines_file(p: Path) -> tuple[Lines2D, Lines2D]:
     keys = [f"{cam}_{f}" for cam in CAMERAS for f in Lines2D.FIELDS]
     a = formats.read_npz(p, keys)
     return _validate_lines(p, a, "left_"), _validate_lines(p, a, "right_")
+
+
+def open_sequence(path: str | Path) -> Sequence:
+    """:meth:`Sequence.open` with errors that name the path (a missing or foreign folder is
+    one clear line, never a traceback)."""
+    p = Path(path)
+    if not p.exists():
+        raise DatasetError(p, "sequence directory not found")
+    if not p.is_dir():
+        raise DatasetError(p, "not a directory (expected a sequence written by 'plvo-bench render')")
+    try:
+        return Sequence.open(p)
+    except PlvoError:
+        raise
+    except Exception as e:  # reader bugs or foreign dirs: still one clear line
+        raise DatasetError(p, f"not a readable sequence ({type(e).__name__}: {e})") from e

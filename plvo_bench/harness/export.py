@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from ..dataset.export_sold2 import ExportConfig, config_from_dict, export_sold2, load_config
-from .suite_cache import add_suite_source, sources
+from ..harness.suite_cache import add_suite_source, sources
 
 # flag dest -> ExportConfig field (flags left out keep the config file's / default value)
 FLAG_KEYS = {

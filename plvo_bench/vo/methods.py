@@ -133,7 +133,7 @@ class MethodSpec:
         if self.external:
             raise MethodError(
                 f"method '{self.name}' is an external peer (runner {self.runner}): run it "
-                "with 'plvo-bench run' (harness.run.run_method), not the VO pipeline"
+                "with 'plvo-bench run' (runs.runner.run_method), not the VO pipeline"
             )
         problem = self._mode_problem(mode)
         if problem:

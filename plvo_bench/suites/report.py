@@ -9,7 +9,7 @@ from pathlib import Path
 from ..atomic import write_json, write_text
 from ..eval.record import SUITE_HEADLINE
 from ..eval.stats import bootstrap_ci, paired_bootstrap
-from ..suites import Suite
+from ..suites.spec import Suite
 
 # every per-drive number of a suite row but the path length (eval.record.SUITE_HEADLINE)
 METRICS = tuple(m for m in SUITE_HEADLINE if m != "path_length_m")

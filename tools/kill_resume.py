@@ -6,8 +6,8 @@ more times), reruns it to completion and then requires every file to be byte-ide
 a reference render of the same scenario, and no temporary of an atomic write to be left.
 ``.verified.tmp.json`` caches are not part of a render. Usage::
 
-    python tests/kill_resume.py --trials 8 --out results/kill_resume.json
-    python tests/kill_resume.py --target suite --trials 6 --out results/kill_resume_suite.json
+    python tools/kill_resume.py --trials 8 --out results/kill_resume.json
+    python tools/kill_resume.py --target suite --trials 6 --out results/kill_resume_suite.json
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
     result = {
-        "command": " ".join(["python", "tests/kill_resume.py", *(argv or sys.argv[1:])]),
+        "command": " ".join(["python", "tools/kill_resume.py", *(argv or sys.argv[1:])]),
         "seed": a.seed,
         "target": a.target,
         "input": str((SCENARIO if a.target == "render" else SUITE).relative_to(ROOT)),

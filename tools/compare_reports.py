@@ -8,7 +8,7 @@ Not collected by pytest. Compares, for two ``plvo-bench all`` outputs:
 - ``leaderboard.json`` the same way.
 Usage::
 
-    python tests/compare_reports.py OLD_DATA_ROOT OLD_REPORT_DIR NEW_DATA_ROOT NEW_REPORT_DIR --out FILE
+    python tools/compare_reports.py OLD_DATA_ROOT OLD_REPORT_DIR NEW_DATA_ROOT NEW_REPORT_DIR --out FILE
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     renders = compare_renders(Path(a.old_data), Path(a.new_data))
     result = {
-        "command": " ".join(["python", "tests/compare_reports.py", *(argv or sys.argv[1:])]),
+        "command": " ".join(["python", "tools/compare_reports.py", *(argv or sys.argv[1:])]),
         "note": a.note,
         "left_out": sorted(LEFT_OUT) + ["keys containing 'time' or ending in '_ms'", "stochastic methods' rows"],
         "renders": renders,

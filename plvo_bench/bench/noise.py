@@ -36,7 +36,7 @@ from ..atomic import write_json
 from ..dataset.reader import Sequence
 from ..errors import ScenarioError
 from ..eval import image_quality as iq
-from ..harness.render_job import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
+from ..jobs.render import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
 from ..provenance import RESULTS, machine_info
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
 from ..render.denoise import denoise, effective_mode

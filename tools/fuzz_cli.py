@@ -21,7 +21,7 @@ Outcomes: ``ok`` (accepted / exit 0), ``clean_error`` (a PlvoError / one ``plvo-
 error:`` line with a non-zero exit), ``traceback``, ``hang`` (timeout), ``silent_success``
 (exit 0 on a corrupted dataset), ``other`` (e.g. killed by a signal). Usage::
 
-    python tests/fuzz_cli.py --scenarios 10000 --builds 100 --cli-scenarios 120 \\
+    python tools/fuzz_cli.py --scenarios 10000 --builds 100 --cli-scenarios 120 \\
         --datasets 100 --out results/fuzz.json
 """
 
@@ -378,7 +378,7 @@ def load_phase(n: int, rng: random.Random, work: Path) -> tuple[Tally, list[Path
 
 
 def _build_one(path: str) -> tuple[str, str]:
-    from plvo_bench.harness.render_job import prepare
+    from plvo_bench.jobs.render import prepare
     from plvo_bench.scenario import load_scenario
 
     try:
@@ -853,7 +853,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     rng = random.Random(a.seed)
     result: dict[str, Any] = {
-        "command": " ".join(["python", "tests/fuzz_cli.py", *(argv or sys.argv[1:])]),
+        "command": " ".join(["python", "tools/fuzz_cli.py", *(argv or sys.argv[1:])]),
         "seed": a.seed,
         "code": _code_under_test(),
     }

@@ -14,7 +14,7 @@ gate's seeded regression). Reports, per mode:
 
 Every run lands in ``--work`` and a finished one is not run again (resumable). Usage::
 
-    python tests/ci_width_check.py --suite suites/nightly.toml --cache cache --condition clear \\
+    python tools/ci_width_check.py --suite suites/nightly.toml --cache cache --condition clear \\
         --json results/ci_width_nightly.json
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 
 from plvo_bench.dataset.cache import entry_label
 from plvo_bench.eval.stats import bootstrap_ci
-from plvo_bench.harness.suite_cache import suite_sequences
+from plvo_bench.suites.cache import suite_sequences
 
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
 

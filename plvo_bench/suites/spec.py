@@ -39,12 +39,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ScenarioError
-from .paths import NAME_RULE, is_safe_name
+from ..errors import ScenarioError
+from ..paths import NAME_RULE, is_safe_name
 
 # The scenario loader's range checks: private there, reused so a suite override obeys exactly
 # the rules a scenario file does (one validator, not two).
-from .scenario import (  # noqa: PLC2701
+from ..scenario import (  # noqa: PLC2701
     CameraSpec,
     DriveSpec,
     RenderSpec,

@@ -20,7 +20,7 @@ SOLD2 uses ``np.int`` / ``np.float``, removed in numpy 1.24. Under an older nump
 is touched; under a newer one the two aliases are put back on the numpy module (the
 builtins they always meant) and the record says so; ``--strict`` refuses that instead.
 
-    python tests/sold2_check.py --sold2 /tmp/sold2 --export /tmp/sold2_export \\
+    python tools/sold2_check.py --sold2 /tmp/sold2 --export /tmp/sold2_export \\
         [--sold2-git /path/to/SOLD2.git] [--strict] [--out results/sold2_check.json]
 """
 

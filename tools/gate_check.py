@@ -9,8 +9,8 @@ and rules), and keeps the marks each run got when it ran. Each finished step is 
 ``--state`` at once (atomically), so a killed check resumes at the step it was in; the
 summary goes to ``--json``. Usage::
 
-    python tests/gate_check.py --suite suites/tiny.toml --cache cache --json /tmp/gate_tiny.json
-    python tests/gate_check.py --suite suites/nightly.toml --cache cache \\
+    python tools/gate_check.py --suite suites/tiny.toml --cache cache --json /tmp/gate_tiny.json
+    python tools/gate_check.py --suite suites/nightly.toml --cache cache \\
         --regression "orb+lsd-lbd:point_feature.max_keypoints=500" --json results/gate_check_nightly.json
 
 The baseline lands in ``--baselines`` (default: a folder next to ``--state``, so a check never

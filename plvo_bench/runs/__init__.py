@@ -1,0 +1,1 @@
+"""Run folders: run a VO method on a sequence, store, fingerprint, resume and evaluate the run."""

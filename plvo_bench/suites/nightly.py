@@ -1,0 +1,401 @@
+"""`plvo-bench nightly SUITE`, `plvo-bench baseline accept RECORD` and `plvo-bench baseline
+compare RECORD`: the regression gate.
+
+``nightly`` renders what the dataset cache lacks (``suite render``), runs the suite's
+methods on every cached (drive, condition) as work units (stochastic peers ``repeats``
+times, see :mod:`plvo_bench.eval.gate`), and writes under ``--out``/<run id>/:
+
+- ``record.json``: one result record (commit, machine id, package versions, dataset keys,
+  seeds, per-drive and aggregate metrics, CPU time, speed ratios to the gate's reference
+  method on the same drive, and the ``--benchmarks`` pytest-benchmark numbers);
+- ``junit.xml``: one testcase per (method, condition, metric), a failure per regression;
+- ``flags.json``: the gate's marks against the named baseline.
+
+The record is compared with ``results/baselines/<name>.json`` (``--baseline``, default the
+suite's name), a record someone accepted with ``baseline accept`` -- never "the last run",
+so a slow drift cannot become the reference by itself (record, comparison and baselines:
+:mod:`plvo_bench.eval.record`). The record and flags also go into
+the SQLite history (:mod:`plvo_bench.eval.history`). Exit code 3 when anything regressed
+or newly failed.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import logging
+import resource
+import time
+import tomllib
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..atomic import write_json, write_text
+from ..errors import PlvoError
+from ..eval.bench_gate import ingest_benchmarks
+from ..eval.gate import Gate, gate_failed, load_gate
+from ..eval.history import add_record, open_history
+from ..eval.junit import junit_xml
+from ..eval.record import (
+    DEFAULT_BASELINES,
+    accepted_record,
+    baseline_path,
+    build_record,
+    compare_with_baseline,
+    load_baseline,
+    read_record,
+    run_metrics,
+)
+from ..jobs.main import available_suite
+from ..paths import ensure_under
+from ..runs.runner import external_runner, read_json, run_method
+from ..suites.cache import plan, vocab_plan
+from ..suites.engines import EngineConfig, run_units, unit_failure
+from ..suites.spec import load_suite
+from ..suites.units import render_suite
+from ..vo import run_vo
+from ..vo.orbslam3_runner import suite_vocabulary, uses_orb_vocab, with_vocab_config
+
+log = logging.getLogger(__name__)
+
+DEFAULT_GATE = Path("suites") / "gate.toml"
+DEFAULT_HISTORY = Path("results") / "history.sqlite"
+DEFAULT_OUT = Path("out") / "nightly"
+EXIT_REGRESSION = 3
+
+
+# ----------------------------------------------------------------------------- --set overrides
+
+
+def parse_override(text: str) -> tuple[str, list[str], object]:
+    """``[METHOD:]SECTION.KEY=VALUE`` -> (method glob, key path, value); VALUE is a TOML value
+    (``500``, ``1.5``, ``true``, ``"x"``), a bare word is a string. ``METHOD:KEY=VALUE`` (one
+    key, a method named) sets a top-level key of a method whose settings are flat, as
+    ORB-SLAM3's are (``orbslam3:n_features=600``); the method's own check rejects a key it
+    does not have."""
+    target, sep, value = text.partition("=")
+    if not sep:
+        raise PlvoError(f"--set {text!r}: expected [METHOD:]SECTION.KEY=VALUE, e.g. point_feature.max_keypoints=500")
+    method, _, dotted = target.rpartition(":") if ":" in target else ("*", "", target)
+    keys = [k for k in dotted.strip().split(".") if k]
+    if len(keys) < (1 if method.strip() not in ("", "*") else 2):
+        raise PlvoError(f"--set {text!r}: expected SECTION.KEY (e.g. point_feature.max_keypoints), got {dotted!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return method.strip() or "*", keys, parsed
+
+
+def config_for(method: str, overrides: list[str]) -> dict | None:
+    """The run config of ``method`` ('name/mode') from the --set overrides that match it."""
+    cfg: dict = {}
+    for text in overrides:
+        glob, keys, value = parse_override(text)
+        if not (fnmatch.fnmatchcase(method, glob) or fnmatch.fnmatchcase(method.split("/")[0], glob)):
+            continue
+        d = cfg
+        for k in keys[:-1]:
+            d = d.setdefault(k, {})
+        d[keys[-1]] = value
+    return cfg or None
+
+
+# ----------------------------------------------------------------------------- run units
+
+
+@dataclass(frozen=True)
+class NightlyUnit:
+    method: str
+    mode: str
+    mask: str
+    sequence_dir: str
+    run_dir: str
+    config: dict | None
+    label: str
+    ids: dict = field(default_factory=dict)
+
+
+def _cpu_now() -> float:
+    """CPU seconds of this process and its waited-for children (ORB-SLAM3 runs in a child)."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def nightly_unit(u: NightlyUnit) -> dict:
+    """Worker: one VO run, its metrics and the CPU time of the VO itself (not the evaluation)."""
+    inner = external_runner(u.method)
+    if inner is None:
+        inner = run_vo
+    cpu: dict[str, float] = {}
+
+    def timed(*a, **k):
+        t0 = _cpu_now()
+        try:
+            return inner(*a, **k)
+        finally:
+            cpu["s"] = _cpu_now() - t0
+
+    try:
+        run_method(
+            u.method,
+            u.sequence_dir,
+            mode=u.mode,
+            mask=u.mask,
+            out=u.run_dir,
+            config=u.config,
+            runner=timed,
+            progress=False,
+            force=True,
+        )
+        m = read_json(Path(u.run_dir) / "metrics.json")
+        return {"unit": u.label, "ok": True, "metrics": run_metrics(m, cpu.get("s")), **u.ids}
+    except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
+        return {**unit_failure(u.label, e), **u.ids}
+
+
+def _planned_units(
+    planned, entries, gate: Gate, root: Path, overrides: list[str], vocab: Path | None = None
+) -> list[NightlyUnit]:
+    units = []
+    for p in planned:
+        for method, modes, mask in entries:
+            for mode in modes:
+                label = f"{method}/{mode}"
+                config = with_vocab_config(method, config_for(label, overrides), vocab)
+                for rep in range(gate.repeats_for(label)):
+                    rd = root / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__r{rep}"
+                    ensure_under(root, rd, "run folder")
+                    ids = {
+                        "method": label,
+                        "condition": p.condition,
+                        "sequence": p.seq.name,
+                        "key": p.entry.key,
+                        "repeat": rep,
+                    }
+                    units.append(
+                        NightlyUnit(
+                            method,
+                            mode,
+                            mask,
+                            str(p.entry.sequence_dir),
+                            str(rd),
+                            config,
+                            f"{label} on {p.label} #{rep}",
+                            ids,
+                        )
+                    )
+    return units
+
+
+# ----------------------------------------------------------------------------- record
+
+
+def _sequences(planned) -> list[dict]:
+    return [
+        {
+            "sequence": p.seq.name,
+            "condition": p.condition,
+            "key": p.entry.key,
+            "seed": p.seq.scenario.meta.seed,
+            "frames": p.frames,
+            "dir": str(p.entry.dir),
+        }
+        for p in planned
+    ]
+
+
+# ----------------------------------------------------------------------------- nightly
+
+
+def _ensure_rendered(
+    suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool, vocab: bool
+):
+    """The suite's drives (and, when ``vocab``, ORB-SLAM3's vocabulary worlds) rendered: what
+    the cache lacks is rendered first. A run without ORB-SLAM3 does not wait for its worlds."""
+    planned = plan(suite, cache, variant)
+    if not all(p.entry.complete for p in planned + (vocab_plan(suite, cache, variant) if vocab else [])):
+        log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
+        render_suite(suite_path, cache, cfg, variant=variant, progress=progress)
+        planned = plan(suite, cache, variant)
+    return planned
+
+
+def collect(
+    suite_path: str | Path,
+    cache: str | Path,
+    root: Path,
+    gate: Gate,
+    *,
+    methods: list[str] | None = None,
+    overrides: list[str] = (),
+    cfg: EngineConfig | None = None,
+    variant: str | None = None,
+    baseline: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run the suite's methods on its cached drives (rendering what is missing) -> the record."""
+    cfg = cfg or EngineConfig()
+    suite_path, cache = Path(suite_path), Path(cache)
+    suite = load_suite(suite_path)
+    for o in overrides:
+        parse_override(o)  # a malformed --set fails before any work
+    created = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    entries = available_suite(only=methods or suite.meta.methods)
+    needs_vocab = any(uses_orb_vocab(m) for m, _, _ in entries)
+    planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress, needs_vocab)
+    vocab = None
+    if needs_vocab:
+        vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
+    units = _planned_units(planned, entries, gate, root, list(overrides), vocab)
+    bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
+    results = run_units(nightly_unit, units, cfg, lambda done: bar.update(done - bar.n))
+    bar.close()
+    for r in results:
+        if not r.get("ok"):
+            log.error("run %s failed: %s", r["unit"], r.get("error"))
+    return build_record(
+        suite.name,
+        suite.path,
+        _sequences(planned),
+        results,
+        gate,
+        overrides=list(overrides),
+        baseline=baseline,
+        created=created,
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+@dataclass
+class NightlyResult:
+    record: dict
+    flags: list[dict]
+    out: Path
+    failed: bool
+    record_file: Path | None = None
+
+
+def nightly(
+    suite_path: str | Path,
+    cache: str | Path = Path("cache"),
+    out: str | Path = DEFAULT_OUT,
+    *,
+    gate_path: str | Path = DEFAULT_GATE,
+    baseline: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    history: str | Path | None = DEFAULT_HISTORY,
+    benchmarks: str | Path | None = None,
+    methods: list[str] | None = None,
+    overrides: list[str] = (),
+    cfg: EngineConfig | None = None,
+    variant: str | None = None,
+    progress: bool = True,
+) -> NightlyResult:
+    """Collect a record, compare it with the named baseline, write record/flags/JUnit/history."""
+    gate = load_gate(gate_path)
+    suite = load_suite(suite_path)
+    name = baseline or suite.name
+    base = load_baseline(name, baselines, suite.name, explicit=baseline is not None)
+    run_root = Path(out) / suite.name
+    root = run_root / "pending"
+    record = collect(
+        suite_path,
+        cache,
+        root,
+        gate,
+        methods=methods,
+        overrides=overrides,
+        cfg=cfg,
+        variant=variant,
+        baseline=name if base else None,
+        progress=progress,
+    )
+    if benchmarks:
+        record["benchmarks"] = ingest_benchmarks(benchmarks, gate.meta.reference)
+    flags = compare_with_baseline(record, base, gate)
+    final = run_root / record["run_id"]
+    root.rename(final) if root.exists() else final.mkdir(parents=True, exist_ok=True)
+    write_json(final / "record.json", record)
+    write_json(final / "flags.json", flags)
+    write_text(final / "junit.xml", junit_xml(record, flags))
+    if history:
+        with _closing(open_history(history)) as conn:
+            add_record(conn, record, flags)
+    return NightlyResult(record, flags, final, gate_failed(flags))
+
+
+class _closing:
+    def __init__(self, conn):
+        self.conn = conn
+
+    def __enter__(self):
+        return self.conn
+
+    def __exit__(self, *exc):
+        self.conn.close()
+
+
+def accept_baseline(
+    record_path: str | Path,
+    name: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    *,
+    allow_overrides: bool = False,
+) -> Path:
+    """Store a record as the baseline ``name`` (default: its suite's name)."""
+    rec = read_record(record_path)
+    name = name or rec["suite"]
+    p = baseline_path(name, baselines)
+    rec = accepted_record(rec, name, record_path, allow_overrides=allow_overrides)
+    write_json(p, rec)
+    return p
+
+
+def compare_record(
+    record_path: str | Path,
+    *,
+    gate_path: str | Path = DEFAULT_GATE,
+    baseline: str | None = None,
+    baselines: str | Path = DEFAULT_BASELINES,
+    out: str | Path | None = None,
+) -> NightlyResult:
+    """Gate an existing record again: against another baseline or under changed rules (the
+    comparison is a pure function of record, baseline and rules, so nothing is rerun).
+    Writes flags.json and junit.xml into ``out`` when given, never over the record's own."""
+    gate = load_gate(gate_path)
+    record = read_record(record_path)
+    name = baseline or record["suite"]
+    base = load_baseline(name, baselines, record["suite"], explicit=True)
+    flags = compare_with_baseline(record, base, gate)
+    folder = Path(out) if out else Path(record_path).parent
+    if out:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "flags.json", flags)
+        write_text(folder / "junit.xml", junit_xml(record, flags))
+    return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path))
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _summary(res: NightlyResult) -> str:
+    counts: dict[str, int] = {}
+    for f in res.flags:
+        counts[f["mark"]] = counts.get(f["mark"], 0) + 1
+    lines = [
+        f"{f['method']} {f['condition']} {f['metric']}: {f['mark']} ({_num(f['baseline_value'])} -> "
+        f"{_num(f['value'])}, CI of the change [{_num(f['ci_low'])}, {_num(f['ci_high'])}])"
+        for f in res.flags
+        if f["mark"] in ("regressed", "improved", "new failure", "fixed")
+    ]
+    tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
+    lines.append(f"nightly {res.record['suite']}: {tally}; record {res.record_file or res.out / 'record.json'}")
+    return "\n".join(lines)
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.4g}"

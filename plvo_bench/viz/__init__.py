@@ -1,0 +1,1 @@
+"""Pictures: plots of runs and reports, the condition contact sheet (preview)."""
