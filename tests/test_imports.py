@@ -25,7 +25,7 @@ PKG = "plvo_bench"
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / PKG
 
-# The README's layer order (world -> render -> dataset -> features/matching -> vo -> eval ->
+# The layer order of docs/architecture.md (world -> render -> dataset -> features/matching -> vo -> eval ->
 # harness), lowest first: a module may import its own layer and the layers below it, never
 # one above. Names are module prefixes (the longest one matching wins).
 LAYERS: tuple[tuple[str, ...], ...] = (

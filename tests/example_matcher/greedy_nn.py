@@ -1,4 +1,4 @@
-"""A new point matcher in one module (README "Adding a matcher"); ``methods.toml`` beside
+"""A new point matcher in one module (docs/plugins.md, "Adding a matcher"); ``methods.toml`` beside
 it is the one data entry that makes it a VO method. Registered when the method's
 ``modules`` imports this file.
 
