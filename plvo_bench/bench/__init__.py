@@ -1,0 +1,1 @@
+"""Benchmarks: how fast, how noisy, how well (each writes JSON to results/)."""
