@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -44,7 +43,7 @@ def _indent(text: str) -> int | None:
     lines = text.split("\n", 2)
     if len(lines) < 2 or not lines[1].strip():
         return None
-    return len(re.match(r" *", lines[1]).group(0))
+    return len(lines[1]) - len(lines[1].lstrip(" "))
 
 
 def _dump(data: object, indent: int | None, newline: bool) -> str:
