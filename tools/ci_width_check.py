@@ -31,6 +31,7 @@ import numpy as np
 
 from plvo_bench.dataset.cache import entry_label
 from plvo_bench.eval.stats import bootstrap_ci
+from plvo_bench.provenance import provenance
 from plvo_bench.suites.cache import suite_sequences
 
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
@@ -98,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             f"paired change under {args.set}: {paired.mean:+.1%} [{paired.lo:+.1%}, {paired.hi:+.1%}]"
         )
     tmp = Path(args.json).with_name(f".{Path(args.json).name}.tmp")
+    summary["provenance"] = provenance()
     tmp.write_text(json.dumps(summary, indent=1))
     os.replace(tmp, args.json)
     return 0

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from plvo_bench.provenance import provenance
 from plvo_bench.vo.methods import is_stochastic
 
 TIMING = {
@@ -43,7 +44,7 @@ TIMING = {
     "median_s",
 }
 PATHS = {"dir", "raw_dir", "sequence", "sequences", "path", "json", "run_dir", "out", "date", "created"}
-LEFT_OUT = TIMING | PATHS | {"fingerprint", "versions", "package_versions", "machine"}
+LEFT_OUT = TIMING | PATHS | {"fingerprint", "versions", "package_versions", "machine", "provenance"}
 
 
 def _method_name(d: dict) -> str | None:
@@ -126,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         "report": compare_json(Path(a.old_report) / "report.json", Path(a.new_report) / "report.json"),
         "leaderboard": compare_json(Path(a.old_report) / "leaderboard.json", Path(a.new_report) / "leaderboard.json"),
     }
+    result["provenance"] = provenance()
     Path(a.out).write_text(json.dumps(result, indent=2, default=str) + "\n")
     counts = {f"{k}_{n}": result[k][f"n_{n}"] for k in ("report", "leaderboard") for n in ("changed", "newly_recorded")}
     print(json.dumps({"renders_identical": result["renders_identical"], **counts}))

@@ -42,6 +42,8 @@ import typing
 from pathlib import Path
 from typing import Any, Callable
 
+from plvo_bench.provenance import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
@@ -892,6 +894,7 @@ def main(argv: list[str] | None = None) -> int:
     result["totals"] = {b: sum(result[p]["counts"].get(b, 0) for p in phases_run) for b in bad}
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     tmp_out = Path(f"{a.out}.tmp")
+    result["provenance"] = provenance()
     tmp_out.write_text(json.dumps(result, indent=2, default=str) + "\n")
     tmp_out.replace(a.out)  # atomic: an interrupted fuzz never leaves half a report
     print(json.dumps(result["totals"]))

@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+from plvo_bench.provenance import provenance
+
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
 # marks that say "this changed" (the gate's other marks: unchanged / not comparable)
 CHANGE_MARKS = ("regressed", "improved", "new failure", "fixed")
@@ -155,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": steps,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+    summary["provenance"] = provenance()
     _write_json(Path(args.json), summary)
     print(
         f"gate check {args.suite}: {false_alarms} false alarms in {len(reruns)} unchanged reruns; seeded "

@@ -28,6 +28,7 @@ from pathlib import Path
 from plvo_bench.dataset.cache import cache_digest
 from plvo_bench.dataset.layout import is_tmp
 from plvo_bench.dataset.reader import VERIFY_CACHE
+from plvo_bench.provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
@@ -200,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = out.with_name(f".{out.name}.tmp")
+    result["provenance"] = provenance()
     tmp_out.write_text(json.dumps(result, indent=2) + "\n")
     tmp_out.replace(out)
     print(json.dumps({k: result[k] for k in ("kills", "kills_mid_render", "failed_trials")}))

@@ -49,6 +49,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from plvo_bench.errors import PlvoError  # noqa: E402  (after the sys.path entry: runs from any folder)
+from plvo_bench.provenance import provenance  # noqa: E402
 
 # SOLD2 files on the path of get_dataset("wireframe"): checked byte-equal to the SOLD2 commit
 SOLD2_FILES = (
@@ -582,6 +583,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sold2_check: {e}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    record["provenance"] = provenance()
     args.out.write_text(json.dumps(record, indent=2) + "\n")
     for name, r in record["runs"].items():
         print(

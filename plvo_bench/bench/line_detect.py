@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..atomic import atomic_path, write_json, write_text
+from ..atomic import atomic_path, write_text
 from ..bench.vo import BenchError
 from ..dataset.reader import Sequence, find_sequences
 from ..eval.line_detection import (
@@ -34,7 +34,7 @@ from ..eval.line_detection import (
     evaluate_detectors,
 )
 from ..features import LINE_DETECTORS
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 
 DEFAULT_JSON = RESULTS / "bench_line_detect.json"
 REFERENCE = "lsd"  # the detector every VO method uses today
@@ -140,7 +140,7 @@ def bench_line_detect(
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     out = Path(out_json) if out_json else DEFAULT_JSON
-    write_json(out, result, finite=True)
+    write_result(out, result, finite=True)
     write_text(out.with_suffix(".md"), to_markdown(result))
     if shown:
         write_figure(out.with_suffix(".png"), shown, names)

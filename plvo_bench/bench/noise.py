@@ -32,12 +32,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..atomic import write_json
 from ..dataset.reader import Sequence
 from ..errors import ScenarioError
 from ..eval import image_quality as iq
 from ..jobs.render import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
 from ..render.denoise import denoise, effective_mode
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
@@ -256,7 +255,7 @@ def bench_fog_sweep(
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     result = {"benchmark": "fog_sweep", **res, "machine": machine_info(), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    write_json(Path(out_json) if out_json else RESULTS / "bench_fog_sweep.json", result)
+    write_result(Path(out_json) if out_json else RESULTS / "bench_fog_sweep.json", result)
     return result
 
 
@@ -342,7 +341,7 @@ def bench_noise(
         "machine": machine_info(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    write_json(out_json, result)
+    write_result(out_json, result)
     return result
 
 

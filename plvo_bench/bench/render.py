@@ -13,9 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..atomic import write_json
 from ..jobs.render import render_scenario
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..scenario import load_scenario
 
@@ -82,5 +81,5 @@ def bench_render(
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     out_json = Path(out_json) if out_json else RESULTS / "bench_render.json"
-    write_json(out_json, result)
+    write_result(out_json, result)
     return result

@@ -22,10 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_json
 from ..dataset.reader import open_sequence
 from ..errors import PlvoError
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 from ..vo import run_vo
 from ..vo.methods import get_method
 from ..vo.pipeline import StereoVO
@@ -182,7 +181,7 @@ def bench_vo(
         "machine": machine_info(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    write_json(Path(out_json) if out_json else RESULTS / "bench_vo.json", result)
+    write_result(Path(out_json) if out_json else RESULTS / "bench_vo.json", result)
     return result
 
 

@@ -16,7 +16,6 @@ import json
 import logging
 import os
 import platform
-import subprocess
 import uuid
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,7 +24,7 @@ import numpy as np
 
 from ..errors import PlvoError
 from ..paths import NAME_RULE, is_safe_name
-from ..provenance import package_versions
+from ..provenance import git_state, package_versions
 from .bench_gate import compare_benchmarks
 from .gate import Gate, aggregate, compare
 
@@ -52,13 +51,9 @@ SPEED_RATIOS = {"fps": "fps_ratio", "cpu_s": "cpu_ratio"}  # metric -> its ratio
 # ----------------------------------------------------------------------------- provenance
 
 
-def git_commit(cwd: Path | None = None) -> str | None:
-    """HEAD's hash, None outside a git checkout (or without git)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
+def git_commit() -> str | None:
+    """HEAD's hash of this package's own checkout (never the cwd's repository), None outside one."""
+    return git_state()["commit"]
 
 
 def machine_info() -> dict:
@@ -242,6 +237,7 @@ def build_record(
         "run_id": new_run_id(created),
         "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
         "git_commit": git_commit(),
+        "git_dirty": git_state()["dirty"],
         "machine": machine_info(),
         "packages": package_versions(PACKAGES, installed_only=True),
         "suite": suite_name,

@@ -20,7 +20,7 @@ from typing import Iterable
 import numpy as np
 
 from .. import plugins
-from ..atomic import atomic_path, write_json, write_text
+from ..atomic import atomic_path, write_text
 from ..dataset.cache import entry_label
 from ..dataset.reader import find_sequences, open_sequence
 from ..eval import matcher_bench as mb
@@ -28,6 +28,7 @@ from ..eval.leaderboard import LeaderboardError
 from ..eval.leaderboard_md import to_markdown
 from ..eval.matcher_bench import BenchSequence
 from ..html.pages import write_leaderboard_page
+from ..provenance import write_result
 from ..runs.runner import condition_of
 from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, list_methods
 
@@ -133,7 +134,7 @@ def leaderboard(
 
 def write_outputs(data: dict, out_dir: Path) -> None:
     """leaderboard.json / .md / .png / .html (atomic writes)."""
-    write_json(out_dir / "leaderboard.json", data, finite=True)
+    write_result(out_dir / "leaderboard.json", data, finite=True)
     write_text(out_dir / "leaderboard.md", to_markdown(data))
     plot_leaderboard(data, out_dir / "leaderboard.png")
     write_leaderboard_page(data, out_dir / "leaderboard.html", image="leaderboard.png")

@@ -11,7 +11,6 @@ import logging
 import shutil
 from pathlib import Path
 
-from ..atomic import write_json
 from ..dataset.reader import open_sequence
 from ..errors import PlvoError
 
@@ -20,6 +19,7 @@ from ..jobs import leaderboard as lb
 from ..jobs.render import DEFAULT_OUT, render_scenario, select_conditions
 from ..jobs.report import make_report
 from ..paths import check_sequence_dirs, ensure_under
+from ..provenance import write_result
 from ..runs import runner as hr
 from ..runs.runner import run_dir_name
 from ..scenario import load_scenario
@@ -177,7 +177,7 @@ def _main_job(
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
     failed += _leaderboard_stage(root, names, methods, cfg)
-    write_json(
+    write_result(
         root / "report" / "job.json",
         {
             "scenario": str(scenario),

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..atomic import write_json, write_text
+from ..atomic import write_text
 from ..dataset.reader import open_sequence
 from ..errors import PlvoError
 from ..eval.frames import frame_match_labels, ref_index
 from ..eval.report import Report, ReportError, conditions, index_runs, labels, load_run, peer_notes, report_tables
+from ..provenance import write_result
 from ..vo.methods import MODES
 from ..vo.records import load_records
 
@@ -102,7 +103,7 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
     tables = report_tables(runs)  # before the plots: a bad set of runs fails without drawing
     files, notes = make_plots(runs, out, match_frame) if with_plots else ([], [])
     report = Report(runs, tables, figures=[p.name for p in files], notes=peer_notes(runs) + notes)
-    write_json(out / "report.json", report.to_json(), finite=True)
+    write_result(out / "report.json", report.to_json(), finite=True)
     md = out / "report.md"
     write_text(md, report.markdown())
     return md

@@ -29,6 +29,7 @@ from ..eval.line_detection import DetectionCounts, score_image
 from ..features import LINE_DETECTORS
 from ..jobs.train_matcher import TrainConfigError, check_disjoint, read_config_file
 from ..learned.detector_data import DetectorData
+from ..provenance import write_result
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
 # (~1 s), since the CLI imports this module for every command's --help.
@@ -171,7 +172,7 @@ def run_training(
         }
     )
     out = Path(out_dir)
-    write_json(out / "record.json", rec, finite=True)
+    write_result(out / "record.json", rec, finite=True)
     plot_curve(rec, out / "curve.png")
     return rec
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..atomic import write_json
 from ..errors import ConfigError, PlvoError
+from ..provenance import write_result
 from ..registry import merge_config
 from ..suites.cache import plan, suite_sequences
 from ..suites.spec import load_suite
@@ -437,7 +438,7 @@ def run_training(
         }
     )
     out = Path(out_dir)
-    write_json(out / "record.json", rec)
+    write_result(out / "record.json", rec)
     plot_curve(rec, out / "curve.png")
     return rec
 

@@ -13,9 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..atomic import write_json
 from ..dataset.reader import Sequence
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 from .lighterglue import lighterglue
 from .line_gnn import line_gnn
 from .pairs import lsd_lines
@@ -89,7 +88,7 @@ def bench_matchers(
         "machine": machine_info(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    write_json(Path(out_json) if out_json else RESULTS / "bench_matcher.json", result)
+    write_result(Path(out_json) if out_json else RESULTS / "bench_matcher.json", result)
     return result
 
 

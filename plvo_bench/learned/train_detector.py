@@ -30,8 +30,9 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from ..atomic import atomic_path, write_json
+from ..atomic import atomic_path
 from ..errors import ConfigError
+from ..provenance import write_result
 from ..registry import merge_config, prefixed
 from . import detector_data, line_detector
 from .checkpoint import load_torch_file
@@ -323,5 +324,5 @@ def _finish(cfg, net, val, out: Path, score, state, seeds, run_times, train) -> 
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
     }
-    write_json(out / "record.json", rec, finite=True)
+    write_result(out / "record.json", rec, finite=True)
     return rec

@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..atomic import write_json, write_text
+from ..atomic import write_text
 from ..eval.record import SUITE_HEADLINE
 from ..eval.stats import bootstrap_ci, paired_bootstrap
+from ..provenance import write_result
 from ..suites.spec import Suite
 
 # every per-drive number of a suite row but the path length (eval.record.SUITE_HEADLINE)
@@ -144,7 +145,7 @@ def write_report(
         "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows],
         "failed": failed,
     }
-    write_json(out_dir / "report.json", report)
+    write_result(out_dir / "report.json", report)
     md = out_dir / "report.md"
     write_text(md, _markdown(suite, table, rows, paired, compare))
     return {**report, "markdown_path": str(md)}

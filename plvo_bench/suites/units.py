@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..atomic import write_json
 from ..dataset.cache import (
     SEQUENCE_DIR,
     CacheError,
@@ -36,7 +35,7 @@ from ..eval.record import median_of_repeats
 from ..jobs.main import _finished, available_suite
 from ..jobs.render import prepare, render_scenario
 from ..paths import ensure_under
-from ..provenance import RESULTS, machine_info
+from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..runs.runner import read_json, run_dir_name, run_method
 from ..suites.cache import DEFAULT_CACHE, Planned, plan, resolve_variant, vocab_plan, with_vocab
@@ -463,7 +462,7 @@ def bench_engine(
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     out = Path(out_json) if out_json else RESULTS / "bench_engine.json"
-    write_json(out, {**result, "json": str(out)})
+    write_result(out, {**result, "json": str(out)})
     return {**result, "json": str(out)}
 
 
