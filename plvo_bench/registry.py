@@ -152,6 +152,10 @@ def _paths(defaults: dict[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
+def _qualified(obj: Any) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+
+
 class Registry(Generic[T]):
     def __init__(self, kind: str):
         self.kind = kind
@@ -160,8 +164,11 @@ class Registry(Generic[T]):
 
     def register(self, name: str, doc: str = "") -> Callable[[Callable[..., T]], Callable[..., T]]:
         def deco(factory: Callable[..., T]) -> Callable[..., T]:
-            if name in self._factories:
-                raise ValueError(f"{self.kind} '{name}' registered twice")
+            old = self._factories.get(name)
+            # the same code registering again (a module imported twice, or reloaded) is
+            # harmless; any other factory under a taken name is a clash, never silently skipped
+            if old is not None and _qualified(old) != _qualified(factory):
+                raise ValueError(f"{self.kind} '{name}' registered twice ({_qualified(old)} and {_qualified(factory)})")
             self._factories[name] = factory
             self._docs[name] = doc or (factory.__doc__ or "").strip().split("\n")[0]
             return factory

@@ -80,3 +80,21 @@ def test_every_shipped_method_builds(name):
     vo = StereoVO(_rig(), spec, config={"tracking": {"threads": 1}})
     assert vo.config["method"]["name"] == name
     assert np.isfinite(vo.stereo_conf["d_max"])
+
+
+def test_registry_refuses_a_name_clash_but_not_the_same_factory_again():
+    from plvo_bench.registry import Registry
+
+    reg: Registry = Registry("widget")
+
+    def make(**kw):
+        return kw
+
+    def other(**kw):
+        return kw
+
+    reg.register("a")(make)
+    reg.register("a")(make)  # a module imported twice registers the same code again
+    with pytest.raises(ValueError, match="registered twice"):
+        reg.register("a")(other)
+    assert reg.create("a", x=1) == {"x": 1}

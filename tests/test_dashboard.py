@@ -286,6 +286,7 @@ def test_sort_from_the_url_in_dumped_dom(site):
     assert re.search(r'data-order="1\.method2\.tracked_pct\|0\.orb-lsd-lbd\.ate_rmse_m"', dom)
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_the_browser_checks_do_catch_errors_and_requests(tmp_path):
     """Negative control: a page that fetches from the network and throws is caught by both checks."""

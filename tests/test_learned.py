@@ -600,7 +600,11 @@ def test_dense_cache_is_shared_across_threads_and_computes_each_image_once(xfeat
     monkeypatch.setattr(XFeatDense, "detect", lambda self, img: calls.append(1) or orig(self, img))
     imgs = [textured_image(np.random.default_rng(s), 160, 120) for s in (21, 22)]
     with ThreadPoolExecutor(4) as ex:
-        got = list(ex.map(lambda k: register.dense_features(imgs[k % 2], top_k=300), range(8)))
+        got = list(
+            ex.map(
+                lambda k: register.dense_features(imgs[k % 2], register.xfeat_conf(overrides={"top_k": 300})), range(8)
+            )
+        )
     assert len(calls) == 2
     assert got[0] is got[2] is got[4] and got[1] is got[3]
     serial = xfeat_det.__class__(top_k=300).detect(imgs[1])

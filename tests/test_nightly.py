@@ -241,6 +241,7 @@ def test_benchmark_ratios(tmp_path):
     assert flags == {"vo_x": "regressed", "match": "ok"}
 
 
+@pytest.mark.slow
 def test_end_to_end_tiny_suite(tmp_path):
     """render -> nightly (no baseline) -> accept -> 3 unchanged reruns (exit 0) -> seeded
     regression (ORB capped at 10 keypoints, about half what the smallest tiny drive finds) -> exit 3."""

@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from plvo_bench.cli import main as cli_main
 from plvo_bench.conventions import project_world, transform
@@ -156,6 +157,7 @@ def test_preview_png(tiny_root, tmp_path):
     assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
 
 
+@pytest.mark.slow
 def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
     """README's main command on the tiny scenario: render (resumed), preview, runs, report."""
     from plvo_bench.jobs.main import main_job

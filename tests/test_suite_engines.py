@@ -34,6 +34,7 @@ def _mtimes(cache: Path) -> dict[str, int]:
     return {str(p): p.stat().st_mtime_ns for p in cache.rglob("*.png")}
 
 
+@pytest.mark.slow
 def test_engines_write_identical_bytes(local1, tmp_path):
     ref = cache_digest(local1)
     assert len(ref) > 100
@@ -81,6 +82,7 @@ def _kill_first_worker_after_first_frame(cache: Path, done: threading.Event, kil
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_resume_after_killed_worker(tmp_path):
     suite = tmp_path / "k.toml"
     suite.write_text(
@@ -115,6 +117,7 @@ def test_resume_after_killed_worker(tmp_path):
     assert again["frames_rendered"] == 0 and _mtimes(cache) == after
 
 
+@pytest.mark.slow
 def test_suite_run_writes_ci_report(local1, tmp_path):
     rep = run_suite(TINY_SUITE, local1, tmp_path / "out", EngineConfig("local", workers=2), progress=False)
     assert not rep["failed"]

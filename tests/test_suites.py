@@ -289,6 +289,7 @@ def test_vocab_training_worlds_are_planned_listed_and_given_to_orbslam3_only(tmp
     assert vocab_plan(load_suite(_vocab_suite(tmp_path / "x", "sequence")), tmp_path / "c") == []
 
 
+@pytest.mark.slow
 def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
     from plvo_bench.suites.cache import vocab_plan
     from plvo_bench.suites.engines import EngineConfig
@@ -312,6 +313,7 @@ def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
     assert voc.stat().st_mtime_ns == mtime  # same images and settings: read from the cache, not retrained
 
 
+@pytest.mark.slow
 def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, monkeypatch):
     """A nightly without ORB-SLAM3 must not render (or wait for) the vocabulary's training
     worlds: with them missing it used to start a second renderer on the same cache."""

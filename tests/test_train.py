@@ -214,6 +214,7 @@ def test_builtin_configs_are_valid():
         data_config(c["data"])
 
 
+@pytest.mark.slow
 def test_cli_trains_checkpoints_and_resumes(tiny_root, held_out_root, tmp_path, capsys):
     cfg = _write(tmp_path / "tiny.toml", TINY_CFG)
     out = tmp_path / "run"

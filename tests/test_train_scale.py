@@ -484,6 +484,7 @@ min_positive = 1
 """
 
 
+@pytest.mark.slow
 def test_cli_trains_staged_on_suite_data_and_resumes_across_stages(tiny_suite_cache, tiny_root, tmp_path, capsys):
     _need_xfeat()
     from plvo_bench.cli import main as cli_main

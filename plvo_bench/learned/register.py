@@ -54,13 +54,18 @@ def _image_key(img: np.ndarray, ck: tuple) -> tuple:
     return (hashlib.sha1(memoryview(img).cast("B")).hexdigest(), img.shape, img.dtype.str, ck)
 
 
-def dense_features(image: np.ndarray, **xfeat_config: Any) -> DenseFeatures:
+def xfeat_conf(where: str = "xfeat", overrides: dict | None = None) -> dict[str, Any]:
+    """The XFeat config, checked once (at a component's construction, not per image)."""
+    return merge_config(where, XFeatDense.default_conf, overrides, ranges=XFeatDense.conf_ranges)
+
+
+def dense_features(image: np.ndarray, conf: dict[str, Any]) -> DenseFeatures:
     """XFeat dense features of ``image``, computed once per image content and config.
+    ``conf`` is a full config that :func:`xfeat_conf` checked.
 
     Thread-safe: the VO's worker thread runs XFeat on one image while the main thread runs
     it on another (torch releases the GIL, so two images cost about one on two cores); a
     thread asking for an image that another thread is computing waits for that result."""
-    conf = merge_config("xfeat", XFeatDense.default_conf, xfeat_config, ranges=XFeatDense.conf_ranges)
     ck = tuple(sorted(conf.items()))
     img = np.ascontiguousarray(image)
     key = _image_key(img, ck)
@@ -129,7 +134,7 @@ class XFeatPoints:
         self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, image: np.ndarray, mask: np.ndarray | None = None) -> Keypoints:
-        f = dense_features(image, **self.conf)
+        f = dense_features(image, self.conf)
         xy, sc, d = f.keypoints, f.scores, f.descriptors
         if mask is not None and len(xy):
             h, w = mask.shape
@@ -149,7 +154,7 @@ class XFeatPoints:
         return Keypoints(kp.xy, kp.scores, self.describe_at(image, kp.xy).astype(np.float32), self.desc_kind)
 
     def describe_at(self, image: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        return dense_features(image, **self.conf).sample_descriptors(xy).numpy()
+        return dense_features(image, self.conf).sample_descriptors(xy).numpy()
 
 
 class XFeatLineDescriptor:
@@ -166,7 +171,7 @@ class XFeatLineDescriptor:
         self.conf = merge_config(type(self).__name__, self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, image: np.ndarray, lines: Lines) -> Lines:
-        f = dense_features(image, **self.conf["xfeat"])
+        f = dense_features(image, self.conf["xfeat"])
         if len(lines) == 0:
             return Lines(lines.segments, np.zeros((0, f.dim), np.float32), self.desc_kind)
         n = int(self.conf["num_samples"])
@@ -179,12 +184,7 @@ class XFeatLineDescriptor:
 class _PointMatcher:
     def __init__(self, build, **conf: Any):
         # the model checks its own keys; the XFeat ones are checked here, not at the first frame
-        self.xfeat_conf = merge_config(
-            f"{type(self).__name__} xfeat",
-            XFeatDense.default_conf,
-            conf.pop("xfeat", {}),
-            ranges=XFeatDense.conf_ranges,
-        )
+        self.xfeat_conf = xfeat_conf(f"{type(self).__name__} xfeat", conf.pop("xfeat", {}))
         self.conf = conf
         self.model = build(**conf)
 
@@ -192,8 +192,8 @@ class _PointMatcher:
         if len(kp0) == 0 or len(kp1) == 0:
             return Matches.empty()
         who = type(self).__name__
-        f0 = _subset_features(dense_features(_context_image(context, 0, who), **self.xfeat_conf), kp0)
-        f1 = _subset_features(dense_features(_context_image(context, 1, who), **self.xfeat_conf), kp1)
+        f0 = _subset_features(dense_features(_context_image(context, 0, who), self.xfeat_conf), kp0)
+        f1 = _subset_features(dense_features(_context_image(context, 1, who), self.xfeat_conf), kp1)
         m, s = self.model.match_features(f0, f1)
         return _gate(m, s, allowed)
 
@@ -214,19 +214,14 @@ class PointGNNAdapter(_PointMatcher):
 
 class _LineMatcher:
     def __init__(self, **conf: Any):
-        self.xfeat_conf = merge_config(
-            f"{type(self).__name__} xfeat",
-            XFeatDense.default_conf,
-            conf.pop("xfeat", {}),
-            ranges=XFeatDense.conf_ranges,
-        )
+        self.xfeat_conf = xfeat_conf(f"{type(self).__name__} xfeat", conf.pop("xfeat", {}))
         self.conf = conf
 
     def _features(self, context: dict) -> tuple[DenseFeatures, DenseFeatures]:
         who = type(self).__name__
         return (
-            dense_features(_context_image(context, 0, who), **self.xfeat_conf),
-            dense_features(_context_image(context, 1, who), **self.xfeat_conf),
+            dense_features(_context_image(context, 0, who), self.xfeat_conf),
+            dense_features(_context_image(context, 1, who), self.xfeat_conf),
         )
 
 
@@ -298,8 +293,7 @@ def _register() -> None:
             "Method 2's L-points matched by pretrained LighterGlue + line voting",
         ),
     ]:
-        if name not in reg:  # importing twice (e.g. reload) must not raise
-            reg.register(name, doc)(factory)
+        reg.register(name, doc)(factory)  # idempotent for the same factory; a clash raises
 
 
 _register()
