@@ -152,9 +152,12 @@ def test_preview_png(tiny_root, tmp_path):
 
     from plvo_bench.viz.preview import make_preview
 
+    from plvo_bench.viz.preview import MIN_TILE_WIDTH
+
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
-    assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
+    k = -(-MIN_TILE_WIDTH // 96)  # tiles upscaled by a whole factor to be readable
+    assert img.shape[0] == 72 * k * 5 and img.shape[1] == 96 * k * 2  # 4 conditions + depth row
 
 
 @pytest.mark.slow

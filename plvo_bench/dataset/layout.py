@@ -77,6 +77,8 @@ STATIC_FILES = (
     "lines3d.npz",
 )
 MANIFEST = "manifest.json"
+# written when a render claims a sequence folder; the manifest comes only when it is complete
+RENDER_KEY = "render_key.json"
 ACTORS = "actors.npz"
 
 
@@ -165,3 +167,9 @@ class SequenceLayout:
 def is_tmp(path: Path) -> bool:
     """A temporary of an atomic write (see plvo_bench.atomic.atomic_path)."""
     return path.name.startswith(".") and TMP_MARK in path.name
+
+
+def is_unfinished(folder: Path) -> bool:
+    """A folder a render claimed and did not complete (interrupted, or still running): its
+    frames are not to be read, and folders that expand to sequences leave it out."""
+    return (Path(folder) / RENDER_KEY).is_file() and not (Path(folder) / MANIFEST).is_file()

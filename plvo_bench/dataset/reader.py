@@ -8,6 +8,7 @@ instances) at once and every frame on demand; each problem raises
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -22,8 +23,10 @@ from ..fingerprint import fingerprint
 from ..gt.lines2d import Lines2D
 from ..world.types import LineSet
 from . import formats
-from .layout import CAMERAS, MANIFEST, SequenceLayout, is_tmp
+from .layout import CAMERAS, MANIFEST, SequenceLayout, is_tmp, is_unfinished
 from .writer import sha256_file
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -345,15 +348,17 @@ def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
     for r in map(Path, roots):
         if not r.is_dir():
             raise DatasetError(r, "folder not found (expected a rendered sequence or a dataset root)")
-        found = (
-            [r]
-            if (r / "calib.json").is_file()
-            else sorted(
+        if (r / "calib.json").is_file():
+            found = [r]
+        else:
+            below = sorted(
                 c.parent
                 for c in r.rglob("calib.json")
                 if not any(part.startswith(".") for part in c.relative_to(r).parts)
             )
-        )
+            found = [d for d in below if not is_unfinished(d)]
+            for d in sorted(set(below) - set(found)):  # an interrupted render is not a sequence yet
+                log.warning("%s: left out, its render did not finish (rerun the render to complete it)", d)
         if not found:
             raise DatasetError(
                 r,

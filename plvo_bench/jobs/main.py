@@ -171,7 +171,7 @@ def _main_job(
     check_sequence_dirs(out, sc.name, names)
     render_scenario(scenario, out, conditions=names, frames=frames, quality=quality, force=force)
     root = out / sc.name
-    preview = make_preview(root, root / "preview.png")
+    preview = make_preview(root, root / "preview.png", conditions=names)
     runs, failed = run_suite(root, names, suite, force=force, verify=verify)
     if not runs:
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")

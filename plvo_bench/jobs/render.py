@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..atomic import write_json
 from ..dataset.cache import key_inputs
-from ..dataset.layout import GT_KINDS, SequenceLayout
+from ..dataset.layout import GT_KINDS, RENDER_KEY, SequenceLayout
 from ..dataset.reader import read_lines_file
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
@@ -120,7 +120,7 @@ def select_conditions(scenario: Scenario, names: list[str] | None) -> list[str]:
     return names
 
 
-RENDER_KEY_FILE = "render_key.json"
+RENDER_KEY_FILE = RENDER_KEY
 
 
 def render_keys(sc: Scenario, condition: str, variant: str, quality: str) -> dict:

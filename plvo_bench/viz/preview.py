@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from ..atomic import atomic_path
-from ..dataset.layout import MANIFEST
+from ..dataset.layout import MANIFEST, is_unfinished
 from ..dataset.reader import Sequence
 from ..errors import DatasetError
 
@@ -23,7 +23,7 @@ def condition_dirs(sequence_root: Path) -> list[Path]:
         root = root.parent
     if not root.is_dir():
         raise DatasetError(root, "not a directory (expected a rendered sequence, e.g. out/default)")
-    dirs = [d for d in sorted(root.iterdir()) if d.is_dir() and (d / "calib.json").is_file()]
+    dirs = [d for d in sorted(root.iterdir()) if d.is_dir() and (d / "calib.json").is_file() and not is_unfinished(d)]
     if not dirs:
         raise DatasetError(root, "no condition folders with calib.json inside: render the scenario first")
 
@@ -89,29 +89,47 @@ def check_image_path(out: str | Path) -> None:
         raise DatasetError(out, "--out: unknown image type; expected a .png, .jpg, .bmp, .tif or .webp path")
 
 
-def make_preview(sequence_root: str | Path, out: str | Path | None = None, frame: int | None = None) -> Path:
+MIN_TILE_WIDTH = 480  # px: tiny renders (96x72) are upscaled so that labels and lines can be read
+
+
+def _upscale(img: np.ndarray, k: int) -> np.ndarray:
+    # nearest neighbour: each rendered pixel stays a visible block, nothing is invented
+    return img if k == 1 else cv2.resize(img, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
+
+
+def make_preview(
+    sequence_root: str | Path,
+    out: str | Path | None = None,
+    frame: int | None = None,
+    conditions: list[str] | None = None,
+) -> Path:
+    """Contact sheet of one frame: every condition's left image and GT lines, plus depth and
+    instances; only ``conditions`` when given (a condition left unfinished is never read)."""
     if out is not None:
         check_image_path(out)
     dirs = condition_dirs(Path(sequence_root))
+    if conditions is not None:
+        dirs = [d for d in dirs if d.name in conditions]
+        if not dirs:
+            raise DatasetError(sequence_root, f"none of the conditions {conditions} is rendered here")
     seqs = [Sequence.open(d) for d in dirs]
     n = min(len(s) for s in seqs)
     i = n // 2 if frame is None else frame
     if not 0 <= i < n:
         raise DatasetError(dirs[0], f"frame {i} out of range: the sequence has {n} frames")
+    k = max(1, -(-MIN_TILE_WIDTH // seqs[0].intrinsics.width))
     tiles = []
     for d, s in zip(dirs, seqs):
         f = s.frame(i)
-        tiles.append(_label(cv2.cvtColor(f.left, cv2.COLOR_GRAY2BGR), f"{d.name} (left)"))
-        tiles.append(
-            _label(
-                draw_lines(f.left, f.lines_left.segments, f.lines_left.line_id),
-                f"{d.name}: {len(f.lines_left)} GT lines",
-            )
-        )
+        left = _upscale(f.left, k)
+        tiles.append(_label(cv2.cvtColor(left, cv2.COLOR_GRAY2BGR), f"{d.name} (left)"))
+        # pixel centres map to pixel centres: x' = (x + 0.5) k - 0.5
+        segs = (np.asarray(f.lines_left.segments, np.float64) + 0.5) * k - 0.5
+        tiles.append(_label(draw_lines(left, segs, f.lines_left.line_id), f"{d.name}: {len(f.lines_left)} GT lines"))
     f0 = seqs[0].frame(i)
     extra = [
-        _label(depth_view(f0.depth_left), "z-depth (left)"),
-        _label(instance_view(f0.instance_left, f0.dynamic_mask_left), "instances (dynamic magenta)"),
+        _label(_upscale(depth_view(f0.depth_left), k), "z-depth (left)"),
+        _label(_upscale(instance_view(f0.instance_left, f0.dynamic_mask_left), k), "instances (dynamic magenta)"),
     ]
     rows = [np.hstack(tiles[k : k + 2]) for k in range(0, len(tiles), 2)] + [np.hstack(extra)]
     sheet = np.vstack(rows)
