@@ -296,3 +296,22 @@ def test_the_browser_checks_do_catch_errors_and_requests(tmp_path):
         log = b.open(bad.as_uri())
     assert log.remote_requests() == ["http://127.0.0.1:9/x.png"]
     assert any("noSuchFunction" in e for e in log.errors())
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium (setup.sh installs Debian's chromium)")
+def test_csp_runs_the_pages_own_scripts_and_no_injected_one(site, tmp_path):
+    """Escaping is the first guard; the policy is the second: an inline script that reached the
+    page (say a label escaping missed) does not run, while the page's own sort script does."""
+    page = (site / "leaderboard.html").read_text()
+    policy = page.split('http-equiv="Content-Security-Policy" content="')[1].split('"')[0]
+    script_src = next(d for d in policy.split(";") if d.strip().startswith("script-src"))
+    assert "unsafe-inline" not in script_src and "'sha256-" in script_src
+    hostile = tmp_path / "leaderboard.html"
+    hostile.write_text(page.replace("</main>", '<script>document.title = "pwned";</script></main>'))
+    with Browser(CHROMIUM) as b:
+        log = b.open(hostile.as_uri())
+        title = b.evaluate("document.title")
+        sorted_ok = b.evaluate("document.documentElement.getAttribute('data-js-errors')")
+    assert title != "pwned"
+    assert any("Content Security Policy" in e for e in log.errors()), log.errors()
+    assert sorted_ok is None  # the page's own scripts ran without an error

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import write_text
+from ..eval.markdown import md_cell
 from ..provenance import UNKNOWN_PROVENANCE
 
 README = "README.md"
@@ -55,8 +56,7 @@ def _yes(x: Any) -> str:
     return "-" if x is None else ("yes" if x else "no")
 
 
-def _cell(x: Any) -> str:
-    return str(x).replace("|", "\\|").replace("\n", " ")
+_cell = md_cell  # the one Markdown cell rule (eval/markdown.py)
 
 
 def _code(s: Any) -> str:

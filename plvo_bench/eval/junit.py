@@ -8,9 +8,36 @@ baseline was compared), a pass otherwise (``ok``, ``improved``, ``fixed``; the m
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 
+from ..errors import PlvoError
 from .gate import GATING_MARKS
+
+# Characters XML 1.0 cannot hold at all (control characters, surrogates, U+FFFE/U+FFFF):
+# ElementTree writes them and the file is then not well-formed for every CI reader.
+_XML_INVALID = re.compile("[^\u0009\u000a\u000d\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+class JunitError(PlvoError):
+    pass
+
+
+def _name(kind: str, value: object) -> str:
+    """A test-case name part (method, condition, metric, suite): refused, not mangled, when
+    XML cannot hold it, so that two cases never collapse into one name."""
+    s = str(value)
+    bad = _XML_INVALID.search(s)
+    if bad:
+        raise JunitError(
+            f"junit: {kind} {s[:60]!r} holds the character U+{ord(bad.group()):04X}, which XML cannot hold"
+        )
+    return s
+
+
+def _text(value: object) -> str:
+    """Free text (reasons, messages): characters XML cannot hold become U+FFFD."""
+    return _XML_INVALID.sub("\ufffd", str(value))
 
 
 def _num(v) -> str:
@@ -18,10 +45,9 @@ def _num(v) -> str:
 
 
 def _case(parent: ET.Element, suite: str, f: dict) -> str:
-    case = ET.SubElement(
-        parent, "testcase", classname=f"{suite}.{f['method']}.{f['condition']}", name=f["metric"], time="0"
-    )
-    text = (
+    method, cond, metric = (_name(k, f[k]) for k in ("method", "condition", "metric"))
+    case = ET.SubElement(parent, "testcase", classname=f"{suite}.{method}.{cond}", name=metric, time="0")
+    text = _text(
         f"{f['mark']}: baseline {_num(f.get('baseline_value'))} -> {_num(f.get('value'))} "
         f"(change {_num(f.get('delta'))}, CI [{_num(f.get('ci_low'))}, {_num(f.get('ci_high'))}])"
     )
@@ -29,7 +55,7 @@ def _case(parent: ET.Element, suite: str, f: dict) -> str:
         ET.SubElement(case, "failure", message=text, type=f["mark"]).text = text
         return "failure"
     if f["mark"] == "not comparable":
-        ET.SubElement(case, "skipped", message=f"not comparable: {f.get('reason', '')}")
+        ET.SubElement(case, "skipped", message=_text(f"not comparable: {f.get('reason', '')}"))
         return "skipped"
     ET.SubElement(case, "system-out").text = text
     return "pass"
@@ -52,18 +78,19 @@ def _unjudged(record: dict) -> list[dict]:
 
 
 def junit_xml(record: dict, flags: list[dict]) -> str:
-    suite = record.get("suite", "suite")
+    suite = _name("suite", record.get("suite", "suite"))
     root = ET.Element("testsuites", name="plvo-bench nightly")
     ts = ET.SubElement(
         root,
         "testsuite",
         name=f"nightly.{suite}",
         timestamp=record.get("created", ""),
-        hostname=(record.get("machine") or {}).get("hostname", ""),
+        hostname=_text((record.get("machine") or {}).get("hostname", "")),
     )
     props = ET.SubElement(ts, "properties")
     for k in ("run_id", "git_commit", "baseline", "suite_file"):
-        ET.SubElement(props, "property", name=k, value=str(record.get(k)))
+        v = record.get(k)  # an absent value is empty, never the string "None"
+        ET.SubElement(props, "property", name=k, value="" if v is None else _text(v))
     outcomes = [_case(ts, suite, f) for f in (flags or _unjudged(record))]
     counts = {k: str(outcomes.count(k)) for k in ("failure", "skipped")}
     for el in (root, ts):

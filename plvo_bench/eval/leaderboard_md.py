@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from ..gt.visibility import VISIBLE_CONTRAST
 from .line_errors import KINDS
+from .markdown import md_cell
 
 
 def _pct(x: float | None) -> str:
@@ -15,7 +16,7 @@ def _pct(x: float | None) -> str:
 
 
 def _header(cols: list[str]) -> list[str]:
-    return ["| matcher | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    return ["| matcher | " + " | ".join(map(md_cell, cols)) + " |", "|---|" + "---|" * len(cols)]
 
 
 def _table(data: dict, kind: str) -> list[str]:
@@ -23,13 +24,13 @@ def _table(data: dict, kind: str) -> list[str]:
     out = _header(cols)
     for label, per in res.items():
         cells = [f"P {_pct(per[c]['precision'])} / R {_pct(per[c]['recall'])} (M {per[c]['M']})" for c in cols]
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     out += ["", "Detections D (mean per image) / median matcher time per pair (ms):", "", *_header(cols)]
     for label, per in res.items():
         cells = [
             "-" if per[c]["D"] is None else f"D {per[c]['D']:.0f} / {per[c]['time_ms_median']:.1f} ms" for c in cols
         ]
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     return out
 
 
@@ -46,7 +47,7 @@ def _visible_table(data: dict) -> list[str]:
     ]
     for label, per in res.items():
         cells = [f"R {_pct(per[c]['recall'])} / R vis {_pct(per[c].get('recall_visible'))}" for c in cols]
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     return out + [""]
 
 
@@ -67,7 +68,7 @@ def _wrong_kinds_table(data: dict) -> list[str]:
             "/".join(str(per[c]["wrong_kinds"].get(k, 0)) for k in KINDS) if "wrong_kinds" in per[c] else "-"
             for c in cols
         ]
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     return out + [""]
 
 

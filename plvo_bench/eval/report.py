@@ -32,6 +32,7 @@ from ..atomic import jsonable
 from ..errors import PlvoError
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, find_method, resolve
+from .markdown import md_cell
 
 DASH = "-"
 
@@ -120,8 +121,8 @@ def _pct(v: Any) -> str:
 
 
 def _md(header: list[str], rows: list[list[str]]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
+    out = ["| " + " | ".join(map(md_cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(map(md_cell, r)) + " |" for r in rows]
     return "\n".join(out)
 
 

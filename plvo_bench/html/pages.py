@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import datetime as _dt
+import hashlib
 import re
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -109,8 +111,21 @@ def _assets() -> tuple[str, str]:
     return (HERE / "static" / "style.css").read_text(), (HERE / "static" / "table.js").read_text()
 
 
+# Records script errors on the page element, so a headless browser test can read them.
+ERROR_HOOK = (
+    'window.addEventListener("error", function (e) { var d = document.documentElement; '
+    'd.setAttribute("data-js-errors", (d.getAttribute("data-js-errors") || "") + (e.message || "error") + ";"); });'
+)
+
+
+def csp_hash(script: str) -> str:
+    """A CSP source allowing exactly this inline script (its sha256, base64)."""
+    return "'sha256-" + base64.b64encode(hashlib.sha256(script.encode("utf-8")).digest()).decode("ascii") + "'"
+
+
 def render_page(template: str, out: str | Path, *, page: str, title: str, nav: Iterable = NAV, **context: Any) -> Path:
-    """Render ``templates/<template>`` into ``out`` (atomic), with inline CSS/JS."""
+    """Render ``templates/<template>`` into ``out`` (atomic), with inline CSS/JS; the page's
+    Content-Security-Policy allows its own two scripts by hash and no other."""
     css, js = _assets()
     html = (
         environment()
@@ -121,6 +136,8 @@ def render_page(template: str, out: str | Path, *, page: str, title: str, nav: I
             nav=list(nav),
             css=Markup(css),
             js=Markup(js),
+            error_hook=Markup(ERROR_HOOK),
+            script_hashes=Markup(f"{csp_hash(ERROR_HOOK)} {csp_hash(js)}"),
             version=__version__,
             generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             **context,

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from ..atomic import write_text
+from ..eval.markdown import md_cell
 from ..eval.record import SUITE_HEADLINE
 from ..eval.stats import bootstrap_ci, paired_bootstrap
 from ..provenance import write_result
@@ -97,7 +98,9 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
     for cond, methods in table.items():
         for method, m in methods.items():
             cells = [_fmt(m[k], sc) for k, _, sc in COLUMNS]
-            lines.append(f"| {cond} | `{method}` | " + " | ".join(cells) + f" | {_half_width_pct(m['ate_rmse_m'])} |")
+            lines.append(
+                f"| {md_cell(cond)} | `{method}` | " + " | ".join(cells) + f" | {_half_width_pct(m['ate_rmse_m'])} |"
+            )
     if paired is not None:
         lines += [
             "",
@@ -115,14 +118,15 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
         "|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r["condition"], r["method"], r["sequence"])):
-        status = "ok" if r.get("ok") else f"FAILED: {r['error'][:120]}"
+        status = "ok" if r.get("ok") else md_cell(f"FAILED: {r['error'][:120]}")
         ate = f"{r['ate_rmse_m']:.3f}" if r.get("ok") else "-"
         if r.get("repeats") and r.get("spread", {}).get("ate_rmse_m"):
             lo, hi = r["spread"]["ate_rmse_m"]  # a stochastic peer: median of its reruns and their range
             ate += f" (median of {r['repeats_ok']}/{r['repeats']}, {lo:.3f}-{hi:.3f})"
         trk = f"{r['tracked_pct']:.1f}" if r.get("ok") else "-"
         rpe = f"{r['rpe_trans_pct']:.2f}" if r.get("ok") and r.get("rpe_trans_pct") is not None else "-"
-        lines.append(f"| {r['sequence']} | {r['condition']} | `{r['method']}` | {ate} | {rpe} | {trk} | {status} |")
+        where = f"{md_cell(r['sequence'])} | {md_cell(r['condition'])}"
+        lines.append(f"| {where} | `{r['method']}` | {ate} | {rpe} | {trk} | {status} |")
     return "\n".join(lines) + "\n"
 
 
