@@ -150,9 +150,7 @@ def test_cli_reports_bad_scenario_clearly(tmp_path, capsys):
 def test_preview_png(tiny_root, tmp_path):
     import cv2
 
-    from plvo_bench.viz.preview import make_preview
-
-    from plvo_bench.viz.preview import MIN_TILE_WIDTH
+    from plvo_bench.viz.preview import MIN_TILE_WIDTH, make_preview
 
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
