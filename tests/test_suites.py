@@ -335,3 +335,22 @@ def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, m
     assert calls == []
     nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=True)
     assert len(calls) == 1  # the training world is missing: rendered first
+
+
+def test_a_suite_with_too_many_drives_is_refused_before_any_work(tmp_path, monkeypatch):
+    """Issue 24: 115k seeds kept `suite list` busy for minutes; the cap is checked first."""
+    from plvo_bench.suites import spec
+    from plvo_bench.suites.spec import MAX_SUITE_DRIVES
+
+    def no_scenario_loads(path):
+        raise AssertionError("a scenario was loaded before the drive count was checked")
+
+    monkeypatch.setattr(spec, "load_scenario", no_scenario_loads)
+
+    seeds = ", ".join(str(i) for i in range(100_000))
+    f = tmp_path / "huge.toml"
+    f.write_text(
+        f'[suite]\nname = "huge"\n[[sequences]]\nscenario = "{ROOT / "scenarios" / "tiny.toml"}"\nseeds = [{seeds}]\n'
+    )
+    with pytest.raises(ScenarioError, match=f"at most {MAX_SUITE_DRIVES} drives"):
+        load_suite(f)

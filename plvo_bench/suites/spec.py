@@ -261,6 +261,23 @@ def _defaults(data: dict, file: str) -> dict[str, dict]:
     return table
 
 
+# A suite is a plan of renders: 1,000 drives is days of rendering on one machine. The cap is
+# checked from the seed counts before any scenario is loaded or expanded, so a suite file
+# with 100k seeds is refused at once instead of running for minutes with no output.
+MAX_SUITE_DRIVES = 1000
+
+
+def _check_drive_count(entries: list, file: str) -> None:
+    total = 0
+    for i, t in enumerate(entries):
+        seeds = t.get("seeds") if isinstance(t, dict) else None
+        total += len(seeds) if isinstance(seeds, list) and seeds else 1
+        if total > MAX_SUITE_DRIVES:
+            raise ScenarioError(
+                file, f"sequences[{i}].seeds", f"at most {MAX_SUITE_DRIVES} drives in a suite", f"{total} or more"
+            )
+
+
 def load_suite(path: str | Path) -> Suite:
     """Read and validate a suite file; every error names the file, the key and what was expected."""
     path = Path(path)
@@ -278,6 +295,7 @@ def load_suite(path: str | Path) -> Suite:
     entries = data.get("sequences", [])
     if not isinstance(entries, list) or not entries:
         raise ScenarioError(file, "sequences", "at least one [[sequences]] table", entries)
+    _check_drive_count(entries, file)
     seqs: list[SuiteSequence] = []
     for i, table in enumerate(entries):
         entry = from_table(EntrySpec, table, file, f"sequences[{i}]")
