@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .errors import PlvoError
@@ -81,6 +83,44 @@ def _check_scenario_outputs(args: argparse.Namespace) -> None:
     check_sequence_dirs(args.out, sc.name, names)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so it unwinds as Ctrl-C does: ``finally`` blocks
+    run and atomic writes remove their temporaries (the default action kills the process
+    on the spot, leaving them)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+_received: list[int] = []  # signals that arrived, for errors a library made out of them
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    _received.append(signum)
+    raise Terminated(signum) if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def _install_signal_handlers() -> dict:
+    """SIGINT and SIGTERM both unwind (see :class:`Terminated`); returns the handlers replaced.
+    A signal the caller ignores (nohup, a background job) stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}  # only the main thread may set handlers; a caller's thread keeps Python's default
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old = signal.getsignal(sig)
+        if old is not signal.SIG_IGN:
+            previous[sig] = old
+            signal.signal(sig, _on_signal)
+    return previous
+
+
+def _interrupted(command: str, signum: int) -> int:
+    what = "terminated" if signum == signal.SIGTERM else "interrupted"
+    print(f"plvo-bench {command}: {what}; finished work is kept, rerun to resume", file=sys.stderr)
+    return 128 + signum
+
+
 def _os_error_line(e: OSError) -> str:
     """'PATH: reason' for an OSError, whichever of its fields are set."""
     where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
@@ -97,18 +137,26 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    previous = _install_signal_handlers()
     try:
         _preflight(args)
         result = args.func(args)
+    except KeyboardInterrupt as e:
+        return _interrupted(args.command, e.signum if isinstance(e, Terminated) else signal.SIGINT)
+    except RuntimeError:
+        if _received:  # Dr.Jit turns an interrupt inside a kernel launch into a RuntimeError
+            return _interrupted(args.command, _received[-1])
+        raise
     except PlvoError as e:
         print(f"plvo-bench {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a full disk, a read-only or vanished output folder, /proc, /dev/null, ...
         print(f"plvo-bench {args.command}: error: {_os_error_line(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"plvo-bench {args.command}: interrupted; finished work is kept, rerun to resume", file=sys.stderr)
-        return 130
+    finally:
+        for sig, handler in previous.items():  # main() called from Python leaves no handler behind
+            signal.signal(sig, handler)
+        _received.clear()
     return int(result or 0)
 
 

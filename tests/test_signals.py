@@ -1,0 +1,42 @@
+"""SIGINT and SIGTERM end a command alike: one line, rc 128 + signal, no temporary left, and
+a rerun finishes the work (issue 24: SIGTERM killed on the spot, Ctrl-C in a render gave a
+Dr.Jit traceback)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _render(out: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "plvo_bench.cli", "render", str(ROOT / "scenarios" / "tiny.toml"), "--out", str(out)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signalled_render_ends_in_one_line_and_resumes(tmp_path, sig):
+    p = _render(tmp_path)
+    first = tmp_path / "tiny" / "clear" / "left" / "000000.png"
+    deadline = time.monotonic() + 240
+    while not first.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert p.poll() is None, "the render ended before it could be signalled"
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=240)
+    assert p.returncode == 128 + sig, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("plvo-bench render: ") and "rerun to resume" in last
+    assert "Traceback" not in err
+    assert not [q for q in tmp_path.rglob("*") if ".tmp" in q.name]
+    q = _render(tmp_path)
+    _, err = q.communicate(timeout=600)
+    assert q.returncode == 0, err
+    assert all((tmp_path / "tiny" / c / "manifest.json").is_file() for c in ("clear", "fog", "night", "glare"))
