@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 from .errors import PlvoError
-from .paths import check_sequence_dirs, check_writable_dir, check_writable_file
+from .paths import check_contained, check_sequence_dirs, check_writable_dir, check_writable_file
 from .runs.runner import DEFAULT_OUT
 from .scenario import load_scenario
 from .viz.preview import check_image_path, default_out
@@ -60,9 +60,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Commands whose --out is a folder they write below (preview's and orb-vocab's are files).
+_FOLDER_OUT = (
+    "render",
+    "all",
+    "report",
+    "leaderboard",
+    "export-sold2",
+    "run",
+    "nightly",
+    "baseline",
+    "suite",
+    "dashboard",
+    "train-matcher",
+    "train-detector",
+)
+
+
 def _preflight(args: argparse.Namespace) -> None:
     """Long jobs: a bad output path fails now, in one line, not after minutes of work."""
     cmd = args.command
+    out = getattr(args, "out", None)
+    if cmd in _FOLDER_OUT and out:
+        check_contained(out)
     if cmd in ("render", "all"):
         check_writable_dir(args.out)
         _check_scenario_outputs(args)

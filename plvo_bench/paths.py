@@ -87,3 +87,32 @@ def check_sequence_dirs(out: str | Path, scenario: str, conditions: list[str]) -
     (names are validated by the scenario loader; this also catches symlinks)."""
     for cond in conditions:
         ensure_under(out, Path(out) / scenario / cond, f"folder of scenario '{scenario}' condition '{cond}'")
+
+
+MAX_CONTAINMENT_SCAN = 1_000_000  # entries (a few seconds of os.walk); a nightly records folder grows ~600 a night
+
+
+def check_contained(root: str | Path, what: str = "--out") -> None:
+    """No symlink below an existing output folder leads out of it: a command writing under
+    ``root`` would follow it and write elsewhere (``render`` checks its own folders the same
+    way, :func:`check_sequence_dirs`). Raises :class:`OutputError` naming the link."""
+    base = Path(root)
+    if base.is_symlink() or not base.is_dir():
+        return  # --out itself may be a link the user chose, or not exist yet
+    resolved = base.resolve()
+    seen = 0
+    for folder, dirs, files in os.walk(base):
+        for name in dirs + files:
+            seen += 1
+            p = Path(folder) / name
+            if p.is_symlink():
+                target = p.resolve()
+                if target != resolved and resolved not in target.parents:
+                    raise OutputError(
+                        f"{p}: a link inside {what} {base} leads to {target}, outside it; refusing to write"
+                    )
+        if seen > MAX_CONTAINMENT_SCAN:
+            raise OutputError(
+                f"{base}: {what} holds more than {MAX_CONTAINMENT_SCAN} entries, too many to check for links "
+                "leading out of it; use a fresh folder (or move old results away)"
+            )
