@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
+import logging
 import math
 import os
 import tempfile
@@ -35,10 +37,40 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         # mkstemp creates 0600 files; give the result the mode a plain open() would have.
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    except OSError as e:
+        _remove(tmp)
+        if e.filename is None or str(e.filename) == tmp:  # a full disk names the file meant, not the temporary
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def _remove(tmp: str) -> None:
+    if os.path.exists(tmp):
+        os.unlink(tmp)
+
+
+@contextmanager
+def locked(lock_file: str | Path, *, shared: bool = False, what: str = "") -> Iterator[None]:
+    """Hold an advisory lock on ``lock_file`` (created if absent) while the block runs; wait,
+    saying so once, while another process holds it. Exclusive by default; ``shared`` holders
+    exclude only exclusive ones. The kernel drops the lock when its holder dies, so a killed
+    job never leaves a folder locked."""
+    lock_file = Path(lock_file)
+    lock_file.parent.mkdir(parents=True, exist_ok=True)
+    mode = fcntl.LOCK_SH if shared else fcntl.LOCK_EX
+    with open(lock_file, "a") as fh:
+        try:
+            fcntl.flock(fh, mode | fcntl.LOCK_NB)
+        except BlockingIOError:
+            logging.getLogger(__name__).info("waiting: another process is writing %s", what or lock_file)
+            fcntl.flock(fh, mode)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def write_text(path: str | Path, text: str) -> None:

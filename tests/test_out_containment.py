@@ -48,3 +48,21 @@ def test_commands_refuse_an_out_folder_with_a_link_out_of_it(tmp_path, capsys, a
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err and "outside it" in err, err
     assert not any(outside.iterdir())
+
+
+def test_a_failed_write_names_the_file_meant(tmp_path):
+    """Issue 24: disk-full lines did not name the file (numpy and json writes raise an OSError
+    without a file name, or with the temporary's)."""
+    import errno
+
+    from plvo_bench.atomic import atomic_path
+
+    target = tmp_path / "report.json"
+    with pytest.raises(OSError) as e, atomic_path(target) as tmp:
+        raise OSError(errno.ENOSPC, "No space left on device")
+    assert e.value.filename == str(target) and e.value.errno == errno.ENOSPC
+    assert not list(tmp_path.iterdir())  # the temporary is gone
+    assert "report.json: No space left on device" in cli._os_error_line(e.value)
+    with pytest.raises(OSError) as e, atomic_path(target) as tmp:
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp))
+    assert e.value.filename == str(target)

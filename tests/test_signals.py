@@ -40,3 +40,20 @@ def test_a_signalled_render_ends_in_one_line_and_resumes(tmp_path, sig):
     _, err = q.communicate(timeout=600)
     assert q.returncode == 0, err
     assert all((tmp_path / "tiny" / c / "manifest.json").is_file() for c in ("clear", "fog", "night", "glare"))
+
+
+@pytest.mark.slow
+def test_two_renders_of_one_folder_do_the_work_once(tmp_path):
+    """Issue 24: two renders into one folder both redid every frame; now one waits for the
+    other's per-condition lock and then finds those frames done: each frame is rendered once."""
+    a, b = _render(tmp_path), _render(tmp_path)
+    outs = [p.communicate(timeout=600) for p in (a, b)]
+    assert a.returncode == 0 and b.returncode == 0, outs
+    rendered: dict[str, int] = {}
+    for out, _ in outs:
+        for ln in out.splitlines():  # "clear: rendered 4, skipped 0 (already done), ..."
+            if ": rendered " in ln:
+                cond, rest = ln.split(": rendered ")
+                rendered[cond] = rendered.get(cond, 0) + int(rest.split(",")[0])
+    assert rendered == {"clear": 4, "fog": 4, "night": 4, "glare": 4}, outs
+    assert any("waiting: another process is writing tiny/" in err for _, err in outs)

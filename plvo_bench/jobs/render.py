@@ -15,11 +15,12 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from ..atomic import write_json
+from ..atomic import locked, write_json
 from ..dataset.cache import key_inputs
 from ..dataset.layout import GT_KINDS, RENDER_KEY, SequenceLayout
 from ..dataset.reader import read_lines_file
@@ -238,63 +239,106 @@ def render_scenario(
         len(prep.drive),
         time.perf_counter() - t_prep,
     )
-    rig = sc.camera.rig()
     drive = prep.drive
     gt = _GroundTruth(prep)
     actor_poses = {
         name: np.stack([a.pose_at(float(t)) for t in drive.timestamps]) for name, a in prep.world.actors.items()
     }
+    job = _DriveJob(
+        sc, prep, gt, actor_poses, out, cache, variant, integrator, names, quality, force, frame_range, progress
+    )
     stats: dict[str, RenderStats] = {}
     for cname in names:
-        cond = resolve_condition(sc.conditions[cname], drive)
-        cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
-        keys = render_keys(sc, cname, variant.name, quality)
-        claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=force, file=sc.path)
-        writer = SequenceWriter(
-            out,
-            sc.name,
-            cname,
-            with_rgb=sc.render.write_rgb,
-            with_hdr=sc.render.write_hdr,
-            with_line_contrast=True,
-            clean_tmp=frame_range is None,
-        )
-        writer.write_static(
-            rig,
-            drive.timestamps,
-            drive.T_world_left,
-            lines3d=prep.world.lines,
-            instances=instances_from_objects(prep.world.objects),
-            actor_poses=actor_poses,
-        )
-        lo, hi = _frame_range(sc, frame_range, len(drive))
-        todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
-        st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
-        stats[cname] = st
-        if todo:
-            renderer = ConditionRenderer(
-                prep.world,
-                rig,
-                cond,
-                sc.render,
-                preview=(quality == "preview"),
-                cache_dir=cache,
-                seed=prep.seeds["render"],
-            )
-            st.load_seconds = renderer.load_seconds
-            gt_before = gt.render_seconds
-            bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not progress)
-            for i in bar:
-                t0 = time.perf_counter()
-                st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, keys["gt_key"])
-                st.frame_seconds.append(time.perf_counter() - t0)
-                st.frames_rendered += 1
-            st.wall_seconds = float(sum(st.frame_seconds))
-            st.render_seconds = renderer.render_seconds
-            st.gt_render_seconds = gt.render_seconds - gt_before
-        if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
-            writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
+        # one render of a folder at a time: a second one waits, then finds the frames done;
+        # suite units render disjoint frame ranges of one folder side by side (shared lock)
+        lock = out / sc.name / f".{cname}.lock"
+        with locked(lock, shared=frame_range is not None, what=f"{sc.name}/{cname}"):
+            stats[cname] = _render_condition(job, cname)
     return stats
+
+
+@dataclass
+class _DriveJob:
+    """What every condition of one drive's render shares (built once per drive)."""
+
+    sc: Scenario
+    prep: PreparedDrive
+    gt: _GroundTruth
+    actor_poses: dict
+    out: Path
+    cache: Path
+    variant: Any
+    integrator: str
+    names: list[str]
+    quality: str
+    force: bool
+    frame_range: tuple[int, int] | None
+    progress: bool
+
+
+def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
+    """One condition of the drive: claim (or resume) its folder, render the frames it lacks,
+    write the manifest once every frame is there."""
+    sc, prep, gt, out, names, quality, frame_range = (
+        job.sc,
+        job.prep,
+        job.gt,
+        job.out,
+        job.names,
+        job.quality,
+        job.frame_range,
+    )
+    variant, integrator = job.variant, job.integrator
+    rig = sc.camera.rig()
+    drive = prep.drive
+    cond = resolve_condition(sc.conditions[cname], drive)
+    cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
+    keys = render_keys(sc, cname, variant.name, quality)
+    claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=job.force, file=sc.path)
+    writer = SequenceWriter(
+        out,
+        sc.name,
+        cname,
+        with_rgb=sc.render.write_rgb,
+        with_hdr=sc.render.write_hdr,
+        with_line_contrast=True,
+        clean_tmp=frame_range is None,
+    )
+    writer.write_static(
+        rig,
+        drive.timestamps,
+        drive.T_world_left,
+        lines3d=prep.world.lines,
+        instances=instances_from_objects(prep.world.objects),
+        actor_poses=job.actor_poses,
+    )
+    lo, hi = _frame_range(sc, frame_range, len(drive))
+    todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
+    st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
+    if todo:
+        renderer = ConditionRenderer(
+            prep.world,
+            rig,
+            cond,
+            sc.render,
+            preview=(quality == "preview"),
+            cache_dir=job.cache,
+            seed=prep.seeds["render"],
+        )
+        st.load_seconds = renderer.load_seconds
+        gt_before = gt.render_seconds
+        bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not job.progress)
+        for i in bar:
+            t0 = time.perf_counter()
+            st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, keys["gt_key"])
+            st.frame_seconds.append(time.perf_counter() - t0)
+            st.frames_rendered += 1
+        st.wall_seconds = float(sum(st.frame_seconds))
+        st.render_seconds = renderer.render_seconds
+        st.gt_render_seconds = gt.render_seconds - gt_before
+    if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
+        writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
+    return st
 
 
 def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> tuple[int, int]:
