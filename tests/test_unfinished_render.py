@@ -45,3 +45,25 @@ def test_preview_tiles_of_tiny_renders_are_upscaled(tiny_root, tmp_path):
     make_preview(tiny_root / "tiny", tmp_path / "p.png", conditions=["clear"])
     sheet = cv2.imread(str(tmp_path / "p.png"))
     assert sheet.shape[1] >= 2 * 480  # two tiles of at least 480 px from 96 px frames
+
+
+def test_an_in_place_edit_keeping_size_mtime_and_inode_is_seen(tiny_root, tmp_path):
+    """Issue 24: such an edit passed run / nightly; only a full checksum pass saw it."""
+    import os
+
+    from plvo_bench.dataset.reader import Sequence, verify_sequence
+    from plvo_bench.errors import DatasetError
+
+    seq_dir = tmp_path / "clear"
+    shutil.copytree(tiny_root / "tiny" / "clear", seq_dir)
+    assert verify_sequence(Sequence.open(seq_dir)) > 0  # hashes once, caches the stat key
+    img = seq_dir / "left" / "000001.png"
+    st = img.stat()
+    data = bytearray(img.read_bytes())
+    data[-20] ^= 0xFF  # same size
+    with open(img, "r+b") as fh:  # same inode
+        fh.write(data)
+    os.utime(img, ns=(st.st_atime_ns, st.st_mtime_ns))  # same mtime
+    assert (img.stat().st_size, img.stat().st_mtime_ns, img.stat().st_ino) == (st.st_size, st.st_mtime_ns, st.st_ino)
+    with pytest.raises(DatasetError, match="000001.png"):
+        verify_sequence(Sequence.open(seq_dir))

@@ -289,16 +289,19 @@ def _inside(rel: str) -> bool:
 # (hidden, ".tmp"): the writer never lists it in a manifest and deletes it when the
 # sequence is rendered again, which is right, since that invalidates it anyway.
 VERIFY_CACHE = ".verified.tmp.json"
-VERIFY_SCHEMA = 1
+VERIFY_SCHEMA = 2  # 2: ctime in the stat key
 
 
 def _stat_key(seq: Sequence) -> str:
-    """Fingerprint of (size, mtime, inode) of every file: any edit, swap or addition changes it."""
+    """Fingerprint of (size, mtime, ctime, inode) of every file: any edit, swap or addition
+    changes it. ctime matters: an in-place edit can keep size, mtime (``touch -r``) and inode,
+    but the kernel sets ctime on every write and every utime and no user call sets it back
+    (only resetting the system clock could; a chmod also moves it and merely costs a rehash)."""
     stats = {}
     for p in sorted(seq.path.rglob("*")):
         if p.is_file() and not is_tmp(p):
             st = p.stat()
-            stats[p.relative_to(seq.path).as_posix()] = [st.st_size, st.st_mtime_ns, st.st_ino]
+            stats[p.relative_to(seq.path).as_posix()] = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
     return fingerprint({"schema": VERIFY_SCHEMA, "files": stats})
 
 
