@@ -162,7 +162,7 @@ def test_render_refuses_a_symlinked_sequence_folder_before_work(tmp_path, capsys
     elsewhere.mkdir()
     (out / "tiny").symlink_to(elsewhere)
     assert cli.main(["render", str(TINY), "--out", str(out), "--frames", "2"]) == 2
-    assert "outside the output folder" in capsys.readouterr().err
+    assert "outside" in capsys.readouterr().err  # the shared check (paths.check_contained) names the link
     assert list(elsewhere.iterdir()) == []
 
 
