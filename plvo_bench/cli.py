@@ -9,13 +9,18 @@ that their output folder is writable and that no scenario-derived folder escapes
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import logging
+import re
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NoReturn
 
+from . import __version__
 from .errors import PlvoError
 from .paths import check_contained, check_sequence_dirs, check_writable_dir, check_writable_file
 from .runs.runner import DEFAULT_OUT
@@ -42,11 +47,45 @@ COMMAND_MODULES = (
 )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with "did you mean" for a mistyped command, choice or option (as git and pip
+    do); every subcommand's parser is one of these, so it reports its own errors."""
+
+    def error(self, message: str) -> NoReturn:
+        super().error(message + _suggestion(self, message))
+
+
+def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if m:
+        choices = re.findall(r"'([^']*)'", m.group(2))
+        close = difflib.get_close_matches(m.group(1), choices, n=1)
+        return f"; did you mean '{close[0]}'?" if close else ""
+    m = re.search(r"unrecognized arguments: (.*)", message)
+    if m:
+        options = [o for a in parser._actions for o in a.option_strings]
+        for word in m.group(1).split():
+            close = difflib.get_close_matches(word.split("=")[0], options, n=1) if word.startswith("-") else []
+            if close:
+                return f"; did you mean '{close[0]}'?"
+    return ""
+
+
+def _leaf_parsers(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield parser
+    for action in subs:
+        for child in dict.fromkeys(action.choices.values()):  # aliases map to the same parser
+            yield from _leaf_parsers(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="plvo-bench",
         description="Stereo point+line VO benchmark on Mitsuba-rendered drives under clear/fog/night/glare.",
     )
+    parser.add_argument("--version", action="version", version=f"plvo-bench {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
@@ -57,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(sub)
+    for leaf in _leaf_parsers(parser):  # an unknown option is reported by the parser it was meant for
+        leaf.set_defaults(_parser=leaf)
     return parser
 
 
@@ -150,7 +191,9 @@ def _os_error_line(e: OSError) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extras)}")
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )

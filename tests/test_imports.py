@@ -202,10 +202,14 @@ def cycles(es: list[Edge]) -> list[list[str]]:
             if len(comp) > 1:
                 found.append(sorted(comp))
 
-    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10 * len(modules())))
-    for v in sorted(graph):
-        if v not in index:
-            strong(v)
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 10 * len(modules())))
+    try:
+        for v in sorted(graph):
+            if v not in index:
+                strong(v)
+    finally:  # a raised limit would let later tests parse TOML nested deeper than the loader allows
+        sys.setrecursionlimit(limit)
     return found
 
 

@@ -1,0 +1,42 @@
+"""The CLI behaves as git and pip do: --version, "did you mean" for a mistyped command, choice
+or option, and an option typo reported by the subcommand's own parser (issue 25)."""
+
+from __future__ import annotations
+
+import pytest
+
+from plvo_bench import __version__, cli
+
+
+def _fails(argv: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"plvo-bench {__version__}"
+
+
+def test_a_mistyped_command_gets_a_suggestion(capsys):
+    assert "did you mean 'render'?" in _fails(["rendr", "x"], capsys)
+
+
+def test_a_mistyped_choice_gets_a_suggestion(capsys):
+    assert "did you mean 'points'?" in _fails(["run", "orb", "x", "--mode", "pionts"], capsys)
+
+
+@pytest.mark.parametrize(
+    ("argv", "parser", "hint"),
+    [
+        (["run", "orb", "x", "--moed", "points"], "plvo-bench run", "--mode"),
+        (["suite", "list", "suites/tiny.toml", "--cahce", "c"], "plvo-bench suite list", "--cache"),
+    ],
+)
+def test_an_option_typo_is_reported_by_its_subcommand(capsys, argv, parser, hint):
+    err = _fails(argv, capsys)
+    assert f"usage: {parser} " in err and f"{parser}: error: unrecognized arguments" in err
+    assert f"did you mean '{hint}'?" in err
