@@ -40,3 +40,14 @@ def test_an_option_typo_is_reported_by_its_subcommand(capsys, argv, parser, hint
     err = _fails(argv, capsys)
     assert f"usage: {parser} " in err and f"{parser}: error: unrecognized arguments" in err
     assert f"did you mean '{hint}'?" in err
+
+
+@pytest.mark.parametrize(
+    ("bench", "own", "foreign"),
+    [("render", "--quality", "--ref-spp"), ("noise", "--ref-spp", "--methods"), ("vo", "--methods", "--stride")],
+)
+def test_each_benchmark_has_its_own_help(capsys, bench, own, foreign):
+    with pytest.raises(SystemExit):
+        cli.main(["bench", bench, "--help"])
+    text = capsys.readouterr().out
+    assert f"usage: plvo-bench bench {bench}" in text and own in text and foreign not in text

@@ -178,5 +178,7 @@ def test_bench_cli_bad_input_is_one_line(drawn, tmp_path, capsys, argv, msg):
 
 
 def test_other_benches_refuse_sequence_arguments(capsys):
-    assert main(["bench", "render", "some/folder"]) == 2
-    assert "unexpected arguments some/folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # each benchmark's own parser knows no SEQUENCE argument
+        main(["bench", "render", "some/folder"])
+    assert e.value.code == 2
+    assert "plvo-bench bench render: error: unrecognized arguments: some/folder" in capsys.readouterr().err

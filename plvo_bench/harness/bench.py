@@ -1,4 +1,7 @@
-"""``plvo-bench bench WHAT``: argparse for the benchmarks of :mod:`plvo_bench.bench`."""
+"""``plvo-bench bench BENCHMARK``: argparse for the benchmarks of :mod:`plvo_bench.bench`.
+
+One subcommand per benchmark, each with only its own options, so ``bench render --help``
+says what the render benchmark takes."""
 
 from __future__ import annotations
 
@@ -6,74 +9,97 @@ import argparse
 
 from ..bench import noise as bench_noise
 from ..bench.render import bench_render
-from ..bench.vo import BenchError
 from ..provenance import RESULTS
 from ..suites.units import print_engine_bench
 from . import bench_line_detect, bench_vo
 from .suite import add_engine_choice
 
 
-def _cmd_bench(args: argparse.Namespace) -> int:
-    if args.what == "line-detect":
-        return bench_line_detect.run_cli(args)
-    if getattr(args, "paths", None):
-        raise BenchError(f"bench {args.what}: unexpected arguments {' '.join(args.paths)}")
-    if args.what == "render":
-        r = bench_render(
-            args.scenario or "scenarios/default.toml",
-            frames=args.frames or 6,
-            conditions=args.conditions,
-            quality=args.quality,
-            out_json=args.json,
+def _render(a: argparse.Namespace) -> int:
+    r = bench_render(a.scenario, frames=a.frames, conditions=a.conditions, quality=a.quality, out_json=a.json)
+    for name, c in r["conditions"].items():
+        print(
+            f"{name:>8}: {c['stereo_pairs_per_s']} stereo pairs/s with GT, overhead ratio "
+            f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)"
         )
-        for name, c in r["conditions"].items():
-            print(
-                f"{name:>8}: {c['stereo_pairs_per_s']} stereo pairs/s with GT, overhead ratio "
-                f"{c['overhead_ratio']} (first frame {c['first_frame_s']} s)"
-            )
-        print(f"written {args.json or RESULTS / 'bench_render.json'}")
-        return 0
-    if args.what == "engine":  # the same as `plvo-bench suite bench-engine SUITE`
-        return print_engine_bench(args.suite or "suites/tiny.toml", args.json, args.engines)
-    if args.what == "fog-sweep":
-        out = args.json or RESULTS / "bench_fog_sweep.json"
-        bench_noise.print_sweep(bench_noise.bench_fog_sweep(args.scenario or "scenarios/fog_sweep.toml", out))
-        print(f"written {out}")
-        return 0
-    if args.what == "noise":
-        r = bench_noise.bench_noise(
-            args.scenario or "scenarios/default.toml",
-            frame=16 if args.frames is None else args.frames,
-            ref_spp=args.ref_spp,
-            conditions=args.conditions,
-            sweep=None if args.no_sweep else args.sweep,
-            out_json=args.json,
-        )
-        bench_noise.print_summary(r)
-        print(f"written {args.json or RESULTS / 'bench_noise.json'} and its .png")
-        return 0
-    return bench_vo.run_cli(args)
+    print(f"written {a.json or RESULTS / 'bench_render.json'}")
+    return 0
+
+
+def _noise(a: argparse.Namespace) -> int:
+    r = bench_noise.bench_noise(
+        a.scenario,
+        frame=a.frame,
+        ref_spp=a.ref_spp,
+        conditions=a.conditions,
+        sweep=None if a.no_sweep else a.sweep,
+        out_json=a.json,
+    )
+    bench_noise.print_summary(r)
+    print(f"written {a.json or RESULTS / 'bench_noise.json'} and its .png")
+    return 0
+
+
+def _fog_sweep(a: argparse.Namespace) -> int:
+    out = a.json or RESULTS / "bench_fog_sweep.json"
+    bench_noise.print_sweep(bench_noise.bench_fog_sweep(a.scenario, out))
+    print(f"written {out}")
+    return 0
+
+
+def _json(p: argparse.ArgumentParser, name: str) -> None:
+    p.add_argument("--json", help=f"output JSON path (default: results/{name}.json)")
+
+
+def _conditions(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--conditions", nargs="+", metavar="NAME", help="only these conditions (default: all)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "bench",
-        help="benchmarks writing JSON to results/: render | noise | fog-sweep | engine | vo | matcher | line-detect",
-    )
-    p.add_argument("what", choices=("render", "noise", "fog-sweep", "engine", "vo", "matcher", "line-detect"))
-    p.add_argument(
-        "--suite", help="engine bench: suite TOML (default suites/tiny.toml); line-detect: score its cached sequences"
-    )
-    p.add_argument("--scenario", help="scenario TOML (render bench; default scenarios/default.toml)")
-    p.add_argument("--sequence", help="rendered sequence folder (vo bench)")
-    p.add_argument("--methods", nargs="+", help="methods to time (vo bench)")
-    p.add_argument("--frames", type=int, help="frames per condition / sequence (noise bench: the frame index)")
-    p.add_argument("--ref-spp", type=int, default=256, help="noise bench: spp of each of the two references")
-    p.add_argument("--sweep", default="scenarios/fog_sweep.toml", help="noise bench: fog sweep scenario")
-    p.add_argument("--no-sweep", action="store_true", help="noise bench: skip the fog sweep")
-    p.add_argument("--conditions", nargs="+", metavar="NAME")
-    p.add_argument("--quality", choices=("preview", "full"), default="full")
-    p.add_argument("--json", help="output JSON path (default results/bench_<what>.json)")
-    add_engine_choice(p)
-    bench_line_detect.add_arguments(p)
-    p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("bench", help="benchmarks writing JSON to results/ (speed and noise targets are checked here)")
+    b = p.add_subparsers(dest="what", metavar="BENCHMARK", required=True)
+
+    r = b.add_parser("render", help="stereo pairs/s with GT per condition and the pipeline overhead ratio")
+    r.add_argument("--scenario", default="scenarios/default.toml", help="scenario TOML (default: %(default)s)")
+    r.add_argument("--frames", type=int, default=6, help="frames per condition (default: %(default)s)")
+    r.add_argument("--quality", choices=("preview", "full"), default="full", help="render quality (default: full)")
+    _conditions(r)
+    _json(r, "bench_render")
+    r.set_defaults(func=_render)
+
+    n = b.add_parser("noise", help="render noise vs sensor noise per condition against a converged reference")
+    n.add_argument("--scenario", default="scenarios/default.toml", help="scenario TOML (default: %(default)s)")
+    n.add_argument("--frame", "--frames", type=int, default=16, help="frame index measured (default: %(default)s)")
+    n.add_argument("--ref-spp", type=int, default=256, help="spp of each of the two references (default: 256)")
+    n.add_argument("--sweep", default="scenarios/fog_sweep.toml", help="fog sweep scenario (default: %(default)s)")
+    n.add_argument("--no-sweep", action="store_true", help="skip the fog sweep")
+    _conditions(n)
+    _json(n, "bench_noise")
+    n.set_defaults(func=_noise)
+
+    f = b.add_parser("fog-sweep", help="ORB / LSD counts and repeatability as the fog thickens")
+    f.add_argument("--scenario", default="scenarios/fog_sweep.toml", help="sweep scenario (default: %(default)s)")
+    _json(f, "bench_fog_sweep")
+    f.set_defaults(func=_fog_sweep)
+
+    e = b.add_parser("engine", help="suite render throughput per engine (the same as `suite bench-engine`)")
+    e.add_argument("--suite", default="suites/tiny.toml", help="suite TOML (default: %(default)s)")
+    add_engine_choice(e)
+    _json(e, "bench_engine")
+    e.set_defaults(func=lambda a: print_engine_bench(a.suite, a.json, a.engines))
+
+    for what, helptext in (("vo", "VO frames/s per method, per stage"), ("matcher", "learned matcher time per pair")):
+        v = b.add_parser(what, help=helptext)
+        v.add_argument("--sequence", help="rendered sequence folder (required for vo), e.g. out/default/clear")
+        if what == "vo":
+            v.add_argument("--methods", nargs="+", metavar="METHOD", help="methods to time (default: the classical)")
+            v.add_argument("--frames", type=int, help="only the first N frames (default: all)")
+        _json(v, f"bench_{what}")
+        v.set_defaults(func=bench_vo.run_cli)
+
+    d = b.add_parser("line-detect", help="line detectors against the exact 2D GT, per condition")
+    d.add_argument("--suite", help="score the suite's cached sequences")
+    _conditions(d)
+    _json(d, "bench_line_detect")
+    bench_line_detect.add_arguments(d)
+    d.set_defaults(func=bench_line_detect.run_cli)
