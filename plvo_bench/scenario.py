@@ -196,8 +196,9 @@ class Scenario:
         return self.meta.name
 
     def to_dict(self) -> dict:
+        """The scenario's content; not ``path``: where the file lay is no part of what it says
+        (manifests and fingerprints hold it, and must not change when a folder moves)."""
         return {
-            "path": str(self.path),
             "scenario": dataclasses.asdict(self.meta),
             "world": dataclasses.asdict(self.world),
             "drive": dataclasses.asdict(self.drive),

@@ -231,7 +231,8 @@ def prepare_entry(root: str | Path, sc: Scenario, condition: str, variant: str, 
     if not entry.scenario_file.is_file():
         mat = _materialised(sc, condition, variant)
         write_text(
-            entry.scenario_file, scenario_toml(mat, condition, SEQUENCE_DIR, f"{label} ({sc.path}), cache key {key}")
+            entry.scenario_file,
+            scenario_toml(mat, condition, SEQUENCE_DIR, f"{label} ({sc.path.name}), cache key {key}"),
         )
         _check_round_trip(entry, mat, condition, variant)
     return entry
@@ -254,27 +255,15 @@ def _check_round_trip(entry: Entry, sc: Scenario, condition: str, variant: str) 
 
 # ----------------------------------------------------------------------------- comparison
 
-VOLATILE_MANIFEST_KEYS = (("scenario", "path"),)  # where the materialised scenario lay
-
-
-def _manifest_digest(path: Path) -> str:
-    man = json.loads(path.read_text())
-    for outer, inner in VOLATILE_MANIFEST_KEYS:
-        man.get(outer, {}).pop(inner, None)
-    return fingerprint(man)
-
 
 def cache_digest(root: str | Path) -> dict[str, str]:
-    """{path relative to the cache root: sha256} of every sequence file (manifests without
-    their volatile fields; the texture scratch folders left out): equal digests = same bytes."""
+    """{path relative to the cache root: sha256} of every file (the texture scratch folders
+    left out): equal digests = same bytes. Nothing in an entry names where it lies, so two
+    caches of one suite compare equal wherever (and by whichever engine) they were made."""
     root = Path(root)
     out = {}
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root)
-        if not p.is_file() or ".textures" in rel.parts or p.name.startswith("."):
-            continue
-        if p.name == MANIFEST:
-            out[rel.as_posix()] = _manifest_digest(p)
-        else:
+        if p.is_file() and ".textures" not in rel.parts and not p.name.startswith("."):
             out[rel.as_posix()] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out

@@ -31,6 +31,7 @@ from typing import Sequence as Seq
 import numpy as np
 
 from ..atomic import atomic_path
+from ..dataset.identity import sequence_identity
 from ..dataset.reader import Sequence
 from ..dataset.reader import find_sequences as _find
 from ..features import LINE_DETECTORS
@@ -180,8 +181,7 @@ class PairList(SequenceABC):
 
 
 def _cache_key(seq_path: Path, cfg: dict[str, Any]) -> str:
-    man = seq_path / "manifest.json"
-    ident = man.read_bytes() if man.is_file() else str(seq_path.resolve()).encode()
+    ident = sequence_identity(seq_path).encode()  # the content, not the folder it lies in
     h = hashlib.blake2b(digest_size=8)
     h.update(ident)
     # min_positive only filters pairs after loading: it does not change the cached content.

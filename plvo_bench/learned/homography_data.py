@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from ..atomic import atomic_path
+from ..dataset.identity import sequence_identity
 from ..dataset.reader import Sequence
 from ..features import LINE_DETECTORS
 from .data import KINDS, PairList, PairSource, SourceLike, as_sources, data_config, default_cache_dir, kept_key
@@ -207,8 +208,7 @@ def lpoint_labels(
 
 
 def _cache_key(seq_path: Path, dcfg: dict[str, Any], hcfg: dict[str, Any]) -> str:
-    man = seq_path / "manifest.json"
-    ident = man.read_bytes() if man.is_file() else str(seq_path.resolve()).encode()
+    ident = sequence_identity(seq_path).encode()  # the content, not the folder it lies in
     h = hashlib.blake2b(digest_size=8)
     h.update(ident)
     feat = {k: dcfg[k] for k in ("xfeat", "lsd", "lpoints")}  # what makes the features
@@ -219,8 +219,7 @@ def _cache_key(seq_path: Path, dcfg: dict[str, Any], hcfg: dict[str, Any]) -> st
 
 def view_seed(seq_path: Path, seed: int) -> int:
     """The warps' seed for one sequence: the run's seed and the sequence's content."""
-    man = seq_path / "manifest.json"
-    ident = man.read_bytes() if man.is_file() else str(seq_path.resolve()).encode()
+    ident = sequence_identity(seq_path).encode()  # the content, not the folder it lies in
     return int.from_bytes(hashlib.blake2b(ident + str(seed).encode(), digest_size=8).digest(), "little")
 
 
