@@ -1,4 +1,5 @@
-"""Output paths from untrusted names: validation, containment under ``--out``, writability.
+"""Output paths from untrusted names: validation, containment under ``--out``, writability;
+paths recorded relative to the folder that records them.
 
 Scenario and condition names become folder names (``<out>/<scenario>/<condition>``). A
 scenario file may come from someone else (a leaderboard submission, a shared suite), so a
@@ -19,6 +20,7 @@ from .errors import PlvoError
 NAME_RE = re.compile(r"[A-Za-z0-9._-]+")
 NAME_RULE = "a name of letters, digits, '.', '_' or '-' (not '.' or '..')"
 MAX_NAME_LEN = 128  # well below every file system's 255-byte component limit
+CHECKOUT = Path(__file__).resolve().parents[1]  # the folder holding plvo_bench/ (a git checkout or site-packages)
 
 
 class OutputError(PlvoError):
@@ -44,6 +46,27 @@ def ensure_under(root: str | Path, path: str | Path, what: str = "output path") 
             f"{path}: {what} resolves to {target}, outside the output folder {base}; refusing to write there"
         )
     return target
+
+
+def relative_path(path: str | Path, start: str | Path) -> str:
+    """``path`` relative to the folder ``start`` (POSIX, with ``..`` where needed), both with
+    symlinks followed: what a file in ``start`` records instead of an absolute path, so the
+    record stays true when the tree holding both is moved or copied elsewhere."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(start).resolve())).as_posix()
+
+
+def recorded_path(recorded: str | Path, start: str | Path) -> Path:
+    """The path a file in ``start`` recorded with :func:`relative_path`; an absolute one
+    (written by an older plvo-bench) is taken as it is."""
+    return Path(start) / recorded
+
+
+def project_path(path: str | Path) -> str:
+    """An input file (scenario, suite, gate file) as a result file records it: relative to
+    the checkout holding this package (``suites/tiny.toml``) when it lies there, else by its
+    name alone: where a file outside the project lay is no part of what a result says."""
+    p = Path(path).resolve()
+    return p.relative_to(CHECKOUT).as_posix() if p.is_relative_to(CHECKOUT) else p.name
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..atomic import jsonable
 from ..errors import PlvoError
+from ..paths import relative_path
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, find_method, resolve
 
@@ -366,10 +367,14 @@ class Report:
             lines += ["## Notes", ""] + [f"- {n}" for n in self.notes] + [""]
         return "\n".join(lines)
 
-    def to_json(self) -> dict:
-        """report.json's content (read by the dashboard: keep the keys)."""
+    def to_json(self, root: str | Path | None = None) -> dict:
+        """report.json's content (read by the dashboard: keep the keys); ``root``: the folder
+        report.json goes to, which each run's ``dir`` is recorded relative to."""
         return {
-            "runs": [{"dir": str(r["dir"]), **jsonable(r["metrics"])} for r in self.runs],
+            "runs": [
+                {"dir": relative_path(r["dir"], root) if root is not None else str(r["dir"]), **jsonable(r["metrics"])}
+                for r in self.runs
+            ],
             "table_rmse": self.tables.rmse.data,
             "table_matches": self.tables.matches.data,
             "table_trajectory": self.tables.trajectory.data,

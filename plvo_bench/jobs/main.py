@@ -18,7 +18,7 @@ from ..errors import PlvoError
 from ..jobs import leaderboard as lb
 from ..jobs.render import DEFAULT_OUT, render_scenario, select_conditions
 from ..jobs.report import make_report
-from ..paths import check_sequence_dirs, ensure_under
+from ..paths import check_sequence_dirs, ensure_under, project_path, relative_path
 from ..provenance import write_result
 from ..runs import runner as hr
 from ..runs.runner import run_dir_name
@@ -177,18 +177,20 @@ def _main_job(
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
     report = make_report(runs, root / "report")
     failed += _leaderboard_stage(root, names, methods, cfg)
+    report_dir = root / "report"
     write_result(
-        root / "report" / "job.json",
+        report_dir / "job.json",
         {
-            "scenario": str(scenario),
+            "scenario": project_path(scenario),
             "conditions": names,
             "frames": frames,
             "quality": quality,
             "config": list(cfg.sources),
             "suite": [{"method": m, "modes": list(modes), "mask": mask} for m, modes, mask in suite],
-            "runs": [str(r) for r in runs],
+            # relative to job.json's folder: the output tree can move
+            "runs": [relative_path(r, report_dir) for r in runs],
             "failed_runs": failed,
-            "preview": str(preview),
+            "preview": relative_path(preview, report_dir),
         },
     )
     if results:

@@ -15,6 +15,7 @@ from ..errors import PlvoError
 from ..eval.frames import frame_match_labels, ref_index
 from ..eval.report import Report, ReportError, conditions, index_runs, labels, load_run, peer_notes, report_tables
 from ..provenance import write_result
+from ..runs.runner import sequence_dir_of
 from ..vo.methods import MODES
 from ..vo.records import load_records
 
@@ -30,7 +31,7 @@ def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
     rec = pairs[len(pairs) // 2] if frame is None else next((p for p in pairs if p.index == frame), None)
     if rec is None:
         raise ReportError(f"{r['dir']}: no record for frame {frame}")
-    seq = open_sequence(r["metrics"]["sequence"])
+    seq = open_sequence(sequence_dir_of(r["dir"], r["metrics"]))
     prev, cur = seq.frame(ref_index(rec)), seq.frame(rec.index)
     pl, ll = frame_match_labels(rec, prev, cur, seq.intrinsics)
     name = f"matches_{_slug(r['condition'])}_{_slug(r['label'])}_{rec.index:06d}.png"
@@ -103,7 +104,7 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
     tables = report_tables(runs)  # before the plots: a bad set of runs fails without drawing
     files, notes = make_plots(runs, out, match_frame) if with_plots else ([], [])
     report = Report(runs, tables, figures=[p.name for p in files], notes=peer_notes(runs) + notes)
-    write_result(out / "report.json", report.to_json(), finite=True)
+    write_result(out / "report.json", report.to_json(root=out), finite=True)
     md = out / "report.md"
     write_text(md, report.markdown())
     return md

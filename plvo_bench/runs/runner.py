@@ -2,7 +2,8 @@
 
 RUN_DIR layout (every file written atomically: a hidden temporary name, then ``os.replace``)::
 
-    run.json          what was run: method, mode, mask, sequence path/name, condition, config
+    run.json          what was run: method, mode, mask, sequence (its folder relative to
+                      RUN_DIR), sequence_name, condition, config, fingerprint
     trajectory.tum    estimated T_world_left, TUM 't x y z qx qy qz qw'
     trajectory.kitti  the same poses, KITTI 3x4 rows
     gt.tum            GT T_world_left at the same timestamps
@@ -13,6 +14,11 @@ RUN_DIR layout (every file written atomically: a hidden temporary name, then ``o
 
 ``eval_run`` recomputes metrics.json / frames.csv / ape.csv from the saved files and the
 sequence (for the GT depth, poses and 2D lines), so metrics can change without rerunning VO.
+
+Nothing in RUN_DIR names an absolute place: the sequence is recorded relative to RUN_DIR
+(a tree holding both can move), and the fingerprint hashes what the sequence *is*
+(:mod:`plvo_bench.dataset.identity`), never where it lies, so a copied cache and its copied
+runs are accepted as they are.
 The evaluation itself is library code (:mod:`plvo_bench.eval.run_eval`, per frame
 :mod:`plvo_bench.eval.frames`), the records' file format :mod:`plvo_bench.vo.records`; this
 module checks the inputs, writes the files and holds the CLI.
@@ -20,8 +26,11 @@ module checks the inputs, writes the files and holds the CLI.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import logging
+import os
 import re
 import time
 from pathlib import Path
@@ -31,13 +40,14 @@ import numpy as np
 
 from ..atomic import jsonable, write_json
 from ..dataset import formats
+from ..dataset.identity import manifest_fingerprint
 from ..dataset.reader import Sequence, open_sequence, verify_sequence
 from ..errors import PlvoError
 from ..eval import trajectory as tr
 from ..eval.frames import ref_index
 from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
 from ..fingerprint import fingerprint, package_version
-from ..paths import ensure_under
+from ..paths import ensure_under, recorded_path, relative_path
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, find_method, get_method, list_methods, runner_of
@@ -144,14 +154,40 @@ def _check_records_fit(run_dir: Path, records: list[FrameRecord], sequence: Any)
 
 
 def _sequence_fingerprint(seq: Any) -> str:
-    """What the sequence is: its manifest's scenario, condition and file checksums, or,
-    for a source without a manifest, its timestamps and GT poses."""
+    """What the sequence is, wherever it lies: its manifest's identity (scenario content,
+    condition and file checksums: :func:`plvo_bench.dataset.identity.manifest_identity`),
+    or, for a source without a manifest, its timestamps and GT poses."""
     man = _manifest(seq)
     if man is not None:
-        return fingerprint({k: man.get(k) for k in ("scenario", "condition", "condition_params", "files")})
+        return manifest_fingerprint(man)
     return fingerprint(
         {"timestamps": np.asarray(seq.timestamps, np.float64), "poses_left": np.asarray(seq.poses_left, np.float64)}
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _file_sha256(path: str, size: int, mtime_ns: int) -> str:  # size and mtime: a changed file is hashed anew
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _located(config: Any) -> Any:
+    """``config`` with each existing file named by a ``*_path`` key (a suite's ORB-SLAM3
+    vocabulary) replaced by its name and sha256: the run depends on the file's content,
+    and the same cache at another root passes another absolute path."""
+    if not isinstance(config, dict):
+        return config
+    out = {}
+    for k, v in config.items():
+        if isinstance(k, str) and k.endswith("_path") and isinstance(v, (str, os.PathLike)) and Path(v).is_file():
+            st = Path(v).stat()
+            out[k] = {"file": Path(v).name, "sha256": _file_sha256(str(Path(v).resolve()), st.st_size, st.st_mtime_ns)}
+        else:
+            out[k] = _located(v)
+    return out
 
 
 def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) -> str:
@@ -160,7 +196,7 @@ def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) 
     except MethodError:  # external peers and caller-supplied runners: the name is all we know
         spec = {"name": method}
     # config may hold arbitrary objects: hash their JSON form, repr for the rest
-    plain = json.loads(json.dumps(jsonable(config or {}), default=repr))
+    plain = json.loads(json.dumps(jsonable(_located(config or {})), default=repr))
     return fingerprint({"spec": spec, "mode": mode, "mask": mask, "config": plain})
 
 
@@ -244,7 +280,7 @@ def write_run(
         "method": result.method,
         "mode": result.mode,
         "mask": result.mask,
-        "sequence": str(seq_dir),
+        "sequence": relative_path(seq_dir, run_dir),
         "sequence_name": sequence_name(seq_dir, sequence),
         "condition": condition_of(seq_dir, sequence),
         "align": align,
@@ -346,6 +382,11 @@ def run_method(
     return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress, fingerprint=fp)
 
 
+def sequence_dir_of(run_dir: str | Path, meta: dict) -> Path:
+    """The sequence folder a run's run.json / metrics.json (``meta``) records."""
+    return recorded_path(meta["sequence"], run_dir)
+
+
 def eval_run(
     run_dir: str | Path,
     sequence: Any = None,
@@ -368,8 +409,9 @@ def eval_run(
             raise RunError(f"{d / 'run.json'}: key '{key}' missing")
     records = load_records(d)
     if sequence is None:
-        sequence = open_sequence(meta["sequence"])
-        check_sequence(sequence, meta["sequence"], verify)
+        seq_dir = sequence_dir_of(d, meta)
+        sequence = open_sequence(seq_dir)
+        check_sequence(sequence, seq_dir, verify)
     _check_records_fit(d, records, sequence)
     if not force:
         _check_same_sequence(d, meta, sequence)

@@ -333,14 +333,13 @@ def run_orbslam3(
             "settings": settings,
             "vocab": _vocab_record(vocab_path),
             "child": {**done, "wall_s": round(wall, 3)},
-            "sequence": where,
-        },
+        },  # no paths: this goes into run.json, which must not say where the files lay
     )
 
 
 def _vocab_record(path: Path) -> dict:
     info = vocab_info(path)
-    rec = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "params": info}
+    rec = {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "params": info}
     rec["vocabulary"] = (
         "trained by plvo-bench orb-vocab (NOT the stock ORBvoc.txt)"
         if info

@@ -182,8 +182,7 @@ def run_orbslam3_method(
     result = run_orbslam3(
         target, vocab_path=vocab_path, out_dir=out_dir, timeout_s=timeout_s, config=OrbSlamConfig(**cfg)
     )
-    result.config["vocab"]["source"] = source
-    result.config["raw_dir"] = str(out_dir)
+    result.config["vocab"]["source"] = source  # not out_dir: run.json records no machine's paths
     return result
 
 
