@@ -145,7 +145,7 @@ def test_rows_and_cols_are_not_swapped(export):
     item = next(i for i in data["test"] + data["train"] if "tiny__clear__left_000000" in i["path"])
     seq_dir = json.loads((export / "export.json").read_text())["sources"]
     src = next(s for s in seq_dir if s["sequence"] == "tiny")["paths"][0]
-    seq = Sequence.open(src)
+    seq = Sequence.open(export / src)  # recorded relative to the export folder
     hw = (seq.intrinsics.height, seq.intrinsics.width)
     seg = seq.lines(0)[0].segments.reshape(-1, 2, 2).astype(float)
     xy = (seg + 0.5) * np.array([SIZE[1] / hw[1], SIZE[0] / hw[0]]) - 0.5

@@ -25,6 +25,8 @@ import numpy as np
 
 from ..atomic import atomic_path, write_text
 from ..bench.vo import BenchError
+from ..dataset.cache import entry_label
+from ..dataset.identity import sequence_identity
 from ..dataset.reader import Sequence, find_sequences
 from ..eval.line_detection import (
     DetectionRule,
@@ -35,6 +37,7 @@ from ..eval.line_detection import (
 )
 from ..features import LINE_DETECTORS
 from ..provenance import RESULTS, machine_info, write_result
+from ..runs.runner import sequence_name
 
 DEFAULT_JSON = RESULTS / "bench_line_detect.json"
 REFERENCE = "lsd"  # the detector every VO method uses today
@@ -127,7 +130,12 @@ def bench_line_detect(
         "stride": stride,
         "cameras": list(cameras),
         "sequences": [
-            {"path": str(s.sequence.path), "condition": s.condition, "world_seed": _world_seed(s.sequence)}
+            {  # what each sequence is, not where it lay
+                "name": entry_label(s.sequence.path) or sequence_name(s.sequence.path, s.sequence),
+                "identity": sequence_identity(s.sequence.path),
+                "condition": s.condition,
+                "world_seed": _world_seed(s.sequence),
+            }
             for s in seqs
         ],
         "detectors": {

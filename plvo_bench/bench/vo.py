@@ -22,9 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset.cache import entry_label
+from ..dataset.identity import sequence_identity
 from ..dataset.reader import open_sequence
 from ..errors import PlvoError
 from ..provenance import RESULTS, machine_info, write_result
+from ..runs.runner import sequence_name
 from ..vo import run_vo
 from ..vo.methods import get_method
 from ..vo.pipeline import StereoVO
@@ -136,6 +139,17 @@ def idle_estimate(src, method: str, serial: dict) -> dict | None:
     }
 
 
+def _sequence_record(sequence, seq) -> dict:
+    """Which sequence was timed, by what it is, never where it lay on this machine: its name
+    (``scenario/condition``, a cache entry's label) and content fingerprint."""
+    if not isinstance(sequence, (str, os.PathLike)):
+        return {"sequence": type(sequence).__name__}
+    return {
+        "sequence": entry_label(sequence) or sequence_name(sequence, seq),
+        "sequence_identity": sequence_identity(sequence),
+    }
+
+
 def bench_vo(
     sequence,
     methods: list[str] | None = None,
@@ -160,9 +174,7 @@ def bench_vo(
     res_ok = [K.width, K.height] == TARGET["resolution"]
     result = {
         "benchmark": "vo",
-        "sequence": str(Path(sequence).resolve())
-        if isinstance(sequence, (str, os.PathLike))
-        else type(sequence).__name__,
+        **_sequence_record(sequence, seq),
         "resolution": [K.width, K.height],
         "frames": len(src),
         "methods": per,

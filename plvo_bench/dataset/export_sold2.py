@@ -54,10 +54,11 @@ from tqdm import tqdm
 from ..atomic import atomic_path, write_json, write_text
 from ..conventions import Intrinsics
 from ..errors import DatasetError, PlvoError
-from ..paths import NAME_RULE, is_safe_name
+from ..paths import NAME_RULE, is_safe_name, relative_path
 from ..seeding import rng
 from .cache import KEY_FILE, SEQUENCE_DIR
 from .formats import read_json, read_png, write_npz, write_png
+from .identity import sequence_identity
 from .layout import CAMERAS, MANIFEST, is_tmp
 from .reader import Sequence, find_sequences
 from .sold2_labels import MAX_MERGE_PX, NMS_MODES, FrameLabels, LabelParams, LabelStats, lcnn_label, segments_to_labels
@@ -621,12 +622,13 @@ def export_sold2(
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "config": asdict(cfg),
+        # what each source is, not where it lies: a moved cache resumes its export
         "sources": [
             {
                 "sequence": d.name,
                 "world": d.world,
                 "conditions": d.conditions,
-                "paths": [str(d.sequences[c].path.resolve()) for c in d.conditions],
+                "identities": [sequence_identity(d.sequences[c].path) for c in d.conditions],
             }
             for d in drives
         ],
@@ -650,6 +652,10 @@ def export_sold2(
     yaml_path = out / f"sold2_wireframe_{cfg.name}.yaml"
     write_text(yaml_path, sold2_dataset_yaml(cfg.name, cfg.size, cfg.seed))
     manifest = _manifest(params, cfg, drives, split, sets, by_split, keys, stats, total, yaml_path)
+    manifest["sources"] = [  # and where they were, relative to the export folder
+        {**src, "paths": [relative_path(d.sequences[c].path, out) for c in d.conditions]}
+        for src, d in zip(params["sources"], drives)
+    ]
     if preview:
         manifest["preview"] = write_preview(
             out, by_split["train"][:1] + by_split["valid"][:1] + by_split["train"][1:], cfg.size, preview

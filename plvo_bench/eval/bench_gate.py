@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlvoError
+from ..paths import project_path
 from .gate import Gate, _flag, decide
 from .stats import CI
 
@@ -66,7 +67,7 @@ def ingest_benchmarks(path: str | Path, reference: str) -> dict:
         it["ratio"] = it["median_s"] / items[ref]["median_s"] if items[ref]["median_s"] > 0 else None
     info = data.get("machine_info") or {}
     return {
-        "source": str(path),
+        "source": project_path(path),
         "datetime": data.get("datetime"),
         "reference": ref,
         "timer": (data.get("benchmarks") or [{}])[0].get("options", {}).get("timer"),

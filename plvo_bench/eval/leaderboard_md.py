@@ -95,6 +95,6 @@ def to_markdown(data: dict) -> str:
             + ", ".join(f"{s['method']} ({s['kind']})" for s in data["skipped"]),
             "",
         ]
-    seqs = ", ".join(f"{s['name']}: {s['path']} ({s['pairs']} pairs)" for s in data["sequences"])
+    seqs = ", ".join(f"{s['name']} ({s['pairs']} pairs)" for s in data["sequences"])
     lines += [f"Sequences: {seqs}.", ""]
     return "\n".join(lines)

@@ -45,6 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import plugins
+from ..dataset.identity import sequence_identity
 from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints
 from ..gt.visibility import VISIBLE_CONTRAST, is_visible
@@ -463,7 +464,7 @@ def _sequence_info(s: BenchSequence, pairs: int) -> dict:
     seq = s.sequence
     return {
         "name": s.name,
-        "path": str(s.path),
+        "identity": sequence_identity(s.path),  # what it is, not where it lay
         "scenario": s.path.parent.name,
         "frames": len(seq),
         "pairs": pairs,

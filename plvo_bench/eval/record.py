@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlvoError
-from ..paths import NAME_RULE, is_safe_name
+from ..paths import NAME_RULE, is_safe_name, project_path
 from ..provenance import git_state, package_versions
 from .bench_gate import compare_benchmarks
 from .gate import Gate, aggregate, compare
@@ -241,8 +241,8 @@ def build_record(
         "machine": machine_info(),
         "packages": package_versions(PACKAGES, installed_only=True),
         "suite": suite_name,
-        "suite_file": str(suite_file),
-        "gate_file": str(gate.path),
+        "suite_file": project_path(suite_file),
+        "gate_file": project_path(gate.path),
         "baseline": baseline,
         "overrides": list(overrides),
         "reference": gate.meta.reference,

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import atomic_path, write_json
+from ..dataset.identity import sequence_identity
 from ..errors import ConfigError
 from ..eval.line_detection import DetectionCounts, score_image
 from ..features import LINE_DETECTORS
@@ -124,7 +125,12 @@ def plot_curve(record: dict[str, Any], path: str | Path) -> Path:
 
 
 def _describe(sources) -> list[dict[str, Any]]:
-    return [{"name": s.name, "condition": s.condition, "seed": s.seed, "path": str(s.path)} for s in sources]
+    """Each source by what it is (name, condition, seed, content identity), not where it lay:
+    the record is installed beside the weights and read on other machines."""
+    return [
+        {"name": s.name, "condition": s.condition, "seed": s.seed, "identity": sequence_identity(s.path)}
+        for s in sources
+    ]
 
 
 def run_training(

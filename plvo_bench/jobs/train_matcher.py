@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json
+from ..dataset.identity import sequence_identity
 from ..errors import ConfigError, PlvoError
 from ..provenance import write_result
 from ..registry import merge_config
@@ -312,7 +313,16 @@ def check_disjoint(train_sources, val_sources) -> None:
 
 
 def _describe(sources) -> list[dict[str, Any]]:
-    return [{"name": s.name, "condition": s.condition, "seed": s.seed, "origin": s.origin} for s in sources]
+    return [  # what each source is, never where it lay (the record is installed beside the weights)
+        {
+            "name": s.name,
+            "condition": s.condition,
+            "seed": s.seed,
+            "origin": s.origin,
+            "identity": sequence_identity(s.path),
+        }
+        for s in sources
+    ]
 
 
 def run_training(

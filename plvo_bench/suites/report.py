@@ -9,6 +9,7 @@ from pathlib import Path
 from ..atomic import write_text
 from ..eval.record import SUITE_HEADLINE
 from ..eval.stats import bootstrap_ci, paired_bootstrap
+from ..paths import project_path
 from ..provenance import write_result
 from ..suites.spec import Suite
 
@@ -135,7 +136,7 @@ def write_report(
     failed = [r for r in rows if not r.get("ok")]
     report = {
         "suite": suite.name,
-        "suite_file": str(suite.path),
+        "suite_file": project_path(suite.path),
         "metrics": list(METRICS),
         "ci_level": 0.95,
         "bootstrap_seed": SEED,

@@ -34,7 +34,7 @@ from ..errors import PlvoError
 from ..eval.record import median_of_repeats
 from ..jobs.main import _finished, available_suite
 from ..jobs.render import prepare, render_scenario
-from ..paths import ensure_under
+from ..paths import ensure_under, project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..runs.runner import read_json, run_dir_name, run_method
@@ -447,7 +447,7 @@ def bench_engine(
     }
     result = {
         "benchmark": "engine",
-        "suite": str(suite_path),
+        "suite": project_path(suite_path),
         "frames": frames,
         "engines": table,
         "identical_bytes": all(e["identical_to_serial"] for e in table.values()),
@@ -462,7 +462,7 @@ def bench_engine(
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     out = Path(out_json) if out_json else RESULTS / "bench_engine.json"
-    write_result(out, {**result, "json": str(out)})
+    write_result(out, result)  # not its own path: the file is where it is
     return {**result, "json": str(out)}
 
 
