@@ -33,7 +33,7 @@ from typing import Any
 from ..atomic import atomic_path
 from ..errors import PlvoError
 from ..eval.history import latest_flags, latest_run_id, metric_series, open_history
-from ..paths import check_writable_dir, ensure_under, is_safe_name
+from ..paths import check_writable_dir, ensure_under, is_safe_name, relative_path
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, is_external
 from .pages import DASH, Cell, Column, Table, num, render_page, slug, text, write_leaderboard_page
@@ -263,7 +263,7 @@ def write_report_page(report_path: str | Path, out: Path, nav) -> Path:
         page="report",
         title="Benchmark report",
         nav=nav,
-        source=str(src),
+        source=relative_path(src, out),  # from the page: the dashboard folder may be published
         suite=suite,
         per_condition=[(c, condition_table(report, c)) for c in conds],
         ate=ate_table(report) if report.get("table_rmse") else None,
@@ -347,7 +347,9 @@ def _records_table(conn) -> Table:
     return t
 
 
-def history_context(path: str | Path) -> dict:
+def history_context(path: str | Path, out: str | Path) -> dict:
+    """The index page's history section; ``out``: the dashboard folder, which the database's
+    path is shown relative to."""
     p = Path(path)
     if not p.is_file():  # open_history would create an empty file for a mistyped path
         raise DashboardError(f"{p}: --history: expected the SQLite history file written by 'plvo-bench nightly'")
@@ -366,7 +368,7 @@ def history_context(path: str | Path) -> dict:
             ).fetchone()
             latest = dict(zip(("created", "git_commit", "suite", "baseline"), r))
         ctx = {
-            "path": str(p),
+            "path": relative_path(p, out),
             "n_records": conn.execute("SELECT COUNT(*) FROM records").fetchone()[0],
             "latest": latest,
             "flags": _flags_table(flags),
@@ -408,7 +410,7 @@ def dashboard(
         data, src = _json_file(leaderboard, "leaderboard.json", "leaderboard")
         img = copy_asset(src, "leaderboard.png", out, "leaderboard plot")
         write_leaderboard_page(data, out / "leaderboard.html", image=img, nav=nav)
-    ctx = history_context(history) if history is not None else None
+    ctx = history_context(history, out) if history is not None else None
     return render_page(
         "index.html.j2",
         out / "index.html",
