@@ -301,5 +301,6 @@ def test_column_names_never_merge_two_sequences(tmp_path):
     c = entry("k3", "suite nightly: canyon/fog", "fog")
     assert _sequence_names([a, b, c]) == ["town_s3001/clear", "canyon/clear", "fog"]
     d, e = entry("k4", None, "night"), entry("k5", None, "night")  # no key.json: parent names collide
-    assert _sequence_names([d, e]) == [str(d), str(e)]
+    # then their paths, relative to the folder they share (no machine's absolute path)
+    assert _sequence_names([d, e]) == ["k4/seq/night", "k5/seq/night"]
     assert _sequence_names([a, c]) == ["clear", "fog"]

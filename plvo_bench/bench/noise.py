@@ -36,6 +36,7 @@ from ..dataset.reader import Sequence
 from ..errors import ScenarioError
 from ..eval import image_quality as iq
 from ..jobs.render import PreparedDrive, prepare, render_scenario, resolve_condition, select_conditions
+from ..paths import project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
 from ..render.denoise import denoise, effective_mode
@@ -236,7 +237,7 @@ def fog_sweep(scenario: str | Path, cache: Path, progress: bool = True) -> dict:
         return all(a > b for a, b in zip(vals, vals[1:]))
 
     return {
-        "scenario": str(scenario),
+        "scenario": project_path(scenario),
         "conditions": rows,
         "monotone": {
             k: falls(k)
@@ -327,7 +328,7 @@ def bench_noise(
     _write_png(png, crops)
     result = {
         "benchmark": "noise",
-        "scenario": str(scenario),
+        "scenario": project_path(scenario),
         "frame": frame,
         "camera": "left",
         "reference_spp": ref_spp,
@@ -336,7 +337,7 @@ def bench_noise(
         "resolution": [sc.camera.width, sc.camera.height],
         "conditions": per,
         "fog_sweep": sweep_res,
-        "crops_png": str(png),
+        "crops_png": png.name,  # beside the JSON
         "total_wall_s": round(time.perf_counter() - t_start, 1),
         "machine": machine_info(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),

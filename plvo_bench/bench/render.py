@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from ..jobs.render import render_scenario
+from ..paths import project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..scenario import load_scenario
@@ -67,7 +68,7 @@ def bench_render(
         }
     result = {
         "benchmark": "render",
-        "scenario": str(scenario),
+        "scenario": project_path(scenario),
         "resolution": [sc.camera.width, sc.camera.height],
         "spp": sc.render.preview_spp if quality == "preview" else sc.render.spp,
         "quality": quality,

@@ -13,6 +13,7 @@ ranked with ``--matcher NAME``) -- opens the sequences and writes ``leaderboard.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Iterable
@@ -28,6 +29,7 @@ from ..eval.leaderboard import LeaderboardError
 from ..eval.leaderboard_md import to_markdown
 from ..eval.matcher_bench import BenchSequence
 from ..html.pages import write_leaderboard_page
+from ..paths import relative_path
 from ..provenance import write_result
 from ..runs.runner import condition_of
 from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, list_methods
@@ -83,10 +85,12 @@ def entries_for_methods(
 def _sequence_names(seqs: list[Path]) -> list[str]:
     """Column names, one per sequence and never shared (scores are keyed by them): the
     condition; where two share one, the dataset cache's ``name/condition`` or
-    ``parent/condition``; the full path where even that is shared."""
+    ``parent/condition``; the path relative to the sequences' common folder where even that is
+    shared (a column name is no machine's absolute path)."""
     conds = [condition_of(p) for p in seqs]
     names = [c if conds.count(c) == 1 else (entry_label(p) or f"{p.parent.name}/{c}") for p, c in zip(seqs, conds)]
-    return [n if names.count(n) == 1 else str(p) for p, n in zip(seqs, names)]
+    base = Path(os.path.commonpath([p.resolve() for p in seqs])) if seqs else Path()
+    return [n if names.count(n) == 1 else relative_path(p, base) for p, n in zip(seqs, names)]
 
 
 # ----------------------------------------------------------------------------- main

@@ -201,7 +201,7 @@ def _sequences(planned) -> list[dict]:
             "key": p.entry.key,
             "seed": p.seq.scenario.meta.seed,
             "frames": p.frames,
-            "dir": str(p.entry.dir),
+            "dir": p.entry.dir.name,  # relative to the cache root: the record is read on other machines
         }
         for p in planned
     ]
