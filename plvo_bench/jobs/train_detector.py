@@ -30,6 +30,7 @@ from ..eval.line_detection import DetectionCounts, score_image
 from ..features import LINE_DETECTORS
 from ..jobs.train_matcher import TrainConfigError, check_disjoint, read_config_file
 from ..learned.detector_data import DetectorData
+from ..paths import project_path
 from ..provenance import write_result
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
@@ -172,7 +173,7 @@ def run_training(
     rec["val_baselines"] = {"lsd": lsd_baseline(val)}
     rec.update(
         {
-            "config_source": config["source"],
+            "config_source": project_path(config["source"]),  # checkout-relative: read on other machines
             "data_sources": {"train": _describe(train_src), "val": _describe(val_src)},
             "time_s": {"train_wall": round(time.perf_counter() - t0, 1), "train_steps": rec["elapsed_s"]},
         }

@@ -29,6 +29,7 @@ import numpy as np
 from ..atomic import write_json
 from ..dataset.identity import sequence_identity
 from ..errors import ConfigError, PlvoError
+from ..paths import project_path
 from ..provenance import write_result
 from ..registry import merge_config
 from ..suites.cache import plan, suite_sequences
@@ -432,7 +433,7 @@ def run_training(
         {
             "data_config": dcfg,
             "homography_config": hcfg if "homography" in train_sets else None,
-            "config_source": config["source"],
+            "config_source": project_path(config["source"]),  # checkout-relative: read on other machines
             "train_sequences": train_seqs,
             "val_sequences": val_seqs,
             "data_sources": {"train": _describe(train_src), "val": _describe(val_src)},
