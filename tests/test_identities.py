@@ -94,6 +94,22 @@ def test_old_manifests_keep_their_identity(tiny_clear):
     assert len({manifest_fingerprint(m) for m in (man, other, changed)}) == 3
 
 
+def test_a_config_file_counts_by_content_not_location(tmp_path):
+    """A file a method config names by a ``*_path`` key (a suite's ORB-SLAM3 vocabulary,
+    passed to every run by absolute path) enters the run fingerprint by name and sha256:
+    the same file under another root gives the same fingerprint, other bytes another."""
+    from plvo_bench.runs.runner import _method_fingerprint
+
+    a, b = tmp_path / "a" / "vocab_0123.txt", tmp_path / "b" / "vocab_0123.txt"
+    a.parent.mkdir()
+    a.write_text("words 1\n")
+    shutil.copytree(a.parent, b.parent)
+    fp = {p: _method_fingerprint("orbslam3", "points", "none", {"vocab_path": str(p)}) for p in (a, b)}
+    assert fp[a] == fp[b]
+    b.write_text("words 2\n")
+    assert _method_fingerprint("orbslam3", "points", "none", {"vocab_path": str(b)}) != fp[a]
+
+
 @pytest.mark.slow
 def test_suite_cache_moves_with_its_runs(tmp_path, monkeypatch):
     """``suite render`` of the shipped tiny suite (its scenarios resolved against the suite's
