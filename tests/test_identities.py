@@ -106,7 +106,7 @@ def test_a_config_file_counts_by_content_not_location(tmp_path):
     shutil.copytree(a.parent, b.parent)
     fp = {p: _method_fingerprint("orbslam3", "points", "none", {"vocab_path": str(p)}) for p in (a, b)}
     assert fp[a] == fp[b]
-    b.write_text("words 2\n")
+    b.write_text("other words\n")  # another size too: the hash is cached by (path, size, mtime)
     assert _method_fingerprint("orbslam3", "points", "none", {"vocab_path": str(b)}) != fp[a]
 
 
