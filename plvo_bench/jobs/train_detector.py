@@ -24,11 +24,13 @@ from typing import Any
 import numpy as np
 
 from ..atomic import atomic_path, write_json
+from ..dataset.identity import sequence_identity
 from ..errors import ConfigError
 from ..eval.line_detection import DetectionCounts, score_image
 from ..features import LINE_DETECTORS
 from ..jobs.train_matcher import TrainConfigError, check_disjoint, read_config_file
 from ..learned.detector_data import DetectorData
+from ..paths import project_path
 from ..provenance import write_result
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
@@ -124,7 +126,12 @@ def plot_curve(record: dict[str, Any], path: str | Path) -> Path:
 
 
 def _describe(sources) -> list[dict[str, Any]]:
-    return [{"name": s.name, "condition": s.condition, "seed": s.seed, "path": str(s.path)} for s in sources]
+    """Each source by what it is (name, condition, seed, content identity), not where it lay:
+    the record is installed beside the weights and read on other machines."""
+    return [
+        {"name": s.name, "condition": s.condition, "seed": s.seed, "identity": sequence_identity(s.path)}
+        for s in sources
+    ]
 
 
 def run_training(
@@ -166,7 +173,7 @@ def run_training(
     rec["val_baselines"] = {"lsd": lsd_baseline(val)}
     rec.update(
         {
-            "config_source": config["source"],
+            "config_source": project_path(config["source"]),  # checkout-relative: read on other machines
             "data_sources": {"train": _describe(train_src), "val": _describe(val_src)},
             "time_s": {"train_wall": round(time.perf_counter() - t0, 1), "train_steps": rec["elapsed_s"]},
         }
