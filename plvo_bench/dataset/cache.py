@@ -46,7 +46,7 @@ SCENARIO_FILE = "scenario.toml"
 PIXEL_PACKAGES = ("mitsuba", "drjit", "numpy", "pyoidn", "opencv-contrib-python-headless")
 _PKG = Path(__file__).resolve().parents[1]
 CODE_DIRS = ("world", "render", "gt", "dataset")
-CODE_FILES = ("harness/render_job.py", "seeding.py", "conventions.py")
+CODE_FILES = ("jobs/render.py", "seeding.py", "conventions.py")
 
 
 class CacheError(PlvoError):
