@@ -96,6 +96,7 @@ def evaluate_records(
         "matching": _matching(pts, lns, sequence is not None),
         "stereo_lines": _stereo_summary(stereo, has_l3d),
         "tracking": _tracking(records),
+        "inliers": _inliers(records),
         "timing": _timing(records),
     }
     return RunEvaluation(metrics, rows, series)
@@ -190,7 +191,26 @@ def _tracking(records: list[FrameRecord]) -> dict:
         "n_frames": len(records),
         "frames_tracked_pct": 100.0 * float(np.mean([r.tracked for r in records])),
         "n_fallback": int(sum(r.status == "fallback" for r in records)),
+        "lost_frames": tr.LOST_POLICY,
     }
+
+
+def _inliers(records: list[FrameRecord]) -> dict:
+    """Per kind, the pose solver's inliers over the temporal matches it was given: pooled
+    (sum over sum) and the mean of the per-pair ratios, over pairs with at least one match.
+    Frame 0 and records without matches (ORB-SLAM3 exposes none) do not count."""
+    out: dict[str, dict] = {}
+    kinds = (("points", "point_matches", "n_point_inliers"), ("lines", "line_matches", "n_line_inliers"))
+    for kind, matches, inl in kinds:
+        m = np.array([len(getattr(r, matches)) for r in records if r.index > 0], dtype=np.float64)
+        k = np.array([getattr(r, inl) for r in records if r.index > 0], dtype=np.float64)
+        has = m > 0
+        out[kind] = {
+            "n_pairs": int(has.sum()),
+            "ratio_pooled": float(k[has].sum() / m[has].sum()) if has.any() else None,
+            "ratio_mean": float(np.mean(k[has] / m[has])) if has.any() else None,
+        }
+    return out
 
 
 def _timing(records: list[FrameRecord]) -> dict:

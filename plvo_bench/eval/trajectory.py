@@ -18,6 +18,35 @@ ATE is evo's APE on the translation part (metres). RPE is evo's RPE:
   ``delta`` metres further on (evo ``all_pairs``, pairs picked on the *reference*, 10 %
   tolerance); translational error in % of the actual GT segment length and rotational
   error in deg per 100 m. A distance longer than the GT path is skipped (``None``).
+
+Lower-variance drift measures (:func:`kitti_segments`, :func:`drift_windows`): ATE of a
+100-160 m drive is decided by a few early rotation errors; errors of many short pieces of
+the drive average over many more independent events.
+
+* KITTI segment errors: for every start frame (every frame, not KITTI's every 10th: the
+  cost is trivial here) and every length L, the first frame whose GT path is >= L further
+  on; error = relative pose of that segment, estimate vs GT; translation in % of L and
+  rotation in deg per 100 m, averaged over all segments of all lengths (the KITTI odometry
+  devkit's definition). KITTI's lengths (100..800 m) exceed our drives: we use
+  :data:`SEGMENT_LENGTHS_M` = 10 / 20 / 40 / 80 m, each only where it is at most half the
+  drive's GT path (so every length has start frames over at least half the drive), and on
+  a drive shorter than 20 m the fractions :data:`SEGMENT_FRACTIONS` (1/8, 1/4, 1/2) of its
+  path instead; ``lengths_m`` and ``length_rule`` in the result say which.
+* ``drift_window``: the estimate split into windows of :data:`DRIFT_WINDOW_FRAMES` frames
+  (starts 0, N, 2N, ...), each aligned to the GT pose at its start: what a VO restarted from
+  the GT pose every N frames would report **if its frame-to-frame estimates stayed the
+  same**. It approximates a restart: a true restart re-initialises the map / reference
+  frame, so the first frames after it would be estimated from other references than in the
+  open-loop run. End-point error per window (translation in % of the window's GT path,
+  summed over windows before dividing, so a window where the car stands still cannot blow
+  it up; rotation in deg per 100 m likewise and in deg per window) and the RMSE of the
+  restarted positions over every frame of every window.
+
+Lost frames count in every metric: the estimate has a pose for every GT frame; a frame
+the pipeline lost has its constant-velocity prediction (``vo/pipeline.py``), and an
+estimate that leaves frames out (another tool's TUM file) gets them filled by holding the
+last estimate before them (:func:`fill_lost`; ``lost_frames.n_filled`` counts them), so
+leaving a frame out can never lower an error.
 """
 
 from __future__ import annotations
@@ -35,6 +64,11 @@ from ..errors import PlvoError
 
 ALIGNMENTS = ("none", "se3", "sim3")
 DEFAULT_RPE_DISTANCES = (10.0, 20.0, 50.0)
+SEGMENT_LENGTHS_M = (10.0, 20.0, 40.0, 80.0)  # KITTI-style lengths scaled to 100-160 m drives
+SEGMENT_MAX_SHARE = 0.5  # a length is used when it is at most this share of the drive's GT path
+SEGMENT_FRACTIONS = (0.125, 0.25, 0.5)  # of the path, for drives too short for 10 m segments
+SEGMENT_STEP_FRAMES = 1
+DRIFT_WINDOW_FRAMES = 10  # 1 s at the suites' 10 Hz, about 10 m at their speeds
 SYNC_MAX_DIFF = 1e-3  # seconds; our timestamps are written by us, so they match exactly
 
 
@@ -187,17 +221,156 @@ def evaluate_trajectory(
     gt: PoseTrajectory3D, est: PoseTrajectory3D, align: str = "none", rpe_distances=DEFAULT_RPE_DISTANCES
 ) -> dict:
     """All trajectory numbers of one run, JSON-ready (the APE series is returned separately
-    under ``ape_series`` as arrays; callers that write JSON drop or convert it)."""
+    under ``ape_series`` as arrays; callers that write JSON drop or convert it). Frames the
+    estimate leaves out are held at its last pose first (:func:`fill_lost`)."""
+    est, n_filled = fill_lost(gt, est)
     a = ape(gt, est, align)
-    ref, _ = associate(gt, est)
+    ref, e = associate(gt, est)
     length = float(_path_lengths(ref.positions_xyz)[-1])
     series = {"timestamps": a.pop("timestamps"), "errors": a.pop("errors")}
+    G, E = np.asarray(ref.poses_se3), np.asarray(e.poses_se3)
     return {
         "align": align,
         "path_length_m": length,
         "n_poses": int(ref.num_poses),
+        "lost_frames": {"n_filled": n_filled, "policy": LOST_POLICY},
         "ate": a,
         "rpe_frame": rpe_frames(gt, est, 1),
         "rpe_distance": {f"{d:g}m": rpe_distance(gt, est, d) for d in rpe_distances},
+        "segments": kitti_segments(G, E),
+        "drift_window": drift_windows(G, E),
         "ape_series": series,
+    }
+
+
+# ----------------------------------------------------------------------------- lost frames
+
+LOST_POLICY = (
+    "counted in every metric: a frame the VO lost has its constant-velocity prediction; "
+    "a frame missing from the estimate holds the last estimate before it"
+)
+
+
+def fill_lost(
+    gt: PoseTrajectory3D, est: PoseTrajectory3D, max_diff: float = SYNC_MAX_DIFF
+) -> tuple[PoseTrajectory3D, int]:
+    """``est`` with a pose at every GT timestamp: a GT frame without an estimate within
+    ``max_diff`` s holds the last estimate before it (before the first estimate: the
+    first). Returns the filled trajectory and how many frames were filled (0: ``est``
+    as given)."""
+    ts_e = np.asarray(est.timestamps, dtype=np.float64)
+    if ts_e.size == 0:
+        raise EvalError("the estimate has no poses")
+    order = np.argsort(ts_e, kind="stable")
+    ts_e, poses = ts_e[order], np.asarray(est.poses_se3)[order]
+    ts_g = np.asarray(gt.timestamps, dtype=np.float64)
+    near = np.clip(np.searchsorted(ts_e, ts_g - max_diff, "left"), 0, len(ts_e) - 1)
+    matched = np.abs(ts_e[near] - ts_g) <= max_diff
+    if matched.all():
+        return est, 0
+    held = np.clip(np.searchsorted(ts_e, ts_g, "right") - 1, 0, len(ts_e) - 1)
+    pick = np.where(matched, near, held)
+    return PoseTrajectory3D(poses_se3=list(poses[pick]), timestamps=ts_g.copy()), int((~matched).sum())
+
+
+# ----------------------------------------------------------------------------- segment drift
+
+
+def _relative_errors(G: np.ndarray, E: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation (m) and rotation (deg) of inv(G_i^-1 G_j) (E_i^-1 E_j) for index arrays
+    i, j: the error of the estimate's motion from frame i to j, in frame i's GT-aligned view."""
+    dG = np.einsum("nab,nbc->nac", _inv(G[i]), G[j])
+    dE = np.einsum("nab,nbc->nac", _inv(E[i]), E[j])
+    err = np.einsum("nab,nbc->nac", _inv(dG), dE)
+    cos = np.clip((np.trace(err[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return np.linalg.norm(err[:, :3, 3], axis=1), np.degrees(np.arccos(cos))
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of each rigid (n, 4, 4) transform."""
+    out = np.zeros_like(T)
+    Rt = np.transpose(T[:, :3, :3], (0, 2, 1))
+    out[:, :3, :3] = Rt
+    out[:, :3, 3] = -np.einsum("nab,nb->na", Rt, T[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def segment_lengths(path_m: float) -> tuple[list[float], str]:
+    """The segment lengths of a drive with ``path_m`` metres of GT path, and the rule used."""
+    fixed = [L for L in SEGMENT_LENGTHS_M if L <= SEGMENT_MAX_SHARE * path_m]
+    if fixed:
+        named = "/".join(f"{x:g}" for x in SEGMENT_LENGTHS_M)
+        return fixed, f"fixed {named} m, each at most {SEGMENT_MAX_SHARE:g} of the path"
+    if path_m <= 0:
+        return [], "no path"
+    return [f * path_m for f in SEGMENT_FRACTIONS], (
+        f"fractions {'/'.join(f'{f:g}' for f in SEGMENT_FRACTIONS)} of a path shorter than "
+        f"{SEGMENT_LENGTHS_M[0] / SEGMENT_MAX_SHARE:g} m"
+    )
+
+
+def kitti_segments(G: np.ndarray, E: np.ndarray, step: int = SEGMENT_STEP_FRAMES) -> dict | None:
+    """KITTI-style segment errors of associated GT / estimated poses (N, 4, 4); None with
+    fewer than 2 poses or no path (see the module doc for the lengths)."""
+    G, E = np.asarray(G, np.float64), np.asarray(E, np.float64)
+    if len(G) < 2:
+        return None
+    dist = _path_lengths(G[:, :3, 3])
+    lengths, rule = segment_lengths(float(dist[-1]))
+    per, ts, rs = {}, [], []
+    starts = np.arange(0, len(G), max(1, int(step)))
+    for L in lengths:
+        j = np.searchsorted(dist, dist[starts] + L, "left")
+        ok = j < len(G)
+        if not ok.any():
+            continue
+        t, r = _relative_errors(G, E, starts[ok], j[ok])
+        ts.append(t / L)
+        rs.append(r / L)
+        per[f"{L:g}m"] = {
+            "n": int(ok.sum()),
+            "trans_pct": float(100.0 * np.mean(t / L)),
+            "rot_deg_per_100m": float(100.0 * np.mean(r / L)),
+        }
+    if not ts:
+        return None
+    t_all, r_all = np.concatenate(ts), np.concatenate(rs)
+    return {
+        "lengths_m": [float(x) for x in lengths],
+        "length_rule": rule,
+        "step_frames": int(step),
+        "n_segments": int(len(t_all)),
+        "trans_pct": float(100.0 * t_all.mean()),
+        "rot_deg_per_100m": float(100.0 * r_all.mean()),
+        "per_length": per,
+    }
+
+
+def drift_windows(G: np.ndarray, E: np.ndarray, window: int = DRIFT_WINDOW_FRAMES) -> dict | None:
+    """Drift of the estimate restarted at the GT pose every ``window`` frames (approximated
+    from the open-loop estimate, see the module doc); a drive shorter than one window gets
+    one window of its length. None with fewer than 2 poses."""
+    G, E = np.asarray(G, np.float64), np.asarray(E, np.float64)
+    n = len(G)
+    if n < 2:
+        return None
+    w = min(int(window), n - 1)
+    s = np.arange(0, n - w, w)
+    t, r = _relative_errors(G, E, s, s + w)
+    dist = _path_lengths(G[:, :3, 3])
+    path = float(np.sum(dist[s + w] - dist[s]))
+    # every frame inside each window, relative to the window's start: the restarted estimate's positions
+    k = (s[:, None] + np.arange(1, w + 1)[None, :]).ravel()
+    t_all, _ = _relative_errors(G, E, np.repeat(s, w), k)
+    return {
+        "window_frames": w,
+        "n_windows": int(len(s)),
+        "path_m": path,
+        "trans_pct": float(100.0 * t.sum() / path) if path > 0 else None,
+        "rot_deg_per_100m": float(100.0 * r.sum() / path) if path > 0 else None,
+        "trans_m": float(t.mean()),
+        "rot_deg": float(r.mean()),
+        "ate_m": float(np.sqrt(np.mean(t_all**2))),
+        "restart": "approximated: windows of the open-loop estimate aligned to GT at their start",
     }
