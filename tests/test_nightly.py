@@ -20,9 +20,12 @@ from plvo_bench.suites.nightly import config_for, parse_override
 
 ROOT = Path(__file__).resolve().parents[1]
 GATE = load_gate(ROOT / "suites" / "gate.toml")
-DRIVES = [f"d{i}" for i in range(6)]
-BASE_ATE = np.array([1.0, 1.2, 0.8, 1.5, 0.9, 1.1])
-BASE_TRACKED = np.array([90.0, 85.0, 95.0, 80.0, 88.0, 92.0])
+# 10 drives: the sign-flip test's smallest two-sided p is 2^(1-n) = 0.002, small enough for Holm
+# over the few marks of these records (6 drives could never reject: 0.031 > 0.05 / 4)
+N = 10
+DRIVES = [f"d{i}" for i in range(N)]
+BASE_ATE = np.array([1.0, 1.2, 0.8, 1.5, 0.9, 1.1, 1.3, 0.7, 1.0, 1.25])
+BASE_TRACKED = np.array([90.0, 85.0, 95.0, 80.0, 88.0, 92.0, 86.0, 91.0, 89.0, 84.0])
 
 
 def _record(ate=BASE_ATE, tracked=BASE_TRACKED, failed=(), keys=None, method="m/both") -> dict:
@@ -56,7 +59,7 @@ def test_unchanged_reruns_not_flagged():
     rng = np.random.default_rng(7)
     for _ in range(3):  # run-to-run noise of 1 %: below every threshold
         cur = _record(
-            ate=BASE_ATE * (1 + 0.01 * rng.standard_normal(6)), tracked=BASE_TRACKED + 0.2 * rng.standard_normal(6)
+            ate=BASE_ATE * (1 + 0.01 * rng.standard_normal(N)), tracked=BASE_TRACKED + 0.2 * rng.standard_normal(N)
         )
         flags = compare(cur, _record(), GATE)
         assert {f["mark"] for f in flags} == {"ok"} and not gate_failed(flags)
@@ -72,7 +75,7 @@ def test_direction():
 
 def test_threshold_without_significance_not_flagged():
     # Mean change +20 % (past the 10 % threshold) but drives disagree in sign: CI holds 0.
-    noisy = BASE_ATE + np.array([1.5, -0.9, 1.2, -0.8, 1.0, -0.7])
+    noisy = BASE_ATE + np.array([1.5, -0.9, 1.2, -0.8, 1.0, -0.7, 1.1, -0.6, 0.9, -0.8])
     assert (noisy.mean() - BASE_ATE.mean()) / BASE_ATE.mean() > 0.10
     assert _marks(compare(_record(ate=noisy), _record(), GATE), "ate_rmse_m") == ["ok"]
     # Consistent but small (+3 %): significant, below the threshold.
@@ -88,10 +91,13 @@ def test_new_failure_and_fixed():
 
 def test_not_comparable():
     # Every drive's data changed (another dataset key): nothing to pair.
+    # Never a regression; but a gate that compared nothing fails on its floor, never passes.
     flags = compare(_record(ate=BASE_ATE * 2, keys={d: "other" for d in DRIVES}), _record(), GATE)
-    assert set(_marks(flags, "ate_rmse_m")) == {"not comparable"} and not gate_failed(flags)
+    assert set(_marks(flags, "ate_rmse_m")) == {"not comparable"} and "regressed" not in {f["mark"] for f in flags}
+    assert [f["mark"] for f in flags if f["metric"] == "comparable_share"] == ["too little compared"]
+    assert gate_failed(flags)
     other = compare(_record(method="new/both"), _record(), GATE)
-    assert {f["mark"] for f in other} == {"not comparable"}
+    assert {f["mark"] for f in other} == {"not comparable", "too little compared"}
 
 
 def test_stochastic_median_and_speed_ratios():
@@ -149,15 +155,15 @@ def test_stochastic_peer_ci_resamples_its_reruns():
     of both sides overlap widely: resampling the drives alone would call that significant
     (every drive's difference is the same), the nested CI over drives x reruns does not. A
     shift well past the reruns' spread is still flagged."""
-    base = [[1.0, 1.4, 1.9]] * 6
-    noise = [[1.05, 1.62, 2.0]] * 6
+    base = [[1.0, 1.4, 1.9]] * N
+    noise = [[1.05, 1.62, 2.0]] * N
     flags = compare(_peer_record(noise), _peer_record(base), GATE)
     f = next(f for f in flags if f["metric"] == "ate_rmse_m" and f["condition"] == "clear")
     assert f["mark"] == "ok" and f["ci_over"] == "drives x reruns" and f["ci_low"] < 0 < f["ci_high"]
     assert f["delta"] == pytest.approx(0.22)  # the medians' difference, as before
-    medians_only = compare(_record(ate=np.full(6, 1.62)), _record(ate=np.full(6, 1.4)), GATE)
+    medians_only = compare(_record(ate=np.full(N, 1.62)), _record(ate=np.full(N, 1.4)), GATE)
     assert _marks(medians_only, "ate_rmse_m") == ["regressed"]  # what the drives-only CI said
-    worse = compare(_peer_record([[3.0, 3.5, 4.1]] * 6), _peer_record(base), GATE)
+    worse = compare(_peer_record([[3.0, 3.5, 4.1]] * N), _peer_record(base), GATE)
     assert _marks(worse, "ate_rmse_m") == ["regressed"]
 
 
@@ -247,7 +253,16 @@ def test_end_to_end_tiny_suite(tmp_path):
     regression (ORB capped at 10 keypoints, about half what the smallest tiny drive finds) -> exit 3."""
     from plvo_bench.cli import main
 
+    # The tiny suite has 2 drives per cell (4 pooled): no valid test rejects with so few (the sign
+    # flip's smallest p is 0.5 / 0.125), so the shipped gate calls every mark 'not comparable' and
+    # fails on its floor (checked at the end). The mechanics (records, accept, compare, exit codes,
+    # history) are tested under the per-mark bootstrap rule the gate had before multiplicity control.
+    shipped = (ROOT / "suites" / "gate.toml").read_text()
+    gate = tmp_path / "gate.toml"
+    gate.write_text(shipped.replace('p_value = "both"', 'p_value = "bootstrap"').replace('"holm"', '"none"'))
     common = [
+        "--gate",
+        str(gate),
         "--cache",
         str(tmp_path / "cache"),
         "--out",
@@ -289,12 +304,17 @@ def test_end_to_end_tiny_suite(tmp_path):
     # `baseline compare` re-gates a stored record without rerunning: the seeded one still fails,
     # the accepted one against itself passes, and the flags land in --out, not beside the record
     seeded = newest.parent / "record.json"
-    bl = ["--baselines", str(tmp_path / "bl")]
+    bl = ["--baselines", str(tmp_path / "bl"), "--gate", str(gate)]
     assert main(["baseline", "compare", str(seeded), *bl, "--out", str(tmp_path / "cmp")]) == 3
     again = json.loads((tmp_path / "cmp" / "flags.json").read_text())
     assert again == json.loads((newest.parent / "flags.json").read_text())
     assert main(["baseline", "compare", str(rec), *bl]) == 0
     assert main(["baseline", "compare", str(rec), *bl, "--baseline", "nope"]) == 2  # a clear error, no traceback
+    # under the shipped gate the tiny suite compares nothing it can judge: even itself fails the floor
+    out = tmp_path / "shipped"
+    assert main(["baseline", "compare", str(rec), "--baselines", str(tmp_path / "bl"), "--out", str(out)]) == 3
+    floor = [f for f in json.loads((out / "flags.json").read_text()) if f["metric"] == "comparable_share"]
+    assert [f["mark"] for f in floor] == ["too little compared"]
 
 
 def test_stochastic_peers_come_from_method_data(tmp_path):

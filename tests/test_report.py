@@ -41,9 +41,10 @@ def test_tables_have_the_right_numbers(runs, tmp_path):
     md_path = rp.make_report(runs, tmp_path / "rep", with_plots=False)
     md = md_path.read_text()
     t1 = {(r[0], r[1]): r[2:] for r in _table(md, "## Table I")}
-    assert t1[("fog", "m2")] == [f"{0.2 * K:.4f}", "-", f"{0.1 * K:.4f}"]
-    assert t1[("fog", "m1")] == ["-", "-", f"{0.3 * K:.4f}"]
-    assert t1[("clear", "m2")] == ["-", f"{0.4 * K:.4f}", f"{0.05 * K:.4f}"]
+    # every ATE with its tracked share beside it (the fake runs track 3 of 4 frames)
+    assert t1[("fog", "m2")] == [f"{0.2 * K:.4f} (75.0 %)", "-", f"{0.1 * K:.4f} (75.0 %)"]
+    assert t1[("fog", "m1")] == ["-", "-", f"{0.3 * K:.4f} (75.0 %)"]
+    assert t1[("clear", "m2")] == ["-", f"{0.4 * K:.4f} (75.0 %)", f"{0.05 * K:.4f} (75.0 %)"]
     assert ("clear", "m1") not in t1  # no run at all: no row
     # condition order follows the scenario kinds: clear before fog
     assert [k[0] for k in t1] == ["clear", "fog", "fog"]
@@ -76,6 +77,7 @@ def test_tables_have_the_right_numbers(runs, tmp_path):
     rj = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert rj["table_rmse"]["fog"]["m2"]["points"] == pytest.approx(0.2 * K)
     assert rj["table_rmse"]["fog"]["m2"]["lines"] is None
+    assert rj["table_rmse_tracked"]["fog"]["m2"] == {"points": 75.0, "lines": None, "both": 75.0}
     assert rj["table_matches"]["m2"]["lines"]["fog"]["recall"] == pytest.approx(0.5)
     assert len(rj["runs"]) == len(runs)
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlvoError
-from .gate import Gate, _flag, decide
-from .stats import CI
+from .gate import Gate, _flag, candidate, decide
+from .stats import CI, bootstrap_p
 
 METRIC = "bench_time_ratio"
 MAX_ROUNDS = 500  # per benchmark kept in the record; enough for the bootstrap, bounded in size
@@ -115,7 +115,10 @@ def _bench_flag(gate: Gate, name: str, cur: dict, base: dict | None, seed: int) 
     lo, hi = np.quantile(c - b, [alpha, 1 - alpha])
     bv, cv = base["items"][name]["ratio"], it["ratio"]
     ci = CI(cv - bv, float(lo), float(hi), min(len(x) for x, _ in sides), gate.meta.level)
-    return _flag(name, cond, METRIC, decide(rule, bv, cv, float(lo), float(hi)), bv, cv, ci)
+    # the p-value of the mark from the same replicates (rounds are many: the bootstrap is fair here);
+    # the record-level adjustment (gate.finish) may still turn the mark to ok
+    stats = {"candidate": candidate(rule, bv, cv), "p_value": bootstrap_p(c - b), "p_bootstrap": bootstrap_p(c - b)}
+    return _flag(name, cond, METRIC, decide(rule, bv, cv, float(lo), float(hi)), bv, cv, ci, **stats)
 
 
 def compare_benchmarks(cur: dict | None, base: dict | None, gate: Gate) -> list[dict]:

@@ -19,9 +19,44 @@ Rules live in a TOML file (``suites/gate.toml``)::
     relative = true                   # ... as a share of the baseline mean (false: in metric units)
     same_machine = false              # true: compared only with a baseline from this machine
 
-A change is flagged only when |mean difference| exceeds the threshold **and** the paired
-bootstrap CI of (record - baseline) over the drives both have (same dataset key) excludes 0:
-one noisy drive cannot raise an alarm, and a tiny-but-consistent change is not one either.
+    alpha = 0.05                      # record-level false-alarm rate (all marks together)
+    p_value = "both"                  # both | sign-flip | bootstrap: the p-value of one mark
+    multiplicity = "holm"             # holm | bh | none: adjustment over the record's marks
+    min_comparable = 0.5              # below this share of planned marks compared: the gate fails
+    tracking_drop_pp = 0.0            # a drive whose tracked % fell by more: its cell earns no 'improved'
+
+A change is flagged only when |mean difference| exceeds the threshold **and** the
+multiplicity-adjusted test over the drives both have (same dataset key) rejects "no change"
+at ``alpha``: one noisy drive cannot raise an alarm, a tiny-but-consistent change is not
+one either, and ~300 marks do not add up to a false alarm on most nights.
+
+The p-value of a mark (``p_value = "both"``) is the larger of two two-sided p-values of the
+per-drive paired differences: the exact sign-flip randomization test (valid for any number
+of drives when record and baseline are exchangeable under no change; its smallest p is
+2^(1-n)) and the share of paired-bootstrap replicates beyond 0 (drives x reruns for
+stochastic methods, so rerun noise still counts). The bootstrap alone is far too optimistic
+with few drives: with 8 drives of pure noise it gave p <= 0.01 in 5.2 % of 2000 trials and
+p <= 0.05/300 in 2.3 % of 1500 (B = 20000), i.e. a 300-mark record would false-alarm most
+nights; the sign flip gave 0.7 % and 0 % (``tests/test_gate_stats.py`` repeats a smaller
+check). Holm's step-down adjustment over every mark with a p-value (benchmarks included)
+keeps P(any false mark) <= alpha under any dependence between the marks (they share runs
+and drives); Benjamini-Hochberg (``bh``) has more power when a real change moves many
+marks but controls the false-discovery share, which bounds the any-false-mark chance only
+when nothing changed and the marks are positively dependent. A mark whose drives are too
+few for its test ever to reach ``alpha`` (sign flip: fewer than 6 drives) is ``not
+comparable`` (it could never be flagged) and stays out of the family. The per-mark
+bootstrap CI is kept in the flag for reading (``ci_low`` / ``ci_high``), as are ``p_value``,
+``p_adjusted`` and ``candidate`` (the mark the threshold alone gives).
+
+Tracking loss: when a paired drive's ``tracked_pct`` fell by more than ``tracking_drop_pp``
+points, no metric of that (method, condition) cell -- nor of its pooled ``all`` cell -- is
+marked ``improved``: such a mark becomes ``not comparable`` (reason "tracking fell on ...",
+``tracking_fell`` lists the drives), since a run that lost frames can score a lower error
+on what it kept; ``tracked_pct``'s own mark still says ``regressed`` when the fall is
+significant. A comparison that could judge fewer than ``min_comparable`` of its planned
+marks (not counted: metrics the baseline record never had, cells of the baseline this run
+did not run) adds a ``comparable_share`` flag marked ``too little compared``, which fails
+the gate like a regression.
 For a stochastic method the record keeps every rerun, and the CI resamples the reruns inside
 each drive as well (``ci_over = "drives x reruns"`` in the flag): with the drives alone, the
 median of 3 ORB-SLAM3 reruns moved enough between unchanged nightlies to flag RPE once in 3.
@@ -43,12 +78,16 @@ import numpy as np
 from ..errors import ScenarioError
 from ..scenario import from_table, read_toml
 from ..vo.methods import is_stochastic
-from .stats import paired_bootstrap, paired_bootstrap_nested
+from .stats import MULTIPLICITY, PairedTest, adjust_p, paired_test, paired_test_nested, sign_flip_min_p
 
 ALL_CONDITIONS = "all"  # the pooled comparison over every (condition, drive) pair
 DIRECTIONS = ("lower", "higher")
-GATING_MARKS = ("regressed", "new failure")  # marks that fail the gate (exit code, JUnit failure)
+FLOOR_MARK = "too little compared"
+GATING_MARKS = ("regressed", "new failure", FLOOR_MARK)  # marks that fail the gate (exit code, JUnit failure)
 STATUS_METRIC = "status"
+TRACKED_METRIC = "tracked_pct"
+SHARE_METRIC = "comparable_share"
+P_VALUES = ("both", "sign-flip", "bootstrap")
 
 
 @dataclass
@@ -62,6 +101,11 @@ class GateMeta:
     n_boot: int = 10000
     min_drives: int = 2
     min_timed_s: float = 1.0
+    alpha: float = 0.05
+    p_value: str = "both"
+    multiplicity: str = "holm"
+    min_comparable: float = 0.5
+    tracking_drop_pp: float = 0.0
 
 
 @dataclass
@@ -109,6 +153,16 @@ def _check_meta(m: GateMeta, file: str) -> None:
         raise ScenarioError(file, "gate.min_timed_s", "CPU seconds in [0, 3600]", m.min_timed_s)
     if "/" not in m.reference:
         raise ScenarioError(file, "gate.reference", "a 'method/mode' label, e.g. orb+lsd-lbd/points", m.reference)
+    if not (math.isfinite(m.alpha) and 0.0 < m.alpha <= 0.5):
+        raise ScenarioError(file, "gate.alpha", "a false-alarm rate in (0, 0.5]", m.alpha)
+    if m.p_value not in P_VALUES:
+        raise ScenarioError(file, "gate.p_value", " | ".join(P_VALUES), m.p_value)
+    if m.multiplicity not in MULTIPLICITY:
+        raise ScenarioError(file, "gate.multiplicity", " | ".join(MULTIPLICITY), m.multiplicity)
+    if not (math.isfinite(m.min_comparable) and 0.0 <= m.min_comparable <= 1.0):
+        raise ScenarioError(file, "gate.min_comparable", "a share in [0, 1]", m.min_comparable)
+    if not (math.isfinite(m.tracking_drop_pp) and 0.0 <= m.tracking_drop_pp <= 100.0):
+        raise ScenarioError(file, "gate.tracking_drop_pp", "percentage points in [0, 100]", m.tracking_drop_pp)
 
 
 def _check_rule(r: MetricRule, file: str, where: str) -> None:
@@ -259,16 +313,31 @@ def judge(
     meta: GateMeta,
     seed: int = 0,
     reruns: tuple[list, list] | None = None,
-):
-    """(mark, baseline mean, mean, CI of the mean difference) of paired per-drive values.
-    ``reruns`` (current, baseline): per drive the values of a stochastic method's reruns,
-    whose medians ``cur`` / ``base`` are; the CI then resamples them too (nested bootstrap)."""
+) -> tuple[str, float, float, PairedTest]:
+    """(mark before the multiplicity adjustment, baseline mean, mean, the paired test) of
+    paired per-drive values. ``reruns`` (current, baseline): per drive the values of a
+    stochastic method's reruns, whose medians ``cur`` / ``base`` are; the bootstrap then
+    resamples them too (nested bootstrap)."""
     if reruns is not None:
-        ci = paired_bootstrap_nested(reruns[0], reruns[1], level=meta.level, n_boot=meta.n_boot, seed=seed)
+        test = paired_test_nested(reruns[0], reruns[1], level=meta.level, n_boot=meta.n_boot, seed=seed)
     else:
-        ci = paired_bootstrap(cur, base, level=meta.level, n_boot=meta.n_boot, seed=seed)
+        test = paired_test(cur, base, level=meta.level, n_boot=meta.n_boot, seed=seed)
     b, v = float(base.mean()), float(cur.mean())
-    return decide(rule, b, v, ci.lo, ci.hi), b, v, ci
+    cand = candidate(rule, b, v)
+    p = mark_p(test, meta.p_value)
+    return (cand if p <= meta.alpha else "ok"), b, v, test
+
+
+def mark_p(test: PairedTest, how: str) -> float:
+    """The p-value of one mark under ``gate.p_value`` (NaN: no test, never significant)."""
+    p = {"both": test.p, "sign-flip": test.p_sign_flip, "bootstrap": test.p_bootstrap}[how]
+    return p if math.isfinite(p) else float("nan")
+
+
+def min_p(n: int, meta: GateMeta) -> float:
+    """The smallest p-value ``gate.p_value`` can give with ``n`` drives (the bootstrap's: 2 / (B + 1))."""
+    boot = 2.0 / (meta.n_boot + 1)
+    return boot if meta.p_value == "bootstrap" else max(boot, sign_flip_min_p(n))
 
 
 def _reruns(cur: Cell, base: Cell, drives: list[str], metric: str) -> tuple[list, list] | None:
@@ -279,15 +348,22 @@ def _reruns(cur: Cell, base: Cell, drives: list[str], metric: str) -> tuple[list
     return (c, b) if all(len(x) > 1 for x in c + b) else None
 
 
-def decide(rule: MetricRule, base: float, value: float, ci_lo: float, ci_hi: float) -> str:
-    """regressed / improved only past the threshold AND with a CI of the change excluding 0."""
+def candidate(rule: MetricRule, base: float, value: float) -> str:
+    """regressed / improved when the change is past the rule's threshold, else ok (the test
+    decides later whether the mark stands)."""
     delta = value - base
     limit = rule.threshold * abs(base) if rule.relative else rule.threshold
-    significant = bool(ci_lo > 0 or ci_hi < 0)  # a NaN CI (fewer than 2 drives) is never significant
-    if abs(delta) <= limit or not significant:
+    if not abs(delta) > limit:
         return "ok"
     worse = delta > 0 if rule.direction == "lower" else delta < 0
     return "regressed" if worse else "improved"
+
+
+def decide(rule: MetricRule, base: float, value: float, ci_lo: float, ci_hi: float) -> str:
+    """The per-mark rule from a CI alone: regressed / improved past the threshold AND with a
+    CI of the change excluding 0 (benchmark rounds, whose bootstrap has many rounds)."""
+    significant = bool(ci_lo > 0 or ci_hi < 0)  # a NaN CI (fewer than 2 drives) is never significant
+    return candidate(rule, base, value) if significant else "ok"
 
 
 def _metric_flag(
@@ -315,37 +391,116 @@ def _metric_flag(
     b = np.array([base.values[d][metric] for d in paired])
     c = np.array([cur.values[d][metric] for d in paired])
     reruns = _reruns(cur, base, paired, metric)
-    mark, bm, cm, ci = judge(rule, b, c, gate.meta, reruns=reruns)
+    mark, bm, cm, test = judge(rule, b, c, gate.meta, reruns=reruns)
     extra = {"ci_over": "drives x reruns"} if reruns is not None else {}
-    return _flag(method, cond, metric, mark, bm, cm, ci, drives=len(paired), **extra)
+    stats = {
+        "candidate": candidate(rule, bm, cm),
+        "p_value": mark_p(test, gate.meta.p_value),
+        "p_sign_flip": test.p_sign_flip,
+        "p_bootstrap": test.p_bootstrap,
+    }
+    if min_p(len(paired), gate.meta) > gate.meta.alpha:  # the test cannot reject: the mark sees nothing
+        reason = f"{len(paired)} drives: the {gate.meta.p_value} test cannot reach p <= {gate.meta.alpha:g}"
+        return _flag(method, cond, metric, "not comparable", bm, cm, test.ci, drives=len(paired), reason=reason)
+    return _flag(method, cond, metric, mark, bm, cm, test.ci, drives=len(paired), **stats, **extra)
 
 
-def _cell_flags(gate: Gate, method: str, cond: str, cur: Cell, base: Cell | None, same_machine: bool) -> list[dict]:
+def _tracking_fell(cur: Cell, base: Cell, drives: list[str], drop_pp: float) -> list[str]:
+    """Drives whose tracked share fell by more than ``drop_pp`` points (a failed drive is a
+    status flag, not here)."""
+    out = []
+    for d in drives:
+        c, b = cur.values.get(d, {}).get(TRACKED_METRIC), base.values.get(d, {}).get(TRACKED_METRIC)
+        if c is not None and b is not None and b - c > drop_pp:
+            out.append(d)
+    return out
+
+
+def _cell_flags(
+    gate: Gate, method: str, cond: str, cur: Cell, base: Cell | None, same_machine: bool, known: set[str]
+) -> list[dict]:
+    """``known``: every metric name of the baseline record (a metric it never had is not planned)."""
     names = sorted({k for v in cur.values.values() for k in v})
     gated = [n for n in names if gate.rule(method, n) is not None]
     if base is None:
         return [_flag(method, cond, n, "not comparable", reason="not in the baseline") for n in [STATUS_METRIC, *gated]]
     drives = _same_drives(cur, base)
     out = _status_flags(method, cond, cur, base, drives) if cond != ALL_CONDITIONS else []
+    fell = _tracking_fell(cur, base, drives, gate.meta.tracking_drop_pp)
     base_names = {k for v in base.values.values() for k in v}
     for n in sorted(set(gated) | base_names):
         rule = gate.rule(method, n)
-        if rule is not None:  # gated names have a rule; baseline-only names only when one matches
-            out.append(_metric_flag(gate, rule, method, cond, n, cur, base, drives, same_machine))
+        if rule is None:  # gated names have a rule; baseline-only names only when one matches
+            continue
+        f = _metric_flag(gate, rule, method, cond, n, cur, base, drives, same_machine)
+        if n not in known:
+            f.update(reason="metric not in the baseline record (added after it was accepted)", planned=False)
+        if fell and n != TRACKED_METRIC:
+            f["tracking_fell"] = fell
+        out.append(f)
     return out
 
 
-def compare(record: dict, baseline: dict, gate: Gate) -> list[dict]:
-    """Flags of ``record`` against ``baseline``: one per (method, condition, gated metric),
-    plus a ``status`` flag per (method, condition)."""
+def raw_flags(record: dict, baseline: dict, gate: Gate) -> list[dict]:
+    """One flag per (method, condition, gated metric) plus a ``status`` flag per (method,
+    condition), each judged alone (before :func:`finish`)."""
     cur, base = cells(record), cells(baseline)
+    known = {k for r in baseline.get("runs", []) for k in (r.get("metrics") or {})}
     same_machine = _machine(record) is not None and _machine(record) == _machine(baseline)
     flags = []
     for (method, cond), c in sorted(cur.items()):
-        flags += _cell_flags(gate, method, cond, c, base.get((method, cond)), same_machine)
+        flags += _cell_flags(gate, method, cond, c, base.get((method, cond)), same_machine, known)
     for method, cond in sorted(set(base) - set(cur)):
-        flags.append(_flag(method, cond, STATUS_METRIC, "not comparable", reason="in the baseline, not in this run"))
+        flags.append(
+            _flag(
+                method,
+                cond,
+                STATUS_METRIC,
+                "not comparable",
+                reason="in the baseline, not in this run",
+                planned=False,
+            )
+        )
     return flags
+
+
+def finish(flags: list[dict], gate: Gate) -> list[dict]:
+    """The record-level rules over all of a comparison's flags (benchmarks included): the
+    multiplicity adjustment, the tracking rule and the comparable-share floor (module doc)."""
+    tested = [f for f in flags if isinstance(f.get("p_value"), float) and math.isfinite(f["p_value"])]
+    adjusted = adjust_p([f["p_value"] for f in tested], gate.meta.multiplicity)
+    for f, p in zip(tested, adjusted):
+        f["p_adjusted"] = float(p)
+        f["mark"] = f["candidate"] if p <= gate.meta.alpha else "ok"
+        f["multiplicity"] = f"{gate.meta.multiplicity} over {len(tested)} marks"
+    for f in flags:
+        if f["mark"] == "improved" and f.get("tracking_fell"):
+            n = len(f["tracking_fell"])
+            f.update(mark="not comparable", reason=f"tracking fell on {n} drive(s): an improvement is not credited")
+    return flags + floor_flags(flags, gate)
+
+
+def comparable_share(flags: list[dict]) -> tuple[float, int]:
+    """(share of the planned marks that were judged, planned marks). A mark refused for lost
+    tracking was judged; metrics the baseline never had and cells this run did not run were
+    not planned."""
+    planned = [f for f in flags if f.get("planned", True) and f["metric"] != SHARE_METRIC]
+    judged = [f for f in planned if f["mark"] != "not comparable" or f.get("tracking_fell")]
+    return (len(judged) / len(planned) if planned else 0.0), len(planned)
+
+
+def floor_flags(flags: list[dict], gate: Gate) -> list[dict]:
+    share, n = comparable_share(flags)
+    if gate.meta.min_comparable == 0 or (n and share >= gate.meta.min_comparable):
+        return []
+    why = f"{share:.0%} of {n} planned marks compared (floor {gate.meta.min_comparable:.0%})"
+    return [_flag("*", ALL_CONDITIONS, SHARE_METRIC, FLOOR_MARK, gate.meta.min_comparable, share, reason=why)]
+
+
+def compare(record: dict, baseline: dict, gate: Gate) -> list[dict]:
+    """Flags of ``record`` against ``baseline``: :func:`raw_flags` under the record-level
+    rules of :func:`finish`."""
+    return finish(raw_flags(record, baseline, gate), gate)
 
 
 def _machine(record: dict) -> str | None:

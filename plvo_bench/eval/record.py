@@ -11,9 +11,11 @@ The keys are read by the gate, the history and the dashboard: keep them.
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import logging
+import math
 import os
 import platform
 import uuid
@@ -22,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import PlvoError
+from ..errors import PlvoError, _short
 from ..paths import NAME_RULE, is_safe_name
 from ..provenance import git_state, package_versions
 from .bench_gate import compare_benchmarks
-from .gate import Gate, aggregate, compare
+from .gate import Gate, aggregate, finish, raw_flags
 
 log = logging.getLogger(__name__)
 
@@ -93,12 +95,36 @@ def run_metrics(m: dict, cpu_s: float | None) -> dict[str, float]:
     out = {"ate_rmse_m": t["ate"]["rmse"], "tracked_pct": m["tracking"]["frames_tracked_pct"]}
     if rpe:  # the longest RPE distance the drive allows
         out.update(rpe_trans_pct=rpe[-1]["trans_pct"], rpe_rot_deg_per_100m=rpe[-1]["rot_deg_per_100m"])
+    out.update(drift_metrics(t))
+    out.update(_inlier_metrics(m.get("inliers") or {}, m.get("mode", "both")))
     out.update(_match_metrics(m.get("matching", {}), m.get("mode", "both")))
     if (fps := _ratio_or_none(m.get("timing", {}), "fps")) is not None:
         out["fps"] = fps
     if cpu_s is not None:
         out.update(cpu_s=cpu_s, n_frames=float(m["tracking"]["n_frames"]))
     return {k: float(v) for k, v in out.items() if v is not None}
+
+
+def drift_metrics(t: dict) -> dict[str, float]:
+    """KITTI-style segment errors and GT-restarted window drift of a metrics.json
+    ``trajectory`` section (eval/trajectory.py); absent in runs evaluated before them."""
+    out: dict[str, float] = {}
+    for prefix, key in (("seg", "segments"), ("drift_window", "drift_window")):
+        sec = t.get(key) or {}
+        for k in ("trans_pct", "rot_deg_per_100m"):
+            if isinstance(sec.get(k), (int, float)):
+                out[f"{prefix}_{k}"] = float(sec[k])
+    return out
+
+
+def _inlier_metrics(inl: dict, mode: str) -> dict[str, float]:
+    """Pooled pose-solver inlier ratio of the feature kinds the mode uses."""
+    out: dict[str, float] = {}
+    for kind in ("points", "lines"):
+        v = (inl.get(kind) or {}).get("ratio_pooled")
+        if mode in (kind, "both") and isinstance(v, (int, float)):
+            out[f"{kind[:-1]}_inlier_ratio"] = float(v)
+    return out
 
 
 def _match_metrics(match: dict, mode: str) -> dict[str, float]:
@@ -150,13 +176,15 @@ def merge_repeats(results: list[dict]) -> list[dict]:
     return runs
 
 
-# the flat per-run numbers of a suite row (harness/suite.py _headline)
+DRIFT_HEADLINE = ("seg_trans_pct", "seg_rot_deg_per_100m", "drift_window_trans_pct", "drift_window_rot_deg_per_100m")
+# the flat per-run numbers of a suite row (suites/units.py _headline)
 SUITE_HEADLINE = (
     "ate_rmse_m",
     "tracked_pct",
     "path_length_m",
     "rpe_trans_pct",
     "rpe_rot_deg_per_100m",
+    *DRIFT_HEADLINE,
     "point_precision",
     "point_recall",
     "line_precision",
@@ -264,6 +292,7 @@ def baseline_path(name: str, baselines: str | Path = DEFAULT_BASELINES) -> Path:
 
 
 def read_record(path: str | Path) -> dict:
+    """A record or baseline file, checked (:func:`validate_record`) before anything reads it."""
     p = Path(path)
     try:
         rec = json.loads(p.read_text())
@@ -271,7 +300,137 @@ def read_record(path: str | Path) -> dict:
         raise PlvoError(f"{p}: not a readable nightly record ({type(e).__name__}: {e})") from e
     if not isinstance(rec, dict) or rec.get("kind") != RECORD_KIND or rec.get("schema") != RECORD_SCHEMA:
         raise PlvoError(f"{p}: expected a nightly record (kind {RECORD_KIND!r}, schema {RECORD_SCHEMA})")
+    validate_record(rec, p)
     return rec
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+class RecordError(PlvoError):
+    """A record or baseline whose shape or numbers cannot be compared (CLI: one line, rc 2)."""
+
+
+INF = math.inf
+# Physical range of every per-drive metric a record may hold: (glob, low, high, low included).
+# The first glob that matches decides; a metric no glob matches is refused (a record holds
+# only what run_metrics / add_speed_ratios write). Error percentages have no upper bound: a
+# lost VO's segment error can exceed the segment's length.
+METRIC_RANGES: tuple[tuple[str, float, float, bool], ...] = (
+    ("tracked_pct", 0.0, 100.0, True),  # share of frames, %
+    ("*_precision", 0.0, 1.0, True),  # shares
+    ("*_recall", 0.0, 1.0, True),
+    ("*_inlier_ratio", 0.0, 1.0, True),
+    ("*_ratio", 0.0, INF, False),  # speed ratios to the reference method: > 0
+    ("ate_rmse_m", 0.0, INF, True),  # errors
+    ("rpe_*", 0.0, INF, True),
+    ("seg_*", 0.0, INF, True),
+    ("drift_window_*", 0.0, INF, True),
+    ("path_length_m", 0.0, INF, True),
+    ("*_per_pair", 0.0, INF, True),  # counts per frame pair
+    ("n_frames", 0.0, INF, True),
+    ("fps", 0.0, INF, False),
+    ("cpu_s", 0.0, INF, True),
+    ("cpu_s_per_frame", 0.0, INF, True),
+)
+
+
+def metric_range(name: str) -> tuple[float, float, bool] | None:
+    """(low, high, low included) of metric ``name``; None when no glob declares it."""
+    return next(((lo, hi, inc) for g, lo, hi, inc in METRIC_RANGES if fnmatch.fnmatchcase(name, g)), None)
+
+
+def _range_text(lo: float, hi: float, inc: bool) -> str:
+    left = ">=" if inc else ">"
+    return f"a finite number {left} {lo:g}" + ("" if hi == INF else f" and <= {hi:g}")
+
+
+def check_metric(name: object, value: object) -> str | None:
+    """What is wrong with one metric value (None: nothing)."""
+    if not isinstance(name, str):
+        return f"a metric name, got {name!r}"
+    bounds = metric_range(name)
+    if bounds is None:
+        return "a known metric (no range declared for it in eval/record.py METRIC_RANGES)"
+    lo, hi, inc = bounds
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and (value > lo or (inc and value == lo)) and value <= hi:
+        return None
+    return f"{_range_text(lo, hi, inc)}, got {_short(repr(value))}"
+
+
+def validate_record(rec: dict, source: str | Path) -> None:
+    """The shape the gate reads and every metric finite and in its physical range; the first
+    problem is one line naming the file, the run and the metric (:class:`RecordError`)."""
+    _expect(isinstance(rec.get("suite"), str) and rec["suite"], source, "suite", "a suite name", rec.get("suite"))
+    m = rec.get("machine")
+    _expect(m is None or isinstance(m, (str, dict)), source, "machine", "a machine id or table", m)
+    runs = rec.get("runs")
+    _expect(isinstance(runs, list), source, "runs", "a list of runs", runs)
+    for i, r in enumerate(runs):
+        _check_run(r, i, source)
+    if "benchmarks" in rec and rec["benchmarks"] is not None:
+        _check_benchmarks(rec["benchmarks"], source)
+
+
+def _expect(ok: object, source: str | Path, where: str, expected: str, got: object) -> None:
+    if not ok:
+        raise RecordError(f"{source}: {where}: expected {expected}, got {_short(repr(got))}")
+
+
+RUN_STRINGS = ("method", "condition", "sequence")
+
+
+def _check_run(r: object, i: int, source: str | Path) -> None:
+    _expect(isinstance(r, dict), source, f"runs[{i}]", "a run table", r)
+    assert isinstance(r, dict)
+    for k in RUN_STRINGS:
+        _expect(isinstance(r.get(k), str) and r[k], source, f"runs[{i}].{k}", "a non-empty string", r.get(k))
+    where = f"run {i} ({r['method']} / {r['condition']} / {r['sequence']})"
+    _expect(isinstance(r.get("key", ""), str), source, f"{where}: key", "a dataset key string", r.get("key"))
+    _expect(isinstance(r.get("ok"), bool), source, f"{where}: ok", "true or false", r.get("ok"))
+    reps = r.get("repeats", 1)
+    _expect(
+        isinstance(reps, int) and not isinstance(reps, bool) and reps >= 1,
+        source,
+        f"{where}: repeats",
+        "an integer >= 1",
+        reps,
+    )
+    _check_metrics(r.get("metrics"), source, where)
+    rm = r.get("repeat_metrics")
+    if rm is not None:
+        _expect(isinstance(rm, list), source, f"{where}: repeat_metrics", "a list (one table per rerun)", rm)
+        for k, m in enumerate(rm):
+            if m is not None:  # a failed rerun has no metrics
+                _check_metrics(m, source, f"{where} rerun {k}")
+
+
+def _check_metrics(m: object, source: str | Path, where: str) -> None:
+    _expect(isinstance(m, dict), source, f"{where}: metrics", "a table of metric -> number", m)
+    assert isinstance(m, dict)
+    for name, value in m.items():
+        problem = check_metric(name, value)
+        if problem is not None:
+            raise RecordError(f"{source}: {where}: metric {_short(repr(name))}: expected {problem}")
+
+
+def _check_benchmarks(b: object, source: str | Path) -> None:
+    _expect(isinstance(b, dict) and isinstance(b.get("items"), dict), source, "benchmarks", "a table with items", b)
+    assert isinstance(b, dict)
+    _expect(b.get("reference") in b["items"], source, "benchmarks.reference", "one of its items", b.get("reference"))
+    for name, it in b["items"].items():
+        where = f"benchmarks.items[{name!r}]"
+        _expect(isinstance(it, dict), source, where, "a benchmark table", it)
+        med, ratio, rounds = it.get("median_s"), it.get("ratio"), it.get("rounds", [])
+        _expect(_nonneg(med), source, f"{where}.median_s", "a finite number >= 0", med)
+        _expect(ratio is None or (_nonneg(ratio) and ratio > 0), source, f"{where}.ratio", "a finite number > 0", ratio)
+        ok = isinstance(rounds, list) and all(_nonneg(x) for x in rounds)
+        _expect(ok, source, f"{where}.rounds", "a list of finite seconds >= 0", rounds)
+
+
+def _nonneg(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
 
 
 def load_baseline(name: str, baselines: str | Path, suite: str, explicit: bool) -> dict | None:
@@ -296,10 +455,10 @@ def compare_with_baseline(record: dict, base: dict | None, gate: Gate) -> list[d
     numbers included when the record carries them."""
     if not base:
         return []
-    flags = compare(record, base, gate)
+    flags = raw_flags(record, base, gate)
     if "benchmarks" in record:
         flags += compare_benchmarks(record.get("benchmarks"), base.get("benchmarks"), gate)
-    return flags
+    return finish(flags, gate)  # one family for the multiplicity control: the record's marks and its benchmarks
 
 
 def accepted_record(rec: dict, name: str, source: str | Path, *, allow_overrides: bool = False) -> dict:

@@ -128,22 +128,47 @@ def _md(header: list[str], rows: list[list[str]]) -> str:
 # ----------------------------------------------------------------------------- tables
 
 
-def table_rmse(runs: list[dict]) -> ReportTable:
-    """Table I: ATE RMSE per condition and method, a column per mode."""
+def _tracked(r: dict | None) -> float | None:
+    return None if r is None else (r["metrics"].get("tracking") or {}).get("frames_tracked_pct")
+
+
+def _ate_cell(ate: float | None, tracked: float | None) -> str:
+    """ATE with the tracked share beside it: a run that lost track can show the lower ATE
+    (it coasts through the hard stretch; eval/ranking.py), so an ATE is never read without it."""
+    if ate is None:
+        return DASH
+    return _f(ate, ".4f") + ("" if tracked is None else f" ({tracked:.1f} %)")
+
+
+def _rmse_cells(runs: list[dict]):
+    """(condition, label, {mode: run or None}) of every row of Table I."""
     idx = index_runs(runs)
-    data: dict = {}
-    rows = []
     for c in conditions(runs):
         for lab in labels(runs):
-            cells = {}
-            for mode in MODES:
-                r = idx.get((lab, mode, c))
-                cells[mode] = None if r is None else r["metrics"]["trajectory"]["ate"]["rmse"]
-            if all(v is None for v in cells.values()):
-                continue
-            data.setdefault(c, {})[lab] = cells
-            rows.append([c, lab] + [_f(cells[m], ".4f") for m in MODES])
-    return ReportTable(_md(["Condition", "Method", "Points", "Lines", "Both"], rows), data)
+            by_mode = {mode: idx.get((lab, mode, c)) for mode in MODES}
+            if any(r is not None for r in by_mode.values()):
+                yield c, lab, by_mode
+
+
+def table_rmse(runs: list[dict]) -> ReportTable:
+    """Table I: ATE RMSE per condition and method, a column per mode, each with its tracked
+    share beside it (``data``: the ATEs; :func:`table_rmse_tracked`: the shares)."""
+    data: dict = {}
+    rows = []
+    for c, lab, by_mode in _rmse_cells(runs):
+        cells = {m: None if r is None else r["metrics"]["trajectory"]["ate"]["rmse"] for m, r in by_mode.items()}
+        data.setdefault(c, {})[lab] = cells
+        rows.append([c, lab] + [_ate_cell(cells[m], _tracked(by_mode[m])) for m in MODES])
+    header = ["Condition", "Method", "Points (tracked %)", "Lines (tracked %)", "Both (tracked %)"]
+    return ReportTable(_md(header, rows), data)
+
+
+def table_rmse_tracked(runs: list[dict]) -> dict:
+    """Table I's tracked shares, shaped like its ATEs (report.json ``table_rmse_tracked``)."""
+    out: dict = {}
+    for c, lab, by_mode in _rmse_cells(runs):
+        out.setdefault(c, {})[lab] = {m: _tracked(r) for m, r in by_mode.items()}
+    return out
 
 
 def _match_source(idx: dict[tuple[str, str, str], dict], lab: str, cond: str, feature: str) -> dict | None:
@@ -336,6 +361,10 @@ class Report:
             "",
             "## Table I: ATE RMSE (m) with points / lines / both",
             "",
+            "Each ATE with the share of frames tracked: lost frames count in the ATE (their pose is "
+            "the VO's constant-velocity prediction), yet a run that lost track can still show the "
+            "lower ATE, so compare ATEs only between runs that tracked alike.",
+            "",
             t.rmse.markdown,
             "",
             "## Table II: detections (D), matches (M), M/D % and GT precision / recall",
@@ -371,6 +400,7 @@ class Report:
         return {
             "runs": [{"dir": str(r["dir"]), **jsonable(r["metrics"])} for r in self.runs],
             "table_rmse": self.tables.rmse.data,
+            "table_rmse_tracked": table_rmse_tracked(self.runs),
             "table_matches": self.tables.matches.data,
             "table_trajectory": self.tables.trajectory.data,
             "table_stereo_lines": self.tables.stereo_lines.data,

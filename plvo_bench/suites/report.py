@@ -19,6 +19,8 @@ COLUMNS = (
     ("ate_rmse_m", "ATE RMSE (m)", 1.0),
     ("rpe_trans_pct", "RPE %", 1.0),
     ("rpe_rot_deg_per_100m", "RPE deg/100 m", 1.0),
+    ("seg_trans_pct", "segments %", 1.0),
+    ("drift_window_trans_pct", "GT-restarted 10-frame %", 1.0),
     ("tracked_pct", "tracked %", 1.0),
     ("point_precision", "point P %", 100.0),
     ("point_recall", "point R %", 100.0),
@@ -52,16 +54,25 @@ def _table(rows: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
 
 
 def _paired(rows: list[dict], a: str, b: str) -> dict[str, dict]:
-    """Per condition: CI of mean(ATE_a - ATE_b) over the drives both ran, and of the mean
-    relative change mean(ATE_a / ATE_b - 1) (a 20 % regression of every drive is 0.2)."""
+    """Per condition: CI of mean(ATE_a - ATE_b) over the drives both ran, of the mean
+    relative change mean(ATE_a / ATE_b - 1) (a 20 % regression of every drive is 0.2), and
+    of the tracked share's difference in points (a lower ATE bought by losing track is no win:
+    eval/ranking.py)."""
     out = {}
     for cond in sorted({r["condition"] for r in rows}):
         by = {(r["sequence"], r["method"]): r for r in rows if r["condition"] == cond}
         drives = sorted({s for s, m in by if m == a} & {s for s, m in by if m == b})
         va = [_value(by[(s, a)], "ate_rmse_m") for s in drives]
         vb = [_value(by[(s, b)], "ate_rmse_m") for s in drives]
+        ta = [_value(by[(s, a)], "tracked_pct") for s in drives]
+        tb = [_value(by[(s, b)], "tracked_pct") for s in drives]
         rel = [x / y - 1.0 if y > 0 else math.nan for x, y in zip(va, vb)]
-        out[cond] = {**_ci(paired_bootstrap(va, vb, seed=SEED)), "relative": _ci(bootstrap_ci(rel, seed=SEED))}
+        out[cond] = {
+            **_ci(paired_bootstrap(va, vb, seed=SEED)),
+            "relative": _ci(bootstrap_ci(rel, seed=SEED)),
+            "tracked_pp": _ci(paired_bootstrap(ta, tb, seed=SEED)),
+            "lost_more_drives": sum(x < y for x, y in zip(ta, tb)),  # drives where a tracked less than b
+        }
     return out
 
 
@@ -103,10 +114,14 @@ def _markdown(suite: Suite, table: dict, rows: list[dict], paired: dict | None, 
             "",
             f"Paired difference ATE(`{compare[0]}`) - ATE(`{compare[1]}`), same drives:",
             "",
-            "| condition | mean difference (m) [95 % CI] | mean relative change [95 % CI] |",
-            "|---|---|---|",
+            "| condition | mean difference (m) [95 % CI] | mean relative change [95 % CI] "
+            f"| tracked % difference [95 % CI] | drives where `{compare[0]}` tracked less |",
+            "|---|---|---|---|---|",
         ]
-        lines += [f"| {c} | {_fmt(ci)} | {_fmt(ci['relative'])} |" for c, ci in paired.items()]
+        lines += [
+            f"| {c} | {_fmt(ci)} | {_fmt(ci['relative'])} | {_fmt(ci['tracked_pp'])} | {ci['lost_more_drives']} |"
+            for c, ci in paired.items()
+        ]
     lines += [
         "",
         "Per drive:",

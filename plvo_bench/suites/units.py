@@ -31,7 +31,7 @@ from ..dataset.cache import (
 )
 from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
-from ..eval.record import median_of_repeats
+from ..eval.record import DRIFT_HEADLINE, drift_metrics, median_of_repeats
 from ..jobs.main import _finished, available_suite
 from ..jobs.render import prepare, render_scenario
 from ..paths import ensure_under
@@ -294,6 +294,8 @@ def _headline(m: dict) -> dict:
         "path_length_m": t.get("path_length_m"),
         "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
         "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None,
+        # KITTI-style segments and GT-restarted windows (None: a run evaluated before them)
+        **{k: drift_metrics(t).get(k) for k in DRIFT_HEADLINE},
         # the VO's own temporal matches against the GT (None: the method exposes none, e.g. ORB-SLAM3)
         **{f"{k}_{r}": (match.get(f"{k}s") or {}).get(r) for k in ("point", "line") for r in ("precision", "recall")},
     }
