@@ -34,7 +34,8 @@ The p-value of a mark (``p_value = "both"``) is the larger of two two-sided p-va
 per-drive paired differences: the exact sign-flip randomization test (valid for any number
 of drives when record and baseline are exchangeable under no change; its smallest p is
 2^(1-n)) and the share of paired-bootstrap replicates beyond 0 (drives x reruns for
-stochastic methods, so rerun noise still counts). The bootstrap alone is far too optimistic
+stochastic methods, so rerun noise still counts; the plain share, so that the bootstrap's
+resolution 2 / (B + 1) does not cap what Holm can reject). The bootstrap alone is far too optimistic
 with few drives: with 8 drives of pure noise it gave p <= 0.01 in 5.2 % of 2000 trials and
 p <= 0.05/300 in 2.3 % of 1500 (B = 20000), i.e. a 300-mark record would false-alarm most
 nights; the sign flip gave 0.7 % and 0 % (``tests/test_gate_stats.py`` repeats a smaller
@@ -336,8 +337,7 @@ def mark_p(test: PairedTest, how: str) -> float:
 
 def min_p(n: int, meta: GateMeta) -> float:
     """The smallest p-value ``gate.p_value`` can give with ``n`` drives (the bootstrap's: 2 / (B + 1))."""
-    boot = 2.0 / (meta.n_boot + 1)
-    return boot if meta.p_value == "bootstrap" else max(boot, sign_flip_min_p(n))
+    return 2.0 / (meta.n_boot + 1) if meta.p_value == "bootstrap" else sign_flip_min_p(n)
 
 
 def _reruns(cur: Cell, base: Cell, drives: list[str], metric: str) -> tuple[list, list] | None:

@@ -134,27 +134,33 @@ class PairedTest:
     p_bootstrap: float  # share of bootstrap replicates on the other side of 0 (x2), NaN with < 2 drives
     p_sign_flip: float  # exact / Monte-Carlo randomization test of the sign of each drive's difference
     n: int
+    p_bootstrap_raw: float = float("nan")  # the same share without the +1 (0 when no replicate crosses 0)
 
     @property
     def p(self) -> float:
-        """The gate's p-value: the larger of the two (both tests must reject). The bootstrap alone
-        is far too optimistic with few drives (:func:`bootstrap_p`); the sign flip is exact
-        whenever a drive's difference is as likely + as - under no change."""
-        return max(self.p_bootstrap, self.p_sign_flip)
+        """The gate's p-value: the larger of the sign flip's and the raw bootstrap share (both
+        must reject). The sign flip is exact whenever a drive's difference is as likely + as -
+        under no change, so the larger of the two is a valid p-value whatever the bootstrap
+        does; the bootstrap share only adds a guard (for a stochastic method it resamples the
+        reruns, so rerun noise keeps p up). Its raw share (no +1) is used so that its
+        resolution 2 / (B + 1) never hides a sign-flip p below it (Holm over 300 marks asks
+        for 1.7e-4 < 2 / 10001)."""
+        return max(self.p_bootstrap_raw, self.p_sign_flip)
 
 
-def bootstrap_p(replicate_means: np.ndarray) -> float:
+def bootstrap_p(replicate_means: np.ndarray, plus_one: bool = True) -> float:
     """Two-sided p-value of "mean difference = 0" from bootstrap replicates of the mean: twice
     the share of replicates on the far side of 0 from the bulk, (count + 1) / (B + 1) so it is
     never 0. Caution: with n drives whose differences all share one sign no replicate crosses
     0, so p = 2 / (B + 1) whatever n is, although under no change all n signs agree with
     probability 2^(1-n) (n = 8: 0.0078); for small n use :func:`sign_flip_p` (or both, as
-    :attr:`PairedTest.p`)."""
+    :attr:`PairedTest.p`). ``plus_one=False``: the plain share, 0 when no replicate crosses."""
     m = np.asarray(replicate_means, dtype=np.float64)
     if m.size == 0 or not np.all(np.isfinite(m)):
         return float("nan")
     below, above = int(np.sum(m <= 0)), int(np.sum(m >= 0))
-    return float(min(1.0, 2.0 * (min(below, above) + 1) / (m.size + 1)))
+    k = int(plus_one)
+    return float(min(1.0, 2.0 * (min(below, above) + k) / (m.size + k)))
 
 
 def sign_flip_p(d, *, n_mc: int = SIGN_FLIP_MC, seed: int = 0) -> float:
@@ -204,7 +210,11 @@ def paired_test(a, b, *, level: float = 0.95, n_boot: int = DEFAULT_BOOT, seed: 
     if n < 2:
         return PairedTest(_percentile_ci(d, level, n_boot, seed), float("nan"), sign_flip_p(d, seed=seed), n)
     means = _boot_means(d, n_boot, seed)
-    return PairedTest(_ci_of(float(d.mean()), means, n, level), bootstrap_p(means), sign_flip_p(d, seed=seed), n)
+    return _test(_ci_of(float(d.mean()), means, n, level), means, d, seed)
+
+
+def _test(ci: CI, means: np.ndarray, d: np.ndarray, seed: int) -> PairedTest:
+    return PairedTest(ci, bootstrap_p(means), sign_flip_p(d, seed=seed), len(d), bootstrap_p(means, plus_one=False))
 
 
 def paired_test_nested(
@@ -222,7 +232,7 @@ def paired_test_nested(
         ci = paired_bootstrap_nested(a, b, level=level, n_boot=n_boot, seed=seed)
         return PairedTest(ci, float("nan"), sign_flip_p(d, seed=seed), n)
     means = _nested_means(pairs, n_boot, seed)
-    return PairedTest(_ci_of(float(d.mean()), means, n, level), bootstrap_p(means), sign_flip_p(d, seed=seed), n)
+    return _test(_ci_of(float(d.mean()), means, n, level), means, d, seed)
 
 
 # ----------------------------------------------------------------------------- multiplicity

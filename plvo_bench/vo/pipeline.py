@@ -54,6 +54,7 @@ from . import pose, stereo
 from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
+from .seeded import apply_seeded
 from .stereo import SparseStereo, StereoLines, StereoPoints, make_stereo
 from .types import FrameRecord, VOResult
 
@@ -104,6 +105,8 @@ DEFAULT_CONF = {
         "worker_stereo": "points",
     },
     **dict.fromkeys(COMPONENT_SECTIONS),
+    # a seeded regression for the gate's calibration trials (vo/seeded.py); None: the unchanged pipeline
+    "seeded": None,
 }
 TRACKING_RANGES: dict[str, tuple[float, float]] = {
     "min_point_inliers": (0, 100_000),
@@ -263,6 +266,8 @@ class StereoVO:
         # a method may carry its own stereo / pose / tracking settings; the run config wins
         self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
         self.stereo = make_stereo(rig, self.stereo_conf)
+        self._estimate_pose = estimate_pose  # the solver _track calls (a seeded effect may wrap it)
+        seeded = cfg.get("seeded", self.spec.conf.get("seeded"))
         self.config = {
             "method": self.spec.to_dict(),
             "mode": self.mode,
@@ -282,6 +287,8 @@ class StereoVO:
                 if c is not None
             },
         }
+        if seeded is not None:  # after the components exist, before any frame: the effect wraps them
+            self.config["seeded"] = apply_seeded(self, seeded)
         self.prev: _Frame | None = None  # last tracked frame (reference)
         self.key: _Frame | None = None  # last strongly tracked frame
         self.poses: list[np.ndarray] = []
@@ -497,7 +504,7 @@ class StereoVO:
             ls = m.scores
             L3, l2 = ref.L.P[lm[:, 0]], segment_lines(cur.lines.segments[lm[:, 1]].astype(np.float64))
         t1 = time.perf_counter()
-        res = estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
+        res = self._estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
         t2 = time.perf_counter()
         tm["match"] = tm.get("match", 0.0) + t1 - t0
         tm["pose"] = tm.get("pose", 0.0) + t2 - t1

@@ -1,0 +1,116 @@
+"""Power analysis of the gate (plvo_bench/eval/power.py): false alarms, the simulated and the
+analytic minimum detectable effect against each other and against closed forms, and the
+null-record helpers."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plvo_bench.eval import power as pw
+from plvo_bench.eval.gate import Gate, GateMeta, MetricRule, load_gate
+from plvo_bench.eval.record import RECORD_KIND, RECORD_SCHEMA
+
+ROOT = Path(__file__).resolve().parents[1]
+RULE = MetricRule(pattern="ate_rmse_m", threshold=0.10)
+
+
+def _null(n_drives: int, reruns: int, sigma: float, seed: int = 0) -> np.ndarray:
+    """Drives of different difficulty (means 0.5..2), each rerun moving by lognormal noise."""
+    rng = np.random.default_rng(seed)
+    mu = rng.uniform(0.5, 2.0, n_drives)[:, None]
+    return mu * np.exp(sigma * rng.standard_normal((n_drives, reruns)))
+
+
+def test_relative_se_matches_the_lognormal_closed_form():
+    """var of mu exp(s e) is mu^2 (e^{s^2} - 1) e^{s^2}: the estimate from 40 reruns of 30
+    drives lands within 10 % of the closed form."""
+    s, x = 0.2, _null(30, 40, 0.2, seed=1)
+    mu = x.mean(axis=1)  # the drive means the estimate itself sees
+    exact = math.sqrt(2 * np.sum(mu**2 * (math.exp(s * s) - 1) * math.exp(s * s))) / 30 / x.mean()
+    assert pw.relative_se(x) == pytest.approx(exact, rel=0.10)
+
+
+def test_simulated_and_analytic_mde_agree_and_false_alarms_stay_low():
+    """20 drives, 10 reruns, 10 % rerun noise, per-mark level 0.05: the threshold term decides
+    (analytic 0.10 + 1.28 s), the simulation agrees within 0.03; null comparisons are flagged
+    in <= alpha of the trials."""
+    x = _null(20, 10, 0.10, seed=2)
+    meta = GateMeta(alpha=0.05, n_boot=500)
+    analytic = pw.mde_analytic(x, RULE, meta)
+    s = pw.relative_se(x)
+    assert analytic == pytest.approx(max(0.10 + 1.2816 * s, (1.96 + 1.2816) * s), rel=1e-3)
+    sim = pw.mde_simulated(x, RULE, meta, effects=(0.0, 0.05, 0.1, 0.125, 0.15, 0.175, 0.2, 0.3), trials=120)
+    assert abs(sim - analytic) < 0.03
+    assert pw.false_alarm_rate(x, RULE, meta, trials=200) <= 0.05
+    # more noise, larger MDE; the same seed, the same curve
+    noisy = _null(20, 10, 0.30, seed=2)
+    assert pw.mde_analytic(noisy, RULE, meta) > analytic
+    c1 = pw.power_curve(x, RULE, meta, (0.0, 0.2), trials=30, seed=5)
+    assert c1 == pw.power_curve(x, RULE, meta, (0.0, 0.2), trials=30, seed=5)
+
+
+def test_too_few_drives_for_the_level_detect_nothing():
+    """Holm over 300 marks tests one mark at 0.05 / 300: the sign flip needs 2^(1-n) below it,
+    i.e. n >= 14 drives; with 8 (the nightly suite's clear drives) no effect is ever flagged."""
+    a = pw.mark_alpha(0.05, 300)
+    meta = GateMeta(alpha=a, n_boot=500)
+    eight, fourteen = _null(8, 6, 0.05, seed=3), _null(14, 6, 0.05, seed=3)
+    assert pw.mde_analytic(eight, RULE, meta) == math.inf
+    assert pw.flag_rate(eight, RULE, meta, 1.0, trials=20) == 0.0
+    assert math.isfinite(pw.mde_analytic(fourteen, RULE, meta))
+    assert pw.flag_rate(fourteen, RULE, meta, 0.5, trials=20) == 1.0
+
+
+def test_mde_from_curve_interpolates():
+    assert pw.mde_from_curve([(0.0, 0.0), (0.1, 0.5), (0.2, 1.0)]) == pytest.approx(0.18)
+    assert pw.mde_from_curve([(0.0, 0.0), (0.2, 0.8)]) == math.inf
+    assert pw.mde_from_curve([(0.0, 0.95)]) == 0.0
+
+
+def test_calibrate_effect_and_detection_rate():
+    base = np.array([1.0, 2.0, 4.0])
+    cal = pw.calibrate_effect(base, base * 1.1)
+    assert cal["relative_change"] == pytest.approx(0.1) and cal["ratio_of_means"] == pytest.approx(0.1)
+    assert cal["ci"][0] == pytest.approx(0.1) and cal["n_drives"] == 3
+    assert pw.detection_rate(["regressed", "ok", "regressed", "regressed"]) == 0.75
+    with pytest.raises(pw.PowerError):
+        pw.check_null(np.ones((5, 1)))
+
+
+def _record(values: np.ndarray, key_of=lambda d: f"k{d}") -> dict:
+    runs = [
+        {
+            "method": "m/both",
+            "condition": "clear",
+            "sequence": f"d{d:02d}",
+            "key": key_of(d),
+            "ok": True,
+            "metrics": {"ate_rmse_m": float(v), "tracked_pct": 100.0},
+        }
+        for d, v in enumerate(values)
+    ]
+    return {"kind": RECORD_KIND, "schema": RECORD_SCHEMA, "suite": "s", "machine": {"id": "m"}, "runs": runs}
+
+
+def test_null_records_to_matrix_summary_and_gate_power():
+    x = _null(16, 5, 0.05, seed=4)
+    recs = [_record(x[:, k]) for k in range(5)]
+    drives, m = pw.null_matrix(recs, "m/both", "clear", "ate_rmse_m")
+    assert len(drives) == 16 and np.allclose(m, x)
+    recs[2]["runs"][0]["key"] = "other render"  # a drive re-rendered in one rerun: not one drive any more
+    drives, m = pw.null_matrix(recs, "m/both", "clear", "ate_rmse_m")
+    assert "d00" not in drives and m.shape == (15, 5)
+    rows = {(r["condition"], r["metric"]): r for r in pw.null_summary(recs)}
+    ate = rows[("clear", "ate_rmse_m")]
+    assert ate["n_drives"] == 15 and ate["relative_se"] == pytest.approx(pw.relative_se(m))
+    assert rows[("clear", "tracked_pct")]["max_rel_move"] == 0.0
+    gate = load_gate(ROOT / "suites" / "gate.toml")
+    assert pw.family_size(recs, gate) == 4  # ate + tracked, clear + all
+    out = pw.gate_power(recs, gate, effects=(0.0, 0.1, 0.2, 0.4), trials=20)
+    assert {(r["condition"], r["metric"]) for r in out} == {("clear", "ate_rmse_m"), ("all", "ate_rmse_m")}
+    assert all(r["mark_alpha"] == pytest.approx(0.05 / 4) for r in out)
+    assert Gate(Path("g"), GateMeta(), []).rule("m/both", "ate_rmse_m") is None
