@@ -23,7 +23,10 @@ def _case(parent: ET.Element, suite: str, f: dict) -> str:
     )
     text = (
         f"{f['mark']}: baseline {_num(f.get('baseline_value'))} -> {_num(f.get('value'))} "
-        f"(change {_num(f.get('delta'))}, CI [{_num(f.get('ci_low'))}, {_num(f.get('ci_high'))}])"
+        f"(change {_num(f.get('delta'))}, CI [{_num(f.get('ci_low'))}, {_num(f.get('ci_high'))}]"
+        + (f", p {_num(f['p_adjusted'])} adjusted ({f.get('multiplicity')})" if "p_adjusted" in f else "")
+        + (f"; {f['reason']}" if f.get("reason") else "")
+        + ")"
     )
     if f["mark"] in GATING_MARKS:
         ET.SubElement(case, "failure", message=text, type=f["mark"]).text = text
