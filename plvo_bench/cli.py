@@ -43,6 +43,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.export",  # export-sold2
     "plvo_bench.harness.suite",  # suite render|run|list|bench-engine
     "plvo_bench.harness.nightly",  # nightly, baseline accept
+    "plvo_bench.harness.gate",  # gate null|power (noise floor, power analysis)
     "plvo_bench.harness.results_readme",  # results-readme (results/README.md from results/*.json)
 )
 

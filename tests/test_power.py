@@ -114,3 +114,29 @@ def test_null_records_to_matrix_summary_and_gate_power():
     assert {(r["condition"], r["metric"]) for r in out} == {("clear", "ate_rmse_m"), ("all", "ate_rmse_m")}
     assert all(r["mark_alpha"] == pytest.approx(0.05 / 4) for r in out)
     assert Gate(Path("g"), GateMeta(), []).rule("m/both", "ate_rmse_m") is None
+
+
+def test_gate_null_and_power_commands_write_json_and_png(tmp_path, capsys):
+    """`plvo-bench gate null|power` on null-rerun records: per-metric spread, power rows, the
+    headline metric per condition and the power-curve PNG, each file with provenance."""
+    import json
+
+    from plvo_bench import cli
+
+    x = _null(16, 4, 0.05, seed=9)
+    files = []
+    for k in range(4):
+        f = tmp_path / f"r{k}" / "record.json"
+        f.parent.mkdir()
+        f.write_text(json.dumps(_record(x[:, k])))
+        files.append(str(f))
+    assert cli.main(["gate", "null", *files, "--json", str(tmp_path / "null.json")]) == 0
+    null = json.loads((tmp_path / "null.json").read_text())
+    ate = next(r for r in null["spread"] if r["metric"] == "ate_rmse_m" and r["condition"] == "clear")
+    assert ate["n_drives"] == 16 and ate["n_reruns"] == 4 and "provenance" in null
+    argv = ["gate", "power", *files, "--trials", "20", "--json", str(tmp_path / "power.json")]
+    assert cli.main(argv) == 0
+    power = json.loads((tmp_path / "power.json").read_text())
+    assert power["headline"]["clear"]["metric"] == "ate_rmse_m" and (tmp_path / "power.png").stat().st_size > 0
+    assert "best metric" in capsys.readouterr().out
+    assert cli.main(["gate", "power", files[0]]) == 2  # one record is no null distribution
