@@ -51,7 +51,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("html", "viz"),
     ("runs",),
     ("jobs",),
-    ("suites.units", "suites.engines", "suites.report", "suites.nightly"),
+    ("suites.units", "suites.engines", "suites.report", "suites.nightly", "suites.gate_analysis"),
     ("bench",),
     ("api",),
     ("harness",),
