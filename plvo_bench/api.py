@@ -11,7 +11,9 @@ only parses arguments and prints. Example::
     print(result.ate_rmse_m, result.tracked_pct)
 
 Methods come from the shipped ``plvo_bench/methods/*.toml`` layered with ``config`` (a
-:class:`MethodsConfig`, see :func:`methods_config`: a ``--config`` file and ``--set`` lines).
+:class:`MethodsConfig`, see :func:`methods_config`: a ``--config`` file and ``--set`` lines in
+the grammar of :mod:`plvo_bench.settings`), passed as an argument to each function and
+checked against its work before any (as the CLI does).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from .suites.nightly import NightlyResult, accept_baseline, compare_record
 from .suites.nightly import nightly as _nightly
 from .suites.units import render_suite, run_suite
 from .viz.preview import make_preview
-from .vo.methods import MethodsConfig, builtin_config, list_methods, load_config, use_config
+from .vo.methods import MethodsConfig, builtin_config, load_config
+from .vo.validate import check_config
 
 __all__ = [
     "LeaderboardResult",
@@ -119,14 +122,16 @@ class MainJobResult:
 
 
 def methods_config(config_file: str | Path | None = None, sets: Iterable[str] = ()) -> MethodsConfig:
-    """The shipped methods layered with a ``--config`` file and ``--set KEY=VALUE`` lines."""
+    """The shipped methods layered with a ``--config`` file and ``--set KEY=VALUE`` lines
+    (canonical ``methods.NAME.conf.SECTION.KEY=VALUE`` or the shorthand ``NAME:SECTION.KEY=VALUE``)."""
     return load_config(config_file, list(sets))
 
 
 def methods(config: MethodsConfig | None = None) -> dict[str, str]:
     """Name -> description of every VO method ``run`` accepts (``plvo-bench methods``)."""
-    with use_config(config or builtin_config()):
-        return list_methods()
+    cfg = config or builtin_config()
+    check_config(cfg, None)
+    return cfg.names()
 
 
 # ----------------------------------------------------------------------------- commands
@@ -164,8 +169,18 @@ def run(
     progress: bool = False,
 ) -> RunResult:
     """``plvo-bench run``: one VO method on one sequence, evaluated against its GT."""
-    with use_config(config or builtin_config()):
-        rd = run_method(method, sequence, mode, mask, out, align=align, verify=verify, force=force, progress=progress)
+    rd = run_method(
+        method,
+        sequence,
+        mode,
+        mask,
+        out,
+        methods=config or builtin_config(),
+        align=align,
+        verify=verify,
+        force=force,
+        progress=progress,
+    )
     return RunResult.of(rd)
 
 
@@ -194,19 +209,19 @@ def leaderboard(
 ) -> LeaderboardResult:
     """``plvo-bench leaderboard``: matcher-only precision / recall on the same detections."""
     cfg = config or builtin_config()
-    with use_config(cfg):
-        pts, lns = _leaderboard.entries_for_methods(methods, cfg.point_entries, cfg.line_entries)
-        data = _leaderboard.leaderboard(
-            sequences,
-            out,
-            gap=gap,
-            max_pairs=max_pairs,
-            point_entries=pts,
-            line_entries=lns,
-            matchers=matchers,
-            plugin_specs=plugins,
-            progress=progress,
-        )
+    pts, lns = _leaderboard.leaderboard_rows(cfg, methods)
+    data = _leaderboard.leaderboard(
+        sequences,
+        out,
+        gap=gap,
+        max_pairs=max_pairs,
+        point_entries=pts,
+        line_entries=lns,
+        matchers=matchers,
+        plugin_specs=plugins,
+        progress=progress,
+        config=cfg,
+    )
     return LeaderboardResult(Path(out), data)
 
 
@@ -253,12 +268,13 @@ def suite_run(
     out: str | Path | None = None,
     *,
     methods: list[str] | None = None,
+    config: MethodsConfig | None = None,
     engine: EngineConfig | None = None,
     force: bool = False,
     progress: bool = False,
 ) -> dict:
     """``plvo-bench suite run``: the suite's methods on its cached drives, with a report."""
-    return run_suite(suite, cache, out, engine, methods=methods, force=force, progress=progress)
+    return run_suite(suite, cache, out, engine, methods=methods, force=force, progress=progress, config=config)
 
 
 def nightly(
@@ -268,14 +284,18 @@ def nightly(
     *,
     baseline: str | None = None,
     methods: list[str] | None = None,
+    config: MethodsConfig | None = None,
     overrides: Sequence[str] = (),
     engine: EngineConfig | None = None,
     progress: bool = False,
 ) -> NightlyResult:
-    """``plvo-bench nightly``: run the suite and gate it against an accepted baseline."""
-    return _nightly(
-        suite, cache, out, baseline=baseline, methods=methods, overrides=list(overrides), cfg=engine, progress=progress
-    )
+    """``plvo-bench nightly``: run the suite and gate it against an accepted baseline.
+    ``overrides``: ``--set`` lines, a shortcut for ``config=methods_config(sets=overrides)``."""
+    if overrides:
+        if config is not None:
+            raise TypeError("nightly: pass the --set lines in config (methods_config) or overrides, not both")
+        config = methods_config(sets=overrides)
+    return _nightly(suite, cache, out, baseline=baseline, methods=methods, config=config, cfg=engine, progress=progress)
 
 
 def baseline_accept(record: str | Path, name: str | None = None, baselines: str | Path | None = None) -> Path:

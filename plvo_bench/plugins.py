@@ -74,7 +74,6 @@ install: read it before installing it.
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -88,11 +87,11 @@ from .features.types import Keypoints, Lines
 from .matching import LINE_MATCHERS, POINT_MATCHERS
 from .matching.types import Matches
 from .registry import import_object
+from .settings import NAME_RE  # one name rule for methods, matchers and --set shorthands
 
 log = logging.getLogger(__name__)
 
 GROUP = "plvo_bench.plugins"
-NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
 MAX_LABEL = 80
 
 

@@ -178,6 +178,14 @@ class Registry(Generic[T]):
         except ConfigError as e:  # say which registry entry the user asked for
             raise type(e)(f"{self.kind} '{name}': {e}") from None
 
+    def get(self, name: str) -> T:
+        """The registered object itself (for registries of objects, not factories)."""
+        if name not in self._factories:
+            raise UnknownComponent(
+                f"unknown {self.kind} '{name}': expected one of {', '.join(sorted(self._factories)) or '(none)'}"
+            )
+        return self._factories[name]  # type: ignore[return-value]
+
     def names(self) -> list[str]:
         return sorted(self._factories)
 

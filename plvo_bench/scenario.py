@@ -9,7 +9,6 @@ states what differs.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from typing import Any
 from .conventions import Intrinsics, StereoRig
 from .errors import ScenarioError
 from .paths import NAME_RULE, is_safe_name
+from .settings import SettingsError, loads_toml
 
 CONDITION_KINDS = ("clear", "fog", "night", "glare")
 
@@ -496,7 +496,8 @@ MAX_TOML_BYTES = 1 << 20  # scenario/recipe files are a few kB; a bigger one is 
 
 
 def _parse_toml(path: Path, file: str) -> dict:
-    """tomllib.loads with every way hostile bytes can fail turned into a ScenarioError."""
+    """The file's TOML (:func:`plvo_bench.settings.loads_toml`, the parser ``--set`` uses too),
+    with every way hostile bytes can fail turned into a ScenarioError."""
     try:
         if path.stat().st_size > MAX_TOML_BYTES:
             raise ScenarioError(file, "<file>", f"a TOML file of at most {MAX_TOML_BYTES} bytes", path.stat().st_size)
@@ -506,15 +507,9 @@ def _parse_toml(path: Path, file: str) -> dict:
     except OSError as e:
         raise ScenarioError(file, "<file>", f"a readable file ({e.strerror or e})") from None
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(file, "<syntax>", f"valid TOML ({e})") from None
-    except RecursionError:  # arrays / inline tables nested hundreds deep
-        raise ScenarioError(
-            file, "<syntax>", "TOML nested less deeply (arrays or inline tables nested hundreds of levels deep)"
-        ) from None
-    except ValueError as e:  # e.g. an integer literal beyond Python's 4300-digit conversion limit
-        raise ScenarioError(file, "<syntax>", f"valid TOML values ({e})") from None
+        return loads_toml(text)
+    except SettingsError as e:  # syntax, nesting past the recursion limit, integers past 64 bits
+        raise ScenarioError(file, "<syntax>", str(e)) from None
 
 
 def read_toml(path: str | Path, what: str, sections: set[str]) -> dict:

@@ -13,6 +13,7 @@ from helpers.drawn_lines import rect_edges, write_drawn_sequence
 from plvo_bench.bench.line_detect import bench_line_detect, parse_sets
 from plvo_bench.cli import main
 from plvo_bench.dataset.reader import Sequence
+from plvo_bench.errors import PlvoError
 from plvo_bench.eval.line_detection import (
     DetectionCounts,
     DetectionRule,
@@ -149,12 +150,17 @@ def test_bench_writes_json_markdown_and_figure(drawn, tmp_path):
 
 
 def test_parse_sets():
+    """The one --set grammar (plvo_bench.settings): line_detector.NAME.KEY or NAME:KEY, TOML
+    values (strings quoted), layered key by key."""
     assert parse_sets(
-        ["lsd.min_length=25", "lsd.denoise.mode=off", "sold2-lite.weights=a/b.pt"], ["lsd", "sold2-lite"]
+        ["lsd:min_length=25", 'line_detector.lsd.denoise.mode="off"', 'sold2-lite:weights="a/b.pt"'],
+        ["lsd", "sold2-lite"],
     ) == {
         "lsd": {"min_length": 25, "denoise": {"mode": "off"}},
         "sold2-lite": {"weights": "a/b.pt"},
     }
+    with pytest.raises(PlvoError, match="a string needs quotes"):
+        parse_sets(["sold2-lite:weights=a/b.pt"], ["sold2-lite"])  # bare words are no strings
 
 
 @pytest.mark.parametrize(
@@ -163,11 +169,13 @@ def test_parse_sets():
         (["/no/such/folder"], "folder not found"),
         (["{seq}", "--detectors", "hough"], "unknown line detector 'hough'"),
         (["{seq}", "--stride", "0"], "--stride: expected an integer >= 1"),
-        (["{seq}", "--set", "fld.min_length=5"], "not in --detectors"),
-        (["{seq}", "--set", "lsd.bogus=1"], "unknown key 'bogus'"),
+        (["{seq}", "--set", "fld:min_length=5"], "not in --detectors"),
+        (["{seq}", "--set", "lsd:bogus=1"], "unknown key 'bogus'"),
+        (["{seq}", "--set", "lsd.bogus=1"], "expected a key starting with line_detector"),
         (["{seq}", "--conditions", "night"], "none of the sequences"),
         ([], "no sequences"),
-        (["{seq}", "--detectors", "sold2-lite", "--set", "sold2-lite.weights=/no/such.pt"], "train-detector"),
+        (["{seq}", "--detectors", "sold2-lite", "--set", 'sold2-lite:weights="/no/such.pt"'], "train-detector"),
+        (["{seq}", "--detectors", "sold2-lite", "--weights", "/no/such.pt"], "train-detector"),
     ],
 )
 def test_bench_cli_bad_input_is_one_line(drawn, tmp_path, capsys, argv, msg):

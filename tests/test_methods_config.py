@@ -21,9 +21,10 @@ from plvo_bench.eval.report import peer_notes
 from plvo_bench.jobs import main as mj
 from plvo_bench.jobs.leaderboard import entries_for_methods
 from plvo_bench.runs.runner import external_runner
+from plvo_bench.settings import SettingsError, parse_set
 from plvo_bench.vo import methods as vm
 from plvo_bench.vo import orbslam3_runner as orbslam
-from plvo_bench.vo.methods import MethodError, find_method, load_config, parse_set, use_config
+from plvo_bench.vo.methods import MethodError, find_method, load_config
 
 EXAMPLE = Path(__file__).resolve().parent / "example_matcher"
 
@@ -146,22 +147,22 @@ def test_a_config_module_that_does_not_import_is_one_line(seq_dir, tmp_path, cap
     ],
 )
 def test_set_is_a_toml_dotted_key_and_literal(text, expected):
-    assert parse_set(text)[1] == expected
+    assert parse_set(text).data == expected
 
 
 @pytest.mark.parametrize(
     "text,match",
     [
-        ("methods.orb.mode", "expected SECTION.KEY=VALUE"),
-        ("methods.orb.mode=", "expected SECTION.KEY=VALUE"),
-        ("methods=1", "expected SECTION.KEY"),
+        ("methods.orb.mode", "expected SECTION.NAME.KEY=VALUE"),
+        ("methods.orb.mode=", "expected SECTION.NAME.KEY=VALUE"),
+        ("methods=1", "expected SECTION.NAME.KEY"),
         ("methods.orb+x.mode=1", "expected a TOML dotted key"),
         ("methods.orb.point_matcher=my-nn", "a string needs quotes"),
         ('methods.orb.mode="points"\nsuite.x.mask="gt"', "on one line"),
     ],
 )
 def test_bad_set_is_one_line_naming_it(text, match):
-    with pytest.raises(MethodError, match=match) as e:
+    with pytest.raises(SettingsError, match=match) as e:
         parse_set(text)
     assert "\n" not in str(e.value) and str(e.value).startswith("--set ")
 
@@ -180,9 +181,8 @@ def test_set_layers_over_config_over_shipped(tmp_path):
         "--set methods.orb.conf.point_feature.max_keypoints=300",
         '--set methods.orb.description="x"',
     )
-    with use_config(cfg):
-        assert find_method("orb").conf["stereo"] == {"patch": 7}
-    assert find_method("orb").conf == {}
+    assert cfg.spec("orb").conf["stereo"] == {"patch": 7}  # the config travels as an argument
+    assert find_method("orb").conf == {}  # the registry never sees it
 
 
 # ----------------------------------------------------------------------------- strictness
@@ -199,10 +199,11 @@ def test_set_layers_over_config_over_shipped(tmp_path):
         ("[methods.orb]\nmode = 3\n", r"c.toml: method 'orb': config key 'mode': expected string, got 3"),
         ("[methods.orb]\nmode = 'all'\n", r"c.toml: method 'orb': key 'mode': expected one of points, lines, both"),
         ("[methods.y]\npoint_feature = 'orb'\nmode = 'both'\n", "c.toml: method 'y' has no point feature/matcher"),
-        ("[methods.y]\nrunner = 'x:y'\npoint_feature = 'orb'\n", "key 'point_feature': an external peer"),
-        ("[methods.y]\nrunner = 'no-colon'\n", "key 'runner': expected 'module:function'"),
-        ("[methods.y]\nmasks = ['segformer']\nrunner = 'a:b'\n", "key 'masks': expected some of none, gt"),
-        ("[methods.'a/b']\nrunner = 'a:b'\n", "method name 'a/b'"),
+        ("[methods.y]\nrunner = 'x'\npoint_feature = 'orb'\n", "key 'point_feature': an external peer"),
+        ("[methods.y]\nrunner = 'pkg.mod:fn'\n", "key 'runner': expected the name of a registered external runner"),
+        ("[methods.y]\nmasks = ['segformer']\nrunner = 'a'\n", "key 'masks': expected some of none, gt"),
+        ("[methods.'a/b']\nrunner = 'a'\n", "method name 'a/b'"),
+        ("[methods.y]\nrunner = 'a'\nreport_note = 'm:f'\n", "unknown key 'report_note'"),
         ("[methods.orb]\nmodules = ['not a module']\n", "key 'modules': expected a list of module names"),
         ("[suite.orb]\nmodes = ['all']\n", "c.toml: suite entry 'orb': key 'modes'"),
         ("[suite.orb]\nmask = 'x'\n", "c.toml: suite entry 'orb': key 'mask'"),
@@ -275,9 +276,8 @@ def test_suite_and_rows_from_config(tmp_path, monkeypatch):
     cfg = load_config(
         None, ['suite.orb.modes=["points"]', 'suite."lsd-lbd-only".mask="none"', 'leaderboard.points.orb="ORB alone"']
     )
-    with use_config(cfg):
-        suite = mj.available_suite(cfg.suite)
-        pts, lns = entries_for_methods(None, cfg.point_entries, cfg.line_entries)
+    suite = mj.available_suite(cfg.suite, config=cfg)
+    pts, lns = entries_for_methods(None, cfg.point_entries, cfg.line_entries, cfg)
     assert ("orb", ("points",), "gt") == suite[-1] or ("orb", ("points",), "gt") in suite
     assert ("lsd-lbd-only", ("lines",), "none") in suite
     assert pts[-1] == ("orb", "ORB alone") and lns == list(cfg.line_entries)
@@ -318,19 +318,20 @@ def test_a_second_peer_entry_reuses_the_runner_with_its_conf(monkeypatch):
     cfg = load_config(
         None,
         [
-            'methods.orbslam3-2k.runner="plvo_bench.vo.orbslam3_runner:orbslam3_runner"',
+            'methods.orbslam3-2k.runner="orbslam3"',
             'methods.orbslam3-2k.masks=["none"]',
             'methods.orbslam3-2k.mode="points"',
             "methods.orbslam3-2k.conf.n_features=2000",
         ],
     )
-    with use_config(cfg):
-        res = external_runner("orbslam3-2k")(None, "orbslam3-2k", "both", "none", config={"fps": 10.0})
-        notes = peer_notes(
-            [
-                {"method": "orbslam3", "condition": "fog", "metrics": {"config": {"vocab": {"source": "s"}}}},
-                {"method": "orb", "condition": "fog", "metrics": {}},
-            ]
-        )
+    spec = cfg.spec("orbslam3-2k")
+    res = external_runner(spec)(None, spec, "both", "none", config={"fps": 10.0})
+    notes = peer_notes(
+        [
+            {"method": "orbslam3-2k", "condition": "fog", "metrics": {"config": {"vocab": {"source": "s"}}}},
+            {"method": "orb", "condition": "fog", "metrics": {}},
+        ],
+        cfg,
+    )
     assert seen["config"] == {"n_features": 2000, "fps": 10.0} and res.method == "orbslam3-2k"
     assert len(notes) == 1 and notes[0].startswith("ORB-SLAM3 (fog): its bag-of-words vocabulary is NOT")

@@ -16,7 +16,7 @@ from plvo_bench.eval.gate import compare, gate_failed, load_gate
 from plvo_bench.eval.history import metric_series, open_history
 from plvo_bench.eval.junit import junit_xml
 from plvo_bench.eval.record import add_speed_ratios, merge_repeats
-from plvo_bench.suites.nightly import config_for, parse_override
+from plvo_bench.settings import parse_set
 
 ROOT = Path(__file__).resolve().parents[1]
 GATE = load_gate(ROOT / "suites" / "gate.toml")
@@ -186,23 +186,24 @@ def test_gate_config_strict(tmp_path):
         load_gate(bad)
 
 
-def test_overrides():
-    assert parse_override("orb+lsd-lbd:point_feature.max_keypoints=500") == (
-        "orb+lsd-lbd",
-        ["point_feature", "max_keypoints"],
-        500,
+def test_overrides_are_the_one_set_grammar():
+    """nightly's --set is every command's (plvo_bench.settings): METHOD:KEY is the shorthand
+    of methods.METHOD.conf.KEY, a flat peer's key included; no globs, no key without a method."""
+    short = parse_set("orb+lsd-lbd:point_feature.max_keypoints=500")
+    canonical = parse_set('methods."orb+lsd-lbd".conf.point_feature.max_keypoints=500')
+    assert (
+        short.data
+        == canonical.data
+        == {"methods": {"orb+lsd-lbd": {"conf": {"point_feature": {"max_keypoints": 500}}}}}
     )
-    assert config_for("orb+lsd-lbd/both", ["orb+lsd-lbd:point_feature.max_keypoints=500", "sift:stereo.x=1"]) == {
-        "point_feature": {"max_keypoints": 500}
-    }
-    assert config_for("sift/points", ["orb:point_feature.max_keypoints=5"]) is None
-    with pytest.raises(PlvoError, match="SECTION.KEY"):
-        parse_override("max_keypoints=5")
-    # a named method with flat settings (ORB-SLAM3) takes a bare key; all methods never do
-    assert parse_override("orbslam3:n_features=600") == ("orbslam3", ["n_features"], 600)
-    assert config_for("orbslam3/points", ["orbslam3:n_features=600"]) == {"n_features": 600}
-    with pytest.raises(PlvoError, match="SECTION.KEY"):
-        parse_override("*:n_features=600")
+    assert short.canonical == canonical.canonical == canonical.given
+    assert parse_set("orbslam3:n_features=600").data == {"methods": {"orbslam3": {"conf": {"n_features": 600}}}}
+    with pytest.raises(PlvoError, match="a key without a name is refused"):
+        parse_set("point_feature.max_keypoints=5")
+    with pytest.raises(PlvoError, match="no globs"):
+        parse_set("*:n_features=600")
+    with pytest.raises(PlvoError, match="a string needs quotes"):
+        parse_set("orb:point_feature.mode=fast")  # bare words are no strings
 
 
 def _bench_json(path: Path, slow: float, seed: int) -> Path:

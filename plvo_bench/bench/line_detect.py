@@ -16,7 +16,6 @@ would not say how it does on worlds it has not seen) unless ``--allow-seen-world
 from __future__ import annotations
 
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ import numpy as np
 from ..atomic import atomic_path, write_text
 from ..bench.vo import BenchError
 from ..dataset.reader import Sequence, find_sequences
+from ..errors import _short
 from ..eval.line_detection import (
     DetectionRule,
     EvalSequence,
@@ -35,6 +35,7 @@ from ..eval.line_detection import (
 )
 from ..features import LINE_DETECTORS
 from ..provenance import RESULTS, machine_info, write_result
+from ..settings import LINE_DETECT_SCHEMA, deep_merge, parse_set
 
 DEFAULT_JSON = RESULTS / "bench_line_detect.json"
 REFERENCE = "lsd"  # the detector every VO method uses today
@@ -42,25 +43,16 @@ TILE_W = 400  # px, width of one figure tile
 
 
 def parse_sets(sets: list[str], detectors: list[str]) -> dict[str, dict[str, Any]]:
-    """``NAME.KEY=VALUE`` (VALUE a TOML literal, else taken as a string: paths need no
-    quotes) -> {detector: {key: value}}; dotted keys reach nested tables."""
+    """``--set`` lines in the one grammar of :mod:`plvo_bench.settings`, here with the key
+    ``line_detector.NAME.KEY`` (shorthand ``NAME:KEY``; VALUE a TOML value, strings quoted)
+    -> {detector: its settings}, layered key by key; NAME must be one of ``detectors``."""
     out: dict[str, dict[str, Any]] = {d: {} for d in detectors}
     for item in sets:
-        key, eq, value = item.partition("=")
-        name, dot, path = key.strip().partition(".")
-        if not eq or not dot or not path:
-            raise BenchError(f"--set {item!r}: expected DETECTOR.KEY=VALUE, e.g. sold2-lite.weights=out/x/model.pt")
+        line = parse_set(item, LINE_DETECT_SCHEMA)
+        name = line.path[1]
         if name not in out:
-            raise BenchError(f"--set {item!r}: detector {name!r} is not in --detectors ({', '.join(detectors)})")
-        try:
-            parsed: Any = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            parsed = value
-        node = out[name]
-        *parents, leaf = path.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = parsed
+            raise BenchError(f"--set {_short(item)}: detector {name!r} is not in --detectors ({', '.join(detectors)})")
+        out[name] = deep_merge(out[name], line.data["line_detector"][name])
     return out
 
 
@@ -111,11 +103,9 @@ def bench_line_detect(
 ) -> dict[str, Any]:
     names = list(dict.fromkeys(detectors or [REFERENCE]))
     confs = parse_sets(sets or [], names)
+    dets = {n: LINE_DETECTORS.create(n, **confs[n]) for n in names}  # settings checked before the sequences open
     seqs = open_sequences(paths, conditions)
-    dets, held_out = {}, {}
-    for n in names:
-        dets[n] = LINE_DETECTORS.create(n, **confs[n])
-        held_out[n] = None if allow_seen_worlds else check_held_out(n, dets[n], seqs)
+    held_out = {n: None if allow_seen_worlds else check_held_out(n, dets[n], seqs) for n in names}
     rule = DetectionRule()
     t0 = time.perf_counter()
     scores, shown = evaluate_detectors(

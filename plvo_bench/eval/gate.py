@@ -86,14 +86,15 @@ class Gate:
     def rule(self, method: str, metric: str) -> MetricRule | None:
         return next((r for r in self.rules if r.matches(method, metric)), None)
 
-    def is_stochastic(self, method: str) -> bool:
-        """``method`` is a 'name/mode' label of a suite run."""
-        return is_stochastic(method.split("/", 1)[0]) or any(
-            fnmatch.fnmatchcase(method, p) for p in self.meta.stochastic
-        )
+    def is_stochastic(self, method: str, marked: bool | None = None) -> bool:
+        """``method`` is a 'name/mode' label of a suite run; ``marked``: whether its method
+        entry says ``stochastic`` (None: look the name up in the registry)."""
+        if marked is None:
+            marked = is_stochastic(method.split("/", 1)[0])
+        return marked or any(fnmatch.fnmatchcase(method, p) for p in self.meta.stochastic)
 
-    def repeats_for(self, method: str) -> int:
-        return self.meta.repeats if self.is_stochastic(method) else 1
+    def repeats_for(self, method: str, marked: bool | None = None) -> int:
+        return self.meta.repeats if self.is_stochastic(method, marked) else 1
 
 
 def _check_meta(m: GateMeta, file: str) -> None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import PlvoError
+from ..errors import PlvoError, _short
 from ..paths import NAME_RULE, is_safe_name
 from ..provenance import git_state, package_versions
 from .bench_gate import compare_benchmarks
@@ -303,12 +303,13 @@ def compare_with_baseline(record: dict, base: dict | None, gate: Gate) -> list[d
 
 
 def accepted_record(rec: dict, name: str, source: str | Path, *, allow_overrides: bool = False) -> dict:
-    """``rec`` stamped as the accepted baseline ``name``; a record made with ``--set`` is not the
-    unmodified pipeline and is refused unless ``allow_overrides``."""
+    """``rec`` stamped as the accepted baseline ``name``; a record made with ``--set`` (or
+    ``--config``) is not the unmodified pipeline and is refused unless ``allow_overrides``."""
     if rec.get("overrides") and not allow_overrides:
+        made = " ".join(o if str(o).startswith("--") else f"--set {o}" for o in rec["overrides"])  # older records
         raise PlvoError(
-            f"{source}: made with --set {' '.join(rec['overrides'])}; a baseline is the "
-            "unmodified pipeline (--allow-overrides to accept it anyway)"
+            f"{source}: made with {_short(made)}; a baseline is the unmodified pipeline "
+            "(--allow-overrides to accept it anyway)"
         )
     return {
         **rec,

@@ -10,8 +10,8 @@ Tables
     * Table IV: stereo lines per run with lines: stereo line-match ratio (triangulated /
       detected left lines) and 3D triangulation error against the GT 3D lines.
 
-Runs of methods whose data entry names a ``report_note`` carry that note (ORB-SLAM3: its
-vocabulary is not the stock ORBvoc.txt).
+Runs of external peers whose registered peer has a ``report_note`` carry that note
+(ORB-SLAM3: its vocabulary is not the stock ORBvoc.txt; :mod:`plvo_bench.vo.peers`).
 
 Missing cells are '-'. Runs are grouped by the condition recorded in their run.json. A run
 is the dict :func:`load_run` returns (plots and ``report_note`` functions read its keys).
@@ -31,7 +31,8 @@ import numpy as np
 from ..atomic import jsonable
 from ..errors import PlvoError
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES, MethodError, find_method, resolve
+from ..vo.methods import MODES, MethodError, MethodsConfig, find_method
+from ..vo.peers import peer_of
 
 DASH = "-"
 
@@ -286,25 +287,27 @@ def table_stereo_lines(runs: list[dict]) -> ReportTable:
     return ReportTable(_md(header, rows), data)
 
 
-def peer_notes(runs: list[dict]) -> list[str]:
-    """Notes a report must carry for methods whose data entry names a ``report_note``
-    (e.g. ORB-SLAM3: its vocabulary is not the stock one), one per distinct text."""
+def peer_notes(runs: list[dict], methods: MethodsConfig | None = None) -> list[str]:
+    """Notes a report must carry for runs of external peers with a ``report_note`` (e.g.
+    ORB-SLAM3: its vocabulary is not the stock one), one per distinct text. Method names
+    resolve through ``methods`` (a command's ``--config``) or the registry."""
     notes = []
     for r in runs:
-        n = _report_note(r)
+        n = _report_note(r, methods)
         if n and n not in notes:
             notes.append(n)
     return notes
 
 
-def _report_note(run: dict) -> str | None:
+def _report_note(run: dict, methods: MethodsConfig | None) -> str | None:
     try:
-        spec = find_method(run["method"])
+        spec = methods.spec(run["method"]) if methods is not None else find_method(run["method"])
+        peer = peer_of(spec)
     except MethodError:  # a run of a method this install does not define: nothing to add
         return None
-    if spec.report_note is None:
+    if peer is None or peer.report_note is None:
         return None
-    return resolve(spec.report_note, f"method '{spec.name}': key 'report_note'")(run)
+    return peer.report_note(run)
 
 
 def report_tables(runs: list[dict]) -> ReportTables:

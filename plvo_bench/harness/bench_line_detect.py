@@ -8,6 +8,7 @@ from pathlib import Path
 from ..bench.line_detect import DEFAULT_JSON, REFERENCE, bench_line_detect, table_rows
 from ..bench.vo import BenchError
 from ..harness.suite_cache import sources
+from ..settings import toml_string
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -16,7 +17,7 @@ def run_cli(args: argparse.Namespace) -> int:
         raise BenchError(f"--stride: expected an integer >= 1, got {args.stride}")
     sets = list(args.sets or [])
     if args.weights:
-        sets.append(f"sold2-lite.weights={args.weights}")
+        sets.append(f"sold2-lite:weights={toml_string(args.weights)}")
     dets = args.detectors or ([REFERENCE, "sold2-lite"] if args.weights else [REFERENCE])
     r = bench_line_detect(
         sources(args, args.paths),
@@ -47,7 +48,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=4, help="line-detect: every Nth frame (default 4)")
     p.add_argument("--cameras", nargs="+", default=["left"], choices=["left", "right"], help="line-detect: cameras")
     p.add_argument(
-        "--set", action="append", default=[], dest="sets", metavar="DET.KEY=VALUE", help="line-detect: detector config"
+        "--set",
+        action="append",
+        default=[],
+        dest="sets",
+        metavar="KEY=VALUE",
+        help="line-detect: a detector setting, line_detector.NAME.KEY=VALUE or the shorthand NAME:KEY=VALUE "
+        "(a TOML value, strings quoted), e.g. lsd:min_length=25 (repeatable)",
     )
     p.add_argument("--weights", help="line-detect: sold2-lite weights (adds sold2-lite next to lsd)")
     p.add_argument("--cache", default="cache", help="line-detect: cache root of --suite (default: cache)")

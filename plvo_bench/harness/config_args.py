@@ -1,6 +1,7 @@
 """``--config FILE`` / ``--set KEY=VALUE`` of the commands that run or list methods (run,
-methods, all, leaderboard): layers over the shipped ``plvo_bench/methods/*.toml`` (schema:
-:mod:`plvo_bench.vo.methods`)."""
+methods, all, leaderboard, suite run, nightly): layers over the shipped
+``plvo_bench/methods/*.toml`` (schema: :mod:`plvo_bench.vo.methods`; the ``--set`` grammar:
+:mod:`plvo_bench.settings`)."""
 
 from __future__ import annotations
 
@@ -24,8 +25,10 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
         default=[],
         dest="sets",
         metavar="KEY=VALUE",
-        help="override one key after --config: a TOML dotted key and a TOML literal, e.g. "
-        "methods.orb.conf.point_feature.max_keypoints=500 (repeatable)",
+        help="override one key after --config: a TOML dotted key and a TOML value, e.g. "
+        "'methods.\"orb+lsd-lbd\".conf.point_feature.max_keypoints=500', or the shorthand "
+        "METHOD:KEY=VALUE, e.g. orb+lsd-lbd:point_feature.max_keypoints=500 (strings need quotes; "
+        "checked before any work; repeatable)",
     )
 
 

@@ -8,24 +8,24 @@ from pathlib import Path
 from ..eval.leaderboard_md import to_markdown
 from ..harness.config_args import add_config_args, config_from_args
 from ..harness.suite_cache import add_suite_source, sources
-from ..jobs.leaderboard import DEFAULT_OUT, entries_for_methods, leaderboard
-from ..vo.methods import use_config
+from ..jobs.leaderboard import DEFAULT_OUT, leaderboard, leaderboard_rows
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    with use_config(config_from_args(args)) as cfg:
-        pts, lns = entries_for_methods(args.methods, cfg.point_entries, cfg.line_entries)
-        data = leaderboard(
-            sources(args, args.sequences),
-            args.out,
-            gap=args.gap,
-            max_pairs=args.max_pairs,
-            progress=not args.no_progress,
-            point_entries=pts,
-            line_entries=lns,
-            matchers=args.matcher or (),
-            plugin_specs=args.plugin or (),
-        )
+    cfg = config_from_args(args)
+    pts, lns = leaderboard_rows(cfg, args.methods)
+    data = leaderboard(
+        sources(args, args.sequences),
+        args.out,
+        gap=args.gap,
+        max_pairs=args.max_pairs,
+        progress=not args.no_progress,
+        point_entries=pts,
+        line_entries=lns,
+        matchers=args.matcher or (),
+        plugin_specs=args.plugin or (),
+        config=cfg,
+    )
     print(to_markdown(data))
     print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png, .html), {data['wall_s']:.1f} s")
     return 0

@@ -7,6 +7,7 @@ import argparse
 from ..eval.record import (
     DEFAULT_BASELINES,
 )
+from ..harness.config_args import add_config_args, config_from_args
 from ..suites.engines import ENGINES, EngineConfig
 from ..suites.nightly import (
     DEFAULT_GATE,
@@ -32,7 +33,7 @@ def _cmd_nightly(args: argparse.Namespace) -> int:
         history=None if args.no_history else args.history,
         benchmarks=args.benchmarks,
         methods=args.methods,
-        overrides=args.set or [],
+        config=config_from_args(args),
         cfg=cfg,
         variant=args.variant,
     )
@@ -65,12 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-history", action="store_true", help="do not add this run to the history")
     p.add_argument("--benchmarks", help="pytest-benchmark JSON (--benchmark-json, --benchmark-save-data)")
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
-    p.add_argument(
-        "--set",
-        action="append",
-        metavar="[METHOD:]SECTION.KEY=VALUE",
-        help="run-config override, e.g. point_feature.max_keypoints=500 (repeatable)",
-    )
+    add_config_args(p)
     p.add_argument("--variant", help="Mitsuba variant of the cached renders")
     p.add_argument("--engine", choices=ENGINES, default="local")
     p.add_argument("--workers", type=int, help="local workers (default: one per core)")

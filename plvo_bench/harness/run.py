@@ -8,8 +8,9 @@ from pathlib import Path
 from ..eval import trajectory as tr
 from ..harness.config_args import add_config_args, config_from_args
 from ..runs.runner import eval_run, run_method
-from ..vo.methods import MODES, list_methods, use_config
+from ..vo.methods import MODES, MethodsConfig
 from ..vo.pipeline import MASKS
+from ..vo.validate import check_config
 
 
 def register(subparsers) -> None:
@@ -36,19 +37,28 @@ def register(subparsers) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
-    """``run`` with the methods of ``--config`` / ``--set`` registered for the run: the
+    """``run`` with the methods of ``--config`` / ``--set`` (checked before any work): the
     method's effective definition goes into run.json and the run's fingerprint."""
-    with use_config(config_from_args(a)):
-        print(
-            run_method(
-                a.method, a.sequence, a.mode, a.mask, a.out, align=a.align, verify=not a.no_verify, force=a.force
-            )
+    cfg = config_from_args(a)
+    print(
+        run_method(
+            a.method,
+            a.sequence,
+            a.mode,
+            a.mask,
+            a.out,
+            methods=cfg,
+            align=a.align,
+            verify=not a.no_verify,
+            force=a.force,
         )
+    )
 
 
 def _cmd_methods(a: argparse.Namespace) -> None:
-    with use_config(config_from_args(a)):
-        print(_methods_text())
+    cfg = config_from_args(a)
+    check_config(cfg, None)  # every method the layers define or change
+    print(_methods_text(cfg))
 
 
 def _add_check_flags(p, force_help: str) -> None:
@@ -60,8 +70,8 @@ def _add_check_flags(p, force_help: str) -> None:
     p.add_argument("--force", action="store_true", help=force_help)
 
 
-def _methods_text() -> str:
-    return "\n".join(f"{n:24s} {d}" for n, d in list_methods().items())
+def _methods_text(cfg: MethodsConfig) -> str:
+    return "\n".join(f"{n:24s} {d}" for n, d in cfg.names().items())
 
 
 def _summary(m: dict) -> str:

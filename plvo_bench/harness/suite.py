@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..harness.config_args import add_config_args, config_from_args
 from ..suites.cache import DEFAULT_CACHE
 from ..suites.engines import ENGINES, EngineConfig
 from ..suites.units import BENCH_ENGINES, DEFAULT_BENCH_ENGINES, list_suite, print_engine_bench, render_suite, run_suite
@@ -39,6 +40,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         compare=tuple(args.compare) if args.compare else None,
         variant=args.variant,
         force=args.force,
+        config=config_from_args(args),
     )
     print(rep["markdown_path"])
     return 3 if rep["failed"] else 0
@@ -100,6 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="paired comparison of two 'method/mode' labels, e.g. orb+lsd-lbd/both method2/both",
     )
     u.add_argument("--force", action="store_true", help="redo finished runs")
+    add_config_args(u)
     u.set_defaults(func=_cmd_run)
     ls = ss.add_parser("list", help="what the cache holds for a suite")
     _common(ls, engine=False)

@@ -30,7 +30,8 @@ from ..eval.matcher_bench import BenchSequence
 from ..html.pages import write_leaderboard_page
 from ..provenance import write_result
 from ..runs.runner import condition_of
-from ..vo.methods import MethodError, MethodSpec, builtin_config, find_method, get_method, list_methods
+from ..vo.methods import MethodError, MethodsConfig, MethodSpec, builtin_config
+from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
@@ -58,19 +59,22 @@ def entries_for_methods(
     methods: Iterable[str] | None,
     point_defaults: Iterable[tuple[str, str]] = DEFAULT_POINT_ENTRIES,
     line_defaults: Iterable[tuple[str, str]] = DEFAULT_LINE_ENTRIES,
+    config: MethodsConfig | None = None,
 ) -> tuple[list, list]:
     """(point entries, line entries) for a subset of VO methods (None: the default rows).
-    Default rows of those methods keep their labels; other registered methods get a row
-    per feature kind they have, labelled by name; unknown names and methods without
-    matchers (e.g. ``orbslam3``, an external peer) have nothing to compare and are left out."""
+    Default rows of those methods keep their labels; other methods (of ``config``, default
+    the shipped ones, or registered) get a row per feature kind they have, labelled by name;
+    unknown names and methods without matchers (e.g. ``orbslam3``, an external peer) have
+    nothing to compare and are left out."""
     if methods is None:
         return list(point_defaults), list(line_defaults)
+    cfg = config or builtin_config()
     wanted = list(dict.fromkeys(methods))
     pts = [e for e in point_defaults if e[0] in wanted]
     lns = [e for e in line_defaults if e[0] in wanted]
     for m in wanted:
         try:
-            spec = find_method(m)
+            spec = cfg.spec(m)
         except MethodError:
             continue
         if spec.has_points and m not in {e[0] for e in pts}:
@@ -78,6 +82,28 @@ def entries_for_methods(
         if spec.has_lines and m not in {e[0] for e in lns}:
             lns.append((m, m))
     return pts, lns
+
+
+def leaderboard_rows(config: MethodsConfig, methods: Iterable[str] | None = None) -> tuple[list, list]:
+    """The rows of a command (``--methods``, else the config's default rows) as
+    ``(MethodSpec, label)``, resolved through ``config``; a name no layer defines stays a
+    name (the bench skips it with a warning, as one whose modules do not import)."""
+    pts, lns = entries_for_methods(methods, config.point_entries, config.line_entries, config)
+    return [_resolved(e, config) for e in pts], [_resolved(e, config) for e in lns]
+
+
+def _resolved(entry: tuple, config: MethodsConfig) -> tuple:
+    name, label = entry
+    try:
+        return config.spec(name), label
+    except MethodError:
+        return entry
+
+
+def row_methods(*entries: Iterable[tuple]) -> list[str]:
+    """The VO method names of leaderboard rows (plug-in matcher rows are not methods)."""
+    names = [e[0].name if isinstance(e[0], MethodSpec) else e[0] for rows in entries for e in rows]
+    return [n for n in dict.fromkeys(names) if not n.startswith("plugin:")]
 
 
 def _sequence_names(seqs: list[Path]) -> list[str]:
@@ -104,6 +130,8 @@ def leaderboard(
     progress: bool = True,
     matchers: Iterable[str] = (),
     plugin_specs: Iterable[str] = (),
+    config: MethodsConfig | None = None,
+    check: bool = True,
 ) -> dict:
     """Score every point / line matcher on the same detections of left-frame pairs
     ``(i, i + gap)`` of each sequence (a dataset root expands to its sequences); write
@@ -111,9 +139,17 @@ def leaderboard(
     ``max_pairs`` caps the pairs per sequence (evenly spread). ``torch_threads`` sets
     torch's intra-op threads for the run (restored after; None leaves them alone).
     ``plugin_specs`` (``module:object``) load plug-ins besides the installed entry points;
-    ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`)."""
+    ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`).
+    ``config`` (``--config`` / ``--set``) resolves method names, and, when ``check``, is
+    checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`)."""
     t_start = time.perf_counter()
-    point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs)
+    cfg = config or builtin_config()
+    point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs, cfg)
+    if check:
+        known = cfg.names()
+        check_config(
+            cfg, [m for m in row_methods(point_entries, line_entries) if m in known], ("methods", "leaderboard")
+        )
     seq_dirs = expand_sequences(sequences)
     opened = [BenchSequence(n, p, open_sequence(p)) for p, n in zip(seq_dirs, _sequence_names(seq_dirs))]
     res = mb.leaderboard(
@@ -141,7 +177,11 @@ def write_outputs(data: dict, out_dir: Path) -> None:
 
 
 def with_plugin_rows(
-    point_entries, line_entries, matchers: Iterable[str], plugin_specs: Iterable[str]
+    point_entries,
+    line_entries,
+    matchers: Iterable[str],
+    plugin_specs: Iterable[str],
+    config: MethodsConfig | None = None,
 ) -> tuple[list, list]:
     """The given rows plus those of ``--matcher`` names, after loading the plug-ins."""
     for spec in plugin_specs:
@@ -150,16 +190,17 @@ def with_plugin_rows(
     pts, lns = list(point_entries), list(line_entries)
     names = list(dict.fromkeys(matchers))
     if names:
-        extra_p, extra_l = plugin_rows(names)
+        extra_p, extra_l = plugin_rows(names, config)
         pts += [e for e in extra_p if e not in pts]
         lns += [e for e in extra_l if e not in lns]
     return pts, lns
 
 
-def plugin_rows(names: list[str]) -> tuple[list, list]:
+def plugin_rows(names: list[str], config: MethodsConfig | None = None) -> tuple[list, list]:
     """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
-    row on the components it was registered with; a VO method name (plug-in or built in)
-    gives a row per matcher kind it has."""
+    row on the components it was registered with; a VO method name (plug-in, built in or
+    of ``config``) gives a row per matcher kind it has."""
+    cfg = config or builtin_config()
     pts: list = []
     lns: list = []
     for name in names:
@@ -168,13 +209,13 @@ def plugin_rows(names: list[str]) -> tuple[list, list]:
             (pts if e.kind == "points" else lns).append((_plugin_spec(e), e.label))
             continue
         try:
-            m = get_method(name)
+            m = cfg.spec(name)
         except MethodError:
-            raise plugins.PluginError(_unknown_matcher(name)) from None
+            raise plugins.PluginError(_unknown_matcher(name, cfg)) from None
         if m.has_points:
-            pts.append((m.name, m.name))
+            pts.append((m, m.name))
         if m.has_lines:
-            lns.append((m.name, m.name))
+            lns.append((m, m.name))
     return pts, lns
 
 
@@ -200,8 +241,8 @@ def _plugin_spec(e: plugins.MatcherEntry) -> MethodSpec:
     )
 
 
-def _unknown_matcher(name: str) -> str:
-    known = plugins.matcher_names() + list(list_methods())
+def _unknown_matcher(name: str, config: MethodsConfig) -> str:
+    known = plugins.matcher_names() + list(config.names())
     msg = f"--matcher '{name}': expected a plug-in matcher or a VO method, one of {', '.join(known)}"
     errors = plugins.load_errors()
     if errors:

@@ -24,7 +24,8 @@ from ..runs import runner as hr
 from ..runs.runner import run_dir_name
 from ..scenario import load_scenario
 from ..viz.preview import make_preview
-from ..vo.methods import MethodError, MethodsConfig, builtin_config, find_method, list_methods, use_config
+from ..vo.methods import MethodError, MethodsConfig, MethodSpec, builtin_config
+from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
@@ -34,19 +35,23 @@ log = logging.getLogger(__name__)
 DEFAULT_SUITE: tuple[tuple[str, tuple[str, ...], str], ...] = builtin_config().suite
 
 
-def suite_entry(method: str, modes: tuple[str, ...] = (), mask: str = "") -> tuple[str, tuple[str, ...], str]:
+def suite_entry(
+    method: str, modes: tuple[str, ...] = (), mask: str = "", config: MethodsConfig | None = None
+) -> tuple[str, tuple[str, ...], str]:
     """A suite entry with its defaults filled in: the method's own mode, and the GT mask
     where the method accepts one (an external peer with its own front end may not)."""
-    spec = find_method(method)
+    spec = (config or builtin_config()).spec(method)
     return method, tuple(modes) or (spec.mode,), mask or ("gt" if "gt" in spec.masks else spec.masks[0])
 
 
-def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
+def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None, config: MethodsConfig | None = None):
     """The suite restricted to methods this install can run (a method's ``requires``: e.g.
-    ORB-SLAM3 is an optional extra); a method outside the suite runs in its own default mode."""
-    names = {n for n in list_methods() if find_method(n).available()}
+    ORB-SLAM3 is an optional extra); a method outside the suite runs in its own default mode.
+    Names resolve through ``config`` (``--config`` / ``--set``; default: the shipped ones)."""
+    cfg = config or builtin_config()
+    names = {n for n in cfg.names() if cfg.spec(n).available()}
     try:
-        suite = [suite_entry(*s) for s in suite]
+        suite = [suite_entry(*s, config=cfg) for s in suite]
     except MethodError as e:  # a suite entry naming no registered method
         raise PlvoError(f"suite: {e}") from None
     if only:
@@ -56,7 +61,7 @@ def available_suite(suite=DEFAULT_SUITE, only: list[str] | None = None):
                 f"--methods: unknown or unavailable method {unknown[0]!r}; expected some of {', '.join(sorted(names))}"
             )
         chosen = [s for s in suite if s[0] in only]
-        chosen += [suite_entry(m) for m in only if m not in {s[0] for s in suite}]
+        chosen += [suite_entry(m, config=cfg) for m in only if m not in {s[0] for s in suite}]
         return chosen
     skipped = [s[0] for s in suite if s[0] not in names]
     if skipped:
@@ -70,7 +75,9 @@ def _run_dir(root: Path, cond: str, method: str, mode: str, mask: str) -> Path:
     return rd
 
 
-def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str, config: dict | None = None) -> bool:
+def _finished(
+    rd: Path, seq_dir: Path, method: str | MethodSpec, mode: str, mask: str, config: dict | None = None
+) -> bool:
     """A finished run of this very configuration; one of another configuration is refused
     (its numbers would be reported as this one's)."""
     if not (rd / "metrics.json").is_file():
@@ -80,23 +87,32 @@ def _finished(rd: Path, seq_dir: Path, method: str, mode: str, mask: str, config
 
 
 def run_suite(
-    sequence_root: Path, conditions: list[str], suite, *, force: bool = False, verify: bool = True
+    sequence_root: Path,
+    conditions: list[str],
+    suite,
+    *,
+    force: bool = False,
+    verify: bool = True,
+    config: MethodsConfig | None = None,
 ) -> tuple[list[Path], list[dict]]:
     """Run every (condition, method, mode); a run that fails with a PlvoError is recorded
-    and skipped so one broken method does not cost the rest of a nightly job."""
+    and skipped so one broken method does not cost the rest of a nightly job. Method names
+    resolve through ``config`` (default: the shipped methods)."""
+    cfg = config or builtin_config()
     runs, failed = [], []
     for cond in conditions:
         seq_dir = sequence_root / cond
         for method, modes, mask in suite:
+            spec = cfg.spec(method)
             for mode in modes:
                 rd = _run_dir(sequence_root, cond, method, mode, mask)
-                if not force and _finished(rd, seq_dir, method, mode, mask):
+                if not force and _finished(rd, seq_dir, spec, mode, mask):
                     log.info("run %s exists, skipped (use --force to redo)", rd)
                     runs.append(rd)
                     continue
                 log.info("running %s (%s, mask %s) on %s", method, mode, mask, seq_dir)
                 try:
-                    hr.run_method(method, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
+                    hr.run_method(spec, seq_dir, mode=mode, mask=mask, out=rd, verify=verify, force=force)
                 except PlvoError as e:
                     log.error("run failed: %s (%s) on %s: %s", method, mode, cond, e)
                     failed.append({"condition": cond, "method": method, "mode": mode, "mask": mask, "error": str(e)})
@@ -113,11 +129,18 @@ def _leaderboard_stage(
     costing the finished report."""
     cfg = config or builtin_config()
     try:
-        pts, lns = lb.entries_for_methods(methods, cfg.point_entries, cfg.line_entries)
+        pts, lns = lb.leaderboard_rows(cfg, methods)
         if not pts and not lns:
             log.info("leaderboard skipped: no registered matcher among methods %s", methods)
             return []
-        lb.leaderboard([root / c for c in conditions], root / "report", point_entries=pts, line_entries=lns)
+        lb.leaderboard(
+            [root / c for c in conditions],
+            root / "report",
+            point_entries=pts,
+            line_entries=lns,
+            config=cfg,
+            check=False,
+        )  # checked with the whole job's settings, before the renders
     except Exception as e:  # noqa: BLE001  (any bug here must not lose the suite's report)
         log.exception("leaderboard failed")
         return [
@@ -148,9 +171,9 @@ def main_job(
     """Render -> preview -> run the suite -> report. Returns the report path and the
     failed runs (each: condition, method, mode, mask, error). ``config`` (``--config`` /
     ``--set``): the methods, suite and leaderboard rows (default: the shipped ones)."""
-    cfg = config or builtin_config()
-    with use_config(cfg):
-        return _main_job(scenario, Path(out), conditions, frames, quality, methods, results, force, verify, cfg)
+    return _main_job(
+        scenario, Path(out), conditions, frames, quality, methods, results, force, verify, config or builtin_config()
+    )
 
 
 def _main_job(
@@ -167,15 +190,19 @@ def _main_job(
 ) -> tuple[Path, list[dict]]:
     sc = load_scenario(scenario)
     names = select_conditions(sc, conditions)
-    suite = available_suite(cfg.suite, only=methods)
+    suite = available_suite(cfg.suite, only=methods, config=cfg)
+    rows = lb.leaderboard_rows(cfg, methods)
+    known = cfg.names()
+    runs = {**{m: () for m in lb.row_methods(*rows) if m in known}, **{m: modes for m, modes, _ in suite}}
+    check_config(cfg, runs, ("methods", "suite", "leaderboard"))
     check_sequence_dirs(out, sc.name, names)
     render_scenario(scenario, out, conditions=names, frames=frames, quality=quality, force=force)
     root = out / sc.name
     preview = make_preview(root, root / "preview.png")
-    runs, failed = run_suite(root, names, suite, force=force, verify=verify)
+    runs, failed = run_suite(root, names, suite, force=force, verify=verify, config=cfg)
     if not runs:
         raise PlvoError(f"every run failed; first error: {failed[0]['error']}" if failed else "no runs to report")
-    report = make_report(runs, root / "report")
+    report = make_report(runs, root / "report", methods=cfg)
     failed += _leaderboard_stage(root, names, methods, cfg)
     write_result(
         root / "report" / "job.json",

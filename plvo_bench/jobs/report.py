@@ -15,7 +15,7 @@ from ..errors import PlvoError
 from ..eval.frames import frame_match_labels, ref_index
 from ..eval.report import Report, ReportError, conditions, index_runs, labels, load_run, peer_notes, report_tables
 from ..provenance import write_result
-from ..vo.methods import MODES
+from ..vo.methods import MODES, MethodsConfig
 from ..vo.records import load_records
 
 
@@ -93,8 +93,15 @@ def make_plots(runs: list[dict], out: Path, match_frame: int | None = None) -> t
 # ----------------------------------------------------------------------------- report
 
 
-def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None, with_plots: bool = True) -> Path:
-    """Write ``out/report.md``, ``out/report.json`` and the PNG plots; returns report.md."""
+def make_report(
+    run_dirs: list[Path],
+    out: Path,
+    match_frame: int | None = None,
+    with_plots: bool = True,
+    methods: MethodsConfig | None = None,
+) -> Path:
+    """Write ``out/report.md``, ``out/report.json`` and the PNG plots; returns report.md.
+    ``methods``: the job's ``--config`` / ``--set`` (the peers' notes of its own methods)."""
     if not run_dirs:
         raise ReportError("report: no run directories given")
     runs = [load_run(d) for d in run_dirs]
@@ -102,7 +109,7 @@ def make_report(run_dirs: list[Path], out: Path, match_frame: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     tables = report_tables(runs)  # before the plots: a bad set of runs fails without drawing
     files, notes = make_plots(runs, out, match_frame) if with_plots else ([], [])
-    report = Report(runs, tables, figures=[p.name for p in files], notes=peer_notes(runs) + notes)
+    report = Report(runs, tables, figures=[p.name for p in files], notes=peer_notes(runs, methods) + notes)
     write_result(out / "report.json", report.to_json(), finite=True)
     md = out / "report.md"
     write_text(md, report.markdown())

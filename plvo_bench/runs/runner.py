@@ -40,10 +40,12 @@ from ..fingerprint import fingerprint, package_version
 from ..paths import ensure_under
 from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
-from ..vo.methods import MODES, MethodError, find_method, get_method, list_methods, runner_of
+from ..vo.methods import MODES, MethodError, MethodsConfig, MethodSpec, find_method, list_methods
+from ..vo.peers import peer_of
 from ..vo.pipeline import MASKS, run_vo
 from ..vo.records import load_records, save_records
 from ..vo.types import FrameRecord, VOResult
+from ..vo.validate import check_config
 
 SCHEMA = 1
 # versions recorded in metrics.json (those installed)
@@ -154,17 +156,17 @@ def _sequence_fingerprint(seq: Any) -> str:
     )
 
 
-def _method_fingerprint(method: str, mode: str, mask: str, config: dict | None) -> str:
+def _method_fingerprint(method: str | MethodSpec, mode: str, mask: str, config: dict | None) -> str:
     try:
-        spec: dict = get_method(method).to_dict()
-    except MethodError:  # external peers and caller-supplied runners: the name is all we know
+        spec: dict = find_method(method).to_dict()
+    except MethodError:  # caller-supplied runners of unregistered names: the name is all we know
         spec = {"name": method}
     # config may hold arbitrary objects: hash their JSON form, repr for the rest
     plain = json.loads(json.dumps(jsonable(config or {}), default=repr))
     return fingerprint({"spec": spec, "mode": mode, "mask": mask, "config": plain})
 
 
-def run_fingerprint(seq: Any, method: str, mode: str, mask: str, config: dict | None = None) -> dict:
+def run_fingerprint(seq: Any, method: str | MethodSpec, mode: str, mask: str, config: dict | None = None) -> dict:
     """{"value": hash of the parts, "parts": {sequence, method, version}} of one run."""
     parts = {
         "sequence": _sequence_fingerprint(seq),
@@ -263,11 +265,13 @@ def write_run(
     return run_dir
 
 
-def _check_run_args(method: str, mode: str, mask: str, registry: bool = True) -> None:
+def _check_run_args(method: str | MethodSpec, mode: str, mask: str, registry: bool = True) -> None:
     if mode not in MODES:
         raise RunError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     if mask not in MASKS:
         raise RunError(f"mask: expected one of {', '.join(MASKS)}, got {mask!r}")
+    if isinstance(method, MethodSpec):
+        return
     if not isinstance(method, str) or not method:
         raise RunError(f"method: expected a method name, got {method!r}")
     if not registry:  # a caller-supplied runner knows its own methods
@@ -297,25 +301,27 @@ def default_run_dir(sequence_dir: str | Path, method: str, mode: str, mask: str)
     return rd
 
 
-def external_runner(method: str) -> Callable[..., VOResult] | None:
-    """The runner of an external peer (its method entry's ``runner``, e.g. ORB-SLAM3 in
-    ``plvo_bench/methods/peers.toml``; imported now, so a peer's optional dependency is
-    needed only when that peer runs); None for VO-pipeline methods and unknown names."""
+def external_runner(method: str | MethodSpec) -> Callable[..., VOResult] | None:
+    """The run function of an external peer (the registered peer its method entry's
+    ``runner`` names, e.g. ORB-SLAM3 in ``plvo_bench/methods/peers.toml``); None for
+    VO-pipeline methods and unknown names."""
     try:
-        find_method(method)
+        spec = find_method(method)
     except MethodError:  # unknown here: _check_run_args names the known ones
         return None
-    return runner_of(method)
+    peer = peer_of(spec)
+    return None if peer is None else peer.run
 
 
 def run_method(
-    method: str,
+    method: str | MethodSpec,
     sequence_dir: str | Path,
     mode: str = "both",
     mask: str = "none",
     out: str | Path | None = None,
     config: dict | None = None,
     *,
+    methods: MethodsConfig | None = None,
     runner: Callable[..., VOResult] | None = None,
     align: str = "none",
     progress: bool = True,
@@ -324,24 +330,39 @@ def run_method(
 ) -> Path:
     """Run ``method`` on the sequence, write RUN_DIR (see module doc) and return its path.
 
-    ``runner`` defaults to the method's own for an external peer (:func:`external_runner`),
-    else ``plvo_bench.vo.run_vo`` (same signature). Before the
-    VO starts the sequence is checked (``verify``: checksums too, see :func:`check_sequence`)
-    and an existing RUN_DIR of another configuration is refused unless ``force``."""
+    ``method``: a name, resolved through ``methods`` (a ``--config`` / ``--set``
+    :class:`MethodsConfig`, checked against this run before any work, see
+    :func:`plvo_bench.vo.validate.check_config`) or the registry; or a :class:`MethodSpec`
+    (what suite and nightly workers get, checked by their command). ``runner`` defaults to
+    the method's own for an external peer (:func:`external_runner`), else
+    ``plvo_bench.vo.run_vo`` (same signature; both get the MethodSpec, a caller-supplied
+    runner the name). Before the VO starts the sequence is checked (``verify``: checksums
+    too, see :func:`check_sequence`) and an existing RUN_DIR of another configuration is
+    refused unless ``force``."""
+    if methods is not None and isinstance(method, str):
+        _check_run_args(method, mode, mask, registry=False)
+        method = methods.spec(method)
+        check_config(methods, {method.name: (mode,)})
+    name = method.name if isinstance(method, MethodSpec) else method
+    target: str | MethodSpec = name
     if runner is None:
-        runner = external_runner(method)
-    _check_run_args(method, mode, mask, registry=runner is None)
-    run: Callable[..., VOResult] = runner or run_vo
+        _check_run_args(method, mode, mask)
+        target = find_method(method)
+        peer = peer_of(target)
+        runner = run_vo if peer is None else peer.run
+    else:
+        _check_run_args(method, mode, mask, registry=False)
+    run: Callable[..., VOResult] = runner
     seq = open_sequence(sequence_dir)
     check_sequence(seq, sequence_dir, verify)
-    run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, method, mode, mask)
+    run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, name, mode, mask)
     fp = run_fingerprint(seq, method, mode, mask, config)
     check_resume(run_dir, fp, force)
     t0 = time.perf_counter()
     try:
-        result = run(seq, method, mode, mask, config=config, progress=progress)
+        result = run(seq, target, mode, mask, config=config, progress=progress)
     except KeyError as e:  # registries that raise KeyError still give one clear line
-        raise RunError(f"method {method!r}: {e}") from e
+        raise RunError(f"method {name!r}: {e}") from e
     wall = time.perf_counter() - t0
     return write_run(result, seq, sequence_dir, run_dir, wall_s=wall, align=align, progress=progress, fingerprint=fp)
 

@@ -21,11 +21,9 @@ or newly failed.
 
 from __future__ import annotations
 
-import fnmatch
 import logging
 import resource
 import time
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -33,7 +31,6 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..atomic import write_json, write_text
-from ..errors import PlvoError
 from ..eval.bench_gate import ingest_benchmarks
 from ..eval.gate import Gate, gate_failed, load_gate
 from ..eval.history import add_record, open_history
@@ -50,13 +47,16 @@ from ..eval.record import (
 )
 from ..jobs.main import available_suite
 from ..paths import ensure_under
-from ..runs.runner import external_runner, read_json, run_method
+from ..runs.runner import read_json, run_method
 from ..suites.cache import plan, vocab_plan
 from ..suites.engines import EngineConfig, run_units, unit_failure
 from ..suites.spec import load_suite
 from ..suites.units import render_suite
 from ..vo import run_vo
+from ..vo.methods import MethodsConfig, MethodSpec, builtin_config
 from ..vo.orbslam3_runner import suite_vocabulary, uses_orb_vocab, with_vocab_config
+from ..vo.peers import peer_of
+from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
@@ -64,43 +64,6 @@ DEFAULT_GATE = Path("suites") / "gate.toml"
 DEFAULT_HISTORY = Path("results") / "history.sqlite"
 DEFAULT_OUT = Path("out") / "nightly"
 EXIT_REGRESSION = 3
-
-
-# ----------------------------------------------------------------------------- --set overrides
-
-
-def parse_override(text: str) -> tuple[str, list[str], object]:
-    """``[METHOD:]SECTION.KEY=VALUE`` -> (method glob, key path, value); VALUE is a TOML value
-    (``500``, ``1.5``, ``true``, ``"x"``), a bare word is a string. ``METHOD:KEY=VALUE`` (one
-    key, a method named) sets a top-level key of a method whose settings are flat, as
-    ORB-SLAM3's are (``orbslam3:n_features=600``); the method's own check rejects a key it
-    does not have."""
-    target, sep, value = text.partition("=")
-    if not sep:
-        raise PlvoError(f"--set {text!r}: expected [METHOD:]SECTION.KEY=VALUE, e.g. point_feature.max_keypoints=500")
-    method, _, dotted = target.rpartition(":") if ":" in target else ("*", "", target)
-    keys = [k for k in dotted.strip().split(".") if k]
-    if len(keys) < (1 if method.strip() not in ("", "*") else 2):
-        raise PlvoError(f"--set {text!r}: expected SECTION.KEY (e.g. point_feature.max_keypoints), got {dotted!r}")
-    try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()
-    return method.strip() or "*", keys, parsed
-
-
-def config_for(method: str, overrides: list[str]) -> dict | None:
-    """The run config of ``method`` ('name/mode') from the --set overrides that match it."""
-    cfg: dict = {}
-    for text in overrides:
-        glob, keys, value = parse_override(text)
-        if not (fnmatch.fnmatchcase(method, glob) or fnmatch.fnmatchcase(method.split("/")[0], glob)):
-            continue
-        d = cfg
-        for k in keys[:-1]:
-            d = d.setdefault(k, {})
-        d[keys[-1]] = value
-    return cfg or None
 
 
 # ----------------------------------------------------------------------------- run units
@@ -116,6 +79,7 @@ class NightlyUnit:
     config: dict | None
     label: str
     ids: dict = field(default_factory=dict)
+    spec: MethodSpec | None = None  # the method as the command's --config / --set define it
 
 
 def _cpu_now() -> float:
@@ -126,21 +90,21 @@ def _cpu_now() -> float:
 
 def nightly_unit(u: NightlyUnit) -> dict:
     """Worker: one VO run, its metrics and the CPU time of the VO itself (not the evaluation)."""
-    inner = external_runner(u.method)
-    if inner is None:
-        inner = run_vo
     cpu: dict[str, float] = {}
 
-    def timed(*a, **k):
+    def timed(seq, _name, *a, **k):
+        spec = u.spec or builtin_config().spec(u.method)
+        peer = peer_of(spec)
+        inner = run_vo if peer is None else peer.run
         t0 = _cpu_now()
         try:
-            return inner(*a, **k)
+            return inner(seq, spec, *a, **k)
         finally:
             cpu["s"] = _cpu_now() - t0
 
     try:
         run_method(
-            u.method,
+            u.spec or u.method,
             u.sequence_dir,
             mode=u.mode,
             mask=u.mask,
@@ -157,15 +121,16 @@ def nightly_unit(u: NightlyUnit) -> dict:
 
 
 def _planned_units(
-    planned, entries, gate: Gate, root: Path, overrides: list[str], vocab: Path | None = None
+    planned, entries, gate: Gate, root: Path, methods: MethodsConfig, vocab: Path | None = None
 ) -> list[NightlyUnit]:
     units = []
     for p in planned:
         for method, modes, mask in entries:
+            spec = methods.spec(method)
             for mode in modes:
                 label = f"{method}/{mode}"
-                config = with_vocab_config(method, config_for(label, overrides), vocab)
-                for rep in range(gate.repeats_for(label)):
+                config = with_vocab_config(spec, None, vocab)
+                for rep in range(gate.repeats_for(label, spec.stochastic)):
                     rd = root / "runs" / p.seq.name / p.condition / f"{method.replace('+', '-')}__{mode}__r{rep}"
                     ensure_under(root, rd, "run folder")
                     ids = {
@@ -185,6 +150,7 @@ def _planned_units(
                             config,
                             f"{label} on {p.label} #{rep}",
                             ids,
+                            spec,
                         )
                     )
     return units
@@ -230,27 +196,29 @@ def collect(
     gate: Gate,
     *,
     methods: list[str] | None = None,
-    overrides: list[str] = (),
+    config: MethodsConfig | None = None,
     cfg: EngineConfig | None = None,
     variant: str | None = None,
     baseline: str | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run the suite's methods on its cached drives (rendering what is missing) -> the record."""
+    """Run the suite's methods on its cached drives (rendering what is missing) -> the record.
+    ``config``: the methods (``--config`` / ``--set``, checked against the suite's methods
+    before any work; default the shipped ones), kept in the record as its ``overrides``."""
     cfg = cfg or EngineConfig()
+    methods_cfg = config or builtin_config()
     suite_path, cache = Path(suite_path), Path(cache)
     suite = load_suite(suite_path)
-    for o in overrides:
-        parse_override(o)  # a malformed --set fails before any work
+    entries = available_suite(methods_cfg.suite, only=methods or suite.meta.methods, config=methods_cfg)
+    check_config(methods_cfg, {m: modes for m, modes, _ in entries}, ("methods", "suite"))
     created = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    entries = available_suite(only=methods or suite.meta.methods)
-    needs_vocab = any(uses_orb_vocab(m) for m, _, _ in entries)
+    needs_vocab = any(uses_orb_vocab(methods_cfg.spec(m)) for m, _, _ in entries)
     planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress, needs_vocab)
     vocab = None
     if needs_vocab:
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
-    units = _planned_units(planned, entries, gate, root, list(overrides), vocab)
+    units = _planned_units(planned, entries, gate, root, methods_cfg, vocab)
     bar = tqdm(total=len(units), desc=f"nightly {suite.name}", unit="run", disable=not progress)
     results = run_units(nightly_unit, units, cfg, lambda done: bar.update(done - bar.n))
     bar.close()
@@ -263,7 +231,7 @@ def collect(
         _sequences(planned),
         results,
         gate,
-        overrides=list(overrides),
+        overrides=methods_cfg.overrides,
         baseline=baseline,
         created=created,
         wall_s=time.perf_counter() - t0,
@@ -290,12 +258,13 @@ def nightly(
     history: str | Path | None = DEFAULT_HISTORY,
     benchmarks: str | Path | None = None,
     methods: list[str] | None = None,
-    overrides: list[str] = (),
+    config: MethodsConfig | None = None,
     cfg: EngineConfig | None = None,
     variant: str | None = None,
     progress: bool = True,
 ) -> NightlyResult:
-    """Collect a record, compare it with the named baseline, write record/flags/JUnit/history."""
+    """Collect a record, compare it with the named baseline, write record/flags/JUnit/history.
+    ``config``: the methods (``--config`` / ``--set``; default the shipped ones)."""
     gate = load_gate(gate_path)
     suite = load_suite(suite_path)
     name = baseline or suite.name
@@ -308,7 +277,7 @@ def nightly(
         root,
         gate,
         methods=methods,
-        overrides=overrides,
+        config=config,
         cfg=cfg,
         variant=variant,
         baseline=name if base else None,

@@ -42,8 +42,9 @@ from ..suites.cache import DEFAULT_CACHE, Planned, plan, resolve_variant, vocab_
 from ..suites.engines import EngineConfig, run_units, unit_failure
 from ..suites.report import write_report
 from ..suites.spec import Suite, SuiteSequence, load_suite, vocab_sequences
-from ..vo.methods import is_stochastic
+from ..vo.methods import MethodsConfig, MethodSpec, builtin_config
 from ..vo.orbslam3_runner import suite_vocabulary, uses_orb_vocab, with_vocab_config
+from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
@@ -272,12 +273,14 @@ class RunUnit:
     run_dir: str
     label: str
     config: dict | None = None
+    spec: MethodSpec | None = None  # the method as the command's --config / --set define it
 
 
 def run_unit(u: RunUnit) -> dict:
     """Worker: one VO run on one cached sequence; returns its headline numbers."""
     try:
-        run_method(u.method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, config=u.config, progress=False)
+        method = u.spec or u.method
+        run_method(method, u.sequence_dir, mode=u.mode, mask=u.mask, out=u.run_dir, config=u.config, progress=False)
         return {"unit": u.label, "ok": True, **_headline(read_json(Path(u.run_dir) / "metrics.json"))}
     except Exception as e:  # noqa: BLE001
         return unit_failure(u.label, e)
@@ -300,21 +303,30 @@ def _headline(m: dict) -> dict:
 
 
 def _run_units(
-    planned: list[Planned], suite_entries, out: Path, force: bool, repeats: int = 1, vocab: Path | None = None
+    planned: list[Planned],
+    suite_entries,
+    out: Path,
+    force: bool,
+    repeats: int = 1,
+    vocab: Path | None = None,
+    methods: MethodsConfig | None = None,
 ) -> tuple[list[RunUnit], list[dict], list[dict]]:
     """(units to run, their ids, records of finished runs); a stochastic method runs
-    ``repeats`` times per sequence, into ``<run dir>__r<k>``; ORB-SLAM3 runs get ``vocab``."""
+    ``repeats`` times per sequence, into ``<run dir>__r<k>``; ORB-SLAM3 runs get ``vocab``.
+    Names resolve through ``methods`` (default: the shipped methods)."""
+    cfg = methods or builtin_config()
     units, ids, done = [], [], []
     for p in planned:
         for method, modes, mask in suite_entries:
-            config = with_vocab_config(method, None, vocab)
-            reps = repeats if is_stochastic(method) else 1
+            spec = cfg.spec(method)
+            config = with_vocab_config(spec, None, vocab)
+            reps = repeats if spec.stochastic else 1
             for mode, rep in ((m, r) for m in modes for r in range(reps)):
                 name = run_dir_name(method, mode, mask) + (f"__r{rep}" if reps > 1 else "")
                 rd = out / "runs" / p.seq.name / p.condition / name
                 ensure_under(out, rd, "run folder")
                 label = f"{method}/{mode} on {p.label}" + (f" (run {rep + 1}/{reps})" if reps > 1 else "")
-                if not force and _finished(rd, p.entry.sequence_dir, method, mode, mask, config):
+                if not force and _finished(rd, p.entry.sequence_dir, spec, mode, mask, config):
                     done.append(
                         {
                             "unit": label,
@@ -324,7 +336,7 @@ def _run_units(
                         }
                     )
                     continue
-                units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label, config))
+                units.append(RunUnit(method, mode, mask, str(p.entry.sequence_dir), str(rd), label, config, spec))
                 ids.append(_ids(p, method, mode, rep))
     return units, ids, done
 
@@ -344,10 +356,16 @@ def run_suite(
     variant: str | None = None,
     force: bool = False,
     progress: bool = True,
+    config: MethodsConfig | None = None,
 ) -> dict:
-    """Run the suite's methods on its cached sequences, write report.json / report.md."""
+    """Run the suite's methods on its cached sequences, write report.json / report.md.
+    ``config``: the methods (``--config`` / ``--set``, checked against the suite's methods
+    before anything else; default the shipped ones)."""
     cfg = cfg or EngineConfig()
+    methods_cfg = config or builtin_config()
     suite = load_suite(suite_path)
+    entries = available_suite(methods_cfg.suite, only=methods or suite.meta.methods, config=methods_cfg)
+    check_config(methods_cfg, {m: modes for m, modes, _ in entries}, ("methods", "suite"))
     out = Path(out) if out else DEFAULT_OUT / suite.name
     planned = plan(suite, cache, variant)
     missing = [p.label for p in planned if not p.entry.complete]
@@ -356,11 +374,10 @@ def run_suite(
             f"suite {suite.name}: {len(missing)} sequences are not in the cache {cache} (first: "
             f"{missing[0]}); run 'plvo-bench suite render {suite_path} --cache {cache}' first"
         )
-    entries = available_suite(only=methods or suite.meta.methods)
     vocab = None
-    if any(uses_orb_vocab(m) for m, _, _ in entries):
+    if any(uses_orb_vocab(methods_cfg.spec(m)) for m, _, _ in entries):
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
-    units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats, vocab)
+    units, ids, done = _run_units(planned, entries, out, force, suite.meta.repeats, vocab, methods_cfg)
     bar = tqdm(total=len(units), desc=f"suite {suite.name} runs", unit="run", disable=not progress)
     records = run_units(run_unit, units, cfg, lambda done: bar.update(done - bar.n))
     bar.close()

@@ -5,13 +5,16 @@ descriptor, point matcher, line matcher, each with optional config overrides) an
 default mode, or an external peer (ORB-SLAM3) run by its own ``runner``. They are data:
 
 1. the files shipped in ``plvo_bench/methods/*.toml`` (read in name order);
-2. ``--config FILE`` on ``run``, ``all``, ``leaderboard`` and ``methods`` (same schema);
-3. ``--set KEY=VALUE`` (repeatable): one key of that schema as a TOML dotted key and a
-   TOML literal, e.g. ``--set methods.orb.conf.point_feature.max_keypoints=500``.
+2. ``--config FILE`` on ``run``, ``methods``, ``all``, ``leaderboard``, ``suite run`` and
+   ``nightly`` (same schema);
+3. ``--set KEY=VALUE`` (repeatable), the one grammar of :mod:`plvo_bench.settings`: a
+   TOML dotted key of that schema and a TOML value, e.g.
+   ``--set methods."orb+lsd-lbd".conf.point_feature.max_keypoints=500``, or its shorthand
+   ``--set orb+lsd-lbd:point_feature.max_keypoints=500``.
 
-Each layer adds to or replaces keys of the one below (a method's ``conf`` merges key by
-key). Schema; an unknown section or key, or a wrong type, is one line naming the file (or
-``--set``), the method or entry and the key::
+Each layer adds to or replaces keys of the one below (tables merge key by key,
+:func:`plvo_bench.settings.deep_merge`). Schema; an unknown section or key, or a wrong
+type, is one line naming the file (or ``--set``), the method or entry and the key::
 
     [methods.NAME]            # a new method, or keys replacing those of method NAME
     description = "..."
@@ -23,10 +26,10 @@ key). Schema; an unknown section or key, or a wrong type, is one line naming the
     mode = "both"             # default mode: points | lines | both
     conf = {}                 # VO sections: stereo, pose, tracking, point_feature, ...
     modules = []              # imported before the components are built (they register them)
-    runner = ""               # "module:function": an external peer instead of the VO pipeline
+    runner = ""               # a registered external peer (vo.peers.EXTERNAL_RUNNERS) instead of the VO pipeline
     requires = []             # modules that must be installed for it to be available
     masks = ["none", "gt"]    # the masks it accepts
-    report_note = ""          # "module:function": run dict -> note the report carries, or None
+    stochastic = false        # not repeatable run to run: the nightly gate reruns it
 
     [suite.METHOD]            # the main job's suite, in this order
     modes = ["both"]          # [] = the method's own mode
@@ -39,27 +42,28 @@ key). Schema; an unknown section or key, or a wrong type, is one line naming the
 ``plvo_bench.learned.register`` (torch), imported by :func:`get_method` only when such a
 method is about to run; listing methods (:func:`find_method`, :func:`list_methods`) never
 imports it. Outside packages may still register methods in Python (:func:`register_method`,
-the plug-in API of :mod:`plvo_bench.plugins`).
+the plug-in API of :mod:`plvo_bench.plugins`): the registry holds the shipped and plug-in
+methods only. A command's ``--config`` / ``--set`` travel as a :class:`MethodsConfig`
+argument (frozen, picklable for worker processes), resolved with :meth:`MethodsConfig.spec`.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
 import importlib
 import importlib.util
 import re
 import tomllib
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, PlvoError, _short
-from ..plugins import NAME_RE, load_entry_points, set_method_registrar
-from ..registry import import_object, merge_config
+from ..plugins import load_entry_points, set_method_registrar
+from ..registry import merge_config
 from ..scenario import read_toml
+from ..settings import METHODS_SCHEMA, NAME_RE, SetLine, deep_merge, parse_set
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "methods"
 SECTIONS = ("methods", "suite", "leaderboard")
@@ -77,12 +81,10 @@ METHOD_FIELDS: dict[str, Any] = {
     "runner": "",
     "requires": [],
     "masks": list(MASKS),
-    "report_note": "",
     "stochastic": False,
 }
 SUITE_FIELDS: dict[str, Any] = {"modes": [], "mask": ""}
 _MODULE_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
-_REF_RE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 
 class MethodError(ConfigError):
@@ -101,10 +103,9 @@ class MethodSpec:
     mode: str = "both"
     conf: dict = field(default_factory=dict)  # component -> overrides, e.g. {"point_feature": {...}}
     modules: tuple[str, ...] = ()
-    runner: str | None = None
+    runner: str | None = None  # a vo.peers.EXTERNAL_RUNNERS name
     requires: tuple[str, ...] = ()
     masks: tuple[str, ...] = MASKS
-    report_note: str | None = None
     # Not repeatable run to run (ORB-SLAM3's threads): the nightly gate reruns it and compares
     # medians (eval/gate.py).
     stochastic: bool = False
@@ -183,7 +184,6 @@ def method_from_table(name: str, table: dict, source: str = "<methods>") -> Meth
         runner=t["runner"] or None,
         requires=tuple(t["requires"]),
         masks=tuple(t["masks"]),
-        report_note=t["report_note"] or None,
         stochastic=t["stochastic"],
     )
     _validate(spec, where)
@@ -210,10 +210,11 @@ def _validate(spec: MethodSpec, where: str) -> None:
         raise MethodError(f"{where}: {spec._mode_problem(spec.mode)}")
     if not spec.masks or not set(spec.masks) <= set(MASKS):
         raise MethodError(f"{where}: key 'masks': expected some of {', '.join(MASKS)}, got {list(spec.masks)}")
-    for key in ("runner", "report_note"):
-        ref = getattr(spec, key)
-        if ref is not None and _REF_RE.fullmatch(ref) is None:
-            raise MethodError(f"{where}: key '{key}': expected 'module:function', got {_short(repr(ref))}")
+    if spec.runner is not None and NAME_RE.fullmatch(spec.runner) is None:
+        raise MethodError(
+            f"{where}: key 'runner': expected the name of a registered external runner (e.g. 'orbslam3'), "
+            f"got {_short(repr(spec.runner))}"
+        )
     if spec.external:
         comp = next((c for c in COMPONENTS if getattr(spec, c) is not None), None)
         if comp is not None:
@@ -297,23 +298,6 @@ def get_method(name: str | MethodSpec) -> MethodSpec:
     return spec
 
 
-def resolve(ref: str, where: str) -> Callable[..., Any]:
-    """The object named by ``'module:function'`` (a method's runner or report note)."""
-    mod, _, attr = ref.partition(":")
-    try:
-        return import_object(mod, attr)
-    except ImportError as e:
-        raise MethodError(f"{where}: cannot import '{mod}' ({e})") from e
-    except AttributeError as e:
-        raise MethodError(f"{where}: {e}") from None
-
-
-def runner_of(name: str | MethodSpec) -> Callable[..., Any] | None:
-    """An external peer's runner (imported now), None for methods the VO pipeline runs."""
-    spec = find_method(name)
-    return None if spec.runner is None else resolve(spec.runner, f"method '{spec.name}': key 'runner'")
-
-
 # ----------------------------------------------------------------------------- config layers
 
 Layer = tuple[str, dict]  # (source named in errors, parsed TOML)
@@ -321,23 +305,74 @@ Layer = tuple[str, dict]  # (source named in errors, parsed TOML)
 
 @dataclass(frozen=True)
 class MethodsConfig:
-    """The effective methods, suite and leaderboard rows of the layers it was built from."""
+    """The effective methods, suite and leaderboard rows of the layers it was built from:
+    handed down as an argument (no process-wide state), picklable for worker processes."""
 
     methods: dict[str, MethodSpec]
     suite: tuple[tuple[str, tuple[str, ...], str], ...]  # (method, modes, mask); empties: its defaults
     point_entries: tuple[tuple[str, str], ...]  # (method, label)
     line_entries: tuple[tuple[str, str], ...]
     sources: tuple[str, ...] = ()  # the layers above the shipped files ("--config F", "--set K=V")
+    sets: tuple[SetLine, ...] = ()  # the --set lines, parsed (canonical form included)
+
+    def spec(self, name: str | MethodSpec) -> MethodSpec:
+        """The method ``name``: this config's definition, else a registered (plug-in) one."""
+        if isinstance(name, MethodSpec):
+            return name
+        if name in self.methods:
+            return self.methods[name]
+        try:
+            return find_method(name)
+        except MethodError:
+            raise MethodError(f"unknown VO method '{name}': expected one of {', '.join(self.names())}") from None
+
+    def names(self) -> dict[str, str]:
+        """Name -> description of every method this config can run (its own + registered)."""
+        registered = list_methods()
+        return {
+            n: self.methods[n].description if n in self.methods else registered[n]
+            for n in sorted(set(registered) | set(self.methods))
+        }
+
+    def changed(self, name: str) -> bool:
+        """Whether the layers above the shipped files define or change method ``name``."""
+        return name in self.methods and _METHODS.get(name) != self.methods[name]
+
+    @property
+    def overrides(self) -> list[str]:
+        """The layers above the shipped files, each --set in its canonical form (what a
+        nightly record keeps: a baseline is made without them)."""
+        return [s for s in self.sources if s.startswith("--config ")] + [f"--set {s.canonical}" for s in self.sets]
 
 
 def load_config(path: str | Path | None = None, sets: Iterable[str] = ()) -> MethodsConfig:
     """Shipped files < ``path`` (``--config``) < ``sets`` (``--set``), checked strictly."""
+    sets = list(sets)
     user: list[Layer] = []
     if path is not None:
         user.append((str(path), read_toml(path, "methods config", set(SECTIONS))))
-    user += [parse_set(s) for s in sets]
+    parsed = tuple(parse_set(s, METHODS_SCHEMA) for s in sets)
+    _check_new_methods(parsed, [*_shipped_layers(), *user])
+    user += [(f"--set {_short(p.given)}", p.data) for p in parsed]
     sources = ((f"--config {path}",) if path is not None else ()) + tuple(f"--set {s}" for s in sets)
-    return _build([*_shipped_layers(), *user], sources)
+    return _build([*_shipped_layers(), *user], sources, parsed)
+
+
+def _check_new_methods(sets: tuple[SetLine, ...], layers: list[Layer]) -> None:
+    """A --set aimed at a method no layer nor plug-in defines is a typo unless the --set
+    lines define it (name its components or runner): one line, not a half-built method."""
+    known = set(list_methods()) | {
+        n for _, data in layers if isinstance(data.get("methods"), dict) for n in data["methods"]
+    }
+    for s in sets:
+        if s.path[0] != "methods" or s.path[1] in known:
+            continue
+        given = {t.path[2] for t in sets if t.path[0] == "methods" and t.path[1] == s.path[1]}
+        if not given & {*COMPONENTS, "runner"}:
+            raise MethodError(
+                f"--set {_short(s.given)}: unknown VO method '{_short(s.path[1])}'; expected one of "
+                f"{', '.join(sorted(known))} (a new method names its components or runner)"
+            )
 
 
 @functools.cache
@@ -354,34 +389,7 @@ def _shipped_layers() -> tuple[Layer, ...]:
     return tuple((f"plvo_bench/methods/{f.name}", read_toml(f, "methods config", set(SECTIONS))) for f in files)
 
 
-def parse_set(text: str) -> Layer:
-    """``--set KEY=VALUE`` as a layer: KEY a TOML dotted key of at least two parts
-    (section.key...), VALUE a TOML literal (strings quoted)."""
-    where = f"--set {_short(str(text))}"
-    key, sep, value = str(text).partition("=")
-    key, value = key.strip(), value.strip()
-    if not sep or not key or not value or "\n" in text or "\r" in text:
-        raise MethodError(f"{where}: expected SECTION.KEY=VALUE on one line, e.g. methods.orb.mode='\"points\"'")
-    try:
-        probe = tomllib.loads(f"{key} = 0")
-    except tomllib.TOMLDecodeError:
-        raise MethodError(
-            f"{where}: key {_short(repr(key))}: expected a TOML dotted key "
-            "(quote names with '+': methods.\"orb+lsd-lbd\".mode)"
-        ) from None
-    section = next(iter(probe))
-    if not isinstance(probe[section], dict):
-        raise MethodError(f"{where}: key {_short(repr(key))}: expected SECTION.KEY, e.g. methods.orb.mode")
-    try:
-        data = tomllib.loads(f"{key} = {value}")
-    except tomllib.TOMLDecodeError:
-        raise MethodError(
-            f"{where}: value {_short(repr(value))}: expected a TOML value (a string needs quotes: {key}='\"{value}\"')"
-        ) from None
-    return f"--set {text}", data
-
-
-def _build(layers: Iterable[Layer], sources: tuple[str, ...]) -> MethodsConfig:
+def _build(layers: Iterable[Layer], sources: tuple[str, ...], sets: tuple[SetLine, ...] = ()) -> MethodsConfig:
     methods: dict[str, tuple[dict, str]] = {}  # name -> (merged table, source of its last layer)
     suite: dict[str, dict] = {}
     rows: dict[str, dict[str, str]] = {k: {} for k in LEADERBOARD_KINDS}
@@ -406,6 +414,7 @@ def _build(layers: Iterable[Layer], sources: tuple[str, ...]) -> MethodsConfig:
         tuple(rows["points"].items()),
         tuple(rows["lines"].items()),
         sources,
+        sets,
     )
 
 
@@ -419,19 +428,9 @@ def _named_tables(data: dict, section: str, source: str) -> dict[str, dict]:
 
 
 def _layered(old: dict, new: dict) -> dict:
-    """``new``'s keys over ``old``'s; ``conf`` merged key by key (its sections are checked
-    when the VO is built)."""
-    out = {**old, **{k: v for k, v in new.items() if k != "conf"}}
-    if "conf" in old or "conf" in new:
-        out["conf"] = _deep_merge(old.get("conf", {}), new.get("conf", {}))
-    return out
-
-
-def _deep_merge(a: dict, b: dict) -> dict:
-    out = copy.deepcopy(a)
-    for k, v in b.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out
+    """``new``'s keys over ``old``'s, ``conf`` merged key by key (its sections are checked
+    when the VO is built, or before any work by plvo_bench.vo.validate)."""
+    return deep_merge(old, new)
 
 
 def _check_suite_entry(name: str, table: dict, source: str) -> None:
@@ -459,23 +458,6 @@ def _add_rows(rows: dict[str, dict[str, str]], table: Any, source: str) -> None:
                     f"label (a non-empty string), got {_short(repr(label))}"
                 )
             rows[kind][method] = label
-
-
-@contextmanager
-def use_config(config: MethodsConfig) -> Iterator[MethodsConfig]:
-    """Register the config's methods (those it adds or changes) while the block runs,
-    then restore the registry: a command's ``--config`` does not leak into the next."""
-    changed = {n: s for n, s in config.methods.items() if _METHODS.get(n) != s}
-    saved = {n: _METHODS.get(n) for n in changed}
-    _METHODS.update(changed)
-    try:
-        yield config
-    finally:
-        for n, s in saved.items():
-            if s is None:
-                _METHODS.pop(n, None)
-            else:
-                _METHODS[n] = s
 
 
 def load_methods_toml(text: str, source: str = "<toml>") -> list[MethodSpec]:

@@ -10,6 +10,7 @@ vocabulary trained (and cached by content hash) from the sequence's own left fra
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 from pathlib import Path
@@ -19,9 +20,11 @@ from tqdm import tqdm
 
 from ..dataset.reader import open_sequence
 from ..errors import PlvoError
-from ..vo.methods import find_method
+from ..registry import merge_config
+from ..vo.methods import MethodError, MethodSpec, find_method
 from ..vo.orb_vocab import train_vocabulary
 from ..vo.orbslam3 import OrbSlamConfig, require_pyorbslam3, run_orbslam3
+from ..vo.peers import EXTERNAL_RUNNERS, ExternalPeer, peer_of
 from ..vo.types import VOResult
 
 VOCAB_DEFAULTS = {
@@ -87,13 +90,36 @@ def train_from_sequences(
             bar.close()
 
 
-RUNNER = f"{__name__}:orbslam3_runner"
+RUNNER = "orbslam3"  # the name peers.toml's 'runner' gives, in vo.peers.EXTERNAL_RUNNERS
+# the settings a method's conf (and a run's config) may hold, with their types: None = any
+CONF_DEFAULTS: dict = {
+    "vocab_path": None,
+    "out": None,
+    "vocab": VOCAB_DEFAULTS,
+    **{f.name: f.default for f in dataclasses.fields(OrbSlamConfig)},
+}
 
 
-def uses_orb_vocab(method: str) -> bool:
+def check_conf(where: str, conf: dict) -> dict:
+    """ORB-SLAM3's settings checked: the keys (``vocab_path``, ``vocab``, ``out`` and the
+    :class:`OrbSlamConfig` fields), their types and finite numbers. The runner checks a
+    run's settings with it, and ``--set`` / ``--config`` before any work."""
+    fields = sorted(f.name for f in dataclasses.fields(OrbSlamConfig))
+    unknown = sorted(map(str, set(conf) - set(CONF_DEFAULTS)))
+    if unknown:
+        raise MethodError(f"{where}: unknown keys {unknown}; expected vocab_path, vocab, out or one of {fields}")
+    vocab = conf.get("vocab", {})
+    bad = sorted(map(str, set(vocab) - set(VOCAB_DEFAULTS))) if isinstance(vocab, dict) else []
+    if bad:
+        raise MethodError(f"{where} 'vocab': unknown keys {bad}; expected {sorted(VOCAB_DEFAULTS)}")
+    return merge_config(where, CONF_DEFAULTS, conf, MethodError)
+
+
+def uses_orb_vocab(method: str | MethodSpec) -> bool:
     """Whether ``method`` runs ORB-SLAM3 through :func:`orbslam3_runner` (and so takes a
     ``vocab_path``); another method entry with this runner is another ORB-SLAM3 setting."""
-    return find_method(method).runner == RUNNER
+    peer = peer_of(find_method(method))
+    return peer is not None and peer.uses_orb_vocab
 
 
 def suite_vocabulary(suite, vocab_planned: list, cache: str | Path, progress: bool = True) -> Path | None:
@@ -124,7 +150,7 @@ def suite_vocabulary(suite, vocab_planned: list, cache: str | Path, progress: bo
     return path.resolve()  # workers may run elsewhere; the name holds the content hash
 
 
-def with_vocab_config(method: str, config: dict | None, vocab: Path | None) -> dict | None:
+def with_vocab_config(method: str | MethodSpec, config: dict | None, vocab: Path | None) -> dict | None:
     """``config`` plus ``vocab_path`` when ``method`` is an ORB-SLAM3 run and the suite
     trained a vocabulary for it (an explicit ``vocab_path`` in ``config`` wins)."""
     if vocab is None or not uses_orb_vocab(method):
@@ -157,17 +183,10 @@ def run_orbslam3_method(
             f"point-feature system with its own front end), got mode {mode!r}, mask {mask!r}"
         )
     cfg = {**(config or {}), **kw}
+    check_conf("orbslam3 config", cfg)
+    cfg.pop("out", None)  # the raw output folder is the argument ``out``
     vocab_path = cfg.pop("vocab_path", None) or os.environ.get("PLVO_ORB_VOCAB")
     vocab_cfg = {**VOCAB_DEFAULTS, **cfg.pop("vocab", {})}
-    unknown = set(vocab_cfg) - set(VOCAB_DEFAULTS)
-    if unknown:
-        raise PlvoError(f"orbslam3 config 'vocab': unknown keys {sorted(unknown)}; expected {sorted(VOCAB_DEFAULTS)}")
-    fields = set(OrbSlamConfig.__dataclass_fields__)
-    if set(cfg) - fields:
-        raise PlvoError(
-            f"orbslam3 config: unknown keys {sorted(set(cfg) - fields)}; expected "
-            f"vocab_path, vocab or one of {sorted(fields)}"
-        )
     seq = _open(sequence)
     source = "given"
     if vocab_path is None:
@@ -189,7 +208,7 @@ def run_orbslam3_method(
 
 def orbslam3_runner(
     seq,
-    method: str = "orbslam3",
+    method: str | MethodSpec = "orbslam3",
     mode: str | None = None,
     mask: str = "none",
     config: dict | None = None,
@@ -206,15 +225,16 @@ def orbslam3_runner(
     """
     if mode == "lines":
         raise PlvoError(f"{method}: mode 'lines' does not exist (ORB-SLAM3 tracks points only)")
-    cfg = {**find_method(method).conf, **(config or {})}
+    spec = find_method(method)  # a MethodSpec is itself; a name is the registered entry
+    cfg = {**spec.conf, **(config or {})}
     out = cfg.pop("out", None)
     result = run_orbslam3_method(seq, out, mode="points", mask=mask, config=cfg, progress=progress)
-    result.method = method
+    result.method = spec.name
     return result
 
 
 def report_note(run: dict) -> str:
-    """The note a report carries for an ORB-SLAM3 run (the method's ``report_note``): its
+    """The note a report carries for an ORB-SLAM3 run (the peer's ``report_note``): its
     vocabulary is not the stock one, and what it is."""
     voc = (run["metrics"].get("config") or {}).get("vocab") or {}
     params = voc.get("params") or {}
@@ -226,5 +246,9 @@ def report_note(run: dict) -> str:
         f"{voc.get('source', 'source not recorded')}). ORB-SLAM3 is GPL-3.0 and ran in a subprocess."
     )
 
+
+EXTERNAL_RUNNERS.register(RUNNER, "ORB-SLAM3 stereo in a subprocess (optional extra 'pyorbslam3')")(
+    ExternalPeer(orbslam3_runner, check_conf, report_note, uses_orb_vocab=True)
+)
 
 # ----------------------------------------------------------------------------- CLI

@@ -45,11 +45,12 @@ import numpy as np
 from tqdm import tqdm
 
 from ..conventions import invert, rotation_angle_deg
-from ..errors import ConfigError
+from ..errors import ConfigError, _short
 from ..features import LINE_DESCRIPTORS, LINE_DETECTORS, POINT_FEATURES
 from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
-from ..registry import merge_config, prefixed
+from ..registry import Registry, merge_config, prefixed
+from ..settings import deep_merge
 from . import pose, stereo
 from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
@@ -131,6 +132,72 @@ def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
     method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError, ranges=CONF_RANGES)
     layered = {**DEFAULT_CONF, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
     return merge_config("run_vo config", layered, config, VOConfigError, ranges=CONF_RANGES)
+
+
+# component section -> (its registry, the MethodSpec field naming the component)
+COMPONENTS: dict[str, tuple[Registry, str]] = {
+    "point_feature": (POINT_FEATURES, "point_feature"),
+    "point_matcher": (POINT_MATCHERS, "point_matcher"),
+    "line_detector": (LINE_DETECTORS, "line_detector"),
+    "line_descriptor": (LINE_DESCRIPTORS, "line_descriptor"),
+    "line_matcher": (LINE_MATCHERS, "line_matcher"),
+    "right_line_detector": (LINE_DETECTORS, "line_detector"),  # the right image's copy of the detector
+}
+
+
+def component_conf(spec: MethodSpec, config: dict | None, section: str) -> dict:
+    """A component's settings: the method's conf < the run config, merged key by key (a
+    nested override keeps its sibling keys); the component checks them strictly when it is
+    built. ``right_line_detector`` starts from the line detector's settings (the right
+    image's lines only give disparities: it may, e.g., use a coarser LSD scale)."""
+    layers = [(f"method '{spec.name}' conf", spec.conf), ("run_vo config", config or {})]
+    keys = ("line_detector", "right_line_detector") if section == "right_line_detector" else (section,)
+    out: dict = {}
+    for key in keys:
+        for where, conf in layers:
+            table = conf.get(key)
+            if table is None:
+                continue
+            if not isinstance(table, dict):
+                raise VOConfigError(f"{where}: key '{key}': expected a table, got {_short(repr(table))}")
+            out = deep_merge(out, table)
+    return out
+
+
+def build_component(spec: MethodSpec, config: dict | None, section: str) -> Any:
+    """The component of ``section`` built from :func:`component_conf` by its registry."""
+    registry, field = COMPONENTS[section]
+    return registry.create(getattr(spec, field), **component_conf(spec, config, section))
+
+
+def check_method(spec: MethodSpec, config: dict | None = None) -> None:
+    """Everything :class:`StereoVO` checks of a method's settings, without running it: the
+    VO sections, that each component section belongs to a component the method has, and
+    each component whose settings are given passes its own strict check (it is built: the
+    classical ones in microseconds and without torch; a learned one loads its network)."""
+    vo_sections(spec, config)
+    given = set(spec.conf) | set(config or {})
+    for section in COMPONENT_SECTIONS:
+        if section in given and getattr(spec, COMPONENTS[section][1]) is None:
+            raise VOConfigError(
+                f"method '{spec.name}' conf: key '{section}': the method has no {COMPONENTS[section][1]} "
+                f"({', '.join(c for c in COMPONENT_SECTIONS if getattr(spec, COMPONENTS[c][1]) is not None)} it has)"
+            )
+    get_method(spec)  # its modules register its components
+    for section, (registry, field) in COMPONENTS.items():
+        name = getattr(spec, field)
+        if name is None:
+            continue
+        if name not in registry:
+            raise VOConfigError(
+                f"method '{spec.name}': key '{field}': unknown {registry.kind} '{name}'; "
+                f"expected one of {', '.join(registry.names())}"
+            )
+        if section in given:
+            try:
+                build_component(spec, config, section)  # the component's own strict check
+            except ConfigError as e:
+                raise VOConfigError(f"method '{spec.name}' conf: {section}: {e}") from None
 
 
 def static_mask(dynamic: np.ndarray, dilate_px: int) -> np.ndarray:
@@ -237,29 +304,17 @@ class StereoVO:
         self.rig, self.K = rig, rig.intrinsics
         cfg = copy.deepcopy(config or {})
         sections = vo_sections(self.spec, cfg)
-        comp = lambda k: {**self.spec.conf.get(k, {}), **cfg.get(k, {})}  # noqa: E731
         self.use_points = self.mode in ("points", "both")
         self.use_lines = self.mode in ("lines", "both")
-        self.pf = POINT_FEATURES.create(self.spec.point_feature, **comp("point_feature")) if self.use_points else None
-        self.pm = POINT_MATCHERS.create(self.spec.point_matcher, **comp("point_matcher")) if self.use_points else None
-        self.ld = LINE_DETECTORS.create(self.spec.line_detector, **comp("line_detector")) if self.use_lines else None
-        self.lde = (
-            LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
-        )
-        self.lm = LINE_MATCHERS.create(self.spec.line_matcher, **comp("line_matcher")) if self.use_lines else None
+
+        def comp(section: str, used: bool) -> Any:
+            return build_component(self.spec, cfg, section) if used else None
+
+        self.pf, self.pm = comp("point_feature", self.use_points), comp("point_matcher", self.use_points)
+        self.ld, self.lde = comp("line_detector", self.use_lines), comp("line_descriptor", self.use_lines)
+        self.lm = comp("line_matcher", self.use_lines)
         # OpenCV detector objects are not thread-safe: the right image gets its own pair
-        # the right image's lines only give disparities: "right_line_detector" may override
-        # the detector's config for them (e.g. a coarser LSD scale)
-        self.ld_r = (
-            LINE_DETECTORS.create(
-                self.spec.line_detector, **{**comp("line_detector"), **cfg.get("right_line_detector", {})}
-            )
-            if self.use_lines
-            else None
-        )
-        self.lde_r = (
-            LINE_DESCRIPTORS.create(self.spec.line_descriptor, **comp("line_descriptor")) if self.use_lines else None
-        )
+        self.ld_r, self.lde_r = comp("right_line_detector", self.use_lines), comp("line_descriptor", self.use_lines)
         # a method may carry its own stereo / pose / tracking settings; the run config wins
         self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
         self.stereo = make_stereo(rig, self.stereo_conf)
