@@ -547,17 +547,20 @@ def test_stereo_lines_in_metrics_frames_csv_and_records(tmp_path, monkeypatch):
 
 
 def test_external_peer_dispatch(tmp_path, monkeypatch):
-    from plvo_bench.vo import orbslam3_runner as orbslam
+    import dataclasses
+
+    from plvo_bench.vo.peers import EXTERNAL_RUNNERS
 
     seq = FakeSequence(3)
     monkeypatch.setattr(hr, "open_sequence", lambda p: seq)
     calls = []
 
     def fake(s, method, mode, mask, config=None, progress=True):
-        calls.append((method, mode, mask))
-        return fake_runner(0.0)(s, method, "points", mask, config, progress)
+        calls.append((method.name, mode, mask))  # the peer gets the method entry, its conf included
+        return fake_runner(0.0)(s, method.name, "points", mask, config, progress)
 
-    monkeypatch.setattr(orbslam, "orbslam3_runner", fake)
+    peer = EXTERNAL_RUNNERS.get("orbslam3")
+    monkeypatch.setitem(EXTERNAL_RUNNERS._factories, "orbslam3", dataclasses.replace(peer, run=fake))
     assert hr.external_runner("orb+lsd-lbd") is None
     (tmp_path / "seq_clear").mkdir()
     rd = hr.run_method("orbslam3", tmp_path / "seq_clear", out=tmp_path / "run", progress=False)

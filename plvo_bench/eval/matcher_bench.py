@@ -53,7 +53,7 @@ from ..provenance import package_versions
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MethodError, MethodSpec, get_method
 from ..vo.pipeline import DEFAULT_CONF as VO_CONF
-from ..vo.pipeline import set_torch_threads, static_mask
+from ..vo.pipeline import component_conf, set_torch_threads, static_mask
 from . import line_errors as le
 from . import matching as mt
 from .leaderboard import LeaderboardError, MatcherScores, pair_indices, pair_point_gt
@@ -154,7 +154,7 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
 
 
 def _conf(spec: MethodSpec, section: str) -> dict:
-    return dict(spec.conf.get(section, {}))  # as StereoVO.__init__ does
+    return component_conf(spec, None, section)  # as StereoVO.__init__ builds its components
 
 
 def _point_row(spec: MethodSpec, comps: _Components) -> tuple[tuple, Any, dict[str, Any]]:
