@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--regression",
         default="orb+lsd-lbd:point_feature.max_keypoints=500",
-        help="the seeded regression, a nightly --set override (default: halve ORB's keypoints)",
+        help="the seeded regression, a nightly --set line: canonical methods.NAME.conf.KEY=VALUE or the shorthand "
+        "NAME:KEY=VALUE, checked before any work (default: halve ORB's keypoints)",
     )
     ap.add_argument("--expect-method", default="orb+lsd-lbd", help="the method the regression must be flagged on")
     ap.add_argument("--work", default="out/gate_check", help="records, state and (default) baselines")
