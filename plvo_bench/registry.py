@@ -50,7 +50,7 @@ def _check_type(component: str, key: str, default: Any, value: Any, error: type[
     want, got = _kind(default), _kind(value)
     if want == got or (want == "float" and got == "int"):  # 1 for 1.0 is no mistake
         return
-    raise error(f"{component}: config key '{_short(key)}': expected {want}, got {_short(repr(value))}")
+    raise error(f"{component}: config key '{_short(key)}': expected {want}, got {_shown(value)}")
 
 
 Range = tuple[float, float]  # inclusive (low, high) of a numeric config value, both ends
@@ -71,13 +71,23 @@ def check_range(
     declares ``bounds``, inside them: NaN, inf or 1e300 would otherwise reach OpenCV or
     torch and fail far from the config (or run silently wrong)."""
     for x in _numbers(value):
-        if not math.isfinite(x):
+        # an int is finite (math.isfinite would overflow on a 400-digit one); compare it exactly
+        if _kind(x) == "float" and not math.isfinite(x):
             raise error(f"{component}: config key '{_short(key)}': expected a finite number, got {_short(repr(x))}")
         if bounds is not None and not bounds[0] <= x <= bounds[1]:
             raise error(
                 f"{component}: config key '{_short(key)}': expected a number in "
-                f"[{bounds[0]:g}, {bounds[1]:g}], got {_short(repr(x))}"
+                f"[{bounds[0]:g}, {bounds[1]:g}], got {_shown(x)}"
             )
+
+
+def _shown(x: Any) -> str:
+    """A number for a message: an integer too long to print says how long it is."""
+    n = abs(int(x)) if _kind(x) == "int" else 0
+    if n.bit_length() > 1000:  # ~300 digits; repr fails past 4300
+        digits = int(n.bit_length() * math.log10(2)) + 1
+        return f"an integer of {digits - (10 ** (digits - 1) > n)} digits"
+    return _short(repr(x))
 
 
 def merge_config(

@@ -22,8 +22,9 @@ refused: it would have to guess which methods it means.
 
 VALUE is a TOML value: strings need quotes (``'"points"'`` in a shell), bare words are an
 error. Limits (the same as a file's, plus a line length): at most :data:`MAX_SET_CHARS`
-characters, integers in TOML's 64-bit range, arrays / inline tables nested at most
-:data:`MAX_DEPTH` deep. Every failure is one line naming the ``--set``.
+characters, integers within Python's 4300-digit conversion limit, arrays / inline tables
+nested at most :data:`MAX_DEPTH` deep; then the value meets the range its key declares, as in a
+file. Every failure is one line naming the ``--set``.
 
 Layers (shipped files < ``--config`` < ``--set``) merge with :func:`deep_merge` (a nested
 key replaces only itself, its siblings stay); the component that consumes the merged table
@@ -43,7 +44,6 @@ from .errors import ConfigError, _short
 
 MAX_SET_CHARS = 4096  # a --set line; paths (PATH_MAX 4096) fit, a 100,000-digit number does not
 MAX_DEPTH = 32  # arrays / inline tables inside one value; configs nest 3 deep
-INT_RANGE = (-(2**63), 2**63 - 1)  # TOML integers are 64-bit; Python's would grow without bound
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")  # method / component names
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
@@ -58,8 +58,8 @@ class SettingsError(ConfigError):
 def loads_toml(text: str) -> dict:
     """``tomllib.loads`` with every way hostile text fails as a :class:`SettingsError`
     whose message says what was expected (callers prefix the file or the ``--set``):
-    bad syntax, nesting past Python's recursion limit, an integer beyond Python's
-    4300-digit conversion limit or TOML's 64-bit range."""
+    bad syntax, nesting past Python's recursion limit or :data:`MAX_DEPTH`, an integer
+    beyond Python's 4300-digit conversion limit."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -77,10 +77,6 @@ def loads_toml(text: str) -> dict:
 def _check_values(v: Any, depth: int) -> None:
     if depth > MAX_DEPTH:
         raise SettingsError(f"TOML nested at most {MAX_DEPTH} levels deep")
-    if isinstance(v, bool):
-        return
-    if isinstance(v, int) and not INT_RANGE[0] <= v <= INT_RANGE[1]:
-        raise SettingsError(f"integers in TOML's 64-bit range, got one of {len(str(abs(v)))} digits")
     items = v.values() if isinstance(v, dict) else v if isinstance(v, list) else ()
     for x in items:
         _check_values(x, depth + 1)

@@ -186,7 +186,7 @@ def test_unwritable_out_fails_in_one_line_before_work(tmp_path, capsys, make):
 
 
 def test_os_error_inside_a_command_is_one_line(monkeypatch, capsys):
-    def boom():
+    def boom(*_):
         raise PermissionError(13, "Permission denied", "/root/out/x.json")
 
     from plvo_bench.harness import run as run_cli

@@ -251,7 +251,7 @@ HOSTILE = {
     "100,000-digit integer": "1" + "0" * 100_000,
     "5,000-deep brackets": "[" * 5000 + "]" * 5000,
     "1,500-deep brackets (within the line limit: Python's recursion limit)": "[" * 1500 + "]" * 1500,
-    "4,000-digit integer (past TOML's 64 bits)": "9" * 4000,
+    "4,000-digit integer (past the key's range; math.isfinite overflowed on it)": "9" * 4000,
     "40-deep brackets": "[" * 40 + "]" * 40,
 }
 
@@ -268,18 +268,21 @@ def test_hostile_values_are_one_line(tmp_path, capsys, value):
     [
         ("a = 1" + "0" * 100_000, "valid TOML values"),  # Python's 4300-digit limit: ValueError
         ("a = " + "[" * 5000 + "]" * 5000, "nested less deeply"),  # RecursionError
-        ("a = " + "9" * 30, "64-bit range"),
         ("a = " + "[" * 40 + "]" * 40, "at most 32 levels"),
+        ("a = " + "9" * 400, "expected a number in [1, 100000], got an integer of 400 digits"),
     ],
 )
 def test_the_same_values_in_a_file_are_one_line_too(tmp_path, capsys, text, match):
-    with pytest.raises(SettingsError, match=match):
-        loads_toml(text)
+    if "digits" not in match:  # the parser's own limits (a 400-digit integer parses: its key's range refuses it)
+        with pytest.raises(SettingsError, match=match):
+            loads_toml(text)
     f = tmp_path / "m.toml"
     f.write_text(text.replace("a = ", "[methods.orb.conf.point_feature]\nmax_keypoints = "))
     assert main(["methods", "--config", str(f)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0] and len(err[0]) < 600, err
+    short = main(["methods", "--set", f"orb+lsd-lbd:point_feature.max_keypoints={text[4:]}"])
+    assert short == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1  # and as a --set
 
 
 # ----------------------------------------------------------------------------- one merge rule

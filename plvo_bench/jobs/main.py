@@ -103,7 +103,7 @@ def run_suite(
     for cond in conditions:
         seq_dir = sequence_root / cond
         for method, modes, mask in suite:
-            spec = cfg.spec(method)
+            spec = _spec_or_name(cfg, method)
             for mode in modes:
                 rd = _run_dir(sequence_root, cond, method, mode, mask)
                 if not force and _finished(rd, seq_dir, spec, mode, mask):
@@ -119,6 +119,15 @@ def run_suite(
                     continue
                 runs.append(rd)
     return runs, failed
+
+
+def _spec_or_name(cfg: MethodsConfig, method: str) -> MethodSpec | str:
+    """The method as ``cfg`` defines it; a name it does not know stays a name (its run then
+    fails with the list of known methods and is recorded, as any failed run)."""
+    try:
+        return cfg.spec(method)
+    except MethodError:
+        return method
 
 
 def _leaderboard_stage(

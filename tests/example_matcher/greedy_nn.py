@@ -32,9 +32,11 @@ def distances(d0: np.ndarray, d1: np.ndarray, kind: str) -> np.ndarray:
 @POINT_MATCHERS.register("greedy-nn", "one-way nearest neighbour, one-to-one by distance (example)")
 class GreedyNN:
     default_conf: ClassVar[dict[str, Any]] = {"max_distance": 64.0}  # bits for ORB's 256-bit descriptors
+    # both ends of every number (a float descriptor's L2 distance may exceed 256)
+    conf_ranges: ClassVar[dict[str, tuple[float, float]]] = {"max_distance": (0.0, 100_000.0)}
 
     def __init__(self, **conf: Any):
-        self.conf = merge_config("greedy-nn", self.default_conf, conf)
+        self.conf = merge_config("greedy-nn", self.default_conf, conf, ranges=self.conf_ranges)
 
     def __call__(self, kp0: Keypoints, kp1: Keypoints, allowed: np.ndarray | None = None, **context: Any) -> Matches:
         if len(kp0) == 0 or len(kp1) == 0:
