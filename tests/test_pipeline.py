@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from plvo_bench.cli import main as cli_main
 from plvo_bench.conventions import project_world, transform
@@ -149,13 +150,15 @@ def test_cli_reports_bad_scenario_clearly(tmp_path, capsys):
 def test_preview_png(tiny_root, tmp_path):
     import cv2
 
-    from plvo_bench.viz.preview import make_preview
+    from plvo_bench.viz.preview import MIN_TILE_WIDTH, make_preview
 
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
-    assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
+    k = -(-MIN_TILE_WIDTH // 96)  # tiles upscaled by a whole factor to be readable
+    assert img.shape[0] == 72 * k * 5 and img.shape[1] == 96 * k * 2  # 4 conditions + depth row
 
 
+@pytest.mark.slow
 def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):
     """README's main command on the tiny scenario: render (resumed), preview, runs, report."""
     from plvo_bench.jobs.main import main_job

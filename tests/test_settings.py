@@ -129,7 +129,7 @@ def test_all_gets_the_key(tmp_path, monkeypatch, form):
         return [tmp_path / "run"], []
 
     monkeypatch.setattr(mj, "render_scenario", lambda *a, **k: None)
-    monkeypatch.setattr(mj, "make_preview", lambda root, out: out)
+    monkeypatch.setattr(mj, "make_preview", lambda root, out, **k: out)
     monkeypatch.setattr(mj, "run_suite", fake_run_suite)
     monkeypatch.setattr(mj, "make_report", lambda runs, out, methods: out / "report.md")
     monkeypatch.setattr(mj, "_leaderboard_stage", lambda *a: [])

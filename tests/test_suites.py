@@ -289,6 +289,7 @@ def test_vocab_training_worlds_are_planned_listed_and_given_to_orbslam3_only(tmp
     assert vocab_plan(load_suite(_vocab_suite(tmp_path / "x", "sequence")), tmp_path / "c") == []
 
 
+@pytest.mark.slow
 def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
     from plvo_bench.suites.cache import vocab_plan
     from plvo_bench.suites.engines import EngineConfig
@@ -312,6 +313,7 @@ def test_suite_vocabulary_trains_once_on_the_rendered_training_worlds(tmp_path):
     assert voc.stat().st_mtime_ns == mtime  # same images and settings: read from the cache, not retrained
 
 
+@pytest.mark.slow
 def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, monkeypatch):
     """A nightly without ORB-SLAM3 must not render (or wait for) the vocabulary's training
     worlds: with them missing it used to start a second renderer on the same cache."""
@@ -333,3 +335,22 @@ def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, m
     assert calls == []
     nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=True)
     assert len(calls) == 1  # the training world is missing: rendered first
+
+
+def test_a_suite_with_too_many_drives_is_refused_before_any_work(tmp_path, monkeypatch):
+    """Issue 24: 115k seeds kept `suite list` busy for minutes; the cap is checked first."""
+    from plvo_bench.suites import spec
+    from plvo_bench.suites.spec import MAX_SUITE_DRIVES
+
+    def no_scenario_loads(path):
+        raise AssertionError("a scenario was loaded before the drive count was checked")
+
+    monkeypatch.setattr(spec, "load_scenario", no_scenario_loads)
+
+    seeds = ", ".join(str(i) for i in range(100_000))
+    f = tmp_path / "huge.toml"
+    f.write_text(
+        f'[suite]\nname = "huge"\n[[sequences]]\nscenario = "{ROOT / "scenarios" / "tiny.toml"}"\nseeds = [{seeds}]\n'
+    )
+    with pytest.raises(ScenarioError, match=f"at most {MAX_SUITE_DRIVES} drives"):
+        load_suite(f)

@@ -8,6 +8,7 @@ instances) at once and every frame on demand; each problem raises
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -22,8 +23,10 @@ from ..fingerprint import fingerprint
 from ..gt.lines2d import Lines2D
 from ..world.types import LineSet
 from . import formats
-from .layout import CAMERAS, MANIFEST, SequenceLayout, is_tmp
+from .layout import CAMERAS, MANIFEST, SequenceLayout, is_tmp, is_unfinished
 from .writer import sha256_file
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -286,16 +289,19 @@ def _inside(rel: str) -> bool:
 # (hidden, ".tmp"): the writer never lists it in a manifest and deletes it when the
 # sequence is rendered again, which is right, since that invalidates it anyway.
 VERIFY_CACHE = ".verified.tmp.json"
-VERIFY_SCHEMA = 1
+VERIFY_SCHEMA = 2  # 2: ctime in the stat key
 
 
 def _stat_key(seq: Sequence) -> str:
-    """Fingerprint of (size, mtime, inode) of every file: any edit, swap or addition changes it."""
+    """Fingerprint of (size, mtime, ctime, inode) of every file: any edit, swap or addition
+    changes it. ctime matters: an in-place edit can keep size, mtime (``touch -r``) and inode,
+    but the kernel sets ctime on every write and every utime and no user call sets it back
+    (only resetting the system clock could; a chmod also moves it and merely costs a rehash)."""
     stats = {}
     for p in sorted(seq.path.rglob("*")):
         if p.is_file() and not is_tmp(p):
             st = p.stat()
-            stats[p.relative_to(seq.path).as_posix()] = [st.st_size, st.st_mtime_ns, st.st_ino]
+            stats[p.relative_to(seq.path).as_posix()] = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
     return fingerprint({"schema": VERIFY_SCHEMA, "files": stats})
 
 
@@ -345,15 +351,17 @@ def find_sequences(roots: Iterable[str | Path]) -> list[Path]:
     for r in map(Path, roots):
         if not r.is_dir():
             raise DatasetError(r, "folder not found (expected a rendered sequence or a dataset root)")
-        found = (
-            [r]
-            if (r / "calib.json").is_file()
-            else sorted(
+        if (r / "calib.json").is_file():
+            found = [r]
+        else:
+            below = sorted(
                 c.parent
                 for c in r.rglob("calib.json")
                 if not any(part.startswith(".") for part in c.relative_to(r).parts)
             )
-        )
+            found = [d for d in below if not is_unfinished(d)]
+            for d in sorted(set(below) - set(found)):  # an interrupted render is not a sequence yet
+                log.warning("%s: left out, its render did not finish (rerun the render to complete it)", d)
         if not found:
             raise DatasetError(
                 r,

@@ -33,6 +33,7 @@ from ..errors import PlvoError
 from ..scenario import CONDITION_KINDS
 from ..vo.methods import MODES, MethodError, MethodsConfig, find_method
 from ..vo.peers import peer_of
+from .markdown import md_cell
 
 DASH = "-"
 
@@ -121,8 +122,8 @@ def _pct(v: Any) -> str:
 
 
 def _md(header: list[str], rows: list[list[str]]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
+    out = ["| " + " | ".join(map(md_cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(map(md_cell, r)) + " |" for r in rows]
     return "\n".join(out)
 
 
