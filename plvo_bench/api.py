@@ -34,7 +34,7 @@ from .suites.nightly import NightlyResult, accept_baseline, compare_record
 from .suites.nightly import nightly as _nightly
 from .suites.units import render_suite, run_suite
 from .viz.preview import make_preview
-from .vo.methods import MethodsConfig, builtin_config, load_config
+from .vo.methods import SECTIONS, MethodsConfig, builtin_config, load_config
 from .vo.validate import check_config
 
 __all__ = [
@@ -130,7 +130,7 @@ def methods_config(config_file: str | Path | None = None, sets: Iterable[str] = 
 def methods(config: MethodsConfig | None = None) -> dict[str, str]:
     """Name -> description of every VO method ``run`` accepts (``plvo-bench methods``)."""
     cfg = config or builtin_config()
-    check_config(cfg, None)
+    check_config(cfg, None, SECTIONS)
     return cfg.names()
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..eval import trajectory as tr
 from ..harness.config_args import add_config_args, config_from_args
 from ..runs.runner import eval_run, run_method
-from ..vo.methods import MODES, MethodsConfig
+from ..vo.methods import MODES, SECTIONS, MethodsConfig
 from ..vo.pipeline import MASKS
 from ..vo.validate import check_config
 
@@ -57,7 +57,7 @@ def _cmd_run(a: argparse.Namespace) -> None:
 
 def _cmd_methods(a: argparse.Namespace) -> None:
     cfg = config_from_args(a)
-    check_config(cfg, None)  # every method the layers define or change
+    check_config(cfg, None, SECTIONS)  # every --set and every method the layers define or change
     print(_methods_text(cfg))
 
 
