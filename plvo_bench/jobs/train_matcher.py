@@ -27,7 +27,9 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_json
+from ..dataset.identity import sequence_identity
 from ..errors import ConfigError, PlvoError
+from ..paths import project_path
 from ..provenance import write_result
 from ..registry import merge_config
 from ..suites.cache import plan, suite_sequences
@@ -312,7 +314,16 @@ def check_disjoint(train_sources, val_sources) -> None:
 
 
 def _describe(sources) -> list[dict[str, Any]]:
-    return [{"name": s.name, "condition": s.condition, "seed": s.seed, "origin": s.origin} for s in sources]
+    return [  # what each source is, never where it lay (the record is installed beside the weights)
+        {
+            "name": s.name,
+            "condition": s.condition,
+            "seed": s.seed,
+            "origin": s.origin,
+            "identity": sequence_identity(s.path),
+        }
+        for s in sources
+    ]
 
 
 def run_training(
@@ -422,7 +433,7 @@ def run_training(
         {
             "data_config": dcfg,
             "homography_config": hcfg if "homography" in train_sets else None,
-            "config_source": config["source"],
+            "config_source": project_path(config["source"]),  # checkout-relative: read on other machines
             "train_sequences": train_seqs,
             "val_sequences": val_seqs,
             "data_sources": {"train": _describe(train_src), "val": _describe(val_src)},

@@ -31,10 +31,10 @@ from ..dataset.cache import (
 )
 from ..dataset.writer import SequenceWriter
 from ..errors import PlvoError
-from ..eval.record import median_of_repeats
+from ..eval.record import DRIFT_HEADLINE, drift_metrics, median_of_repeats
 from ..jobs.main import _finished, available_suite
 from ..jobs.render import prepare, render_scenario
-from ..paths import ensure_under
+from ..paths import ensure_under, project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..runs.runner import read_json, run_dir_name, run_method
@@ -297,6 +297,8 @@ def _headline(m: dict) -> dict:
         "path_length_m": t.get("path_length_m"),
         "rpe_trans_pct": longest[-1]["trans_pct"] if longest else None,
         "rpe_rot_deg_per_100m": longest[-1]["rot_deg_per_100m"] if longest else None,
+        # KITTI-style segments and GT-restarted windows (None: a run evaluated before them)
+        **{k: drift_metrics(t).get(k) for k in DRIFT_HEADLINE},
         # the VO's own temporal matches against the GT (None: the method exposes none, e.g. ORB-SLAM3)
         **{f"{k}_{r}": (match.get(f"{k}s") or {}).get(r) for k in ("point", "line") for r in ("precision", "recall")},
     }
@@ -464,7 +466,7 @@ def bench_engine(
     }
     result = {
         "benchmark": "engine",
-        "suite": str(suite_path),
+        "suite": project_path(suite_path),
         "frames": frames,
         "engines": table,
         "identical_bytes": all(e["identical_to_serial"] for e in table.values()),
@@ -479,7 +481,7 @@ def bench_engine(
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     out = Path(out_json) if out_json else RESULTS / "bench_engine.json"
-    write_result(out, {**result, "json": str(out)})
+    write_result(out, result)  # not its own path: the file is where it is
     return {**result, "json": str(out)}
 
 

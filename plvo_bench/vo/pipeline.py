@@ -55,6 +55,7 @@ from . import pose, stereo
 from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
+from .seeded import apply_seeded, seeded_effect
 from .stereo import SparseStereo, StereoLines, StereoPoints, make_stereo
 from .types import FrameRecord, VOResult
 
@@ -105,6 +106,8 @@ DEFAULT_CONF = {
         "worker_stereo": "points",
     },
     **dict.fromkeys(COMPONENT_SECTIONS),
+    # a seeded regression for the gate's calibration trials (vo/seeded.py); None: the unchanged pipeline
+    "seeded": None,
 }
 TRACKING_RANGES: dict[str, tuple[float, float]] = {
     "min_point_inliers": (0, 100_000),
@@ -149,7 +152,8 @@ def component_conf(spec: MethodSpec, config: dict | None, section: str) -> dict:
     """A component's settings: the method's conf < the run config, merged key by key (a
     nested override keeps its sibling keys); the component checks them strictly when it is
     built. ``right_line_detector`` starts from the line detector's settings (the right
-    image's lines only give disparities: it may, e.g., use a coarser LSD scale)."""
+    image's lines only give disparities: it may, e.g., use a coarser LSD scale). The same
+    rule gives the ``seeded`` section (vo/seeded.py)."""
     layers = [(f"method '{spec.name}' conf", spec.conf), ("run_vo config", config or {})]
     keys = ("line_detector", "right_line_detector") if section == "right_line_detector" else (section,)
     out: dict = {}
@@ -183,6 +187,8 @@ def check_method(spec: MethodSpec, config: dict | None = None) -> None:
                 f"method '{spec.name}' conf: key '{section}': the method has no {COMPONENTS[section][1]} "
                 f"({', '.join(c for c in COMPONENT_SECTIONS if getattr(spec, COMPONENTS[c][1]) is not None)} it has)"
             )
+    if "seeded" in given:
+        seeded_effect(component_conf(spec, config, "seeded"))
     get_method(spec)  # its modules register its components
     for section, (registry, field) in COMPONENTS.items():
         name = getattr(spec, field)
@@ -318,6 +324,8 @@ class StereoVO:
         # a method may carry its own stereo / pose / tracking settings; the run config wins
         self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
         self.stereo = make_stereo(rig, self.stereo_conf)
+        self._estimate_pose = estimate_pose  # the solver _track calls (a seeded effect may wrap it)
+        seeded = component_conf(self.spec, cfg, "seeded") if "seeded" in {*cfg, *self.spec.conf} else None
         self.config = {
             "method": self.spec.to_dict(),
             "mode": self.mode,
@@ -337,6 +345,8 @@ class StereoVO:
                 if c is not None
             },
         }
+        if seeded is not None:  # after the components exist, before any frame: the effect wraps them
+            self.config["seeded"] = apply_seeded(self, seeded)
         self.prev: _Frame | None = None  # last tracked frame (reference)
         self.key: _Frame | None = None  # last strongly tracked frame
         self.poses: list[np.ndarray] = []
@@ -552,7 +562,7 @@ class StereoVO:
             ls = m.scores
             L3, l2 = ref.L.P[lm[:, 0]], segment_lines(cur.lines.segments[lm[:, 1]].astype(np.float64))
         t1 = time.perf_counter()
-        res = estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
+        res = self._estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
         t2 = time.perf_counter()
         tm["match"] = tm.get("match", 0.0) + t1 - t0
         tm["pose"] = tm.get("pose", 0.0) + t2 - t1
