@@ -359,3 +359,14 @@ def test_external_runner_is_a_registered_name(tmp_path, capsys):
     f.write_text('[methods.p]\nrunner = "orbslam4"\n')
     assert main(["run", "p", str(tmp_path), "--config", str(f)]) == 2
     assert "key 'runner': unknown external runner 'orbslam4'" in capsys.readouterr().err
+
+
+def test_a_seeded_effect_set_on_the_command_line_is_checked_before_any_work(tmp_path, capsys):
+    """vo/seeded.py's section is one more table of a method's conf: the same grammar, checked
+    up front (a bias out of range would otherwise fail in every worker of a gate trial)."""
+    effect = 'orb+lsd-lbd:seeded.effect="seeded-stereo-bias"'
+    assert main(["run", METHOD, str(tmp_path / "none"), "--set", effect, "--set", "orb+lsd-lbd:seeded.bias_px=9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'bias_px': expected a number in [-5, 5], got 9" in err[0], err
+    spec = load_config(None, [effect, "orb+lsd-lbd:seeded.bias_px=0.5"]).spec(METHOD)
+    assert spec.conf["seeded"] == {"effect": "seeded-stereo-bias", "bias_px": 0.5}

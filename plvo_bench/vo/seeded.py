@@ -194,12 +194,7 @@ def seeded_effect(conf: dict) -> _Effect:
             f"run_vo config: key 'seeded': expected a table with 'effect' = one of "
             f"{', '.join(SEEDED_EFFECTS.names())}, got {_short(repr(conf))}"
         )
-    if conf["effect"] not in SEEDED_EFFECTS:
-        raise SeededError(
-            f"run_vo config: key 'seeded.effect': expected one of {', '.join(SEEDED_EFFECTS.names())}, "
-            f"got {_short(repr(conf['effect']))}"
-        )
-    return SEEDED_EFFECTS.create(conf["effect"], **conf)
+    return SEEDED_EFFECTS.create(conf["effect"], **conf)  # an unknown name: one line listing the known ones
 
 
 def apply_seeded(vo: Any, conf: dict) -> dict:
