@@ -370,3 +370,16 @@ def test_a_seeded_effect_set_on_the_command_line_is_checked_before_any_work(tmp_
     assert len(err) == 1 and "'bias_px': expected a number in [-5, 5], got 9" in err[0], err
     spec = load_config(None, [effect, "orb+lsd-lbd:seeded.bias_px=0.5"]).spec(METHOD)
     assert spec.conf["seeded"] == {"effect": "seeded-stereo-bias", "bias_px": 0.5}
+
+
+def test_a_plug_in_method_is_changed_by_set_not_replaced(monkeypatch):
+    """A method registered in Python (a plug-in) that no shipped file defines: --set changes
+    its conf and keeps its components."""
+    import dataclasses
+
+    from plvo_bench.vo import methods as vm
+
+    plug = dataclasses.replace(find_method("orb"), name="plug-orb", description="a plug-in")
+    monkeypatch.setitem(vm._METHODS, "plug-orb", plug)
+    spec = load_config(None, ["plug-orb:point_feature.max_keypoints=300"]).spec("plug-orb")
+    assert spec == dataclasses.replace(plug, conf={"point_feature": {"max_keypoints": 300}})

@@ -355,7 +355,32 @@ def load_config(path: str | Path | None = None, sets: Iterable[str] = ()) -> Met
     _check_new_methods(parsed, [*_shipped_layers(), *user])
     user += [(f"--set {_short(p.given)}", p.data) for p in parsed]
     sources = ((f"--config {path}",) if path is not None else ()) + tuple(f"--set {s}" for s in sets)
-    return _build([*_shipped_layers(), *user], sources, parsed)
+    return _build([*_shipped_layers(), *_plugin_layers(user), *user], sources, parsed)
+
+
+def _plugin_layers(user: list[Layer]) -> list[Layer]:
+    """The registered methods no shipped file defines (plug-ins) that the user layers change:
+    their tables first, so ``--set plug:tracking.threads=1`` changes the plug-in's method
+    instead of starting a new, empty one."""
+    shipped = {n for _, data in _shipped_layers() for n in data.get("methods", {})}
+    named = {n for _, data in user if isinstance(data.get("methods"), dict) for n in data["methods"]}
+    plugins = {n: _table_of(_METHODS[n]) for n in sorted(named - shipped) if n in list_methods()}
+    return [("plug-in methods", {"methods": plugins})] if plugins else []
+
+
+def _table_of(spec: MethodSpec) -> dict:
+    """A registered method as a table of :data:`METHOD_FIELDS` (the inverse of method_from_table)."""
+    return {
+        "description": spec.description,
+        **{c: getattr(spec, c) or "" for c in COMPONENTS},
+        "mode": spec.mode,
+        "conf": spec.conf,
+        "modules": list(spec.modules),
+        "runner": spec.runner or "",
+        "requires": list(spec.requires),
+        "masks": list(spec.masks),
+        "stochastic": spec.stochastic,
+    }
 
 
 def _check_new_methods(sets: tuple[SetLine, ...], layers: list[Layer]) -> None:
