@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..conventions import make_pose
-from ..errors import ConfigError
+from ..errors import ConfigError, _short
 from ..features.types import Keypoints
 from ..registry import Registry, merge_config
 from .methods import MethodSpec, get_method, register_method
@@ -186,14 +186,20 @@ class PoseNoise(_Effect):
 # ----------------------------------------------------------------------------- the hook
 
 
-def apply_seeded(vo: Any, conf: dict) -> dict:
-    """Apply the effect ``conf`` names to a built StereoVO; returns its checked config."""
+def seeded_effect(conf: dict) -> _Effect:
+    """The effect a ``seeded`` section names, its keys checked (nothing applied yet): what
+    :func:`apply_seeded` builds, and what a ``--set`` of it is checked with before any work."""
     if not isinstance(conf, dict) or not isinstance(conf.get("effect"), str):
         raise SeededError(
             f"run_vo config: key 'seeded': expected a table with 'effect' = one of "
-            f"{', '.join(SEEDED_EFFECTS.names())}, got {conf!r}"
+            f"{', '.join(SEEDED_EFFECTS.names())}, got {_short(repr(conf))}"
         )
-    effect = SEEDED_EFFECTS.create(conf["effect"], **conf)
+    return SEEDED_EFFECTS.create(conf["effect"], **conf)  # an unknown name: one line listing the known ones
+
+
+def apply_seeded(vo: Any, conf: dict) -> dict:
+    """Apply the effect ``conf`` names to a built StereoVO; returns its checked config."""
+    effect = seeded_effect(conf)
     effect.apply(vo)
     return effect.conf
 
