@@ -31,7 +31,19 @@ SRC = ROOT / PKG
 LAYERS: tuple[tuple[str, ...], ...] = (
     # leaves, usable from anywhere: conventions, errors, file I/O helpers, the strict config
     # helpers (registry), the scenario loader, provenance; plvo_bench itself holds __version__
-    (PKG, "conventions", "errors", "atomic", "paths", "fingerprint", "provenance", "registry", "scenario", "seeding"),
+    (
+        PKG,
+        "conventions",
+        "errors",
+        "atomic",
+        "paths",
+        "fingerprint",
+        "provenance",
+        "registry",
+        "scenario",
+        "seeding",
+        "settings",
+    ),
     ("world",),
     ("render",),
     # exact GT from the world's 3D lines and rendered depth; the dataset stores it (Lines2D)

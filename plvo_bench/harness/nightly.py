@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..eval.record import (
     DEFAULT_BASELINES,
@@ -38,6 +39,12 @@ def _cmd_nightly(args: argparse.Namespace) -> int:
         variant=args.variant,
     )
     print(_summary(res))
+    if res.history_error:  # the record and the verdict stand; only the history row waits
+        print(
+            f"plvo-bench nightly: warning: history not updated ({res.history_error}); "
+            "the record is queued and written by the next nightly",
+            file=sys.stderr,
+        )
     return EXIT_REGRESSION if res.failed else 0
 
 

@@ -21,8 +21,10 @@ or newly failed.
 
 from __future__ import annotations
 
+import json
 import logging
 import resource
+import sqlite3
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -31,6 +33,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..atomic import write_json, write_text
+from ..errors import PlvoError
 from ..eval.bench_gate import ingest_benchmarks
 from ..eval.gate import Gate, gate_failed, load_gate
 from ..eval.history import add_record, open_history
@@ -245,6 +248,7 @@ class NightlyResult:
     out: Path
     failed: bool
     record_file: Path | None = None
+    history_error: str | None = None  # the history row could not be written (queued for the next run)
 
 
 def nightly(
@@ -286,15 +290,63 @@ def nightly(
     if benchmarks:
         record["benchmarks"] = ingest_benchmarks(benchmarks, gate.meta.reference)
     flags = compare_with_baseline(record, base, gate)
+    # the files go into the pending folder first: a full disk leaves 'pending' (resumed by the
+    # next nightly), never a record folder without its record
+    root.mkdir(parents=True, exist_ok=True)
+    write_json(root / "record.json", record)
+    write_json(root / "flags.json", flags)
+    write_text(root / "junit.xml", junit_xml(record, flags))
     final = run_root / record["run_id"]
-    root.rename(final) if root.exists() else final.mkdir(parents=True, exist_ok=True)
-    write_json(final / "record.json", record)
-    write_json(final / "flags.json", flags)
-    write_text(final / "junit.xml", junit_xml(record, flags))
-    if history:
+    root.rename(final)
+    error = store_history(history, record, flags, final / "record.json") if history else None
+    return NightlyResult(record, flags, final, gate_failed(flags), history_error=error)
+
+
+def _pending_file(history: Path) -> Path:
+    return history.with_name(history.name + ".pending.json")
+
+
+def store_history(history: str | Path, record: dict, flags: list[dict], record_file: Path) -> str | None:
+    """Add the record (and any earlier one whose write failed) to the SQLite history. A
+    locked, corrupt or full database costs the history row, never the record or the gate's
+    verdict: the record is queued beside the history and retried on the next nightly; the
+    reason is returned (None: all written)."""
+    history = Path(history)
+    pending_file = _pending_file(history)
+    queue = _read_pending(pending_file)
+    todo = [q for q in queue if Path(q) != record_file.resolve()] + [str(record_file.resolve())]
+    written: list[str] = []
+    error = None
+    try:
         with _closing(open_history(history)) as conn:
-            add_record(conn, record, flags)
-    return NightlyResult(record, flags, final, gate_failed(flags))
+            for q in todo:
+                if Path(q) == record_file.resolve():
+                    add_record(conn, record, flags)
+                elif Path(q).is_file():
+                    rec = read_record(q)
+                    flags_file = Path(q).with_name("flags.json")
+                    old_flags = json.loads(flags_file.read_text()) if flags_file.is_file() else []
+                    add_record(conn, rec, old_flags)
+                written.append(q)
+    except (sqlite3.Error, OSError, PlvoError, ValueError) as e:
+        error = f"{history}: {type(e).__name__}: {e}"
+    left = [q for q in todo if q not in written]
+    try:
+        if left:
+            write_json(pending_file, left)
+        elif pending_file.exists():
+            pending_file.unlink()
+    except OSError as e:
+        error = (error or "") + f"; the retry queue {pending_file} could not be written either ({e.strerror or e})"
+    return error
+
+
+def _read_pending(path: Path) -> list[str]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    return [str(q) for q in data if isinstance(q, str)] if isinstance(data, list) else []
 
 
 class _closing:
