@@ -331,9 +331,9 @@ def test_nightly_waits_for_vocabulary_worlds_only_when_orbslam3_runs(tmp_path, m
     assert all(p.entry.complete for p in plan(suite, cache))
     calls = []
     monkeypatch.setattr(nightly, "render_suite", lambda *a, **k: calls.append(a))
-    nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=False)
+    nightly._ensure_rendered(suite, cache, EngineConfig("local", workers=1), None, False, vocab=False)
     assert calls == []
-    nightly._ensure_rendered(path, suite, cache, EngineConfig("local", workers=1), None, False, vocab=True)
+    nightly._ensure_rendered(suite, cache, EngineConfig("local", workers=1), None, False, vocab=True)
     assert len(calls) == 1  # the training world is missing: rendered first
 
 

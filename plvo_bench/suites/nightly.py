@@ -53,7 +53,7 @@ from ..paths import ensure_under
 from ..runs.runner import read_json, run_method
 from ..suites.cache import plan, vocab_plan
 from ..suites.engines import EngineConfig, run_units, unit_failure
-from ..suites.spec import load_suite
+from ..suites.spec import Suite, as_suite, load_suite
 from ..suites.units import render_suite
 from ..vo import run_vo
 from ..vo.methods import MethodsConfig, MethodSpec, builtin_config
@@ -179,21 +179,19 @@ def _sequences(planned) -> list[dict]:
 # ----------------------------------------------------------------------------- nightly
 
 
-def _ensure_rendered(
-    suite_path: Path, suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool, vocab: bool
-):
+def _ensure_rendered(suite: Suite, cache: Path, cfg: EngineConfig, variant: str | None, progress: bool, vocab: bool):
     """The suite's drives (and, when ``vocab``, ORB-SLAM3's vocabulary worlds) rendered: what
     the cache lacks is rendered first. A run without ORB-SLAM3 does not wait for its worlds."""
     planned = plan(suite, cache, variant)
     if not all(p.entry.complete for p in planned + (vocab_plan(suite, cache, variant) if vocab else [])):
         log.info("suite %s: rendering what the cache %s lacks", suite.name, cache)
-        render_suite(suite_path, cache, cfg, variant=variant, progress=progress)
-        planned = plan(suite, cache, variant)
+        render_suite(suite, cache, cfg, variant=variant, progress=progress)
+        planned = plan(suite, cache, variant)  # the entries it rendered are complete now
     return planned
 
 
 def collect(
-    suite_path: str | Path,
+    suite: Suite | str | Path,
     cache: str | Path,
     root: Path,
     gate: Gate,
@@ -210,14 +208,14 @@ def collect(
     before any work; default the shipped ones), kept in the record as its ``overrides``."""
     cfg = cfg or EngineConfig()
     methods_cfg = config or builtin_config()
-    suite_path, cache = Path(suite_path), Path(cache)
-    suite = load_suite(suite_path)
+    cache = Path(cache)
+    suite = as_suite(suite)
     entries = available_suite(methods_cfg.suite, only=methods or suite.meta.methods, config=methods_cfg)
     check_config(methods_cfg, {m: modes for m, modes, _ in entries}, ("methods", "suite"))
     created = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     needs_vocab = any(uses_orb_vocab(methods_cfg.spec(m)) for m, _, _ in entries)
-    planned = _ensure_rendered(suite_path, suite, cache, cfg, variant, progress, needs_vocab)
+    planned = _ensure_rendered(suite, cache, cfg, variant, progress, needs_vocab)
     vocab = None
     if needs_vocab:
         vocab = suite_vocabulary(suite, vocab_plan(suite, cache, variant), cache, progress)
@@ -276,7 +274,7 @@ def nightly(
     run_root = Path(out) / suite.name
     root = run_root / "pending"
     record = collect(
-        suite_path,
+        suite,
         cache,
         root,
         gate,

@@ -367,3 +367,9 @@ def check_suites_disjoint(train_suite: Suite, heldout_suite: Suite) -> None:
     check_heldout(
         train_suite.sequences + training_sequences(train_suite), heldout_suite.split("eval"), heldout_suite.path
     )
+
+
+def as_suite(suite: Suite | str | Path) -> Suite:
+    """A parsed suite as it is, a path loaded: commands parse the suite file once and hand
+    the :class:`Suite` down instead of each layer reading the file again."""
+    return suite if isinstance(suite, Suite) else load_suite(suite)

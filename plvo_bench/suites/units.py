@@ -41,7 +41,7 @@ from ..runs.runner import read_json, run_dir_name, run_method
 from ..suites.cache import DEFAULT_CACHE, Planned, plan, resolve_variant, vocab_plan, with_vocab
 from ..suites.engines import EngineConfig, run_units, unit_failure
 from ..suites.report import write_report
-from ..suites.spec import Suite, SuiteSequence, load_suite, vocab_sequences
+from ..suites.spec import Suite, SuiteSequence, as_suite, load_suite, vocab_sequences
 from ..vo.methods import MethodsConfig, MethodSpec, builtin_config
 from ..vo.orbslam3_runner import suite_vocabulary, uses_orb_vocab, with_vocab_config
 from ..vo.validate import check_config
@@ -173,7 +173,7 @@ def _raise_failures(records: list[dict], what: str) -> None:
 
 
 def render_suite(
-    suite_path: str | Path,
+    suite_path: Suite | str | Path,
     cache: str | Path = DEFAULT_CACHE,
     cfg: EngineConfig | None = None,
     *,
@@ -183,7 +183,7 @@ def render_suite(
 ) -> dict:
     """Render what the cache lacks; returns a summary (entries, units, frames, seconds)."""
     cfg = cfg or EngineConfig()
-    suite = load_suite(suite_path)
+    suite = as_suite(suite_path)
     lengths = check_drive_lengths(suite)
     # the training worlds of ORB-SLAM3's vocabulary (if the suite asks for one) come last:
     # the evaluation drives are what a user waits for
