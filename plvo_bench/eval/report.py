@@ -69,7 +69,8 @@ def _read_metrics(path: Path) -> dict:
 
 def load_run(run_dir: str | Path) -> dict:
     """A run dir's metrics.json with the keys the tables group by (``label``: the method,
-    ``[gt mask]`` appended for runs with the GT mask)."""
+    ``[gt mask]`` appended for runs with the GT mask, ``[external]`` for a trajectory scored
+    from an outside system's file, see plvo_bench.runs.external)."""
     d = Path(run_dir)
     if not d.is_dir():
         raise ReportError(f"{d}: run directory not found")
@@ -77,7 +78,9 @@ def load_run(run_dir: str | Path) -> dict:
     for key in ("method", "mode", "mask", "condition", "trajectory", "matching"):
         if key not in m:
             raise ReportError(f"{d / 'metrics.json'}: key '{key}' missing (rerun 'plvo-bench eval')")
-    label = m["method"] + (" [gt mask]" if m["mask"] == "gt" else "")
+    label = (
+        m["method"] + (" [gt mask]" if m["mask"] == "gt" else "") + (" [external]" if m.get("external") is True else "")
+    )
     return {
         "dir": d,
         "metrics": m,
