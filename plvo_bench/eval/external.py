@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from evo.core.trajectory import PoseTrajectory3D
@@ -116,12 +117,12 @@ def evaluate_external(
     traj = tr.evaluate_trajectory(gt, est, align=align)
     series = traj.pop("ape_series")
     ape_at = dict(zip(np.round(series["timestamps"], 9).tolist(), series["errors"].tolist()))
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i, t in enumerate(np.asarray(seq.timestamps, np.float64)):
         e = ape_at.get(round(float(t), 9))
         rows.append({"index": i, "timestamp": float(t), "has_pose": int(e is not None), "ape_m": e})
     n_pose = sum(r["has_pose"] for r in rows)
-    metrics = {
+    metrics: dict[str, Any] = {
         "trajectory": traj,
         "matching": {"points": None, "lines": None, "gt_evaluated": False, "n_pairs": 0},
         "stereo_lines": None,

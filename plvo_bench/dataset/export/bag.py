@@ -23,9 +23,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -33,8 +34,9 @@ from ..formats import projection_matrices
 from ..reader import Sequence
 from .common import BODY, CAM0, CAM1, IMU0, WORLD, ExportOptions, SequenceImu, imu_yaml_lines, quat_wxyz, to_ns
 
+Msg = Any  # rosbags message classes are generated at run time from the type store
 STORAGES = {"rosbag2": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
-BAG_VERSION = 9
+BAG_VERSION: Literal[9] = 9  # rosbag2 format of Jazzy
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 T = TYPESTORE.types
 IMAGE, INFO, TF, POSE, IMU = (
@@ -61,31 +63,31 @@ TF_STATIC_QOS = Qos(
 # ----------------------------------------------------------------------------- messages
 
 
-def header(ns: int, frame: str) -> object:
+def header(ns: int, frame: str) -> Msg:
     stamp = T["builtin_interfaces/msg/Time"](sec=int(ns // 10**9), nanosec=int(ns % 10**9))
     return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
 
 
-def _vec(v) -> object:
+def _vec(v) -> Msg:
     return T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _quat(R: np.ndarray) -> object:
+def _quat(R: np.ndarray) -> Msg:
     w, x, y, z = quat_wxyz(R)
     return T["geometry_msgs/msg/Quaternion"](x=float(x), y=float(y), z=float(z), w=float(w))
 
 
-def pose_msg(ns: int, P: np.ndarray, frame: str = WORLD) -> object:
+def pose_msg(ns: int, P: np.ndarray, frame: str = WORLD) -> Msg:
     p = T["geometry_msgs/msg/Point"](x=float(P[0, 3]), y=float(P[1, 3]), z=float(P[2, 3]))
     return T[POSE](header=header(ns, frame), pose=T["geometry_msgs/msg/Pose"](position=p, orientation=_quat(P[:3, :3])))
 
 
-def _transform(ns: int, parent: str, child: str, P: np.ndarray) -> object:
+def _transform(ns: int, parent: str, child: str, P: np.ndarray) -> Msg:
     tf = T["geometry_msgs/msg/Transform"](translation=_vec(P[:3, 3]), rotation=_quat(P[:3, :3]))
     return T["geometry_msgs/msg/TransformStamped"](header=header(ns, parent), child_frame_id=child, transform=tf)
 
 
-def image_msg(ns: int, frame: str, img: np.ndarray) -> object:
+def image_msg(ns: int, frame: str, img: np.ndarray) -> Msg:
     h, w = img.shape
     return T[IMAGE](
         header=header(ns, frame),
@@ -98,7 +100,7 @@ def image_msg(ns: int, frame: str, img: np.ndarray) -> object:
     )
 
 
-def info_msg(ns: int, frame: str, seq: Sequence, P: np.ndarray) -> object:
+def info_msg(ns: int, frame: str, seq: Sequence, P: np.ndarray) -> Msg:
     K = seq.intrinsics
     roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     return T[INFO](
@@ -116,7 +118,7 @@ def info_msg(ns: int, frame: str, seq: Sequence, P: np.ndarray) -> object:
     )
 
 
-def imu_msg(ns: int, gyro: np.ndarray, accel: np.ndarray, var_g: float, var_a: float) -> object:
+def imu_msg(ns: int, gyro: np.ndarray, accel: np.ndarray, var_g: float, var_a: float) -> Msg:
     no_orientation = np.zeros(9)
     no_orientation[0] = -1.0  # REP 145: no orientation estimate
     return T[IMU](
@@ -138,13 +140,13 @@ class BagWriter:
 
     def __init__(self, writer: Writer):
         self.w = writer
-        self.conns: dict[str, object] = {}
+        self.conns: dict[str, Connection] = {}
 
     def topic(self, name: str, msgtype: str, qos: Qos | None = None) -> None:
-        kw = {"offered_qos_profiles": [qos]} if qos is not None else {}
-        self.conns[name] = self.w.add_connection(name, msgtype, typestore=TYPESTORE, **kw)
+        profiles = [qos] if qos is not None else []
+        self.conns[name] = self.w.add_connection(name, msgtype, typestore=TYPESTORE, offered_qos_profiles=profiles)
 
-    def write(self, name: str, ns: int, msg: object) -> None:
+    def write(self, name: str, ns: int, msg: Msg) -> None:
         conn = self.conns[name]
         self.w.write(conn, int(ns), TYPESTORE.serialize_cdr(msg, conn.msgtype))
 
@@ -153,7 +155,7 @@ def open_writer(path: Path, fmt: str) -> Writer:
     return Writer(path, version=BAG_VERSION, storage_plugin=STORAGES[fmt])
 
 
-def _rig_tf(ns: int, seq: Sequence) -> object:
+def _rig_tf(ns: int, seq: Sequence) -> Msg:
     return T[TF](
         transforms=[
             _transform(ns, BODY, CAM0, np.eye(4)),
@@ -163,7 +165,7 @@ def _rig_tf(ns: int, seq: Sequence) -> object:
     )
 
 
-Event = tuple[int, int, str, Callable[[], object]]  # (ns, order within a stamp, topic, message)
+Event = tuple[int, int, str, Callable[[], Msg]]  # (ns, order within a stamp, topic, message)
 
 
 def _camera_events(bw: BagWriter, seq: Sequence, ns: np.ndarray) -> list[Event]:
@@ -179,7 +181,7 @@ def _camera_events(bw: BagWriter, seq: Sequence, ns: np.ndarray) -> list[Event]:
     return out
 
 
-def _image_of(n: int, cam: str, seq: Sequence, src: str, i: int) -> object:
+def _image_of(n: int, cam: str, seq: Sequence, src: str, i: int) -> Msg:
     return image_msg(n, cam, seq.image(src, i))
 
 
