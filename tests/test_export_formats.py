@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -307,3 +310,33 @@ def test_export_refuses_a_used_folder_a_bad_format_and_a_foreign_folder(tiny_cle
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.*"))  # nothing half-written
     with pytest.raises(ExportError, match="kitti_sequence"):
         ExportOptions(kitti_sequence=100)
+
+
+# ----------------------------------------------------------------------------- evo's own CLI
+
+EVO_APE = Path(sys.executable).parent / "evo_ape"
+
+
+def _evo_ape(tmp: Path, *args: str) -> dict:
+    zp = tmp / f"res{len(list(tmp.glob('res*.zip')))}.zip"
+    cmd = [str(EVO_APE), *args, "--save_results", str(zp), "--no_warnings"]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    with zipfile.ZipFile(zp) as z:
+        return json.loads(z.read("stats.json"))
+
+
+@pytest.mark.skipif(not EVO_APE.exists(), reason="evo CLI not installed beside this python")
+def test_evo_cli_modes_print_the_tum_digits(exported, run_exported, seq, run_dir, tmp_path):
+    """evo_ape's euroc, kitti and bag2 modes on the exports give the stats of its tum mode."""
+    est = str(run_dir / "trajectory.tum")
+    ref = _evo_ape(tmp_path, "tum", str(seq.layout.poses_tum("left")), est)
+    gt_csv = exported["euroc"] / "mav0" / "state_groundtruth_estimate0" / "data.csv"
+    k = run_exported["kitti"]
+    got = {
+        "euroc": _evo_ape(tmp_path, "euroc", str(gt_csv), est),
+        "kitti": _evo_ape(tmp_path, "kitti", str(k / "poses" / "00.txt"), str(k / "results" / "00.txt")),
+        "bag2": _evo_ape(tmp_path, "bag2", str(run_exported["mcap"]), "/ground_truth/pose", "/estimate/pose"),
+    }
+    for mode, stats in got.items():
+        for key in ("rmse", "mean", "median", "max", "min", "std"):
+            assert stats[key] == pytest.approx(ref[key], rel=1e-12, abs=1e-12), (mode, key)
