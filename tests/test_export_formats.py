@@ -19,6 +19,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from plvo_bench.dataset.export import ExportError, ExportOptions, export_path, export_run, export_sequence
+from plvo_bench.dataset.export.common import auto_rate
 from plvo_bench.dataset.reader import Sequence
 from plvo_bench.eval import trajectory as tr
 from plvo_bench.runs.runner import run_method
@@ -310,6 +311,13 @@ def test_export_refuses_a_used_folder_a_bad_format_and_a_foreign_folder(tiny_cle
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.*"))  # nothing half-written
     with pytest.raises(ExportError, match="kitti_sequence"):
         ExportOptions(kitti_sequence=100)
+
+
+def test_the_default_imu_rate_fits_every_frame_rate():
+    for fps, want in ((5.0, 200.0), (10.0, 200.0), (15.0, 210.0), (30.0, 240.0), (7.0, 210.0)):
+        t = np.arange(20) / fps
+        assert auto_rate(t) == pytest.approx(want)
+        imu.check_rate(t, auto_rate(t))  # frames are even sample counts apart
 
 
 # ----------------------------------------------------------------------------- evo's own CLI

@@ -222,7 +222,7 @@ def export(seq: Sequence, out: Path, opts: ExportOptions, si: SequenceImu | None
         bw.topic("/ground_truth/pose", POSE)
         events += [(n, 6, "/ground_truth/pose", partial(pose_msg, n, P)) for n, P in zip(ns, seq.poses_left)]
         if si is not None:
-            w.set_custom_data("plvo_bench.imu0", "; ".join(imu_yaml_lines(si, opts.imu_rate_hz)))
+            w.set_custom_data("plvo_bench.imu0", "; ".join(imu_yaml_lines(si)))
             events += _imu_events(bw, si)
         _write_sorted(bw, events)
 

@@ -24,7 +24,7 @@ from ...seeding import derive_seed
 from ...world import imu as imu_model
 from ..reader import Sequence, open_sequence, verify_sequence
 
-IMU_RATE_HZ = 200.0  # EuRoC's ADIS16448 rate
+IMU_RATE_HZ = 200.0  # EuRoC's ADIS16448 rate: the default is the first rate at or above it that fits the frames
 BODY, CAM0, CAM1, IMU0, WORLD = "body", "cam0", "cam1", "imu0", "world"
 
 
@@ -37,13 +37,13 @@ class ExportOptions:
     """Settings of one export (the CLI's flags); ranges checked on construction."""
 
     imu: bool = True  # EuRoC and bags carry imu0
-    imu_rate_hz: float = IMU_RATE_HZ
+    imu_rate_hz: float | None = None  # None: auto_rate (200 Hz at 5 or 10 fps)
     noise: imu_model.ImuNoise = field(default_factory=imu_model.ImuNoise)
     imu_seed: int | None = None  # None: derived from the sequence's scenario seed
     kitti_sequence: int = 0  # KITTI 'sequences/NN'
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.imu_rate_hz) and 1.0 <= self.imu_rate_hz <= 10000.0):
+        if self.imu_rate_hz is not None and not (np.isfinite(self.imu_rate_hz) and 1.0 <= self.imu_rate_hz <= 10000.0):
             raise ExportError(f"imu_rate_hz: expected a number in [1, 10000], got {self.imu_rate_hz!r}")
         if not (isinstance(self.kitti_sequence, int) and 0 <= self.kitti_sequence <= 99):
             raise ExportError(f"kitti_sequence: expected a whole number in [0, 99], got {self.kitti_sequence!r}")
@@ -122,6 +122,7 @@ class SequenceImu:
     seed: int
     noise: imu_model.ImuNoise
     check: dict  # imu_model.consistency of the ideal samples against the frame poses
+    rate_hz: float
 
 
 def imu_seed(seq: Sequence, opts: ExportOptions) -> int:
@@ -135,16 +136,26 @@ def imu_seed(seq: Sequence, opts: ExportOptions) -> int:
     return derive_seed(seeds["scenario"], "imu0")
 
 
+def auto_rate(timestamps: np.ndarray) -> float:
+    """The least rate >= IMU_RATE_HZ with an even number of samples per frame interval (the
+    frames must be IMU samples, and the RK4 check steps two): 200 Hz at 5 or 10 fps, 210 Hz
+    at 15 fps."""
+    dt = float(np.median(np.diff(timestamps)))
+    per_frame = 2.0 * np.ceil(IMU_RATE_HZ * dt / 2.0 - 1e-9)
+    return float(per_frame / dt)  # 20 / 0.1 is exactly 200.0
+
+
 def sequence_imu(seq: Sequence, opts: ExportOptions) -> SequenceImu:
+    rate = opts.imu_rate_hz if opts.imu_rate_hz is not None else auto_rate(seq.timestamps)
     try:
-        imu_model.check_rate(seq.timestamps, opts.imu_rate_hz)
+        imu_model.check_rate(seq.timestamps, rate)
         traj = imu_model.SmoothTrajectory(seq.timestamps, seq.poses_left)
     except imu_model.ImuError as e:
         raise ExportError(f"{seq.path}: IMU: {e}") from e
-    ideal = imu_model.ideal_imu(traj, opts.imu_rate_hz)
+    ideal = imu_model.ideal_imu(traj, rate)
     seed = imu_seed(seq, opts)
     noisy = imu_model.add_noise(ideal, opts.noise, seed)
-    return SequenceImu(traj, ideal, noisy, seed, opts.noise, imu_model.consistency(traj, ideal))
+    return SequenceImu(traj, ideal, noisy, seed, opts.noise, imu_model.consistency(traj, ideal), rate)
 
 
 @dataclass
@@ -163,11 +174,11 @@ def gt_states(si: SequenceImu) -> GtStates:
     return GtStates(t, si.traj.poses_at(t), si.traj.position(t, 1), si.noisy.bias_gyro, si.noisy.bias_accel)
 
 
-def imu_yaml_lines(si: SequenceImu, rate_hz: float) -> list[str]:
+def imu_yaml_lines(si: SequenceImu) -> list[str]:
     """The noise model as sensor.yaml / bag metadata states it (Kalibr names and units)."""
     n = si.noise
     return [
-        f"rate_hz: {num(rate_hz)}",
+        f"rate_hz: {num(si.rate_hz)}",
         f"gyroscope_noise_density: {num(n.gyroscope_noise_density)}  # [rad / s / sqrt(Hz)] white noise",
         f"gyroscope_random_walk: {num(n.gyroscope_random_walk)}  # [rad / s^2 / sqrt(Hz)] bias diffusion",
         f"accelerometer_noise_density: {num(n.accelerometer_noise_density)}  # [m / s^2 / sqrt(Hz)] white noise",

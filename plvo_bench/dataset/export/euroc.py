@@ -111,7 +111,7 @@ def _imu_csv(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> str:
     return _csv(rows, IMU_HEADER)
 
 
-def _imu_yaml(si: SequenceImu, rate_hz: float) -> str:
+def _imu_yaml(si: SequenceImu) -> str:
     lines = [
         "sensor_type: imu",
         "comment: simulated IMU at the body (cam0) origin, ideal readings of the C2 motion model "
@@ -119,7 +119,7 @@ def _imu_yaml(si: SequenceImu, rate_hz: float) -> str:
         "",
         "# Sensor extrinsics wrt. the body-frame.",
         *_t_bs_yaml(np.eye(4)),
-        *imu_yaml_lines(si, rate_hz),
+        *imu_yaml_lines(si),
     ]
     return "\n".join(lines) + "\n"
 
@@ -156,4 +156,4 @@ def export(seq: Sequence, out: Path, opts: ExportOptions, si: SequenceImu | None
     imu_dir.mkdir()
     write_text(imu_dir / "data.csv", _imu_csv(si.noisy.t, si.noisy.gyro, si.noisy.accel))
     write_text(imu_dir / "data_noise_free.csv", _imu_csv(si.ideal.t, si.ideal.gyro, si.ideal.accel))
-    write_text(imu_dir / "sensor.yaml", _imu_yaml(si, opts.imu_rate_hz))
+    write_text(imu_dir / "sensor.yaml", _imu_yaml(si))
