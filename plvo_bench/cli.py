@@ -43,6 +43,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.export",  # export-sold2
     "plvo_bench.harness.suite",  # suite render|run|list|bench-engine
     "plvo_bench.harness.nightly",  # nightly, baseline accept
+    "plvo_bench.harness.ecosystem",  # export, view, score (formats VO tools read, rerun recording, external rows)
     "plvo_bench.harness.gate",  # gate null|power (noise floor, power analysis)
     "plvo_bench.harness.results_readme",  # results-readme (results/README.md from results/*.json)
 )
@@ -114,6 +115,8 @@ _FOLDER_OUT = (
     "baseline",
     "suite",
     "dashboard",
+    "export",
+    "score",
     "train-matcher",
     "train-detector",
 )
@@ -128,7 +131,7 @@ def _preflight(args: argparse.Namespace) -> None:
     if cmd in ("render", "all"):
         check_writable_dir(args.out)
         _check_scenario_outputs(args)
-    elif cmd in ("report", "leaderboard", "export-sold2") or (cmd == "train-matcher" and args.out):
+    elif cmd in ("report", "leaderboard", "export-sold2", "export", "score") or (cmd == "train-matcher" and args.out):
         check_writable_dir(args.out)
     elif cmd == "run":
         check_writable_dir(args.out if args.out is not None else DEFAULT_OUT)

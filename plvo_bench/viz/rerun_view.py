@@ -38,6 +38,7 @@ from ..dataset.reader import Sequence, open_sequence
 from ..errors import PlvoError
 from ..eval import trajectory as tr
 from ..eval.frames import frame_match_labels, ref_index
+from ..paths import recorded_path
 from ..vo.records import MATCHES_DIR, load_records
 from ..vo.types import FrameRecord
 
@@ -157,12 +158,12 @@ def record(path: str | Path, out_rrd: str | Path) -> Path:
     """Log a sequence or run folder to ``out_rrd`` (written atomically); returns it."""
     p = Path(path)
     run = p if _is_run(p) else None
-    seq = open_sequence(_run_meta(p)["sequence"] if run else p)
+    seq = open_sequence(recorded_path(_run_meta(p)["sequence"], p) if run else p)  # relative to the run folder
     records = {r.index: r for r in load_records(run)} if run and (run / MATCHES_DIR).is_dir() else {}
     per_frame = _frames_csv(run) if run else {}
     out = Path(out_rrd)
     with atomic_path(out) as tmp:
-        rec = rr.RecordingStream(APP_ID, recording_id=str(p.resolve()))
+        rec = rr.RecordingStream(APP_ID, recording_id=f"{p.resolve().parent.name}/{p.name}")  # no machine path
         rec.save(tmp)
         _log_static(rec, seq)
         if run:
