@@ -254,16 +254,9 @@ def test_end_to_end_tiny_suite(tmp_path):
     regression (ORB capped at 10 keypoints, about half what the smallest tiny drive finds) -> exit 3."""
     from plvo_bench.cli import main
 
-    # The tiny suite has 2 drives per cell (4 pooled): no valid test rejects with so few (the sign
-    # flip's smallest p is 0.5 / 0.125), so the shipped gate calls every mark 'not comparable' and
-    # fails on its floor (checked at the end). The mechanics (records, accept, compare, exit codes,
-    # history) are tested under the per-mark bootstrap rule the gate had before multiplicity control.
-    shipped = (ROOT / "suites" / "gate.toml").read_text()
-    gate = tmp_path / "gate.toml"
-    gate.write_text(shipped.replace('p_value = "both"', 'p_value = "bootstrap"').replace('"holm"', '"none"'))
+    # Under the suite's own shipped rules (suites/tiny.toml names gate_tiny.toml: Holm over its
+    # marks, the sign flip over 12 drives), not a test-local gate.
     common = [
-        "--gate",
-        str(gate),
         "--cache",
         str(tmp_path / "cache"),
         "--out",
@@ -305,17 +298,17 @@ def test_end_to_end_tiny_suite(tmp_path):
     # `baseline compare` re-gates a stored record without rerunning: the seeded one still fails,
     # the accepted one against itself passes, and the flags land in --out, not beside the record
     seeded = newest.parent / "record.json"
-    bl = ["--baselines", str(tmp_path / "bl"), "--gate", str(gate)]
+    bl = ["--baselines", str(tmp_path / "bl")]  # the rules the record was gated by
     assert main(["baseline", "compare", str(seeded), *bl, "--out", str(tmp_path / "cmp")]) == 3
     again = json.loads((tmp_path / "cmp" / "flags.json").read_text())
     assert again == json.loads((newest.parent / "flags.json").read_text())
     assert main(["baseline", "compare", str(rec), *bl]) == 0
     assert main(["baseline", "compare", str(rec), *bl, "--baseline", "nope"]) == 2  # a clear error, no traceback
-    # under the shipped gate the tiny suite compares nothing it can judge: even itself fails the floor
-    out = tmp_path / "shipped"
-    assert main(["baseline", "compare", str(rec), "--baselines", str(tmp_path / "bl"), "--out", str(out)]) == 3
-    floor = [f for f in json.loads((out / "flags.json").read_text()) if f["metric"] == "comparable_share"]
-    assert [f["mark"] for f in floor] == ["too little compared"]
+    rec_json = json.loads(rec.read_text())
+    assert rec_json["gate_file"] == "suites/gate_tiny.toml"
+    # the tiny drives are real VO, not start poses held (the old 3-frame drives tracked 33 %)
+    tracked = sorted(r["metrics"]["tracked_pct"] for r in rec_json["runs"] if r["ok"])
+    assert len(tracked) == 12 and tracked[len(tracked) // 2] == 100.0 and tracked[0] >= 40.0
 
 
 def test_stochastic_peers_come_from_method_data(tmp_path):

@@ -43,7 +43,7 @@ import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import h5py
@@ -654,7 +654,7 @@ def export_sold2(
     manifest = _manifest(params, cfg, drives, split, sets, by_split, keys, stats, total, yaml_path)
     manifest["sources"] = [  # and where they were, relative to the export folder
         {**src, "paths": [relative_path(d.sequences[c].path, out) for c in d.conditions]}
-        for src, d in zip(params["sources"], drives)
+        for src, d in zip(cast(list, params["sources"]), drives)
     ]
     if preview:
         manifest["preview"] = write_preview(

@@ -266,9 +266,10 @@ def null_matrix(records: list[dict], method: str, condition: str, metric: str) -
 
 
 def _matrix(per: list[dict], method: str, condition: str, metric: str) -> tuple[list[str], np.ndarray]:
-    cs = [c.get((method, condition)) for c in per]
-    if any(c is None for c in cs) or len(cs) < 2:
-        return [], np.zeros((0, len(cs)))
+    found = [c.get((method, condition)) for c in per]
+    cs = [c for c in found if c is not None]
+    if len(cs) < len(found) or len(cs) < 2:
+        return [], np.zeros((0, len(found)))
     first = cs[0]
     drives = [
         d

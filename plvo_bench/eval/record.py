@@ -353,9 +353,9 @@ def check_metric(name: object, value: object) -> str | None:
     if bounds is None:
         return "a known metric (no range declared for it in eval/record.py METRIC_RANGES)"
     lo, hi, inc = bounds
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and (value > lo or (inc and value == lo)) and value <= hi:
-        return None
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        if (value > lo or (inc and value == lo)) and value <= hi:
+            return None
     return f"{_range_text(lo, hi, inc)}, got {_short(repr(value))}"
 
 
@@ -367,6 +367,7 @@ def validate_record(rec: dict, source: str | Path) -> None:
     _expect(m is None or isinstance(m, (str, dict)), source, "machine", "a machine id or table", m)
     runs = rec.get("runs")
     _expect(isinstance(runs, list), source, "runs", "a list of runs", runs)
+    assert isinstance(runs, list)  # for the type checker: _expect raised otherwise
     for i, r in enumerate(runs):
         _check_run(r, i, source)
     if "benchmarks" in rec and rec["benchmarks"] is not None:
@@ -401,9 +402,9 @@ def _check_run(r: object, i: int, source: str | Path) -> None:
     rm = r.get("repeat_metrics")
     if rm is not None:
         _expect(isinstance(rm, list), source, f"{where}: repeat_metrics", "a list (one table per rerun)", rm)
-        for k, m in enumerate(rm):
-            if m is not None:  # a failed rerun has no metrics
-                _check_metrics(m, source, f"{where} rerun {k}")
+        for n, rerun in enumerate(rm):
+            if rerun is not None:  # a failed rerun has no metrics
+                _check_metrics(rerun, source, f"{where} rerun {n}")
 
 
 def _check_metrics(m: object, source: str | Path, where: str) -> None:

@@ -11,7 +11,6 @@ from ..eval.record import (
 from ..harness.config_args import add_config_args, config_from_args
 from ..suites.engines import ENGINES, EngineConfig
 from ..suites.nightly import (
-    DEFAULT_GATE,
     DEFAULT_HISTORY,
     DEFAULT_OUT,
     EXIT_REGRESSION,
@@ -68,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=str(DEFAULT_OUT), help="records folder (default: out/nightly)")
     p.add_argument("--baseline", help="accepted baseline name under --baselines (default: the suite's name)")
     p.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
-    p.add_argument("--gate", default=str(DEFAULT_GATE), help="gate rules (default: suites/gate.toml)")
+    p.add_argument("--gate", default=None, help="gate rules (default: the suite's [suite] gate, else suites/gate.toml)")
     p.add_argument("--history", default=str(DEFAULT_HISTORY), help="SQLite history (results/history.sqlite)")
     p.add_argument("--no-history", action="store_true", help="do not add this run to the history")
     p.add_argument("--benchmarks", help="pytest-benchmark JSON (--benchmark-json, --benchmark-save-data)")
@@ -92,6 +91,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("record", help="a record.json written by 'plvo-bench nightly'")
     c.add_argument("--baseline", help="accepted baseline name (default: the record's suite name)")
     c.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
-    c.add_argument("--gate", default=str(DEFAULT_GATE), help="gate rules (default: suites/gate.toml)")
+    c.add_argument("--gate", default=None, help="gate rules (default: those the record was gated by)")
     c.add_argument("--out", help="write flags.json and junit.xml here (default: print only)")
     c.set_defaults(func=_cmd_compare)

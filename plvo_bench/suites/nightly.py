@@ -49,7 +49,7 @@ from ..eval.record import (
     run_metrics,
 )
 from ..jobs.main import available_suite
-from ..paths import ensure_under
+from ..paths import CHECKOUT, ensure_under
 from ..runs.runner import read_json, run_method
 from ..suites.cache import plan, vocab_plan
 from ..suites.engines import EngineConfig, run_units, unit_failure
@@ -254,7 +254,7 @@ def nightly(
     cache: str | Path = Path("cache"),
     out: str | Path = DEFAULT_OUT,
     *,
-    gate_path: str | Path = DEFAULT_GATE,
+    gate_path: str | Path | None = None,
     baseline: str | None = None,
     baselines: str | Path = DEFAULT_BASELINES,
     history: str | Path | None = DEFAULT_HISTORY,
@@ -267,8 +267,8 @@ def nightly(
 ) -> NightlyResult:
     """Collect a record, compare it with the named baseline, write record/flags/JUnit/history.
     ``config``: the methods (``--config`` / ``--set``; default the shipped ones)."""
-    gate = load_gate(gate_path)
     suite = load_suite(suite_path)
+    gate = load_gate(gate_path or suite.gate_path or DEFAULT_GATE)  # --gate, else the suite's, else the shipped
     name = baseline or suite.name
     base = load_baseline(name, baselines, suite.name, explicit=baseline is not None)
     run_root = Path(out) / suite.name
@@ -377,16 +377,17 @@ def accept_baseline(
 def compare_record(
     record_path: str | Path,
     *,
-    gate_path: str | Path = DEFAULT_GATE,
+    gate_path: str | Path | None = None,
     baseline: str | None = None,
     baselines: str | Path = DEFAULT_BASELINES,
     out: str | Path | None = None,
 ) -> NightlyResult:
     """Gate an existing record again: against another baseline or under changed rules (the
     comparison is a pure function of record, baseline and rules, so nothing is rerun).
-    Writes flags.json and junit.xml into ``out`` when given, never over the record's own."""
-    gate = load_gate(gate_path)
+    Writes flags.json and junit.xml into ``out`` when given, never over the record's own.
+    Rules: ``gate_path``, else the file the record was gated by (when it is here), else the shipped."""
     record = read_record(record_path)
+    gate = load_gate(gate_path or _recorded_gate(record) or DEFAULT_GATE)
     name = baseline or record["suite"]
     base = load_baseline(name, baselines, record["suite"], explicit=True)
     flags = compare_with_baseline(record, base, gate)
@@ -396,6 +397,13 @@ def compare_record(
         write_json(folder / "flags.json", flags)
         write_text(folder / "junit.xml", junit_xml(record, flags))
     return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path))
+
+
+def _recorded_gate(record: dict) -> Path | None:
+    """The gate file a record names (checkout-relative, see paths.project_path), if present."""
+    name = record.get("gate_file")
+    p = CHECKOUT / name if isinstance(name, str) and name else None
+    return p if p is not None and p.is_file() else None
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -409,7 +417,7 @@ def _summary(res: NightlyResult) -> str:
         f"{f['method']} {f['condition']} {f['metric']}: {f['mark']} ({_num(f['baseline_value'])} -> "
         f"{_num(f['value'])}, CI of the change [{_num(f['ci_low'])}, {_num(f['ci_high'])}])"
         for f in res.flags
-        if f["mark"] in ("regressed", "improved", "new failure", "fixed")
+        if f["mark"] in ("regressed", "improved", "new failure", "fixed", "too little compared")
     ]
     tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
     lines.append(f"nightly {res.record['suite']}: {tally}; record {res.record_file or res.out / 'record.json'}")

@@ -113,6 +113,9 @@ class SuiteMeta:
     # with the spread beside it (one run of a stochastic peer says little)
     repeats: int = 3
     orb_vocab: OrbVocabSpec = field(default_factory=OrbVocabSpec)
+    # the gate rules this suite is judged by, relative to the suite file ("": suites/gate.toml):
+    # a suite of few short drives can afford only a few marks under the record-level control
+    gate: str = ""
 
 
 @dataclass
@@ -154,6 +157,11 @@ class Suite:
 
     def split(self, split: str) -> list[SuiteSequence]:
         return [s for s in self.sequences if s.split == split]
+
+    @property
+    def gate_path(self) -> Path | None:
+        """The suite's own gate rules (``[suite] gate``), None for the shipped default."""
+        return _resolve(self.path, self.meta.gate) if self.meta.gate else None
 
 
 def _resolve(base: Path, rel: str) -> Path:
@@ -291,6 +299,8 @@ def load_suite(path: str | Path) -> Suite:
     meta = from_table(SuiteMeta, table, file, "suite")
     meta.orb_vocab = vocab
     _check_meta(meta, file)
+    if meta.gate and not _resolve(path, meta.gate).is_file():
+        raise ScenarioError(file, "suite.gate", "a gate rules file (relative to the suite file)", meta.gate)
     defaults = _defaults(data, file)
     entries = data.get("sequences", [])
     if not isinstance(entries, list) or not entries:
