@@ -19,7 +19,7 @@ from plvo_bench.runs.runner import eval_run, read_json, run_method, sequence_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "scenarios" / "tiny.toml"
-TINY_SUITE = ROOT / "suites" / "tiny.toml"
+TINY_SUITE = ROOT / "suites" / "smoke.toml"  # 2 worlds x 2 conditions x 3 frames: mechanics, fast
 TEXT_SUFFIXES = {".json", ".toml", ".txt", ".csv", ".tum", ".kitti", ".md"}
 
 

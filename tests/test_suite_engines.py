@@ -19,7 +19,7 @@ from plvo_bench.suites.engines import EngineConfig
 from plvo_bench.suites.units import list_suite, render_suite, run_suite
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY_SUITE = ROOT / "suites" / "tiny.toml"
+TINY_SUITE = ROOT / "suites" / "smoke.toml"  # 2 worlds x 2 conditions x 3 frames: mechanics, fast
 
 
 @pytest.fixture(scope="module")

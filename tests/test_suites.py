@@ -28,12 +28,16 @@ def _suite(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
 # ----------------------------------------------------------------------------- loader
 
 
-def test_tiny_suite_expands_to_concrete_scenarios():
-    s = load_suite(ROOT / "suites" / "tiny.toml")
+def test_small_suites_expand_to_concrete_scenarios():
+    s = load_suite(ROOT / "suites" / "smoke.toml")
     assert [q.name for q in s.sequences] == ["tiny_s11", "tiny_s12"]
     assert [q.scenario.meta.seed for q in s.sequences] == [11, 12]
     assert all(q.scenario.drive.frames == 3 and q.conditions == ["clear", "fog"] for q in s.sequences)
     assert s.sequences[0].scenario.world.blocks_x == 1  # the scenario's own values stay
+    t = load_suite(ROOT / "suites" / "tiny.toml")  # the CI gate's suite: 12 drives its gate can judge
+    assert [q.scenario.meta.seed for q in t.sequences] == list(range(11, 23))
+    assert all(q.scenario.drive.frames == 6 and q.scenario.camera.width == 128 for q in t.sequences)
+    assert t.gate_path == ROOT / "suites" / "gate_tiny.toml"
 
 
 def test_shipped_suites_are_sized_as_documented():
