@@ -75,6 +75,9 @@ class CameraSpec:
     baseline_m: float = 0.5
     mount_height_m: float = 1.6
     pitch_deg: float = 0.0
+    # Rolling shutter: seconds between reading the first and the last row (0 = global
+    # shutter). Rows are centred on the frame timestamp (plvo_bench.render.motion).
+    rolling_shutter_readout_s: float = 0.0
 
     def rig(self) -> StereoRig:
         return StereoRig(Intrinsics.from_fov(self.width, self.height, self.hfov_deg), self.baseline_m)
@@ -135,6 +138,14 @@ class ConditionSpec:
     light_level: float = 1.0
     exposure: str = "auto"  # "auto" or a fixed exposure time in seconds (gain 1), e.g. "0.004"
     auto_exposure_key: float = 0.18  # log-average luminance -> this fraction of full scale
+    # Auto-exposure loop (camera_model.AutoExposureLoop): frame k is exposed from the frames
+    # before it, smoothed in log exposure with this time constant (0: the previous frame).
+    auto_exposure_time_constant_s: float = 0.2
+    # Exposure-linked motion blur of the camera's own motion (plvo_bench.render.motion):
+    # "auto" blurs a frame whose predicted median image motion over its exposure exceeds
+    # motion_blur_threshold_px (frames below render as an instant, bit-identical to "off").
+    motion_blur: str = "auto"
+    motion_blur_threshold_px: float = 0.25
     max_exposure_s: float = 0.03  # longest exposure auto-exposure may use (motion blur cap)
     max_gain: float = 16.0  # highest analogue gain (24 dB), used after the longest exposure
     sensitivity_e: float = 3.75e6  # photo-electrons per second at radiance 1 (optics x QE)
@@ -320,6 +331,8 @@ _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "spp": (0, MAX_SPP, f"an integer in [0, {MAX_SPP}] samples per pixel (0: render.spp)"),
     "light_level": (1e-6, 1e6, "a light level in [1e-6, 1e6]"),
     "auto_exposure_key": (0.01, 0.9, "a key in [0.01, 0.9] of full scale"),
+    "auto_exposure_time_constant_s": (0.0, 10.0, "a time constant in [0, 10] seconds"),
+    "motion_blur_threshold_px": (0.0, 100.0, "an image motion in [0, 100] pixels"),
     "max_exposure_s": (1e-5, 1.0, "an exposure time in [1e-5, 1] seconds"),
     "max_gain": (1.0, 1024.0, "an analogue gain in [1, 1024]"),
     "sensitivity_e": (1.0, 1e12, "a sensitivity in [1, 1e12] electrons per second"),
@@ -332,6 +345,7 @@ _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "bloom_threshold": (0.01, 100.0, "a bloom threshold in [0.01, 100] of full scale"),
 }
 DENOISERS = ("off", "color", "aux")  # plvo_bench.render.denoise.MODES
+MOTION_BLUR_MODES = ("auto", "on", "off")  # plvo_bench.render.motion.BLUR_MODES
 INTEGRATORS = ("auto", "plvo", "mitsuba")
 
 
@@ -360,6 +374,8 @@ def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
     _check_table_ranges(cond, section, _CONDITION_RANGES, file)
     if cond.denoiser not in DENOISERS:
         raise ScenarioError(file, f"{section}.denoiser", " | ".join(DENOISERS), cond.denoiser)
+    if cond.motion_blur not in MOTION_BLUR_MODES:
+        raise ScenarioError(file, f"{section}.motion_blur", " | ".join(MOTION_BLUR_MODES), cond.motion_blur)
     if cond.exposure != "auto":
         try:
             seconds = float(cond.exposure)
@@ -415,6 +431,7 @@ _DRIVE_RANGES: dict[str, tuple[float, float, str]] = {
 _CAMERA_RANGES: dict[str, tuple[float, float, str]] = {
     "mount_height_m": (0.2, 10.0, "a mount height in [0.2, 10] metres"),
     "pitch_deg": (-60.0, 60.0, "a pitch in [-60, 60] degrees"),
+    "rolling_shutter_readout_s": (0.0, 0.1, "a readout time in [0, 0.1] seconds (0: global shutter)"),
 }
 MAX_DRIVE_S = 1800.0  # the drive planner's path grows with duration x speed
 # World build time and memory grow with the facade area (windows, lots) and the lamp count:
@@ -482,6 +499,13 @@ def _check_spec_ranges(s: Scenario, file: str) -> None:
     _check_table_ranges(s.drive, "drive", _DRIVE_RANGES, file)
     _check_table_ranges(s.camera, "camera", _CAMERA_RANGES, file)
     d = s.drive
+    if s.camera.rolling_shutter_readout_s >= 1.0 / d.fps:
+        raise ScenarioError(
+            file,
+            "camera.rolling_shutter_readout_s",
+            f"a readout shorter than the frame interval (1 / drive.fps = {1.0 / d.fps:g} s)",
+            s.camera.rolling_shutter_readout_s,
+        )
     duration = (d.start_frame + d.frames - 1) / d.fps
     if duration > MAX_DRIVE_S:
         raise ScenarioError(

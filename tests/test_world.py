@@ -340,3 +340,20 @@ def test_textures_are_deterministic_seamless_and_cached(tmp_path):
 def test_topview_png(tiny, tiny_drive, tmp_path):
     out = plot_world_topview(tiny, tiny_drive, tmp_path / "top.png")
     assert out.is_file() and out.stat().st_size > 10_000
+
+
+def test_drive_pose_at_is_the_continuous_trajectory_of_the_frames(tiny_drive):
+    d = tiny_drive
+    # at frame timestamps it is the frame poses, bit for bit
+    assert np.array_equal(d.motion.poses_at(d.timestamps), d.T_world_left)
+    assert np.array_equal(d.pose_at(float(d.timestamps[5])), d.T_world_left[5])
+    # between frames the camera moves at the planned speed (finite difference over 1 ms)
+    moving = np.flatnonzero(d.speed_mps > 2.0)
+    for k in moving[:5]:
+        t = float(d.timestamps[k]) + 0.037
+        c0, c1 = d.pose_at(t - 5e-4)[:3, 3], d.pose_at(t + 5e-4)[:3, 3]
+        v = np.linalg.norm(c1 - c0) / 1e-3
+        assert abs(v - float(d.motion.speed_at(t))) < 0.02 * v
+    head = d.head(4)
+    assert len(head) == 4 and head.motion is d.motion
+    assert np.array_equal(head.pose_at(0.05), d.pose_at(0.05))

@@ -12,6 +12,11 @@ difficulty of a dark or hazy scene comes from here, as it does in a real camera.
    to ``max_exposure_s`` first (longer is free of noise) and only then raises the
    analogue gain ``g`` up to ``max_gain``; past both limits the image stays dark (night
    away from the lamps). A fixed ``exposure`` (seconds, gain 1) is also possible.
+   The shutter time must be known *before* a frame is rendered (it sets the motion blur),
+   so the drive's exposures come from :class:`AutoExposureLoop`, a real camera's AE loop:
+   frame ``k`` is exposed from the metered luminance of the frames before it, smoothed in
+   log exposure with a time constant; :func:`meter` (same-frame metering) remains for
+   single images.
 2. **Veiling glare** (optical, before the sensor): energy above ``bloom_threshold`` of
    full scale is spread with a wide Gaussian (``bloom_radius_px``) and added with weight
    ``bloom_strength``.
@@ -71,16 +76,91 @@ def log_average(lum: np.ndarray) -> float:
     return float(np.exp(np.mean(np.log(LOG_EPS + np.maximum(lum, 0.0)))))
 
 
-def meter(lum: np.ndarray, cond: ConditionSpec) -> Exposure:
-    """Auto-exposure: exposure time first, then gain (see module docstring)."""
-    if cond.exposure != "auto":
-        return Exposure(float(cond.exposure), 1.0)
+def target_product(log_avg: float, cond: ConditionSpec) -> float:
+    """The exposure-gain product ``H = t * g`` that puts a log-average luminance at the key."""
     # fraction of full scale per unit radiance and unit H = t * g
     per_h = cond.light_level * cond.sensitivity_e / cond.full_well_e
-    h = cond.auto_exposure_key / (per_h * max(log_average(lum), 1e-12))
+    return cond.auto_exposure_key / (per_h * max(float(log_avg), 1e-12))
+
+
+def split_product(h: float, cond: ConditionSpec) -> Exposure:
+    """``H = t * g`` -> exposure time first (up to ``max_exposure_s``), then gain."""
     t = float(np.clip(h, MIN_EXPOSURE_S, cond.max_exposure_s))
     g = float(np.clip(h / t, 1.0, cond.max_gain))
     return Exposure(t, g)
+
+
+def meter(lum: np.ndarray, cond: ConditionSpec) -> Exposure:
+    """Auto-exposure from this very image: exposure time first, then gain (module docstring)."""
+    if cond.exposure != "auto":
+        return Exposure(float(cond.exposure), 1.0)
+    return split_product(target_product(log_average(lum), cond), cond)
+
+
+# The loop's weights beyond this many time constants hold under e^-7 = 0.09 % of the total:
+# truncating there makes frame k's exposure depend on a bounded history (a work unit that
+# starts mid-drive meters only that window) at no visible cost.
+AE_WINDOW_TAUS = 7.0
+
+
+@dataclass(frozen=True)
+class AutoExposureLoop:
+    """A camera's auto-exposure loop: exposure of frame ``k`` from the frames before it.
+
+    ``log H_k = sum_i w_i log H*(m_{k-i})``, ``i = 1..N``: ``H*(m)`` is the product that
+    puts metered log-average luminance ``m`` at the key (:func:`target_product`), ``w_i`` the
+    weights of a first-order low-pass of time constant ``tau`` sampled at the frame interval
+    ``dt``: ``w_i ~ alpha (1 - alpha)^(i-1)`` with ``alpha = 1 - exp(-dt / tau)``, truncated at
+    ``N = ceil(AE_WINDOW_TAUS * tau / dt)`` frames and renormalised. So after a step in scene
+    brightness the log exposure closes ``1 - exp(-n dt / tau)`` of the gap ``n`` frames later
+    (one frame of lag: frame k never sees its own light); ``tau = 0`` exposes each frame for
+    the one before it. Frames before the first count as the first frame (the camera was
+    already looking at it), whose reading is a metering pre-pass of frame 0 itself. Pure and
+    stateless: the same readings give the same exposures, in any order or work unit.
+    """
+
+    time_constant_s: float
+    frame_interval_s: float
+
+    @property
+    def alpha(self) -> float:
+        if self.time_constant_s <= 0:
+            return 1.0
+        return float(1.0 - np.exp(-self.frame_interval_s / self.time_constant_s))
+
+    @property
+    def window(self) -> int:
+        if self.alpha >= 1.0:
+            return 1
+        return max(1, int(np.ceil(AE_WINDOW_TAUS * self.time_constant_s / self.frame_interval_s)))
+
+    def weights(self) -> np.ndarray:
+        """(N,) weights of frames k-1, k-2, ..., k-N (sum 1)."""
+        w = self.alpha * (1.0 - self.alpha) ** np.arange(self.window)
+        return w / w.sum()
+
+    def history(self, k: int) -> list[int]:
+        """Frames whose metering reading frame ``k``'s exposure needs."""
+        if k <= 0:
+            return [0]
+        return list(range(max(0, k - self.window), k))
+
+    def log_product(self, k: int, readings: dict[int, float], cond: ConditionSpec) -> float:
+        """``log H_k`` from metered log-average luminances ``readings[j]`` (frames of history)."""
+        missing = [j for j in self.history(k) if j not in readings]
+        if missing:
+            raise KeyError(f"auto-exposure of frame {k} needs the metering readings of frames {missing}")
+        if k <= 0:
+            return float(np.log(target_product(readings[0], cond)))
+        idx = [max(0, k - i) for i in range(1, self.window + 1)]
+        logs = np.array([np.log(target_product(readings[j], cond)) for j in idx])
+        return float(self.weights() @ logs)
+
+    def exposure(self, k: int, readings: dict[int, float], cond: ConditionSpec) -> Exposure:
+        """Frame ``k``'s exposure (a fixed ``cond.exposure`` needs no readings)."""
+        if cond.exposure != "auto":
+            return Exposure(float(cond.exposure), 1.0)
+        return split_product(float(np.exp(self.log_product(k, readings, cond))), cond)
 
 
 def bloom(x: np.ndarray, strength: float, radius_px: float, threshold: float) -> np.ndarray:

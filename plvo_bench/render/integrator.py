@@ -31,7 +31,17 @@ were 97-99 % renderer noise at 16 spp, ENVIRONMENT.md):
   keeps the estimator free of MIS weights.
 
 The integrator also writes first-hit albedo and normal AOVs, the auxiliary buffers the
-denoiser (Intel Open Image Denoise, :mod:`plvo_bench.render.denoise`) can use.
+denoiser (Intel Open Image Denoise, :mod:`plvo_bench.render.denoise`) can use, and the
+first-hit ray distance (the metering pass turns it into the depth that predicts blur).
+
+**Motion blur and rolling shutter** (Mitsuba 3.9.1 has no animated transforms): the sensor
+stands at the camera pose of the *start* of the frame's time span and has a shutter of
+[0, 1], so each camera ray arrives with its own ``ray.time`` (stratified by the
+multi-jittered sampler). :meth:`set_motion` hands the integrator the camera's motion over
+the span as a constant twist (:mod:`plvo_bench.render.motion`); each camera ray is moved
+to the pose at its normalised span time ``u = time * exposure / span + row / H * readout
+/ span`` before it is traced. The values are opaque Dr.Jit variables, so a new frame's
+motion reuses the compiled kernel. With no motion set the traced code is the static one.
 
 It is a Python integrator traced into the same LLVM/CUDA kernel as Mitsuba's own, so it
 needs a JIT variant; on ``scalar_rgb`` (called per sample from C++) use Mitsuba's
@@ -46,7 +56,11 @@ import drjit as dr
 import mitsuba as mi
 
 NAME = "plvo_path"
-AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z"]
+AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z", "dist"]
+# Below this rotation angle (rad) the Rodrigues / SE(3) coefficients use their Taylor series:
+# (theta - sin theta) / theta^3 loses all float32 digits for small theta. At 0.5 rad the
+# series (to theta^6) is exact to 1e-8.
+SERIES_THETA = 0.5
 
 _registered: set[str] = set()
 
@@ -75,6 +89,31 @@ def _make_class():
             # Diagnostic: False leaves the camera ray's own segment out of the fog (surfaces
             # are still lit through it), giving the J of Koschmieder's I = J t + A (1 - t).
             self.fog_camera = bool(props.get("fog_camera", True))
+            self.motion = None  # set per frame and camera by set_motion
+
+        def set_motion(self, m) -> None:
+            """Camera motion of the next render (a :class:`motion.RayMotion`), or None: static."""
+            if m is None:
+                self.motion = None
+                return
+
+            def vec(x):
+                return dr.opaque(mi.Vector3f, [float(v) for v in x])
+
+            def num(x):
+                return dr.opaque(mi.Float, float(x))
+
+            self.motion = {
+                "c0": vec(m.centre),
+                "omega": vec(m.omega),
+                "nu": vec(m.nu),
+                "y_axis": vec(m.y_axis),
+                "z_axis": vec(m.z_axis),
+                "time_scale": num(m.time_scale),
+                "row_scale": num(m.row_scale),
+                "fy_h": num(m.fy / m.height),
+                "cy_h": num((m.cy + 0.5) / m.height),
+            }
 
         def aov_names(self):
             return list(AOV_NAMES) if self.write_aux else []
@@ -155,6 +194,41 @@ def _make_class():
             L = dr.select(active, L + beta * (1.0 - t) * self.fog_radiance, L)
             return L, dr.select(active, beta * t, beta)
 
+        # ---------------------------------------------------------------- motion
+
+        def _move_camera_ray(self, ray):
+            """The camera ray at its own time: pose(u) = exp(u twist) * pose(0) (see set_motion)."""
+            m = self.motion
+            d = ray.d
+            # film row from the direction (pinhole: y = fy Y / Z + cy), as a fraction of H
+            row = m["fy_h"] * dr.dot(d, m["y_axis"]) / dr.dot(d, m["z_axis"]) + m["cy_h"]
+            u = ray.time * m["time_scale"] + dr.clip(row, 0.0, 1.0) * m["row_scale"]
+            phi = u * m["omega"]
+            th2 = dr.squared_norm(phi)
+            th = dr.sqrt(th2)
+            small = th < SERIES_THETA
+            safe = dr.maximum(th, 1e-20)
+            s_, c_ = dr.sincos(th)
+            # R v = v + a phi x v + b phi x (phi x v);  V w = w + b phi x w + c phi x (phi x w)
+            a_series = 1.0 - th2 / 6.0 * (1.0 - th2 / 20.0 * (1.0 - th2 / 42.0))
+            b_series = 0.5 - th2 / 24.0 * (1.0 - th2 / 30.0 * (1.0 - th2 / 56.0))
+            c_series = 1.0 / 6.0 - th2 / 120.0 * (1.0 - th2 / 42.0 * (1.0 - th2 / 72.0))
+            a = dr.select(small, a_series, s_ / safe)
+            b = dr.select(small, b_series, (1.0 - c_) / (safe * safe))
+            c = dr.select(small, c_series, (safe - s_) / (safe * safe * safe))
+
+            def rot(v):
+                pv = dr.cross(phi, v)
+                return v + a * pv + b * dr.cross(phi, pv)
+
+            w = u * m["nu"]
+            pw = dr.cross(phi, w)
+            centre = m["c0"] + w + b * pw + c * dr.cross(phi, pw)
+            out = mi.Ray3f(ray)
+            out.o = mi.Point3f(centre + rot(ray.o - m["c0"]))
+            out.d = dr.normalize(rot(d))
+            return out
+
         # ---------------------------------------------------------------- main
 
         @dr.syntax
@@ -162,6 +236,8 @@ def _make_class():
             ctx = mi.BSDFContext()
             delta, env = self._lights(scene)
             ray = mi.Ray3f(ray)
+            if self.motion is not None:
+                ray = self._move_camera_ray(ray)
             active = mi.Bool(active)
             L = mi.Spectrum(0.0)
             beta = mi.Spectrum(1.0)
@@ -177,7 +253,7 @@ def _make_class():
             if self.write_aux:
                 albedo = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
                 n = dr.select(hit, si.sh_frame.n, 0.0)
-                aux = [albedo[0], albedo[1], albedo[2], n[0], n[1], n[2]]
+                aux = [albedo[0], albedo[1], albedo[2], n[0], n[1], n[2], dr.select(hit, si.t, 0.0)]
             # max_depth counts path segments, as in Mitsuba: 1 = emitters seen directly,
             # 2 = direct light, each further unit one more bounce.
             if self.max_depth > 1:

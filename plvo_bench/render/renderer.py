@@ -14,15 +14,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..conventions import StereoRig, mitsuba_to_world
+from ..conventions import Intrinsics, StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.types import World
+from .camera_model import log_average, luminance
+from .motion import PoseFn, RayMotion, Shutter
 from .scene import (
+    METER_SENSOR_ID,
+    METER_SPP,
+    NEAR_CLIP_M,
     SENSOR_IDS,
     BuiltScene,
     TextureProvider,
     build_condition_scene,
     build_geometry_scene,
+    meter_rig,
     shape_index_table,
 )
 from .variant import RenderError, VariantChoice, select_variant
@@ -39,6 +45,15 @@ class AuxBuffers:
 
     albedo: np.ndarray
     normal: np.ndarray
+
+
+@dataclass
+class MeterReading:
+    """One metering pass (renderer.meter): what auto-exposure and the blur predictor see."""
+
+    log_average: float  # log-average luminance of the pass, scene units (before light_level)
+    depth: np.ndarray | None  # (h, w) z-depth in metres at the meter's size, 0 = sky; None: unknown
+    intrinsics: Intrinsics  # of the metering pass (the left camera's view, downscaled)
 
 
 @dataclass
@@ -102,7 +117,7 @@ class _TraverseScene:
         self.params = mi.traverse(self.scene)
         self.load_seconds = time.perf_counter() - t0
         ids = [s.id() for s in self.scene.sensors()]
-        self.sensor_index = {name: ids.index(name) for name in SENSOR_IDS}
+        self.sensor_index = {name: ids.index(name) for name in (*SENSOR_IDS, METER_SENSOR_ID) if name in ids}
         self._float = type(self.params[built.dynamic[0].key]) if built.dynamic else None
         self._last_t: float | None = None
 
@@ -114,11 +129,17 @@ class _TraverseScene:
             raise RenderError("camera pose must be a rigid transform (Mitsuba rejects scaled sensors)")
         self.params[f"{sensor}.to_world"] = mi.ScalarTransform4f(mitsuba_to_world(T_world_cam).tolist())
 
-    def update(self, t: float, T_world_left: np.ndarray, rig: StereoRig) -> None:
+    def update(
+        self, t: float, T_world_left: np.ndarray, rig: StereoRig, sensor_poses: dict[str, np.ndarray] | None = None
+    ) -> None:
+        """Actors at time ``t``; sensors at ``sensor_poses`` (default: the rig at ``T_world_left``)."""
         import mitsuba as mi
 
-        self._set_pose(SENSOR_IDS[0], T_world_left)
-        self._set_pose(SENSOR_IDS[1], rig.right_pose(T_world_left))
+        poses_of = sensor_poses or {SENSOR_IDS[0]: T_world_left, SENSOR_IDS[1]: rig.right_pose(T_world_left)}
+        if METER_SENSOR_ID in self.sensor_index:
+            poses_of = {**poses_of, METER_SENSOR_ID: T_world_left}
+        for sensor, T in poses_of.items():
+            self._set_pose(sensor, T)
         weighted = bool(self.built.sampled_lights) and self.built.integrator != "plvo"
         needs_poses = self._last_t is None or t != self._last_t or weighted
         poses = self.world.actor_poses(t) if needs_poses else {}  # once per update
@@ -164,6 +185,13 @@ class _TraverseScene:
                     f"{box.round(1).tolist()}: enlarge world.bounds"
                 )
 
+    def set_shutter(self, sensor: str, open_time: float) -> None:
+        """Shutter [0, open_time] of a sensor (0: every ray at time 0, the static render)."""
+        key = f"{sensor}.shutter_open_time"
+        if self.params[key] != open_time:
+            self.params[key] = float(open_time)
+            self.params.update()
+
     def render(self, sensor: str, seed: int, spp: int) -> tuple[np.ndarray, float]:
         import drjit as dr
         import mitsuba as mi
@@ -207,6 +235,7 @@ class ConditionRenderer:
             fog_camera_rays=fog_camera_rays,
         )
         self._scene = _TraverseScene(world, built, self.variant)
+        self._meter_K = meter_rig(rig).intrinsics
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)
         self.frame_seconds: list[float] = []  # raw render time per stereo frame
@@ -219,12 +248,77 @@ class ConditionRenderer:
             self.variant.name,
         )
 
-    def render(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> StereoHDR:
+    @property
+    def supports_motion(self) -> bool:
+        """Motion blur and rolling shutter live in ``plvo_path`` (integrator.set_motion)."""
+        return self.integrator == "plvo"
+
+    def _integrator(self):
+        return self._scene.scene.integrator()
+
+    def meter(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> MeterReading:
+        """Metering pass of the left camera at time ``t``: a low-resolution, few-spp static render
+        whose luminance feeds the auto-exposure loop and whose depth predicts the blur."""
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
         self._scene.check_inside_fog(T_world_left, self.rig)
         self._scene.update(t, T_world_left, self.rig)
+        if self.supports_motion:
+            self._integrator().set_motion(None)
+        arr, _ = self._scene.render(METER_SENSOR_ID, render_seed(self.seed, fi, 2), METER_SPP)
+        depth = None
+        if arr.shape[-1] >= 10:  # plvo_path's 'dist' AOV: ray length from the near plane -> z-depth
+            K = self._meter_K
+            uv = K.pixel_grid()
+            norm = np.sqrt(1.0 + ((uv[..., 0] - K.cx) / K.fx) ** 2 + ((uv[..., 1] - K.cy) / K.fy) ** 2)
+            dist = arr[..., 9]
+            depth = np.where(dist > 0, dist / norm + NEAR_CLIP_M, 0.0).astype(np.float32)
+        lum = luminance(np.nan_to_num(arr[..., :3], nan=0.0, posinf=0.0, neginf=0.0))
+        return MeterReading(log_average(lum), depth, self._meter_K)
+
+    def _sensor_poses(self, T_world_left: np.ndarray, shutter: Shutter | None, pose_at: PoseFn | None):
+        """Per camera: the sensor pose and its ray motion over the frame's span (None: static)."""
+        rig = self.rig
+        if shutter is None or not shutter.moving:
+            return [(T_world_left, None), (rig.right_pose(T_world_left), None)]
+        if not self.supports_motion:
+            raise RenderError(
+                "motion blur / rolling shutter need render.integrator = 'plvo' (our integrator moves the "
+                f"camera rays); {self.integrator!r} renders every frame at one instant"
+            )
+        if pose_at is None:
+            raise RenderError("a moving shutter needs the drive's continuous-time poses (pose_at)")
+        T0, T1 = np.asarray(pose_at(shutter.start_s)), np.asarray(pose_at(shutter.end_s))
+        K = rig.intrinsics
+        return [
+            (T0, RayMotion.between(T0, T1, shutter, K)),
+            (rig.right_pose(T0), RayMotion.between(rig.right_pose(T0), rig.right_pose(T1), shutter, K)),
+        ]
+
+    def render(
+        self,
+        t: float,
+        T_world_left: np.ndarray,
+        *,
+        frame_index: int | None = None,
+        shutter: Shutter | None = None,
+        pose_at: PoseFn | None = None,
+    ) -> StereoHDR:
+        """One stereo frame at time ``t``. ``shutter`` (motion.Shutter) with a positive span
+        integrates the camera's motion over it, from ``pose_at`` (the drive's exact poses);
+        None or a zero span renders the instant ``t`` at ``T_world_left``. Actors stand at
+        their pose at ``t`` (their own motion is not blurred)."""
+        fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
+        self._scene.check_inside_fog(T_world_left, self.rig)
+        cams = self._sensor_poses(T_world_left, shutter, pose_at)
+        self._scene.update(t, T_world_left, self.rig, {s: c[0] for s, c in zip(SENSOR_IDS, cams)})
+        blur = shutter is not None and shutter.exposure_s > 0 and cams[0][1] is not None
         out, aux, total = [], [], 0.0
         for cam, sensor in enumerate(SENSOR_IDS):
+            # static frames keep the shutter shut: no time sample is drawn, so their bytes are
+            # those of a renderer without motion support
+            self._scene.set_shutter(sensor, 1.0 if blur else 0.0)
+            if self.supports_motion:
+                self._integrator().set_motion(cams[cam][1])
             arr, dt = self._scene.render(sensor, render_seed(self.seed, fi, cam), self.spp)
             out.append(np.ascontiguousarray(arr[..., :3]))
             # plvo_path appends its AOVs (integrator.AOV_NAMES) after the colour channels

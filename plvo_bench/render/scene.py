@@ -19,7 +19,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from ..conventions import StereoRig, mitsuba_to_world
+from ..conventions import Intrinsics, StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.textures import texture_file
 from ..world.types import Light, Material, World, WorldObject
@@ -28,6 +28,12 @@ from .variant import RenderError
 TextureProvider = Callable[[str, Path], Path]
 
 SENSOR_IDS = ("cam_left", "cam_right")
+# The auto-exposure meter: a low-resolution view from the left camera (a real camera meters
+# a binned read-out too), rendered at a few spp before each frame. See renderer.meter.
+METER_SENSOR_ID = "cam_meter"
+METER_DOWNSCALE = 4
+METER_SPP = 4
+NEAR_CLIP_M = 0.01  # camera rays start this far (in z-depth) in front of the sensor
 SUN_DISK_ANGULAR_RADIUS_DEG = 0.8  # larger than the real 0.27 deg so it covers pixels
 SUN_DISK_IRRADIANCE_SHARE = 0.1  # share of the sun's irradiance carried by the visible disk
 FOG_MARGIN_M = 60.0  # fog box reaches this far beyond the world bounds (x, y)
@@ -217,6 +223,14 @@ def object_vertices_at(world: World, obj: WorldObject, t: float) -> np.ndarray:
     return obj.vertices @ T[:3, :3].T + T[:3, 3]
 
 
+def meter_rig(rig: StereoRig) -> StereoRig:
+    """The metering pass's camera: the left camera's field of view at 1/METER_DOWNSCALE size."""
+    K = rig.intrinsics
+    w = max(16, K.width // METER_DOWNSCALE)
+    h = max(16, int(round(K.height * w / K.width)))
+    return StereoRig(Intrinsics.from_fov(w, h, K.hfov_deg), rig.baseline)
+
+
 def _sensor(name: str, rig: StereoRig, *, spp: int, gt: bool, medium: bool) -> dict:
     import mitsuba as mi
 
@@ -226,7 +240,7 @@ def _sensor(name: str, rig: StereoRig, *, spp: int, gt: bool, medium: bool) -> d
         "id": name,
         "fov_axis": "x",
         "fov": K.hfov_deg,
-        "near_clip": 0.01,
+        "near_clip": NEAR_CLIP_M,
         "far_clip": 1.0e5,
         # Distinct initial poses matter: Mitsuba merges plugins with identical
         # properties, so two identical sensor dicts would become ONE sensor.
@@ -308,6 +322,7 @@ def build_condition_scene(
         d["integrator"]["fog_camera"] = False
     for name in SENSOR_IDS:
         d[name] = _sensor(name, rig, spp=spp, gt=False, medium=fog and not ours)
+    d[METER_SENSOR_ID] = _sensor(METER_SENSOR_ID, meter_rig(rig), spp=METER_SPP, gt=False, medium=fog and not ours)
     mats = MaterialFactory(world.materials, cache_dir, texture_provider)
     for obj in world.objects:
         m = world.materials.get(obj.material)

@@ -27,6 +27,8 @@ down). Drive timestamps start at ``start_frame / fps``; the same clock drives th
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
@@ -184,16 +186,53 @@ def plan_drive(world: World, drive: DriveSpec, camera: CameraSpec, seed: int) ->
     else:
         t_a = float(rng.uniform(0.0, 5.0))
     frames = np.arange(drive.start_frame, n_total)
-    tau = t_a + frames / drive.fps
-    fi = np.interp(tau, t_grid, i_grid)
-    speed = np.interp(tau, t_grid, v_grid)
-    grid = np.arange(len(s))
-    px, py = np.interp(fi, grid, xy[:, 0]), np.interp(fi, grid, xy[:, 1])
-    psi = np.interp(fi, grid, heading)
-    p = np.radians(camera.pitch_deg)
-    poses = np.empty((len(frames), 4, 4))
-    for k, (x, y, h) in enumerate(zip(px, py, psi)):
-        eye = np.array([x, y, camera.mount_height_m])
-        fwd = np.array([np.cos(h) * np.cos(p), np.sin(h) * np.cos(p), -np.sin(p)])
-        poses[k] = look_at(eye, eye + fwd)
-    return Drive(timestamps=frames / drive.fps, T_world_left=poses, speed_mps=np.where(speed < 1e-9, 0.0, speed))
+    motion = DriveMotion(t_a, t_grid, i_grid, v_grid, xy, heading, float(np.radians(camera.pitch_deg)), camera)
+    timestamps = frames / drive.fps
+    speed = motion.speed_at(timestamps)
+    return Drive(
+        timestamps=timestamps,
+        T_world_left=motion.poses_at(timestamps),
+        speed_mps=np.where(speed < 1e-9, 0.0, speed),
+        motion=motion,
+    )
+
+
+@dataclass(frozen=True)
+class DriveMotion:
+    """The planned drive as a function of continuous time: the left-camera pose at any ``t``.
+
+    Frame poses are this function at the frame timestamps, so a pose between frames (inside
+    an exposure, at a rolling-shutter row's time) is exact in the planner's own model: the
+    same 5 cm arc-length grid, the same time integration, the same interpolation. Outside the
+    planned time grid the vehicle holds its first / last pose (``np.interp`` clamps).
+    """
+
+    t_offset: float  # planner time of drive timestamp 0
+    t_grid: np.ndarray = field(repr=False)
+    i_grid: np.ndarray = field(repr=False)
+    v_grid: np.ndarray = field(repr=False)
+    xy: np.ndarray = field(repr=False)
+    heading: np.ndarray = field(repr=False)
+    pitch_rad: float = 0.0
+    camera: CameraSpec = field(default_factory=CameraSpec, repr=False)
+
+    def speed_at(self, t: np.ndarray | float) -> np.ndarray:
+        return np.interp(self.t_offset + np.asarray(t, float), self.t_grid, self.v_grid)
+
+    def poses_at(self, t: np.ndarray | float) -> np.ndarray:
+        """(N, 4, 4) ``T_world_left`` at drive times ``t`` (a scalar gives one (4, 4) pose)."""
+        ts = np.atleast_1d(np.asarray(t, float))
+        fi = np.interp(self.t_offset + ts, self.t_grid, self.i_grid)
+        grid = np.arange(len(self.xy))
+        px, py = np.interp(fi, grid, self.xy[:, 0]), np.interp(fi, grid, self.xy[:, 1])
+        psi = np.interp(fi, grid, self.heading)
+        p = self.pitch_rad
+        poses = np.empty((len(ts), 4, 4))
+        for k, (x, y, h) in enumerate(zip(px, py, psi)):
+            eye = np.array([x, y, self.camera.mount_height_m])
+            fwd = np.array([np.cos(h) * np.cos(p), np.sin(h) * np.cos(p), -np.sin(p)])
+            poses[k] = look_at(eye, eye + fwd)
+        return poses if np.ndim(t) else poses[0]
+
+    def pose_at(self, t: float) -> np.ndarray:
+        return self.poses_at(float(t))

@@ -7,6 +7,7 @@ Nothing here knows about Mitsuba. Geometry is numpy; poses follow
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -174,6 +175,20 @@ class Drive:
     timestamps: np.ndarray  # (N,) seconds
     T_world_left: np.ndarray  # (N, 4, 4) OpenCV-frame camera poses
     speed_mps: np.ndarray  # (N,) ego speed, for reports (0 at stops)
+    # The continuous-time trajectory (plvo_bench.world.drive.DriveMotion: ``pose_at(t)``),
+    # for poses inside an exposure or at a rolling-shutter row; None for a drive known only
+    # at its frames (e.g. read back from a dataset).
+    motion: Any = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.timestamps.shape[0])
+
+    def head(self, n: int) -> "Drive":
+        """The first ``n`` frames, keeping the continuous-time trajectory."""
+        return Drive(self.timestamps[:n], self.T_world_left[:n], self.speed_mps[:n], self.motion)
+
+    def pose_at(self, t: float) -> np.ndarray:
+        """Left-camera pose at any drive time ``t`` (exact, from the planner)."""
+        if self.motion is None:
+            raise ValueError("this Drive has no continuous-time trajectory (plan it with plan_drive)")
+        return self.motion.pose_at(t)
