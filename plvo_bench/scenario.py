@@ -144,8 +144,11 @@ class ConditionSpec:
     # Exposure-linked motion blur of the camera's own motion (plvo_bench.render.motion):
     # "auto" blurs a frame whose predicted median image motion over its exposure exceeds
     # motion_blur_threshold_px (frames below render as an instant, bit-identical to "off").
+    # 0.5 px: a box blur that long lowers contrast at the Nyquist frequency by 10 %
+    # (sinc(0.25) = 0.90) and widens the pixel's own footprint (std) by 12 %; the default
+    # drive's clear frames (1.1-1.4 ms, at most 0.40 px in the turn) stay below it.
     motion_blur: str = "auto"
-    motion_blur_threshold_px: float = 0.25
+    motion_blur_threshold_px: float = 0.5
     max_exposure_s: float = 0.03  # longest exposure auto-exposure may use (motion blur cap)
     max_gain: float = 16.0  # highest analogue gain (24 dB), used after the longest exposure
     sensitivity_e: float = 3.75e6  # photo-electrons per second at radiance 1 (optics x QE)

@@ -20,6 +20,7 @@ from plvo_bench.errors import ScenarioError
 from plvo_bench.render import ConditionRenderer, select_variant
 from plvo_bench.render.camera_model import AutoExposureLoop, log_average, meter, split_product, target_product
 from plvo_bench.render.motion import (
+    ExposurePlanner,
     FrameExposure,
     Shutter,
     decide_blur,
@@ -32,8 +33,8 @@ from plvo_bench.render.motion import (
     twist_model_error,
 )
 from plvo_bench.render.renderer import MeterReading
-from plvo_bench.scenario import ConditionSpec, RenderSpec, load_scenario
-from plvo_bench.world.types import LineSet, Material, World, WorldObject
+from plvo_bench.scenario import CameraSpec, ConditionSpec, RenderSpec, load_scenario
+from plvo_bench.world.types import Drive, LineSet, Material, World, WorldObject
 
 W, H = 160, 120
 RIG = StereoRig(Intrinsics.from_fov(W, H, 90.0), 0.5)
@@ -115,7 +116,7 @@ def test_blurred_edge_matches_the_analytic_ramp(edge, motion):
     assert blur_length(p_sharp) == 0.0 and p_sharp[79] == 1.0 and p_sharp[80] == 0.0
     measured = blur_length(p_blur)
     assert abs(measured - expected) < 0.10 * expected, (measured, expected)
-    assert abs(measured - expected) < 0.02 * expected  # measured: 0.6 % (slide), 0.4 % (turn)
+    assert abs(measured - expected) < 0.02 * expected  # measured: 0.4 % (slide), 0.3 % (turn)
     # the whole profile is the ramp, centred on the frame time's edge (exposure centred on t)
     ramp = analytic_ramp(K.cx, expected)
     assert np.abs(p_blur - ramp).max() < 0.02
@@ -186,6 +187,35 @@ def test_meter_pass_reads_luminance_and_depth(edge):
     assert abs(np.log(r.log_average) - 0.5 * np.log((E + 1e-4) * 1e-4)) < 0.05
 
 
+class _Sliding:
+    """Continuous-time trajectory for a Drive (world.drive.DriveMotion's interface)."""
+
+    def __init__(self, v: float, t_centre: float):
+        self.pose_at = lambda t: sliding(v)(t - t_centre)  # the edge is centred at t_centre
+
+
+def test_exposure_planner_exposes_from_the_meter_and_blurs_by_the_planned_exposure(edge):
+    v, fps = 20.0, 100.0  # 100 fps: the edge stays in view over the frames the loop meters
+    ts = np.arange(8) / fps
+    motion = _Sliding(v, float(ts[5]))
+    drive = Drive(ts, np.stack([motion.pose_at(t) for t in ts]), np.full(8, v), motion)
+    camera = CameraSpec(width=W, height=H)
+    planner = ExposurePlanner(edge, drive, edge.condition, camera, fps)
+    plan = planner.plan(5)
+    assert sorted(planner.readings) == [*planner.loop.history(5), 5] == [0, 1, 2, 3, 4, 5]
+    logs = {j: r.log_average for j, r in planner.readings.items()}
+    assert plan.exposure == planner.loop.exposure(5, logs, edge.condition)
+    # frame 5 sees half the view at E (log-average sqrt(E * 1e-4)); earlier frames, further right, less
+    assert logs[0] < logs[4] < logs[5] == pytest.approx(math.sqrt(E * 1e-4), rel=0.05)
+    expected = K.fx * v * plan.exposure_s / WALL_Z  # 4.8 px at 12 ms
+    assert plan.motion_blur and plan.predicted_blur_px == pytest.approx(expected, rel=0.02)
+    # a work unit that starts at frame 5 plans it identically
+    assert ExposurePlanner(edge, drive, edge.condition, camera, fps).plan(5) == plan
+    t = float(ts[5])
+    hdr = edge.render(t, drive.T_world_left[5], frame_index=5, shutter=plan.shutter, pose_at=drive.pose_at)
+    assert abs(blur_length(bright_share(hdr.left)) - expected) < 0.10 * expected
+
+
 # ----------------------------------------------------------------------------- motion model
 
 
@@ -248,7 +278,7 @@ def test_plan_frame_blurs_a_moving_night_frame_but_not_a_short_exposure_or_a_sto
     assert slow.exposure_s == cond.max_exposure_s and slow.motion_blur
     # 8 m/s x 30 ms at 10 m: fx * 0.24 / 10 = 1.92 px for every pixel (fronto-parallel depth)
     assert abs(slow.predicted_blur_px - K.fx * 8.0 * 0.03 / 10.0) < 1e-6
-    assert fast.exposure_s < 0.001 and not fast.motion_blur  # 0.025 px: below 0.25 px
+    assert fast.exposure_s < 0.001 and not fast.motion_blur  # 0.025 px: below 0.5 px
     assert not stop.motion_blur and stop.predicted_blur_px == 0.0
     assert slow.shutter == Shutter(0.2, 0.03, 0.0) and fast.shutter == Shutter(0.2, 0.0, 0.0)
     rolling = plan_frame(2, 0.2, moving, bright, loop, cond, readout_s=0.02, **kw)
@@ -317,7 +347,7 @@ def test_new_keys_have_ranges_and_stay_strict(tmp_path):
 
     s = load_scenario(scenario("[camera]\nrolling_shutter_readout_s = 0.02\n[conditions.night]\nmotion_blur = 'on'\n"))
     assert s.camera.rolling_shutter_readout_s == 0.02 and s.conditions["night"].motion_blur == "on"
-    assert s.conditions["night"].motion_blur_threshold_px == 0.25
+    assert s.conditions["night"].motion_blur_threshold_px == 0.5
     bad = [
         ("[camera]\nrolling_shutter_readout_s = 0.2\n", "camera.rolling_shutter_readout_s"),
         ("[drive]\nfps = 20.0\n[camera]\nrolling_shutter_readout_s = 0.06\n", "frame interval"),

@@ -303,3 +303,56 @@ def plan_frame(
         metered_log_average=float(own.log_average),
         height=int(height),
     )
+
+
+class ExposurePlanner:
+    """The drive's auto-exposure loop and shutter plan for one condition's renderer.
+
+    ``plan(i)`` meters (once each, cached) the frames the loop needs for frame ``i`` and returns
+    its :class:`FrameExposure`. Every reading is a pure function of its frame (seeded metering
+    pass), so the plan of a frame is the same in a full render, a resumed one or a work unit
+    that starts mid-drive (it meters ``AutoExposureLoop.window`` frames before its first).
+    """
+
+    def __init__(self, renderer, drive, cond, camera, fps: float):
+        from .camera_model import AutoExposureLoop
+
+        self.renderer, self.drive, self.cond, self.camera = renderer, drive, cond, camera
+        self.loop = AutoExposureLoop(cond.auto_exposure_time_constant_s, 1.0 / float(fps))
+        self.readings: dict = {}
+
+    def reading(self, j: int):
+        """Frame ``j``'s metering reading (metered once, then cached)."""
+        if j not in self.readings:
+            d = self.drive
+            self.readings[j] = self.renderer.meter(float(d.timestamps[j]), d.T_world_left[j], frame_index=j)
+        return self.readings[j]
+
+    def plan(self, i: int) -> FrameExposure:
+        for j in [*self.loop.history(i), i]:
+            self.reading(j)
+        return plan_frame(
+            i,
+            float(self.drive.timestamps[i]),
+            self.drive.pose_at,
+            self.readings,
+            self.loop,
+            self.cond,
+            readout_s=self.camera.rolling_shutter_readout_s,
+            width=self.camera.width,
+            height=self.camera.height,
+            blur_supported=self.renderer.supports_motion,
+        )
+
+    def manifest(self) -> dict:
+        """The shutter model and loop settings, for the sequence manifest."""
+        return {
+            "model": "exposures centred on the frame timestamp; rolling-shutter rows centred on it too; "
+            "camera motion over a frame's span as the constant twist between the exact poses at its ends",
+            "auto_exposure_time_constant_s": self.loop.time_constant_s,
+            "auto_exposure_window_frames": self.loop.window,
+            "motion_blur": self.cond.motion_blur,
+            "motion_blur_threshold_px": self.cond.motion_blur_threshold_px,
+            "rolling_shutter_readout_s": self.camera.rolling_shutter_readout_s,
+            "moving_actors_blurred": False,
+        }

@@ -32,7 +32,7 @@ SENSOR_IDS = ("cam_left", "cam_right")
 # a binned read-out too), rendered at a few spp before each frame. See renderer.meter.
 METER_SENSOR_ID = "cam_meter"
 METER_DOWNSCALE = 4
-METER_SPP = 4
+METER_SPP = 16
 NEAR_CLIP_M = 0.01  # camera rays start this far (in z-depth) in front of the sensor
 SUN_DISK_ANGULAR_RADIUS_DEG = 0.8  # larger than the real 0.27 deg so it covers pixels
 SUN_DISK_IRRADIANCE_SHARE = 0.1  # share of the sun's irradiance carried by the visible disk
