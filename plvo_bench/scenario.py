@@ -94,6 +94,13 @@ class RenderSpec:
     integrator: str = "auto"
     write_rgb: bool = False
     write_hdr: bool = False
+    # A motion-blurred frame with moving actors is rendered as this many sub-exposures, the
+    # actors at each one's centre (Mitsuba 3.9.1 cannot move meshes per sample; see
+    # renderer.ConditionRenderer.render). 1: actors stand still at the frame timestamp.
+    # Each step is one more render call per camera: measured at 640x480, night, 8 spp, the
+    # blurred pair costs 1.05x the static one with 1 step, 1.11x with 2 and 1.26x with 4
+    # (results/bench_motion_blur.json); 2 keeps blur within the 1.2x budget.
+    actor_blur_steps: int = 2
 
 
 @dataclass
@@ -320,6 +327,7 @@ _RENDER_RANGES: dict[str, tuple[float, float, str]] = {
     "spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
     "preview_spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
     "max_depth": (1, 64, "an integer path depth in [1, 64]"),
+    "actor_blur_steps": (1, 64, "an integer number of sub-exposures in [1, 64]"),
 }
 _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "sun_elevation_deg": (-90.0, 90.0, "an elevation in [-90, 90] degrees"),

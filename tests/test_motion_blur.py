@@ -34,7 +34,7 @@ from plvo_bench.render.motion import (
 )
 from plvo_bench.render.renderer import MeterReading
 from plvo_bench.scenario import CameraSpec, ConditionSpec, RenderSpec, load_scenario
-from plvo_bench.world.types import Drive, LineSet, Material, World, WorldObject
+from plvo_bench.world.types import Actor, Drive, LineSet, Material, World, WorldObject
 
 W, H = 160, 120
 RIG = StereoRig(Intrinsics.from_fov(W, H, 90.0), 0.5)
@@ -131,6 +131,48 @@ def test_right_camera_is_blurred_by_its_own_motion(edge):
     disparity = K.fx * RIG.baseline / WALL_Z
     assert abs((pl.sum() - pr.sum()) - disparity) < 0.05
     assert abs(blur_length(pr) - blur_length(pl)) < 0.1
+
+
+def _actor_world() -> World:
+    """A dark wall at 8 m and, at 4 m, an emissive half-plane carried by an actor that moves
+    to the camera's right (world -y) at 10 m/s; its leading edge is at y = 0.5 m at t = 0."""
+    mats = {
+        "panel": Material("panel", (0.0, 0.0, 0.0), emission=(E, E, E), emissive_in=("clear",)),
+        "dark": Material("dark", (0.0, 0.0, 0.0)),
+    }
+    V, F, UV = wall_x(8.0, -30.0, 30.0, -20.0, 20.0)
+    wall = WorldObject("wall", 1, "building", V, F, "dark", UV)
+    # actor frame: +x forward (world -y), +y left (world +x: away from the camera), +z up
+    P = np.array([[0.0, 0.0, -20.0], [0.0, 0.0, 20.0], [-30.0, 0.0, 20.0], [-30.0, 0.0, -20.0]])
+    F2 = np.array([[0, 1, 2], [0, 2, 3]])
+    n = np.cross(P[1] - P[0], P[2] - P[0])
+    if n[1] > 0:  # must face the camera: actor -y
+        F2 = F2[:, ::-1].copy()
+    panel = WorldObject("panel", 2, "car", P, F2, "panel", np.zeros((4, 2)), actor="car")
+    car = Actor("car", np.array([[4.0, 10.0, 0.0], [4.0, -10.0, 0.0]]), speed_mps=10.0, offset_m=9.5, loop=False)
+    bounds = np.array([[-50.0, -50.0, -30.0], [50.0, 50.0, 30.0]])
+    return World(0, mats, [wall, panel], LineSet.empty(), [], {"car": car}, bounds=bounds)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 4])
+def test_moving_actor_is_blurred_by_sub_exposures(tmp_path, steps):
+    cond = ConditionSpec(kind="clear", sun_irradiance=0.0, sky_radiance=0.0, headlights_on=True, denoiser="off")
+    r = ConditionRenderer(
+        _actor_world(), RIG, cond, RenderSpec(spp=16, actor_blur_steps=steps), cache_dir=tmp_path, seed=2
+    )
+    still = lambda t: view_pose()  # noqa: E731
+    p = bright_share(r.render(0.0, view_pose(), frame_index=0, shutter=Shutter(0.0, EXPOSURE), pose_at=still).left)
+    edge_u = K.cx - K.fx * 0.5 / 4.0  # 69.5: the edge at the frame timestamp
+    assert abs((p.sum() - 0.5) - edge_u) < 0.05  # centred on the timestamp either way
+    expected = K.fx * 10.0 * EXPOSURE / 4.0  # 6 px
+    if steps == 1:
+        assert blur_length(p) == 0.0  # actors stand at the timestamp
+    else:
+        # K equal slices: the variance of K points spread over L is L^2 / 12 (1 - 1 / K^2);
+        # measured 5.29 px (K = 2, staircase 5.20), 5.83 px (K = 4, staircase 5.81)
+        assert abs(blur_length(p) - expected * math.sqrt(1 - 1 / steps**2)) < 0.02 * expected
+        if steps >= 4:
+            assert abs(blur_length(p) - expected) < 0.10 * expected
 
 
 def test_zero_exposure_or_zero_motion_is_the_static_render(edge):

@@ -1,8 +1,9 @@
 """Benchmark of exposure-linked motion blur: render cost with blur on vs off, side by side.
 
 Renders frames of the default drive where the car moves (4-5 m/s) under the night condition
-(auto-exposure reaches the 30 ms cap), at the same spp with blur off and on, alternating
-the order per frame, after one warm-up render of each kernel. Also records the auto-exposure
+(auto-exposure reaches the 30 ms cap), at the same spp with blur off, with camera blur only
+and with camera blur plus the moving actors' sub-exposures, in a rotating order, after one
+warm-up render of each kernel. Also records the auto-exposure
 plan of those frames (metering pass cost, exposure, predicted blur), the error of the
 constant-twist camera model against the planner's exact poses over every frame of the drive,
 the stratification of the sampler's time samples, and the measured blur across GT line edges
@@ -51,6 +52,11 @@ def _drive(scenario: str, width: int, height: int):
     return sc, world, drive
 
 
+def _renderer(sc, world, cond, cache) -> ConditionRenderer:
+    seed = derive_seed(sc.meta.seed, "render")
+    return ConditionRenderer(world, sc.camera.rig(), cond, sc.render, cache_dir=Path(cache), seed=seed)
+
+
 def _plan(renderer: ConditionRenderer, sc, cond, drive, frames: list[int]):
     """Meter every frame the auto-exposure loop needs, then plan each benchmarked frame."""
     planner = ExposurePlanner(renderer, drive, cond, sc.camera, sc.drive.fps)
@@ -70,6 +76,42 @@ def _time_render(renderer, drive, k: int, shutter: Shutter | None) -> tuple[floa
     t = float(drive.timestamps[k])
     renderer.render(t, drive.T_world_left[k], frame_index=k, shutter=shutter, pose_at=drive.pose_at)
     return time.perf_counter() - t0, time.process_time() - c0
+
+
+def _timing(renderer: ConditionRenderer, drive, frames: list[int], blur: dict, repeats: int, steps: list[int]) -> dict:
+    """Stereo-pair render times: static (``off``), camera blur with the actors at the timestamp
+    (``camera``) and camera blur with K actor sub-exposures (``actorsK``), in a rotating order,
+    after one warm-up of each."""
+    default = renderer.actor_steps
+
+    def one(k: int, variant: str) -> tuple[float, float]:
+        renderer.actor_steps = int(variant[6:]) if variant.startswith("actors") else 1
+        return _time_render(renderer, drive, k, None if variant == "off" else blur[k])
+
+    variants = ["off", "camera", *[f"actors{n}" for n in steps]]
+    for v in variants:  # compile every kernel before timing
+        one(frames[0], v)
+    rows = []
+    for n, k in enumerate(frames * repeats):
+        r = n % len(variants)
+        order = variants[r:] + variants[:r]
+        times = {v: one(k, v) for v in order}
+        rows.append({"frame": k, "order": order, **{f"{v}_s": times[v][0] for v in variants}})
+        rows[-1].update({f"{v}_cpu_s": times[v][1] for v in variants})
+    renderer.actor_steps = default
+    med = {f"median_{v}{c}_s": float(np.median([r[f"{v}{c}_s"] for r in rows])) for v in variants for c in ("", "_cpu")}
+    # medians: the machine is shared, and a neighbour's burst hits one render, not the run
+    out = {"default_actor_blur_steps": default, "stereo_pair_render_s": rows, **med}
+    for v in variants[1:]:
+        out[f"ratio_{v}_off"] = med[f"median_{v}_s"] / med["median_off_s"]
+        out[f"ratio_{v}_off_cpu"] = med[f"median_{v}_cpu_s"] / med["median_off_cpu_s"]
+    return out
+
+
+def _ok(timing: dict, full: dict, variant: str) -> bool | None:
+    """Both the wall and the CPU ratio of ``variant`` within the target, at every size timed."""
+    ratios = [t[f"ratio_{variant}_off{c}"] for t in (timing, full) if f"ratio_{variant}_off" in t for c in ("", "_cpu")]
+    return all(r <= TARGET_RATIO for r in ratios) if ratios else None
 
 
 def _twist_errors(drive, fx: float, exposure_s: float, readout_s: float) -> dict:
@@ -237,9 +279,7 @@ def auto_plan_of_the_drive(sc, world, drive, cache: Path) -> dict:
     """Every condition's auto-exposure and blur decision on every frame (metering passes only)."""
     out = {}
     for cname, cond in sc.conditions.items():
-        r = ConditionRenderer(
-            world, sc.camera.rig(), cond, sc.render, cache_dir=cache, seed=derive_seed(sc.meta.seed, "render")
-        )
+        r = _renderer(sc, world, cond, cache)
         plans, _, _ = _plan(r, sc, cond, drive, list(range(len(drive))))
         blurred = [k for k, p in plans.items() if p.motion_blur]
         med = np.array([p.predicted_blur_px for p in plans.values()])
@@ -261,34 +301,19 @@ def run(args: argparse.Namespace) -> dict:
     sc, world, drive = _drive(args.scenario, *args.size)
     cond = sc.conditions[args.condition]
     rig = sc.camera.rig()
-    renderer = ConditionRenderer(
-        world, rig, cond, sc.render, cache_dir=Path(args.cache), seed=derive_seed(sc.meta.seed, "render")
-    )
+    renderer = _renderer(sc, world, cond, args.cache)
     frames = list(args.frames)
     plans, meter_s, metered = _plan(renderer, sc, cond, drive, frames)
     blur = {k: Shutter(p.timestamp_s, p.exposure_s, p.readout_s) for k, p in plans.items()}
-    # warm-up: compile both kernels (static and moving) before timing
-    _time_render(renderer, drive, frames[0], None)
-    _time_render(renderer, drive, frames[0], blur[frames[0]])
-    rows = []
-    for n, k in enumerate(frames * args.repeats):
-        order = (None, blur[k]) if n % 2 == 0 else (blur[k], None)
-        times = {("on" if sh is not None else "off"): _time_render(renderer, drive, k, sh) for sh in order}
-        rows.append(
-            {
-                "frame": k,
-                "first": "off" if n % 2 == 0 else "on",
-                "off_s": times["off"][0],
-                "on_s": times["on"][0],
-                "off_cpu_s": times["off"][1],
-                "on_cpu_s": times["on"][1],
-            }
-        )
-    off, on = np.array([r["off_s"] for r in rows]), np.array([r["on_s"] for r in rows])
-    off_cpu, on_cpu = np.array([r["off_cpu_s"] for r in rows]), np.array([r["on_cpu_s"] for r in rows])
-    # medians: the machine is shared, and a neighbour's burst hits one render, not the run
-    ratio = float(np.median(on) / np.median(off))
-    ratio_cpu = float(np.median(on_cpu) / np.median(off_cpu))
+    steps = sorted({renderer.actor_steps, 2, 4} - {1})
+    timing = _timing(renderer, drive, frames, blur, args.repeats, steps)
+    timing_full = {}
+    if args.full_size_timing:
+        fsc, fworld, fdrive = _drive(args.scenario, *args.edge_size)
+        fr = _renderer(fsc, fworld, cond, args.cache)
+        fplans, _, _ = _plan(fr, fsc, cond, fdrive, frames)
+        fblur = {k: Shutter(p.timestamp_s, p.exposure_s, p.readout_s) for k, p in fplans.items()}
+        timing_full = {"resolution": list(args.edge_size), **_timing(fr, fdrive, frames, fblur, 1, steps)}
     fx = rig.intrinsics.fx
     edges = []
     if args.edge_frames:
@@ -297,14 +322,7 @@ def run(args: argparse.Namespace) -> dict:
             econd = esc.conditions[cname]
             if exposure is not None:  # the same geometry, lit by day, at the night's exposure
                 econd = dataclasses.replace(econd, exposure=exposure)
-            er = ConditionRenderer(
-                eworld,
-                esc.camera.rig(),
-                econd,
-                esc.render,
-                cache_dir=Path(args.cache),
-                seed=derive_seed(esc.meta.seed, "render"),
-            )
+            er = _renderer(esc, eworld, econd, args.cache)
             edges.append(edge_blur_check(esc, eworld, edrive, econd, er, list(args.edge_frames)))
     auto = {}
     if args.auto_plan:
@@ -325,17 +343,11 @@ def run(args: argparse.Namespace) -> dict:
         "plans": {str(k): p.to_dict() for k, p in plans.items()},
         "speed_mps": {str(k): float(drive.speed_mps[k]) for k in frames},
         "meter_pass": {"frames_metered": metered, "mean_s": float(np.mean(meter_s)), "max_s": float(np.max(meter_s))},
-        "stereo_pair_render_s": rows,
-        "median_off_s": float(np.median(off)),
-        "median_on_s": float(np.median(on)),
-        "ratio_on_off": ratio,
-        "ratio_of_sums_on_off": float(on.sum() / off.sum()),
-        "median_off_cpu_s": float(np.median(off_cpu)),
-        "median_on_cpu_s": float(np.median(on_cpu)),
-        "ratio_on_off_cpu": ratio_cpu,
-        "median_frame_ratio_on_off": float(np.median(on / off)),
+        "timing": timing,
         "target_ratio": TARGET_RATIO,
-        "target_ok": ratio <= TARGET_RATIO and ratio_cpu <= TARGET_RATIO,
+        "timing_full_size": timing_full,
+        "target_ok_camera_blur": _ok(timing, timing_full, "camera"),
+        "target_ok_with_actors_default_steps": _ok(timing, timing_full, f"actors{renderer.actor_steps}"),
         "twist_model_error": [
             _twist_errors(drive, fx, 0.03, 0.0),
             _twist_errors(drive, fx, 0.03, 0.03),
@@ -359,12 +371,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--edge-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     p.add_argument("--edge-frames", type=int, nargs="*", default=[20, 21], help="none: skip the edge check")
     p.add_argument("--no-auto-plan", dest="auto_plan", action="store_false", help="skip the per-condition plan")
+    p.add_argument("--no-full-size-timing", dest="full_size_timing", action="store_false", help="time only at --size")
     p.add_argument("--cache", default="out/.cache")
     p.add_argument("--out", default="results/bench_motion_blur.json")
     args = p.parse_args(argv)
     res = run(args)
     write_json(Path(args.out), res)
-    summary = {k: res[k] for k in ("median_off_s", "median_on_s", "ratio_on_off", "ratio_on_off_cpu", "target_ok")}
+    summary = {k: v for k, v in res["timing"].items() if k.startswith("ratio")}
+    summary.update({f"full_{k}": v for k, v in res["timing_full_size"].items() if k.startswith("ratio")})
     summary["edges"] = [
         (e["condition"], e["pieces"], e["median_ratio_measured_predicted"]) for e in res["edge_blur_on_the_drive"]
     ]

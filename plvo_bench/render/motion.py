@@ -331,6 +331,10 @@ class ExposurePlanner:
     def plan(self, i: int) -> FrameExposure:
         for j in [*self.loop.history(i), i]:
             self.reading(j)
+        # a long drive must not keep every frame's depth map: older frames are not needed
+        # again by a job that moves forward (one that goes back meters them anew, identically)
+        for j in [j for j in self.readings if j < i - self.loop.window]:
+            del self.readings[j]
         return plan_frame(
             i,
             float(self.drive.timestamps[i]),

@@ -96,9 +96,10 @@ class StereoGT:
     right: CameraGT
 
 
-def render_seed(seed: int, frame_index: int, camera: int) -> int:
-    """Deterministic 32-bit Mitsuba seed from (scenario seed, frame, camera)."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)]).generate_state(1)[0])
+def render_seed(seed: int, frame_index: int, camera: int, part: int | None = None) -> int:
+    """Deterministic 32-bit Mitsuba seed from (scenario seed, frame, camera[, sub-exposure])."""
+    key = [int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)] + ([] if part is None else [1 + int(part)])
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
 def frame_index_from_time(t: float) -> int:
@@ -185,11 +186,14 @@ class _TraverseScene:
                     f"{box.round(1).tolist()}: enlarge world.bounds"
                 )
 
-    def set_shutter(self, sensor: str, open_time: float) -> None:
-        """Shutter [0, open_time] of a sensor (0: every ray at time 0, the static render)."""
-        key = f"{sensor}.shutter_open_time"
-        if self.params[key] != open_time:
-            self.params[key] = float(open_time)
+    def set_shutter(self, sensor: str, open_time: float, opens: float = 0.0) -> None:
+        """Shutter [opens, opens + open_time] of a sensor (0: every ray at time 0, the static render)."""
+        changed = False
+        for key, value in ((f"{sensor}.shutter_open", opens), (f"{sensor}.shutter_open_time", open_time)):
+            if self.params[key] != value:
+                self.params[key] = float(value)
+                changed = True
+        if changed:
             self.params.update()
 
     def render(self, sensor: str, seed: int, spp: int) -> tuple[np.ndarray, float]:
@@ -219,6 +223,7 @@ class ConditionRenderer:
         texture_provider: TextureProvider | None = None,
         fog_camera_rays: bool = True,
     ):
+        self.actor_steps = int(render_spec.actor_blur_steps)
         self.variant = select_variant(render_spec.variant)
         self.rig, self.condition, self.seed = rig, condition, int(seed)
         self.spp = condition_spp(condition, render_spec, preview=preview)
@@ -305,21 +310,41 @@ class ConditionRenderer:
     ) -> StereoHDR:
         """One stereo frame at time ``t``. ``shutter`` (motion.Shutter) with a positive span
         integrates the camera's motion over it, from ``pose_at`` (the drive's exact poses);
-        None or a zero span renders the instant ``t`` at ``T_world_left``. Actors stand at
-        their pose at ``t`` (their own motion is not blurred)."""
+        None or a zero span renders the instant ``t`` at ``T_world_left``.
+
+        Moving actors (their meshes and lights) cannot move per sample: a blurred frame with
+        actors is rendered as ``render.actor_blur_steps`` sub-exposures, each an equal slice of
+        the shutter (``ray.time`` in [s/K, (s+1)/K]) with the actors at the slice's centre and
+        its share of the samples (their blur is a K-step staircase; the camera's stays
+        continuous). Under a rolling shutter the slice times are the middle row's."""
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
         self._scene.check_inside_fog(T_world_left, self.rig)
         cams = self._sensor_poses(T_world_left, shutter, pose_at)
-        self._scene.update(t, T_world_left, self.rig, {s: c[0] for s, c in zip(SENSOR_IDS, cams)})
+        sensor_poses = {s: c[0] for s, c in zip(SENSOR_IDS, cams)}
         blur = shutter is not None and shutter.exposure_s > 0 and cams[0][1] is not None
-        out, aux, total = [], [], 0.0
-        for cam, sensor in enumerate(SENSOR_IDS):
-            # static frames keep the shutter shut: no time sample is drawn, so their bytes are
-            # those of a renderer without motion support
-            self._scene.set_shutter(sensor, 1.0 if blur else 0.0)
-            if self.supports_motion:
-                self._integrator().set_motion(cams[cam][1])
-            arr, dt = self._scene.render(sensor, render_seed(self.seed, fi, cam), self.spp)
+        built = self._scene.built
+        moving_actors = bool(built.dynamic or built.actor_lights)
+        steps = min(self.actor_steps, self.spp) if blur and moving_actors else 1
+        spp_of = [self.spp // steps + (1 if s < self.spp % steps else 0) for s in range(steps)]
+        acc: list[np.ndarray | None] = [None, None]
+        total = 0.0
+        for part in range(steps):
+            t_part = t if steps == 1 else t + ((part + 0.5) / steps - 0.5) * shutter.exposure_s
+            self._scene.update(t_part, T_world_left, self.rig, sensor_poses)
+            for cam, sensor in enumerate(SENSOR_IDS):
+                # static frames keep the shutter shut: no time sample is drawn, so their bytes are
+                # those of a renderer without motion support
+                self._scene.set_shutter(sensor, 1.0 / steps if blur else 0.0, part / steps if blur else 0.0)
+                if self.supports_motion:
+                    self._integrator().set_motion(cams[cam][1])
+                seed = render_seed(self.seed, fi, cam, None if steps == 1 else part)
+                arr, dt = self._scene.render(sensor, seed, spp_of[part])
+                total += dt
+                w = spp_of[part] / self.spp
+                acc[cam] = arr if steps == 1 else (arr * w if acc[cam] is None else acc[cam] + arr * w)
+        out, aux = [], []
+        for arr in acc:
+            assert arr is not None
             out.append(np.ascontiguousarray(arr[..., :3]))
             # plvo_path appends its AOVs (integrator.AOV_NAMES) after the colour channels
             aux.append(
@@ -327,7 +352,6 @@ class ConditionRenderer:
                 if arr.shape[-1] >= 9
                 else None
             )
-            total += dt
         self.render_seconds += total
         self.frame_seconds.append(total)
         return StereoHDR(out[0], out[1], aux[0], aux[1])
