@@ -97,9 +97,10 @@ class RenderSpec:
     # A motion-blurred frame with moving actors is rendered as this many sub-exposures, the
     # actors at each one's centre (Mitsuba 3.9.1 cannot move meshes per sample; see
     # renderer.ConditionRenderer.render). 1: actors stand still at the frame timestamp.
-    # Each step is one more render call per camera: measured at 640x480, night, 8 spp, the
-    # blurred pair costs 1.05x the static one with 1 step, 1.11x with 2 and 1.26x with 4
-    # (results/bench_motion_blur.json); 2 keeps blur within the 1.2x budget.
+    # Each step is one more render call per camera (~0.2 s of tracing and launch at night) and
+    # is taken only when a moving actor is in view: measured CPU time of a blurred night pair
+    # over the static one, 8 spp (results/bench_motion_blur.json): 640x480 0.99x with 1 step,
+    # 1.17x with 2, 1.34x with 4; 320x240 0.99x, 1.23x, 1.65x.
     actor_blur_steps: int = 2
 
 

@@ -165,6 +165,10 @@ def test_moving_actor_is_blurred_by_sub_exposures(tmp_path, steps):
     edge_u = K.cx - K.fx * 0.5 / 4.0  # 69.5: the edge at the frame timestamp
     assert abs((p.sum() - 0.5) - edge_u) < 0.05  # centred on the timestamp either way
     expected = K.fx * 10.0 * EXPOSURE / 4.0  # 6 px
+    # sub-exposures only where an actor's own motion shows: not when it is out of view
+    assert r.actor_sub_exposures(0.0, EXPOSURE, view_pose(yaw_deg=180.0)) == 1
+    assert r.actor_sub_exposures(0.0, EXPOSURE, view_pose()) == steps
+    assert r.actor_sub_exposures(0.0, 1e-4, view_pose()) == 1  # 0.02 px at 0.1 ms
     if steps == 1:
         assert blur_length(p) == 0.0  # actors stand at the timestamp
     else:

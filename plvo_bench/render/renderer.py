@@ -280,6 +280,35 @@ class ConditionRenderer:
         lum = luminance(np.nan_to_num(arr[..., :3], nan=0.0, posinf=0.0, neginf=0.0))
         return MeterReading(log_average(lum), depth, self._meter_K)
 
+    def actor_sub_exposures(self, t: float, exposure_s: float, T_world_left: np.ndarray) -> int:
+        """Sub-exposures for the actors: ``actor_blur_steps`` when an actor in view of the left
+        camera (its vertices' image bounding box overlaps the image; occlusion ignored:
+        conservative) moves a vertex by more than ``motion_blur_threshold_px`` by its own
+        motion over the exposure, else 1 (no extra render calls)."""
+        built = self._scene.built
+        steps = min(self.actor_steps, self.spp)
+        if steps <= 1 or not built.dynamic:
+            return 1
+        world, K = self._scene.world, self.rig.intrinsics
+        T_cam_world = np.linalg.inv(np.asarray(T_world_left))
+        ends = [world.actor_poses(t - 0.5 * exposure_s), world.actor_poses(t + 0.5 * exposure_s)]
+        for dm in built.dynamic:
+            uv, ok = [], np.ones(len(dm.vertices_obj), bool)
+            for poses in ends:
+                T = T_cam_world @ poses[dm.actor]
+                p = dm.vertices_obj @ T[:3, :3].T + T[:3, 3]
+                ok &= p[:, 2] > 0.1
+                uv.append(K.project(p)[0])
+            if not ok.any():
+                continue
+            box = np.concatenate([uv[0][ok], uv[1][ok]])
+            lo, hi = box.min(axis=0), box.max(axis=0)
+            in_view = hi[0] >= -0.5 and hi[1] >= -0.5 and lo[0] <= K.width - 0.5 and lo[1] <= K.height - 0.5
+            moved = float(np.linalg.norm(uv[1][ok] - uv[0][ok], axis=1).max())
+            if in_view and moved > self.condition.motion_blur_threshold_px:
+                return steps
+        return 1
+
     def _sensor_poses(self, T_world_left: np.ndarray, shutter: Shutter | None, pose_at: PoseFn | None):
         """Per camera: the sensor pose and its ray motion over the frame's span (None: static)."""
         rig = self.rig
@@ -312,19 +341,18 @@ class ConditionRenderer:
         integrates the camera's motion over it, from ``pose_at`` (the drive's exact poses);
         None or a zero span renders the instant ``t`` at ``T_world_left``.
 
-        Moving actors (their meshes and lights) cannot move per sample: a blurred frame with
-        actors is rendered as ``render.actor_blur_steps`` sub-exposures, each an equal slice of
-        the shutter (``ray.time`` in [s/K, (s+1)/K]) with the actors at the slice's centre and
-        its share of the samples (their blur is a K-step staircase; the camera's stays
-        continuous). Under a rolling shutter the slice times are the middle row's."""
+        Moving actors (their meshes and lights) cannot move per sample: a blurred frame in
+        which an actor's own motion shows (:meth:`actor_sub_exposures`) is rendered as
+        ``render.actor_blur_steps`` sub-exposures, each an equal slice of the shutter
+        (``ray.time`` in [s/K, (s+1)/K]) with the actors at the slice's centre and its share of
+        the samples (their blur is a K-step staircase; the camera's stays continuous). Under a
+        rolling shutter the slice times are the middle row's."""
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
         self._scene.check_inside_fog(T_world_left, self.rig)
         cams = self._sensor_poses(T_world_left, shutter, pose_at)
         sensor_poses = {s: c[0] for s, c in zip(SENSOR_IDS, cams)}
         blur = shutter is not None and shutter.exposure_s > 0 and cams[0][1] is not None
-        built = self._scene.built
-        moving_actors = bool(built.dynamic or built.actor_lights)
-        steps = min(self.actor_steps, self.spp) if blur and moving_actors else 1
+        steps = self.actor_sub_exposures(t, shutter.exposure_s, T_world_left) if blur else 1
         spp_of = [self.spp // steps + (1 if s < self.spp % steps else 0) for s in range(steps)]
         acc: list[np.ndarray | None] = [None, None]
         total = 0.0
