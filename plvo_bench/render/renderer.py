@@ -14,15 +14,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..conventions import StereoRig, mitsuba_to_world
+from ..conventions import Intrinsics, StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.types import World
+from .camera_model import log_average, luminance
+from .motion import PoseFn, RayMotion, Shutter
 from .scene import (
+    METER_SENSOR_ID,
+    METER_SPP,
+    NEAR_CLIP_M,
     SENSOR_IDS,
     BuiltScene,
     TextureProvider,
     build_condition_scene,
     build_geometry_scene,
+    meter_rig,
     shape_index_table,
 )
 from .variant import RenderError, VariantChoice, select_variant
@@ -39,6 +45,15 @@ class AuxBuffers:
 
     albedo: np.ndarray
     normal: np.ndarray
+
+
+@dataclass
+class MeterReading:
+    """One metering pass (renderer.meter): what auto-exposure and the blur predictor see."""
+
+    log_average: float  # log-average luminance of the pass, scene units (before light_level)
+    depth: np.ndarray | None  # (h, w) z-depth in metres at the meter's size, 0 = sky; None: unknown
+    intrinsics: Intrinsics  # of the metering pass (the left camera's view, downscaled)
 
 
 @dataclass
@@ -81,9 +96,10 @@ class StereoGT:
     right: CameraGT
 
 
-def render_seed(seed: int, frame_index: int, camera: int) -> int:
-    """Deterministic 32-bit Mitsuba seed from (scenario seed, frame, camera)."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)]).generate_state(1)[0])
+def render_seed(seed: int, frame_index: int, camera: int, part: int | None = None) -> int:
+    """Deterministic 32-bit Mitsuba seed from (scenario seed, frame, camera[, sub-exposure])."""
+    key = [int(seed) & 0xFFFFFFFF, int(frame_index), int(camera)] + ([] if part is None else [1 + int(part)])
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
 def frame_index_from_time(t: float) -> int:
@@ -102,7 +118,7 @@ class _TraverseScene:
         self.params = mi.traverse(self.scene)
         self.load_seconds = time.perf_counter() - t0
         ids = [s.id() for s in self.scene.sensors()]
-        self.sensor_index = {name: ids.index(name) for name in SENSOR_IDS}
+        self.sensor_index = {name: ids.index(name) for name in (*SENSOR_IDS, METER_SENSOR_ID) if name in ids}
         self._float = type(self.params[built.dynamic[0].key]) if built.dynamic else None
         self._last_t: float | None = None
 
@@ -114,11 +130,17 @@ class _TraverseScene:
             raise RenderError("camera pose must be a rigid transform (Mitsuba rejects scaled sensors)")
         self.params[f"{sensor}.to_world"] = mi.ScalarTransform4f(mitsuba_to_world(T_world_cam).tolist())
 
-    def update(self, t: float, T_world_left: np.ndarray, rig: StereoRig) -> None:
+    def update(
+        self, t: float, T_world_left: np.ndarray, rig: StereoRig, sensor_poses: dict[str, np.ndarray] | None = None
+    ) -> None:
+        """Actors at time ``t``; sensors at ``sensor_poses`` (default: the rig at ``T_world_left``)."""
         import mitsuba as mi
 
-        self._set_pose(SENSOR_IDS[0], T_world_left)
-        self._set_pose(SENSOR_IDS[1], rig.right_pose(T_world_left))
+        poses_of = sensor_poses or {SENSOR_IDS[0]: T_world_left, SENSOR_IDS[1]: rig.right_pose(T_world_left)}
+        if METER_SENSOR_ID in self.sensor_index:
+            poses_of = {**poses_of, METER_SENSOR_ID: T_world_left}
+        for sensor, T in poses_of.items():
+            self._set_pose(sensor, T)
         weighted = bool(self.built.sampled_lights) and self.built.integrator != "plvo"
         needs_poses = self._last_t is None or t != self._last_t or weighted
         poses = self.world.actor_poses(t) if needs_poses else {}  # once per update
@@ -164,6 +186,16 @@ class _TraverseScene:
                     f"{box.round(1).tolist()}: enlarge world.bounds"
                 )
 
+    def set_shutter(self, sensor: str, open_time: float, opens: float = 0.0) -> None:
+        """Shutter [opens, opens + open_time] of a sensor (0: every ray at time 0, the static render)."""
+        changed = False
+        for key, value in ((f"{sensor}.shutter_open", opens), (f"{sensor}.shutter_open_time", open_time)):
+            if self.params[key] != value:
+                self.params[key] = float(value)
+                changed = True
+        if changed:
+            self.params.update()
+
     def render(self, sensor: str, seed: int, spp: int) -> tuple[np.ndarray, float]:
         import drjit as dr
         import mitsuba as mi
@@ -191,6 +223,7 @@ class ConditionRenderer:
         texture_provider: TextureProvider | None = None,
         fog_camera_rays: bool = True,
     ):
+        self.actor_steps = int(render_spec.actor_blur_steps)
         self.variant = select_variant(render_spec.variant)
         self.rig, self.condition, self.seed = rig, condition, int(seed)
         self.spp = condition_spp(condition, render_spec, preview=preview)
@@ -207,6 +240,7 @@ class ConditionRenderer:
             fog_camera_rays=fog_camera_rays,
         )
         self._scene = _TraverseScene(world, built, self.variant)
+        self._meter_K = meter_rig(rig).intrinsics
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)
         self.frame_seconds: list[float] = []  # raw render time per stereo frame
@@ -219,13 +253,126 @@ class ConditionRenderer:
             self.variant.name,
         )
 
-    def render(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> StereoHDR:
+    @property
+    def supports_motion(self) -> bool:
+        """Motion blur and rolling shutter live in ``plvo_path`` (integrator.set_motion)."""
+        return self.integrator == "plvo"
+
+    def _integrator(self):
+        return self._scene.scene.integrator()
+
+    def meter(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> MeterReading:
+        """Metering pass of the left camera at time ``t``: a low-resolution, few-spp static render
+        whose luminance feeds the auto-exposure loop and whose depth predicts the blur."""
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
         self._scene.check_inside_fog(T_world_left, self.rig)
         self._scene.update(t, T_world_left, self.rig)
-        out, aux, total = [], [], 0.0
-        for cam, sensor in enumerate(SENSOR_IDS):
-            arr, dt = self._scene.render(sensor, render_seed(self.seed, fi, cam), self.spp)
+        if self.supports_motion:
+            self._integrator().set_motion(None)
+        arr, _ = self._scene.render(METER_SENSOR_ID, render_seed(self.seed, fi, 2), METER_SPP)
+        depth = None
+        if arr.shape[-1] >= 10:  # plvo_path's 'dist' AOV: ray length from the near plane -> z-depth
+            K = self._meter_K
+            uv = K.pixel_grid()
+            norm = np.sqrt(1.0 + ((uv[..., 0] - K.cx) / K.fx) ** 2 + ((uv[..., 1] - K.cy) / K.fy) ** 2)
+            dist = arr[..., 9]
+            depth = np.where(dist > 0, dist / norm + NEAR_CLIP_M, 0.0).astype(np.float32)
+        lum = luminance(np.nan_to_num(arr[..., :3], nan=0.0, posinf=0.0, neginf=0.0))
+        return MeterReading(log_average(lum), depth, self._meter_K)
+
+    def actor_sub_exposures(self, t: float, exposure_s: float, T_world_left: np.ndarray) -> int:
+        """Sub-exposures for the actors: ``actor_blur_steps`` when an actor in view of the left
+        camera (its vertices' image bounding box overlaps the image; occlusion ignored:
+        conservative) moves a vertex by more than ``motion_blur_threshold_px`` by its own
+        motion over the exposure, else 1 (no extra render calls)."""
+        built = self._scene.built
+        steps = min(self.actor_steps, self.spp)
+        if steps <= 1 or not built.dynamic:
+            return 1
+        world, K = self._scene.world, self.rig.intrinsics
+        T_cam_world = np.linalg.inv(np.asarray(T_world_left))
+        ends = [world.actor_poses(t - 0.5 * exposure_s), world.actor_poses(t + 0.5 * exposure_s)]
+        for dm in built.dynamic:
+            uv, ok = [], np.ones(len(dm.vertices_obj), bool)
+            for poses in ends:
+                T = T_cam_world @ poses[dm.actor]
+                p = dm.vertices_obj @ T[:3, :3].T + T[:3, 3]
+                ok &= p[:, 2] > 0.1
+                uv.append(K.project(p)[0])
+            if not ok.any():
+                continue
+            box = np.concatenate([uv[0][ok], uv[1][ok]])
+            lo, hi = box.min(axis=0), box.max(axis=0)
+            in_view = hi[0] >= -0.5 and hi[1] >= -0.5 and lo[0] <= K.width - 0.5 and lo[1] <= K.height - 0.5
+            moved = float(np.linalg.norm(uv[1][ok] - uv[0][ok], axis=1).max())
+            if in_view and moved > self.condition.motion_blur_threshold_px:
+                return steps
+        return 1
+
+    def _sensor_poses(self, T_world_left: np.ndarray, shutter: Shutter | None, pose_at: PoseFn | None):
+        """Per camera: the sensor pose and its ray motion over the frame's span (None: static)."""
+        rig = self.rig
+        if shutter is None or not shutter.moving:
+            return [(T_world_left, None), (rig.right_pose(T_world_left), None)]
+        if not self.supports_motion:
+            raise RenderError(
+                "motion blur / rolling shutter need render.integrator = 'plvo' (our integrator moves the "
+                f"camera rays); {self.integrator!r} renders every frame at one instant"
+            )
+        if pose_at is None:
+            raise RenderError("a moving shutter needs the drive's continuous-time poses (pose_at)")
+        T0, T1 = np.asarray(pose_at(shutter.start_s)), np.asarray(pose_at(shutter.end_s))
+        K = rig.intrinsics
+        return [
+            (T0, RayMotion.between(T0, T1, shutter, K)),
+            (rig.right_pose(T0), RayMotion.between(rig.right_pose(T0), rig.right_pose(T1), shutter, K)),
+        ]
+
+    def render(
+        self,
+        t: float,
+        T_world_left: np.ndarray,
+        *,
+        frame_index: int | None = None,
+        shutter: Shutter | None = None,
+        pose_at: PoseFn | None = None,
+    ) -> StereoHDR:
+        """One stereo frame at time ``t``. ``shutter`` (motion.Shutter) with a positive span
+        integrates the camera's motion over it, from ``pose_at`` (the drive's exact poses);
+        None or a zero span renders the instant ``t`` at ``T_world_left``.
+
+        Moving actors (their meshes and lights) cannot move per sample: a blurred frame in
+        which an actor's own motion shows (:meth:`actor_sub_exposures`) is rendered as
+        ``render.actor_blur_steps`` sub-exposures, each an equal slice of the shutter
+        (``ray.time`` in [s/K, (s+1)/K]) with the actors at the slice's centre and its share of
+        the samples (their blur is a K-step staircase; the camera's stays continuous). Under a
+        rolling shutter the slice times are the middle row's."""
+        fi = frame_index_from_time(t) if frame_index is None else int(frame_index)
+        self._scene.check_inside_fog(T_world_left, self.rig)
+        cams = self._sensor_poses(T_world_left, shutter, pose_at)
+        sensor_poses = {s: c[0] for s, c in zip(SENSOR_IDS, cams)}
+        blur = shutter is not None and shutter.exposure_s > 0 and cams[0][1] is not None
+        steps = self.actor_sub_exposures(t, shutter.exposure_s, T_world_left) if blur else 1
+        spp_of = [self.spp // steps + (1 if s < self.spp % steps else 0) for s in range(steps)]
+        acc: list[np.ndarray | None] = [None, None]
+        total = 0.0
+        for part in range(steps):
+            t_part = t if steps == 1 else t + ((part + 0.5) / steps - 0.5) * shutter.exposure_s
+            self._scene.update(t_part, T_world_left, self.rig, sensor_poses)
+            for cam, sensor in enumerate(SENSOR_IDS):
+                # static frames keep the shutter shut: no time sample is drawn, so their bytes are
+                # those of a renderer without motion support
+                self._scene.set_shutter(sensor, 1.0 / steps if blur else 0.0, part / steps if blur else 0.0)
+                if self.supports_motion:
+                    self._integrator().set_motion(cams[cam][1])
+                seed = render_seed(self.seed, fi, cam, None if steps == 1 else part)
+                arr, dt = self._scene.render(sensor, seed, spp_of[part])
+                total += dt
+                w = spp_of[part] / self.spp
+                acc[cam] = arr if steps == 1 else (arr * w if acc[cam] is None else acc[cam] + arr * w)
+        out, aux = [], []
+        for arr in acc:
+            assert arr is not None
             out.append(np.ascontiguousarray(arr[..., :3]))
             # plvo_path appends its AOVs (integrator.AOV_NAMES) after the colour channels
             aux.append(
@@ -233,7 +380,6 @@ class ConditionRenderer:
                 if arr.shape[-1] >= 9
                 else None
             )
-            total += dt
         self.render_seconds += total
         self.frame_seconds.append(total)
         return StereoHDR(out[0], out[1], aux[0], aux[1])
