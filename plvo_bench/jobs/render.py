@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from ..atomic import locked, write_json
 from ..dataset.cache import key_inputs
-from ..dataset.layout import GT_KINDS, RENDER_KEY, SequenceLayout
+from ..dataset.layout import GT_KINDS, RENDER_KEY, SequenceLayout, frame_name
 from ..dataset.reader import read_lines_file
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
@@ -31,6 +31,7 @@ from ..gt.lines2d import project_lines
 from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
 from ..render.denoise import denoise, effective_mode
+from ..render.motion import ExposurePlanner, FrameExposure, row_poses
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
 from ..scenario import ConditionSpec, Scenario, load_scenario
@@ -92,7 +93,7 @@ def prepare(scenario: Scenario, frames: int | None = None) -> PreparedDrive:
         if frames < 2:
             raise ScenarioError(scenario.path, "--frames", "at least 2 frames", frames)
         n = min(frames, len(drive))
-        drive = Drive(drive.timestamps[:n], drive.T_world_left[:n], drive.speed_mps[:n])
+        drive = drive.head(n)  # keeps the exact continuous-time motion (motion blur needs it)
     return PreparedDrive(scenario, world, drive, seeds)
 
 
@@ -315,30 +316,76 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
     lo, hi = _frame_range(sc, frame_range, len(drive))
     todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
     st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
-    if todo:
-        renderer = ConditionRenderer(
-            prep.world,
-            rig,
-            cond,
-            sc.render,
-            preview=(quality == "preview"),
-            cache_dir=job.cache,
-            seed=prep.seeds["render"],
+    complete = writer.layout.manifest.is_file()
+    if not todo and complete:
+        return st  # nothing to render and nothing new to record
+    renderer = ConditionRenderer(
+        prep.world,
+        rig,
+        cond,
+        sc.render,
+        preview=(quality == "preview"),
+        cache_dir=job.cache,
+        seed=prep.seeds["render"],
+    )
+    # exposure (and so blur) of a frame is planned before it renders, from the frames before it
+    planner = ExposurePlanner(renderer, drive, cond, sc.camera, sc.drive.fps)
+    exposures: dict[int, FrameExposure] = {}
+    st.load_seconds = renderer.load_seconds
+    gt_before = gt.render_seconds
+    bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not job.progress)
+    for i in bar:
+        t0 = time.perf_counter()
+        exposures[i] = _plan(planner, i, sc, cname)
+        # a hidden sidecar for the run or suite unit that finalizes (folded into the manifest then)
+        write_json(_exposure_sidecar(writer, i), exposures[i].to_dict())
+        st.denoise_seconds += _render_one(
+            i, sc, prep, cond, renderer, writer, gt, out, names, keys["gt_key"], exposures[i]
         )
-        st.load_seconds = renderer.load_seconds
-        gt_before = gt.render_seconds
-        bar = tqdm(todo, desc=f"{sc.name}/{cname}", unit="frame", disable=not job.progress)
-        for i in bar:
-            t0 = time.perf_counter()
-            st.denoise_seconds += _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, keys["gt_key"])
-            st.frame_seconds.append(time.perf_counter() - t0)
-            st.frames_rendered += 1
-        st.wall_seconds = float(sum(st.frame_seconds))
-        st.render_seconds = renderer.render_seconds
-        st.gt_render_seconds = gt.render_seconds - gt_before
+        st.frame_seconds.append(time.perf_counter() - t0)
+        st.frames_rendered += 1
+    st.wall_seconds = float(sum(st.frame_seconds))
+    st.render_seconds = renderer.render_seconds
+    st.gt_render_seconds = gt.render_seconds - gt_before
     if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
-        writer.finalize(_manifest_extra(sc, cname, cond, prep, variant, quality))
+        extra = _manifest_extra(sc, cname, cond, prep, variant, quality)
+        extra["shutter"] = planner.manifest()
+        extra["exposures"] = [_exposure_record(planner, exposures, writer, i, sc, cname) for i in range(len(drive))]
+        if sc.camera.rolling_shutter_readout_s > 0:  # the rolling-shutter GT: every row's exact pose
+            plans = [exposures.get(i) or _plan(planner, i, sc, cname) for i in range(len(drive))]
+            rows = np.stack([row_poses(drive.pose_at, p.shutter, sc.camera.height) for p in plans])
+            np.savez_compressed(writer.layout.dir / ROW_POSES, T_world_left=rows.astype(np.float64))
+        for i in range(len(drive)):  # folded into the manifest: not sequence files
+            _exposure_sidecar(writer, i).unlink(missing_ok=True)
+        writer.finalize(extra)
     return st
+
+
+ROW_POSES = "row_poses.npz"  # (frames, H, 4, 4) T_world_left at each row's exposure centre
+
+
+def _exposure_sidecar(writer: SequenceWriter, i: int) -> Path:
+    return writer.layout.dir / f".{frame_name(i)}.exposure.json"
+
+
+def _exposure_record(
+    planner: ExposurePlanner, exposures: dict, writer: SequenceWriter, i: int, sc: Scenario, cname: str
+) -> dict:
+    """Frame i's exposure record: planned in this run, else its sidecar (another unit of the
+    suite rendered it), else planned again (the plan is a pure function of the drive)."""
+    if i in exposures:
+        return exposures[i].to_dict()
+    try:
+        return json.loads(_exposure_sidecar(writer, i).read_text())
+    except (OSError, ValueError):
+        return _plan(planner, i, sc, cname).to_dict()
+
+
+def _plan(planner: ExposurePlanner, i: int, sc: Scenario, cname: str) -> FrameExposure:
+    try:
+        return planner.plan(i)
+    except ValueError as e:  # motion_blur = "on" with an integrator that cannot move rays
+        raise ScenarioError(sc.path, f"conditions.{cname}.motion_blur", str(e)) from None
 
 
 def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> tuple[int, int]:
@@ -350,16 +397,17 @@ def _frame_range(sc: Scenario, frame_range: tuple[int, int] | None, n: int) -> t
     return lo, hi
 
 
-def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str) -> float:
+def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str, plan: FrameExposure) -> float:
     """Render, denoise, expose and write frame i; returns the seconds spent denoising."""
     drive = prep.drive
     t = float(drive.timestamps[i])
-    hdr = renderer.render(t, drive.T_world_left[i], frame_index=i)
+    hdr = renderer.render(t, drive.T_world_left[i], frame_index=i, shutter=plan.shutter, pose_at=drive.pose_at)
     imgs, radiance = {}, {}
-    # Auto-exposure is metered per frame on the left image and shared with the right one
-    # (a stereo rig syncs exposure). No state crosses frames, so a frame re-rendered after
-    # an interruption is bit-identical to the original.
-    shared, denoise_s = None, 0.0
+    # The exposure was planned before the render (the shutter time sets the blur), by the
+    # auto-exposure loop from the metering passes of this and earlier frames, and is shared by
+    # both cameras (a stereo rig syncs exposure). Each metering pass is a pure function of its
+    # frame, so a frame re-rendered after an interruption is bit-identical to the original.
+    shared, denoise_s = plan.exposure, 0.0
     for cam_idx, (cam, raw, aux) in enumerate((("left", hdr.left, hdr.aux_left), ("right", hdr.right, hdr.aux_right))):
         # the renderer's residual is removed from the radiance, never from the GT
         t_dn = time.perf_counter()
@@ -368,7 +416,6 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str
         # Noise stream per (condition, frame, camera): reproducible and independent of resume order.
         noise = np.random.default_rng(derive_seed(prep.seeds["sensor_noise"], writer.condition, i, cam_idx))
         imgs[cam] = apply_camera_model(radiance[cam], cond, noise, shared, rgb=sc.render.write_rgb)
-        shared = imgs[cam].exposure
         # the noise-free image must carry signal: sensor noise alone would hide a black frame
         _check_frame(
             sc,
