@@ -40,6 +40,11 @@ from scipy.spatial.transform import Rotation
 # Mitsuba camera axes expressed in OpenCV camera axes (and its own inverse).
 CV_FROM_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
 
+# Luminance of the renderer's linear RGB: Rec. 709 / sRGB primaries, D65 white (the Y row of
+# the RGB -> XYZ matrix). The one definition: camera model, line visibility and photometry
+# (plvo_bench.render.photometry: Y x 683 lm/W) all weight RGB with it.
+REC709_LUMA = (0.2126, 0.7152, 0.0722)
+
 
 @dataclass(frozen=True)
 class Intrinsics:

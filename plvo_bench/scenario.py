@@ -20,7 +20,7 @@ from .conventions import Intrinsics, StereoRig
 from .errors import ScenarioError
 from .paths import NAME_RULE, is_safe_name
 
-CONDITION_KINDS = ("clear", "fog", "night", "glare")
+CONDITION_KINDS = ("clear", "fog", "night", "night_unlit", "glare")
 
 
 @dataclass
@@ -49,7 +49,8 @@ class WorldSpec:
     parked_cars: int = 6
     moving_cars: int = 2
     pedestrians: int = 3
-    lamp_spacing_m: float = 20.0
+    # street lamps on both sides of every street (opposite), EN 13201 spacing 25-40 m
+    lamp_spacing_m: float = 30.0
     signs: int = 4
     crosswalks: bool = True
     # Scene recipe (materials, asset sizes): an absolute .toml path or a name under scenes/.
@@ -102,11 +103,17 @@ class ConditionSpec:
     """
 
     kind: str = "clear"
+    # Light in physical units (plvo_bench.render.photometry: one render radiance unit is
+    # 1/683 W/(m2 sr), i.e. luminance 1 cd/m2; the lux meter reads these lights).
     # sun and sky
     sun_elevation_deg: float = 45.0
     sun_azimuth_deg: float = 135.0
-    sun_irradiance: float = 3.0
-    sky_radiance: float = 0.6
+    # direct normal illuminance of the sun (on a plane facing it): clear sky at 45 deg
+    # elevation ~70,000-90,000 lux, a low sun (5-10 deg) ~20,000-40,000 lux
+    sun_illuminance_lux: float = 80_000.0
+    # luminance of the (constant) sky: open horizontal illuminance pi x this; clear day
+    # ~3,000-8,000 cd/m2, city night sky glow ~0.001-0.01, moonless rural ~0.0003
+    sky_luminance_cd_m2: float = 5_000.0
     sun_disk_visible: bool = False
     # true: sun_azimuth_deg is measured from the ego's heading at the first frame
     # (0 = dead ahead, positive = to the left), so glare stays in view on any drive.
@@ -114,37 +121,54 @@ class ConditionSpec:
     # fog (participating medium)
     visibility_m: float = 80.0  # meteorological visibility: sigma_t = 3.912 / V
     fog_albedo: float = 0.9  # only for render.integrator = "mitsuba" (volpath slab)
-    # Radiance of the fog's own glow (the diffused daylight inside a deep fog bank): the
+    # Luminance of the fog's own glow (the diffused daylight inside a deep fog bank): the
     # airlight Koschmieder's law tends to and, with plvo_path, the only light in fog.
-    fog_radiance: float = 0.8
+    fog_luminance_cd_m2: float = 3_800.0
     # artificial lights
     lamps_on: bool = False
-    lamp_intensity: float = 30.0
-    headlights_on: bool = False
-    headlight_intensity: float = 40.0
+    # luminous flux of one street lamp (4,000-20,000 lm in practice). 6,000 lm on the default
+    # town's lamps (8.1 m high, 30 m apart on both sides) gives a lane-centre mean of ~24 lux,
+    # U0 ~0.8: EN 13201-2 class C2 (mean >= 20 lux, U0 >= 0.4; conflict areas such as
+    # streets with crossings), measured with photometry.RoadMeter over the default drive.
+    lamp_flux_lm: float = 6_000.0
+    headlights_on: bool = False  # other cars' low beams
+    ego_headlights_on: bool = False  # the ego car's low beams
+    # peak luminous intensity of one low-beam lamp: 7,500 cd gives the pair ~28 lux on a
+    # screen 25 m ahead (photometry.beam_screen_lux), the "20-30 lux at 20-30 m" of a low beam
+    headlight_intensity_cd: float = 7_500.0
+    # lit windows: the share of windows lit from inside (seeded per world), their luminance
+    lit_window_share: float = 0.0
+    window_luminance_cd_m2: float = 30.0
     # rendering of this condition: samples per pixel (0 = render.spp; each kind has its own
     # default in condition_defaults) and the denoiser
     # applied to the HDR radiance before the camera model (off | color | aux, see
     # plvo_bench.render.denoise); per-kind values chosen by `plvo-bench bench noise`
     spp: int = 0
     denoiser: str = "aux"
-    # camera model in physical units (plvo_bench.render.camera_model)
-    # Absolute light level: every emitter's radiance times this. Light transport is linear,
-    # so the camera model applies it to the rendered radiance. Night streets are ~100-1000x
-    # darker than day; the scene's own units put night only ~15x below clear.
-    light_level: float = 1.0
+    # camera model in physical units (plvo_bench.render.camera_model). Sensor defaults:
+    # a Sony IMX250 pixel in its high-sensitivity mode (photometry.IMX250: 3.45 um, QE 0.70,
+    # full well 2,750 e-, read noise 1.8 e-) behind an f/2.0 lens of transmittance 0.9.
     exposure: str = "auto"  # "auto" or a fixed exposure time in seconds (gain 1), e.g. "0.004"
     auto_exposure_key: float = 0.18  # log-average luminance -> this fraction of full scale
     max_exposure_s: float = 0.03  # longest exposure auto-exposure may use (motion blur cap)
     max_gain: float = 16.0  # highest analogue gain (24 dB), used after the longest exposure
-    sensitivity_e: float = 3.75e6  # photo-electrons per second at radiance 1 (optics x QE)
-    full_well_e: float = 4000.0
-    read_noise_e: float = 2.5
+    # photo-electrons per lux-second of sensor-plane illuminance, per pixel
+    # (= photometry.IMX250.electrons_per_lux_s: QE x pixel area x photons per lm at 555 nm)
+    sensor_e_per_lux_s: float = 34_080.0
+    f_number: float = 2.0
+    lens_transmittance: float = 0.9
+    full_well_e: float = 2_750.0
+    read_noise_e: float = 1.8
     dark_current_e_s: float = 30.0
     gamma: float = 2.2
     bloom_strength: float = 0.0
     bloom_radius_px: float = 12.0
     bloom_threshold: float = 1.0
+
+
+# Both night kinds: a darker metering key, veiling glare around the (physically bright) lamp
+# heads and lenses, and the night spp.
+_NIGHT_CAMERA = {"bloom_strength": 0.005, "auto_exposure_key": 0.06, "spp": 8}
 
 
 def condition_defaults(kind: str) -> dict[str, Any]:
@@ -154,24 +178,39 @@ def condition_defaults(kind: str) -> dict[str, Any]:
     if kind == "clear":
         return {"spp": 16}
     if kind == "fog":
-        return {"visibility_m": 80.0, "sun_irradiance": 0.0, "sky_radiance": 0.0, "spp": 4, "denoiser": "color"}
-    if kind == "night":
         return {
-            "sun_irradiance": 0.0,
-            "sky_radiance": 0.003,
+            "visibility_m": 80.0,
+            "sun_illuminance_lux": 0.0,
+            "sky_luminance_cd_m2": 0.0,
+            "spp": 4,
+            "denoiser": "color",
+        }
+    if kind == "night":  # a lit street: EN 13201 lamps, lit windows, low beams, city sky glow
+        return {
+            "sun_illuminance_lux": 0.0,
+            "sky_luminance_cd_m2": 0.005,
             "lamps_on": True,
             "headlights_on": True,
-            "bloom_strength": 0.04,
-            "light_level": 0.04,
-            "auto_exposure_key": 0.06,
-            "spp": 8,
+            "ego_headlights_on": True,
+            "lit_window_share": 0.3,
+            **_NIGHT_CAMERA,
+        }
+    if kind == "night_unlit":  # the paper's CARLA night: no street lights, low beams only
+        return {
+            "sun_illuminance_lux": 0.0,
+            "sky_luminance_cd_m2": 0.0008,  # moonless sky with faint glow: pi x this = 0.0025 lux
+            "lamps_on": False,
+            "headlights_on": True,
+            "ego_headlights_on": True,
+            **_NIGHT_CAMERA,
         }
     if kind == "glare":
         return {
             "sun_elevation_deg": 6.0,
             "sun_azimuth_deg": 10.0,
             "sun_azimuth_relative": True,
-            "sun_irradiance": 4.0,
+            "sun_illuminance_lux": 40_000.0,  # a clear sky's direct normal light at 6 deg
+            "sky_luminance_cd_m2": 3_500.0,
             "sun_disk_visible": True,
             "headlights_on": True,
             "bloom_strength": 0.12,
@@ -310,19 +349,24 @@ _RENDER_RANGES: dict[str, tuple[float, float, str]] = {
 _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "sun_elevation_deg": (-90.0, 90.0, "an elevation in [-90, 90] degrees"),
     "sun_azimuth_deg": (-360.0, 360.0, "an azimuth in [-360, 360] degrees"),
-    "sun_irradiance": (0.0, 1e3, "an irradiance in [0, 1000]"),
-    "sky_radiance": (0.0, 1e3, "a radiance in [0, 1000]"),
+    # the extraterrestrial sun is ~128,000 lux; the brightest overcast/clear sky ~10,000 cd/m2
+    "sun_illuminance_lux": (0.0, 150_000.0, "a direct normal illuminance in [0, 150000] lux"),
+    "sky_luminance_cd_m2": (0.0, 50_000.0, "a sky luminance in [0, 50000] cd/m2"),
     "visibility_m": (1.0, 1e5, "a visibility in [1, 100000] metres"),
     "fog_albedo": (0.0, 1.0, "an albedo in [0, 1]"),
-    "fog_radiance": (0.0, 1e3, "a radiance in [0, 1000]"),
-    "lamp_intensity": (0.0, 1e5, "an intensity in [0, 100000]"),
-    "headlight_intensity": (0.0, 1e5, "an intensity in [0, 100000]"),
+    "fog_luminance_cd_m2": (0.0, 50_000.0, "a fog luminance in [0, 50000] cd/m2"),
+    "lamp_flux_lm": (0.0, 100_000.0, "a luminous flux in [0, 100000] lumens per lamp"),
+    # ECE allows high beams up to ~215,000 cd per vehicle; low beams peak at 10,000-30,000
+    "headlight_intensity_cd": (0.0, 200_000.0, "a peak luminous intensity in [0, 200000] cd per lamp"),
+    "lit_window_share": (0.0, 1.0, "a share of lit windows in [0, 1]"),
+    "window_luminance_cd_m2": (0.0, 10_000.0, "a window luminance in [0, 10000] cd/m2"),
     "spp": (0, MAX_SPP, f"an integer in [0, {MAX_SPP}] samples per pixel (0: render.spp)"),
-    "light_level": (1e-6, 1e6, "a light level in [1e-6, 1e6]"),
     "auto_exposure_key": (0.01, 0.9, "a key in [0.01, 0.9] of full scale"),
     "max_exposure_s": (1e-5, 1.0, "an exposure time in [1e-5, 1] seconds"),
     "max_gain": (1.0, 1024.0, "an analogue gain in [1, 1024]"),
-    "sensitivity_e": (1.0, 1e12, "a sensitivity in [1, 1e12] electrons per second"),
+    "sensor_e_per_lux_s": (1.0, 1e7, "a sensitivity in [1, 1e7] electrons per lux-second per pixel"),
+    "f_number": (0.5, 64.0, "an f-number in [0.5, 64]"),
+    "lens_transmittance": (0.01, 1.0, "a lens transmittance in [0.01, 1]"),
     "full_well_e": (100.0, 1e7, "a full-well capacity in [100, 1e7] electrons"),
     "read_noise_e": (0.0, 1e3, "a read noise in [0, 1000] electrons"),
     "dark_current_e_s": (0.0, 1e6, "a dark current in [0, 1e6] electrons per second"),
@@ -369,12 +413,12 @@ def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
             raise ScenarioError(
                 file, f"{section}.exposure", '"auto" or an exposure time in [1e-6, 1] seconds', cond.exposure
             )
-    if cond.kind == "fog" and cond.fog_radiance <= 0:
+    if cond.kind == "fog" and cond.fog_luminance_cd_m2 <= 0:
         raise ScenarioError(
             file,
-            f"{section}.fog_radiance",
-            "a positive radiance: the fog glow is the only light in fog",
-            cond.fog_radiance,
+            f"{section}.fog_luminance_cd_m2",
+            "a positive luminance: the fog glow is the only light in fog",
+            cond.fog_luminance_cd_m2,
         )
 
 
@@ -530,6 +574,25 @@ def read_toml(path: str | Path, what: str, sections: set[str]) -> dict:
     return data
 
 
+# Condition keys of the free-scale light model, replaced by physical units (issue 22): an old
+# file gets told what to write instead of only "unknown key".
+RENAMED_CONDITION_KEYS = {
+    "sun_irradiance": "sun_illuminance_lux (direct normal illuminance in lux)",
+    "sky_radiance": "sky_luminance_cd_m2 (sky luminance in cd/m2)",
+    "fog_radiance": "fog_luminance_cd_m2 (fog glow luminance in cd/m2)",
+    "lamp_intensity": "lamp_flux_lm (luminous flux per street lamp in lumens)",
+    "headlight_intensity": "headlight_intensity_cd (peak intensity per low-beam lamp in cd)",
+    "light_level": "nothing: the lights are in physical units (delete the key)",
+    "sensitivity_e": "sensor_e_per_lux_s, f_number and lens_transmittance",
+}
+
+
+def _refuse_renamed(table: dict, file: str, section: str) -> None:
+    for key in table:
+        if key in RENAMED_CONDITION_KEYS:
+            raise ScenarioError(file, f"{section}.{key}", f"the renamed key {RENAMED_CONDITION_KEYS[key]}", key)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
@@ -546,6 +609,7 @@ def load_scenario(path: str | Path) -> Scenario:
         kind = table.get("kind", name)
         if kind not in CONDITION_KINDS:
             raise ScenarioError(file, f"conditions.{name}.kind", " | ".join(CONDITION_KINDS), kind)
+        _refuse_renamed(table, file, f"conditions.{name}")
         base = {"kind": kind, **condition_defaults(kind)}
         conditions[name] = from_table(ConditionSpec, table, file, f"conditions.{name}", base)
     s = Scenario(

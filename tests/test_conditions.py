@@ -82,16 +82,18 @@ def _pixel_centre_render(world, c, integrator: str, seed: int, tmp_path) -> np.n
 def test_night_direct_light_has_zero_variance_across_seeds(world, tmp_path):
     # delta lights only (no sky), direct light only: the exact evaluation of every lamp
     # leaves nothing random; Mitsuba's one-emitter-per-sample NEE is visibly random.
-    c = cond("night", sky_radiance=0.0, headlights_on=False)
+    c = cond("night", sky_luminance_cd_m2=0.0, headlights_on=False, ego_headlights_on=False)
     a = _pixel_centre_render(world, c, "plvo", 1, tmp_path)
     b = _pixel_centre_render(world, c, "plvo", 2, tmp_path)
-    assert a.max() > 0.01  # the lamp lights something
+    assert a.max() > 0.01  # the lamp lights something (cd/m2)
     np.testing.assert_array_equal(a, b)
     pa = _pixel_centre_render(world, c, "mitsuba", 1, tmp_path)
     pb = _pixel_centre_render(world, c, "mitsuba", 2, tmp_path)
     assert np.abs(pa - pb).max() > 1e-3
-    # same expected radiance: on the lit ground both agree in the mean
-    lit = luminance(a) > 0.2 * luminance(a).max()
+    # same expected radiance: on the lit ground both agree in the mean (the lamp head, a
+    # visible emitter whose luminance differs between the integrators, left out)
+    surface = luminance(a) < 0.5 * luminance(a).max()
+    lit = surface & (luminance(a) > 0.2 * luminance(a)[surface].max())
     assert abs(luminance(pa + pb)[lit].mean() / 2 / luminance(a)[lit].mean() - 1) < 0.25
 
 
@@ -150,12 +152,12 @@ def test_fog_follows_koschmieder_inside_the_scene(world, tmp_path):
     gt = GeometryRenderer(world, RIG).render(0.0, T0).left
     k = koschmieder_check(fog, surface, gt.depth, gt.instance, world, RIG.intrinsics, c.visibility_m)
     assert k["beta_error"] < 0.05 and k["relative_residual"] < 0.10
-    assert abs(k["airlight"] - c.fog_radiance) / c.fog_radiance < 0.05  # one airlight at every height
+    assert abs(k["airlight"] - c.fog_luminance_cd_m2) / c.fog_luminance_cd_m2 < 0.05  # one airlight at every height
     sky = gt.depth == 0
-    np.testing.assert_allclose(luminance(fog)[sky], c.fog_radiance, rtol=1e-3)  # fog hides the sky
+    np.testing.assert_allclose(luminance(fog)[sky], c.fog_luminance_cd_m2, rtol=1e-3)  # fog hides the sky
     # the fog lights the scene too: surfaces are brighter in it than under a plain sky
     # of the same radiance (in-scattered glow between a surface and what shades it)
-    twin = dataclasses.replace(c, kind="clear", sky_radiance=c.fog_radiance, denoiser="off")
+    twin = dataclasses.replace(c, kind="clear", sky_luminance_cd_m2=c.fog_luminance_cd_m2, denoiser="off")
     under_sky = render(world, twin, tmp_path, spp=64).left
     near = (gt.depth > 0) & (gt.depth < 6)
     assert luminance(surface)[near].mean() > 1.05 * luminance(under_sky)[near].mean()

@@ -20,6 +20,7 @@ from plvo_bench.render import (
     sun_direction,
 )
 from plvo_bench.render.camera_model import Exposure, luminance
+from plvo_bench.render.photometry import electron_rate
 from plvo_bench.render.variant import ENV_VAR, VARIANT_ORDER, resolve_request
 from plvo_bench.scenario import ConditionSpec, RenderSpec, condition_defaults
 
@@ -177,7 +178,7 @@ def test_fog_lowers_contrast_with_distance(tmp_path):
 
 def test_night_dark_but_bright_near_lamp(world, tmp_path):
     _, day = colour(world, cond("clear"), tmp_path)
-    _, night = colour(world, cond("night", headlights_on=False), tmp_path)
+    _, night = colour(world, cond("night", headlights_on=False, ego_headlights_on=False), tmp_path)
     lum_day, lum_night = luminance(day.left), luminance(night.left)
     assert np.median(lum_night) < 0.05 * np.median(lum_day)
     uv, _ = project_world(K, T0, np.array([[5.0, -1.8, 0.0], [5.0, -1.8, 4.85]]))
@@ -185,7 +186,7 @@ def test_night_dark_but_bright_near_lamp(world, tmp_path):
     pool = lum_night[vg - 3 : vg + 4, ug - 3 : ug + 4].mean()
     assert pool > 5 * np.median(lum_night)  # the lamp's light pool on the ground
     assert lum_night[vh, uh] > 5.0  # the emissive lamp head is visible
-    _, lamps_off = colour(world, cond("night", lamps_on=False, headlights_on=False), tmp_path)
+    _, lamps_off = colour(world, cond("night", lamps_on=False, headlights_on=False, ego_headlights_on=False), tmp_path)
     assert luminance(lamps_off.left)[vg - 3 : vg + 4, ug - 3 : ug + 4].mean() < 0.1 * pool
 
 
@@ -202,7 +203,13 @@ def test_glare_saturates_near_sun_and_headlights(tmp_path):
     assert img[vs, us] == 255
     uv_hl, _ = project_world(K, T0, np.array([[40.0 - 20.0 + 2.01, 2.0 - 0.6, 0.7]]))
     uh, vh = np.rint(uv_hl[0]).astype(int)
-    assert img[vh - 1 : vh + 2, uh - 1 : uh + 2].max() == 255
+    # In photometric units a low beam seen from above its cut-off (~150 cd, ECE's glare
+    # zone) is no brighter than the sunlit scene by day; at night the same lamps saturate.
+    night = cond("night", ego_headlights_on=False)
+    _, hdr_night = colour(w, night, tmp_path, t=4.0)
+    img_night = apply_camera_model(hdr_night.left, night, np.random.default_rng(0)).gray_u8
+    assert img_night[vh - 1 : vh + 2, uh - 1 : uh + 2].max() == 255
+    assert img[vh - 1 : vh + 2, uh - 1 : uh + 2].max() > np.median(img)  # visible by day
     # bloom: the sun brightens its surroundings relative to no bloom
     no_bloom = apply_camera_model(hdr.left, cond("glare", bloom_strength=0.0), np.random.default_rng(0))
     ring = img[vs + 4 : vs + 8, us - 6 : us + 6].astype(float).mean()
@@ -231,17 +238,17 @@ def test_same_seed_same_image_and_traverse_update(world, tmp_path):
 
 
 def test_camera_model_exposure_noise_and_determinism():
-    # fixed exposure 1 ms, gain 1: radiance 0.5 -> 0.5 * 4e6 * 1e-3 = 2000 electrons of 8000
+    # fixed exposure 1 ms, gain 1: a luminance giving 2000 photo-electrons of 8000
     c = cond(
         "clear",
         exposure="0.001",
         gamma=1.0,
-        sensitivity_e=4.0e6,
         full_well_e=8000.0,
         read_noise_e=0.0,
         dark_current_e_s=0.0,
     )
-    hdr = np.full((64, 64, 3), 0.5, np.float32)
+    lum = 2000.0 / (electron_rate(c) * 1e-3)  # cd/m2 (~330 with the default IMX250 pixel at f/2)
+    hdr = np.full((64, 64, 3), lum, np.float32)
     img = apply_camera_model(hdr, c, np.random.default_rng(1))
     assert img.exposure == Exposure(0.001, 1.0)
     assert abs(img.gray_u8.mean() - 0.25 * 255) < 1.0
@@ -258,13 +265,14 @@ def test_auto_exposure_prefers_time_then_gain_and_night_is_noisier():
     rng = np.random.default_rng(0)
     hdr = np.exp(rng.normal(0.0, 1.0, (64, 64, 1))).repeat(3, axis=2).astype(np.float32)
     c = cond("clear")
-    day = apply_camera_model(hdr * 0.3, c, rng, rgb=True)
-    log_avg = np.exp(np.mean(np.log(1e-4 + luminance(hdr * 0.3))))
+    # luminances in cd/m2: a sunlit street (~1,000), a lit night street (~0.4, 2,500x darker)
+    day = apply_camera_model(hdr * 1000, c, rng, rgb=True)
+    log_avg = np.exp(np.mean(np.log(1e-4 + luminance(hdr * 1000))))
     assert day.exposure.gain == 1.0 and day.exposure.time_s < c.max_exposure_s
     assert abs(day.exposure.scale(c) * log_avg - c.auto_exposure_key) < 1e-3
     assert day.rgb_u8 is not None and day.rgb_u8.shape == (64, 64, 3)
     # a 300x darker scene: the exposure time saturates first, then the gain rises
-    dark = apply_camera_model(hdr * 1e-3, c, rng)
+    dark = apply_camera_model(hdr * 0.4, c, rng)
     assert dark.exposure.time_s == c.max_exposure_s and 1.0 < dark.exposure.gain <= c.max_gain
 
     # same brightness after metering, but far fewer photons: more noise in 8-bit levels
@@ -272,9 +280,9 @@ def test_auto_exposure_prefers_time_then_gain_and_night_is_noisier():
         a = apply_camera_model(hdr * scale, c, np.random.default_rng(3)).gray_u8.astype(float)
         return float(np.std(a - apply_camera_model(hdr * scale, c, None).gray_u8))
 
-    assert noise(1e-3) > 2.0 * noise(0.3)  # ~sqrt(gain 6.4) more shot noise, plus read noise
+    assert noise(0.4) > 2.0 * noise(1000)  # ~sqrt(gain 6.8) more shot noise, plus read noise
     # beyond both limits the image stays dark instead of amplifying forever
-    darker = apply_camera_model(hdr * 1e-6, c, None)
+    darker = apply_camera_model(hdr * 4e-4, c, None)
     assert darker.exposure.gain == c.max_gain and darker.gray_u8.mean() < 0.3 * day.gray_u8.mean()
 
 

@@ -38,7 +38,7 @@ def _write(tmp_path, text):
         ("[camera]\nwidth = 'wide'\n", "camera.width", "an integer"),
         ("[camera]\nwidht = 640\n", "camera.widht", "one of the known keys"),
         ("[drive]\nframes = 1\n", "drive.frames", "at least 2"),
-        ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | glare"),
+        ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | night_unlit | glare"),
         ("[conditions.fog]\nvisibility_m = -3\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
         ("[conditions.fog]\nvisibility_m = nan\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
         ("[conditions.night]\nexposure = 'bright'\n", "conditions.night.exposure", '"auto" or an exposure time'),
@@ -47,7 +47,7 @@ def _write(tmp_path, text):
         ("[conditions.glare]\nbloom_strength = inf\n", "conditions.glare.bloom_strength", "a bloom strength"),
         ("[conditions.clear]\ngamma = 0\n", "conditions.clear.gamma", "a gamma in"),
         ("[conditions.clear]\ndenoiser = 'magic'\n", "conditions.clear.denoiser", "off | color | aux"),
-        ("[conditions.fog]\nfog_radiance = 0\n", "conditions.fog.fog_radiance", "only light in fog"),
+        ("[conditions.fog]\nfog_luminance_cd_m2 = 0\n", "conditions.fog.fog_luminance_cd_m2", "only light in fog"),
         ("[render]\nspp = 1000000000\n", "render.spp", "samples per pixel"),
         ("[render]\nspp = 4096\n[camera]\nwidth = 8192\nheight = 8192\n", "render.spp", "at most 2^31 samples"),
         ("[render]\nmax_depth = 0\n", "render.max_depth", "path depth"),
@@ -71,6 +71,6 @@ def test_missing_file(tmp_path):
 
 
 def test_condition_kind_defaults_layer_under_file_values(tmp_path):
-    p = _write(tmp_path, "[conditions.dusk]\nkind = 'night'\nlamp_intensity = 10.0\n")
+    p = _write(tmp_path, "[conditions.dusk]\nkind = 'night'\nlamp_flux_lm = 10000.0\n")
     c = load_scenario(p).conditions["dusk"]
-    assert c.kind == "night" and c.lamps_on and c.lamp_intensity == 10.0 and c.sun_irradiance == 0.0
+    assert c.kind == "night" and c.lamps_on and c.lamp_flux_lm == 10000.0 and c.sun_illuminance_lux == 0.0

@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..conventions import REC709_LUMA
 from .lines2d import Lines2D
 
 STEP_PX = 2.0
@@ -75,7 +76,7 @@ END_SKIP_PX = 2.0
 OFFSET_PX = 1.5
 DARK_FLOOR = 0.01
 # Rec. 709 / sRGB primaries (the renderer's linear RGB).
-LUMA_WEIGHTS = np.array([0.2126, 0.7152, 0.0722], np.float32)
+LUMA_WEIGHTS = np.array(REC709_LUMA, np.float32)
 
 VISIBLE_CONTRAST = 0.1
 """Contrast from which a GT segment counts as visible (measurement in the module docstring)."""

@@ -3,8 +3,11 @@
 The renderer hands (nearly) converged radiance ``L`` (scene units) to this model; the
 difficulty of a dark or hazy scene comes from here, as it does in a real camera.
 
-0. **Light level.** ``light_level`` scales the rendered radiance to the condition's
-   absolute brightness (exact: light transport is linear in the emitters).
+0. **Physical units.** The rendered radiance is a luminance in cd/m2
+   (:mod:`plvo_bench.render.photometry`); the lens and the pixel turn it into a photo-electron
+   rate :func:`plvo_bench.render.photometry.electron_rate` (camera equation ``pi T L / (4 N^2)``
+   on the sensor times ``sensor_e_per_lux_s`` electrons per lux-second, a Sony IMX250 pixel by
+   default), so a dark scene really collects fewer electrons.
 1. **Auto-exposure.** The metered quantity is the log-average luminance ``L_avg``
    (Reinhard's key, robust to a tiny very bright sun disk). The camera needs an
    exposure-gain product ``H = t * g`` such that ``L_avg`` lands at ``auto_exposure_key``
@@ -15,9 +18,9 @@ difficulty of a dark or hazy scene comes from here, as it does in a real camera.
 2. **Veiling glare** (optical, before the sensor): energy above ``bloom_threshold`` of
    full scale is spread with a wide Gaussian (``bloom_radius_px``) and added with weight
    ``bloom_strength``.
-3. **Sensor**, in electrons: a pixel collects ``sensitivity_e * L * t`` photo-electrons
-   (``sensitivity_e``: electrons per second at radiance 1, i.e. optics x pixel area x
-   quantum efficiency) plus ``dark_current_e_s * t`` thermal electrons; the count is
+3. **Sensor**, in electrons: a pixel collects ``electron_rate * L * t`` photo-electrons
+   (electrons per second at 1 cd/m2: optics x pixel area x quantum efficiency) plus
+   ``dark_current_e_s * t`` thermal electrons; the count is
    Poisson (shot noise), clipped at the full well ``full_well_e``; the read-out adds
    Gaussian read noise ``read_noise_e``; the dark level is subtracted (black-level
    calibration). The ADC maps ``full_well_e / g`` electrons to full scale, so at high gain
@@ -37,10 +40,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..conventions import REC709_LUMA
 from ..scenario import ConditionSpec
+from .photometry import electron_rate
 
-REC709 = np.array([0.2126, 0.7152, 0.0722], np.float32)
-LOG_EPS = 1e-4  # keeps black pixels (and sky at night) out of the log-average
+REC709 = np.array(REC709_LUMA, np.float32)
+LOG_EPS = 1e-4  # cd/m2: keeps black pixels (and sky at night) out of the log-average
 MIN_EXPOSURE_S = 1e-6  # the shortest exposure an electronic shutter gives
 
 
@@ -53,7 +58,7 @@ class Exposure:
 
     def scale(self, cond: ConditionSpec) -> float:
         """Rendered radiance -> fraction of full scale (before noise)."""
-        return cond.light_level * cond.sensitivity_e * self.time_s * self.gain / cond.full_well_e
+        return electron_rate(cond) * self.time_s * self.gain / cond.full_well_e
 
 
 @dataclass
@@ -76,7 +81,7 @@ def meter(lum: np.ndarray, cond: ConditionSpec) -> Exposure:
     if cond.exposure != "auto":
         return Exposure(float(cond.exposure), 1.0)
     # fraction of full scale per unit radiance and unit H = t * g
-    per_h = cond.light_level * cond.sensitivity_e / cond.full_well_e
+    per_h = electron_rate(cond) / cond.full_well_e
     h = cond.auto_exposure_key / (per_h * max(log_average(lum), 1e-12))
     t = float(np.clip(h, MIN_EXPOSURE_S, cond.max_exposure_s))
     g = float(np.clip(h / t, 1.0, cond.max_gain))

@@ -131,7 +131,20 @@ class _TraverseScene:
                 self.params[al.key] = mi.ScalarTransform4f((poses[al.actor] @ al.T_actor_light).tolist())
             self._last_t = t
         self._set_light_weights(T_world_left, poses)
+        self._set_ego_lights(T_world_left)
         self.params.update()
+
+    def _set_ego_lights(self, T_world_left: np.ndarray) -> None:
+        """The ego car's low beams follow the camera (photometry.ego_vehicle_pose)."""
+        if not self.built.ego_lights:
+            return
+        import mitsuba as mi
+
+        from .photometry import ego_vehicle_pose
+
+        T_vehicle = ego_vehicle_pose(T_world_left)
+        for el in self.built.ego_lights:
+            self.params[el.key] = mi.ScalarTransform4f((T_vehicle @ el.T_actor_light).tolist())
 
     def _set_light_weights(self, T_world_left: np.ndarray, poses: dict) -> None:
         """Importance-sample lights by their power over squared distance to the camera.

@@ -19,10 +19,11 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from ..conventions import StereoRig, mitsuba_to_world
+from ..conventions import REC709_LUMA, StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.textures import texture_file
-from ..world.types import Light, Material, World, WorldObject
+from ..world.types import Material, World, WorldObject
+from . import photometry as ph
 from .variant import RenderError
 
 TextureProvider = Callable[[str, Path], Path]
@@ -66,6 +67,8 @@ class BuiltScene:
     scene_dict: dict
     dynamic: list[DynamicMesh] = field(default_factory=list)
     actor_lights: list[ActorLight] = field(default_factory=list)
+    # the ego car's low beams: actor "ego", T_actor_light in photometry.ego_vehicle_pose's frame
+    ego_lights: list[ActorLight] = field(default_factory=list)
     sampled_lights: list[SampledLight] = field(default_factory=list)
     fog_box: np.ndarray | None = None  # (2, 3) min/max corner when a medium is present
     spp: int = 1
@@ -77,24 +80,7 @@ class BuiltScene:
 
 def sun_direction(cond: ConditionSpec) -> np.ndarray:
     """Unit vector from the scene towards the sun (see module docstring)."""
-    el, az = np.radians(cond.sun_elevation_deg), np.radians(cond.sun_azimuth_deg)
-    return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-
-
-def frame_with_z(direction: np.ndarray) -> np.ndarray:
-    """A rotation whose +z column is ``direction`` (spot lights shine along local +z)."""
-    z = np.asarray(direction, float) / np.linalg.norm(direction)
-    helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
-def light_local_transform(light: Light) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = frame_with_z(light.direction) if light.kind == "spot" else np.eye(3)
-    T[:3, 3] = light.position
-    return T
+    return ph.sun_direction_from(cond.sun_elevation_deg, cond.sun_azimuth_deg)
 
 
 def check_rig(rig: StereoRig) -> None:
@@ -157,7 +143,7 @@ class MaterialFactory:
         else:
             # a plain (kind, cache_dir) provider: its luminance modulates the colour
             tex = _load_texture(Path(self.texture_provider(m.texture, self.cache_dir)))
-            lum = tex @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+            lum = tex @ np.array(REC709_LUMA, np.float32)
             tex = lum[..., None] / max(float(lum.mean()), 1e-6) * color
         return tex
 
@@ -310,25 +296,22 @@ def build_condition_scene(
         d[name] = _sensor(name, rig, spp=spp, gt=False, medium=fog and not ours)
     mats = MaterialFactory(world.materials, cache_dir, texture_provider)
     for obj in world.objects:
+        if obj.semantic == "window" and cond.lit_window_share > 0:
+            _add_windows(d, world, obj, cond, mats, ours)
+            continue
         m = world.materials.get(obj.material)
         emitter = None
         if m is not None and m.emission is not None and cond.kind in m.emissive_in and _switched_on(obj, cond):
-            emitter = mi.load_dict(
-                {
-                    "type": "area",
-                    "sampling_weight": AREA_SAMPLING_WEIGHT,
-                    "radiance": {"type": "rgb", "value": list(map(float, m.emission))},
-                }
-            )
+            emitter = _area_emitter(m.emission, _visible_luminance(world, obj, m, cond, ours))
         d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), bsdf=mats.bsdf(obj.material), emitter=emitter)
         if obj.actor is not None:
             out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
     if not fog:
         _add_sky_and_sun(d, world, cond, visual_disk=ours)
     elif not ours:  # volpath fallback: the fog glow enters as a constant sky over the slab
-        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.fog_radiance] * 3}}
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.fog_luminance_cd_m2] * 3}}
     # (with plvo_path the fog glow is the only light in fog: integrator docstring)
-    _add_lights(d, out, world, cond)
+    _add_lights(d, out, world, cond, rig)
     if fog and not ours:
         box = _fog_box(world)
         c, h = box.mean(axis=0), (box[1] - box[0]) / 2
@@ -361,7 +344,7 @@ def _integrator_dict(integrator: str, cond: ConditionSpec, render: RenderSpec) -
         "max_depth": int(render.max_depth),
         "aux": True,
         "fog_sigma_t": 3.912 / cond.visibility_m if fog else 0.0,
-        "fog_radiance": float(cond.fog_radiance) if fog else 0.0,
+        "fog_radiance": float(cond.fog_luminance_cd_m2) if fog else 0.0,
     }
 
 
@@ -388,12 +371,12 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
     """
     import mitsuba as mi
 
-    if cond.sky_radiance > 0:
-        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.sky_radiance] * 3}}
-        if cond.lamps_on or cond.headlights_on:
+    if cond.sky_luminance_cd_m2 > 0:
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [cond.sky_luminance_cd_m2] * 3}}
+        if cond.lamps_on or cond.headlights_on or cond.ego_headlights_on:
             # At night the dim sky is a poor use of light samples: the lamps light the view.
             d["sky"]["sampling_weight"] = AREA_SAMPLING_WEIGHT
-    if cond.sun_irradiance <= 0:
+    if cond.sun_illuminance_lux <= 0:
         return
     s = sun_direction(cond)
     share = SUN_DISK_IRRADIANCE_SHARE if cond.sun_disk_visible else 0.0
@@ -401,7 +384,7 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
     d["sun"] = {
         "type": "directional",
         "direction": (-s).tolist(),
-        "irradiance": {"type": "rgb", "value": [cond.sun_irradiance * (1 - lit_share)] * 3},
+        "irradiance": {"type": "rgb", "value": [cond.sun_illuminance_lux * (1 - lit_share)] * 3},
     }
     if cond.sun_disk_visible:
         # Delta lights are invisible to the camera: a far emissive disk is the visible
@@ -412,7 +395,7 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
         theta = np.radians(SUN_DISK_ANGULAR_RADIUS_DEG)
         radius = dist * np.tan(theta)
         solid_angle = np.pi * theta**2
-        radiance = cond.sun_irradiance * share / solid_angle
+        radiance = cond.sun_illuminance_lux * share / solid_angle
         pos = centre + dist * s
         up = [0.0, 0.0, 1.0] if abs(s[2]) < 0.99 else [1.0, 0.0, 0.0]
         d["sun_disk"] = {
@@ -424,37 +407,109 @@ def _add_sky_and_sun(d: dict, world: World, cond: ConditionSpec, *, visual_disk:
         }
 
 
-def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec) -> None:
+def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec, rig: StereoRig) -> None:
+    """Every delta light of the condition (photometry.condition_lights), in candela."""
     import mitsuba as mi
 
-    for i, light in enumerate(world.lights):
-        if light.group == "headlight":
-            if not cond.headlights_on:
-                continue
-            scale = cond.headlight_intensity
+    textures: dict[str, object] = {}
+    for pl in ph.condition_lights(world, cond, baseline_m=rig.baseline):
+        if pl.parent == "ego":
+            T = pl.T_local  # the vehicle at the origin until the renderer sets each frame's pose
+        elif pl.parent is not None:
+            T = world.actors[pl.parent].pose_at(0.0) @ pl.T_local
         else:
-            if not cond.lamps_on:
-                continue
-            scale = cond.lamp_intensity
-        T_local = light_local_transform(light)
-        T = T_local if light.actor is None else world.actors[light.actor].pose_at(0.0) @ T_local
-        key = f"light_{i}"
-        rgb = (np.asarray(light.color, float) * light.intensity * scale).tolist()
+            T = pl.T_local
         e = {
-            "type": light.kind,
-            "id": key,
+            "type": pl.kind,
+            "id": pl.key,
             "to_world": mi.ScalarTransform4f(T.tolist()),
-            "intensity": {"type": "rgb", "value": rgb},
+            "intensity": {"type": "rgb", "value": pl.intensity_rgb()},
         }
-        if light.kind == "spot":
-            e["cutoff_angle"] = float(light.cutoff_deg)
-            e["beam_width"] = float(0.75 * light.cutoff_deg)
-        elif light.kind != "point":
-            raise RenderError(f"light {i}: kind must be 'spot' or 'point', got {light.kind!r}")
-        d[key] = e
-        out.sampled_lights.append(SampledLight(key, float(max(rgb)), T_local[:3, 3].copy(), light.actor))
-        if light.actor is not None:
-            out.actor_lights.append(ActorLight(f"{key}.to_world", light.actor, T_local))
+        if pl.profile is not None:
+            e["cutoff_angle"] = float(pl.profile.cutoff_deg)
+            e["beam_width"] = float(pl.profile.beam_deg)
+            if pl.profile.texture is not None:
+                e["texture"] = textures.get(pl.profile.name) or textures.setdefault(
+                    pl.profile.name, _profile_texture(pl.profile)
+                )
+        d[pl.key] = e
+        if pl.parent == "ego":
+            out.ego_lights.append(ActorLight(f"{pl.key}.to_world", "ego", pl.T_local))
+            continue
+        out.sampled_lights.append(
+            SampledLight(pl.key, float(max(pl.intensity_rgb())), pl.T_local[:3, 3].copy(), pl.parent)
+        )
+        if pl.parent is not None:
+            out.actor_lights.append(ActorLight(f"{pl.key}.to_world", pl.parent, pl.T_local))
+
+
+def _profile_texture(profile: ph.SpotProfile):
+    """The spot's intensity pattern as a Mitsuba bitmap (photometry.SpotProfile's lookup)."""
+    import mitsuba as mi
+
+    tex = np.ascontiguousarray(np.repeat(np.asarray(profile.texture, np.float32)[..., None], 3, axis=2))
+    return mi.load_dict(
+        {"type": "bitmap", "bitmap": mi.Bitmap(tex), "filter_type": "bilinear", "wrap_mode": "clamp", "raw": True}
+    )
+
+
+def _area_emitter(colour, luminance_cd_m2: float):
+    import mitsuba as mi
+
+    rgb = ph.unit_luminance_rgb(colour) * float(luminance_cd_m2)
+    return mi.load_dict(
+        {"type": "area", "sampling_weight": AREA_SAMPLING_WEIGHT, "radiance": {"type": "rgb", "value": rgb.tolist()}}
+    )
+
+
+def _visible_luminance(world: World, obj: WorldObject, m: Material, cond: ConditionSpec, ours: bool) -> float:
+    """Luminance of a visible emitter in cd/m2, derived from the light it shows.
+
+    A lamp head emits the lamp's flux from its lower face (Lambertian, ``Phi / (pi A)``); a
+    headlight lens shows the low beam's glare intensity over its frontal area. Any other
+    emissive material keeps its ``emission`` luminance. With Mitsuba's integrators (scalar
+    fallback) visible emitters light the scene too: there they carry at most
+    ``FALLBACK_VISIBLE_FLUX_SHARE`` of the light's flux.
+    """
+    own = float(np.asarray(m.emission, float) @ np.asarray(REC709_LUMA))
+    if obj.semantic == "lamp":
+        area = ph.facing_area_m2(obj.vertices, obj.faces, (0.0, 0.0, -1.0))
+        lum, flux = ph.lamp_head_luminance_cd_m2(cond.lamp_flux_lm, area), cond.lamp_flux_lm
+    elif obj.actor is not None:
+        n = sum(1 for li in world.lights if li.actor == obj.actor and li.group == "headlight")
+        area = ph.facing_area_m2(obj.vertices, obj.faces, (1.0, 0.0, 0.0))
+        if n == 0 or area <= 0:
+            return own
+        peak = cond.headlight_intensity_cd
+        lum = ph.headlight_lens_luminance_cd_m2(peak, area / n)
+        flux = n * peak * ph.profile_solid_angle_sr(ph.low_beam_profile())
+    else:
+        return own
+    if not ours:
+        lum = min(lum, ph.FALLBACK_VISIBLE_FLUX_SHARE * flux / (np.pi * max(area, 1e-9)))
+    return lum
+
+
+# Warm interior light seen through a window (~3000 K) in linear Rec. 709, before scaling to Y = 1.
+WINDOW_LIGHT_RGB = (1.0, 0.78, 0.55)
+
+
+def _add_windows(d: dict, world: World, obj: WorldObject, cond: ConditionSpec, mats: MaterialFactory, ours: bool):
+    """A glass object split into its lit and dark windows (``lit_window_share``, seeded by the world).
+
+    Lit windows are visible-only area emitters with plvo_path (their light does not reach the
+    street); with Mitsuba's integrators they also light nearby surfaces.
+    """
+    import dataclasses
+
+    lit = ph.lit_window_faces(obj, cond.lit_window_share, world.seed)
+    bsdf = mats.bsdf(obj.material)
+    for part, mask in (("", ~lit), ("__lit", lit)):
+        if not mask.any():
+            continue
+        sub = dataclasses.replace(obj, name=obj.name + part, faces=obj.faces[mask])
+        emitter = _area_emitter(WINDOW_LIGHT_RGB, cond.window_luminance_cd_m2) if part else None
+        d[sub.name] = make_mesh(sub, obj.vertices, bsdf=bsdf, emitter=emitter)
 
 
 def build_geometry_scene(world: World, rig: StereoRig) -> BuiltScene:

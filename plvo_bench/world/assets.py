@@ -95,11 +95,12 @@ class PedestrianStyle:
 class LampStyle:
     pole_material: str = "metal"
     head_material: str = "lamp_head"
-    height_m: float = 6.0
+    # 8.3 m pole: the light sits ~8.1 m above the road (EN 13201 mounting height 8-12 m)
+    height_m: float = 8.3
     pole_radius_m: float = 0.08
     arm_m: float = 1.5
     head_size_m: list[float] = field(default_factory=lambda: [0.6, 0.3, 0.15])
-    light_cutoff_deg: float = 60.0
+    light_cutoff_deg: float = 70.0  # full cut-off: no light above 70 deg from the nadir
 
 
 @dataclass
