@@ -378,3 +378,70 @@ def test_lit_windows_are_seeded_whole_windows():
     np.testing.assert_array_equal(a, b)
     assert a[4] == a[5] == a[6] == a[7]
     assert not ph.lit_window_faces(obj, 0.0, 11).any() and ph.lit_window_faces(obj, 1.0, 11).all()
+
+
+# ----------------------------------------------------------------------------- light cells (item 8)
+
+
+def test_light_grid_lists_every_light_that_reaches_a_cell():
+    rng = np.random.default_rng(5)
+    lights = []
+    for k in range(30):  # street lamps (down) and headlights (horizontal, random headings)
+        T = np.eye(4)
+        if k % 3:
+            T[:3, :3] = ph.frame_with_z(np.array([0.0, 0.0, -1.0]))
+            T[:3, 3] = [rng.uniform(0, 120), rng.uniform(0, 120), 8.1]
+            lights.append(
+                ph.PhysLight(f"l{k}", "street_lamp", "spot", T, None, 2000.0, np.ones(3), ph.street_lamp_profile(70.0))
+            )
+        else:
+            a = rng.uniform(0, 2 * np.pi)
+            T[:3, :3] = ph.frame_with_z(np.array([np.cos(a), np.sin(a), 0.0]))
+            T[:3, 3] = [rng.uniform(0, 120), rng.uniform(0, 120), 0.65]
+            lights.append(
+                ph.PhysLight(f"h{k}", "headlight", "spot", T, None, 7500.0, np.ones(3), ph.low_beam_profile())
+            )
+    g = ph.LightGrid.over(np.array([[0.0, 0.0, 0.0], [120.0, 120.0, 24.0]]))
+    idx, rank, missed = g.table(lights, [pl.T_local for pl in lights])
+    assert np.all(np.diff(rank, axis=1) <= 0)  # best ranked first
+    assert ((idx >= 0) == (rank > 0)).all()
+    pts = np.column_stack([rng.uniform(0, 120, 4000), rng.uniform(0, 120, 4000), rng.uniform(0, 24, 4000)])
+    cell = (
+        (np.floor((pts[:, 0] - g.x0) / g.cell_m) * g.ny + np.floor((pts[:, 1] - g.y0) / g.cell_m)) * g.nz
+        + np.floor((pts[:, 2] - g.z0) / g.layer_m)
+    ).astype(int)
+    checked = 0
+    for j, pl in enumerate(lights):
+        d = (pts - pl.T_local[:3, 3]) @ pl.T_local[:3, :3]
+        lit = pl.profile.relative(d) > 0
+        full = missed[cell] > 0  # a full list may leave a light out: that is the stated bias
+        for i in np.flatnonzero(lit & ~full):
+            assert j in idx[cell[i]], (pl.key, pts[i])
+            checked += 1
+    assert checked > 1000
+    assert (missed == 0).mean() > 0.95  # 16 slots hold every reaching light almost everywhere
+
+
+def test_light_cells_render_what_every_light_renders():
+    """At a camera ray's hit the cells evaluate every listed light exactly: with nothing
+    dropped, the direct light equals the per-light loop's (same rays, same seed)."""
+    import plvo_bench.render.renderer as R
+    from plvo_bench.render import ConditionRenderer
+    from plvo_bench.scenario import RenderSpec
+
+    lamps = [lamp([x, y, 8.1]) for x in (0.0, 30.0, 60.0) for y in (-6.0, 6.0)]
+    w = make_world(lamps, extra=[box_mesh([20.0, 0.0, 2.0], [3.0, 3.0, 4.0])])
+    rig = StereoRig(Intrinsics.from_fov(48, 36, 90.0), 0.5)
+    c = dark(lamps_on=True, ego_headlights_on=True, denoiser="off", spp=0)
+    out = {}
+    try:
+        for cells in (False, True):
+            R.USE_LIGHT_CELLS = cells
+            r = ConditionRenderer(w, rig, c, RenderSpec(spp=1, max_depth=2), cache_dir=Path("."), seed=2)
+            out[cells] = r.render(0.0, T_CAM, frame_index=0).left
+            if cells:
+                assert r._scene._grid is not None and max(r._scene.cell_dropped_lux) == 0.0
+    finally:
+        R.USE_LIGHT_CELLS = True
+    assert out[False].max() > 0
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-6 * out[False].max())

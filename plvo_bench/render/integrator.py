@@ -75,6 +75,7 @@ def _make_class():
             # Diagnostic: False leaves the camera ray's own segment out of the fog (surfaces
             # are still lit through it), giving the J of Koschmieder's I = J t + A (1 - t).
             self.fog_camera = bool(props.get("fog_camera", True))
+            self._cells = None  # per-cell light lists (set_light_cells), None: every light exactly
 
         def aov_names(self):
             return list(AOV_NAMES) if self.write_aux else []
@@ -102,12 +103,16 @@ def _make_class():
             return c, ok, si.spawn_ray_to(ds.p)
 
         def _direct_all(self, scene, si, bsdf, ctx, delta, active):
-            """Exact direct light: every delta light, one shadow ray each (zero variance)."""
+            """Exact direct light: every delta light, one shadow ray each (zero variance).
+
+            With light cells: the directional lights and every light the cell lists."""
             L = mi.Spectrum(0.0)
-            for e in delta:
+            for e in self._global_lights(delta):
                 c, ok, ray = self._delta_contrib(scene, si, bsdf, ctx, e, active)
                 vis = ok & ~scene.ray_test(ray, ok)
                 L += dr.select(vis, c, 0.0)
+            if self._cells is not None:
+                L += self._direct_cells(scene, si, bsdf, ctx, active)
             return L
 
         def _direct_one(self, scene, sampler, si, bsdf, ctx, delta, active):
@@ -120,10 +125,9 @@ def _make_class():
             """
             picks = []
             total = mi.Float(0.0)
-            for e in delta:
-                ds, w = e.sample_direction(si, mi.Point2f(0.5, 0.5), active)
+            for ds, w, ok in self._candidates(scene, sampler, si, delta, active):
                 cos = dr.abs(dr.dot(si.n, ds.d))
-                weight = dr.select(active & (ds.pdf > 0), mi.luminance(w) * cos, 0.0)
+                weight = dr.select(ok & (ds.pdf > 0), mi.luminance(w) * cos, 0.0)
                 picks.append((ds, w, weight))
                 total += weight
             u = sampler.next_1d(active) * total
@@ -144,6 +148,158 @@ def _make_class():
             c = f * w_sel * self._transmittance(dist_sel) * (total / dr.maximum(p_sel, 1e-30))
             vis = have & ~scene.ray_test(si.spawn_ray_to(pt_sel), have)
             return dr.select(vis, c, 0.0)
+
+        # ---------------------------------------------------------------- light cells
+        # Night cost independent of the number of emitters (issue 22, item 8): with
+        # set_light_cells the spot/point lights are not looped over. Each shading point looks
+        # up its cell's list of at most ``slots`` lights (those whose cone reaches the cell,
+        # best ranked first: photometry.LightGrid) and evaluates them through virtual calls
+        # on the scene's emitter array: at a camera ray's hit every listed light exactly,
+        # with one shadow ray each (still zero variance); at a bounce one listed light drawn
+        # in proportion to its value there (unbiased over the list), one shadow ray. Work per
+        # point follows the cell's list, not the town's lamp count; lights a full list had
+        # no room for are the only bias (LightGrid.table reports them). Directional lights
+        # stay exact.
+
+        def set_light_cells(self, grid, table, positions, axes, cos_cutoff, peak_cd) -> None:
+            """Per-cell light lists (photometry.LightGrid.table): emitter indices in
+            ``scene.emitters()`` order (-1 = empty, listed lights first), and per emitter
+            index its world position, axis, cosine of the cutoff and peak intensity (bounce
+            pick weights).
+
+
+            Grid geometry becomes kernel literals (keep it fixed per scene); the tables are
+            data and may change every frame without recompiling.
+            """
+            import numpy as np
+
+            k = int(grid.slots)
+            t = np.asarray(table, np.int64).reshape(-1, k)
+            self._cells = {
+                "origin": (float(grid.x0), float(grid.y0), float(grid.z0)),
+                "size": (float(grid.cell_m), float(grid.cell_m), float(grid.layer_m)),
+                "n": (int(grid.nx), int(grid.ny), int(grid.nz)),
+                "slots": k,
+                "table": mi.UInt32(np.where(t < 0, 0xFFFFFFFF, t).astype(np.uint32).ravel()),
+                "count": mi.UInt32((t >= 0).sum(axis=1).astype(np.uint32)),
+                "pos": mi.Point3f(*np.asarray(positions, np.float32).reshape(-1, 3).T),
+                "peak": mi.Float(np.asarray(peak_cd, np.float32).ravel()),
+                "axis": mi.Vector3f(*np.asarray(axes, np.float32).reshape(-1, 3).T),
+                "cos_cut": mi.Float(np.asarray(cos_cutoff, np.float32).ravel()),
+            }
+
+        def _global_lights(self, delta):
+            """The delta lights evaluated one by one: all of them, or only directional ones with cells."""
+            if self._cells is None:
+                return delta
+            return [e for e in delta if not mi.has_flag(e.flags(), mi.EmitterFlags.DeltaPosition)]
+
+        def _cell_base(self, si):
+            """First table entry of the point's cell (points outside the grid: the nearest cell)."""
+            c = self._cells
+            i = [
+                dr.clip(mi.Int32(dr.floor((si.p[a] - c["origin"][a]) / c["size"][a])), 0, c["n"][a] - 1)
+                for a in range(3)
+            ]
+            return mi.UInt32((i[0] * c["n"][1] + i[1]) * c["n"][2] + i[2]) * c["slots"]
+
+        def _cell_slot(self, scene, base, k, active):
+            """Slot ``k`` (a UInt32 or int) of the cell at ``base``: (emitter pointer, valid mask)."""
+            idx = dr.gather(mi.UInt32, self._cells["table"], base + k, active)
+            ok = active & (idx != 0xFFFFFFFF)
+            return dr.gather(mi.EmitterPtr, scene.emitters_dr(), idx, ok), ok
+
+        def _cell_weight(self, scene, si, base, k, active):
+            """Slot k's pick weight here: peak intensity x cosine / distance^2 inside the cone.
+
+            Gathers, no virtual call: within the cone the profile is left out, so the weight
+            bounds the light's value (relative profile <= 1) and value / probability never
+            exceeds the list's total weight (no fireflies)."""
+            c = self._cells
+            idx = dr.gather(mi.UInt32, c["table"], base + k, active)
+            ok = active & (idx != 0xFFFFFFFF)
+            v = dr.gather(mi.Point3f, c["pos"], idx, ok) - si.p
+            d2 = dr.maximum(dr.squared_norm(v), 1e-6)
+            inv_d = dr.rsqrt(d2)
+            cos = dr.abs(dr.dot(si.n, v)) * inv_d
+            inside = -dr.dot(dr.gather(mi.Vector3f, c["axis"], idx, ok), v) * inv_d > dr.gather(
+                mi.Float, c["cos_cut"], idx, ok
+            )
+            return dr.select(ok & inside, dr.gather(mi.Float, c["peak"], idx, ok) * cos / d2, 0.0)
+
+        @dr.syntax
+        def _cell_pick(self, scene, sampler, si, base, active):
+            """One listed light drawn in proportion to its weight at this point.
+
+            One symbolic loop over the cell's list (_cell_weight), weighted reservoir
+            sampling with a single uniform number (rescaled after each decision, so it stays
+            uniform), then one virtual call: the chosen light's direction sample and its
+            value scaled by total / weight, an unbiased estimate of the whole list's sum.
+            """
+            n = dr.gather(mi.UInt32, self._cells["count"], base // self._cells["slots"], active)
+            u = sampler.next_1d(active)
+            total = mi.Float(0.0)
+            chosen = mi.UInt32(0xFFFFFFFF)
+            w_chosen = mi.Float(0.0)
+            k = mi.UInt32(0)
+            todo = mi.Bool(active) & (k < n)
+            while todo:
+                weight = self._cell_weight(scene, si, base, k, todo)
+                total += weight
+                p = dr.select(total > 0, weight / dr.maximum(total, 1e-30), 0.0)
+                take = todo & (weight > 0) & (u < p)
+                chosen = dr.select(take, k, chosen)
+                w_chosen = dr.select(take, weight, w_chosen)
+                u = dr.select(take, u / dr.maximum(p, 1e-30), dr.select(p > 0, (u - p) / dr.maximum(1 - p, 1e-30), u))
+                u = dr.minimum(u, 0.99999994)  # keep it in [0, 1) against rounding
+                k += 1
+                todo &= k < n
+            e, ok = self._cell_slot(scene, base, chosen, active & (chosen != 0xFFFFFFFF))
+            ds, w = e.sample_direction(si, mi.Point2f(0.5, 0.5), ok)
+            return ds, w * (total / dr.maximum(w_chosen, 1e-30)), ok
+
+        def _cell_contrib(self, scene, si, bsdf, ctx, e, ok0):
+            """BSDF-weighted, shadowed contribution of one listed light."""
+            ds, w = e.sample_direction(si, mi.Point2f(0.5, 0.5), ok0)
+            f = bsdf.eval(ctx, si, si.to_local(ds.d), ok0)
+            c = f * w * self._transmittance(ds.dist)
+            ok = ok0 & (ds.pdf > 0) & (dr.max(mi.unpolarized_spectrum(c)) > 0)
+            vis = ok & ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
+            return dr.select(vis, c, 0.0)
+
+        @dr.syntax
+        def _direct_cells(self, scene, si, bsdf, ctx, active):
+            """Exact direct light of every light the cell lists, one shadow ray each.
+
+            A symbolic loop over the cell's ``count`` lights: a point pays for the lights its
+            cell lists, not for every slot (unrolled slots cost ~9 % of a clear frame each,
+            listed or not)."""
+            base = self._cell_base(si)
+            n = dr.gather(mi.UInt32, self._cells["count"], base // self._cells["slots"], active)
+            L = mi.Spectrum(0.0)
+            k = mi.UInt32(0)
+            todo = mi.Bool(active) & (k < n)
+            while todo:
+                e, ok = self._cell_slot(scene, base, k, todo)
+                L += self._cell_contrib(scene, si, bsdf, ctx, e, ok)
+                k += 1
+                todo &= k < n
+            return L
+
+        def _candidates(self, scene, sampler, si, delta, active):
+            """(direction sample, value, valid) of the lights one bounce may pick.
+
+            With cells: the directional lights and ONE light of the cell's list, drawn in
+            proportion to its value here (_cell_pick) and scaled to an unbiased estimate of
+            the whole list's: one pass over the list, one shadow ray.
+            """
+            out = []
+            for e in self._global_lights(delta):
+                ds, w = e.sample_direction(si, mi.Point2f(0.5, 0.5), active)
+                out.append((ds, w, active))
+            if self._cells is not None:
+                out.append(self._cell_pick(scene, sampler, si, self._cell_base(si), active))
+            return out
 
         # ---------------------------------------------------------------- fog
 

@@ -756,6 +756,146 @@ def beam_screen_lux(cond: ConditionSpec, distance_m: float = 25.0, *, baseline_m
     return best
 
 
+# ----------------------------------------------------------------------------- light cells
+
+CELL_M = 8.0  # cell size of the per-cell light lists (plvo_path.set_light_cells), x and y
+CELL_LAYER_M = 4.0  # cell height: small boxes keep the cone test tight
+CELL_SLOTS = 16  # at most this many lights listed per cell, whatever the town's lamp count
+CELL_MARGIN_M = 40.0  # the grid reaches this far beyond the world bounds
+MIN_CELL_DIST_M = 0.1
+
+
+@dataclass(frozen=True)
+class LightGrid:
+    """A 3D grid over the world; each cell lists the delta lights that can light it.
+
+    *Membership* is conservative: a light is a candidate for a cell when its cone reaches the
+    cell's box (the angle from the axis to the box centre, minus the box's angular radius
+    seen from the light, is inside the cutoff). *Rank* estimates what the light gives the
+    cell: its profile's intensity towards the box centre over the squared distance to the
+    box (lights within two box radii: the peak intensity, so near lights always rank first).
+    The ``slots`` best candidates are kept. :meth:`table` also returns the summed rank of
+    the candidates that did not fit, the estimated light (lux, before the cosine at the
+    surface) a point of that cell misses. Cells are ordered ``(ix * ny + iy) * nz + iz``.
+    """
+
+    x0: float
+    y0: float
+    z0: float
+    cell_m: float
+    layer_m: float
+    nx: int
+    ny: int
+    nz: int
+    slots: int = CELL_SLOTS
+
+    @classmethod
+    def over(cls, bounds: np.ndarray, cell_m: float = CELL_M, slots: int = CELL_SLOTS) -> LightGrid:
+        b = np.asarray(bounds, float)
+        lo, hi = b[0, :2] - CELL_MARGIN_M, b[1, :2] + CELL_MARGIN_M
+        n = np.maximum(np.ceil((hi - lo) / cell_m).astype(int), 1)
+        nz = max(int(np.ceil((b[1, 2] - b[0, 2]) / CELL_LAYER_M)), 1)
+        return cls(float(lo[0]), float(lo[1]), float(b[0, 2]), cell_m, CELL_LAYER_M, int(n[0]), int(n[1]), nz, slots)
+
+    def boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ncell, 3) lower and upper corners."""
+        ix, iy, iz = np.meshgrid(np.arange(self.nx), np.arange(self.ny), np.arange(self.nz), indexing="ij")
+        lo = np.stack(
+            [
+                self.x0 + ix.ravel() * self.cell_m,
+                self.y0 + iy.ravel() * self.cell_m,
+                self.z0 + iz.ravel() * self.layer_m,
+            ],
+            axis=1,
+        )
+        return lo, lo + [self.cell_m, self.cell_m, self.layer_m]
+
+    def table(self, lights: list[PhysLight], transforms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ncell, slots) light indices (-1: empty, best ranked first), their ranks, (ncell,) missed (lux).
+
+        Each light is ranked only in the cells of its reach (:func:`_reach_m`), and the per-cell
+        best ``slots`` are merged light by light, so time and memory grow with the cells each
+        light reaches, not with cells x lights.
+        """
+        lo, hi = self.boxes()
+        n_cells = len(lo)
+        best_i = np.full((n_cells, self.slots), -1, np.int64)
+        best_r = np.zeros((n_cells, self.slots))
+        missed = np.zeros(n_cells)
+        for j, (pl, T) in enumerate(zip(lights, transforms)):
+            T = np.asarray(T, float)
+            cells = self._cells_within(T[:3, 3], _reach_m(pl, T, self.z0))
+            if not len(cells):
+                continue
+            c_lo, c_hi = lo[cells], hi[cells]
+            r = _cell_rank(pl, T, c_lo, c_hi, (c_lo + c_hi) / 2, np.linalg.norm(c_hi - c_lo, axis=1) / 2)
+            cells, r = cells[r > 0], r[r > 0]
+            cand_i = np.hstack([best_i[cells], np.full((len(cells), 1), j)])
+            cand_r = np.hstack([best_r[cells], r[:, None]])
+            order = np.argsort(-cand_r, axis=1, kind="stable")
+            cand_i, cand_r = np.take_along_axis(cand_i, order, 1), np.take_along_axis(cand_r, order, 1)
+            best_i[cells], best_r[cells] = cand_i[:, : self.slots], cand_r[:, : self.slots]
+            missed[cells] += cand_r[:, self.slots]
+        return np.where(best_r > 0, best_i, -1), best_r, missed
+
+    def _cells_within(self, p: np.ndarray, reach_m: float) -> np.ndarray:
+        """Flat indices of the cells whose box lies (partly) within ``reach_m`` of ``p`` (box test)."""
+        origin = np.array([self.x0, self.y0, self.z0])
+        size = np.array([self.cell_m, self.cell_m, self.layer_m])
+        n = np.array([self.nx, self.ny, self.nz])
+        lo = np.clip(np.floor((p - reach_m - origin) / size).astype(int), 0, n - 1)
+        hi = np.clip(np.floor((p + reach_m - origin) / size).astype(int), 0, n - 1)
+        ix, iy, iz = np.meshgrid(*(np.arange(lo[a], hi[a] + 1) for a in range(3)), indexing="ij")
+        return ((ix * self.ny + iy) * self.nz + iz).ravel()
+
+
+RANK_FLOOR = 1e-9  # a candidate whose profile is 0 towards the box's samples still ranks > 0
+RANK_MIN_LUX = 0.05  # lights are listed out to where I_peak / d^2 falls to this (headlights: ~390 m)
+
+
+def _reach_m(pl: PhysLight, T: np.ndarray, z_ground: float) -> float:
+    """How far a light can matter: a cone aimed below the horizon ends on the ground; any
+    light ends where its peak intensity over the squared distance falls to RANK_MIN_LUX."""
+    reach = float(np.sqrt(pl.intensity_cd / RANK_MIN_LUX))
+    if pl.profile is not None:
+        down = np.degrees(np.arccos(np.clip(-T[2, 2], -1.0, 1.0)))  # axis angle from the nadir
+        edge = down + pl.profile.cutoff_deg
+        height = T[2, 3] - z_ground
+        if edge < 89.0 and height > 0:
+            reach = min(reach, float(np.hypot(height * np.tan(np.radians(edge)), height)) + CELL_M)
+    return reach
+
+
+def _cell_rank(pl: PhysLight, T: np.ndarray, lo, hi, centre, radius) -> np.ndarray:
+    """Rank of one light in the given cells (0: its cone cannot reach the cell).
+
+    The profile is read towards the bottom, the centre and the top of the box's vertical
+    axis (a low beam's cut-off runs horizontally through boxes near the road), and
+    towards the 8 corners as well for boxes within two radii of the light.
+    """
+    p, R = T[:3, 3], T[:3, :3]
+    v = centre - p
+    dist = np.maximum(np.linalg.norm(v, axis=1), 1e-9)
+    d_min = np.maximum(np.linalg.norm(np.clip(p, lo, hi) - p, axis=1), MIN_CELL_DIST_M)
+    if pl.profile is None:
+        return pl.intensity_cd / d_min**2
+    ang = np.arccos(np.clip(v @ R[:, 2] / dist, -1.0, 1.0))
+    spread = np.arcsin(np.clip(radius / dist, 0.0, 1.0))
+    reach = (dist <= radius) | (ang - spread < np.radians(pl.profile.cutoff_deg))
+    samples = [centre, np.column_stack([centre[:, :2], lo[:, 2]]), np.column_stack([centre[:, :2], hi[:, 2]])]
+    rel = np.max([pl.profile.relative((q - p) @ R) for q in samples], axis=0)
+    near = reach & (dist < 2 * radius)
+    if near.any():
+        corners = [np.where([(k >> a) & 1 for a in range(3)], hi[near], lo[near]) for k in range(8)]
+        rel[near] = np.maximum(rel[near], np.max([pl.profile.relative((q - p) @ R) for q in corners], axis=0))
+    return np.where(reach, pl.intensity_cd * np.maximum(rel, RANK_FLOOR) / d_min**2, 0.0)
+
+
+def light_transforms(lights: list[PhysLight], poses: dict, T_world_vehicle: np.ndarray) -> list[np.ndarray]:
+    """World transforms of lights at one instant (actor poses and ego pose of that instant)."""
+    return [light_world_transform(pl, poses, T_world_vehicle) for pl in lights]
+
+
 # ----------------------------------------------------------------------------- sensor
 
 

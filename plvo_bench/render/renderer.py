@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 
 LIGHT_WEIGHT_MIN_DIST_M = 6.0  # lights closer than this are weighted as if this far
 LIGHT_WEIGHT_FLOOR = 1e-3  # relative weight floor: keeps every light sampled (unbiased)
+# plvo_path: per-cell light lists (bounded cost per shading point) instead of every lamp
+USE_LIGHT_CELLS = True
 
 
 @dataclass
@@ -105,6 +107,7 @@ class _TraverseScene:
         self.sensor_index = {name: ids.index(name) for name in SENSOR_IDS}
         self._float = type(self.params[built.dynamic[0].key]) if built.dynamic else None
         self._last_t: float | None = None
+        self._init_light_cells()
 
     def _set_pose(self, sensor: str, T_world_cam: np.ndarray) -> None:
         import mitsuba as mi
@@ -132,7 +135,39 @@ class _TraverseScene:
             self._last_t = t
         self._set_light_weights(T_world_left, poses)
         self._set_ego_lights(T_world_left)
+        self._set_light_cells(t, T_world_left, poses)
         self.params.update()
+
+    def _init_light_cells(self) -> None:
+        """plvo_path evaluates per-cell light lists instead of every lamp (integrator.set_light_cells)."""
+        from .photometry import LightGrid
+
+        self._grid, self.cell_dropped_lux = None, []
+        if self.built.integrator != "plvo" or not self.built.phys_lights or not USE_LIGHT_CELLS:
+            return
+        emitters = list(self.scene.emitters())
+        index = {e.id(): i for i, e in enumerate(emitters)}  # our lights' ids are unique
+        self._n_emitters = len(emitters)
+        self._cell_index = np.array([index[pl.key] for pl in self.built.phys_lights], np.int64)
+        self._grid = LightGrid.over(self.world.bounds)
+
+    def _set_light_cells(self, t: float, T_world_left: np.ndarray, poses: dict) -> None:
+        if getattr(self, "_grid", None) is None:
+            return
+        from .photometry import ego_vehicle_pose, light_transforms
+
+        poses = poses or self.world.actor_poses(t)
+        g, lights = self._grid, self.built.phys_lights
+        Ts = light_transforms(lights, poses, ego_vehicle_pose(T_world_left))
+        local, _, dropped = g.table(lights, Ts)
+        table = np.where(local >= 0, self._cell_index[np.maximum(local, 0)], -1)
+        n, at = self._n_emitters, self._cell_index
+        pos, axis, cos_cut, peak = np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, -1.0), np.zeros(n)
+        pos[at], axis[at] = [T[:3, 3] for T in Ts], [T[:3, 2] for T in Ts]
+        cos_cut[at] = [-1.0 if pl.profile is None else np.cos(np.radians(pl.profile.cutoff_deg)) for pl in lights]
+        peak[at] = [pl.intensity_cd for pl in lights]
+        self.scene.integrator().set_light_cells(g, table, pos, axis, cos_cut, peak)
+        self.cell_dropped_lux.append(float(dropped.max(initial=0.0)))  # bias bound, per frame
 
     def _set_ego_lights(self, T_world_left: np.ndarray) -> None:
         """The ego car's low beams follow the camera (photometry.ego_vehicle_pose)."""

@@ -69,6 +69,8 @@ class BuiltScene:
     actor_lights: list[ActorLight] = field(default_factory=list)
     # the ego car's low beams: actor "ego", T_actor_light in photometry.ego_vehicle_pose's frame
     ego_lights: list[ActorLight] = field(default_factory=list)
+    # every spot/point light in photometric terms (the renderer's per-cell light lists)
+    phys_lights: list = field(default_factory=list)
     sampled_lights: list[SampledLight] = field(default_factory=list)
     fog_box: np.ndarray | None = None  # (2, 3) min/max corner when a medium is present
     spp: int = 1
@@ -433,6 +435,7 @@ def _add_lights(d: dict, out: BuiltScene, world: World, cond: ConditionSpec, rig
                     pl.profile.name, _profile_texture(pl.profile)
                 )
         d[pl.key] = e
+        out.phys_lights.append(pl)
         if pl.parent == "ego":
             out.ego_lights.append(ActorLight(f"{pl.key}.to_world", "ego", pl.T_local))
             continue
@@ -447,10 +450,9 @@ def _profile_texture(profile: ph.SpotProfile):
     """The spot's intensity pattern as a Mitsuba bitmap (photometry.SpotProfile's lookup)."""
     import mitsuba as mi
 
-    tex = np.ascontiguousarray(np.repeat(np.asarray(profile.texture, np.float32)[..., None], 3, axis=2))
-    return mi.load_dict(
-        {"type": "bitmap", "bitmap": mi.Bitmap(tex), "filter_type": "bilinear", "wrap_mode": "clamp", "raw": True}
-    )
+    # one channel (Y): the spot multiplies it with its RGB intensity; a third of RGB's lookups
+    tex = mi.Bitmap(np.array(profile.texture, np.float32)[..., None].copy(), mi.Bitmap.PixelFormat.Y)  # writable copy
+    return mi.load_dict({"type": "bitmap", "bitmap": tex, "filter_type": "bilinear", "wrap_mode": "clamp", "raw": True})
 
 
 def _area_emitter(colour, luminance_cd_m2: float):
