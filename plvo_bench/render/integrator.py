@@ -12,6 +12,11 @@ were 97-99 % renderer noise at 16 spp, ENVIRONMENT.md):
   shadow ray): unbiased, and a point lit by one lamp never wastes samples on the other
   thirty. Mitsuba's global emitter selection picked lamps by one per-frame weight, so
   walls far from the camera rarely sampled the lamp that lights them (night fireflies).
+* **Light cost bounded per point.** The renderer hands the integrator per-cell lists of the
+  spot and point lights whose cone reaches each 8 x 8 x 4 m cell (``set_light_cells``,
+  :class:`plvo_bench.render.photometry.LightGrid`); the two rules above then run over the
+  point's list (virtual calls on the scene's emitter array in a symbolic loop), so a town
+  with 100 lamps costs per point what one with 30 does. Directional lights stay exact.
 * **Visible-only light geometry.** Lamp heads, headlight lenses and the sun disk are
   emissive meshes so that the camera *sees* them; their light is carried by the paired
   delta light, so their emission counts only on camera rays (no double counting, and no
