@@ -75,7 +75,7 @@ def test_outputs_written_and_consistent(board):
     on_disk = json.loads((out / "leaderboard.json").read_text())
     assert on_disk["points"]["results"] == json.loads(json.dumps(data["points"]["results"]))
     assert data["conditions"] == list(CONDITION_KINDS)  # a dataset root expands to its conditions
-    assert data["pairs"] == 4 * 2  # 3 frames -> 2 pairs of gap 1 per condition
+    assert data["pairs"] == len(CONDITION_KINDS) * 2  # 3 frames -> 2 pairs of gap 1 per condition
     md = (out / "leaderboard.md").read_text()
     for label in ["ORB", "SIFT", "ORB rolled", "LBD", "LBD8 rolled"]:
         assert f"| {label} |" in md

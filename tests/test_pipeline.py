@@ -16,7 +16,7 @@ from plvo_bench.harness.render_job import render_scenario
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 
-CONDITIONS = ("clear", "fog", "night", "glare")
+CONDITIONS = ("clear", "fog", "night", "night_unlit", "glare")
 
 
 def test_every_condition_renders_and_reads_back(tiny_root):
@@ -153,7 +153,7 @@ def test_preview_png(tiny_root, tmp_path):
 
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
-    assert img.shape[0] == 72 * 5 and img.shape[1] == 96 * 2  # 4 conditions + depth row
+    assert img.shape[0] == 72 * (len(CONDITIONS) + 1) and img.shape[1] == 96 * 2  # conditions + depth row
 
 
 def test_main_job_end_to_end_on_tiny(tmp_path, tiny_root):

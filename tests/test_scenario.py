@@ -23,7 +23,9 @@ def test_required_scenarios_are_shipped():
     assert {"tiny", "default", "canyon", "bridge"} <= names
     for name in ("tiny", "default", "canyon", "bridge"):
         kinds = {c.kind for c in load_scenario(ROOT / "scenarios" / f"{name}.toml").conditions.values()}
-        assert kinds == set(CONDITION_KINDS), name
+        # night_unlit (issue 22) is in tiny and default; canyon and bridge keep the nightly's four
+        want = set(CONDITION_KINDS) if name in ("tiny", "default") else set(CONDITION_KINDS) - {"night_unlit"}
+        assert kinds == want, name
 
 
 def _write(tmp_path, text):
