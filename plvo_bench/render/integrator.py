@@ -49,6 +49,7 @@ from __future__ import annotations
 # module globals, so ``mi``/``dr`` must live here. Importing sets no variant.
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 NAME = "plvo_path"
 AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z"]
@@ -176,8 +177,6 @@ def _make_class():
             Grid geometry becomes kernel literals (keep it fixed per scene); the tables are
             data and may change every frame without recompiling.
             """
-            import numpy as np
-
             k = int(grid.slots)
             t = np.asarray(table, np.int64).reshape(-1, k)
             self._cells = {

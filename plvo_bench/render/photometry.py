@@ -67,6 +67,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ..conventions import REC709_LUMA
 
@@ -422,9 +424,6 @@ def window_groups(vertices: np.ndarray, faces: np.ndarray, tol_m: float = 1e-3) 
     Window panes are split at facade grid columns, so one window is several quads that touch;
     two windows never touch (the wall between them is >= 0.3 m wide).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     _, pos_id = np.unique(np.round(v / tol_m).astype(np.int64), axis=0, return_inverse=True)

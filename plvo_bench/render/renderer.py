@@ -17,6 +17,7 @@ import numpy as np
 from ..conventions import StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.types import World
+from . import photometry as ph
 from .scene import (
     SENSOR_IDS,
     BuiltScene,
@@ -140,8 +141,6 @@ class _TraverseScene:
 
     def _init_light_cells(self) -> None:
         """plvo_path evaluates per-cell light lists instead of every lamp (integrator.set_light_cells)."""
-        from .photometry import LightGrid
-
         self._grid, self.cell_dropped_lux = None, []
         if self.built.integrator != "plvo" or not self.built.phys_lights or not USE_LIGHT_CELLS:
             return
@@ -149,16 +148,14 @@ class _TraverseScene:
         index = {e.id(): i for i, e in enumerate(emitters)}  # our lights' ids are unique
         self._n_emitters = len(emitters)
         self._cell_index = np.array([index[pl.key] for pl in self.built.phys_lights], np.int64)
-        self._grid = LightGrid.over(self.world.bounds)
+        self._grid = ph.LightGrid.over(self.world.bounds)
 
     def _set_light_cells(self, t: float, T_world_left: np.ndarray, poses: dict) -> None:
         if getattr(self, "_grid", None) is None:
             return
-        from .photometry import ego_vehicle_pose, light_transforms
-
         poses = poses or self.world.actor_poses(t)
         g, lights = self._grid, self.built.phys_lights
-        Ts = light_transforms(lights, poses, ego_vehicle_pose(T_world_left))
+        Ts = ph.light_transforms(lights, poses, ph.ego_vehicle_pose(T_world_left))
         local, _, dropped = g.table(lights, Ts)
         table = np.where(local >= 0, self._cell_index[np.maximum(local, 0)], -1)
         n, at = self._n_emitters, self._cell_index
@@ -175,9 +172,7 @@ class _TraverseScene:
             return
         import mitsuba as mi
 
-        from .photometry import ego_vehicle_pose
-
-        T_vehicle = ego_vehicle_pose(T_world_left)
+        T_vehicle = ph.ego_vehicle_pose(T_world_left)
         for el in self.built.ego_lights:
             self.params[el.key] = mi.ScalarTransform4f((T_vehicle @ el.T_actor_light).tolist())
 
@@ -266,6 +261,12 @@ class ConditionRenderer:
             self.load_seconds,
             self.variant.name,
         )
+
+    @property
+    def light_cell_missed_lux(self) -> list[float]:
+        """Per rendered frame, the largest light (lux, LightGrid's estimate) a cell's full list
+        had no room for: the bias bound of the per-cell light lists (empty: none used)."""
+        return list(getattr(self._scene, "cell_dropped_lux", []))
 
     def render(self, t: float, T_world_left: np.ndarray, *, frame_index: int | None = None) -> StereoHDR:
         fi = frame_index_from_time(t) if frame_index is None else int(frame_index)

@@ -12,6 +12,7 @@ measured counter-clockwise from world +x (east) towards +y (north).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -502,8 +503,6 @@ def _add_windows(d: dict, world: World, obj: WorldObject, cond: ConditionSpec, m
     Lit windows are visible-only area emitters with plvo_path (their light does not reach the
     street); with Mitsuba's integrators they also light nearby surfaces.
     """
-    import dataclasses
-
     lit = ph.lit_window_faces(obj, cond.lit_window_share, world.seed)
     bsdf = mats.bsdf(obj.material)
     for part, mask in (("", ~lit), ("__lit", lit)):
