@@ -60,7 +60,7 @@ def _edge_world() -> World:
 
 @pytest.fixture(scope="module")
 def edge(tmp_path_factory):
-    cond = ConditionSpec(kind="clear", sun_irradiance=0.0, sky_radiance=0.0, spp=16, denoiser="off")
+    cond = ConditionSpec(kind="clear", sun_illuminance_lux=0.0, sky_luminance_cd_m2=0.0, spp=16, denoiser="off")
     return ConditionRenderer(
         _edge_world(), RIG, cond, RenderSpec(spp=16), cache_dir=tmp_path_factory.mktemp("c"), seed=5
     )
@@ -156,7 +156,9 @@ def _actor_world() -> World:
 
 @pytest.mark.parametrize("steps", [1, 2, 4])
 def test_moving_actor_is_blurred_by_sub_exposures(tmp_path, steps):
-    cond = ConditionSpec(kind="clear", sun_irradiance=0.0, sky_radiance=0.0, headlights_on=True, denoiser="off")
+    cond = ConditionSpec(
+        kind="clear", sun_illuminance_lux=0.0, sky_luminance_cd_m2=0.0, headlights_on=True, denoiser="off"
+    )
     r = ConditionRenderer(
         _actor_world(), RIG, cond, RenderSpec(spp=16, actor_blur_steps=steps), cache_dir=tmp_path, seed=2
     )

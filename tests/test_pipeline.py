@@ -17,7 +17,7 @@ from plvo_bench.jobs.render import render_scenario
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 
-CONDITIONS = ("clear", "fog", "night", "glare")
+CONDITIONS = ("clear", "fog", "night", "night_unlit", "glare")
 
 
 def test_every_condition_renders_and_reads_back(tiny_root):
@@ -155,7 +155,7 @@ def test_preview_png(tiny_root, tmp_path):
     p = make_preview(tiny_root / "tiny", tmp_path / "p.png")
     img = cv2.imread(str(p))
     k = -(-MIN_TILE_WIDTH // 96)  # tiles upscaled by a whole factor to be readable
-    assert img.shape[0] == 72 * k * 5 and img.shape[1] == 96 * k * 2  # 4 conditions + depth row
+    assert img.shape[0] == 72 * k * (len(CONDITIONS) + 1) and img.shape[1] == 96 * k * 2  # conditions + depth row
 
 
 @pytest.mark.slow

@@ -32,6 +32,7 @@ from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
 from ..render.denoise import denoise, effective_mode
 from ..render.motion import ExposurePlanner, FrameExposure, row_poses
+from ..render.photometry import RoadMeter
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
 from ..render.variant import select_variant
 from ..scenario import ConditionSpec, Scenario, load_scenario
@@ -275,6 +276,28 @@ class _DriveJob:
     force: bool
     frame_range: tuple[int, int] | None
     progress: bool
+    road_meter: RoadMeter | None = None  # built once per drive, when a condition is finalized
+
+    def meter(self) -> RoadMeter:
+        if self.road_meter is None:
+            self.road_meter = RoadMeter(self.prep.world, baseline_m=self.sc.camera.baseline_m)
+        return self.road_meter
+
+
+def _road_illuminance(meter: RoadMeter, cond: ConditionSpec, drive: Drive) -> dict:
+    """Road illuminance in lux per frame, from the lights directly (not from the image), for
+    the manifest; deterministic, so frames rendered by another run are measured alike."""
+    rows = [meter.measure(cond, float(t), T)[0] for t, T in zip(drive.timestamps, drive.T_world_left)]
+    return {
+        "definition": "horizontal illuminance on the lane centre 10 m ahead (render.photometry.RoadMeter): "
+        "direct light of the sun and of lamps / headlights (shadowed) and the sky (its visible share); "
+        "no inter-reflections",
+        "render_unit": "1 render radiance unit = 1/683 W/(m2 sr) = 1 cd/m2 at Rec. 709 Y = 1",
+        "per_frame_lux": [round(r.lux, 5) for r in rows],
+        "per_frame_outside_headlights_lux": [round(r.outside_headlights_lux, 6) for r in rows],
+        "per_frame_by_source": [r.to_dict()["by_source"] for r in rows],
+        "median_lux": float(np.median([r.lux for r in rows])),
+    }
 
 
 def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
@@ -350,6 +373,8 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
     if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
         extra = _manifest_extra(sc, cname, cond, prep, variant, quality)
         extra["shutter"] = planner.manifest()
+        extra["road_illuminance"] = _road_illuminance(job.meter(), cond, drive)
+        extra["renderer"]["light_cells_missed_lux_max"] = max(renderer.light_cell_missed_lux, default=0.0)
         extra["exposures"] = [_exposure_record(planner, exposures, writer, i, sc, cname) for i in range(len(drive))]
         if sc.camera.rolling_shutter_readout_s > 0:  # the rolling-shutter GT: every row's exact pose
             plans = [exposures.get(i) or _plan(planner, i, sc, cname) for i in range(len(drive))]
@@ -448,10 +473,11 @@ def _render_one(i, sc, prep, cond, renderer, writer, gt, out, names, gt_key: str
 
 # Keys most likely behind a frame with no information, per kind (checked in this order).
 _SUSPECT_KEYS = {
-    "clear": ("sun_irradiance", "sky_radiance"),
-    "glare": ("sun_irradiance", "sky_radiance"),
-    "fog": ("visibility_m", "fog_radiance"),
-    "night": ("light_level", "lamp_intensity"),
+    "clear": ("sun_illuminance_lux", "sky_luminance_cd_m2"),
+    "glare": ("sun_illuminance_lux", "sky_luminance_cd_m2"),
+    "fog": ("visibility_m", "fog_luminance_cd_m2"),
+    "night": ("lamp_flux_lm", "headlight_intensity_cd"),
+    "night_unlit": ("headlight_intensity_cd", "ego_headlights_on"),
 }
 
 

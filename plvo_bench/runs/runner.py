@@ -121,8 +121,10 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
             c = c.get("name") or c.get("kind")
         if isinstance(c, str) and c:
             return c
+    if p.name.lower() in CONDITION_KINDS:  # 'night_unlit' is a kind, not 'night' + 'unlit'
+        return p.name.lower()
     tokens = re.split(r"[^a-z0-9]+", p.name.lower())
-    for kind in CONDITION_KINDS:
+    for kind in sorted(CONDITION_KINDS, key=len, reverse=True):
         if kind in tokens:
             return kind
     return p.name
