@@ -39,9 +39,9 @@ from ..jobs.render import PreparedDrive, prepare, render_scenario, resolve_condi
 from ..paths import project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.camera_model import apply_camera_model, exposed, luminance, meter, sensor, tone_float
-from ..render.denoise import denoise, effective_mode
-from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
-from ..render.variant import select_variant
+from ..render.denoise import denoise
+from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp
+from ..render.settings import resolve_render_settings
 from ..scenario import MAX_SPP, ConditionSpec, load_scenario
 
 LEGACY = {"integrator": "mitsuba", "spp": 16, "denoiser": "off"}  # the setting before issue 8
@@ -125,10 +125,9 @@ def _koschmieder(
 
 def _condition(prep: PreparedDrive, name: str, frame: int, ref_spp: int, cache: Path, gt_renderer) -> tuple[dict, dict]:
     sc = prep.scenario
-    variant = select_variant(sc.render.variant)
-    integrator = resolve_integrator(sc.render.integrator, variant)
-    cond = resolve_condition(sc.conditions[name], prep.drive)
-    cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
+    settings = resolve_render_settings(sc.render)
+    integrator = settings.integrator
+    cond = settings.condition(resolve_condition(sc.conditions[name], prep.drive))
     t, T = float(prep.drive.timestamps[frame]), prep.drive.T_world_left[frame]
     tw, Tw = float(prep.drive.timestamps[frame - 1]), prep.drive.T_world_left[frame - 1]
     gt_renderer.render(tw, Tw)  # warm-up

@@ -15,7 +15,6 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -30,11 +29,11 @@ from ..fingerprint import fingerprint
 from ..gt.lines2d import project_lines
 from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
-from ..render.denoise import denoise, effective_mode
+from ..render.denoise import denoise
 from ..render.motion import ExposurePlanner, FrameExposure, row_poses
 from ..render.photometry import RoadMeter
-from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp, resolve_integrator
-from ..render.variant import select_variant
+from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp
+from ..render.settings import RenderSettings, resolve_render_settings
 from ..scenario import ConditionSpec, Scenario, load_scenario
 from ..seeding import derive_seed
 from ..world import build_world, plan_drive
@@ -228,8 +227,7 @@ def render_scenario(
         raise ScenarioError(scenario_path, "--quality", "preview or full", quality)
     sc = load_scenario(scenario_path)
     names = select_conditions(sc, conditions)
-    variant = select_variant(sc.render.variant)
-    integrator = resolve_integrator(sc.render.integrator, variant)
+    settings = resolve_render_settings(sc.render)  # variant -> integrator -> denoiser, resolved once
     out = Path(out)
     cache = Path(cache_dir) if cache_dir else out / ".cache"
     t_prep = time.perf_counter()
@@ -246,9 +244,7 @@ def render_scenario(
     actor_poses = {
         name: np.stack([a.pose_at(float(t)) for t in drive.timestamps]) for name, a in prep.world.actors.items()
     }
-    job = _DriveJob(
-        sc, prep, gt, actor_poses, out, cache, variant, integrator, names, quality, force, frame_range, progress
-    )
+    job = _DriveJob(sc, prep, gt, actor_poses, out, cache, settings, names, quality, force, frame_range, progress)
     stats: dict[str, RenderStats] = {}
     for cname in names:
         # one render of a folder at a time: a second one waits, then finds the frames done;
@@ -269,8 +265,7 @@ class _DriveJob:
     actor_poses: dict
     out: Path
     cache: Path
-    variant: Any
-    integrator: str
+    settings: RenderSettings
     names: list[str]
     quality: str
     force: bool
@@ -312,12 +307,12 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
         job.quality,
         job.frame_range,
     )
-    variant, integrator = job.variant, job.integrator
+    settings = job.settings
     rig = sc.camera.rig()
     drive = prep.drive
     cond = resolve_condition(sc.conditions[cname], drive)
-    cond = dataclasses.replace(cond, denoiser=effective_mode(cond.denoiser, integrator))
-    keys = render_keys(sc, cname, variant.name, quality)
+    cond = settings.condition(cond)
+    keys = render_keys(sc, cname, settings.variant.name, quality)
     claim_sequence(SequenceLayout.of(out, sc.name, cname), keys, force=job.force, file=sc.path)
     writer = SequenceWriter(
         out,
@@ -350,6 +345,7 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
         preview=(quality == "preview"),
         cache_dir=job.cache,
         seed=prep.seeds["render"],
+        settings=settings,
     )
     # exposure (and so blur) of a frame is planned before it renders, from the frames before it
     planner = ExposurePlanner(renderer, drive, cond, sc.camera, sc.drive.fps)
@@ -371,7 +367,7 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
     st.render_seconds = renderer.render_seconds
     st.gt_render_seconds = gt.render_seconds - gt_before
     if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
-        extra = _manifest_extra(sc, cname, cond, prep, variant, quality)
+        extra = _manifest_extra(sc, cname, cond, prep, settings, quality)
         extra["shutter"] = planner.manifest()
         extra["road_illuminance"] = _road_illuminance(job.meter(), cond, drive)
         extra["renderer"]["light_cells_missed_lux_max"] = max(renderer.light_cell_missed_lux, default=0.0)
@@ -501,14 +497,16 @@ def _check_frame(
         )
 
 
-def _manifest_extra(sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, variant, quality: str) -> dict:
+def _manifest_extra(
+    sc: Scenario, cname: str, cond: ConditionSpec, prep: PreparedDrive, settings: RenderSettings, quality: str
+) -> dict:
     return {
         "scenario": sc.to_dict(),
         "seeds": prep.seeds,
         "renderer": {
-            "variant": variant.to_dict(),
+            "variant": settings.variant.to_dict(),
             "quality": quality,
-            "integrator": resolve_integrator(sc.render.integrator, variant),
+            "integrator": settings.integrator,
             "spp": condition_spp(cond, sc.render, preview=quality == "preview"),
             "denoiser": cond.denoiser,
         },

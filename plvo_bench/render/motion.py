@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..conventions import Intrinsics, invert
-from .camera_model import Exposure
+from .camera_model import AutoExposureLoop, Exposure
 
 PoseFn = Callable[[float], np.ndarray]  # drive time -> T_world_cam (OpenCV frame)
 BLUR_MODES = ("auto", "on", "off")
@@ -315,8 +315,6 @@ class ExposurePlanner:
     """
 
     def __init__(self, renderer, drive, cond, camera, fps: float):
-        from .camera_model import AutoExposureLoop
-
         self.renderer, self.drive, self.cond, self.camera = renderer, drive, cond, camera
         self.loop = AutoExposureLoop(cond.auto_exposure_time_constant_s, 1.0 / float(fps))
         self.readings: dict = {}

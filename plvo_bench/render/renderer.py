@@ -32,6 +32,7 @@ from .scene import (
     meter_rig,
     shape_index_table,
 )
+from .settings import RenderSettings, resolve_render_settings
 from .variant import RenderError, VariantChoice, select_variant
 
 log = logging.getLogger(__name__)
@@ -72,18 +73,6 @@ def condition_spp(cond: ConditionSpec, render: RenderSpec, *, preview: bool = Fa
     if preview:
         return int(render.preview_spp)
     return int(cond.spp or render.spp)
-
-
-def resolve_integrator(requested: str, variant: VariantChoice) -> str:
-    """``auto`` -> ``plvo`` on JIT variants, ``mitsuba`` on scalar ones (see integrator.py)."""
-    if requested == "auto":
-        return "mitsuba" if variant.name.startswith("scalar") else "plvo"
-    if requested == "plvo" and variant.name.startswith("scalar"):
-        raise RenderError(
-            "render.integrator = 'plvo' needs a JIT variant (llvm_ad_rgb or cuda_ad_rgb); "
-            f"{variant.name} is active: use 'mitsuba' or install libLLVM >= 16"
-        )
-    return requested
 
 
 @dataclass
@@ -265,12 +254,13 @@ class ConditionRenderer:
         seed: int = 0,
         texture_provider: TextureProvider | None = None,
         fog_camera_rays: bool = True,
+        settings: RenderSettings | None = None,
     ):
         self.actor_steps = int(render_spec.actor_blur_steps)
-        self.variant = select_variant(render_spec.variant)
+        settings = settings or resolve_render_settings(render_spec)
+        self.variant, self.integrator = settings.variant, settings.integrator
         self.rig, self.condition, self.seed = rig, condition, int(seed)
         self.spp = condition_spp(condition, render_spec, preview=preview)
-        self.integrator = resolve_integrator(render_spec.integrator, self.variant)
         built = build_condition_scene(
             world,
             rig,
