@@ -628,3 +628,19 @@ def test_run_reports_recall_over_visible_lines(tmp_path, contrast, expect):
     with open(rd / "frames.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert rows[0]["ln_recall_visible"] == "" and float(rows[1]["ln_recall_visible"]) == expect
+
+
+def test_a_peer_that_exposes_no_matches_records_none_not_zero():
+    """Issue 25: ORB-SLAM3's point recall printed as a measured 0.000 in the suite report."""
+    from plvo_bench.eval.matching import MatchStats
+    from plvo_bench.eval.record import _match_metrics
+    from plvo_bench.eval.run_eval import _matching
+
+    stats = [MatchStats(detections=100, gt_pairs=40)]
+    shown = _matching(stats, stats, gt=True, exposed=True)
+    hidden = _matching(stats, stats, gt=True, exposed=False)
+    assert shown["points"]["recall"] == 0.0  # an own method that matched nothing: a measured 0
+    assert hidden["points"]["recall"] is None and hidden["points"]["matches"] is None
+    assert hidden["points"]["detections"] == 100 and hidden["matches_exposed"] is False
+    m = _match_metrics({**hidden, "n_pairs": 1}, "points")
+    assert m == {"point_detections_per_pair": 100.0}  # nothing about matches, not a 0

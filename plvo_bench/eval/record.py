@@ -137,7 +137,8 @@ def _match_metrics(match: dict, mode: str) -> dict[str, float]:
         if mode not in (kind, "both") or not pairs:
             continue
         out[f"{kind[:-1]}_detections_per_pair"] = s.get("detections", 0) / pairs
-        out[f"{kind[:-1]}_matches_per_pair"] = s.get("matches", 0) / pairs
+        if s.get("matches") is not None:  # None: a peer that exposes no matches (no measured 0)
+            out[f"{kind[:-1]}_matches_per_pair"] = s["matches"] / pairs
         if match.get("gt_evaluated") and s.get("matches"):
             for k in ("precision", "recall"):
                 if (v := _ratio_or_none(s, k)) is not None:

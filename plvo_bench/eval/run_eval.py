@@ -70,8 +70,11 @@ def evaluate_records(
     sequence: Any = None,
     align: str = "none",
     progress: bool = False,
+    matches_exposed: bool = True,
 ) -> RunEvaluation:
-    """Metrics, frame rows and APE series from records + trajectories (+ sequence for GT)."""
+    """Metrics, frame rows and APE series from records + trajectories (+ sequence for GT).
+    ``matches_exposed=False`` (a peer that keeps its matches to itself, ORB-SLAM3): match
+    counts, precision and recall are recorded as absent (None), never as a measured 0."""
     traj = tr.evaluate_trajectory(gt_traj, est_traj, align=align)
     series = traj.pop("ape_series")
     ape_at = dict(zip(np.round(series["timestamps"], 9).tolist(), series["errors"].tolist()))
@@ -93,7 +96,7 @@ def evaluate_records(
         rows.append(_frame_row(rec, ps, ls, sl, ape_at.get(round(rec.timestamp, 9))))
     metrics = {
         "trajectory": traj,
-        "matching": _matching(pts, lns, sequence is not None),
+        "matching": _matching(pts, lns, sequence is not None, matches_exposed),
         "stereo_lines": _stereo_summary(stereo, has_l3d),
         "tracking": _tracking(records),
         "inliers": _inliers(records),
@@ -146,10 +149,20 @@ def _frame_row(
     return row
 
 
-def _matching(pts: list[mt.MatchStats], lns: list[mt.MatchStats], gt: bool) -> dict:
+_NOT_EXPOSED = ("matches", "evaluable", "correct", "recalled", "match_ratio_pct", "precision", "recall")
+
+
+def _matching(pts: list[mt.MatchStats], lns: list[mt.MatchStats], gt: bool, exposed: bool = True) -> dict:
+    def summary(stats: list[mt.MatchStats]) -> dict:
+        d = mt.total(stats).to_dict()
+        if not exposed:
+            d.update({k: None for k in _NOT_EXPOSED if k in d}, recalled_visible=None, recall_visible=None)
+        return d
+
     return {
-        "points": mt.total(pts).to_dict(),
-        "lines": mt.total(lns).to_dict(),
+        "points": summary(pts),
+        "lines": summary(lns),
+        "matches_exposed": exposed,
         "gt_evaluated": gt,
         "n_pairs": len(pts),
         "thresholds": {

@@ -252,7 +252,8 @@ def _check_same_sequence(run_dir: Path, meta: dict, sequence: Any) -> None:
 def _finish(run_dir: Path, meta: dict, records, sequence, align: str, progress: bool) -> dict:
     gt = tr.read_tum(run_dir / "gt.tum")
     est = tr.read_tum(run_dir / "trajectory.tum")
-    ev = evaluate_records(records, gt, est, sequence, align, progress)
+    exposed = (meta.get("config") or {}).get("matches_exposed", True) is not False
+    ev = evaluate_records(records, gt, est, sequence, align, progress, matches_exposed=exposed)
     full = {"schema": SCHEMA, **meta, **ev.metrics, "versions": package_versions(PACKAGES, installed_only=True)}
     write_frames_csv(run_dir / "frames.csv", ev.frames)
     write_ape_csv(run_dir / "ape.csv", ev.ape)

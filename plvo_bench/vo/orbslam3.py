@@ -333,6 +333,8 @@ def run_orbslam3(
             "settings": settings,
             "vocab": _vocab_record(vocab_path),
             "child": {**done, "wall_s": round(wall, 3)},
+            # the peer's temporal matches are internal to it: no precision / recall can be measured
+            "matches_exposed": False,
         },  # no paths: this goes into run.json, which must not say where the files lay
     )
 
