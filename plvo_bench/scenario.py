@@ -103,6 +103,10 @@ class RenderSpec:
     # over the static one, 8 spp (results/bench_motion_blur.json): 640x480 0.99x with 1 step,
     # 1.17x with 2, 1.34x with 4; 320x240 0.99x, 1.23x, 1.65x.
     actor_blur_steps: int = 2
+    # 0: the sampler and sensor-noise seeds derive from the scenario seed. Any other value draws
+    # them from this one instead, so the same world, drive and GT are rendered with other noise:
+    # a "render null" of the gate's noise floor (plvo-bench gate null). Recorded in the manifest.
+    noise_seed: int = 0
 
 
 @dataclass
@@ -369,6 +373,7 @@ _RENDER_RANGES: dict[str, tuple[float, float, str]] = {
     "preview_spp": (1, MAX_SPP, f"an integer in [1, {MAX_SPP}] samples per pixel"),
     "max_depth": (1, 64, "an integer path depth in [1, 64]"),
     "actor_blur_steps": (1, 64, "an integer number of sub-exposures in [1, 64]"),
+    "noise_seed": (0, 2**63 - 1, "0 (derived from the scenario seed) or a seed in [1, 2^63 - 1]"),
 }
 _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "sun_elevation_deg": (-90.0, 90.0, "an elevation in [-90, 90] degrees"),

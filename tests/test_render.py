@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -310,3 +312,29 @@ def test_world_textures_by_default_and_bad_kind(tmp_path):
     w.materials["wall"] = Material("wall", (0.5, 0.3, 0.2), texture="no_such_kind")
     with pytest.raises(RenderError, match="material 'wall'"):
         ConditionRenderer(w, RIG, cond("clear"), RenderSpec(spp=1), cache_dir=tmp_path)
+
+
+def test_noise_seed_redraws_the_pixels_on_the_same_world_drive_and_gt(tmp_path):
+    """Issue 23's render null: render.noise_seed changes the sampler and sensor noise only."""
+    import dataclasses
+
+    from plvo_bench.jobs.render import render_scenario
+    from plvo_bench.scenario import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "scenarios" / "tiny.toml").read_text()
+    seeded = tmp_path / "tiny_seeded.toml"
+    seeded.write_text(text.replace("[render]", "[render]\nnoise_seed = 7", 1))
+    assert load_scenario(seeded).render.noise_seed == 7
+    plain = load_scenario(root / "scenarios" / "tiny.toml")
+    assert dataclasses.asdict(load_scenario(seeded).world) == dataclasses.asdict(plain.world)
+    a, b = tmp_path / "a", tmp_path / "b"
+    render_scenario(root / "scenarios" / "tiny.toml", a, conditions=["clear"], frames=2, progress=False)
+    render_scenario(seeded, b, conditions=["clear"], frames=2, progress=False)
+    da, db = a / "tiny" / "clear", b / "tiny" / "clear"
+    for gt in ("depth/left/000001.npz", "instance/left/000001.png", "lines/000001.npz", "poses_left.tum"):
+        assert (da / gt).read_bytes() == (db / gt).read_bytes(), gt
+    assert (da / "left" / "000001.png").read_bytes() != (db / "left" / "000001.png").read_bytes()
+    sa = json.loads((da / "manifest.json").read_text())["seeds"]
+    sb = json.loads((db / "manifest.json").read_text())["seeds"]
+    assert sa["world"] == sb["world"] and sa["drive"] == sb["drive"] and sa["render"] != sb["render"]

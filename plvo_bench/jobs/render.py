@@ -79,8 +79,9 @@ def prepare(scenario: Scenario, frames: int | None = None) -> PreparedDrive:
         "scenario": scenario.meta.seed,
         "world": derive_seed(scenario.meta.seed, "world"),
         "drive": derive_seed(scenario.meta.seed, "drive"),
-        "render": derive_seed(scenario.meta.seed, "render"),
-        "sensor_noise": derive_seed(scenario.meta.seed, "sensor_noise"),
+        # pixels only: render.noise_seed re-draws them on the same world, drive and GT
+        "render": derive_seed(scenario.render.noise_seed or scenario.meta.seed, "render"),
+        "sensor_noise": derive_seed(scenario.render.noise_seed or scenario.meta.seed, "sensor_noise"),
     }
     try:
         world = build_world(scenario.world, seeds["world"])
