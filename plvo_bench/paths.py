@@ -23,6 +23,17 @@ MAX_NAME_LEN = 128  # well below every file system's 255-byte component limit
 CHECKOUT = Path(__file__).resolve().parents[1]  # the folder holding plvo_bench/ (a git checkout or site-packages)
 
 
+def project_root() -> Path:
+    """Where the project's own defaults live (suites/, results/): ``PLVO_HOME`` when set, else
+    the checkout this package runs from, else the cwd (an installed package without one).
+    A command run from another folder still finds the shipped gate and writes its history,
+    baselines and benchmark results into the project, not wherever one stands."""
+    home = os.environ.get("PLVO_HOME")
+    if home:
+        return Path(home)
+    return CHECKOUT if (CHECKOUT / "suites").is_dir() else Path.cwd()
+
+
 class OutputError(PlvoError):
     """An output path that cannot or must not be written."""
 

@@ -20,8 +20,9 @@ from importlib import metadata
 from pathlib import Path
 
 from .atomic import write_json
+from .paths import project_root
 
-RESULTS = Path("results")  # where the benchmarks write their JSON by default
+RESULTS = project_root() / "results"  # where the benchmarks write their JSON by default (the project's, not the cwd's)
 SOURCE_DIR = Path(__file__).resolve().parent  # plvo_bench's own source folder: git runs here, never in the cwd
 PROVENANCE_SCHEMA = 1
 # What a result file written before provenance was recorded says instead (issue 21): its

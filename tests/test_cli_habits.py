@@ -51,3 +51,19 @@ def test_each_benchmark_has_its_own_help(capsys, bench, own, foreign):
         cli.main(["bench", bench, "--help"])
     text = capsys.readouterr().out
     assert f"usage: plvo-bench bench {bench}" in text and own in text and foreign not in text
+
+
+def test_project_defaults_do_not_depend_on_the_cwd(tmp_path, monkeypatch):
+    """Issue 25: nightly outside the checkout failed on suites/gate.toml; history, baselines and
+    benchmark results appeared wherever one stood."""
+    from plvo_bench.eval.record import DEFAULT_BASELINES
+    from plvo_bench.paths import CHECKOUT, project_root
+    from plvo_bench.provenance import RESULTS
+    from plvo_bench.suites.nightly import DEFAULT_GATE, DEFAULT_HISTORY
+
+    monkeypatch.chdir(tmp_path)
+    assert DEFAULT_GATE.is_file() and DEFAULT_GATE.is_absolute()
+    for p in (DEFAULT_HISTORY, DEFAULT_BASELINES, RESULTS):
+        assert p.is_absolute() and p.is_relative_to(CHECKOUT)
+    monkeypatch.setenv("PLVO_HOME", str(tmp_path / "home"))
+    assert project_root() == tmp_path / "home"

@@ -318,7 +318,7 @@ def test_plan_frame_blurs_a_moving_night_frame_but_not_a_short_exposure_or_a_sto
     loop = AutoExposureLoop(cond.auto_exposure_time_constant_s, 0.1)
     kw = dict(width=W, height=H)
     moving, standing = sliding(8.0), (lambda t: view_pose())
-    bright = {j: reading(0.5) for j in range(3)}  # a sunny view: 0.38 ms
+    bright = {j: reading(5000.0) for j in range(3)}  # a sunny view, 5000 cd/m2: about 0.02 ms
     dark = {j: reading(1e-3) for j in range(3)}  # dark enough for the 30 ms cap (then gain 6.4)
     fast = plan_frame(2, 0.2, moving, bright, loop, cond, **kw)
     slow = plan_frame(2, 0.2, moving, dark, loop, cond, **kw)

@@ -39,7 +39,7 @@ def test_a_signalled_render_ends_in_one_line_and_resumes(tmp_path, sig):
     q = _render(tmp_path)
     _, err = q.communicate(timeout=600)
     assert q.returncode == 0, err
-    assert all((tmp_path / "tiny" / c / "manifest.json").is_file() for c in ("clear", "fog", "night", "glare"))
+    assert all((tmp_path / "tiny" / c / "manifest.json").is_file() for c in ("clear", "fog", "night", "night_unlit", "glare"))
 
 
 @pytest.mark.slow
@@ -55,5 +55,5 @@ def test_two_renders_of_one_folder_do_the_work_once(tmp_path):
             if ": rendered " in ln:
                 cond, rest = ln.split(": rendered ")
                 rendered[cond] = rendered.get(cond, 0) + int(rest.split(",")[0])
-    assert rendered == {"clear": 4, "fog": 4, "night": 4, "glare": 4}, outs
+    assert rendered == {"clear": 4, "fog": 4, "night": 4, "night_unlit": 4, "glare": 4}, outs
     assert any("waiting: another process is writing tiny/" in err for _, err in outs)

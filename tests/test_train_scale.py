@@ -137,13 +137,20 @@ def test_homography_pairs_of_rendered_frames_are_exact(tiny_root, monkeypatch):
                 gt = {tuple(r) for r in p.meta["line_gt"].tolist()}
                 li0, li1 = p.meta["line_index0"][pos], p.meta["line_index1"][p.matches0[pos]]
                 assert all((int(a), int(b)) in gt for a, b in zip(li0, li1))
-                for a, b in gt:  # and a corresponding line does lie on the warped one
+                for a, b in gt:  # and a corresponding line does lie on the warped one where they overlap
                     s0 = p.meta["lines0"][a].reshape(2, 2)
                     w = warp_points(s0, Hm)
-                    u = (w[1] - w[0]) / np.linalg.norm(w[1] - w[0])
-                    s1 = p.meta["lines1"][b].reshape(2, 2)
-                    mid = s1.mean(0) - w[0]
-                    assert abs(mid[0] * u[1] - mid[1] * u[0]) <= 1.5 + 1e-6
+                    length = np.linalg.norm(w[1] - w[0])
+                    u = (w[1] - w[0]) / length
+                    s1 = p.meta["lines1"][b].reshape(2, 2) - w[0]
+                    t = s1 @ u  # positions along the warped line, offsets across it
+                    off = s1[:, 0] * u[1] - s1[:, 1] * u[0]
+                    lo, hi = max(min(t), 0.0), min(max(t), length)
+                    if t[1] != t[0]:  # the offset of segment b at the two ends of the common stretch
+                        ends = off[0] + (np.array([lo, hi]) - t[0]) / (t[1] - t[0]) * (off[1] - off[0])
+                    else:
+                        ends = off
+                    assert np.max(np.abs(ends)) <= 1.5 + 1e-6
                 n["line_pairs"] += len(gt)
             n[kind] += len(pos)
     assert n["points"] > 30 and n["lines"] > 5 and n["line_pairs"] > 5

@@ -28,10 +28,9 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from plvo_bench.atomic import write_json
 from plvo_bench.conventions import invert, transform
 from plvo_bench.gt.lines2d import project_lines
-from plvo_bench.provenance import machine_info
+from plvo_bench.provenance import machine_info, write_result
 from plvo_bench.render.camera_model import luminance
 from plvo_bench.render.motion import ExposurePlanner, Shutter, twist_model_error
 from plvo_bench.render.renderer import ConditionRenderer, GeometryRenderer, condition_spp
@@ -376,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="results/bench_motion_blur.json")
     args = p.parse_args(argv)
     res = run(args)
-    write_json(Path(args.out), res)
+    write_result(Path(args.out), res)
     summary = {k: v for k, v in res["timing"].items() if k.startswith("ratio")}
     summary.update({f"full_{k}": v for k, v in res["timing_full_size"].items() if k.startswith("ratio")})
     summary["edges"] = [

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlvoError, _short
-from ..paths import NAME_RULE, is_safe_name, project_path
+from ..paths import NAME_RULE, is_safe_name, project_path, project_root
 from ..provenance import git_state, package_versions
 from .bench_gate import compare_benchmarks
 from .gate import Gate, aggregate, finish, raw_flags
@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 RECORD_SCHEMA = 1
 RECORD_KIND = "plvo-bench nightly record"
-DEFAULT_BASELINES = Path("results") / "baselines"
+DEFAULT_BASELINES = project_root() / "results" / "baselines"
 PACKAGES = (
     "plvo-bench",
     "numpy",

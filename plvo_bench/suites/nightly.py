@@ -49,7 +49,7 @@ from ..eval.record import (
     run_metrics,
 )
 from ..jobs.main import available_suite
-from ..paths import CHECKOUT, ensure_under
+from ..paths import CHECKOUT, ensure_under, project_root
 from ..runs.runner import read_json, run_method
 from ..suites.cache import plan, vocab_plan
 from ..suites.engines import EngineConfig, run_units, unit_failure
@@ -63,8 +63,8 @@ from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
-DEFAULT_GATE = Path("suites") / "gate.toml"
-DEFAULT_HISTORY = Path("results") / "history.sqlite"
+DEFAULT_GATE = project_root() / "suites" / "gate.toml"
+DEFAULT_HISTORY = project_root() / "results" / "history.sqlite"
 DEFAULT_OUT = Path("out") / "nightly"
 EXIT_REGRESSION = 3
 
