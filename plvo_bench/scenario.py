@@ -20,7 +20,9 @@ from .errors import ScenarioError
 from .paths import NAME_RULE, is_safe_name
 from .settings import SettingsError, loads_toml
 
-CONDITION_KINDS = ("clear", "fog", "night", "night_unlit", "glare")
+CONDITION_KINDS = ("clear", "fog", "night", "night_unlit", "glare", "fog_night")
+# Kinds rendered with a fog medium (fog_night: the lit night street inside a fog bank).
+FOG_KINDS = ("fog", "fog_night")
 
 
 @dataclass
@@ -131,7 +133,15 @@ class ConditionSpec:
     sun_azimuth_relative: bool = False
     # fog (participating medium)
     visibility_m: float = 80.0  # meteorological visibility: sigma_t = 3.912 / V
-    fog_albedo: float = 0.9  # only for render.integrator = "mitsuba" (volpath slab)
+    # single-scattering albedo sigma_s / sigma_t: Mitsuba's volpath slab, and with plvo_path the
+    # lamps' in-scattering (fog_scatter_lights); water-droplet fog scatters ~all it removes
+    fog_albedo: float = 0.9
+    # plvo_path: single scattering of the street lamps and headlights on camera rays (halos,
+    # beams; render.integrator docstring), Henyey-Greenstein phase of asymmetry fog_phase_g
+    # (fog droplets of a few um: g ~ 0.85), fog_scatter_samples equiangular samples per light
+    fog_scatter_lights: bool = False
+    fog_phase_g: float = 0.85
+    fog_scatter_samples: int = 2
     # Luminance of the fog's own glow (the diffused daylight inside a deep fog bank): the
     # airlight Koschmieder's law tends to and, with plvo_path, the only light in fog.
     fog_luminance_cd_m2: float = 3_800.0
@@ -225,6 +235,16 @@ def condition_defaults(kind: str) -> dict[str, Any]:
             "headlights_on": True,
             "ego_headlights_on": True,
             **_NIGHT_CAMERA,
+        }
+    if kind == "fog_night":  # the lit night street in a fog bank: lamps and low beams make halos
+        return {
+            **condition_defaults("night"),
+            "visibility_m": 80.0,
+            "sky_luminance_cd_m2": 0.0,
+            # the fog's ambient glow: city sky glow held by the fog (pi x this = 0.03 lux)
+            "fog_luminance_cd_m2": 0.01,
+            "fog_scatter_lights": True,
+            "denoiser": "color",
         }
     if kind == "glare":
         return {
@@ -378,6 +398,8 @@ _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "sky_luminance_cd_m2": (0.0, 50_000.0, "a sky luminance in [0, 50000] cd/m2"),
     "visibility_m": (1.0, 1e5, "a visibility in [1, 100000] metres"),
     "fog_albedo": (0.0, 1.0, "an albedo in [0, 1]"),
+    "fog_phase_g": (-0.99, 0.99, "a Henyey-Greenstein asymmetry in [-0.99, 0.99]"),
+    "fog_scatter_samples": (1, 64, "an integer in [1, 64] equiangular samples per light"),
     "fog_luminance_cd_m2": (0.0, 50_000.0, "a fog luminance in [0, 50000] cd/m2"),
     "lamp_flux_lm": (0.0, 100_000.0, "a luminous flux in [0, 100000] lumens per lamp"),
     # ECE allows high beams up to ~215,000 cd per vehicle; low beams peak at 10,000-30,000
@@ -442,7 +464,7 @@ def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
             raise ScenarioError(
                 file, f"{section}.exposure", '"auto" or an exposure time in [1e-6, 1] seconds', cond.exposure
             )
-    if cond.kind == "fog" and cond.fog_luminance_cd_m2 <= 0:
+    if cond.kind in FOG_KINDS and cond.fog_luminance_cd_m2 <= 0:
         raise ScenarioError(
             file,
             f"{section}.fog_luminance_cd_m2",

@@ -67,6 +67,39 @@ AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z", "dist"]
 # (theta - sin theta) / theta^3 loses all float32 digits for small theta. At 0.5 rad the
 # series (to theta^6) is exact to 1e-8.
 SERIES_THETA = 0.5
+# Single scattering of the lamps in fog is integrated over a camera ray up to this optical
+# depth: beyond it the camera sees exp(-6) = 0.25 % of any halo (and the light reaching the
+# point is attenuated further), so the cap costs < 0.25 % of the in-scattered radiance.
+FOG_SCATTER_OPTICAL_DEPTH = 6.0
+# With per-cell light lists the capped camera ray is cut into this many equal pieces; each
+# piece scatters the lights its midpoint's cell lists (bounded cost: pieces x list length).
+FOG_SCATTER_PIECES = 6
+GOLDEN = 0.6180339887498949  # additive recurrence: decorrelated uniforms from one draw
+
+
+def hg_phase(cos_theta, g):
+    """Henyey-Greenstein phase function (1/sr); ``cos_theta`` between the light's propagation
+    direction and the scattered one (g > 0: forward). Works on floats, numpy and Dr.Jit."""
+    return (1.0 - g * g) / (4.0 * np.pi * (1.0 + g * g - 2.0 * g * cos_theta) ** 1.5)
+
+
+def _frac(x):
+    return x - dr.floor(x)
+
+
+def equiangular(u, delta, dist, a, b, lib=np):
+    """Kulla & Fajardo (2012) equiangular sample of t in [a, b] for a point light at ray
+    parameter ``delta`` and perpendicular distance ``dist`` from the ray: (t, 1 / pdf).
+
+    The pdf is proportional to 1 / (dist^2 + (t - delta)^2), the light's inverse-square
+    falloff along the ray, so (intensity / d^2) / pdf is bounded: no variance spike near the
+    lamp. ``lib``: numpy (tests, tools) or drjit (the kernel).
+    """
+    atan = lib.arctan if lib is np else lib.atan
+    th_a, th_b = atan((a - delta) / dist), atan((b - delta) / dist)
+    t = delta + dist * lib.tan(th_a + u * (th_b - th_a))
+    return t, (th_b - th_a) * (dist * dist + (t - delta) ** 2) / dist
+
 
 _registered: set[str] = set()
 
@@ -91,6 +124,11 @@ def _make_class():
             self.max_depth = int(props.get("max_depth", 6))
             self.fog_sigma_t = float(props.get("fog_sigma_t", 0.0))
             self.fog_radiance = float(props.get("fog_radiance", 0.0))
+            # Single scattering of the spot/point lights on camera rays (0: off): sigma_s =
+            # albedo x sigma_t, HG phase of asymmetry fog_phase_g, equiangular samples per light.
+            self.fog_sigma_s = float(props.get("fog_sigma_s", 0.0))
+            self.fog_phase_g = float(props.get("fog_phase_g", 0.85))
+            self.fog_scatter_samples = int(props.get("fog_scatter_samples", 2))
             self.write_aux = bool(props.get("aux", True))
             # Diagnostic: False leaves the camera ray's own segment out of the fog (surfaces
             # are still lit through it), giving the J of Koschmieder's I = J t + A (1 - t).
@@ -239,10 +277,12 @@ def _make_class():
 
         def _cell_base(self, si):
             """First table entry of the point's cell (points outside the grid: the nearest cell)."""
+            return self._cell_base_at(si.p)
+
+        def _cell_base_at(self, p):
             c = self._cells
             i = [
-                dr.clip(mi.Int32(dr.floor((si.p[a] - c["origin"][a]) / c["size"][a])), 0, c["n"][a] - 1)
-                for a in range(3)
+                dr.clip(mi.Int32(dr.floor((p[a] - c["origin"][a]) / c["size"][a])), 0, c["n"][a] - 1) for a in range(3)
             ]
             return mi.UInt32((i[0] * c["n"][1] + i[1]) * c["n"][2] + i[2]) * c["slots"]
 
@@ -354,6 +394,93 @@ def _make_class():
             L = dr.select(active, L + beta * (1.0 - t) * self.fog_radiance, L)
             return L, dr.select(active, beta * t, beta)
 
+        # ---------------------------------------------------------------- lamps in fog
+        # The fog's source function is J = L_fog + albedo x (single-scattered delta light).
+        # L_fog stays the ambient term (the diffused sky light the fog holds); it contains
+        # no lamp light, so adding the lamps' in-scattering counts nothing twice. Extinction
+        # stays sigma_t on every segment (absorption and out-scattering alike). Only camera
+        # rays get the lamps' in-scattering: halos and beams are what the camera sees;
+        # light scattered by the fog onto surfaces (and multiple scattering) is left out.
+
+        def _scatter_sample(self, scene, ray, t0, t1, u, e, pos, ok):
+            """One equiangular sample of light ``e`` (at ``pos``) scattered into ``ray`` on [t0, t1]."""
+            v = pos - ray.o
+            delta = dr.dot(v, ray.d)
+            perp = dr.maximum(dr.norm(v - delta * ray.d), 1e-4)
+            t, inv_pdf = equiangular(u, delta, perp, t0, t1, dr)
+            t = dr.clip(t, t0, t1)
+            it = dr.zeros(mi.Interaction3f)
+            it.p = ray.o + t * ray.d
+            it.time = ray.time
+            it.wavelengths = ray.wavelengths
+            ds, w = e.sample_direction(it, mi.Point2f(0.5, 0.5), ok)
+            # cos of the scattering angle: light travels along -ds.d, then on towards the camera (-ray.d)
+            phase = hg_phase(dr.dot(ds.d, ray.d), self.fog_phase_g)
+            c = w * (self.fog_sigma_s * phase * inv_pdf) * self._transmittance(t + ds.dist)
+            live = ok & (ds.pdf > 0) & (t1 > t0) & (dr.max(mi.unpolarized_spectrum(c)) > 0)
+            shadow = mi.Ray3f(it.p, ds.d, ds.dist * (1.0 - 1e-4), ray.time, ray.wavelengths)
+            vis = live & ~scene.ray_test(shadow, live)
+            return dr.select(vis, c, 0.0)
+
+        def _scatter_light(self, scene, ray, t0, t1, u0, e, pos, ok):
+            """Stratified equiangular estimate of one light's in-scattering on [t0, t1]."""
+            n = self.fog_scatter_samples
+            L = mi.Spectrum(0.0)
+            for k in range(n):
+                u = dr.minimum((k + _frac(u0 + k * GOLDEN)) / n, 0.99999994)
+                L += self._scatter_sample(scene, ray, t0, t1, u, e, pos, ok)
+            return L / n
+
+        def _scatter_end(self, si):
+            """Where a camera ray's in-scattering ends: its hit, capped at FOG_SCATTER_OPTICAL_DEPTH."""
+            cap = FOG_SCATTER_OPTICAL_DEPTH / self.fog_sigma_t
+            return dr.minimum(dr.select(si.is_valid(), si.t, cap), cap)
+
+        def _fog_lights(self, scene, sampler, ray, si, delta, active):
+            """In-scattered radiance of the spot/point lights along the camera ray (no cells: every light)."""
+            if self.fog_sigma_s <= 0.0 or self.fog_sigma_t <= 0.0:
+                return mi.Spectrum(0.0)
+            t1 = self._scatter_end(si)
+            if self._cells is not None:
+                return self._fog_lights_cells(scene, sampler, ray, t1, active)
+            L = mi.Spectrum(0.0)
+            probe = dr.zeros(mi.Interaction3f)
+            probe.p, probe.time, probe.wavelengths = ray.o, ray.time, ray.wavelengths
+            for e in delta:
+                if not mi.has_flag(e.flags(), mi.EmitterFlags.DeltaPosition):
+                    continue
+                pos = e.sample_direction(probe, mi.Point2f(0.5, 0.5), active)[0].p
+                L += self._scatter_light(scene, ray, 0.0, t1, sampler.next_1d(active), e, pos, active)
+            return L
+
+        @dr.syntax
+        def _fog_lights_cells(self, scene, sampler, ray, t1, active):
+            """The same over per-cell lists: FOG_SCATTER_PIECES pieces, each with its midpoint cell's lights.
+
+            A light whose cone reaches a piece but not its midpoint's cell is missed there
+            (a bias of the cell scheme, like a full list's); cost: pieces x listed lights."""
+            c = self._cells
+            u0 = sampler.next_1d(active)
+            step = t1 / FOG_SCATTER_PIECES
+            L = mi.Spectrum(0.0)
+            j = mi.UInt32(0)
+            i = mi.UInt32(0)  # running light index: a fresh uniform per (piece, light)
+            while active & (j < FOG_SCATTER_PIECES):
+                t0 = mi.Float(j) * step
+                base = self._cell_base_at(ray.o + (t0 + 0.5 * step) * ray.d)
+                n = dr.gather(mi.UInt32, c["count"], base // c["slots"], active)
+                k = mi.UInt32(0)
+                while active & (k < n):
+                    e, ok = self._cell_slot(scene, base, k, active)
+                    idx = dr.gather(mi.UInt32, c["table"], base + k, ok)
+                    pos = dr.gather(mi.Point3f, c["pos"], idx, ok)
+                    u = _frac(u0 + mi.Float(i) * GOLDEN)
+                    L += self._scatter_light(scene, ray, t0, t0 + step, u, e, pos, ok)
+                    k += 1
+                    i += 1
+                j += 1
+            return L
+
         # ---------------------------------------------------------------- motion
 
         def _move_camera_ray(self, ray):
@@ -405,6 +532,7 @@ def _make_class():
             # --- camera ray: visible emitters, exact direct light, first-hit AOVs
             si = scene.ray_intersect(ray, active)
             if self.fog_camera:
+                L += self._fog_lights(scene, sampler, ray, si, delta, active)  # halos, beams
                 L, beta = self._segment(si, L, beta, active)
             L += beta * si.emitter(scene, active).eval(si, active)  # lamp heads, sun disk, sky
             hit = active & si.is_valid()

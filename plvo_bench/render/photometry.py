@@ -637,7 +637,7 @@ class RoadMeter:
         occ = self.occluder_at(t) if occ is None else occ
         p, n = np.asarray(point, float), np.asarray(normal, float) / np.linalg.norm(normal)
         out = Illuminance()
-        fog = cond.kind == "fog"
+        fog = cond.kind in ("fog", "fog_night")  # scenario.FOG_KINDS
         sigma = 3.912 / cond.visibility_m if fog else 0.0
         dirs = cosine_directions(n)
         hits = np.array([occ.first_hit(p, d) for d in dirs])

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from ..conventions import REC709_LUMA, Intrinsics, StereoRig, mitsuba_to_world
-from ..scenario import ConditionSpec, RenderSpec
+from ..scenario import FOG_KINDS, ConditionSpec, RenderSpec
 from ..world.textures import texture_file
 from ..world.types import Material, World, WorldObject
 from . import photometry as ph
@@ -301,7 +301,7 @@ def build_condition_scene(
     check_rig(rig)
     if integrator not in ("plvo", "mitsuba"):
         raise RenderError(f"integrator must be 'plvo' or 'mitsuba', got {integrator!r}")
-    fog = cond.kind == "fog"
+    fog = cond.kind in FOG_KINDS
     ours = integrator == "plvo"
     out = BuiltScene(scene_dict={}, spp=int(spp), integrator=integrator)
     d: dict = {"type": "scene", "integrator": _integrator_dict(integrator, cond, render)}
@@ -319,7 +319,7 @@ def build_condition_scene(
             continue
         m = world.materials.get(obj.material)
         emitter = None
-        if m is not None and m.emission is not None and cond.kind in m.emissive_in and _switched_on(obj, cond):
+        if m is not None and m.emission is not None and _emissive(m, cond) and _switched_on(obj, cond):
             emitter = _area_emitter(m.emission, _visible_luminance(world, obj, m, cond, ours))
         d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), bsdf=mats.bsdf(obj.material), emitter=emitter)
         if obj.actor is not None:
@@ -350,8 +350,13 @@ def build_condition_scene(
     return out
 
 
+def _emissive(m: Material, cond: ConditionSpec) -> bool:
+    """Is the material's emission on? fog_night shows what a lit night shows."""
+    return cond.kind in m.emissive_in or (cond.kind == "fog_night" and "night" in m.emissive_in)
+
+
 def _integrator_dict(integrator: str, cond: ConditionSpec, render: RenderSpec) -> dict:
-    fog = cond.kind == "fog"
+    fog = cond.kind in FOG_KINDS
     if integrator == "mitsuba":
         return {"type": "volpath" if fog else "path", "max_depth": int(render.max_depth)}
     from .integrator import NAME, register
@@ -363,6 +368,10 @@ def _integrator_dict(integrator: str, cond: ConditionSpec, render: RenderSpec) -
         "aux": True,
         "fog_sigma_t": 3.912 / cond.visibility_m if fog else 0.0,
         "fog_radiance": float(cond.fog_luminance_cd_m2) if fog else 0.0,
+        # sigma_s = albedo x sigma_t of the lamps' single scattering (0: no halos)
+        "fog_sigma_s": 3.912 / cond.visibility_m * cond.fog_albedo if fog and cond.fog_scatter_lights else 0.0,
+        "fog_phase_g": float(cond.fog_phase_g),
+        "fog_scatter_samples": int(cond.fog_scatter_samples),
     }
 
 
