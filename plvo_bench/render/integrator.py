@@ -29,8 +29,24 @@ were 97-99 % renderer noise at 16 spp, ENVIRONMENT.md):
   which is Koschmieder's law for every ray — camera rays and the rays that light a
   surface alike. We integrate it exactly instead of sampling free-flight distances
   (volpath's estimator of the same integral is a Bernoulli draw per sample, hence the
-  noise). The fog glow is the only light in fog, so the illumination is diffuse and
+  noise). The fog glow is the only *ambient* light in fog, so the illumination is diffuse and
   shadowless, as under a real fog bank, and airlight does not depend on height.
+* **Lamps in fog** (``fog_sigma_s > 0``; condition keys ``fog_scatter_lights``, ``fog_albedo``,
+  ``fog_phase_g``, ``fog_scatter_samples``): each camera ray segment adds the single
+  scattering of the spot/point lights, ``L_s = int_0^s sigma_s T(x) p(cos) I(dir) / d^2
+  T(d) V dx`` with ``sigma_s = albedo x sigma_t`` and a Henyey-Greenstein phase ``p`` (g =
+  0.85 by default: fog droplets scatter forward), estimated with ``fog_scatter_samples``
+  stratified *equiangular* samples per light (Kulla & Fajardo 2012: the pdf follows the
+  light's 1/d^2 along the ray, so the estimate stays bounded next to the lamp) and one
+  shadow ray each (halos are shadowed: a pole or a car cuts its beam). The fog's source
+  function is then ``J = L_fog + albedo x (lamp in-scattering)``: ``L_fog`` stays the
+  ambient term (the diffused sky light of the fog bank, which holds no lamp light), the
+  extinction stays ``sigma_t``, so nothing is counted twice. Left out: multiple scattering of
+  lamp light and lamp light the fog scatters onto surfaces. Cost is bounded: the ray is
+  integrated up to optical depth ``FOG_SCATTER_OPTICAL_DEPTH``, and with per-cell light lists
+  it is cut into ``FOG_SCATTER_PIECES`` pieces that each scatter the lights their midpoint's
+  cell lists. Checked against Mitsuba's ``volpath`` (single scattering only,
+  tools/fog_halo_check.py, results/fog_halo_check.json).
 * **Environment light** (the constant sky) is reached by BSDF sampling only: for a
   constant environment and diffuse surfaces cosine sampling is already near-optimal and
   keeps the estimator free of MIS weights.
