@@ -139,9 +139,11 @@ class ConditionSpec:
     # plvo_path: single scattering of the street lamps and headlights on camera rays (halos,
     # beams; render.integrator docstring), Henyey-Greenstein phase of asymmetry fog_phase_g
     # (fog droplets of a few um: g ~ 0.85), fog_scatter_samples equiangular samples per light
+    # per camera ray (1: the mean luminance is that of 2 within 0.5 %, and a fog_night pair
+    # costs 2.2 s instead of 3.0 s, 320x240 at 4 spp, results/bench_fog_night.json)
     fog_scatter_lights: bool = False
     fog_phase_g: float = 0.85
-    fog_scatter_samples: int = 2
+    fog_scatter_samples: int = 1
     # Luminance of the fog's own glow (the diffused daylight inside a deep fog bank): the
     # airlight Koschmieder's law tends to and, with plvo_path, the only light in fog.
     fog_luminance_cd_m2: float = 3_800.0

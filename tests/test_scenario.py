@@ -23,8 +23,10 @@ def test_required_scenarios_are_shipped():
     assert {"tiny", "default", "canyon", "bridge"} <= names
     for name in ("tiny", "default", "canyon", "bridge"):
         kinds = {c.kind for c in load_scenario(ROOT / "scenarios" / f"{name}.toml").conditions.values()}
-        # night_unlit (issue 22) is in tiny and default; canyon and bridge keep the nightly's four
-        want = set(CONDITION_KINDS) if name in ("tiny", "default") else set(CONDITION_KINDS) - {"night_unlit"}
+        # night_unlit (issue 22) is in tiny and default; canyon and bridge keep the nightly's four.
+        # fog_night (issue 22, item 4) is in tiny only: in default it would cost ~1.6 night pairs a frame.
+        later = {"tiny": set(), "default": {"fog_night"}}.get(name, {"night_unlit", "fog_night"})
+        want = set(CONDITION_KINDS) - later
         assert kinds == want, name
 
 

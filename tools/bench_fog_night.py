@@ -1,7 +1,8 @@
 """Render cost of fog_night (lamps and low beams scattering in fog) against fog, same spp.
 
 Renders stereo pairs of the default drive under ``fog``, ``fog_night`` with the lamps'
-single scattering (fog_scatter_lights) and ``fog_night`` without it, all at the same spp and
+single scattering (fog_scatter_lights; its default 1 and 2 samples per light),
+``fog_night`` without it and ``night``, all at the same spp and
 size, in a rotating order after one warm-up render of each kernel; reports the CPU time per
 pair (all threads: the steadier measure on a shared machine) and the ratios, and the share of
 the fog_night image's mean luminance that the in-scattering adds.
@@ -33,6 +34,8 @@ CASES = {
     "fog": ("fog", {}),
     "fog_night": ("fog_night", {}),
     "fog_night_no_scatter": ("fog_night", {"fog_scatter_lights": False}),
+    "fog_night_2_samples": ("fog_night", {"fog_scatter_samples": 2}),
+    "night": ("night", {}),
 }
 
 
@@ -78,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_seconds_all": cpu,
         "ratio_fog_night_vs_fog": per_pair["fog_night"] / per_pair["fog"],
         "ratio_scatter_on_vs_off": per_pair["fog_night"] / per_pair["fog_night_no_scatter"],
+        "ratio_fog_night_vs_night": per_pair["fog_night"] / per_pair["night"],
         "mean_luminance": mean_lum,
         "scatter_share_of_mean_luminance": float(
             1.0 - np.mean(mean_lum["fog_night_no_scatter"]) / np.mean(mean_lum["fog_night"])

@@ -75,7 +75,7 @@ def _lamp(s: HaloSetup) -> dict:
     }
 
 
-def plvo_scene(s: HaloSetup, spp: int, seed: int = 0, scatter: bool = True, samples: int = 2, crop=None) -> dict:
+def plvo_scene(s: HaloSetup, spp: int, seed: int = 0, scatter: bool = True, samples: int = 1, crop=None) -> dict:
     """plvo_path: fog glow 0 (the halo alone), the lamp's single scattering on camera rays."""
     from .integrator import NAME, register
 

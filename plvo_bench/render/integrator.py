@@ -144,7 +144,7 @@ def _make_class():
             # albedo x sigma_t, HG phase of asymmetry fog_phase_g, equiangular samples per light.
             self.fog_sigma_s = float(props.get("fog_sigma_s", 0.0))
             self.fog_phase_g = float(props.get("fog_phase_g", 0.85))
-            self.fog_scatter_samples = int(props.get("fog_scatter_samples", 2))
+            self.fog_scatter_samples = int(props.get("fog_scatter_samples", 1))
             self.write_aux = bool(props.get("aux", True))
             # Diagnostic: False leaves the camera ray's own segment out of the fog (surfaces
             # are still lit through it), giving the J of Koschmieder's I = J t + A (1 - t).
