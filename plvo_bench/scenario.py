@@ -140,7 +140,7 @@ class ConditionSpec:
     # beams; render.integrator docstring), Henyey-Greenstein phase of asymmetry fog_phase_g
     # (fog droplets of a few um: g ~ 0.85), fog_scatter_samples equiangular samples per light
     # per camera ray (1: the mean luminance is that of 2 within 0.5 %, and a fog_night pair
-    # costs 2.2 s instead of 3.0 s, 320x240 at 4 spp, results/bench_fog_night.json)
+    # costs 2.2 s instead of 2.8 s, 320x240 at 4 spp, results/bench_fog_night.json)
     fog_scatter_lights: bool = False
     fog_phase_g: float = 0.85
     fog_scatter_samples: int = 1
