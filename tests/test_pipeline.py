@@ -17,7 +17,7 @@ from plvo_bench.jobs.render import render_scenario
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 
-CONDITIONS = ("clear", "fog", "night", "night_unlit", "glare")
+CONDITIONS = ("clear", "fog", "night", "night_unlit", "glare", "fog_night")
 
 
 def test_every_condition_renders_and_reads_back(tiny_root):

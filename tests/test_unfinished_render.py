@@ -29,8 +29,9 @@ def interrupted(tiny_root, tmp_path):
 
 def test_root_expansion_leaves_an_unfinished_render_out(interrupted):
     found = {p.name for p in find_sequences([interrupted / "tiny"])}
-    assert found == {"clear", "fog", "glare"}
-    assert [d.name for d in condition_dirs(interrupted / "tiny")] == ["clear", "fog", "glare"]
+    assert found == {"clear", "fog", "night_unlit", "glare", "fog_night"}
+    order = ["clear", "fog", "night_unlit", "glare", "fog_night"]  # viz.preview.CONDITION_ORDER
+    assert [d.name for d in condition_dirs(interrupted / "tiny")] == order
 
 
 def test_preview_of_the_other_conditions_works(interrupted, tmp_path):
