@@ -21,6 +21,10 @@ from .paths import NAME_RULE, is_safe_name
 from .settings import SettingsError, loads_toml
 
 CONDITION_KINDS = ("clear", "fog", "night", "night_unlit", "glare")
+# Kinds a scenario may name beyond the five every shipped suite renders (a scenario with no
+# [conditions] table still gets CONDITION_KINDS, so adding a kind here changes no suite).
+EXTRA_KINDS = ("wet",)
+ALL_KINDS = CONDITION_KINDS + EXTRA_KINDS
 
 
 @dataclass
@@ -150,6 +154,11 @@ class ConditionSpec:
     # lit windows: the share of windows lit from inside (seeded per world), their luminance
     lit_window_share: float = 0.0
     window_luminance_cd_m2: float = 30.0
+    # wet road (plvo_bench.render.wet): 0 = dry asphalt (the BSDF is untouched, so dry
+    # conditions keep their cache keys), 1 = a water film over all asphalt with the most
+    # puddles. Allowed with every kind (e.g. `night` + road_wetness). Puddles come from a
+    # noise mask seeded by the world seed, so one drive has the same puddles in every condition.
+    road_wetness: float = 0.0
     # rendering of this condition: samples per pixel (0 = render.spp; each kind has its own
     # default in condition_defaults) and the denoiser
     # applied to the HDR radiance before the camera model (off | color | aux, see
@@ -225,6 +234,14 @@ def condition_defaults(kind: str) -> dict[str, Any]:
             "headlights_on": True,
             "ego_headlights_on": True,
             **_NIGHT_CAMERA,
+        }
+    if kind == "wet":  # after rain, thin overcast: soft sun, bright sky mirrored in a wet road
+        return {
+            # horizontal illuminance ~15,000 x sin 45 + pi x 3,000 = 20,000 lux (overcast day 10-30 klx)
+            "sun_illuminance_lux": 15_000.0,
+            "sky_luminance_cd_m2": 3_000.0,
+            "road_wetness": 0.8,
+            "spp": 16,
         }
     if kind == "glare":
         return {
@@ -384,6 +401,7 @@ _CONDITION_RANGES: dict[str, tuple[float, float, str]] = {
     "headlight_intensity_cd": (0.0, 200_000.0, "a peak luminous intensity in [0, 200000] cd per lamp"),
     "lit_window_share": (0.0, 1.0, "a share of lit windows in [0, 1]"),
     "window_luminance_cd_m2": (0.0, 10_000.0, "a window luminance in [0, 10000] cd/m2"),
+    "road_wetness": (0.0, 1.0, "a road wetness in [0, 1] (0 dry, 1 a water film with the most puddles)"),
     "spp": (0, MAX_SPP, f"an integer in [0, {MAX_SPP}] samples per pixel (0: render.spp)"),
     "auto_exposure_key": (0.01, 0.9, "a key in [0.01, 0.9] of full scale"),
     "auto_exposure_time_constant_s": (0.0, 10.0, "a time constant in [0, 10] seconds"),
@@ -426,8 +444,8 @@ def _check_render_ranges(s: Scenario, file: str) -> None:
 
 def _check_condition_ranges(name: str, cond: ConditionSpec, file: str) -> None:
     section = f"conditions.{name}"
-    if cond.kind not in CONDITION_KINDS:
-        raise ScenarioError(file, f"{section}.kind", " | ".join(CONDITION_KINDS), cond.kind)
+    if cond.kind not in ALL_KINDS:
+        raise ScenarioError(file, f"{section}.kind", " | ".join(ALL_KINDS), cond.kind)
     _check_table_ranges(cond, section, _CONDITION_RANGES, file)
     if cond.denoiser not in DENOISERS:
         raise ScenarioError(file, f"{section}.denoiser", " | ".join(DENOISERS), cond.denoiser)
@@ -639,8 +657,8 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(table, dict):
             raise ScenarioError(file, f"conditions.{name}", "a table", table)
         kind = table.get("kind", name)
-        if kind not in CONDITION_KINDS:
-            raise ScenarioError(file, f"conditions.{name}.kind", " | ".join(CONDITION_KINDS), kind)
+        if kind not in ALL_KINDS:
+            raise ScenarioError(file, f"conditions.{name}.kind", " | ".join(ALL_KINDS), kind)
         _refuse_renamed(table, file, f"conditions.{name}")
         base = {"kind": kind, **condition_defaults(kind)}
         conditions[name] = from_table(ConditionSpec, table, file, f"conditions.{name}", base)

@@ -26,6 +26,7 @@ from ..world.textures import texture_file
 from ..world.types import Material, World, WorldObject
 from . import photometry as ph
 from .variant import RenderError
+from .wet import wet_road_bsdf
 
 TextureProvider = Callable[[str, Path], Path]
 
@@ -156,24 +157,38 @@ class MaterialFactory:
             tex = lum[..., None] / max(float(lum.mean()), 1e-6) * color
         return tex
 
+    def _dry(self, name: str) -> tuple[Material, dict, dict]:
+        """The material, its reflectance dict and its (dry) BSDF dict."""
+        if name not in self.materials:
+            raise RenderError(f"object material {name!r} is not in world.materials")
+        m = self.materials[name]
+        refl = self.reflectance(m)
+        if m.roughness is None:
+            return m, refl, {"type": "diffuse", "reflectance": refl}
+        return (
+            m,
+            refl,
+            {"type": "roughplastic", "diffuse_reflectance": refl, "alpha": float(np.clip(m.roughness, 0.01, 1.0))},
+        )
+
     def bsdf(self, name: str):
         import mitsuba as mi
 
         if name not in self._bsdfs:
-            if name not in self.materials:
-                raise RenderError(f"object material {name!r} is not in world.materials")
-            m = self.materials[name]
-            refl = self.reflectance(m)
-            if m.roughness is None:
-                d = {"type": "diffuse", "reflectance": refl}
-            else:
-                d = {
-                    "type": "roughplastic",
-                    "diffuse_reflectance": refl,
-                    "alpha": float(np.clip(m.roughness, 0.01, 1.0)),
-                }
-            self._bsdfs[name] = mi.load_dict(d)
+            self._bsdfs[name] = mi.load_dict(self._dry(name)[2])
         return self._bsdfs[name]
+
+    def road_bsdf(self, name: str, road_wetness: float, seed: int):
+        """The road's BSDF: the dry one at wetness 0, else water film and puddles (render.wet)."""
+        import mitsuba as mi
+
+        if road_wetness <= 0:
+            return self.bsdf(name)
+        key = f"{name}@wet{road_wetness!r}:{seed}"
+        if key not in self._bsdfs:
+            m, refl, dry = self._dry(name)
+            self._bsdfs[key] = mi.load_dict(wet_road_bsdf(dry, refl, road_wetness, seed, m.texture_scale_m))
+        return self._bsdfs[key]
 
 
 def make_mesh(obj: WorldObject, vertices: np.ndarray, *, bsdf=None, emitter=None, with_uv: bool = True):
@@ -321,7 +336,13 @@ def build_condition_scene(
         emitter = None
         if m is not None and m.emission is not None and cond.kind in m.emissive_in and _switched_on(obj, cond):
             emitter = _area_emitter(m.emission, _visible_luminance(world, obj, m, cond, ours))
-        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), bsdf=mats.bsdf(obj.material), emitter=emitter)
+        # the road's water film and puddles: image content only (the GT pass has no BSDFs)
+        bsdf = (
+            mats.road_bsdf(obj.material, cond.road_wetness, world.seed)
+            if obj.semantic == "road"
+            else mats.bsdf(obj.material)
+        )
+        d[obj.name] = make_mesh(obj, object_vertices_at(world, obj, 0.0), bsdf=bsdf, emitter=emitter)
         if obj.actor is not None:
             out.dynamic.append(DynamicMesh(f"{obj.name}.vertex_positions", obj.vertices, obj.actor))
     if not fog:
