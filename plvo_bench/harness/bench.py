@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from ..bench import noise as bench_noise
+from ..bench import sweeps as bench_sweeps
 from ..bench.render import bench_render
 from ..provenance import RESULTS
 from ..suites.units import print_engine_bench
@@ -47,6 +48,15 @@ def _fog_sweep(a: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(a: argparse.Namespace) -> int:
+    r = bench_sweeps.bench_sweep(
+        a.knob, a.scenario, drives=a.drives, frames=a.frames, vo=not a.no_vo, out_json=a.json, png=a.png
+    )
+    bench_sweeps.print_sweep(r)
+    print(f"written {a.json or RESULTS / f'bench_sweep_{a.knob}.json'}")
+    return 0
+
+
 def _json(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("--json", help=f"output JSON path (default: results/{name}.json)")
 
@@ -81,6 +91,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--scenario", default="scenarios/fog_sweep.toml", help="sweep scenario (default: %(default)s)")
     _json(f, "bench_fog_sweep")
     f.set_defaults(func=_fog_sweep)
+
+    w = b.add_parser("sweep", help="one physical knob swept: fixed-threshold ORB / LSD counts, VO robustness curve")
+    w.add_argument("knob", choices=sorted(bench_sweeps.KNOBS), help="the knob swept")
+    w.add_argument("--scenario", help="sweep scenario (default: the knob's scenarios/sweep_*.toml)")
+    w.add_argument("--drives", type=int, default=1, help="drives (seed, seed + 1, ...) (default: %(default)s)")
+    w.add_argument("--frames", type=int, help="frames per drive (default: the scenario's)")
+    w.add_argument("--no-vo", action="store_true", help="features only, no robustness curve")
+    w.add_argument("--png", help="robustness curve PNG (default: results/robustness_KNOB.png)")
+    _json(w, "bench_sweep_KNOB")
+    w.set_defaults(func=_sweep)
 
     e = b.add_parser("engine", help="suite render throughput per engine (the same as `suite bench-engine`)")
     e.add_argument("--suite", default="suites/tiny.toml", help="suite TOML (default: %(default)s)")
