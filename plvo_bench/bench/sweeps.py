@@ -243,6 +243,7 @@ def sweep(
     per_frame: dict[str, dict[str, list[float]]] = {}
     xs: dict[str, list[float]] = {}
     vo_rows: dict[str, list[dict]] = {}
+    camera: dict[str, list[dict]] = {}
     cache = Path(tempfile.mkdtemp(prefix="plvo-bench-sweep-cache-"))
     try:
         for d in range(drives):
@@ -257,13 +258,29 @@ def sweep(
                         row[m] += feats[m]
                     man = read_json(dirs[name] / "manifest.json")
                     xs.setdefault(name, []).append(knob.value(sc.conditions[name], man))
+                    camera.setdefault(name, []).append(camera_record(man))
                     if vo:
                         vo_rows.setdefault(name, []).append(vo_metrics(dirs[name], work))
             finally:
                 shutil.rmtree(work, ignore_errors=True)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
-    return summarize(knob, scenario, ref, per_frame, xs, vo_rows, drives)
+    res = summarize(knob, scenario, ref, per_frame, xs, vo_rows, drives)
+    for name, rows in camera.items():
+        res["conditions"][name]["camera_per_drive"] = rows
+    return res
+
+
+def camera_record(man: dict) -> dict:
+    """What the camera did in one drive (from its manifest): exposure, gain, blur, road lux."""
+    exp = man["exposures"]
+    return {
+        "exposure_ms_median": float(np.median([e["exposure_s"] for e in exp])) * 1e3,
+        "gain_median": float(np.median([e["gain"] for e in exp])),
+        "motion_blur_frames": int(sum(bool(e["motion_blur"]) for e in exp)),
+        "predicted_blur_px_median": float(np.median([e["predicted_blur_px"] for e in exp])),
+        "road_median_lux": float(man["road_illuminance"]["median_lux"]),
+    }
 
 
 def summarize(knob: Knob, scenario, ref: str, per_frame: dict, xs: dict, vo_rows: dict, drives: int) -> dict:

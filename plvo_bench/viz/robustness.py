@@ -15,6 +15,7 @@ PANELS = (
     ("seg_trans_pct", "segment drift (%)"),
     ("tracked_pct", "frames tracked (%)"),
 )
+LOG_Y = ("ate_rmse_m", "seg_trans_pct")  # methods differ by 10-100x: one linear axis hides the good ones
 
 
 def _band(ax, c: dict, colour, label: str) -> None:
@@ -44,6 +45,8 @@ def _panel(ax, r: dict, key: str, ylabel: str, series: dict[str, callable]) -> N
             _band(ax, get(r["conditions"][r["reference"]]), colour, f"{label}: {r['reference']}")
     if r["log_x"]:
         ax.set_xscale("log")
+    if key in LOG_Y:
+        ax.set_yscale("log")
     if r["harder"] == "down":
         ax.invert_xaxis()  # harder to the right on every curve
     ax.set_xlabel(r["x_label"])
