@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from plvo_bench.errors import ScenarioError
-from plvo_bench.scenario import CONDITION_KINDS, load_scenario
+from plvo_bench.scenario import ALL_KINDS, CONDITION_KINDS, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -15,7 +15,7 @@ SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
 def test_shipped_scenarios_validate(path):
     s = load_scenario(path)
     assert s.conditions, "every scenario renders at least one condition"
-    assert all(c.kind in CONDITION_KINDS for c in s.conditions.values())
+    assert all(c.kind in ALL_KINDS for c in s.conditions.values())
 
 
 def test_required_scenarios_are_shipped():

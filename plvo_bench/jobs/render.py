@@ -478,6 +478,7 @@ _SUSPECT_KEYS = {
     "fog": ("visibility_m", "fog_luminance_cd_m2"),
     "night": ("lamp_flux_lm", "headlight_intensity_cd"),
     "night_unlit": ("headlight_intensity_cd", "ego_headlights_on"),
+    "wet": ("sun_illuminance_lux", "sky_luminance_cd_m2"),
 }
 
 

@@ -49,7 +49,7 @@ from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
 from ..fingerprint import fingerprint, package_version
 from ..paths import ensure_under, recorded_path, relative_path
 from ..provenance import package_versions
-from ..scenario import CONDITION_KINDS
+from ..scenario import ALL_KINDS
 from ..vo.methods import MODES, MethodError, MethodsConfig, MethodSpec, find_method, list_methods
 from ..vo.peers import peer_of
 from ..vo.pipeline import MASKS, run_vo
@@ -121,10 +121,10 @@ def condition_of(sequence_dir: str | Path, seq: Any = None) -> str:
             c = c.get("name") or c.get("kind")
         if isinstance(c, str) and c:
             return c
-    if p.name.lower() in CONDITION_KINDS:  # 'night_unlit' is a kind, not 'night' + 'unlit'
+    if p.name.lower() in ALL_KINDS:  # 'night_unlit' is a kind, not 'night' + 'unlit'
         return p.name.lower()
     tokens = re.split(r"[^a-z0-9]+", p.name.lower())
-    for kind in sorted(CONDITION_KINDS, key=len, reverse=True):
+    for kind in sorted(ALL_KINDS, key=len, reverse=True):
         if kind in tokens:
             return kind
     return p.name

@@ -13,7 +13,7 @@ from ..dataset.layout import MANIFEST, is_unfinished
 from ..dataset.reader import Sequence
 from ..errors import DatasetError
 
-CONDITION_ORDER = ("clear", "fog", "night", "night_unlit", "glare")
+CONDITION_ORDER = ("clear", "fog", "night", "night_unlit", "glare", "wet")
 
 
 def condition_dirs(sequence_root: Path) -> list[Path]:
