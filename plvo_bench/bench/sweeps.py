@@ -56,6 +56,10 @@ TARGET_METRIC = "ref_orb_repeated"  # the issue's target: fewer repeatable keypo
 # the classical methods of the robustness curves: (method, mode)
 METHODS = (("orb+lsd-lbd", "points"), ("orb+lsd-lbd", "both"), ("lsd-lbd-only", "lines"))
 MIN_TRANSMITTANCE = 0.02  # the ND filter's darkest step; beyond it the aperture closes
+# The reference rendered a second time under another name: its sensor noise (seeded by the
+# condition name) is drawn anew, so its repeatability against the reference is the floor a
+# condition reaches without any change of the knob; the monotonicity chain starts from it.
+RENOISED = "{}-renoised"
 
 
 @dataclass(frozen=True)
@@ -185,11 +189,14 @@ def _render(data: dict, work: Path, cache: Path, frames: int | None, progress: b
 
 
 def render_drive(knob: Knob, scenario: str | Path, seed_offset: int, work: Path, cache: Path, frames, progress):
-    """One drive of the sweep rendered; the condition folders by name (reference first)."""
+    """One drive of the sweep rendered; the condition folders by name (reference first, then
+    its re-noised copy)."""
     data = _tables(scenario)
     data["scenario"] = {**data["scenario"], "seed": int(data["scenario"]["seed"]) + seed_offset}
+    ref, *rest = data["conditions"]
+    conds = data["conditions"]
+    data["conditions"] = {ref: conds[ref], RENOISED.format(ref): conds[ref], **{n: conds[n] for n in rest}}
     if knob.name == "exposure":
-        ref = next(iter(data["conditions"]))
         first = {**data, "conditions": {ref: data["conditions"][ref]}}
         man = read_json(_render(first, work, cache, frames, progress)[ref] / "manifest.json")
         data = exposure_conditions(data, float(np.median([e["exposure_s"] for e in man["exposures"]])))
@@ -256,6 +263,8 @@ def sweep(
                     row = per_frame.setdefault(name, {m: [] for m in METRICS})
                     for m in METRICS:
                         row[m] += feats[m]
+                    if name == RENOISED.format(ref):
+                        continue  # features only: the floor of the repeatability
                     man = read_json(dirs[name] / "manifest.json")
                     xs.setdefault(name, []).append(knob.value(sc.conditions[name], man))
                     camera.setdefault(name, []).append(camera_record(man))
@@ -300,7 +309,11 @@ def summarize(knob: Knob, scenario, ref: str, per_frame: dict, xs: dict, vo_rows
                        for k in ("ate_rmse_m", "seg_trans_pct", "tracked_pct")}
                 for meth in vo_rows[n][0]
             }  # fmt: skip
-    checks = {m: monotone_check([np.asarray(per_frame[n][m]) for n in order]) for m in METRICS}
+    floor = RENOISED.format(ref)
+    # chain from the re-noised reference: every step then differs in the knob only (the
+    # reference's own repeatability is 1 by construction, a drop no sensor could avoid)
+    chain = [floor, *order[1:]]
+    checks = {m: monotone_check([np.asarray(per_frame[n][m]) for n in chain]) for m in METRICS}
     return {
         "knob": knob.name,
         "x_label": knob.label,
@@ -315,6 +328,8 @@ def summarize(knob: Knob, scenario, ref: str, per_frame: dict, xs: dict, vo_rows
                      "lsd_min_len_px": iq.LSD_MIN_LEN_PX},
         "bootstrap": {"n_boot": BOOT, "seed": SEED, "level": 0.95, "over": "frames (features), drives (VO)"},
         "conditions": conditions,
+        "noise_floor": {"condition": floor, **{m: _ci(per_frame[floor][m]) for m in METRICS}},
+        "monotone_chain": chain,
         "monotone": checks,
         "target": {"metric": TARGET_METRIC, "met": checks[TARGET_METRIC]["monotone"]},
     }  # fmt: skip
@@ -356,6 +371,8 @@ def print_sweep(r: dict) -> None:
             f"{n:>12}: x {c['x']:.4g}  ORB {c['orb_per_frame']['mean']:.0f}  ref kept "
             f"{c['ref_orb_repeated']['mean']:.3f}  LSD20 {c['lsd20_per_frame']['mean']:.0f}"
         )
+    f = r["noise_floor"]
+    print(f"{f['condition']:>12}: ref kept {f['ref_orb_repeated']['mean']:.3f} (sensor-noise floor, chain start)")
     for m, v in r["monotone"].items():
         e = v["reference_minus_hardest"]
         print(
