@@ -65,9 +65,12 @@ def robustness_curve(r: dict, path: Path) -> Path:
         f"{r['reference']} ORB keypoints found again",
         {"ORB @ FAST 20": lambda c: c["ref_orb_repeated"]},
     )
-    floor = r["noise_floor"]["ref_orb_repeated"]
-    axes[0].axhline(floor["mean"], color="grey", ls=":", lw=1, label=f"{r['noise_floor']['condition']} (noise floor)")
-    axes[0].legend(fontsize=7)
+    if "noise_floor" in r:  # results written before the floor have none
+        floor = r["noise_floor"]
+        axes[0].axhline(
+            floor["ref_orb_repeated"]["mean"], color="grey", ls=":", lw=1, label=f"{floor['condition']} (noise floor)"
+        )
+        axes[0].legend(fontsize=7)
     for ax, (key, ylabel) in zip(axes[1:], PANELS):
         _panel(ax, r, key, ylabel, {m: (lambda c, m=m, key=key: c["vo"][m][key]) for m in methods})
     axes[1].legend(fontsize=7)
