@@ -235,6 +235,40 @@ def _fog_sweep(d: dict) -> Lines:
     return [f"Scenario {_code(d['scenario'])}, per frame:", "", *_fog_table(d)]
 
 
+def _ci_cell(c: dict, fmt: str) -> str:
+    return f"{_f(c['mean'], fmt)} [{_f(c['lo'], fmt)}, {_f(c['hi'], fmt)}]"
+
+
+def _sweep(d: dict) -> Lines:
+    """``bench sweep KNOB``: features and VO per condition along the knob, with CIs."""
+    methods = list(next(iter(d["conditions"].values())).get("vo", {}))
+    rows = []
+    for name in d["order"]:
+        c = d["conditions"][name]
+        vo = [_ci_cell(c["vo"][m]["ate_rmse_m"], ".3f") for m in methods]
+        rows.append([name, _f(c["x"], ".4g"), _f(c["orb_per_frame"]["mean"], ".1f"),
+                     _ci_cell(c["ref_orb_repeated"], ".3f"), _f(c["lsd20_per_frame"]["mean"], ".1f"), *vo])  # fmt: skip
+    header = [
+        "condition", d["x_label"], "ORB/frame (FAST 20)", f"{d['reference']} keypoints found",
+        "LSD >= 20 px/frame", *(f"ATE m {_code(m)}" for m in methods),
+    ]  # fmt: skip
+    mono = ", ".join(f"{k} {_yes(v['monotone'])} (strict {_yes(v['strict'])})" for k, v in d["monotone"].items())
+    floor = d.get("noise_floor")
+    note = (
+        f" Sensor-noise floor ({_code(floor['condition'])}): {_ci_cell(floor['ref_orb_repeated'], '.3f')}."
+        if floor
+        else ""
+    )
+    return [
+        f"Knob {_code(d['knob'])}, scenario {_code(d['scenario'])}, {d['drives']} drive(s); CIs: frames (features), "
+        f"drives (ATE).{note}",
+        "",
+        *_table(header, rows),
+        f"Falls beyond its CI along the knob: {mono}.",
+        "",
+    ]
+
+
 _STAGES = ("detect", "describe", "stereo", "match", "pose", "total")
 
 
@@ -649,6 +683,12 @@ KINDS: tuple[Kind, ...] = (
         "`plvo-bench bench fog-sweep`: detections vs fog visibility.",
         ("bench_fog_sweep*.json",),
         _fog_sweep,
+    ),
+    Kind(
+        "Sweeps",
+        "`plvo-bench bench sweep KNOB`: one physical knob; robustness curve in `robustness_<knob>.png`.",
+        ("bench_sweep_*.json",),
+        _sweep,
     ),
     Kind("VO speed", "`plvo-bench bench vo`: FPS and median ms per stage.", ("bench_vo*.json",), _vo),
     Kind(
