@@ -188,7 +188,9 @@ def _render(data: dict, work: Path, cache: Path, frames: int | None, progress: b
     return {n: work / sc.name / n for n in sc.conditions}
 
 
-def render_drive(knob: Knob, scenario: str | Path, seed_offset: int, work: Path, cache: Path, frames, progress):
+def render_drive(
+    knob: Knob, scenario: str | Path, seed_offset: int, work: Path, cache: Path, frames: int | None, progress: bool
+) -> dict[str, Path]:
     """One drive of the sweep rendered; the condition folders by name (reference first, then
     its re-noised copy)."""
     data = _tables(scenario)
@@ -206,7 +208,7 @@ def render_drive(knob: Knob, scenario: str | Path, seed_offset: int, work: Path,
 # ----------------------------------------------------------------------------- VO
 
 
-def vo_metrics(seq_dir: Path, work: Path, methods=METHODS) -> dict[str, dict]:
+def vo_metrics(seq_dir: Path, work: Path, methods: tuple[tuple[str, str], ...] = METHODS) -> dict[str, dict]:
     """ATE, segment drift and tracked share of each method on one sequence."""
     out = {}
     for method, mode in methods:
