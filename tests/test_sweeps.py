@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from plvo_bench.bench import sweeps
+from plvo_bench.eval import image_quality as iq
 from plvo_bench.scenario import load_scenario
 
 RNG = np.random.default_rng(5)
@@ -70,3 +71,17 @@ def test_every_sweep_scenario_loads_with_its_reference_first():
     for knob in sweeps.KNOBS.values():
         sc = load_scenario(knob.scenario)
         assert len(sc.conditions) >= 3, knob.name
+
+
+def test_chance_correction_takes_random_hits_out():
+    # uniform random keypoints as dense as a noisy night frame: the raw share is the chance
+    # level the Poisson formula predicts, and the corrected share is ~0
+    shape = (240, 320)
+    ref = RNG.random((400, 2)) * [320, 240]
+    k = RNG.random((1800, 2)) * [320, 240]
+    share = iq.repeatability(ref, k)
+    chance = sweeps.chance_hit(len(k), shape)
+    assert 0.2 < chance < 0.45  # 1 - exp(-1800 pi 2^2 / 76800) = 0.255
+    assert abs(share - chance) < 0.06
+    assert abs(sweeps.above_chance(share, chance)) < 0.1
+    assert sweeps.above_chance(1.0, chance) == 1.0

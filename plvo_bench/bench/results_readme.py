@@ -236,6 +236,8 @@ def _fog_sweep(d: dict) -> Lines:
 
 
 def _ci_cell(c: dict, fmt: str) -> str:
+    if not c:
+        return "-"
     return f"{_f(c['mean'], fmt)} [{_f(c['lo'], fmt)}, {_f(c['hi'], fmt)}]"
 
 
@@ -247,9 +249,10 @@ def _sweep(d: dict) -> Lines:
         c = d["conditions"][name]
         vo = [_ci_cell(c["vo"][m]["ate_rmse_m"], ".3f") for m in methods]
         rows.append([name, _f(c["x"], ".4g"), _f(c["orb_per_frame"]["mean"], ".1f"),
-                     _ci_cell(c["ref_orb_repeated"], ".3f"), _f(c["lsd20_per_frame"]["mean"], ".1f"), *vo])  # fmt: skip
+                     _ci_cell(c["ref_orb_repeated"], ".3f"), _ci_cell(c.get("ref_orb_above_chance") or {}, ".3f"),
+                     _f(c["lsd20_per_frame"]["mean"], ".1f"), *vo])  # fmt: skip
     header = [
-        "condition", d["x_label"], "ORB/frame (FAST 20)", f"{d['reference']} keypoints found",
+        "condition", d["x_label"], "ORB/frame (FAST 20)", f"{d['reference']} keypoints found", "above chance",
         "LSD >= 20 px/frame", *(f"ATE m {_code(m)}" for m in methods),
     ]  # fmt: skip
     mono = ", ".join(f"{k} {_yes(v['monotone'])} (strict {_yes(v['strict'])})" for k, v in d["monotone"].items())

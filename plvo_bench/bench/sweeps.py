@@ -6,7 +6,7 @@ brightest night). For each of ``drives`` drives (the scenario's seed, seed + 1, 
 towns and drives) every condition is rendered through the real pipeline, then
 
 * per frame: ORB keypoints at a **fixed FAST threshold** (no top-k cap, so the count can
-  fall), the share of the reference's keypoints found again within 2.5 px (GT-repeatable:
+  fall), the share of the reference's keypoints found again within 2 px (GT-repeatable:
   the same drive, so the same pixel is the same 3D point), and LSD segments >= 20 px;
 * the monotonicity check: conditions ordered from the reference to the hardest; every step's
   paired per-frame difference gets a bootstrap CI. A metric *falls beyond its CI* when no step
@@ -51,8 +51,12 @@ FAST_THRESHOLD = 20  # ORB's own default FAST threshold (and the VO's point_feat
 ORB_UNCAPPED = 1_000_000  # so many that only the threshold limits the count
 BOOT = 2000
 SEED = 22  # bootstrap resampling seed (recorded in the result)
-METRICS = ("orb_per_frame", "ref_orb_repeated", "lsd20_per_frame")
-TARGET_METRIC = "ref_orb_repeated"  # the issue's target: fewer repeatable keypoints
+METRICS = ("orb_per_frame", "ref_orb_repeated", "ref_orb_above_chance", "lsd20_per_frame")
+# The issue's target: fewer repeatable keypoints, corrected for chance. A fixed-threshold
+# detector in a noisy night image fires ~1,800 times in 320x240, so a reference keypoint finds
+# *some* keypoint within 2 px 25 % of the time by chance alone; the raw share then rises with
+# noise corners. Chance-corrected like Cohen's kappa: (share - chance) / (1 - chance).
+TARGET_METRIC = "ref_orb_above_chance"
 # the classical methods of the robustness curves: (method, mode)
 METHODS = (("orb+lsd-lbd", "points"), ("orb+lsd-lbd", "both"), ("lsd-lbd-only", "lines"))
 MIN_TRANSMITTANCE = 0.02  # the ND filter's darkest step; beyond it the aperture closes
@@ -108,6 +112,17 @@ def orb_fixed_threshold(img_u8: np.ndarray, fast_threshold: int = FAST_THRESHOLD
     return np.array([k.pt for k in orb.detect(img_u8, None)], np.float64).reshape(-1, 2)
 
 
+def chance_hit(n_keypoints: int, shape: tuple[int, ...], px: float = iq.REPEAT_PX) -> float:
+    """Chance that a fixed point has one of ``n_keypoints`` uniform random keypoints within ``px``
+    (Poisson: 1 - exp(-density x pi px^2))."""
+    return 1.0 - math.exp(-n_keypoints * math.pi * px * px / (shape[0] * shape[1]))
+
+
+def above_chance(share: float, chance: float) -> float:
+    """A repeated share with the chance hits taken out: 0 for random keypoints, 1 for all repeated."""
+    return (share - chance) / (1.0 - chance) if chance < 1.0 else float("nan")
+
+
 def frame_features(seqs: dict[str, Sequence], ref: str) -> dict[str, dict[str, list[float]]]:
     """Per condition, per frame: fixed-threshold ORB count, reference keypoints repeated, LSD >= 20 px."""
     out: dict[str, dict[str, list[float]]] = {n: {m: [] for m in METRICS} for n in seqs}
@@ -117,7 +132,9 @@ def frame_features(seqs: dict[str, Sequence], ref: str) -> dict[str, dict[str, l
             img = seq.image("left", i)
             k = orb_fixed_threshold(img)
             out[name]["orb_per_frame"].append(float(len(k)))
-            out[name]["ref_orb_repeated"].append(iq.repeatability(k_ref, k))
+            share = iq.repeatability(k_ref, k)
+            out[name]["ref_orb_repeated"].append(share)
+            out[name]["ref_orb_above_chance"].append(above_chance(share, chance_hit(len(k), img.shape)))
             out[name]["lsd20_per_frame"].append(float(iq.lsd_long_count(img)))
     return out
 
@@ -197,7 +214,8 @@ def render_drive(
     data["scenario"] = {**data["scenario"], "seed": int(data["scenario"]["seed"]) + seed_offset}
     ref, *rest = data["conditions"]
     conds = data["conditions"]
-    data["conditions"] = {ref: conds[ref], RENOISED.format(ref): conds[ref], **{n: conds[n] for n in rest}}
+    twin = {"kind": conds[ref].get("kind", ref), **conds[ref]}  # a table without a kind takes its name's
+    data["conditions"] = {ref: conds[ref], RENOISED.format(ref): twin, **{n: conds[n] for n in rest}}
     if knob.name == "exposure":
         first = {**data, "conditions": {ref: data["conditions"][ref]}}
         man = read_json(_render(first, work, cache, frames, progress)[ref] / "manifest.json")
@@ -330,7 +348,11 @@ def summarize(knob: Knob, scenario, ref: str, per_frame: dict, xs: dict, vo_rows
                      "lsd_min_len_px": iq.LSD_MIN_LEN_PX},
         "bootstrap": {"n_boot": BOOT, "seed": SEED, "level": 0.95, "over": "frames (features), drives (VO)"},
         "conditions": conditions,
-        "noise_floor": {"condition": floor, **{m: _ci(per_frame[floor][m]) for m in METRICS}},
+        "noise_floor": {
+            "condition": floor,
+            **{m: _ci(per_frame[floor][m]) for m in METRICS},
+            "per_frame": per_frame[floor],
+        },
         "monotone_chain": chain,
         "monotone": checks,
         "target": {"metric": TARGET_METRIC, "met": checks[TARGET_METRIC]["monotone"]},
@@ -371,10 +393,14 @@ def print_sweep(r: dict) -> None:
         c = r["conditions"][n]
         print(
             f"{n:>12}: x {c['x']:.4g}  ORB {c['orb_per_frame']['mean']:.0f}  ref kept "
-            f"{c['ref_orb_repeated']['mean']:.3f}  LSD20 {c['lsd20_per_frame']['mean']:.0f}"
+            f"{c['ref_orb_repeated']['mean']:.3f} (above chance {c['ref_orb_above_chance']['mean']:.3f})  "
+            f"LSD20 {c['lsd20_per_frame']['mean']:.0f}"
         )
     f = r["noise_floor"]
-    print(f"{f['condition']:>12}: ref kept {f['ref_orb_repeated']['mean']:.3f} (sensor-noise floor, chain start)")
+    print(
+        f"{f['condition']:>12}: ref kept {f['ref_orb_repeated']['mean']:.3f} "
+        f"(above chance {f['ref_orb_above_chance']['mean']:.3f}; sensor-noise floor, chain start)"
+    )
     for m, v in r["monotone"].items():
         e = v["reference_minus_hardest"]
         print(

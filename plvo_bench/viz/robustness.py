@@ -63,13 +63,20 @@ def robustness_curve(r: dict, path: Path) -> Path:
         r,
         "ref_orb_repeated",
         f"{r['reference']} ORB keypoints found again",
-        {"ORB @ FAST 20": lambda c: c["ref_orb_repeated"]},
+        {
+            "share (ORB @ FAST 20)": lambda c: c["ref_orb_repeated"],
+            "above chance": lambda c: c.get("ref_orb_above_chance", {"mean": np.nan, "lo": np.nan, "hi": np.nan}),
+        },
     )
     if "noise_floor" in r:  # results written before the floor have none
         floor = r["noise_floor"]
         axes[0].axhline(
             floor["ref_orb_repeated"]["mean"], color="grey", ls=":", lw=1, label=f"{floor['condition']} (noise floor)"
         )
+        if "ref_orb_above_chance" in floor:
+            axes[0].axhline(
+                floor["ref_orb_above_chance"]["mean"], color="grey", ls="-.", lw=1, label="its above chance"
+            )
         axes[0].legend(fontsize=7)
     for ax, (key, ylabel) in zip(axes[1:], PANELS):
         _panel(ax, r, key, ylabel, {m: (lambda c, m=m, key=key: c["vo"][m][key]) for m in methods})
