@@ -51,7 +51,7 @@ from ..features.types import Keypoints
 from ..gt.visibility import VISIBLE_CONTRAST, is_visible
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..provenance import package_versions
-from ..scenario import CONDITION_KINDS
+from ..scenario import ALL_KINDS as CONDITION_KINDS  # every kind, in display order
 from ..vo.methods import MethodError, MethodSpec, get_method
 from ..vo.pipeline import DEFAULT_CONF as VO_CONF
 from ..vo.pipeline import component_conf, set_torch_threads, static_mask

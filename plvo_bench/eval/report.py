@@ -31,7 +31,7 @@ import numpy as np
 from ..atomic import jsonable
 from ..errors import PlvoError
 from ..paths import relative_path
-from ..scenario import CONDITION_KINDS
+from ..scenario import ALL_KINDS as CONDITION_KINDS  # every kind, in display order
 from ..vo.methods import MODES, MethodError, MethodsConfig, find_method
 from ..vo.peers import peer_of
 from .markdown import md_cell

@@ -34,7 +34,7 @@ from ..atomic import atomic_path
 from ..errors import PlvoError
 from ..eval.history import latest_flags, latest_run_id, metric_series, open_history
 from ..paths import check_writable_dir, ensure_under, is_safe_name, relative_path
-from ..scenario import CONDITION_KINDS
+from ..scenario import ALL_KINDS as CONDITION_KINDS  # every kind, in display order
 from ..vo.methods import MODES, is_external
 from .pages import DASH, Cell, Column, Table, num, render_page, slug, text, write_leaderboard_page
 from .svg import line_chart

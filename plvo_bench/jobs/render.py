@@ -476,6 +476,7 @@ _SUSPECT_KEYS = {
     "night": ("lamp_flux_lm", "headlight_intensity_cd"),
     "night_unlit": ("headlight_intensity_cd", "ego_headlights_on"),
     "fog_night": ("lamp_flux_lm", "visibility_m"),
+    "wet": ("sun_illuminance_lux", "sky_luminance_cd_m2"),
 }
 
 
