@@ -24,9 +24,11 @@ def test_required_scenarios_are_shipped():
     for name in ("tiny", "default", "canyon", "bridge"):
         kinds = {c.kind for c in load_scenario(ROOT / "scenarios" / f"{name}.toml").conditions.values()}
         # night_unlit (issue 22) is in tiny and default; canyon and bridge keep the nightly's four.
-        # fog_night (issue 22, item 4) is in tiny only: in default it would cost ~1.6 night pairs a frame.
-        later = {"tiny": set(), "default": {"fog_night"}}.get(name, {"night_unlit", "fog_night"})
-        want = set(CONDITION_KINDS) - later
+        # fog_night (an extra kind, issue 22 item 4) is in tiny only: in default it would cost ~1.6
+        # night pairs a frame.
+        extra = {"tiny": {"fog_night"}}.get(name, set())
+        later = {"tiny": set(), "default": set()}.get(name, {"night_unlit"})
+        want = (set(CONDITION_KINDS) - later) | extra
         assert kinds == want, name
 
 
@@ -42,7 +44,7 @@ def _write(tmp_path, text):
         ("[camera]\nwidth = 'wide'\n", "camera.width", "an integer"),
         ("[camera]\nwidht = 640\n", "camera.widht", "one of the known keys"),
         ("[drive]\nframes = 1\n", "drive.frames", "at least 2"),
-        ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | night_unlit | glare"),
+        ("[conditions.rain]\n", "conditions.rain.kind", "clear | fog | night | night_unlit | glare | fog_night | wet"),
         ("[conditions.fog]\nvisibility_m = -3\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
         ("[conditions.fog]\nvisibility_m = nan\n", "conditions.fog.visibility_m", "a visibility in [1, 100000]"),
         ("[conditions.night]\nexposure = 'bright'\n", "conditions.night.exposure", '"auto" or an exposure time'),

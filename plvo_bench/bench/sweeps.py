@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from ..dataset.cache import _toml_table
@@ -106,8 +107,6 @@ KNOBS: dict[str, Knob] = {
 
 def orb_fixed_threshold(img_u8: np.ndarray, fast_threshold: int = FAST_THRESHOLD) -> np.ndarray:
     """ORB keypoints (N, 2) at a fixed FAST threshold and no count cap: fewer corners, fewer points."""
-    import cv2
-
     orb = cv2.ORB_create(nfeatures=ORB_UNCAPPED, fastThreshold=int(fast_threshold))  # type: ignore[attr-defined]
     return np.array([k.pt for k in orb.detect(img_u8, None)], np.float64).reshape(-1, 2)
 
