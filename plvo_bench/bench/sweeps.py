@@ -318,7 +318,8 @@ def summarize(knob: Knob, scenario, ref: str, per_frame: dict, xs: dict, vo_rows
     conditions = {}
     for n in order:
         conditions[n] = {
-            "x": x[n],
+            # a reference off the axis (clear in a fog sweep) has no x: its visibility_m is unused
+            "x": x[n] if knob.ref_on_axis or n != ref else None,
             "x_per_drive": xs[n],
             **{m: _ci(per_frame[n][m]) for m in METRICS},
             "per_frame": per_frame[n],
@@ -391,8 +392,9 @@ def bench_sweep(
 def print_sweep(r: dict) -> None:
     for n in r["order"]:
         c = r["conditions"][n]
+        x = "-" if c["x"] is None else format(c["x"], ".4g")
         print(
-            f"{n:>12}: x {c['x']:.4g}  ORB {c['orb_per_frame']['mean']:.0f}  ref kept "
+            f"{n:>12}: x {x}  ORB {c['orb_per_frame']['mean']:.0f}  ref kept "
             f"{c['ref_orb_repeated']['mean']:.3f} (above chance {c['ref_orb_above_chance']['mean']:.3f})  "
             f"LSD20 {c['lsd20_per_frame']['mean']:.0f}"
         )
