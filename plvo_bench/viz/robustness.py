@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -45,6 +46,10 @@ def _panel(ax, r: dict, key: str, ylabel: str, series: dict[str, callable]) -> N
             _band(ax, get(r["conditions"][r["reference"]]), colour, f"{label}: {r['reference']}")
     if r["log_x"]:
         ax.set_xscale("log")
+        # tick the swept values themselves: a sweep spans few decades, log minor labels collide
+        ax.set_xticks(xs)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%.3g"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     if key in LOG_Y:
         ax.set_yscale("log")
     if r["harder"] == "down":
