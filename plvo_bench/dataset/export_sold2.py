@@ -66,7 +66,7 @@ from .sold2_yaml import sold2_dataset_yaml
 
 log = logging.getLogger(__name__)
 
-CONDITION_ORDER = ("clear", "fog", "night", "night_unlit", "glare", "fog_night")
+CONDITION_ORDER = ("clear", "fog", "night", "night_unlit", "glare", "fog_night", "wet")
 FORMAT = "plvo-sold2-wireframe"
 FORMAT_VERSION = 2
 SPLITS = ("train", "valid")  # SOLD2's folder names; "valid" is its test mode
