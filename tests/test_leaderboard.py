@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -14,8 +15,12 @@ from plvo_bench.eval.leaderboard import pair_indices, ratio_ci
 from plvo_bench.jobs import leaderboard as lb
 from plvo_bench.matching import LINE_MATCHERS, POINT_MATCHERS, LineNN, MutualNN
 from plvo_bench.matching.types import Matches
-from plvo_bench.scenario import CONDITION_KINDS
+from plvo_bench.scenario import ALL_KINDS, load_scenario
 from plvo_bench.vo.methods import MethodSpec
+
+# the conditions the tiny fixture renders, in display order (the five kinds + fog_night)
+TINY_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
+CONDITION_KINDS = tuple(c for c in ALL_KINDS if c in load_scenario(TINY_SCENARIO).conditions)
 
 # LSD's default 20 px minimum leaves ~3 lines per 96x72 image: 8 px gives enough to compare
 LSD8 = {"line_detector": {"min_length": 8.0}}
