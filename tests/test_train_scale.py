@@ -163,7 +163,9 @@ def test_homography_pairs_of_rendered_frames_are_exact(tiny_root, monkeypatch):
     monkeypatch.setattr(hd, "XFeatDense", boom)
     pairs, names = load_homography_pairs([seq], "lines", DATA, cfg, cache_dir=tiny_root / ".hc")
     assert names == ["tiny/night"] and len(pairs) <= len(hp)
-    assert np.array_equal(pairs[0].matches0, hp.pair(0, "lines").matches0)
+    # the loader keeps the pairs with >= min_positive positives: its first is the first such one
+    first = next(k for k in range(len(hp)) if int((hp.pair(k, "lines").matches0 >= 0).sum()) >= cfg["min_positive"])
+    assert np.array_equal(pairs[0].matches0, hp.pair(first, "lines").matches0)
     assert not any(k.endswith("_de") for k in pairs._items[0][0].arrays)
 
 
