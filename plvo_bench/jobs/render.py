@@ -335,9 +335,10 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
     lo, hi = _frame_range(sc, frame_range, len(drive))
     todo = [i for i in range(lo, hi) if not writer.frame_done(i)]
     st = RenderStats(cname, frames_skipped=hi - lo - len(todo))
-    complete = writer.layout.manifest.is_file()
-    if not todo and complete:
-        return st  # nothing to render and nothing new to record
+    # the manifest is written once every frame of the drive is there (a suite unit may hold only some)
+    finalize = frame_range is None or all(writer.frame_done(i) for i in range(len(drive)) if i not in todo)
+    if not todo and (writer.layout.manifest.is_file() or not finalize):
+        return st  # nothing to render and nothing new to record: no scene is loaded
     renderer = ConditionRenderer(
         prep.world,
         rig,
@@ -367,7 +368,7 @@ def _render_condition(job: _DriveJob, cname: str) -> RenderStats:
     st.wall_seconds = float(sum(st.frame_seconds))
     st.render_seconds = renderer.render_seconds
     st.gt_render_seconds = gt.render_seconds - gt_before
-    if frame_range is None or all(writer.frame_done(i) for i in range(len(drive))):
+    if finalize:
         extra = _manifest_extra(sc, cname, cond, prep, settings, quality)
         extra["shutter"] = planner.manifest()
         extra["road_illuminance"] = _road_illuminance(job.meter(), cond, drive)

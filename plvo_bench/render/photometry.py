@@ -71,6 +71,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..conventions import REC709_LUMA
+from ..scenario import FOG_KINDS
 
 if TYPE_CHECKING:  # scenario imports nothing from render/; keep the import type-only
     from ..scenario import ConditionSpec
@@ -637,7 +638,7 @@ class RoadMeter:
         occ = self.occluder_at(t) if occ is None else occ
         p, n = np.asarray(point, float), np.asarray(normal, float) / np.linalg.norm(normal)
         out = Illuminance()
-        fog = cond.kind in ("fog", "fog_night")  # scenario.FOG_KINDS
+        fog = cond.kind in FOG_KINDS
         sigma = 3.912 / cond.visibility_m if fog else 0.0
         dirs = cosine_directions(n)
         hits = np.array([occ.first_hit(p, d) for d in dirs])
