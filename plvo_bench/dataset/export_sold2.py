@@ -32,6 +32,17 @@ Labels (:mod:`plvo_bench.dataset.sold2_labels`) are in the resized training fram
 scaling of :meth:`plvo_bench.conventions.Intrinsics.scaled`, clipped along the line to the
 pixel-centre extent, clustered without chaining (radius <= 1.5 px), and every GT segment
 is accounted for as dropped (by reason), merged (duplicate junction pair) or kept.
+
+Length rule: the render keeps GT pieces from :func:`plvo_bench.gt.lines2d.gt_min_length_px`
+of the render size (1/80 of the diagonal); the export cuts, by default, at the same rule of
+the *export* size (:func:`export_min_length_px`), which is the render's cut rescaled when
+the aspect ratio is kept. When the resize stretches one axis more than the other, a piece
+just under the render's cut can grow past the export rule on that axis, and it was never
+labelled; the export then cuts at the render's cut times the larger scale instead, so the
+labels are complete down to the length they claim. An explicit ``min_length_px`` below that
+floor is refused. Pole silhouettes (:mod:`plvo_bench.gt.silhouettes`) are labels by default
+(``silhouettes = true``): they are real image lines, and without them a detector learns
+pole outlines as negatives.
 """
 
 from __future__ import annotations
@@ -54,6 +65,7 @@ from tqdm import tqdm
 from ..atomic import atomic_path, write_json, write_text
 from ..conventions import Intrinsics
 from ..errors import DatasetError, PlvoError
+from ..gt.lines2d import gt_min_length_px
 from ..paths import NAME_RULE, is_safe_name, relative_path
 from ..seeding import rng
 from .cache import KEY_FILE, SEQUENCE_DIR
@@ -91,7 +103,9 @@ class ExportConfig:
     size: tuple[int, int] = (512, 512)  # (H, W) training frame, sides multiples of 8
     cameras: tuple[str, ...] = ("left",)
     conditions: tuple[str, ...] | None = None  # None: every rendered condition of each drive
-    min_length_px: float = 8.0
+    # None: the GT's length rule at the export size (export_min_length_px); px otherwise
+    min_length_px: float | None = None
+    silhouettes: bool = True  # label pole silhouettes (plvo_bench.gt.silhouettes)
     merge_px: float = MAX_MERGE_PX
     nms: str = "off"  # "cell": one junction per nms_cell_px cell, then at most max_junctions
     nms_cell_px: int = 8
@@ -101,8 +115,9 @@ class ExportConfig:
     seed: int = 0
     name: str = "plvo"
 
-    def labels(self) -> LabelParams:
-        return LabelParams(self.min_length_px, self.merge_px, self.nms, self.nms_cell_px, self.max_junctions)
+    def labels(self, min_length_px: float) -> LabelParams:
+        """Label parameters at the cut :func:`export_min_length_px` gives for a drive."""
+        return LabelParams(min_length_px, self.merge_px, self.nms, self.nms_cell_px, self.max_junctions)
 
 
 def check_size(size: Any, where: str = "size") -> tuple[int, int]:
@@ -141,8 +156,10 @@ def validate_config(cfg: ExportConfig, where: str = "config") -> ExportConfig:
     size = check_size(cfg.size, k("size"))
     cams = _str_list(cfg.cameras, k("cameras"), CAMERAS)
     conds = None if cfg.conditions is None else _str_list(cfg.conditions, k("conditions"))
-    if not _is_num(cfg.min_length_px) or cfg.min_length_px < 0:
+    if cfg.min_length_px is not None and (not _is_num(cfg.min_length_px) or cfg.min_length_px < 0):
         raise ExportError(k("min_length_px"), f"expected a length >= 0 px, got {cfg.min_length_px!r}")
+    if not isinstance(cfg.silhouettes, bool):
+        raise ExportError(k("silhouettes"), f"expected true or false, got {cfg.silhouettes!r}")
     if not _is_num(cfg.merge_px) or not 0 <= cfg.merge_px <= MAX_MERGE_PX:
         raise ExportError(
             k("merge_px"),
@@ -170,7 +187,8 @@ def validate_config(cfg: ExportConfig, where: str = "config") -> ExportConfig:
         size,
         cams,
         conds,
-        float(cfg.min_length_px),
+        None if cfg.min_length_px is None else float(cfg.min_length_px),
+        cfg.silhouettes,
         float(cfg.merge_px),
         cfg.nms,
         int(cfg.nms_cell_px),
@@ -409,19 +427,49 @@ def image_stem(sequence: str, condition: str, camera: str, frame: int) -> str:
     return f"{sequence}__{condition}__{camera}_{int(frame):06d}{LCNN_SUFFIX}"
 
 
+def export_min_length_px(cfg: ExportConfig, src: Intrinsics, where: object = "min_length_px") -> float:
+    """The export's length cut (px in the training frame) for GT rendered at ``src``'s size.
+
+    The GT's rule at the export size, raised to the render's cut times the larger axis
+    scale when the resize changes the aspect ratio (module doc); an explicit
+    ``cfg.min_length_px`` must be at least that floor (shorter pieces were never labelled)."""
+    h, w = cfg.size
+    floor = gt_min_length_px(src.width, src.height) * max(w / src.width, h / src.height)
+    if cfg.min_length_px is None:
+        return max(gt_min_length_px(w, h), floor)
+    if cfg.min_length_px < floor * (1.0 - 1e-9):
+        raise ExportError(
+            where,
+            f"expected min_length_px >= {floor:.3f} px: the GT rendered at {src.width}x{src.height} keeps "
+            f"pieces from {gt_min_length_px(src.width, src.height):.3f} px, up to {floor:.3f} px at "
+            f"{w}x{h}; shorter labels would be incomplete (leave the key out for the GT's rule), "
+            f"got {cfg.min_length_px!r}",
+        )
+    return float(cfg.min_length_px)
+
+
+def drive_min_lengths(drives: list[Drive], cfg: ExportConfig) -> dict[str, float]:
+    """:func:`export_min_length_px` of every drive (by name), as the manifest records it."""
+    return {d.name: export_min_length_px(cfg, d.reference.intrinsics, f"{d.name}: min_length_px") for d in drives}
+
+
 def compute_labels(drives: list[Drive], cfg: ExportConfig, split: dict[int, str], progress: bool) -> list[LabelSet]:
     total = sum(len(d) for d in drives) * len(cfg.cameras)
+    cuts = drive_min_lengths(drives, cfg)
     out = []
     with tqdm(total=total, desc="export-sold2 labels", unit="frame", disable=not progress) as bar:
         for d in drives:
             K = d.reference.intrinsics
             dst = K.scaled(cfg.size[1], cfg.size[0])
+            params = cfg.labels(cuts[d.name])
             for i in range(len(d)):
                 lines = d.reference.lines(i)  # both cameras come in one file
                 _check_same_gt(d, i, lines)
                 for cam in cfg.cameras:
-                    seg = scale_segments(lines[CAMERAS.index(cam)].segments, K, dst)
-                    out.append(LabelSet(d, cam, i, segments_to_labels(seg, cfg.size, cfg.labels()), split[d.world]))
+                    gt = lines[CAMERAS.index(cam)]
+                    gt = gt if cfg.silhouettes else gt.fixed_lines()
+                    seg = scale_segments(gt.segments, K, dst)
+                    out.append(LabelSet(d, cam, i, segments_to_labels(seg, cfg.size, params), split[d.world]))
                     bar.update(1)
     return out
 
@@ -634,13 +682,15 @@ def export_sold2(
         ],
     }
     _guard_params(out, params, overwrite)
+    cuts = drive_min_lengths(drives, cfg)  # a refused min_length_px fails before any work
     sets = compute_labels(drives, cfg, split, progress)
     by_split, stats, total = _split_sets(sets)
     keys = {k: _keys(v) for k, v in by_split.items()}
     for k in SPLITS:
         if not keys[k]:
             raise ExportError(
-                out / "wireframe" / k, f"no image with a line of >= {cfg.min_length_px} px: SOLD2 needs both splits"
+                out / "wireframe" / k,
+                f"no image with a line of >= {min(cuts.values()):.3f} px: SOLD2 needs both splits",
             )
         _clean_split_dir(out / "wireframe" / k, set(keys[k]))
     written = write_images(out, [s for k in SPLITS for s in by_split[k]], cfg.size, overwrite, progress)
@@ -652,6 +702,7 @@ def export_sold2(
     yaml_path = out / f"sold2_wireframe_{cfg.name}.yaml"
     write_text(yaml_path, sold2_dataset_yaml(cfg.name, cfg.size, cfg.seed))
     manifest = _manifest(params, cfg, drives, split, sets, by_split, keys, stats, total, yaml_path)
+    manifest["min_length_px_by_sequence"] = cuts  # the cut each drive's labels were made with
     manifest["sources"] = [  # and where they were, relative to the export folder
         {**src, "paths": [relative_path(d.sequences[c].path, out) for c in d.conditions]}
         for src, d in zip(cast(list, params["sources"]), drives)

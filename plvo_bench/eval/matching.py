@@ -17,7 +17,12 @@ Lines
     (:func:`assign_line_ids`): both endpoints within ``LINE_PX`` (3 px) of the GT segment's
     infinite line, direction within ``LINE_DEG`` (5 deg), and at least ``LINE_OVERLAP``
     (50 %) of the detected segment's length projecting inside the GT segment. Otherwise the
-    segment has no id (-1).
+    segment has no id (-1). A segment on a pole *silhouette* (a per-frame GT class, see
+    :mod:`plvo_bench.gt.silhouettes`) has no id either: the silhouette is a different 3D
+    line in every frame and camera, so it cannot make a match correct (matched to a
+    labelled line it is wrong, to another silhouette or an unlabelled segment ignored) and it
+    is in no recall denominator or line triangulation error. It still counts as a detected
+    line in the line-detection metrics (:mod:`plvo_bench.eval.line_detection`).
 
     * a match is evaluable when at least one of its two segments has an id (a labelled line
       matched to an unlabelled one is wrong; two unlabelled segments, e.g. shadow edges, are
@@ -230,11 +235,12 @@ def assign_line_ids(
 
 def segment_line_ids(seg_idx: np.ndarray, gt_ids: np.ndarray) -> np.ndarray:
     """Line id of the GT segment ``seg_idx`` (from :func:`assign_line_segments`), ``NO_ID``
-    for -1."""
+    for -1 and for silhouette segments (negative GT ids: no fixed 3D line, module doc)."""
     idx = np.asarray(seg_idx, np.int64).reshape(-1)
     gid = np.asarray(gt_ids, dtype=np.int64).reshape(-1)
     out = np.full(len(idx), NO_ID, np.int64)
     out[idx >= 0] = gid[idx[idx >= 0]]
+    out[out < 0] = NO_ID
     return out
 
 

@@ -248,7 +248,19 @@ def gt_line_matches(
     the shorter of the two ranges (1 = one piece covers the other), and pairs with
     ``overlap <= min_overlap`` are dropped. With ``one_to_one`` each piece keeps at most
     its best partner (greedy by overlap), as a matcher's one-to-one output would.
+
+    Silhouette pieces (``Lines2D.silhouette``, :mod:`plvo_bench.gt.silhouettes`) never pair:
+    their id names a different 3D line in every view. Indices refer to the full inputs.
     """
+    fa, fb = np.flatnonzero(~lines_a.silhouette), np.flatnonzero(~lines_b.silhouette)
+    ia, ib, overlap = _same_line_pairs(lines_a.subset(fa), lines_b.subset(fb), min_overlap, one_to_one)
+    return fa[ia], fb[ib], overlap
+
+
+def _same_line_pairs(
+    lines_a: Lines2D, lines_b: Lines2D, min_overlap: float, one_to_one: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gt_line_matches` over pieces of fixed 3D lines only."""
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     if len(lines_a) == 0 or len(lines_b) == 0:
         return empty

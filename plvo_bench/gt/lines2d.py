@@ -32,7 +32,19 @@ frame's time, see ``World.lines_at``):
    closed (aliasing of the depth buffer at grazing angles); the maximal visible runs
    become pieces. Inner piece ends lie halfway between the last visible and the first
    hidden sample (error <= step_px / 2); ends at the clipped segment ends are exact.
-   Pieces shorter than ``min_length_px`` are dropped.
+   Pieces shorter than ``min_length_px`` are dropped; by default that is
+   :func:`gt_min_length_px`, the one length rule of the GT (below).
+
+Length rule
+-----------
+A piece is kept when it is at least ``MIN_LENGTH_FRAC`` (1/80) of the image diagonal long:
+10 px at 640x480, 5 px at 320x240, 1.5 px at 96x72, 9.05 px at 512x512. A fixed pixel cut
+would delete whole structures at small sizes (at 96x72 every edge of a crosswalk stripe is
+3-6 px) and, once the labels are rescaled (the SOLD2 export), would cut at a length that has
+nothing to do with the export's own threshold. The rule scales with the image, so a
+rescaled GT is exactly as complete as one projected at the new size: an isotropic rescale by
+``s`` maps the cut ``f * d`` to ``f * d * s``, the rule at the new size. Every consumer that
+rescales (``plvo_bench.dataset.export_sold2``) applies the same function at its size.
 
 Every piece keeps the ``line_id`` of its 3D line and its parameter range ``t_range``
 on that line, so stereo and temporal correspondences between pieces are exact (see
@@ -48,6 +60,14 @@ from scipy.ndimage import maximum_filter
 
 from ..conventions import Intrinsics, invert, transform
 from ..world.types import LineSet
+
+MIN_LENGTH_FRAC = 1.0 / 80.0
+"""Shortest GT piece, as a fraction of the image diagonal (the length rule in the module doc)."""
+
+
+def gt_min_length_px(width: int, height: int) -> float:
+    """The GT's minimum piece length (px) in a ``width`` x ``height`` image."""
+    return float(MIN_LENGTH_FRAC * np.hypot(float(width), float(height)))
 
 
 @dataclass
@@ -85,6 +105,22 @@ class Lines2D:
 
     def subset(self, mask: np.ndarray) -> "Lines2D":
         return Lines2D(*(getattr(self, f)[mask] for f in self.FIELDS))
+
+    @staticmethod
+    def concat(parts: "list[Lines2D]") -> "Lines2D":
+        if not parts:
+            return Lines2D.empty()
+        return Lines2D(*(np.concatenate([getattr(p, f) for p in parts]) for f in Lines2D.FIELDS))
+
+    @property
+    def silhouette(self) -> np.ndarray:
+        """(S,) bool: the piece is a per-frame silhouette (``plvo_bench.gt.silhouettes``),
+        not a piece of a fixed 3D line; silhouette ids are negative, 3D line ids positive."""
+        return np.asarray(self.line_id) < 0
+
+    def fixed_lines(self) -> "Lines2D":
+        """Only the pieces of fixed 3D lines: what cross-view line-id matching may use."""
+        return self.subset(~self.silhouette)
 
     @property
     def lengths(self) -> np.ndarray:
@@ -166,7 +202,7 @@ def project_lines(
     T_world_cam: np.ndarray,
     depth: np.ndarray,
     *,
-    min_length_px: float = 10.0,
+    min_length_px: float | None = None,
     step_px: float = 0.5,
     near_m: float = 0.05,
     depth_rel_tol: float = 0.02,
@@ -176,9 +212,12 @@ def project_lines(
 ) -> Lines2D:
     """Visible 2D pieces of ``lines`` in a camera (rule in the module docstring).
 
-    ``depth`` is the rendered (H, W) z-depth of the same view (0 = sky).
+    ``depth`` is the rendered (H, W) z-depth of the same view (0 = sky). ``min_length_px``
+    None: :func:`gt_min_length_px` of the image.
     """
     H, W = intr.height, intr.width
+    if min_length_px is None:
+        min_length_px = gt_min_length_px(W, H)
     if depth.shape != (H, W):
         raise ValueError(f"project_lines: depth shape {depth.shape} != intrinsics {(H, W)}")
     if len(lines) == 0:

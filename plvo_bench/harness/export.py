@@ -92,7 +92,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--cameras", nargs="+", choices=["left", "right"], help="default: left")
     p.add_argument(
-        "--min-length", type=float, help="drop segments shorter than this in the training frame (px, default 8)"
+        "--min-length",
+        type=float,
+        help="drop segments shorter than this in the training frame (px; default: the GT's rule, 1/80 of the diagonal)",
     )
     p.add_argument("--merge-px", type=float, help="junction cluster radius, at most 1.5 px (default 1.5)")
     p.add_argument(

@@ -26,7 +26,7 @@ from ..dataset.reader import read_lines_file
 from ..dataset.writer import FrameData, SequenceWriter, instances_from_objects
 from ..errors import ScenarioError
 from ..fingerprint import fingerprint
-from ..gt.lines2d import project_lines
+from ..gt.silhouettes import frame_lines
 from ..gt.visibility import frame_contrast
 from ..render.camera_model import apply_camera_model
 from ..render.denoise import denoise
@@ -192,15 +192,16 @@ class _GroundTruth:
             self._renderer = GeometryRenderer(self.prep.world, rig, with_position=False, variant=sc.render.variant)
         t, T_left = float(drive.timestamps[i]), drive.T_world_left[i]
         gt = self._renderer.render(t, T_left)
-        lines = self.prep.world.lines_at(t)
+        lines, poles = self.prep.world.lines_at(t), self.prep.world.cylinders
         T_right = rig.right_pose(T_left)
         return {
             "depth_left": gt.left.depth,
             "depth_right": gt.right.depth,
             "instance_left": gt.left.instance,
             "instance_right": gt.right.instance,
-            "lines_left": project_lines(lines, rig.intrinsics, T_left, gt.left.depth),
-            "lines_right": project_lines(lines, rig.intrinsics, T_right, gt.right.depth),
+            # 3D line pieces + pole silhouettes (each camera its own: they are view-dependent)
+            "lines_left": frame_lines(lines, poles, rig.intrinsics, T_left, gt.left.depth),
+            "lines_right": frame_lines(lines, poles, rig.intrinsics, T_right, gt.right.depth),
         }
 
 

@@ -9,7 +9,7 @@ Public API::
 
 from .drive import plan_drive
 from .town import build_world, plot_world_topview, triangle_count
-from .types import SEMANTICS, Actor, Drive, Light, LineSet, Material, World, WorldObject
+from .types import SEMANTICS, Actor, Cylinder, Drive, Light, LineSet, Material, World, WorldObject
 
 __all__ = [
     "build_world",
@@ -18,6 +18,7 @@ __all__ = [
     "triangle_count",
     "SEMANTICS",
     "Actor",
+    "Cylinder",
     "Drive",
     "LineSet",
     "Light",

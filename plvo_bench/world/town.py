@@ -30,7 +30,7 @@ from ..scenario import WorldSpec
 from . import assets
 from .assets import MeshBuilder, Recipe, box_uv, load_recipe, resolve_recipe
 from .lines3d import build_lineset
-from .types import SEMANTICS, Actor, Light, World, WorldObject
+from .types import SEMANTICS, Actor, Cylinder, Light, World, WorldObject
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -44,6 +44,7 @@ class _Town:
     groups: list = field(default_factory=list)  # (owner id, [(V, F)], boundary) for lines3d
     lights: list[Light] = field(default_factory=list)
     actors: dict[str, Actor] = field(default_factory=dict)
+    cylinders: list[Cylinder] = field(default_factory=list)
 
     def add(
         self,
@@ -71,6 +72,11 @@ class _Town:
         )
         self.objects.append(obj)
         return obj
+
+    def pole(self, obj: WorldObject, xy, z0: float, height_m: float, radius_m: float) -> None:
+        """Record the exact cylinder of a pole built by ``MeshBuilder.cylinder`` (same numbers)."""
+        c = Cylinder(obj.instance_id, (float(xy[0]), float(xy[1])), float(z0), float(z0 + height_m), float(radius_m))
+        self.cylinders.append(c)
 
 
 def _rect_ring(x0, y0, x1, y1, w, z0, z1):
@@ -228,8 +234,10 @@ def _markings(t: _Town, name: str, a, b, spec: WorldSpec, crosswalk_a: bool, cro
 
 def _lamp(t: _Town, name: str, xy, toward):
     ls = t.recipe.lamp
-    pole, head, pos = assets.lamp_meshes(xy, toward, t.recipe.road.sidewalk_height_m, ls)
-    t.add(f"{name}_pole", "pole", pole, ls.pole_material)
+    base_z = t.recipe.road.sidewalk_height_m
+    pole, head, pos = assets.lamp_meshes(xy, toward, base_z, ls)
+    obj = t.add(f"{name}_pole", "pole", pole, ls.pole_material)
+    t.pole(obj, xy, base_z, ls.height_m, ls.pole_radius_m)
     t.add(f"{name}_head", "lamp", head, ls.head_material)
     t.lights.append(
         Light(
@@ -245,8 +253,10 @@ def _lamp(t: _Town, name: str, xy, toward):
 
 def _sign(t: _Town, name: str, xy, facing, rng):
     ss = t.recipe.sign
-    pole, plate = assets.sign_meshes(xy, facing, t.recipe.road.sidewalk_height_m, ss)
-    t.add(f"{name}_pole", "pole", pole, ss.pole_material)
+    base_z = t.recipe.road.sidewalk_height_m
+    pole, plate = assets.sign_meshes(xy, facing, base_z, ss)
+    obj = t.add(f"{name}_pole", "pole", pole, ss.pole_material)
+    t.pole(obj, xy, base_z, ss.height_m, ss.pole_radius_m)
     t.add(f"{name}_plate", "sign", plate, ss.plate_materials[int(rng.integers(len(ss.plate_materials)))])
 
 
@@ -535,6 +545,7 @@ def build_world(spec: WorldSpec, seed: int, recipe_dir: Path | None = None) -> W
         actors=t.actors,
         routes=routes,
         bounds=bounds,
+        cylinders=t.cylinders,
     )
     return world
 

@@ -83,6 +83,21 @@ class LineSet:
         return LineSet(self.line_id[mask], self.endpoints[mask], self.normals[mask], self.instance_id[mask])
 
 
+@dataclass(frozen=True)
+class Cylinder:
+    """A static vertical round pole, kept as exact geometry for its silhouette GT.
+
+    The mesh renders it as a 16-sided prism whose vertices lie on this circle (its sides are
+    no 3D lines, see :mod:`plvo_bench.world.lines3d`); :mod:`plvo_bench.gt.silhouettes`
+    derives the view-dependent outline from this record."""
+
+    instance_id: int  # the WorldObject the cylinder is part of
+    centre_xy: tuple[float, float]  # axis position, world frame (m)
+    z0: float  # bottom of the axis (m)
+    z1: float  # top of the axis (m)
+    radius_m: float
+
+
 @dataclass
 class Light:
     """A delta light (spot or point). Visible lamp heads are separate emissive objects."""
@@ -142,6 +157,8 @@ class World:
     # Drivable lane centre-lines for the ego drive planner: list of (P, 3) polylines.
     routes: list[np.ndarray] = field(default_factory=list)
     bounds: np.ndarray = field(default_factory=lambda: np.array([[-100.0, -100.0, 0.0], [100.0, 100.0, 50.0]]))
+    # Static vertical cylinders (lamp and sign poles), for the silhouette line GT.
+    cylinders: list[Cylinder] = field(default_factory=list)
 
     def object_by_instance(self) -> dict[int, WorldObject]:
         return {o.instance_id: o for o in self.objects}
