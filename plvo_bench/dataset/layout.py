@@ -14,7 +14,9 @@ One directory per sequence and condition::
                                           left_line_id (S,) int64, left_instance_id (S,) int64,
                                           left_endpoints3d (S, 2, 3) float64 world frame,
                                           left_t_range (S, 2) float64; the same for right_*
-                                          (see plvo_bench.gt.lines2d for the visibility rule)
+                                          (see plvo_bench.gt.lines2d for the visibility rule);
+                                          line_id < 0: a pole silhouette of this view
+                                          only (plvo_bench.gt.silhouettes)
       line_contrast/000000.npz            optional, per condition: keys left (S_left,) and
                                           right (S_right,) float32 Michelson contrast across
                                           each GT segment of lines/000000.npz, index for index,

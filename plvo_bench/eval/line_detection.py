@@ -2,8 +2,9 @@
 recall of a line detector's segments on rendered frames, per condition.
 
 The GT of a frame is :mod:`plvo_bench.gt.lines2d`'s visible pieces of the world's 3D
-feature edges (``Sequence.lines(i)``), the same in every condition of a drive; what the
-condition changes is the image the detector sees.
+feature edges and the pole silhouettes of that view (:mod:`plvo_bench.gt.silhouettes`,
+both counted: a silhouette is a real image line) (``Sequence.lines(i)``), the same in
+every condition of a drive; what the condition changes is the image the detector sees.
 
 Matching rule (one image; detections D, GT segments G)
 ------------------------------------------------------

@@ -9,7 +9,8 @@ walls and its glass panes):
    - a *crease*: the angle between the normals of its two adjacent faces exceeds
      ``CREASE_ANGLE_DEG`` = 30 degrees (box corners, window reveals, curbs: 90 degrees;
      the 22.5 degree facets of the 16-sided round poles are *not* lines, their outline is
-     a view-dependent silhouette, not a 3D line), or
+     a view-dependent silhouette, not a 3D line: :mod:`plvo_bench.gt.silhouettes` labels
+     it per view from ``World.cylinders``), or
    - a *boundary* edge (only one adjacent face): the outline of open meshes such as the
      5 mm lane-marking and crosswalk quads, or the base of a wall standing on the ground.
 3. Adjacent line edges are merged into one maximal segment when they meet at a vertex
