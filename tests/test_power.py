@@ -65,6 +65,28 @@ def test_too_few_drives_for_the_level_detect_nothing():
     assert pw.flag_rate(fourteen, RULE, meta, 0.5, trials=20) == 1.0
 
 
+def test_drives_needed_sizes_a_suite_that_reaches_the_target():
+    """The design rule: drives like these (same per-drive rerun variance, same level), n of
+    them, give an analytic MDE <= the target, and n - 1 of them do not; a threshold at or above
+    the target can never be reached; Holm's level sets the sign-flip floor."""
+    rule = MetricRule(pattern="seg_trans_pct", threshold=0.05)
+    meta = GateMeta(alpha=pw.mark_alpha(0.05, 40), n_boot=500)
+    rng = np.random.default_rng(4)
+    x = 1.0 * np.exp(0.15 * rng.standard_normal((12, 8)))  # drives of one level: the model's assumption
+    n = pw.drives_needed(x, rule, meta, 0.10)
+    assert n is not None and n > 12  # 15 % rerun noise needs more than these 12 drives for 10 %
+
+    def like(k: int) -> np.ndarray:  # k drives with exactly the pilot's mean variance and level
+        v = float(np.mean(np.var(x, axis=1, ddof=1)))
+        return float(np.mean(x)) + np.sqrt(v) * np.array([[1.0, -1.0]] * k) / np.sqrt(2.0)
+
+    assert pw.mde_analytic(like(n), rule, meta) <= 0.10 + 1e-9
+    assert pw.mde_analytic(like(n - 1), rule, meta) > 0.10
+    assert pw.drives_needed(x, MetricRule(pattern="seg_trans_pct", threshold=0.10), meta, 0.10) is None
+    # noiseless drives: only the sign-flip floor 2^(1-n) <= alpha / 40 remains (n = 11)
+    assert pw.drives_needed(np.ones((5, 3)), rule, meta, 0.10) == 11
+
+
 def test_mde_from_curve_interpolates():
     assert pw.mde_from_curve([(0.0, 0.0), (0.1, 0.5), (0.2, 1.0)]) == pytest.approx(0.18)
     assert pw.mde_from_curve([(0.0, 0.0), (0.2, 0.8)]) == math.inf

@@ -161,6 +161,35 @@ def mde_analytic(null: np.ndarray, rule: MetricRule, meta: GateMeta, power: floa
     return max((za + zp) * s, rule.threshold + zp * s)
 
 
+DESIGN_TARGETS = (0.05, 0.10, 0.20)  # relative effects the suite design is sized for
+MAX_DESIGN_DRIVES = 10_000
+
+
+def drives_needed(
+    null: np.ndarray, rule: MetricRule, meta: GateMeta, target: float, power: float = DEFAULT_POWER
+) -> int | None:
+    """The fewest drives per cell for which :func:`mde_analytic` is <= ``target``, if the
+    drives were like these (their mean rerun variance and mean level): what sizes a suite.
+    The relative standard error falls as 1/sqrt(n): ``s(n) = sqrt(2 v) / sqrt(n) / mean``
+    (v: the mean over drives of the rerun variance), and n must also let the test reach
+    ``meta.alpha`` (the sign flip: 2^(1-n) <= alpha). None when no n reaches the target:
+    the threshold alone is above it (``threshold + z(power) s >= target`` for every s > 0)."""
+    if not rule.relative:
+        raise PowerError(f"rule {rule.pattern!r}: drives_needed is for relative thresholds")
+    x = check_null(null)
+    mean = abs(float(np.mean(x)))
+    if mean == 0 or rule.threshold >= target:
+        return None
+    v = float(np.mean(np.var(x, axis=1, ddof=1)))
+    zp, za = float(norm.ppf(power)), float(norm.ppf(1.0 - meta.alpha / 2.0))
+    # the larger of the test term (za + zp) s and the threshold term t + zp s must be <= target
+    s_max = min(target / (za + zp), (target - rule.threshold) / zp)
+    n = max(2, math.ceil(2.0 * v / (s_max * mean) ** 2)) if v > 0 else 2
+    while min_p(n, meta) > meta.alpha:
+        n += 1
+    return n if n <= MAX_DESIGN_DRIVES else None
+
+
 @dataclass(frozen=True)
 class MetricPower:
     """One metric's power: what ``results/gate_power_*.json`` records per metric and condition."""
@@ -177,6 +206,7 @@ class MetricPower:
     mde_analytic: float
     trials: int
     seed: int
+    drives_for_mde: dict[str, int | None] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -217,6 +247,7 @@ def metric_power(
         mde_analytic=mde_analytic(x, rule, m, power),
         trials=trials,
         seed=seed,
+        drives_for_mde={f"{t:g}": drives_needed(x, rule, m, t, power) for t in DESIGN_TARGETS},
     )
 
 

@@ -46,7 +46,13 @@ def gate_power_analysis(
     for cond in sorted({r["condition"] for r in rows}):
         per = [r for r in rows if r["condition"] == cond]
         best = min(per, key=lambda r: (r["mde_simulated"] is None, r["mde_simulated"] or 0.0))
-        headline[cond] = {"method": best["method"], "metric": best["metric"], "mde_simulated": best["mde_simulated"]}
+        headline[cond] = {
+            "method": best["method"],
+            "metric": best["metric"],
+            "mde_simulated": best["mde_simulated"],
+            # the suite design: drives per cell that would bring this metric's MDE to each target
+            "drives_for_mde": best.get("drives_for_mde", {}),
+        }
     result = {
         "records": [Path(p).name for p in records],
         "gate": Path(gate_path).name,
