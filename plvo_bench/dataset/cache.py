@@ -45,8 +45,18 @@ KEY_FILE = "key.json"
 SCENARIO_FILE = "scenario.toml"
 PIXEL_PACKAGES = ("mitsuba", "drjit", "numpy", "pyoidn", "opencv-contrib-python-headless")
 _PKG = Path(__file__).resolve().parents[1]
-CODE_DIRS = ("world", "render", "gt", "dataset")
-CODE_FILES = ("jobs/render.py", "seeding.py", "conventions.py")
+# The code that decides a sequence's files: the generator, the renderer, the GT and the writer
+# with its on-disk formats. Readers, exports, releases and this module do not (a change there
+# must not invalidate hours of renders); a change to what this module keys bumps KEY_SCHEMA.
+CODE_DIRS = ("world", "render", "gt")
+CODE_FILES = (
+    "jobs/render.py",
+    "seeding.py",
+    "conventions.py",
+    "dataset/writer.py",
+    "dataset/layout.py",
+    "dataset/formats.py",
+)
 
 
 class CacheError(PlvoError):
