@@ -43,6 +43,12 @@ class _RolledLineNN(LineNN):
         return _rolled(super().__call__(l0, l1, allowed, **context))
 
 
+class _UnscoredMNN(MutualNN):
+    match_score = None  # declares it gives no score to rank by: AP '-', never 0
+
+
+if "test-unscored-mnn" not in POINT_MATCHERS:
+    POINT_MATCHERS.register("test-unscored-mnn", "test only: MNN declaring no match score")(_UnscoredMNN)
 if "test-rolled-mnn" not in POINT_MATCHERS:
     POINT_MATCHERS.register("test-rolled-mnn", "test only: MNN with deranged matches")(_RolledMNN)
 if "test-rolled-lbd" not in LINE_MATCHERS:
@@ -60,14 +66,19 @@ ROLLED_LBD8 = MethodSpec(
     mode="lines",
     conf=LSD8,
 )
-POINTS = [("orb+lsd-lbd", "ORB"), ("sift+lsd-lbd", "SIFT"), (ROLLED_ORB, "ORB rolled")]
+UNSCORED_ORB = MethodSpec("test-unscored-orb", point_feature="orb", point_matcher="test-unscored-mnn", mode="points")
+POINTS = [("orb+lsd-lbd", "ORB"), ("sift+lsd-lbd", "SIFT"), (ROLLED_ORB, "ORB rolled"), (UNSCORED_ORB, "ORB unscored")]
+# 3 frames: gap 5 would leave the tracks empty; 0 and 2 give 3 + 1 pairs per track
+CROSS_GAPS = (0, 2)
 LINES = [("orb+lsd-lbd", "LBD"), ("lsd-lbd-only", "LBD lines-only"), (LBD8, "LBD8"), (ROLLED_LBD8, "LBD8 rolled")]
 
 
 @pytest.fixture(scope="module")
 def board(tiny_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("leaderboard")
-    data = lb.leaderboard([tiny_root / "tiny"], out, point_entries=POINTS, line_entries=LINES, progress=False)
+    data = lb.leaderboard(
+        [tiny_root / "tiny"], out, point_entries=POINTS, line_entries=LINES, progress=False, cross_gaps=CROSS_GAPS
+    )
     return data, out
 
 
@@ -309,3 +320,120 @@ def test_column_names_never_merge_two_sequences(tmp_path):
     # then their paths, relative to the folder they share (no machine's absolute path)
     assert _sequence_names([d, e]) == ["k4/seq/night", "k5/seq/night"]
     assert _sequence_names([a, c]) == ["clear", "fog"]
+
+
+# ----------------------------------------------------------------------------- curves, pose, tracks
+
+
+def test_ap_is_bounded_by_the_recall_and_ends_at_the_cell(board):
+    """The PR curve's lowest threshold is the cell's P / R (lines: R over visible lines),
+    so AP <= that recall; the rolled matcher (same scores, deranged pairs) ranks lower."""
+    data, _ = board
+    for kind, rec in (("points", "recall"), ("lines", "recall_visible")):
+        for label, cond, c in _cells(data, kind) + [
+            (lab, t, cell) for lab, per in data["cross"][kind].items() for t, cell in per.items()
+        ]:
+            if label == "ORB unscored" or c[rec] is None or not c["pr_curve"]["recall"]:
+                continue
+            assert c["pr_curve"]["precision"][-1] == pytest.approx(c["precision"]), (label, cond)
+            assert c["pr_curve"]["recall"][-1] == pytest.approx(c[rec]), (label, cond)
+            assert 0.0 <= c["ap"] <= c[rec] + 1e-12, (label, cond)
+            if c["ap_ci"] is not None:
+                assert 0.0 <= c["ap_ci"][0] <= c["ap_ci"][1] <= 1.0
+    for kind, good, bad in (("points", "ORB", "ORB rolled"), ("lines", "LBD8", "LBD8 rolled")):
+        res = data[kind]["results"]
+        ap_good = sum(res[good][k]["ap"] or 0.0 for k in CONDITION_KINDS)
+        ap_bad = sum(res[bad][k]["ap"] or 0.0 for k in CONDITION_KINDS)
+        assert ap_bad < 0.5 * ap_good, (kind, ap_good, ap_bad)
+    assert data["points"]["entries"][0]["match_score"].startswith("1 - descriptor distance")
+
+
+def test_unscored_matcher_has_no_ap_and_says_why(board):
+    data, out = board
+    for cond in CONDITION_KINDS:
+        c = data["points"]["results"]["ORB unscored"][cond]
+        assert c["ap"] is None and c["ap_ci"] is None and "no match score" in c["ap_note"]
+        assert c["counts"] == data["points"]["results"]["ORB"][cond]["counts"]  # the same matches otherwise
+    md = (out / "leaderboard.md").read_text()
+    assert "| ORB unscored | AP - · P" in md and "ORB unscored: the matcher gives no match score" in md
+
+
+def test_pose_auc_of_point_rows(board):
+    data, out = board
+    assert data["protocol"]["pose_auc_deg"] == [5.0, 10.0, 20.0]
+    assert "findEssentialMat" in data["protocol"]["pose_estimator"]
+    for _label, _cond, c in _cells(data, "points"):
+        assert c["pose_pairs"] == 2 and set(c["pose_auc"]) == {"5", "10", "20"}
+        a = list(c["pose_auc"].values())
+        assert 0.0 <= a[0] <= a[1] <= a[2] <= 1.0  # a larger threshold never lowers the AUC
+    for _label, _cond, c in _cells(data, "lines"):
+        assert "pose_auc" not in c
+    # +0 tracks: the same pose in both images, no baseline, no pose error
+    for per in data["cross"]["points"].values():
+        assert per["clear vs night +0"]["pose_auc"] is None and per["clear vs night +2"]["pose_pairs"] == 1
+    md = (out / "leaderboard.md").read_text()
+    assert "Relative-pose AUC @5/10/20 deg" in md and "findEssentialMat" in md
+
+
+def test_cross_condition_tracks(board):
+    data, out = board
+    names = [t["name"] for t in data["cross"]["tracks"]]
+    others = [c for c in ("night", "fog", "glare", "night_unlit") if c in CONDITION_KINDS]
+    assert names == [f"clear vs {c} +{g}" for c in others for g in CROSS_GAPS]
+    pairs = {t["name"]: t["pairs"] for t in data["cross"]["tracks"]}
+    assert all(pairs[f"clear vs {c} +0"] == 3 and pairs[f"clear vs {c} +2"] == 1 for c in others)
+    for kind in ("points", "lines"):
+        assert set(data["cross"][kind]) == set(data[kind]["results"])  # every matcher on every track
+        for per in data["cross"][kind].values():
+            assert list(per) == names and all(per[n]["pairs"] == pairs[n] for n in names)
+    md = (out / "leaderboard.md").read_text()
+    html = (out / "leaderboard.html").read_text()
+    assert "## Cross-condition tracks" in md and "| ORB | AP" in md and "clear vs night +0" in md
+    assert 'id="points-cross-summary"' in html and 'id="lines-cross-detail"' in html
+
+
+def test_a_track_of_a_condition_with_itself_is_its_column(tiny_clear, tmp_path):
+    """The cross-condition machinery scores a pair as the same-condition column does: clear
+    against clear at the same gap gives the very same counts, AP and pose errors."""
+    d = lb.leaderboard(
+        [tiny_clear],
+        tmp_path,
+        point_entries=POINTS[:1],
+        line_entries=[(LBD8, "LBD8")],
+        progress=False,
+        cross_conditions=("clear",),
+        cross_gaps=(1,),
+    )
+    assert [t["name"] for t in d["cross"]["tracks"]] == ["clear vs clear +1"]
+    for kind, label in (("points", "ORB"), ("lines", "LBD8")):
+        col, track = d[kind]["results"][label]["clear"], d["cross"][kind][label]["clear vs clear +1"]
+        for k in ("counts", "ap", "ap_ci", "precision", "recall", "pr_curve", "pose_auc"):
+            assert col.get(k) == track.get(k), (kind, k)
+    with pytest.raises(PlvoError, match="cross_gaps"):
+        lb.leaderboard([tiny_clear], tmp_path, point_entries=POINTS[:1], line_entries=[], cross_gaps=(-1,))
+
+
+def test_tracks_need_the_same_drive(tiny_root):
+    """Sequences pair only when poses and intrinsics agree (a different drive has other poses)."""
+    from plvo_bench.dataset.reader import Sequence
+    from plvo_bench.eval.matcher_bench import BenchSequence, cross_tracks, same_drive
+
+    clear, night = (Sequence.open(tiny_root / "tiny" / c) for c in ("clear", "night"))
+    assert same_drive(clear, night)
+
+    class Moved:
+        def __init__(self, s):
+            self.s, self.intrinsics = s, s.intrinsics
+            self.poses_left = np.asarray(s.poses_left).copy()
+            self.poses_left[:, 0, 3] += 0.5
+
+        def __len__(self):
+            return len(self.s)
+
+    assert not same_drive(clear, Moved(night))
+    bs = [BenchSequence("clear", tiny_root, clear), BenchSequence("night", tiny_root, Moved(night))]
+    assert cross_tracks(bs) == []
+    assert [t.name for t in cross_tracks(bs[:1] + [BenchSequence("n", tiny_root, night, "night")])] == [
+        "clear vs night +0",
+        "clear vs night +5",
+    ]

@@ -54,7 +54,7 @@ def test_vote_returns_the_known_line_pairs(shifted_pair):
     assert not wrong, f"wrong line pairs {wrong}; expected {truth}"
     assert len(pairs) >= 0.8 * len(truth), f"{len(pairs)} of {len(truth)} lines matched"
     assert len(l1) - 1 not in pairs.values()  # the decoy
-    assert ((m.scores > 0.5) & (m.scores <= 1.0)).all()  # the vote's majority ratio
+    assert ((m.scores > 0.5) & (m.scores < 1.0)).all()  # vote support >= 2 votes + a majority: > 0.71
 
 
 def test_allowed_gates_the_votes(shifted_pair):

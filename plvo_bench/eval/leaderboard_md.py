@@ -15,6 +15,17 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100.0 * x:.1f}"
 
 
+def _ci(x: float | None, ci: list[float] | None) -> str:
+    """'12.3 [10.1, 14.0]' (percent), '-' where undefined; no brackets without a CI."""
+    if x is None:
+        return "-"
+    return _pct(x) + ("" if not ci else f" [{_pct(ci[0])}, {_pct(ci[1])}]")
+
+
+def _ap_cell(c: dict) -> str:
+    return f"AP {_pct(c.get('ap'))} · P {_pct(c['precision'])} / R {_pct(c['recall'])} (M {c['M']})"
+
+
 def _header(cols: list[str]) -> list[str]:
     return ["| matcher | " + " | ".join(map(md_cell, cols)) + " |", "|---|" + "---|" * len(cols)]
 
@@ -23,14 +34,71 @@ def _table(data: dict, kind: str) -> list[str]:
     cols, res = data["conditions"], data[kind]["results"]
     out = _header(cols)
     for label, per in res.items():
-        cells = [f"P {_pct(per[c]['precision'])} / R {_pct(per[c]['recall'])} (M {per[c]['M']})" for c in cols]
-        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
+        out.append(f"| {md_cell(label)} | " + " | ".join(_ap_cell(per[c]) for c in cols) + " |")
     out += ["", "Detections D (mean per image) / median matcher time per pair (ms):", "", *_header(cols)]
     for label, per in res.items():
         cells = [
             "-" if per[c]["D"] is None else f"D {per[c]['D']:.0f} / {per[c]['time_ms_median']:.1f} ms" for c in cols
         ]
         out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _ap_table(res: dict, cols: list[str], what: str) -> list[str]:
+    """AP % with its 95 % CI over pairs; '-' with the reason where a cell has none."""
+    out = [f"Average precision % [95 % CI over pairs] {what}:", "", *_header(cols)]
+    notes: set[str] = set()
+    for label, per in res.items():
+        cells = [_ci(per[c].get("ap"), per[c].get("ap_ci")) for c in cols]
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
+        notes |= {f"{label}: {per[c]['ap_note']}" for c in cols if per[c].get("ap_note")}
+    return out + (["", "'-': " + "; ".join(sorted(notes)) + "."] if notes else []) + [""]
+
+
+def _pose_table(res: dict, cols: list[str], data: dict) -> list[str]:
+    """Relative-pose AUC @5/10/20 deg of the point matchers (estimator stated)."""
+    ths = "/".join(f"{t:g}" for t in data["protocol"]["pose_auc_deg"])
+    out = [
+        f"Relative-pose AUC @{ths} deg % (pairs evaluated; '-': no pair with a baseline). Estimator: "
+        f"{data['protocol']['pose_estimator']}. {data['protocol']['pose_error']}:",
+        "",
+        *_header(cols),
+    ]
+    for label, per in res.items():
+        cells = []
+        for c in cols:
+            a = per[c].get("pose_auc")
+            cells.append("-" if not a else "/".join(_pct(v) for v in a.values()) + f" ({per[c]['pose_pairs']})")
+        out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
+def _cross_tables(data: dict) -> list[str]:
+    """The cross-condition tracks: the same cells over (base frame i, other condition frame i + gap)."""
+    cross = data.get("cross") or {}
+    tracks = cross.get("tracks") or []
+    if not tracks:
+        return []
+    cols = [t["name"] for t in tracks]
+    out = [
+        "## Cross-condition tracks",
+        "",
+        f"{cross['note']}. Track 'clear vs night +5': clear frame i against night frame i + 5. Pairs per track: "
+        + ", ".join(f"{t['name']} {t['pairs']}" for t in tracks)
+        + ".",
+        "",
+    ]
+    for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
+        res = cross.get(kind) or {}
+        if not res:
+            continue
+        out += [f"### {title}", "", *_header(cols)]
+        for label, per in res.items():
+            out.append(f"| {md_cell(label)} | " + " | ".join(_ap_cell(per[c]) for c in cols) + " |")
+        out.append("")
+        out += _ap_table(res, cols, "per track")
+        if kind == "points":
+            out += _pose_table(res, cols, data)
     return out
 
 
@@ -80,16 +148,23 @@ def to_markdown(data: dict) -> str:
         "table sees the same detections of its feature/detector (all of them, no stereo gating); "
         f"moving objects masked (GT mask, dilated {data['mask_dilate_px']} px). "
         f"Points correct within {data['protocol']['point_px']:g} px of the GT reprojection; lines by GT "
-        "line id. P = precision %, R = recall %, M = matches summed over pairs.",
+        "line id. AP = average precision % over the matcher's score threshold (the headline; "
+        f"{data['protocol'].get('ap', '')}), P = precision %, R = recall %, M = matches summed over pairs.",
         "",
     ]
     for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
         lines += [f"## {title}", ""]
-        lines += _table(data, kind) if data[kind]["results"] else ["(no entry available)"]
+        res = data[kind]["results"]
+        lines += _table(data, kind) if res else ["(no entry available)"]
         lines.append("")
+        if res:
+            lines += _ap_table(res, data["conditions"], "per condition")
+            if kind == "points":
+                lines += _pose_table(res, data["conditions"], data)
     if data["lines"]["results"]:
         lines += _visible_table(data)
         lines += _wrong_kinds_table(data)
+    lines += _cross_tables(data)
     if data["skipped"]:
         lines += [
             "Skipped (not available in this install): "

@@ -58,6 +58,7 @@ from ..vo.pipeline import component_conf, set_torch_threads, static_mask
 from . import line_errors as le
 from . import matching as mt
 from .leaderboard import LeaderboardError, MatcherScores, pair_indices, pair_point_gt
+from .pose_auc import AUC_DEG, ESTIMATOR, relative_gt
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,11 @@ class BenchSequence:
     name: str
     path: Path
     sequence: Any  # a plvo_bench.dataset.reader.Sequence (or a test double with its methods)
+    condition: str | None = None  # its condition kind; None: the last part of ``name``
+
+    @property
+    def kind(self) -> str:
+        return self.condition or self.name.split("/")[-1]
 
 
 # ----------------------------------------------------------------------------- rows
@@ -93,6 +99,12 @@ class _Entry:
     feature_key: tuple  # point feature key, or (detector key, descriptor key)
     components: dict[str, Any] = field(default_factory=dict)  # names + configs, for the JSON
     plugin: str | None = None  # the plug-in whose matcher this is: its output gets checked
+
+    @property
+    def score(self) -> str | None:
+        """What the matcher's ``Matches.scores`` are (its class's ``match_score``): None
+        when it declares it gives none (no AP then), '' when it does not say."""
+        return getattr(self.matcher, "match_score", "")
 
 
 class _Components:
@@ -144,7 +156,9 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
             if prov:
                 info["plugin"] = prov
             who = None if not prov else f"'{prov[-1]['plugin']}' ({kind} entry {label!r})"
-            rows.append(_Entry(label, spec.name, kind, m, fk, info, who))
+            e = _Entry(label, spec.name, kind, m, fk, info, who)
+            e.components["match_score"] = e.score
+            rows.append(e)
         return rows
 
     pts, lns = build(point_entries, "points"), build(line_entries, "lines")
@@ -288,7 +302,9 @@ def _match_pair(
         if e.feature_key not in gt_cache:  # one GT reprojection per point feature
             gt_cache[e.feature_key] = pair_point_gt(k0.xy, a.depth, a.T, a.dynamic, intr, b.depth, b.T)
         m, dt = _timed_match(e, k0, k1, a, b)
-        acc[(e.kind, e.label)].add_points(k0.xy, k1.xy, m.idx, gt_cache[e.feature_key], dt)
+        acc[(e.kind, e.label)].add_points(
+            k0.xy, k1.xy, m.idx, gt_cache[e.feature_key], dt, _scores(e, m), (intr.K, relative_gt(a.T, b.T))
+        )
     for e in lns:
         l0, l1 = a.lines[e.feature_key], b.lines[e.feature_key]
         dk = e.feature_key[0]
@@ -304,7 +320,13 @@ def _match_pair(
             dt,
             a.line_gt[dk],
             b.line_gt[dk],
+            _scores(e, m),
         )
+
+
+def _scores(e: _Entry, m: Any) -> np.ndarray | None:
+    """The matches' scores to rank by, None for a matcher that declares it has none."""
+    return None if e.score is None else np.asarray(m.scores, np.float64)
 
 
 def _order(names: list[str]) -> list[int]:
@@ -330,6 +352,21 @@ def _torch_threads(n: int | None) -> Iterator[None]:
 
 
 @dataclass
+class Track:
+    """A cross-condition track: frame i of a ``base`` sequence against frame i + gap of a
+    ``other``-condition sequence of the same drive, pooled over the drives that have both."""
+
+    base: str  # condition kinds
+    other: str
+    gap: int
+    drives: list[tuple[BenchSequence, BenchSequence]]
+
+    @property
+    def name(self) -> str:
+        return f"{self.base} vs {self.other} +{self.gap}"
+
+
+@dataclass
 class LeaderboardResult:
     """Scores per row and condition (columns in condition order) and what produced them."""
 
@@ -345,6 +382,9 @@ class LeaderboardResult:
     lines: dict[str, dict[str, MatcherScores]]
     skipped: list[dict]  # entries whose method this install lacks
     wall_s: float = 0.0
+    tracks: list[dict] = field(default_factory=list)  # cross-condition tracks: name, conditions, gap, pairs
+    cross_points: dict[str, dict[str, MatcherScores]] = field(default_factory=dict)  # label -> track -> scores
+    cross_lines: dict[str, dict[str, MatcherScores]] = field(default_factory=dict)
 
     @property
     def pairs(self) -> int:
@@ -352,6 +392,7 @@ class LeaderboardResult:
 
     def to_json(self) -> dict:
         """leaderboard.json's content (read by the markdown, the HTML page and the dashboard)."""
+        names = [t["name"] for t in self.tracks]
         return {
             "schema": SCHEMA,
             "gap": self.gap,
@@ -370,9 +411,25 @@ class LeaderboardResult:
                 "line_visible_contrast": VISIBLE_CONTRAST,
                 "note": "all detections of consecutive left frames, no stereo gating; "
                 "precision / recall from summed counts (plvo_bench.eval.matching)",
+                "ap": "area under the precision-recall curve over the match-score threshold, all-points "
+                "interpolation (VOC 2010+ style), matches pooled over a cell's pairs, ties enter together; "
+                "recall = GT pairs among the matches / GT pairs (lines: GT lines visible in both images); "
+                "95 % CI: bootstrap over pairs (plvo_bench.eval.curves)",
+                "pose_estimator": ESTIMATOR,
+                "pose_auc_deg": list(AUC_DEG),
+                "pose_error": "max(rotation, translation-direction) error in degrees vs the GT relative pose; "
+                "AUC = area under recall(error) up to the threshold / threshold (glue-factory); "
+                "pairs without baseline are left out (plvo_bench.eval.pose_auc)",
             },
             "points": _kind_json(self.point_entries, self.points, self.conditions),
             "lines": _kind_json(self.line_entries, self.lines, self.conditions),
+            "cross": {
+                "note": "frame i of the base condition against frame i + gap of the other condition of "
+                "the same drive (same poses, same GT), pooled over drives; CIs over pairs",
+                "tracks": list(self.tracks),
+                "points": {label: {t: per[t].summary() for t in names} for label, per in self.cross_points.items()},
+                "lines": {label: {t: per[t].summary() for t in names} for label, per in self.cross_lines.items()},
+            },
             "skipped": list(self.skipped),
             "versions": package_versions(PACKAGES, installed_only=True),
             "wall_s": self.wall_s,
@@ -384,6 +441,43 @@ def _kind_json(entries: list[dict], scores: dict[str, dict[str, MatcherScores]],
         "entries": entries,
         "results": {label: {c: per[c].summary() for c in cols} for label, per in scores.items()},
     }
+
+
+# ----------------------------------------------------------------------------- cross-condition tracks
+
+# The day-night question of visual localisation, with exact correspondences: every drive is
+# rendered under every condition from the same poses, so clear frame i and night frame i
+# (or i + 5) share their GT.
+CROSS_BASE = "clear"
+CROSS_CONDITIONS: tuple[str, ...] = ("night", "fog", "glare", "night_unlit")
+CROSS_GAPS: tuple[int, ...] = (0, 5)
+
+
+def same_drive(a: Any, b: Any) -> bool:
+    """Two sequences are renders of one drive: same frames, intrinsics and GT poses (the GT
+    of a drive does not depend on the condition)."""
+    if len(a) != len(b) or a.intrinsics != b.intrinsics:
+        return False
+    return bool(np.allclose(np.asarray(a.poses_left), np.asarray(b.poses_left), rtol=0.0, atol=1e-9))
+
+
+def cross_tracks(
+    sequences: Sequence[BenchSequence],
+    conditions: Sequence[str] = CROSS_CONDITIONS,
+    gaps: Sequence[int] = CROSS_GAPS,
+    base: str = CROSS_BASE,
+) -> list[Track]:
+    """The tracks of ``conditions`` x ``gaps`` that some drive has both conditions of
+    (a base sequence is paired with every same-drive sequence of the other condition)."""
+    for g in gaps:
+        pair_indices(1, g, None, min_gap=0, key="cross_gaps")  # checks the value
+    bases = [s for s in sequences if s.kind == base]
+    out = []
+    for cond in conditions:
+        drives = [(a, b) for a in bases for b in sequences if b.kind == cond and same_drive(a.sequence, b.sequence)]
+        if drives:
+            out += [Track(base, cond, int(g), drives) for g in gaps]
+    return out
 
 
 # ----------------------------------------------------------------------------- main
@@ -398,13 +492,19 @@ def leaderboard(
     max_pairs: int | None = None,
     torch_threads: int | None = 1,
     progress: bool = True,
+    cross_conditions: Sequence[str] = CROSS_CONDITIONS,
+    cross_gaps: Sequence[int] = CROSS_GAPS,
 ) -> LeaderboardResult:
     """Score every point / line row on the same detections of left-frame pairs ``(i, i + gap)``
-    of each sequence. An entry is ``(method, label)``, a method name or a MethodSpec.
-    ``max_pairs`` caps the pairs per sequence (evenly spread). ``torch_threads`` sets
+    of each sequence, and on the cross-condition tracks (:func:`cross_tracks`: clear frame i
+    against frame i + g of each of ``cross_conditions``, g in ``cross_gaps``; empty: none).
+    An entry is ``(method, label)``, a method name or a MethodSpec. ``max_pairs`` caps the
+    pairs per sequence and per drive of a track (evenly spread). ``torch_threads`` sets
     torch's intra-op threads for the run (restored after; None leaves them alone)."""
     t_start = time.perf_counter()
     plans = [pair_indices(len(s.sequence), gap, max_pairs) for s in sequences]
+    tracks = cross_tracks(sequences, cross_conditions, cross_gaps)
+    tplans = [[pair_indices(len(a.sequence), t.gap, max_pairs, min_gap=0) for a, _ in t.drives] for t in tracks]
     pts, lns, skipped, comps = resolve_entries(point_entries, line_entries)
     if not pts and not lns:
         raise LeaderboardError(
@@ -414,14 +514,22 @@ def leaderboard(
     dilate = int(cast(dict[str, Any], VO_CONF["tracking"])["mask_dilate_px"])
     # keyed by (kind, label): a method's point row and line row may share its name as label
     scores: dict[tuple[str, str], dict[str, MatcherScores]] = {(e.kind, e.label): {} for e in pts + lns}
+    cross: dict[tuple[str, str], dict[str, MatcherScores]] = {(e.kind, e.label): {} for e in pts + lns}
     info = []
-    bar = tqdm(total=sum(map(len, plans)), desc="leaderboard pairs", disable=not progress, leave=False)
+    n_pairs = sum(map(len, plans)) + sum(len(p) for tp in tplans for p in tp)
+    bar = tqdm(total=n_pairs, desc="leaderboard pairs", disable=not progress, leave=False)
     with _torch_threads(torch_threads), bar:
         for s, plan in zip(sequences, plans):
-            acc = _score_sequence(s.sequence, plan, comps, pts, lns, dilate, bar)
+            acc = _score_pairs(s.sequence, s.sequence, plan, comps, pts, lns, dilate, bar)
             for k, v in acc.items():
                 scores[k][s.name] = v
             info.append(_sequence_info(s, len(plan)))
+        for t, tp in zip(tracks, tplans):
+            acc = {(e.kind, e.label): MatcherScores(kind=e.kind) for e in pts + lns}
+            for (a, b), plan in zip(t.drives, tp):
+                _score_pairs(a.sequence, b.sequence, plan, comps, pts, lns, dilate, bar, acc)
+            for k, v in acc.items():
+                cross[k][t.name] = v
     order = _order([s.name for s in sequences])
     return LeaderboardResult(
         gap=gap,
@@ -436,28 +544,50 @@ def leaderboard(
         lines={e.label: scores[(e.kind, e.label)] for e in lns},
         skipped=skipped,
         wall_s=time.perf_counter() - t_start,
+        tracks=[_track_info(t, tp) for t, tp in zip(tracks, tplans)],
+        cross_points={e.label: cross[(e.kind, e.label)] for e in pts},
+        cross_lines={e.label: cross[(e.kind, e.label)] for e in lns},
     )
 
 
-def _score_sequence(
-    seq: Any,
+def _score_pairs(
+    seq_a: Any,
+    seq_b: Any,
     plan: list[tuple[int, int]],
     comps: _Components,
     pts: list[_Entry],
     lns: list[_Entry],
     dilate: int,
     bar: Any,
+    acc: dict[tuple[str, str], MatcherScores] | None = None,
 ) -> dict[tuple[str, str], MatcherScores]:
-    acc = {(e.kind, e.label): MatcherScores() for e in pts + lns}
-    cache: dict[int, _Image] = {}
+    """Frame i of ``seq_a`` against frame j of ``seq_b`` for each (i, j) of ``plan`` (one
+    sequence: ``seq_a is seq_b``), added to ``acc`` (new when None). The GT of the pair
+    comes from the two images' own files (same drive: the same GT)."""
+    acc = acc if acc is not None else {(e.kind, e.label): MatcherScores(kind=e.kind) for e in pts + lns}
+    cache_a: dict[int, _Image] = {}
+    cache_b = cache_a if seq_b is seq_a else {}
     for i, j in plan:
-        for k in (i, j):
+        for seq, cache, k in ((seq_a, cache_a, i), (seq_b, cache_b, j)):
             if k not in cache:
                 cache[k] = _load_image(seq, k, comps, pts, lns, dilate)
-        _match_pair(cache[i], cache[j], seq.intrinsics, pts, lns, acc)
-        cache = {k: v for k, v in cache.items() if k > i}  # later pairs start after i
+        _match_pair(cache_a[i], cache_b[j], seq_a.intrinsics, pts, lns, acc)
+        # plans are in increasing i and j >= i: later pairs start after i
+        for cache in {id(cache_a): cache_a, id(cache_b): cache_b}.values():
+            for k in [k for k in cache if k <= i]:
+                del cache[k]
         bar.update(1)
     return acc
+
+
+def _track_info(t: Track, plans: list[list[tuple[int, int]]]) -> dict:
+    return {
+        "name": t.name,
+        "conditions": [t.base, t.other],
+        "gap": t.gap,
+        "pairs": sum(map(len, plans)),
+        "drives": [{"base": a.name, "other": b.name, "pairs": len(p)} for (a, b), p in zip(t.drives, plans)],
+    }
 
 
 def _sequence_info(s: BenchSequence, pairs: int) -> dict:

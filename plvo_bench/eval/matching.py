@@ -184,6 +184,21 @@ def point_match_stats(
     return s
 
 
+def point_match_hits(
+    matches: np.ndarray, proj: np.ndarray, valid: np.ndarray, kpts_cur: np.ndarray, px: float = POINT_PX
+) -> tuple[np.ndarray, int]:
+    """(hit per match, GT pairs): a match is a hit when it is a GT pair of :func:`gt_point_pairs`
+    (what :func:`point_match_stats` counts as recalled), for the PR curve."""
+    m = np.asarray(matches, np.int64).reshape(-1, 2)
+    proj = np.asarray(proj, np.float64).reshape(-1, 2)
+    valid = np.asarray(valid, bool).reshape(-1) & np.all(np.isfinite(proj), axis=1)
+    gt = gt_point_pairs(proj, valid, kpts_cur, px)
+    gt_of = np.full(len(proj), -1, np.int64)
+    gt_of[gt[:, 0]] = gt[:, 1]
+    hit = gt_of[m[:, 0]] == m[:, 1] if len(m) else np.zeros(0, bool)
+    return hit, len(gt)
+
+
 def reproject_points(
     uv_prev,
     depth_prev,
@@ -335,6 +350,35 @@ def line_match_stats(
     if visible_prev is not None and visible_cur is not None:
         _visible_recall(s, m, ip, ic, visible_prev, visible_cur)
     return s
+
+
+def line_match_hits(
+    matches: np.ndarray,
+    scores: np.ndarray,
+    ids_prev: np.ndarray,
+    ids_cur: np.ndarray,
+    visible_prev: np.ndarray | None = None,
+    visible_cur: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """(hit per match, GT lines) for the PR curve: the recall rule of :func:`line_match_stats`
+    over the GT lines visible in both images when both visibilities are given (the
+    ``recall_visible`` counts), else over all GT lines seen in both. A prev segment matched
+    twice counts once, at its best-scored hit (the recall counts prev segments)."""
+    m = np.asarray(matches, np.int64).reshape(-1, 2)
+    ip = np.asarray(ids_prev, np.int64).reshape(-1)
+    ic = np.asarray(ids_cur, np.int64).reshape(-1)
+    if visible_prev is not None and visible_cur is not None:
+        vp, vc = np.asarray(visible_prev, bool).reshape(-1), np.asarray(visible_cur, bool).reshape(-1)
+        recallable = vp & (ip != NO_ID) & np.isin(ip, np.unique(ic[(ic != NO_ID) & vc]))
+    else:
+        recallable = (ip != NO_ID) & np.isin(ip, np.unique(ic[ic != NO_ID]))
+    hit = np.zeros(len(m), bool)
+    if len(m):
+        c = np.flatnonzero(recallable[m[:, 0]] & (ip[m[:, 0]] == ic[m[:, 1]]))
+        order = c[np.lexsort((-np.asarray(scores, np.float64).reshape(-1)[c], m[c, 0]))]
+        first = np.r_[True, m[order[1:], 0] != m[order[:-1], 0]] if len(order) else np.zeros(0, bool)
+        hit[order[first]] = True  # the best-scored hit of each prev segment
+    return hit, int(recallable.sum())
 
 
 def _visible_recall(

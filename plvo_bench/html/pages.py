@@ -162,38 +162,34 @@ def _mean(xs: list) -> float | None:
     return sum(xs) / len(xs) if xs else None
 
 
-def _summary_table(data: dict, kind: str) -> Table:
-    cols, res = data["conditions"], data[kind]["results"]
+def _summary_table(data: dict, kind: str, cols: list[str], res: dict, tid: str) -> Table:
+    """Per column (condition or cross-condition track): AP (the headline), P and R with CIs."""
+    metrics = (("ap", "AP", "average precision over the score threshold"), ("precision", "P", "precision"))
+    metrics += (("recall", "R", "recall"),)
     t = Table(
-        f"{kind}-summary",
+        tid,
         [Column("matcher", "matcher", num=False), Column("method", "method", num=False)]
         + [
-            Column(f"{slug(c)}_{m}", f"{c} {m[0].upper()}", title_attr=f"{m} % in {c} [95 % CI]")
+            Column(f"{slug(c)}_{m}", f"{c} {short}", title_attr=f"{long} % in {c} [95 % CI]")
             for c in cols
-            for m in ("precision", "recall")
+            for m, short, long in metrics
         ]
-        + [Column("mean_precision", "mean P"), Column("mean_recall", "mean R")],
+        + [Column(f"mean_{m}", f"mean {short}") for m, short, _ in metrics],
     )
     plugin_rows = _plugin_labels(data, kind)
     for label, per in res.items():
         cells = [text(label), text(_method_of(data, kind, label))]
         for c in cols:
-            cells += [
-                pct_ci(per[c]["precision"], per[c].get("precision_ci")),
-                pct_ci(per[c]["recall"], per[c].get("recall_ci")),
-            ]
-        cells += [
-            num(_mean([per[c]["precision"] for c in cols]), ".1f", 100.0),
-            num(_mean([per[c]["recall"] for c in cols]), ".1f", 100.0),
-        ]
+            cells += [pct_ci(per[c].get(m), per[c].get(f"{m}_ci")) for m, _, _ in metrics]
+        cells += [num(_mean([per[c].get(m) for c in cols]), ".1f", 100.0) for m, _, _ in metrics]
         t.add(slug(label), cells, "plugin" if label in plugin_rows else None)
     return t
 
 
-def _detail_table(data: dict, kind: str) -> Table:
+def _detail_table(data: dict, kind: str, cols_: list[str], res: dict, tid: str, what: str) -> Table:
     cols = [
         Column("matcher", "matcher", num=False),
-        Column("condition", "condition", num=False),
+        Column(what, what, num=False),
         Column("precision", "P %"),
         Column("precision_lo", "P lo"),
         Column("precision_hi", "P hi"),
@@ -204,12 +200,17 @@ def _detail_table(data: dict, kind: str) -> Table:
     if kind == "lines":
         cols.append(Column("recall_visible", "R vis %", title_attr="recall over GT lines visible in the condition"))
     cols += [Column("M", "M"), Column("D", "D"), Column("time_ms", "ms / pair")]
-    t = Table(f"{kind}-detail", cols)
+    cols += [Column("ap", "AP %"), Column("ap_lo", "AP lo"), Column("ap_hi", "AP hi")]
+    ths = [f"{t:g}" for t in data["protocol"].get("pose_auc_deg", [])]
+    if kind == "points":
+        cols += [Column(f"pose_auc{t}", f"AUC@{t} %", title_attr=f"relative-pose AUC at {t} deg") for t in ths]
+    t = Table(tid, cols)
     plugin_rows = _plugin_labels(data, kind)
-    for label, per in data[kind]["results"].items():
-        for c in data["conditions"]:
+    for label, per in res.items():
+        for c in cols_:
             s = per[c]
             pci, rci = s.get("precision_ci") or (None, None), s.get("recall_ci") or (None, None)
+            aci = s.get("ap_ci") or (None, None)
             cells = [
                 text(label),
                 text(c),
@@ -223,6 +224,10 @@ def _detail_table(data: dict, kind: str) -> Table:
             if kind == "lines":
                 cells.append(num(s.get("recall_visible"), ".1f", 100.0))
             cells += [num(s["M"], "d"), num(s["D"], ".0f"), num(s["time_ms_median"], ".1f")]
+            cells += [num(s.get("ap"), ".1f", 100.0), num(aci[0], ".1f", 100.0), num(aci[1], ".1f", 100.0)]
+            if kind == "points":
+                auc = s.get("pose_auc") or {}
+                cells += [num(auc.get(th), ".1f", 100.0) for th in ths]
             t.add(f"{slug(label)}.{slug(c)}", cells, "plugin" if label in plugin_rows else None)
     return t
 
@@ -244,11 +249,36 @@ def _plugin_list(data: dict) -> list[dict]:
     ]
 
 
-def leaderboard_tables(data: dict) -> list[tuple[str, str, Table, Table]]:
+def leaderboard_tables(data: dict) -> list[tuple[str, str, str, Table, Table]]:
+    """(kind, title, detail heading, summary, detail) per table: conditions, then the
+    cross-condition tracks (absent from a leaderboard.json written before them)."""
     out = []
     for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
-        if data[kind]["results"]:
-            out.append((kind, title, _summary_table(data, kind), _detail_table(data, kind)))
+        res, cols = data[kind]["results"], data["conditions"]
+        if res:
+            out.append(
+                (
+                    kind,
+                    title,
+                    f"{title}: every condition",
+                    _summary_table(data, kind, cols, res, f"{kind}-summary"),
+                    _detail_table(data, kind, cols, res, f"{kind}-detail", "condition"),
+                )
+            )
+    cross = data.get("cross") or {}
+    tracks = [t["name"] for t in cross.get("tracks") or []]
+    for kind, title in (("points", "Point matchers"), ("lines", "Line matchers")):
+        res = (cross.get(kind) or {}) if tracks else {}
+        if res:
+            out.append(
+                (
+                    f"{kind}-cross",
+                    f"{title} across conditions",
+                    f"{title}: every cross-condition track",
+                    _summary_table(data, kind, tracks, res, f"{kind}-cross-summary"),
+                    _detail_table(data, kind, tracks, res, f"{kind}-cross-detail", "track"),
+                )
+            )
     return out
 
 

@@ -136,6 +136,8 @@ def leaderboard(
     plugin_specs: Iterable[str] = (),
     config: MethodsConfig | None = None,
     check: bool = True,
+    cross_conditions: Iterable[str] = mb.CROSS_CONDITIONS,
+    cross_gaps: Iterable[int] = mb.CROSS_GAPS,
 ) -> dict:
     """Score every point / line matcher on the same detections of left-frame pairs
     ``(i, i + gap)`` of each sequence (a dataset root expands to its sequences); write
@@ -145,7 +147,10 @@ def leaderboard(
     ``plugin_specs`` (``module:object``) load plug-ins besides the installed entry points;
     ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`).
     ``config`` (``--config`` / ``--set``) resolves method names, and, when ``check``, is
-    checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`)."""
+    checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`).
+    ``cross_conditions`` / ``cross_gaps``: the cross-condition tracks (clear frame i against
+    frame i + gap of each condition of the same drive; empty: none,
+    :func:`plvo_bench.eval.matcher_bench.cross_tracks`)."""
     t_start = time.perf_counter()
     cfg = config or builtin_config()
     point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs, cfg)
@@ -155,7 +160,9 @@ def leaderboard(
             cfg, [m for m in row_methods(point_entries, line_entries) if m in known], ("methods", "leaderboard")
         )
     seq_dirs = expand_sequences(sequences)
-    opened = [BenchSequence(n, p, open_sequence(p)) for p, n in zip(seq_dirs, _sequence_names(seq_dirs))]
+    opened = [
+        BenchSequence(n, p, open_sequence(p), condition_of(p)) for p, n in zip(seq_dirs, _sequence_names(seq_dirs))
+    ]
     res = mb.leaderboard(
         opened,
         point_entries,
@@ -164,6 +171,8 @@ def leaderboard(
         max_pairs=max_pairs,
         torch_threads=torch_threads,
         progress=progress,
+        cross_conditions=tuple(cross_conditions),
+        cross_gaps=tuple(cross_gaps),
     )
     res.wall_s = time.perf_counter() - t_start  # opening the sequences included
     data = res.to_json()
@@ -258,7 +267,7 @@ def _unknown_matcher(name: str, config: MethodsConfig) -> str:
 
 
 def plot_leaderboard(data: dict, path: str | Path) -> Path:
-    """Precision and recall bars per condition: one row for points, one for lines."""
+    """AP (the headline), precision and recall bars per condition: one row for points, one for lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -266,23 +275,25 @@ def plot_leaderboard(data: dict, path: str | Path) -> Path:
 
     kinds = [k for k in ("points", "lines") if data[k]["results"]] or ["points"]
     cols = data["conditions"]
-    fig, axes = plt.subplots(len(kinds), 2, figsize=(13, 3.6 * len(kinds)), squeeze=False)
+    metrics = ("ap", "precision", "recall")
+    fig, axes = plt.subplots(len(kinds), len(metrics), figsize=(18, 3.6 * len(kinds)), squeeze=False)
     x = np.arange(len(cols))
     for r, kind in enumerate(kinds):
         res = data[kind]["results"]
         w = 0.8 / max(len(res), 1)
-        for c, metric in enumerate(("precision", "recall")):
+        for c, metric in enumerate(metrics):
             ax = axes[r, c]
             for k, (label, per) in enumerate(res.items()):
-                v = [np.nan if per[n][metric] is None else 100.0 * per[n][metric] for n in cols]
+                v = [np.nan if per[n].get(metric) is None else 100.0 * per[n][metric] for n in cols]
                 ax.bar(x - 0.4 + w * (k + 0.5), v, w, label=label)
             ax.set_xticks(x, cols)
             ax.set_ylim(0, 100)
-            ax.set_ylabel(f"{metric} %")
-            ax.set_title(f"{kind[:-1]} matchers: {metric}")
+            name = "AP" if metric == "ap" else metric
+            ax.set_ylabel(f"{name} %")
+            ax.set_title(f"{kind[:-1]} matchers: {name}")
             ax.grid(axis="y", alpha=0.3)
         if res:  # beside the plots: inside, it hides the bars
-            axes[r, 1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+            axes[r, -1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -124,6 +124,15 @@ def vote_line_matches(
     return np.stack([ii, jj], 1).astype(np.int64).reshape(-1, 2), votes[ii, jj], ratio0[ii, jj]
 
 
+def vote_score(votes: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """A line match's score from its vote support, in (0, 1), higher = more confident: more
+    supporting L-point matches always rank higher, the majority share breaks ties
+    (support = votes + ratio, ratio in (0, 1] when votes > 0; score = support / (1 + support)).
+    The leaderboard ranks matches by it (PR curve, AP); the pose solver does not read it."""
+    s = np.asarray(votes, np.float64) + np.asarray(ratio, np.float64)
+    return (s / (1.0 + s)).astype(np.float32)
+
+
 def vote_lpoints(
     q0: LPoints, q1: LPoints, lpoint_matches: np.ndarray, n_lines0: int, n_lines1: int, allowed=None, **config: Any
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

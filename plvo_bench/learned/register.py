@@ -34,6 +34,7 @@ from ..registry import merge_config, prefixed
 from .dense import DenseFeatures
 from .lighterglue import lighterglue
 from .line_gnn import line_gnn
+from .line_vote import vote_score
 from .lpoint_lighterglue import LPointLighterGlue, lpoint_lighterglue
 from .point_gnn import point_gnn
 from .sold2_matcher import sold2_matcher
@@ -199,11 +200,14 @@ class _PointMatcher:
 
 
 class LighterGlueAdapter(_PointMatcher):
+    match_score = "LighterGlue's match confidence (assignment probability)"
+
     def __init__(self, **conf: Any):
         super().__init__(lighterglue, **conf)
 
 
 class PointGNNAdapter(_PointMatcher):
+    match_score = "the GNN's Sinkhorn assignment probability"
     # no state between calls (an eval network under inference_mode, the locked dense
     # cache): the VO's worker thread may run its stereo matching beside the main thread's
     thread_safe = True
@@ -226,6 +230,8 @@ class _LineMatcher:
 
 
 class Sold2Adapter(_LineMatcher):
+    match_score = "Needleman-Wunsch score of the best candidate / its maximum (num_samples * (1 - offset))"
+
     def __init__(self, **conf: Any):
         super().__init__(**conf)
         self.model = sold2_matcher(**self.conf)
@@ -244,13 +250,14 @@ class _LPointVoteAdapter(_LineMatcher):
     """A line matcher over L-points with the majority vote: ``self.model.match_lines``."""
 
     model: Any
+    match_score = "vote support: votes + majority share s, mapped s / (1 + s) (line_vote.vote_score)"
 
     def __call__(self, l0: Lines, l1: Lines, allowed: np.ndarray | None = None, **context) -> Matches:
         if len(l0) == 0 or len(l1) == 0:
             return Matches.empty()
         f0, f1 = self._features(context)
         r = self.model.match_lines(l0.segments, f0, l1.segments, f1, allowed)  # gate inside the vote
-        return _gate(r.matches, r.ratio, allowed)
+        return _gate(r.matches, vote_score(r.votes, r.ratio), allowed)
 
 
 class LPointGNNAdapter(_LPointVoteAdapter):

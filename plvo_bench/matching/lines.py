@@ -19,6 +19,8 @@ from .types import Matches
 
 
 class LineNN:
+    # ranks matches (leaderboard PR curve / AP): nn_match's 1 - distance / max distance
+    match_score = "1 - descriptor distance / its maximum (Hamming / 256 bits, L2 / 2): nearer = higher"
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None, "max_angle_deg": 20.0, "min_length_ratio": 0.4}
     conf_ranges = {
         "ratio": (0.0, 1.0),

@@ -13,6 +13,8 @@ from .types import Matches
 
 
 class MutualNN:
+    # ranks matches (leaderboard PR curve / AP): nn_match's 1 - distance / max distance
+    match_score = "1 - descriptor distance / its maximum (Hamming / 256 bits, L2 / 2): nearer = higher"
     default_conf = {"ratio": 0.85, "mutual": True, "max_distance": None}
     # no state between calls (a new OpenCV matcher per call): the VO may run its stereo
     # matching in the worker thread while the main thread matches over time
