@@ -206,8 +206,11 @@ def leaderboard(
     matchers: Iterable[str] = (),
     plugins: Iterable[str] = (),
     progress: bool = False,
+    cross_conditions: Iterable[str] = _leaderboard.mb.CROSS_CONDITIONS,
+    cross_gaps: Iterable[int] = _leaderboard.mb.CROSS_GAPS,
 ) -> LeaderboardResult:
-    """``plvo-bench leaderboard``: matcher-only precision / recall on the same detections."""
+    """``plvo-bench leaderboard``: matcher-only precision / recall / AP on the same detections,
+    per condition and on the cross-condition tracks (``cross_conditions`` x ``cross_gaps``)."""
     cfg = config or builtin_config()
     pts, lns = _leaderboard.leaderboard_rows(cfg, methods)
     data = _leaderboard.leaderboard(
@@ -221,6 +224,8 @@ def leaderboard(
         plugin_specs=plugins,
         progress=progress,
         config=cfg,
+        cross_conditions=cross_conditions,
+        cross_gaps=cross_gaps,
     )
     return LeaderboardResult(Path(out), data)
 
