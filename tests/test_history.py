@@ -61,7 +61,11 @@ def test_round_trip(tmp_path):
     ).fetchall()
     assert seq == [("*", 1.5), ("a", 1.0), ("b", 2.0)]
     cols = [r[1] for r in conn.execute("PRAGMA table_info(records)")]
-    assert cols == ["run_id", "created", "git_commit", "machine", "suite", "baseline", "record_json"]
+    assert cols == ["run_id", "created", "git_commit", "machine", "suite", "baseline", "record_json"] + [
+        "git_dirty",
+        "overrides",
+        "outcome",
+    ]
 
 
 def test_same_run_id_replaced_and_empty():

@@ -203,7 +203,7 @@ def _table(r: dict) -> str:
     for m, v in r["methods"].items():
         st = v["median_stage_ms"]
         rows.append(
-            f"{m:16s} {v['fps'] or 0:6.2f} "
+            f"{m:16s} {'-' if v['fps'] is None else format(v['fps'], '.2f'):>6s} "  # unmeasured: '-', never 0
             + " ".join(f"{'-' if st[s] is None else format(st[s], '.1f'):>9s}" for s in STAGES)
         )
     return "\n".join(rows)

@@ -136,7 +136,8 @@ def _match_metrics(match: dict, mode: str) -> dict[str, float]:
         s = match.get(kind) or {}
         if mode not in (kind, "both") or not pairs:
             continue
-        out[f"{kind[:-1]}_detections_per_pair"] = s.get("detections", 0) / pairs
+        if s.get("detections") is not None:  # None: not exposed (a measured 0 would read as a blind detector)
+            out[f"{kind[:-1]}_detections_per_pair"] = s["detections"] / pairs
         if s.get("matches") is not None:  # None: a peer that exposes no matches (no measured 0)
             out[f"{kind[:-1]}_matches_per_pair"] = s["matches"] / pairs
         if match.get("gt_evaluated") and s.get("matches"):
@@ -171,6 +172,9 @@ def merge_repeats(results: list[dict]) -> list[dict]:
         }
         if len(rs) > 1:
             run["repeat_metrics"] = [r.get("metrics") for r in rs]
+        walls = [r["wall_s"] for r in rs if _nonneg(r.get("wall_s"))]
+        if walls:  # every rerun's wall time: what producing this run's numbers cost (JUnit case times)
+            run["wall_s"] = float(sum(walls))
         if not ok:
             run["error"] = rs[0].get("error")
         runs.append(run)
@@ -260,13 +264,15 @@ def build_record(
     and the unit's ids: method, condition, sequence, key, repeat), ``sequences`` the drives."""
     runs = merge_repeats(results)
     add_speed_ratios(runs, gate.meta.reference, gate.meta.min_timed_s)
+    state = git_state()  # the provenance commit and dirty flag (provenance.py), read once
     record = {
         "schema": RECORD_SCHEMA,
         "kind": RECORD_KIND,
         "run_id": new_run_id(created),
         "created": created.strftime("%Y-%m-%dT%H:%M:%S.%fZ"),
-        "git_commit": git_commit(),
-        "git_dirty": git_state()["dirty"],
+        "git_commit": state["commit"],
+        "git_dirty": state["dirty"],
+        **({"git_commit_reason": state["commit_reason"]} if state.get("commit_reason") else {}),
         "machine": machine_info(),
         "packages": package_versions(PACKAGES, installed_only=True),
         "suite": suite_name,
@@ -336,6 +342,72 @@ METRIC_RANGES: tuple[tuple[str, float, float, bool], ...] = (
 )
 
 
+# Every per-drive metric name run_metrics / add_speed_ratios can write, in report order: the
+# catalogue the JUnit case set is planned from (eval/junit.py), so that it does not depend on
+# which numbers one night happened to produce.
+RUN_METRICS = (
+    "ate_rmse_m",
+    "tracked_pct",
+    "rpe_trans_pct",
+    "rpe_rot_deg_per_100m",
+    *DRIFT_HEADLINE,
+    "point_inlier_ratio",
+    "line_inlier_ratio",
+    "point_detections_per_pair",
+    "point_matches_per_pair",
+    "point_precision",
+    "point_recall",
+    "line_detections_per_pair",
+    "line_matches_per_pair",
+    "line_precision",
+    "line_recall",
+    "fps",
+    "cpu_s",
+    "n_frames",
+    "cpu_s_per_frame",
+    "fps_ratio",
+    "cpu_ratio",
+)
+# The unit of each metric, by the same kind of glob table as METRIC_RANGES (first match wins):
+# stored beside every number in the SQLite history.
+METRIC_UNITS: tuple[tuple[str, str], ...] = (
+    ("tracked_pct", "% of frames"),
+    ("*_precision", "share"),
+    ("*_recall", "share"),
+    ("*_inlier_ratio", "share"),
+    ("bench_time_ratio", "x reference"),
+    ("*_ratio", "x reference"),
+    ("ate_rmse_m", "m"),
+    ("path_length_m", "m"),
+    ("*_trans_pct", "% of distance"),
+    ("*_rot_deg_per_100m", "deg/100 m"),
+    ("*_detections_per_pair", "detections/pair"),
+    ("*_matches_per_pair", "matches/pair"),
+    ("n_frames", "frames"),
+    ("fps", "frames/s"),
+    ("cpu_s", "CPU s"),
+    ("cpu_s_per_frame", "CPU s/frame"),
+    ("status", "failed drives"),
+    ("comparable_share", "share"),
+)
+
+
+def metric_unit(name: str) -> str | None:
+    """The unit of metric ``name`` (None: no glob of METRIC_UNITS declares it)."""
+    return next((u for g, u in METRIC_UNITS if fnmatch.fnmatchcase(name, g)), None)
+
+
+def mode_of(label: str) -> str:
+    """The mode of a 'method/mode' run label ('both' when the label has none)."""
+    return label.rsplit("/", 1)[1] if "/" in label else "both"
+
+
+def mode_metrics(mode: str) -> tuple[str, ...]:
+    """RUN_METRICS a run in ``mode`` can have: a points-only run has no line numbers and vice versa."""
+    skip = {"points": "line_", "lines": "point_"}.get(mode)
+    return tuple(n for n in RUN_METRICS if skip is None or not n.startswith(skip))
+
+
 def metric_range(name: str) -> tuple[float, float, bool] | None:
     """(low, high, low included) of metric ``name``; None when no glob declares it."""
     return next(((lo, hi, inc) for g, lo, hi, inc in METRIC_RANGES if fnmatch.fnmatchcase(name, g)), None)
@@ -400,6 +472,8 @@ def _check_run(r: object, i: int, source: str | Path) -> None:
         reps,
     )
     _check_metrics(r.get("metrics"), source, where)
+    wall = r.get("wall_s")
+    _expect(wall is None or _nonneg(wall), source, f"{where}: wall_s", "wall seconds, a finite number >= 0", wall)
     rm = r.get("repeat_metrics")
     if rm is not None:
         _expect(isinstance(rm, list), source, f"{where}: repeat_metrics", "a list (one table per rerun)", rm)

@@ -32,12 +32,12 @@ from typing import Any
 
 from ..atomic import atomic_path
 from ..errors import PlvoError
-from ..eval.history import latest_flags, latest_run_id, metric_series, open_history
+from ..eval.history import HistoryError, latest_flags, latest_run_id, metric_points, metric_unit_of, open_history
 from ..paths import check_writable_dir, ensure_under, is_safe_name, relative_path
 from ..scenario import ALL_KINDS as CONDITION_KINDS  # every kind, in display order
 from ..vo.methods import MODES, is_external
 from .pages import DASH, Cell, Column, Table, num, render_page, slug, text, write_leaderboard_page
-from .svg import line_chart
+from .svg import ChartPoint, line_chart
 
 IMG = "img"
 
@@ -288,6 +288,7 @@ def _flags_table(flags: list[dict]) -> Table:
         Column("delta", "delta"),
         Column("ci_low", "CI low"),
         Column("ci_high", "CI high"),
+        Column("reason", "reason", num=False),
     ]
     t = Table("flags", cols)
     order = {"regressed": 0, "new failure": 1, "not comparable": 2, "improved": 3, "fixed": 4}
@@ -306,24 +307,39 @@ def _flags_table(flags: list[dict]) -> Table:
                 num(f.get("delta"), "+.4g"),
                 num(f.get("ci_low"), ".4g"),
                 num(f.get("ci_high"), ".4g"),
+                Cell(str(f["reason"]), str(f["reason"]), "text reason") if f.get("reason") else text(None),
             ],
         )
     return t
 
 
-def _charts(conn, metric_rows: list[tuple[str, str, str]]) -> list[tuple[str, list]]:
-    """One SVG per (metric, condition), a line per method."""
+def _charts(conn, metric_rows: list[tuple[str, str, str]], flags: list[dict]) -> list[tuple[str, list]]:
+    """One SVG per (metric, condition), a line per method; the dashed baseline of a method is
+    the baseline value the newest record's gate compared it with (``flags``)."""
     by: dict[str, dict[str, list[str]]] = {}
     for metric, cond, method in metric_rows:
         by.setdefault(metric, {}).setdefault(cond, []).append(method)
+    base = {
+        (f.get("method"), f.get("condition"), f.get("metric")): f["baseline_value"]
+        for f in flags
+        if isinstance(f.get("baseline_value"), (int, float)) and f.get("mark") != "not comparable"
+    }
     out = []
     for metric in sorted(by):
+        unit = metric_unit_of(conn, metric)
         charts = []
         for cond in _conditions(by[metric]):
-            series = {m: metric_series(conn, m, cond, metric) for m in sorted(by[metric][cond])}
-            charts.append(line_chart(series, f"{metric}, {cond}", metric))
+            methods = sorted(by[metric][cond])
+            series = {m: [_chart_point(p) for p in metric_points(conn, m, cond, metric)] for m in methods}
+            lines = {m: base[(m, cond, metric)] for m in methods if (m, cond, metric) in base}
+            label = f"{metric} ({unit})" if unit else metric
+            charts.append(line_chart(series, f"{metric}, {cond}", label, baselines=lines))
         out.append((metric, charts))
     return out
+
+
+def _chart_point(p) -> ChartPoint:
+    return ChartPoint(p.created, p.value, p.run_id, p.git_commit, p.git_dirty, tuple(p.overrides))
 
 
 def _records_table(conn) -> Table:
@@ -336,13 +352,20 @@ def _records_table(conn) -> Table:
             Column("machine", "machine", num=False),
             Column("suite", "suite", num=False),
             Column("baseline", "baseline", num=False),
+            Column("outcome", "outcome", num=False),
+            Column("overrides", "overrides", num=False),
         ],
     )
-    for run_id, created, commit, machine, suite, baseline in conn.execute(
-        "SELECT run_id, created, git_commit, machine, suite, baseline FROM records ORDER BY created DESC"
+    for run_id, created, commit, dirty, machine, suite, baseline, verdict, overrides in conn.execute(
+        "SELECT run_id, created, git_commit, git_dirty, machine, suite, baseline, outcome, overrides "
+        "FROM records ORDER BY created DESC"
     ):
+        sets = " ".join(json.loads(overrides or "[]")) or None
+        shown = None if commit is None else str(commit) + (" (dirty)" if dirty else "")
         t.add(
-            slug(str(run_id)), [text(created), text(run_id), text(commit), text(machine), text(suite), text(baseline)]
+            slug(str(run_id)),
+            [text(created), text(run_id), text(shown), text(machine), text(suite), text(baseline)]
+            + [text(verdict), text(sets)],
         )
     return t
 
@@ -373,12 +396,14 @@ def history_context(path: str | Path, out: str | Path) -> dict:
             "latest": latest,
             "flags": _flags_table(flags),
             "n_flagged": sum(1 for f in flags if f.get("mark") != "ok"),
-            "charts": _charts(conn, rows),
+            "charts": _charts(conn, rows, flags),
             "records": _records_table(conn),
         }
         conn.close()
-    except sqlite3.DatabaseError as e:
+    except (sqlite3.DatabaseError, ValueError) as e:
         raise DashboardError(f"{p}: --history: not a readable history database ({e})") from None
+    except HistoryError as e:
+        raise DashboardError(f"--history: {e}") from None
     return ctx
 
 

@@ -92,8 +92,10 @@ def _cpu_now() -> float:
 
 
 def nightly_unit(u: NightlyUnit) -> dict:
-    """Worker: one VO run, its metrics and the CPU time of the VO itself (not the evaluation)."""
+    """Worker: one VO run, its metrics, the CPU time of the VO itself (not the evaluation) and
+    ``wall_s``, the wall time of the whole unit (VO and evaluation: the JUnit case times)."""
     cpu: dict[str, float] = {}
+    wall0 = time.perf_counter()
 
     def timed(seq, _name, *a, **k):
         spec = u.spec or builtin_config().spec(u.method)
@@ -118,9 +120,10 @@ def nightly_unit(u: NightlyUnit) -> dict:
             force=True,
         )
         m = read_json(Path(u.run_dir) / "metrics.json")
-        return {"unit": u.label, "ok": True, "metrics": run_metrics(m, cpu.get("s")), **u.ids}
+        metrics = run_metrics(m, cpu.get("s"))
+        return {"unit": u.label, "ok": True, "metrics": metrics, "wall_s": time.perf_counter() - wall0, **u.ids}
     except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
-        return {**unit_failure(u.label, e), **u.ids}
+        return {**unit_failure(u.label, e), "wall_s": time.perf_counter() - wall0, **u.ids}
 
 
 def _planned_units(
@@ -293,7 +296,7 @@ def nightly(
     root.mkdir(parents=True, exist_ok=True)
     write_json(root / "record.json", record)
     write_json(root / "flags.json", flags)
-    write_text(root / "junit.xml", junit_xml(record, flags))
+    write_text(root / "junit.xml", junit_xml(record, flags, gate))
     final = run_root / record["run_id"]
     root.rename(final)
     error = store_history(history, record, flags, final / "record.json") if history else None
@@ -395,7 +398,7 @@ def compare_record(
     if out:
         folder.mkdir(parents=True, exist_ok=True)
         write_json(folder / "flags.json", flags)
-        write_text(folder / "junit.xml", junit_xml(record, flags))
+        write_text(folder / "junit.xml", junit_xml(record, flags, gate))
     return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path))
 
 
