@@ -51,7 +51,7 @@ from ..features.types import Keypoints, Lines
 from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..registry import Registry, merge_config, prefixed
 from ..settings import deep_merge
-from . import pose, stereo
+from . import line_verify, pose, stereo
 from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
@@ -67,9 +67,9 @@ class VOConfigError(ConfigError):
     pass
 
 
-# The VO config sections (a method's ``conf`` and ``run_vo(config=...)``): stereo and pose
-# from their modules, tracking from this one. Component sections default to None: the
-# component checks its own keys when it is built.
+# The VO config sections (a method's ``conf`` and ``run_vo(config=...)``): stereo, pose and
+# line_verify from their modules, tracking from this one. Component sections default to
+# None: the component checks its own keys when it is built.
 COMPONENT_SECTIONS = (
     "point_feature",
     "point_matcher",
@@ -81,6 +81,8 @@ COMPONENT_SECTIONS = (
 DEFAULT_CONF = {
     "stereo": stereo.DEFAULT_CONF,
     "pose": pose.DEFAULT_CONF,
+    # temporal line matches checked in 3D against the tracked motion (vo/line_verify.py)
+    "line_verify": line_verify.DEFAULT_CONF,
     "tracking": {
         "min_point_inliers": 12,
         "min_line_inliers": 8,
@@ -109,6 +111,7 @@ DEFAULT_CONF = {
     # a seeded regression for the gate's calibration trials (vo/seeded.py); None: the unchanged pipeline
     "seeded": None,
 }
+VO_SECTIONS = ("stereo", "pose", "line_verify", "tracking")
 TRACKING_RANGES: dict[str, tuple[float, float]] = {
     "min_point_inliers": (0, 100_000),
     "min_line_inliers": (0, 100_000),
@@ -125,16 +128,23 @@ TRACKING_RANGES: dict[str, tuple[float, float]] = {
 CONF_RANGES = {
     **prefixed("stereo", stereo.CONF_RANGES),
     **prefixed("pose", pose.CONF_RANGES),
+    **prefixed("line_verify", line_verify.CONF_RANGES),
     **prefixed("tracking", TRACKING_RANGES),
 }
 
 
 def vo_sections(spec: MethodSpec, config: dict | None) -> dict:
-    """Stereo / pose / tracking settings: defaults < the method's conf < the run config,
-    each layer checked key by key (unknown section or key, wrong type)."""
+    """Stereo / pose / line_verify / tracking settings: defaults < the method's conf < the
+    run config, each layer checked key by key (unknown section or key, wrong type)."""
     method = merge_config(f"method '{spec.name}' conf", DEFAULT_CONF, spec.conf, VOConfigError, ranges=CONF_RANGES)
-    layered = {**DEFAULT_CONF, **{k: method[k] for k in ("stereo", "pose", "tracking")}}
-    return merge_config("run_vo config", layered, config, VOConfigError, ranges=CONF_RANGES)
+    layered = {**DEFAULT_CONF, **{k: method[k] for k in VO_SECTIONS}}
+    out = merge_config("run_vo config", layered, config, VOConfigError, ranges=CONF_RANGES)
+    uv = out["line_verify"]["unverifiable"]
+    if uv not in line_verify.UNVERIFIABLE:
+        raise VOConfigError(
+            f"run_vo config: key 'line_verify.unverifiable': expected one of {line_verify.UNVERIFIABLE}, got {uv!r}"
+        )
+    return out
 
 
 # component section -> (its registry, the MethodSpec field naming the component)
@@ -323,6 +333,7 @@ class StereoVO:
         self.ld_r, self.lde_r = comp("right_line_detector", self.use_lines), comp("line_descriptor", self.use_lines)
         # a method may carry its own stereo / pose / tracking settings; the run config wins
         self.stereo_conf, self.pose_conf, self.track_conf = (sections[k] for k in ("stereo", "pose", "tracking"))
+        self.verify_conf = sections["line_verify"]
         self.stereo = make_stereo(rig, self.stereo_conf)
         self._estimate_pose = estimate_pose  # the solver _track calls (a seeded effect may wrap it)
         seeded = component_conf(self.spec, cfg, "seeded") if "seeded" in {*cfg, *self.spec.conf} else None
@@ -333,6 +344,7 @@ class StereoVO:
             "stereo": self.stereo_conf,
             "pose": self.pose_conf,
             "tracking": self.track_conf,
+            "line_verify": self.verify_conf,
             "components": {
                 k: getattr(c, "conf", {})
                 for k, c in [
@@ -563,9 +575,21 @@ class StereoVO:
             L3, l2 = ref.L.P[lm[:, 0]], segment_lines(cur.lines.segments[lm[:, 1]].astype(np.float64))
         t1 = time.perf_counter()
         res = self._estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
-        t2 = time.perf_counter()
-        tm["match"] = tm.get("match", 0.0) + t1 - t0
-        tm["pose"] = tm.get("pose", 0.0) + t2 - t1
+        t_match, t_pose = t1 - t0, time.perf_counter() - t1
+        if self.verify_conf["enabled"] and len(lm):
+            # the lines checked in 3D against the motion just estimated (robust, so the few
+            # wrong lines hardly move it); the pose is solved again without the rejected ones
+            t2 = time.perf_counter()
+            Lr, Lc = ref.L.P[lm[:, 0]], cur.L.P[lm[:, 1]]
+            keep = line_verify.verify_line_matches(Lr, Lc, res.T_cur_ref, self.verify_conf)
+            t_match += time.perf_counter() - t2  # the check counts as matching
+            if not keep.all():
+                lm, ls = lm[keep], (ls[keep] if ls is not None else None)
+                t3 = time.perf_counter()
+                res = self._estimate_pose(self.K, P, uv, L3[keep], l2[keep], T_pred_cur_ref, self.pose_conf)
+                t_pose += time.perf_counter() - t3
+        tm["match"] = tm.get("match", 0.0) + t_match
+        tm["pose"] = tm.get("pose", 0.0) + t_pose
         rec.kpts_prev = ref.kp.xy if ref.kp is not None else rec.kpts_prev
         rec.lines_prev = ref.lines.segments if ref.lines is not None else rec.lines_prev
         rec.point_matches, rec.line_matches, rec.point_scores, rec.line_scores = pm, lm, ps, ls
