@@ -93,18 +93,20 @@ def test_bad_config_fails_at_construction(conf, msg):
         LINE_MATCHERS.create("lpoint-lighterglue", **conf)
 
 
-def test_method2_lg_is_method2_with_only_the_line_matcher_swapped():
-    # The leaderboard row and any VO run compare the L-point matchers alone only if
-    # everything else (detections, descriptors, points, mode, config) is method2's.
+def test_method2_lg_is_method2_own_with_only_the_line_matcher_swapped():
+    # A VO run compares the L-point matchers alone only if everything else (detections,
+    # descriptors, points, mode, config) is method2-own's; method2 (the paper configuration)
+    # is method2-lg with LighterGlue on the P-points too, so its line row is method2-lg's.
     from dataclasses import asdict
 
     from plvo_bench.vo.methods import builtin_config, get_method
 
-    a, b = asdict(get_method("method2")), asdict(get_method("method2-lg"))
-    assert b.pop("line_matcher") == "lpoint-lighterglue" and a.pop("line_matcher") == "lpoint-gnn"
-    diff = {k for k in a if a[k] != b[k]}
-    assert diff <= {"name", "description"}, diff
-    assert ("method2-lg", "LSD + L-points + LighterGlue + vote") in builtin_config().line_entries
+    own, lg, paper = (asdict(get_method(n)) for n in ("method2-own", "method2-lg", "method2"))
+    assert lg.pop("line_matcher") == "lpoint-lighterglue" and own.pop("line_matcher") == "lpoint-gnn"
+    assert {k for k in own if own[k] != lg[k]} <= {"name", "description"}
+    assert paper.pop("point_matcher") == "lighterglue" and lg.pop("point_matcher") == "point-gnn"
+    assert {k for k in lg if lg[k] != paper[k] and k != "line_matcher"} <= {"name", "description", "conf"}
+    assert ("method2", "LSD + L-points + LighterGlue + vote (Method 2)") in builtin_config().line_entries
 
 
 def test_vote_sweep_rows_build_with_their_settings():

@@ -242,6 +242,7 @@ def test_shipped_suite_and_rows_are_the_former_constants():
         ("sift+lsd-lbd", ("both",), "gt"),
         ("lsd-lbd-only", ("lines",), "gt"),
         ("method2", ("points", "lines", "both"), "gt"),
+        ("method2-own", ("both",), "gt"),
         ("method1", ("both",), "gt"),
         ("xfeat+lighterglue", ("points",), "gt"),
         ("orbslam3", ("points",), "none"),
@@ -251,14 +252,14 @@ def test_shipped_suite_and_rows_are_the_former_constants():
         ("orb+lsd-lbd", "ORB + MNN"),
         ("sift+lsd-lbd", "SIFT + MNN"),
         ("xfeat+mnn", "XFeat + MNN"),
-        ("xfeat+lighterglue", "XFeat + LighterGlue"),
-        ("method2", "XFeat + P-point GNN"),
+        ("method2", "XFeat + LighterGlue (Method 2)"),
+        ("method2-own", "XFeat + P-point GNN"),
     )
     assert cfg.line_entries == (
         ("orb+lsd-lbd", "LSD + LBD"),
         ("method1", "LSD + SOLD2-style NW"),
-        ("method2", "LSD + L-point GNN + vote"),
-        ("method2-lg", "LSD + L-points + LighterGlue + vote"),
+        ("method2", "LSD + L-points + LighterGlue + vote (Method 2)"),
+        ("method2-own", "LSD + L-point GNN + vote"),
     )
 
 

@@ -294,7 +294,7 @@ def test_learned_methods_registered():
     from plvo_bench.vo.methods import get_method, list_methods
 
     names = list_methods()
-    for n in ("method1", "method2", "xfeat+lighterglue", "xfeat+lighterglue+lsd-lbd", "xfeat+mnn"):
+    for n in ("method1", "method2", "method2-own", "xfeat+lighterglue", "xfeat+lighterglue+lsd-lbd", "xfeat+mnn"):
         assert n in names
         m = get_method(n)
         m.check_mode(m.mode)
@@ -307,16 +307,21 @@ def test_learned_methods_registered():
         ):
             assert comp is None or comp in reg
     assert get_method("method1").line_matcher == "sold2-nw"
-    assert get_method("method2").line_matcher == "lpoint-gnn"
-    assert get_method("method2").point_matcher == "point-gnn"
+    # Method 2 in the paper's configuration: pretrained LighterGlue on P-points and L-points;
+    # our from-scratch GNNs are method2-own
+    assert get_method("method2").line_matcher == "lpoint-lighterglue"
+    assert get_method("method2").point_matcher == "lighterglue"
+    assert get_method("method2-own").line_matcher == "lpoint-gnn"
+    assert get_method("method2-own").point_matcher == "point-gnn"
 
 
 def test_method2_runs_vo_on_a_rendered_sequence(held_out_root):
     from plvo_bench.dataset.reader import Sequence
     from plvo_bench.vo import run_vo
 
-    res = run_vo(Sequence.open(held_out_root / "tiny_heldout" / "clear"), "method2", "both")
-    assert res.T_world_left.shape == (3, 4, 4) and np.all(np.isfinite(res.T_world_left))
+    for method in ("method2", "method2-own"):
+        res = run_vo(Sequence.open(held_out_root / "tiny_heldout" / "clear"), method, "both")
+        assert res.T_world_left.shape == (3, 4, 4) and np.all(np.isfinite(res.T_world_left))
 
 
 def test_cli_fine_tunes_lighterglue_on_lpoints(tiny_root, held_out_root, tmp_path, capsys):

@@ -199,6 +199,11 @@ class _PointMatcher:
 
 
 class LighterGlueAdapter(_PointMatcher):
+    # as PointGNNAdapter: an eval network under inference_mode, no state between calls but
+    # the filter threshold it sets to the same value each call (method2's stereo points
+    # run in the worker thread beside the main thread's temporal matching)
+    thread_safe = True
+
     def __init__(self, **conf: Any):
         super().__init__(lighterglue, **conf)
 
@@ -263,6 +268,8 @@ class LPointGNNAdapter(_LPointVoteAdapter):
 
 class LPointLighterGlueAdapter(_LPointVoteAdapter):
     """Method 2's L-points and vote with the pretrained LighterGlue in place of our GNN."""
+
+    thread_safe = True  # as LighterGlueAdapter (tracking.worker_stereo = "lines" / "both")
 
     # The model's keys (the XFeat ones are popped by _LineMatcher, as for the other rows)
     default_conf = LPointLighterGlue.default_conf

@@ -36,6 +36,13 @@ from ..conventions import transform
 from .geometry import closest_on_lines_to_rays
 
 DEFAULT_CONF: dict[str, Any] = {
+    # Off by default: measured on a 10-frame 640x480 render of scenarios/default.toml (mask gt,
+    # 9 pairs per condition, line matches handed to the pose solver, eval/matching.py), line
+    # precision / recall % without -> with the stage: method2 clear 94.2 / 36.0 -> 94.5 /
+    # 35.6, fog 100 / 38.1 unchanged, night 92.5 / 34.4 -> 92.4 / 33.6; orb+lsd-lbd clear
+    # 91.3 / 35.5 -> 93.5 / 34.9, fog 100 / 44.5 -> 100 / 44.0, night 89.8 / 36.7 -> 91.1 /
+    # 35.5; ATE unchanged (+-0.3 mm). min_overlap 0.3 changed one match. The pose solver's
+    # robust line residuals already drop most of what the stage rejects.
     "enabled": False,
     "max_angle_deg": 10.0,
     "max_lateral_m": 0.05,
