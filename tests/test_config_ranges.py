@@ -109,7 +109,7 @@ def _components() -> list[tuple[str, dict, dict]]:
                 out.append((f"{reg.kind} {name}", f.default_conf, f.conf_ranges))
     for cls in (GlueMatcher, LighterGlueMatcher, Sold2LineMatcher, XFeatDense):
         out.append((cls.__name__, cls.default_conf, cls.conf_ranges))
-    vo = {k: v for k, v in pipeline.DEFAULT_CONF.items() if k in ("stereo", "pose", "tracking")}
+    vo = {k: v for k, v in pipeline.DEFAULT_CONF.items() if k in pipeline.VO_SECTIONS}
     out += [
         ("vo sections", vo, pipeline.CONF_RANGES),
         ("lpoints", lpoints.DEFAULT_CONF, lpoints.CONF_RANGES),
