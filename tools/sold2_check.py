@@ -2,9 +2,11 @@
 
 Not a pytest test (no ``test_`` prefix): it needs a SOLD2 source tree (cvg/SOLD2, read
 from outside this repository, never copied in) and SOLD2's dependencies: numpy < 1.24,
-torch with a torchvision that loads (PyPI's torchvision wheel links the CUDA torch build,
-so not beside the project's CPU torch), scikit-image, opencv, h5py, shapely, PyYAML; a
-separate venv, see the README's "Line-detector fine-tuning data".
+torch + torchvision, scikit-image, opencv, h5py, shapely, PyYAML; a separate venv, see
+docs/sold2-export.md. A CPU torch is enough: PyPI's torchvision (built against the CUDA torch)
+imports beside it once ``torchvision_shim.install()`` has declared the ``nms`` / ``qnms``
+schemas, which this check does before importing SOLD2 (and records what it did).
+``tests/test_sold2_check.py`` runs it when SOLD2's code is present.
 
 It imports SOLD2's ``sold2.dataset.dataset_util.get_dataset``, builds the Wireframe dataset
 in train and test mode with the export's ``sold2_wireframe_<name>.yaml`` as written
@@ -50,6 +52,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from plvo_bench.errors import PlvoError  # noqa: E402  (after the sys.path entry: runs from any folder)
 from plvo_bench.provenance import provenance  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tools"))
+import torchvision_shim  # noqa: E402  (tools/: imports torch only)
 
 # SOLD2 files on the path of get_dataset("wireframe"): checked byte-equal to the SOLD2 commit
 SOLD2_FILES = (
@@ -155,6 +160,7 @@ def import_get_dataset(sold2_dir: Path, export: Path, exp_dir: Path) -> Callable
     the folders), so both are set first; EXP_PATH goes to a temporary folder, not the cwd."""
     if not (sold2_dir / "sold2" / "dataset" / "wireframe_dataset.py").is_file():
         raise Sold2CheckError(f"{sold2_dir}: not a SOLD2 source tree (no sold2/dataset/wireframe_dataset.py)")
+    torchvision_shim.install()  # before SOLD2's first import of torchvision (no-op when not needed)
     os.environ["DATASET_ROOT"] = str(export.resolve())
     os.environ["EXP_PATH"] = str(exp_dir)
     sys.path.insert(0, str(sold2_dir.resolve()))
@@ -532,6 +538,7 @@ def run_check(args: argparse.Namespace) -> dict:
             "sold2": sold2_provenance(args.sold2, args.sold2_git),
             "versions": versions(),
             "numpy_aliases_restored": restored,
+            "torchvision_shim": torchvision_shim.install(),  # what the import above needed
             "export": _export_info(manifest, yaml_path),
             "check": {k: getattr(args, k) for k in ("strict", "workers", "batch_size", "seed")},
             "config": {
