@@ -80,9 +80,16 @@ class MatcherScores:
     wrong_kinds: dict[str, int] | None = None  # lines with 3D GT: wrong matches by kind
 
     def add_points(
-        self, xy0: np.ndarray, xy1: np.ndarray, matches: np.ndarray, gt: tuple[np.ndarray, np.ndarray], seconds: float
+        self,
+        xy0: np.ndarray,
+        xy1: np.ndarray,
+        matches: np.ndarray,
+        gt: tuple[np.ndarray, np.ndarray],
+        seconds: float | None,
     ) -> None:
-        self.times.append(seconds)
+        """``seconds`` None: not timed (an external matches file)."""
+        if seconds is not None:
+            self.times.append(seconds)
         self.stats.append(mt.point_match_stats(xy0, xy1, matches, *gt))
 
     def add_lines(
@@ -94,13 +101,14 @@ class MatcherScores:
         ids1: np.ndarray,
         visible0: np.ndarray | None,
         visible1: np.ndarray | None,
-        seconds: float,
+        seconds: float | None,
         gt0: le.SegmentGT | None = None,
         gt1: le.SegmentGT | None = None,
     ) -> None:
         """``gt0`` / ``gt1``: the 3D GT of both images' segments, to sort the wrong matches
-        by kind (:mod:`plvo_bench.eval.line_errors`)."""
-        self.times.append(seconds)
+        by kind (:mod:`plvo_bench.eval.line_errors`); ``seconds`` None: not timed."""
+        if seconds is not None:
+            self.times.append(seconds)
         self.stats.append(mt.line_match_stats(n0, n1, matches, ids0, ids1, visible0, visible1))
         if gt0 is not None and gt1 is not None:
             kinds = le.sort_wrong_matches(matches, ids0, ids1, gt0, gt1)

@@ -19,6 +19,11 @@ def _header(cols: list[str]) -> list[str]:
     return ["| matcher | " + " | ".join(map(md_cell, cols)) + " |", "|---|" + "---|" * len(cols)]
 
 
+def _ms(t: float | None) -> str:
+    """An external matches file carries no timing: '-' rather than an invented number."""
+    return "-" if t is None else f"{t:.1f} ms"
+
+
 def _table(data: dict, kind: str) -> list[str]:
     cols, res = data["conditions"], data[kind]["results"]
     out = _header(cols)
@@ -27,9 +32,7 @@ def _table(data: dict, kind: str) -> list[str]:
         out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     out += ["", "Detections D (mean per image) / median matcher time per pair (ms):", "", *_header(cols)]
     for label, per in res.items():
-        cells = [
-            "-" if per[c]["D"] is None else f"D {per[c]['D']:.0f} / {per[c]['time_ms_median']:.1f} ms" for c in cols
-        ]
+        cells = ["-" if per[c]["D"] is None else f"D {per[c]['D']:.0f} / {_ms(per[c]['time_ms_median'])}" for c in cols]
         out.append(f"| {md_cell(label)} | " + " | ".join(cells) + " |")
     return out
 

@@ -55,6 +55,7 @@ from ..scenario import ALL_KINDS as CONDITION_KINDS  # every kind, in display or
 from ..vo.methods import MethodError, MethodSpec, get_method
 from ..vo.pipeline import DEFAULT_CONF as VO_CONF
 from ..vo.pipeline import component_conf, set_torch_threads, static_mask
+from . import external_matches as xm
 from . import line_errors as le
 from . import matching as mt
 from .leaderboard import LeaderboardError, MatcherScores, pair_indices, pair_point_gt
@@ -398,15 +399,17 @@ def leaderboard(
     max_pairs: int | None = None,
     torch_threads: int | None = 1,
     progress: bool = True,
+    external: Sequence[xm.ExternalRow] = (),
 ) -> LeaderboardResult:
     """Score every point / line row on the same detections of left-frame pairs ``(i, i + gap)``
     of each sequence. An entry is ``(method, label)``, a method name or a MethodSpec.
     ``max_pairs`` caps the pairs per sequence (evenly spread). ``torch_threads`` sets
-    torch's intra-op threads for the run (restored after; None leaves them alone)."""
+    torch's intra-op threads for the run (restored after; None leaves them alone). ``external``:
+    rows of matches files (:mod:`plvo_bench.eval.external_matches`) scored on the same pairs."""
     t_start = time.perf_counter()
     plans = [pair_indices(len(s.sequence), gap, max_pairs) for s in sequences]
     pts, lns, skipped, comps = resolve_entries(point_entries, line_entries)
-    if not pts and not lns:
+    if not pts and not lns and not external:
         raise LeaderboardError(
             "leaderboard: no matcher entry is available in this install "
             f"(skipped: {', '.join(s['method'] for s in skipped) or 'none'})"
@@ -422,6 +425,10 @@ def leaderboard(
             for k, v in acc.items():
                 scores[k][s.name] = v
             info.append(_sequence_info(s, len(plan)))
+            for row in external:
+                f = row.file_for(info[-1]["identity"], len(sequences))
+                ext = scores.setdefault((row.kind, row.label), {})
+                ext[s.name] = xm.score_file(f, s.sequence, plan) if f else MatcherScores()
     order = _order([s.name for s in sequences])
     return LeaderboardResult(
         gap=gap,
@@ -430,10 +437,14 @@ def leaderboard(
         torch_threads=torch_threads,
         conditions=[sequences[i].name for i in order],
         sequences=[info[i] for i in order],
-        point_entries=[{"label": e.label, "method": e.method, **e.components} for e in pts],
-        line_entries=[{"label": e.label, "method": e.method, **e.components} for e in lns],
-        points={e.label: scores[(e.kind, e.label)] for e in pts},
-        lines={e.label: scores[(e.kind, e.label)] for e in lns},
+        point_entries=[{"label": e.label, "method": e.method, **e.components} for e in pts]
+        + [r.entry() for r in external if r.kind == "points"],
+        line_entries=[{"label": e.label, "method": e.method, **e.components} for e in lns]
+        + [r.entry() for r in external if r.kind == "lines"],
+        points={e.label: scores[(e.kind, e.label)] for e in pts}
+        | {r.label: scores[(r.kind, r.label)] for r in external if r.kind == "points"},
+        lines={e.label: scores[(e.kind, e.label)] for e in lns}
+        | {r.label: scores[(r.kind, r.label)] for r in external if r.kind == "lines"},
         skipped=skipped,
         wall_s=time.perf_counter() - t_start,
     )
@@ -470,3 +481,28 @@ def _sequence_info(s: BenchSequence, pairs: int) -> dict:
         "pairs": pairs,
         "size": [seq.intrinsics.width, seq.intrinsics.height],
     }
+
+
+def export_matches(
+    s: BenchSequence, entry: Any, kind: str, out: str | Path, *, gap: int = 1, max_pairs: int | None = None
+) -> Path:
+    """Write a built-in row's features and matches on the leaderboard's pairs of ``s`` as a
+    ``plvo-matches-1`` file (:mod:`plvo_bench.eval.external_matches`): the format's reference
+    example, and what an external system's file is checked against."""
+    pts, lns, skipped, comps = resolve_entries([entry] if kind == "points" else [], [entry] if kind == "lines" else [])
+    (e,) = pts or lns or [None]
+    if e is None:
+        raise LeaderboardError(f"export-matches: {entry!r} is not available here ({skipped})")
+    dilate = int(cast(dict[str, Any], VO_CONF["tracking"])["mask_dilate_px"])
+    pairs, cache = [], {}
+    for i, j in pair_indices(len(s.sequence), gap, max_pairs):
+        for k in (i, j):
+            if k not in cache:
+                cache[k] = _load_image(s.sequence, k, comps, pts, lns, dilate)
+        a, b = cache[i], cache[j]
+        f0, f1 = (a.points, b.points) if kind == "points" else (a.lines, b.lines)
+        m, _ = _timed_match(e, f0[e.feature_key], f1[e.feature_key], a, b)
+        geo = (lambda f: f.xy) if kind == "points" else (lambda f: f.segments)
+        pairs.append(xm.PairMatches(i, j, geo(f0[e.feature_key]), geo(f1[e.feature_key]), m.idx))
+        cache = {k: v for k, v in cache.items() if k > i}
+    return xm.write_matches(out, kind, pairs, sequence=sequence_identity(s.path))

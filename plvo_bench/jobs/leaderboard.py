@@ -24,6 +24,7 @@ from .. import plugins
 from ..atomic import atomic_path, write_text
 from ..dataset.cache import entry_label
 from ..dataset.reader import find_sequences, open_sequence
+from ..eval import external_matches as xm
 from ..eval import matcher_bench as mb
 from ..eval.leaderboard import LeaderboardError
 from ..eval.leaderboard_md import to_markdown
@@ -136,6 +137,7 @@ def leaderboard(
     plugin_specs: Iterable[str] = (),
     config: MethodsConfig | None = None,
     check: bool = True,
+    external_matches: Iterable[str] = (),
 ) -> dict:
     """Score every point / line matcher on the same detections of left-frame pairs
     ``(i, i + gap)`` of each sequence (a dataset root expands to its sequences); write
@@ -145,7 +147,10 @@ def leaderboard(
     ``plugin_specs`` (``module:object``) load plug-ins besides the installed entry points;
     ``matchers`` adds the rows of those plug-in matchers / VO methods (:mod:`plvo_bench.plugins`).
     ``config`` (``--config`` / ``--set``) resolves method names, and, when ``check``, is
-    checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`)."""
+    checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`).
+    ``external_matches``: ``NAME=FILE.npz`` specs (repeatable per name, one file per sequence):
+    matches files of outside systems (:mod:`plvo_bench.eval.external_matches`), rows
+    ``NAME [external]`` scored on the same pairs."""
     t_start = time.perf_counter()
     cfg = config or builtin_config()
     point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs, cfg)
@@ -154,6 +159,7 @@ def leaderboard(
         check_config(
             cfg, [m for m in row_methods(point_entries, line_entries) if m in known], ("methods", "leaderboard")
         )
+    external = external_rows(external_matches)  # read and checked before any work
     seq_dirs = expand_sequences(sequences)
     opened = [BenchSequence(n, p, open_sequence(p)) for p, n in zip(seq_dirs, _sequence_names(seq_dirs))]
     res = mb.leaderboard(
@@ -164,12 +170,22 @@ def leaderboard(
         max_pairs=max_pairs,
         torch_threads=torch_threads,
         progress=progress,
+        external=external,
     )
     res.wall_s = time.perf_counter() - t_start  # opening the sequences included
     data = res.to_json()
     write_outputs(data, Path(out_dir))
     log.info("leaderboard: %d pairs in %.1f s -> %s", data["pairs"], data["wall_s"], out_dir)
     return data
+
+
+def external_rows(specs: Iterable[str]) -> list[xm.ExternalRow]:
+    """``NAME=FILE`` specs grouped by name (then by kind) into external rows."""
+    by_name: dict[str, list[str]] = {}
+    for spec in specs:
+        name, path = xm.parse_external_spec(spec)
+        by_name.setdefault(name, []).append(path)
+    return [xm.load_external(name, paths) for name, paths in by_name.items()]
 
 
 def write_outputs(data: dict, out_dir: Path) -> None:
