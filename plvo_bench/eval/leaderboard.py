@@ -104,14 +104,16 @@ class MatcherScores:
         xy1: np.ndarray,
         matches: np.ndarray,
         gt: tuple[np.ndarray, np.ndarray],
-        seconds: float,
+        seconds: float | None,
         scores: np.ndarray | None = None,
         pose: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
-        """``scores``: the matcher's per-match scores (None: unranked); ``pose``: (K,
-        T_cam1_cam0), to estimate the relative pose from the matches."""
+        """``seconds`` None: not timed (an external matches file); ``scores``: the matcher's
+        per-match scores (None: unranked); ``pose``: (K, T_cam1_cam0), to estimate the
+        relative pose from the matches."""
         self.kind = "points"
-        self.times.append(seconds)
+        if seconds is not None:
+            self.times.append(seconds)
         self.stats.append(mt.point_match_stats(xy0, xy1, matches, *gt))
         m = np.asarray(matches, np.int64).reshape(-1, 2)
         hit, n_gt = mt.point_match_hits(m, gt[0], gt[1], xy1)
@@ -132,15 +134,17 @@ class MatcherScores:
         ids1: np.ndarray,
         visible0: np.ndarray | None,
         visible1: np.ndarray | None,
-        seconds: float,
+        seconds: float | None,
         gt0: le.SegmentGT | None = None,
         gt1: le.SegmentGT | None = None,
         scores: np.ndarray | None = None,
     ) -> None:
         """``gt0`` / ``gt1``: the 3D GT of both images' segments, to sort the wrong matches
-        by kind (:mod:`plvo_bench.eval.line_errors`); ``scores`` as in :meth:`add_points`."""
+        by kind (:mod:`plvo_bench.eval.line_errors`); ``seconds`` and ``scores`` as in
+        :meth:`add_points`."""
         self.kind = "lines"
-        self.times.append(seconds)
+        if seconds is not None:
+            self.times.append(seconds)
         self.stats.append(mt.line_match_stats(n0, n1, matches, ids0, ids1, visible0, visible1))
         if gt0 is not None and gt1 is not None:
             kinds = le.sort_wrong_matches(matches, ids0, ids1, gt0, gt1)
