@@ -61,8 +61,11 @@ line_descriptor=..., line_matcher=..., mode="both", conf={...})``
 Scoring: ``plvo-bench leaderboard SEQ --matcher NAME`` adds the plug-in's rows to the
 built-in ones (``--methods`` narrows those) and scores all of them with the same pairs,
 masks and GT rules (:mod:`plvo_bench.eval.matcher_bench`). Plug-in output is checked
-(shapes, dtypes, index ranges, one-to-one); a violation is a :class:`PluginError` naming
-the plug-in and what was expected.
+(shapes, dtypes -- ``Matches.idx`` must be int64, int32 is refused --, index ranges,
+one-to-one); a violation is a :class:`PluginError` naming the plug-in and what was expected.
+Plug-ins fail alone: a plug-in that does not import or whose ``register`` raises is logged
+and kept in :func:`load_errors`; on the leaderboard, any failure of one (load, factory,
+call, output) is its rows' ``failed: REASON`` and the other rows are ranked (exit status 1).
 
 Untrusted submissions: names must be ``[A-Za-z0-9._+-]+`` (no path separators; they never
 become file names without :func:`plvo_bench.paths.ensure_under`), labels are escaped in
@@ -287,23 +290,45 @@ def _register_with(obj: Any, prov: Provenance) -> None:
     obj(PluginAPI(prov))
 
 
-def load_plugin(spec: str) -> Provenance:
-    """Load ``module:object`` (an importable module, a callable ``register(api)``)."""
+def load_plugin(spec: str, *, strict: bool = True) -> Provenance | None:
+    """Load ``module:object`` (an importable module, a callable ``register(api)``). A
+    malformed ``spec`` always raises (the command line is wrong, not the plug-in); a plug-in
+    that fails to import or whose ``register`` raises raises :class:`PluginError` when
+    ``strict``, else is logged, kept in :func:`load_errors` and None is returned (what it
+    registered before failing is marked failed: :func:`failed_reason`)."""
     if spec in _STATE.loaded:
         return _STATE.loaded[spec]
+    if spec in _STATE.errors and not strict:
+        return None
     mod, sep, attr = spec.partition(":")
     if not sep or not mod or not attr:
         raise PluginError(f"--plugin {spec!r}: expected 'module:object', e.g. 'my_pkg.plvo:register'")
-    try:
-        obj = import_object(mod, attr)
-    except ImportError as e:
-        raise PluginError(f"--plugin {spec!r}: cannot import module '{mod}': {e}") from None
-    except AttributeError as e:
-        raise PluginError(f"--plugin {spec!r}: {e}") from None
     prov = Provenance(spec, spec)
-    _register_with(obj, prov)
+    try:
+        try:
+            obj = import_object(mod, attr)
+        except ImportError as e:
+            raise PluginError(f"--plugin {spec!r}: cannot import module '{mod}': {e}") from None
+        except AttributeError as e:
+            raise PluginError(f"--plugin {spec!r}: {e}") from None
+        _register_with(obj, prov)
+    except Exception as e:  # noqa: BLE001  (third-party code: any failure is reported, not raised)
+        msg = str(e) if isinstance(e, PluginError) else f"plugin '{spec}': register raised {_what(e)}"
+        if strict and isinstance(e, PluginError):
+            raise
+        if strict:
+            raise PluginError(msg) from e
+        log.warning("%s", msg)
+        _STATE.errors[spec] = msg
+        return None
     _STATE.loaded[spec] = prov
     return prov
+
+
+def _what(e: BaseException) -> str:
+    """An exception in one line: its type and message (a plug-in's failure as a row shows it)."""
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
 def load_entry_points(*, strict: bool = False) -> list[Provenance]:
@@ -321,7 +346,7 @@ def load_entry_points(*, strict: bool = False) -> list[Provenance]:
         try:
             _register_with(ep.load(), prov)
         except Exception as e:  # noqa: BLE001  (third-party code: any failure is reported, not raised)
-            msg = f"plugin '{ep.name}' ({ep.value}, distribution {prov.distribution}): {type(e).__name__}: {e}"
+            msg = f"plugin '{ep.name}' ({ep.value}, distribution {prov.distribution}): {_what(e)}"
             if strict:
                 raise PluginError(msg) from e
             log.warning("%s", msg)
@@ -332,7 +357,13 @@ def load_entry_points(*, strict: bool = False) -> list[Provenance]:
 
 
 def load_errors() -> dict[str, str]:
+    """Plug-ins that failed to load: plug-in name -> why (one line)."""
     return dict(_STATE.errors)
+
+
+def failed_reason(prov: Provenance | None) -> str | None:
+    """Why a registration cannot be used: its plug-in failed while registering (None: usable)."""
+    return None if prov is None else _STATE.errors.get(prov.plugin)
 
 
 def loaded() -> list[Provenance]:
@@ -395,12 +426,15 @@ def _check_desc(desc: Any, kind: Any, n: int, who: str, what: str) -> None:
 
 
 def check_matches(m: Any, n0: int, n1: int, who: str) -> None:
-    """A plug-in matcher's output: (M, 2) int indices in range, one-to-one, (M,) scores."""
+    """A plug-in matcher's output: (M, 2) int64 indices in range, one-to-one, (M,) scores.
+    Other integer types are refused, not converted: the interface says int64, and a matcher
+    that returns int32 here would return it to the VO too, which indexes and concatenates
+    with int64 arrays."""
     if not isinstance(m, Matches):
         _fail(who, f"expected Matches, got {type(m).__name__}")
     idx = np.asarray(m.idx)
-    if idx.ndim != 2 or idx.shape[1] != 2 or not np.issubdtype(idx.dtype, np.integer):
-        _fail(who, f"Matches.idx: expected int (M, 2), got {idx.dtype} {idx.shape}")
+    if idx.ndim != 2 or idx.shape[1] != 2 or idx.dtype != np.int64:
+        _fail(who, f"Matches.idx: expected int64 (M, 2), got {idx.dtype} {idx.shape}")
     if len(idx) and (idx.min() < 0 or idx[:, 0].max() >= n0 or idx[:, 1].max() >= n1):
         _fail(who, f"Matches.idx: indices outside ({n0}, {n1}) features")
     if len(np.unique(idx[:, 0])) != len(idx) or len(np.unique(idx[:, 1])) != len(idx):

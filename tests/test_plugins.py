@@ -68,6 +68,28 @@ def _env(site: Path) -> dict:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(ROOT)])}
 
 
+def test_the_readme_install_keeps_the_venv_pins(tmp_path):
+    """README / docs/plugins.md: `pip freeze --exclude-editable > constraints.txt; pip install -c
+    constraints.txt PLUGIN` installs the plug-in and nothing else into this venv (dry run)."""
+    pip = [sys.executable, "-m", "pip"]
+    frozen = subprocess.run(pip + ["freeze", "--exclude-editable"], capture_output=True, text=True, check=True)
+    constraints = tmp_path / "constraints.txt"
+    constraints.write_text(frozen.stdout)
+    assert "numpy==" in frozen.stdout
+    src = tmp_path / "src"
+    shutil.copytree(EXAMPLE, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    report = tmp_path / "report.json"
+    cmd = ["install", "--dry-run", "--no-index", "--no-build-isolation", "-q", "-c", str(constraints), str(src)]
+    subprocess.run(pip + cmd + ["--report", str(report)], capture_output=True, text=True, check=True, timeout=300)
+    installs = [i["metadata"]["name"] for i in json.loads(report.read_text())["install"]]
+    assert installs == ["plvo-example-plugin"]  # numpy (its dependency) stays the venv's
+    # a plug-in asking for another numpy is refused, not given one in place of the venv's
+    toml = src / "pyproject.toml"
+    toml.write_text(toml.read_text().replace('dependencies = ["numpy"]', 'dependencies = ["numpy<2"]'))
+    r = subprocess.run(pip + cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "conflict" in r.stderr.lower(), r.stderr
+
+
 def test_example_is_not_importable_without_the_install():
     """The plug-in is outside the package and the venv: only the install makes it visible."""
     r = subprocess.run([sys.executable, "-c", "import plvo_example_plugin"], capture_output=True, cwd="/")
@@ -152,11 +174,17 @@ def test_example_method_runs_as_a_vo_method(installed, tiny_clear, tmp_path):
 
 
 def test_unknown_matcher_names_the_choices_and_the_broken_plugin(installed, tiny_root, tmp_path):
+    """With a plug-in that failed to load, an unknown --matcher may be that plug-in's: a failed
+    row naming the choices and the broken plug-in; the other rows are still ranked."""
     r = subprocess.run(
         CLI
         + [
             "leaderboard",
-            str(tiny_root / "tiny"),
+            str(tiny_root / "tiny" / "clear"),
+            "--methods",
+            "orb+lsd-lbd",
+            "--max-pairs",
+            "1",
             "--matcher",
             "no-such",
             "--out",
@@ -168,10 +196,19 @@ def test_unknown_matcher_names_the_choices_and_the_broken_plugin(installed, tiny
         text=True,
         timeout=120,
     )
-    assert r.returncode == 2
-    err = r.stderr.strip().splitlines()[-1]
-    assert "--matcher 'no-such'" in err and "spatial-mnn" in err and "orb+lsd-lbd" in err
-    assert "plvo_no_such_module" in err
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    data = json.loads((tmp_path / "o" / "leaderboard.json").read_text())
+    (f,) = data["failed"]
+    assert f["label"] == "no-such" and f["kind"] is None
+    assert "--matcher 'no-such'" in f["reason"] and "spatial-mnn" in f["reason"] and "orb+lsd-lbd" in f["reason"]
+    assert "plvo_no_such_module" in f["reason"]
+    assert "ORB + MNN" in data["points"]["results"]
+
+
+def test_unknown_matcher_without_a_broken_plugin_is_a_usage_error():
+    with pytest.raises(plugins.PluginError, match="--matcher 'no-such-matcher'"):
+        lb.plugin_rows(["no-such-matcher"], unregistered=None)
 
 
 # ----------------------------------------------------------------------------- in process
@@ -188,22 +225,110 @@ class _Twice:
         return Matches(np.stack([np.arange(n), np.zeros(n, np.int64)], 1).astype(np.int64), np.ones(n, np.float32))
 
 
+class _Int32:
+    """Correct one-to-one matches, but int32 indices (the interface says int64)."""
+
+    def __init__(self, **conf):
+        pass
+
+    def __call__(self, kp0, kp1, allowed=None, **context):
+        n = min(len(kp0), len(kp1), 3)
+        return Matches(np.stack([np.arange(n), np.arange(n)], 1).astype(np.int32), np.ones(n, np.float32))
+
+
+class _Raises:
+    def __init__(self, **conf):
+        pass
+
+    def __call__(self, kp0, kp1, allowed=None, **context):
+        raise ZeroDivisionError("matcher bug")
+
+
+def _bad_factory(**conf):
+    raise ValueError("factory refuses its config")
+
+
+class _FeatureRaises:
+    def detect_and_describe(self, image, mask):
+        raise RuntimeError("detector bug")
+
+
 def register_bad(api) -> None:
     api.point_matcher("test-plugin-twice", _Twice, feature="orb", label="twice")
+    api.point_matcher("test-plugin-int32", _Int32, feature="orb", label="int32")
+    api.point_matcher("test-plugin-raises", _Raises, feature="orb", label="raises")
+    api.point_matcher("test-plugin-factory", _bad_factory, feature="orb", label="factory")
+    api.point_feature("test-plugin-feat", _FeatureRaises)
+    api.point_matcher("test-plugin-on-feat", _Int32, feature="test-plugin-feat", label="on bad feature")
 
 
-def test_plugin_output_is_checked(tiny_root, tmp_path):
-    plugins.load_plugin("test_plugins:register_bad")
-    assert plugins.load_plugin("test_plugins:register_bad").plugin == "test_plugins:register_bad"  # no-op twice
-    with pytest.raises(plugins.PluginError, match=r"test_plugins:register_bad.*more than once"):
-        lb.leaderboard(
-            [tiny_root / "tiny" / "clear"],
-            tmp_path,
-            point_entries=[],
-            line_entries=[],
-            matchers=["test-plugin-twice"],
-            progress=False,
-        )
+def register_raising(api) -> None:
+    """Registers one matcher, then raises: what it registered must not be ranked."""
+    api.point_matcher("test-plugin-partial", _Int32, feature="orb", label="partial")
+    raise KeyError("register bug")
+
+
+BAD_ROWS = {
+    "twice": "more than once",
+    "int32": "expected int64",
+    "raises": "ZeroDivisionError: matcher bug",
+    "factory": "ValueError: factory refuses its config",
+    "on bad feature": "RuntimeError: detector bug",
+    "partial": "KeyError",
+    "test-plugin-gone": "plvo_no_such_module",  # its plug-in failed to import
+}
+BAD_MATCHERS = [
+    "test-plugin-twice",
+    "test-plugin-int32",
+    "test-plugin-raises",
+    "test-plugin-factory",
+    "test-plugin-on-feat",
+    "test-plugin-partial",
+    "test-plugin-gone",
+]
+BAD_SPECS = ["test_plugins:register_bad", "test_plugins:register_raising", "plvo_no_such_module:register"]
+
+
+def test_each_failing_plugin_fails_its_row_alone(tiny_clear, tmp_path):
+    """Issue 25: a plug-in that raises (register, factory, call, feature), returns int32 or
+    many-to-one matches, or does not import, cost the whole leaderboard. Now each is its own
+    row's 'failed: reason' in the JSON, Markdown and HTML, the built-in row is ranked exactly
+    as without them, and the exit status says a row failed."""
+    kw = dict(point_entries=[("orb+lsd-lbd", "ORB + MNN")], line_entries=[], max_pairs=1, progress=False)
+    data = lb.leaderboard([tiny_clear], tmp_path / "bad", matchers=BAD_MATCHERS, plugin_specs=BAD_SPECS, **kw)
+    failed = {f["label"]: f for f in data["failed"]}
+    assert set(failed) == set(BAD_ROWS)
+    for label, why in BAD_ROWS.items():
+        assert why in failed[label]["reason"], (label, failed[label]["reason"])
+    assert failed["raises"]["plugin"][0]["plugin"] == "test_plugins:register_bad"
+    assert list(data["points"]["results"]) == ["ORB + MNN"]
+    assert [e["label"] for e in data["points"]["entries"]] == ["ORB + MNN"]
+    assert lb.exit_status(data) == 1
+    ref = lb.leaderboard([tiny_clear], tmp_path / "ref", **kw)
+    assert lb.exit_status(ref) == 0 and ref["failed"] == []
+    assert (
+        data["points"]["results"]["ORB + MNN"]["clear"]["counts"]
+        == ref["points"]["results"]["ORB + MNN"]["clear"]["counts"]
+    )
+    on_disk = json.loads((tmp_path / "bad" / "leaderboard.json").read_text())
+    assert on_disk["failed"] == data["failed"]
+    md = (tmp_path / "bad" / "leaderboard.md").read_text()
+    html = (tmp_path / "bad" / "leaderboard.html").read_text()
+    for label in BAD_ROWS:
+        assert f"| {label} |" in md
+    assert md.count("| failed: ") == len(BAD_ROWS) and html.count("<td>failed: ") == len(BAD_ROWS)
+    assert "ZeroDivisionError: matcher bug" in html
+
+
+def test_a_failing_plugin_on_the_cli_exits_1_without_a_traceback(tiny_clear, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+    args = ["leaderboard", str(tiny_clear), "--methods", "orb+lsd-lbd", "--max-pairs", "1", "--no-progress"]
+    args += ["--out", str(tmp_path / "o"), "--plugin", "test_plugins:register_bad", "--matcher", "test-plugin-raises"]
+    r = subprocess.run(CLI + args, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr and "ZeroDivisionError: matcher bug" in r.stderr
+    data = json.loads((tmp_path / "o" / "leaderboard.json").read_text())
+    assert [f["label"] for f in data["failed"]] == ["raises"] and "ORB + MNN" in data["points"]["results"]
 
 
 def test_check_functions_name_what_was_expected():
@@ -219,6 +344,8 @@ def test_check_functions_name_what_was_expected():
         plugins.check_matches(Matches(np.array([[0, 5]]), np.ones(1, np.float32)), 3, 3, "p")
     with pytest.raises(plugins.PluginError, match="expected Matches"):
         plugins.check_matches([[0, 0]], 3, 3, "p")
+    with pytest.raises(plugins.PluginError, match="expected int64"):
+        plugins.check_matches(Matches(np.array([[0, 1]], np.int32), np.ones(1, np.float32)), 3, 3, "p")
 
 
 def test_names_labels_and_specs_are_checked():

@@ -72,6 +72,17 @@ def _wrong_kinds_table(data: dict) -> list[str]:
     return out + [""]
 
 
+def _failed_lines(data: dict) -> list[str]:
+    """Rows that failed (a plug-in raised or broke the interface): each with its reason."""
+    failed = data.get("failed") or []  # absent in leaderboard files written before it existed
+    if not failed:
+        return []
+    out = ["## Failed rows", "", "| matcher | kind | result |", "|---|---|---|"]
+    for f in failed:
+        out.append(f"| {md_cell(f['label'])} | {f['kind'] or '-'} | failed: {md_cell(f['reason'])} |")
+    return out + [""]
+
+
 def to_markdown(data: dict) -> str:
     lines = [
         "# Matcher leaderboard",
@@ -90,6 +101,7 @@ def to_markdown(data: dict) -> str:
     if data["lines"]["results"]:
         lines += _visible_table(data)
         lines += _wrong_kinds_table(data)
+    lines += _failed_lines(data)
     if data["skipped"]:
         lines += [
             "Skipped (not available in this install): "

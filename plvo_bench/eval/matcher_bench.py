@@ -95,6 +95,39 @@ class _Entry:
     plugin: str | None = None  # the plug-in whose matcher this is: its output gets checked
 
 
+@dataclass
+class _Rows:
+    """The rows still being scored and those that failed. A plug-in is third-party code: any
+    exception or contract violation of one (its factory, its call, its output) fails the rows
+    it feeds, with the reason, and the others go on; a built-in's exception is a bug and raises."""
+
+    pts: list[_Entry]
+    lns: list[_Entry]
+    failed: list[dict] = field(default_factory=list)
+
+    def fail(self, e: _Entry, reason: str) -> None:
+        rows = self.pts if e.kind == "points" else self.lns
+        if e in rows:
+            rows.remove(e)
+            log.warning("leaderboard: %s row %r failed: %s", e.kind, e.label, reason)
+            self.failed.append(failed_row(e.kind, e.label, e.method, reason, e.components.get("plugin")))
+
+    def fail_where(self, kind: str, uses: Any, reason: str) -> None:
+        """Fail every ``kind`` row for which ``uses(row)`` holds (the rows fed by one failed feature)."""
+        for e in [r for r in (self.pts if kind == "points" else self.lns) if uses(r)]:
+            self.fail(e, reason)
+
+
+def failed_row(kind: str | None, label: str, method: str | None, reason: str, plugin: list | None = None) -> dict:
+    """One entry of leaderboard.json's ``failed`` list (the markdown and the HTML page show it)."""
+    return {"kind": kind, "label": label, "method": method, "reason": reason, **({"plugin": plugin} if plugin else {})}
+
+
+def _what(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
 class _Components:
     """Registered components, one instance per (name, config): a shared detector runs once."""
 
@@ -108,11 +141,13 @@ class _Components:
         return self.objs[k]
 
 
-def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_Entry], list[dict], _Components]:
+def resolve_entries(point_entries, line_entries) -> tuple[_Rows, list[dict], _Components]:
     """Build the rows. An entry is ``(method, label)``, a method name or a MethodSpec;
     methods that are not registered in this install (learned ones need torch) are skipped
-    and listed in the returned ``skipped``."""
+    and listed in the returned ``skipped``; a row whose plug-in failed to register or whose
+    plug-in factory raises is a failed row (:class:`_Rows`)."""
     comps, skipped = _Components(), []
+    rows = _Rows([], [])
 
     def parse(e) -> tuple[Any, str | None]:
         if isinstance(e, (str, MethodSpec)):
@@ -122,7 +157,7 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
         raise LeaderboardError(f"leaderboard entry {e!r}: expected a method name or (method, label)")
 
     def build(entries, kind: str) -> list[_Entry]:
-        rows: list[_Entry] = []
+        out: list[_Entry] = []
         for e in entries:
             name, label = parse(e)
             try:  # imports the method's modules (learned ones: torch); a classical one has none
@@ -137,21 +172,34 @@ def resolve_entries(point_entries, line_entries) -> tuple[list[_Entry], list[_En
                     f"leaderboard: method '{spec.name}' has no {kind[:-1]} matcher; it cannot be a {kind} entry"
                 )
             label = label or spec.name
-            fk, m, info = _point_row(spec, comps) if kind == "points" else _line_row(spec, comps)
-            if any(r.label == label for r in rows):
+            if any(r.label == label for r in out) or any(
+                f["label"] == label and f["kind"] == kind for f in rows.failed
+            ):
                 raise LeaderboardError(f"leaderboard: two {kind} entries labelled {label!r}")
-            prov = _plugin_of(spec, kind)
-            if prov:
-                info["plugin"] = prov
-            who = None if not prov else f"'{prov[-1]['plugin']}' ({kind} entry {label!r})"
-            rows.append(_Entry(label, spec.name, kind, m, fk, info, who))
-        return rows
+            provs = _plugin_provs(spec, kind)
+            info: dict[str, Any] = {"plugin": [{"role": r, **p.to_dict()} for r, p in provs]} if provs else {}
+            broken = next((why for _, p in provs if (why := plugins.failed_reason(p))), None)
+            if broken:
+                rows.failed.append(failed_row(kind, label, spec.name, broken, info.get("plugin")))
+                continue
+            try:
+                fk, m, parts = _point_row(spec, comps) if kind == "points" else _line_row(spec, comps)
+            except Exception as err:  # noqa: BLE001  (a plug-in factory: fails its row alone)
+                if not provs:
+                    raise
+                rows.failed.append(failed_row(kind, label, spec.name, _what(err), info.get("plugin")))
+                continue
+            who = None if not provs else f"'{provs[-1][1].plugin}' ({kind} entry {label!r})"
+            out.append(_Entry(label, spec.name, kind, m, fk, {**parts, **info}, who))
+        return out
 
-    pts, lns = build(point_entries, "points"), build(line_entries, "lines")
-    dets = {r.feature_key[0] for r in lns}
+    rows.pts, rows.lns = build(point_entries, "points"), build(line_entries, "lines")
+    dets = {r.feature_key[0] for r in rows.lns}
     if len(dets) > 1:  # allowed, but then D differs between line rows: say so
         log.warning("leaderboard: line entries use %d different detector configs; their D differ", len(dets))
-    return pts, lns, skipped, comps
+    for f in rows.failed:
+        log.warning("leaderboard: %s row %r failed: %s", f["kind"], f["label"], f["reason"])
+    return rows, skipped, comps
 
 
 def _conf(spec: MethodSpec, section: str) -> dict:
@@ -188,8 +236,8 @@ def _line_row(spec: MethodSpec, comps: _Components) -> tuple[tuple, Any, dict[st
     return fk, m, info
 
 
-def _plugin_of(spec, kind: str) -> list[dict]:
-    """Provenance of the plug-in components a row uses (empty: all built in)."""
+def _plugin_provs(spec, kind: str) -> list[tuple[str, plugins.Provenance]]:
+    """(role, provenance) of the plug-in components a row uses (empty: all built in)."""
     roles = (
         ("point_feature", "point_matcher") if kind == "points" else ("line_detector", "line_descriptor", "line_matcher")
     )
@@ -197,7 +245,7 @@ def _plugin_of(spec, kind: str) -> list[dict]:
     for role in (*roles, "method"):
         p = plugins.provenance(role, spec.name if role == "method" else getattr(spec, role))
         if p is not None:
-            out.append({"role": role, **p.to_dict()})
+            out.append((role, p))
     return out
 
 
@@ -237,7 +285,7 @@ class _Image:
     line_gt: dict  # detector key -> line_errors.SegmentGT (sorting wrong matches by kind)
 
 
-def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_Entry], dilate_px: int) -> _Image:
+def _load_image(seq, i: int, comps: _Components, rows: _Rows, dilate_px: int) -> _Image:
     # only the left camera's files: the right image / depth are never needed here
     img = seq.image("left", i)
     dyn = seq.dynamic_mask(seq.instance("left", i))
@@ -246,24 +294,74 @@ def _load_image(seq, i: int, comps: _Components, pts: list[_Entry], lns: list[_E
     contrast = seq.line_contrast(i, (gt_lines, gt_right))  # None for sequences without it
     gt_visible = None if contrast is None else is_visible(contrast[0])
     out = _Image(i, img, seq.depth("left", i), seq.poses_left[i], dyn, {}, {}, {}, {}, {})
-    for e in pts:
-        if e.feature_key not in out.points:
-            out.points[e.feature_key] = _checked(
-                "point_feature", e.feature_key, _detect_points(comps.objs[("pf", e.feature_key)], img, mask)
+    for e in list(rows.pts):
+        fk = e.feature_key
+        if fk not in out.points and e in rows.pts:
+            got = _feature(
+                rows,
+                "points",
+                "point_feature",
+                fk,
+                lambda r, k=fk: r.feature_key == k,
+                _detect_points,
+                comps.objs[("pf", fk)],
+                img,
+                mask,
             )
+            if got is not None:
+                out.points[fk] = got
     raw: dict = {}
-    for e in lns:
+    for e in list(rows.lns):
         dk, ek = e.feature_key
+        if e not in rows.lns:  # failed on this image already (its detector)
+            continue
         if dk not in raw:
-            raw[dk] = _checked("line_detector", dk, comps.objs[("ld", dk)](img, mask))
+            got = _feature(
+                rows,
+                "lines",
+                "line_detector",
+                dk,
+                lambda r, k=dk: r.feature_key[0] == k,
+                comps.objs[("ld", dk)],
+                img,
+                mask,
+            )
+            if got is None:
+                continue
+            raw[dk] = got
             sg = le.segment_gt(raw[dk].segments, gt_lines.segments, gt_lines.line_id, gt_lines.endpoints3d)
             idx = sg.seg_idx
             out.line_gt[dk] = sg
             out.line_ids[dk] = mt.segment_line_ids(idx, gt_lines.line_id)
             out.line_visible[dk] = None if gt_visible is None else mt.detection_visibility(idx, gt_visible)
-        if e.feature_key not in out.lines:
-            out.lines[e.feature_key] = _checked("line_descriptor", ek, comps.objs[("lde", ek)](img, raw[dk]))
+        if e.feature_key not in out.lines and e in rows.lns:
+            got = _feature(
+                rows,
+                "lines",
+                "line_descriptor",
+                ek,
+                lambda r, k=e.feature_key: r.feature_key == k,
+                comps.objs[("lde", ek)],
+                img,
+                raw[dk],
+            )
+            if got is not None:
+                out.lines[e.feature_key] = got
     return out
+
+
+def _feature(rows: _Rows, kind: str, role: str, key: tuple, uses: Any, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` of one shared feature, checked when a plug-in's; None when that plug-in
+    raised or broke the interface (the rows it feeds have failed, the image goes on)."""
+    try:
+        return _checked(role, key, fn(*args))
+    except Exception as err:  # noqa: BLE001
+        p = plugins.provenance(role, key[0])
+        if p is None:  # a built-in's exception is a bug: raise it
+            raise
+        why = err if isinstance(err, plugins.PluginError) else f"plugin '{p.plugin}' ({role} '{key[0]}'): {_what(err)}"
+        rows.fail_where(kind, uses, str(why))
+        return None
 
 
 # ----------------------------------------------------------------------------- scoring
@@ -279,32 +377,44 @@ def _timed_match(e: _Entry, f0: Any, f1: Any, a: _Image, b: _Image) -> tuple[Any
     return m, dt
 
 
-def _match_pair(
-    a: _Image, b: _Image, intr, pts: list[_Entry], lns: list[_Entry], acc: dict[tuple[str, str], MatcherScores]
-) -> None:
+def _match_pair(a: _Image, b: _Image, intr, rows: _Rows, acc: dict[tuple[str, str], MatcherScores]) -> None:
     gt_cache: dict = {}
-    for e in pts:
+    for e in list(rows.pts):
         k0, k1 = a.points[e.feature_key], b.points[e.feature_key]
         if e.feature_key not in gt_cache:  # one GT reprojection per point feature
             gt_cache[e.feature_key] = pair_point_gt(k0.xy, a.depth, a.T, a.dynamic, intr, b.depth, b.T)
-        m, dt = _timed_match(e, k0, k1, a, b)
-        acc[(e.kind, e.label)].add_points(k0.xy, k1.xy, m.idx, gt_cache[e.feature_key], dt)
-    for e in lns:
+        got = _row_match(rows, e, k0, k1, a, b)
+        if got is not None:
+            acc[(e.kind, e.label)].add_points(k0.xy, k1.xy, got[0].idx, gt_cache[e.feature_key], got[1])
+    for e in list(rows.lns):
         l0, l1 = a.lines[e.feature_key], b.lines[e.feature_key]
         dk = e.feature_key[0]
-        m, dt = _timed_match(e, l0, l1, a, b)
+        got = _row_match(rows, e, l0, l1, a, b)
+        if got is None:
+            continue
         acc[(e.kind, e.label)].add_lines(
             len(l0),
             len(l1),
-            m.idx,
+            got[0].idx,
             a.line_ids[dk],
             b.line_ids[dk],
             a.line_visible[dk],
             b.line_visible[dk],
-            dt,
+            got[1],
             a.line_gt[dk],
             b.line_gt[dk],
         )
+
+
+def _row_match(rows: _Rows, e: _Entry, f0: Any, f1: Any, a: _Image, b: _Image) -> tuple[Any, float] | None:
+    """:func:`_timed_match`; None when the row's plug-in raised or broke the interface (the row failed)."""
+    if not e.plugin:
+        return _timed_match(e, f0, f1, a, b)
+    try:
+        return _timed_match(e, f0, f1, a, b)
+    except Exception as err:  # noqa: BLE001  (third-party code fails its own row)
+        rows.fail(e, str(err) if isinstance(err, plugins.PluginError) else f"plugin {e.plugin}: {_what(err)}")
+        return None
 
 
 def _order(names: list[str]) -> list[int]:
@@ -344,6 +454,7 @@ class LeaderboardResult:
     points: dict[str, dict[str, MatcherScores]]  # row label -> condition -> scores
     lines: dict[str, dict[str, MatcherScores]]
     skipped: list[dict]  # entries whose method this install lacks
+    failed: list[dict] = field(default_factory=list)  # rows whose plug-in failed (failed_row), not scored
     wall_s: float = 0.0
 
     @property
@@ -374,6 +485,7 @@ class LeaderboardResult:
             "points": _kind_json(self.point_entries, self.points, self.conditions),
             "lines": _kind_json(self.line_entries, self.lines, self.conditions),
             "skipped": list(self.skipped),
+            "failed": list(self.failed),
             "versions": package_versions(PACKAGES, installed_only=True),
             "wall_s": self.wall_s,
         }
@@ -405,24 +517,25 @@ def leaderboard(
     torch's intra-op threads for the run (restored after; None leaves them alone)."""
     t_start = time.perf_counter()
     plans = [pair_indices(len(s.sequence), gap, max_pairs) for s in sequences]
-    pts, lns, skipped, comps = resolve_entries(point_entries, line_entries)
-    if not pts and not lns:
+    rows, skipped, comps = resolve_entries(point_entries, line_entries)
+    if not rows.pts and not rows.lns and not rows.failed:
         raise LeaderboardError(
             "leaderboard: no matcher entry is available in this install "
             f"(skipped: {', '.join(s['method'] for s in skipped) or 'none'})"
         )
     dilate = int(cast(dict[str, Any], VO_CONF["tracking"])["mask_dilate_px"])
     # keyed by (kind, label): a method's point row and line row may share its name as label
-    scores: dict[tuple[str, str], dict[str, MatcherScores]] = {(e.kind, e.label): {} for e in pts + lns}
+    scores: dict[tuple[str, str], dict[str, MatcherScores]] = {(e.kind, e.label): {} for e in rows.pts + rows.lns}
     info = []
     bar = tqdm(total=sum(map(len, plans)), desc="leaderboard pairs", disable=not progress, leave=False)
     with _torch_threads(torch_threads), bar:
         for s, plan in zip(sequences, plans):
-            acc = _score_sequence(s.sequence, plan, comps, pts, lns, dilate, bar)
+            acc = _score_sequence(s.sequence, plan, comps, rows, dilate, bar)
             for k, v in acc.items():
                 scores[k][s.name] = v
             info.append(_sequence_info(s, len(plan)))
     order = _order([s.name for s in sequences])
+    pts, lns = rows.pts, rows.lns  # the rows that did not fail: every one has every column
     return LeaderboardResult(
         gap=gap,
         max_pairs=max_pairs,
@@ -435,6 +548,7 @@ def leaderboard(
         points={e.label: scores[(e.kind, e.label)] for e in pts},
         lines={e.label: scores[(e.kind, e.label)] for e in lns},
         skipped=skipped,
+        failed=rows.failed,
         wall_s=time.perf_counter() - t_start,
     )
 
@@ -443,18 +557,17 @@ def _score_sequence(
     seq: Any,
     plan: list[tuple[int, int]],
     comps: _Components,
-    pts: list[_Entry],
-    lns: list[_Entry],
+    rows: _Rows,
     dilate: int,
     bar: Any,
 ) -> dict[tuple[str, str], MatcherScores]:
-    acc = {(e.kind, e.label): MatcherScores() for e in pts + lns}
+    acc = {(e.kind, e.label): MatcherScores() for e in rows.pts + rows.lns}
     cache: dict[int, _Image] = {}
     for i, j in plan:
         for k in (i, j):
             if k not in cache:
-                cache[k] = _load_image(seq, k, comps, pts, lns, dilate)
-        _match_pair(cache[i], cache[j], seq.intrinsics, pts, lns, acc)
+                cache[k] = _load_image(seq, k, comps, rows, dilate)
+        _match_pair(cache[i], cache[j], seq.intrinsics, rows, acc)
         cache = {k: v for k, v in cache.items() if k > i}  # later pairs start after i
         bar.update(1)
     return acc

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..eval.leaderboard_md import to_markdown
 from ..harness.config_args import add_config_args, config_from_args
 from ..harness.suite_cache import add_suite_source, sources
-from ..jobs.leaderboard import DEFAULT_OUT, leaderboard, leaderboard_rows
+from ..jobs.leaderboard import DEFAULT_OUT, exit_status, leaderboard, leaderboard_rows
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -28,11 +28,20 @@ def _cmd(args: argparse.Namespace) -> int:
     )
     print(to_markdown(data))
     print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png, .html), {data['wall_s']:.1f} s")
-    return 0
+    return exit_status(data)
+
+
+EPILOG = (
+    "exit status: 0 every row ranked; 1 the leaderboard is written but a row failed (a plug-in that "
+    "failed to load, raised or broke the interface: 'failed: REASON' in the .json/.md/.html); 2 bad "
+    "input, nothing written"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("leaderboard", help="matcher-only precision/recall on the same detections (no VO)")
+    p = sub.add_parser(
+        "leaderboard", help="matcher-only precision/recall on the same detections (no VO)", epilog=EPILOG
+    )
     p.add_argument(
         "sequences",
         nargs="*",

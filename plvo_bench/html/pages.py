@@ -271,4 +271,5 @@ def write_leaderboard_page(
         plugins=_plugin_list(data),
         image=image,
         skipped=data.get("skipped", []),
+        failed=data.get("failed") or [],
     )

@@ -148,7 +148,10 @@ def leaderboard(
     checked against the rows before any work (:func:`plvo_bench.vo.validate.check_config`)."""
     t_start = time.perf_counter()
     cfg = config or builtin_config()
-    point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs, cfg)
+    unregistered: list[dict] = []
+    point_entries, line_entries = with_plugin_rows(
+        point_entries, line_entries, matchers, plugin_specs, cfg, unregistered=unregistered
+    )
     if check:
         known = cfg.names()
         check_config(
@@ -166,10 +169,22 @@ def leaderboard(
         progress=progress,
     )
     res.wall_s = time.perf_counter() - t_start  # opening the sequences included
+    res.failed = unregistered + res.failed
     data = res.to_json()
     write_outputs(data, Path(out_dir))
     log.info("leaderboard: %d pairs in %.1f s -> %s", data["pairs"], data["wall_s"], out_dir)
     return data
+
+
+# Exit status of ``plvo-bench leaderboard`` (docs/leaderboard.md): 0 every row ranked; 1 the
+# leaderboard is written but at least one (plug-in) row failed, listed under ``failed``;
+# 2 (the CLI's) bad input, nothing written.
+ROW_FAILED = 1
+
+
+def exit_status(data: dict) -> int:
+    """0 when every row was ranked, :data:`ROW_FAILED` when a row failed (the others are written)."""
+    return ROW_FAILED if data.get("failed") else 0
 
 
 def write_outputs(data: dict, out_dir: Path) -> None:
@@ -186,24 +201,33 @@ def with_plugin_rows(
     matchers: Iterable[str],
     plugin_specs: Iterable[str],
     config: MethodsConfig | None = None,
+    *,
+    unregistered: list[dict] | None = None,
 ) -> tuple[list, list]:
-    """The given rows plus those of ``--matcher`` names, after loading the plug-ins."""
+    """The given rows plus those of ``--matcher`` names, after loading the plug-ins. A
+    plug-in that fails to import or to register is reported and skipped (its rows fail,
+    :func:`plvo_bench.plugins.failed_reason`); a ``--matcher`` name nothing registered while a
+    plug-in failed to load may be that plug-in's: it is appended to ``unregistered`` as a
+    failed row (without such a failure it is a usage error)."""
     for spec in plugin_specs:
-        plugins.load_plugin(spec)
+        plugins.load_plugin(spec, strict=False)
     plugins.load_entry_points()
     pts, lns = list(point_entries), list(line_entries)
     names = list(dict.fromkeys(matchers))
     if names:
-        extra_p, extra_l = plugin_rows(names, config)
+        extra_p, extra_l = plugin_rows(names, config, unregistered=unregistered)
         pts += [e for e in extra_p if e not in pts]
         lns += [e for e in extra_l if e not in lns]
     return pts, lns
 
 
-def plugin_rows(names: list[str], config: MethodsConfig | None = None) -> tuple[list, list]:
+def plugin_rows(
+    names: list[str], config: MethodsConfig | None = None, *, unregistered: list[dict] | None = None
+) -> tuple[list, list]:
     """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
     row on the components it was registered with; a VO method name (plug-in, built in or
-    of ``config``) gives a row per matcher kind it has."""
+    of ``config``) gives a row per matcher kind it has. An unknown name raises, unless a
+    plug-in failed to load and ``unregistered`` collects it as a failed row."""
     cfg = config or builtin_config()
     pts: list = []
     lns: list = []
@@ -215,7 +239,11 @@ def plugin_rows(names: list[str], config: MethodsConfig | None = None) -> tuple[
         try:
             m = cfg.spec(name)
         except MethodError:
-            raise plugins.PluginError(_unknown_matcher(name, cfg)) from None
+            if unregistered is None or not plugins.load_errors():
+                raise plugins.PluginError(_unknown_matcher(name, cfg)) from None
+            log.warning("leaderboard: %s", _unknown_matcher(name, cfg))
+            unregistered.append(mb.failed_row(None, name, None, _unknown_matcher(name, cfg)))
+            continue
         if m.has_points:
             pts.append((m, m.name))
         if m.has_lines:
