@@ -12,6 +12,7 @@ import argparse
 import difflib
 import importlib
 import logging
+import os
 import re
 import signal
 import sys
@@ -22,10 +23,18 @@ from typing import NoReturn
 
 from . import __version__
 from .errors import PlvoError
-from .paths import check_contained, check_sequence_dirs, check_writable_dir, check_writable_file
-from .runs.runner import DEFAULT_OUT
+from .paths import (
+    ROOT_ENV,
+    check_contained,
+    check_sequence_dirs,
+    check_writable_dir,
+    check_writable_file,
+    require_project_root,
+)
 from .scenario import load_scenario
-from .viz.preview import check_image_path, default_out
+
+# Modules whose defaults come from the project root (out/, results/, suites/) are imported
+# only by build_parser(), after --root took effect (see main()).
 
 # Order is the order shown by --help.
 COMMAND_MODULES = (
@@ -40,7 +49,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.orbslam",  # orb-vocab
     "plvo_bench.harness.train",  # train-matcher
     "plvo_bench.harness.train_detector",  # train-detector (learned line detector)
-    "plvo_bench.harness.export",  # export-sold2
+    "plvo_bench.harness.export",  # export-sold2 (= export --format sold2)
     "plvo_bench.harness.suite",  # suite render|run|list|bench-engine
     "plvo_bench.harness.nightly",  # nightly, baseline accept
     "plvo_bench.harness.ecosystem",  # export, view, score (formats VO tools read, rerun recording, external rows)
@@ -49,9 +58,28 @@ COMMAND_MODULES = (
 )
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help shows its default (as git and pip do), unless the text already
+    says it or there is none (None, False, an empty list)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if "default" in text.lower() or d is None or d is False or d == [] or d is argparse.SUPPRESS:
+            return text
+        if not action.option_strings and action.nargs not in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class Parser(argparse.ArgumentParser):
     """argparse, with "did you mean" for a mistyped command, choice or option (as git and pip
-    do); every subcommand's parser is one of these, so it reports its own errors."""
+    do) and defaults shown in every help; every subcommand's parser is one of these, so it
+    reports its own errors."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         super().error(message + _suggestion(self, message))
@@ -89,6 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"plvo-bench {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument(
+        "--root",
+        metavar="DIR",
+        help=f"project root: where suites/ and scenarios/ are found and out/ and results/ go (as {ROOT_ENV}=DIR; "
+        "default: the checkout this plvo-bench runs from; an install without one needs it)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -124,6 +158,9 @@ _FOLDER_OUT = (
 
 def _preflight(args: argparse.Namespace) -> None:
     """Long jobs: a bad output path fails now, in one line, not after minutes of work."""
+    from .runs.runner import DEFAULT_OUT
+    from .viz.preview import check_image_path, default_out
+
     cmd = args.command
     out = getattr(args, "out", None)
     if cmd in _FOLDER_OUT and out:
@@ -193,7 +230,19 @@ def _os_error_line(e: OSError) -> str:
     return f"{where}: {reason}" if where else reason
 
 
+def _take_root(argv: list[str] | None) -> str | None:
+    """``--root DIR`` before any module reads the project root: it sets ``PLVO_HOME`` for the
+    command (the defaults of the modules build_parser() imports are resolved from it)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--root")
+    known, _ = pre.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if known.root:
+        os.environ[ROOT_ENV] = str(Path(known.root).absolute())
+    return known.root
+
+
 def main(argv: list[str] | None = None) -> int:
+    _take_root(argv)
     parser = build_parser()
     args, extras = parser.parse_known_args(argv)
     if extras:
@@ -206,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     previous = _install_signal_handlers()
     try:
+        require_project_root()  # an install without its checkout: --root / PLVO_HOME, said in one line
         _preflight(args)
         result = args.func(args)
     except KeyboardInterrupt as e:

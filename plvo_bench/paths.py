@@ -23,15 +23,51 @@ MAX_NAME_LEN = 128  # well below every file system's 255-byte component limit
 CHECKOUT = Path(__file__).resolve().parents[1]  # the folder holding plvo_bench/ (a git checkout or site-packages)
 
 
+ROOT_ENV = "PLVO_HOME"  # what ``plvo-bench --root DIR`` sets for the command
+
+
+def has_checkout() -> bool:
+    """Whether this package runs from the project's checkout (editable install or source tree)."""
+    return (CHECKOUT / "suites").is_dir()
+
+
 def project_root() -> Path:
-    """Where the project's own defaults live (suites/, results/): ``PLVO_HOME`` when set, else
-    the checkout this package runs from, else the cwd (an installed package without one).
-    A command run from another folder still finds the shipped gate and writes its history,
-    baselines and benchmark results into the project, not wherever one stands."""
-    home = os.environ.get("PLVO_HOME")
+    """Where the project's own defaults live (suites/, results/, out/): ``PLVO_HOME`` (or
+    ``--root``) when set, else the checkout this package runs from, else the cwd (an installed
+    package without one; the CLI refuses that case, :func:`require_project_root`). A command
+    run from another folder still finds the shipped gate and writes its history, baselines,
+    benchmark results and default outputs into the project, not wherever one stands."""
+    home = os.environ.get(ROOT_ENV)
     if home:
         return Path(home)
-    return CHECKOUT if (CHECKOUT / "suites").is_dir() else Path.cwd()
+    return CHECKOUT if has_checkout() else Path.cwd()
+
+
+def require_project_root() -> Path:
+    """:func:`project_root`, or one line saying what is needed when there is none (an
+    install without its checkout, no ``PLVO_HOME``, no ``--root``)."""
+    if os.environ.get(ROOT_ENV) or has_checkout():
+        return project_root()
+    raise OutputError(
+        f"no project root: this plvo-bench is installed without its checkout ({CHECKOUT} has no suites/); "
+        f"pass --root DIR or set {ROOT_ENV}=DIR (the folder whose suites/, scenarios/, out/ and results/ to use)"
+    )
+
+
+def project_out(*parts: str) -> Path:
+    """A default output folder: ``out/...`` under the project root, never the cwd."""
+    return project_root().joinpath("out", *parts)
+
+
+def project_file(path: str | Path) -> Path:
+    """An input path as given, or, when it is relative and absent here, the project's file of
+    that name (``suites/nightly.toml`` from any folder); an absent one stays as given, so the
+    error names what the user typed."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    q = project_root() / p
+    return q if q.exists() else p
 
 
 class OutputError(PlvoError):

@@ -9,6 +9,7 @@ from ..bench.line_detect import DEFAULT_JSON, REFERENCE, bench_line_detect, tabl
 from ..bench.vo import BenchError
 from ..harness.suite_cache import sources
 from ..settings import toml_string
+from ..suites.cache import DEFAULT_CACHE
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -57,7 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(a TOML value, strings quoted), e.g. lsd:min_length=25 (repeatable)",
     )
     p.add_argument("--weights", help="line-detect: sold2-lite weights (adds sold2-lite next to lsd)")
-    p.add_argument("--cache", default="cache", help="line-detect: cache root of --suite (default: cache)")
+    p.add_argument(
+        "--cache", default=str(DEFAULT_CACHE), help="line-detect: cache root of --suite (default: %(default)s)"
+    )
     p.add_argument("--split", choices=("eval", "train"), help="line-detect: only the suite's eval or train drives")
     p.add_argument("--allow-seen-worlds", action="store_true", help="line-detect: score learned detectors anyway")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="line-detect: no progress bar")

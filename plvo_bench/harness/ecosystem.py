@@ -7,13 +7,24 @@ import argparse
 import json
 
 from ..dataset.export import FORMATS, ExportOptions, export_path
+from ..errors import PlvoError
 from ..eval.external import FRAMES, TRAJ_FORMATS
 from ..eval.trajectory import ALIGNMENTS
 from ..runs.external import score_external
 from ..vo.methods import MODES
+from .export import SOLD2_DESTS, SOLD2_HELP, _cmd_export_sold2, add_sold2_options
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    if args.format == "sold2":
+        args.roots = args.path
+        return _cmd_export_sold2(args)
+    given = [d for d in SOLD2_DESTS if getattr(args, d, None) not in (None, False)]
+    if given:
+        raise PlvoError(f"export --format {args.format}: --{given[0].replace('_', '-')} is an option of --format sold2")
+    if len(args.path) != 1:
+        raise PlvoError(f"export --format {args.format}: expected one SEQUENCE|RUN folder, got {len(args.path)}")
+    args.path = args.path[0]
     opts = ExportOptions(
         imu=not args.no_imu, imu_rate_hz=args.imu_rate, imu_seed=args.imu_seed, kitti_sequence=args.kitti_sequence
     )
@@ -55,9 +66,23 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="a sequence or run folder in a format VO tools read (EuRoC, KITTI, ROS 2 bag)")
-    p.add_argument("path", metavar="SEQUENCE|RUN", help="rendered sequence folder, or a run folder of 'plvo-bench run'")
-    p.add_argument("--format", required=True, choices=FORMATS, help="euroc, kitti, rosbag2 (sqlite3) or mcap")
+    p = sub.add_parser(
+        "export",
+        help="a sequence or run folder in a format VO tools read (EuRoC, KITTI, ROS 2 bag), or SOLD2 training data",
+    )
+    p.add_argument(
+        "path",
+        nargs="*",
+        metavar="SEQUENCE|RUN|ROOT",
+        help="rendered sequence folder, or a run folder of 'plvo-bench run'; sold2: sequence folders, scenario "
+        "outputs or suite caches (every sequence below, or --suite)",
+    )
+    p.add_argument(
+        "--format",
+        required=True,
+        choices=(*FORMATS, "sold2"),
+        help="euroc, kitti, rosbag2 (sqlite3) or mcap; sold2: " + SOLD2_HELP,
+    )
     p.add_argument("--out", required=True, help="folder to write (new or empty; a bag's folder for rosbag2 / mcap)")
     p.add_argument("--no-imu", action="store_true", help="leave imu0 out of EuRoC and bag exports (default: with it)")
     p.add_argument(
@@ -68,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--imu-seed", type=int, default=None, help="IMU noise seed (default: from the scenario seed)")
     p.add_argument("--kitti-sequence", type=int, default=0, help="KITTI sequence number NN, 0..99 (default: 0)")
+    add_sold2_options(p.add_argument_group("--format sold2 (docs/sold2-export.md)"), prefix="sold2: ")
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("view", help="a sequence or run folder as a rerun.io recording (.rrd)")

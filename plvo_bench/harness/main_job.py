@@ -7,6 +7,7 @@ import argparse
 from ..harness.config_args import add_config_args, config_from_args
 from ..jobs.main import main_job
 from ..jobs.render import DEFAULT_OUT
+from ..paths import project_file
 
 
 def _cmd_all(args: argparse.Namespace) -> int:
@@ -27,11 +28,19 @@ def _cmd_all(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("all", help="render + preview + run the method suite on every condition + report")
-    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/default.toml")
-    p.add_argument("--out", default=str(DEFAULT_OUT), help="dataset/run root (default: out)")
-    p.add_argument("--conditions", nargs="+", metavar="NAME")
+    p.add_argument(
+        "scenario",
+        type=project_file,
+        help="scenario TOML file, e.g. scenarios/default.toml (a relative path absent here: the project's)",
+    )
+    p.add_argument(
+        "--out", default=str(DEFAULT_OUT), help=f"dataset/run root (default: {DEFAULT_OUT}, out/ of the project root)"
+    )
+    p.add_argument("--conditions", nargs="+", metavar="NAME", help="subset of the scenario's conditions (default: all)")
     p.add_argument("--frames", type=int, help="only the first N frames")
-    p.add_argument("--quality", choices=("preview", "full"), default="full")
+    p.add_argument(
+        "--quality", choices=("preview", "full"), default="full", help="render settings: quick preview or full quality"
+    )
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="subset of the suite (default: all available)")
     p.add_argument("--results", help="also copy the report folder here (e.g. results/default)")
     p.add_argument(

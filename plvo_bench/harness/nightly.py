@@ -9,6 +9,8 @@ from ..eval.record import (
     DEFAULT_BASELINES,
 )
 from ..harness.config_args import add_config_args, config_from_args
+from ..paths import project_file
+from ..suites.cache import DEFAULT_CACHE
 from ..suites.engines import ENGINES, EngineConfig
 from ..suites.nightly import (
     DEFAULT_HISTORY,
@@ -62,19 +64,41 @@ def _cmd_accept(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("nightly", help="regression gate: run a suite, compare with an accepted baseline")
-    p.add_argument("suite", help="suite TOML file, e.g. suites/nightly.toml")
-    p.add_argument("--cache", default="cache", help="dataset cache root (default: ./cache)")
-    p.add_argument("--out", default=str(DEFAULT_OUT), help="records folder (default: out/nightly)")
+    p.add_argument(
+        "suite",
+        type=project_file,
+        help="suite TOML file, e.g. suites/nightly.toml (a relative path absent here: the project's)",
+    )
+    p.add_argument(
+        "--cache",
+        default=str(DEFAULT_CACHE),
+        help="dataset cache root (default: %(default)s, cache/ of the project root)",
+    )
+    p.add_argument(
+        "--out",
+        default=str(DEFAULT_OUT),
+        help=f"records folder (default: {DEFAULT_OUT}, out/nightly of the project root)",
+    )
     p.add_argument("--baseline", help="accepted baseline name under --baselines (default: the suite's name)")
-    p.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    p.add_argument(
+        "--baselines",
+        default=str(DEFAULT_BASELINES),
+        help="baselines folder (default: %(default)s, results/baselines of the project root)",
+    )
     p.add_argument("--gate", default=None, help="gate rules (default: the suite's [suite] gate, else suites/gate.toml)")
-    p.add_argument("--history", default=str(DEFAULT_HISTORY), help="SQLite history (results/history.sqlite)")
+    p.add_argument(
+        "--history",
+        default=str(DEFAULT_HISTORY),
+        help="SQLite history (default: %(default)s, results/history.sqlite of the project root)",
+    )
     p.add_argument("--no-history", action="store_true", help="do not add this run to the history")
     p.add_argument("--benchmarks", help="pytest-benchmark JSON (--benchmark-json, --benchmark-save-data)")
     p.add_argument("--methods", nargs="+", metavar="METHOD", help="instead of the suite's methods")
     add_config_args(p)
     p.add_argument("--variant", help="Mitsuba variant of the cached renders")
-    p.add_argument("--engine", choices=ENGINES, default="local")
+    p.add_argument(
+        "--engine", choices=ENGINES, default="local", help="where the units run: local processes or a ray cluster"
+    )
     p.add_argument("--workers", type=int, help="local workers (default: one per core)")
     p.add_argument("--address", help="ray: address of an existing cluster")
     p.add_argument("--retries", type=int, default=2, help="runs of a unit again after its worker died")
@@ -84,13 +108,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     a = bs.add_parser("accept", help="store a nightly record as a named baseline")
     a.add_argument("record", help="a record.json written by 'plvo-bench nightly'")
     a.add_argument("--name", help="baseline name (default: the record's suite name)")
-    a.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    a.add_argument(
+        "--baselines",
+        default=str(DEFAULT_BASELINES),
+        help="baselines folder (default: %(default)s, results/baselines of the project root)",
+    )
     a.add_argument("--allow-overrides", action="store_true", help="accept a record made with --set")
     a.set_defaults(func=_cmd_accept)
     c = bs.add_parser("compare", help="gate an existing record against a baseline (new rules, other baseline)")
     c.add_argument("record", help="a record.json written by 'plvo-bench nightly'")
     c.add_argument("--baseline", help="accepted baseline name (default: the record's suite name)")
-    c.add_argument("--baselines", default=str(DEFAULT_BASELINES), help="baselines folder (results/baselines)")
+    c.add_argument(
+        "--baselines",
+        default=str(DEFAULT_BASELINES),
+        help="baselines folder (default: %(default)s, results/baselines of the project root)",
+    )
     c.add_argument("--gate", default=None, help="gate rules (default: those the record was gated by)")
     c.add_argument("--out", help="write flags.json and junit.xml here (default: print only)")
     c.set_defaults(func=_cmd_compare)

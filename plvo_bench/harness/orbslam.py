@@ -38,16 +38,18 @@ def register(subparsers) -> None:
         "descriptors, idf weights) from the left frames of SEQUENCE dirs. Cached by "
         "content hash; the result is NOT the stock ORBvoc.txt.",
     )
-    p.add_argument("sequences", nargs="+", type=Path, metavar="SEQUENCE")
+    p.add_argument("sequences", nargs="+", type=Path, metavar="SEQUENCE", help="rendered sequence folders")
     p.add_argument("--out", type=Path, default=None, help="also write the vocabulary here")
     p.add_argument("--k", type=int, default=VOCAB_DEFAULTS["k"], help="branching factor (2..20)")
     p.add_argument("--levels", type=int, default=VOCAB_DEFAULTS["levels"], help="tree depth L")
-    p.add_argument("--seed", type=int, default=VOCAB_DEFAULTS["seed"])
+    p.add_argument("--seed", type=int, default=VOCAB_DEFAULTS["seed"], help="k-means seed")
     p.add_argument("--stride", type=int, default=VOCAB_DEFAULTS["stride"], help="use every N-th frame")
     p.add_argument(
         "--max-images", type=int, default=VOCAB_DEFAULTS["max_images"], help="at most this many frames per sequence"
     )
-    p.add_argument("--max-features", type=int, default=VOCAB_DEFAULTS["max_features_per_image"])
+    p.add_argument(
+        "--max-features", type=int, default=VOCAB_DEFAULTS["max_features_per_image"], help="ORB features per frame"
+    )
     p.add_argument(
         "--cache-dir",
         type=Path,

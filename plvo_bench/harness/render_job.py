@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..jobs.render import DEFAULT_OUT, render_scenario
+from ..paths import project_file
 from ..scenario import load_scenario
 
 
@@ -25,11 +26,19 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("render", help="render a scenario's stereo drive under its conditions (resumable)")
-    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/default.toml")
-    p.add_argument("--out", default=str(DEFAULT_OUT), help="dataset root (default: out)")
+    p.add_argument(
+        "scenario",
+        type=project_file,
+        help="scenario TOML file, e.g. scenarios/default.toml (a relative path absent here: the project's)",
+    )
+    p.add_argument(
+        "--out", default=str(DEFAULT_OUT), help=f"dataset root (default: {DEFAULT_OUT}, out/ of the project root)"
+    )
     p.add_argument("--conditions", nargs="+", metavar="NAME", help="subset of the scenario's conditions")
     p.add_argument("--frames", type=int, help="render only the first N frames")
-    p.add_argument("--quality", choices=("preview", "full"), default="full")
+    p.add_argument(
+        "--quality", choices=("preview", "full"), default="full", help="render settings: quick preview or full quality"
+    )
     p.add_argument(
         "--force",
         action="store_true",

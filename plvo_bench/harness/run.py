@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..eval import trajectory as tr
 from ..harness.config_args import add_config_args, config_from_args
-from ..runs.runner import eval_run, run_method
+from ..runs.runner import DEFAULT_OUT, eval_run, run_method
 from ..vo.methods import MODES, SECTIONS, MethodsConfig
 from ..vo.pipeline import MASKS
 from ..vo.validate import check_config
@@ -15,18 +15,25 @@ from ..vo.validate import check_config
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("run", help="run a VO method on a sequence, write a run dir")
-    p.add_argument("method")
-    p.add_argument("sequence", type=Path)
-    p.add_argument("--mode", choices=MODES, default="both")
-    p.add_argument("--mask", choices=MASKS, default="none")
-    p.add_argument("--out", type=Path, default=None)
-    p.add_argument("--align", choices=tr.ALIGNMENTS, default="none")
+    p.add_argument("method", help="VO method name (plvo-bench methods lists them)")
+    p.add_argument("sequence", type=Path, help="rendered sequence folder, e.g. out/tiny/clear")
+    p.add_argument("--mode", choices=MODES, default="both", help="features the VO uses: points, lines or both")
+    p.add_argument("--mask", choices=MASKS, default="none", help="'gt': drop features on moving objects (GT mask)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"run folder: new, empty, or a run of the same method and sequence (resumed; another "
+        f"configuration of it needs --force); anything else is refused "
+        f"(default: {DEFAULT_OUT}/SEQUENCE__METHOD__MODE__mask-MASK)",
+    )
+    p.add_argument("--align", choices=tr.ALIGNMENTS, default="none", help="trajectory alignment before the ATE")
     _add_check_flags(p, "overwrite a run dir that holds a run of another configuration")
     add_config_args(p)
     p.set_defaults(func=_cmd_run)
     e = subparsers.add_parser("eval", help="recompute the metrics of a run dir")
-    e.add_argument("run_dir", type=Path)
-    e.add_argument("--align", choices=tr.ALIGNMENTS, default=None)
+    e.add_argument("run_dir", type=Path, help="run folder written by 'plvo-bench run'")
+    e.add_argument("--align", choices=tr.ALIGNMENTS, default=None, help="trajectory alignment (default: the run's own)")
     _add_check_flags(e, "evaluate even if the sequence changed since the run")
     e.set_defaults(
         func=lambda a: print(_summary(eval_run(a.run_dir, align=a.align, verify=not a.no_verify, force=a.force)))

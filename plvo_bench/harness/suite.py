@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..harness.config_args import add_config_args, config_from_args
+from ..paths import project_file
 from ..suites.cache import DEFAULT_CACHE
 from ..suites.engines import ENGINES, EngineConfig
 from ..suites.units import BENCH_ENGINES, DEFAULT_BENCH_ENGINES, list_suite, print_engine_bench, render_suite, run_suite
@@ -67,8 +68,16 @@ def add_engine_choice(p: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser, engine: bool = True) -> None:
-    p.add_argument("suite", help="suite TOML file, e.g. suites/tiny.toml")
-    p.add_argument("--cache", default=str(DEFAULT_CACHE), help="dataset cache root (default: ./cache)")
+    p.add_argument(
+        "suite",
+        type=project_file,
+        help="suite TOML file, e.g. suites/tiny.toml (a relative path absent here: the project's)",
+    )
+    p.add_argument(
+        "--cache",
+        default=str(DEFAULT_CACHE),
+        help="dataset cache root (default: %(default)s, cache/ of the project root)",
+    )
     p.add_argument("--variant", help="Mitsuba variant of the cached renders (default: what this machine uses)")
     if engine:
         p.add_argument(
@@ -108,7 +117,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(ls, engine=False)
     ls.set_defaults(func=_cmd_list)
     b = ss.add_parser("bench-engine", help="serial vs local-1 / local-2 / ray-2 render timing -> JSON")
-    b.add_argument("suite", nargs="?", default="suites/tiny.toml")
+    b.add_argument(
+        "suite",
+        nargs="?",
+        type=project_file,
+        default="suites/tiny.toml",
+        help="suite TOML to time (default: %(default)s)",
+    )
     b.add_argument("--json", help="output (default results/bench_engine.json)")
     add_engine_choice(b)
     b.set_defaults(func=_cmd_bench)

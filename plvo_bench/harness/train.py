@@ -97,7 +97,7 @@ def register(subparsers) -> None:
         "(pairs labelled from depth + poses, and homography-warped rendered frames for a "
         "pre-training stage), validate on held-out worlds and keep the best validation step.",
     )
-    p.add_argument("--net", required=True, choices=sorted(NETS))
+    p.add_argument("--net", required=True, choices=sorted(NETS), help="which learned matcher to train")
     p.add_argument(
         "--config",
         default="cpu",
@@ -132,5 +132,5 @@ def register(subparsers) -> None:
     )
     p.add_argument("--data-only", action="store_true", help="build the feature/label caches and exit")
     p.add_argument("--install", action="store_true", help="copy the weights into plvo_bench/learned/weights/")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd)

@@ -64,5 +64,5 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--steps", type=int, help="override train.steps, the total (e.g. to extend a run with --resume)")
     p.add_argument("--install", action="store_true", help="copy the weights into plvo_bench/learned/weights/")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd)

@@ -29,7 +29,7 @@ from ..eval.leaderboard import LeaderboardError
 from ..eval.leaderboard_md import to_markdown
 from ..eval.matcher_bench import BenchSequence
 from ..html.pages import write_leaderboard_page
-from ..paths import relative_path
+from ..paths import project_out, relative_path
 from ..provenance import write_result
 from ..runs.runner import condition_of
 from ..vo.methods import MethodError, MethodsConfig, MethodSpec, builtin_config
@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 # matcher, line rows its line detector + descriptor + matcher.
 DEFAULT_POINT_ENTRIES: tuple[tuple[str, str], ...] = builtin_config().point_entries
 DEFAULT_LINE_ENTRIES: tuple[tuple[str, str], ...] = builtin_config().line_entries
-DEFAULT_OUT = Path("out") / "leaderboard"
+DEFAULT_OUT = project_out("leaderboard")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 
 
 # ----------------------------------------------------------------------------- inputs

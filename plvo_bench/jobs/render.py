@@ -28,6 +28,7 @@ from ..errors import ScenarioError
 from ..fingerprint import fingerprint
 from ..gt.lines2d import project_lines
 from ..gt.visibility import frame_contrast
+from ..paths import project_out
 from ..render.camera_model import apply_camera_model
 from ..render.denoise import denoise
 from ..render.motion import ExposurePlanner, FrameExposure, row_poses
@@ -41,7 +42,7 @@ from ..world.types import Drive, World
 
 log = logging.getLogger(__name__)
 
-DEFAULT_OUT = Path("out")
+DEFAULT_OUT = project_out()  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 
 
 @dataclass

@@ -30,7 +30,7 @@ from ..eval.line_detection import DetectionCounts, score_image
 from ..features import LINE_DETECTORS
 from ..jobs.train_matcher import TrainConfigError, check_disjoint, read_config_file
 from ..learned.detector_data import DetectorData
-from ..paths import project_path
+from ..paths import project_out, project_path
 from ..provenance import write_result
 
 # The torch modules of plvo_bench.learned are imported inside the functions that use them
@@ -40,7 +40,7 @@ CONFIG_DIR = Path(__file__).resolve().parents[1] / "learned" / "configs"
 BUILTIN_CONFIGS = {"cpu": CONFIG_DIR / "detector_cpu.toml"}
 SECTIONS = ("train", "model", "labels", "augment", "data")
 TOP_KEYS = {*SECTIONS, "data_dirs", "val_dirs"}
-DEFAULT_OUT = Path("out") / "train_detector"
+DEFAULT_OUT = project_out("train_detector")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 INSTALL_NAME = "line_detector"
 
 

@@ -47,7 +47,7 @@ from ..eval import trajectory as tr
 from ..eval.frames import ref_index
 from ..eval.run_eval import evaluate_records, write_ape_csv, write_frames_csv
 from ..fingerprint import fingerprint, package_version
-from ..paths import ensure_under, recorded_path, relative_path
+from ..paths import ensure_under, project_out, recorded_path, relative_path
 from ..provenance import package_versions
 from ..scenario import ALL_KINDS
 from ..vo.methods import MODES, MethodError, MethodsConfig, MethodSpec, find_method, list_methods
@@ -60,7 +60,7 @@ from ..vo.validate import check_config
 SCHEMA = 1
 # versions recorded in metrics.json (those installed)
 PACKAGES = ("plvo-bench", "numpy", "scipy", "opencv-contrib-python-headless", "evo", "torch", "mitsuba", "matplotlib")
-DEFAULT_OUT = Path("out") / "runs"
+DEFAULT_OUT = project_out("runs")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 log = logging.getLogger(__name__)
 
 
@@ -219,12 +219,28 @@ def _stored_fingerprint(run_json: Path) -> dict:
     return fp if isinstance(fp, dict) else {}
 
 
-def check_resume(run_dir: str | Path, fp: dict, force: bool = False) -> None:
-    """Refuse to reuse RUN_DIR when it holds a run of another configuration."""
-    f = Path(run_dir) / "run.json"
-    if force or not f.is_file():
+def check_resume(run_dir: str | Path, fp: dict, force: bool = False, method: str | None = None) -> None:
+    """Refuse to reuse RUN_DIR unless it is empty, absent, or holds a run of the same method
+    (``method``; None: any) on the same sequence. Another configuration of that run (mode,
+    mask, settings) is refused unless ``force``; anything else -- a folder that is no run
+    folder, a run of another method or sequence -- always: writing a run into it would mix
+    two runs' files, or scatter one among someone's files."""
+    rd = Path(run_dir)
+    f = rd / "run.json"
+    if not f.is_file():
+        if rd.is_dir() and any(rd.iterdir()):
+            raise RunError(f"{rd}: --out is a folder that holds other files, not a run; use an empty or new folder")
         return
+    meta = read_json(f)
     old = _stored_fingerprint(f)
+    other = meta.get("method") if method is not None and meta.get("method") != method else None
+    parts = old.get("parts") if isinstance(old.get("parts"), dict) else {}
+    seq_changed = parts.get("sequence") not in (None, fp["parts"]["sequence"])
+    if other is not None or seq_changed:
+        what = f"method '{other}'" if other is not None else "another sequence"
+        raise RunError(f"{rd}: --out holds a run of {what}; use an empty or new folder (--force does not mix two runs)")
+    if force:
+        return
     if old.get("value") == fp["value"]:
         return
     before = old.get("parts") if isinstance(old.get("parts"), dict) else {}
@@ -396,7 +412,7 @@ def run_method(
     check_sequence(seq, sequence_dir, verify)
     run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, name, mode, mask)
     fp = run_fingerprint(seq, method, mode, mask, config)
-    check_resume(run_dir, fp, force)
+    check_resume(run_dir, fp, force, name)
     t0 = time.perf_counter()
     try:
         result = run(seq, target, mode, mask, config=config, progress=progress)

@@ -10,10 +10,11 @@ from pathlib import Path
 
 from ..dataset.cache import Entry, check_entry, entry_for, prepare_entry, sequence_key
 from ..errors import PlvoError
+from ..paths import project_root
 from ..render.variant import VARIANT_ORDER, probe_variant, resolve_request
 from ..suites.spec import Suite, SuiteSequence, load_suite, vocab_sequences
 
-DEFAULT_CACHE = Path("cache")
+DEFAULT_CACHE = project_root() / "cache"  # the project's cache/, not the cwd's
 SPLITS = ("eval", "train")
 
 # ----------------------------------------------------------------------------- variant

@@ -49,7 +49,7 @@ from ..eval.record import (
     run_metrics,
 )
 from ..jobs.main import available_suite
-from ..paths import CHECKOUT, ensure_under, project_root
+from ..paths import CHECKOUT, ensure_under, project_out, project_root
 from ..runs.runner import read_json, run_method
 from ..suites.cache import plan, vocab_plan
 from ..suites.engines import EngineConfig, run_units, unit_failure
@@ -65,7 +65,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_GATE = project_root() / "suites" / "gate.toml"
 DEFAULT_HISTORY = project_root() / "results" / "history.sqlite"
-DEFAULT_OUT = Path("out") / "nightly"
+DEFAULT_OUT = project_out("nightly")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 EXIT_REGRESSION = 3
 
 

@@ -34,7 +34,7 @@ from ..errors import PlvoError
 from ..eval.record import DRIFT_HEADLINE, drift_metrics, median_of_repeats
 from ..jobs.main import _finished, available_suite
 from ..jobs.render import prepare, render_scenario
-from ..paths import ensure_under, project_path
+from ..paths import ensure_under, project_out, project_path
 from ..provenance import RESULTS, machine_info, write_result
 from ..render.variant import select_variant
 from ..runs.runner import read_json, run_dir_name, run_method
@@ -48,7 +48,7 @@ from ..vo.validate import check_config
 
 log = logging.getLogger(__name__)
 
-DEFAULT_OUT = Path("out") / "suites"
+DEFAULT_OUT = project_out("suites")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 
 
 def _worker_setup(variant: str, threads: int) -> None:
