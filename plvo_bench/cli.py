@@ -32,9 +32,10 @@ from .paths import (
     require_project_root,
 )
 from .scenario import load_scenario
+from .viz.preview import check_image_path, default_out
 
-# Modules whose defaults come from the project root (out/, results/, suites/) are imported
-# only by build_parser(), after --root took effect (see main()).
+# Modules whose defaults come from the project root (out/, cache/, results/, suites/) are
+# imported by build_parser() only, after --root took effect (see main()).
 
 # Order is the order shown by --help.
 COMMAND_MODULES = (
@@ -158,9 +159,6 @@ _FOLDER_OUT = (
 
 def _preflight(args: argparse.Namespace) -> None:
     """Long jobs: a bad output path fails now, in one line, not after minutes of work."""
-    from .runs.runner import DEFAULT_OUT
-    from .viz.preview import check_image_path, default_out
-
     cmd = args.command
     out = getattr(args, "out", None)
     if cmd in _FOLDER_OUT and out:
@@ -171,7 +169,7 @@ def _preflight(args: argparse.Namespace) -> None:
     elif cmd in ("report", "leaderboard", "export-sold2", "export", "score") or (cmd == "train-matcher" and args.out):
         check_writable_dir(args.out)
     elif cmd == "run":
-        check_writable_dir(args.out if args.out is not None else DEFAULT_OUT)
+        check_writable_dir(args.out if args.out is not None else args.out_root)
     elif cmd == "preview":
         out = Path(args.out) if args.out else default_out(args.sequence)
         check_image_path(out)

@@ -22,7 +22,16 @@ from pathlib import Path
 from .atomic import write_json
 from .paths import project_root
 
-RESULTS = project_root() / "results"  # where the benchmarks write their JSON by default (the project's, not the cwd's)
+
+def __getattr__(name: str) -> Path:
+    """``RESULTS``: where the benchmarks write their JSON by default, the project's results/
+    (not the cwd's). Resolved when a module imports it, not when this one is imported: the
+    CLI imports this module before ``--root`` has set the project root."""
+    if name == "RESULTS":
+        return project_root() / "results"
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 SOURCE_DIR = Path(__file__).resolve().parent  # plvo_bench's own source folder: git runs here, never in the cwd
 PROVENANCE_SCHEMA = 1
 # What a result file written before provenance was recorded says instead (issue 21): its

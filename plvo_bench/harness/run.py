@@ -28,6 +28,7 @@ def register(subparsers) -> None:
         f"(default: {DEFAULT_OUT}/SEQUENCE__METHOD__MODE__mask-MASK)",
     )
     p.add_argument("--align", choices=tr.ALIGNMENTS, default="none", help="trajectory alignment before the ATE")
+    p.set_defaults(out_root=DEFAULT_OUT)  # what the CLI checks is writable when --out is not given
     _add_check_flags(p, "overwrite a run dir that holds a run of another configuration")
     add_config_args(p)
     p.set_defaults(func=_cmd_run)

@@ -219,12 +219,15 @@ def _stored_fingerprint(run_json: Path) -> dict:
     return fp if isinstance(fp, dict) else {}
 
 
-def check_resume(run_dir: str | Path, fp: dict, force: bool = False, method: str | None = None) -> None:
+def check_resume(
+    run_dir: str | Path, fp: dict, force: bool = False, method: str | None = None, sequence: str | None = None
+) -> None:
     """Refuse to reuse RUN_DIR unless it is empty, absent, or holds a run of the same method
-    (``method``; None: any) on the same sequence. Another configuration of that run (mode,
-    mask, settings) is refused unless ``force``; anything else -- a folder that is no run
-    folder, a run of another method or sequence -- always: writing a run into it would mix
-    two runs' files, or scatter one among someone's files."""
+    (``method``; None: any) on the same sequence (``sequence``, its name; None: any). Another
+    configuration of that run (mode, mask, settings, the sequence's files) is refused unless
+    ``force``; anything else -- a folder that is no run folder, a run of another method or
+    sequence -- always: writing a run into it would mix two runs' files, or scatter one among
+    someone's files."""
     rd = Path(run_dir)
     f = rd / "run.json"
     if not f.is_file():
@@ -233,12 +236,16 @@ def check_resume(run_dir: str | Path, fp: dict, force: bool = False, method: str
         return
     meta = read_json(f)
     old = _stored_fingerprint(f)
-    other = meta.get("method") if method is not None and meta.get("method") != method else None
-    parts = old.get("parts") if isinstance(old.get("parts"), dict) else {}
-    seq_changed = parts.get("sequence") not in (None, fp["parts"]["sequence"])
-    if other is not None or seq_changed:
-        what = f"method '{other}'" if other is not None else "another sequence"
-        raise RunError(f"{rd}: --out holds a run of {what}; use an empty or new folder (--force does not mix two runs)")
+    other = [
+        f"{what} '{meta.get(key)}'"
+        for what, key, mine in (("method", "method", method), ("sequence", "sequence_name", sequence))
+        if mine is not None and meta.get(key) not in (None, mine)  # None: an older run.json, judged below
+    ]
+    if other:
+        raise RunError(
+            f"{rd}: --out holds a run of {' on '.join(other)}; use an empty or new folder "
+            "(--force does not mix two runs)"
+        )
     if force:
         return
     if old.get("value") == fp["value"]:
@@ -412,7 +419,7 @@ def run_method(
     check_sequence(seq, sequence_dir, verify)
     run_dir = Path(out) if out is not None else default_run_dir(sequence_dir, name, mode, mask)
     fp = run_fingerprint(seq, method, mode, mask, config)
-    check_resume(run_dir, fp, force, name)
+    check_resume(run_dir, fp, force, name, sequence_name(sequence_dir, seq))
     t0 = time.perf_counter()
     try:
         result = run(seq, target, mode, mask, config=config, progress=progress)
