@@ -30,7 +30,7 @@ from ..eval.leaderboard import LeaderboardError
 from ..eval.leaderboard_md import to_markdown
 from ..eval.matcher_bench import BenchSequence
 from ..html.pages import write_leaderboard_page
-from ..paths import relative_path
+from ..paths import project_out, relative_path
 from ..provenance import write_result
 from ..runs.runner import condition_of
 from ..vo.methods import MethodError, MethodsConfig, MethodSpec, builtin_config
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 # matcher, line rows its line detector + descriptor + matcher.
 DEFAULT_POINT_ENTRIES: tuple[tuple[str, str], ...] = builtin_config().point_entries
 DEFAULT_LINE_ENTRIES: tuple[tuple[str, str], ...] = builtin_config().line_entries
-DEFAULT_OUT = Path("out") / "leaderboard"
+DEFAULT_OUT = project_out("leaderboard")  # the project's out/, not the cwd's (plvo_bench.paths.project_root)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -158,7 +158,10 @@ def leaderboard(
     ``NAME [external]`` scored on the same pairs."""
     t_start = time.perf_counter()
     cfg = config or builtin_config()
-    point_entries, line_entries = with_plugin_rows(point_entries, line_entries, matchers, plugin_specs, cfg)
+    unregistered: list[dict] = []
+    point_entries, line_entries = with_plugin_rows(
+        point_entries, line_entries, matchers, plugin_specs, cfg, unregistered=unregistered
+    )
     if check:
         known = cfg.names()
         check_config(
@@ -182,6 +185,7 @@ def leaderboard(
         external=external,
     )
     res.wall_s = time.perf_counter() - t_start  # opening the sequences included
+    res.failed = unregistered + res.failed
     data = res.to_json()
     write_outputs(data, Path(out_dir))
     log.info("leaderboard: %d pairs in %.1f s -> %s", data["pairs"], data["wall_s"], out_dir)
@@ -195,6 +199,17 @@ def external_rows(specs: Iterable[str]) -> list[xm.ExternalRow]:
         name, path = xm.parse_external_spec(spec)
         by_name.setdefault(name, []).append(path)
     return [xm.load_external(name, paths) for name, paths in by_name.items()]
+
+
+# Exit status of ``plvo-bench leaderboard`` (docs/leaderboard.md): 0 every row ranked; 1 the
+# leaderboard is written but at least one (plug-in) row failed, listed under ``failed``;
+# 2 (the CLI's) bad input, nothing written.
+ROW_FAILED = 1
+
+
+def exit_status(data: dict) -> int:
+    """0 when every row was ranked, :data:`ROW_FAILED` when a row failed (the others are written)."""
+    return ROW_FAILED if data.get("failed") else 0
 
 
 def write_outputs(data: dict, out_dir: Path) -> None:
@@ -211,24 +226,33 @@ def with_plugin_rows(
     matchers: Iterable[str],
     plugin_specs: Iterable[str],
     config: MethodsConfig | None = None,
+    *,
+    unregistered: list[dict] | None = None,
 ) -> tuple[list, list]:
-    """The given rows plus those of ``--matcher`` names, after loading the plug-ins."""
+    """The given rows plus those of ``--matcher`` names, after loading the plug-ins. A
+    plug-in that fails to import or to register is reported and skipped (its rows fail,
+    :func:`plvo_bench.plugins.failed_reason`); a ``--matcher`` name nothing registered while a
+    plug-in failed to load may be that plug-in's: it is appended to ``unregistered`` as a
+    failed row (without such a failure it is a usage error)."""
     for spec in plugin_specs:
-        plugins.load_plugin(spec)
+        plugins.load_plugin(spec, strict=False)
     plugins.load_entry_points()
     pts, lns = list(point_entries), list(line_entries)
     names = list(dict.fromkeys(matchers))
     if names:
-        extra_p, extra_l = plugin_rows(names, config)
+        extra_p, extra_l = plugin_rows(names, config, unregistered=unregistered)
         pts += [e for e in extra_p if e not in pts]
         lns += [e for e in extra_l if e not in lns]
     return pts, lns
 
 
-def plugin_rows(names: list[str], config: MethodsConfig | None = None) -> tuple[list, list]:
+def plugin_rows(
+    names: list[str], config: MethodsConfig | None = None, *, unregistered: list[dict] | None = None
+) -> tuple[list, list]:
     """(point entries, line entries) for ``--matcher NAME...``: a plug-in matcher gives one
     row on the components it was registered with; a VO method name (plug-in, built in or
-    of ``config``) gives a row per matcher kind it has."""
+    of ``config``) gives a row per matcher kind it has. An unknown name raises, unless a
+    plug-in failed to load and ``unregistered`` collects it as a failed row."""
     cfg = config or builtin_config()
     pts: list = []
     lns: list = []
@@ -240,7 +264,11 @@ def plugin_rows(names: list[str], config: MethodsConfig | None = None) -> tuple[
         try:
             m = cfg.spec(name)
         except MethodError:
-            raise plugins.PluginError(_unknown_matcher(name, cfg)) from None
+            if unregistered is None or not plugins.load_errors():
+                raise plugins.PluginError(_unknown_matcher(name, cfg)) from None
+            log.warning("leaderboard: %s", _unknown_matcher(name, cfg))
+            unregistered.append(mb.failed_row(None, name, None, _unknown_matcher(name, cfg)))
+            continue
         if m.has_points:
             pts.append((m, m.name))
         if m.has_lines:
