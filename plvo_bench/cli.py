@@ -56,6 +56,7 @@ COMMAND_MODULES = (
     "plvo_bench.harness.ecosystem",  # export, view, score (formats VO tools read, rerun recording, external rows)
     "plvo_bench.harness.gate",  # gate null|power (noise floor, power analysis)
     "plvo_bench.harness.results_readme",  # results-readme (results/README.md from results/*.json)
+    "plvo_bench.harness.release",  # release write|verify (frozen, checksummed dataset releases)
 )
 
 

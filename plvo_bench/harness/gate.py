@@ -25,7 +25,8 @@ def _power(a: argparse.Namespace) -> int:
     r = gate_power_analysis(a.records, a.gate, a.json, trials=a.trials, seed=a.seed)
     for cond, h in r["headline"].items():
         mde = "-" if h["mde_simulated"] is None else f"{100 * h['mde_simulated']:.1f} %"
-        print(f"{cond:>8}: best metric {h['method']} {h['metric']}, MDE {mde}")
+        need = ", ".join(f"{float(t):.0%}: {n if n else '-'}" for t, n in (h.get("drives_for_mde") or {}).items())
+        print(f"{cond:>8}: best metric {h['method']} {h['metric']}, MDE {mde}; drives per cell for an MDE of {need}")
     return 0
 
 

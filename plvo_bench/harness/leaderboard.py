@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..eval.leaderboard_md import to_markdown
+from ..eval.matcher_bench import CROSS_CONDITIONS, CROSS_GAPS
 from ..harness.config_args import add_config_args, config_from_args
 from ..harness.suite_cache import add_suite_source, sources
 from ..jobs.leaderboard import DEFAULT_OUT, exit_status, leaderboard, leaderboard_rows
@@ -25,6 +26,9 @@ def _cmd(args: argparse.Namespace) -> int:
         matchers=args.matcher or (),
         plugin_specs=args.plugin or (),
         config=cfg,
+        cross_conditions=args.cross_conditions,
+        cross_gaps=args.cross_gaps,
+        external_matches=args.external_matches or (),
     )
     print(to_markdown(data))
     print(f"written: {Path(args.out) / 'leaderboard.md'} (+ .json, .png, .html), {data['wall_s']:.1f} s")
@@ -71,6 +75,29 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         metavar="MODULE:OBJECT",
         help="load a plug-in register(api) besides the installed 'plvo_bench.plugins' entry points",
+    )
+    p.add_argument(
+        "--cross-conditions",
+        nargs="*",
+        default=list(CROSS_CONDITIONS),
+        metavar="CONDITION",
+        help="conditions whose frames are paired with the clear frames of the same drive for the "
+        "cross-condition tracks (none given: no tracks)",
+    )
+    p.add_argument(
+        "--cross-gaps",
+        nargs="+",
+        type=int,
+        default=list(CROSS_GAPS),
+        metavar="N",
+        help="frame gaps of the cross-condition tracks: clear frame i against frame i + N",
+    )
+    p.add_argument(
+        "--external-matches",
+        action="append",
+        metavar="NAME=FILE.npz",
+        help="score an outside system's matches file (plvo-matches-1) as the row 'NAME [external]' "
+        "(repeat per sequence; docs/leaderboard.md)",
     )
     add_config_args(p)
     p.set_defaults(func=_cmd)
