@@ -113,6 +113,10 @@ class RenderSpec:
     # them from this one instead, so the same world, drive and GT are rendered with other noise:
     # a "render null" of the gate's noise floor (plvo-bench gate null). Recorded in the manifest.
     noise_seed: int = 0
+    # Renders whose bytes do not depend on the x86-64 machine's vector width: FastMath off, 8
+    # LLVM lanes, passes of <= 8 spp (render/portable.py; what OIDN and Embree pick by ISA
+    # cannot be forced, so the manifest records it). false: the host's fastest code.
+    portable: bool = True
 
 
 @dataclass

@@ -314,7 +314,9 @@ def bench_noise(
     cache = Path(tempfile.mkdtemp(prefix="plvo-bench-noise-"))
     t_start = time.perf_counter()
     try:
-        gt_renderer = GeometryRenderer(prep.world, sc.camera.rig(), with_position=False, variant=sc.render.variant)
+        gt_renderer = GeometryRenderer(
+            prep.world, sc.camera.rig(), with_position=False, variant=sc.render.variant, portable=sc.render.portable
+        )
         per, crops = {}, {}
         for name in tqdm(names, desc="bench noise", unit="condition", disable=not progress):
             per[name], crops[name] = _condition(prep, name, frame, ref_spp, cache, gt_renderer)

@@ -33,6 +33,7 @@ from ..render.camera_model import apply_camera_model
 from ..render.denoise import denoise
 from ..render.motion import ExposurePlanner, FrameExposure, row_poses
 from ..render.photometry import RoadMeter
+from ..render.portable import platform as render_platform
 from ..render.renderer import ConditionRenderer, GeometryRenderer, condition_spp
 from ..render.settings import RenderSettings, resolve_render_settings
 from ..scenario import ConditionSpec, Scenario, load_scenario
@@ -190,7 +191,9 @@ class _GroundTruth:
         sc, drive = self.prep.scenario, self.prep.drive
         rig = sc.camera.rig()
         if self._renderer is None:
-            self._renderer = GeometryRenderer(self.prep.world, rig, with_position=False, variant=sc.render.variant)
+            self._renderer = GeometryRenderer(
+                self.prep.world, rig, with_position=False, variant=sc.render.variant, portable=sc.render.portable
+            )
         t, T_left = float(drive.timestamps[i]), drive.T_world_left[i]
         gt = self._renderer.render(t, T_left)
         lines, poles = self.prep.world.lines_at(t), self.prep.world.cylinders
@@ -515,6 +518,9 @@ def _manifest_extra(
             "integrator": settings.integrator,
             "spp": condition_spp(cond, sc.render, preview=quality == "preview"),
             "denoiser": cond.denoiser,
+            # the JIT's target and flags and the ISA class of the denoiser's / ray tracer's
+            # kernels: what decides whether another machine renders the same bytes
+            "platform": render_platform(),
         },
         "condition_params": dataclasses.asdict(cond),  # as rendered (sun azimuth resolved)
         "world": {

@@ -18,6 +18,7 @@ from ..conventions import Intrinsics, StereoRig, mitsuba_to_world
 from ..scenario import ConditionSpec, RenderSpec
 from ..world.types import World
 from . import photometry as ph
+from . import portable as portable_jit
 from .camera_model import log_average, luminance
 from .motion import PoseFn, RayMotion, Shutter
 from .scene import (
@@ -101,10 +102,11 @@ def frame_index_from_time(t: float) -> int:
 class _TraverseScene:
     """A loaded scene plus the handful of parameters that change per frame."""
 
-    def __init__(self, world: World, built: BuiltScene, variant: VariantChoice):
+    def __init__(self, world: World, built: BuiltScene, variant: VariantChoice, *, portable: bool = True):
         import mitsuba as mi
 
-        self.world, self.built, self.variant = world, built, variant
+        self.world, self.built, self.variant, self.portable = world, built, variant, bool(portable)
+        portable_jit.configure(self.portable)
         t0 = time.perf_counter()
         self.scene = mi.load_dict(built.scene_dict)
         self.params = mi.traverse(self.scene)
@@ -232,10 +234,17 @@ class _TraverseScene:
         import drjit as dr
         import mitsuba as mi
 
+        # Set on every call: another renderer of this process may have switched the JIT since.
+        portable_jit.configure(self.portable)
         t0 = time.perf_counter()
-        img = mi.render(self.scene, sensor=self.sensor_index[sensor], seed=seed, spp=spp)
-        dr.eval(img)
-        arr = np.array(img, dtype=np.float32)
+        parts = portable_jit.passes(spp, self.portable)
+        arr = None
+        for k, n in enumerate(parts):
+            img = mi.render(self.scene, sensor=self.sensor_index[sensor], seed=portable_jit.pass_seed(seed, k), spp=n)
+            dr.eval(img)
+            a = np.array(img, dtype=np.float32)
+            # passes averaged in a fixed order, weighted by their samples (one pass: the bytes as is)
+            arr = a if len(parts) == 1 else (a * (n / spp) if arr is None else arr + a * (n / spp))
         return arr, time.perf_counter() - t0
 
 
@@ -272,7 +281,7 @@ class ConditionRenderer:
             texture_provider=texture_provider,
             fog_camera_rays=fog_camera_rays,
         )
-        self._scene = _TraverseScene(world, built, self.variant)
+        self._scene = _TraverseScene(world, built, self.variant, portable=render_spec.portable)
         self._meter_K = meter_rig(rig).intrinsics
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)
@@ -427,10 +436,13 @@ class ConditionRenderer:
 class GeometryRenderer:
     """Per-pixel ground truth (z-depth, instance id, world position) at pixel centres."""
 
-    def __init__(self, world: World, rig: StereoRig, *, with_position: bool = True, variant: str = "auto"):
+    def __init__(
+        self, world: World, rig: StereoRig, *, with_position: bool = True, variant: str = "auto", portable: bool = True
+    ):
         self.variant = select_variant(variant)
         self.rig, self.with_position = rig, with_position
-        self._scene = _TraverseScene(world, build_geometry_scene(world, rig), self.variant)
+        # the GT depth too: with FastMath on it differed between vector widths (render/portable.py)
+        self._scene = _TraverseScene(world, build_geometry_scene(world, rig), self.variant, portable=portable)
         self._lut = shape_index_table(self._scene.scene, {o.name: o.instance_id for o in world.objects})
         self.render_seconds = 0.0
 
