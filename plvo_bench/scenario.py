@@ -113,6 +113,10 @@ class RenderSpec:
     # them from this one instead, so the same world, drive and GT are rendered with other noise:
     # a "render null" of the gate's noise floor (plvo-bench gate null). Recorded in the manifest.
     noise_seed: int = 0
+    # true: renders independent of the host's SIMD width (JIT FastMath off, 8-wide kernels, at most
+    # 8 samples per pass; plvo_bench.render.portable, PART1_FINDINGS.md). OIDN and Embree still
+    # pick kernels by instruction set, so AVX2 and AVX-512 hosts may still differ when denoising.
+    portable: bool = True
 
 
 @dataclass

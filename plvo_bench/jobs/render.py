@@ -509,6 +509,8 @@ def _manifest_extra(
         "seeds": prep.seeds,
         "renderer": {
             "variant": settings.variant.to_dict(),
+            # the JIT target and the host's ISA (OIDN / Embree dispatch on it): where bytes may differ
+            "jit": settings.jit.to_dict() if settings.jit else None,
             "quality": quality,
             "integrator": settings.integrator,
             "spp": condition_spp(cond, sc.render, preview=quality == "preview"),

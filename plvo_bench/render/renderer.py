@@ -20,6 +20,7 @@ from ..world.types import World
 from . import photometry as ph
 from .camera_model import log_average, luminance
 from .motion import PoseFn, RayMotion, Shutter
+from .portable import pass_seed, pass_sizes
 from .scene import (
     METER_SENSOR_ID,
     METER_SPP,
@@ -101,10 +102,10 @@ def frame_index_from_time(t: float) -> int:
 class _TraverseScene:
     """A loaded scene plus the handful of parameters that change per frame."""
 
-    def __init__(self, world: World, built: BuiltScene, variant: VariantChoice):
+    def __init__(self, world: World, built: BuiltScene, variant: VariantChoice, *, portable: bool = False):
         import mitsuba as mi
 
-        self.world, self.built, self.variant = world, built, variant
+        self.world, self.built, self.variant, self.portable = world, built, variant, portable
         t0 = time.perf_counter()
         self.scene = mi.load_dict(built.scene_dict)
         self.params = mi.traverse(self.scene)
@@ -233,9 +234,14 @@ class _TraverseScene:
         import mitsuba as mi
 
         t0 = time.perf_counter()
-        img = mi.render(self.scene, sensor=self.sensor_index[sensor], seed=seed, spp=spp)
-        dr.eval(img)
-        arr = np.array(img, dtype=np.float32)
+        passes = pass_sizes(spp, self.portable)
+        arr = None
+        for k, n in enumerate(passes):
+            img = mi.render(self.scene, sensor=self.sensor_index[sensor], seed=pass_seed(seed, k), spp=n)
+            dr.eval(img)
+            part = np.array(img, dtype=np.float32)
+            # weighted by its samples and summed in pass order: the same bytes on every host
+            arr = part if len(passes) == 1 else (0 if arr is None else arr) + part * np.float32(n / spp)
         return arr, time.perf_counter() - t0
 
 
@@ -272,7 +278,7 @@ class ConditionRenderer:
             texture_provider=texture_provider,
             fog_camera_rays=fog_camera_rays,
         )
-        self._scene = _TraverseScene(world, built, self.variant)
+        self._scene = _TraverseScene(world, built, self.variant, portable=settings.portable)
         self._meter_K = meter_rig(rig).intrinsics
         self.load_seconds = self._scene.load_seconds
         self.render_seconds = 0.0  # sum of raw mi.render wall times (both cameras)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 from ..scenario import ConditionSpec, RenderSpec
 from .denoise import effective_mode
+from .portable import JitTarget, apply_jit_target
 from .variant import RenderError, VariantChoice, select_variant
 
 
@@ -16,6 +17,11 @@ from .variant import RenderError, VariantChoice, select_variant
 class RenderSettings:
     variant: VariantChoice
     integrator: str  # "plvo" or "mitsuba", resolved from render.integrator and the variant
+    jit: JitTarget | None = None  # what the JIT compiles for (render.portable), recorded with the renders
+
+    @property
+    def portable(self) -> bool:
+        return bool(self.jit and self.jit.portable)
 
     def condition(self, cond: ConditionSpec) -> ConditionSpec:
         """``cond`` with the denoiser mode this integrator can give it (``aux`` needs plvo_path)."""
@@ -23,9 +29,11 @@ class RenderSettings:
 
 
 def resolve_render_settings(render: RenderSpec) -> RenderSettings:
-    """Variant (``auto``: the best that works here), then the integrator it supports."""
+    """Variant (``auto``: the best that works here), the JIT target (``render.portable``), then the
+    integrator the variant supports."""
     variant = select_variant(render.variant)
-    return RenderSettings(variant, resolve_integrator(render.integrator, variant))
+    jit = apply_jit_target(bool(render.portable), variant.name)
+    return RenderSettings(variant, resolve_integrator(render.integrator, variant), jit)
 
 
 def resolve_integrator(requested: str, variant: VariantChoice) -> str:
