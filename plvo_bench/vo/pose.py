@@ -32,6 +32,11 @@ DEFAULT_CONF = {
     "line_weight": 1.0,
     "max_nfev": 30,
     "analytic_jac": True,
+    # RANSAC sampling seed (pose.ransac_seed). OpenCV's solvePnPRansac draws its minimal sets
+    # from a generator of fixed seed that cv2.setRNGSeed does not reach, so the seed permutes the
+    # correspondences instead: other minimal sets, same data. 0 = no permutation (the historic
+    # bytes); k >= 1 = a "method null" rerun for `plvo-bench gate null`.
+    "ransac_seed": 0,
 }
 # Both ends of every number (registry.check_range).
 CONF_RANGES: dict[str, tuple[float, float]] = {
@@ -44,6 +49,7 @@ CONF_RANGES: dict[str, tuple[float, float]] = {
     "inlier_px": (0.01, 1000.0),
     "line_weight": (0.0, 1000.0),
     "max_nfev": (1, 100_000),
+    "ransac_seed": (0, 2**32 - 1),
 }
 
 
@@ -66,6 +72,10 @@ def _rt_to_T(rvec, tvec) -> np.ndarray:
 def pnp_ransac(K: Intrinsics, P: np.ndarray, uv: np.ndarray, T_guess: np.ndarray, c: dict):
     if len(P) < max(4, c["pnp_min_points"]):
         return None
+    seed = int(c["ransac_seed"])
+    if seed:
+        order = np.random.default_rng(seed).permutation(len(P))
+        P, uv = P[order], uv[order]
     rvec0 = cv2.Rodrigues(T_guess[:3, :3])[0]
     tvec0 = T_guess[:3, 3].reshape(3, 1).copy()
     ok, rvec, tvec, inl = cv2.solvePnPRansac(
