@@ -59,9 +59,30 @@ def package_versions(names: Iterable[str] = PACKAGES, *, installed_only: bool = 
     return out
 
 
+def cpu_isa(cpuinfo: str | None = None) -> str:
+    """The widest x86 vector ISA of this host ("AVX-512", "AVX2", "SSE4" or "other"): what
+    OIDN and Embree dispatch on."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpuinfo = f.read()
+        except OSError:
+            return "other"
+    flags = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            break
+    for isa, need in (("AVX-512", {"avx512f", "avx512vl", "avx512bw", "avx512dq"}), ("AVX2", {"avx2", "fma"})):
+        if need <= flags:
+            return isa
+    return "SSE4" if "sse4_2" in flags else "other"
+
+
 def machine_info() -> dict:
     return {
         "cpu_count": os.cpu_count(),
+        "isa": cpu_isa(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),

@@ -67,3 +67,18 @@ def sequence_identity(seq_dir: str | Path) -> str:
         p = d / name
         h.update(name.encode() + b"\0" + (p.read_bytes() if p.is_file() else b"<missing>") + b"\0")
     return h.hexdigest()
+
+
+def render_checksum(seq_dir: str | Path) -> str:
+    """Digest of a sequence's bytes (images and GT): the fingerprint of its manifest's per-file
+    sha256 table, which the writer already computed, so nothing is hashed again. Two machines
+    with the same settings and code can render other bytes (docs/conditions.md, "Same bytes on
+    other machines"); the gate compares metrics only between equal checksums. "" without a manifest."""
+    man = Path(seq_dir) / MANIFEST
+    if not man.is_file():
+        return ""
+    data = read_json(man)
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, dict):
+        raise DatasetError(man, "expected a 'files' table of per-file sha256")
+    return fingerprint(files)

@@ -209,6 +209,7 @@ class Cell:
 
     values: dict[str, dict[str, float]] = field(default_factory=dict)  # drive -> metric -> value
     keys: dict[str, str] = field(default_factory=dict)  # drive -> dataset key
+    renders: dict[str, str] = field(default_factory=dict)  # drive -> checksum of its bytes ("" unknown)
     failed: set[str] = field(default_factory=set)
     # drive -> metric -> the finite values of its reruns (stochastic peers; values holds the median)
     repeats: dict[str, dict[str, list[float]]] = field(default_factory=dict)
@@ -221,6 +222,7 @@ def cells(record: dict) -> dict[tuple[str, str], Cell]:
         for cond, drive in ((r["condition"], r["sequence"]), (ALL_CONDITIONS, f"{r['condition']}/{r['sequence']}")):
             c = out.setdefault((r["method"], cond), Cell())
             c.keys[drive] = r.get("key", "")
+            c.renders[drive] = r.get("renders", "")
             if run_failed(r):
                 c.failed.add(drive)
             else:
@@ -426,6 +428,11 @@ def _cell_flags(
     if base is None:
         return [_flag(method, cond, n, "not comparable", reason="not in the baseline") for n in [STATUS_METRIC, *gated]]
     drives = _same_drives(cur, base)
+    other = other_renders(cur, base, drives)
+    if other:
+        # other bytes under the same settings (another machine's JIT / denoiser): nothing to judge
+        why = f"{OTHER_RENDERS}: {len(other)} of {len(drives)} drives' checksums differ from the baseline's"
+        return [_flag(method, cond, n, "not comparable", reason=why) for n in [STATUS_METRIC, *gated]]
     out = _status_flags(method, cond, cur, base, drives) if cond != ALL_CONDITIONS else []
     fell = _tracking_fell(cur, base, drives, gate.meta.tracking_drop_pp)
     base_names = {k for v in base.values.values() for k in v}
@@ -440,6 +447,33 @@ def _cell_flags(
             f["tracking_fell"] = fell
         out.append(f)
     return out
+
+
+OTHER_RENDERS = "other renders"
+
+
+def other_renders(cur: Cell, base: Cell, drives: list[str]) -> list[str]:
+    """Drives whose render checksums are known on both sides and differ."""
+    return [d for d in drives if cur.renders.get(d) and base.renders.get(d) and cur.renders[d] != base.renders[d]]
+
+
+def renders_note(record: dict, baseline: dict) -> str | None:
+    """One line when the baseline was made on other renders than this record (None if not)."""
+    cur = {(r["condition"], r["sequence"]): r.get("renders", "") for r in record.get("runs", [])}
+    base = {(r["condition"], r["sequence"]): r.get("renders", "") for r in baseline.get("runs", [])}
+    both = [k for k in cur if cur[k] and base.get(k)]
+    differ = [k for k in both if cur[k] != base[k]]
+    if not differ:
+        return None
+    isa = [
+        (rec.get("machine") or {}).get("isa", "?") if isinstance(rec.get("machine"), dict) else "?"
+        for rec in (baseline, record)
+    ]
+    return (
+        f"baseline made on other renders: {len(differ)} of {len(both)} sequences differ "
+        f"(baseline ISA {isa[0]}, this run {isa[1]}); those marks are 'not comparable: {OTHER_RENDERS}'. "
+        "Share one render cache (or a frozen release) between runners: docs/suites-and-gate.md"
+    )
 
 
 def raw_flags(record: dict, baseline: dict, gate: Gate) -> list[dict]:

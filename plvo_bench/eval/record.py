@@ -165,6 +165,8 @@ def merge_repeats(results: list[dict]) -> list[dict]:
             "condition": cond,
             "sequence": seq,
             "key": rs[0]["key"],
+            # digest of the sequence's bytes (dataset.identity.render_checksum); "" when unknown
+            "renders": rs[0].get("renders", ""),
             "ok": bool(ok),
             "repeats": len(rs),
             "metrics": metrics,
@@ -390,6 +392,7 @@ def _check_run(r: object, i: int, source: str | Path) -> None:
         _expect(isinstance(r.get(k), str) and r[k], source, f"runs[{i}].{k}", "a non-empty string", r.get(k))
     where = f"run {i} ({r['method']} / {r['condition']} / {r['sequence']})"
     _expect(isinstance(r.get("key", ""), str), source, f"{where}: key", "a dataset key string", r.get("key"))
+    _expect(isinstance(r.get("renders", ""), str), source, f"{where}: renders", "a checksum string", r.get("renders"))
     _expect(isinstance(r.get("ok"), bool), source, f"{where}: ok", "true or false", r.get("ok"))
     reps = r.get("repeats", 1)
     _expect(

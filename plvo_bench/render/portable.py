@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..provenance import cpu_isa as host_isa
 from .variant import RenderError
 
 PORTABLE_VECTOR_WIDTH = 8
@@ -57,26 +58,6 @@ class JitTarget:
             "fast_math": self.fast_math,
             "isa": self.isa,
         }
-
-
-def host_isa(cpuinfo: str | None = None) -> str:
-    """The widest x86 vector ISA of this host ("AVX-512", "AVX2", "SSE4" or "other"): what
-    OIDN and Embree dispatch on."""
-    if cpuinfo is None:
-        try:
-            with open("/proc/cpuinfo") as f:
-                cpuinfo = f.read()
-        except OSError:
-            return "other"
-    flags = set()
-    for line in cpuinfo.splitlines():
-        if line.startswith("flags"):
-            flags = set(line.split(":", 1)[1].split())
-            break
-    for isa, need in (("AVX-512", {"avx512f", "avx512vl", "avx512bw", "avx512dq"}), ("AVX2", {"avx2", "fma"})):
-        if need <= flags:
-            return isa
-    return "SSE4" if "sse4_2" in flags else "other"
 
 
 @functools.lru_cache(maxsize=1)

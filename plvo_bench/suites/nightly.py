@@ -33,9 +33,10 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..atomic import write_json, write_text
+from ..dataset.identity import render_checksum
 from ..errors import PlvoError
 from ..eval.bench_gate import ingest_benchmarks
-from ..eval.gate import Gate, gate_failed, load_gate
+from ..eval.gate import Gate, gate_failed, load_gate, renders_note
 from ..eval.history import add_record, open_history
 from ..eval.junit import junit_xml
 from ..eval.record import (
@@ -127,6 +128,8 @@ def _planned_units(
     planned, entries, gate: Gate, root: Path, methods: MethodsConfig, vocab: Path | None = None
 ) -> list[NightlyUnit]:
     units = []
+    # one digest per sequence (its manifest's file checksums): a baseline on other bytes is not compared
+    renders = {str(p.entry.sequence_dir): render_checksum(p.entry.sequence_dir) for p in planned}
     for p in planned:
         for method, modes, mask in entries:
             spec = methods.spec(method)
@@ -141,6 +144,7 @@ def _planned_units(
                         "condition": p.condition,
                         "sequence": p.seq.name,
                         "key": p.entry.key,
+                        "renders": renders[str(p.entry.sequence_dir)],
                         "repeat": rep,
                     }
                     units.append(
@@ -168,6 +172,7 @@ def _sequences(planned) -> list[dict]:
             "sequence": p.seq.name,
             "condition": p.condition,
             "key": p.entry.key,
+            "renders": render_checksum(p.entry.sequence_dir),
             "seed": p.seq.scenario.meta.seed,
             "frames": p.frames,
             "dir": p.entry.dir.name,  # relative to the cache root: the record is read on other machines
@@ -247,6 +252,7 @@ class NightlyResult:
     failed: bool
     record_file: Path | None = None
     history_error: str | None = None  # the history row could not be written (queued for the next run)
+    renders_note: str | None = None  # one line when the baseline was made on other renders
 
 
 def nightly(
@@ -297,7 +303,8 @@ def nightly(
     final = run_root / record["run_id"]
     root.rename(final)
     error = store_history(history, record, flags, final / "record.json") if history else None
-    return NightlyResult(record, flags, final, gate_failed(flags), history_error=error)
+    note = renders_note(record, base) if base else None
+    return NightlyResult(record, flags, final, gate_failed(flags), history_error=error, renders_note=note)
 
 
 def _pending_file(history: Path) -> Path:
@@ -396,7 +403,8 @@ def compare_record(
         folder.mkdir(parents=True, exist_ok=True)
         write_json(folder / "flags.json", flags)
         write_text(folder / "junit.xml", junit_xml(record, flags))
-    return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path))
+    note = renders_note(record, base) if base else None
+    return NightlyResult(record, flags, folder, gate_failed(flags), Path(record_path), renders_note=note)
 
 
 def _recorded_gate(record: dict) -> Path | None:
@@ -419,6 +427,8 @@ def _summary(res: NightlyResult) -> str:
         for f in res.flags
         if f["mark"] in ("regressed", "improved", "new failure", "fixed", "too little compared")
     ]
+    if res.renders_note:
+        lines.append(res.renders_note)
     tally = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no baseline: nothing compared"
     lines.append(f"nightly {res.record['suite']}: {tally}; record {res.record_file or res.out / 'record.json'}")
     return "\n".join(lines)
