@@ -360,7 +360,7 @@ def test_cli_parser_imports_no_heavy_module():
 # ----------------------------------------------------------------------------- the CLI layer
 
 HARNESS = f"{PKG}.harness"
-HARNESS_MAX_LINES = 1500  # argparse, one library call and printing per command; nothing else
+HARNESS_MAX_LINES = 1700  # argparse (help text on every option: ~15 % of it), one library call and printing per command
 
 
 def test_only_the_cli_imports_harness():

@@ -130,7 +130,9 @@ def test_right_camera_is_blurred_by_its_own_motion(edge):
     pl, pr = bright_share(hdr.left), bright_share(hdr.right)
     disparity = K.fx * RIG.baseline / WALL_Z
     assert abs((pl.sum() - pr.sum()) - disparity) < 0.05
-    assert abs(blur_length(pr) - blur_length(pl)) < 0.1
+    # 0.15: in portable mode (the default) 16 spp are two passes of 8 samples, each stratified on
+    # its own, so a pixel's time samples are less even than one 16-sample pattern
+    assert abs(blur_length(pr) - blur_length(pl)) < 0.15
 
 
 def _actor_world() -> World:
@@ -219,7 +221,9 @@ def test_rolling_shutter_shifts_each_row_by_the_camera_motion(edge):
     edge_u = hdr.left[..., 0].sum(axis=1) / E - 0.5
     times = Shutter(0.0, 0.0, readout).row_times(H)
     predicted = K.cx + K.fx * v * times / WALL_Z  # row r sees the camera at t_r
-    assert np.abs(edge_u - predicted).max() < 0.1  # a pixel's coverage comes in steps of 1/16 (16 spp)
+    # a pixel's coverage comes in steps of 1/16 (16 spp), each of the two portable passes of 8
+    # stratified on its own: an edge lands within 1/8 px plus rounding
+    assert np.abs(edge_u - predicted).max() < 0.13
     slope = np.polyfit(np.arange(H), edge_u, 1)[0]
     rows = row_poses(pose_at, Shutter(0.0, 0.0, readout), H)  # the per-row GT poses
     assert np.allclose(rows[:, 1, 3], v * times) and np.allclose(rows[H // 2 - 1 : H // 2 + 1, 1, 3].mean(), 0.0)

@@ -24,9 +24,9 @@ def test_required_scenarios_are_shipped():
     for name in ("tiny", "default", "canyon", "bridge"):
         kinds = {c.kind for c in load_scenario(ROOT / "scenarios" / f"{name}.toml").conditions.values()}
         # night_unlit (issue 22) is in tiny and default; canyon and bridge keep the nightly's four.
-        # fog_night (an extra kind, issue 22 item 4) is in tiny only: in default it would cost ~1.6
-        # night pairs a frame.
-        extra = {"tiny": {"fog_night"}}.get(name, set())
+        # fog_night and wet (extra kinds, issue 22 items 4 and 5) are in default (every kind the
+        # suite has) and fog_night in tiny.
+        extra = {"tiny": {"fog_night"}, "default": {"fog_night", "wet"}}.get(name, set())
         later = {"tiny": set(), "default": set()}.get(name, {"night_unlit"})
         want = (set(CONDITION_KINDS) - later) | extra
         assert kinds == want, name

@@ -59,8 +59,12 @@ def _ap_table(res: dict, cols: list[str], what: str) -> list[str]:
 
 
 def _pose_table(res: dict, cols: list[str], data: dict) -> list[str]:
-    """Relative-pose AUC @5/10/20 deg of the point matchers (estimator stated)."""
-    ths = "/".join(f"{t:g}" for t in data["protocol"]["pose_auc_deg"])
+    """Relative-pose AUC @5/10/20 deg of the point matchers (estimator stated); none for a
+    leaderboard written before pose AUC was measured."""
+    proto = data.get("protocol", {})
+    if "pose_estimator" not in proto:
+        return []
+    ths = "/".join(f"{t:g}" for t in proto.get("pose_auc_deg", []))
     out = [
         f"Relative-pose AUC @{ths} deg % (pairs evaluated; '-': no pair with a baseline). Estimator: "
         f"{data['protocol']['pose_estimator']}. {data['protocol']['pose_error']}:",

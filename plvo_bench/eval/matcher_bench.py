@@ -740,7 +740,8 @@ def export_matches(
     ``plvo-matches-1`` file (:mod:`plvo_bench.eval.external_matches`): the format's reference
     example, and what an external system's file is checked against."""
     rows, skipped, comps = resolve_entries([entry] if kind == "points" else [], [entry] if kind == "lines" else [])
-    (e,) = rows.pts or rows.lns or [None]
+    found = rows.pts or rows.lns
+    e = found[0] if found else None
     if e is None:
         raise LeaderboardError(f"export-matches: {entry!r} is not available here ({skipped})")
     dilate = int(cast(dict[str, Any], VO_CONF["tracking"])["mask_dilate_px"])
