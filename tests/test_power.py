@@ -138,6 +138,23 @@ def test_null_records_to_matrix_summary_and_gate_power():
     assert Gate(Path("g"), GateMeta(), []).rule("m/both", "ate_rmse_m") is None
 
 
+def test_render_nulls_pair_drives_by_name_across_dataset_keys():
+    """A render null re-renders every drive with another noise seed: other keys, other checksums.
+    Paired by key nothing is left; across renders every drive pairs, and the family is counted
+    as on one set of renders (the 'other renders' rule would make every mark not comparable)."""
+    x = _null(16, 3, 0.05, seed=6)
+    recs = [_record(x[:, k], key_of=lambda d, k=k: f"k{d}-noise{k}") for k in range(3)]
+    for k, r in enumerate(recs):
+        for run in r["runs"]:
+            run["renders"] = f"sha-{run['sequence']}-{k}"
+    assert pw.null_matrix(recs, "m/both", "clear", "ate_rmse_m")[1].shape[0] == 0
+    drives, m = pw.null_matrix(recs, "m/both", "clear", "ate_rmse_m", same_renders=False)
+    assert len(drives) == 16 and np.allclose(m, x)
+    gate = load_gate(ROOT / "suites" / "gate.toml")
+    out = pw.gate_power(recs, gate, effects=(0.0, 0.2), trials=10, same_renders=False)
+    assert out and all(r["family_size"] == 4 for r in out)
+
+
 def test_gate_null_and_power_commands_write_json_and_png(tmp_path, capsys):
     """`plvo-bench gate null|power` on null-rerun records: per-metric spread, power rows, the
     headline metric per condition and the power-curve PNG, each file with provenance."""

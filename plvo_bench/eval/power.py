@@ -289,14 +289,20 @@ def detection_rate(marks: list[str], flagged: tuple[str, ...] = ("regressed",)) 
 # ----------------------------------------------------------------------------- from null records
 
 
-def null_matrix(records: list[dict], method: str, condition: str, metric: str) -> tuple[list[str], np.ndarray]:
+def null_matrix(
+    records: list[dict], method: str, condition: str, metric: str, *, same_renders: bool = True
+) -> tuple[list[str], np.ndarray]:
     """(drives, matrix drives x reruns) of ``metric`` over null rerun records (nightly records of
     one unchanged method, each made with other seeds): the drives that every record has with a
     finite value, on the same dataset key."""
-    return _matrix([cells(r) for r in records], method, condition, metric)
+    return _matrix([cells(r) for r in records], method, condition, metric, same_renders)
 
 
-def _matrix(per: list[dict], method: str, condition: str, metric: str) -> tuple[list[str], np.ndarray]:
+def _matrix(
+    per: list[dict], method: str, condition: str, metric: str, same_renders: bool = True
+) -> tuple[list[str], np.ndarray]:
+    """``same_renders`` False: a render null (the records' drives rendered with other noise
+    seeds, so their dataset keys differ): drives are paired by name alone."""
     found = [c.get((method, condition)) for c in per]
     cs = [c for c in found if c is not None]
     if len(cs) < len(found) or len(cs) < 2:
@@ -305,14 +311,17 @@ def _matrix(per: list[dict], method: str, condition: str, metric: str) -> tuple[
     drives = [
         d
         for d in sorted(first.keys)
-        if all(c.keys.get(d) == first.keys[d] and metric in c.values.get(d, {}) for c in cs)
+        if all(
+            (not same_renders or c.keys.get(d) == first.keys[d]) and d in c.keys and metric in c.values.get(d, {})
+            for c in cs
+        )
     ]
     return drives, np.array([[c.values[d][metric] for c in cs] for d in drives], dtype=np.float64).reshape(
         len(drives), len(cs)
     )
 
 
-def null_summary(records: list[dict]) -> list[dict]:
+def null_summary(records: list[dict], *, same_renders: bool = True) -> list[dict]:
     """Per (method, condition, metric) of the null reruns: how far a harmless change moves it.
     ``relative_se``: the paired mean difference's standard error relative to the mean (what a
     gate comparing two such runs sees); ``drive_cv_median``: the median over drives of the
@@ -322,7 +331,7 @@ def null_summary(records: list[dict]) -> list[dict]:
     for method, cond in sorted({k for c in per for k in c}):
         names = {n for c in per if (method, cond) in c for v in c[(method, cond)].values.values() for n in v}
         for metric in sorted(names):
-            drives, x = _matrix(per, method, cond, metric)
+            drives, x = _matrix(per, method, cond, metric, same_renders)
             if len(drives) < 2:
                 continue
             mean_d = x.mean(axis=1)
@@ -349,6 +358,13 @@ def _finite_or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _without_renders(record: dict) -> dict:
+    """The record with its runs' dataset keys and render checksums dropped (a render null
+    compares other renders of the same drives on purpose)."""
+    runs = [{**{k: v for k, v in r.items() if k != "renders"}, "key": ""} for r in record.get("runs") or []]
+    return {**record, "runs": runs}
+
+
 def family_size(records: list[dict], gate: Gate) -> int:
     """Marks with a p-value that one comparison of two of these records yields: the ``m`` of
     the gate's multiplicity adjustment."""
@@ -366,16 +382,20 @@ def gate_power(
     seed: int = 0,
     power: float = DEFAULT_POWER,
     metrics: tuple[str, ...] | None = None,
+    same_renders: bool = True,
 ) -> list[dict]:
     """:func:`metric_power` of every (method, condition, gated relative metric) of the null
-    rerun ``records`` under ``gate``, at the family size of one comparison of them."""
-    m = family_size(records, gate)
+    rerun ``records`` under ``gate``, at the family size of one comparison of them.
+    ``same_renders`` False: render nulls (:func:`null_matrix`); the family is counted as if
+    the renders were the same (the gate would call every mark of other renders not comparable)."""
+    fam = records if same_renders else [_without_renders(r) for r in records]
+    m = family_size(fam, gate)
     out = []
-    for row in null_summary(records):
+    for row in null_summary(records, same_renders=same_renders):
         rule = gate.rule(row["method"], row["metric"])
         if rule is None or not rule.relative or (metrics and row["metric"] not in metrics):
             continue
-        _, x = null_matrix(records, row["method"], row["condition"], row["metric"])
+        _, x = null_matrix(records, row["method"], row["condition"], row["metric"], same_renders=same_renders)
         res = metric_power(
             row["metric"], x, rule, gate.meta, family_size=m, effects=effects, trials=trials, seed=seed, power=power
         )

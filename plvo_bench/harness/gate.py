@@ -10,7 +10,7 @@ from ..suites.nightly import DEFAULT_GATE
 
 
 def _null(a: argparse.Namespace) -> int:
-    r = gate_null(a.records, a.json)
+    r = gate_null(a.records, a.json, across_renders=a.across_renders)
     for row in r["spread"]:
         cv, move = row["drive_cv_median"], row["max_rel_move"]
         print(
@@ -22,12 +22,18 @@ def _null(a: argparse.Namespace) -> int:
 
 
 def _power(a: argparse.Namespace) -> int:
-    r = gate_power_analysis(a.records, a.gate, a.json, trials=a.trials, seed=a.seed)
+    r = gate_power_analysis(a.records, a.gate, a.json, trials=a.trials, seed=a.seed, across_renders=a.across_renders)
     for cond, h in r["headline"].items():
         mde = "-" if h["mde_simulated"] is None else f"{100 * h['mde_simulated']:.1f} %"
         need = ", ".join(f"{float(t):.0%}: {n if n else '-'}" for t, n in (h.get("drives_for_mde") or {}).items())
         print(f"{cond:>8}: best metric {h['method']} {h['metric']}, MDE {mde}; drives per cell for an MDE of {need}")
     return 0
+
+
+ACROSS = (
+    "render nulls: the records ran on the same drives rendered with other render.noise_seed values "
+    "(other dataset keys); pair their drives by name"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     n = g.add_parser("null", help="how far null reruns move each metric (per method, condition, metric)")
     n.add_argument("records", nargs="+", metavar="RECORD", help="record.json files of null reruns of one suite")
     n.add_argument("--json", help="output JSON (default: results/gate_null.json)")
+    n.add_argument("--across-renders", action="store_true", help=ACROSS)
     n.set_defaults(func=_null)
     w = g.add_parser("power", help="false-alarm rate, power curve and minimum detectable effect per metric")
     w.add_argument("records", nargs="+", metavar="RECORD", help="record.json files of null reruns of one suite")
@@ -45,4 +52,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     w.add_argument("--seed", type=int, default=0, help="seed of the simulated comparisons (default: %(default)s)")
     w.add_argument("--json", help="output JSON, PNG beside it (default: results/gate_power.json)")
+    w.add_argument("--across-renders", action="store_true", help=ACROSS)
     w.set_defaults(func=_power)

@@ -18,9 +18,12 @@ def _records(paths: list[str | Path]) -> list[dict]:
     return [read_record(p) for p in paths]
 
 
-def gate_null(records: list[str | Path], out_json: str | Path | None = None) -> dict:
-    """The per (method, condition, metric) spread of the null reruns -> ``out_json``."""
-    result = {"records": [Path(p).name for p in records], "spread": null_summary(_records(records))}
+def gate_null(records: list[str | Path], out_json: str | Path | None = None, *, across_renders: bool = False) -> dict:
+    """The per (method, condition, metric) spread of the null reruns -> ``out_json``.
+    ``across_renders``: render nulls (the same drives rendered with other noise seeds), paired
+    by drive name although their dataset keys differ."""
+    spread = null_summary(_records(records), same_renders=not across_renders)
+    result = {"records": [Path(p).name for p in records], "across_renders": across_renders, "spread": spread}
     write_result(Path(out_json) if out_json else RESULTS / "gate_null.json", result)
     return result
 
@@ -32,12 +35,13 @@ def gate_power_analysis(
     *,
     trials: int = DEFAULT_TRIALS,
     seed: int = 0,
+    across_renders: bool = False,
 ) -> dict:
     """False-alarm rate, power curve and MDE of every gated relative metric -> JSON + PNG."""
     from ..viz.power import power_figure  # matplotlib: only when a figure is drawn
 
     recs = _records(records)
-    rows = gate_power(recs, load_gate(gate_path), trials=trials, seed=seed)
+    rows = gate_power(recs, load_gate(gate_path), trials=trials, seed=seed, same_renders=not across_renders)
     if not rows:
         raise PowerError("gate power: no gated relative metric has null reruns in these records")
     out = Path(out_json) if out_json else RESULTS / "gate_power.json"
@@ -58,6 +62,7 @@ def gate_power_analysis(
         "gate": Path(gate_path).name,
         "trials": trials,
         "seed": seed,
+        "across_renders": across_renders,
         "headline": headline,
         "rows": rows,
         "figure": png.name,
