@@ -453,6 +453,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from plvo_bench.jobs.train_matcher import plot_curve
     from plvo_bench.learned.data import label_stats
+    from plvo_bench.paths import project_path
     from plvo_bench.provenance import write_result
 
     device = args.device if args.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
@@ -489,7 +490,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     shutil.copyfile(work / "model.pt", out / "model.pt")
     rec["gpu_job"] = {
         "what": "homography pre-training of the P-point GNN on carried rendered frames (tools/gpu_train_job.py)",
-        "schedule": f"{cfg['source']}: its first stage only, bounded by wall time",
+        "schedule": f"{project_path(cfg['source'])}: its first stage only, bounded by wall time",
         "changes_to_schedule": {
             "stages": tcfg["stages"],
             "steps": tcfg["steps"],
