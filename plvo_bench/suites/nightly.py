@@ -121,7 +121,12 @@ def nightly_unit(u: NightlyUnit) -> dict:
             force=True,
         )
         m = read_json(Path(u.run_dir) / "metrics.json")
-        metrics = run_metrics(m, cpu.get("s"))
+        # a run whose features came from the feature cache (tracking.feature_cache) timed the
+        # cache, not the method: its speed metrics are left out, never recorded as the method's
+        cached = bool((m.get("config") or {}).get("feature_cache"))
+        metrics = run_metrics(m, None if cached else cpu.get("s"))
+        if cached:
+            metrics.pop("fps", None)
         return {"unit": u.label, "ok": True, "metrics": metrics, "wall_s": time.perf_counter() - wall0, **u.ids}
     except Exception as e:  # noqa: BLE001  (returned as a record: see engines.unit_failure)
         return {**unit_failure(u.label, e), "wall_s": time.perf_counter() - wall0, **u.ids}

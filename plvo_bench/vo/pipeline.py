@@ -52,6 +52,7 @@ from ..matching import LINE_MATCHERS, POINT_MATCHERS
 from ..registry import Registry, merge_config, prefixed
 from ..settings import deep_merge
 from . import line_verify, pose, stereo
+from .feature_cache import FeatureCache, frame_digest, key_inputs, source_identity
 from .geometry import nearest_pose, segment_lines
 from .methods import MODES, MethodSpec, get_method
 from .pose import estimate_pose
@@ -106,6 +107,10 @@ DEFAULT_CONF = {
         # ~250 ms of a frame's ~370 ms CPU against the worker's ~120. Only for the sparse
         # back end and matchers that declare thread_safe; results are the same either way.
         "worker_stereo": "points",
+        # A folder caching each frame's features + stereo and each pair's temporal matches
+        # (vo/feature_cache.py): reruns that perturb only the pose solve (pose.ransac_seed,
+        # seeded pose noise) redo only it. "" = off. Results are the same either way.
+        "feature_cache": "",
     },
     **dict.fromkeys(COMPONENT_SECTIONS),
     # a seeded regression for the gate's calibration trials (vo/seeded.py); None: the unchanged pipeline
@@ -295,6 +300,7 @@ class _Frame:
     lines: Lines | None
     L: StereoLines | None
     T_world: np.ndarray
+    digest: str = ""  # of the frame's input bytes (feature_cache.frame_digest), when the cache is on
 
     @property
     def n_3d(self) -> int:
@@ -307,7 +313,13 @@ class StereoVO:
     """Stateful VO over frames; :func:`run_vo` drives it over a whole source."""
 
     def __init__(
-        self, rig, method: str | MethodSpec, mode: str | None = None, mask: str = "none", config: dict | None = None
+        self,
+        rig,
+        method: str | MethodSpec,
+        mode: str | None = None,
+        mask: str = "none",
+        config: dict | None = None,
+        sequence_id: str = "",
     ):
         self.spec = get_method(method)
         self.mode = mode or self.spec.mode
@@ -357,8 +369,11 @@ class StereoVO:
                 if c is not None
             },
         }
+        effect = None
         if seeded is not None:  # after the components exist, before any frame: the effect wraps them
-            self.config["seeded"] = apply_seeded(self, seeded)
+            effect = apply_seeded(self, seeded)
+            self.config["seeded"] = effect.conf
+        self._cache = self._open_cache(cfg, sequence_id, effect)
         self.prev: _Frame | None = None  # last tracked frame (reference)
         self.key: _Frame | None = None  # last strongly tracked frame
         self.poses: list[np.ndarray] = []
@@ -390,6 +405,44 @@ class StereoVO:
         # line tasks, and the worker may start the next frame's while this thread still
         # runs one of the current frame's, so each side's detector + descriptor is locked.
         self._left_lock, self._right_lock = threading.Lock(), threading.Lock()
+
+    def _open_cache(self, cfg: dict, sequence_id: str, effect) -> FeatureCache | None:
+        """The feature cache ``tracking.feature_cache`` names (None: off), keyed by what the
+        cached stages depend on (feature_cache.key_inputs)."""
+        root = self.track_conf["feature_cache"]
+        if not root:
+            return None
+        if not sequence_id:
+            raise VOConfigError(
+                "run_vo: key 'tracking.feature_cache': needs the sequence identity (StereoVO(sequence_id=...); "
+                "run_vo passes it)"
+            )
+        used = {
+            "point_feature": self.pf,
+            "point_matcher": self.pm,
+            "line_detector": self.ld,
+            "right_line_detector": self.ld_r,
+            "line_descriptor": self.lde,
+            "line_matcher": self.lm,
+        }
+        components = {
+            s: (getattr(self.spec, COMPONENTS[s][1]), component_conf(self.spec, cfg, s), obj)
+            for s, obj in used.items()
+            if obj is not None
+        }
+        # an effect on these stages keys its own entries; pose noise shares the unperturbed ones
+        seeded = self.config.get("seeded") if effect is not None and effect.perturbs_features else None
+        inputs = key_inputs(
+            sequence_id,
+            self.rig,
+            self.mode,
+            self.mask_kind,
+            int(self.track_conf["mask_dilate_px"]),
+            components,
+            self.stereo_conf,
+            seeded,
+        )
+        return FeatureCache(root, inputs)
 
     # ------------------------------------------------------------------ features
     def _static_mask(self, frame) -> np.ndarray | None:
@@ -478,6 +531,24 @@ class StereoVO:
         return job.results
 
     def _features(self, index, left, right, mask, tm) -> _Frame:
+        """The frame's features and stereo (:meth:`_compute_features`), from the feature cache
+        when it holds them (a frame the worker is already computing is taken from it)."""
+        if self._cache is None:
+            return self._compute_features(index, left, right, mask, tm)
+        t0 = time.perf_counter()
+        digest = frame_digest(left, right, mask)
+        hit = None if index in self._pending else self._cache.load_frame(index, digest)
+        if hit is not None:
+            tm.update(detect=0.0, describe=0.0, stereo=0.0, feature_cache=time.perf_counter() - t0)
+            return _Frame(index, *hit, np.eye(4), digest)
+        cur = self._compute_features(index, left, right, mask, tm)
+        cur.digest = digest
+        t1 = time.perf_counter()
+        self._cache.store_frame(index, digest, cur.kp, cur.P, cur.lines, cur.L)
+        tm["feature_cache"] = time.perf_counter() - t1
+        return cur
+
+    def _compute_features(self, index, left, right, mask, tm) -> _Frame:
         """Detect + describe both images, stereo -> 3D. With the worker thread, the point
         features and (``tracking.worker_stereo``) the stereo run there (see :meth:`_job`,
         usually queued a frame ahead by :meth:`prefetch`) while this thread takes the
@@ -551,6 +622,8 @@ class StereoVO:
         frame's own :meth:`step` then picks the result up. A no-op without the worker."""
         if self._pool is None or index in self._pending:
             return
+        if self._cache is not None and self._cache.has_frame(index):
+            return  # step() loads it (and computes it there if the file turns out stale)
         left, right = np.asarray(frame.left), np.asarray(frame.right)
         self._pending[index] = self._submit(left, right, self._static_mask(frame))
 
@@ -559,19 +632,10 @@ class StereoVO:
         t0 = time.perf_counter()
         P, uv = np.zeros((0, 3)), np.zeros((0, 2))
         L3, l2 = np.zeros((0, 2, 3)), np.zeros((0, 3))
-        pm = lm = np.zeros((0, 2), np.int64)
-        ps = ls = None
+        pm, ps, lm, ls = self._matches(ref, cur, ref_img, left)
         if self.use_points and len(ref.kp) and len(cur.kp):
-            vi = np.where(ref.P.valid)[0]
-            m = self.pm(ref.kp.subset(vi), cur.kp, image0=ref_img, image1=left)
-            pm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else pm
-            ps = m.scores
             P, uv = ref.P.P[pm[:, 0]], cur.kp.xy[pm[:, 1]].astype(np.float64)
         if self.use_lines and len(ref.lines) and len(cur.lines):
-            vi = np.where(ref.L.valid)[0]
-            m = self.lm(ref.lines.subset(vi), cur.lines, image0=ref_img, image1=left)
-            lm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else lm
-            ls = m.scores
             L3, l2 = ref.L.P[lm[:, 0]], segment_lines(cur.lines.segments[lm[:, 1]].astype(np.float64))
         t1 = time.perf_counter()
         res = self._estimate_pose(self.K, P, uv, L3, l2, T_pred_cur_ref, self.pose_conf)
@@ -596,6 +660,30 @@ class StereoVO:
         rec.n_point_inliers, rec.n_line_inliers = int(res.point_inliers.sum()), int(res.line_inliers.sum())
         rec.ref_index = ref.index
         return res
+
+    def _matches(self, ref: _Frame, cur: _Frame, ref_img, left):
+        """Temporal matches of ``cur`` against ``ref``, (ref, cur) index pairs and scores for
+        points and for lines: a function of the two frames alone (no pose goes in), so the
+        feature cache keeps them per pair; which ``ref`` is asked for is the tracking's choice."""
+        digest = f"{cur.digest}:{ref.digest}"
+        hit = self._cache.load_pair(cur.index, ref.index, digest) if self._cache is not None else None
+        if hit is not None:
+            return hit
+        pm = lm = np.zeros((0, 2), np.int64)
+        ps = ls = None
+        if self.use_points and len(ref.kp) and len(cur.kp):
+            vi = np.where(ref.P.valid)[0]
+            m = self.pm(ref.kp.subset(vi), cur.kp, image0=ref_img, image1=left)
+            pm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else pm
+            ps = m.scores
+        if self.use_lines and len(ref.lines) and len(cur.lines):
+            vi = np.where(ref.L.valid)[0]
+            m = self.lm(ref.lines.subset(vi), cur.lines, image0=ref_img, image1=left)
+            lm = np.stack([vi[m.idx[:, 0]], m.idx[:, 1]], 1) if len(m) else lm
+            ls = m.scores
+        if self._cache is not None:
+            self._cache.store_pair(cur.index, ref.index, digest, pm, ps, lm, ls)
+        return pm, ps, lm, ls
 
     def _accept(self, res, rec: FrameRecord) -> bool:
         c = self.track_conf
@@ -713,7 +801,9 @@ def run_vo(
     to the method's own; ``config`` overrides sections ``stereo``, ``pose``, ``tracking`` and
     component configs (``point_feature``, ``line_detector``, ...; ``right_line_detector``
     overrides the line detector's config for the right image only)."""
-    vo = StereoVO(source.rig, method, mode, mask, config)
+    track = vo_sections(get_method(method), config)["tracking"]
+    sequence_id = source_identity(source) if track["feature_cache"] else ""
+    vo = StereoVO(source.rig, method, mode, mask, config, sequence_id=sequence_id)
     ts = np.asarray(source.timestamps, dtype=np.float64)
     records = []
     try:
@@ -729,6 +819,8 @@ def run_vo(
             frame = nxt
     finally:
         vo.close()
+    if vo._cache is not None:  # run.json says how much came from the cache (the VO's timings do not measure it)
+        vo.config["feature_cache"] = vo._cache.summary()
     return VOResult(
         method=vo.spec.name,
         mode=vo.mode,

@@ -59,6 +59,11 @@ class _Effect:
 
     DEFAULTS: dict[str, Any] = {}
     RANGES: dict[str, tuple[float, float]] = {}
+    # Whether the effect changes a stage the feature cache keeps (vo/feature_cache.py: a
+    # frame's features and stereo, a pair's temporal matches): then its settings enter the
+    # cache key, so its runs never read the unperturbed entries. True unless an effect says
+    # otherwise (an outside effect may wrap anything).
+    perturbs_features = True
 
     def __init__(self, **conf: Any):
         self.conf = merge_config(type(self).__name__, self.DEFAULTS, conf, SeededError, ranges=self.RANGES)
@@ -171,6 +176,7 @@ def perturb_pose(res: PoseResult, rng: np.random.Generator, rot_deg: float, tran
 class PoseNoise(_Effect):
     DEFAULTS = {"effect": "", "rot_deg": 0.05, "trans_m": 0.0, "seed": 0}
     RANGES = {"rot_deg": (0.0, 10.0), "trans_m": (0.0, 1.0), "seed": (0, 2**31 - 1)}
+    perturbs_features = False  # the solver's output only: features, stereo and matches are the unperturbed ones
 
     def apply(self, vo: Any) -> None:
         solve, c = vo._estimate_pose, self.conf
@@ -197,11 +203,11 @@ def seeded_effect(conf: dict) -> _Effect:
     return SEEDED_EFFECTS.create(conf["effect"], **conf)  # an unknown name: one line listing the known ones
 
 
-def apply_seeded(vo: Any, conf: dict) -> dict:
-    """Apply the effect ``conf`` names to a built StereoVO; returns its checked config."""
+def apply_seeded(vo: Any, conf: dict) -> _Effect:
+    """Apply the effect ``conf`` names to a built StereoVO; returns it (``.conf``: its checked config)."""
     effect = seeded_effect(conf)
     effect.apply(vo)
-    return effect.conf
+    return effect
 
 
 def seeded_spec(base: str | MethodSpec, effect: str, **params: Any) -> MethodSpec:
