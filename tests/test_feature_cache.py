@@ -87,8 +87,8 @@ def test_a_changed_cached_stage_misses_and_a_pose_setting_does_not(seq, tmp_path
     assert _same(fewer, _vo(seq, point_feature={"max_keypoints": 300}))
     pose = _vo(seq, tmp_path, pose={"huber_px": 2.0})
     assert pose.config["feature_cache"]["key"] == key and pose.config["feature_cache"]["frames_hit"] == N
-    folders = {p.name for p in tmp_path.iterdir()}
-    assert folders == {k[:24] for k in (key, fewer.config["feature_cache"]["key"], stereo.config["feature_cache"]["key"])}
+    keys = (key, fewer.config["feature_cache"]["key"], stereo.config["feature_cache"]["key"])
+    assert {p.name for p in tmp_path.iterdir()} == {k[:24] for k in keys}
 
 
 def test_a_keypoint_drop_never_reads_the_undropped_features_and_repeats_its_bytes(seq, tmp_path):
@@ -163,4 +163,4 @@ def test_a_nightly_run_from_the_cache_records_no_speed(tiny_clear, tmp_path):
     plain, cached = unit("plain", ""), unit("cached", tmp_path / "features")
     assert "cpu_s" in plain and "fps" in plain
     assert "cpu_s" not in cached and "fps" not in cached  # the cache's time is not the method's
-    assert {k: v for k, v in cached.items()} == {k: v for k, v in plain.items() if k not in ("cpu_s", "fps", "n_frames")}
+    assert cached == {k: v for k, v in plain.items() if k not in ("cpu_s", "fps", "n_frames")}

@@ -47,8 +47,8 @@ import numpy as np
 from ..atomic import atomic_open, write_json
 from ..dataset.identity import manifest_fingerprint
 from ..errors import ConfigError
-from ..fingerprint import fingerprint, package_version
 from ..features.types import Keypoints, Lines
+from ..fingerprint import fingerprint, package_version
 from ..provenance import package_versions
 from .stereo import StereoLines, StereoPoints
 
