@@ -25,6 +25,11 @@ not fused), ``stereo`` (left-right matching, sub-pixel refinement, 3D line fitti
 work summed over both threads (a prefetched frame's line work counts for that frame);
 ``total`` is the step's wall-clock time.
 
+Feature cache (``tracking.feature_cache``, :mod:`.feature_cache`): each frame's features +
+stereo and each (reference, current) pair's temporal matches, none of which depends on the
+pose, are read from / written to a folder, so a rerun that perturbs only the pose solve
+(``pose.ransac_seed``) redoes only the pose-dependent part; the results are the same bytes.
+
 Dynamic objects: ``mask='gt'`` drops features on the frame's ``dynamic_mask_left``
 (dilated by a few pixels). SegFormer weights are not available offline, so the GT mask
 stands in as the upper bound a semantic segmenter could reach.
