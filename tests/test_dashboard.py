@@ -33,7 +33,7 @@ needs_chromium = pytest.mark.skipif(
 def _report(tmp: Path) -> Path:
     """The shipped default report.json with its figure list cut to two match images and a plot."""
     rep = json.loads((SHIPPED / "report.json").read_text())
-    keep = ["matches_clear_orb-lsd-lbd--gt-mask_000016.png", "matches_clear_orbslam3_000016.png", "ape_box.png"]
+    keep = ["matches_clear_orb-lsd-lbd--gt-mask_000016.jpg", "matches_clear_orbslam3_000016.jpg", "ape_box.png"]
     d = tmp / "report"
     d.mkdir()
     for f in keep:
@@ -135,8 +135,8 @@ def test_folder_is_self_contained(site):
     assert names == [
         "img/ape_box.png",
         "img/leaderboard.png",
-        "img/matches_clear_orb-lsd-lbd--gt-mask_000016.png",
-        "img/matches_clear_orbslam3_000016.png",
+        "img/matches_clear_orb-lsd-lbd--gt-mask_000016.jpg",
+        "img/matches_clear_orbslam3_000016.jpg",
         "index.html",
         "leaderboard.html",
         "report.html",

@@ -107,16 +107,16 @@ def test_plots_are_written(runs, tmp_path):
     ):
         assert f in names, f
     assert {n for n in names if n.startswith("matches_")} == {
-        "matches_clear_m2_000002.png",
-        "matches_fog_m1_000002.png",
-        "matches_fog_m2_000002.png",
+        "matches_clear_m2_000002.jpg",
+        "matches_fog_m1_000002.jpg",
+        "matches_fog_m2_000002.jpg",
     }
     for n in names:
         img = mpimg.imread(out / n)
         assert img.shape[0] > 50 and img.shape[1] > 50 and img[..., :3].std() > 0.01, n
         assert f"]({n})" in (out / "report.md").read_text()
     # the match image shows correct (green) and wrong (red) point matches
-    img = mpimg.imread(out / "matches_fog_m2_000002.png")[..., :3]
+    img = mpimg.imread(out / "matches_fog_m2_000002.jpg")[..., :3]
     green = (img[..., 1] > 0.8) & (img[..., 0] < 0.3) & (img[..., 2] < 0.3)
     red = (img[..., 0] > 0.8) & (img[..., 1] < 0.2) & (img[..., 2] < 0.2)
     assert green.sum() > 10 and red.sum() > 10

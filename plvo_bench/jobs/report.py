@@ -34,7 +34,7 @@ def _match_figure(r: dict, out: Path, frame: int | None) -> Path:
     seq = open_sequence(sequence_dir_of(r["dir"], r["metrics"]))
     prev, cur = seq.frame(ref_index(rec)), seq.frame(rec.index)
     pl, ll = frame_match_labels(rec, prev, cur, seq.intrinsics)
-    name = f"matches_{_slug(r['condition'])}_{_slug(r['label'])}_{rec.index:06d}.png"
+    name = f"matches_{_slug(r['condition'])}_{_slug(r['label'])}_{rec.index:06d}.jpg"  # a photograph: JPEG
     return plots.match_image(
         prev.left, cur.left, rec, pl, ll, out / name, f"{r['label']} {r['condition']} {ref_index(rec)}->{rec.index}"
     )

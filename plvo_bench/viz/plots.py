@@ -25,8 +25,10 @@ DPI = 110
 def _save(fig, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix or '.png'}")
+    # JPEG for photographs (match figures over noisy night frames are ~1 MB as PNG, ~0.15 MB here)
+    extra = {"pil_kwargs": {"quality": 88}} if path.suffix.lower() in (".jpg", ".jpeg") else {}
+    fig.savefig(tmp, dpi=DPI, bbox_inches="tight", **extra)
     plt.close(fig)
     os.replace(tmp, path)
     return path
