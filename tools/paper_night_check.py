@@ -6,7 +6,9 @@ point detections, a larger ATE than clear) on a rendered drive? Not collected by
 ROOT holds the rendered conditions (``ROOT/clear``, ``ROOT/night_unlit``, ...); RUNS holds run
 folders named ``<condition>-<mode>`` (``plvo-bench run orb+lsd-lbd ROOT/<c> --mode <m> --out
 RUNS/<c>-<m>``). Detections are counted at a FIXED ORB threshold (FAST 20, no top-k cap: a capped
-detector returns 1000 in every condition and cannot show the loss) and as the share of the clear
+detector returns 1000 in every condition and cannot show the loss), at XFeat's fixed heatmap
+threshold (0.05, NMS 5, no cap: the learned-detector analogue of the paper's SuperPoint count)
+and as the share of the clear
 frame's keypoints found again within 2 px at the same frame (the GT poses of every condition are
 the same).
 """
@@ -26,6 +28,19 @@ from plvo_bench.provenance import write_result
 
 FAST_THRESHOLD = 20
 REPEAT_PX = 2.0
+# The learned-detector analogue of the paper's SuperPoint count (SuperPoint keeps heatmap
+# peaks above a fixed threshold after NMS): XFeat at its own default threshold, no top-k cap.
+XFEAT_THRESHOLD = 0.05
+
+
+def _xfeat_counter():
+    """``image -> number of XFeat keypoints`` at the fixed threshold (None: XFeat not installed)."""
+    try:
+        from plvo_bench.learned.xfeat_features import XFeatDense
+    except ImportError:
+        return None
+    det = XFeatDense(top_k=65_536, detection_threshold=XFEAT_THRESHOLD)
+    return lambda img: float(len(det.detect(img).keypoints))
 
 
 def _keypoints(img: np.ndarray) -> np.ndarray:
@@ -59,8 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     seqs = {c: Sequence.open(a.root / c) for c in conds}
     n = min(len(s) for s in seqs.values())
     clear_kp = [_keypoints(seqs["clear"].frame(i).left) for i in range(n)]
-    detections, repeat = {}, {}
+    detections, repeat, xfeat = {}, {}, {}
+    count_xfeat = _xfeat_counter()
     for c in conds:
+        if count_xfeat is not None:
+            xs = [count_xfeat(seqs[c].frame(i).left) for i in range(n)]
+            xfeat[c] = {"mean": float(np.mean(xs)), "ci95": _ci(xs), "per_frame": xs}
         kps = clear_kp if c == "clear" else [_keypoints(seqs[c].frame(i).left) for i in range(n)]
         counts = [float(len(k)) for k in kps]
         again = [_found_again(clear_kp[i], kps[i]) for i in range(n)]
@@ -90,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         "fast_threshold": FAST_THRESHOLD,
         "repeat_px": REPEAT_PX,
         "orb_detections_fixed_threshold": detections,
+        "xfeat_threshold": XFEAT_THRESHOLD,
+        "xfeat_detections_fixed_threshold": xfeat,
         "clear_keypoints_found_again": repeat,
         "runs": runs,
         "ate_ratio_night_unlit_over_clear": ratios,
