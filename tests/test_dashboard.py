@@ -248,10 +248,11 @@ def test_suite_report_with_cis(tmp_path):
 
 @needs_chromium
 def test_pages_load_clean_in_chromium(site):
+    clear_runs = sum(r["condition"] == "clear" for r in json.loads((SHIPPED / "report.json").read_text())["runs"])
     with Browser(CHROMIUM) as b:
         for page, table, n_rows in (
             ("index", "flags", 2),
-            ("report", "cond-clear", 11),
+            ("report", "cond-clear", clear_runs),  # one row per run of the shipped report
             ("leaderboard", "points-summary", 2),
         ):
             log = b.open((site / f"{page}.html").as_uri())
