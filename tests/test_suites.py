@@ -41,18 +41,19 @@ def test_small_suites_expand_to_concrete_scenarios():
 
 
 def test_shipped_suites_are_sized_as_documented():
+    """The nightly design of docs/suites-and-gate.md ("Design"): 16 short drives per condition,
+    every kind of the default scenario, enough drives that Holm over ~600 marks can flag a mark
+    (the sign flip's 2^(1-n) <= 0.05 / 600 needs n >= 15)."""
+    from plvo_bench.scenario import ALL_KINDS
+
     nightly = load_suite(ROOT / "suites" / "nightly.toml")
-    layouts = {q.scenario.world.layout for q in nightly.sequences}
-    assert layouts == {"grid", "corridor"} and any(q.scenario.world.bridge for q in nightly.sequences)
-    assert any(sum(nightly_c.startswith("fog") for nightly_c in q.conditions) == 3 for q in nightly.sequences)
-    assert all(
-        len(q.conditions) in (1, 4) and q.scenario.drive.fps == 10.0 and 100 <= q.scenario.drive.frames <= 150
-        for q in nightly.sequences
-    )
-    # clear-only entries are the extra drives for the clear CI: 8 clear drives in all
-    assert all(q.conditions == ["clear"] for q in nightly.sequences if len(q.conditions) == 1)
-    assert sum("clear" in q.conditions for q in nightly.sequences) == 8
-    assert nightly.meta.min_drive_m >= 100
+    seqs = nightly.sequences
+    assert len(seqs) == 16 and len({q.scenario.meta.seed for q in seqs}) == 16
+    for q in seqs:
+        assert {q.scenario.conditions[c].kind for c in q.conditions} == set(ALL_KINDS)
+        d, cam = q.scenario.drive, q.scenario.camera
+        assert (d.frames, d.fps, cam.width, cam.height) == (32, 10.0, 320, 240)
+    assert 2.0 ** (1 - len(seqs)) <= 0.05 / 600
     full = load_suite(ROOT / "suites" / "full.toml")
     assert len(full.sequences) >= 20 and full.meta.min_drive_m >= 500
     assert len({q.scenario.meta.seed for q in full.sequences}) == len(full.sequences)

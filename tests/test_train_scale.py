@@ -378,8 +378,8 @@ def test_train_suite_worlds_are_disjoint_from_the_eval_suites():
 
 
 def test_session_suite_reuses_the_training_and_validation_entries():
-    """suites/matchers.toml: the nine training worlds exactly as suites/nightly.toml renders them
-    for ORB-SLAM3's vocabulary, and suites/train.toml's first validation worlds (same cache
+    """suites/matchers.toml: the nine training worlds (suites/nightly.toml renders three of them,
+    the same files, for ORB-SLAM3's vocabulary), and suites/train.toml's first validation worlds (same cache
     keys, so nothing renders twice), disjoint from the benchmark suites."""
     from plvo_bench.dataset.cache import sequence_key
     from plvo_bench.suites.spec import training_sequences
@@ -393,7 +393,7 @@ def test_session_suite_reuses_the_training_and_validation_entries():
 
     tr, va = keys(session.split("train")), keys(session.split("eval"))
     assert len(tr) == 9 * 4 and len(va) == 3 * 4
-    assert tr == keys(training_sequences(nightly))
+    assert keys(training_sequences(nightly)).items() <= tr.items()  # the vocabulary's worlds, same renders
     assert va.items() <= keys(train.split("eval")).items()
     for other in (nightly, load_suite(ROOT / "suites" / "full.toml")):
         check_suites_disjoint(session, other)
@@ -431,7 +431,7 @@ def test_nightly_copy_on_a_training_seed_is_refused(tmp_path):
     from plvo_bench.errors import ScenarioError
 
     train = load_suite(ROOT / "suites" / "train.toml")
-    text = (ROOT / "suites" / "nightly.toml").read_text().replace("seed = 3011", "seed = 5113")
+    text = (ROOT / "suites" / "nightly.toml").read_text().replace("seeds = [3101,", "seeds = [5113,")
     text = text.replace('"../scenarios/', f'"{ROOT}/scenarios/')
     (tmp_path / "n.toml").write_text(text)
     with pytest.raises(ScenarioError, match="seed 5113"):
