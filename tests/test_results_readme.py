@@ -182,7 +182,8 @@ def test_write_result_stamps_provenance_and_writes_atomically(tmp_path):
 
 
 def test_machine_info_unchanged_for_existing_callers():
-    assert set(prov.machine_info()) == {"cpu_count", "platform", "processor", "python", "packages"}
+    # the keys existing callers read, plus the ISA class the gate compares renders by
+    assert set(prov.machine_info()) == {"cpu_count", "platform", "processor", "python", "packages", "isa"}
 
 
 # ----------------------------------------------------------------------------- the generator
