@@ -5,6 +5,7 @@ data, with baseline, overridden runs, identical series and hover; '-' for unexpo
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 import sqlite3
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.run_metrics import SAMPLE_RUN_METRICS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -239,24 +241,7 @@ def test_history_stores_units_overrides_outcome_and_reasons(tmp_path):
 
 
 def test_every_run_metric_has_a_unit_and_is_in_the_catalogue():
-    m = {
-        "mode": "both",
-        "trajectory": {
-            "ate": {"rmse": 0.1},
-            "rpe_distance": {"10m": {"trans_pct": 1.0, "rot_deg_per_100m": 2.0}},
-            "segments": {"trans_pct": 1.0, "rot_deg_per_100m": 1.0},
-            "drift_window": {"trans_pct": 1.0, "rot_deg_per_100m": 1.0},
-        },
-        "tracking": {"frames_tracked_pct": 90.0, "n_frames": 5},
-        "inliers": {"points": {"ratio_pooled": 0.5}, "lines": {"ratio_pooled": 0.4}},
-        "matching": {
-            "n_pairs": 4,
-            "gt_evaluated": True,
-            "points": {"detections": 8, "matches": 4, "precision": 0.5, "recall": 0.2},
-            "lines": {"detections": 8, "matches": 4, "precision": 0.5, "recall": 0.2},
-        },
-        "timing": {"fps": 10.0},
-    }
+    m = copy.deepcopy(SAMPLE_RUN_METRICS)
     names = set(run_metrics(m, 2.0)) | {"fps_ratio", "cpu_ratio", "cpu_s_per_frame"}
     assert names == set(RUN_METRICS)
     assert all(metric_unit(n) for n in names)

@@ -4,12 +4,14 @@ rule, the comparable-share floor and baselines validated when they are loaded.""
 
 from __future__ import annotations
 
+import copy
 import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.run_metrics import SAMPLE_RUN_METRICS
 from scipy.stats import false_discovery_control
 
 from plvo_bench.eval.gate import Gate, GateMeta, MetricRule, compare, gate_failed, load_gate
@@ -259,24 +261,7 @@ def test_shipped_baseline_and_every_run_metric_have_ranges():
     from plvo_bench.eval.record import metric_range, run_metrics
 
     read_record(ROOT / "results" / "baselines" / "tiny.json")
-    m = {
-        "mode": "both",
-        "trajectory": {
-            "ate": {"rmse": 0.1},
-            "rpe_distance": {"10m": {"trans_pct": 1.0, "rot_deg_per_100m": 2.0}},
-            "segments": {"trans_pct": 1.0, "rot_deg_per_100m": 1.0},
-            "drift_window": {"trans_pct": 1.0, "rot_deg_per_100m": 1.0},
-        },
-        "tracking": {"frames_tracked_pct": 90.0, "n_frames": 5},
-        "inliers": {"points": {"ratio_pooled": 0.5}, "lines": {"ratio_pooled": 0.4}},
-        "matching": {
-            "n_pairs": 4,
-            "gt_evaluated": True,
-            "points": {"detections": 8, "matches": 4, "precision": 0.5, "recall": 0.2},
-            "lines": {"detections": 8, "matches": 4, "precision": 0.5, "recall": 0.2},
-        },
-        "timing": {"fps": 10.0},
-    }
+    m = copy.deepcopy(SAMPLE_RUN_METRICS)
     names = set(run_metrics(m, 2.0)) | {"fps_ratio", "cpu_ratio", "cpu_s_per_frame"}
     assert {"seg_trans_pct", "drift_window_trans_pct", "point_inlier_ratio", "line_inlier_ratio"} <= names
     assert all(metric_range(n) is not None for n in names)

@@ -28,7 +28,6 @@ missing or extra file on one line.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import stat
@@ -50,6 +49,7 @@ from .formats import read_json
 from .identity import sequence_identity
 from .layout import MANIFEST
 from .reader import find_sequences, open_sequence, verify_sequence
+from .writer import sha256_file
 
 FORMAT = "plvo-release-1"
 SUMS = "SHA256SUMS"
@@ -289,14 +289,6 @@ def render_card(release: dict) -> str:
 # ----------------------------------------------------------------------------- writing
 
 
-def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _check_args(name: str, version: str, licence: str) -> None:
     for key, v in (("name", name), ("version", version), ("licence", licence)):
         if not isinstance(v, str) or not v.strip() or v != v.strip() or any(c in v for c in "\n\r/\\"):
@@ -312,7 +304,7 @@ def _make_read_only(root: Path) -> None:
 
 def _write_sums(root: Path) -> int:
     files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() and p.name != SUMS)
-    write_text(root / SUMS, "".join(f"{sha256_of(root / f)}  {f}\n" for f in files))
+    write_text(root / SUMS, "".join(f"{sha256_file(root / f)}  {f}\n" for f in files))
     return len(files)
 
 
@@ -415,7 +407,7 @@ def verify_release(root: str | Path) -> ReleaseCheck:
             check.missing.append(rel)
             continue
         check.checked += 1
-        if sha256_of(p) != digest:
+        if sha256_file(p) != digest:
             check.mismatched.append(rel)
     on_disk = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() and p.name != SUMS}
     check.extra = sorted(on_disk - set(sums))
