@@ -209,7 +209,7 @@ def _noise(d: dict) -> Lines:
                 f"relative residual {_pct(k['relative_residual'])} %.",
                 "",
             ]
-    if "fog_sweep" in d:
+    if d.get("fog_sweep"):  # absent or null: run with --no-sweep
         out += [f"Fog sweep run with it ({_code(d['fog_sweep']['scenario'])}):", "", *_fog_table(d["fog_sweep"])]
     return out
 
