@@ -13,6 +13,18 @@ summary goes to ``--json``. Usage::
     python tools/gate_check.py --suite suites/nightly.toml --cache cache \\
         --regression "orb+lsd-lbd:point_feature.max_keypoints=500" --json results/gate_check_nightly.json
 
+Null reruns that perturb what does not change a method (issue 23): ``--null-set`` templates, ``{k}``
+replaced by the rerun's number, e.g. ``--null-set 'orb+lsd-lbd:pose.ransac_seed={k}'`` (and
+``--null-set 'orb+lsd-lbd:tracking.feature_cache="cache/features"'`` so reruns redo only the pose);
+``--regression`` may be given several times (seeded trials, each must be flagged); ``--power-json``
+runs ``plvo-bench gate power`` over the baseline and the null reruns::
+
+    python tools/gate_check.py --suite suites/nightly.toml --cache cache --methods orb+lsd-lbd --reruns 20 \\
+        --null-set 'orb+lsd-lbd:pose.ransac_seed={k}' \\
+        --null-set 'orb+lsd-lbd:tracking.feature_cache="cache/features"' \\
+        --regression 'orb+lsd-lbd:seeded.effect="seeded-stereo-bias"' \\
+        --power-json results/gate_power_nightly.json --json results/gate_check_nightly_nulls.json
+
 The baseline lands in ``--baselines`` (default: a folder next to ``--state``, so a check never
 replaces the shipped ``results/baselines``; pass ``--baselines results/baselines`` to ship it).
 """
@@ -106,10 +118,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reruns", type=int, default=3, help="unchanged reruns after the baseline")
     ap.add_argument(
         "--regression",
-        default="orb+lsd-lbd:point_feature.max_keypoints=500",
-        help="the seeded regression, a nightly --set line: canonical methods.NAME.conf.KEY=VALUE or the shorthand "
-        "NAME:KEY=VALUE, checked before any work (default: halve ORB's keypoints)",
+        action="append",
+        help="a seeded regression, a nightly --set line: canonical methods.NAME.conf.KEY=VALUE or the shorthand "
+        "NAME:KEY=VALUE, checked before any work; repeat for several trials, each one run alone "
+        "(default: halve ORB's keypoints)",
     )
+    ap.add_argument(
+        "--null-set",
+        action="append",
+        default=[],
+        metavar="TEMPLATE",
+        help="a --set line of every rerun, '{k}' replaced by the rerun's number 1..K (a null perturbation, "
+        "e.g. 'orb+lsd-lbd:pose.ransac_seed={k}'); repeatable",
+    )
+    ap.add_argument("--power-json", help="also run `plvo-bench gate power` over the baseline and the reruns")
+    ap.add_argument("--trials", type=int, default=200, help="gate power: simulated comparisons per effect")
     ap.add_argument("--expect-method", default="orb+lsd-lbd", help="the method the regression must be flagged on")
     ap.add_argument("--work", default="out/gate_check", help="records, state and (default) baselines")
     ap.add_argument("--baselines", help="baselines folder (default: WORK/baselines)")
@@ -133,15 +156,28 @@ def main(argv: list[str] | None = None) -> int:
 
     base = step("baseline run", lambda: _nightly(args, work / "records", []))
     step("accept", lambda: _accept(args, base["record"]))
-    reruns = [step(f"rerun {k + 1}", lambda: _nightly(args, work / "records", [])) for k in range(args.reruns)]
-    seeded = step("seeded regression", lambda: _nightly(args, work / "records", ["--set", args.regression]))
+    reruns = [
+        step(f"rerun {k + 1}", lambda k=k: _nightly(args, work / "records", _null_sets(args.null_set, k + 1)))
+        for k in range(args.reruns)
+    ]
+    regressions = args.regression or ["orb+lsd-lbd:point_feature.max_keypoints=500"]
+    names = [f"seeded regression {i + 1}" for i in range(len(regressions))]
+    if len(regressions) == 1:
+        names = ["seeded regression"]  # the step name of earlier checks' states
+    trials = [
+        step(name, lambda r=r: _nightly(args, work / "records", ["--set", r])) for name, r in zip(names, regressions)
+    ]
     when_run = sum(len(r["changes"]) for r in reruns)
     # judged under the gate file as it is now; the marks each run got when it ran stay in steps
     regated = {f"rerun {k + 1}": _regate(args, work, f"rerun {k + 1}", r) for k, r in enumerate(reruns)}
-    regated["seeded regression"] = _regate(args, work, "seeded regression", seeded)
-    reruns, seeded = [regated[f"rerun {k + 1}"] for k in range(len(reruns))], regated["seeded regression"]
+    for name, t in zip(names, trials):
+        regated[name] = _regate(args, work, name, t)
+    reruns, trials = [regated[f"rerun {k + 1}"] for k in range(len(reruns))], [regated[n] for n in names]
     false_alarms = sum(len(r["changes"]) for r in reruns)
-    caught = [c for c in seeded["changes"] if c["mark"] == "regressed" and c["method"].startswith(args.expect_method)]
+    flagged = [_caught(t, args.expect_method) for t in trials]
+    seeded = trials[0]
+    caught = flagged[0]
+    power = _power(args, [base] + [steps[f"rerun {k + 1}"] for k in range(len(reruns))]) if args.power_json else None
     summary = {
         "suite": args.suite,
         "methods": args.methods or "the suite's",
@@ -151,10 +187,14 @@ def main(argv: list[str] | None = None) -> int:
         "false_alarms_when_run": when_run,
         "false_alarm_runs": sum(bool(r["changes"]) for r in reruns),
         "regated": regated,
-        "regression": args.regression,
+        "null_set": args.null_set,
+        "regression": regressions[0] if len(regressions) == 1 else regressions,
         "regression_flagged": bool(caught) and seeded["exit_code"] == 3,
         "regression_flags": caught,
-        "target_met": false_alarms == 0 and bool(caught) and seeded["exit_code"] == 3,
+        "trials_flagged": sum(bool(f) and t["exit_code"] == 3 for f, t in zip(flagged, trials)),
+        "trials": len(trials),
+        "power": power,
+        "target_met": false_alarms == 0 and all(bool(f) and t["exit_code"] == 3 for f, t in zip(flagged, trials)),
         "steps": steps,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
@@ -166,6 +206,30 @@ def main(argv: list[str] | None = None) -> int:
         f"({len(caught)} regressed marks on {args.expect_method}); written {args.json}"
     )
     return 0 if summary["target_met"] else 1
+
+
+def _null_sets(templates: list[str], k: int) -> list[str]:
+    """The --set lines of null rerun k (templates with '{k}' replaced)."""
+    return [a for t in templates for a in ("--set", t.replace("{k}", str(k)))]
+
+
+def _caught(run: dict, method: str) -> list[dict]:
+    return [c for c in run["changes"] if c["mark"] == "regressed" and c["method"].startswith(method)]
+
+
+def _power(args, runs: list[dict]) -> dict:
+    """``plvo-bench gate power`` over the records of the baseline and the null reruns."""
+    from plvo_bench.suites.nightly import DEFAULT_GATE
+    from plvo_bench.suites.spec import load_suite
+
+    gate = load_suite(Path(args.suite)).gate_path or DEFAULT_GATE  # the rules the suite is judged by
+    runs_rec = [r["record"] for r in runs]
+    cmd = [*CLI, "gate", "power", *runs_rec, "--gate", str(gate), "--json", args.power_json]
+    cmd += ["--trials", str(args.trials)]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"gate power failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    return {"command": " ".join(cmd[2:]), "json": args.power_json, "headline": p.stdout.strip().splitlines()}
 
 
 def _accept(args, record: str) -> dict:
