@@ -164,6 +164,31 @@ def test_a_project_file_is_found_from_any_cwd(tmp_path, monkeypatch):
     assert project_file("suites/none.toml") == Path("suites/none.toml")  # the error names what was typed
 
 
+TINY = "suites/tiny.toml"
+
+
+@pytest.mark.parametrize(
+    "argv, dest, shipped",
+    [
+        (["release", "write", "--suite", "suites/tiny.toml", "--out", "r", "--version", "1"], "suite", TINY),
+        (["leaderboard", "--suite", "suites/tiny.toml"], "suite", "suites/tiny.toml"),
+        (["bench", "render"], "scenario", "scenarios/default.toml"),
+        (["bench", "noise"], "sweep", "scenarios/fog_sweep.toml"),
+        (["bench", "engine"], "suite", "suites/tiny.toml"),
+        (["gate", "power", "a.json", "b.json"], "gate", "suites/gate.toml"),
+        (["nightly", "suites/tiny.toml", "--gate", "suites/gate_tiny.toml"], "gate", "suites/gate_tiny.toml"),
+    ],
+)
+def test_every_input_path_and_default_resolves_from_the_project_root(tmp_path, monkeypatch, argv, dest, shipped):
+    """`release write --suite suites/tiny.toml` from another folder failed ('expected an existing
+    suite .toml file'): every project input given relative, or defaulted, is found from any cwd."""
+    from plvo_bench.paths import project_root
+
+    monkeypatch.chdir(tmp_path)
+    args = cli.build_parser().parse_args(argv)
+    assert Path(getattr(args, dest)) == project_root() / shipped
+
+
 def test_run_out_refuses_a_folder_that_is_not_this_run(tiny_clear, tmp_path, capsys):
     """Issue 25: `run --out ~/Documents` wrote a run among someone's files."""
     foreign = tmp_path / "docs"

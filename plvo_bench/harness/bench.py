@@ -10,6 +10,7 @@ import argparse
 from ..bench import noise as bench_noise
 from ..bench import sweeps as bench_sweeps
 from ..bench.render import bench_render
+from ..paths import project_file
 from ..provenance import RESULTS
 from ..suites.units import print_engine_bench
 from . import bench_line_detect, bench_vo
@@ -70,7 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = p.add_subparsers(dest="what", metavar="BENCHMARK", required=True)
 
     r = b.add_parser("render", help="stereo pairs/s with GT per condition and the pipeline overhead ratio")
-    r.add_argument("--scenario", default="scenarios/default.toml", help="scenario TOML (default: %(default)s)")
+    r.add_argument(
+        "--scenario", type=project_file, default="scenarios/default.toml", help="scenario TOML (default: %(default)s)"
+    )
     r.add_argument("--frames", type=int, default=6, help="frames per condition (default: %(default)s)")
     r.add_argument("--quality", choices=("preview", "full"), default="full", help="render quality (default: full)")
     _conditions(r)
@@ -78,23 +81,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_render)
 
     n = b.add_parser("noise", help="render noise vs sensor noise per condition against a converged reference")
-    n.add_argument("--scenario", default="scenarios/default.toml", help="scenario TOML (default: %(default)s)")
+    n.add_argument(
+        "--scenario", type=project_file, default="scenarios/default.toml", help="scenario TOML (default: %(default)s)"
+    )
     n.add_argument("--frame", "--frames", type=int, default=16, help="frame index measured (default: %(default)s)")
     n.add_argument("--ref-spp", type=int, default=256, help="spp of each of the two references (default: 256)")
-    n.add_argument("--sweep", default="scenarios/fog_sweep.toml", help="fog sweep scenario (default: %(default)s)")
+    n.add_argument(
+        "--sweep",
+        type=project_file,
+        default="scenarios/fog_sweep.toml",
+        help="fog sweep scenario (default: %(default)s)",
+    )
     n.add_argument("--no-sweep", action="store_true", help="skip the fog sweep")
     _conditions(n)
     _json(n, "bench_noise")
     n.set_defaults(func=_noise)
 
     f = b.add_parser("fog-sweep", help="ORB / LSD counts and repeatability as the fog thickens")
-    f.add_argument("--scenario", default="scenarios/fog_sweep.toml", help="sweep scenario (default: %(default)s)")
+    f.add_argument(
+        "--scenario",
+        type=project_file,
+        default="scenarios/fog_sweep.toml",
+        help="sweep scenario (default: %(default)s)",
+    )
     _json(f, "bench_fog_sweep")
     f.set_defaults(func=_fog_sweep)
 
     w = b.add_parser("sweep", help="one physical knob swept: fixed-threshold ORB / LSD counts, VO robustness curve")
     w.add_argument("knob", choices=sorted(bench_sweeps.KNOBS), help="the knob swept")
-    w.add_argument("--scenario", help="sweep scenario (default: the knob's scenarios/sweep_*.toml)")
+    w.add_argument("--scenario", type=project_file, help="sweep scenario (default: the knob's scenarios/sweep_*.toml)")
     w.add_argument("--drives", type=int, default=1, help="drives (seed, seed + 1, ...) (default: %(default)s)")
     w.add_argument("--frames", type=int, help="frames per drive (default: the scenario's)")
     w.add_argument("--no-vo", action="store_true", help="features only, no robustness curve")
@@ -103,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.set_defaults(func=_sweep)
 
     e = b.add_parser("engine", help="suite render throughput per engine (the same as `suite bench-engine`)")
-    e.add_argument("--suite", default="suites/tiny.toml", help="suite TOML (default: %(default)s)")
+    e.add_argument("--suite", type=project_file, default="suites/tiny.toml", help="suite TOML (default: %(default)s)")
     add_engine_choice(e)
     _json(e, "bench_engine")
     e.set_defaults(func=lambda a: print_engine_bench(a.suite, a.json, a.engines))
@@ -118,7 +133,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         v.set_defaults(func=bench_vo.run_cli)
 
     d = b.add_parser("line-detect", help="line detectors against the exact 2D GT, per condition")
-    d.add_argument("--suite", help="score the suite's cached sequences")
+    d.add_argument("--suite", type=project_file, help="score the suite's cached sequences")
     _conditions(d)
     _json(d, "bench_line_detect")
     bench_line_detect.add_arguments(d)

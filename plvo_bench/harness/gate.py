@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..eval.power import DEFAULT_TRIALS
+from ..paths import project_file
 from ..suites.gate_analysis import gate_null, gate_power_analysis
 from ..suites.nightly import DEFAULT_GATE
 
@@ -46,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     n.set_defaults(func=_null)
     w = g.add_parser("power", help="false-alarm rate, power curve and minimum detectable effect per metric")
     w.add_argument("records", nargs="+", metavar="RECORD", help="record.json files of null reruns of one suite")
-    w.add_argument("--gate", default=str(DEFAULT_GATE), help="gate rules (default: %(default)s)")
+    w.add_argument("--gate", type=project_file, default=str(DEFAULT_GATE), help="gate rules (default: %(default)s)")
     w.add_argument(
         "--trials", type=int, default=DEFAULT_TRIALS, help="simulated comparisons per effect (default: %(default)s)"
     )

@@ -85,7 +85,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=str(DEFAULT_BASELINES),
         help="baselines folder (default: %(default)s, results/baselines of the project root)",
     )
-    p.add_argument("--gate", default=None, help="gate rules (default: the suite's [suite] gate, else suites/gate.toml)")
+    p.add_argument(
+        "--gate",
+        type=project_file,
+        default=None,
+        help="gate rules (default: the suite's [suite] gate, else suites/gate.toml)",
+    )
     p.add_argument(
         "--history",
         default=str(DEFAULT_HISTORY),
@@ -123,6 +128,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=str(DEFAULT_BASELINES),
         help="baselines folder (default: %(default)s, results/baselines of the project root)",
     )
-    c.add_argument("--gate", default=None, help="gate rules (default: those the record was gated by)")
+    c.add_argument(
+        "--gate", type=project_file, default=None, help="gate rules (default: those the record was gated by)"
+    )
     c.add_argument("--out", help="write flags.json and junit.xml here (default: print only)")
     c.set_defaults(func=_cmd_compare)

@@ -8,6 +8,7 @@ from typing import Any
 
 from ..harness.suite_cache import add_suite_source
 from ..jobs.train_matcher import NETS, TrainConfigError, install, load_config, run_training, suite_sources
+from ..paths import project_file
 from ..suites.spec import check_heldout, load_suite
 
 
@@ -119,6 +120,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--val-suite",
         metavar="SUITE",
+        type=project_file,
         help="held-out validation worlds from this suite's sequences in --cache (split eval unless --val-split)",
     )
     p.add_argument("--val-split", choices=["eval", "train"], default=None, help="split of --val-suite (default eval)")

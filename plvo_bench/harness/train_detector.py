@@ -9,7 +9,7 @@ from ..harness.suite_cache import add_suite_source
 from ..harness.train import data_args
 from ..jobs.train_detector import DEFAULT_OUT, _fmt, install, load_config, run_training
 from ..jobs.train_matcher import TrainConfigError
-from ..paths import check_writable_dir
+from ..paths import check_writable_dir, project_file
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -58,7 +58,12 @@ def register(subparsers) -> None:
     }
     for action in p._actions:
         action.help = helps.get(action.dest, action.help)
-    p.add_argument("--val-suite", metavar="SUITE", help="held-out validation worlds: this suite's sequences in --cache")
+    p.add_argument(
+        "--val-suite",
+        metavar="SUITE",
+        type=project_file,
+        help="held-out validation worlds: this suite's sequences in --cache",
+    )
     p.add_argument("--val-split", choices=["eval", "train"], default=None, help="split of --val-suite (default eval)")
     p.add_argument("--out", help=f"run folder (default: {DEFAULT_OUT})")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
