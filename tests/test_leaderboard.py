@@ -227,6 +227,20 @@ def test_main_job_records_a_failing_leaderboard(tmp_path, monkeypatch):
     assert mj._leaderboard_stage(tmp_path, ["clear"], ["orbslam3"]) == []  # nothing to compare: no error
 
 
+def test_main_job_counts_a_failed_plugin_row_as_a_failed_run(tmp_path, monkeypatch):
+    """A leaderboard row whose plug-in failed is written beside the ranked ones; the main job
+    lists it as a failed run (so `all` exits 3, as `leaderboard` exits 1)."""
+    from plvo_bench.jobs import main as mj
+
+    row = {"kind": "points", "label": "bad", "method": "bad-plugin", "reason": "matcher raised ValueError: x"}
+    monkeypatch.setattr(lb, "leaderboard", lambda *a, **k: {"failed": [row]})
+    (failed,) = mj._leaderboard_stage(tmp_path, ["clear", "fog"], ["orb"])
+    assert failed["condition"] == "clear,fog" and failed["method"] == "bad-plugin"
+    assert failed["error"] == "failed: matcher raised ValueError: x" and "bad" in failed["mode"]
+    monkeypatch.setattr(lb, "leaderboard", lambda *a, **k: {"failed": []})
+    assert mj._leaderboard_stage(tmp_path, ["clear"], ["orb"]) == []
+
+
 def test_learned_line_matchers_see_the_same_lsd_lines(tiny_clear, tmp_path):
     """LBD and the XFeat line descriptor describe the same LSD segments: equal D and recall
     denominators for the classical and the learned line matchers; torch threads restored."""

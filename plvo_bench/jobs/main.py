@@ -142,7 +142,7 @@ def _leaderboard_stage(
         if not pts and not lns:
             log.info("leaderboard skipped: no registered matcher among methods %s", methods)
             return []
-        lb.leaderboard(
+        data = lb.leaderboard(
             [root / c for c in conditions],
             root / "report",
             point_entries=pts,
@@ -161,7 +161,18 @@ def _leaderboard_stage(
                 "error": f"{type(e).__name__}: {e}",
             }
         ]
-    return []
+    # a row whose plug-in failed is written as 'failed: REASON' beside the ranked ones; the job
+    # reports it as a failed run too, so it exits 3 as `plvo-bench leaderboard` exits 1
+    return [
+        {
+            "condition": ",".join(conditions),
+            "method": f.get("method") or f["label"],
+            "mode": f"matchers ({f.get('kind')} row {f['label']!r})",
+            "mask": "gt",
+            "error": f"failed: {f['reason']}",
+        }
+        for f in data.get("failed", [])
+    ]
 
 
 def main_job(
