@@ -40,6 +40,8 @@ import time
 from pathlib import Path
 
 from plvo_bench.provenance import provenance
+from plvo_bench.suites.nightly import DEFAULT_GATE
+from plvo_bench.suites.spec import load_suite
 
 CLI = [sys.executable, "-m", "plvo_bench.cli"]
 # marks that say "this changed" (the gate's other marks: unchanged / not comparable)
@@ -219,9 +221,6 @@ def _caught(run: dict, method: str) -> list[dict]:
 
 def _power(args, runs: list[dict]) -> dict:
     """``plvo-bench gate power`` over the records of the baseline and the null reruns."""
-    from plvo_bench.suites.nightly import DEFAULT_GATE
-    from plvo_bench.suites.spec import load_suite
-
     gate = load_suite(Path(args.suite)).gate_path or DEFAULT_GATE  # the rules the suite is judged by
     runs_rec = [r["record"] for r in runs]
     cmd = [*CLI, "gate", "power", *runs_rec, "--gate", str(gate), "--json", args.power_json]
